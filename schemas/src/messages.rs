@@ -1,0 +1,468 @@
+//! The messages. Grouped in one file because they form one vocabulary; each type is small.
+
+use iceoryx2_bb_derive_macros::ZeroCopySend;
+use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
+use serde::{Deserialize, Serialize};
+
+use crate::{FixedVec, MAX_BEAMS, MAX_CANDIDATES, MAX_CONTRIBUTORS, MAX_DETECTIONS, MAX_LINES};
+
+/// A pose in the plane: position (m) and heading (rad, counter-clockwise from x).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+pub struct Pose2 {
+    /// x (m).
+    pub x: f64,
+    /// y (m).
+    pub y: f64,
+    /// Heading (rad).
+    pub theta: f64,
+}
+
+impl Pose2 {
+    /// A pose from its parts.
+    pub const fn new(x: f64, y: f64, theta: f64) -> Self {
+        Self { x, y, theta }
+    }
+}
+
+/// A point in the plane (m); `f32` is ample for scan geometry within a few hundred metres.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+pub struct Point2 {
+    /// x (m).
+    pub x: f32,
+    /// y (m).
+    pub y: f32,
+}
+
+impl Point2 {
+    /// A point from its coordinates.
+    pub const fn new(x: f32, y: f32) -> Self {
+        Self { x, y }
+    }
+}
+
+/// An instant in fleet time: nanoseconds since the fleet epoch (Unix epoch when the master is
+/// disciplined to UTC) and a bound on its error: the true instant lies in `ns ± error_bound_ns`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ZeroCopySend)]
+pub struct FleetStamp {
+    /// Fleet time (ns).
+    pub ns: i64,
+    /// Error bound (ns, ≥ 0). `i64::MAX` means "not synchronised".
+    pub error_bound_ns: i64,
+}
+
+impl FleetStamp {
+    /// Error bound of a stamp taken without any synchronisation.
+    pub const UNSYNCHRONISED: i64 = i64::MAX;
+
+    /// True when the clock that took this stamp was synchronised.
+    pub fn is_synchronised(&self) -> bool {
+        self.error_bound_ns >= 0 && self.error_bound_ns != Self::UNSYNCHRONISED
+    }
+}
+
+/// Header carried by every sensor-derived message.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+pub struct Header {
+    /// Vehicle that acquired the data.
+    pub vehicle_id: u32,
+    /// Sensor on that vehicle.
+    pub sensor_id: u32,
+    /// Per-sensor sequence number, incremented by one per scan.
+    pub sequence: u64,
+    /// Acquisition instant (start of the scan) in fleet time.
+    pub stamp: FleetStamp,
+    /// Sensor mount pose in the vehicle frame.
+    pub sensor_mount: Pose2,
+    /// Vehicle pose in the map frame at acquisition (from localisation).
+    pub vehicle_pose: Pose2,
+}
+
+/// Flag bits per beam in [`LaserScan::flags`] (SICK S300 distance-word bits 13–15).
+pub mod beam_flags {
+    /// Retro-reflector seen.
+    pub const REFLECTOR: u8 = 1 << 0;
+    /// Inside the warning field.
+    pub const WARNING_FIELD: u8 = 1 << 1;
+    /// Inside the protective field.
+    pub const PROTECTIVE_FIELD: u8 = 1 << 2;
+}
+
+/// A planar laser scan, `sensor_msgs/LaserScan` style. Beam `i` points at
+/// `angle_min + i·angle_increment` in the sensor frame. A range that is NaN, infinite, below
+/// `range_min` or above `range_max` is "no valid return" and is skipped (and counted) downstream.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("swarm::LaserScan")]
+pub struct LaserScan {
+    /// Origin of the data.
+    pub header: Header,
+    /// Angle of the first beam (rad).
+    pub angle_min: f32,
+    /// Angle between beams (rad).
+    pub angle_increment: f32,
+    /// Time between beams (s).
+    pub time_increment: f32,
+    /// Time between scans (s).
+    pub scan_time: f32,
+    /// Smallest valid range (m).
+    pub range_min: f32,
+    /// Largest valid range (m).
+    pub range_max: f32,
+    /// Ranges (m).
+    pub ranges: FixedVec<f32, MAX_BEAMS>,
+    /// Intensities, empty when the sensor reports none.
+    pub intensities: FixedVec<f32, MAX_BEAMS>,
+    /// Per-beam [`beam_flags`], empty when the sensor reports none.
+    pub flags: FixedVec<u8, MAX_BEAMS>,
+}
+
+impl LaserScan {
+    /// Angle (rad) of beam `index` in the sensor frame.
+    pub fn beam_angle(&self, index: usize) -> f32 {
+        self.angle_min + index as f32 * self.angle_increment
+    }
+}
+
+/// Counts of beams that were not turned into points, by reason.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ZeroCopySend)]
+pub struct InvalidBeams {
+    /// NaN ranges.
+    pub nan: u32,
+    /// ±∞ ranges (no return).
+    pub infinite: u32,
+    /// Zero or negative ranges (many scanners' "no return").
+    pub non_positive: u32,
+    /// Positive but below `range_min`.
+    pub below_min: u32,
+    /// Above `range_max`.
+    pub above_max: u32,
+}
+
+impl InvalidBeams {
+    /// Sum over all reasons.
+    pub fn total(&self) -> u32 {
+        self.nan + self.infinite + self.non_positive + self.below_min + self.above_max
+    }
+
+    /// Adds `other` to `self`.
+    pub fn add(&mut self, other: &InvalidBeams) {
+        self.nan += other.nan;
+        self.infinite += other.infinite;
+        self.non_positive += other.non_positive;
+        self.below_min += other.below_min;
+        self.above_max += other.above_max;
+    }
+}
+
+/// One valid beam turned into a point of a target frame.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+pub struct ScanPoint {
+    /// Position in the target frame (m).
+    pub position: Point2,
+    /// Measured range (m).
+    pub range: f32,
+    /// Beam index in the source scan; a jump in consecutive indices marks skipped beams.
+    pub beam: u16,
+    /// Padding, always 0.
+    pub reserved: u16,
+}
+
+/// A scan's valid beams as points in the frame of vehicle `frame_vehicle_id` (the ego vehicle).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("swarm::PointScan")]
+pub struct PointScan {
+    /// Header of the source scan.
+    pub header: Header,
+    /// Vehicle whose frame the points are in.
+    pub frame_vehicle_id: u32,
+    /// Beams in the source scan.
+    pub beam_count: u32,
+    /// Sensor pose in the target frame.
+    pub sensor_pose: Pose2,
+    /// Angle of the source scan's first beam in the sensor frame (rad).
+    pub angle_min: f32,
+    /// Angle between beams (rad).
+    pub angle_increment: f32,
+    /// Largest valid range of the source scan (m).
+    pub range_max: f32,
+    /// Beams skipped, by reason.
+    pub invalid: InvalidBeams,
+    /// The valid points, in beam order.
+    pub points: FixedVec<ScanPoint, MAX_BEAMS>,
+}
+
+/// A straight line fitted to consecutive points of one segment (cluster).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+pub struct LineSegment {
+    /// First end point (projection of the first point on the fitted line).
+    pub start: Point2,
+    /// Second end point.
+    pub end: Point2,
+    /// Index of the first point in [`PointScan::points`].
+    pub first_point: u16,
+    /// Index of the last point (inclusive).
+    pub last_point: u16,
+    /// Segment (cluster) this line belongs to.
+    pub segment: u16,
+    /// Padding, always 0.
+    pub reserved: u16,
+    /// Root mean square orthogonal distance of the points to the line (m).
+    pub rms: f32,
+}
+
+impl LineSegment {
+    /// Length (m).
+    pub fn length(&self) -> f32 {
+        ((self.end.x - self.start.x).powi(2) + (self.end.y - self.start.y).powi(2)).sqrt()
+    }
+
+    /// Number of points the line was fitted to.
+    pub fn point_count(&self) -> usize {
+        (self.last_point as usize + 1).saturating_sub(self.first_point as usize)
+    }
+}
+
+/// A contiguous run of points between two breakpoints.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+pub struct SegmentRange {
+    /// Index of the first point.
+    pub first_point: u16,
+    /// Index of the last point (inclusive).
+    pub last_point: u16,
+}
+
+/// Line extraction result of one scan.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("swarm::LineScan")]
+pub struct LineScan {
+    /// Header of the source scan.
+    pub header: Header,
+    /// Vehicle whose frame the lines are in.
+    pub frame_vehicle_id: u32,
+    /// Padding, always 0.
+    pub reserved: u32,
+    /// Sensor pose in the target frame.
+    pub sensor_pose: Pose2,
+    /// Segments (clusters) between breakpoints.
+    pub segments: FixedVec<SegmentRange, MAX_LINES>,
+    /// Fitted lines.
+    pub lines: FixedVec<LineSegment, MAX_LINES>,
+}
+
+/// Which geometric evidence produced a candidate.
+#[repr(u8)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum CandidateShape {
+    /// One line matching a full side.
+    SingleSide = 0,
+    /// Two roughly perpendicular lines meeting in a convex corner.
+    LShape = 1,
+}
+
+impl CandidateShape {
+    /// Decodes the wire value.
+    pub fn from_u8(value: u8) -> Option<Self> {
+        match value {
+            0 => Some(Self::SingleSide),
+            1 => Some(Self::LShape),
+            _ => None,
+        }
+    }
+}
+
+/// A possible vehicle (seed §3.3: generous; wrong ones are expected and removed by verification).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+pub struct VehicleCandidate {
+    /// Centre and heading of the footprint in the target frame.
+    pub pose: Pose2,
+    /// Footprint length along the heading (m).
+    pub length: f32,
+    /// Footprint width (m).
+    pub width: f32,
+    /// 1 when the footprint is the loaded outline, 0 for unloaded.
+    pub loaded: u8,
+    /// [`CandidateShape`] as `u8`.
+    pub shape: u8,
+    /// Padding, always 0.
+    pub reserved: u16,
+    /// Vehicle whose scan produced the candidate.
+    pub source_vehicle: u32,
+    /// Lines (indices into the source [`LineScan`]) the candidate was built from; the second is
+    /// `u16::MAX` for a single side.
+    pub lines: [u16; 2],
+    /// Standard deviation of the position (m), from the line fit.
+    pub position_sigma: f32,
+    /// Standard deviation of the heading (rad), from the line fit.
+    pub heading_sigma: f32,
+}
+
+/// All candidates from one scan.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("swarm::CandidateSet")]
+pub struct CandidateSet {
+    /// Header of the source scan.
+    pub header: Header,
+    /// Vehicle whose frame the candidates are in.
+    pub frame_vehicle_id: u32,
+    /// Padding, always 0.
+    pub reserved: u32,
+    /// The candidates.
+    pub candidates: FixedVec<VehicleCandidate, MAX_CANDIDATES>,
+}
+
+/// A verified vehicle.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+pub struct Detection {
+    /// Pose in the ego vehicle frame. Front and back look alike (seed §3.2): `theta` is only
+    /// determined modulo π unless `heading_resolved` is 1.
+    pub pose: Pose2,
+    /// Pose in the map frame (ego vehicle pose composed with `pose`).
+    pub map_pose: Pose2,
+    /// Standard deviation of the position (m).
+    pub position_sigma: f32,
+    /// Standard deviation of the heading (rad).
+    pub heading_sigma: f32,
+    /// Identity feature in [0, 1] (seed §3.4): how well grid and beams support the vehicle.
+    pub identity: f32,
+    /// 1 when the loaded outline matched best.
+    pub loaded: u8,
+    /// 1 when front and back were told apart; 0 means `theta` is modulo π.
+    pub heading_resolved: u8,
+    /// Padding, always 0.
+    pub reserved: u16,
+    /// Vehicles whose scans saw it.
+    pub contributors: FixedVec<u32, MAX_CONTRIBUTORS>,
+}
+
+/// Detections for one ego scan.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("swarm::DetectionSet")]
+pub struct DetectionSet {
+    /// Header of the ego scan the detections belong to.
+    pub header: Header,
+    /// Foreign scans merged into the grid.
+    pub merged_scans: u32,
+    /// Padding, always 0.
+    pub reserved: u32,
+    /// The verified vehicles.
+    pub detections: FixedVec<Detection, MAX_DETECTIONS>,
+}
+
+/// Synchronisation state of a vehicle clock.
+#[repr(u8)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ClockStatus {
+    /// No usable estimate.
+    Unsynchronised = 0,
+    /// Collecting samples; the estimate exists but is not yet trusted.
+    Synchronising = 1,
+    /// Tracking the master.
+    Synchronised = 2,
+    /// Master lost; extrapolating with a growing error bound.
+    Holdover = 3,
+}
+
+impl ClockStatus {
+    /// Decodes the wire value.
+    pub fn from_u8(value: u8) -> Option<Self> {
+        match value {
+            0 => Some(Self::Unsynchronised),
+            1 => Some(Self::Synchronising),
+            2 => Some(Self::Synchronised),
+            3 => Some(Self::Holdover),
+            _ => None,
+        }
+    }
+}
+
+/// The clock service's estimate of `fleet time − local monotonic time`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("swarm::ClockState")]
+pub struct ClockState {
+    /// Vehicle the estimate belongs to.
+    pub vehicle_id: u32,
+    /// [`ClockStatus`] as `u8`.
+    pub status: u8,
+    /// Padding, always 0.
+    pub reserved: [u8; 3],
+    /// Local clock reading (ns) at which the estimate was made.
+    pub local_reference_ns: i64,
+    /// Offset (ns): fleet = local + offset at `local_reference_ns`.
+    pub offset_ns: i64,
+    /// Frequency error of the local clock (parts per billion): fleet advances `1 + drift·1e-9`
+    /// times as fast as local.
+    pub drift_ppb: f64,
+    /// Error bound (ns) at `local_reference_ns`.
+    pub error_bound_ns: i64,
+    /// Growth of the error bound (ns per s) while no new sample arrives.
+    pub bound_growth_ns_per_s: f64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn round_trip<T: Serialize + for<'de> Deserialize<'de> + PartialEq + core::fmt::Debug>(value: &T) {
+        let bytes = postcard::to_stdvec(value).unwrap();
+        let back: T = postcard::from_bytes(&bytes).unwrap();
+        assert_eq!(&back, value);
+    }
+
+    #[test]
+    fn laser_scan_round_trips_through_postcard() {
+        let mut scan = LaserScan::default();
+        scan.header.vehicle_id = 3;
+        scan.header.stamp = FleetStamp { ns: 1_700_000_000_123_456_789, error_bound_ns: 250_000 };
+        scan.angle_min = -2.356;
+        scan.angle_increment = 0.5f32.to_radians();
+        scan.range_max = 30.0;
+        for i in 0..541 {
+            scan.ranges.push(1.0 + i as f32 * 0.01).unwrap();
+        }
+        round_trip(&scan);
+        // Postcard only carries the used beams: far less than the in-memory capacity.
+        assert!(postcard::to_stdvec(&scan).unwrap().len() < 541 * 5 + 200);
+    }
+
+    #[test]
+    fn detection_and_candidates_round_trip() {
+        let mut set = DetectionSet::default();
+        let mut d = Detection { identity: 0.9, ..Default::default() };
+        d.contributors.push(1).unwrap();
+        d.contributors.push(2).unwrap();
+        set.detections.push(d).unwrap();
+        round_trip(&set);
+        let mut c = CandidateSet::default();
+        c.candidates.push(VehicleCandidate { length: 0.7, width: 0.5, ..Default::default() }).unwrap();
+        round_trip(&c);
+    }
+
+    #[test]
+    fn enum_wire_values_are_checked() {
+        assert_eq!(ClockStatus::from_u8(3), Some(ClockStatus::Holdover));
+        assert_eq!(ClockStatus::from_u8(9), None);
+        assert_eq!(CandidateShape::from_u8(1), Some(CandidateShape::LShape));
+        assert_eq!(CandidateShape::from_u8(2), None);
+    }
+
+    #[test]
+    fn type_names_are_stable() {
+        assert_eq!(unsafe { <LaserScan as ZeroCopySend>::type_name() }, "swarm::LaserScan");
+        assert_eq!(unsafe { <DetectionSet as ZeroCopySend>::type_name() }, "swarm::DetectionSet");
+    }
+}

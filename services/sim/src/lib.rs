@@ -1,1 +1,304 @@
+//! LivingLab simulator (seed §4 reference scenario): a hall with walls, racks, a picking station
+//! and vehicles circulating between rack and station, each carrying a laser scanner.
+//!
+//! Ray casting gives the true range of each beam; the [`BeamModel`](swarm_sensor_model::BeamModel)
+//! turns it into a reading, rounded to the sensor's resolution. Each vehicle scans at its own
+//! phase and has its own free-running clock (offset, drift); stamps are in fleet time with a
+//! residual synchronisation error inside the published bound. Everything random is drawn from a
+//! generator seeded by `(scenario seed, vehicle, scan number)`, so a scan is the same whatever
+//! order scans are asked for in.
+#![deny(missing_docs)]
 
+pub mod raycast;
+mod scenario;
+
+pub use scenario::*;
+
+use rand::{Rng, SeedableRng};
+use raycast::{cast, push_box, Owner, Wall};
+use swarm_schemas::{FleetStamp, LaserScan, Pose2};
+
+/// Where a vehicle is and what it carries at one instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VehicleState {
+    /// Vehicle id.
+    pub id: u32,
+    /// Pose in the map frame (centre of the footprint).
+    pub pose: Pose2,
+    /// Carrying a load.
+    pub loaded: bool,
+    /// Outline at scan height.
+    pub footprint: Footprint,
+}
+
+/// Ground truth of one simulated scan.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ScanTruth {
+    /// True acquisition time (s since the scenario start).
+    pub time_s: f64,
+    /// The scanning vehicle's free-running clock at acquisition (ns).
+    pub local_clock_ns: i64,
+    /// All vehicles at acquisition, the scanning one included.
+    pub vehicles: Vec<VehicleState>,
+    /// Per vehicle (same order as `vehicles`): beams whose true range ends on its outline.
+    pub beams_on: Vec<usize>,
+}
+
+impl ScanTruth {
+    /// Beams of this scan on vehicle `id`.
+    pub fn beams_on_vehicle(&self, id: u32) -> usize {
+        self.vehicles.iter().position(|v| v.id == id).map_or(0, |i| self.beams_on[i])
+    }
+
+    /// State of vehicle `id`.
+    pub fn vehicle(&self, id: u32) -> Option<&VehicleState> {
+        self.vehicles.iter().find(|v| v.id == id)
+    }
+}
+
+/// Runs a [`Scenario`].
+pub struct Simulator {
+    scenario: Scenario,
+    static_walls: Vec<Wall>,
+    walls: Vec<Wall>,
+}
+
+impl Simulator {
+    /// A simulator of `scenario`.
+    pub fn new(scenario: Scenario) -> Self {
+        let mut static_walls = Vec::new();
+        let hall = scenario.hall;
+        push_box(
+            &mut static_walls,
+            &Pose2::new(hall.length / 2.0, hall.width / 2.0, 0.0),
+            hall.length,
+            hall.width,
+            Owner::Static,
+        );
+        for o in &scenario.obstacles {
+            push_box(&mut static_walls, &Pose2::new(o.center[0], o.center[1], o.theta), o.size[0], o.size[1], Owner::Static);
+        }
+        Self { scenario, static_walls, walls: Vec::new() }
+    }
+
+    /// The scenario.
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+
+    /// Time (s) of scan `seq` of vehicle `id`.
+    pub fn scan_time(&self, id: u32, seq: u64) -> f64 {
+        let phase = self.scenario.vehicle(id).map_or(0.0, |v| v.scan_phase_s);
+        phase + seq as f64 / self.scenario.sensor.scan_rate_hz
+    }
+
+    /// The scan of vehicle `id` nearest in time to `t`.
+    pub fn nearest_scan(&self, id: u32, t: f64) -> u64 {
+        let phase = self.scenario.vehicle(id).map_or(0.0, |v| v.scan_phase_s);
+        ((t - phase) * self.scenario.sensor.scan_rate_hz).round().max(0.0) as u64
+    }
+
+    /// States of all vehicles at time `t` (s), into `out` (cleared first).
+    pub fn vehicle_states(&self, t: f64, out: &mut Vec<VehicleState>) {
+        out.clear();
+        for v in &self.scenario.vehicles {
+            out.push(self.vehicle_state(v, t));
+        }
+    }
+
+    fn vehicle_state(&self, v: &VehicleSpec, t: f64) -> VehicleState {
+        let route = self.scenario.routes.iter().find(|r| r.name == v.route).expect("validated");
+        let n = route.waypoints.len();
+        let leg_len = |i: usize| {
+            let (a, b) = (route.waypoints[i], route.waypoints[(i + 1) % n]);
+            ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt()
+        };
+        let perimeter: f64 = (0..n).map(leg_len).sum();
+        let mut s = (v.start + v.speed * t).rem_euclid(perimeter.max(1e-9));
+        let mut leg = 0;
+        while leg + 1 < n && s > leg_len(leg) {
+            s -= leg_len(leg);
+            leg += 1;
+        }
+        let (a, b) = (route.waypoints[leg], route.waypoints[(leg + 1) % n]);
+        let len = leg_len(leg).max(1e-9);
+        let (ux, uy) = ((b[0] - a[0]) / len, (b[1] - a[1]) / len);
+        let loaded = route.loaded[leg];
+        VehicleState {
+            id: v.id,
+            pose: Pose2::new(a[0] + ux * s, a[1] + uy * s, uy.atan2(ux)),
+            loaded,
+            footprint: self.scenario.footprints.get(loaded),
+        }
+    }
+
+    /// Simulates scan `seq` of vehicle `id` into `scan` and its ground truth into `truth`.
+    pub fn scan(&mut self, id: u32, seq: u64, scan: &mut LaserScan, truth: &mut ScanTruth) {
+        let sc = &self.scenario;
+        let spec = sc.vehicle(id).expect("vehicle exists").clone();
+        let sensor = sc.sensor;
+        let t = self.scan_time(id, seq);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(
+            sc.seed ^ (id as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ seq.wrapping_mul(0xD1B5_4A32_D192_ED03),
+        );
+
+        truth.time_s = t;
+        truth.local_clock_ns = (((t * (1.0 + spec.clock_drift_ppm * 1e-6)) + spec.clock_offset_s) * 1e9) as i64;
+        self.vehicle_states(t, &mut truth.vehicles);
+        truth.beams_on.clear();
+        truth.beams_on.resize(truth.vehicles.len(), 0);
+
+        self.walls.clear();
+        self.walls.extend_from_slice(&self.static_walls);
+        for v in &truth.vehicles {
+            push_box(&mut self.walls, &v.pose, v.footprint.length, v.footprint.width, Owner::Vehicle(v.id));
+        }
+        let me = *truth.vehicles.iter().find(|v| v.id == id).expect("vehicle exists");
+        let (c, s) = (me.pose.theta.cos(), me.pose.theta.sin());
+        let m = spec.mount;
+        let sensor_pose = Pose2::new(me.pose.x + c * m.x - s * m.y, me.pose.y + s * m.x + c * m.y, me.pose.theta + m.theta);
+
+        // Stamp: fleet time with a residual error kept inside the bound it is published with.
+        let clock = sc.clock;
+        let err = (clock.sync_sigma_s * swarm_sensor_model::standard_normal(&mut rng))
+            .clamp(-0.95 * clock.error_bound_s, 0.95 * clock.error_bound_s);
+        *scan = LaserScan {
+            header: swarm_schemas::Header {
+                vehicle_id: id,
+                sensor_id: 0,
+                sequence: seq,
+                stamp: FleetStamp {
+                    ns: clock.epoch_ns + ((t + err) * 1e9).round() as i64,
+                    error_bound_ns: (clock.error_bound_s * 1e9) as i64,
+                },
+                sensor_mount: m,
+                vehicle_pose: me.pose,
+            },
+            angle_min: sensor.angle_min as f32,
+            angle_increment: sensor.angle_increment as f32,
+            // The mirror turns once per scan period.
+            time_increment: (sensor.angle_increment / std::f64::consts::TAU / sensor.scan_rate_hz) as f32,
+            scan_time: (1.0 / sensor.scan_rate_hz) as f32,
+            range_min: sensor.range_min as f32,
+            range_max: sensor.model.range_max as f32,
+            ..*scan
+        };
+        scan.ranges.clear();
+        scan.intensities.clear();
+        scan.flags.clear();
+        let model = &sensor.model;
+        for i in 0..sensor.beams {
+            let a = sensor_pose.theta + sensor.angle_min + i as f64 * sensor.angle_increment;
+            let dir = (a.cos(), a.sin());
+            let hit = cast((sensor_pose.x, sensor_pose.y), dir, &self.walls, Some(Owner::Vehicle(id)));
+            let z_star = match hit {
+                Some((t_hit, owner)) if t_hit <= model.range_max => {
+                    if let Owner::Vehicle(v) = owner {
+                        if let Some(k) = truth.vehicles.iter().position(|x| x.id == v) {
+                            truth.beams_on[k] += 1;
+                        }
+                    }
+                    t_hit
+                }
+                _ => model.range_max,
+            };
+            let z = if z_star >= model.range_max {
+                // Nothing to reflect: no return, except for the random component.
+                if rng.random::<f64>() < model.z_rand { rng.random::<f64>() * model.range_max } else { model.range_max }
+            } else {
+                model.sample(z_star, &mut rng)
+            };
+            let z = quantise(z, sensor.resolution);
+            let reading = if z >= model.range_max - model.max_range_tolerance { f32::INFINITY } else { z as f32 };
+            // Cannot overflow: beams ≤ MAX_BEAMS is validated.
+            let _ = scan.ranges.push(reading);
+        }
+    }
+}
+
+fn quantise(z: f64, resolution: f64) -> f64 {
+    if resolution > 0.0 { (z / resolution).round() * resolution } else { z }
+}
+
+/// Inserts a vehicle outline into a recorded scan by ray casting (keeping the nearer range of
+/// each beam) and returns how many beams now end on it. `pose` is the vehicle's centre in the
+/// sensor frame; readings on it are drawn from `model` and rounded to `resolution`.
+pub fn insert_vehicle<R: Rng>(
+    scan: &mut LaserScan,
+    pose: &Pose2,
+    footprint: Footprint,
+    model: &swarm_sensor_model::BeamModel,
+    resolution: f64,
+    rng: &mut R,
+) -> usize {
+    let mut walls = Vec::with_capacity(4);
+    push_box(&mut walls, pose, footprint.length, footprint.width, Owner::Vehicle(u32::MAX));
+    let mut hits = 0;
+    for i in 0..scan.ranges.len() {
+        let a = scan.beam_angle(i) as f64;
+        if let Some((t, _)) = cast((0.0, 0.0), (a.cos(), a.sin()), &walls, None) {
+            let current = scan.ranges[i];
+            let valid = current.is_finite() && current > scan.range_min && current <= scan.range_max;
+            if !valid || (t as f32) < current {
+                scan.ranges.as_mut_slice()[i] = quantise(model.sample(t, rng).min(model.range_max), resolution) as f32;
+                hits += 1;
+            }
+        }
+    }
+    hits
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_scenario_parses_and_is_deterministic() {
+        let sc = Scenario::livinglab();
+        assert!(sc.vehicles.len() >= 5);
+        let mut a = Simulator::new(sc.clone());
+        let mut b = Simulator::new(sc);
+        let (mut s1, mut s2) = (LaserScan::default(), LaserScan::default());
+        let (mut t1, mut t2) = (ScanTruth::default(), ScanTruth::default());
+        a.scan(0, 100, &mut s1, &mut t1);
+        b.scan(1, 5, &mut s2, &mut t2); // other calls in between must not matter
+        b.scan(0, 100, &mut s2, &mut t2);
+        assert_eq!(s1, s2);
+        assert_eq!(t1, t2);
+        assert_eq!(s1.ranges.len(), 541);
+    }
+
+    #[test]
+    fn a_vehicle_ahead_is_hit_at_its_true_range() {
+        let mut sc = Scenario::livinglab();
+        sc.sensor.model = swarm_sensor_model::BeamModel { z_hit: 1.0, z_short: 0.0, z_max: 0.0, z_rand: 0.0, ..sc.sensor.model };
+        // Vehicle 1 parked 3 m ahead of vehicle 0 on the same leg.
+        for v in sc.vehicles.iter_mut() {
+            v.speed = 0.0;
+            if v.id == 1 {
+                v.start = 3.0;
+            }
+        }
+        let mut sim = Simulator::new(sc);
+        let mut scan = LaserScan::default();
+        let mut truth = ScanTruth::default();
+        sim.scan(0, 0, &mut scan, &mut truth);
+        // Sensor 0.30 m ahead of centre 0; vehicle 1's rear face at 3.0 − 0.35 (loaded 0.8 → 0.40).
+        let centre = scan.ranges[270];
+        let expected = 3.0 - truth.vehicle(1).unwrap().footprint.length / 2.0 - 0.30;
+        assert!((centre as f64 - expected).abs() < 0.025, "{centre} vs {expected}");
+        assert!(truth.beams_on_vehicle(1) >= 10);
+        assert_eq!(truth.beams_on_vehicle(0), 0, "own outline is not scanned");
+    }
+
+    #[test]
+    fn stamps_carry_the_bound_and_stay_within_it() {
+        let mut sim = Simulator::new(Scenario::livinglab());
+        let (mut s, mut t) = (LaserScan::default(), ScanTruth::default());
+        for seq in 0..200 {
+            sim.scan(2, seq, &mut s, &mut t);
+            let truth_ns = sim.scenario().clock.epoch_ns + (t.time_s * 1e9).round() as i64;
+            assert!((s.header.stamp.ns - truth_ns).abs() <= s.header.stamp.error_bound_ns);
+        }
+    }
+}

@@ -1,0 +1,222 @@
+//! Scenario format (TOML) and the built-in LivingLab default.
+
+use serde::{Deserialize, Serialize};
+use swarm_schemas::Pose2;
+use swarm_sensor_model::BeamModel;
+
+/// The built-in scenario, embedded so that a fresh machine needs no files.
+pub const DEFAULT_SCENARIO_TOML: &str = include_str!("livinglab.toml");
+
+/// A whole simulated hall with its vehicles.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Name shown in reports.
+    pub name: String,
+    /// Seed of all randomness: the same seed gives the same scans.
+    pub seed: u64,
+    /// Vehicle whose view is evaluated.
+    pub ego: u32,
+    /// Vehicles whose scans the ego receives and fuses.
+    pub peers: Vec<u32>,
+    /// Ego scans an evaluation runs.
+    pub ego_scans: usize,
+    /// The laser scanner every vehicle carries.
+    pub sensor: SensorSpec,
+    /// Vehicle outlines at scan height.
+    pub footprints: Footprints,
+    /// How well vehicle clocks are synchronised to fleet time.
+    pub clock: ClockSpec,
+    /// Hall outline: walls around `[0, length] × [0, width]` (m).
+    pub hall: Hall,
+    /// Fixed rectangular obstacles: racks, the picking station, pillars.
+    #[serde(default)]
+    pub obstacles: Vec<Obstacle>,
+    /// Closed routes the vehicles circulate on.
+    pub routes: Vec<Route>,
+    /// The vehicles.
+    pub vehicles: Vec<VehicleSpec>,
+}
+
+/// Scanner geometry and noise.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorSpec {
+    /// Beams per scan.
+    pub beams: usize,
+    /// Angle of the first beam (rad).
+    pub angle_min: f64,
+    /// Angle between beams (rad).
+    pub angle_increment: f64,
+    /// Smallest valid range (m).
+    pub range_min: f64,
+    /// Scans per second.
+    pub scan_rate_hz: f64,
+    /// Range resolution (m); readings are rounded to it (the S300 reports whole cm).
+    pub resolution: f64,
+    /// Beam model that turns true ranges into readings; its `range_max` is the sensor's.
+    pub model: BeamModel,
+}
+
+/// A rectangular outline.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Footprint {
+    /// Along the heading (m).
+    pub length: f64,
+    /// Across the heading (m).
+    pub width: f64,
+}
+
+/// Outlines of an unloaded and a loaded vehicle at scan height.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Footprints {
+    /// Without load.
+    pub unloaded: Footprint,
+    /// With load (the load overhangs the chassis at scan height).
+    pub loaded: Footprint,
+}
+
+impl Footprints {
+    /// The outline for a load state.
+    pub fn get(&self, loaded: bool) -> Footprint {
+        if loaded { self.loaded } else { self.unloaded }
+    }
+}
+
+/// Residual clock error after synchronisation.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClockSpec {
+    /// Fleet time (ns) at simulation time 0.
+    pub epoch_ns: i64,
+    /// Standard deviation of a stamp's true error (s).
+    pub sync_sigma_s: f64,
+    /// Error bound published with each stamp (s); true errors are kept within it.
+    pub error_bound_s: f64,
+}
+
+/// Hall outline.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Hall {
+    /// Extent along x (m).
+    pub length: f64,
+    /// Extent along y (m).
+    pub width: f64,
+}
+
+/// A fixed rectangular obstacle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Obstacle {
+    /// Name for reports.
+    pub name: String,
+    /// Centre (m).
+    pub center: [f64; 2],
+    /// Length along its heading and width (m).
+    pub size: [f64; 2],
+    /// Heading (rad).
+    #[serde(default)]
+    pub theta: f64,
+}
+
+/// A closed polyline route; leg `i` runs from waypoint `i` to `i + 1` (the last back to the first).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Route {
+    /// Name vehicles refer to.
+    pub name: String,
+    /// Waypoints (m).
+    pub waypoints: Vec<[f64; 2]>,
+    /// Whether a vehicle carries a load on each leg (picked at the rack, dropped at the station).
+    pub loaded: Vec<bool>,
+}
+
+/// One vehicle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VehicleSpec {
+    /// Vehicle id (unique).
+    pub id: u32,
+    /// Route name.
+    pub route: String,
+    /// Speed along the route (m/s).
+    pub speed: f64,
+    /// Distance along the route at time 0 (m).
+    pub start: f64,
+    /// Scanner mount pose in the vehicle frame.
+    pub mount: Pose2,
+    /// Time of the vehicle's first scan (s); scans follow at the sensor's rate.
+    pub scan_phase_s: f64,
+    /// Offset of the vehicle's free-running clock from fleet time at time 0 (s).
+    pub clock_offset_s: f64,
+    /// Frequency error of the vehicle's clock (parts per million).
+    pub clock_drift_ppm: f64,
+}
+
+/// A scenario that cannot be simulated.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    /// Not valid TOML or not the scenario schema.
+    #[error("scenario does not parse: {0}")]
+    Parse(#[from] toml::de::Error),
+    /// Parses but is inconsistent.
+    #[error("invalid scenario: {0}")]
+    Invalid(String),
+}
+
+impl Scenario {
+    /// The built-in LivingLab scenario.
+    pub fn livinglab() -> Self {
+        Self::from_toml(DEFAULT_SCENARIO_TOML).expect("built-in scenario is valid")
+    }
+
+    /// Parses and validates a scenario.
+    pub fn from_toml(text: &str) -> Result<Self, ScenarioError> {
+        let s: Scenario = toml::from_str(text)?;
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// The spec of vehicle `id`.
+    pub fn vehicle(&self, id: u32) -> Option<&VehicleSpec> {
+        self.vehicles.iter().find(|v| v.id == id)
+    }
+
+    fn validate(&self) -> Result<(), ScenarioError> {
+        let bad = |m: String| Err(ScenarioError::Invalid(m));
+        self.sensor.model.validate().map_err(ScenarioError::Invalid)?;
+        if self.sensor.beams == 0 || self.sensor.beams > swarm_schemas::MAX_BEAMS {
+            return bad(format!("sensor.beams must be 1..={}, got {}", swarm_schemas::MAX_BEAMS, self.sensor.beams));
+        }
+        if !(self.sensor.scan_rate_hz > 0.0) || !(self.sensor.resolution >= 0.0) {
+            return bad("sensor.scan_rate_hz must be > 0 and resolution ≥ 0".into());
+        }
+        let mut ids: Vec<u32> = self.vehicles.iter().map(|v| v.id).collect();
+        ids.sort_unstable();
+        if ids.windows(2).any(|w| w[0] == w[1]) {
+            return bad("vehicle ids must be unique".into());
+        }
+        for id in std::iter::once(&self.ego).chain(&self.peers) {
+            if self.vehicle(*id).is_none() {
+                return bad(format!("ego/peer vehicle {id} is not defined"));
+            }
+        }
+        for r in &self.routes {
+            if r.waypoints.len() < 2 || r.loaded.len() != r.waypoints.len() {
+                return bad(format!("route {}: needs ≥ 2 waypoints and one `loaded` flag per leg", r.name));
+            }
+        }
+        for v in &self.vehicles {
+            if !self.routes.iter().any(|r| r.name == v.route) {
+                return bad(format!("vehicle {}: unknown route {}", v.id, v.route));
+            }
+            if !(v.speed >= 0.0) {
+                return bad(format!("vehicle {}: speed must be ≥ 0", v.id));
+            }
+        }
+        Ok(())
+    }
+}

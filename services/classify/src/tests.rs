@@ -1,39 +1,16 @@
 use super::*;
-use swarm_schemas::{LineScan, PointScan, ScanPoint};
+use swarm_schemas::{LineScan, PointScan};
+use swarm_sim::raycast::{cast_point_scan, push_box, Owner};
 use swarm_segment::{LineExtractor, SegmentConfig};
 
-/// Points of a 541-beam scan from the origin against rectangles `(pose, length, width)`,
-/// rounded to whole cm like an S300.
+/// Points of a 541-beam S300 scan from the origin against rectangles `(pose, length, width)`,
+/// rounded to whole cm.
 fn scan_of(boxes: &[(Pose2, f64, f64)]) -> PointScan {
-    let mut scan = PointScan { angle_min: (-135f32).to_radians(), angle_increment: 0.5f32.to_radians(), range_max: 30.0, ..Default::default() };
-    for i in 0..541 {
-        let a = scan.angle_min as f64 + i as f64 * scan.angle_increment as f64;
-        let d = (a.cos(), a.sin());
-        let mut best = f64::INFINITY;
-        for (p, l, w) in boxes {
-            let (c, s) = (p.theta.cos(), p.theta.sin());
-            let k = [(l / 2.0, w / 2.0), (-l / 2.0, w / 2.0), (-l / 2.0, -w / 2.0), (l / 2.0, -w / 2.0)]
-                .map(|(x, y)| (p.x + c * x - s * y, p.y + s * x + c * y));
-            for j in 0..4 {
-                let (a0, b0) = (k[j], k[(j + 1) % 4]);
-                let e = (b0.0 - a0.0, b0.1 - a0.1);
-                let den = d.0 * e.1 - d.1 * e.0;
-                if den.abs() < 1e-12 {
-                    continue;
-                }
-                let t = (a0.0 * e.1 - a0.1 * e.0) / den;
-                let u = (a0.0 * d.1 - a0.1 * d.0) / den;
-                if t > 0.0 && (0.0..=1.0).contains(&u) {
-                    best = best.min(t);
-                }
-            }
-        }
-        if best.is_finite() {
-            let r = (best * 100.0).round() / 100.0;
-            scan.points.push(ScanPoint { position: Point2::new((r * d.0) as f32, (r * d.1) as f32), range: r as f32, beam: i as u16, reserved: 0 }).unwrap();
-        }
+    let mut walls = Vec::new();
+    for (pose, l, w) in boxes {
+        push_box(&mut walls, pose, *l, *w, Owner::Static);
     }
-    scan
+    cast_point_scan(&Pose2::default(), (-135f64).to_radians(), 0.5f64.to_radians(), 541, &walls, 0.01)
 }
 
 fn candidates(boxes: &[(Pose2, f64, f64)]) -> CandidateSet {

@@ -1,1 +1,449 @@
+//! Detection stage (seed §3.4): verifies vehicle candidates in an occupancy grid that fuses the
+//! ego scan with time-aligned foreign scans, and computes the poses of the verified vehicles.
+//!
+//! Each candidate gets an **identity feature** in [0, 1], the product of
+//! - a beam-model term: over the beams of every contributing scan that cross the candidate's
+//!   outline or a margin around it, `support / (support + against)`. A beam ending on the outline
+//!   supports it with its hit likelihood `exp(−½((z − z*)/σ)²)` (σ from the beam model plus the
+//!   outline's own tolerance); a beam passing into the outline (z > z* + band) or returning
+//!   nothing, or ending in the empty margin beside it, speaks against it; a beam stopped in front
+//!   of it is occluded and says nothing;
+//! - a grid term: `(1 − occupied share of a ring around the outline) · (1 − free share of its
+//!   interior)`, from the fused grid, so that every scan's free space and hits count.
+//!
+//! Candidates are taken best first (non-maximum suppression): one accepted above the threshold
+//! suppresses every other within `suppression_radius`; agreeing ones refine its pose by an
+//! inverse-variance average.
+#![deny(missing_docs)]
 
+mod grid;
+
+pub use grid::{GridConfig, OccupancyGrid};
+
+use serde::{Deserialize, Serialize};
+use swarm_schemas::{CandidateSet, Detection, DetectionSet, PointScan, Pose2, VehicleCandidate, MAX_BEAMS, MAX_CONTRIBUTORS};
+use swarm_sensor_model::BeamModel;
+
+/// Parameters of verification.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VerifyConfig {
+    /// The occupancy grid.
+    pub grid: GridConfig,
+    /// Beam model of the scanners (σ of hits).
+    pub model: BeamModel,
+    /// Deviation of a real vehicle from its nominal rectangle, added to σ (m).
+    pub outline_sigma: f64,
+    /// Margin around the outline in which returns are unexplained (m).
+    pub margin: f64,
+    /// Grid ring around the outline: from this distance outside it (m) …
+    pub ring_inner: f64,
+    /// … to this one (m).
+    pub ring_outer: f64,
+    /// Interior cells are those this far inside the outline (m).
+    pub interior_inset: f64,
+    /// A cell is occupied above this log-odds.
+    pub occupied_log_odds: f32,
+    /// A cell is free below this log-odds.
+    pub free_log_odds: f32,
+    /// Identity feature a verified vehicle needs.
+    pub threshold: f64,
+    /// Supporting beams (sum of hit likelihoods) a verified vehicle needs.
+    pub min_support: f64,
+    /// Candidates closer than this to an accepted one are the same vehicle (m).
+    pub suppression_radius: f64,
+}
+
+impl Default for VerifyConfig {
+    fn default() -> Self {
+        Self {
+            grid: GridConfig::default(),
+            model: BeamModel::sick_s300(),
+            outline_sigma: 0.012,
+            margin: 0.15,
+            ring_inner: 0.10,
+            ring_outer: 0.20,
+            interior_inset: 0.10,
+            occupied_log_odds: 0.4,
+            free_log_odds: -0.4,
+            threshold: 0.7,
+            min_support: 4.0,
+            suppression_radius: 0.45,
+        }
+    }
+}
+
+/// One scan's share in a verification: its points (ego frame) and its candidates.
+#[derive(Clone, Copy)]
+pub struct ScanInput<'a> {
+    /// Points in the ego frame.
+    pub points: &'a PointScan,
+    /// Candidates extracted from the same scan.
+    pub candidates: &'a CandidateSet,
+}
+
+/// Evidence gathered for one candidate.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct CandidateScore {
+    /// Index of the scan (in the inputs) the candidate came from.
+    pub scan: usize,
+    /// Index of the candidate in that scan's set.
+    pub candidate: usize,
+    /// Identity feature in [0, 1].
+    pub identity: f64,
+    /// Sum of hit likelihoods.
+    pub support: f64,
+    /// Beams against.
+    pub against: f64,
+    /// Grid term.
+    pub grid: f64,
+    /// Bit `s` set when scan `s` supports the candidate.
+    pub contributors: u32,
+    /// Accepted as a detection.
+    pub verified: bool,
+}
+
+/// Counts from one verification.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct VerifyStats {
+    /// Candidates scored.
+    pub candidates: usize,
+    /// Detections written.
+    pub detections: usize,
+    /// Scans beyond [`MAX_CONTRIBUTORS`] that were ignored.
+    pub ignored_scans: usize,
+    /// Verified vehicles beyond the detection capacity.
+    pub overflow: usize,
+}
+
+/// The verifier: grid and scratch buffers, allocated once.
+pub struct Verifier {
+    config: VerifyConfig,
+    grid: OccupancyGrid,
+    ranges: Vec<f32>,
+    scores: Vec<CandidateScore>,
+}
+
+/// A candidate's rectangle in the ego frame.
+#[derive(Debug, Clone, Copy)]
+struct Rect {
+    cx: f64,
+    cy: f64,
+    cos: f64,
+    sin: f64,
+    half_length: f64,
+    half_width: f64,
+}
+
+impl Rect {
+    fn of(c: &VehicleCandidate, grow: f64) -> Self {
+        Self {
+            cx: c.pose.x,
+            cy: c.pose.y,
+            cos: c.pose.theta.cos(),
+            sin: c.pose.theta.sin(),
+            half_length: c.length as f64 / 2.0 + grow,
+            half_width: c.width as f64 / 2.0 + grow,
+        }
+    }
+
+    /// Point in the rectangle's own frame.
+    fn local(&self, x: f64, y: f64) -> (f64, f64) {
+        let (dx, dy) = (x - self.cx, y - self.cy);
+        (self.cos * dx + self.sin * dy, -self.sin * dx + self.cos * dy)
+    }
+
+    /// Entry and exit distances of the ray `o + t·d` (slab method), if it crosses.
+    fn ray(&self, o: (f64, f64), d: (f64, f64)) -> Option<(f64, f64)> {
+        let (ox, oy) = self.local(o.0, o.1);
+        let (dx, dy) = (self.cos * d.0 + self.sin * d.1, -self.sin * d.0 + self.cos * d.1);
+        let (mut t0, mut t1) = (f64::NEG_INFINITY, f64::INFINITY);
+        for (o, d, h) in [(ox, dx, self.half_length), (oy, dy, self.half_width)] {
+            if d.abs() < 1e-12 {
+                if o.abs() > h {
+                    return None;
+                }
+            } else {
+                let (a, b) = ((-h - o) / d, (h - o) / d);
+                t0 = t0.max(a.min(b));
+                t1 = t1.min(a.max(b));
+            }
+        }
+        (t0 <= t1 && t1 > 0.0).then_some((t0.max(0.0), t1))
+    }
+
+    fn corners(&self) -> [(f64, f64); 4] {
+        let (l, w) = (self.half_length, self.half_width);
+        [(l, w), (-l, w), (-l, -w), (l, -w)].map(|(x, y)| (self.cx + self.cos * x - self.sin * y, self.cy + self.sin * x + self.cos * y))
+    }
+}
+
+fn wrap(a: f64) -> f64 {
+    let t = a.rem_euclid(std::f64::consts::TAU);
+    if t > std::f64::consts::PI { t - std::f64::consts::TAU } else { t }
+}
+
+impl Verifier {
+    /// A verifier with its grid and buffers for up to [`MAX_CONTRIBUTORS`] scans.
+    pub fn new(config: VerifyConfig) -> Self {
+        Self {
+            config,
+            grid: OccupancyGrid::new(config.grid),
+            ranges: vec![f32::NAN; MAX_CONTRIBUTORS * MAX_BEAMS],
+            scores: Vec::with_capacity(MAX_CONTRIBUTORS * swarm_schemas::MAX_CANDIDATES),
+        }
+    }
+
+    /// Parameters.
+    pub fn config(&self) -> &VerifyConfig {
+        &self.config
+    }
+
+    /// The fused grid of the last verification.
+    pub fn grid(&self) -> &OccupancyGrid {
+        &self.grid
+    }
+
+    /// Evidence of every candidate of the last verification.
+    pub fn scores(&self) -> &[CandidateScore] {
+        &self.scores
+    }
+
+    /// Fuses `inputs` (the ego scan first, then merged foreign scans) and writes the verified
+    /// vehicles to `out`. `ego_pose` is the ego's map pose, for [`Detection::map_pose`].
+    pub fn verify(&mut self, ego_pose: &Pose2, inputs: &[ScanInput<'_>], out: &mut DetectionSet) -> VerifyStats {
+        let mut stats = VerifyStats::default();
+        let used = inputs.len().min(MAX_CONTRIBUTORS);
+        stats.ignored_scans = inputs.len() - used;
+        let inputs = &inputs[..used];
+        out.detections.clear();
+        out.merged_scans = used.saturating_sub(1) as u32;
+        if let Some(first) = inputs.first() {
+            out.header = first.points.header;
+        }
+
+        self.grid.clear();
+        for (s, input) in inputs.iter().enumerate() {
+            self.grid.integrate(input.points);
+            let table = &mut self.ranges[s * MAX_BEAMS..(s + 1) * MAX_BEAMS];
+            table.fill(f32::NAN);
+            for p in input.points.points.iter() {
+                if let Some(slot) = table.get_mut(p.beam as usize) {
+                    *slot = p.range;
+                }
+            }
+        }
+
+        self.scores.clear();
+        for (s, input) in inputs.iter().enumerate() {
+            for (k, c) in input.candidates.candidates.iter().enumerate() {
+                let score = self.score(inputs, c, s, k);
+                self.scores.push(score);
+            }
+        }
+        stats.candidates = self.scores.len();
+
+        // Best first; ties (front/back twins) keep their order.
+        self.scores.sort_by(|a, b| b.identity.total_cmp(&a.identity).then(b.support.total_cmp(&a.support)));
+        let cfg = self.config;
+        for i in 0..self.scores.len() {
+            let sc = self.scores[i];
+            if sc.identity < cfg.threshold {
+                break; // sorted by identity: the rest are weaker
+            }
+            if sc.support < cfg.min_support {
+                continue;
+            }
+            let c = inputs[sc.scan].candidates.candidates[sc.candidate];
+            let taken = out.detections.iter().any(|d| {
+                (d.pose.x - c.pose.x).hypot(d.pose.y - c.pose.y) < cfg.suppression_radius
+            });
+            if taken {
+                continue;
+            }
+            let detection = self.detection(inputs, ego_pose, i, &c);
+            if out.detections.push(detection).is_err() {
+                stats.overflow += 1;
+            } else {
+                self.scores[i].verified = true;
+            }
+        }
+        stats.detections = out.detections.len();
+        stats
+    }
+
+    fn detection(&self, inputs: &[ScanInput<'_>], ego_pose: &Pose2, best: usize, c: &VehicleCandidate) -> Detection {
+        // Inverse-variance average over candidates that describe the same rectangle.
+        let (mut wx, mut wy, mut wsum) = (0.0, 0.0, 0.0);
+        let (mut hs, mut hc, mut hsum) = (0.0, 0.0, 0.0);
+        let mut contributors = 0u32;
+        for sc in &self.scores {
+            if sc.identity < self.config.threshold {
+                continue;
+            }
+            let o = &inputs[sc.scan].candidates.candidates[sc.candidate];
+            let same = o.loaded == c.loaded
+                && (o.pose.x - c.pose.x).hypot(o.pose.y - c.pose.y) < 0.1
+                && wrap(2.0 * (o.pose.theta - c.pose.theta)).abs() < 2.0 * 5f64.to_radians();
+            if !same {
+                continue;
+            }
+            contributors |= sc.contributors;
+            let w = 1.0 / (o.position_sigma as f64).max(1e-3).powi(2);
+            wx += w * o.pose.x;
+            wy += w * o.pose.y;
+            wsum += w;
+            // Average headings modulo π (front/back twins agree).
+            let wh = 1.0 / (o.heading_sigma as f64).max(1e-4).powi(2);
+            let d = wrap(2.0 * (o.pose.theta - c.pose.theta)) / 2.0;
+            hs += wh * d.sin();
+            hc += wh * d.cos();
+            hsum += wh;
+        }
+        let sc = &self.scores[best];
+        let pose = Pose2::new(wx / wsum, wy / wsum, wrap(c.pose.theta + hs.atan2(hc)));
+        let (cs, sn) = (ego_pose.theta.cos(), ego_pose.theta.sin());
+        let map_pose = Pose2::new(
+            ego_pose.x + cs * pose.x - sn * pose.y,
+            ego_pose.y + sn * pose.x + cs * pose.y,
+            wrap(ego_pose.theta + pose.theta),
+        );
+        let mut d = Detection {
+            pose,
+            map_pose,
+            position_sigma: (1.0 / wsum).sqrt() as f32,
+            heading_sigma: (1.0 / hsum).sqrt() as f32,
+            identity: sc.identity as f32,
+            loaded: c.loaded,
+            heading_resolved: 0,
+            reserved: 0,
+            ..Default::default()
+        };
+        for (s, input) in inputs.iter().enumerate() {
+            if contributors & (1 << s) != 0 {
+                let _ = d.contributors.push(input.points.header.vehicle_id);
+            }
+        }
+        d
+    }
+
+    fn score(&self, inputs: &[ScanInput<'_>], c: &VehicleCandidate, scan: usize, candidate: usize) -> CandidateScore {
+        let cfg = &self.config;
+        let rect = Rect::of(c, 0.0);
+        let grown = Rect::of(c, cfg.margin);
+        let sigma = (cfg.model.sigma_hit.powi(2) + cfg.outline_sigma.powi(2)).sqrt();
+        let band = 3.0 * sigma;
+        let (mut support, mut against) = (0.0, 0.0);
+        let mut contributors = 0u32;
+        for (s, input) in inputs.iter().enumerate() {
+            let p = input.points;
+            let (sx, sy, st) = (p.sensor_pose.x, p.sensor_pose.y, p.sensor_pose.theta);
+            let (lx, ly) = grown.local(sx, sy);
+            if lx.abs() <= grown.half_length && ly.abs() <= grown.half_width {
+                continue; // the sensor sits inside: this scan cannot judge it
+            }
+            // Angular span of the grown rectangle seen from the sensor.
+            let centre_angle = (grown.cy - sy).atan2(grown.cx - sx);
+            let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+            for (x, y) in grown.corners() {
+                let d = wrap((y - sy).atan2(x - sx) - centre_angle);
+                lo = lo.min(d);
+                hi = hi.max(d);
+            }
+            let inc = p.angle_increment as f64;
+            if inc <= 0.0 || p.beam_count == 0 {
+                continue;
+            }
+            let beam_of = |a: f64| (wrap(a - st) - p.angle_min as f64) / inc;
+            let first = beam_of(centre_angle + lo).ceil().max(0.0);
+            let last = beam_of(centre_angle + hi).floor().min(p.beam_count as f64 - 1.0);
+            if first > last {
+                continue;
+            }
+            let table = &self.ranges[s * MAX_BEAMS..(s + 1) * MAX_BEAMS];
+            let mut scan_support = 0.0;
+            for beam in first as usize..=last as usize {
+                let a = st + p.angle_min as f64 + beam as f64 * inc;
+                let d = (a.cos(), a.sin());
+                let Some((grown_in, grown_out)) = grown.ray((sx, sy), d) else { continue };
+                let z = table[beam] as f64;
+                match rect.ray((sx, sy), d) {
+                    Some((t_in, _)) => {
+                        if z.is_nan() {
+                            against += 1.0; // no return where the outline should reflect
+                        } else if z < t_in - band {
+                            // occluded: something in front of the outline
+                        } else if z <= t_in + band {
+                            let w = (-0.5 * ((z - t_in) / sigma).powi(2)).exp();
+                            scan_support += w;
+                            against += 1.0 - w;
+                        } else {
+                            against += 1.0; // the beam went through where the body should be
+                        }
+                    }
+                    None => {
+                        // Only the margin: a return there is unexplained by this outline.
+                        if !z.is_nan() && z >= grown_in && z <= grown_out {
+                            against += 1.0;
+                        }
+                    }
+                }
+            }
+            if scan_support > 0.5 {
+                contributors |= 1 << s;
+            }
+            support += scan_support;
+        }
+        let beam_term = if support + against > 0.0 { support / (support + against) } else { 0.0 };
+        let grid_term = self.grid_term(c);
+        CandidateScore {
+            scan,
+            candidate,
+            identity: beam_term * grid_term,
+            support,
+            against,
+            grid: grid_term,
+            contributors,
+            verified: false,
+        }
+    }
+
+    /// `(1 − occupied share of the ring) · (1 − free share of the interior)`.
+    fn grid_term(&self, c: &VehicleCandidate) -> f64 {
+        let cfg = &self.config;
+        let rect = Rect::of(c, 0.0);
+        let outer = Rect::of(c, cfg.ring_outer);
+        let (mut min_x, mut min_y, mut max_x, mut max_y) = (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
+        for (x, y) in outer.corners() {
+            min_x = min_x.min(x);
+            min_y = min_y.min(y);
+            max_x = max_x.max(x);
+            max_y = max_y.max(y);
+        }
+        let (Some((i0, j0)), Some((i1, j1))) = (self.grid.cell(min_x, min_y), self.grid.cell(max_x, max_y)) else {
+            return 0.0; // not entirely inside the grid: cannot be verified
+        };
+        let (mut ring, mut ring_occupied, mut interior, mut interior_free) = (0u32, 0u32, 0u32, 0u32);
+        for j in j0..=j1 {
+            for i in i0..=i1 {
+                let (x, y) = self.grid.cell_centre(i, j);
+                let (u, v) = rect.local(x, y);
+                let (du, dv) = (u.abs() - rect.half_length, v.abs() - rect.half_width);
+                let outside = du.max(dv);
+                let l = self.grid.log_odds_at(x, y);
+                if du <= -cfg.interior_inset && dv <= -cfg.interior_inset {
+                    interior += 1;
+                    interior_free += (l < cfg.free_log_odds) as u32;
+                } else if outside >= cfg.ring_inner && du <= cfg.ring_outer && dv <= cfg.ring_outer {
+                    ring += 1;
+                    ring_occupied += (l > cfg.occupied_log_odds) as u32;
+                }
+            }
+        }
+        let share = |a: u32, b: u32| if b == 0 { 0.0 } else { a as f64 / b as f64 };
+        (1.0 - share(ring_occupied, ring)) * (1.0 - share(interior_free, interior))
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -83,3 +83,39 @@ mod tests {
         assert!(cast((0.0, 0.0), (0.0, 1.0), &walls[..4], None).is_none());
     }
 }
+
+/// A noise-free scan from a sensor at the origin of its frame (`sensor` in the target frame) as
+/// points of the target frame, readings rounded to `resolution`: a test fixture builder for the
+/// stage libraries, which work on [`PointScan`](swarm_schemas::PointScan)s.
+pub fn cast_point_scan(
+    sensor: &Pose2,
+    angle_min: f64,
+    angle_increment: f64,
+    beams: usize,
+    walls: &[Wall],
+    resolution: f64,
+) -> swarm_schemas::PointScan {
+    use swarm_schemas::{Point2, PointScan, ScanPoint};
+    let mut scan = PointScan {
+        sensor_pose: *sensor,
+        angle_min: angle_min as f32,
+        angle_increment: angle_increment as f32,
+        range_max: 30.0,
+        beam_count: beams as u32,
+        ..Default::default()
+    };
+    for i in 0..beams.min(swarm_schemas::MAX_BEAMS) {
+        let a = sensor.theta + angle_min + i as f64 * angle_increment;
+        let d = (a.cos(), a.sin());
+        if let Some((t, _)) = cast((sensor.x, sensor.y), d, walls, None) {
+            let r = if resolution > 0.0 { (t / resolution).round() * resolution } else { t };
+            let _ = scan.points.push(ScanPoint {
+                position: Point2::new((sensor.x + r * d.0) as f32, (sensor.y + r * d.1) as f32),
+                range: r as f32,
+                beam: i as u16,
+                reserved: 0,
+            });
+        }
+    }
+    scan
+}

@@ -1,0 +1,82 @@
+use super::*;
+use swarm_schemas::{CandidateShape, PointScan};
+use swarm_sim::raycast::{cast_point_scan, push_box, Owner, Wall};
+
+fn s300(sensor: Pose2, walls: &[Wall]) -> PointScan {
+    cast_point_scan(&sensor, (-135f64).to_radians(), 0.5f64.to_radians(), 541, walls, 0.01)
+}
+
+fn candidate(x: f64, y: f64, theta: f64, loaded: bool) -> VehicleCandidate {
+    let (length, width) = if loaded { (0.8, 0.6) } else { (0.7, 0.5) };
+    VehicleCandidate {
+        pose: Pose2::new(x, y, theta),
+        length,
+        width,
+        loaded: loaded as u8,
+        shape: CandidateShape::LShape as u8,
+        position_sigma: 0.01,
+        heading_sigma: 0.01,
+        ..Default::default()
+    }
+}
+
+fn scene() -> Vec<Wall> {
+    let mut walls = Vec::new();
+    push_box(&mut walls, &Pose2::new(3.0, 1.0, 0.3), 0.7, 0.5, Owner::Vehicle(1)); // unloaded vehicle
+    push_box(&mut walls, &Pose2::new(5.0, 0.0, 0.0), 12.0, 12.0, Owner::Static); // hall
+    walls
+}
+
+fn verify(scans: &[PointScan], sets: &[CandidateSet]) -> (DetectionSet, Vec<CandidateScore>) {
+    let inputs: Vec<ScanInput> = scans.iter().zip(sets).map(|(points, candidates)| ScanInput { points, candidates }).collect();
+    let mut v = Verifier::new(VerifyConfig::default());
+    let mut out = DetectionSet::default();
+    v.verify(&Pose2::default(), &inputs, &mut out);
+    (out, v.scores().to_vec())
+}
+
+#[test]
+fn the_true_outline_wins_over_wrong_sizes_and_ghosts() {
+    let scan = s300(Pose2::default(), &scene());
+    let mut set = CandidateSet::default();
+    set.candidates.push(candidate(3.0, 1.0, 0.3, false)).unwrap(); // right
+    set.candidates.push(candidate(3.0, 1.0, 0.3 + std::f64::consts::PI, false)).unwrap(); // right, flipped
+    set.candidates.push(candidate(3.04, 1.05, 0.3, true)).unwrap(); // loaded outline on an unloaded vehicle
+    set.candidates.push(candidate(2.0, -2.0, 0.0, false)).unwrap(); // nothing there: beams pass through
+    let (out, scores) = verify(&[scan], &[set]);
+    assert_eq!(out.detections.len(), 1, "{out:?}");
+    let d = out.detections[0];
+    assert!((d.pose.x - 3.0).abs() < 1e-6 && (d.pose.y - 1.0).abs() < 1e-6);
+    assert_eq!(d.loaded, 0);
+    let by = |k: usize| scores.iter().find(|s| s.candidate == k).unwrap().identity;
+    assert!(by(0) > 0.9, "{scores:?}");
+    assert!(by(2) < by(0));
+    assert!(by(3) < 0.2, "{scores:?}");
+}
+
+#[test]
+fn a_foreign_scan_verifies_what_the_ego_cannot_see() {
+    let mut walls = scene();
+    // A wall between the ego and the vehicle hides it from the ego.
+    push_box(&mut walls, &Pose2::new(1.5, 0.8, 0.0), 0.1, 2.0, Owner::Static);
+    let ego = s300(Pose2::default(), &walls);
+    // A peer at (6, 1) looking back towards the vehicle.
+    let peer = s300(Pose2::new(6.0, 1.5, std::f64::consts::PI), &walls);
+    let mut peer_set = CandidateSet::default();
+    peer_set.header.vehicle_id = 2;
+    peer_set.candidates.push(candidate(3.0, 1.0, 0.3, false)).unwrap();
+    let (alone, _) = verify(std::slice::from_ref(&ego), &[CandidateSet::default()]);
+    assert!(alone.detections.is_empty());
+    let mut peer_points = peer;
+    peer_points.header.vehicle_id = 2;
+    let (fused, _) = verify(&[ego, peer_points], &[CandidateSet::default(), peer_set]);
+    assert_eq!(fused.detections.len(), 1);
+    assert_eq!(fused.detections[0].contributors.as_slice(), &[2]);
+    assert_eq!(fused.merged_scans, 1);
+}
+
+#[test]
+fn no_input_no_detection() {
+    let (out, scores) = verify(&[], &[]);
+    assert!(out.detections.is_empty() && scores.is_empty());
+}

@@ -42,6 +42,16 @@ pub struct ClassifyConfig {
     pub min_leg: f64,
     /// Range noise used for the pose uncertainty (m).
     pub range_sigma: f64,
+    /// Collinear lines separated by at most this many missing or outlying beams form one side
+    /// (a no-return beam or a stray reading splits segments, not objects).
+    pub join_max_beams: u16,
+    /// Largest direction difference of lines joined into one side (rad).
+    pub join_angle: f64,
+    /// Largest offset of a joined line from the side's line (m).
+    pub join_offset: f64,
+    /// A point beyond a line's end within this distance of the line's extension continues the
+    /// same surface (m): the end is not a vehicle's corner.
+    pub continuation_distance: f64,
     /// The ego vehicle's own outline (centred at the ego frame origin): candidates there are the
     /// ego seen by a peer and are dropped.
     pub ego_outline: Outline,
@@ -57,6 +67,10 @@ impl Default for ClassifyConfig {
             corner_gap: 0.12,
             min_leg: 0.08,
             range_sigma: 0.0067,
+            continuation_distance: 0.06,
+            join_max_beams: 2,
+            join_angle: 5f64.to_radians(),
+            join_offset: 0.03,
             ego_outline: Outline { length: 0.80, width: 0.60 },
         }
     }
@@ -73,9 +87,20 @@ pub struct ClassifyStats {
     pub overflow: usize,
 }
 
-/// The classifier. Stateless apart from its configuration.
+/// The classifier: configuration and a reusable buffer of object sides.
 pub struct Classifier {
     config: ClassifyConfig,
+    sides: Vec<Side>,
+}
+
+/// One straight side of an object: one line, or collinear lines across small gaps.
+#[derive(Debug, Clone, Copy)]
+struct Side {
+    start: V2,
+    end: V2,
+    first_line: usize,
+    last_line: usize,
+    points: usize,
 }
 
 type V2 = (f64, f64);
@@ -108,7 +133,7 @@ fn unit(a: V2) -> V2 {
 impl Classifier {
     /// A classifier with the given parameters.
     pub fn new(config: ClassifyConfig) -> Self {
-        Self { config }
+        Self { config, sides: Vec::with_capacity(swarm_schemas::MAX_LINES) }
     }
 
     /// The parameters.
@@ -117,47 +142,96 @@ impl Classifier {
     }
 
     /// Extracts objects from `lines` (with their `points`) and writes vehicle candidates to `out`.
-    pub fn classify(&self, points: &PointScan, lines: &LineScan, out: &mut CandidateSet) -> ClassifyStats {
+    pub fn classify(&mut self, points: &PointScan, lines: &LineScan, out: &mut CandidateSet) -> ClassifyStats {
         let mut stats = ClassifyStats::default();
         out.header = lines.header;
         out.frame_vehicle_id = lines.frame_vehicle_id;
         out.candidates.clear();
         let sensor = (lines.sensor_pose.x, lines.sensor_pose.y);
-        let all = lines.lines.as_slice();
-        for (i, line) in all.iter().enumerate() {
-            self.single_side(points, sensor, i, line, out, &mut stats);
-            if let Some(next) = all.get(i + 1) {
-                if next.segment == line.segment {
-                    self.l_shape(sensor, i, line, next, out, &mut stats);
+        self.join_sides(points, lines);
+        for i in 0..self.sides.len() {
+            let side = self.sides[i];
+            self.single_side(points, lines, sensor, &side, out, &mut stats);
+            if let Some(next) = self.sides.get(i + 1) {
+                let (a, b) = (&lines.lines[side.last_line], &lines.lines[next.first_line]);
+                if a.segment == b.segment {
+                    self.l_shape(points, lines, sensor, &side, next, out, &mut stats);
                 }
             }
         }
         stats
     }
 
+    /// Groups consecutive collinear lines separated by a few missing or stray beams into sides.
+    fn join_sides(&mut self, scan: &PointScan, lines: &LineScan) {
+        self.sides.clear();
+        let cfg = self.config;
+        let pts = scan.points.as_slice();
+        for (i, line) in lines.lines.iter().enumerate() {
+            let (a, b) = (v(line.start), v(line.end));
+            if let Some(side) = self.sides.last_mut() {
+                let prev = &lines.lines[side.last_line];
+                let beam_gap = pts[line.first_point as usize].beam.saturating_sub(pts[prev.last_point as usize].beam);
+                let dir = unit(sub(side.end, side.start));
+                let offset = |p: V2| cross(dir, sub(p, side.start)).abs();
+                let turn = cross(dir, unit(sub(b, a))).abs();
+                let joins = beam_gap >= 1
+                    && beam_gap <= cfg.join_max_beams + 1
+                    && line.segment != prev.segment
+                    && turn < cfg.join_angle.sin()
+                    && dot(unit(sub(b, a)), dir) > 0.0
+                    && offset(a) < cfg.join_offset
+                    && offset(b) < cfg.join_offset;
+                if joins {
+                    // Length-weighted direction and position; end points projected onto it.
+                    let (n1, n2) = (side.points as f64, line.point_count() as f64);
+                    let whole = add(sub(side.end, side.start), sub(b, a));
+                    let d = unit(whole);
+                    let anchor = scale(add(scale(add(side.start, side.end), 0.5 * n1), scale(add(a, b), 0.5 * n2)), 1.0 / (n1 + n2));
+                    let project = |p: V2| add(anchor, scale(d, dot(sub(p, anchor), d)));
+                    side.start = project(side.start);
+                    side.end = project(b);
+                    side.last_line = i;
+                    side.points += line.point_count();
+                    continue;
+                }
+            }
+            self.sides.push(Side { start: a, end: b, first_line: i, last_line: i, points: line.point_count() });
+        }
+    }
+
     fn outlines(&self) -> [(Outline, u8); 2] {
         [(self.config.unloaded, 0), (self.config.loaded, 1)]
     }
 
-    fn single_side(&self, scan: &PointScan, sensor: V2, index: usize, line: &LineSegment, out: &mut CandidateSet, stats: &mut ClassifyStats) {
-        let (a, b) = (v(line.start), v(line.end));
+    fn single_side(&self, scan: &PointScan, lines: &LineScan, sensor: V2, side: &Side, out: &mut CandidateSet, stats: &mut ClassifyStats) {
+        let (first, last) = (&lines.lines[side.first_line], &lines.lines[side.last_line]);
+        // A full side ends in two free corners: a side that is cut by an occluder or continues
+        // beyond a breakpoint (a grazing wall) could be any length.
+        if self.end_kind(scan, lines, first, End::First, side) != EndKind::Free
+            || self.end_kind(scan, lines, last, End::Last, side) != EndKind::Free
+        {
+            return;
+        }
+        let (a, b) = (side.start, side.end);
         let measured = norm(sub(b, a));
-        let (gap_a, gap_b) = end_spacings(scan, line);
+        let gap_a = end_spacings(scan, first).0;
+        let gap_b = end_spacings(scan, last).1;
         let dir = unit(sub(b, a));
         let mut normal = (-dir.1, dir.0);
         let mid = scale(add(a, b), 0.5);
         if dot(sub(mid, sensor), normal) < 0.0 {
             normal = scale(normal, -1.0); // the body lies behind the side, away from the sensor
         }
-        let n = line.point_count() as f64;
+        let n = side.points as f64;
         let tol = self.config.length_tolerance;
         for (outline, loaded) in self.outlines() {
-            for (side, depth, along_heading) in [(outline.length, outline.width, true), (outline.width, outline.length, false)] {
-                if measured > side + tol || measured < side - (gap_a + gap_b) - tol {
+            for (side_length, depth, along_heading) in [(outline.length, outline.width, true), (outline.width, outline.length, false)] {
+                if measured > side_length + tol || measured < side_length - (gap_a + gap_b) - tol {
                     continue;
                 }
                 // Share the missing length between the ends in proportion to their beam spacing.
-                let missing = (side - measured).max(0.0);
+                let missing = (side_length - measured).max(0.0);
                 let share_a = if gap_a + gap_b > 0.0 { gap_a / (gap_a + gap_b) } else { 0.5 };
                 let centre_on_side = add(mid, scale(dir, missing * (0.5 - share_a)));
                 let centre = add(centre_on_side, scale(normal, depth / 2.0));
@@ -175,7 +249,7 @@ impl Classifier {
                         shape: CandidateShape::SingleSide as u8,
                         reserved: 0,
                         source_vehicle: lines_source(out),
-                        lines: [index as u16, u16::MAX],
+                        lines: [side.first_line as u16, u16::MAX],
                         position_sigma: position_sigma as f32,
                         heading_sigma: heading_sigma as f32,
                     };
@@ -185,23 +259,30 @@ impl Classifier {
         }
     }
 
-    fn l_shape(&self, sensor: V2, index: usize, l1: &LineSegment, l2: &LineSegment, out: &mut CandidateSet, stats: &mut ClassifyStats) {
+    fn l_shape(&self, scan: &PointScan, lines: &LineScan, sensor: V2, s1: &Side, s2: &Side, out: &mut CandidateSet, stats: &mut ClassifyStats) {
         let cfg = &self.config;
-        let (d1, d2) = (unit(sub(v(l1.end), v(l1.start))), unit(sub(v(l2.end), v(l2.start))));
+        let (d1, d2) = (unit(sub(s1.end, s1.start)), unit(sub(s2.end, s2.start)));
         let sin = cross(d1, d2);
         if sin.abs() < (std::f64::consts::FRAC_PI_2 - cfg.corner_angle_tolerance).sin() {
             return;
         }
-        if norm(sub(v(l2.start), v(l1.end))) > cfg.corner_gap {
+        if norm(sub(s2.start, s1.end)) > cfg.corner_gap {
+            return;
+        }
+        // The far ends may be occluded (the legs are then partial) but must not continue.
+        let (l1, l2) = (&lines.lines[s1.first_line], &lines.lines[s2.last_line]);
+        if self.end_kind(scan, lines, l1, End::First, s1) == EndKind::Continues
+            || self.end_kind(scan, lines, l2, End::Last, s2) == EndKind::Continues
+        {
             return;
         }
         // Corner: intersection of the two fitted lines.
-        let p1 = v(l1.start);
-        let p2 = v(l2.start);
+        let p1 = s1.start;
+        let p2 = s2.start;
         let t = cross(sub(p2, p1), d2) / sin;
         let corner = add(p1, scale(d1, t));
-        let leg1_vec = sub(v(l1.start), corner);
-        let leg2_vec = sub(v(l2.end), corner);
+        let leg1_vec = sub(s1.start, corner);
+        let leg2_vec = sub(s2.end, corner);
         let (leg1, leg2) = (norm(leg1_vec), norm(leg2_vec));
         if leg1 < cfg.min_leg || leg2 < cfg.min_leg {
             return;
@@ -216,7 +297,7 @@ impl Classifier {
         let turn = cross(u1, u2).signum();
         let a1 = u1.1.atan2(u1.0);
         let a2 = u2.1.atan2(u2.0) - turn * std::f64::consts::FRAC_PI_2;
-        let (n1, n2) = (l1.point_count() as f64, l2.point_count() as f64);
+        let (n1, n2) = (s1.points as f64, s2.points as f64);
         let a = a1 + wrap(a2 - a1) * n2 / (n1 + n2);
         let e1 = (a.cos(), a.sin());
         let e2 = scale((-e1.1, e1.0), turn);
@@ -227,11 +308,11 @@ impl Classifier {
         let tol = cfg.length_tolerance;
         for (outline, loaded) in self.outlines() {
             for leg1_is_length in [true, false] {
-                let (s1, s2) = if leg1_is_length { (outline.length, outline.width) } else { (outline.width, outline.length) };
-                if leg1 > s1 + tol || leg2 > s2 + tol {
+                let (dim1, dim2) = if leg1_is_length { (outline.length, outline.width) } else { (outline.width, outline.length) };
+                if leg1 > dim1 + tol || leg2 > dim2 + tol {
                     continue;
                 }
-                let centre = add(corner, add(scale(e1, s1 / 2.0), scale(e2, s2 / 2.0)));
+                let centre = add(corner, add(scale(e1, dim1 / 2.0), scale(e2, dim2 / 2.0)));
                 let heading = if leg1_is_length { e1 } else { e2 };
                 let theta = heading.1.atan2(heading.0);
                 for flip in [0.0, std::f64::consts::PI] {
@@ -243,7 +324,7 @@ impl Classifier {
                         shape: CandidateShape::LShape as u8,
                         reserved: 0,
                         source_vehicle: lines_source(out),
-                        lines: [index as u16, index as u16 + 1],
+                        lines: [s1.first_line as u16, s2.first_line as u16],
                         position_sigma: position_sigma as f32,
                         heading_sigma: heading_sigma as f32,
                     };
@@ -262,6 +343,65 @@ impl Classifier {
         match out.candidates.push(c) {
             Ok(()) => stats.candidates += 1,
             Err(_) => stats.overflow += 1,
+        }
+    }
+}
+
+/// Which end of a line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum End {
+    First,
+    Last,
+}
+
+/// What lies beyond a line's end point in the scan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum EndKind {
+    /// Background (farther away, off the line) or no return: the object ends here.
+    Free,
+    /// The neighbouring beam hit something closer: the object may go on behind it.
+    Occluded,
+    /// The neighbouring point lies on the line's extension: the surface goes on.
+    Continues,
+}
+
+impl Classifier {
+    /// What lies beyond `end` of `side`, whose outermost line at that end is `line`.
+    fn end_kind(&self, scan: &PointScan, lines: &LineScan, line: &LineSegment, end: End, side: &Side) -> EndKind {
+        let pts = scan.points.as_slice();
+        let (index, neighbour, end_point, inner) = match end {
+            End::First => (line.first_point as usize, (line.first_point as usize).checked_sub(1), side.start, side.end),
+            End::Last => (line.last_point as usize, Some(line.last_point as usize + 1), side.end, side.start),
+        };
+        let e = &pts[index];
+        let Some(q) = neighbour.and_then(|n| pts.get(n)) else {
+            // Past the first or last valid point: the field of view may end here.
+            let edge = e.beam == 0 || e.beam as u32 + 1 >= scan.beam_count;
+            let neighbour_beam_missing = !edge;
+            return if neighbour_beam_missing { EndKind::Free } else { EndKind::Occluded };
+        };
+        if let Some(seg) = lines.segments.get(line.segment as usize) {
+            let n = neighbour.unwrap_or(usize::MAX);
+            if (seg.first_point as usize..=seg.last_point as usize).contains(&n) {
+                // Same segment, so no breakpoint: a bend or corner of the same object (a
+                // collinear continuation would have been part of this line).
+                return EndKind::Free;
+            }
+        }
+        if q.beam.abs_diff(e.beam) != 1 {
+            return EndKind::Free; // beams without return in between: nothing there
+        }
+        if (q.range as f64) < e.range as f64 - 3.0 * self.config.range_sigma {
+            return EndKind::Occluded;
+        }
+        let dir = unit(sub(end_point, inner));
+        let off = sub(v(q.position), end_point);
+        let beyond = dot(off, dir);
+        let aside = cross(dir, off).abs();
+        if beyond > 0.0 && aside < self.config.continuation_distance {
+            EndKind::Continues
+        } else {
+            EndKind::Free
         }
     }
 }

@@ -5,7 +5,7 @@
 //! - a beam-model term: over the beams of every contributing scan that cross the candidate's
 //!   outline or a margin around it, `support / (support + against)`. A beam ending on the outline
 //!   supports it with its hit likelihood `exp(−½((z − z*)/σ)²)` (σ from the beam model plus the
-//!   outline's own tolerance); a beam passing into the outline (z > z* + band) or returning
+//!   outline's own tolerance, band ±3σ); a beam passing into the outline (z > z* + band) or returning
 //!   nothing, or ending in the empty margin beside it, speaks against it; a beam stopped in front
 //!   of it is occluded and says nothing;
 //! - a grid term: `(1 − occupied share of a ring around the outline) · (1 − free share of its
@@ -40,6 +40,8 @@ pub struct VerifyConfig {
     pub ring_inner: f64,
     /// … to this one (m).
     pub ring_outer: f64,
+    /// Occupied ring cells that reduce the grid term by a factor e.
+    pub ring_cells_scale: f64,
     /// Interior cells are those this far inside the outline (m).
     pub interior_inset: f64,
     /// A cell is occupied above this log-odds.
@@ -61,8 +63,9 @@ impl Default for VerifyConfig {
             model: BeamModel::sick_s300(),
             outline_sigma: 0.012,
             margin: 0.15,
-            ring_inner: 0.10,
+            ring_inner: 0.12,
             ring_outer: 0.20,
+            ring_cells_scale: 4.0,
             interior_inset: 0.10,
             occupied_log_odds: 0.4,
             free_log_odds: -0.4,
@@ -374,9 +377,9 @@ impl Verifier {
                         } else if z < t_in - band {
                             // occluded: something in front of the outline
                         } else if z <= t_in + band {
-                            let w = (-0.5 * ((z - t_in) / sigma).powi(2)).exp();
-                            scan_support += w;
-                            against += 1.0 - w;
+                            // A hit: it supports the outline by its likelihood; it never
+                            // speaks against it (that is what beams through or beside do).
+                            scan_support += (-0.5 * ((z - t_in) / sigma).powi(2)).exp();
                         } else {
                             against += 1.0; // the beam went through where the body should be
                         }
@@ -441,7 +444,10 @@ impl Verifier {
             }
         }
         let share = |a: u32, b: u32| if b == 0 { 0.0 } else { a as f64 / b as f64 };
-        (1.0 - share(ring_occupied, ring)) * (1.0 - share(interior_free, interior))
+        // A vehicle stands free: every occupied cell around it counts (a surface going on past
+        // the outline is a wall or rack, not a vehicle), so the ring term decays per cell.
+        let _ = ring;
+        (-(ring_occupied as f64) / cfg.ring_cells_scale).exp() * (1.0 - share(interior_free, interior))
     }
 }
 

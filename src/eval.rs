@@ -1,0 +1,437 @@
+//! `swarm eval`: runs a scenario in-process through the whole chain and computes the seed §4
+//! figures against the simulator's ground truth. Definitions (also in the README):
+//!
+//! - A candidate or detection is **correct** when its centre is within `match_distance` of a
+//!   true vehicle and its heading within `match_heading` of the true one modulo π (front and back
+//!   look alike, seed §3.2).
+//! - **Candidate recall**: share of (ego scan, vehicle) cases with a correct candidate from the
+//!   ego scan, among vehicles with ≥ `min_beams` ego beams on them; the headline figure is within
+//!   6 m, the bands split it by distance (ego centre to vehicle centre) and loading.
+//! - **Recall** (verified): among vehicles inside the grid with ≥ `min_beams` beams in the ego
+//!   scan or a merged foreign scan, the share with a correct detection. **Precision**: share of
+//!   detections that are correct (a detection of any real vehicle counts as correct).
+//! - **Occluded**: vehicles no ego beam reaches but with ≥ `min_beams` beams in a merged foreign
+//!   scan; recall with fusion vs with the ego scan alone.
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use serde::Serialize;
+use swarm_schemas::{DetectionSet, LaserScan, Pose2};
+use swarm_sim::{Scenario, ScanTruth, Simulator, VehicleState};
+
+use crate::chain::{Chain, ChainConfig};
+use crate::gate::{GateCounts, MergeGate};
+
+/// Distance bands of the report (m): 0–2, 2–4, 4–6, 6–8, 8+.
+pub const BANDS: [(f64, f64, &str); 5] =
+    [(0.0, 2.0, "0-2"), (2.0, 4.0, "2-4"), (4.0, 6.0, "4-6"), (6.0, 8.0, "6-8"), (8.0, f64::INFINITY, "8+")];
+
+/// Options of an evaluation.
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    /// Ego scans to run (default: the scenario's `ego_scans`).
+    pub scans: Option<usize>,
+    /// Beams a vehicle needs to count as visible.
+    pub min_beams: usize,
+    /// Largest centre distance of a correct match (m).
+    pub match_distance: f64,
+    /// Largest heading difference of a correct match, modulo π (rad).
+    pub match_heading: f64,
+    /// Merge-gate tolerance (ns).
+    pub gate_tolerance_ns: i64,
+    /// Show a progress bar.
+    pub progress: bool,
+}
+
+impl Default for EvalOptions {
+    fn default() -> Self {
+        Self {
+            scans: None,
+            min_beams: 10,
+            match_distance: 0.15,
+            match_heading: 10f64.to_radians(),
+            gate_tolerance_ns: MergeGate::DEFAULT_TOLERANCE_NS,
+            progress: false,
+        }
+    }
+}
+
+/// A hit count over a number of cases.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Rate {
+    /// Cases with success.
+    pub hits: u64,
+    /// Cases.
+    pub cases: u64,
+}
+
+impl Rate {
+    fn add(&mut self, hit: bool) {
+        self.cases += 1;
+        self.hits += hit as u64;
+    }
+    /// hits / cases (1 when there are no cases, shown with the count).
+    pub fn value(&self) -> f64 {
+        if self.cases == 0 { 1.0 } else { self.hits as f64 / self.cases as f64 }
+    }
+}
+
+/// Candidate recall of one distance band.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct BandRecall {
+    /// Unloaded vehicles.
+    pub unloaded: Rate,
+    /// Loaded vehicles.
+    pub loaded: Rate,
+}
+
+/// The report; `swarm eval --json` writes it.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalReport {
+    /// Scenario name.
+    pub scenario: String,
+    /// Ego scans evaluated.
+    pub scans: usize,
+    /// Candidate recall within 6 m (vehicles with ≥ min_beams ego beams).
+    pub candidate_recall: f64,
+    /// Candidate recall per distance band and loading.
+    pub candidate_recall_by_band: BTreeMap<String, BandRecall>,
+    /// Mean identity feature of correct candidates (ego scan).
+    pub identity_correct_mean: f64,
+    /// Mean identity feature of incorrect candidates (ego scan).
+    pub identity_incorrect_mean: f64,
+    /// Mean identity feature of correct candidates per band and loading: `band → [unloaded, loaded]`.
+    pub identity_correct_by_band: BTreeMap<String, [f64; 2]>,
+    /// Verified precision.
+    pub precision: f64,
+    /// Verified recall.
+    pub recall: f64,
+    /// Share of correct detections with the right loading.
+    pub loaded_accuracy: f64,
+    /// Median position error of correct detections (m).
+    pub position_error_median_m: f64,
+    /// 95th percentile position error (m).
+    pub position_error_p95_m: f64,
+    /// Median heading error modulo π (degrees).
+    pub heading_error_median_deg: f64,
+    /// Recall of occluded vehicles with fusion.
+    pub occluded_recall_fused: f64,
+    /// Recall of occluded vehicles from the ego scan alone.
+    pub occluded_recall_ego_only: f64,
+    /// Occluded cases.
+    pub occluded_cases: u64,
+    /// Detections made.
+    pub detections: u64,
+    /// Candidates from ego scans.
+    pub ego_candidates: u64,
+    /// Merge-gate decisions on foreign scans.
+    pub gate: GateCounts,
+    /// Median compute time per scan (µs): transform, segment, classify per scan; detect per ego
+    /// scan with its merged foreign scans.
+    pub stage_us: BTreeMap<String, f64>,
+    /// 99th percentile compute time per scan (µs).
+    pub stage_p99_us: BTreeMap<String, f64>,
+}
+
+fn wrap(a: f64) -> f64 {
+    let t = a.rem_euclid(std::f64::consts::TAU);
+    if t > std::f64::consts::PI { t - std::f64::consts::TAU } else { t }
+}
+
+/// Heading difference modulo π (rad, in [0, π/2]).
+pub fn heading_error_mod_pi(a: f64, b: f64) -> f64 {
+    wrap(2.0 * (a - b)).abs() / 2.0
+}
+
+/// Pose of `v` in the frame of `ego`.
+fn in_frame(ego: &Pose2, v: &Pose2) -> Pose2 {
+    let (c, s) = (ego.theta.cos(), ego.theta.sin());
+    let (dx, dy) = (v.x - ego.x, v.y - ego.y);
+    Pose2::new(c * dx + s * dy, -s * dx + c * dy, wrap(v.theta - ego.theta))
+}
+
+/// Percentile (0–100) of an unsorted sample (sorted in place).
+pub fn percentile(values: &mut [f64], p: f64) -> f64 {
+    if values.is_empty() {
+        return f64::NAN;
+    }
+    values.sort_by(f64::total_cmp);
+    let rank = (p / 100.0 * (values.len() - 1) as f64).round() as usize;
+    values[rank.min(values.len() - 1)]
+}
+
+struct Truth<'a> {
+    vehicle: &'a VehicleState,
+    local: Pose2,
+    ego_beams: usize,
+    foreign_beams: usize,
+}
+
+/// Runs the evaluation.
+pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions) -> EvalReport {
+    let scans = options.scans.unwrap_or(scenario.ego_scans);
+    let ego_id = scenario.ego;
+    let peers = scenario.peers.clone();
+    let gate = MergeGate { tolerance_ns: options.gate_tolerance_ns, peers: peers.clone() };
+    let grid_half = chain_config.verify.grid.size / 2.0;
+    let name = scenario.name.clone();
+    let mut sim = Simulator::new(scenario);
+    let mut chain = Chain::new(chain_config);
+    let mut ego_scan = Box::<LaserScan>::default();
+    let mut peer_scans: Vec<Box<LaserScan>> = peers.iter().map(|_| Box::default()).collect();
+    let mut ego_truth = ScanTruth::default();
+    let mut peer_truths: Vec<ScanTruth> = peers.iter().map(|_| ScanTruth::default()).collect();
+    let mut fused = Box::<DetectionSet>::default();
+    let mut alone = Box::<DetectionSet>::default();
+
+    let mut times: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
+    let mut gate_counts = GateCounts::default();
+    let mut candidate_recall = Rate::default();
+    let mut bands: BTreeMap<String, BandRecall> = BANDS.iter().map(|b| (b.2.to_string(), BandRecall::default())).collect();
+    let mut identity_correct: (f64, u64) = (0.0, 0);
+    let mut identity_incorrect: (f64, u64) = (0.0, 0);
+    let mut identity_band: BTreeMap<String, [(f64, u64); 2]> = BTreeMap::new();
+    let (mut detections, mut correct_detections, mut loaded_right) = (0u64, 0u64, 0u64);
+    let mut recall = Rate::default();
+    let mut occluded_fused = Rate::default();
+    let mut occluded_alone = Rate::default();
+    let mut position_errors = Vec::new();
+    let mut heading_errors = Vec::new();
+    let mut ego_candidates = 0u64;
+
+    let bar = options.progress.then(|| {
+        let b = indicatif::ProgressBar::new(scans as u64);
+        b.set_style(
+            indicatif::ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} scans ({eta})")
+                .expect("valid template")
+                .progress_chars("=> "),
+        );
+        b.set_message(format!("eval {name}"));
+        b
+    });
+
+    for k in 0..scans as u64 {
+        sim.scan(ego_id, k, &mut ego_scan, &mut ego_truth);
+        let ego_pose = ego_scan.header.vehicle_pose;
+        let t = ego_truth.time_s;
+        let mut merged: Vec<usize> = Vec::with_capacity(peers.len());
+        for (p, &peer) in peers.iter().enumerate() {
+            let seq = sim.nearest_scan(peer, t);
+            sim.scan(peer, seq, &mut peer_scans[p], &mut peer_truths[p]);
+            let decision = gate.check(&ego_scan.header.stamp, peer, &peer_scans[p].header.stamp);
+            gate_counts.count(decision);
+            if decision.is_ok() {
+                merged.push(p);
+            }
+        }
+
+        chain.reset();
+        let scans_in: Vec<&LaserScan> =
+            std::iter::once(&*ego_scan).chain(merged.iter().map(|&p| &*peer_scans[p])).collect();
+        for scan in &scans_in {
+            let t0 = Instant::now();
+            let i = chain.transform(scan, ego_id, &ego_pose).expect("simulated scans are valid");
+            let t1 = Instant::now();
+            chain.segment(i);
+            let t2 = Instant::now();
+            chain.classify(i);
+            let t3 = Instant::now();
+            times.entry("transform").or_default().push((t1 - t0).as_secs_f64() * 1e6);
+            times.entry("segment").or_default().push((t2 - t1).as_secs_f64() * 1e6);
+            times.entry("classify").or_default().push((t3 - t2).as_secs_f64() * 1e6);
+        }
+        let t0 = Instant::now();
+        chain.detect(&ego_pose, scans_in.len(), &mut fused);
+        times.entry("detect").or_default().push(t0.elapsed().as_secs_f64() * 1e6);
+        let fused_scores: Vec<_> = chain.verifier.scores().to_vec();
+        chain.detect(&ego_pose, 1, &mut alone);
+
+        // Ground truth of the other vehicles, in the ego frame.
+        let truths: Vec<Truth> = ego_truth
+            .vehicles
+            .iter()
+            .filter(|v| v.id != ego_id)
+            .map(|v| Truth {
+                vehicle: v,
+                local: in_frame(&ego_pose, &v.pose),
+                ego_beams: ego_truth.beams_on_vehicle(v.id),
+                foreign_beams: merged.iter().map(|&p| peer_truths[p].beams_on_vehicle(v.id)).sum(),
+            })
+            .collect();
+        let matches = |pose: &Pose2, tr: &Truth| {
+            (pose.x - tr.local.x).hypot(pose.y - tr.local.y) <= options.match_distance
+                && heading_error_mod_pi(pose.theta, tr.local.theta) <= options.match_heading
+        };
+
+        // Candidates of the ego scan.
+        let ego_slot = &chain.slots()[0];
+        if std::env::var("SWARM_EVAL_DUMP").ok().and_then(|v| v.parse::<u64>().ok()) == Some(k) {
+            for tr in &truths {
+                eprintln!("truth {} ({:.3},{:.3},{:.1}°) loaded {} beams {}", tr.vehicle.id, tr.local.x, tr.local.y, tr.local.theta.to_degrees(), tr.vehicle.loaded, tr.ego_beams);
+            }
+            for (i, l) in ego_slot.lines.lines.iter().enumerate() {
+                eprintln!("line {i} seg {} pts {}..{} ({:.3},{:.3})-({:.3},{:.3}) len {:.3}", l.segment, l.first_point, l.last_point, l.start.x, l.start.y, l.end.x, l.end.y, l.length());
+            }
+            for c in ego_slot.candidates.candidates.iter() {
+                eprintln!("cand ({:.3},{:.3},{:.1}°) loaded {} shape {} lines {:?}", c.pose.x, c.pose.y, c.pose.theta.to_degrees(), c.loaded, c.shape, c.lines);
+            }
+        }
+        ego_candidates += ego_slot.candidates.candidates.len() as u64;
+        for tr in &truths {
+            if tr.ego_beams < options.min_beams {
+                continue;
+            }
+            let distance = tr.local.x.hypot(tr.local.y);
+            let hit = ego_slot.candidates.candidates.iter().any(|c| matches(&c.pose, tr));
+            if distance <= 6.0 {
+                candidate_recall.add(hit);
+            }
+            let band = BANDS.iter().find(|b| distance >= b.0 && distance < b.1).expect("bands cover all").2;
+            let entry = bands.get_mut(band).expect("band exists");
+            if tr.vehicle.loaded { entry.loaded.add(hit) } else { entry.unloaded.add(hit) }
+        }
+        for score in fused_scores.iter().filter(|s| s.scan == 0) {
+            let c = &ego_slot.candidates.candidates[score.candidate];
+            match truths.iter().find(|tr| matches(&c.pose, tr)) {
+                Some(tr) => {
+                    identity_correct.0 += score.identity;
+                    identity_correct.1 += 1;
+                    let d = tr.local.x.hypot(tr.local.y);
+                    let band = BANDS.iter().find(|b| d >= b.0 && d < b.1).expect("bands cover all").2;
+                    let e = &mut identity_band.entry(band.to_string()).or_default()[tr.vehicle.loaded as usize];
+                    e.0 += score.identity;
+                    e.1 += 1;
+                }
+                None => {
+                    identity_incorrect.0 += score.identity;
+                    identity_incorrect.1 += 1;
+                }
+            }
+        }
+
+        // Verified detections.
+        detections += fused.detections.len() as u64;
+        let mut used = vec![false; truths.len()];
+        for d in fused.detections.iter() {
+            let best = truths
+                .iter()
+                .enumerate()
+                .filter(|(i, tr)| !used[*i] && matches(&d.pose, tr))
+                .min_by(|a, b| {
+                    let da = (d.pose.x - a.1.local.x).hypot(d.pose.y - a.1.local.y);
+                    let db = (d.pose.x - b.1.local.x).hypot(d.pose.y - b.1.local.y);
+                    da.total_cmp(&db)
+                });
+            if best.is_none() && std::env::var_os("SWARM_EVAL_DEBUG").is_some() {
+                let near = truths.iter().map(|tr| ((d.pose.x - tr.local.x).hypot(d.pose.y - tr.local.y), tr)).min_by(|a, b| a.0.total_cmp(&b.0));
+                if let Some((dist, tr)) = near {
+                    eprintln!("FP scan {k}: det ({:.2},{:.2},{:.1}°) loaded {} id {:.2} contrib {:?}; nearest truth {} at {:.2} m ({:.2},{:.2},{:.1}°) loaded {} beams {}+{}",
+                        d.pose.x, d.pose.y, d.pose.theta.to_degrees(), d.loaded, d.identity, d.contributors.as_slice(), tr.vehicle.id, dist, tr.local.x, tr.local.y, tr.local.theta.to_degrees(), tr.vehicle.loaded, tr.ego_beams, tr.foreign_beams);
+                }
+            }
+            if let Some((i, tr)) = best {
+                used[i] = true;
+                correct_detections += 1;
+                loaded_right += (d.loaded == tr.vehicle.loaded as u8) as u64;
+                position_errors.push((d.pose.x - tr.local.x).hypot(d.pose.y - tr.local.y));
+                heading_errors.push(heading_error_mod_pi(d.pose.theta, tr.local.theta).to_degrees());
+            }
+        }
+        for tr in &truths {
+            let inside = tr.local.x.abs() < grid_half - 0.8 && tr.local.y.abs() < grid_half - 0.8;
+            if !inside {
+                continue;
+            }
+            let found_fused = fused.detections.iter().any(|d| matches(&d.pose, tr));
+            if tr.ego_beams + tr.foreign_beams >= options.min_beams {
+                recall.add(found_fused);
+                if !found_fused && std::env::var_os("SWARM_EVAL_DEBUG").is_some() {
+                    let best = fused_scores
+                        .iter()
+                        .filter(|sc| matches(&chain.slots()[sc.scan].candidates.candidates[sc.candidate].pose, tr))
+                        .max_by(|a, b| a.identity.total_cmp(&b.identity));
+                    eprintln!("MISS scan {k}: truth {} ({:.2},{:.2},{:.0}°) loaded {} beams {}+{}; best correct candidate {:?}",
+                        tr.vehicle.id, tr.local.x, tr.local.y, tr.local.theta.to_degrees(), tr.vehicle.loaded, tr.ego_beams, tr.foreign_beams,
+                        best.map(|b| (b.scan, format!("id {:.2} sup {:.1} ag {:.1} grid {:.2}", b.identity, b.support, b.against, b.grid))));
+                }
+            }
+            if tr.ego_beams == 0 && tr.foreign_beams >= options.min_beams {
+                occluded_fused.add(found_fused);
+                occluded_alone.add(alone.detections.iter().any(|d| matches(&d.pose, tr)));
+            }
+        }
+        if let Some(b) = &bar {
+            b.inc(1);
+        }
+    }
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+
+    let mean = |(s, n): (f64, u64)| if n == 0 { f64::NAN } else { s / n as f64 };
+    let stage_us = times.iter_mut().map(|(k, v)| (k.to_string(), percentile(v, 50.0))).collect();
+    let stage_p99_us = times.iter_mut().map(|(k, v)| (k.to_string(), percentile(v, 99.0))).collect();
+    EvalReport {
+        scenario: name,
+        scans,
+        candidate_recall: candidate_recall.value(),
+        candidate_recall_by_band: bands,
+        identity_correct_mean: mean(identity_correct),
+        identity_incorrect_mean: mean(identity_incorrect),
+        identity_correct_by_band: identity_band.into_iter().map(|(k, v)| (k, [mean(v[0]), mean(v[1])])).collect(),
+        precision: if detections == 0 { 1.0 } else { correct_detections as f64 / detections as f64 },
+        recall: recall.value(),
+        loaded_accuracy: if correct_detections == 0 { f64::NAN } else { loaded_right as f64 / correct_detections as f64 },
+        position_error_median_m: percentile(&mut position_errors.clone(), 50.0),
+        position_error_p95_m: percentile(&mut position_errors, 95.0),
+        heading_error_median_deg: percentile(&mut heading_errors, 50.0),
+        occluded_recall_fused: occluded_fused.value(),
+        occluded_recall_ego_only: occluded_alone.value(),
+        occluded_cases: occluded_fused.cases,
+        detections,
+        ego_candidates,
+        gate: gate_counts,
+        stage_us,
+        stage_p99_us,
+    }
+}
+
+impl EvalReport {
+    /// Human-readable table.
+    pub fn print(&self) {
+        println!("scenario {}: {} ego scans", self.scenario, self.scans);
+        println!("candidate recall ≤ 6 m (≥ 10 beams): {:.4}", self.candidate_recall);
+        println!("  band      unloaded             loaded               identity (unl./loaded)");
+        for (band, r) in &self.candidate_recall_by_band {
+            let id = self.identity_correct_by_band.get(band).copied().unwrap_or([f64::NAN; 2]);
+            println!(
+                "  {:<6} {:>7.4} ({:>6} cases) {:>7.4} ({:>6} cases)  {:.3} / {:.3}",
+                band,
+                r.unloaded.value(),
+                r.unloaded.cases,
+                r.loaded.value(),
+                r.loaded.cases,
+                id[0],
+                id[1]
+            );
+        }
+        println!("identity feature: correct {:.3}, incorrect {:.3}", self.identity_correct_mean, self.identity_incorrect_mean);
+        println!("verified: precision {:.4}, recall {:.4}, loading right {:.4}", self.precision, self.recall, self.loaded_accuracy);
+        println!(
+            "pose error: position median {:.4} m, p95 {:.4} m; heading median {:.3}° (mod 180°)",
+            self.position_error_median_m, self.position_error_p95_m, self.heading_error_median_deg
+        );
+        println!(
+            "occluded from the ego, seen by a peer ({} cases): recall fused {:.4}, ego only {:.4}",
+            self.occluded_cases, self.occluded_recall_fused, self.occluded_recall_ego_only
+        );
+        println!(
+            "merge gate: {} merged, rejected {} too old, {} future, {} unsynchronised, {} unknown",
+            self.gate.merged, self.gate.too_old, self.gate.from_the_future, self.gate.clock_not_synchronised, self.gate.unknown_vehicle
+        );
+        let times: Vec<String> =
+            self.stage_us.iter().map(|(k, v)| format!("{k} {v:.1} (p99 {:.1})", self.stage_p99_us[k])).collect();
+        println!("compute per scan, median µs: {}", times.join(", "));
+    }
+}

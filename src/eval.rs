@@ -273,6 +273,9 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
             for (i, l) in ego_slot.lines.lines.iter().enumerate() {
                 eprintln!("line {i} seg {} pts {}..{} ({:.3},{:.3})-({:.3},{:.3}) len {:.3}", l.segment, l.first_point, l.last_point, l.start.x, l.start.y, l.end.x, l.end.y, l.length());
             }
+            for (i, p) in ego_slot.points.points.iter().enumerate() {
+                eprintln!("pt {i} beam {} r {:.3} ({:.3},{:.3})", p.beam, p.range, p.position.x, p.position.y);
+            }
             for c in ego_slot.candidates.candidates.iter() {
                 eprintln!("cand ({:.3},{:.3},{:.1}°) loaded {} shape {} lines {:?}", c.pose.x, c.pose.y, c.pose.theta.to_degrees(), c.loaded, c.shape, c.lines);
             }
@@ -326,8 +329,8 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
             if best.is_none() && std::env::var_os("SWARM_EVAL_DEBUG").is_some() {
                 let near = truths.iter().map(|tr| ((d.pose.x - tr.local.x).hypot(d.pose.y - tr.local.y), tr)).min_by(|a, b| a.0.total_cmp(&b.0));
                 if let Some((dist, tr)) = near {
-                    eprintln!("FP scan {k}: det ({:.2},{:.2},{:.1}°) loaded {} id {:.2} contrib {:?}; nearest truth {} at {:.2} m ({:.2},{:.2},{:.1}°) loaded {} beams {}+{}",
-                        d.pose.x, d.pose.y, d.pose.theta.to_degrees(), d.loaded, d.identity, d.contributors.as_slice(), tr.vehicle.id, dist, tr.local.x, tr.local.y, tr.local.theta.to_degrees(), tr.vehicle.loaded, tr.ego_beams, tr.foreign_beams);
+                    eprintln!("FP scan {k}: det map ({:.2},{:.2}) ego ({:.2},{:.2},{:.1}°) loaded {} id {:.2} contrib {:?}; nearest truth {} at {:.2} m ({:.2},{:.2},{:.1}°) loaded {} beams {}+{}",
+                        d.map_pose.x, d.map_pose.y, d.pose.x, d.pose.y, d.pose.theta.to_degrees(), d.loaded, d.identity, d.contributors.as_slice(), tr.vehicle.id, dist, tr.local.x, tr.local.y, tr.local.theta.to_degrees(), tr.vehicle.loaded, tr.ego_beams, tr.foreign_beams);
                 }
             }
             if let Some((i, tr)) = best {

@@ -42,8 +42,9 @@ pub struct ClassifyConfig {
     pub min_leg: f64,
     /// Range noise used for the pose uncertainty (m).
     pub range_sigma: f64,
-    /// Collinear lines separated by at most this many missing or outlying beams form one side
-    /// (a no-return beam or a stray reading splits segments, not objects).
+    /// Collinear lines separated by at most this many missing or stray beams (and any number of
+    /// points on the side) form one side: a no-return beam or a stray reading splits segments,
+    /// not objects.
     pub join_max_beams: u16,
     /// Largest direction difference of lines joined into one side (rad).
     pub join_angle: f64,
@@ -171,13 +172,18 @@ impl Classifier {
             let (a, b) = (v(line.start), v(line.end));
             if let Some(side) = self.sides.last_mut() {
                 let prev = &lines.lines[side.last_line];
-                let beam_gap = pts[line.first_point as usize].beam.saturating_sub(pts[prev.last_point as usize].beam);
                 let dir = unit(sub(side.end, side.start));
                 let offset = |p: V2| cross(dir, sub(p, side.start)).abs();
+                // Beams between the two lines that are not on the side: missing or stray.
+                let (last, next) = (prev.last_point as usize, line.first_point as usize);
+                let between = next.saturating_sub(last + 1);
+                let missing = (pts[next].beam.saturating_sub(pts[last].beam) as usize).saturating_sub(1 + between);
+                // Lines of one segment share their split point, so `next` can be ≤ `last`.
+                let stray = pts.get(last + 1..next).unwrap_or(&[]).iter().filter(|p| offset(v(p.position)) >= cfg.join_offset).count();
                 let turn = cross(dir, unit(sub(b, a))).abs();
-                let joins = beam_gap >= 1
-                    && beam_gap <= cfg.join_max_beams + 1
-                    && line.segment != prev.segment
+                let joins = missing + stray >= 1
+                    && missing + stray <= cfg.join_max_beams as usize
+                    && norm(sub(a, side.end)) < 0.3
                     && turn < cfg.join_angle.sin()
                     && dot(unit(sub(b, a)), dir) > 0.0
                     && offset(a) < cfg.join_offset

@@ -11,9 +11,9 @@
 //! - a grid term: `(1 − occupied share of a ring around the outline) · (1 − free share of its
 //!   interior)`, from the fused grid, so that every scan's free space and hits count.
 //!
-//! Candidates are taken best first (non-maximum suppression): one accepted above the threshold
-//! suppresses every other within `suppression_radius`; agreeing ones refine its pose by an
-//! inverse-variance average.
+//! Candidates are taken best first by net evidence (support − 3·against, times the grid term;
+//! non-maximum suppression): one accepted above the identity threshold suppresses every other
+//! within `suppression_radius`; agreeing ones refine its pose by an inverse-variance average.
 #![deny(missing_docs)]
 
 mod grid;
@@ -52,6 +52,9 @@ pub struct VerifyConfig {
     pub threshold: f64,
     /// Supporting beams (sum of hit likelihoods) a verified vehicle needs.
     pub min_support: f64,
+    /// Weight of a contradicting beam against a supporting one when ranking overlapping
+    /// candidates: net evidence = (support − weight · against) · grid term.
+    pub against_weight: f64,
     /// Candidates closer than this to an accepted one are the same vehicle (m).
     pub suppression_radius: f64,
 }
@@ -71,6 +74,7 @@ impl Default for VerifyConfig {
             free_log_odds: -0.4,
             threshold: 0.7,
             min_support: 4.0,
+            against_weight: 3.0,
             suppression_radius: 0.45,
         }
     }
@@ -246,15 +250,15 @@ impl Verifier {
         }
         stats.candidates = self.scores.len();
 
-        // Best first; ties (front/back twins) keep their order.
-        self.scores.sort_by(|a, b| b.identity.total_cmp(&a.identity).then(b.support.total_cmp(&a.support)));
+        // Best first by net evidence, so that of overlapping outlines the one explaining the
+        // most beams with the fewest contradictions wins; ties (front/back twins) keep order.
+        let w = self.config.against_weight;
+        let net = |s: &CandidateScore| (s.support - w * s.against) * s.grid;
+        self.scores.sort_by(|a, b| net(b).total_cmp(&net(a)));
         let cfg = self.config;
         for i in 0..self.scores.len() {
             let sc = self.scores[i];
-            if sc.identity < cfg.threshold {
-                break; // sorted by identity: the rest are weaker
-            }
-            if sc.support < cfg.min_support {
+            if sc.identity < cfg.threshold || sc.support < cfg.min_support {
                 continue;
             }
             let c = inputs[sc.scan].candidates.candidates[sc.candidate];

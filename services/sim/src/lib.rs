@@ -106,30 +106,58 @@ impl Simulator {
         }
     }
 
+    /// Drives leg after leg at `speed` and turns in place at each waypoint at `turn_rate`, so
+    /// headings change continuously (scans a few ms apart see nearly the same pose).
     fn vehicle_state(&self, v: &VehicleSpec, t: f64) -> VehicleState {
         let route = self.scenario.routes.iter().find(|r| r.name == v.route).expect("validated");
         let n = route.waypoints.len();
+        let point = |i: usize| route.waypoints[i % n];
         let leg_len = |i: usize| {
-            let (a, b) = (route.waypoints[i], route.waypoints[(i + 1) % n]);
-            ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt()
+            let (a, b) = (point(i), point(i + 1));
+            (b[0] - a[0]).hypot(b[1] - a[1])
         };
-        let perimeter: f64 = (0..n).map(leg_len).sum();
-        let mut s = (v.start + v.speed * t).rem_euclid(perimeter.max(1e-9));
-        let mut leg = 0;
-        while leg + 1 < n && s > leg_len(leg) {
-            s -= leg_len(leg);
-            leg += 1;
+        let heading = |i: usize| {
+            let (a, b) = (point(i), point(i + 1));
+            (b[1] - a[1]).atan2(b[0] - a[0])
+        };
+        let turn = |i: usize| wrap(heading(i + 1) - heading(i));
+        let state = |leg: usize, along: f64, theta: f64| {
+            let (a, h) = (point(leg), heading(leg));
+            let loaded = route.loaded[leg % n];
+            VehicleState {
+                id: v.id,
+                pose: Pose2::new(a[0] + h.cos() * along, a[1] + h.sin() * along, wrap(theta)),
+                loaded,
+                footprint: self.scenario.footprints.get(loaded),
+            }
+        };
+        if v.speed <= 0.0 {
+            // Parked at `start` metres along the route.
+            let mut s = v.start.rem_euclid((0..n).map(leg_len).sum::<f64>().max(1e-9));
+            let mut leg = 0;
+            while leg + 1 < n && s > leg_len(leg) {
+                s -= leg_len(leg);
+                leg += 1;
+            }
+            return state(leg, s, heading(leg));
         }
-        let (a, b) = (route.waypoints[leg], route.waypoints[(leg + 1) % n]);
-        let len = leg_len(leg).max(1e-9);
-        let (ux, uy) = ((b[0] - a[0]) / len, (b[1] - a[1]) / len);
-        let loaded = route.loaded[leg];
-        VehicleState {
-            id: v.id,
-            pose: Pose2::new(a[0] + ux * s, a[1] + uy * s, uy.atan2(ux)),
-            loaded,
-            footprint: self.scenario.footprints.get(loaded),
+        let rate = v.turn_rate.max(1e-3);
+        let cycle: f64 = (0..n).map(|i| leg_len(i) / v.speed + turn(i).abs() / rate).sum();
+        let mut time = (v.start / v.speed + t).rem_euclid(cycle.max(1e-9));
+        for leg in 0..n {
+            let drive = leg_len(leg) / v.speed;
+            if time <= drive {
+                return state(leg, time * v.speed, heading(leg));
+            }
+            time -= drive;
+            let turning = turn(leg).abs() / rate;
+            if time <= turning || leg + 1 == n {
+                let done = (time / turning.max(1e-9)).min(1.0);
+                return state(leg, leg_len(leg), heading(leg) + turn(leg) * done);
+            }
+            time -= turning;
         }
+        unreachable!("time is within one cycle")
     }
 
     /// Simulates scan `seq` of vehicle `id` into `scan` and its ground truth into `truth`.
@@ -214,6 +242,11 @@ impl Simulator {
             let _ = scan.ranges.push(reading);
         }
     }
+}
+
+fn wrap(a: f64) -> f64 {
+    let t = a.rem_euclid(std::f64::consts::TAU);
+    if t > std::f64::consts::PI { t - std::f64::consts::TAU } else { t }
 }
 
 fn quantise(z: f64, resolution: f64) -> f64 {

@@ -144,8 +144,12 @@ pub struct VehicleSpec {
     pub route: String,
     /// Speed along the route (m/s).
     pub speed: f64,
-    /// Distance along the route at time 0 (m).
+    /// Where the vehicle is at time 0: as far into its cycle as driving `start` metres at
+    /// `speed` takes (m).
     pub start: f64,
+    /// Rate of turning in place at waypoints (rad/s).
+    #[serde(default = "default_turn_rate")]
+    pub turn_rate: f64,
     /// Scanner mount pose in the vehicle frame.
     pub mount: Pose2,
     /// Time of the vehicle's first scan (s); scans follow at the sensor's rate.
@@ -154,6 +158,10 @@ pub struct VehicleSpec {
     pub clock_offset_s: f64,
     /// Frequency error of the vehicle's clock (parts per million).
     pub clock_drift_ppm: f64,
+}
+
+fn default_turn_rate() -> f64 {
+    1.0
 }
 
 /// A scenario that cannot be simulated.

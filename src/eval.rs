@@ -245,6 +245,12 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         chain.detect(&ego_pose, scans_in.len(), &mut fused);
         times.entry("detect").or_default().push(t0.elapsed().as_secs_f64() * 1e6);
         let fused_scores: Vec<_> = chain.verifier.scores().to_vec();
+        let debug = std::env::var_os("SWARM_EVAL_DEBUG").is_some();
+        let fused_evidence: Vec<_> = if debug {
+            fused_scores.iter().map(|sc| chain.verifier.grid_evidence(&chain.slots()[sc.scan].candidates.candidates[sc.candidate])).collect()
+        } else {
+            Vec::new()
+        };
         chain.detect(&ego_pose, 1, &mut alone);
 
         // Ground truth of the other vehicles, in the ego frame.
@@ -352,11 +358,15 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
                 if !found_fused && std::env::var_os("SWARM_EVAL_DEBUG").is_some() {
                     let best = fused_scores
                         .iter()
-                        .filter(|sc| matches(&chain.slots()[sc.scan].candidates.candidates[sc.candidate].pose, tr))
-                        .max_by(|a, b| a.identity.total_cmp(&b.identity));
+                        .zip(&fused_evidence)
+                        .filter(|(sc, _)| matches(&chain.slots()[sc.scan].candidates.candidates[sc.candidate].pose, tr))
+                        .max_by(|a, b| a.0.identity.total_cmp(&b.0.identity));
                     eprintln!("MISS scan {k}: truth {} ({:.2},{:.2},{:.0}°) loaded {} beams {}+{}; best correct candidate {:?}",
                         tr.vehicle.id, tr.local.x, tr.local.y, tr.local.theta.to_degrees(), tr.vehicle.loaded, tr.ego_beams, tr.foreign_beams,
-                        best.map(|b| (b.scan, format!("id {:.2} sup {:.1} ag {:.1} grid {:.2}", b.identity, b.support, b.against, b.grid))));
+                        best.map(|(b, e)| {
+                            let c = &chain.slots()[b.scan].candidates.candidates[b.candidate];
+                            (b.scan, format!("id {:.2} sup {:.1} ag {:.1} grid {:.2} {:?} cand ({:.3},{:.3},{:.1}°) loaded {} shape {}", b.identity, b.support, b.against, b.grid, e, c.pose.x, c.pose.y, c.pose.theta.to_degrees(), c.loaded, c.shape))
+                        }));
                 }
             }
             if tr.ego_beams == 0 && tr.foreign_beams >= options.min_beams {

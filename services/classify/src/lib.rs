@@ -277,11 +277,18 @@ impl Classifier {
         }
         // The far ends may be occluded (the legs are then partial) but must not continue.
         let (l1, l2) = (&lines.lines[s1.first_line], &lines.lines[s2.last_line]);
-        if self.end_kind(scan, lines, l1, End::First, s1) == EndKind::Continues
-            || self.end_kind(scan, lines, l2, End::Last, s2) == EndKind::Continues
-        {
+        let (end1, end2) = (self.end_kind(scan, lines, l1, End::First, s1), self.end_kind(scan, lines, l2, End::Last, s2));
+        if end1 == EndKind::Continues || end2 == EndKind::Continues {
             return;
         }
+        // At least one leg must be seen whole (free far end, full side length): two partial legs
+        // fit any corner, a rack's or a station's as well as a vehicle's.
+        let (free1, free2) = (end1 == EndKind::Free, end2 == EndKind::Free);
+        if !free1 && !free2 {
+            return;
+        }
+        let spacing1 = end_spacings(scan, l1).0;
+        let spacing2 = end_spacings(scan, &lines.lines[s2.last_line]).1;
         // Corner: intersection of the two fitted lines.
         let p1 = s1.start;
         let p2 = s2.start;
@@ -316,6 +323,11 @@ impl Classifier {
             for leg1_is_length in [true, false] {
                 let (dim1, dim2) = if leg1_is_length { (outline.length, outline.width) } else { (outline.width, outline.length) };
                 if leg1 > dim1 + tol || leg2 > dim2 + tol {
+                    continue;
+                }
+                let whole1 = free1 && leg1 >= dim1 - spacing1 - tol;
+                let whole2 = free2 && leg2 >= dim2 - spacing2 - tol;
+                if !whole1 && !whole2 {
                     continue;
                 }
                 let centre = add(corner, add(scale(e1, dim1 / 2.0), scale(e2, dim2 / 2.0)));

@@ -36,6 +36,9 @@ pub struct VerifyConfig {
     pub outline_sigma: f64,
     /// Margin around the outline in which returns are unexplained (m).
     pub margin: f64,
+    /// Returns in the margin closer than this to the outline are not held against it (m):
+    /// single-side candidates are uncertain along the side by up to a beam spacing.
+    pub margin_tolerance: f64,
     /// Grid ring around the outline: from this distance outside it (m) …
     pub ring_inner: f64,
     /// … to this one (m).
@@ -46,7 +49,8 @@ pub struct VerifyConfig {
     pub interior_inset: f64,
     /// A cell is occupied above this log-odds.
     pub occupied_log_odds: f32,
-    /// A cell is free below this log-odds.
+    /// A cell is free below this log-odds (−0.8: two misses, so one stray long reading does not
+    /// clear a vehicle).
     pub free_log_odds: f32,
     /// Identity feature a verified vehicle needs.
     pub threshold: f64,
@@ -66,14 +70,15 @@ impl Default for VerifyConfig {
             model: BeamModel::sick_s300(),
             outline_sigma: 0.012,
             margin: 0.15,
+            margin_tolerance: 0.05,
             ring_inner: 0.12,
             ring_outer: 0.20,
             ring_cells_scale: 4.0,
             interior_inset: 0.10,
             occupied_log_odds: 0.4,
-            free_log_odds: -0.4,
+            free_log_odds: -0.8,
             threshold: 0.7,
-            min_support: 4.0,
+            min_support: 5.0,
             against_weight: 3.0,
             suppression_radius: 0.45,
         }
@@ -389,9 +394,14 @@ impl Verifier {
                         }
                     }
                     None => {
-                        // Only the margin: a return there is unexplained by this outline.
+                        // Only the margin: a return there is unexplained by this outline, unless
+                        // it lies so close that the outline's own position error explains it.
                         if !z.is_nan() && z >= grown_in && z <= grown_out {
-                            against += 1.0;
+                            let (u, v) = rect.local(sx + z * d.0, sy + z * d.1);
+                            let outside = (u.abs() - rect.half_length).max(v.abs() - rect.half_width);
+                            if outside > cfg.margin_tolerance {
+                                against += 1.0;
+                            }
                         }
                     }
                 }
@@ -402,7 +412,13 @@ impl Verifier {
             support += scan_support;
         }
         let beam_term = if support + against > 0.0 { support / (support + against) } else { 0.0 };
-        let grid_term = self.grid_term(c);
+        // A scanning vehicle's own rays start inside its outline and clear its interior cells:
+        // the interior test does not apply to a candidate that holds a contributing sensor.
+        let holds_sensor = inputs.iter().any(|i| {
+            let (u, v) = grown.local(i.points.sensor_pose.x, i.points.sensor_pose.y);
+            u.abs() <= grown.half_length && v.abs() <= grown.half_width
+        });
+        let grid_term = self.grid_term(c, holds_sensor);
         CandidateScore {
             scan,
             candidate,
@@ -415,8 +431,20 @@ impl Verifier {
         }
     }
 
-    /// `(1 − occupied share of the ring) · (1 − free share of the interior)`.
-    fn grid_term(&self, c: &VehicleCandidate) -> f64 {
+    /// `exp(−occupied ring cells / scale) · (1 − free share of the interior)`.
+    fn grid_term(&self, c: &VehicleCandidate, holds_sensor: bool) -> f64 {
+        let e = self.grid_evidence(c);
+        if !e.inside_grid {
+            return 0.0; // not entirely inside the grid: cannot be verified
+        }
+        let free_share = if e.interior == 0 || holds_sensor { 0.0 } else { e.interior_free as f64 / e.interior as f64 };
+        // A vehicle stands free: every occupied cell around it counts (a surface going on past
+        // the outline is a wall or rack, not a vehicle), so the ring term decays per cell.
+        (-(e.ring_occupied as f64) / self.config.ring_cells_scale).exp() * (1.0 - free_share)
+    }
+
+    /// Grid cells around and inside a candidate's outline, by state.
+    pub fn grid_evidence(&self, c: &VehicleCandidate) -> GridEvidence {
         let cfg = &self.config;
         let rect = Rect::of(c, 0.0);
         let outer = Rect::of(c, cfg.ring_outer);
@@ -427,32 +455,43 @@ impl Verifier {
             max_x = max_x.max(x);
             max_y = max_y.max(y);
         }
+        let mut e = GridEvidence::default();
         let (Some((i0, j0)), Some((i1, j1))) = (self.grid.cell(min_x, min_y), self.grid.cell(max_x, max_y)) else {
-            return 0.0; // not entirely inside the grid: cannot be verified
+            return e;
         };
-        let (mut ring, mut ring_occupied, mut interior, mut interior_free) = (0u32, 0u32, 0u32, 0u32);
+        e.inside_grid = true;
         for j in j0..=j1 {
             for i in i0..=i1 {
                 let (x, y) = self.grid.cell_centre(i, j);
                 let (u, v) = rect.local(x, y);
                 let (du, dv) = (u.abs() - rect.half_length, v.abs() - rect.half_width);
-                let outside = du.max(dv);
                 let l = self.grid.log_odds_at(x, y);
                 if du <= -cfg.interior_inset && dv <= -cfg.interior_inset {
-                    interior += 1;
-                    interior_free += (l < cfg.free_log_odds) as u32;
-                } else if outside >= cfg.ring_inner && du <= cfg.ring_outer && dv <= cfg.ring_outer {
-                    ring += 1;
-                    ring_occupied += (l > cfg.occupied_log_odds) as u32;
+                    e.interior += 1;
+                    e.interior_free += (l < cfg.free_log_odds) as u32;
+                } else if du.max(dv) >= cfg.ring_inner && du <= cfg.ring_outer && dv <= cfg.ring_outer {
+                    e.ring += 1;
+                    e.ring_occupied += (l > cfg.occupied_log_odds) as u32;
                 }
             }
         }
-        let share = |a: u32, b: u32| if b == 0 { 0.0 } else { a as f64 / b as f64 };
-        // A vehicle stands free: every occupied cell around it counts (a surface going on past
-        // the outline is a wall or rack, not a vehicle), so the ring term decays per cell.
-        let _ = ring;
-        (-(ring_occupied as f64) / cfg.ring_cells_scale).exp() * (1.0 - share(interior_free, interior))
+        e
     }
+}
+
+/// Cell counts behind the grid term.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct GridEvidence {
+    /// The ring lies entirely inside the grid.
+    pub inside_grid: bool,
+    /// Cells in the ring around the outline.
+    pub ring: u32,
+    /// Of those, occupied.
+    pub ring_occupied: u32,
+    /// Cells inside the outline.
+    pub interior: u32,
+    /// Of those, free.
+    pub interior_free: u32,
 }
 
 #[cfg(test)]

@@ -1,0 +1,75 @@
+//! No heap allocation per scan in steady state: a counting allocator watches the whole chain
+//! (transform, segment, classify for ego + 2 peers, then fusion and verification).
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+use swarm::chain::{Chain, ChainConfig};
+use swarm_schemas::{DetectionSet, LaserScan};
+use swarm_sim::{Scenario, ScanTruth, Simulator};
+
+struct Counting;
+static COUNTING: AtomicBool = AtomicBool::new(false);
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn steady_state_chain_does_not_allocate() {
+    let scenario = Scenario::livinglab();
+    let (ego, peers) = (scenario.ego, scenario.peers.clone());
+    let mut sim = Simulator::new(scenario);
+    // Scans are simulated up front: the simulator is not part of the vehicle's hot path.
+    let mut steps: Vec<Vec<Box<LaserScan>>> = Vec::new();
+    let mut truth = ScanTruth::default();
+    for k in 0..120u64 {
+        let mut step = Vec::new();
+        let mut s = Box::<LaserScan>::default();
+        sim.scan(ego, k, &mut s, &mut truth);
+        let t = truth.time_s;
+        step.push(s);
+        for &p in &peers {
+            let mut s = Box::<LaserScan>::default();
+            sim.scan(p, sim.nearest_scan(p, t), &mut s, &mut truth);
+            step.push(s);
+        }
+        steps.push(step);
+    }
+    let mut chain = Chain::new(&ChainConfig::default());
+    let mut out = Box::<DetectionSet>::default();
+    let mut detections = 0;
+    for (k, step) in steps.iter().enumerate() {
+        if k == 20 {
+            COUNTING.store(true, Ordering::SeqCst); // warm-up done
+        }
+        let ego_pose = step[0].header.vehicle_pose;
+        chain.reset();
+        for scan in step {
+            chain.add_scan(scan, ego, &ego_pose).unwrap();
+        }
+        chain.detect(&ego_pose, step.len(), &mut out);
+        detections += out.detections.len();
+    }
+    COUNTING.store(false, Ordering::SeqCst);
+    assert!(detections > 0, "the chain did real work");
+    assert_eq!(ALLOCATIONS.load(Ordering::SeqCst), 0, "heap allocations in 100 steady-state steps");
+}

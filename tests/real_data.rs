@@ -1,0 +1,137 @@
+//! Segmentation, lines and detection on real recorded scans (tests/fixtures/real-scans).
+
+mod common;
+
+use rand::SeedableRng;
+use swarm::chain::{Chain, ChainConfig};
+use swarm_schemas::{DetectionSet, LaserScan, LineScan, PointScan, Pose2};
+use swarm_segment::{fit_line, LineExtractor, SegmentConfig};
+use swarm_sensor_model::BeamModel;
+use swarm_sim::Footprint;
+use swarm_transform::ScanTransformer;
+
+/// Asserts the properties every extraction must have, whatever the scene.
+fn check(scan: &LaserScan, name: &str) -> (PointScan, LineScan) {
+    let mut points = PointScan::default();
+    ScanTransformer::new().transform(scan, 0, &Pose2::default(), &mut points).expect("valid geometry");
+    // Invalid beams never become points, and every beam is accounted for.
+    for p in points.points.iter() {
+        assert!(p.range.is_finite() && p.range >= scan.range_min && p.range <= scan.range_max, "{name}: bad point {p:?}");
+        assert!(p.position.x.is_finite() && p.position.y.is_finite());
+    }
+    assert_eq!(points.points.len() + points.invalid.total() as usize, scan.ranges.len(), "{name}");
+    let nan = scan.ranges.iter().filter(|r| r.is_nan()).count();
+    let zero = scan.ranges.iter().filter(|r| **r <= 0.0).count();
+    assert_eq!(points.invalid.nan as usize, nan, "{name}");
+    assert_eq!(points.invalid.non_positive as usize, zero, "{name}");
+
+    let mut extractor = LineExtractor::new(SegmentConfig::default());
+    let mut lines = LineScan::default();
+    let stats = extractor.extract(&points, &mut lines);
+    assert_eq!(stats.overflow, 0, "{name}");
+    let pts = points.points.as_slice();
+    for seg in lines.segments.iter() {
+        for k in seg.first_point as usize + 1..=seg.last_point as usize {
+            // No segment bridges a no-return gap or a breakpoint.
+            assert_eq!(pts[k].beam, pts[k - 1].beam + 1, "{name}: segment {seg:?} bridges skipped beams at {k}");
+            assert!(!extractor.is_breakpoint(&pts[k - 1], &pts[k], points.angle_increment as f64), "{name}: segment bridges a breakpoint");
+        }
+    }
+    for line in lines.lines.iter() {
+        let (a, b) = (line.first_point as usize, line.last_point as usize);
+        let seg = lines.segments[line.segment as usize];
+        assert!(a >= seg.first_point as usize && b <= seg.last_point as usize, "{name}: line outside its segment");
+        let fit = fit_line(&pts[a..=b]);
+        for p in &pts[a..=b] {
+            let d = fit.distance(p.position);
+            assert!(d <= SegmentConfig::default().split_distance + 1e-6, "{name}: point {d} m off its line");
+        }
+    }
+    (points, lines)
+}
+
+#[test]
+fn lms111_scans_segment_into_valid_lines() {
+    let mut total_lines = 0;
+    for (name, scan) in common::lms111_scans() {
+        assert_eq!(scan.ranges.len(), 541);
+        let (points, lines) = check(&scan, &name);
+        assert!(points.invalid.non_positive > 0, "{name}: the fixture has 0.0 (no return) beams");
+        total_lines += lines.lines.len();
+    }
+    assert!(total_lines >= 30, "real indoor scans show walls: {total_lines} lines");
+}
+
+#[test]
+fn carmen_log_with_nans_segments_into_valid_lines() {
+    let scans = common::carmen_scans();
+    assert_eq!(scans.len(), 778);
+    let mut nans = 0;
+    for (i, s) in scans.iter().enumerate() {
+        let (points, _) = check(&s.scan, &format!("carmen scan {i}"));
+        nans += points.invalid.nan;
+    }
+    assert!(nans > 10_000, "the log's NaN ranges are rejected and counted: {nans}");
+}
+
+/// Smallest distance from any valid recorded point to the outline `(pose, footprint)`.
+fn clearance(points: &PointScan, pose: &Pose2, footprint: Footprint) -> f64 {
+    let (c, s) = (pose.theta.cos(), pose.theta.sin());
+    points
+        .points
+        .iter()
+        .map(|p| {
+            let (dx, dy) = (p.position.x as f64 - pose.x, p.position.y as f64 - pose.y);
+            let (u, v) = (c * dx + s * dy, -s * dx + c * dy);
+            let (du, dv) = ((u.abs() - footprint.length / 2.0).max(0.0), (v.abs() - footprint.width / 2.0).max(0.0));
+            du.hypot(dv)
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+#[test]
+fn vehicle_inserted_into_real_scans_is_detected_at_its_pose() {
+    let model = BeamModel::sick_s300();
+    let unloaded = Footprint { length: 0.70, width: 0.50 };
+    let loaded = Footprint { length: 0.80, width: 0.60 };
+    let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+    let mut chain = Chain::new(&ChainConfig::default());
+    let mut out = DetectionSet::default();
+    let mut transformer = ScanTransformer::new();
+    let mut recorded_points = PointScan::default();
+    let (mut tried, mut found) = (0, 0);
+    for (name, recorded) in common::lms111_scans() {
+        transformer.transform(&recorded, 0, &Pose2::default(), &mut recorded_points).unwrap();
+        // Vehicles stand in free space: poses on a grid, at least 0.4 m from every recorded point.
+        let mut placed = 0;
+        for k in 0..200 {
+            let pose = Pose2::new(1.2 + (k % 7) as f64 * 0.6, -3.0 + (k / 7 % 9) as f64 * 0.7, k as f64 * 0.37);
+            let footprint = if k % 2 == 0 { unloaded } else { loaded };
+            if placed == 4 || clearance(&recorded_points, &pose, footprint) < 0.4 {
+                continue;
+            }
+            let mut scan = recorded;
+            let hits = swarm_sim::insert_vehicle(&mut scan, &pose, footprint, &model, 0.01, &mut rng);
+            if hits < 10 {
+                continue;
+            }
+            placed += 1;
+            tried += 1;
+            chain.reset();
+            chain.add_scan(&scan, 0, &Pose2::default()).unwrap();
+            chain.detect(&Pose2::default(), 1, &mut out);
+            match out.detections.iter().find(|d| (d.pose.x - pose.x).hypot(d.pose.y - pose.y) < 0.05) {
+                Some(d) => {
+                    let dh = swarm::eval::heading_error_mod_pi(d.pose.theta, pose.theta);
+                    assert!(dh < 3f64.to_radians(), "{name} pose {k}: heading off by {:.1}°", dh.to_degrees());
+                    assert_eq!(d.loaded, (k % 2) as u8, "{name} pose {k}: wrong outline");
+                    found += 1;
+                }
+                None => eprintln!("{name} pose {k} {pose:?}: {hits} beams, not detected"),
+            }
+        }
+    }
+    assert!(tried >= 18, "enough insertions visible: {tried}");
+    eprintln!("detected {found} of {tried} inserted vehicles");
+    assert!(found as f64 >= 0.9 * tried as f64, "detected {found} of {tried}");
+}

@@ -1,1 +1,81 @@
-fn main() {}
+//! Per-scan compute of the perception stages on one core (issue targets: segmentation + lines +
+//! candidates ≤ 50 µs median for a 541-beam scan; grid fusion + verification of 3 scans ≤ 1 ms).
+//! Scans come from the built-in LivingLab scenario: ego + 2 peers at the same instant.
+
+use std::time::{Duration, Instant};
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use swarm::chain::{Chain, ChainConfig};
+use swarm_schemas::{DetectionSet, LaserScan};
+use swarm_sim::{Scenario, ScanTruth, Simulator};
+
+fn scans(step: u64) -> Vec<LaserScan> {
+    let scenario = Scenario::livinglab();
+    let (ego, peers) = (scenario.ego, scenario.peers.clone());
+    let mut sim = Simulator::new(scenario);
+    let mut truth = ScanTruth::default();
+    let mut out = vec![LaserScan::default()];
+    sim.scan(ego, step, &mut out[0], &mut truth);
+    let t = truth.time_s;
+    for p in peers {
+        let mut s = LaserScan::default();
+        sim.scan(p, sim.nearest_scan(p, t), &mut s, &mut truth);
+        out.push(s);
+    }
+    out
+}
+
+fn perception(c: &mut Criterion) {
+    let steps: Vec<Vec<LaserScan>> = (0..16).map(|k| scans(k * 97)).collect();
+    let mut chain = Chain::new(&ChainConfig::default());
+    let mut out = DetectionSet::default();
+
+    // Setup (simulation, earlier stages) stays outside the timed region.
+    let mut k = 0;
+    c.bench_function("segment+lines+candidates (541 beams)", |b| {
+        b.iter_custom(|iters| {
+            let mut total = Duration::ZERO;
+            for _ in 0..iters {
+                k = (k + 1) % steps.len();
+                let ego = &steps[k][0];
+                chain.reset();
+                let i = chain.transform(ego, 0, &ego.header.vehicle_pose).unwrap();
+                let t = Instant::now();
+                chain.segment(i);
+                chain.classify(i);
+                total += t.elapsed();
+            }
+            total
+        })
+    });
+
+    c.bench_function("transform (541 beams)", |b| {
+        b.iter(|| {
+            k = (k + 1) % steps.len();
+            let ego = &steps[k][0];
+            chain.reset();
+            chain.transform(ego, 0, &ego.header.vehicle_pose).unwrap()
+        })
+    });
+
+    c.bench_function("grid fusion + verification (3 scans)", |b| {
+        b.iter_custom(|iters| {
+            let mut total = Duration::ZERO;
+            for _ in 0..iters {
+                k = (k + 1) % steps.len();
+                let pose = steps[k][0].header.vehicle_pose;
+                chain.reset();
+                for scan in &steps[k] {
+                    chain.add_scan(scan, 0, &pose).unwrap();
+                }
+                let t = Instant::now();
+                chain.detect(&pose, 3, &mut out);
+                total += t.elapsed();
+            }
+            total
+        })
+    });
+}
+
+criterion_group!(benches, perception);
+criterion_main!(benches);

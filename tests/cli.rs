@@ -1,0 +1,83 @@
+//! The `swarm` binary as a user runs it.
+
+use std::process::Command;
+
+fn swarm() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_swarm"))
+}
+
+#[test]
+fn eval_prints_the_figures_and_writes_every_documented_json_key() {
+    let dir = std::env::temp_dir().join(format!("swarm-eval-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let json = dir.join("eval.json");
+    let out = swarm().args(["eval", "--scans", "400", "--json"]).arg(&json).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("candidate recall") && text.contains("precision"), "{text}");
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    for key in [
+        "candidate_recall",
+        "precision",
+        "recall",
+        "position_error_median_m",
+        "position_error_p95_m",
+        "heading_error_median_deg",
+        "occluded_recall_fused",
+        "occluded_recall_ego_only",
+        "scans",
+        "stage_us",
+    ] {
+        assert!(report.get(key).is_some(), "missing key {key}");
+    }
+    assert_eq!(report["scans"], 400);
+    for stage in ["transform", "segment", "classify", "detect"] {
+        assert!(report["stage_us"][stage].as_f64().unwrap() > 0.0, "{stage}");
+    }
+    // Regression floor (the targets are checked on the full 2100-scan run, see README).
+    assert!(report["precision"].as_f64().unwrap() > 0.9, "{report}");
+    assert!(report["recall"].as_f64().unwrap() > 0.85, "{report}");
+    assert!(report["position_error_median_m"].as_f64().unwrap() < 0.02, "{report}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn eval_rejects_a_broken_scenario_with_a_clear_message() {
+    let dir = std::env::temp_dir().join(format!("swarm-scn-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("bad.toml");
+    std::fs::write(&path, "name = 'x'\nseed = 'not a number'\n").unwrap();
+    let out = swarm().args(["eval", "--scenario"]).arg(&path).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("bad.toml") && err.contains("seed"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn calibrate_recovers_sigma_from_readings() {
+    let dir = std::env::temp_dir().join(format!("swarm-cal-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("readings.txt");
+    // Deterministic readings around 1 m: a Gaussian-like spread of ±2 cm plus a few shorts.
+    let mut text = String::from("# z at 1.000 m\n");
+    let mut state = 12345u64;
+    for i in 0..4000 {
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        let u = ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0;
+        let z = if i % 50 == 0 { 0.3 + 0.5 * u.abs() } else { 1.0 + 0.01 * (u + u.powi(3)) };
+        text.push_str(&format!("{z:.5}\n"));
+    }
+    std::fs::write(&path, text).unwrap();
+    let out = swarm().args(["calibrate", "--distance", "1.0", "--readings"]).arg(&path).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8(out.stdout).unwrap();
+    let sigma: f64 = text.lines().find_map(|l| l.strip_prefix("sigma_hit = ")).unwrap().parse().unwrap();
+    assert!(sigma > 0.003 && sigma < 0.02, "{text}");
+    let bad = dir.join("bad.txt");
+    std::fs::write(&bad, "1.0\nnot-a-number\n").unwrap();
+    let out = swarm().args(["calibrate", "--distance", "1.0", "--readings"]).arg(&bad).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("line 2"));
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -276,6 +276,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
             for tr in &truths {
                 eprintln!("truth {} ({:.3},{:.3},{:.1}°) loaded {} beams {}", tr.vehicle.id, tr.local.x, tr.local.y, tr.local.theta.to_degrees(), tr.vehicle.loaded, tr.ego_beams);
             }
+            eprintln!("segments {:?} stats {:?}", ego_slot.lines.segments, ego_slot.segment_stats);
             for (i, l) in ego_slot.lines.lines.iter().enumerate() {
                 eprintln!("line {i} seg {} pts {}..{} ({:.3},{:.3})-({:.3},{:.3}) len {:.3}", l.segment, l.first_point, l.last_point, l.start.x, l.start.y, l.end.x, l.end.y, l.length());
             }
@@ -295,6 +296,11 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
             let hit = ego_slot.candidates.candidates.iter().any(|c| matches(&c.pose, tr));
             if distance <= 6.0 {
                 candidate_recall.add(hit);
+                if !hit && debug {
+                    let near = ego_slot.candidates.candidates.iter().map(|c| ((c.pose.x - tr.local.x).hypot(c.pose.y - tr.local.y), c)).min_by(|a, b| a.0.total_cmp(&b.0));
+                    eprintln!("CANDMISS scan {k}: truth {} ({:.2},{:.2},{:.0}°) loaded {} beams {}; nearest candidate {:?}", tr.vehicle.id, tr.local.x, tr.local.y, tr.local.theta.to_degrees(), tr.vehicle.loaded, tr.ego_beams,
+                        near.map(|(d, c)| format!("{d:.2} m ({:.2},{:.2},{:.0}°) loaded {}", c.pose.x, c.pose.y, c.pose.theta.to_degrees(), c.loaded)));
+                }
             }
             let band = BANDS.iter().find(|b| distance >= b.0 && distance < b.1).expect("bands cover all").2;
             let entry = bands.get_mut(band).expect("band exists");

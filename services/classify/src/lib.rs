@@ -46,9 +46,7 @@ pub struct ClassifyConfig {
     /// points on the side) form one side: a no-return beam or a stray reading splits segments,
     /// not objects.
     pub join_max_beams: u16,
-    /// Largest direction difference of lines joined into one side (rad).
-    pub join_angle: f64,
-    /// Largest offset of a joined line from the side's line (m).
+    /// Largest offset of the end points of joined lines from the longer one's line (m).
     pub join_offset: f64,
     /// A point beyond a line's end within this distance of the line's extension continues the
     /// same surface (m): the end is not a vehicle's corner.
@@ -70,7 +68,6 @@ impl Default for ClassifyConfig {
             range_sigma: 0.0067,
             continuation_distance: 0.06,
             join_max_beams: 2,
-            join_angle: 5f64.to_radians(),
             join_offset: 0.03,
             ego_outline: Outline { length: 0.80, width: 0.60 },
         }
@@ -172,22 +169,24 @@ impl Classifier {
             let (a, b) = (v(line.start), v(line.end));
             if let Some(side) = self.sides.last_mut() {
                 let prev = &lines.lines[side.last_line];
-                let dir = unit(sub(side.end, side.start));
-                let offset = |p: V2| cross(dir, sub(p, side.start)).abs();
+                // The longer of the two defines the line; the shorter one's direction is too
+                // noisy to compare, so its end points must lie on the longer one's line.
+                let side_len = norm(sub(side.end, side.start));
+                let (ref_a, ref_b) = if side_len >= norm(sub(b, a)) { (side.start, side.end) } else { (a, b) };
+                let dir = unit(sub(ref_b, ref_a));
+                let offset = |p: V2| cross(dir, sub(p, ref_a)).abs();
                 // Beams between the two lines that are not on the side: missing or stray.
                 let (last, next) = (prev.last_point as usize, line.first_point as usize);
                 let between = next.saturating_sub(last + 1);
                 let missing = (pts[next].beam.saturating_sub(pts[last].beam) as usize).saturating_sub(1 + between);
                 // Lines of one segment share their split point, so `next` can be ≤ `last`.
                 let stray = pts.get(last + 1..next).unwrap_or(&[]).iter().filter(|p| offset(v(p.position)) >= cfg.join_offset).count();
-                let turn = cross(dir, unit(sub(b, a))).abs();
                 let joins = missing + stray >= 1
                     && missing + stray <= cfg.join_max_beams as usize
                     && norm(sub(a, side.end)) < 0.3
-                    && turn < cfg.join_angle.sin()
-                    && dot(unit(sub(b, a)), dir) > 0.0
-                    && offset(a) < cfg.join_offset
-                    && offset(b) < cfg.join_offset;
+                    && line.segment != prev.segment
+                    && dot(unit(sub(b, a)), unit(sub(side.end, side.start))) > 0.0
+                    && [side.start, side.end, a, b].iter().all(|p| offset(*p) < cfg.join_offset);
                 if joins {
                     // Length-weighted direction and position; end points projected onto it.
                     let (n1, n2) = (side.points as f64, line.point_count() as f64);

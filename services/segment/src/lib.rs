@@ -3,10 +3,10 @@
 //! 1. **Segments** — adaptive breakpoint detector (Borges & Aldon 2004): consecutive points
 //!    `p_{n−1}, p_n` are split when `‖p_n − p_{n−1}‖ > r_{n−1}·sin Δφ / sin(λ − Δφ) + 3σ_r`, and
 //!    always where beams were skipped (a no-return gap is never bridged).
-//! 2. **Lines** — Iterative End Point Fit per segment: split at the point farthest from the chord
-//!    while it is farther than `split_distance`; leaves are refitted by total least squares and
-//!    split again if a point is still farther than `split_distance` from the fit, so every point
-//!    of a line lies within `split_distance` of it.
+//! 2. **Lines** — Iterative End Point Fit per segment: while some point lies farther than
+//!    `split_distance` from the total-least-squares fit of the range, split at the point farthest
+//!    from the chord (the IEPF corner); an end point off the fit is dropped from the line. So every
+//!    point of a line lies within `split_distance` of its fitted line.
 //! 3. **Merge** — collinear neighbours within a segment are merged when the refit of their union
 //!    still holds every point within `split_distance`.
 //!
@@ -158,14 +158,17 @@ impl LineExtractor {
         // Depth-first, left part first: leaves come out in scan order.
         while let Some((a, b)) = self.stack.pop() {
             let (a, b) = (a as usize, b as usize);
+            // Split when the refitted line leaves a point beyond tolerance, at the point farthest
+            // from the chord (the classic IEPF corner); judging by the fit rather than the chord
+            // keeps noisy end points from fragmenting a straight side.
             let split = if b - a >= 2 {
-                let (k, d) = farthest_from_chord(points, a, b);
-                if d > tol {
-                    Some(k)
+                let fit = fit_line(&points[a..=b]);
+                let (k_fit, d_fit) = farthest_from_fit(points, a, b, &fit);
+                if d_fit <= tol {
+                    None
                 } else {
-                    let fit = fit_line(&points[a..=b]);
-                    let (k, d) = farthest_from_fit(points, a, b, &fit);
-                    (d > tol).then_some(k)
+                    let (k_chord, d_chord) = farthest_from_chord(points, a, b);
+                    Some(if d_chord > tol { k_chord } else { k_fit })
                 }
             } else {
                 None

@@ -267,6 +267,8 @@ pub enum CandidateShape {
     SingleSide = 0,
     /// Two roughly perpendicular lines meeting in a convex corner.
     LShape = 1,
+    /// One line with one free end and one occluded end: anchored at the free end.
+    PartialSide = 2,
 }
 
 impl CandidateShape {
@@ -275,6 +277,7 @@ impl CandidateShape {
         match value {
             0 => Some(Self::SingleSide),
             1 => Some(Self::LShape),
+            2 => Some(Self::PartialSide),
             _ => None,
         }
     }
@@ -457,7 +460,7 @@ mod tests {
         assert_eq!(ClockStatus::from_u8(3), Some(ClockStatus::Holdover));
         assert_eq!(ClockStatus::from_u8(9), None);
         assert_eq!(CandidateShape::from_u8(1), Some(CandidateShape::LShape));
-        assert_eq!(CandidateShape::from_u8(2), None);
+        assert_eq!(CandidateShape::from_u8(3), None);
     }
 
     #[test]

@@ -40,6 +40,8 @@ pub struct ClassifyConfig {
     pub corner_gap: f64,
     /// Shortest leg of an L (m).
     pub min_leg: f64,
+    /// Shortest partial side (one free end, one occluded) that yields candidates (m).
+    pub min_partial_side: f64,
     /// Range noise used for the pose uncertainty (m).
     pub range_sigma: f64,
     /// Collinear lines separated by at most this many missing or stray beams (and any number of
@@ -65,6 +67,7 @@ impl Default for ClassifyConfig {
             corner_angle_tolerance: 15f64.to_radians(),
             corner_gap: 0.12,
             min_leg: 0.08,
+            min_partial_side: 0.2,
             range_sigma: 0.0067,
             continuation_distance: 0.06,
             join_max_beams: 2,
@@ -211,13 +214,16 @@ impl Classifier {
 
     fn single_side(&self, scan: &PointScan, lines: &LineScan, sensor: V2, side: &Side, out: &mut CandidateSet, stats: &mut ClassifyStats) {
         let (first, last) = (&lines.lines[side.first_line], &lines.lines[side.last_line]);
-        // A full side ends in two free corners: a side that is cut by an occluder or continues
-        // beyond a breakpoint (a grazing wall) could be any length.
-        if self.end_kind(scan, lines, first, End::First, side) != EndKind::Free
-            || self.end_kind(scan, lines, last, End::Last, side) != EndKind::Free
-        {
-            return;
-        }
+        // A full side ends in two free corners. A side cut by an occluder (or the field of view)
+        // at one end is partial: the vehicle is anchored at its free end, as generous
+        // classification asks (seed §3.3). A side continuing past a breakpoint is a wall.
+        let (start_kind, end_kind) = (self.end_kind(scan, lines, first, End::First, side), self.end_kind(scan, lines, last, End::Last, side));
+        let anchored_at = match (start_kind, end_kind) {
+            (EndKind::Free, EndKind::Free) => None,
+            (EndKind::Free, EndKind::Occluded) => Some(End::First),
+            (EndKind::Occluded, EndKind::Free) => Some(End::Last),
+            _ => return,
+        };
         let (a, b) = (side.start, side.end);
         let measured = norm(sub(b, a));
         let gap_a = end_spacings(scan, first).0;
@@ -232,13 +238,28 @@ impl Classifier {
         let tol = self.config.length_tolerance;
         for (outline, loaded) in self.outlines() {
             for (side_length, depth, along_heading) in [(outline.length, outline.width, true), (outline.width, outline.length, false)] {
-                if measured > side_length + tol || measured < side_length - (gap_a + gap_b) - tol {
-                    continue;
-                }
-                // Share the missing length between the ends in proportion to their beam spacing.
-                let missing = (side_length - measured).max(0.0);
-                let share_a = if gap_a + gap_b > 0.0 { gap_a / (gap_a + gap_b) } else { 0.5 };
-                let centre_on_side = add(mid, scale(dir, missing * (0.5 - share_a)));
+                let centre_on_side = match anchored_at {
+                    None => {
+                        if measured > side_length + tol || measured < side_length - (gap_a + gap_b) - tol {
+                            continue;
+                        }
+                        // Share the missing length between the ends in proportion to their spacing.
+                        let missing = (side_length - measured).max(0.0);
+                        let share_a = if gap_a + gap_b > 0.0 { gap_a / (gap_a + gap_b) } else { 0.5 };
+                        add(mid, scale(dir, missing * (0.5 - share_a)))
+                    }
+                    Some(anchor) => {
+                        if measured > side_length + tol || measured < self.config.min_partial_side {
+                            continue;
+                        }
+                        // The true corner lies about half a beam spacing beyond the free end.
+                        let (corner, towards, gap) = match anchor {
+                            End::First => (a, dir, gap_a),
+                            End::Last => (b, scale(dir, -1.0), gap_b),
+                        };
+                        add(corner, scale(towards, side_length / 2.0 - gap / 2.0))
+                    }
+                };
                 let centre = add(centre_on_side, scale(normal, depth / 2.0));
                 let heading_dir = if along_heading { dir } else { normal };
                 let theta = heading_dir.1.atan2(heading_dir.0);
@@ -251,7 +272,7 @@ impl Classifier {
                         length: outline.length as f32,
                         width: outline.width as f32,
                         loaded,
-                        shape: CandidateShape::SingleSide as u8,
+                        shape: if anchored_at.is_some() { CandidateShape::PartialSide } else { CandidateShape::SingleSide } as u8,
                         reserved: 0,
                         source_vehicle: lines_source(out),
                         lines: [side.first_line as u16, u16::MAX],

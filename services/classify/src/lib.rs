@@ -421,9 +421,18 @@ impl Classifier {
         if let Some(seg) = lines.segments.get(line.segment as usize) {
             let n = neighbour.unwrap_or(usize::MAX);
             if (seg.first_point as usize..=seg.last_point as usize).contains(&n) {
-                // Same segment, so no breakpoint: a bend or corner of the same object (a
-                // collinear continuation would have been part of this line).
-                return EndKind::Free;
+                // Same segment, so no breakpoint: a corner of the same object (a collinear
+                // continuation would have been part of this line). A corner ends a vehicle side
+                // only if the face around it could be a vehicle's too.
+                let adjacent = match end {
+                    End::First => side.first_line.checked_sub(1).and_then(|i| lines.lines.get(i)),
+                    End::Last => lines.lines.get(side.last_line + 1),
+                };
+                let longest = self.config.unloaded.length.max(self.config.loaded.length) + self.config.length_tolerance;
+                return match adjacent {
+                    Some(l) if l.segment == line.segment && l.length() as f64 > longest => EndKind::Continues,
+                    _ => EndKind::Free,
+                };
             }
         }
         if q.beam.abs_diff(e.beam) != 1 {

@@ -59,6 +59,10 @@ pub struct VerifyConfig {
     /// Weight of a contradicting beam against a supporting one when ranking overlapping
     /// candidates: net evidence = (support − weight · against) · grid term.
     pub against_weight: f64,
+    /// Ranking weight per [`CandidateShape`](swarm_schemas::CandidateShape) (single side,
+    /// L-shape, partial side): when overlapping outlines explain the beams equally well, the
+    /// one with more geometric evidence wins.
+    pub shape_weight: [f64; 3],
     /// Candidates closer than this to an accepted one are the same vehicle (m).
     pub suppression_radius: f64,
 }
@@ -80,6 +84,7 @@ impl Default for VerifyConfig {
             threshold: 0.7,
             min_support: 5.0,
             against_weight: 3.0,
+            shape_weight: [0.95, 1.0, 0.85],
             suppression_radius: 0.45,
         }
     }
@@ -258,7 +263,11 @@ impl Verifier {
         // Best first by net evidence, so that of overlapping outlines the one explaining the
         // most beams with the fewest contradictions wins; ties (front/back twins) keep order.
         let w = self.config.against_weight;
-        let net = |s: &CandidateScore| (s.support - w * s.against) * s.grid;
+        let shape_weight = self.config.shape_weight;
+        let net = |s: &CandidateScore| {
+            let shape = inputs[s.scan].candidates.candidates[s.candidate].shape as usize;
+            (s.support - w * s.against) * s.grid * shape_weight.get(shape).copied().unwrap_or(0.0)
+        };
         self.scores.sort_by(|a, b| net(b).total_cmp(&net(a)));
         let cfg = self.config;
         for i in 0..self.scores.len() {

@@ -32,6 +32,12 @@ enum Command {
         /// Print the built-in scenario and exit.
         #[arg(long)]
         print_default_scenario: bool,
+        /// Identity feature a verified vehicle needs (default 0.7).
+        #[arg(long)]
+        threshold: Option<f64>,
+        /// Supporting beams a verified vehicle needs (default 5).
+        #[arg(long)]
+        min_support: Option<f64>,
     },
     /// Learn beam-model parameters (EM) from readings at known distances; prints them as TOML.
     Calibrate {
@@ -59,7 +65,7 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     match cli.command {
-        Command::Eval { scenario, json, scans, print_default_scenario } => {
+        Command::Eval { scenario, json, scans, print_default_scenario, threshold, min_support } => {
             if print_default_scenario {
                 print!("{}", swarm_sim::DEFAULT_SCENARIO_TOML);
                 return Ok(());
@@ -73,6 +79,12 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             };
             let mut config = ChainConfig::default();
             config.verify.model = scenario.sensor.model;
+            if let Some(t) = threshold {
+                config.verify.threshold = t;
+            }
+            if let Some(m) = min_support {
+                config.verify.min_support = m;
+            }
             let fp = scenario.footprints;
             config.classify.unloaded = swarm_classify::Outline { length: fp.unloaded.length, width: fp.unloaded.width };
             config.classify.loaded = swarm_classify::Outline { length: fp.loaded.length, width: fp.loaded.width };

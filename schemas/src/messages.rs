@@ -267,8 +267,10 @@ pub enum CandidateShape {
     SingleSide = 0,
     /// Two roughly perpendicular lines meeting in a convex corner.
     LShape = 1,
-    /// One line with one free end and one occluded end: anchored at the free end.
+    /// One line with one free end, cut by the field of view at the other: anchored at the free end.
     PartialSide = 2,
+    /// One line with one free end, cut by an occluder at the other: anchored at the free end.
+    OccludedSide = 3,
 }
 
 impl CandidateShape {
@@ -278,6 +280,7 @@ impl CandidateShape {
             0 => Some(Self::SingleSide),
             1 => Some(Self::LShape),
             2 => Some(Self::PartialSide),
+            3 => Some(Self::OccludedSide),
             _ => None,
         }
     }
@@ -460,7 +463,7 @@ mod tests {
         assert_eq!(ClockStatus::from_u8(3), Some(ClockStatus::Holdover));
         assert_eq!(ClockStatus::from_u8(9), None);
         assert_eq!(CandidateShape::from_u8(1), Some(CandidateShape::LShape));
-        assert_eq!(CandidateShape::from_u8(3), None);
+        assert_eq!(CandidateShape::from_u8(4), None);
     }
 
     #[test]

@@ -40,8 +40,9 @@ pub struct ClassifyConfig {
     pub corner_gap: f64,
     /// Shortest leg of an L (m).
     pub min_leg: f64,
-    /// Shortest partial side (one free end, one occluded) that yields candidates (m).
+    /// Shortest partial side (one free end, one cut) that yields candidates (m).
     pub min_partial_side: f64,
+
     /// Range noise used for the pose uncertainty (m).
     pub range_sigma: f64,
     /// Collinear lines separated by at most this many missing or stray beams (and any number of
@@ -218,10 +219,15 @@ impl Classifier {
         // at one end is partial: the vehicle is anchored at its free end, as generous
         // classification asks (seed §3.3). A side continuing past a breakpoint is a wall.
         let (start_kind, end_kind) = (self.end_kind(scan, lines, first, End::First, side), self.end_kind(scan, lines, last, End::Last, side));
-        let anchored_at = match (start_kind, end_kind) {
-            (EndKind::Free, EndKind::Free) => None,
-            (EndKind::Free, EndKind::Occluded) => Some(End::First),
-            (EndKind::Occluded, EndKind::Free) => Some(End::Last),
+        let cut = |k: EndKind| match k {
+            EndKind::FieldOfView => Some(CandidateShape::PartialSide),
+            EndKind::Occluded => Some(CandidateShape::OccludedSide),
+            _ => None,
+        };
+        let (anchored_at, shape) = match (start_kind, end_kind) {
+            (EndKind::Free, EndKind::Free) => (None, CandidateShape::SingleSide),
+            (EndKind::Free, k) if cut(k).is_some() => (Some(End::First), cut(k).expect("checked")),
+            (k, EndKind::Free) if cut(k).is_some() => (Some(End::Last), cut(k).expect("checked")),
             _ => return,
         };
         let (a, b) = (side.start, side.end);
@@ -272,7 +278,7 @@ impl Classifier {
                         length: outline.length as f32,
                         width: outline.width as f32,
                         loaded,
-                        shape: if anchored_at.is_some() { CandidateShape::PartialSide } else { CandidateShape::SingleSide } as u8,
+                        shape: shape as u8,
                         reserved: 0,
                         source_vehicle: lines_source(out),
                         lines: [side.first_line as u16, u16::MAX],
@@ -295,7 +301,8 @@ impl Classifier {
         if norm(sub(s2.start, s1.end)) > cfg.corner_gap {
             return;
         }
-        // The far ends may be occluded (the legs are then partial) but must not continue.
+        // The far ends may be occluded or outside the field of view (the legs are then
+        // partial) but must not continue.
         let (l1, l2) = (&lines.lines[s1.first_line], &lines.lines[s2.last_line]);
         let (end1, end2) = (self.end_kind(scan, lines, l1, End::First, s1), self.end_kind(scan, lines, l2, End::Last, s2));
         if end1 == EndKind::Continues || end2 == EndKind::Continues {
@@ -399,6 +406,8 @@ enum EndKind {
     Free,
     /// The neighbouring beam hit something closer: the object may go on behind it.
     Occluded,
+    /// The scanner's field of view ends here: the object may go on outside it.
+    FieldOfView,
     /// The neighbouring point lies on the line's extension: the surface goes on.
     Continues,
 }
@@ -415,8 +424,7 @@ impl Classifier {
         let Some(q) = neighbour.and_then(|n| pts.get(n)) else {
             // Past the first or last valid point: the field of view may end here.
             let edge = e.beam == 0 || e.beam as u32 + 1 >= scan.beam_count;
-            let neighbour_beam_missing = !edge;
-            return if neighbour_beam_missing { EndKind::Free } else { EndKind::Occluded };
+            return if edge { EndKind::FieldOfView } else { EndKind::Free };
         };
         if let Some(seg) = lines.segments.get(line.segment as usize) {
             let n = neighbour.unwrap_or(usize::MAX);

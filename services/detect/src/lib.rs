@@ -21,7 +21,7 @@ mod grid;
 pub use grid::{GridConfig, OccupancyGrid};
 
 use serde::{Deserialize, Serialize};
-use swarm_schemas::{CandidateSet, Detection, DetectionSet, PointScan, Pose2, VehicleCandidate, MAX_BEAMS, MAX_CONTRIBUTORS};
+use swarm_schemas::{CandidateSet, CandidateShape, Detection, DetectionSet, PointScan, Pose2, VehicleCandidate, MAX_BEAMS, MAX_CONTRIBUTORS};
 use swarm_sensor_model::BeamModel;
 
 /// Parameters of verification.
@@ -59,10 +59,10 @@ pub struct VerifyConfig {
     /// Weight of a contradicting beam against a supporting one when ranking overlapping
     /// candidates: net evidence = (support − weight · against) · grid term.
     pub against_weight: f64,
-    /// Ranking weight per [`CandidateShape`](swarm_schemas::CandidateShape) (single side,
-    /// L-shape, partial side): when overlapping outlines explain the beams equally well, the
+    /// Ranking weight per [`CandidateShape`] (single side, L-shape, partial side, occluded
+    /// side): when overlapping outlines explain the beams equally well, the
     /// one with more geometric evidence wins.
-    pub shape_weight: [f64; 3],
+    pub shape_weight: [f64; 4],
     /// Candidates closer than this to an accepted one are the same vehicle (m).
     pub suppression_radius: f64,
 }
@@ -84,7 +84,7 @@ impl Default for VerifyConfig {
             threshold: 0.7,
             min_support: 5.0,
             against_weight: 3.0,
-            shape_weight: [0.95, 1.0, 0.85],
+            shape_weight: [0.95, 1.0, 0.85, 0.85],
             suppression_radius: 0.45,
         }
     }
@@ -276,6 +276,11 @@ impl Verifier {
                 continue;
             }
             let c = inputs[sc.scan].candidates.candidates[sc.candidate];
+            // A side cut by an occluder looks the same at a rack's corner as at a vehicle's: one
+            // view cannot tell them apart, so it needs a second scan's support.
+            if c.shape == CandidateShape::OccludedSide as u8 && sc.contributors.count_ones() < 2 {
+                continue;
+            }
             let taken = out.detections.iter().any(|d| {
                 (d.pose.x - c.pose.x).hypot(d.pose.y - c.pose.y) < cfg.suppression_radius
             });

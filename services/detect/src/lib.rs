@@ -261,14 +261,15 @@ impl Verifier {
         stats.candidates = self.scores.len();
 
         // Best first by net evidence, so that of overlapping outlines the one explaining the
-        // most beams with the fewest contradictions wins; ties (front/back twins) keep order.
+        // most beams with the fewest contradictions wins.
         let w = self.config.against_weight;
         let shape_weight = self.config.shape_weight;
         let net = |s: &CandidateScore| {
             let shape = inputs[s.scan].candidates.candidates[s.candidate].shape as usize;
             (s.support - w * s.against) * s.grid * shape_weight.get(shape).copied().unwrap_or(0.0)
         };
-        self.scores.sort_by(|a, b| net(b).total_cmp(&net(a)));
+        // Unstable sort: the stable one allocates; the index tie-break keeps it deterministic.
+        self.scores.sort_unstable_by(|a, b| net(b).total_cmp(&net(a)).then((a.scan, a.candidate).cmp(&(b.scan, b.candidate))));
         let cfg = self.config;
         for i in 0..self.scores.len() {
             let sc = self.scores[i];

@@ -176,7 +176,9 @@ mod tests {
 
     #[test]
     fn density_integrates_to_one_over_the_continuous_part() {
-        let m = BeamModel { z_max: 0.0, z_hit: 0.97, ..BeamModel::sick_s300() };
+        let s300 = BeamModel::sick_s300();
+        let m = BeamModel { z_max: 0.0, z_hit: 1.0 - s300.z_short - s300.z_rand, ..s300 };
+        assert!(m.validate().is_ok());
         let z_star = 4.0;
         let step = 0.0005;
         let mut area = 0.0;

@@ -419,6 +419,53 @@ pub struct ClockState {
     pub bound_growth_ns_per_s: f64,
 }
 
+/// A stage's heartbeat and counters, published about once a second and on every change of
+/// state; the supervisor watches it for liveness and `swarm status` shows it.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("swarm::StageStatus")]
+pub struct StageStatus {
+    /// Stage name, UTF-8, zero-padded.
+    pub name: [u8; 32],
+    /// Process id.
+    pub pid: u32,
+    /// Heartbeat counter, incremented per status message.
+    pub beat: u32,
+    /// Local monotonic time of this status (ns).
+    pub monotonic_ns: i64,
+    /// Messages received.
+    pub messages_in: u64,
+    /// Messages published.
+    pub messages_out: u64,
+    /// Input messages dropped (overflow, no match, late).
+    pub dropped: u64,
+    /// Input messages rejected as invalid (bad beams, bad geometry, corrupt telegrams, …).
+    pub rejected: u64,
+    /// Processing latency percentiles since start (ns): p50, p99, max.
+    pub latency_ns: [u64; 3],
+    /// Stage-specific counters (the merge gate: merged, too old, from the future, clock not
+    /// synchronised, unknown vehicle; the scanner: bad telegrams, resynchronisations, …).
+    pub counters: [u64; 8],
+}
+
+impl StageStatus {
+    /// The name as a string (invalid UTF-8 shows as `?`).
+    pub fn name_str(&self) -> &str {
+        let len = self.name.iter().position(|&b| b == 0).unwrap_or(self.name.len());
+        core::str::from_utf8(&self.name[..len]).unwrap_or("?")
+    }
+
+    /// Sets the name, cut at 32 bytes on a character boundary.
+    pub fn set_name(&mut self, name: &str) {
+        self.name = [0; 32];
+        let mut end = name.len().min(32);
+        while !name.is_char_boundary(end) {
+            end -= 1;
+        }
+        self.name[..end].copy_from_slice(&name.as_bytes()[..end]);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

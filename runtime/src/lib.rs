@@ -1,0 +1,314 @@
+//! The swarm runtime: typed zero-copy publish/subscribe between stage processes over iceoryx2
+//! shared memory, with event-driven wake-up, and the harness every stage process runs in.
+//!
+//! - [`Runtime`]: one iceoryx2 node with its own resource **prefix**, so two runtime instances
+//!   (two vehicles, two tests) on one host never see each other's services.
+//! - [`Publisher`] / [`Subscriber`]: a pub/sub service plus a paired event service per topic.
+//!   Publishing loans a sample, lets the caller write the message in place, sends it and notifies;
+//!   a subscriber's listener wakes a WaitSet — no busy polling, no sleep polling.
+//! - [`Stage`]: the loop of a stage process: wait for input events or ticks, call the stage,
+//!   count messages, time the processing, publish a heartbeat ([`StageStatus`]) for the
+//!   supervisor, stop cleanly on SIGINT/SIGTERM.
+#![deny(missing_docs)]
+
+mod metrics;
+mod stage;
+
+pub use iceoryx2;
+pub use metrics::LatencyHistogram;
+pub use stage::{Event, Flow, Stage, StageCounters, StopReason};
+
+use core::fmt::Debug;
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use iceoryx2_bb_container::semantic_string::SemanticString;
+use iceoryx2_bb_system_types::file_name::FileName;
+use swarm_schemas::{CandidateSet, DetectionSet, LaserScan, LineScan, PointScan, StageStatus};
+
+/// Environment variable through which the supervisor hands each stage its iceoryx2 prefix.
+pub const PREFIX_ENV: &str = "SWARM_IOX2_PREFIX";
+
+/// The prefix a runtime uses unless told otherwise.
+pub const DEFAULT_PREFIX: &str = "swarm_";
+
+/// What can go wrong in the runtime. iceoryx2's errors are kept as text with the operation.
+#[derive(Debug, thiserror::Error)]
+pub enum RuntimeError {
+    /// An iceoryx2 operation failed.
+    #[error("{operation}: {detail}")]
+    Ipc {
+        /// What was attempted.
+        operation: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+    /// A name is not a valid iceoryx2 service, node or prefix name.
+    #[error("invalid name {0:?}")]
+    InvalidName(String),
+}
+
+fn ipc<E: Debug>(operation: impl Into<String>) -> impl FnOnce(E) -> RuntimeError {
+    let operation = operation.into();
+    move |e| RuntimeError::Ipc { operation, detail: format!("{e:?}") }
+}
+
+/// Message types whose all-zero bit pattern is a valid value, so a loaned sample can be
+/// zeroed in place instead of building a large value on the stack and copying it.
+///
+/// # Safety
+/// Every field (recursively) must accept all-zero bytes: integers, floats, arrays of those and
+/// [`FixedVec`](swarm_schemas::FixedVec) (length 0). No references, `bool`, enums or `NonZero`.
+pub unsafe trait ZeroInit: ZeroCopySend + Debug + 'static {}
+
+// SAFETY: these schema types consist of integers, floats, fixed arrays and FixedVecs only.
+unsafe impl ZeroInit for LaserScan {}
+unsafe impl ZeroInit for PointScan {}
+unsafe impl ZeroInit for LineScan {}
+unsafe impl ZeroInit for CandidateSet {}
+unsafe impl ZeroInit for DetectionSet {}
+unsafe impl ZeroInit for StageStatus {}
+unsafe impl ZeroInit for swarm_schemas::ClockState {}
+
+/// iceoryx2 configuration of a runtime instance with resource prefix `prefix`.
+pub fn ipc_config(prefix: &str) -> Result<Config, RuntimeError> {
+    let mut config = Config::default();
+    config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|_| RuntimeError::InvalidName(prefix.to_string()))?;
+    Ok(config)
+}
+
+/// Queue sizes shared by every process opening a topic (on open they are minimum requirements,
+/// so all processes must ask for the same).
+mod qos {
+    pub const SUBSCRIBER_BUFFER: usize = 16;
+    pub const BORROWED_SAMPLES: usize = 8;
+    pub const MAX_PUBLISHERS: usize = 8;
+    pub const MAX_SUBSCRIBERS: usize = 16;
+    pub const MAX_NODES: usize = 64;
+    pub const MAX_EVENT_PORTS: usize = 16;
+}
+
+/// One iceoryx2 node of a runtime instance.
+pub struct Runtime {
+    node: Node<ipc::Service>,
+    config: Config,
+    prefix: String,
+}
+
+impl Runtime {
+    /// A node named `name` in the runtime instance with prefix `prefix`.
+    pub fn new(prefix: &str, name: &str) -> Result<Self, RuntimeError> {
+        let config = ipc_config(prefix)?;
+        let node_name = NodeName::new(name).map_err(|_| RuntimeError::InvalidName(name.to_string()))?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .config(&config)
+            .create::<ipc::Service>()
+            .map_err(ipc(format!("create node {name}")))?;
+        Ok(Self { node, config, prefix: prefix.to_string() })
+    }
+
+    /// A node in the instance named by [`PREFIX_ENV`] (default [`DEFAULT_PREFIX`]).
+    pub fn from_env(name: &str) -> Result<Self, RuntimeError> {
+        let prefix = std::env::var(PREFIX_ENV).unwrap_or_else(|_| DEFAULT_PREFIX.to_string());
+        Self::new(&prefix, name)
+    }
+
+    /// The resource prefix.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// The iceoryx2 node.
+    pub fn node(&self) -> &Node<ipc::Service> {
+        &self.node
+    }
+
+    /// The iceoryx2 configuration.
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    fn service_name(topic: &str) -> Result<ServiceName, RuntimeError> {
+        ServiceName::new(&format!("swarm/{topic}")).map_err(|_| RuntimeError::InvalidName(topic.to_string()))
+    }
+
+    fn event_service(&self, topic: &str) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, RuntimeError> {
+        let name = Self::service_name(&format!("{topic}/event"))?;
+        self.node
+            .service_builder(&name)
+            .event()
+            .max_notifiers(qos::MAX_EVENT_PORTS)
+            .max_listeners(qos::MAX_EVENT_PORTS)
+            .max_nodes(qos::MAX_NODES)
+            .open_or_create()
+            .map_err(ipc(format!("open event service {topic}")))
+    }
+
+    fn pubsub_service<T: ZeroCopySend + Debug + 'static>(
+        &self,
+        topic: &str,
+    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, RuntimeError> {
+        self.node
+            .service_builder(&Self::service_name(topic)?)
+            .publish_subscribe::<T>()
+            .subscriber_max_buffer_size(qos::SUBSCRIBER_BUFFER)
+            .subscriber_max_borrowed_samples(qos::BORROWED_SAMPLES)
+            .history_size(0)
+            .max_publishers(qos::MAX_PUBLISHERS)
+            .max_subscribers(qos::MAX_SUBSCRIBERS)
+            .max_nodes(qos::MAX_NODES)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(ipc(format!("open topic {topic}")))
+    }
+
+    /// A publisher on `topic`.
+    pub fn publisher<T: ZeroInit>(&self, topic: &str) -> Result<Publisher<T>, RuntimeError> {
+        let publisher = self
+            .pubsub_service::<T>(topic)?
+            .publisher_builder()
+            .max_loaned_samples(2)
+            .create()
+            .map_err(ipc(format!("create publisher {topic}")))?;
+        let notifier = self.event_service(topic)?.notifier_builder().create().map_err(ipc(format!("create notifier {topic}")))?;
+        Ok(Publisher { publisher, notifier, topic: topic.to_string() })
+    }
+
+    /// A subscriber on `topic`.
+    pub fn subscriber<T: ZeroInit>(&self, topic: &str) -> Result<Subscriber<T>, RuntimeError> {
+        let subscriber = self
+            .pubsub_service::<T>(topic)?
+            .subscriber_builder()
+            .buffer_size(qos::SUBSCRIBER_BUFFER)
+            .create()
+            .map_err(ipc(format!("create subscriber {topic}")))?;
+        let listener = self.event_service(topic)?.listener_builder().create().map_err(ipc(format!("create listener {topic}")))?;
+        Ok(Subscriber { subscriber, listener, topic: topic.to_string() })
+    }
+}
+
+/// Publishing side of a topic.
+pub struct Publisher<T: ZeroInit> {
+    publisher: iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>,
+    notifier: Notifier<ipc::Service>,
+    topic: String,
+}
+
+impl<T: ZeroInit> Publisher<T> {
+    /// Loans a sample, zeroes it, lets `fill` write the message in place and, if `fill` returns
+    /// true, sends it and wakes the subscribers. Returns whether it was sent.
+    pub fn publish(&self, fill: impl FnOnce(&mut T) -> bool) -> Result<bool, RuntimeError> {
+        let mut sample = self.publisher.loan_uninit().map_err(ipc(format!("loan on {}", self.topic)))?;
+        // SAFETY: `T: ZeroInit` — all-zero bytes are a valid `T`.
+        let mut sample = unsafe {
+            core::ptr::write_bytes(sample.payload_mut().as_mut_ptr(), 0, 1);
+            sample.assume_init()
+        };
+        if !fill(sample.payload_mut()) {
+            return Ok(false); // dropping an unsent sample returns it to the pool
+        }
+        sample.send().map_err(ipc(format!("send on {}", self.topic)))?;
+        self.notifier.notify().map_err(ipc(format!("notify on {}", self.topic)))?;
+        Ok(true)
+    }
+
+    /// Topic name.
+    pub fn topic(&self) -> &str {
+        &self.topic
+    }
+
+    /// Connects subscribers that appeared since the last send.
+    pub fn update_connections(&self) -> Result<(), RuntimeError> {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        self.publisher.update_connections().map_err(ipc(format!("update connections of {}", self.topic)))
+    }
+}
+
+/// Receiving side of a topic; its listener wakes a [`Stage`].
+pub struct Subscriber<T: ZeroInit> {
+    subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>,
+    listener: Listener<ipc::Service>,
+    topic: String,
+}
+
+/// A received message, borrowed from shared memory until dropped.
+pub type Received<T> = Sample<ipc::Service, T, ()>;
+
+impl<T: ZeroInit> Subscriber<T> {
+    /// The listener to attach to a WaitSet.
+    pub fn listener(&self) -> &Listener<ipc::Service> {
+        &self.listener
+    }
+
+    /// Consumes pending wake-up events (the WaitSet would wake again otherwise).
+    pub fn clear_events(&self) {
+        let _ = self.listener.try_wait(|_| {});
+    }
+
+    /// The next message, if any.
+    pub fn receive(&self) -> Result<Option<Received<T>>, RuntimeError> {
+        self.subscriber.receive().map_err(ipc(format!("receive on {}", self.topic)))
+    }
+
+    /// Topic name.
+    pub fn topic(&self) -> &str {
+        &self.topic
+    }
+
+    /// Blocks until a message arrives or `timeout` passes (for tools and tests, not stages).
+    pub fn receive_timeout(&self, timeout: core::time::Duration) -> Result<Option<Received<T>>, RuntimeError> {
+        if let Some(s) = self.receive()? {
+            return Ok(Some(s));
+        }
+        let _ = self.listener.timed_wait(|_| {}, timeout).map_err(ipc(format!("wait on {}", self.topic)))?;
+        self.receive()
+    }
+}
+
+/// Topic names shared by the stages.
+pub mod topics {
+    /// Raw scans of vehicle `vehicle`, sensor `sensor`.
+    pub fn scan(vehicle: u32, sensor: u32) -> String {
+        format!("v{vehicle}/s{sensor}/scan")
+    }
+    /// Points of all scans in the ego frame.
+    pub const POINTS: &str = "ego/points";
+    /// Lines of all scans.
+    pub const LINES: &str = "ego/lines";
+    /// Candidates of all scans.
+    pub const CANDIDATES: &str = "ego/candidates";
+    /// Verified detections.
+    pub const DETECTIONS: &str = "ego/detections";
+    /// Heartbeat and counters of stage `name`.
+    pub fn status(name: &str) -> String {
+        format!("status/{name}")
+    }
+}
+
+/// Removes the iceoryx2 resources of dead nodes of the instance with prefix `prefix`; returns
+/// how many dead nodes were cleaned.
+pub fn remove_dead_nodes(prefix: &str) -> Result<usize, RuntimeError> {
+    let config = ipc_config(prefix)?;
+    let mut dead = Vec::new();
+    Node::<ipc::Service>::list(&config, |state| {
+        if let NodeState::Dead(view) = state {
+            dead.push(view);
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(ipc("list nodes"))?;
+    let n = dead.len();
+    for view in dead {
+        let _ = view.try_remove_stale_resources();
+    }
+    Ok(n)
+}
+
+/// Sets up `tracing` output on stderr with a `RUST_LOG`-style filter (default `info`).
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
+}

@@ -21,7 +21,7 @@ use swarm_schemas::{DetectionSet, LaserScan, Pose2};
 use swarm_sim::{Scenario, ScanTruth, Simulator, VehicleState};
 
 use crate::chain::{Chain, ChainConfig};
-use crate::gate::{GateCounts, MergeGate};
+use swarm_detect::gate::{GateCounts, MergeGate};
 
 /// Distance bands of the report (m): 0–2, 2–4, 4–6, 6–8, 8+.
 pub const BANDS: [(f64, f64, &str); 5] =

@@ -5,4 +5,4 @@
 pub mod calibrate;
 pub mod chain;
 pub mod eval;
-pub mod gate;
+pub mod supervisor;

@@ -39,6 +39,36 @@ enum Command {
         #[arg(long)]
         min_support: Option<f64>,
     },
+    /// Run the vehicle: every stage its own process, supervised (default: the simulated
+    /// LivingLab vehicle 0 with two simulated peers).
+    Run {
+        /// Vehicle configuration (TOML); default: the built-in simulated vehicle.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Stop by itself after this many seconds.
+        #[arg(long)]
+        duration: Option<f64>,
+        /// iceoryx2 resource prefix (overrides the configuration's).
+        #[arg(long)]
+        prefix: Option<String>,
+        /// Print the built-in configuration and exit.
+        #[arg(long)]
+        print_default_config: bool,
+    },
+    /// Show the stages of a running instance: pid, state, restarts, rates, latency, gate counts.
+    Status {
+        /// iceoryx2 resource prefix of the instance.
+        #[arg(long, default_value = swarm_runtime::DEFAULT_PREFIX)]
+        prefix: String,
+    },
+    /// Run one stage process (the supervisor starts these; config in SWARM_STAGE_CONFIG).
+    #[command(hide = true)]
+    Stage {
+        /// scanner, transform, segment, classify or detect.
+        kind: String,
+        /// Stage name (its heartbeat topic).
+        name: String,
+    },
     /// Learn beam-model parameters (EM) from readings at known distances; prints them as TOML.
     Calibrate {
         /// Readings: one `z` or `z z_true` per line (m).
@@ -96,6 +126,35 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                     .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
             }
             Ok(())
+        }
+        Command::Run { config, duration, prefix, print_default_config } => {
+            if print_default_config {
+                print!("{}", swarm::supervisor::config::DEFAULT_VEHICLE_TOML);
+                return Ok(());
+            }
+            swarm_runtime::init_logging();
+            let text = match &config {
+                Some(path) => std::fs::read_to_string(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?,
+                None => swarm::supervisor::config::DEFAULT_VEHICLE_TOML.to_string(),
+            };
+            let cfg = swarm::supervisor::config::VehicleConfig::from_toml(&text)
+                .map_err(|e| format!("{}: {e}", config.as_ref().map_or("built-in configuration".to_string(), |p| p.display().to_string())))?;
+            let options = swarm::supervisor::RunOptions { duration: duration.map(std::time::Duration::from_secs_f64), prefix };
+            swarm::supervisor::run(&cfg, &options)
+        }
+        Command::Status { prefix } => swarm::supervisor::print_status(&prefix),
+        Command::Stage { kind, name } => {
+            swarm_runtime::init_logging();
+            let config = swarm_runtime::stage_config_text();
+            let result = match kind.as_str() {
+                "scanner" => swarm_scanner::process::run(&name, &config),
+                "transform" => swarm_transform::process::run(&name, &config),
+                "segment" => swarm_segment::process::run(&name, &config),
+                "classify" => swarm_classify::process::run(&name, &config),
+                "detect" => swarm_detect::process::run(&name, &config),
+                other => return Err(format!("unknown stage kind {other:?}").into()),
+            };
+            result.map_err(|e| format!("stage {name}: {e}").into())
         }
         Command::Calibrate { readings, distance, range_max } => {
             let initial = BeamModel { range_max, ..BeamModel::sick_s300() };

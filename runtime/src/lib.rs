@@ -12,10 +12,12 @@
 #![deny(missing_docs)]
 
 mod metrics;
+mod pairing;
 mod stage;
 
 pub use iceoryx2;
 pub use metrics::LatencyHistogram;
+pub use pairing::{Pairing, ScanKey};
 pub use stage::{Event, Flow, Stage, StageCounters, StopReason};
 
 use core::fmt::Debug;
@@ -288,6 +290,19 @@ pub mod topics {
     }
 }
 
+/// The stage configuration the supervisor hands a stage in this environment variable (TOML).
+pub const STAGE_CONFIG_ENV: &str = "SWARM_STAGE_CONFIG";
+
+/// Reads and parses the stage configuration from [`STAGE_CONFIG_ENV`] (empty when unset).
+pub fn stage_config_text() -> String {
+    std::env::var(STAGE_CONFIG_ENV).unwrap_or_default()
+}
+
+/// Key of a header: vehicle, sensor, sequence.
+pub fn key_of(h: &swarm_schemas::Header) -> ScanKey {
+    (h.vehicle_id, h.sensor_id, h.sequence)
+}
+
 /// Removes the iceoryx2 resources of dead nodes of the instance with prefix `prefix`; returns
 /// how many dead nodes were cleaned.
 pub fn remove_dead_nodes(prefix: &str) -> Result<usize, RuntimeError> {
@@ -305,6 +320,45 @@ pub fn remove_dead_nodes(prefix: &str) -> Result<usize, RuntimeError> {
         let _ = view.try_remove_stale_resources();
     }
     Ok(n)
+}
+
+/// Nodes of the instance with prefix `prefix` that are alive.
+pub fn alive_nodes(prefix: &str) -> Result<usize, RuntimeError> {
+    let config = ipc_config(prefix)?;
+    let mut alive = 0;
+    Node::<ipc::Service>::list(&config, |state| {
+        if matches!(state, NodeState::Alive(_)) {
+            alive += 1;
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(ipc("list nodes"))?;
+    Ok(alive)
+}
+
+/// Leaves no trace of a stopped instance: removes dead nodes' resources and, once no node of the
+/// instance is alive, iceoryx2's per-prefix management file in /dev/shm and the (then empty)
+/// iceoryx2 directories under the temp dir.
+pub fn cleanup_instance(prefix: &str) -> Result<(), RuntimeError> {
+    remove_dead_nodes(prefix)?;
+    if alive_nodes(prefix)? > 0 {
+        return Ok(());
+    }
+    if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+        for e in entries.flatten() {
+            let name = e.file_name();
+            let name = name.to_string_lossy();
+            if name.starts_with(prefix) && name.ends_with(".global_mgmt") {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+    let root = std::env::temp_dir().join("iceoryx2");
+    for sub in ["nodes", "services"] {
+        let _ = std::fs::remove_dir(root.join(sub)); // only if empty: other instances may live there
+    }
+    let _ = std::fs::remove_dir(&root);
+    Ok(())
 }
 
 /// Sets up `tracing` output on stderr with a `RUST_LOG`-style filter (default `info`).

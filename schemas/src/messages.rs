@@ -184,6 +184,9 @@ pub struct PointScan {
     pub frame_vehicle_id: u32,
     /// Beams in the source scan.
     pub beam_count: u32,
+    /// Map pose of the target frame (the ego vehicle's pose it was transformed with), so that
+    /// data can be re-based onto the ego pose of another instant.
+    pub frame_pose: Pose2,
     /// Sensor pose in the target frame.
     pub sensor_pose: Pose2,
     /// Angle of the source scan's first beam in the sensor frame (rad).
@@ -251,6 +254,8 @@ pub struct LineScan {
     pub frame_vehicle_id: u32,
     /// Padding, always 0.
     pub reserved: u32,
+    /// Map pose of the target frame.
+    pub frame_pose: Pose2,
     /// Sensor pose in the target frame.
     pub sensor_pose: Pose2,
     /// Segments (clusters) between breakpoints.
@@ -324,6 +329,8 @@ pub struct CandidateSet {
     pub frame_vehicle_id: u32,
     /// Padding, always 0.
     pub reserved: u32,
+    /// Map pose of the target frame.
+    pub frame_pose: Pose2,
     /// The candidates.
     pub candidates: FixedVec<VehicleCandidate, MAX_CANDIDATES>,
 }

@@ -11,6 +11,8 @@
 //! by up to one beam spacing at each end, because the true corners lie between beams.
 #![deny(missing_docs)]
 
+pub mod process;
+
 use serde::{Deserialize, Serialize};
 use swarm_schemas::{CandidateSet, CandidateShape, LineScan, LineSegment, Point2, PointScan, Pose2, VehicleCandidate};
 
@@ -148,6 +150,7 @@ impl Classifier {
         let mut stats = ClassifyStats::default();
         out.header = lines.header;
         out.frame_vehicle_id = lines.frame_vehicle_id;
+        out.frame_pose = lines.frame_pose;
         out.candidates.clear();
         let sensor = (lines.sensor_pose.x, lines.sensor_pose.y);
         self.join_sides(points, lines);

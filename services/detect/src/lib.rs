@@ -16,7 +16,9 @@
 //! within `suppression_radius`; agreeing ones refine its pose by an inverse-variance average.
 #![deny(missing_docs)]
 
+pub mod gate;
 mod grid;
+pub mod process;
 
 pub use grid::{GridConfig, OccupancyGrid};
 
@@ -511,3 +513,27 @@ pub struct GridEvidence {
 
 #[cfg(test)]
 mod tests;
+
+/// Re-bases a foreign scan's points and candidates from the ego pose they were transformed with
+/// (`frame_pose`) onto the ego pose `to` of the ego scan they are fused with.
+pub fn rebase(points: &mut PointScan, candidates: &mut CandidateSet, to: &Pose2) {
+    let from = points.frame_pose;
+    // T = to⁻¹ ∘ from
+    let (ct, st) = (to.theta.cos(), to.theta.sin());
+    let (dx, dy) = (from.x - to.x, from.y - to.y);
+    let (tx, ty, dtheta) = (ct * dx + st * dy, -st * dx + ct * dy, from.theta - to.theta);
+    let (c, s) = (dtheta.cos(), dtheta.sin());
+    let apply = |x: f64, y: f64| (tx + c * x - s * y, ty + s * x + c * y);
+    for p in points.points.as_mut_slice() {
+        let (x, y) = apply(p.position.x as f64, p.position.y as f64);
+        p.position = swarm_schemas::Point2::new(x as f32, y as f32);
+    }
+    let (x, y) = apply(points.sensor_pose.x, points.sensor_pose.y);
+    points.sensor_pose = Pose2::new(x, y, wrap(points.sensor_pose.theta + dtheta));
+    points.frame_pose = *to;
+    for cand in candidates.candidates.as_mut_slice() {
+        let (x, y) = apply(cand.pose.x, cand.pose.y);
+        cand.pose = Pose2::new(x, y, wrap(cand.pose.theta + dtheta));
+    }
+    candidates.frame_pose = *to;
+}

@@ -13,6 +13,8 @@
 //! Works on reusable buffers: after construction, no allocation per scan.
 #![deny(missing_docs)]
 
+pub mod process;
+
 mod fit;
 
 pub use fit::{fit_line, LineFit};
@@ -113,6 +115,7 @@ impl LineExtractor {
         let mut stats = SegmentStats::default();
         out.header = scan.header;
         out.frame_vehicle_id = scan.frame_vehicle_id;
+        out.frame_pose = scan.frame_pose;
         out.sensor_pose = scan.sensor_pose;
         out.segments.clear();
         out.lines.clear();

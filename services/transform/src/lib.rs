@@ -6,6 +6,8 @@
 //! `range_max`) are skipped and counted by reason in [`PointScan::invalid`]; they never become points.
 #![deny(missing_docs)]
 
+pub mod process;
+
 use nalgebra::{Isometry2, Point2 as NPoint2, Vector2};
 use swarm_schemas::{InvalidBeams, LaserScan, Point2, PointScan, Pose2, ScanPoint, MAX_BEAMS};
 
@@ -124,6 +126,7 @@ impl ScanTransformer {
             isometry(ego_pose).inverse() * isometry(&h.vehicle_pose) * isometry(&h.sensor_mount);
         out.header = *h;
         out.frame_vehicle_id = ego_vehicle;
+        out.frame_pose = *ego_pose;
         out.beam_count = ranges.len() as u32;
         out.sensor_pose = pose_of(&sensor_in_ego);
         out.angle_min = scan.angle_min;

@@ -20,7 +20,7 @@ pub enum Rejection {
 }
 
 /// Rejection counters.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct GateCounts {
     /// Merged.
     pub merged: u64,
@@ -49,6 +49,17 @@ impl GateCounts {
     /// All rejections.
     pub fn rejected(&self) -> u64 {
         self.too_old + self.from_the_future + self.clock_not_synchronised + self.unknown_vehicle
+    }
+
+    /// As the stage-specific counters of a [`StageStatus`](swarm_schemas::StageStatus).
+    pub fn to_counters(&self) -> [u64; 5] {
+        [self.merged, self.too_old, self.from_the_future, self.clock_not_synchronised, self.unknown_vehicle]
+    }
+
+    /// From the stage-specific counters of a [`StageStatus`](swarm_schemas::StageStatus).
+    pub fn from_counters(c: &[u64]) -> Self {
+        let get = |i: usize| c.get(i).copied().unwrap_or(0);
+        Self { merged: get(0), too_old: get(1), from_the_future: get(2), clock_not_synchronised: get(3), unknown_vehicle: get(4) }
     }
 }
 

@@ -1,0 +1,61 @@
+//! The classify stage process: lines (paired with their points) in, vehicle candidates out.
+
+use std::time::Instant;
+
+use swarm_runtime::{key_of, topics, Event, Flow, Pairing, Stage};
+use swarm_schemas::{CandidateSet, LineScan, PointScan};
+
+use crate::{ClassifyConfig, Classifier};
+
+/// Runs the process until SIGINT/SIGTERM; `config` is a [`ClassifyConfig`] in TOML.
+pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+    let cfg: ClassifyConfig = toml::from_str(config)?;
+    let mut stage = Stage::new(stage_name)?;
+    let points_in = stage.runtime().subscriber::<PointScan>(topics::POINTS)?;
+    let lines_in = stage.runtime().subscriber::<LineScan>(topics::LINES)?;
+    let out = stage.runtime().publisher::<CandidateSet>(topics::CANDIDATES)?;
+    let mut classifier = Classifier::new(cfg);
+    // Points arrive before their lines: hold them (borrowed, not copied) until the lines come.
+    let mut points = Pairing::new(6, |p: &PointScan| key_of(&p.header));
+    let mut failure = None;
+    stage.run(&[points_in.listener(), lines_in.listener()], None, |event, c| {
+        let result = (|| -> Result<(), swarm_runtime::RuntimeError> {
+            if event == Event::Input(0) {
+                while let Some(p) = points_in.receive()? {
+                    if points.insert(p) {
+                        c.dropped += 1;
+                    }
+                }
+            }
+            while let Some(lines) = lines_in.receive()? {
+                c.messages_in += 1;
+                let start = Instant::now();
+                let (found, stale) = points.take(key_of(&lines.header));
+                c.dropped += stale as u64;
+                let Some(p) = found else {
+                    c.dropped += 1; // its points were never seen or aged out
+                    continue;
+                };
+                out.publish(|set| {
+                    let stats = classifier.classify(&p, &lines, set);
+                    c.counters[0] += stats.overflow as u64;
+                    true
+                })?;
+                c.messages_out += 1;
+                c.processed(start);
+            }
+            Ok(())
+        })();
+        match result {
+            Ok(()) => Flow::Continue,
+            Err(e) => {
+                failure = Some(e);
+                Flow::Stop
+            }
+        }
+    })?;
+    match failure {
+        Some(e) => Err(e.into()),
+        None => Ok(()),
+    }
+}

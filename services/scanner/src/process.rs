@@ -1,0 +1,161 @@
+//! The scanner stage process.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use serde::Deserialize;
+use swarm_runtime::{topics, Event, Flow, Stage};
+use swarm_schemas::{LaserScan, Pose2};
+use swarm_sim::{Scenario, ScanTruth, Simulator};
+
+/// Where scans come from.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(tag = "source", rename_all = "lowercase", deny_unknown_fields)]
+pub enum Source {
+    /// The LivingLab simulator.
+    Sim {
+        /// Scenario file; the built-in LivingLab when absent.
+        #[serde(default)]
+        scenario: Option<PathBuf>,
+        /// Error of this vehicle's clock after synchronisation (ms): added to every stamp, not to
+        /// the published bound, so a receiver cannot know it.
+        #[serde(default)]
+        clock_error_ms: f64,
+        /// Published error bound (ms); the scenario's when absent.
+        #[serde(default)]
+        error_bound_ms: Option<f64>,
+        /// Fleet time (Unix ns) of simulation time 0; the supervisor sets one for all scanners.
+        start_unix_ns: i64,
+    },
+    /// Recorded scans (LMS111 JSON or CARMEN log), replayed in a loop.
+    File {
+        /// The recording.
+        path: PathBuf,
+        /// Scans per second.
+        #[serde(default = "default_rate")]
+        rate_hz: f64,
+        /// Range limit of the recording's scanner (m).
+        #[serde(default = "default_range_max")]
+        range_max: f32,
+    },
+}
+
+fn default_rate() -> f64 {
+    25.0
+}
+
+fn default_range_max() -> f32 {
+    30.0
+}
+
+/// Configuration of the process. (Unknown keys are rejected by [`Source`]; serde cannot deny
+/// them on a struct with a flattened enum.)
+#[derive(Debug, Clone, Deserialize)]
+pub struct ScannerProcessConfig {
+    /// Vehicle carrying the sensor.
+    pub vehicle: u32,
+    /// Sensor id on the vehicle.
+    pub sensor: u32,
+    /// The source.
+    #[serde(flatten)]
+    pub source: Source,
+}
+
+fn unix_ns() -> i64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64)
+}
+
+/// Runs the process until SIGINT/SIGTERM.
+pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+    let cfg: ScannerProcessConfig = toml::from_str(config)?;
+    let mut stage = Stage::new(stage_name)?;
+    let out = stage.runtime().publisher::<LaserScan>(&topics::scan(cfg.vehicle, cfg.sensor))?;
+    match cfg.source {
+        Source::Sim { scenario, clock_error_ms, error_bound_ms, start_unix_ns } => {
+            let mut scenario = match scenario {
+                Some(p) => Scenario::from_toml(&std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))?)?,
+                None => Scenario::livinglab(),
+            };
+            scenario.clock.epoch_ns = start_unix_ns;
+            if let Some(b) = error_bound_ms {
+                scenario.clock.error_bound_s = b / 1000.0;
+                scenario.clock.sync_sigma_s = scenario.clock.sync_sigma_s.min(b / 3000.0);
+            }
+            let spec = scenario.vehicle(cfg.vehicle).ok_or_else(|| format!("vehicle {} is not in the scenario", cfg.vehicle))?.clone();
+            let rate = scenario.sensor.scan_rate_hz;
+            let period = Duration::from_secs_f64(1.0 / rate);
+            let mut sim = Simulator::new(scenario);
+            let mut truth = ScanTruth::default();
+            let mut last: Option<u64> = None;
+            let error_ns = (clock_error_ms * 1e6) as i64;
+            // Start the tick on this scanner's phase, so scans go out when they are taken.
+            let t_now = (unix_ns() - start_unix_ns) as f64 / 1e9;
+            let next = ((t_now - spec.scan_phase_s) * rate).ceil() / rate + spec.scan_phase_s;
+            std::thread::sleep(Duration::from_secs_f64((next - t_now).max(0.0)));
+            stage.run(&[], Some(period), |event, c| {
+                if event != Event::Tick {
+                    return Flow::Continue;
+                }
+                let start = Instant::now();
+                let t = (unix_ns() - start_unix_ns) as f64 / 1e9;
+                let seq = ((t - spec.scan_phase_s) * rate + 1e-3).floor().max(0.0) as u64;
+                if last.is_some_and(|l| seq <= l) {
+                    return Flow::Continue;
+                }
+                if let Some(l) = last {
+                    c.dropped += seq - l - 1; // ticks missed under load
+                }
+                last = Some(seq);
+                let sent = out.publish(|scan| {
+                    sim.scan(cfg.vehicle, seq, scan, &mut truth);
+                    scan.header.sensor_id = cfg.sensor;
+                    scan.header.stamp.ns += error_ns;
+                    true
+                });
+                match sent {
+                    Ok(_) => c.messages_out += 1,
+                    Err(e) => {
+                        tracing::error!("{e}");
+                        return Flow::Stop;
+                    }
+                }
+                c.processed(start);
+                Flow::Continue
+            })?;
+        }
+        Source::File { path, rate_hz, range_max } => {
+            let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+            let scans: Vec<LaserScan> = if path.extension().is_some_and(|e| e == "json") {
+                vec![swarm_scan_file::parse_json(&text, range_max)?]
+            } else {
+                swarm_scan_file::parse_carmen(&text)?.into_iter().map(|c| c.scan).collect()
+            };
+            if scans.is_empty() {
+                return Err(format!("{}: no scans", path.display()).into());
+            }
+            let mut seq = 0u64;
+            stage.run(&[], Some(Duration::from_secs_f64(1.0 / rate_hz)), |event, c| {
+                if event != Event::Tick {
+                    return Flow::Continue;
+                }
+                let recorded = &scans[(seq % scans.len() as u64) as usize];
+                let sent = out.publish(|scan| {
+                    *scan = *recorded;
+                    scan.header.vehicle_id = cfg.vehicle;
+                    scan.header.sensor_id = cfg.sensor;
+                    scan.header.sequence = seq;
+                    scan.header.vehicle_pose = Pose2::default();
+                    scan.header.stamp = swarm_schemas::FleetStamp { ns: unix_ns(), error_bound_ns: 1_000_000 };
+                    true
+                });
+                seq += 1;
+                if sent.is_err() {
+                    return Flow::Stop;
+                }
+                c.messages_out += 1;
+                Flow::Continue
+            })?;
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,56 @@
+//! The segment stage process: ego-frame points in, lines out.
+
+use std::time::Instant;
+
+use swarm_runtime::{topics, Event, Flow, Stage};
+use swarm_schemas::{LineScan, PointScan};
+
+use crate::{LineExtractor, SegmentConfig};
+
+/// Runs the process until SIGINT/SIGTERM; `config` is a [`SegmentConfig`] in TOML.
+pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+    let cfg: SegmentConfig = toml::from_str(config)?;
+    let mut stage = Stage::new(stage_name)?;
+    let input = stage.runtime().subscriber::<PointScan>(topics::POINTS)?;
+    let out = stage.runtime().publisher::<LineScan>(topics::LINES)?;
+    let mut extractor = LineExtractor::new(cfg);
+    let mut failure = None;
+    stage.run(&[input.listener()], None, |event, c| {
+        if event != Event::Input(0) {
+            return Flow::Continue;
+        }
+        loop {
+            let points = match input.receive() {
+                Ok(Some(p)) => p,
+                Ok(None) => break,
+                Err(e) => {
+                    failure = Some(e);
+                    return Flow::Stop;
+                }
+            };
+            c.messages_in += 1;
+            let start = Instant::now();
+            if !points.points.is_consistent() {
+                c.rejected += 1;
+                continue;
+            }
+            match out.publish(|lines| {
+                let stats = extractor.extract(&points, lines);
+                c.counters[0] += stats.overflow as u64;
+                true
+            }) {
+                Ok(_) => c.messages_out += 1,
+                Err(e) => {
+                    failure = Some(e);
+                    return Flow::Stop;
+                }
+            }
+            c.processed(start);
+        }
+        Flow::Continue
+    })?;
+    match failure {
+        Some(e) => Err(e.into()),
+        None => Ok(()),
+    }
+}

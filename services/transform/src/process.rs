@@ -1,0 +1,96 @@
+//! The transform stage process: own and foreign scans in, ego-frame points out.
+
+use std::time::Instant;
+
+use serde::Deserialize;
+use swarm_runtime::{topics, Event, Flow, Stage, Subscriber};
+use swarm_schemas::{LaserScan, PointScan, Pose2};
+
+use crate::ScanTransformer;
+
+/// A scan stream to read.
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScanSource {
+    /// Vehicle.
+    pub vehicle: u32,
+    /// Sensor on it.
+    pub sensor: u32,
+}
+
+/// Configuration of the process.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TransformProcessConfig {
+    /// The ego vehicle; its scans set the target frame.
+    pub ego_vehicle: u32,
+    /// Every scan stream to transform: the ego's sensors and the peers'.
+    pub inputs: Vec<ScanSource>,
+}
+
+/// Runs the process until SIGINT/SIGTERM.
+pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+    let cfg: TransformProcessConfig = toml::from_str(config)?;
+    let mut stage = Stage::new(stage_name)?;
+    let subs = cfg
+        .inputs
+        .iter()
+        .map(|i| stage.runtime().subscriber::<LaserScan>(&topics::scan(i.vehicle, i.sensor)))
+        .collect::<Result<Vec<Subscriber<LaserScan>>, _>>()?;
+    let out = stage.runtime().publisher::<PointScan>(topics::POINTS)?;
+    let listeners: Vec<_> = subs.iter().map(|s| s.listener()).collect();
+    let mut transformer = ScanTransformer::new();
+    let mut ego_pose: Option<Pose2> = None;
+    let mut failure = None;
+    stage.run(&listeners, None, |event, c| {
+        let Event::Input(i) = event else { return Flow::Continue };
+        let source = cfg.inputs[i];
+        loop {
+            let scan = match subs[i].receive() {
+                Ok(Some(s)) => s,
+                Ok(None) => break,
+                Err(e) => {
+                    failure = Some(e);
+                    return Flow::Stop;
+                }
+            };
+            c.messages_in += 1;
+            let start = Instant::now();
+            // A stream may only carry its own vehicle's and sensor's scans.
+            if (scan.header.vehicle_id, scan.header.sensor_id) != (source.vehicle, source.sensor) {
+                c.rejected += 1;
+                continue;
+            }
+            if scan.header.vehicle_id == cfg.ego_vehicle {
+                ego_pose = Some(scan.header.vehicle_pose);
+            }
+            let Some(pose) = ego_pose else {
+                c.dropped += 1; // no ego pose yet to transform into
+                continue;
+            };
+            let mut result = Ok(());
+            let sent = out.publish(|p| {
+                result = transformer.transform(&scan, cfg.ego_vehicle, &pose, p);
+                result.is_ok()
+            });
+            match (sent, result) {
+                (Ok(true), _) => c.messages_out += 1,
+                (Ok(false), Err(e)) => {
+                    c.rejected += 1;
+                    tracing::debug!("rejected scan from vehicle {}: {e}", source.vehicle);
+                }
+                (Ok(false), Ok(())) => c.dropped += 1,
+                (Err(e), _) => {
+                    failure = Some(e);
+                    return Flow::Stop;
+                }
+            }
+            c.processed(start);
+        }
+        Flow::Continue
+    })?;
+    match failure {
+        Some(e) => Err(e.into()),
+        None => Ok(()),
+    }
+}

@@ -1,0 +1,209 @@
+//! The vehicle configuration of `swarm run` (TOML). Unknown keys are errors.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use serde::Deserialize;
+use swarm_classify::ClassifyConfig;
+use swarm_detect::VerifyConfig;
+use swarm_segment::SegmentConfig;
+
+/// The built-in configuration: the simulated LivingLab vehicle.
+pub const DEFAULT_VEHICLE_TOML: &str = include_str!("vehicle.toml");
+
+/// Everything `swarm run` needs.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VehicleConfig {
+    /// Runtime settings.
+    pub runtime: RuntimeSettings,
+    /// Restart policy.
+    #[serde(default)]
+    pub restart: RestartPolicy,
+    /// The ego vehicle.
+    pub vehicle: VehicleSettings,
+    /// Scanner processes: the ego's and the simulated peers'.
+    pub scanners: Vec<ScannerEntry>,
+    /// Extra sensor processes (any executable).
+    #[serde(default)]
+    pub plugins: Vec<PluginEntry>,
+    /// Segmentation parameters.
+    #[serde(default)]
+    pub segment: SegmentConfig,
+    /// Classification parameters.
+    #[serde(default)]
+    pub classify: ClassifyConfig,
+    /// Verification parameters.
+    #[serde(default)]
+    pub verify: VerifyConfig,
+    /// Scheduling per stage name.
+    #[serde(default)]
+    pub scheduling: BTreeMap<String, Scheduling>,
+}
+
+/// `[runtime]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RuntimeSettings {
+    /// iceoryx2 resource prefix of this instance.
+    pub prefix: String,
+    /// Merge-gate tolerance (ms).
+    pub merge_tolerance_ms: f64,
+    /// Missed-heartbeat limit (ms).
+    pub heartbeat_timeout_ms: u64,
+    /// Print every n-th detection set; 0 prints none.
+    #[serde(default)]
+    pub print_every: u64,
+}
+
+/// `[restart]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RestartPolicy {
+    /// Restarts allowed per stage within `window_s`.
+    pub max_restarts: u32,
+    /// Window of the restart budget (s).
+    pub window_s: u64,
+    /// First backoff (ms); doubles per restart within the window.
+    pub backoff_initial_ms: u64,
+    /// Largest backoff (ms).
+    pub backoff_max_ms: u64,
+}
+
+impl Default for RestartPolicy {
+    fn default() -> Self {
+        Self { max_restarts: 20, window_s: 60, backoff_initial_ms: 50, backoff_max_ms: 2000 }
+    }
+}
+
+/// `[vehicle]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VehicleSettings {
+    /// Ego vehicle id.
+    pub id: u32,
+    /// The ego sensor whose scans trigger detection.
+    #[serde(default)]
+    pub primary_sensor: u32,
+}
+
+/// One `[[scanners]]` entry; everything but `name` is the scanner process's configuration.
+#[derive(Debug, Clone, Deserialize)]
+pub struct ScannerEntry {
+    /// Stage name (unique).
+    pub name: String,
+    /// Vehicle.
+    pub vehicle: u32,
+    /// Sensor.
+    pub sensor: u32,
+    /// The rest, passed on to the scanner process.
+    #[serde(flatten)]
+    pub rest: toml::Table,
+}
+
+/// One `[[plugins]]` entry: an executable publishing `LaserScan`s on
+/// `v{vehicle}/s{sensor}/scan` in the runtime's iceoryx2 prefix.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PluginEntry {
+    /// Stage name (unique).
+    pub name: String,
+    /// Executable.
+    pub command: PathBuf,
+    /// Arguments.
+    #[serde(default)]
+    pub args: Vec<String>,
+    /// Vehicle the sensor is on.
+    pub vehicle: u32,
+    /// Sensor id (unique on that vehicle).
+    pub sensor: u32,
+    /// Handed to the plug-in as TOML in `SWARM_STAGE_CONFIG` (with `vehicle` and `sensor`).
+    #[serde(default)]
+    pub config: toml::Table,
+}
+
+/// Scheduling policy of a stage, applied by the supervisor after spawning it.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scheduling {
+    /// `other` (default), `fifo` or `rr`.
+    #[serde(default)]
+    pub policy: Policy,
+    /// Real-time priority 1–99 for `fifo`/`rr`.
+    #[serde(default)]
+    pub priority: i32,
+    /// CPUs the stage may run on (empty: all).
+    #[serde(default)]
+    pub cpus: Vec<usize>,
+}
+
+/// Linux scheduling policy.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Policy {
+    /// SCHED_OTHER.
+    #[default]
+    Other,
+    /// SCHED_FIFO.
+    Fifo,
+    /// SCHED_RR.
+    Rr,
+}
+
+impl VehicleConfig {
+    /// Parses and checks a configuration.
+    pub fn from_toml(text: &str) -> Result<Self, String> {
+        let c: VehicleConfig = toml::from_str(text).map_err(|e| e.to_string())?;
+        let mut names: Vec<&str> = c.scanners.iter().map(|s| s.name.as_str()).chain(c.plugins.iter().map(|p| p.name.as_str())).collect();
+        names.extend(["transform", "segment", "classify", "detect"]);
+        let mut sorted = names.clone();
+        sorted.sort_unstable();
+        if let Some(w) = sorted.windows(2).find(|w| w[0] == w[1]) {
+            return Err(format!("stage name {:?} is used twice", w[0]));
+        }
+        if let Some(bad) = names.iter().find(|n| n.is_empty() || n.len() > 32 || !n.chars().all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_')) {
+            return Err(format!("stage name {bad:?}: use 1–32 of [A-Za-z0-9_-]"));
+        }
+        let mut streams: Vec<(u32, u32)> = c.sources().collect();
+        streams.sort_unstable();
+        if streams.windows(2).any(|w| w[0] == w[1]) {
+            return Err("two sensors publish the same vehicle/sensor stream".into());
+        }
+        if !c.sources().any(|s| s == (c.vehicle.id, c.vehicle.primary_sensor)) {
+            return Err(format!("no scanner for the ego's primary sensor (vehicle {}, sensor {})", c.vehicle.id, c.vehicle.primary_sensor));
+        }
+        for s in c.scheduling.keys() {
+            if !names.contains(&s.as_str()) {
+                return Err(format!("[scheduling.{s}]: no such stage"));
+            }
+        }
+        Ok(c)
+    }
+
+    /// Every (vehicle, sensor) stream: scanners and plug-ins.
+    pub fn sources(&self) -> impl Iterator<Item = (u32, u32)> + '_ {
+        self.scanners.iter().map(|s| (s.vehicle, s.sensor)).chain(self.plugins.iter().map(|p| (p.vehicle, p.sensor)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_config_parses() {
+        let c = VehicleConfig::from_toml(DEFAULT_VEHICLE_TOML).unwrap();
+        assert_eq!(c.scanners.len(), 3);
+        assert_eq!(c.runtime.merge_tolerance_ms, 10.0);
+    }
+
+    #[test]
+    fn mistakes_are_named() {
+        let dup = DEFAULT_VEHICLE_TOML.replace("name = \"peer-v2\"", "name = \"peer-v1\"");
+        assert!(VehicleConfig::from_toml(&dup).unwrap_err().contains("peer-v1"));
+        let typo = DEFAULT_VEHICLE_TOML.replace("merge_tolerance_ms", "merge_tolerance");
+        assert!(VehicleConfig::from_toml(&typo).is_err());
+        let sched = format!("{DEFAULT_VEHICLE_TOML}\n[scheduling.nope]\npolicy = \"fifo\"\n");
+        assert!(VehicleConfig::from_toml(&sched).unwrap_err().contains("nope"));
+    }
+}

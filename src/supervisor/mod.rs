@@ -1,0 +1,507 @@
+//! `swarm run`: the supervisor. Launches every stage as a child process in its own process
+//! group, watches heartbeats (iceoryx2 status topics), restarts dead or hung stages with
+//! exponential backoff inside a restart budget after removing their stale iceoryx2 resources,
+//! applies per-stage scheduling, prints detections, writes a status file for `swarm status`, and
+//! on SIGINT/SIGTERM or `--duration` stops every child and cleans the instance's resources.
+//!
+//! The merge gate's tolerance is the supervisor's rule: it configures the detect stage with it
+//! and reports the gate's counts in `swarm status`.
+
+pub mod config;
+
+use std::collections::VecDeque;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use config::{Policy, Scheduling, VehicleConfig};
+use serde::Serialize;
+use swarm_runtime::iceoryx2::prelude::*;
+use swarm_runtime::iceoryx2::waitset::WaitSetRunResult;
+use swarm_runtime::{remove_dead_nodes, topics, Runtime, Subscriber, PREFIX_ENV, STAGE_CONFIG_ENV};
+use swarm_schemas::{DetectionSet, StageStatus};
+
+/// How a child is started.
+#[derive(Debug, Clone)]
+pub struct ChildSpec {
+    /// Stage name.
+    pub name: String,
+    /// Executable.
+    pub program: PathBuf,
+    /// Arguments.
+    pub args: Vec<String>,
+    /// Stage configuration (TOML), handed over in `SWARM_STAGE_CONFIG`.
+    pub config: String,
+    /// Scheduling.
+    pub scheduling: Scheduling,
+}
+
+/// State of a supervised stage, as `swarm status` shows it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ChildState {
+    /// Started, no heartbeat yet.
+    Starting,
+    /// Heartbeats arrive.
+    Running,
+    /// Exited or killed; restart pending.
+    Restarting,
+    /// Restart budget exhausted.
+    Failed,
+}
+
+struct Supervised {
+    spec: ChildSpec,
+    child: Option<Child>,
+    state: ChildState,
+    started: Instant,
+    last_beat: Option<Instant>,
+    status: Option<StageStatus>,
+    restarts: u32,
+    recent: VecDeque<Instant>,
+    restart_at: Option<Instant>,
+    rates: (Instant, u64, u64, f64, f64),
+}
+
+/// One stage in the status file.
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
+pub struct StageReport {
+    /// Stage name.
+    pub name: String,
+    /// Process id (0 when not running).
+    pub pid: u32,
+    /// State.
+    pub state: String,
+    /// Restarts so far.
+    pub restarts: u32,
+    /// Messages in per second.
+    pub in_per_s: f64,
+    /// Messages out per second.
+    pub out_per_s: f64,
+    /// Dropped inputs.
+    pub dropped: u64,
+    /// Rejected inputs.
+    pub rejected: u64,
+    /// Processing latency p50 (µs).
+    pub p50_us: f64,
+    /// Processing latency p99 (µs).
+    pub p99_us: f64,
+    /// Stage counters.
+    pub counters: [u64; 8],
+}
+
+/// The status file `swarm status` reads.
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
+pub struct StatusReport {
+    /// iceoryx2 prefix of the instance.
+    pub prefix: String,
+    /// Supervisor pid.
+    pub supervisor_pid: u32,
+    /// Seconds since start.
+    pub uptime_s: f64,
+    /// Detection sets received.
+    pub detection_sets: u64,
+    /// Merge-gate counts (from the detect stage).
+    pub gate: swarm_detect::gate::GateCounts,
+    /// Every stage.
+    pub stages: Vec<StageReport>,
+}
+
+/// Where the status file of instance `prefix` lives.
+pub fn status_path(prefix: &str) -> PathBuf {
+    std::env::temp_dir().join("swarm").join(format!("{prefix}status.json"))
+}
+
+fn unix_ns() -> i64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64)
+}
+
+/// Builds the child list of a configuration. `exe` is the `swarm` binary (stages run as
+/// `swarm stage KIND NAME`).
+pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, String> {
+    let start_unix_ns = unix_ns();
+    let sched = |name: &str| cfg.scheduling.get(name).cloned().unwrap_or_default();
+    let builtin = |kind: &str, name: &str, config: String| ChildSpec {
+        name: name.to_string(),
+        program: exe.to_path_buf(),
+        args: vec!["stage".into(), kind.into(), name.into()],
+        config,
+        scheduling: sched(name),
+    };
+    let to_toml = |t: &toml::Table| toml::to_string(t).map_err(|e| e.to_string());
+    let mut out = Vec::new();
+    for s in &cfg.scanners {
+        let mut t = s.rest.clone();
+        t.insert("vehicle".into(), (s.vehicle as i64).into());
+        t.insert("sensor".into(), (s.sensor as i64).into());
+        if t.get("source").and_then(|v| v.as_str()) == Some("sim") {
+            t.insert("start_unix_ns".into(), start_unix_ns.into());
+        }
+        out.push(builtin("scanner", &s.name, to_toml(&t)?));
+    }
+    for p in &cfg.plugins {
+        let mut t = p.config.clone();
+        t.insert("vehicle".into(), (p.vehicle as i64).into());
+        t.insert("sensor".into(), (p.sensor as i64).into());
+        out.push(ChildSpec { name: p.name.clone(), program: p.command.clone(), args: p.args.clone(), config: to_toml(&t)?, scheduling: sched(&p.name) });
+    }
+    let ego = cfg.vehicle.id;
+    let inputs: Vec<String> = cfg.sources().map(|(v, s)| format!("{{ vehicle = {v}, sensor = {s} }}")).collect();
+    out.push(builtin("transform", "transform", format!("ego_vehicle = {ego}\ninputs = [{}]\n", inputs.join(", "))));
+    out.push(builtin("segment", "segment", toml::to_string(&cfg.segment).map_err(|e| e.to_string())?));
+    out.push(builtin("classify", "classify", toml::to_string(&cfg.classify).map_err(|e| e.to_string())?));
+    let mut detect = toml::Table::new();
+    detect.insert("ego_vehicle".into(), (ego as i64).into());
+    detect.insert("ego_sensor".into(), (cfg.vehicle.primary_sensor as i64).into());
+    detect.insert("merge_tolerance_ms".into(), cfg.runtime.merge_tolerance_ms.into());
+    let streams: toml::value::Array = cfg
+        .sources()
+        .filter(|&s| s != (ego, cfg.vehicle.primary_sensor))
+        .map(|(v, s)| {
+            let mut t = toml::Table::new();
+            t.insert("vehicle".into(), (v as i64).into());
+            t.insert("sensor".into(), (s as i64).into());
+            toml::Value::Table(t)
+        })
+        .collect();
+    detect.insert("streams".into(), streams.into());
+    detect.insert("verify".into(), toml::Value::try_from(cfg.verify).map_err(|e| e.to_string())?);
+    out.push(builtin("detect", "detect", to_toml(&detect)?));
+    Ok(out)
+}
+
+fn spawn(spec: &ChildSpec, prefix: &str) -> std::io::Result<Child> {
+    let child = Command::new(&spec.program)
+        .args(&spec.args)
+        .env(PREFIX_ENV, prefix)
+        .env(STAGE_CONFIG_ENV, &spec.config)
+        .process_group(0) // terminal signals reach the supervisor only; it stops the children
+        .spawn()?;
+    apply_scheduling(&spec.name, child.id(), &spec.scheduling);
+    Ok(child)
+}
+
+fn apply_scheduling(name: &str, pid: u32, s: &Scheduling) {
+    if s.policy != Policy::Other {
+        let policy = if s.policy == Policy::Fifo { libc::SCHED_FIFO } else { libc::SCHED_RR };
+        let param = libc::sched_param { sched_priority: s.priority };
+        // SAFETY: plain syscall on a child pid with a valid parameter struct.
+        if unsafe { libc::sched_setscheduler(pid as i32, policy, &param) } != 0 {
+            tracing::warn!("{name}: cannot set {:?} priority {}: {} (needs root or CAP_SYS_NICE)", s.policy, s.priority, std::io::Error::last_os_error());
+        }
+    }
+    if !s.cpus.is_empty() {
+        // SAFETY: cpu_set_t is plain data; CPU_SET indexes within it.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            for &c in &s.cpus {
+                libc::CPU_SET(c, &mut set);
+            }
+            if libc::sched_setaffinity(pid as i32, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+                tracing::warn!("{name}: cannot set CPU affinity {:?}: {}", s.cpus, std::io::Error::last_os_error());
+            }
+        }
+    }
+}
+
+fn signal(child: &Child, sig: i32) {
+    // SAFETY: kill(2) on our own child's pid.
+    unsafe {
+        libc::kill(child.id() as i32, sig);
+    }
+}
+
+/// Options of a run.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// End by itself after this long.
+    pub duration: Option<Duration>,
+    /// Overrides the configuration's prefix.
+    pub prefix: Option<String>,
+}
+
+/// Runs the vehicle until a signal, `duration`, or an exhausted restart budget.
+pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std::error::Error>> {
+    let prefix = options.prefix.clone().unwrap_or_else(|| cfg.runtime.prefix.clone());
+    let exe = std::env::current_exe()?;
+    let specs = children(cfg, &exe)?;
+    let removed = remove_dead_nodes(&prefix)?;
+    if removed > 0 {
+        tracing::info!("removed the resources of {removed} dead nodes of an earlier run");
+    }
+    let runtime = Runtime::new(&prefix, "supervisor")?;
+    let status_subs: Vec<Subscriber<StageStatus>> =
+        specs.iter().map(|s| runtime.subscriber::<StageStatus>(&topics::status(&s.name))).collect::<Result<_, _>>()?;
+    let detections = runtime.subscriber::<DetectionSet>(topics::DETECTIONS)?;
+    let started = Instant::now();
+    let mut stages: Vec<Supervised> = specs
+        .into_iter()
+        .map(|spec| Supervised {
+            spec,
+            child: None,
+            state: ChildState::Starting,
+            started,
+            last_beat: None,
+            status: None,
+            restarts: 0,
+            recent: VecDeque::new(),
+            restart_at: Some(started),
+            rates: (started, 0, 0, 0.0, 0.0),
+        })
+        .collect();
+
+    let waitset = WaitSetBuilder::new().create::<ipc::Service>().map_err(|e| format!("waitset: {e:?}"))?;
+    let mut guards = Vec::new();
+    for s in &status_subs {
+        guards.push(waitset.attach_notification(s.listener()).map_err(|e| format!("attach: {e:?}"))?);
+    }
+    let detections_guard = waitset.attach_notification(detections.listener()).map_err(|e| format!("attach: {e:?}"))?;
+    let heartbeat_timeout = Duration::from_millis(cfg.runtime.heartbeat_timeout_ms);
+    let startup_grace = heartbeat_timeout * 5;
+    let status_file = status_path(&prefix);
+    if let Some(dir) = status_file.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    let mut next_status_write = started;
+    let mut detection_sets = 0u64;
+    let mut failure: Option<String> = None;
+    let end = options.duration.map(|d| started + d);
+
+    let stop = 'run: loop {
+        let now = Instant::now();
+        // Launch what is due.
+        for s in stages.iter_mut() {
+            if s.restart_at.is_some_and(|t| t <= now) && s.state != ChildState::Failed {
+                if s.child.is_some() {
+                    continue;
+                }
+                let _ = remove_dead_nodes(&prefix); // the dead stage's stale shared memory
+                match spawn(&s.spec, &prefix) {
+                    Ok(child) => {
+                        tracing::info!("started {} (pid {})", s.spec.name, child.id());
+                        s.child = Some(child);
+                        s.state = ChildState::Starting;
+                        s.started = now;
+                        s.last_beat = None;
+                        s.restart_at = None;
+                    }
+                    Err(e) => {
+                        failure = Some(format!("cannot start {} ({}): {e}", s.spec.name, s.spec.program.display()));
+                        break 'run true;
+                    }
+                }
+            }
+        }
+        // Next instant something has to be checked: a heartbeat deadline, a restart, the end.
+        let mut next = now + Duration::from_millis(500);
+        for s in &stages {
+            if let Some(t) = s.restart_at {
+                next = next.min(t);
+            }
+            if s.child.is_some() {
+                next = next.min(s.last_beat.map_or(s.started + startup_grace, |b| b + heartbeat_timeout));
+            }
+        }
+        if let Some(e) = end {
+            next = next.min(e);
+        }
+        let timeout = next.saturating_duration_since(Instant::now()).max(Duration::from_millis(1));
+        let result = waitset.wait_and_process_once_with_timeout(
+            |id| {
+                for (i, g) in guards.iter().enumerate() {
+                    if id.has_event_from(g) {
+                        status_subs[i].clear_events();
+                        while let Ok(Some(st)) = status_subs[i].receive() {
+                            let s = &mut stages[i];
+                            // Only the current child's heartbeat counts (not a killed one's last).
+                            if s.child.as_ref().is_some_and(|c| c.id() == st.pid) {
+                                s.last_beat = Some(Instant::now());
+                                s.status = Some(*st);
+                                if s.state == ChildState::Starting {
+                                    s.state = ChildState::Running;
+                                }
+                            }
+                        }
+                    }
+                }
+                if id.has_event_from(&detections_guard) {
+                    detections.clear_events();
+                    while let Ok(Some(d)) = detections.receive() {
+                        detection_sets += 1;
+                        if cfg.runtime.print_every > 0 && detection_sets % cfg.runtime.print_every == 0 {
+                            print_detections(&d, started);
+                        }
+                    }
+                }
+                CallbackProgression::Continue
+            },
+            timeout,
+        );
+        match result {
+            Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => break false,
+            Ok(_) => {}
+            Err(e) => {
+                failure = Some(format!("waitset: {e:?}"));
+                break true;
+            }
+        }
+        let now = Instant::now();
+        if end.is_some_and(|e| now >= e) {
+            break false;
+        }
+        // Dead or hung children.
+        for s in stages.iter_mut() {
+            let Some(child) = s.child.as_mut() else { continue };
+            let exited = matches!(child.try_wait(), Ok(Some(_)) | Err(_));
+            let silent_since = s.last_beat.unwrap_or(s.started);
+            let limit = if s.last_beat.is_some() { heartbeat_timeout } else { startup_grace };
+            let hung = !exited && now.duration_since(silent_since) > limit;
+            if hung {
+                tracing::warn!("{} missed its heartbeat for {:?}: killing it", s.spec.name, now.duration_since(silent_since));
+                signal(child, libc::SIGKILL);
+                let _ = child.wait();
+            } else if exited {
+                let code = child.try_wait().ok().flatten();
+                tracing::warn!("{} exited ({code:?})", s.spec.name);
+            } else {
+                continue;
+            }
+            s.child = None;
+            s.recent.push_back(now);
+            while s.recent.front().is_some_and(|t| now.duration_since(*t) > Duration::from_secs(cfg.restart.window_s)) {
+                s.recent.pop_front();
+            }
+            if s.recent.len() as u32 > cfg.restart.max_restarts {
+                s.state = ChildState::Failed;
+                failure = Some(format!("{} exceeded its restart budget ({} in {} s)", s.spec.name, cfg.restart.max_restarts, cfg.restart.window_s));
+                break 'run true;
+            }
+            let exp = (s.recent.len() as u32).saturating_sub(1).min(16);
+            let backoff = Duration::from_millis((cfg.restart.backoff_initial_ms << exp).min(cfg.restart.backoff_max_ms));
+            s.restarts += 1;
+            s.state = ChildState::Restarting;
+            s.restart_at = Some(now + backoff);
+        }
+        if now >= next_status_write {
+            next_status_write = now + Duration::from_millis(500);
+            let report = report(&prefix, started, detection_sets, &mut stages);
+            let tmp = status_file.with_extension("tmp");
+            if std::fs::write(&tmp, serde_json::to_vec_pretty(&report)?).is_ok() {
+                let _ = std::fs::rename(&tmp, &status_file);
+            }
+        }
+    };
+    let _ = stop;
+    shutdown(&mut stages);
+    drop(guards);
+    drop(detections_guard);
+    drop(status_subs);
+    drop(detections);
+    drop(runtime);
+    if let Err(e) = swarm_runtime::cleanup_instance(&prefix) {
+        tracing::warn!("cleanup of {prefix}: {e}");
+    }
+    let _ = std::fs::remove_file(&status_file);
+    println!("stopped after {:.1} s, {detection_sets} detection sets", started.elapsed().as_secs_f64());
+    match failure {
+        Some(f) => Err(f.into()),
+        None => Ok(()),
+    }
+}
+
+/// SIGTERM to every child, then SIGKILL to those still running after 3 s.
+fn shutdown(stages: &mut [Supervised]) {
+    for s in stages.iter() {
+        if let Some(c) = &s.child {
+            signal(c, libc::SIGTERM);
+        }
+    }
+    let deadline = Instant::now() + Duration::from_secs(3);
+    for s in stages.iter_mut() {
+        if let Some(mut c) = s.child.take() {
+            loop {
+                match c.try_wait() {
+                    Ok(Some(_)) | Err(_) => break,
+                    Ok(None) if Instant::now() >= deadline => {
+                        tracing::warn!("{} ignored SIGTERM: killing it", s.spec.name);
+                        signal(&c, libc::SIGKILL);
+                        let _ = c.wait();
+                        break;
+                    }
+                    // Shutdown only: a short wait for the child to exit is fine here.
+                    Ok(None) => std::thread::sleep(Duration::from_millis(10)),
+                }
+            }
+        }
+    }
+}
+
+fn report(prefix: &str, started: Instant, detection_sets: u64, stages: &mut [Supervised]) -> StatusReport {
+    let now = Instant::now();
+    let mut gate = swarm_detect::gate::GateCounts::default();
+    let reports = stages
+        .iter_mut()
+        .map(|s| {
+            let st = s.status.unwrap_or_default();
+            let (t0, in0, out0, _, _) = s.rates;
+            let dt = now.duration_since(t0).as_secs_f64();
+            if dt >= 1.0 {
+                s.rates = (now, st.messages_in, st.messages_out, st.messages_in.saturating_sub(in0) as f64 / dt, st.messages_out.saturating_sub(out0) as f64 / dt);
+            }
+            if s.spec.name == "detect" {
+                gate = swarm_detect::gate::GateCounts::from_counters(&st.counters);
+            }
+            StageReport {
+                name: s.spec.name.clone(),
+                pid: s.child.as_ref().map_or(0, |c| c.id()),
+                state: format!("{:?}", s.state).to_lowercase(),
+                restarts: s.restarts,
+                in_per_s: s.rates.3,
+                out_per_s: s.rates.4,
+                dropped: st.dropped,
+                rejected: st.rejected,
+                p50_us: st.latency_ns[0] as f64 / 1e3,
+                p99_us: st.latency_ns[1] as f64 / 1e3,
+                counters: st.counters,
+            }
+        })
+        .collect();
+    StatusReport { prefix: prefix.to_string(), supervisor_pid: std::process::id(), uptime_s: started.elapsed().as_secs_f64(), detection_sets, gate, stages: reports }
+}
+
+fn print_detections(d: &DetectionSet, started: Instant) {
+    let mut line = format!("t={:7.2}s vehicle {} scan {}: {} vehicles", started.elapsed().as_secs_f64(), d.header.vehicle_id, d.header.sequence, d.detections.len());
+    for det in d.detections.iter() {
+        line.push_str(&format!(
+            " | ({:.2}, {:.2}) m {:.0}° {} id {:.2} by {:?}",
+            det.pose.x,
+            det.pose.y,
+            det.pose.theta.to_degrees(),
+            if det.loaded == 1 { "loaded" } else { "unloaded" },
+            det.identity,
+            det.contributors.as_slice()
+        ));
+    }
+    println!("{line}");
+}
+
+/// `swarm status`: prints the status file of instance `prefix`.
+pub fn print_status(prefix: &str) -> Result<(), Box<dyn std::error::Error>> {
+    let path = status_path(prefix);
+    let text = std::fs::read_to_string(&path).map_err(|e| format!("no running instance with prefix {prefix:?} ({}: {e})", path.display()))?;
+    let r: StatusReport = serde_json::from_str(&text)?;
+    println!("instance {} (supervisor pid {}), up {:.1} s, {} detection sets", r.prefix, r.supervisor_pid, r.uptime_s, r.detection_sets);
+    println!(
+        "merge gate: {} merged; rejected {} too old, {} from the future, {} clock not synchronised, {} unknown vehicle",
+        r.gate.merged, r.gate.too_old, r.gate.from_the_future, r.gate.clock_not_synchronised, r.gate.unknown_vehicle
+    );
+    println!("{:<14} {:>7} {:<10} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9}", "stage", "pid", "state", "restarts", "in/s", "out/s", "dropped", "rejected", "p50 µs", "p99 µs");
+    for s in &r.stages {
+        println!(
+            "{:<14} {:>7} {:<10} {:>8} {:>8.1} {:>8.1} {:>8} {:>8} {:>9.1} {:>9.1}",
+            s.name, s.pid, s.state, s.restarts, s.in_per_s, s.out_per_s, s.dropped, s.rejected, s.p50_us, s.p99_us
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,139 @@
+//! The process runtime, with real processes in isolated iceoryx2 prefixes.
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use common::{alive, leftovers, unique_prefix, Instance};
+use swarm_runtime::{topics, Runtime};
+use swarm_schemas::{DetectionSet, Pose2};
+use swarm_sim::{Scenario, Simulator, VehicleState};
+
+fn in_frame(ego: &Pose2, v: &Pose2) -> Pose2 {
+    let (c, s) = (ego.theta.cos(), ego.theta.sin());
+    let (dx, dy) = (v.x - ego.x, v.y - ego.y);
+    Pose2::new(c * dx + s * dy, -s * dx + c * dy, v.theta - ego.theta)
+}
+
+/// Collects detection sets of instance `prefix` for `time`.
+fn collect(prefix: &str, time: Duration) -> Vec<DetectionSet> {
+    let rt = Runtime::new(prefix, "test-observer").unwrap();
+    let sub = rt.subscriber::<DetectionSet>(topics::DETECTIONS).unwrap();
+    let end = Instant::now() + time;
+    let mut out = Vec::new();
+    while Instant::now() < end {
+        if let Some(d) = sub.receive_timeout(Duration::from_millis(100)).unwrap() {
+            out.push(*d);
+        }
+    }
+    out
+}
+
+#[test]
+fn detections_arrive_and_match_the_simulated_ground_truth() {
+    let prefix = unique_prefix("gt");
+    let instance = Instance::start(&prefix, None, 12.0);
+    instance.wait_running(Duration::from_secs(8));
+    let sets = collect(&prefix, Duration::from_secs(4));
+    // Other tests run their instances in parallel on the same cores: ask for ≥ 10 Hz, not 25.
+    assert!(sets.len() >= 40, "{} detection sets in 4 s", sets.len());
+    let sim = Simulator::new(Scenario::livinglab());
+    let rate = sim.scenario().sensor.scan_rate_hz;
+    let mut states: Vec<VehicleState> = Vec::new();
+    let (mut detections, mut correct) = (0, 0);
+    for set in &sets {
+        assert_eq!(set.header.vehicle_id, 0);
+        sim.vehicle_states(set.header.sequence as f64 / rate, &mut states);
+        let ego = set.header.vehicle_pose;
+        for d in set.detections.iter() {
+            detections += 1;
+            let hit = states.iter().filter(|v| v.id != 0).any(|v| {
+                let t = in_frame(&ego, &v.pose);
+                (t.x - d.pose.x).hypot(t.y - d.pose.y) < 0.15 && swarm::eval::heading_error_mod_pi(d.pose.theta, t.theta) < 10f64.to_radians()
+            });
+            correct += hit as usize;
+        }
+    }
+    assert!(detections > 30, "{detections} detections");
+    assert!(correct as f64 >= 0.9 * detections as f64, "{correct} of {detections} detections match the ground truth");
+    drop(instance);
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+}
+
+#[test]
+fn a_killed_stage_is_restarted_within_a_second_and_detections_resume() {
+    let prefix = unique_prefix("kill");
+    let instance = Instance::start(&prefix, None, 40.0);
+    instance.wait_running(Duration::from_secs(8));
+    let rt = Runtime::new(&prefix, "test-observer").unwrap();
+    let sub = rt.subscriber::<DetectionSet>(topics::DETECTIONS).unwrap();
+    for stage in ["segment", "detect", "scanner-v0", "transform", "classify", "peer-v1"] {
+        let before = instance.status().unwrap();
+        let old = before.stages.iter().find(|s| s.name == stage).unwrap().pid;
+        unsafe {
+            libc::kill(old as i32, libc::SIGKILL);
+        }
+        let killed = Instant::now();
+        let restarted = loop {
+            let now = instance.status().unwrap();
+            let s = now.stages.iter().find(|s| s.name == stage).unwrap();
+            if s.pid != old && s.pid != 0 && s.state == "running" {
+                break killed.elapsed();
+            }
+            assert!(killed.elapsed() < Duration::from_secs(3), "{stage} not restarted: {s:?}");
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        // The status file is written every 0.5 s, so it shows the restart up to 0.5 s late.
+        assert!(restarted < Duration::from_millis(1500), "{stage} restarted after {restarted:?}");
+        while sub.receive().unwrap().is_some() {}
+        let resumed = Instant::now();
+        let got = loop {
+            if let Some(d) = sub.receive_timeout(Duration::from_millis(100)).unwrap() {
+                break *d;
+            }
+            assert!(resumed.elapsed() < Duration::from_secs(3), "no detections after restarting {stage}");
+        };
+        assert_eq!(got.header.vehicle_id, 0);
+        eprintln!("{stage}: running again after {restarted:?} (status file), detections resumed");
+    }
+    let status = instance.status().unwrap();
+    assert!(status.stages.iter().filter(|s| s.restarts > 0).count() >= 6);
+}
+
+#[test]
+fn shutdown_leaves_no_processes_and_no_shared_memory() {
+    let prefix = unique_prefix("stop");
+    let mut instance = Instance::start(&prefix, None, 60.0);
+    let report = instance.wait_running(Duration::from_secs(8));
+    std::thread::sleep(Duration::from_secs(1));
+    assert!(!leftovers(&prefix).is_empty(), "a running instance has shared memory");
+    assert!(instance.stop(), "supervisor exits cleanly on SIGTERM");
+    for s in &report.stages {
+        assert!(!alive(s.pid), "{} (pid {}) still runs", s.name, s.pid);
+    }
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+    assert!(!swarm::supervisor::status_path(&prefix).exists());
+}
+
+#[test]
+fn the_merge_gate_rejects_a_peer_15_ms_off_and_merges_one_3_ms_off() {
+    let prefix = unique_prefix("gate");
+    let dir = std::env::temp_dir().join(&prefix);
+    std::fs::create_dir_all(&dir).unwrap();
+    let config = dir.join("vehicle.toml");
+    let text = swarm::supervisor::config::DEFAULT_VEHICLE_TOML
+        .replace("name = \"peer-v1\"\nvehicle = 1\nsensor = 0\nsource = \"sim\"", "name = \"peer-v1\"\nvehicle = 1\nsensor = 0\nsource = \"sim\"\nclock_error_ms = 15.0")
+        .replace("name = \"peer-v2\"\nvehicle = 2\nsensor = 0\nsource = \"sim\"", "name = \"peer-v2\"\nvehicle = 2\nsensor = 0\nsource = \"sim\"\nclock_error_ms = 3.0");
+    assert!(text.contains("clock_error_ms = 15.0") && text.contains("clock_error_ms = 3.0"));
+    std::fs::write(&config, text).unwrap();
+    let instance = Instance::start(&prefix, Some(&config), 14.0);
+    instance.wait_running(Duration::from_secs(8));
+    let sets = collect(&prefix, Duration::from_secs(6));
+    let status = instance.status().unwrap();
+    let by = |v: u32| sets.iter().flat_map(|s| s.detections.iter()).filter(|d| d.contributors.contains(&v)).count();
+    assert_eq!(by(1), 0, "vehicle 1 (15 ms off) was merged");
+    assert!(by(2) > 0, "vehicle 2 (3 ms off) was never merged");
+    assert!(status.gate.from_the_future > 50, "{:?}", status.gate);
+    assert!(status.gate.merged > 50, "{:?}", status.gate);
+    std::fs::remove_dir_all(&dir).ok();
+}

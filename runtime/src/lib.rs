@@ -18,7 +18,7 @@ mod stage;
 pub use iceoryx2;
 pub use metrics::LatencyHistogram;
 pub use pairing::{Pairing, ScanKey};
-pub use stage::{Event, Flow, Stage, StageCounters, StopReason};
+pub use stage::{Event, Flow, Stage, StageCounters, StopReason, HEARTBEAT};
 
 use core::fmt::Debug;
 

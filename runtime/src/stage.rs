@@ -93,6 +93,16 @@ impl Stage {
         &self.name
     }
 
+    /// The counters, for stages that run their own loop.
+    pub fn counters_mut(&mut self) -> &mut StageCounters {
+        &mut self.counters
+    }
+
+    /// True once SIGINT or SIGTERM arrived (for stages that run their own loop).
+    pub fn termination_requested(&self) -> bool {
+        self.runtime.node().wait(Duration::ZERO).is_err()
+    }
+
     /// Publishes a heartbeat with the current counters now.
     pub fn heartbeat(&mut self) -> Result<(), RuntimeError> {
         publish_status(&self.status, &self.name, &mut self.beat, self.started, &self.counters)

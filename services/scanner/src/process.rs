@@ -27,6 +27,17 @@ pub enum Source {
         /// Fleet time (Unix ns) of simulation time 0; the supervisor sets one for all scanners.
         start_unix_ns: i64,
     },
+    /// A SICK S300 on a serial device (continuous data output).
+    S300 {
+        /// Serial device, e.g. `/dev/ttyUSB0`.
+        device: PathBuf,
+        /// Baud rate: 500000 (default), 115200 or 38400.
+        #[serde(default = "default_baud")]
+        baud: u32,
+        /// Error bound published with the stamps (ms) until the clock service provides one.
+        #[serde(default = "default_bound_ms")]
+        error_bound_ms: f64,
+    },
     /// Recorded scans (LMS111 JSON or CARMEN log), replayed in a loop.
     File {
         /// The recording.
@@ -38,6 +49,14 @@ pub enum Source {
         #[serde(default = "default_range_max")]
         range_max: f32,
     },
+}
+
+fn default_baud() -> u32 {
+    500_000
+}
+
+fn default_bound_ms() -> f64 {
+    1.0
 }
 
 fn default_rate() -> f64 {
@@ -122,6 +141,9 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                 c.processed(start);
                 Flow::Continue
             })?;
+        }
+        Source::S300 { device, baud, error_bound_ms } => {
+            crate::serial::run_s300(&mut stage, &out, cfg.vehicle, cfg.sensor, &device, baud, error_bound_ms)?;
         }
         Source::File { path, rate_hz, range_max } => {
             let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;

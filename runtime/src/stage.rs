@@ -18,6 +18,8 @@ pub enum Event {
     Input(usize),
     /// The periodic tick elapsed.
     Tick,
+    /// The instant the stage asked for in [`StageCounters::wake_at`] has come.
+    Deadline,
 }
 
 /// What the stage wants after handling an event.
@@ -53,6 +55,9 @@ pub struct StageCounters {
     pub counters: [u64; 8],
     /// Processing latency.
     pub latency: LatencyHistogram,
+    /// Set by the stage to be woken with [`Event::Deadline`] at that instant (cleared when it
+    /// fires): a computed timeout, not a poll.
+    pub wake_at: Option<Instant>,
 }
 
 impl StageCounters {
@@ -109,7 +114,8 @@ impl Stage {
     }
 
     /// Runs until a signal or [`Flow::Stop`]: `on` is called with [`Event::Input`]`(i)` when
-    /// `inputs[i]` woke (its events are consumed first) and with [`Event::Tick`] every `tick`.
+    /// `inputs[i]` woke (its events are consumed first), with [`Event::Tick`] every `tick`, and
+    /// with [`Event::Deadline`] at the instant it set in [`StageCounters::wake_at`].
     pub fn run(
         &mut self,
         inputs: &[&Listener<ipc::Service>],
@@ -130,28 +136,45 @@ impl Stage {
         let (status, name, beat, started, counters) = (&self.status, &self.name, &mut self.beat, self.started, &mut self.counters);
         let mut stopped = false;
         let mut failure = None;
-        let result = waitset.wait_and_process(|id| {
-            for (i, g) in guards.iter().enumerate() {
-                if id.has_event_from(g) {
-                    let _ = inputs[i].try_wait(|_| {});
-                    if on(Event::Input(i), counters) == Flow::Stop {
+        let result = loop {
+            let timeout = counters.wake_at.map_or(Duration::from_secs(3600), |t| t.saturating_duration_since(Instant::now()));
+            let r = waitset.wait_and_process_once_with_timeout(
+                |id| {
+                    for (i, g) in guards.iter().enumerate() {
+                        if id.has_event_from(g) {
+                            let _ = inputs[i].try_wait(|_| {});
+                            if on(Event::Input(i), counters) == Flow::Stop {
+                                stopped = true;
+                                return CallbackProgression::Stop;
+                            }
+                        }
+                    }
+                    if ticker.as_ref().is_some_and(|t| id.has_event_from(t)) && on(Event::Tick, counters) == Flow::Stop {
                         stopped = true;
                         return CallbackProgression::Stop;
                     }
+                    if id.has_event_from(&heartbeat) {
+                        if let Err(e) = publish_status(status, name, beat, started, counters) {
+                            failure = Some(e);
+                            return CallbackProgression::Stop;
+                        }
+                    }
+                    CallbackProgression::Continue
+                },
+                timeout,
+            );
+            match r {
+                Ok(WaitSetRunResult::AllEventsHandled) if !stopped && failure.is_none() => {}
+                other => break other,
+            }
+            if counters.wake_at.is_some_and(|t| Instant::now() >= t) {
+                counters.wake_at = None;
+                if on(Event::Deadline, counters) == Flow::Stop {
+                    stopped = true;
+                    break Ok(WaitSetRunResult::StopRequest);
                 }
             }
-            if ticker.as_ref().is_some_and(|t| id.has_event_from(t)) && on(Event::Tick, counters) == Flow::Stop {
-                stopped = true;
-                return CallbackProgression::Stop;
-            }
-            if id.has_event_from(&heartbeat) {
-                if let Err(e) = publish_status(status, name, beat, started, counters) {
-                    failure = Some(e);
-                    return CallbackProgression::Stop;
-                }
-            }
-            CallbackProgression::Continue
-        });
+        };
         if let Some(e) = failure {
             return Err(e);
         }

@@ -144,7 +144,11 @@ pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, Strin
         let mut t = p.config.clone();
         t.insert("vehicle".into(), (p.vehicle as i64).into());
         t.insert("sensor".into(), (p.sensor as i64).into());
-        out.push(ChildSpec { name: p.name.clone(), program: p.command.clone(), args: p.args.clone(), config: to_toml(&t)?, scheduling: sched(&p.name) });
+        // Simulated plug-ins share the run's time base with the built-in simulated scanners.
+        t.insert("start_unix_ns".into(), start_unix_ns.into());
+        let mut args = vec![p.name.clone()];
+        args.extend(p.args.iter().cloned());
+        out.push(ChildSpec { name: p.name.clone(), program: p.command.clone(), args, config: to_toml(&t)?, scheduling: sched(&p.name) });
     }
     let ego = cfg.vehicle.id;
     let inputs: Vec<String> = cfg.sources().map(|(v, s)| format!("{{ vehicle = {v}, sensor = {s} }}")).collect();

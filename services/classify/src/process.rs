@@ -2,7 +2,7 @@
 
 use std::time::Instant;
 
-use swarm_runtime::{key_of, topics, Event, Flow, Pairing, Stage};
+use swarm_runtime::{key_of, topics, Flow, Pairing, Stage};
 use swarm_schemas::{CandidateSet, LineScan, PointScan};
 
 use crate::{ClassifyConfig, Classifier};
@@ -18,13 +18,13 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     // Points arrive before their lines: hold them (borrowed, not copied) until the lines come.
     let mut points = Pairing::new(6, |p: &PointScan| key_of(&p.header));
     let mut failure = None;
-    stage.run(&[points_in.listener(), lines_in.listener()], None, |event, c| {
+    stage.run(&[points_in.listener(), lines_in.listener()], None, |_, c| {
         let result = (|| -> Result<(), swarm_runtime::RuntimeError> {
-            if event == Event::Input(0) {
-                while let Some(p) = points_in.receive()? {
-                    if points.insert(p) {
-                        c.dropped += 1;
-                    }
+            // Points first, whichever input woke us: a scan's points are published before
+            // its lines/candidates, so they are in the queue when those arrive.
+            while let Some(p) = points_in.receive()? {
+                if points.insert(p) {
+                    c.dropped += 1;
                 }
             }
             while let Some(lines) = lines_in.receive()? {

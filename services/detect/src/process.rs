@@ -2,10 +2,10 @@
 //! foreign stream, and for every ego frame merges the foreign frames the merge gate admits,
 //! re-based onto the ego pose, verifies and publishes detections.
 //!
-//! It merges the most recent admissible foreign frame available when the ego frame completes
-//! and does not wait for later ones: latency before completeness. Peers scanning a few ms before
-//! the ego are therefore merged; a foreign frame arriving after the ego frame serves the next
-//! ego frame only if it is still within tolerance.
+//! When the ego frame completes and some stream's latest frame is too old to merge, the frame is
+//! held until that stream delivers a newer frame or `hold_ms` passes (a computed wake-up, no
+//! polling); then it merges what the gate admits. Streams that are silent cost at most `hold_ms`
+//! of latency.
 
 use std::time::Instant;
 
@@ -41,6 +41,9 @@ pub struct DetectProcessConfig {
     /// Merge-gate tolerance (ms), seed §2.1.
     #[serde(default = "default_tolerance_ms")]
     pub merge_tolerance_ms: f64,
+    /// Longest wait for foreign frames after an ego frame completes (ms).
+    #[serde(default = "default_hold_ms")]
+    pub hold_ms: f64,
     /// Verification parameters.
     #[serde(default)]
     pub verify: VerifyConfig,
@@ -50,15 +53,82 @@ fn default_tolerance_ms() -> f64 {
     10.0
 }
 
+fn default_hold_ms() -> f64 {
+    12.0
+}
+
 struct Frame {
     points: Box<PointScan>,
     candidates: Box<CandidateSet>,
+    /// Holds a frame (for `latest`), or was admitted by the gate (for `merged`).
     valid: bool,
 }
 
 impl Frame {
     fn new() -> Self {
         Self { points: Box::default(), candidates: Box::default(), valid: false }
+    }
+}
+
+struct Fusion {
+    gate: MergeGate,
+    counts: GateCounts,
+    verifier: Verifier,
+    latest: Vec<Frame>,
+    merged: Vec<Frame>,
+}
+
+impl Fusion {
+    /// True when every stream has either a frame the gate admits for `ego` or a newer one.
+    fn resolved(&self, ego: &swarm_schemas::FleetStamp) -> bool {
+        self.latest.iter().all(|f| {
+            f.valid && (f.points.header.stamp.ns > ego.ns || self.gate.check(ego, f.points.header.vehicle_id, &f.points.header.stamp).is_ok())
+        })
+    }
+
+    /// Merges the admitted foreign frames into the ego frame, verifies, publishes.
+    fn detect(
+        &mut self,
+        ego_points: &PointScan,
+        ego_candidates: &CandidateSet,
+        out: &swarm_runtime::Publisher<DetectionSet>,
+        c: &mut swarm_runtime::StageCounters,
+    ) -> Result<(), swarm_runtime::RuntimeError> {
+        let h = ego_points.header;
+        let mut n = 0;
+        for (f, m) in self.latest.iter().zip(self.merged.iter_mut()) {
+            m.valid = false;
+            if !f.valid {
+                continue;
+            }
+            let decision = self.gate.check(&h.stamp, f.points.header.vehicle_id, &f.points.header.stamp);
+            self.counts.count(decision);
+            if let Err(why) = decision {
+                let fh = f.points.header;
+                tracing::debug!("not merged: vehicle {} sensor {} seq {} at {:+.3} ms: {why:?}", fh.vehicle_id, fh.sensor_id, fh.sequence, (fh.stamp.ns - h.stamp.ns) as f64 / 1e6);
+            }
+            if decision.is_ok() {
+                *m.points = *f.points;
+                *m.candidates = *f.candidates;
+                rebase(&mut m.points, &mut m.candidates, &ego_points.frame_pose);
+                m.valid = true;
+                n += 1;
+            }
+        }
+        c.counters[..5].copy_from_slice(&self.counts.to_counters());
+        let mut chosen = self.merged.iter().filter(|m| m.valid);
+        let inputs: [ScanInput<'_>; MAX_CONTRIBUTORS] = std::array::from_fn(|i| match (i, chosen.next()) {
+            (0, _) | (_, None) => ScanInput { points: ego_points, candidates: ego_candidates }, // ego, or unused filler
+            (_, Some(m)) => ScanInput { points: &m.points, candidates: &m.candidates },
+        });
+        let ego_pose = ego_points.frame_pose;
+        let verifier = &mut self.verifier;
+        out.publish(|d| {
+            verifier.verify(&ego_pose, &inputs[..n + 1], d);
+            true
+        })?;
+        c.messages_out += 1;
+        Ok(())
     }
 }
 
@@ -74,19 +144,26 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let out = stage.runtime().publisher::<DetectionSet>(topics::DETECTIONS)?;
     let mut gate = MergeGate { tolerance_ns: (cfg.merge_tolerance_ms * 1e6) as i64, peers: cfg.streams.iter().map(|s| s.vehicle).collect() };
     gate.peers.push(cfg.ego_vehicle);
-    let mut verifier = Verifier::new(cfg.verify);
-    let mut points = Pairing::new(6, |p: &PointScan| key_of(&p.header));
-    let mut latest: Vec<Frame> = cfg.streams.iter().map(|_| Frame::new()).collect();
-    let mut merged: Vec<Frame> = cfg.streams.iter().map(|_| Frame::new()).collect();
-    let mut counts = GateCounts::default();
+    let mut fusion = Fusion {
+        gate,
+        counts: GateCounts::default(),
+        verifier: Verifier::new(cfg.verify),
+        latest: cfg.streams.iter().map(|_| Frame::new()).collect(),
+        merged: cfg.streams.iter().map(|_| Frame::new()).collect(),
+    };
+    // An ego frame held for late foreign frames (copied once, buffers reused).
+    let mut pending = Frame::new();
+    let mut pending_since: Option<Instant> = None;
+    let hold = std::time::Duration::from_secs_f64(cfg.hold_ms / 1000.0);
+    let mut points = Pairing::new(7, |p: &PointScan| key_of(&p.header));
     let mut failure = None;
     stage.run(&[points_in.listener(), candidates_in.listener()], None, |event, c| {
         let result = (|| -> Result<(), swarm_runtime::RuntimeError> {
-            if event == Event::Input(0) {
-                while let Some(p) = points_in.receive()? {
-                    if points.insert(p) {
-                        c.dropped += 1;
-                    }
+            // Points first, whichever input woke us: a scan's points are published before
+            // its lines/candidates, so they are in the queue when those arrive.
+            while let Some(p) = points_in.receive()? {
+                if points.insert(p) {
+                    c.dropped += 1;
                 }
             }
             while let Some(cands) = candidates_in.receive()? {
@@ -99,57 +176,43 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     c.dropped += 1;
                     continue;
                 };
-                if (h.vehicle_id, h.sensor_id) != (cfg.ego_vehicle, cfg.ego_sensor) {
-                    match cfg.streams.iter().position(|s| (s.vehicle, s.sensor) == (h.vehicle_id, h.sensor_id)) {
-                        Some(i) => {
-                            let f = &mut latest[i];
-                            *f.points = *p;
-                            *f.candidates = *cands;
-                            f.valid = true;
-                        }
-                        None => {
-                            counts.count(Err(crate::gate::Rejection::UnknownVehicle));
-                            c.rejected += 1;
-                        }
+                if (h.vehicle_id, h.sensor_id) == (cfg.ego_vehicle, cfg.ego_sensor) {
+                    if pending_since.take().is_some() {
+                        // The held frame is superseded: detect on it now with what is there.
+                        fusion.detect(&pending.points, &pending.candidates, &out, c)?;
+                    }
+                    if fusion.resolved(&h.stamp) {
+                        fusion.detect(&p, &cands, &out, c)?;
+                        c.processed(start);
+                    } else {
+                        *pending.points = *p;
+                        *pending.candidates = *cands;
+                        pending_since = Some(start);
+                        c.wake_at = Some(start + hold);
                     }
                     continue;
                 }
-                // An ego frame: merge what the gate admits, re-based onto this ego pose.
-                let mut n = 0;
-                for (f, m) in latest.iter().zip(merged.iter_mut()) {
-                    if !f.valid {
-                        continue;
+                match cfg.streams.iter().position(|s| (s.vehicle, s.sensor) == (h.vehicle_id, h.sensor_id)) {
+                    Some(i) => {
+                        let f = &mut fusion.latest[i];
+                        *f.points = *p;
+                        *f.candidates = *cands;
+                        f.valid = true;
                     }
-                    let decision = gate.check(&h.stamp, f.points.header.vehicle_id, &f.points.header.stamp);
-                    counts.count(decision);
-                    if decision.is_ok() {
-                        *m.points = *f.points;
-                        *m.candidates = *f.candidates;
-                        rebase(&mut m.points, &mut m.candidates, &p.frame_pose);
-                        m.valid = true;
-                        n += 1;
-                    } else {
-                        m.valid = false;
+                    None => {
+                        fusion.counts.count(Err(crate::gate::Rejection::UnknownVehicle));
+                        c.rejected += 1;
                     }
                 }
-                c.counters[..5].copy_from_slice(&counts.to_counters());
-                let mut chosen = merged.iter().filter(|m| m.valid);
-                let inputs: [ScanInput<'_>; MAX_CONTRIBUTORS] = std::array::from_fn(|i| {
-                    if i == 0 {
-                        return ScanInput { points: &p, candidates: &cands };
-                    }
-                    match chosen.next() {
-                        Some(m) => ScanInput { points: &m.points, candidates: &m.candidates },
-                        None => ScanInput { points: &p, candidates: &cands }, // unused filler
-                    }
-                });
-                let ego_pose = p.frame_pose;
-                out.publish(|d| {
-                    verifier.verify(&ego_pose, &inputs[..n + 1], d);
-                    true
-                })?;
-                c.messages_out += 1;
-                c.processed(start);
+            }
+            let due = event == Event::Deadline;
+            if let Some(since) = pending_since {
+                if due || fusion.resolved(&pending.points.header.stamp) {
+                    fusion.detect(&pending.points, &pending.candidates, &out, c)?;
+                    pending_since = None;
+                    c.wake_at = None;
+                    c.processed(since);
+                }
             }
             Ok(())
         })();

@@ -108,16 +108,14 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
             let mut last: Option<u64> = None;
             let error_ns = (clock_error_ms * 1e6) as i64;
             // Start the tick on this scanner's phase, so scans go out when they are taken.
-            let t_now = (unix_ns() - start_unix_ns) as f64 / 1e9;
-            let next = ((t_now - spec.scan_phase_s) * rate).ceil() / rate + spec.scan_phase_s;
-            std::thread::sleep(Duration::from_secs_f64((next - t_now).max(0.0)));
+            let sim_time = || (unix_ns() - start_unix_ns) as f64 / 1e9;
+            std::thread::sleep(swarm_sim::pacing(sim_time(), spec.scan_phase_s, rate).1);
             stage.run(&[], Some(period), |event, c| {
                 if event != Event::Tick {
                     return Flow::Continue;
                 }
                 let start = Instant::now();
-                let t = (unix_ns() - start_unix_ns) as f64 / 1e9;
-                let seq = ((t - spec.scan_phase_s) * rate + 1e-3).floor().max(0.0) as u64;
+                let Some(seq) = swarm_sim::pacing(sim_time(), spec.scan_phase_s, rate).0 else { return Flow::Continue };
                 if last.is_some_and(|l| seq <= l) {
                     return Flow::Continue;
                 }

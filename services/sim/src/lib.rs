@@ -162,12 +162,22 @@ impl Simulator {
 
     /// Simulates scan `seq` of vehicle `id` into `scan` and its ground truth into `truth`.
     pub fn scan(&mut self, id: u32, seq: u64, scan: &mut LaserScan, truth: &mut ScanTruth) {
+        let mount = self.scenario.vehicle(id).expect("vehicle exists").mount;
+        self.scan_from(id, 0, &mount, seq, scan, truth);
+    }
+
+    /// Like [`Simulator::scan`] for another scanner on vehicle `id`: sensor `sensor` at `mount`
+    /// in the vehicle frame (its noise is drawn independently of sensor 0's).
+    pub fn scan_from(&mut self, id: u32, sensor_id: u32, mount: &Pose2, seq: u64, scan: &mut LaserScan, truth: &mut ScanTruth) {
         let sc = &self.scenario;
         let spec = sc.vehicle(id).expect("vehicle exists").clone();
         let sensor = sc.sensor;
         let t = self.scan_time(id, seq);
         let mut rng = rand::rngs::StdRng::seed_from_u64(
-            sc.seed ^ (id as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ seq.wrapping_mul(0xD1B5_4A32_D192_ED03),
+            sc.seed
+                ^ (id as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                ^ seq.wrapping_mul(0xD1B5_4A32_D192_ED03)
+                ^ (sensor_id as u64).wrapping_mul(0x94D0_49BB_1331_11EB),
         );
 
         truth.time_s = t;
@@ -183,7 +193,7 @@ impl Simulator {
         }
         let me = *truth.vehicles.iter().find(|v| v.id == id).expect("vehicle exists");
         let (c, s) = (me.pose.theta.cos(), me.pose.theta.sin());
-        let m = spec.mount;
+        let m = *mount;
         let sensor_pose = Pose2::new(me.pose.x + c * m.x - s * m.y, me.pose.y + s * m.x + c * m.y, me.pose.theta + m.theta);
 
         // Stamp: fleet time with a residual error kept inside the bound it is published with.
@@ -193,7 +203,7 @@ impl Simulator {
         *scan = LaserScan {
             header: swarm_schemas::Header {
                 vehicle_id: id,
-                sensor_id: 0,
+                sensor_id,
                 sequence: seq,
                 stamp: FleetStamp {
                     ns: clock.epoch_ns + ((t + err) * 1e9).round() as i64,
@@ -242,6 +252,17 @@ impl Simulator {
             let _ = scan.ranges.push(reading);
         }
     }
+}
+
+/// Real-time pacing of a simulated scanner with `phase_s` and `rate_hz`, at `t` seconds of
+/// simulation time: the scan that is due now (`None` before the first), and the wait until the
+/// next one is due.
+pub fn pacing(t: f64, phase_s: f64, rate_hz: f64) -> (Option<u64>, std::time::Duration) {
+    // A tick that fires a little early still counts for the scan it is meant for.
+    let k = ((t - phase_s) * rate_hz + 1e-3).floor();
+    let next = phase_s + (k + 1.0) / rate_hz;
+    let due = (k >= 0.0).then_some(k as u64);
+    (due, std::time::Duration::from_secs_f64((next - t).max(0.0)))
 }
 
 fn wrap(a: f64) -> f64 {
@@ -322,6 +343,15 @@ mod tests {
         assert!((centre as f64 - expected).abs() < 0.025, "{centre} vs {expected}");
         assert!(truth.beams_on_vehicle(1) >= 10);
         assert_eq!(truth.beams_on_vehicle(0), 0, "own outline is not scanned");
+    }
+
+    #[test]
+    fn pacing_names_the_due_scan_and_the_wait() {
+        let (due, wait) = pacing(1.0005, -0.003, 25.0);
+        assert_eq!(due, Some(25));
+        assert!((wait.as_secs_f64() - (1.037 - 1.0005)).abs() < 1e-9);
+        assert_eq!(pacing(0.0, 0.01, 25.0).0, None);
+        assert_eq!(pacing(0.0399995, 0.0, 25.0).0, Some(1)); // 0.5 µs early still counts
     }
 
     #[test]

@@ -1,0 +1,94 @@
+//! Example plug-in sensor for `swarm run`: a second S300 mounted at the rear of the ego vehicle
+//! (simulated in the LivingLab scenario), publishing `LaserScan`s on `v{vehicle}/s{sensor}/scan`.
+//!
+//! A plug-in is any executable that
+//! 1. reads its configuration (TOML) from `SWARM_STAGE_CONFIG` — `vehicle` and `sensor` are
+//!    always set by the supervisor, the rest comes from the `config` table of its entry;
+//! 2. joins the runtime instance named by `SWARM_IOX2_PREFIX` (here via [`Stage::new`]);
+//! 3. publishes its scans on `topics::scan(vehicle, sensor)` with its sensor id and mount pose in
+//!    the header, and heartbeats on `status/<name>` (the [`Stage`] loop does both);
+//! 4. exits on SIGTERM.
+//!
+//! `fault = "garbage"` publishes corrupt scans (wrong ids, NaN/negative ranges, broken geometry)
+//! and `fault = "die"` exits after 20 scans: both exist to test that the pipeline survives a
+//! misbehaving plug-in.
+
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use serde::Deserialize;
+use swarm_runtime::{topics, Event, Flow, Stage};
+use swarm_schemas::{LaserScan, Pose2};
+use swarm_sim::{Scenario, ScanTruth, Simulator};
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Config {
+    vehicle: u32,
+    sensor: u32,
+    /// Mount pose in the vehicle frame (default: rear, facing backwards).
+    #[serde(default = "rear")]
+    mount: Pose2,
+    /// Fleet time (Unix ns) of simulation time 0; the same as the built-in scanners' when the
+    /// supervisor passes `start_unix_ns` (it does for plug-ins with `source = "sim"`).
+    start_unix_ns: Option<i64>,
+    #[serde(default)]
+    fault: Option<String>,
+}
+
+fn rear() -> Pose2 {
+    Pose2::new(-0.30, 0.0, std::f64::consts::PI)
+}
+
+fn unix_ns() -> i64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64)
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+    let cfg: Config = toml::from_str(&swarm_runtime::stage_config_text())?;
+    let name = std::env::args().nth(1).unwrap_or_else(|| "rear-scanner".into());
+    let mut stage = Stage::new(&name)?;
+    let out = stage.runtime().publisher::<LaserScan>(&topics::scan(cfg.vehicle, cfg.sensor))?;
+    let mut scenario = Scenario::livinglab();
+    let start = cfg.start_unix_ns.unwrap_or_else(unix_ns);
+    scenario.clock.epoch_ns = start;
+    let rate = scenario.sensor.scan_rate_hz;
+    let phase = scenario.vehicle(cfg.vehicle).ok_or("vehicle not in the scenario")?.scan_phase_s - 0.002;
+    let mut sim = Simulator::new(scenario);
+    let mut truth = ScanTruth::default();
+    let mut last: Option<u64> = None;
+    let mut published = 0u32;
+    let sim_time = || (unix_ns() - start) as f64 / 1e9;
+    std::thread::sleep(swarm_sim::pacing(sim_time(), phase, rate).1); // tick on this scanner's phase
+    stage.run(&[], Some(Duration::from_secs_f64(1.0 / rate)), |event, c| {
+        if event != Event::Tick {
+            return Flow::Continue;
+        }
+        let Some(seq) = swarm_sim::pacing(sim_time(), phase, rate).0 else { return Flow::Continue };
+        if last.is_some_and(|l| seq <= l) {
+            return Flow::Continue;
+        }
+        last = Some(seq);
+        let garbage = cfg.fault.as_deref() == Some("garbage");
+        let ok = out.publish(|scan| {
+            sim.scan_from(cfg.vehicle, cfg.sensor, &cfg.mount, seq, scan, &mut truth);
+            if garbage {
+                match seq % 3 {
+                    0 => scan.header.vehicle_id = 99,                   // claims another vehicle
+                    1 => scan.ranges.as_mut_slice().fill(f32::NAN),    // no valid beam
+                    _ => scan.angle_increment = f32::NAN,               // unusable geometry
+                }
+            }
+            true
+        });
+        if ok.is_err() {
+            return Flow::Stop;
+        }
+        c.messages_out += 1;
+        published += 1;
+        if cfg.fault.as_deref() == Some("die") && published >= 20 {
+            std::process::exit(3);
+        }
+        Flow::Continue
+    })?;
+    Ok(())
+}

@@ -117,9 +117,12 @@ impl Fusion {
         }
         c.counters[..5].copy_from_slice(&self.counts.to_counters());
         let mut chosen = self.merged.iter().filter(|m| m.valid);
-        let inputs: [ScanInput<'_>; MAX_CONTRIBUTORS] = std::array::from_fn(|i| match (i, chosen.next()) {
-            (0, _) | (_, None) => ScanInput { points: ego_points, candidates: ego_candidates }, // ego, or unused filler
-            (_, Some(m)) => ScanInput { points: &m.points, candidates: &m.candidates },
+        let inputs: [ScanInput<'_>; MAX_CONTRIBUTORS] = std::array::from_fn(|i| {
+            let foreign = if i == 0 { None } else { chosen.next() };
+            match foreign {
+                Some(m) => ScanInput { points: &m.points, candidates: &m.candidates },
+                None => ScanInput { points: ego_points, candidates: ego_candidates }, // ego, or unused filler
+            }
         });
         let ego_pose = ego_points.frame_pose;
         let verifier = &mut self.verifier;

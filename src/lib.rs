@@ -2,6 +2,7 @@
 //! foreign scans, the evaluation and calibration commands behind the `swarm` binary.
 #![deny(missing_docs)]
 
+pub mod bench;
 pub mod calibrate;
 pub mod chain;
 pub mod eval;

@@ -55,6 +55,22 @@ enum Command {
         #[arg(long)]
         print_default_config: bool,
     },
+    /// Run the process pipeline at the S300 rate and print end-to-end latency percentiles,
+    /// dropped scans and the in-process chain as the baseline.
+    Bench {
+        /// Measured seconds (after 3 s of warm-up).
+        #[arg(long, default_value_t = 60.0)]
+        duration: f64,
+        /// Run `stress-ng --cpu 2` alongside.
+        #[arg(long)]
+        stress: bool,
+        /// Vehicle configuration (scheduling policy, priorities, CPUs).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Write the report as JSON to this file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Show the stages of a running instance: pid, state, restarts, rates, latency, gate counts.
     Status {
         /// iceoryx2 resource prefix of the instance.
@@ -143,6 +159,19 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             swarm::supervisor::run(&cfg, &options)
         }
         Command::Status { prefix } => swarm::supervisor::print_status(&prefix),
+        Command::Bench { duration, stress, config, json } => {
+            let config = match config {
+                Some(p) => Some(std::fs::read_to_string(&p).map_err(|e| format!("cannot read {}: {e}", p.display()))?),
+                None => None,
+            };
+            let options = swarm::bench::BenchOptions { duration: std::time::Duration::from_secs_f64(duration), stress, config };
+            let report = swarm::bench::run(&options)?;
+            report.print();
+            if let Some(path) = json {
+                std::fs::write(&path, serde_json::to_string_pretty(&report)?)?;
+            }
+            Ok(())
+        }
         Command::Stage { kind, name } => {
             swarm_runtime::init_logging();
             let config = swarm_runtime::stage_config_text();

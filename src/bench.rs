@@ -1,0 +1,199 @@
+//! `swarm bench`: the full process pipeline at the S300 scan rate, end-to-end latency from a
+//! scan's acquisition stamp to the detections arriving at a subscriber, next to the same chain
+//! called in one process.
+//!
+//! The simulated scanners publish each scan at its acquisition instant and stamp it with fleet
+//! time = Unix time (error bound 0 for the benchmark), so `receive time − stamp` is the pipeline
+//! latency: transform, segment, classify, detect and four iceoryx2 hops, plus the bench's own
+//! hop. The in-process baseline runs transform + segment + classify for the ego and both peer
+//! scans and then detection, back to back, on the same simulated scans.
+
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use swarm_runtime::{topics, Runtime};
+use swarm_schemas::{DetectionSet, LaserScan};
+use swarm_sim::{Scenario, ScanTruth, Simulator};
+
+use crate::chain::{Chain, ChainConfig};
+use crate::eval::percentile;
+
+/// Options of a benchmark run.
+#[derive(Debug, Clone)]
+pub struct BenchOptions {
+    /// Measured time.
+    pub duration: Duration,
+    /// Run `stress-ng --cpu 2` alongside.
+    pub stress: bool,
+    /// Vehicle configuration (default: the built-in one); its scheduling section applies.
+    pub config: Option<String>,
+}
+
+/// Latency summary (µs).
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct Latency {
+    /// Samples.
+    pub count: usize,
+    /// Median.
+    pub p50_us: f64,
+    /// 99th percentile.
+    pub p99_us: f64,
+    /// 99.9th percentile.
+    pub p999_us: f64,
+    /// Largest.
+    pub max_us: f64,
+}
+
+impl Latency {
+    fn of(mut v: Vec<f64>) -> Self {
+        let count = v.len();
+        let p50_us = percentile(&mut v, 50.0);
+        let p99_us = percentile(&mut v, 99.0);
+        let p999_us = percentile(&mut v, 99.9);
+        let max_us = v.last().copied().unwrap_or(f64::NAN);
+        Self { count, p50_us, p99_us, p999_us, max_us }
+    }
+}
+
+/// What `swarm bench` measured.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct BenchReport {
+    /// Pipeline of processes: stamp → detections received.
+    pub processes: Latency,
+    /// The same chain in one process.
+    pub in_process: Latency,
+    /// Ego scans without a detection set (gaps in the sequence numbers).
+    pub dropped_scans: u64,
+    /// Ego scans expected in the measured time.
+    pub expected_scans: u64,
+    /// Whether stress-ng ran.
+    pub stressed: bool,
+}
+
+fn unix_ns() -> i64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64)
+}
+
+struct KillOnDrop(Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        // SAFETY: signalling our own child.
+        unsafe {
+            libc::kill(self.0.id() as i32, libc::SIGTERM);
+        }
+        let _ = self.0.wait();
+    }
+}
+
+/// Runs the benchmark.
+pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Error>> {
+    let prefix = format!("bench{}_", std::process::id());
+    let base = options.config.clone().unwrap_or_else(|| crate::supervisor::config::DEFAULT_VEHICLE_TOML.to_string());
+    // Exact stamps: a zero error bound, so receive time − stamp is the pipeline's latency.
+    let text = base.replace("source = \"sim\"", "source = \"sim\"\nerror_bound_ms = 0.0").replace("print_every = 5", "print_every = 0");
+    crate::supervisor::config::VehicleConfig::from_toml(&text)?;
+    let dir = std::env::temp_dir().join(&prefix);
+    std::fs::create_dir_all(&dir)?;
+    let path = dir.join("vehicle.toml");
+    std::fs::write(&path, &text)?;
+
+    let warmup = Duration::from_secs(3);
+    let total = options.duration + warmup + Duration::from_secs(1);
+    let stress = if options.stress {
+        Some(KillOnDrop(
+            Command::new("stress-ng")
+                .args(["--cpu", "2", "--timeout", &format!("{}s", total.as_secs() + 2)])
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .map_err(|e| format!("stress-ng: {e} (install it: apt-get install stress-ng)"))?,
+        ))
+    } else {
+        None
+    };
+    let exe = std::env::current_exe()?;
+    let supervisor = KillOnDrop(
+        Command::new(exe)
+            .args(["run", "--prefix", &prefix, "--duration", &total.as_secs_f64().to_string(), "--config"])
+            .arg(&path)
+            .stdout(Stdio::null())
+            .spawn()?,
+    );
+    let runtime = Runtime::new(&prefix, "bench")?;
+    let detections = runtime.subscriber::<DetectionSet>(topics::DETECTIONS)?;
+    let started = Instant::now();
+    let mut latencies = Vec::new();
+    let (mut first, mut last) = (None::<u64>, 0u64);
+    let mut received = 0u64;
+    while started.elapsed() < warmup + options.duration {
+        let Some(d) = detections.receive_timeout(Duration::from_millis(200))? else { continue };
+        if started.elapsed() < warmup {
+            continue;
+        }
+        let now = unix_ns();
+        latencies.push((now - d.header.stamp.ns) as f64 / 1e3);
+        first.get_or_insert(d.header.sequence);
+        last = last.max(d.header.sequence);
+        received += 1;
+    }
+    drop(detections);
+    drop(runtime);
+    drop(supervisor);
+    drop(stress);
+    let _ = swarm_runtime::cleanup_instance(&prefix);
+    let _ = std::fs::remove_dir_all(&dir);
+    let expected = first.map_or(0, |f| last - f + 1);
+
+    // In-process baseline on the same scenario.
+    let scenario = Scenario::livinglab();
+    let (ego, peers) = (scenario.ego, scenario.peers.clone());
+    let mut sim = Simulator::new(scenario);
+    let mut chain = Chain::new(&ChainConfig::default());
+    let mut out = Box::<DetectionSet>::default();
+    let mut truth = ScanTruth::default();
+    let frames = (expected.max(100)) as usize;
+    let mut scans: Vec<Box<LaserScan>> = (0..1 + peers.len()).map(|_| Box::default()).collect();
+    let mut baseline = Vec::with_capacity(frames);
+    for k in 0..frames as u64 {
+        sim.scan(ego, k, &mut scans[0], &mut truth);
+        let t = truth.time_s;
+        for (i, &p) in peers.iter().enumerate() {
+            sim.scan(p, sim.nearest_scan(p, t), &mut scans[i + 1], &mut truth);
+        }
+        let pose = scans[0].header.vehicle_pose;
+        let t0 = Instant::now();
+        chain.reset();
+        for s in &scans {
+            chain.add_scan(s, ego, &pose)?;
+        }
+        chain.detect(&pose, scans.len(), &mut out);
+        baseline.push(t0.elapsed().as_secs_f64() * 1e6);
+    }
+    Ok(BenchReport {
+        processes: Latency::of(latencies),
+        in_process: Latency::of(baseline),
+        dropped_scans: expected.saturating_sub(received),
+        expected_scans: expected,
+        stressed: options.stress,
+    })
+}
+
+impl BenchReport {
+    /// Prints the report.
+    pub fn print(&self) {
+        let row = |name: &str, l: &Latency| {
+            println!("{name:<22} {:>7} {:>9.0} {:>9.0} {:>9.0} {:>9.0}", l.count, l.p50_us, l.p99_us, l.p999_us, l.max_us);
+        };
+        println!("end-to-end latency, µs ({}):", if self.stressed { "under stress-ng --cpu 2" } else { "idle" });
+        println!("{:<22} {:>7} {:>9} {:>9} {:>9} {:>9}", "", "n", "p50", "p99", "p99.9", "max");
+        row("processes (iceoryx2)", &self.processes);
+        row("in one process", &self.in_process);
+        println!(
+            "p50 ratio processes / in-process: {:.2}; dropped scans: {} of {}",
+            self.processes.p50_us / self.in_process.p50_us,
+            self.dropped_scans,
+            self.expected_scans
+        );
+    }
+}

@@ -140,10 +140,11 @@ pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Er
     drop(detections);
     drop(runtime);
     drop(supervisor);
-    drop(stress);
     let _ = swarm_runtime::cleanup_instance(&prefix);
     let _ = std::fs::remove_dir_all(&dir);
     let expected = first.map_or(0, |f| last - f + 1);
+
+    // The baseline runs under the same load (stress-ng keeps running until it is done).
 
     // In-process baseline on the same scenario.
     let scenario = Scenario::livinglab();
@@ -170,6 +171,7 @@ pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Er
         chain.detect(&pose, scans.len(), &mut out);
         baseline.push(t0.elapsed().as_secs_f64() * 1e6);
     }
+    drop(stress);
     Ok(BenchReport {
         processes: Latency::of(latencies),
         in_process: Latency::of(baseline),

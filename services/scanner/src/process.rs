@@ -124,8 +124,12 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                 }
                 last = Some(seq);
                 let sent = out.publish(|scan| {
-                    sim.scan(cfg.vehicle, seq, scan, &mut truth);
-                    scan.header.sensor_id = cfg.sensor;
+                    // Acquired now (the tick may fire a little late): stamp and geometry agree.
+                    let t = sim_time();
+                    sim.scan_from(cfg.vehicle, cfg.sensor, &spec.mount, seq, t, scan, &mut truth);
+                    // The data exists once ray casting is done (~0.2 ms; vehicles move < 1 mm):
+                    // stamp that instant, as a real scanner's data exists when it is sent.
+                    scan.header.stamp.ns += ((sim_time() - t) * 1e9) as i64;
                     scan.header.stamp.ns += error_ns;
                     true
                 });

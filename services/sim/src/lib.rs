@@ -163,16 +163,18 @@ impl Simulator {
     /// Simulates scan `seq` of vehicle `id` into `scan` and its ground truth into `truth`.
     pub fn scan(&mut self, id: u32, seq: u64, scan: &mut LaserScan, truth: &mut ScanTruth) {
         let mount = self.scenario.vehicle(id).expect("vehicle exists").mount;
-        self.scan_from(id, 0, &mount, seq, scan, truth);
+        let t = self.scan_time(id, seq);
+        self.scan_from(id, 0, &mount, seq, t, scan, truth);
     }
 
-    /// Like [`Simulator::scan`] for another scanner on vehicle `id`: sensor `sensor` at `mount`
-    /// in the vehicle frame (its noise is drawn independently of sensor 0's).
-    pub fn scan_from(&mut self, id: u32, sensor_id: u32, mount: &Pose2, seq: u64, scan: &mut LaserScan, truth: &mut ScanTruth) {
+    /// Like [`Simulator::scan`] for any scanner on vehicle `id`: sensor `sensor_id` at `mount` in
+    /// the vehicle frame, acquired at simulation time `t` (real-time sources pass the instant
+    /// they actually run at). Its noise is drawn independently of other sensors'.
+    #[allow(clippy::too_many_arguments)]
+    pub fn scan_from(&mut self, id: u32, sensor_id: u32, mount: &Pose2, seq: u64, t: f64, scan: &mut LaserScan, truth: &mut ScanTruth) {
         let sc = &self.scenario;
         let spec = sc.vehicle(id).expect("vehicle exists").clone();
         let sensor = sc.sensor;
-        let t = self.scan_time(id, seq);
         let mut rng = rand::rngs::StdRng::seed_from_u64(
             sc.seed
                 ^ (id as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)

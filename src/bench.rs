@@ -92,7 +92,12 @@ pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Er
     let base = options.config.clone().unwrap_or_else(|| crate::supervisor::config::DEFAULT_VEHICLE_TOML.to_string());
     // Exact stamps: a zero error bound, so receive time − stamp is the pipeline's latency.
     let text = base.replace("source = \"sim\"", "source = \"sim\"\nerror_bound_ms = 0.0").replace("print_every = 5", "print_every = 0");
-    crate::supervisor::config::VehicleConfig::from_toml(&text)?;
+    let cfg = crate::supervisor::config::VehicleConfig::from_toml(&text)?;
+    // The bench's own subscriber is the last hop: it runs with the detect stage's scheduling,
+    // or under load its wake-up would be measured instead of the pipeline's.
+    if let Some(s) = cfg.scheduling.get("detect") {
+        crate::supervisor::apply_scheduling("bench", 0, s);
+    }
     let dir = std::env::temp_dir().join(&prefix);
     std::fs::create_dir_all(&dir)?;
     let path = dir.join("vehicle.toml");

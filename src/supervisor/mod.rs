@@ -186,7 +186,8 @@ fn spawn(spec: &ChildSpec, prefix: &str) -> std::io::Result<Child> {
     Ok(child)
 }
 
-fn apply_scheduling(name: &str, pid: u32, s: &Scheduling) {
+/// Applies a scheduling policy, priority and CPU set to process `pid` (0: this process).
+pub fn apply_scheduling(name: &str, pid: u32, s: &Scheduling) {
     if s.policy != Policy::Other {
         let policy = if s.policy == Policy::Fifo { libc::SCHED_FIFO } else { libc::SCHED_RR };
         let param = libc::sched_param { sched_priority: s.priority };

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use criterion::{criterion_group, criterion_main, Criterion};
 use swarm::chain::{Chain, ChainConfig};
 use swarm_schemas::{DetectionSet, LaserScan};
-use swarm_sim::{Scenario, ScanTruth, Simulator};
+use swarm_sim::{ScanTruth, Scenario, Simulator};
 
 fn scans(step: u64) -> Vec<LaserScan> {
     let scenario = Scenario::livinglab();

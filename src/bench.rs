@@ -13,7 +13,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use swarm_runtime::{topics, Runtime};
 use swarm_schemas::{DetectionSet, LaserScan};
-use swarm_sim::{Scenario, ScanTruth, Simulator};
+use swarm_sim::{ScanTruth, Scenario, Simulator};
 
 use crate::chain::{Chain, ChainConfig};
 use crate::eval::percentile;
@@ -91,7 +91,8 @@ pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Er
     let prefix = format!("bench{}_", std::process::id());
     let base = options.config.clone().unwrap_or_else(|| crate::supervisor::config::DEFAULT_VEHICLE_TOML.to_string());
     // Exact stamps: a zero error bound, so receive time − stamp is the pipeline's latency.
-    let text = base.replace("source = \"sim\"", "source = \"sim\"\nerror_bound_ms = 0.0").replace("print_every = 5", "print_every = 0");
+    let text =
+        base.replace("source = \"sim\"", "source = \"sim\"\nerror_bound_ms = 0.0").replace("print_every = 5", "print_every = 0");
     let cfg = crate::supervisor::config::VehicleConfig::from_toml(&text)?;
     // The bench's own subscriber is the last hop: it runs with the detect stage's scheduling,
     // or under load its wake-up would be measured instead of the pipeline's.
@@ -148,6 +149,9 @@ pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Er
     let _ = swarm_runtime::cleanup_instance(&prefix);
     let _ = std::fs::remove_dir_all(&dir);
     let expected = first.map_or(0, |f| last - f + 1);
+    if received == 0 {
+        return Err("no detections arrived from the pipeline (its log is on stderr)".into());
+    }
 
     // The baseline runs under the same load (stress-ng keeps running until it is done).
 

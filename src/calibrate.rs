@@ -60,7 +60,8 @@ pub fn parse_readings(text: &str, distance: Option<f64>) -> Result<Vec<(f64, f64
 
 /// Reads `path` and learns the model, starting from `initial`.
 pub fn calibrate(path: &Path, distance: Option<f64>, initial: BeamModel) -> Result<LearnReport, CalibrateError> {
-    let text = std::fs::read_to_string(path).map_err(|source| CalibrateError::Read { path: path.display().to_string(), source })?;
+    let text =
+        std::fs::read_to_string(path).map_err(|source| CalibrateError::Read { path: path.display().to_string(), source })?;
     let readings = parse_readings(&text, distance)?;
     Ok(learn(&readings, initial, LearnOptions::default())?)
 }

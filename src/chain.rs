@@ -2,7 +2,7 @@
 //! fusion and verification. `swarm eval`, the benchmarks and the in-process latency baseline all
 //! use it; the stage processes call the same libraries.
 
-use swarm_classify::{ClassifyConfig, ClassifyStats, Classifier};
+use swarm_classify::{Classifier, ClassifyConfig, ClassifyStats};
 use swarm_detect::{ScanInput, Verifier, VerifyConfig, VerifyStats};
 use swarm_schemas::{CandidateSet, DetectionSet, LaserScan, LineScan, PointScan, Pose2, MAX_CONTRIBUTORS};
 use swarm_segment::{LineExtractor, SegmentConfig, SegmentStats};

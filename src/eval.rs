@@ -18,7 +18,7 @@ use std::time::Instant;
 
 use serde::Serialize;
 use swarm_schemas::{DetectionSet, LaserScan, Pose2};
-use swarm_sim::{Scenario, ScanTruth, Simulator, VehicleState};
+use swarm_sim::{ScanTruth, Scenario, Simulator, VehicleState};
 
 use crate::chain::{Chain, ChainConfig};
 use swarm_detect::gate::{GateCounts, MergeGate};
@@ -73,7 +73,11 @@ impl Rate {
     }
     /// hits / cases (1 when there are no cases, shown with the count).
     pub fn value(&self) -> f64 {
-        if self.cases == 0 { 1.0 } else { self.hits as f64 / self.cases as f64 }
+        if self.cases == 0 {
+            1.0
+        } else {
+            self.hits as f64 / self.cases as f64
+        }
     }
 }
 
@@ -136,7 +140,11 @@ pub struct EvalReport {
 
 fn wrap(a: f64) -> f64 {
     let t = a.rem_euclid(std::f64::consts::TAU);
-    if t > std::f64::consts::PI { t - std::f64::consts::TAU } else { t }
+    if t > std::f64::consts::PI {
+        t - std::f64::consts::TAU
+    } else {
+        t
+    }
 }
 
 /// Heading difference modulo π (rad, in [0, π/2]).
@@ -227,8 +235,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         }
 
         chain.reset();
-        let scans_in: Vec<&LaserScan> =
-            std::iter::once(&*ego_scan).chain(merged.iter().map(|&p| &*peer_scans[p])).collect();
+        let scans_in: Vec<&LaserScan> = std::iter::once(&*ego_scan).chain(merged.iter().map(|&p| &*peer_scans[p])).collect();
         for scan in &scans_in {
             let t0 = Instant::now();
             let i = chain.transform(scan, ego_id, &ego_pose).expect("simulated scans are valid");
@@ -247,7 +254,10 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         let fused_scores: Vec<_> = chain.verifier.scores().to_vec();
         let debug = std::env::var_os("SWARM_EVAL_DEBUG").is_some();
         let fused_evidence: Vec<_> = if debug {
-            fused_scores.iter().map(|sc| chain.verifier.grid_evidence(&chain.slots()[sc.scan].candidates.candidates[sc.candidate])).collect()
+            fused_scores
+                .iter()
+                .map(|sc| chain.verifier.grid_evidence(&chain.slots()[sc.scan].candidates.candidates[sc.candidate]))
+                .collect()
         } else {
             Vec::new()
         };
@@ -274,17 +284,43 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         let ego_slot = &chain.slots()[0];
         if std::env::var("SWARM_EVAL_DUMP").ok().and_then(|v| v.parse::<u64>().ok()) == Some(k) {
             for tr in &truths {
-                eprintln!("truth {} ({:.3},{:.3},{:.1}°) loaded {} beams {}", tr.vehicle.id, tr.local.x, tr.local.y, tr.local.theta.to_degrees(), tr.vehicle.loaded, tr.ego_beams);
+                eprintln!(
+                    "truth {} ({:.3},{:.3},{:.1}°) loaded {} beams {}",
+                    tr.vehicle.id,
+                    tr.local.x,
+                    tr.local.y,
+                    tr.local.theta.to_degrees(),
+                    tr.vehicle.loaded,
+                    tr.ego_beams
+                );
             }
             eprintln!("segments {:?} stats {:?}", ego_slot.lines.segments, ego_slot.segment_stats);
             for (i, l) in ego_slot.lines.lines.iter().enumerate() {
-                eprintln!("line {i} seg {} pts {}..{} ({:.3},{:.3})-({:.3},{:.3}) len {:.3}", l.segment, l.first_point, l.last_point, l.start.x, l.start.y, l.end.x, l.end.y, l.length());
+                eprintln!(
+                    "line {i} seg {} pts {}..{} ({:.3},{:.3})-({:.3},{:.3}) len {:.3}",
+                    l.segment,
+                    l.first_point,
+                    l.last_point,
+                    l.start.x,
+                    l.start.y,
+                    l.end.x,
+                    l.end.y,
+                    l.length()
+                );
             }
             for (i, p) in ego_slot.points.points.iter().enumerate() {
                 eprintln!("pt {i} beam {} r {:.3} ({:.3},{:.3})", p.beam, p.range, p.position.x, p.position.y);
             }
             for c in ego_slot.candidates.candidates.iter() {
-                eprintln!("cand ({:.3},{:.3},{:.1}°) loaded {} shape {} lines {:?}", c.pose.x, c.pose.y, c.pose.theta.to_degrees(), c.loaded, c.shape, c.lines);
+                eprintln!(
+                    "cand ({:.3},{:.3},{:.1}°) loaded {} shape {} lines {:?}",
+                    c.pose.x,
+                    c.pose.y,
+                    c.pose.theta.to_degrees(),
+                    c.loaded,
+                    c.shape,
+                    c.lines
+                );
             }
         }
         ego_candidates += ego_slot.candidates.candidates.len() as u64;
@@ -297,14 +333,37 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
             if distance <= 6.0 {
                 candidate_recall.add(hit);
                 if !hit && debug {
-                    let near = ego_slot.candidates.candidates.iter().map(|c| ((c.pose.x - tr.local.x).hypot(c.pose.y - tr.local.y), c)).min_by(|a, b| a.0.total_cmp(&b.0));
-                    eprintln!("CANDMISS scan {k}: truth {} ({:.2},{:.2},{:.0}°) loaded {} beams {}; nearest candidate {:?}", tr.vehicle.id, tr.local.x, tr.local.y, tr.local.theta.to_degrees(), tr.vehicle.loaded, tr.ego_beams,
-                        near.map(|(d, c)| format!("{d:.2} m ({:.2},{:.2},{:.0}°) loaded {}", c.pose.x, c.pose.y, c.pose.theta.to_degrees(), c.loaded)));
+                    let near = ego_slot
+                        .candidates
+                        .candidates
+                        .iter()
+                        .map(|c| ((c.pose.x - tr.local.x).hypot(c.pose.y - tr.local.y), c))
+                        .min_by(|a, b| a.0.total_cmp(&b.0));
+                    eprintln!(
+                        "CANDMISS scan {k}: truth {} ({:.2},{:.2},{:.0}°) loaded {} beams {}; nearest candidate {:?}",
+                        tr.vehicle.id,
+                        tr.local.x,
+                        tr.local.y,
+                        tr.local.theta.to_degrees(),
+                        tr.vehicle.loaded,
+                        tr.ego_beams,
+                        near.map(|(d, c)| format!(
+                            "{d:.2} m ({:.2},{:.2},{:.0}°) loaded {}",
+                            c.pose.x,
+                            c.pose.y,
+                            c.pose.theta.to_degrees(),
+                            c.loaded
+                        ))
+                    );
                 }
             }
             let band = BANDS.iter().find(|b| distance >= b.0 && distance < b.1).expect("bands cover all").2;
             let entry = bands.get_mut(band).expect("band exists");
-            if tr.vehicle.loaded { entry.loaded.add(hit) } else { entry.unloaded.add(hit) }
+            if tr.vehicle.loaded {
+                entry.loaded.add(hit)
+            } else {
+                entry.unloaded.add(hit)
+            }
         }
         for score in fused_scores.iter().filter(|s| s.scan == 0) {
             let c = &ego_slot.candidates.candidates[score.candidate];
@@ -329,17 +388,16 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         detections += fused.detections.len() as u64;
         let mut used = vec![false; truths.len()];
         for d in fused.detections.iter() {
-            let best = truths
-                .iter()
-                .enumerate()
-                .filter(|(i, tr)| !used[*i] && matches(&d.pose, tr))
-                .min_by(|a, b| {
-                    let da = (d.pose.x - a.1.local.x).hypot(d.pose.y - a.1.local.y);
-                    let db = (d.pose.x - b.1.local.x).hypot(d.pose.y - b.1.local.y);
-                    da.total_cmp(&db)
-                });
+            let best = truths.iter().enumerate().filter(|(i, tr)| !used[*i] && matches(&d.pose, tr)).min_by(|a, b| {
+                let da = (d.pose.x - a.1.local.x).hypot(d.pose.y - a.1.local.y);
+                let db = (d.pose.x - b.1.local.x).hypot(d.pose.y - b.1.local.y);
+                da.total_cmp(&db)
+            });
             if best.is_none() && std::env::var_os("SWARM_EVAL_DEBUG").is_some() {
-                let near = truths.iter().map(|tr| ((d.pose.x - tr.local.x).hypot(d.pose.y - tr.local.y), tr)).min_by(|a, b| a.0.total_cmp(&b.0));
+                let near = truths
+                    .iter()
+                    .map(|tr| ((d.pose.x - tr.local.x).hypot(d.pose.y - tr.local.y), tr))
+                    .min_by(|a, b| a.0.total_cmp(&b.0));
                 if let Some((dist, tr)) = near {
                     eprintln!("FP scan {k}: det map ({:.2},{:.2}) ego ({:.2},{:.2},{:.1}°) loaded {} id {:.2} contrib {:?}; nearest truth {} at {:.2} m ({:.2},{:.2},{:.1}°) loaded {} beams {}+{}",
                         d.map_pose.x, d.map_pose.y, d.pose.x, d.pose.y, d.pose.theta.to_degrees(), d.loaded, d.identity, d.contributors.as_slice(), tr.vehicle.id, dist, tr.local.x, tr.local.y, tr.local.theta.to_degrees(), tr.vehicle.loaded, tr.ego_beams, tr.foreign_beams);
@@ -367,12 +425,35 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
                         .zip(&fused_evidence)
                         .filter(|(sc, _)| matches(&chain.slots()[sc.scan].candidates.candidates[sc.candidate].pose, tr))
                         .max_by(|a, b| a.0.identity.total_cmp(&b.0.identity));
-                    eprintln!("MISS scan {k}: truth {} ({:.2},{:.2},{:.0}°) loaded {} beams {}+{}; best correct candidate {:?}",
-                        tr.vehicle.id, tr.local.x, tr.local.y, tr.local.theta.to_degrees(), tr.vehicle.loaded, tr.ego_beams, tr.foreign_beams,
+                    eprintln!(
+                        "MISS scan {k}: truth {} ({:.2},{:.2},{:.0}°) loaded {} beams {}+{}; best correct candidate {:?}",
+                        tr.vehicle.id,
+                        tr.local.x,
+                        tr.local.y,
+                        tr.local.theta.to_degrees(),
+                        tr.vehicle.loaded,
+                        tr.ego_beams,
+                        tr.foreign_beams,
                         best.map(|(b, e)| {
                             let c = &chain.slots()[b.scan].candidates.candidates[b.candidate];
-                            (b.scan, format!("id {:.2} sup {:.1} ag {:.1} grid {:.2} {:?} cand ({:.3},{:.3},{:.1}°) loaded {} shape {}", b.identity, b.support, b.against, b.grid, e, c.pose.x, c.pose.y, c.pose.theta.to_degrees(), c.loaded, c.shape))
-                        }));
+                            (
+                                b.scan,
+                                format!(
+                                    "id {:.2} sup {:.1} ag {:.1} grid {:.2} {:?} cand ({:.3},{:.3},{:.1}°) loaded {} shape {}",
+                                    b.identity,
+                                    b.support,
+                                    b.against,
+                                    b.grid,
+                                    e,
+                                    c.pose.x,
+                                    c.pose.y,
+                                    c.pose.theta.to_degrees(),
+                                    c.loaded,
+                                    c.shape
+                                ),
+                            )
+                        })
+                    );
                 }
             }
             if tr.ego_beams == 0 && tr.foreign_beams >= options.min_beams {
@@ -436,7 +517,10 @@ impl EvalReport {
             );
         }
         println!("identity feature: correct {:.3}, incorrect {:.3}", self.identity_correct_mean, self.identity_incorrect_mean);
-        println!("verified: precision {:.4}, recall {:.4}, loading right {:.4}", self.precision, self.recall, self.loaded_accuracy);
+        println!(
+            "verified: precision {:.4}, recall {:.4}, loading right {:.4}",
+            self.precision, self.recall, self.loaded_accuracy
+        );
         println!(
             "pose error: position median {:.4} m, p95 {:.4} m; heading median {:.3}° (mod 180°)",
             self.position_error_median_m, self.position_error_p95_m, self.heading_error_median_deg
@@ -447,7 +531,11 @@ impl EvalReport {
         );
         println!(
             "merge gate: {} merged, rejected {} too old, {} future, {} unsynchronised, {} unknown",
-            self.gate.merged, self.gate.too_old, self.gate.from_the_future, self.gate.clock_not_synchronised, self.gate.unknown_vehicle
+            self.gate.merged,
+            self.gate.too_old,
+            self.gate.from_the_future,
+            self.gate.clock_not_synchronised,
+            self.gate.unknown_vehicle
         );
         let times: Vec<String> =
             self.stage_us.iter().map(|(k, v)| format!("{k} {v:.1} (p99 {:.1})", self.stage_p99_us[k])).collect();

@@ -134,7 +134,8 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             let fp = scenario.footprints;
             config.classify.unloaded = swarm_classify::Outline { length: fp.unloaded.length, width: fp.unloaded.width };
             config.classify.loaded = swarm_classify::Outline { length: fp.loaded.length, width: fp.loaded.width };
-            let options = EvalOptions { scans, progress: std::io::IsTerminal::is_terminal(&std::io::stderr()), ..Default::default() };
+            let options =
+                EvalOptions { scans, progress: std::io::IsTerminal::is_terminal(&std::io::stderr()), ..Default::default() };
             let report = eval::run(scenario, &config, &options);
             report.print();
             if let Some(path) = json {
@@ -153,8 +154,9 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 Some(path) => std::fs::read_to_string(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?,
                 None => swarm::supervisor::config::DEFAULT_VEHICLE_TOML.to_string(),
             };
-            let cfg = swarm::supervisor::config::VehicleConfig::from_toml(&text)
-                .map_err(|e| format!("{}: {e}", config.as_ref().map_or("built-in configuration".to_string(), |p| p.display().to_string())))?;
+            let cfg = swarm::supervisor::config::VehicleConfig::from_toml(&text).map_err(|e| {
+                format!("{}: {e}", config.as_ref().map_or("built-in configuration".to_string(), |p| p.display().to_string()))
+            })?;
             let options = swarm::supervisor::RunOptions { duration: duration.map(std::time::Duration::from_secs_f64), prefix };
             swarm::supervisor::run(&cfg, &options)
         }
@@ -189,9 +191,15 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             let initial = BeamModel { range_max, ..BeamModel::sick_s300() };
             let report = swarm::calibrate::calibrate(&readings, distance, initial)?;
             let m = report.model;
-            println!("# {} readings used, {} skipped, {} EM iterations, mean log-likelihood {:.4}", report.readings, report.skipped, report.iterations, report.mean_log_likelihood);
+            println!(
+                "# {} readings used, {} skipped, {} EM iterations, mean log-likelihood {:.4}",
+                report.readings, report.skipped, report.iterations, report.mean_log_likelihood
+            );
             println!("z_hit = {:.6}\nz_short = {:.6}\nz_max = {:.6}\nz_rand = {:.6}", m.z_hit, m.z_short, m.z_max, m.z_rand);
-            println!("sigma_hit = {:.6}\nlambda_short = {:.6}\nrange_max = {}\nmax_range_tolerance = {}", m.sigma_hit, m.lambda_short, m.range_max, m.max_range_tolerance);
+            println!(
+                "sigma_hit = {:.6}\nlambda_short = {:.6}\nrange_max = {}\nmax_range_tolerance = {}",
+                m.sigma_hit, m.lambda_short, m.range_max, m.max_range_tolerance
+            );
             Ok(())
         }
     }

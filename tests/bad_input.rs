@@ -37,7 +37,8 @@ fn random_garbage_scans_never_panic_and_are_counted() {
             range_max: 30.0,
             ..Default::default()
         };
-        scan.header.vehicle_pose = Pose2::new(rng.random_range(-50.0..50.0), rng.random_range(-50.0..50.0), rng.random_range(-7.0..7.0));
+        scan.header.vehicle_pose =
+            Pose2::new(rng.random_range(-50.0..50.0), rng.random_range(-50.0..50.0), rng.random_range(-7.0..7.0));
         for _ in 0..beams {
             scan.ranges.push(garbage_value(&mut rng)).unwrap();
         }
@@ -52,7 +53,13 @@ fn random_garbage_scans_never_panic_and_are_counted() {
 #[test]
 fn unusable_geometry_is_an_error_not_a_panic() {
     let mut chain = Chain::new(&ChainConfig::default());
-    for (min, inc, rmin, rmax) in [(f32::NAN, 0.01, 0.0, 30.0), (0.0, 0.0, 0.0, 30.0), (0.0, f32::INFINITY, 0.0, 30.0), (0.0, 0.01, 5.0, 1.0), (0.0, 0.01, -1.0, 30.0)] {
+    for (min, inc, rmin, rmax) in [
+        (f32::NAN, 0.01, 0.0, 30.0),
+        (0.0, 0.0, 0.0, 30.0),
+        (0.0, f32::INFINITY, 0.0, 30.0),
+        (0.0, 0.01, 5.0, 1.0),
+        (0.0, 0.01, -1.0, 30.0),
+    ] {
         let mut scan = LaserScan { angle_min: min, angle_increment: inc, range_min: rmin, range_max: rmax, ..Default::default() };
         scan.ranges.push(1.0).unwrap();
         chain.reset();

@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use swarm::chain::{Chain, ChainConfig};
 use swarm_schemas::{DetectionSet, LaserScan};
-use swarm_sim::{Scenario, ScanTruth, Simulator};
+use swarm_sim::{ScanTruth, Scenario, Simulator};
 
 struct Counting;
 static COUNTING: AtomicBool = AtomicBool::new(false);

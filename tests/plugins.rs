@@ -70,7 +70,11 @@ fn a_plugin_publishing_garbage_is_rejected_and_counted() {
     let status = instance.status().unwrap();
     let transform = status.stages.iter().find(|s| s.name == "transform").unwrap();
     assert!(transform.rejected > 20, "garbage rejected and counted: {transform:?}");
-    assert!(status.stages.iter().filter(|s| s.name != "rear-scanner").all(|s| s.restarts == 0), "no stage crashed: {:?}", status.stages);
+    assert!(
+        status.stages.iter().filter(|s| s.name != "rear-scanner").all(|s| s.restarts == 0),
+        "no stage crashed: {:?}",
+        status.stages
+    );
     std::fs::remove_dir_all(std::env::temp_dir().join(&prefix)).ok();
 }
 

@@ -34,7 +34,10 @@ fn check(scan: &LaserScan, name: &str) -> (PointScan, LineScan) {
         for k in seg.first_point as usize + 1..=seg.last_point as usize {
             // No segment bridges a no-return gap or a breakpoint.
             assert_eq!(pts[k].beam, pts[k - 1].beam + 1, "{name}: segment {seg:?} bridges skipped beams at {k}");
-            assert!(!extractor.is_breakpoint(&pts[k - 1], &pts[k], points.angle_increment as f64), "{name}: segment bridges a breakpoint");
+            assert!(
+                !extractor.is_breakpoint(&pts[k - 1], &pts[k], points.angle_increment as f64),
+                "{name}: segment bridges a breakpoint"
+            );
         }
     }
     for line in lines.lines.iter() {

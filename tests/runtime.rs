@@ -49,7 +49,8 @@ fn detections_arrive_and_match_the_simulated_ground_truth() {
             detections += 1;
             let hit = states.iter().filter(|v| v.id != 0).any(|v| {
                 let t = in_frame(&ego, &v.pose);
-                (t.x - d.pose.x).hypot(t.y - d.pose.y) < 0.15 && swarm::eval::heading_error_mod_pi(d.pose.theta, t.theta) < 10f64.to_radians()
+                (t.x - d.pose.x).hypot(t.y - d.pose.y) < 0.15
+                    && swarm::eval::heading_error_mod_pi(d.pose.theta, t.theta) < 10f64.to_radians()
             });
             correct += hit as usize;
         }
@@ -122,8 +123,14 @@ fn the_merge_gate_rejects_a_peer_15_ms_off_and_merges_one_3_ms_off() {
     std::fs::create_dir_all(&dir).unwrap();
     let config = dir.join("vehicle.toml");
     let text = swarm::supervisor::config::DEFAULT_VEHICLE_TOML
-        .replace("name = \"peer-v1\"\nvehicle = 1\nsensor = 0\nsource = \"sim\"", "name = \"peer-v1\"\nvehicle = 1\nsensor = 0\nsource = \"sim\"\nclock_error_ms = 15.0")
-        .replace("name = \"peer-v2\"\nvehicle = 2\nsensor = 0\nsource = \"sim\"", "name = \"peer-v2\"\nvehicle = 2\nsensor = 0\nsource = \"sim\"\nclock_error_ms = 3.0");
+        .replace(
+            "name = \"peer-v1\"\nvehicle = 1\nsensor = 0\nsource = \"sim\"",
+            "name = \"peer-v1\"\nvehicle = 1\nsensor = 0\nsource = \"sim\"\nclock_error_ms = 15.0",
+        )
+        .replace(
+            "name = \"peer-v2\"\nvehicle = 2\nsensor = 0\nsource = \"sim\"",
+            "name = \"peer-v2\"\nvehicle = 2\nsensor = 0\nsource = \"sim\"\nclock_error_ms = 3.0",
+        );
     assert!(text.contains("clock_error_ms = 15.0") && text.contains("clock_error_ms = 3.0"));
     std::fs::write(&config, text).unwrap();
     let instance = Instance::start(&prefix, Some(&config), 14.0);

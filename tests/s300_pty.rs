@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use swarm_runtime::{topics, Runtime, PREFIX_ENV, STAGE_CONFIG_ENV};
 use swarm_schemas::{LaserScan, StageStatus, MAX_BEAMS};
-use swarm_sim::{Scenario, ScanTruth, Simulator};
+use swarm_sim::{ScanTruth, Scenario, Simulator};
 
 fn raw_pty() -> (std::fs::File, std::fs::File, String) {
     let (mut master, mut slave) = (0, 0);
@@ -61,8 +61,8 @@ fn telegrams_through_a_pty_become_scans_and_bad_ones_do_not_stop_the_scanner() {
         let len = swarm_s300::encode(k, k as u16, &words[..n], &mut buf);
         let mut bytes = buf[..len].to_vec();
         match k % 5 {
-            1 => bytes[300] ^= 0x08,                                       // corrupt: CRC fails
-            2 => bytes.truncate(500),                                      // cut off
+            1 => bytes[300] ^= 0x08,                                               // corrupt: CRC fails
+            2 => bytes.truncate(500),                                              // cut off
             3 => master.write_all(&[0xDE, 0xAD, 0, 0, 0, 0, 0, 0, 0x12]).unwrap(), // garbage first
             _ => {}
         }
@@ -89,7 +89,11 @@ fn telegrams_through_a_pty_become_scans_and_bad_ones_do_not_stop_the_scanner() {
         let k = sent.iter().position(|w| {
             w.iter().zip(r.ranges.iter()).all(|(w, m)| {
                 let cm = w & 0x1FFF;
-                if cm == swarm_s300::NO_RETURN_CM { m.is_infinite() } else { (cm as f32 / 100.0 - m).abs() < 1e-4 }
+                if cm == swarm_s300::NO_RETURN_CM {
+                    m.is_infinite()
+                } else {
+                    (cm as f32 / 100.0 - m).abs() < 1e-4
+                }
             })
         });
         assert!(k.is_some(), "a published scan matches no sent telegram");

@@ -137,7 +137,10 @@ impl Runtime {
         ServiceName::new(&format!("swarm/{topic}")).map_err(|_| RuntimeError::InvalidName(topic.to_string()))
     }
 
-    fn event_service(&self, topic: &str) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, RuntimeError> {
+    fn event_service(
+        &self,
+        topic: &str,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, RuntimeError> {
         let name = Self::service_name(&format!("{topic}/event"))?;
         self.node
             .service_builder(&name)
@@ -363,6 +366,7 @@ pub fn cleanup_instance(prefix: &str) -> Result<(), RuntimeError> {
 
 /// Sets up `tracing` output on stderr with a `RUST_LOG`-style filter (default `info`).
 pub fn init_logging() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
     let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
 }

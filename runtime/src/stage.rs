@@ -113,14 +113,14 @@ impl Stage {
         publish_status(&self.status, &self.name, &mut self.beat, self.started, &self.counters)
     }
 
-    /// Runs until a signal or [`Flow::Stop`]: `on` is called with [`Event::Input`]`(i)` when
+    /// Runs until a signal, [`Flow::Stop`] or an error from `on` (returned): `on` is called with [`Event::Input`]`(i)` when
     /// `inputs[i]` woke (its events are consumed first), with [`Event::Tick`] every `tick`, and
     /// with [`Event::Deadline`] at the instant it set in [`StageCounters::wake_at`].
     pub fn run(
         &mut self,
         inputs: &[&Listener<ipc::Service>],
         tick: Option<Duration>,
-        mut on: impl FnMut(Event, &mut StageCounters) -> Flow,
+        mut on: impl FnMut(Event, &mut StageCounters) -> Result<Flow, RuntimeError>,
     ) -> Result<StopReason, RuntimeError> {
         let waitset = WaitSetBuilder::new().create::<ipc::Service>().map_err(ipc("create waitset"))?;
         let mut guards = Vec::with_capacity(inputs.len());
@@ -133,7 +133,8 @@ impl Stage {
             None => None,
         };
         self.heartbeat()?;
-        let (status, name, beat, started, counters) = (&self.status, &self.name, &mut self.beat, self.started, &mut self.counters);
+        let (status, name, beat, started, counters) =
+            (&self.status, &self.name, &mut self.beat, self.started, &mut self.counters);
         let mut stopped = false;
         let mut failure = None;
         let result = loop {
@@ -143,14 +144,14 @@ impl Stage {
                     for (i, g) in guards.iter().enumerate() {
                         if id.has_event_from(g) {
                             let _ = inputs[i].try_wait(|_| {});
-                            if on(Event::Input(i), counters) == Flow::Stop {
-                                stopped = true;
+                            if !proceed(on(Event::Input(i), counters), &mut stopped, &mut failure) {
                                 return CallbackProgression::Stop;
                             }
                         }
                     }
-                    if ticker.as_ref().is_some_and(|t| id.has_event_from(t)) && on(Event::Tick, counters) == Flow::Stop {
-                        stopped = true;
+                    if ticker.as_ref().is_some_and(|t| id.has_event_from(t))
+                        && !proceed(on(Event::Tick, counters), &mut stopped, &mut failure)
+                    {
                         return CallbackProgression::Stop;
                     }
                     if id.has_event_from(&heartbeat) {
@@ -169,9 +170,13 @@ impl Stage {
             }
             if counters.wake_at.is_some_and(|t| Instant::now() >= t) {
                 counters.wake_at = None;
-                if on(Event::Deadline, counters) == Flow::Stop {
-                    stopped = true;
-                    break Ok(WaitSetRunResult::StopRequest);
+                match on(Event::Deadline, counters) {
+                    Ok(Flow::Continue) => {}
+                    Ok(Flow::Stop) => {
+                        stopped = true;
+                        break Ok(WaitSetRunResult::StopRequest);
+                    }
+                    Err(e) => return Err(e),
                 }
             }
         };
@@ -185,6 +190,21 @@ impl Stage {
                 debug_assert!(stopped);
                 Ok(StopReason::Requested)
             }
+        }
+    }
+}
+
+/// Records the stage's answer; false when the loop has to end.
+fn proceed(answer: Result<Flow, RuntimeError>, stopped: &mut bool, failure: &mut Option<RuntimeError>) -> bool {
+    match answer {
+        Ok(Flow::Continue) => true,
+        Ok(Flow::Stop) => {
+            *stopped = true;
+            false
+        }
+        Err(e) => {
+            *failure = Some(e);
+            false
         }
     }
 }

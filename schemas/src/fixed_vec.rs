@@ -142,9 +142,7 @@ impl<'de, T: Copy + Default + Deserialize<'de>, const N: usize> Deserialize<'de>
             fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
                 let mut out = FixedVec::<T, N>::default();
                 while let Some(value) = seq.next_element()? {
-                    out.push(value).map_err(|_| {
-                        serde::de::Error::invalid_length(N + 1, &self)
-                    })?;
+                    out.push(value).map_err(|_| serde::de::Error::invalid_length(N + 1, &self))?;
                 }
                 Ok(out)
             }

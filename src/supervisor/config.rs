@@ -154,14 +154,18 @@ impl VehicleConfig {
     /// Parses and checks a configuration.
     pub fn from_toml(text: &str) -> Result<Self, String> {
         let c: VehicleConfig = toml::from_str(text).map_err(|e| e.to_string())?;
-        let mut names: Vec<&str> = c.scanners.iter().map(|s| s.name.as_str()).chain(c.plugins.iter().map(|p| p.name.as_str())).collect();
+        let mut names: Vec<&str> =
+            c.scanners.iter().map(|s| s.name.as_str()).chain(c.plugins.iter().map(|p| p.name.as_str())).collect();
         names.extend(["transform", "segment", "classify", "detect"]);
         let mut sorted = names.clone();
         sorted.sort_unstable();
         if let Some(w) = sorted.windows(2).find(|w| w[0] == w[1]) {
             return Err(format!("stage name {:?} is used twice", w[0]));
         }
-        if let Some(bad) = names.iter().find(|n| n.is_empty() || n.len() > 32 || !n.chars().all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_')) {
+        if let Some(bad) = names
+            .iter()
+            .find(|n| n.is_empty() || n.len() > 32 || !n.chars().all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_'))
+        {
             return Err(format!("stage name {bad:?}: use 1–32 of [A-Za-z0-9_-]"));
         }
         let mut streams: Vec<(u32, u32)> = c.sources().collect();
@@ -170,7 +174,10 @@ impl VehicleConfig {
             return Err("two sensors publish the same vehicle/sensor stream".into());
         }
         if !c.sources().any(|s| s == (c.vehicle.id, c.vehicle.primary_sensor)) {
-            return Err(format!("no scanner for the ego's primary sensor (vehicle {}, sensor {})", c.vehicle.id, c.vehicle.primary_sensor));
+            return Err(format!(
+                "no scanner for the ego's primary sensor (vehicle {}, sensor {})",
+                c.vehicle.id, c.vehicle.primary_sensor
+            ));
         }
         for s in c.scheduling.keys() {
             if !names.contains(&s.as_str()) {

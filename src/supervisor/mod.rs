@@ -148,7 +148,13 @@ pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, Strin
         t.insert("start_unix_ns".into(), start_unix_ns.into());
         let mut args = vec![p.name.clone()];
         args.extend(p.args.iter().cloned());
-        out.push(ChildSpec { name: p.name.clone(), program: p.command.clone(), args, config: to_toml(&t)?, scheduling: sched(&p.name) });
+        out.push(ChildSpec {
+            name: p.name.clone(),
+            program: p.command.clone(),
+            args,
+            config: to_toml(&t)?,
+            scheduling: sched(&p.name),
+        });
     }
     let ego = cfg.vehicle.id;
     let inputs: Vec<String> = cfg.sources().map(|(v, s)| format!("{{ vehicle = {v}, sensor = {s} }}")).collect();
@@ -193,7 +199,12 @@ pub fn apply_scheduling(name: &str, pid: u32, s: &Scheduling) {
         let param = libc::sched_param { sched_priority: s.priority };
         // SAFETY: plain syscall on a child pid with a valid parameter struct.
         if unsafe { libc::sched_setscheduler(pid as i32, policy, &param) } != 0 {
-            tracing::warn!("{name}: cannot set {:?} priority {}: {} (needs root or CAP_SYS_NICE)", s.policy, s.priority, std::io::Error::last_os_error());
+            tracing::warn!(
+                "{name}: cannot set {:?} priority {}: {} (needs root or CAP_SYS_NICE)",
+                s.policy,
+                s.priority,
+                std::io::Error::last_os_error()
+            );
         }
     }
     if !s.cpus.is_empty() {
@@ -379,7 +390,10 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
             }
             if s.recent.len() as u32 > cfg.restart.max_restarts {
                 s.state = ChildState::Failed;
-                failure = Some(format!("{} exceeded its restart budget ({} in {} s)", s.spec.name, cfg.restart.max_restarts, cfg.restart.window_s));
+                failure = Some(format!(
+                    "{} exceeded its restart budget ({} in {} s)",
+                    s.spec.name, cfg.restart.max_restarts, cfg.restart.window_s
+                ));
                 break 'run true;
             }
             let exp = (s.recent.len() as u32).saturating_sub(1).min(16);
@@ -452,7 +466,13 @@ fn report(prefix: &str, started: Instant, detection_sets: u64, stages: &mut [Sup
             let (t0, in0, out0, _, _) = s.rates;
             let dt = now.duration_since(t0).as_secs_f64();
             if dt >= 1.0 {
-                s.rates = (now, st.messages_in, st.messages_out, st.messages_in.saturating_sub(in0) as f64 / dt, st.messages_out.saturating_sub(out0) as f64 / dt);
+                s.rates = (
+                    now,
+                    st.messages_in,
+                    st.messages_out,
+                    st.messages_in.saturating_sub(in0) as f64 / dt,
+                    st.messages_out.saturating_sub(out0) as f64 / dt,
+                );
             }
             if s.spec.name == "detect" {
                 gate = swarm_detect::gate::GateCounts::from_counters(&st.counters);
@@ -472,11 +492,24 @@ fn report(prefix: &str, started: Instant, detection_sets: u64, stages: &mut [Sup
             }
         })
         .collect();
-    StatusReport { prefix: prefix.to_string(), supervisor_pid: std::process::id(), uptime_s: started.elapsed().as_secs_f64(), detection_sets, gate, stages: reports }
+    StatusReport {
+        prefix: prefix.to_string(),
+        supervisor_pid: std::process::id(),
+        uptime_s: started.elapsed().as_secs_f64(),
+        detection_sets,
+        gate,
+        stages: reports,
+    }
 }
 
 fn print_detections(d: &DetectionSet, started: Instant) {
-    let mut line = format!("t={:7.2}s vehicle {} scan {}: {} vehicles", started.elapsed().as_secs_f64(), d.header.vehicle_id, d.header.sequence, d.detections.len());
+    let mut line = format!(
+        "t={:7.2}s vehicle {} scan {}: {} vehicles",
+        started.elapsed().as_secs_f64(),
+        d.header.vehicle_id,
+        d.header.sequence,
+        d.detections.len()
+    );
     for det in d.detections.iter() {
         line.push_str(&format!(
             " | ({:.2}, {:.2}) m {:.0}° {} id {:.2} by {:?}",
@@ -494,14 +527,21 @@ fn print_detections(d: &DetectionSet, started: Instant) {
 /// `swarm status`: prints the status file of instance `prefix`.
 pub fn print_status(prefix: &str) -> Result<(), Box<dyn std::error::Error>> {
     let path = status_path(prefix);
-    let text = std::fs::read_to_string(&path).map_err(|e| format!("no running instance with prefix {prefix:?} ({}: {e})", path.display()))?;
+    let text = std::fs::read_to_string(&path)
+        .map_err(|e| format!("no running instance with prefix {prefix:?} ({}: {e})", path.display()))?;
     let r: StatusReport = serde_json::from_str(&text)?;
-    println!("instance {} (supervisor pid {}), up {:.1} s, {} detection sets", r.prefix, r.supervisor_pid, r.uptime_s, r.detection_sets);
+    println!(
+        "instance {} (supervisor pid {}), up {:.1} s, {} detection sets",
+        r.prefix, r.supervisor_pid, r.uptime_s, r.detection_sets
+    );
     println!(
         "merge gate: {} merged; rejected {} too old, {} from the future, {} clock not synchronised, {} unknown vehicle",
         r.gate.merged, r.gate.too_old, r.gate.from_the_future, r.gate.clock_not_synchronised, r.gate.unknown_vehicle
     );
-    println!("{:<14} {:>7} {:<10} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9}", "stage", "pid", "state", "restarts", "in/s", "out/s", "dropped", "rejected", "p50 µs", "p99 µs");
+    println!(
+        "{:<14} {:>7} {:<10} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9}",
+        "stage", "pid", "state", "restarts", "in/s", "out/s", "dropped", "rejected", "p50 µs", "p99 µs"
+    );
     for s in &r.stages {
         println!(
             "{:<14} {:>7} {:<10} {:>8} {:>8.1} {:>8.1} {:>8} {:>8} {:>9.1} {:>9.1}",

@@ -187,7 +187,8 @@ impl Classifier {
                 let between = next.saturating_sub(last + 1);
                 let missing = (pts[next].beam.saturating_sub(pts[last].beam) as usize).saturating_sub(1 + between);
                 // Lines of one segment share their split point, so `next` can be ≤ `last`.
-                let stray = pts.get(last + 1..next).unwrap_or(&[]).iter().filter(|p| offset(v(p.position)) >= cfg.join_offset).count();
+                let stray =
+                    pts.get(last + 1..next).unwrap_or(&[]).iter().filter(|p| offset(v(p.position)) >= cfg.join_offset).count();
                 let joins = missing + stray >= 1
                     && missing + stray <= cfg.join_max_beams as usize
                     && norm(sub(a, side.end)) < 0.3
@@ -199,7 +200,8 @@ impl Classifier {
                     let (n1, n2) = (side.points as f64, line.point_count() as f64);
                     let whole = add(sub(side.end, side.start), sub(b, a));
                     let d = unit(whole);
-                    let anchor = scale(add(scale(add(side.start, side.end), 0.5 * n1), scale(add(a, b), 0.5 * n2)), 1.0 / (n1 + n2));
+                    let anchor =
+                        scale(add(scale(add(side.start, side.end), 0.5 * n1), scale(add(a, b), 0.5 * n2)), 1.0 / (n1 + n2));
                     let project = |p: V2| add(anchor, scale(d, dot(sub(p, anchor), d)));
                     side.start = project(side.start);
                     side.end = project(b);
@@ -216,12 +218,21 @@ impl Classifier {
         [(self.config.unloaded, 0), (self.config.loaded, 1)]
     }
 
-    fn single_side(&self, scan: &PointScan, lines: &LineScan, sensor: V2, side: &Side, out: &mut CandidateSet, stats: &mut ClassifyStats) {
+    fn single_side(
+        &self,
+        scan: &PointScan,
+        lines: &LineScan,
+        sensor: V2,
+        side: &Side,
+        out: &mut CandidateSet,
+        stats: &mut ClassifyStats,
+    ) {
         let (first, last) = (&lines.lines[side.first_line], &lines.lines[side.last_line]);
         // A full side ends in two free corners. A side cut by an occluder (or the field of view)
         // at one end is partial: the vehicle is anchored at its free end, as generous
         // classification asks (seed §3.3). A side continuing past a breakpoint is a wall.
-        let (start_kind, end_kind) = (self.end_kind(scan, lines, first, End::First, side), self.end_kind(scan, lines, last, End::Last, side));
+        let (start_kind, end_kind) =
+            (self.end_kind(scan, lines, first, End::First, side), self.end_kind(scan, lines, last, End::Last, side));
         let cut = |k: EndKind| match k {
             EndKind::FieldOfView => Some(CandidateShape::PartialSide),
             EndKind::Occluded => Some(CandidateShape::OccludedSide),
@@ -246,7 +257,9 @@ impl Classifier {
         let n = side.points as f64;
         let tol = self.config.length_tolerance;
         for (outline, loaded) in self.outlines() {
-            for (side_length, depth, along_heading) in [(outline.length, outline.width, true), (outline.width, outline.length, false)] {
+            for (side_length, depth, along_heading) in
+                [(outline.length, outline.width, true), (outline.width, outline.length, false)]
+            {
                 let centre_on_side = match anchored_at {
                     None => {
                         if measured > side_length + tol || measured < side_length - (gap_a + gap_b) - tol {
@@ -275,26 +288,32 @@ impl Classifier {
                 let sigma = self.config.range_sigma;
                 let position_sigma = (sigma * sigma / n + ((gap_a + gap_b) / 4.0).powi(2)).sqrt();
                 let heading_sigma = sigma * (12.0 / n).sqrt() / measured.max(0.05);
-                for flip in [0.0, std::f64::consts::PI] {
-                    let c = VehicleCandidate {
-                        pose: Pose2::new(centre.0, centre.1, wrap(theta + flip)),
-                        length: outline.length as f32,
-                        width: outline.width as f32,
-                        loaded,
-                        shape: shape as u8,
-                        reserved: 0,
-                        source_vehicle: lines_source(out),
-                        lines: [side.first_line as u16, u16::MAX],
-                        position_sigma: position_sigma as f32,
-                        heading_sigma: heading_sigma as f32,
-                    };
-                    self.push(c, out, stats);
-                }
+                let template = VehicleCandidate {
+                    length: outline.length as f32,
+                    width: outline.width as f32,
+                    loaded,
+                    shape: shape as u8,
+                    source_vehicle: out.header.vehicle_id,
+                    lines: [side.first_line as u16, u16::MAX],
+                    position_sigma: position_sigma as f32,
+                    heading_sigma: heading_sigma as f32,
+                    ..Default::default()
+                };
+                self.push_both_orientations(template, centre, theta, out, stats);
             }
         }
     }
 
-    fn l_shape(&self, scan: &PointScan, lines: &LineScan, sensor: V2, s1: &Side, s2: &Side, out: &mut CandidateSet, stats: &mut ClassifyStats) {
+    fn l_shape(
+        &self,
+        scan: &PointScan,
+        lines: &LineScan,
+        sensor: V2,
+        s1: &Side,
+        s2: &Side,
+        out: &mut CandidateSet,
+        stats: &mut ClassifyStats,
+    ) {
         let cfg = &self.config;
         let (d1, d2) = (unit(sub(s1.end, s1.start)), unit(sub(s2.end, s2.start)));
         let sin = cross(d1, d2);
@@ -363,22 +382,34 @@ impl Classifier {
                 let centre = add(corner, add(scale(e1, dim1 / 2.0), scale(e2, dim2 / 2.0)));
                 let heading = if leg1_is_length { e1 } else { e2 };
                 let theta = heading.1.atan2(heading.0);
-                for flip in [0.0, std::f64::consts::PI] {
-                    let c = VehicleCandidate {
-                        pose: Pose2::new(centre.0, centre.1, wrap(theta + flip)),
-                        length: outline.length as f32,
-                        width: outline.width as f32,
-                        loaded,
-                        shape: CandidateShape::LShape as u8,
-                        reserved: 0,
-                        source_vehicle: lines_source(out),
-                        lines: [s1.first_line as u16, s2.first_line as u16],
-                        position_sigma: position_sigma as f32,
-                        heading_sigma: heading_sigma as f32,
-                    };
-                    self.push(c, out, stats);
-                }
+                let template = VehicleCandidate {
+                    length: outline.length as f32,
+                    width: outline.width as f32,
+                    loaded,
+                    shape: CandidateShape::LShape as u8,
+                    source_vehicle: out.header.vehicle_id,
+                    lines: [s1.first_line as u16, s2.first_line as u16],
+                    position_sigma: position_sigma as f32,
+                    heading_sigma: heading_sigma as f32,
+                    ..Default::default()
+                };
+                self.push_both_orientations(template, centre, theta, out, stats);
             }
+        }
+    }
+
+    /// Front and back look alike (seed §3.2): every outline goes out with both headings.
+    fn push_both_orientations(
+        &self,
+        template: VehicleCandidate,
+        centre: V2,
+        theta: f64,
+        out: &mut CandidateSet,
+        stats: &mut ClassifyStats,
+    ) {
+        for flip in [0.0, std::f64::consts::PI] {
+            let c = VehicleCandidate { pose: Pose2::new(centre.0, centre.1, wrap(theta + flip)), ..template };
+            self.push(c, out, stats);
         }
     }
 
@@ -464,10 +495,6 @@ impl Classifier {
     }
 }
 
-fn lines_source(out: &CandidateSet) -> u32 {
-    out.header.vehicle_id
-}
-
 /// Spacing between the two outermost points at each end of `line` (m): how far the true side
 /// can extend beyond the measured end points.
 fn end_spacings(scan: &PointScan, line: &LineSegment) -> (f64, f64) {
@@ -483,7 +510,11 @@ fn end_spacings(scan: &PointScan, line: &LineSegment) -> (f64, f64) {
 /// Angle wrapped to (−π, π].
 pub fn wrap(a: f64) -> f64 {
     let t = a.rem_euclid(std::f64::consts::TAU);
-    if t > std::f64::consts::PI { t - std::f64::consts::TAU } else { t }
+    if t > std::f64::consts::PI {
+        t - std::f64::consts::TAU
+    } else {
+        t
+    }
 }
 
 #[cfg(test)]

@@ -5,7 +5,7 @@ use std::time::Instant;
 use swarm_runtime::{key_of, topics, Flow, Pairing, Stage};
 use swarm_schemas::{CandidateSet, LineScan, PointScan};
 
-use crate::{ClassifyConfig, Classifier};
+use crate::{Classifier, ClassifyConfig};
 
 /// Runs the process until SIGINT/SIGTERM; `config` is a [`ClassifyConfig`] in TOML.
 pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
@@ -17,45 +17,32 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let mut classifier = Classifier::new(cfg);
     // Points arrive before their lines: hold them (borrowed, not copied) until the lines come.
     let mut points = Pairing::new(6, |p: &PointScan| key_of(&p.header));
-    let mut failure = None;
     stage.run(&[points_in.listener(), lines_in.listener()], None, |_, c| {
-        let result = (|| -> Result<(), swarm_runtime::RuntimeError> {
-            // Points first, whichever input woke us: a scan's points are published before
-            // its lines/candidates, so they are in the queue when those arrive.
-            while let Some(p) = points_in.receive()? {
-                if points.insert(p) {
-                    c.dropped += 1;
-                }
-            }
-            while let Some(lines) = lines_in.receive()? {
-                c.messages_in += 1;
-                let start = Instant::now();
-                let (found, stale) = points.take(key_of(&lines.header));
-                c.dropped += stale as u64;
-                let Some(p) = found else {
-                    c.dropped += 1; // its points were never seen or aged out
-                    continue;
-                };
-                out.publish(|set| {
-                    let stats = classifier.classify(&p, &lines, set);
-                    c.counters[0] += stats.overflow as u64;
-                    true
-                })?;
-                c.messages_out += 1;
-                c.processed(start);
-            }
-            Ok(())
-        })();
-        match result {
-            Ok(()) => Flow::Continue,
-            Err(e) => {
-                failure = Some(e);
-                Flow::Stop
+        // Points first, whichever input woke us: a scan's points are published before
+        // its lines/candidates, so they are in the queue when those arrive.
+        while let Some(p) = points_in.receive()? {
+            if points.insert(p) {
+                c.dropped += 1;
             }
         }
+        while let Some(lines) = lines_in.receive()? {
+            c.messages_in += 1;
+            let start = Instant::now();
+            let (found, stale) = points.take(key_of(&lines.header));
+            c.dropped += stale as u64;
+            let Some(p) = found else {
+                c.dropped += 1; // its points were never seen or aged out
+                continue;
+            };
+            out.publish(|set| {
+                let stats = classifier.classify(&p, &lines, set);
+                c.counters[0] += stats.overflow as u64;
+                true
+            })?;
+            c.messages_out += 1;
+            c.processed(start);
+        }
+        Ok(Flow::Continue)
     })?;
-    match failure {
-        Some(e) => Err(e.into()),
-        None => Ok(()),
-    }
+    Ok(())
 }

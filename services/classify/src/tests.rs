@@ -1,7 +1,7 @@
 use super::*;
 use swarm_schemas::{LineScan, PointScan};
-use swarm_sim::raycast::{cast_point_scan, push_box, Owner};
 use swarm_segment::{LineExtractor, SegmentConfig};
+use swarm_sim::raycast::{cast_point_scan, push_box, Owner};
 
 /// Points of a 541-beam S300 scan from the origin against rectangles `(pose, length, width)`,
 /// rounded to whole cm.
@@ -41,7 +41,8 @@ fn l_shape_of_an_unloaded_vehicle_gives_its_pose() {
     let (d, h) = best_match(&set, &truth, 0).expect("a candidate");
     assert!(d < 0.02 && h < 1f64.to_radians(), "d {d} h {h}: {set:?}");
     // Both front/back orientations are kept.
-    let near: Vec<_> = set.candidates.iter().filter(|c| ((c.pose.x - truth.x).powi(2) + (c.pose.y - truth.y).powi(2)).sqrt() < 0.02).collect();
+    let near: Vec<_> =
+        set.candidates.iter().filter(|c| ((c.pose.x - truth.x).powi(2) + (c.pose.y - truth.y).powi(2)).sqrt() < 0.02).collect();
     assert!(near.iter().any(|c| wrap(c.pose.theta - truth.theta).abs() < 0.05));
     assert!(near.iter().any(|c| wrap(c.pose.theta - truth.theta - std::f64::consts::PI).abs() < 0.05));
 }

@@ -27,14 +27,7 @@ pub struct GridConfig {
 
 impl Default for GridConfig {
     fn default() -> Self {
-        Self {
-            resolution: 0.05,
-            size: 20.0,
-            log_odds_hit: 0.85,
-            log_odds_miss: -0.41,
-            log_odds_min: -1.99,
-            log_odds_max: 3.48,
-        }
+        Self { resolution: 0.05, size: 20.0, log_odds_hit: 0.85, log_odds_miss: -0.41, log_odds_min: -1.99, log_odds_max: 3.48 }
     }
 }
 

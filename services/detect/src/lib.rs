@@ -23,7 +23,9 @@ pub mod process;
 pub use grid::{GridConfig, OccupancyGrid};
 
 use serde::{Deserialize, Serialize};
-use swarm_schemas::{CandidateSet, CandidateShape, Detection, DetectionSet, PointScan, Pose2, VehicleCandidate, MAX_BEAMS, MAX_CONTRIBUTORS};
+use swarm_schemas::{
+    CandidateSet, CandidateShape, Detection, DetectionSet, PointScan, Pose2, VehicleCandidate, MAX_BEAMS, MAX_CONTRIBUTORS,
+};
 use swarm_sensor_model::BeamModel;
 
 /// Parameters of verification.
@@ -193,13 +195,18 @@ impl Rect {
 
     fn corners(&self) -> [(f64, f64); 4] {
         let (l, w) = (self.half_length, self.half_width);
-        [(l, w), (-l, w), (-l, -w), (l, -w)].map(|(x, y)| (self.cx + self.cos * x - self.sin * y, self.cy + self.sin * x + self.cos * y))
+        [(l, w), (-l, w), (-l, -w), (l, -w)]
+            .map(|(x, y)| (self.cx + self.cos * x - self.sin * y, self.cy + self.sin * x + self.cos * y))
     }
 }
 
 fn wrap(a: f64) -> f64 {
     let t = a.rem_euclid(std::f64::consts::TAU);
-    if t > std::f64::consts::PI { t - std::f64::consts::TAU } else { t }
+    if t > std::f64::consts::PI {
+        t - std::f64::consts::TAU
+    } else {
+        t
+    }
 }
 
 impl Verifier {
@@ -284,9 +291,7 @@ impl Verifier {
             if c.shape == CandidateShape::OccludedSide as u8 && sc.contributors.count_ones() < 2 {
                 continue;
             }
-            let taken = out.detections.iter().any(|d| {
-                (d.pose.x - c.pose.x).hypot(d.pose.y - c.pose.y) < cfg.suppression_radius
-            });
+            let taken = out.detections.iter().any(|d| (d.pose.x - c.pose.x).hypot(d.pose.y - c.pose.y) < cfg.suppression_radius);
             if taken {
                 continue;
             }

@@ -82,7 +82,9 @@ impl Fusion {
     /// True when every stream has either a frame the gate admits for `ego` or a newer one.
     fn resolved(&self, ego: &swarm_schemas::FleetStamp) -> bool {
         self.latest.iter().all(|f| {
-            f.valid && (f.points.header.stamp.ns > ego.ns || self.gate.check(ego, f.points.header.vehicle_id, &f.points.header.stamp).is_ok())
+            f.valid
+                && (f.points.header.stamp.ns > ego.ns
+                    || self.gate.check(ego, f.points.header.vehicle_id, &f.points.header.stamp).is_ok())
         })
     }
 
@@ -105,7 +107,13 @@ impl Fusion {
             self.counts.count(decision);
             if let Err(why) = decision {
                 let fh = f.points.header;
-                tracing::debug!("not merged: vehicle {} sensor {} seq {} at {:+.3} ms: {why:?}", fh.vehicle_id, fh.sensor_id, fh.sequence, (fh.stamp.ns - h.stamp.ns) as f64 / 1e6);
+                tracing::debug!(
+                    "not merged: vehicle {} sensor {} seq {} at {:+.3} ms: {why:?}",
+                    fh.vehicle_id,
+                    fh.sensor_id,
+                    fh.sequence,
+                    (fh.stamp.ns - h.stamp.ns) as f64 / 1e6
+                );
             }
             if decision.is_ok() {
                 *m.points = *f.points;
@@ -145,7 +153,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let points_in = stage.runtime().subscriber::<PointScan>(topics::POINTS)?;
     let candidates_in = stage.runtime().subscriber::<CandidateSet>(topics::CANDIDATES)?;
     let out = stage.runtime().publisher::<DetectionSet>(topics::DETECTIONS)?;
-    let mut gate = MergeGate { tolerance_ns: (cfg.merge_tolerance_ms * 1e6) as i64, peers: cfg.streams.iter().map(|s| s.vehicle).collect() };
+    let mut gate =
+        MergeGate { tolerance_ns: (cfg.merge_tolerance_ms * 1e6) as i64, peers: cfg.streams.iter().map(|s| s.vehicle).collect() };
     gate.peers.push(cfg.ego_vehicle);
     let mut fusion = Fusion {
         gate,
@@ -159,76 +168,63 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let mut pending_since: Option<Instant> = None;
     let hold = std::time::Duration::from_secs_f64(cfg.hold_ms / 1000.0);
     let mut points = Pairing::new(7, |p: &PointScan| key_of(&p.header));
-    let mut failure = None;
     stage.run(&[points_in.listener(), candidates_in.listener()], None, |event, c| {
-        let result = (|| -> Result<(), swarm_runtime::RuntimeError> {
-            // Points first, whichever input woke us: a scan's points are published before
-            // its lines/candidates, so they are in the queue when those arrive.
-            while let Some(p) = points_in.receive()? {
-                if points.insert(p) {
-                    c.dropped += 1;
-                }
-            }
-            while let Some(cands) = candidates_in.receive()? {
-                c.messages_in += 1;
-                let start = Instant::now();
-                let h = cands.header;
-                let (found, stale) = points.take(key_of(&h));
-                c.dropped += stale as u64;
-                let Some(p) = found else {
-                    c.dropped += 1;
-                    continue;
-                };
-                if (h.vehicle_id, h.sensor_id) == (cfg.ego_vehicle, cfg.ego_sensor) {
-                    if pending_since.take().is_some() {
-                        // The held frame is superseded: detect on it now with what is there.
-                        fusion.detect(&pending.points, &pending.candidates, &out, c)?;
-                    }
-                    if fusion.resolved(&h.stamp) {
-                        fusion.detect(&p, &cands, &out, c)?;
-                        c.processed(start);
-                    } else {
-                        *pending.points = *p;
-                        *pending.candidates = *cands;
-                        pending_since = Some(start);
-                        c.wake_at = Some(start + hold);
-                    }
-                    continue;
-                }
-                match cfg.streams.iter().position(|s| (s.vehicle, s.sensor) == (h.vehicle_id, h.sensor_id)) {
-                    Some(i) => {
-                        let f = &mut fusion.latest[i];
-                        *f.points = *p;
-                        *f.candidates = *cands;
-                        f.valid = true;
-                    }
-                    None => {
-                        fusion.counts.count(Err(crate::gate::Rejection::UnknownVehicle));
-                        c.rejected += 1;
-                    }
-                }
-            }
-            let due = event == Event::Deadline;
-            if let Some(since) = pending_since {
-                if due || fusion.resolved(&pending.points.header.stamp) {
-                    fusion.detect(&pending.points, &pending.candidates, &out, c)?;
-                    pending_since = None;
-                    c.wake_at = None;
-                    c.processed(since);
-                }
-            }
-            Ok(())
-        })();
-        match result {
-            Ok(()) => Flow::Continue,
-            Err(e) => {
-                failure = Some(e);
-                Flow::Stop
+        // Points first, whichever input woke us: a scan's points are published before
+        // its lines/candidates, so they are in the queue when those arrive.
+        while let Some(p) = points_in.receive()? {
+            if points.insert(p) {
+                c.dropped += 1;
             }
         }
+        while let Some(cands) = candidates_in.receive()? {
+            c.messages_in += 1;
+            let start = Instant::now();
+            let h = cands.header;
+            let (found, stale) = points.take(key_of(&h));
+            c.dropped += stale as u64;
+            let Some(p) = found else {
+                c.dropped += 1;
+                continue;
+            };
+            if (h.vehicle_id, h.sensor_id) == (cfg.ego_vehicle, cfg.ego_sensor) {
+                if pending_since.take().is_some() {
+                    // The held frame is superseded: detect on it now with what is there.
+                    fusion.detect(&pending.points, &pending.candidates, &out, c)?;
+                }
+                if fusion.resolved(&h.stamp) {
+                    fusion.detect(&p, &cands, &out, c)?;
+                    c.processed(start);
+                } else {
+                    *pending.points = *p;
+                    *pending.candidates = *cands;
+                    pending_since = Some(start);
+                    c.wake_at = Some(start + hold);
+                }
+                continue;
+            }
+            match cfg.streams.iter().position(|s| (s.vehicle, s.sensor) == (h.vehicle_id, h.sensor_id)) {
+                Some(i) => {
+                    let f = &mut fusion.latest[i];
+                    *f.points = *p;
+                    *f.candidates = *cands;
+                    f.valid = true;
+                }
+                None => {
+                    fusion.counts.count(Err(crate::gate::Rejection::UnknownVehicle));
+                    c.rejected += 1;
+                }
+            }
+        }
+        let due = event == Event::Deadline;
+        if let Some(since) = pending_since {
+            if due || fusion.resolved(&pending.points.header.stamp) {
+                fusion.detect(&pending.points, &pending.candidates, &out, c)?;
+                pending_since = None;
+                c.wake_at = None;
+                c.processed(since);
+            }
+        }
+        Ok(Flow::Continue)
     })?;
-    match failure {
-        Some(e) => Err(e.into()),
-        None => Ok(()),
-    }
+    Ok(())
 }

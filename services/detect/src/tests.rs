@@ -83,13 +83,18 @@ fn no_input_no_detection() {
 
 #[test]
 fn rebase_moves_points_and_candidates_to_the_new_ego_pose() {
-    let mut points = PointScan { frame_pose: Pose2::new(1.0, 2.0, 0.5), sensor_pose: Pose2::new(0.3, 0.0, 0.0), ..Default::default() };
-    points.points.push(swarm_schemas::ScanPoint { position: swarm_schemas::Point2::new(2.0, 1.0), range: 2.2, beam: 0, reserved: 0 }).unwrap();
+    let mut points =
+        PointScan { frame_pose: Pose2::new(1.0, 2.0, 0.5), sensor_pose: Pose2::new(0.3, 0.0, 0.0), ..Default::default() };
+    points
+        .points
+        .push(swarm_schemas::ScanPoint { position: swarm_schemas::Point2::new(2.0, 1.0), range: 2.2, beam: 0, reserved: 0 })
+        .unwrap();
     let mut set = CandidateSet::default();
     set.candidates.push(candidate(2.0, 1.0, 0.2, false)).unwrap();
     // The same map point seen from two ego poses.
     let to = Pose2::new(1.5, 1.0, -0.3);
-    let map = |f: &Pose2, x: f64, y: f64| (f.x + f.theta.cos() * x - f.theta.sin() * y, f.y + f.theta.sin() * x + f.theta.cos() * y);
+    let map =
+        |f: &Pose2, x: f64, y: f64| (f.x + f.theta.cos() * x - f.theta.sin() * y, f.y + f.theta.sin() * x + f.theta.cos() * y);
     let before = map(&points.frame_pose, 2.0, 1.0);
     rebase(&mut points, &mut set, &to);
     let p = points.points[0].position;

@@ -18,7 +18,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use serde::Deserialize;
 use swarm_runtime::{topics, Event, Flow, Stage};
 use swarm_schemas::{LaserScan, Pose2};
-use swarm_sim::{Scenario, ScanTruth, Simulator};
+use swarm_sim::{ScanTruth, Scenario, Simulator};
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -61,34 +61,31 @@ fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     std::thread::sleep(swarm_sim::pacing(sim_time(), phase, rate).1); // tick on this scanner's phase
     stage.run(&[], Some(Duration::from_secs_f64(1.0 / rate)), |event, c| {
         if event != Event::Tick {
-            return Flow::Continue;
+            return Ok(Flow::Continue);
         }
-        let Some(seq) = swarm_sim::pacing(sim_time(), phase, rate).0 else { return Flow::Continue };
+        let Some(seq) = swarm_sim::pacing(sim_time(), phase, rate).0 else { return Ok(Flow::Continue) };
         if last.is_some_and(|l| seq <= l) {
-            return Flow::Continue;
+            return Ok(Flow::Continue);
         }
         last = Some(seq);
         let garbage = cfg.fault.as_deref() == Some("garbage");
-        let ok = out.publish(|scan| {
+        out.publish(|scan| {
             sim.scan_from(cfg.vehicle, cfg.sensor, &cfg.mount, seq, sim_time(), scan, &mut truth);
             if garbage {
                 match seq % 3 {
-                    0 => scan.header.vehicle_id = 99,                   // claims another vehicle
-                    1 => scan.ranges.as_mut_slice().fill(f32::NAN),    // no valid beam
-                    _ => scan.angle_increment = f32::NAN,               // unusable geometry
+                    0 => scan.header.vehicle_id = 99,               // claims another vehicle
+                    1 => scan.ranges.as_mut_slice().fill(f32::NAN), // no valid beam
+                    _ => scan.angle_increment = f32::NAN,           // unusable geometry
                 }
             }
             true
-        });
-        if ok.is_err() {
-            return Flow::Stop;
-        }
+        })?;
         c.messages_out += 1;
         published += 1;
         if cfg.fault.as_deref() == Some("die") && published >= 20 {
             std::process::exit(3);
         }
-        Flow::Continue
+        Ok(Flow::Continue)
     })?;
     Ok(())
 }

@@ -119,7 +119,11 @@ pub fn encode(scan_number: u32, telegram_number: u16, words: &[u16], out: &mut [
 pub fn words_of(scan: &LaserScan, out: &mut [u16; MAX_BEAMS]) -> usize {
     let n = scan.ranges.len().min(MAX_BEAMS);
     for (i, &r) in scan.ranges.iter().take(n).enumerate() {
-        let cm = if r.is_finite() && r >= 0.0 { ((r * 100.0).round() as u32).min(NO_RETURN_CM as u32 - 1) as u16 } else { NO_RETURN_CM };
+        let cm = if r.is_finite() && r >= 0.0 {
+            ((r * 100.0).round() as u32).min(NO_RETURN_CM as u32 - 1) as u16
+        } else {
+            NO_RETURN_CM
+        };
         let f = scan.flags.get(i).copied().unwrap_or(0);
         let mut w = cm;
         if f & beam_flags::REFLECTOR != 0 {
@@ -228,7 +232,8 @@ impl StreamParser {
                 _ => usize::MAX,
             };
             let total = if extra == usize::MAX { 0 } else { 4 + 2 * (size_words + extra) };
-            if b[8] != 0xFF || !(b[9] == 0x07 || b[9] == 0x08) || total < HEADER_LEN + 2 || total > MAX_TELEGRAM || total % 2 != 0 {
+            if b[8] != 0xFF || !(b[9] == 0x07 || b[9] == 0x08) || total < HEADER_LEN + 2 || total > MAX_TELEGRAM || total % 2 != 0
+            {
                 // Not a header after all (zeros inside data, or a corrupt header): skip a byte.
                 self.counts.bad_header += 1;
                 self.counts.skipped_bytes += 1;

@@ -110,7 +110,11 @@ pub fn parse_carmen(text: &str) -> Result<Vec<CarmenScan>, ScanFileError> {
             continue;
         }
         let err = |reason: String| ScanFileError::Carmen { line: n_line, reason };
-        let count: usize = fields.next().ok_or_else(|| err("missing beam count".into()))?.parse().map_err(|_| err("beam count is not a number".into()))?;
+        let count: usize = fields
+            .next()
+            .ok_or_else(|| err("missing beam count".into()))?
+            .parse()
+            .map_err(|_| err("beam count is not a number".into()))?;
         if count > MAX_BEAMS {
             return Err(ScanFileError::TooManyBeams { line: n_line, beams: count });
         }
@@ -161,8 +165,15 @@ mod tests {
     fn json_errors_are_named() {
         assert!(matches!(parse_json("{", 30.0), Err(ScanFileError::Json(_))));
         assert!(matches!(parse_json(r#"{"ranges": [1.0], "bearings": [0.0, 1.0]}"#, 30.0), Err(ScanFileError::Geometry { .. })));
-        assert!(matches!(parse_json(r#"{"ranges": [1,1,1], "bearings": [0.0, 0.1, 0.5]}"#, 30.0), Err(ScanFileError::Geometry { .. })));
-        let big = format!(r#"{{"ranges": [{}], "bearings": [{}]}}"#, vec!["1.0"; 1200].join(","), (0..1200).map(|i| format!("{}", i as f64 * 0.001)).collect::<Vec<_>>().join(","));
+        assert!(matches!(
+            parse_json(r#"{"ranges": [1,1,1], "bearings": [0.0, 0.1, 0.5]}"#, 30.0),
+            Err(ScanFileError::Geometry { .. })
+        ));
+        let big = format!(
+            r#"{{"ranges": [{}], "bearings": [{}]}}"#,
+            vec!["1.0"; 1200].join(","),
+            (0..1200).map(|i| format!("{}", i as f64 * 0.001)).collect::<Vec<_>>().join(",")
+        );
         assert_eq!(parse_json(&big, 30.0), Err(ScanFileError::TooManyBeams { line: 1, beams: 1200 }));
     }
 

@@ -6,7 +6,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use serde::Deserialize;
 use swarm_runtime::{topics, Event, Flow, Stage};
 use swarm_schemas::{LaserScan, Pose2};
-use swarm_sim::{Scenario, ScanTruth, Simulator};
+use swarm_sim::{ScanTruth, Scenario, Simulator};
 
 /// Where scans come from.
 #[derive(Debug, Clone, Deserialize)]
@@ -100,7 +100,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                 scenario.clock.error_bound_s = b / 1000.0;
                 scenario.clock.sync_sigma_s = scenario.clock.sync_sigma_s.min(b / 3000.0);
             }
-            let spec = scenario.vehicle(cfg.vehicle).ok_or_else(|| format!("vehicle {} is not in the scenario", cfg.vehicle))?.clone();
+            let spec =
+                scenario.vehicle(cfg.vehicle).ok_or_else(|| format!("vehicle {} is not in the scenario", cfg.vehicle))?.clone();
             let rate = scenario.sensor.scan_rate_hz;
             let period = Duration::from_secs_f64(1.0 / rate);
             let mut sim = Simulator::new(scenario);
@@ -112,18 +113,18 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
             std::thread::sleep(swarm_sim::pacing(sim_time(), spec.scan_phase_s, rate).1);
             stage.run(&[], Some(period), |event, c| {
                 if event != Event::Tick {
-                    return Flow::Continue;
+                    return Ok(Flow::Continue);
                 }
                 let start = Instant::now();
-                let Some(seq) = swarm_sim::pacing(sim_time(), spec.scan_phase_s, rate).0 else { return Flow::Continue };
+                let Some(seq) = swarm_sim::pacing(sim_time(), spec.scan_phase_s, rate).0 else { return Ok(Flow::Continue) };
                 if last.is_some_and(|l| seq <= l) {
-                    return Flow::Continue;
+                    return Ok(Flow::Continue);
                 }
                 if let Some(l) = last {
                     c.dropped += seq - l - 1; // ticks missed under load
                 }
                 last = Some(seq);
-                let sent = out.publish(|scan| {
+                out.publish(|scan| {
                     // Acquired now (the tick may fire a little late): stamp and geometry agree.
                     let t = sim_time();
                     sim.scan_from(cfg.vehicle, cfg.sensor, &spec.mount, seq, t, scan, &mut truth);
@@ -132,16 +133,10 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     scan.header.stamp.ns += ((sim_time() - t) * 1e9) as i64;
                     scan.header.stamp.ns += error_ns;
                     true
-                });
-                match sent {
-                    Ok(_) => c.messages_out += 1,
-                    Err(e) => {
-                        tracing::error!("{e}");
-                        return Flow::Stop;
-                    }
-                }
+                })?;
+                c.messages_out += 1;
                 c.processed(start);
-                Flow::Continue
+                Ok(Flow::Continue)
             })?;
         }
         Source::S300 { device, baud, error_bound_ms } => {
@@ -160,10 +155,10 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
             let mut seq = 0u64;
             stage.run(&[], Some(Duration::from_secs_f64(1.0 / rate_hz)), |event, c| {
                 if event != Event::Tick {
-                    return Flow::Continue;
+                    return Ok(Flow::Continue);
                 }
                 let recorded = &scans[(seq % scans.len() as u64) as usize];
-                let sent = out.publish(|scan| {
+                out.publish(|scan| {
                     *scan = *recorded;
                     scan.header.vehicle_id = cfg.vehicle;
                     scan.header.sensor_id = cfg.sensor;
@@ -171,13 +166,10 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     scan.header.vehicle_pose = Pose2::default();
                     scan.header.stamp = swarm_schemas::FleetStamp { ns: unix_ns(), error_bound_ns: 1_000_000 };
                     true
-                });
+                })?;
                 seq += 1;
-                if sent.is_err() {
-                    return Flow::Stop;
-                }
                 c.messages_out += 1;
-                Flow::Continue
+                Ok(Flow::Continue)
             })?;
         }
     }

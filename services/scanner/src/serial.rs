@@ -52,7 +52,8 @@ pub(crate) fn run_s300(
     baud: u32,
     error_bound_ms: f64,
 ) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
-    let file = std::fs::OpenOptions::new().read(true).write(true).open(device).map_err(|e| format!("{}: {e}", device.display()))?;
+    let file =
+        std::fs::OpenOptions::new().read(true).write(true).open(device).map_err(|e| format!("{}: {e}", device.display()))?;
     let fd = file.as_raw_fd();
     configure(fd, baud).map_err(|e| format!("{}: {e}", device.display()))?;
     let mut parser = StreamParser::new();

@@ -2,7 +2,7 @@
 
 use std::time::Instant;
 
-use swarm_runtime::{topics, Event, Flow, Stage};
+use swarm_runtime::{topics, Flow, Stage};
 use swarm_schemas::{LineScan, PointScan};
 
 use crate::{LineExtractor, SegmentConfig};
@@ -14,43 +14,23 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let input = stage.runtime().subscriber::<PointScan>(topics::POINTS)?;
     let out = stage.runtime().publisher::<LineScan>(topics::LINES)?;
     let mut extractor = LineExtractor::new(cfg);
-    let mut failure = None;
-    stage.run(&[input.listener()], None, |event, c| {
-        if event != Event::Input(0) {
-            return Flow::Continue;
-        }
-        loop {
-            let points = match input.receive() {
-                Ok(Some(p)) => p,
-                Ok(None) => break,
-                Err(e) => {
-                    failure = Some(e);
-                    return Flow::Stop;
-                }
-            };
+    stage.run(&[input.listener()], None, |_, c| {
+        while let Some(points) = input.receive()? {
             c.messages_in += 1;
             let start = Instant::now();
             if !points.points.is_consistent() {
                 c.rejected += 1;
                 continue;
             }
-            match out.publish(|lines| {
+            out.publish(|lines| {
                 let stats = extractor.extract(&points, lines);
                 c.counters[0] += stats.overflow as u64;
                 true
-            }) {
-                Ok(_) => c.messages_out += 1,
-                Err(e) => {
-                    failure = Some(e);
-                    return Flow::Stop;
-                }
-            }
+            })?;
+            c.messages_out += 1;
             c.processed(start);
         }
-        Flow::Continue
+        Ok(Flow::Continue)
     })?;
-    match failure {
-        Some(e) => Err(e.into()),
-        None => Ok(()),
-    }
+    Ok(())
 }

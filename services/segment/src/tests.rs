@@ -3,7 +3,12 @@ use swarm_schemas::{PointScan, ScanPoint};
 
 /// Ray-casts a polygon set from the origin: 541 beams over 270°, optional per-beam noise.
 fn cast(polys: &[&[(f64, f64)]], noise: impl Fn(usize) -> f64) -> PointScan {
-    let mut scan = PointScan { angle_min: (-135f32).to_radians(), angle_increment: 0.5f32.to_radians(), range_max: 30.0, ..Default::default() };
+    let mut scan = PointScan {
+        angle_min: (-135f32).to_radians(),
+        angle_increment: 0.5f32.to_radians(),
+        range_max: 30.0,
+        ..Default::default()
+    };
     for i in 0..541 {
         let a = scan.angle_min as f64 + i as f64 * scan.angle_increment as f64;
         let (dx, dy) = (a.cos(), a.sin());
@@ -26,7 +31,12 @@ fn cast(polys: &[&[(f64, f64)]], noise: impl Fn(usize) -> f64) -> PointScan {
         if best.is_finite() {
             let r = best + noise(i);
             scan.points
-                .push(ScanPoint { position: Point2::new((r * dx) as f32, (r * dy) as f32), range: r as f32, beam: i as u16, reserved: 0 })
+                .push(ScanPoint {
+                    position: Point2::new((r * dx) as f32, (r * dy) as f32),
+                    range: r as f32,
+                    beam: i as u16,
+                    reserved: 0,
+                })
                 .unwrap();
         }
     }
@@ -46,7 +56,10 @@ fn check_properties(extractor: &LineExtractor, scan: &PointScan, lines: &LineSca
             assert!(fit.distance(points[k].position) <= tol + 1e-6, "point {k} off line {line:?}");
         }
         for k in a + 1..=b {
-            assert!(!extractor.is_breakpoint(&points[k - 1], &points[k], scan.angle_increment as f64), "line {line:?} bridges a breakpoint at {k}");
+            assert!(
+                !extractor.is_breakpoint(&points[k - 1], &points[k], scan.angle_increment as f64),
+                "line {line:?} bridges a breakpoint at {k}"
+            );
         }
         assert!(line.point_count() >= extractor.config().min_line_points);
     }

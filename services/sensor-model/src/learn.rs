@@ -114,12 +114,8 @@ pub fn learn(readings: &[(f64, f64)], initial: BeamModel, options: LearnOptions)
             break;
         }
     }
-    let mean_log_likelihood = readings
-        .iter()
-        .filter(|r| usable(r))
-        .map(|&(z, zs)| m.likelihood(z, zs).max(1e-300).ln())
-        .sum::<f64>()
-        / count as f64;
+    let mean_log_likelihood =
+        readings.iter().filter(|r| usable(r)).map(|&(z, zs)| m.likelihood(z, zs).max(1e-300).ln()).sum::<f64>() / count as f64;
     Ok(LearnReport { model: m, iterations, mean_log_likelihood, readings: count, skipped: readings.len() - count })
 }
 

@@ -100,7 +100,11 @@ impl BeamModel {
             let gauss = (-0.5 * ((z - z_star) / s).powi(2)).exp() / (s * (2.0 * core::f64::consts::PI).sqrt());
             // η normalises the Gaussian truncated to [0, range_max].
             let mass = normal_cdf((self.range_max - z_star) / s) - normal_cdf(-z_star / s);
-            if mass > 1e-12 { gauss / mass } else { 0.0 }
+            if mass > 1e-12 {
+                gauss / mass
+            } else {
+                0.0
+            }
         } else {
             0.0
         };

@@ -171,7 +171,16 @@ impl Simulator {
     /// the vehicle frame, acquired at simulation time `t` (real-time sources pass the instant
     /// they actually run at). Its noise is drawn independently of other sensors'.
     #[allow(clippy::too_many_arguments)]
-    pub fn scan_from(&mut self, id: u32, sensor_id: u32, mount: &Pose2, seq: u64, t: f64, scan: &mut LaserScan, truth: &mut ScanTruth) {
+    pub fn scan_from(
+        &mut self,
+        id: u32,
+        sensor_id: u32,
+        mount: &Pose2,
+        seq: u64,
+        t: f64,
+        scan: &mut LaserScan,
+        truth: &mut ScanTruth,
+    ) {
         let sc = &self.scenario;
         let spec = sc.vehicle(id).expect("vehicle exists").clone();
         let sensor = sc.sensor;
@@ -244,7 +253,11 @@ impl Simulator {
             };
             let z = if z_star >= model.range_max {
                 // Nothing to reflect: no return, except for the random component.
-                if rng.random::<f64>() < model.z_rand { rng.random::<f64>() * model.range_max } else { model.range_max }
+                if rng.random::<f64>() < model.z_rand {
+                    rng.random::<f64>() * model.range_max
+                } else {
+                    model.range_max
+                }
             } else {
                 model.sample(z_star, &mut rng)
             };
@@ -269,11 +282,19 @@ pub fn pacing(t: f64, phase_s: f64, rate_hz: f64) -> (Option<u64>, std::time::Du
 
 fn wrap(a: f64) -> f64 {
     let t = a.rem_euclid(std::f64::consts::TAU);
-    if t > std::f64::consts::PI { t - std::f64::consts::TAU } else { t }
+    if t > std::f64::consts::PI {
+        t - std::f64::consts::TAU
+    } else {
+        t
+    }
 }
 
 fn quantise(z: f64, resolution: f64) -> f64 {
-    if resolution > 0.0 { (z / resolution).round() * resolution } else { z }
+    if resolution > 0.0 {
+        (z / resolution).round() * resolution
+    } else {
+        z
+    }
 }
 
 /// Inserts a vehicle outline into a recorded scan by ray casting (keeping the nearer range of

@@ -81,7 +81,11 @@ pub struct Footprints {
 impl Footprints {
     /// The outline for a load state.
     pub fn get(&self, loaded: bool) -> Footprint {
-        if loaded { self.loaded } else { self.unloaded }
+        if loaded {
+            self.loaded
+        } else {
+            self.unloaded
+        }
     }
 }
 

@@ -122,8 +122,7 @@ impl ScanTransformer {
         let ranges = scan.ranges.as_slice();
         self.prepare_table(scan.angle_min, scan.angle_increment, ranges.len());
 
-        let sensor_in_ego =
-            isometry(ego_pose).inverse() * isometry(&h.vehicle_pose) * isometry(&h.sensor_mount);
+        let sensor_in_ego = isometry(ego_pose).inverse() * isometry(&h.vehicle_pose) * isometry(&h.sensor_mount);
         out.header = *h;
         out.frame_vehicle_id = ego_vehicle;
         out.frame_pose = *ego_pose;

@@ -41,19 +41,10 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let listeners: Vec<_> = subs.iter().map(|s| s.listener()).collect();
     let mut transformer = ScanTransformer::new();
     let mut ego_pose: Option<Pose2> = None;
-    let mut failure = None;
     stage.run(&listeners, None, |event, c| {
-        let Event::Input(i) = event else { return Flow::Continue };
+        let Event::Input(i) = event else { return Ok(Flow::Continue) };
         let source = cfg.inputs[i];
-        loop {
-            let scan = match subs[i].receive() {
-                Ok(Some(s)) => s,
-                Ok(None) => break,
-                Err(e) => {
-                    failure = Some(e);
-                    return Flow::Stop;
-                }
-            };
+        while let Some(scan) = subs[i].receive()? {
             c.messages_in += 1;
             let start = Instant::now();
             // A stream may only carry its own vehicle's and sensor's scans.
@@ -72,25 +63,17 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
             let sent = out.publish(|p| {
                 result = transformer.transform(&scan, cfg.ego_vehicle, &pose, p);
                 result.is_ok()
-            });
-            match (sent, result) {
-                (Ok(true), _) => c.messages_out += 1,
-                (Ok(false), Err(e)) => {
+            })?;
+            match result {
+                Ok(()) => c.messages_out += sent as u64,
+                Err(e) => {
                     c.rejected += 1;
                     tracing::debug!("rejected scan from vehicle {}: {e}", source.vehicle);
-                }
-                (Ok(false), Ok(())) => c.dropped += 1,
-                (Err(e), _) => {
-                    failure = Some(e);
-                    return Flow::Stop;
                 }
             }
             c.processed(start);
         }
-        Flow::Continue
+        Ok(Flow::Continue)
     })?;
-    match failure {
-        Some(e) => Err(e.into()),
-        None => Ok(()),
-    }
+    Ok(())
 }

@@ -94,11 +94,7 @@ pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Er
     let text =
         base.replace("source = \"sim\"", "source = \"sim\"\nerror_bound_ms = 0.0").replace("print_every = 5", "print_every = 0");
     let cfg = crate::supervisor::config::VehicleConfig::from_toml(&text)?;
-    // The bench's own subscriber is the last hop: it runs with the detect stage's scheduling,
-    // or under load its wake-up would be measured instead of the pipeline's.
-    if let Some(s) = cfg.scheduling.get("detect") {
-        crate::supervisor::apply_scheduling("bench", 0, s);
-    }
+
     let dir = std::env::temp_dir().join(&prefix);
     std::fs::create_dir_all(&dir)?;
     let path = dir.join("vehicle.toml");
@@ -132,9 +128,19 @@ pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Er
     let mut latencies = Vec::new();
     let (mut first, mut last) = (None::<u64>, 0u64);
     let mut received = 0u64;
+    let mut realtime = false;
     while started.elapsed() < warmup + options.duration {
         let Some(d) = detections.receive_timeout(Duration::from_millis(200))? else { continue };
         if started.elapsed() < warmup {
+            if !realtime {
+                // The bench's own subscriber is the last hop: it runs with the detect stage's
+                // scheduling (once the pipeline is up), or under load its wake-up would be
+                // measured instead of the pipeline's.
+                if let Some(s) = cfg.scheduling.get("detect") {
+                    crate::supervisor::apply_scheduling("bench", 0, s);
+                }
+                realtime = true;
+            }
             continue;
         }
         let now = unix_ns();

@@ -13,7 +13,11 @@ use swarm_schemas::DetectionSet;
 
 fn plugin_binary() -> PathBuf {
     let p = PathBuf::from(env!("CARGO_BIN_EXE_swarm")).with_file_name("swarm-rear-scanner");
-    assert!(p.exists(), "{} missing: build it first: `cargo build --workspace --release` (the README test command does)", p.display());
+    assert!(
+        p.exists(),
+        "{} missing: build it first: `cargo build --workspace --release` (the README test command does)",
+        p.display()
+    );
     p
 }
 

@@ -1,5 +1,6 @@
 //! `swarm run`: the supervisor. Launches every stage as a child process in its own process
-//! group, watches heartbeats (iceoryx2 status topics), restarts dead or hung stages with
+//! group, applies its scheduling policy once its first heartbeat arrives, watches heartbeats
+//! (iceoryx2 status topics), restarts dead or hung stages with
 //! exponential backoff inside a restart budget after removing their stale iceoryx2 resources,
 //! applies per-stage scheduling, prints detections, writes a status file for `swarm status`, and
 //! on SIGINT/SIGTERM or `--duration` stops every child and cleans the instance's resources.
@@ -188,7 +189,6 @@ fn spawn(spec: &ChildSpec, prefix: &str) -> std::io::Result<Child> {
         .env(STAGE_CONFIG_ENV, &spec.config)
         .process_group(0) // terminal signals reach the supervisor only; it stops the children
         .spawn()?;
-    apply_scheduling(&spec.name, child.id(), &spec.scheduling);
     Ok(child)
 }
 
@@ -336,6 +336,10 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
                                 s.status = Some(*st);
                                 if s.state == ChildState::Starting {
                                     s.state = ChildState::Running;
+                                    // Real-time policy only once the stage is up: iceoryx2's
+                                    // set-up may spin on locks another starting stage holds,
+                                    // which a higher FIFO priority on the same CPU would starve.
+                                    apply_scheduling(&s.spec.name, st.pid, &s.spec.scheduling);
                                 }
                             }
                         }

@@ -176,6 +176,23 @@ struct Truth<'a> {
     foreign_beams: usize,
 }
 
+impl Truth<'_> {
+    /// One line for the debug output.
+    fn describe(&self) -> String {
+        let l = &self.local;
+        format!(
+            "truth {} ({:.2},{:.2},{:.0}°) loaded {} beams {}+{}",
+            self.vehicle.id,
+            l.x,
+            l.y,
+            l.theta.to_degrees(),
+            self.vehicle.loaded,
+            self.ego_beams,
+            self.foreign_beams
+        )
+    }
+}
+
 /// Runs the evaluation.
 pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions) -> EvalReport {
     let scans = options.scans.unwrap_or(scenario.ego_scans);
@@ -340,13 +357,8 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
                         .map(|c| ((c.pose.x - tr.local.x).hypot(c.pose.y - tr.local.y), c))
                         .min_by(|a, b| a.0.total_cmp(&b.0));
                     eprintln!(
-                        "CANDMISS scan {k}: truth {} ({:.2},{:.2},{:.0}°) loaded {} beams {}; nearest candidate {:?}",
-                        tr.vehicle.id,
-                        tr.local.x,
-                        tr.local.y,
-                        tr.local.theta.to_degrees(),
-                        tr.vehicle.loaded,
-                        tr.ego_beams,
+                        "CANDMISS scan {k}: {}; nearest candidate {:?}",
+                        tr.describe(),
                         near.map(|(d, c)| format!(
                             "{d:.2} m ({:.2},{:.2},{:.0}°) loaded {}",
                             c.pose.x,
@@ -426,14 +438,8 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
                         .filter(|(sc, _)| matches(&chain.slots()[sc.scan].candidates.candidates[sc.candidate].pose, tr))
                         .max_by(|a, b| a.0.identity.total_cmp(&b.0.identity));
                     eprintln!(
-                        "MISS scan {k}: truth {} ({:.2},{:.2},{:.0}°) loaded {} beams {}+{}; best correct candidate {:?}",
-                        tr.vehicle.id,
-                        tr.local.x,
-                        tr.local.y,
-                        tr.local.theta.to_degrees(),
-                        tr.vehicle.loaded,
-                        tr.ego_beams,
-                        tr.foreign_beams,
+                        "MISS scan {k}: {}; best correct candidate {:?}",
+                        tr.describe(),
                         best.map(|(b, e)| {
                             let c = &chain.slots()[b.scan].candidates.candidates[b.candidate];
                             (

@@ -65,6 +65,12 @@ impl StageCounters {
     pub fn processed(&mut self, start: Instant) {
         self.latency.record(start.elapsed().as_nanos() as u64);
     }
+
+    /// Records one message published for an input that started at `start`.
+    pub fn published(&mut self, start: Instant) {
+        self.messages_out += 1;
+        self.processed(start);
+    }
 }
 
 /// A stage process: its runtime node, heartbeat publisher and counters.

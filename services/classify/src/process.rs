@@ -39,8 +39,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                 c.counters[0] += stats.overflow as u64;
                 true
             })?;
-            c.messages_out += 1;
-            c.processed(start);
+            c.published(start);
         }
         Ok(Flow::Continue)
     })?;

@@ -134,8 +134,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     scan.header.stamp.ns += error_ns;
                     true
                 })?;
-                c.messages_out += 1;
-                c.processed(start);
+                c.published(start);
                 Ok(Flow::Continue)
             })?;
         }

@@ -284,7 +284,7 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
     let mut failure: Option<String> = None;
     let end = options.duration.map(|d| started + d);
 
-    let stop = 'run: loop {
+    'run: loop {
         let now = Instant::now();
         // Launch what is due.
         for s in stages.iter_mut() {
@@ -304,7 +304,7 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
                     }
                     Err(e) => {
                         failure = Some(format!("cannot start {} ({}): {e}", s.spec.name, s.spec.program.display()));
-                        break 'run true;
+                        break 'run;
                     }
                 }
             }
@@ -359,16 +359,16 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
             timeout,
         );
         match result {
-            Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => break false,
+            Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => break,
             Ok(_) => {}
             Err(e) => {
                 failure = Some(format!("waitset: {e:?}"));
-                break true;
+                break;
             }
         }
         let now = Instant::now();
         if end.is_some_and(|e| now >= e) {
-            break false;
+            break;
         }
         // Dead or hung children.
         for s in stages.iter_mut() {
@@ -398,7 +398,7 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
                     "{} exceeded its restart budget ({} in {} s)",
                     s.spec.name, cfg.restart.max_restarts, cfg.restart.window_s
                 ));
-                break 'run true;
+                break 'run;
             }
             let exp = (s.recent.len() as u32).saturating_sub(1).min(16);
             let backoff = Duration::from_millis((cfg.restart.backoff_initial_ms << exp).min(cfg.restart.backoff_max_ms));
@@ -410,12 +410,14 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
             next_status_write = now + Duration::from_millis(500);
             let report = report(&prefix, started, detection_sets, &mut stages);
             let tmp = status_file.with_extension("tmp");
-            if std::fs::write(&tmp, serde_json::to_vec_pretty(&report)?).is_ok() {
-                let _ = std::fs::rename(&tmp, &status_file);
+            // Never `?` inside the loop: an early return would skip stopping the children.
+            if let Ok(bytes) = serde_json::to_vec_pretty(&report) {
+                if std::fs::write(&tmp, bytes).is_ok() {
+                    let _ = std::fs::rename(&tmp, &status_file);
+                }
             }
         }
-    };
-    let _ = stop;
+    }
     shutdown(&mut stages);
     drop(guards);
     drop(detections_guard);

@@ -309,6 +309,11 @@ mod tests {
             assert_eq!(est.status, Status::Synchronised);
         }
         ema_errs.sort_unstable();
+        eprintln!(
+            "busy WLAN, 1000 samples after warm-up: min-delay max |error| {worst} ns, EMA(0.01) median {} ns max {} ns, bound covers {covered}/{counted}",
+            ema_errs[ema_errs.len() / 2],
+            ema_errs[ema_errs.len() - 1]
+        );
         assert!(worst < 1_000_000, "min-delay filter max error {worst} ns");
         assert!(
             ema_errs[ema_errs.len() / 2] > 1_000_000,

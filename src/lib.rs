@@ -5,5 +5,39 @@
 pub mod bench;
 pub mod calibrate;
 pub mod chain;
+pub mod clock_eval;
 pub mod eval;
 pub mod supervisor;
+
+/// SIGINT and SIGTERM, blocked in this thread (and the threads it starts afterwards) so that
+/// [`TerminationSignals::wait`] receives them: a tool's clean stop without signal handlers.
+pub struct TerminationSignals(libc::sigset_t);
+
+impl TerminationSignals {
+    /// Blocks SIGINT and SIGTERM; call before starting threads.
+    pub fn block() -> std::io::Result<Self> {
+        // SAFETY: a zeroed sigset_t is initialised by sigemptyset before use.
+        unsafe {
+            let mut set: libc::sigset_t = std::mem::zeroed();
+            libc::sigemptyset(&mut set);
+            libc::sigaddset(&mut set, libc::SIGINT);
+            libc::sigaddset(&mut set, libc::SIGTERM);
+            let r = libc::pthread_sigmask(libc::SIG_BLOCK, &set, std::ptr::null_mut());
+            if r != 0 {
+                return Err(std::io::Error::from_raw_os_error(r));
+            }
+            Ok(Self(set))
+        }
+    }
+
+    /// Waits for one of them; returns its number.
+    pub fn wait(&self) -> std::io::Result<i32> {
+        let mut sig = 0;
+        // SAFETY: the set was initialised in `block`.
+        let r = unsafe { libc::sigwait(&self.0, &mut sig) };
+        if r != 0 {
+            return Err(std::io::Error::from_raw_os_error(r));
+        }
+        Ok(sig)
+    }
+}

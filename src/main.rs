@@ -77,6 +77,66 @@ enum Command {
         #[arg(long, default_value = swarm_runtime::DEFAULT_PREFIX)]
         prefix: String,
     },
+    /// Measure clock synchronisation: a master and a client with a simulated vehicle clock
+    /// (known offset and drift) through the link emulator; prints |error| statistics per filter.
+    ClockEval {
+        /// ideal, normal-5-3 or busy-wlan; repeat for several; default: all three.
+        #[arg(long)]
+        profile: Vec<String>,
+        /// Write `{profile: {filter: {max_ms, …, bound_coverage}}}` to this file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Samples measured per profile, after the warm-up.
+        #[arg(long, default_value_t = 600)]
+        samples: usize,
+        /// Samples before measuring.
+        #[arg(long, default_value_t = 200)]
+        warmup: usize,
+        /// Poll interval (ms).
+        #[arg(long, default_value_t = 50.0)]
+        poll_ms: f64,
+        /// Emulator seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// A master already running elsewhere (it must serve this host's clock), instead of one
+        /// started here.
+        #[arg(long)]
+        server: Option<std::net::SocketAddr>,
+    },
+    /// Serve fleet time (NTPv4 server role) on an address until SIGINT/SIGTERM.
+    ClockServe {
+        /// Address to listen on.
+        #[arg(long, default_value = "127.0.0.1:11230")]
+        listen: std::net::SocketAddr,
+        /// Testing: step the served time by `--step-ms` this many seconds after start.
+        #[arg(long, requires = "step_ms")]
+        step_after_s: Option<f64>,
+        /// Testing: size of the step (ms).
+        #[arg(long)]
+        step_ms: Option<f64>,
+    },
+    /// The link emulator: a UDP proxy that delays and drops datagrams per direction (sch_netem
+    /// stand-in) until SIGINT/SIGTERM.
+    Netem {
+        /// Address clients send to.
+        #[arg(long)]
+        listen: std::net::SocketAddr,
+        /// Where datagrams go.
+        #[arg(long)]
+        upstream: std::net::SocketAddr,
+        /// A built-in profile: ideal, normal-5-3, busy-wlan.
+        #[arg(long, conflicts_with_all = ["up", "down"])]
+        profile: Option<String>,
+        /// Client → server model: const:MS, normal:MEAN,STD or bursty:BASE,EXP_MEAN,P,MAX, optionally /loss=P.
+        #[arg(long, requires = "down")]
+        up: Option<String>,
+        /// Server → client model (same syntax).
+        #[arg(long, requires = "up")]
+        down: Option<String>,
+        /// Seed of the delay draws.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// Run one stage process (the supervisor starts these; config in SWARM_STAGE_CONFIG).
     #[command(hide = true)]
     Stage {
@@ -172,6 +232,70 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             if let Some(path) = json {
                 std::fs::write(&path, serde_json::to_string_pretty(&report)?)?;
             }
+            Ok(())
+        }
+        Command::ClockEval { profile, json, samples, warmup, poll_ms, seed, server } => {
+            let names: Vec<String> =
+                if profile.is_empty() { swarm_netem::Profile::NAMES.iter().map(|s| s.to_string()).collect() } else { profile };
+            let opts = swarm::clock_eval::ClockEvalOptions {
+                samples,
+                warmup,
+                poll_interval: std::time::Duration::from_secs_f64(poll_ms / 1e3),
+                seed,
+                server,
+                ..Default::default()
+            };
+            let mut reports = std::collections::BTreeMap::new();
+            for name in &names {
+                let p = swarm_netem::Profile::named(name)
+                    .ok_or_else(|| format!("unknown profile {name:?}; known: {}", swarm_netem::Profile::NAMES.join(", ")))?;
+                let r = swarm::clock_eval::run_profile(name, p, &opts)?;
+                print!("{}", swarm::clock_eval::render(name, &r, &opts));
+                reports.insert(name.clone(), r.filters);
+            }
+            if let Some(path) = json {
+                std::fs::write(&path, serde_json::to_string_pretty(&reports)?)
+                    .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+            }
+            Ok(())
+        }
+        Command::ClockServe { listen, step_after_s, step_ms } => {
+            let mut clock = swarm_clock::soft_clock::SoftClock::HOST;
+            if let (Some(after), Some(ms)) = (step_after_s, step_ms) {
+                let at = swarm_clock::soft_clock::host_now_ns() + (after * 1e9) as i64;
+                clock.step = Some((at, (ms * 1e6) as i64));
+            }
+            let signals = swarm::TerminationSignals::block()?;
+            let server = swarm_clock::service::ServerThread::start(listen, clock)?;
+            eprintln!("serving fleet time on {}", server.addr());
+            signals.wait()?;
+            let c = server.stop()?;
+            eprintln!("replied {}, dropped {} (truncated {}, malformed {}, wrong mode {})", c.replied, c.dropped(), c.truncated, c.malformed, c.wrong_mode);
+            Ok(())
+        }
+        Command::Netem { listen, upstream, profile, up, down, seed } => {
+            let p = match (profile, up, down) {
+                (Some(name), _, _) => swarm_netem::Profile::named(&name)
+                    .ok_or_else(|| format!("unknown profile {name:?}; known: {}", swarm_netem::Profile::NAMES.join(", ")))?,
+                (None, Some(up), Some(down)) => {
+                    swarm_netem::Profile { up: swarm_netem::Link::parse(&up)?, down: swarm_netem::Link::parse(&down)? }
+                }
+                _ => return Err("give --profile or both --up and --down".into()),
+            };
+            let signals = swarm::TerminationSignals::block()?;
+            let proxy = swarm_netem::Proxy::start(listen, upstream, p, seed)?;
+            eprintln!("emulating {p:?} on {} → {upstream}", proxy.front_addr());
+            signals.wait()?;
+            let c = proxy.counters();
+            let get = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed);
+            eprintln!(
+                "up: forwarded {} lost {}; down: forwarded {} lost {}",
+                get(&c.up_forwarded),
+                get(&c.up_lost),
+                get(&c.down_forwarded),
+                get(&c.down_lost)
+            );
+            proxy.stop()?;
             Ok(())
         }
         Command::Stage { kind, name } => {

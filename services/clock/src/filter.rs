@@ -14,27 +14,39 @@ use std::collections::VecDeque;
 use crate::Exchange;
 
 /// Exponential smoothing of the offset: `x ← x + γ (θ − x)`.
+///
+/// The seed publishes no error bound for it; we give it the one its inputs imply: each θ was
+/// within δ/2 of the truth when taken, so the average is within the same average of δ/2 — plus
+/// the drift over the average's age, at `max_drift_ppm`.
 #[derive(Debug, Clone, Copy)]
 pub struct Ema {
     gamma: f64,
-    value: Option<f64>,
+    max_drift_ppm: f64,
+    value: Option<(f64, f64, f64)>, // offset, half-delay, local instant — each smoothed
 }
 
 impl Ema {
-    /// A filter with smoothing factor `gamma` (0 < γ ≤ 1).
-    pub fn new(gamma: f64) -> Self {
-        Self { gamma: gamma.clamp(1e-9, 1.0), value: None }
+    /// A filter with smoothing factor `gamma` (0 < γ ≤ 1) and the bound's drift allowance.
+    pub fn new(gamma: f64, max_drift_ppm: f64) -> Self {
+        Self { gamma: gamma.clamp(1e-9, 1.0), max_drift_ppm, value: None }
     }
 
     /// Adds a sample; returns the smoothed offset (ns).
     pub fn add(&mut self, e: &Exchange) -> i64 {
-        let x = e.offset_ns() as f64;
+        let x = (e.offset_ns() as f64, e.bound_ns() as f64, e.t4 as f64);
         let v = match self.value {
             None => x,
-            Some(v) => v + self.gamma * (x - v),
+            Some(v) => (v.0 + self.gamma * (x.0 - v.0), v.1 + self.gamma * (x.1 - v.1), v.2 + self.gamma * (x.2 - v.2)),
         };
         self.value = Some(v);
-        v as i64
+        v.0 as i64
+    }
+
+    /// The error bound of the smoothed offset at local instant `local_ns` (ns).
+    pub fn bound_ns(&self, local_ns: i64) -> i64 {
+        self.value.map_or(i64::MAX, |(_, half_delay, t)| {
+            (half_delay + self.max_drift_ppm * 1e-6 * (local_ns as f64 - t).abs()) as i64
+        })
     }
 }
 
@@ -292,7 +304,7 @@ mod tests {
     fn min_delay_filter_beats_exponential_smoothing_on_a_busy_wlan() {
         let samples = busy_wlan(1200, None);
         let mut f = MinDelayFilter::new(FilterConfig::default());
-        let mut ema = Ema::new(0.01);
+        let mut ema = Ema::new(0.01, 100.0);
         let (mut worst, mut ema_errs, mut covered, mut counted) = (0i64, Vec::new(), 0, 0);
         for (i, (e, truth)) in samples.iter().enumerate() {
             f.add(e);

@@ -4,8 +4,13 @@
 //! (client/server over UDP, iceoryx2 publication, the runtime's `now()`) builds on these.
 #![deny(missing_docs)]
 
+pub mod client;
 pub mod filter;
+pub mod net;
 pub mod packet;
+pub mod server;
+pub mod service;
+pub mod soft_clock;
 
 /// One request/reply exchange: the four NTP timestamps, in nanoseconds.
 ///

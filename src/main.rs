@@ -140,7 +140,7 @@ enum Command {
     /// Run one stage process (the supervisor starts these; config in SWARM_STAGE_CONFIG).
     #[command(hide = true)]
     Stage {
-        /// scanner, transform, segment, classify or detect.
+        /// clock, scanner, transform, segment, classify or detect.
         kind: String,
         /// Stage name (its heartbeat topic).
         name: String,
@@ -302,6 +302,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             swarm_runtime::init_logging();
             let config = swarm_runtime::stage_config_text();
             let result = match kind.as_str() {
+                "clock" => swarm_clock::process::run(&name, &config),
                 "scanner" => swarm_scanner::process::run(&name, &config),
                 "transform" => swarm_transform::process::run(&name, &config),
                 "segment" => swarm_segment::process::run(&name, &config),

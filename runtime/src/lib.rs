@@ -9,13 +9,16 @@
 //! - [`Stage`]: the loop of a stage process: wait for input events or ticks, call the stage,
 //!   count messages, time the processing, publish a heartbeat ([`StageStatus`]) for the
 //!   supervisor, stop cleanly on SIGINT/SIGTERM.
+//! - [`FleetClock`]: `now()` in fleet time with its error bound, from the clock service's state.
 #![deny(missing_docs)]
 
+pub mod clock;
 mod metrics;
 mod pairing;
 mod stage;
 
 pub use iceoryx2;
+pub use clock::{FleetClock, FleetTime};
 pub use metrics::LatencyHistogram;
 pub use pairing::{Pairing, ScanKey};
 pub use stage::{Event, Flow, Stage, StageCounters, StopReason, HEARTBEAT};
@@ -287,6 +290,8 @@ pub mod topics {
     pub const CANDIDATES: &str = "ego/candidates";
     /// Verified detections.
     pub const DETECTIONS: &str = "ego/detections";
+    /// The clock service's [`ClockState`](swarm_schemas::ClockState).
+    pub const CLOCK: &str = "clock/state";
     /// Heartbeat and counters of stage `name`.
     pub fn status(name: &str) -> String {
         format!("status/{name}")

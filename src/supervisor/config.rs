@@ -22,6 +22,10 @@ pub struct VehicleConfig {
     pub restart: RestartPolicy,
     /// The ego vehicle.
     pub vehicle: VehicleSettings,
+    /// The clock service (`swarm-clock` process config without `vehicle`); none: stages stamp
+    /// with the host clock and their configured bound.
+    #[serde(default)]
+    pub clock: Option<toml::Table>,
     /// Scanner processes: the ego's and the simulated peers'.
     pub scanners: Vec<ScannerEntry>,
     /// Extra sensor processes (any executable).
@@ -157,6 +161,9 @@ impl VehicleConfig {
         let mut names: Vec<&str> =
             c.scanners.iter().map(|s| s.name.as_str()).chain(c.plugins.iter().map(|p| p.name.as_str())).collect();
         names.extend(["transform", "segment", "classify", "detect"]);
+        if c.clock.is_some() {
+            names.push("clock");
+        }
         let mut sorted = names.clone();
         sorted.sort_unstable();
         if let Some(w) = sorted.windows(2).find(|w| w[0] == w[1]) {
@@ -178,6 +185,11 @@ impl VehicleConfig {
                 "no scanner for the ego's primary sensor (vehicle {}, sensor {})",
                 c.vehicle.id, c.vehicle.primary_sensor
             ));
+        }
+        if let Some(clock) = &c.clock {
+            let mut t = clock.clone();
+            t.insert("vehicle".into(), (c.vehicle.id as i64).into());
+            swarm_clock::process::ClockProcessConfig::deserialize(toml::Value::Table(t)).map_err(|e| format!("[clock]: {e}"))?;
         }
         for s in c.scheduling.keys() {
             if !names.contains(&s.as_str()) {

@@ -105,8 +105,35 @@ pub struct StatusReport {
     pub detection_sets: u64,
     /// Merge-gate counts (from the detect stage).
     pub gate: swarm_detect::gate::GateCounts,
+    /// The fleet clock as the stages see it (absent when no clock stage is configured).
+    #[serde(default)]
+    pub clock: Option<ClockReport>,
     /// Every stage.
     pub stages: Vec<StageReport>,
+}
+
+/// The fleet clock in the status file.
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
+pub struct ClockReport {
+    /// unsynchronised, synchronising, synchronised or holdover.
+    pub status: String,
+    /// Fleet time − host clock (ms).
+    pub offset_ms: f64,
+    /// Drift of the host clock to fleet time (ppm).
+    pub drift_ppm: f64,
+    /// Error bound now (ms; null when unsynchronised).
+    pub error_bound_ms: Option<f64>,
+}
+
+fn clock_report(clock: &mut swarm_runtime::FleetClock) -> Option<ClockReport> {
+    let state = clock.state()?;
+    let now = clock.now();
+    Some(ClockReport {
+        status: format!("{:?}", now.status.unwrap_or(swarm_schemas::ClockStatus::Unsynchronised)).to_lowercase(),
+        offset_ms: state.offset_ns as f64 / 1e6,
+        drift_ppm: state.drift_ppb / 1e3,
+        error_bound_ms: now.stamp.is_synchronised().then(|| now.stamp.error_bound_ns as f64 / 1e6),
+    })
 }
 
 /// Where the status file of instance `prefix` lives.
@@ -132,6 +159,11 @@ pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, Strin
     };
     let to_toml = |t: &toml::Table| toml::to_string(t).map_err(|e| e.to_string());
     let mut out = Vec::new();
+    if let Some(clock) = &cfg.clock {
+        let mut t = clock.clone();
+        t.insert("vehicle".into(), (cfg.vehicle.id as i64).into());
+        out.push(builtin("clock", "clock", to_toml(&t)?));
+    }
     for s in &cfg.scanners {
         let mut t = s.rest.clone();
         t.insert("vehicle".into(), (s.vehicle as i64).into());
@@ -250,6 +282,7 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
     let status_subs: Vec<Subscriber<StageStatus>> =
         specs.iter().map(|s| runtime.subscriber::<StageStatus>(&topics::status(&s.name))).collect::<Result<_, _>>()?;
     let detections = runtime.subscriber::<DetectionSet>(topics::DETECTIONS)?;
+    let mut fleet_clock = swarm_runtime::FleetClock::new(&runtime, swarm_schemas::FleetStamp::UNSYNCHRONISED)?;
     let started = Instant::now();
     let mut stages: Vec<Supervised> = specs
         .into_iter()
@@ -408,7 +441,8 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
         }
         if now >= next_status_write {
             next_status_write = now + Duration::from_millis(500);
-            let report = report(&prefix, started, detection_sets, &mut stages);
+            let mut report = report(&prefix, started, detection_sets, &mut stages);
+            report.clock = clock_report(&mut fleet_clock);
             let tmp = status_file.with_extension("tmp");
             // Never `?` inside the loop: an early return would skip stopping the children.
             if let Ok(bytes) = serde_json::to_vec_pretty(&report) {
@@ -423,6 +457,7 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
     drop(detections_guard);
     drop(status_subs);
     drop(detections);
+    drop(fleet_clock);
     drop(runtime);
     if let Err(e) = swarm_runtime::cleanup_instance(&prefix) {
         tracing::warn!("cleanup of {prefix}: {e}");
@@ -504,6 +539,7 @@ fn report(prefix: &str, started: Instant, detection_sets: u64, stages: &mut [Sup
         uptime_s: started.elapsed().as_secs_f64(),
         detection_sets,
         gate,
+        clock: None,
         stages: reports,
     }
 }
@@ -544,6 +580,15 @@ pub fn print_status(prefix: &str) -> Result<(), Box<dyn std::error::Error>> {
         "merge gate: {} merged; rejected {} too old, {} from the future, {} clock not synchronised, {} unknown vehicle",
         r.gate.merged, r.gate.too_old, r.gate.from_the_future, r.gate.clock_not_synchronised, r.gate.unknown_vehicle
     );
+    if let Some(c) = &r.clock {
+        println!(
+            "fleet clock: {}, offset {:+.3} ms, drift {:+.3} ppm, error bound {}",
+            c.status,
+            c.offset_ms,
+            c.drift_ppm,
+            c.error_bound_ms.map_or("none".to_string(), |b| format!("{b:.3} ms"))
+        );
+    }
     println!(
         "{:<14} {:>7} {:<10} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9}",
         "stage", "pid", "state", "restarts", "in/s", "out/s", "dropped", "rejected", "p50 µs", "p99 µs"

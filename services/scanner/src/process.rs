@@ -34,7 +34,7 @@ pub enum Source {
         /// Baud rate: 500000 (default), 115200 or 38400.
         #[serde(default = "default_baud")]
         baud: u32,
-        /// Error bound published with the stamps (ms) until the clock service provides one.
+        /// Error bound of the host clock, used while no clock service publishes (ms).
         #[serde(default = "default_bound_ms")]
         error_bound_ms: f64,
     },
@@ -152,6 +152,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                 return Err(format!("{}: no scans", path.display()).into());
             }
             let mut seq = 0u64;
+            let mut clock = swarm_runtime::FleetClock::new(stage.runtime(), 1_000_000)?;
             stage.run(&[], Some(Duration::from_secs_f64(1.0 / rate_hz)), |event, c| {
                 if event != Event::Tick {
                     return Ok(Flow::Continue);
@@ -163,7 +164,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     scan.header.sensor_id = cfg.sensor;
                     scan.header.sequence = seq;
                     scan.header.vehicle_pose = Pose2::default();
-                    scan.header.stamp = swarm_schemas::FleetStamp { ns: unix_ns(), error_bound_ns: 1_000_000 };
+                    scan.header.stamp = clock.now().stamp;
                     true
                 })?;
                 seq += 1;

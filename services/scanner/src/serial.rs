@@ -4,7 +4,7 @@
 
 use std::os::fd::AsRawFd;
 use std::path::Path;
-use std::time::{Instant, SystemTime, UNIX_EPOCH};
+use std::time::Instant;
 
 use swarm_runtime::{Publisher, Stage};
 use swarm_s300::{StreamParser, Telegram};
@@ -39,10 +39,6 @@ fn configure(fd: i32, baud: u32) -> std::io::Result<()> {
     Ok(())
 }
 
-fn unix_ns() -> i64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64)
-}
-
 pub(crate) fn run_s300(
     stage: &mut Stage,
     out: &Publisher<LaserScan>,
@@ -62,6 +58,7 @@ pub(crate) fn run_s300(
     // 10 bits per byte on the wire: the scan was taken before its telegram finished arriving.
     let byte_ns = 10.0e9 / baud as f64;
     let mut last_beat = Instant::now();
+    let mut clock = swarm_runtime::FleetClock::new(stage.runtime(), (error_bound_ms * 1e6) as i64)?;
     stage.heartbeat()?;
     while !stage.termination_requested() {
         let mut pfd = libc::pollfd { fd, events: libc::POLLIN, revents: 0 };
@@ -81,7 +78,7 @@ pub(crate) fn run_s300(
             let n = unsafe { libc::read(fd, spare.as_mut_ptr().cast(), spare.len()) };
             if n > 0 {
                 parser.filled(n as usize);
-                let received = unix_ns();
+                let received = clock.now().stamp;
                 while parser.next(&mut telegram).is_some() {
                     let start = Instant::now();
                     let tx_ns = ((swarm_s300::HEADER_LEN + 2 * telegram.beams + 2) as f64 * byte_ns) as i64;
@@ -90,7 +87,7 @@ pub(crate) fn run_s300(
                         scan.header.vehicle_id = vehicle;
                         scan.header.sensor_id = sensor;
                         scan.header.sequence = sequence;
-                        scan.header.stamp = FleetStamp { ns: received - tx_ns, error_bound_ns: (error_bound_ms * 1e6) as i64 };
+                        scan.header.stamp = FleetStamp { ns: received.ns - tx_ns, ..received };
                         true
                     })?;
                     sequence += 1;

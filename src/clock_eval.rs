@@ -39,7 +39,7 @@ impl Default for ClockEvalOptions {
     fn default() -> Self {
         Self {
             samples: 600,
-            warmup: 200,
+            warmup: 400,
             poll_interval: Duration::from_millis(50),
             seed: 1,
             offset_ms: 250.0,

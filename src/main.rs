@@ -89,8 +89,8 @@ enum Command {
         /// Samples measured per profile, after the warm-up.
         #[arg(long, default_value_t = 600)]
         samples: usize,
-        /// Samples before measuring.
-        #[arg(long, default_value_t = 200)]
+        /// Samples before measuring (the fit needs ~20 s of history to settle).
+        #[arg(long, default_value_t = 400)]
         warmup: usize,
         /// Poll interval (ms).
         #[arg(long, default_value_t = 50.0)]

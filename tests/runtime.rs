@@ -57,6 +57,10 @@ fn detections_arrive_and_match_the_simulated_ground_truth() {
     }
     assert!(detections > 30, "{detections} detections");
     assert!(correct as f64 >= 0.9 * detections as f64, "{correct} of {detections} detections match the ground truth");
+    // The default vehicle is the fleet master: its clock stage publishes a synchronised state.
+    let clock = instance.status().unwrap().clock.expect("clock state in the status");
+    assert_eq!(clock.status, "synchronised", "{clock:?}");
+    assert!(clock.error_bound_ms.is_some_and(|b| b < 1.0) && clock.offset_ms == 0.0, "{clock:?}");
     drop(instance);
     assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
 }
@@ -68,7 +72,7 @@ fn a_killed_stage_is_restarted_within_a_second_and_detections_resume() {
     instance.wait_running(Duration::from_secs(8));
     let rt = Runtime::new(&prefix, "test-observer").unwrap();
     let sub = rt.subscriber::<DetectionSet>(topics::DETECTIONS).unwrap();
-    for stage in ["segment", "detect", "scanner-v0", "transform", "classify", "peer-v1"] {
+    for stage in ["segment", "detect", "scanner-v0", "transform", "classify", "peer-v1", "clock"] {
         let before = instance.status().unwrap();
         let old = before.stages.iter().find(|s| s.name == stage).unwrap().pid;
         unsafe {
@@ -98,7 +102,7 @@ fn a_killed_stage_is_restarted_within_a_second_and_detections_resume() {
         eprintln!("{stage}: running again after {restarted:?} (status file), detections resumed");
     }
     let status = instance.status().unwrap();
-    assert!(status.stages.iter().filter(|s| s.restarts > 0).count() >= 6);
+    assert!(status.stages.iter().filter(|s| s.restarts > 0).count() >= 7);
 }
 
 #[test]

@@ -5,7 +5,7 @@
 //! - [`MinDelayFilter`]: RFC 5905 §10's idea — of the last `window` samples keep the one with the
 //!   smallest round trip (both directions near their floor, so the least asymmetry) — plus a
 //!   least-squares frequency (drift) estimate over the selected samples of a longer history, and an
-//!   error bound: the selected sample's δ/2, the drift's uncertainty over the time since, and
+//!   error bound: the fit's weighted mean δ/2, the drift's uncertainty over the time since, and
 //!   `max_drift_ppm` × time without samples (holdover). A master step is followed once
 //!   `step_confirm` consecutive samples disagree with the estimate by more than `step_threshold_ns`.
 
@@ -200,11 +200,11 @@ impl MinDelayFilter {
         } else {
             Status::Synchronised
         };
-        // The smallest δ/2 of the recent selected samples (the true offset was within it then),
-        // the fit's own uncertainty, and an assumed worst-case frequency error for the time
-        // without any sample.
-        let floor = self.selected.iter().rev().take(self.config.window).map(|s| s.delay).min().unwrap_or(last.delay);
-        let bound = floor as f64 / 2.0
+        // The fit is a weighted average of samples each within δᵢ/2 of the truth, so it is within
+        // the same weighted average of δᵢ/2 (not the smallest δ/2: when all of a round trip is
+        // spent in one direction every sample is off by its own δ/2); plus the fit's own
+        // uncertainty, and an assumed worst-case frequency error for the time without samples.
+        let bound = fit.half_delay_mean
             + 3.0 * (fit.offset_sigma + fit.slope_sigma * dt.abs())
             + self.config.max_drift_ppm * 1e-6 * since_sample.max(0) as f64
             + 20_000.0; // timestamping noise floor: 20 µs
@@ -217,14 +217,15 @@ impl MinDelayFilter {
         let n = self.selected.len();
         let t0 = self.selected[0].local;
         let w = |s: &Sample| 1.0 / ((s.delay as f64).max(100_000.0)).powi(2);
-        let (mut sw, mut st, mut so) = (0.0, 0.0, 0.0);
+        let (mut sw, mut st, mut so, mut sd) = (0.0, 0.0, 0.0, 0.0);
         for s in &self.selected {
             let wi = w(s);
             sw += wi;
             st += wi * (s.local - t0) as f64;
             so += wi * s.offset as f64;
+            sd += wi * s.delay as f64 / 2.0;
         }
-        let (mt, mo) = (st / sw, so / sw);
+        let (mt, mo, half_delay_mean) = (st / sw, so / sw, sd / sw);
         let (mut stt, mut sto) = (0.0, 0.0);
         for s in &self.selected {
             let (wi, dt) = (w(s), (s.local - t0) as f64 - mt);
@@ -234,7 +235,7 @@ impl MinDelayFilter {
         let t_mean = t0 + mt as i64;
         if n < 4 || stt <= 0.0 {
             let sigma = self.config.max_drift_ppm * 1e-6;
-            return Fit { t_mean, offset_mean: mo, slope: 0.0, offset_sigma: 0.0, slope_sigma: sigma };
+            return Fit { t_mean, offset_mean: mo, half_delay_mean, slope: 0.0, offset_sigma: 0.0, slope_sigma: sigma };
         }
         let slope = sto / stt;
         let mut sse = 0.0;
@@ -243,13 +244,14 @@ impl MinDelayFilter {
             sse += w(s) * (s.offset as f64 - mo - slope * dt).powi(2);
         }
         let var = sse / (n as f64 - 2.0);
-        Fit { t_mean, offset_mean: mo, slope, offset_sigma: (var / sw).sqrt(), slope_sigma: (var / stt).sqrt() }
+        Fit { t_mean, offset_mean: mo, half_delay_mean, slope, offset_sigma: (var / sw).sqrt(), slope_sigma: (var / stt).sqrt() }
     }
 }
 
 struct Fit {
     t_mean: i64,
     offset_mean: f64,
+    half_delay_mean: f64,
     slope: f64,
     offset_sigma: f64,
     slope_sigma: f64,

@@ -1,0 +1,388 @@
+//! Fleet time (issue 4): the clock service over real UDP — through the link emulator, against a
+//! real chronyd in both directions, across two network namespaces (root) — with a simulated
+//! vehicle clock so that the true error is known.
+
+mod common;
+
+use std::net::{SocketAddr, UdpSocket};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{leftovers, unique_prefix};
+use swarm_clock::filter::{FilterConfig, Status};
+use swarm_clock::packet::{to_ntp, Mode, Packet, HEADER_LEN};
+use swarm_clock::service::{ClientConfig, ClientEvent, ClientLoop, ServerThread};
+use swarm_clock::soft_clock::{host_now_ns, SoftClock};
+use swarm_runtime::{FleetClock, Runtime};
+use swarm_schemas::ClockStatus;
+
+fn swarm() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_swarm"))
+}
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("swarm-clock-test-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Runs `swarm clock-eval` (a real master, emulator and client) and returns its JSON report.
+fn clock_eval(extra: &[&str], tag: &str) -> serde_json::Value {
+    let json = temp_dir(tag).join("clock-eval.json");
+    let out = swarm()
+        .args(["clock-eval", "--samples", "400", "--warmup", "400", "--json"])
+        .arg(&json)
+        .args(extra)
+        .output()
+        .expect("swarm clock-eval runs");
+    assert!(out.status.success(), "clock-eval failed: {}", String::from_utf8_lossy(&out.stderr));
+    eprintln!("{}", String::from_utf8_lossy(&out.stdout));
+    serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap()
+}
+
+fn stat(report: &serde_json::Value, profile: &str, filter: &str, key: &str) -> f64 {
+    report[profile][filter][key].as_f64().unwrap_or_else(|| panic!("{profile}.{filter}.{key} missing"))
+}
+
+#[test]
+fn busy_wlan_max_error_within_1_ms_median_within_0_3_ms_and_bound_covers() {
+    let r = clock_eval(&["--profile", "busy-wlan", "--seed", "11"], "wlan");
+    assert!(stat(&r, "busy-wlan", "min-delay", "max_ms") <= 1.0);
+    assert!(stat(&r, "busy-wlan", "min-delay", "median_ms") <= 0.3);
+    assert!(stat(&r, "busy-wlan", "min-delay", "bound_coverage") >= 0.99);
+    // The seed's filter is biased by the asymmetry: ours beats it.
+    assert!(stat(&r, "busy-wlan", "ema-0.01", "median_ms") > 2.0 * stat(&r, "busy-wlan", "min-delay", "median_ms"));
+    for key in ["max_ms", "min_ms", "mean_ms", "std_ms", "three_sigma_ms", "median_ms", "bound_coverage"] {
+        for f in swarm::clock_eval::FILTERS {
+            assert!(stat(&r, "busy-wlan", f, key).is_finite());
+        }
+    }
+}
+
+#[test]
+fn normal_5_3_max_error_within_1_ms() {
+    let r = clock_eval(&["--profile", "normal-5-3", "--seed", "12"], "normal");
+    assert!(stat(&r, "normal-5-3", "min-delay", "max_ms") <= 1.0);
+    assert!(stat(&r, "normal-5-3", "min-delay", "bound_coverage") >= 0.99);
+}
+
+fn client_to(server: SocketAddr, local_clock: SoftClock) -> ClientLoop {
+    ClientLoop::new(ClientConfig {
+        server,
+        poll_interval: Duration::from_millis(50),
+        max_delay: Duration::from_secs(1),
+        local_clock,
+        filter: FilterConfig::default(),
+    })
+    .unwrap()
+}
+
+#[test]
+fn a_master_step_is_followed_within_10_s_and_a_lost_master_means_holdover_with_a_growing_bound() {
+    let step_at = host_now_ns() + 4_000_000_000;
+    let master = SoftClock { step: Some((step_at, 100_000_000)), ..SoftClock::HOST };
+    let server = ServerThread::start("127.0.0.1:0".parse().unwrap(), master).unwrap();
+    let local = SoftClock::with_error(-40_000_000, -15.0);
+    let mut client = client_to(server.addr(), local);
+    let error_now = |c: &ClientLoop| {
+        let h = host_now_ns();
+        (c.filter.estimate(local.at(h)).offset_ns - (master.at(h) - local.at(h))).abs()
+    };
+    // Until 10 s after the step; remember when the error last exceeded 1 ms.
+    let mut last_bad = None;
+    while host_now_ns() < step_at + 10_000_000_000 {
+        if let ClientEvent::Sample { .. } = client.step(Instant::now() + Duration::from_millis(100)).unwrap() {
+            if host_now_ns() > step_at && error_now(&client) > 1_000_000 {
+                last_bad = Some(host_now_ns());
+            }
+        }
+    }
+    let followed_after = (last_bad.expect("the step is seen as an error first") - step_at) as f64 / 1e9;
+    eprintln!("100 ms master step followed (|error| < 1 ms from then on) after {followed_after:.2} s");
+    assert!(followed_after < 10.0);
+    assert_eq!(client.filter.steps(), 1);
+    assert!(error_now(&client) < 1_000_000);
+    let before = client.estimate_now();
+    assert_eq!(before.status, Status::Synchronised);
+
+    // The master goes away.
+    server.stop().unwrap();
+    let lost = Instant::now();
+    while lost.elapsed() < Duration::from_secs(3) {
+        let _ = client.step(lost + Duration::from_secs(3)).unwrap();
+    }
+    let after = client.estimate_now();
+    assert_eq!(after.status, Status::Holdover);
+    assert!(after.error_bound_ns > before.error_bound_ns);
+    let in_30_s = client.filter.estimate(local.now() + 27_000_000_000);
+    eprintln!("bound synchronised {} µs, 3 s into holdover {} µs, at 30 s {} µs", before.error_bound_ns / 1000, after.error_bound_ns / 1000, in_30_s.error_bound_ns / 1000);
+    assert!(in_30_s.error_bound_ns > after.error_bound_ns + 2_000_000);
+    // It still extrapolates well: the drift was learnt.
+    assert!(error_now(&client) < 1_000_000);
+    assert!(client.client.counters.lost >= 50);
+}
+
+#[test]
+fn malformed_truncated_replayed_and_wrong_mode_packets_are_counted_and_dropped() {
+    let fake = UdpSocket::bind("127.0.0.1:0").unwrap();
+    fake.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+    let mut client = client_to(fake.local_addr().unwrap(), SoftClock::HOST);
+    let step = |c: &mut ClientLoop| c.step(Instant::now() + Duration::from_millis(40)).unwrap();
+    assert_eq!(step(&mut client), ClientEvent::Timeout); // sends the first request
+    let mut buf = [0u8; 128];
+    let (n, client_addr) = fake.recv_from(&mut buf).unwrap();
+    assert_eq!(n, HEADER_LEN);
+    let request = Packet::decode(&buf[..n]).unwrap();
+    let now = host_now_ns();
+    let good = Packet {
+        mode: Mode::Server,
+        stratum: 1,
+        origin_ts: request.transmit_ts,
+        receive_ts: to_ntp(now),
+        transmit_ts: to_ntp(now + 10_000),
+        ..request
+    };
+    let encode = |p: Packet| {
+        let mut b = [0u8; HEADER_LEN];
+        p.encode(&mut b);
+        b
+    };
+    let mut v1 = encode(good);
+    v1[0] = (1 << 3) | 4;
+    let datagrams: Vec<Vec<u8>> = vec![
+        vec![0x24; 20],                                     // truncated
+        vec![0u8; 1500],                                    // oversized
+        v1.to_vec(),                                        // version 1: malformed
+        buf[..n].to_vec(),                                  // our own request echoed: wrong mode
+        encode(Packet { origin_ts: 12345, ..good }).to_vec(), // not our request: bogus origin
+        encode(good).to_vec(),                              // the answer
+        encode(good).to_vec(),                              // the same again: replayed
+    ];
+    for d in &datagrams {
+        fake.send_to(d, client_addr).unwrap();
+    }
+    // And a well-formed reply from an address that is not the server: spoofed.
+    UdpSocket::bind("127.0.0.1:0").unwrap().send_to(&encode(good), client_addr).unwrap();
+    let mut events = Vec::new();
+    let until = Instant::now() + Duration::from_secs(2);
+    while events.len() < 8 && Instant::now() < until {
+        match client.step(until).unwrap() {
+            ClientEvent::Timeout => {}
+            e => events.push(e),
+        }
+    }
+    let samples = events.iter().filter(|e| matches!(e, ClientEvent::Sample { .. })).count();
+    let k = client.client.counters;
+    assert_eq!(samples, 1, "{events:?}");
+    assert_eq!((k.truncated, k.malformed, k.wrong_mode, k.bogus_origin, k.replayed, k.accepted), (2, 1, 1, 2, 1, 1), "{k:?}");
+
+    // The server role counts garbage too and keeps answering.
+    let server = ServerThread::start("127.0.0.1:0".parse().unwrap(), SoftClock::HOST).unwrap();
+    let probe = UdpSocket::bind("127.0.0.1:0").unwrap();
+    for d in &datagrams {
+        probe.send_to(d, server.addr()).unwrap();
+    }
+    let mut after = client_to(server.addr(), SoftClock::HOST);
+    let until = Instant::now() + Duration::from_secs(2);
+    while !matches!(after.step(until).unwrap(), ClientEvent::Sample { .. }) {
+        assert!(Instant::now() < until, "no answer after garbage");
+    }
+    let c = server.stop().unwrap();
+    // truncated + oversized; version 1; three replies (wrong mode); it answered the echoed request.
+    assert_eq!((c.truncated, c.malformed, c.wrong_mode), (2, 1, 3), "{c:?}");
+    assert!(c.replied >= 2);
+}
+
+/// chronyd, or `None` with a message when it is not installed (.ci/run installs it).
+fn chronyd() -> Option<PathBuf> {
+    let found = ["/usr/sbin/chronyd", "/usr/bin/chronyd", "/sbin/chronyd"].iter().map(PathBuf::from).find(|p| p.exists());
+    if found.is_none() {
+        eprintln!("SKIPPED: chronyd is not installed (apt-get install chrony)");
+    }
+    found
+}
+
+fn free_udp_port() -> u16 {
+    UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+struct Killed(Child);
+impl Drop for Killed {
+    fn drop(&mut self) {
+        unsafe {
+            libc::kill(self.0.id() as i32, libc::SIGTERM);
+        }
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while Instant::now() < deadline {
+            if let Ok(Some(_)) = self.0.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// A chronyd serving this host's clock on loopback `port`, never touching the clock.
+fn start_chrony_server(dir: &Path, port: u16) -> Killed {
+    let conf = dir.join("chrony.conf");
+    std::fs::write(
+        &conf,
+        format!(
+            "port {port}\nbindaddress 127.0.0.1\nallow 127.0.0.1\nlocal stratum 8\ncmdport 0\npidfile {d}/chronyd.pid\ndriftfile {d}/drift\n",
+            d = dir.display()
+        ),
+    )
+    .unwrap();
+    // chronyd drops privileges: the folder must be writable for its user.
+    let _ = Command::new("chmod").arg("777").arg(dir).status();
+    Killed(
+        Command::new(chronyd().unwrap()).args(["-x", "-d", "-f"]).arg(&conf).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap(),
+    )
+}
+
+/// Starts the clock stage process in `prefix` with `config`.
+fn clock_stage(prefix: &str, config: &str) -> Killed {
+    Killed(
+        swarm()
+            .args(["stage", "clock", "clock"])
+            .env(swarm_runtime::PREFIX_ENV, prefix)
+            .env(swarm_runtime::STAGE_CONFIG_ENV, config)
+            .stdout(Stdio::null())
+            .spawn()
+            .unwrap(),
+    )
+}
+
+#[test]
+fn our_client_agrees_with_chrony_within_1_ms() {
+    if chronyd().is_none() {
+        return;
+    }
+    let dir = temp_dir("chrony-server");
+    let port = free_udp_port();
+    let _chrony = start_chrony_server(&dir, port);
+    let prefix = unique_prefix("chr");
+    // The vehicle clock is simulated 250 ms off with 20 ppm drift; what stages read must still be
+    // chrony's time (the host clock) within 1 ms.
+    let config = format!(
+        "vehicle = 3\nrole = \"client\"\nserver = \"127.0.0.1:{port}\"\npoll_interval_ms = 50\n[simulate]\noffset_ms = 250.0\ndrift_ppm = 20.0\n"
+    );
+    let stage = clock_stage(&prefix, &config);
+    {
+        let rt = Runtime::new(&prefix, "test-clock-reader").unwrap();
+        let mut clock = FleetClock::new(&rt, swarm_schemas::FleetStamp::UNSYNCHRONISED).unwrap();
+        let start = Instant::now();
+        while clock.now().status != Some(ClockStatus::Synchronised) {
+            assert!(start.elapsed() < Duration::from_secs(20), "not synchronised to chrony: {:?}", clock.state());
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        std::thread::sleep(Duration::from_secs(3));
+        let (mut worst, mut covered) = (0i64, 0);
+        for _ in 0..40 {
+            let host = host_now_ns();
+            let fleet = clock.at(host); // same instant: chrony serves the host clock
+            let err = (fleet.stamp.ns - host).abs();
+            worst = worst.max(err);
+            covered += (err <= fleet.stamp.error_bound_ns) as usize;
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let s = clock.state().unwrap();
+        eprintln!("against chronyd: worst |fleet − chrony| {} µs, bound {} µs, 40/40 covered: {}", worst / 1000, s.error_bound_ns / 1000, covered == 40);
+        assert!(worst < 1_000_000, "{worst} ns");
+        assert!(covered >= 39);
+        assert_eq!(s.vehicle_id, 3);
+    }
+    drop(stage);
+    let _ = swarm_runtime::cleanup_instance(&prefix);
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+}
+
+#[test]
+fn chrony_as_a_client_syncs_to_our_server_role() {
+    let Some(chronyd) = chronyd() else { return };
+    let prefix = unique_prefix("chs");
+    let port = free_udp_port();
+    let stage = clock_stage(&prefix, &format!("vehicle = 0\nrole = \"server\"\nlisten = \"127.0.0.1:{port}\"\n"));
+    std::thread::sleep(Duration::from_millis(500));
+    // -Q: measure the offset to the server and print it, without touching the clock.
+    let out = Command::new(chronyd)
+        .args(["-Q", "-t", "20", &format!("server 127.0.0.1 port {port} iburst maxsamples 4")])
+        .output()
+        .unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    drop(stage);
+    let _ = swarm_runtime::cleanup_instance(&prefix);
+    let offset_s: f64 = text
+        .split("System clock wrong by ")
+        .nth(1)
+        .and_then(|t| t.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("chronyd did not measure our server: {text}"));
+    eprintln!("chronyd -Q against our server: offset {:.1} µs", offset_s * 1e6);
+    assert!(offset_s.abs() < 0.001, "{text}");
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+}
+
+fn is_root() -> bool {
+    unsafe { libc::geteuid() == 0 }
+}
+
+fn ip(args: &[&str]) {
+    let s = Command::new("ip").args(args).status().expect("ip runs");
+    assert!(s.success(), "ip {args:?}");
+}
+
+struct Namespaces(Vec<String>);
+impl Drop for Namespaces {
+    fn drop(&mut self) {
+        for n in &self.0 {
+            let _ = Command::new("ip").args(["netns", "delete", n]).status(); // removes its veth end too
+        }
+    }
+}
+
+#[test]
+fn master_and_vehicle_in_two_network_namespaces_with_the_emulator_in_the_path() {
+    if !is_root() {
+        eprintln!("SKIPPED: needs root for network namespaces (CI runs it as root)");
+        return;
+    }
+    let id = std::process::id() % 10_000;
+    let (m, v) = (format!("swm{id}"), format!("swv{id}"));
+    let _ns = Namespaces(vec![m.clone(), v.clone()]);
+    ip(&["netns", "add", &m]);
+    ip(&["netns", "add", &v]);
+    let (vm, vv) = (format!("vm{id}"), format!("vv{id}"));
+    ip(&["link", "add", &vm, "type", "veth", "peer", "name", &vv]);
+    ip(&["link", "set", &vm, "netns", &m]);
+    ip(&["link", "set", &vv, "netns", &v]);
+    for (ns, dev, addr) in [(&m, &vm, "10.213.7.1/30"), (&v, &vv, "10.213.7.2/30")] {
+        ip(&["-n", ns, "addr", "add", addr, "dev", dev]);
+        ip(&["-n", ns, "link", "set", dev, "up"]);
+        ip(&["-n", ns, "link", "set", "lo", "up"]);
+    }
+    let _master = Killed(
+        Command::new("ip")
+            .args(["netns", "exec", &m, env!("CARGO_BIN_EXE_swarm"), "clock-serve", "--listen", "10.213.7.1:11230"])
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let json = temp_dir("netns").join("netns.json");
+    let out = Command::new("ip")
+        .args(["netns", "exec", &v, env!("CARGO_BIN_EXE_swarm"), "clock-eval", "--profile", "busy-wlan"])
+        .args(["--server", "10.213.7.1:11230", "--samples", "300", "--warmup", "400", "--json"])
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    eprintln!("{}", String::from_utf8_lossy(&out.stdout));
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(stat(&r, "busy-wlan", "min-delay", "max_ms") <= 1.0);
+    assert!(stat(&r, "busy-wlan", "min-delay", "median_ms") <= 0.3);
+    assert!(stat(&r, "busy-wlan", "min-delay", "bound_coverage") >= 0.99);
+}

@@ -307,6 +307,12 @@ fn chrony_as_a_client_syncs_to_our_server_role() {
     let port = free_udp_port();
     let stage = clock_stage(&prefix, &format!("vehicle = 0\nrole = \"server\"\nlisten = \"127.0.0.1:{port}\"\n"));
     std::thread::sleep(Duration::from_millis(500));
+    // Garbage first: the stage must survive it and still serve.
+    let probe = UdpSocket::bind("127.0.0.1:0").unwrap();
+    for len in [0usize, 1, 47, 48, 49, 600, 1500] {
+        let junk: Vec<u8> = (0..len).map(|i| (i * 37 + len) as u8).collect();
+        probe.send_to(&junk, ("127.0.0.1", port)).unwrap();
+    }
     // -Q: measure the offset to the server and print it, without touching the clock.
     let out = Command::new(chronyd)
         .args(["-Q", "-t", "20", &format!("server 127.0.0.1 port {port} iburst maxsamples 4")])

@@ -272,6 +272,30 @@ mod tests {
     }
 
     #[test]
+    fn random_datagrams_never_panic_and_are_all_counted() {
+        let mut c = Client::new(5, 1_000_000_000);
+        let mut x = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        let mut buf = [0u8; 200];
+        for i in 0..20_000 {
+            if i % 50 == 0 {
+                let _ = c.request(i);
+            }
+            let len = (next() % 200) as usize;
+            for b in &mut buf[..len] {
+                *b = next() as u8;
+            }
+            assert!(c.on_datagram(&buf, len, i).is_err());
+        }
+        assert_eq!(c.counters.dropped(), 20_000);
+    }
+
+    #[test]
     fn absurd_round_trips_are_dropped() {
         let mut c = Client::new(3, 500_000_000);
         let req = c.request(0);

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use crate::client::{Client, Dropped, MAX_DATAGRAM};
 use crate::filter::{Estimate, FilterConfig, MinDelayFilter};
-use crate::net::StampedSocket;
+use crate::net::{Datagram, StampedSocket};
 use crate::server::{Server, ServerCounters, ServerIdentity};
 use crate::soft_clock::SoftClock;
 use crate::Exchange;
@@ -45,14 +45,24 @@ impl ServerLoop {
     /// Waits up to `timeout` for one datagram and answers it if it is a request. Returns whether a
     /// datagram came.
     pub fn serve_once(&mut self, timeout: Duration) -> io::Result<bool> {
-        let Some(d) = self.socket.recv(&mut self.buf[..], timeout)? else { return Ok(false) };
+        let Some(d) = self.receive(timeout)? else { return Ok(false) };
+        self.answer(&d);
+        Ok(true)
+    }
+
+    /// Waits up to `timeout` for one datagram.
+    pub fn receive(&mut self, timeout: Duration) -> io::Result<Option<Datagram>> {
+        self.socket.recv(&mut self.buf[..], timeout)
+    }
+
+    /// Answers the datagram just received (its bytes are in the buffer) if it is a request.
+    pub fn answer(&mut self, d: &Datagram) {
         let len = if d.truncated { usize::MAX } else { d.len };
         let clock = self.clock;
         if let Some(reply) = self.server.reply(&self.buf[..], len, clock.at(d.host_rx_ns), || clock.now()) {
             // A client that vanished is not our failure.
             let _ = self.socket.send_to(&reply, d.from);
         }
-        Ok(true)
     }
 }
 
@@ -73,10 +83,16 @@ impl ServerThread {
         let counters = Arc::new(Mutex::new(ServerCounters::default()));
         let (s, c) = (stop.clone(), counters.clone());
         let thread = std::thread::Builder::new().name("ntp-server".into()).spawn(move || {
-            while !s.load(Ordering::SeqCst) {
+            loop {
                 // Woken by requests; the stop path sends a datagram to wake it.
-                server.serve_once(Duration::from_secs(3600))?;
-                *c.lock().unwrap_or_else(|p| p.into_inner()) = server.server.counters;
+                let d = server.receive(Duration::from_secs(3600))?;
+                if s.load(Ordering::SeqCst) {
+                    break;
+                }
+                if let Some(d) = d {
+                    server.answer(&d);
+                    *c.lock().unwrap_or_else(|p| p.into_inner()) = server.server.counters;
+                }
             }
             Ok(())
         })?;

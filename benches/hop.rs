@@ -94,6 +94,63 @@ fn iceoryx2_round_trip(c: &mut Criterion) {
     swarm_runtime::cleanup_instance(&prefix).unwrap();
 }
 
+/// The same hop, woken by the topic's listener directly (`timed_wait`) instead of a WaitSet: the
+/// path of a stage with a single input (see `Stage::run`).
+fn iceoryx2_listener_round_trip(c: &mut Criterion) {
+    let prefix = format!("hopl{}_", std::process::id());
+    let (ready_tx, ready_rx) = mpsc::channel();
+    let echo_prefix = prefix.clone();
+    let echo = std::thread::spawn(move || {
+        let rt = Runtime::new(&echo_prefix, "echo").unwrap();
+        let input = rt.subscriber::<LaserScan>("bench/scan").unwrap();
+        let ack = rt.publisher::<StageStatus>("bench/ack").unwrap();
+        ready_tx.send(()).unwrap();
+        loop {
+            input.listener().timed_wait(|_| {}, Duration::from_secs(1)).unwrap();
+            while let Some(s) = input.receive().unwrap() {
+                let beams = s.ranges.len() as u32;
+                if beams == 0 {
+                    return; // the stop message
+                }
+                ack.publish(|a| {
+                    a.beat = beams;
+                    true
+                })
+                .unwrap();
+            }
+        }
+    });
+    ready_rx.recv().unwrap();
+    let rt = Runtime::new(&prefix, "bench").unwrap();
+    let out = rt.publisher::<LaserScan>("bench/scan").unwrap();
+    let acks = rt.subscriber::<StageStatus>("bench/ack").unwrap();
+    std::thread::sleep(Duration::from_millis(100)); // let both ends connect
+    let template = scan();
+    c.bench_function("hop round trip: iceoryx2 loan/write/send + event, listener wait (541 beams)", |b| {
+        b.iter(|| {
+            out.publish(|s| {
+                *s = template;
+                true
+            })
+            .unwrap();
+            loop {
+                if acks.receive().unwrap().is_some() {
+                    break;
+                }
+                acks.listener().timed_wait(|_| {}, Duration::from_secs(1)).unwrap();
+            }
+        })
+    });
+    out.publish(|s| {
+        s.ranges.clear();
+        true
+    })
+    .unwrap();
+    echo.join().unwrap();
+    drop((out, acks, rt));
+    swarm_runtime::cleanup_instance(&prefix).unwrap();
+}
+
 fn uds_round_trip(c: &mut Criterion) {
     let (a, b) = UnixDatagram::pair().unwrap();
     let echo = std::thread::spawn(move || {
@@ -124,5 +181,5 @@ fn uds_round_trip(c: &mut Criterion) {
 
 fn _assert_zero_init<T: ZeroInit>() {}
 
-criterion_group!(benches, iceoryx2_round_trip, uds_round_trip);
+criterion_group!(benches, iceoryx2_round_trip, iceoryx2_listener_round_trip, uds_round_trip);
 criterion_main!(benches);

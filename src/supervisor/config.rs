@@ -58,6 +58,11 @@ pub struct RuntimeSettings {
     /// Print every n-th detection set; 0 prints none.
     #[serde(default)]
     pub print_every: u64,
+    /// PM QoS request held while running (µs): the CPUs may not enter idle states slower to
+    /// leave than this. 0 keeps idle CPUs polling, so a stage woken by its input starts at once
+    /// instead of after the (virtual) CPU's wake-up from halt. Needs root; none: no request.
+    #[serde(default)]
+    pub cpu_dma_latency_us: Option<i32>,
 }
 
 /// `[restart]`.

@@ -269,6 +269,26 @@ pub struct RunOptions {
     pub prefix: Option<String>,
 }
 
+/// Asks the kernel (PM QoS, `/dev/cpu_dma_latency`) to keep every CPU's idle exit latency within
+/// `us`; the request lasts while the returned file is open. A failure is logged, not fatal.
+fn request_cpu_dma_latency(us: i32) -> Option<std::fs::File> {
+    use std::io::Write;
+    let result = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/cpu_dma_latency")
+        .and_then(|mut f| f.write_all(&us.to_ne_bytes()).map(|()| f));
+    match result {
+        Ok(f) => {
+            tracing::info!("holding a PM QoS request: CPU idle exit latency ≤ {us} µs");
+            Some(f)
+        }
+        Err(e) => {
+            tracing::warn!("cannot request a CPU idle latency of {us} µs (/dev/cpu_dma_latency: {e}; needs root)");
+            None
+        }
+    }
+}
+
 /// Runs the vehicle until a signal, `duration`, or an exhausted restart budget.
 pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std::error::Error>> {
     let prefix = options.prefix.clone().unwrap_or_else(|| cfg.runtime.prefix.clone());
@@ -278,6 +298,8 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
     if removed > 0 {
         tracing::info!("removed the resources of {removed} dead nodes of an earlier run");
     }
+    // Held open for the whole run: the kernel drops the request when the file is closed.
+    let _pm_qos = cfg.runtime.cpu_dma_latency_us.and_then(request_cpu_dma_latency);
     let runtime = Runtime::new(&prefix, "supervisor")?;
     let status_subs: Vec<Subscriber<StageStatus>> =
         specs.iter().map(|s| runtime.subscriber::<StageStatus>(&topics::status(&s.name))).collect::<Result<_, _>>()?;

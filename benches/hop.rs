@@ -6,11 +6,11 @@
 
 use std::os::unix::net::UnixDatagram;
 use std::sync::mpsc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use swarm_runtime::iceoryx2::prelude::*;
-use swarm_runtime::{Runtime, ZeroInit};
+use swarm_runtime::doorbell::wait_any;
+use swarm_runtime::{Runtime, Subscriber, ZeroInit};
 use swarm_schemas::{LaserScan, StageStatus};
 
 fn scan() -> LaserScan {
@@ -21,6 +21,17 @@ fn scan() -> LaserScan {
     s
 }
 
+/// Waits like a stage: sleeps on the topic's doorbell until a sample is there.
+fn next<T: ZeroInit>(sub: &Subscriber<T>) -> swarm_runtime::Received<T> {
+    loop {
+        let seen = sub.doorbell().rings();
+        if let Some(s) = sub.receive().unwrap() {
+            return s;
+        }
+        wait_any(&[(sub.doorbell(), seen)], Some(Instant::now() + Duration::from_secs(1)));
+    }
+}
+
 fn iceoryx2_round_trip(c: &mut Criterion) {
     let prefix = format!("hop{}_", std::process::id());
     let (ready_tx, ready_rx) = mpsc::channel();
@@ -29,30 +40,17 @@ fn iceoryx2_round_trip(c: &mut Criterion) {
         let rt = Runtime::new(&echo_prefix, "echo").unwrap();
         let input = rt.subscriber::<LaserScan>("bench/scan").unwrap();
         let ack = rt.publisher::<StageStatus>("bench/ack").unwrap();
-        // Woken like a stage: a WaitSet on the topic's listener.
-        let waitset = WaitSetBuilder::new().create::<ipc::Service>().unwrap();
-        let _guard = waitset.attach_notification(input.listener()).unwrap();
         ready_tx.send(()).unwrap();
-        let mut stop = false;
-        while !stop {
-            waitset
-                .wait_and_process_once(|_| {
-                    input.clear_events();
-                    while let Some(s) = input.receive().unwrap() {
-                        let beams = s.ranges.len() as u32;
-                        if beams == 0 {
-                            stop = true; // the stop message
-                            return CallbackProgression::Stop;
-                        }
-                        ack.publish(|a| {
-                            a.beat = beams;
-                            true
-                        })
-                        .unwrap();
-                    }
-                    CallbackProgression::Continue
-                })
-                .unwrap();
+        loop {
+            let beams = next(&input).ranges.len() as u32;
+            if beams == 0 {
+                return; // the stop message
+            }
+            ack.publish(|a| {
+                a.beat = beams;
+                true
+            })
+            .unwrap();
         }
     });
     ready_rx.recv().unwrap();
@@ -61,84 +59,14 @@ fn iceoryx2_round_trip(c: &mut Criterion) {
     let acks = rt.subscriber::<StageStatus>("bench/ack").unwrap();
     std::thread::sleep(Duration::from_millis(100)); // let both ends connect
     let template = scan();
-    let waitset = WaitSetBuilder::new().create::<ipc::Service>().unwrap();
-    let _guard = waitset.attach_notification(acks.listener()).unwrap();
-    c.bench_function("hop round trip: iceoryx2 loan/write/send + event (541 beams)", |b| {
+    c.bench_function("hop round trip: iceoryx2 loan/write/send + doorbell (541 beams)", |b| {
         b.iter(|| {
             out.publish(|s| {
                 *s = template; // written in place into the loaned sample
                 true
             })
             .unwrap();
-            let mut got = false;
-            while !got {
-                waitset
-                    .wait_and_process_once(|_| {
-                        acks.clear_events();
-                        got = acks.receive().unwrap().is_some();
-                        CallbackProgression::Continue
-                    })
-                    .unwrap();
-            }
-        })
-    });
-    out.publish(|s| {
-        s.ranges.clear();
-        true
-    })
-    .unwrap();
-    echo.join().unwrap();
-    drop(_guard);
-    drop(waitset);
-    drop((out, acks, rt));
-    swarm_runtime::cleanup_instance(&prefix).unwrap();
-}
-
-/// The same hop, woken by the topic's listener directly (`timed_wait`) instead of a WaitSet: the
-/// path of a stage with a single input (see `Stage::run`).
-fn iceoryx2_listener_round_trip(c: &mut Criterion) {
-    let prefix = format!("hopl{}_", std::process::id());
-    let (ready_tx, ready_rx) = mpsc::channel();
-    let echo_prefix = prefix.clone();
-    let echo = std::thread::spawn(move || {
-        let rt = Runtime::new(&echo_prefix, "echo").unwrap();
-        let input = rt.subscriber::<LaserScan>("bench/scan").unwrap();
-        let ack = rt.publisher::<StageStatus>("bench/ack").unwrap();
-        ready_tx.send(()).unwrap();
-        loop {
-            input.listener().timed_wait(|_| {}, Duration::from_secs(1)).unwrap();
-            while let Some(s) = input.receive().unwrap() {
-                let beams = s.ranges.len() as u32;
-                if beams == 0 {
-                    return; // the stop message
-                }
-                ack.publish(|a| {
-                    a.beat = beams;
-                    true
-                })
-                .unwrap();
-            }
-        }
-    });
-    ready_rx.recv().unwrap();
-    let rt = Runtime::new(&prefix, "bench").unwrap();
-    let out = rt.publisher::<LaserScan>("bench/scan").unwrap();
-    let acks = rt.subscriber::<StageStatus>("bench/ack").unwrap();
-    std::thread::sleep(Duration::from_millis(100)); // let both ends connect
-    let template = scan();
-    c.bench_function("hop round trip: iceoryx2 loan/write/send + event, listener wait (541 beams)", |b| {
-        b.iter(|| {
-            out.publish(|s| {
-                *s = template;
-                true
-            })
-            .unwrap();
-            loop {
-                if acks.receive().unwrap().is_some() {
-                    break;
-                }
-                acks.listener().timed_wait(|_| {}, Duration::from_secs(1)).unwrap();
-            }
+            drop(next(&acks));
         })
     });
     out.publish(|s| {
@@ -179,7 +107,5 @@ fn uds_round_trip(c: &mut Criterion) {
     echo.join().unwrap();
 }
 
-fn _assert_zero_init<T: ZeroInit>() {}
-
-criterion_group!(benches, iceoryx2_round_trip, iceoryx2_listener_round_trip, uds_round_trip);
+criterion_group!(benches, iceoryx2_round_trip, uds_round_trip);
 criterion_main!(benches);

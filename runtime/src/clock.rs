@@ -82,7 +82,6 @@ impl FleetClock {
         while let Ok(Some(sample)) = self.states.receive() {
             self.latest = Some(*sample);
         }
-        self.states.clear_events();
     }
 }
 

@@ -3,9 +3,9 @@
 //!
 //! - [`Runtime`]: one iceoryx2 node with its own resource **prefix**, so two runtime instances
 //!   (two vehicles, two tests) on one host never see each other's services.
-//! - [`Publisher`] / [`Subscriber`]: a pub/sub service plus a paired event service per topic.
-//!   Publishing loans a sample, lets the caller write the message in place, sends it and notifies;
-//!   a subscriber's listener wakes a WaitSet — no busy polling, no sleep polling.
+//! - [`Publisher`] / [`Subscriber`]: an iceoryx2 pub/sub service plus a [`Doorbell`] per topic.
+//!   Publishing loans a sample, lets the caller write the message in place, sends it and rings;
+//!   a subscriber's stage sleeps on its inputs' doorbells (futex) — no busy or sleep polling.
 //! - [`Stage`]: the loop of a stage process: wait for input events or ticks, call the stage,
 //!   count messages, time the processing, publish a heartbeat ([`StageStatus`]) for the
 //!   supervisor, stop cleanly on SIGINT/SIGTERM.
@@ -13,20 +13,21 @@
 #![deny(missing_docs)]
 
 pub mod clock;
+pub mod doorbell;
 mod metrics;
 mod pairing;
 mod stage;
 
 pub use iceoryx2;
+pub use iceoryx2_bb_posix;
 pub use clock::{FleetClock, FleetTime};
+pub use doorbell::Doorbell;
 pub use metrics::LatencyHistogram;
 pub use pairing::{Pairing, ScanKey};
 pub use stage::{Event, Flow, Stage, StageCounters, StopReason, HEARTBEAT};
 
 use core::fmt::Debug;
 
-use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use iceoryx2_bb_container::semantic_string::SemanticString;
@@ -92,7 +93,6 @@ mod qos {
     pub const MAX_PUBLISHERS: usize = 8;
     pub const MAX_SUBSCRIBERS: usize = 16;
     pub const MAX_NODES: usize = 64;
-    pub const MAX_EVENT_PORTS: usize = 16;
 }
 
 /// One iceoryx2 node of a runtime instance.
@@ -140,21 +140,6 @@ impl Runtime {
         ServiceName::new(&format!("swarm/{topic}")).map_err(|_| RuntimeError::InvalidName(topic.to_string()))
     }
 
-    fn event_service(
-        &self,
-        topic: &str,
-    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, RuntimeError> {
-        let name = Self::service_name(&format!("{topic}/event"))?;
-        self.node
-            .service_builder(&name)
-            .event()
-            .max_notifiers(qos::MAX_EVENT_PORTS)
-            .max_listeners(qos::MAX_EVENT_PORTS)
-            .max_nodes(qos::MAX_NODES)
-            .open_or_create()
-            .map_err(ipc(format!("open event service {topic}")))
-    }
-
     fn pubsub_service<T: ZeroCopySend + Debug + 'static>(
         &self,
         topic: &str,
@@ -181,8 +166,8 @@ impl Runtime {
             .max_loaned_samples(2)
             .create()
             .map_err(ipc(format!("create publisher {topic}")))?;
-        let notifier = self.event_service(topic)?.notifier_builder().create().map_err(ipc(format!("create notifier {topic}")))?;
-        Ok(Publisher { publisher, notifier, topic: topic.to_string() })
+        let bell = Doorbell::open(&self.prefix, topic)?;
+        Ok(Publisher { publisher, bell, topic: topic.to_string() })
     }
 
     /// A subscriber on `topic`.
@@ -193,21 +178,21 @@ impl Runtime {
             .buffer_size(qos::SUBSCRIBER_BUFFER)
             .create()
             .map_err(ipc(format!("create subscriber {topic}")))?;
-        let listener = self.event_service(topic)?.listener_builder().create().map_err(ipc(format!("create listener {topic}")))?;
-        Ok(Subscriber { subscriber, listener, topic: topic.to_string() })
+        let bell = Doorbell::open(&self.prefix, topic)?;
+        Ok(Subscriber { subscriber, bell, topic: topic.to_string() })
     }
 }
 
 /// Publishing side of a topic.
 pub struct Publisher<T: ZeroInit> {
     publisher: iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>,
-    notifier: Notifier<ipc::Service>,
+    bell: Doorbell,
     topic: String,
 }
 
 impl<T: ZeroInit> Publisher<T> {
     /// Loans a sample, zeroes it, lets `fill` write the message in place and, if `fill` returns
-    /// true, sends it and wakes the subscribers. Returns whether it was sent.
+    /// true, sends it and rings the topic's doorbell. Returns whether it was sent.
     pub fn publish(&self, fill: impl FnOnce(&mut T) -> bool) -> Result<bool, RuntimeError> {
         let mut sample = self.publisher.loan_uninit().map_err(ipc(format!("loan on {}", self.topic)))?;
         // SAFETY: `T: ZeroInit` — all-zero bytes are a valid `T`.
@@ -219,7 +204,7 @@ impl<T: ZeroInit> Publisher<T> {
             return Ok(false); // dropping an unsent sample returns it to the pool
         }
         sample.send().map_err(ipc(format!("send on {}", self.topic)))?;
-        self.notifier.notify().map_err(ipc(format!("notify on {}", self.topic)))?;
+        self.bell.ring();
         Ok(true)
     }
 
@@ -235,10 +220,10 @@ impl<T: ZeroInit> Publisher<T> {
     }
 }
 
-/// Receiving side of a topic; its listener wakes a [`Stage`].
+/// Receiving side of a topic; its doorbell wakes a [`Stage`].
 pub struct Subscriber<T: ZeroInit> {
     subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>,
-    listener: Listener<ipc::Service>,
+    bell: Doorbell,
     topic: String,
 }
 
@@ -246,14 +231,9 @@ pub struct Subscriber<T: ZeroInit> {
 pub type Received<T> = Sample<ipc::Service, T, ()>;
 
 impl<T: ZeroInit> Subscriber<T> {
-    /// The listener to attach to a WaitSet.
-    pub fn listener(&self) -> &Listener<ipc::Service> {
-        &self.listener
-    }
-
-    /// Consumes pending wake-up events (the WaitSet would wake again otherwise).
-    pub fn clear_events(&self) {
-        let _ = self.listener.try_wait(|_| {});
+    /// The doorbell its publishers ring after each send (to wait on, see [`doorbell::wait_any`]).
+    pub fn doorbell(&self) -> &Doorbell {
+        &self.bell
     }
 
     /// The next message, if any.
@@ -268,11 +248,17 @@ impl<T: ZeroInit> Subscriber<T> {
 
     /// Blocks until a message arrives or `timeout` passes (for tools and tests, not stages).
     pub fn receive_timeout(&self, timeout: core::time::Duration) -> Result<Option<Received<T>>, RuntimeError> {
-        if let Some(s) = self.receive()? {
-            return Ok(Some(s));
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            let seen = self.bell.rings(); // before receiving: a ring after this wakes the wait
+            if let Some(s) = self.receive()? {
+                return Ok(Some(s));
+            }
+            if std::time::Instant::now() >= deadline {
+                return Ok(None);
+            }
+            doorbell::wait_any(&[(&self.bell, seen)], Some(deadline));
         }
-        let _ = self.listener.timed_wait(|_| {}, timeout).map_err(ipc(format!("wait on {}", self.topic)))?;
-        self.receive()
     }
 }
 
@@ -356,7 +342,7 @@ pub fn cleanup_instance(prefix: &str) -> Result<(), RuntimeError> {
         for e in entries.flatten() {
             let name = e.file_name();
             let name = name.to_string_lossy();
-            if name.starts_with(prefix) && name.ends_with(".global_mgmt") {
+            if name.starts_with(prefix) && (name.ends_with(".global_mgmt") || name.starts_with(&format!("{prefix}bell."))) {
                 let _ = std::fs::remove_file(e.path());
             }
         }

@@ -4,12 +4,11 @@
 use core::time::Duration;
 use std::time::Instant;
 
-use iceoryx2::port::listener::Listener;
-use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
+use iceoryx2_bb_posix::signal::SignalHandler;
 use swarm_schemas::StageStatus;
 
-use crate::{ipc, topics, LatencyHistogram, Publisher, Runtime, RuntimeError};
+use crate::doorbell::{self, Doorbell, MAX_BELLS};
+use crate::{topics, LatencyHistogram, Publisher, Runtime, RuntimeError};
 
 /// Why a stage woke up.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -90,6 +89,7 @@ impl Stage {
     /// A stage named `name` in the runtime instance given by the environment.
     pub fn new(name: &str) -> Result<Self, RuntimeError> {
         let runtime = Runtime::from_env(name)?;
+        let _ = SignalHandler::termination_requested(); // installs the SIGINT/SIGTERM handlers
         let status = runtime.publisher::<StageStatus>(&topics::status(name))?;
         Ok(Self { runtime, name: name.to_string(), status, counters: StageCounters::default(), beat: 0, started: Instant::now() })
     }
@@ -111,7 +111,7 @@ impl Stage {
 
     /// True once SIGINT or SIGTERM arrived (for stages that run their own loop).
     pub fn termination_requested(&self) -> bool {
-        self.runtime.node().wait(Duration::ZERO).is_err()
+        SignalHandler::termination_requested()
     }
 
     /// Publishes a heartbeat with the current counters now.
@@ -119,100 +119,88 @@ impl Stage {
         publish_status(&self.status, &self.name, &mut self.beat, self.started, &self.counters)
     }
 
-    /// Runs until a signal, [`Flow::Stop`] or an error from `on` (returned): `on` is called with [`Event::Input`]`(i)` when
-    /// `inputs[i]` woke (its events are consumed first), with [`Event::Tick`] every `tick`, and
-    /// with [`Event::Deadline`] at the instant it set in [`StageCounters::wake_at`].
+    /// Runs until a signal, [`Flow::Stop`] or an error from `on` (returned): `on` is called with
+    /// [`Event::Input`]`(i)` when `inputs[i]` rang (drain its subscriber then), with
+    /// [`Event::Tick`] every `tick`, and with [`Event::Deadline`] at the instant it set in
+    /// [`StageCounters::wake_at`]. Between events the process sleeps in one `futex_waitv` on all
+    /// inputs with the nearest of heartbeat, tick and deadline as its timeout.
     pub fn run(
         &mut self,
-        inputs: &[&Listener<ipc::Service>],
+        inputs: &[&Doorbell],
         tick: Option<Duration>,
         mut on: impl FnMut(Event, &mut StageCounters) -> Result<Flow, RuntimeError>,
     ) -> Result<StopReason, RuntimeError> {
-        let waitset = WaitSetBuilder::new().create::<ipc::Service>().map_err(ipc("create waitset"))?;
-        let mut guards = Vec::with_capacity(inputs.len());
-        for l in inputs {
-            guards.push(waitset.attach_notification(*l).map_err(ipc("attach input"))?);
+        if inputs.len() > MAX_BELLS {
+            return Err(RuntimeError::InvalidName(format!("{} inputs: at most {MAX_BELLS}", inputs.len())));
         }
-        let heartbeat = waitset.attach_interval(HEARTBEAT).map_err(ipc("attach heartbeat"))?;
-        let ticker = match tick {
-            Some(period) => Some(waitset.attach_interval(period).map_err(ipc("attach tick"))?),
-            None => None,
-        };
         self.heartbeat()?;
         let (status, name, beat, started, counters) =
             (&self.status, &self.name, &mut self.beat, self.started, &mut self.counters);
-        let mut stopped = false;
-        let mut failure = None;
-        let result = loop {
-            let timeout = counters.wake_at.map_or(Duration::from_secs(3600), |t| t.saturating_duration_since(Instant::now()));
-            let r = waitset.wait_and_process_once_with_timeout(
-                |id| {
-                    for (i, g) in guards.iter().enumerate() {
-                        if id.has_event_from(g) {
-                            let _ = inputs[i].try_wait(|_| {});
-                            if !proceed(on(Event::Input(i), counters), &mut stopped, &mut failure) {
-                                return CallbackProgression::Stop;
-                            }
-                        }
-                    }
-                    if ticker.as_ref().is_some_and(|t| id.has_event_from(t))
-                        && !proceed(on(Event::Tick, counters), &mut stopped, &mut failure)
-                    {
-                        return CallbackProgression::Stop;
-                    }
-                    if id.has_event_from(&heartbeat) {
-                        if let Err(e) = publish_status(status, name, beat, started, counters) {
-                            failure = Some(e);
-                            return CallbackProgression::Stop;
-                        }
-                    }
-                    CallbackProgression::Continue
-                },
-                timeout,
-            );
-            match r {
-                Ok(WaitSetRunResult::AllEventsHandled) if !stopped && failure.is_none() => {}
-                other => break other,
+        let mut seen = [0u32; MAX_BELLS];
+        for (s, bell) in seen.iter_mut().zip(inputs) {
+            *s = bell.rings();
+        }
+        let mut waits: Vec<(&Doorbell, u32)> = Vec::with_capacity(inputs.len()); // reused: no allocation per wake-up
+        let mut next_beat = Instant::now() + HEARTBEAT;
+        let mut next_tick = tick.map(|t| Instant::now() + t);
+        loop {
+            if SignalHandler::termination_requested() {
+                let _ = publish_status(status, name, beat, started, counters);
+                return Ok(StopReason::Signal);
             }
-            if counters.wake_at.is_some_and(|t| Instant::now() >= t) {
-                counters.wake_at = None;
-                match on(Event::Deadline, counters) {
-                    Ok(Flow::Continue) => {}
-                    Ok(Flow::Stop) => {
-                        stopped = true;
-                        break Ok(WaitSetRunResult::StopRequest);
+            let mut woke = false;
+            for (i, bell) in inputs.iter().enumerate() {
+                let rings = bell.rings();
+                if rings != seen[i] {
+                    seen[i] = rings;
+                    woke = true;
+                    if on(Event::Input(i), counters)? == Flow::Stop {
+                        return stopped(status, name, beat, started, counters);
                     }
-                    Err(e) => return Err(e),
                 }
             }
-        };
-        if let Some(e) = failure {
-            return Err(e);
-        }
-        let _ = self.heartbeat();
-        match result.map_err(ipc("wait"))? {
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => Ok(StopReason::Signal),
-            _ => {
-                debug_assert!(stopped);
-                Ok(StopReason::Requested)
+            let now = Instant::now();
+            if let (Some(period), Some(at)) = (tick, next_tick) {
+                if now >= at {
+                    // Late ticks are not made up for with a burst.
+                    next_tick = Some(if now - at > period { now + period } else { at + period });
+                    woke = true;
+                    if on(Event::Tick, counters)? == Flow::Stop {
+                        return stopped(status, name, beat, started, counters);
+                    }
+                }
             }
+            if counters.wake_at.is_some_and(|t| now >= t) {
+                counters.wake_at = None;
+                woke = true;
+                if on(Event::Deadline, counters)? == Flow::Stop {
+                    return stopped(status, name, beat, started, counters);
+                }
+            }
+            if now >= next_beat {
+                next_beat = if now - next_beat > HEARTBEAT { now + HEARTBEAT } else { next_beat + HEARTBEAT };
+                publish_status(status, name, beat, started, counters)?;
+            }
+            if woke {
+                continue; // handle whatever rang meanwhile before sleeping
+            }
+            let deadline = [Some(next_beat), next_tick, counters.wake_at].into_iter().flatten().min();
+            waits.clear();
+            waits.extend(inputs.iter().copied().zip(seen));
+            doorbell::wait_any(&waits, deadline);
         }
     }
 }
 
-/// Records the stage's answer; false when the loop has to end.
-fn proceed(answer: Result<Flow, RuntimeError>, stopped: &mut bool, failure: &mut Option<RuntimeError>) -> bool {
-    match answer {
-        Ok(Flow::Continue) => true,
-        Ok(Flow::Stop) => {
-            *stopped = true;
-            false
-        }
-        Err(e) => {
-            *failure = Some(e);
-            false
-        }
-    }
+fn stopped(
+    status: &Publisher<StageStatus>,
+    name: &str,
+    beat: &mut u32,
+    started: Instant,
+    counters: &StageCounters,
+) -> Result<StopReason, RuntimeError> {
+    publish_status(status, name, beat, started, counters)?;
+    Ok(StopReason::Requested)
 }
 
 fn publish_status(

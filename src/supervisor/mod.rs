@@ -18,8 +18,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use config::{Policy, Scheduling, VehicleConfig};
 use serde::Serialize;
-use swarm_runtime::iceoryx2::prelude::*;
-use swarm_runtime::iceoryx2::waitset::WaitSetRunResult;
+use swarm_runtime::iceoryx2_bb_posix::signal::SignalHandler;
 use swarm_runtime::{remove_dead_nodes, topics, Runtime, Subscriber, PREFIX_ENV, STAGE_CONFIG_ENV};
 use swarm_schemas::{DetectionSet, StageStatus};
 
@@ -322,12 +321,10 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
         })
         .collect();
 
-    let waitset = WaitSetBuilder::new().create::<ipc::Service>().map_err(|e| format!("waitset: {e:?}"))?;
-    let mut guards = Vec::new();
-    for s in &status_subs {
-        guards.push(waitset.attach_notification(s.listener()).map_err(|e| format!("attach: {e:?}"))?);
-    }
-    let detections_guard = waitset.attach_notification(detections.listener()).map_err(|e| format!("attach: {e:?}"))?;
+    // Rings seen per input: status topics, then detections (read before draining, so a message
+    // after the drain wakes the next wait).
+    let mut seen: Vec<u32> = vec![0; status_subs.len() + 1];
+    let mut waits: Vec<(&swarm_runtime::Doorbell, u32)> = Vec::with_capacity(seen.len());
     let heartbeat_timeout = Duration::from_millis(cfg.runtime.heartbeat_timeout_ms);
     let startup_grace = heartbeat_timeout * 5;
     let status_file = status_path(&prefix);
@@ -378,47 +375,35 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
             next = next.min(e);
         }
         let timeout = next.saturating_duration_since(Instant::now()).max(Duration::from_millis(1));
-        let result = waitset.wait_and_process_once_with_timeout(
-            |id| {
-                for (i, g) in guards.iter().enumerate() {
-                    if id.has_event_from(g) {
-                        status_subs[i].clear_events();
-                        while let Ok(Some(st)) = status_subs[i].receive() {
-                            let s = &mut stages[i];
-                            // Only the current child's heartbeat counts (not a killed one's last).
-                            if s.child.as_ref().is_some_and(|c| c.id() == st.pid) {
-                                s.last_beat = Some(Instant::now());
-                                s.status = Some(*st);
-                                if s.state == ChildState::Starting {
-                                    s.state = ChildState::Running;
-                                    // Real-time policy only once the stage is up: iceoryx2's
-                                    // set-up may spin on locks another starting stage holds,
-                                    // which a higher FIFO priority on the same CPU would starve.
-                                    apply_scheduling(&s.spec.name, st.pid, &s.spec.scheduling);
-                                }
-                            }
-                        }
+        waits.clear();
+        waits.extend(status_subs.iter().map(|s| s.doorbell()).chain([detections.doorbell()]).zip(seen.iter().copied()));
+        swarm_runtime::doorbell::wait_any(&waits, Some(Instant::now() + timeout));
+        if SignalHandler::termination_requested() {
+            break;
+        }
+        for (i, sub) in status_subs.iter().enumerate() {
+            seen[i] = sub.doorbell().rings();
+            while let Ok(Some(st)) = sub.receive() {
+                let s = &mut stages[i];
+                // Only the current child's heartbeat counts (not a killed one's last).
+                if s.child.as_ref().is_some_and(|c| c.id() == st.pid) {
+                    s.last_beat = Some(Instant::now());
+                    s.status = Some(*st);
+                    if s.state == ChildState::Starting {
+                        s.state = ChildState::Running;
+                        // Real-time policy only once the stage is up: iceoryx2's set-up may spin
+                        // on locks another starting stage holds, which a higher FIFO priority on
+                        // the same CPU would starve.
+                        apply_scheduling(&s.spec.name, st.pid, &s.spec.scheduling);
                     }
                 }
-                if id.has_event_from(&detections_guard) {
-                    detections.clear_events();
-                    while let Ok(Some(d)) = detections.receive() {
-                        detection_sets += 1;
-                        if cfg.runtime.print_every > 0 && detection_sets % cfg.runtime.print_every == 0 {
-                            print_detections(&d, started);
-                        }
-                    }
-                }
-                CallbackProgression::Continue
-            },
-            timeout,
-        );
-        match result {
-            Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => break,
-            Ok(_) => {}
-            Err(e) => {
-                failure = Some(format!("waitset: {e:?}"));
-                break;
+            }
+        }
+        seen[status_subs.len()] = detections.doorbell().rings();
+        while let Ok(Some(d)) = detections.receive() {
+            detection_sets += 1;
+            if cfg.runtime.print_every > 0 && detection_sets % cfg.runtime.print_every == 0 {
+                print_detections(&d, started);
             }
         }
         let now = Instant::now();
@@ -475,8 +460,7 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
         }
     }
     shutdown(&mut stages);
-    drop(guards);
-    drop(detections_guard);
+    drop(waits);
     drop(status_subs);
     drop(detections);
     drop(fleet_clock);

@@ -17,7 +17,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let mut classifier = Classifier::new(cfg);
     // Points arrive before their lines: hold them (borrowed, not copied) until the lines come.
     let mut points = Pairing::new(6, |p: &PointScan| key_of(&p.header));
-    stage.run(&[points_in.listener(), lines_in.listener()], None, |_, c| {
+    stage.run(&[points_in.doorbell(), lines_in.doorbell()], None, |_, c| {
         // Points first, whichever input woke us: a scan's points are published before
         // its lines/candidates, so they are in the queue when those arrive.
         while let Some(p) = points_in.receive()? {

@@ -168,7 +168,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let mut pending_since: Option<Instant> = None;
     let hold = std::time::Duration::from_secs_f64(cfg.hold_ms / 1000.0);
     let mut points = Pairing::new(7, |p: &PointScan| key_of(&p.header));
-    stage.run(&[points_in.listener(), candidates_in.listener()], None, |event, c| {
+    stage.run(&[points_in.doorbell(), candidates_in.doorbell()], None, |event, c| {
         // Points first, whichever input woke us: a scan's points are published before
         // its lines/candidates, so they are in the queue when those arrive.
         while let Some(p) = points_in.receive()? {

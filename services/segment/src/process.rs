@@ -14,7 +14,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let input = stage.runtime().subscriber::<PointScan>(topics::POINTS)?;
     let out = stage.runtime().publisher::<LineScan>(topics::LINES)?;
     let mut extractor = LineExtractor::new(cfg);
-    stage.run(&[input.listener()], None, |_, c| {
+    stage.run(&[input.doorbell()], None, |_, c| {
         while let Some(points) = input.receive()? {
             c.messages_in += 1;
             let start = Instant::now();

@@ -38,7 +38,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
         .map(|i| stage.runtime().subscriber::<LaserScan>(&topics::scan(i.vehicle, i.sensor)))
         .collect::<Result<Vec<Subscriber<LaserScan>>, _>>()?;
     let out = stage.runtime().publisher::<PointScan>(topics::POINTS)?;
-    let listeners: Vec<_> = subs.iter().map(|s| s.listener()).collect();
+    let listeners: Vec<_> = subs.iter().map(|s| s.doorbell()).collect();
     let mut transformer = ScanTransformer::new();
     let mut ego_pose: Option<Pose2> = None;
     stage.run(&listeners, None, |event, c| {

@@ -2,7 +2,7 @@
 //! two threads of this process with separate iceoryx2 nodes (the same shared-memory path as
 //! between processes), next to a Unix-domain datagram socket carrying the scan as postcard.
 //! Each iteration is a round trip (scan out, 8-byte acknowledgement back), so the per-hop cost
-//! is about half; compare the two lines of one run.
+//! is about half; compare the two lines of one condition in one run.
 
 use std::os::unix::net::UnixDatagram;
 use std::sync::mpsc;
@@ -32,11 +32,53 @@ fn next<T: ZeroInit>(sub: &Subscriber<T>) -> swarm_runtime::Received<T> {
     }
 }
 
-fn iceoryx2_round_trip(c: &mut Criterion) {
+/// Where and how both ends run: the wake-up across CPUs of a VM costs far more than either
+/// transport, so each condition is measured for both.
+#[derive(Clone, Copy)]
+enum Condition {
+    /// As the scheduler places them.
+    Default,
+    /// Both threads on CPU 1 (as `config/vehicle-realtime.toml` places the stages).
+    Pinned,
+    /// A PM QoS request of 0 µs held (idle CPUs poll instead of halting; needs root).
+    PmQos,
+}
+
+impl Condition {
+    fn label(self) -> &'static str {
+        match self {
+            Condition::Default => "default",
+            Condition::Pinned => "pinned to one CPU",
+            Condition::PmQos => "PM QoS 0 µs",
+        }
+    }
+
+    fn enter_thread(self) {
+        if let Condition::Pinned = self {
+            pin_to(Some(1));
+        }
+    }
+}
+
+/// Pins the calling thread to `cpu`, or lets it run anywhere.
+fn pin_to(cpu: Option<usize>) {
+    // SAFETY: a zeroed cpu_set_t filled by CPU_SET, applied to the calling thread.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        match cpu {
+            Some(c) => libc::CPU_SET(c, &mut set),
+            None => (0..libc::CPU_SETSIZE as usize).for_each(|c| libc::CPU_SET(c, &mut set)),
+        }
+        libc::sched_setaffinity(0, size_of::<libc::cpu_set_t>(), &set);
+    }
+}
+
+fn iceoryx2_round_trip(c: &mut Criterion, cond: Condition) {
     let prefix = format!("hop{}_", std::process::id());
     let (ready_tx, ready_rx) = mpsc::channel();
     let echo_prefix = prefix.clone();
     let echo = std::thread::spawn(move || {
+        cond.enter_thread();
         let rt = Runtime::new(&echo_prefix, "echo").unwrap();
         let input = rt.subscriber::<LaserScan>("bench/scan").unwrap();
         let ack = rt.publisher::<StageStatus>("bench/ack").unwrap();
@@ -59,7 +101,8 @@ fn iceoryx2_round_trip(c: &mut Criterion) {
     let acks = rt.subscriber::<StageStatus>("bench/ack").unwrap();
     std::thread::sleep(Duration::from_millis(100)); // let both ends connect
     let template = scan();
-    c.bench_function("hop round trip: iceoryx2 loan/write/send + doorbell (541 beams)", |b| {
+    cond.enter_thread();
+    c.bench_function(&format!("hop round trip, {}: iceoryx2 loan/write/send + doorbell (541 beams)", cond.label()), |b| {
         b.iter(|| {
             out.publish(|s| {
                 *s = template; // written in place into the loaned sample
@@ -75,13 +118,15 @@ fn iceoryx2_round_trip(c: &mut Criterion) {
     })
     .unwrap();
     echo.join().unwrap();
+    pin_to(None);
     drop((out, acks, rt));
     swarm_runtime::cleanup_instance(&prefix).unwrap();
 }
 
-fn uds_round_trip(c: &mut Criterion) {
+fn uds_round_trip(c: &mut Criterion, cond: Condition) {
     let (a, b) = UnixDatagram::pair().unwrap();
     let echo = std::thread::spawn(move || {
+        cond.enter_thread();
         let mut buf = vec![0u8; 64 * 1024];
         loop {
             let n = b.recv(&mut buf).unwrap();
@@ -95,7 +140,8 @@ fn uds_round_trip(c: &mut Criterion) {
     let template = scan();
     let mut buf = vec![0u8; 64 * 1024];
     let mut ack = [0u8; 8];
-    c.bench_function("hop round trip: Unix datagram socket + postcard (541 beams)", |bench| {
+    cond.enter_thread();
+    c.bench_function(&format!("hop round trip, {}: Unix datagram socket + postcard (541 beams)", cond.label()), |bench| {
         bench.iter(|| {
             let bytes = postcard::to_slice(&template, &mut buf).unwrap();
             a.send(bytes).unwrap();
@@ -105,7 +151,25 @@ fn uds_round_trip(c: &mut Criterion) {
     let stop = postcard::to_slice(&LaserScan::default(), &mut buf).unwrap();
     a.send(stop).unwrap();
     echo.join().unwrap();
+    pin_to(None);
 }
 
-criterion_group!(benches, iceoryx2_round_trip, uds_round_trip);
+fn hops(c: &mut Criterion) {
+    for cond in [Condition::Default, Condition::Pinned] {
+        iceoryx2_round_trip(c, cond);
+        uds_round_trip(c, cond);
+    }
+    // Held while the file is open; skipped without root.
+    match std::fs::OpenOptions::new().write(true).open("/dev/cpu_dma_latency") {
+        Ok(mut qos) => {
+            use std::io::Write;
+            qos.write_all(&0i32.to_ne_bytes()).unwrap();
+            iceoryx2_round_trip(c, Condition::PmQos);
+            uds_round_trip(c, Condition::PmQos);
+        }
+        Err(e) => eprintln!("PM QoS condition skipped: /dev/cpu_dma_latency: {e} (needs root)"),
+    }
+}
+
+criterion_group!(benches, hops);
 criterion_main!(benches);

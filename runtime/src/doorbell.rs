@@ -121,11 +121,12 @@ pub fn wait_any(bells: &[(&Doorbell, u32)], deadline: Option<Instant>) {
         *w = FutexWaitv { val: u64::from(*seen), uaddr: &bell.bell().rings as *const AtomicU32 as u64, flags: FUTEX2_SIZE_U32, reserved: 0 };
     }
     let timeout = deadline.map(|d| {
-        // futex_waitv takes an absolute CLOCK_MONOTONIC instant.
+        // futex_waitv takes an absolute CLOCK_MONOTONIC instant. `Instant` is read first, so the
+        // instant computed is never before `d` (at worst a microsecond after).
+        let left = d.saturating_duration_since(Instant::now());
         let mut now = libc::timespec { tv_sec: 0, tv_nsec: 0 };
         // SAFETY: writing into a local timespec.
         unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut now) };
-        let left = d.saturating_duration_since(Instant::now());
         let total = now.tv_nsec as u64 + u64::from(left.subsec_nanos());
         libc::timespec {
             tv_sec: now.tv_sec + left.as_secs() as libc::time_t + (total / 1_000_000_000) as libc::time_t,

@@ -33,8 +33,12 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
+/// The counter is global: the tests of this file take turns.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn steady_state_chain_does_not_allocate() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let scenario = Scenario::livinglab();
     let (ego, peers) = (scenario.ego, scenario.peers.clone());
     let mut sim = Simulator::new(scenario);
@@ -72,4 +76,41 @@ fn steady_state_chain_does_not_allocate() {
     COUNTING.store(false, Ordering::SeqCst);
     assert!(detections > 0, "the chain did real work");
     assert_eq!(ALLOCATIONS.load(Ordering::SeqCst), 0, "heap allocations in 100 steady-state steps");
+}
+
+/// The runtime's per-message path — loan, write in place, send, ring; doorbell wait; receive —
+/// allocates nothing of ours once the topic is connected. iceoryx2 0.10 itself allocates one
+/// 48-byte `Rc` per loan (`SampleMutUninit`'s shared state, `ChunkMutSharedState::new`): exactly
+/// one allocation per published message, which this test pins down.
+#[test]
+fn steady_state_publish_and_receive_allocate_only_iceoryx2s_loan_state() {
+    let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let prefix = format!("tnoalloc{}_", std::process::id());
+    let rt = swarm_runtime::Runtime::new(&prefix, "noalloc").unwrap();
+    let out = rt.publisher::<swarm_schemas::PointScan>("t/points").unwrap();
+    let sub = rt.subscriber::<swarm_schemas::PointScan>("t/points").unwrap();
+    let step = |k: u64| {
+        out.publish(|p| {
+            p.header.sequence = k;
+            true
+        })
+        .unwrap();
+        let seen = sub.doorbell().rings().wrapping_sub(1);
+        swarm_runtime::doorbell::wait_any(&[(sub.doorbell(), seen)], Some(std::time::Instant::now()));
+        let got = sub.receive().unwrap().expect("a sample");
+        assert_eq!(got.header.sequence, k);
+    };
+    for k in 0..20 {
+        step(k); // connections, first loans
+    }
+    ALLOCATIONS.store(0, Ordering::SeqCst);
+    COUNTING.store(true, Ordering::SeqCst);
+    for k in 20..220 {
+        step(k);
+    }
+    COUNTING.store(false, Ordering::SeqCst);
+    let n = ALLOCATIONS.load(Ordering::SeqCst);
+    drop((out, sub, rt));
+    swarm_runtime::cleanup_instance(&prefix).unwrap();
+    assert_eq!(n, 200, "{n} allocations in 200 publish/receive steps (iceoryx2: one per loan)");
 }

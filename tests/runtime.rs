@@ -57,6 +57,19 @@ fn detections_arrive_and_match_the_simulated_ground_truth() {
     }
     assert!(detections > 30, "{detections} detections");
     assert!(correct as f64 >= 0.9 * detections as f64, "{correct} of {detections} detections match the ground truth");
+    // Heap allocations in the stage processes (counted by the `swarm` binary's allocator) grow
+    // with the messages published — iceoryx2 0.10 allocates one per loan — not beyond.
+    let before = instance.status().unwrap();
+    std::thread::sleep(Duration::from_secs(3));
+    let after = instance.status().unwrap();
+    for name in ["transform", "segment", "classify", "detect"] {
+        let (b, a) = (before.stages.iter().find(|s| s.name == name).unwrap(), after.stages.iter().find(|s| s.name == name).unwrap());
+        let allocations = a.allocations - b.allocations;
+        let published = (a.out_per_s * 3.0) as u64 + 15; // messages + heartbeats in 3 s
+        eprintln!("{name}: {allocations} allocations in 3 s, ~{published} messages published");
+        assert!(b.allocations > 0, "{name}: allocations not counted");
+        assert!(allocations as f64 <= 1.3 * published as f64, "{name}: {allocations} allocations for ~{published} messages");
+    }
     // The default vehicle is the fleet master: its clock stage publishes a synchronised state.
     let clock = instance.status().unwrap().clock.expect("clock state in the status");
     assert_eq!(clock.status, "synchronised", "{clock:?}");

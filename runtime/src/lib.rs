@@ -24,7 +24,7 @@ pub use clock::{FleetClock, FleetTime};
 pub use doorbell::Doorbell;
 pub use metrics::LatencyHistogram;
 pub use pairing::{Pairing, ScanKey};
-pub use stage::{Event, Flow, Stage, StageCounters, StopReason, HEARTBEAT};
+pub use stage::{set_allocation_counter, Event, Flow, Stage, StageCounters, StopReason, HEARTBEAT};
 
 use core::fmt::Debug;
 
@@ -54,6 +54,12 @@ pub enum RuntimeError {
     /// A name is not a valid iceoryx2 service, node or prefix name.
     #[error("invalid name {0:?}")]
     InvalidName(String),
+}
+
+/// The error of `operation` on `topic`, built only when it happens (the per-message path must
+/// not allocate).
+fn on_topic<E: Debug>(operation: &str, topic: &str, e: E) -> RuntimeError {
+    RuntimeError::Ipc { operation: format!("{operation} on {topic}"), detail: format!("{e:?}") }
 }
 
 fn ipc<E: Debug>(operation: impl Into<String>) -> impl FnOnce(E) -> RuntimeError {
@@ -194,7 +200,7 @@ impl<T: ZeroInit> Publisher<T> {
     /// Loans a sample, zeroes it, lets `fill` write the message in place and, if `fill` returns
     /// true, sends it and rings the topic's doorbell. Returns whether it was sent.
     pub fn publish(&self, fill: impl FnOnce(&mut T) -> bool) -> Result<bool, RuntimeError> {
-        let mut sample = self.publisher.loan_uninit().map_err(ipc(format!("loan on {}", self.topic)))?;
+        let mut sample = self.publisher.loan_uninit().map_err(|e| on_topic("loan", &self.topic, e))?;
         // SAFETY: `T: ZeroInit` — all-zero bytes are a valid `T`.
         let mut sample = unsafe {
             core::ptr::write_bytes(sample.payload_mut().as_mut_ptr(), 0, 1);
@@ -203,7 +209,7 @@ impl<T: ZeroInit> Publisher<T> {
         if !fill(sample.payload_mut()) {
             return Ok(false); // dropping an unsent sample returns it to the pool
         }
-        sample.send().map_err(ipc(format!("send on {}", self.topic)))?;
+        sample.send().map_err(|e| on_topic("send", &self.topic, e))?;
         self.bell.ring();
         Ok(true)
     }
@@ -238,7 +244,7 @@ impl<T: ZeroInit> Subscriber<T> {
 
     /// The next message, if any.
     pub fn receive(&self) -> Result<Option<Received<T>>, RuntimeError> {
-        self.subscriber.receive().map_err(ipc(format!("receive on {}", self.topic)))
+        self.subscriber.receive().map_err(|e| on_topic("receive", &self.topic, e))
     }
 
     /// Topic name.

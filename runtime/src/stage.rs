@@ -82,6 +82,14 @@ pub struct Stage {
     started: Instant,
 }
 
+static ALLOCATIONS: std::sync::OnceLock<fn() -> u64> = std::sync::OnceLock::new();
+
+/// Lets heartbeats report the process's heap allocations (`StageStatus::allocations`), read by
+/// `count` — e.g. from a counting global allocator. Set once; later calls are ignored.
+pub fn set_allocation_counter(count: fn() -> u64) {
+    let _ = ALLOCATIONS.set(count);
+}
+
 /// Heartbeat period; the supervisor declares a stage hung after several missed beats.
 pub const HEARTBEAT: Duration = Duration::from_millis(200);
 
@@ -222,6 +230,7 @@ fn publish_status(
         s.rejected = c.rejected;
         s.latency_ns = [c.latency.percentile_ns(50.0), c.latency.percentile_ns(99.0), c.latency.max_ns()];
         s.counters = c.counters;
+        s.allocations = ALLOCATIONS.get().map_or(0, |count| count());
         true
     })?;
     Ok(())

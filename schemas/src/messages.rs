@@ -453,6 +453,9 @@ pub struct StageStatus {
     /// Stage-specific counters (the merge gate: merged, too old, from the future, clock not
     /// synchronised, unknown vehicle; the scanner: bad telegrams, resynchronisations, …).
     pub counters: [u64; 8],
+    /// Heap allocations of the process so far (0 when its binary does not count them): flat in
+    /// steady state when the per-scan path allocates nothing.
+    pub allocations: u64,
 }
 
 impl StageStatus {

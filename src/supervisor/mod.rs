@@ -89,6 +89,9 @@ pub struct StageReport {
     pub p99_us: f64,
     /// Stage counters.
     pub counters: [u64; 8],
+    /// Heap allocations of the stage process so far (0: not counted).
+    #[serde(default)]
+    pub allocations: u64,
 }
 
 /// The status file `swarm status` reads.
@@ -536,6 +539,7 @@ fn report(prefix: &str, started: Instant, detection_sets: u64, stages: &mut [Sup
                 p50_us: st.latency_ns[0] as f64 / 1e3,
                 p99_us: st.latency_ns[1] as f64 / 1e3,
                 counters: st.counters,
+                allocations: st.allocations,
             }
         })
         .collect();
@@ -596,13 +600,13 @@ pub fn print_status(prefix: &str) -> Result<(), Box<dyn std::error::Error>> {
         );
     }
     println!(
-        "{:<14} {:>7} {:<10} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9}",
-        "stage", "pid", "state", "restarts", "in/s", "out/s", "dropped", "rejected", "p50 µs", "p99 µs"
+        "{:<14} {:>7} {:<10} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>8}",
+        "stage", "pid", "state", "restarts", "in/s", "out/s", "dropped", "rejected", "p50 µs", "p99 µs", "allocs"
     );
     for s in &r.stages {
         println!(
-            "{:<14} {:>7} {:<10} {:>8} {:>8.1} {:>8.1} {:>8} {:>8} {:>9.1} {:>9.1}",
-            s.name, s.pid, s.state, s.restarts, s.in_per_s, s.out_per_s, s.dropped, s.rejected, s.p50_us, s.p99_us
+            "{:<14} {:>7} {:<10} {:>8} {:>8.1} {:>8.1} {:>8} {:>8} {:>9.1} {:>9.1} {:>8}",
+            s.name, s.pid, s.state, s.restarts, s.in_per_s, s.out_per_s, s.dropped, s.rejected, s.p50_us, s.p99_us, s.allocations
         );
     }
     Ok(())

@@ -13,7 +13,7 @@ use crate::{topics, LatencyHistogram, Publisher, Runtime, RuntimeError};
 /// Why a stage woke up.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Event {
-    /// Input `i` (index into the listeners given to [`Stage::run`]) has new messages.
+    /// Input `i` (index into the doorbells given to [`Stage::run`]) rang.
     Input(usize),
     /// The periodic tick elapsed.
     Tick,

@@ -38,10 +38,10 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
         .map(|i| stage.runtime().subscriber::<LaserScan>(&topics::scan(i.vehicle, i.sensor)))
         .collect::<Result<Vec<Subscriber<LaserScan>>, _>>()?;
     let out = stage.runtime().publisher::<PointScan>(topics::POINTS)?;
-    let listeners: Vec<_> = subs.iter().map(|s| s.doorbell()).collect();
+    let bells: Vec<_> = subs.iter().map(|s| s.doorbell()).collect();
     let mut transformer = ScanTransformer::new();
     let mut ego_pose: Option<Pose2> = None;
-    stage.run(&listeners, None, |event, c| {
+    stage.run(&bells, None, |event, c| {
         let Event::Input(i) = event else { return Ok(Flow::Continue) };
         let source = cfg.inputs[i];
         while let Some(scan) = subs[i].receive()? {

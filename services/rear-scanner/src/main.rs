@@ -13,7 +13,7 @@
 //! and `fault = "die"` exits after 20 scans: both exist to test that the pipeline survives a
 //! misbehaving plug-in.
 
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
 use serde::Deserialize;
 use swarm_runtime::{topics, Event, Flow, Stage};
@@ -58,12 +58,16 @@ fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let mut last: Option<u64> = None;
     let mut published = 0u32;
     let sim_time = || (unix_ns() - start) as f64 / 1e9;
-    std::thread::sleep(swarm_sim::pacing(sim_time(), phase, rate).1); // tick on this scanner's phase
-    stage.run(&[], Some(Duration::from_secs_f64(1.0 / rate)), |event, c| {
-        if event != Event::Tick {
+    // Woken at each scan instant of this scanner's phase, recomputed from real time every scan
+    // (a periodic monotonic tick would drift against it).
+    stage.counters_mut().wake_at = Some(Instant::now() + swarm_sim::pacing(sim_time(), phase, rate).1);
+    stage.run(&[], None, |event, c| {
+        if event != Event::Deadline {
             return Ok(Flow::Continue);
         }
-        let Some(seq) = swarm_sim::pacing(sim_time(), phase, rate).0 else { return Ok(Flow::Continue) };
+        let (due, wait) = swarm_sim::pacing(sim_time(), phase, rate);
+        c.wake_at = Some(Instant::now() + wait);
+        let Some(seq) = due else { return Ok(Flow::Continue) };
         if last.is_some_and(|l| seq <= l) {
             return Ok(Flow::Continue);
         }

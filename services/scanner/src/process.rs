@@ -103,20 +103,23 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
             let spec =
                 scenario.vehicle(cfg.vehicle).ok_or_else(|| format!("vehicle {} is not in the scenario", cfg.vehicle))?.clone();
             let rate = scenario.sensor.scan_rate_hz;
-            let period = Duration::from_secs_f64(1.0 / rate);
             let mut sim = Simulator::new(scenario);
             let mut truth = ScanTruth::default();
             let mut last: Option<u64> = None;
             let error_ns = (clock_error_ms * 1e6) as i64;
             // Start the tick on this scanner's phase, so scans go out when they are taken.
             let sim_time = || (unix_ns() - start_unix_ns) as f64 / 1e9;
-            std::thread::sleep(swarm_sim::pacing(sim_time(), spec.scan_phase_s, rate).1);
-            stage.run(&[], Some(period), |event, c| {
-                if event != Event::Tick {
+            // Woken at each scan instant of this scanner's phase, computed from fleet (real) time
+            // every time: a periodic monotonic tick would drift against it.
+            stage.counters_mut().wake_at = Some(Instant::now() + swarm_sim::pacing(sim_time(), spec.scan_phase_s, rate).1);
+            stage.run(&[], None, |event, c| {
+                if event != Event::Deadline {
                     return Ok(Flow::Continue);
                 }
                 let start = Instant::now();
-                let Some(seq) = swarm_sim::pacing(sim_time(), spec.scan_phase_s, rate).0 else { return Ok(Flow::Continue) };
+                let (due, wait) = swarm_sim::pacing(sim_time(), spec.scan_phase_s, rate);
+                c.wake_at = Some(start + wait);
+                let Some(seq) = due else { return Ok(Flow::Continue) };
                 if last.is_some_and(|l| seq <= l) {
                     return Ok(Flow::Continue);
                 }

@@ -21,15 +21,27 @@ fn swarm() -> Command {
     Command::new(env!("CARGO_BIN_EXE_swarm"))
 }
 
-fn temp_dir(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("swarm-clock-test-{tag}-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A scratch folder, removed when dropped.
+struct Scratch(PathBuf);
+
+impl Scratch {
+    fn new(tag: &str) -> Self {
+        let d = std::env::temp_dir().join(format!("swarm-clock-test-{tag}-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        Self(d)
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
 }
 
 /// Runs `swarm clock-eval` (a real master, emulator and client) and returns its JSON report.
 fn clock_eval(extra: &[&str], tag: &str) -> serde_json::Value {
-    let json = temp_dir(tag).join("clock-eval.json");
+    let scratch = Scratch::new(tag);
+    let json = scratch.0.join("clock-eval.json");
     let out = swarm()
         .args(["clock-eval", "--samples", "400", "--warmup", "400", "--json"])
         .arg(&json)
@@ -261,7 +273,8 @@ fn our_client_agrees_with_chrony_within_1_ms() {
     if chronyd().is_none() {
         return;
     }
-    let dir = temp_dir("chrony-server");
+    let scratch = Scratch::new("chrony-server");
+    let dir = scratch.0.clone();
     let port = free_udp_port();
     let _chrony = start_chrony_server(&dir, port);
     let prefix = unique_prefix("chr");
@@ -378,7 +391,8 @@ fn master_and_vehicle_in_two_network_namespaces_with_the_emulator_in_the_path() 
             .unwrap(),
     );
     std::thread::sleep(Duration::from_millis(500));
-    let json = temp_dir("netns").join("netns.json");
+    let scratch = Scratch::new("netns");
+    let json = scratch.0.join("netns.json");
     let out = Command::new("ip")
         .args(["netns", "exec", &v, env!("CARGO_BIN_EXE_swarm"), "clock-eval", "--profile", "busy-wlan"])
         .args(["--server", "10.213.7.1:11230", "--samples", "300", "--warmup", "400", "--json"])

@@ -42,6 +42,8 @@ pub struct EvalOptions {
     pub gate_tolerance_ns: i64,
     /// Show a progress bar.
     pub progress: bool,
+    /// Give the verifier the scenario's static geometry as its map prior.
+    pub static_map: bool,
 }
 
 impl Default for EvalOptions {
@@ -53,6 +55,7 @@ impl Default for EvalOptions {
             match_heading: 10f64.to_radians(),
             gate_tolerance_ns: MergeGate::DEFAULT_TOLERANCE_NS,
             progress: false,
+            static_map: true,
         }
     }
 }
@@ -201,8 +204,10 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
     let gate = MergeGate { tolerance_ns: options.gate_tolerance_ns, peers: peers.clone() };
     let grid_half = chain_config.verify.grid.size / 2.0;
     let name = scenario.name.clone();
+    let map = if options.static_map { crate::map_segments(&scenario.static_segments()) } else { Vec::new() };
     let mut sim = Simulator::new(scenario);
     let mut chain = Chain::new(chain_config);
+    chain.verifier.set_static_map(&map);
     let mut ego_scan = Box::<LaserScan>::default();
     let mut peer_scans: Vec<Box<LaserScan>> = peers.iter().map(|_| Box::default()).collect();
     let mut ego_truth = ScanTruth::default();

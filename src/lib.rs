@@ -9,6 +9,11 @@ pub mod clock_eval;
 pub mod eval;
 pub mod supervisor;
 
+/// `[x0, y0, x1, y1]` segments as the verifier's map type.
+pub fn map_segments(segments: &[[f64; 4]]) -> Vec<swarm_detect::MapSegment> {
+    segments.iter().map(|&[x0, y0, x1, y1]| swarm_detect::MapSegment { x0, y0, x1, y1 }).collect()
+}
+
 /// SIGINT and SIGTERM, blocked in this thread (and the threads it starts afterwards) so that
 /// [`TerminationSignals::wait`] receives them: a tool's clean stop without signal handlers.
 pub struct TerminationSignals(libc::sigset_t);

@@ -38,6 +38,9 @@ enum Command {
         /// Supporting beams a verified vehicle needs (default 5).
         #[arg(long)]
         min_support: Option<f64>,
+        /// Verify without the static map prior (the seed's single-frame method alone).
+        #[arg(long)]
+        no_static_map: bool,
     },
     /// Run the vehicle: every stage its own process, supervised (default: the simulated
     /// LivingLab vehicle 0 with two simulated peers).
@@ -198,7 +201,7 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     match cli.command {
-        Command::Eval { scenario, json, scans, print_default_scenario, threshold, min_support } => {
+        Command::Eval { scenario, json, scans, print_default_scenario, threshold, min_support, no_static_map } => {
             if print_default_scenario {
                 print!("{}", swarm_sim::DEFAULT_SCENARIO_TOML);
                 return Ok(());
@@ -221,8 +224,12 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             let fp = scenario.footprints;
             config.classify.unloaded = swarm_classify::Outline { length: fp.unloaded.length, width: fp.unloaded.width };
             config.classify.loaded = swarm_classify::Outline { length: fp.loaded.length, width: fp.loaded.width };
-            let options =
-                EvalOptions { scans, progress: std::io::IsTerminal::is_terminal(&std::io::stderr()), ..Default::default() };
+            let options = EvalOptions {
+                scans,
+                progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+                static_map: !no_static_map,
+                ..Default::default()
+            };
             let report = eval::run(scenario, &config, &options);
             report.print();
             if let Some(path) = json {

@@ -41,6 +41,7 @@ fn steady_state_chain_does_not_allocate() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let scenario = Scenario::livinglab();
     let (ego, peers) = (scenario.ego, scenario.peers.clone());
+    let map = swarm::map_segments(&scenario.static_segments());
     let mut sim = Simulator::new(scenario);
     // Scans are simulated up front: the simulator is not part of the vehicle's hot path.
     let mut steps: Vec<Vec<Box<LaserScan>>> = Vec::new();
@@ -59,6 +60,7 @@ fn steady_state_chain_does_not_allocate() {
         steps.push(step);
     }
     let mut chain = Chain::new(&ChainConfig::default());
+    chain.verifier.set_static_map(&map); // the static map prior, as `swarm run` and `swarm eval` use it
     let mut out = Box::<DetectionSet>::default();
     let mut detections = 0;
     for (k, step) in steps.iter().enumerate() {

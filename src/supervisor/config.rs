@@ -43,6 +43,41 @@ pub struct VehicleConfig {
     /// Scheduling per stage name.
     #[serde(default)]
     pub scheduling: BTreeMap<String, Scheduling>,
+    /// The static map prior of the verifier.
+    #[serde(default)]
+    pub map: MapSettings,
+}
+
+/// `[map]`: the static geometry of the hall (map frame) — racks, walls, stations — that the
+/// verifier uses as a prior: a candidate lying on it or inside it is not a vehicle.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MapSettings {
+    /// `"livinglab"` (the built-in scenario) or a scenario TOML file: its walls and obstacles.
+    #[serde(default)]
+    pub scenario: Option<String>,
+    /// Further segments `[x0, y0, x1, y1]` (m).
+    #[serde(default)]
+    pub segments: Vec<[f64; 4]>,
+}
+
+impl MapSettings {
+    /// Every segment of the map.
+    pub fn segments(&self) -> Result<Vec<[f64; 4]>, String> {
+        let mut out = match self.scenario.as_deref() {
+            None => Vec::new(),
+            Some("livinglab") => swarm_sim::Scenario::livinglab().static_segments(),
+            Some(path) => {
+                let text = std::fs::read_to_string(path).map_err(|e| format!("[map] scenario {path}: {e}"))?;
+                swarm_sim::Scenario::from_toml(&text).map_err(|e| format!("[map] scenario {path}: {e}"))?.static_segments()
+            }
+        };
+        out.extend(self.segments.iter().copied());
+        if out.iter().flatten().any(|v| !v.is_finite()) {
+            return Err("[map]: segments must be finite".into());
+        }
+        Ok(out)
+    }
 }
 
 /// `[runtime]`.
@@ -196,6 +231,7 @@ impl VehicleConfig {
             t.insert("vehicle".into(), (c.vehicle.id as i64).into());
             swarm_clock::process::ClockProcessConfig::deserialize(toml::Value::Table(t)).map_err(|e| format!("[clock]: {e}"))?;
         }
+        c.map.segments()?;
         for s in c.scheduling.keys() {
             if !names.contains(&s.as_str()) {
                 return Err(format!("[scheduling.{s}]: no such stage"));

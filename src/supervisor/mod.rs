@@ -212,6 +212,8 @@ pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, Strin
         .collect();
     detect.insert("streams".into(), streams.into());
     detect.insert("verify".into(), toml::Value::try_from(cfg.verify).map_err(|e| e.to_string())?);
+    let map = crate::map_segments(&cfg.map.segments()?);
+    detect.insert("static_map".into(), toml::Value::try_from(map).map_err(|e| e.to_string())?);
     out.push(builtin("detect", "detect", to_toml(&detect)?));
     Ok(out)
 }

@@ -69,6 +69,11 @@ pub struct VerifyConfig {
     pub shape_weight: [f64; 4],
     /// Candidates closer than this to an accepted one are the same vehicle (m).
     pub suppression_radius: f64,
+    /// Static map prior: outline points within this of a map segment lie on the map (m).
+    pub static_map_tolerance: f64,
+    /// Static map prior: a candidate with at least this share of its outline on the map is a
+    /// piece of rack or wall, not a vehicle.
+    pub static_map_share: f64,
 }
 
 impl Default for VerifyConfig {
@@ -90,6 +95,8 @@ impl Default for VerifyConfig {
             against_weight: 3.0,
             shape_weight: [0.95, 1.0, 0.85, 0.85],
             suppression_radius: 0.45,
+            static_map_tolerance: 0.05,
+            static_map_share: 0.3,
         }
     }
 }
@@ -135,6 +142,42 @@ pub struct VerifyStats {
     pub ignored_scans: usize,
     /// Verified vehicles beyond the detection capacity.
     pub overflow: usize,
+    /// Candidates above the threshold rejected because they lie on the static map.
+    pub on_static_map: usize,
+}
+
+/// A line segment of the static map (racks, walls, stations) in the map frame (m).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct MapSegment {
+    /// Start x.
+    pub x0: f64,
+    /// Start y.
+    pub y0: f64,
+    /// End x.
+    pub x1: f64,
+    /// End y.
+    pub y1: f64,
+}
+
+impl MapSegment {
+    /// Distance of `(x, y)` to the segment.
+    fn distance(&self, x: f64, y: f64) -> f64 {
+        let (dx, dy) = (self.x1 - self.x0, self.y1 - self.y0);
+        let len2 = dx * dx + dy * dy;
+        let t = if len2 > 0.0 { (((x - self.x0) * dx + (y - self.y0) * dy) / len2).clamp(0.0, 1.0) } else { 0.0 };
+        (x - self.x0 - t * dx).hypot(y - self.y0 - t * dy)
+    }
+
+    /// The segment in the frame of `pose` (map → ego).
+    fn into_frame(self, pose: &Pose2) -> Self {
+        let (c, s) = (pose.theta.cos(), pose.theta.sin());
+        let f = |x: f64, y: f64| {
+            let (dx, dy) = (x - pose.x, y - pose.y);
+            (c * dx + s * dy, -s * dx + c * dy)
+        };
+        let ((x0, y0), (x1, y1)) = (f(self.x0, self.y0), f(self.x1, self.y1));
+        Self { x0, y0, x1, y1 }
+    }
 }
 
 /// The verifier: grid and scratch buffers, allocated once.
@@ -143,6 +186,8 @@ pub struct Verifier {
     grid: OccupancyGrid,
     ranges: Vec<f32>,
     scores: Vec<CandidateScore>,
+    static_map: Vec<MapSegment>,
+    static_local: Vec<MapSegment>,
 }
 
 /// A candidate's rectangle in the ego frame.
@@ -193,6 +238,32 @@ impl Rect {
         (t0 <= t1 && t1 > 0.0).then_some((t0.max(0.0), t1))
     }
 
+    /// Whether segment `m` passes through the rectangle (Liang–Barsky clipping in its frame).
+    fn crossed_by(&self, m: &MapSegment) -> bool {
+        let (ax, ay) = self.local(m.x0, m.y0);
+        let (bx, by) = self.local(m.x1, m.y1);
+        let (dx, dy) = (bx - ax, by - ay);
+        let (mut t0, mut t1) = (0.0f64, 1.0f64);
+        for (p, q) in [(-dx, ax + self.half_length), (dx, self.half_length - ax), (-dy, ay + self.half_width), (dy, self.half_width - ay)] {
+            if p == 0.0 {
+                if q < 0.0 {
+                    return false;
+                }
+            } else {
+                let r = q / p;
+                if p < 0.0 {
+                    t0 = t0.max(r);
+                } else {
+                    t1 = t1.min(r);
+                }
+                if t0 > t1 {
+                    return false;
+                }
+            }
+        }
+        true
+    }
+
     fn corners(&self) -> [(f64, f64); 4] {
         let (l, w) = (self.half_length, self.half_width);
         [(l, w), (-l, w), (-l, -w), (l, -w)]
@@ -217,7 +288,48 @@ impl Verifier {
             grid: OccupancyGrid::new(config.grid),
             ranges: vec![f32::NAN; MAX_CONTRIBUTORS * MAX_BEAMS],
             scores: Vec::with_capacity(MAX_CONTRIBUTORS * swarm_schemas::MAX_CANDIDATES),
+            static_map: Vec::new(),
+            static_local: Vec::new(),
         }
+    }
+
+    /// The static map prior (map frame): a candidate whose outline lies on it for at least
+    /// `static_map_share` is a piece of the hall, not a vehicle. An extension of the seed's
+    /// single-frame method: a vehicle localises in a map of the hall anyway, and one view cannot
+    /// tell a partly hidden rack corner from a vehicle's. Empty: no prior.
+    pub fn set_static_map(&mut self, segments: &[MapSegment]) {
+        self.static_map = segments.to_vec();
+        self.static_local = Vec::with_capacity(segments.len());
+    }
+
+    /// True when `c` (ego frame) cannot be a vehicle by the static map: a map segment runs
+    /// through its body (inset by `static_map_tolerance`) — nothing stands inside a rack or
+    /// pillar — or at least `static_map_share` of its outline lies on the map.
+    fn on_static_map(&self, c: &VehicleCandidate) -> bool {
+        let inset = Rect::of(c, -self.config.static_map_tolerance);
+        if inset.half_length > 0.0 && inset.half_width > 0.0 && self.static_local.iter().any(|m| inset.crossed_by(m)) {
+            return true;
+        }
+        self.share_on_static_map(c) >= self.config.static_map_share
+    }
+
+    /// Share of the outline of `c` (ego frame) within `static_map_tolerance` of the map.
+    fn share_on_static_map(&self, c: &VehicleCandidate) -> f64 {
+        let rect = Rect::of(c, 0.0);
+        let corners = rect.corners();
+        let tol = self.config.static_map_tolerance;
+        let (mut on, mut all) = (0usize, 0usize);
+        for k in 0..4 {
+            let (a, b) = (corners[k], corners[(k + 1) % 4]);
+            let steps = (((b.0 - a.0).hypot(b.1 - a.1)) / 0.05).ceil().max(1.0) as usize;
+            for i in 0..steps {
+                let t = (i as f64 + 0.5) / steps as f64;
+                let (x, y) = (a.0 + t * (b.0 - a.0), a.1 + t * (b.1 - a.1));
+                all += 1;
+                on += self.static_local.iter().any(|m| m.distance(x, y) <= tol) as usize;
+            }
+        }
+        on as f64 / all.max(1) as f64
     }
 
     /// Parameters.
@@ -248,6 +360,8 @@ impl Verifier {
             out.header = first.points.header;
         }
 
+        self.static_local.clear();
+        self.static_local.extend(self.static_map.iter().map(|m| m.into_frame(ego_pose)));
         self.grid.clear();
         for (s, input) in inputs.iter().enumerate() {
             self.grid.integrate(input.points);
@@ -293,6 +407,10 @@ impl Verifier {
             }
             let taken = out.detections.iter().any(|d| (d.pose.x - c.pose.x).hypot(d.pose.y - c.pose.y) < cfg.suppression_radius);
             if taken {
+                continue;
+            }
+            if !self.static_local.is_empty() && self.on_static_map(&c) {
+                stats.on_static_map += 1;
                 continue;
             }
             let detection = self.detection(inputs, ego_pose, i, &c);

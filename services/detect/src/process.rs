@@ -47,6 +47,9 @@ pub struct DetectProcessConfig {
     /// Verification parameters.
     #[serde(default)]
     pub verify: VerifyConfig,
+    /// Static map prior (map frame); empty: none.
+    #[serde(default)]
+    pub static_map: Vec<crate::MapSegment>,
 }
 
 fn default_tolerance_ms() -> f64 {
@@ -163,6 +166,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
         latest: cfg.streams.iter().map(|_| Frame::new()).collect(),
         merged: cfg.streams.iter().map(|_| Frame::new()).collect(),
     };
+    fusion.verifier.set_static_map(&cfg.static_map);
+    tracing::info!("static map prior: {} segments", cfg.static_map.len());
     // An ego frame held for late foreign frames (copied once, buffers reused).
     let mut pending = Frame::new();
     let mut pending_since: Option<Instant> = None;

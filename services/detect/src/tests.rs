@@ -106,3 +106,33 @@ fn rebase_moves_points_and_candidates_to_the_new_ego_pose() {
     assert!((c.theta - (0.2 + 0.5 + 0.3)).abs() < 1e-9);
     assert_eq!(points.frame_pose, to);
 }
+
+#[test]
+fn the_static_map_rejects_outlines_on_or_inside_it_and_keeps_those_beside_it() {
+    let mut v = Verifier::new(VerifyConfig::default());
+    // A rack 5 × 1 m with its corner at the origin (x 0…5, y −1…0), and a 0.3 m pillar at (8, 0).
+    let rect = |x0: f64, y0: f64, x1: f64, y1: f64| {
+        [
+            MapSegment { x0, y0, x1, y1: y0 },
+            MapSegment { x0: x1, y0, x1, y1 },
+            MapSegment { x0: x1, y0: y1, x1: x0, y1 },
+            MapSegment { x0, y0: y1, x1: x0, y1: y0 },
+        ]
+    };
+    let map: Vec<MapSegment> = rect(0.0, -1.0, 5.0, 0.0).into_iter().chain(rect(7.85, -0.15, 8.15, 0.15)).collect();
+    v.set_static_map(&map);
+    v.static_local.extend(map.iter().map(|m| m.into_frame(&Pose2::default()))); // ego at the map origin
+    // A rack corner read as an L-shape: the outline's two sides are the rack's faces.
+    assert!(v.on_static_map(&candidate(0.35, -0.25, 0.0, false)));
+    // Overlapping the pillar: something stands inside the body.
+    assert!(v.on_static_map(&candidate(8.2, 0.1, 0.3, false)));
+    // A vehicle parked 10 cm in front of the rack face, and one in the open: kept.
+    assert!(!v.on_static_map(&candidate(2.0, 0.35, 0.0, false)));
+    assert!(!v.on_static_map(&candidate(3.0, 3.0, 1.0, true)));
+    // Moving the ego moves the map into its frame.
+    let ego = Pose2::new(2.0, 0.35, 0.0);
+    v.static_local.clear();
+    v.static_local.extend(map.iter().map(|m| m.into_frame(&ego)));
+    assert!(!v.on_static_map(&candidate(0.0, 0.0, 0.0, false)));
+    assert!(v.on_static_map(&candidate(0.35 - 2.0, -0.25 - 0.35, 0.0, false)));
+}

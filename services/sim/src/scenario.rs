@@ -192,6 +192,24 @@ impl Scenario {
         Ok(s)
     }
 
+    /// The static geometry — hall walls and obstacle outlines — as map-frame segments
+    /// `[x0, y0, x1, y1]` (m): what a vehicle's localisation map holds.
+    pub fn static_segments(&self) -> Vec<[f64; 4]> {
+        let (l, w) = (self.hall.length, self.hall.width);
+        let mut out = vec![[0.0, 0.0, l, 0.0], [l, 0.0, l, w], [l, w, 0.0, w], [0.0, w, 0.0, 0.0]];
+        for o in &self.obstacles {
+            let (c, s) = (o.theta.cos(), o.theta.sin());
+            let (hl, hw) = (o.size[0] / 2.0, o.size[1] / 2.0);
+            let corner = |u: f64, v: f64| (o.center[0] + c * u - s * v, o.center[1] + s * u + c * v);
+            let k = [corner(hl, hw), corner(-hl, hw), corner(-hl, -hw), corner(hl, -hw)];
+            for i in 0..4 {
+                let (a, b) = (k[i], k[(i + 1) % 4]);
+                out.push([a.0, a.1, b.0, b.1]);
+            }
+        }
+        out
+    }
+
     /// The spec of vehicle `id`.
     pub fn vehicle(&self, id: u32) -> Option<&VehicleSpec> {
         self.vehicles.iter().find(|v| v.id == id)

@@ -284,6 +284,9 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
             Vec::new()
         };
         chain.detect(&ego_pose, 1, &mut alone);
+        // The fused set, not the ego-only one (for the occluded figures), is what the next frame
+        // remembers.
+        chain.verifier.remember(&ego_pose, &fused);
 
         // Ground truth of the other vehicles, in the ego frame.
         let truths: Vec<Truth> = ego_truth

@@ -65,6 +65,7 @@ fn steady_state_chain_does_not_allocate() {
     let mut detections = 0;
     for (k, step) in steps.iter().enumerate() {
         if k == 20 {
+            ALLOCATIONS.store(0, Ordering::SeqCst);
             COUNTING.store(true, Ordering::SeqCst); // warm-up done
         }
         let ego_pose = step[0].header.vehicle_pose;
@@ -73,6 +74,7 @@ fn steady_state_chain_does_not_allocate() {
             chain.add_scan(scan, ego, &ego_pose).unwrap();
         }
         chain.detect(&ego_pose, step.len(), &mut out);
+        chain.verifier.remember(&ego_pose, &out); // the track prior, as the detect stage does
         detections += out.detections.len();
     }
     COUNTING.store(false, Ordering::SeqCst);

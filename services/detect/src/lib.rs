@@ -69,6 +69,10 @@ pub struct VerifyConfig {
     pub shape_weight: [f64; 4],
     /// Candidates closer than this to an accepted one are the same vehicle (m).
     pub suppression_radius: f64,
+    /// Ranking bonus (factor on the net evidence) of a candidate that matches a vehicle verified
+    /// in the previous frame (same outline, heading within 15° mod π, centre within 0.25 m);
+    /// 1 switches it off.
+    pub track_weight: f64,
     /// Static map prior: outline points within this of a map segment lie on the map (m).
     pub static_map_tolerance: f64,
     /// Static map prior: a candidate with at least this share of its outline on the map is a
@@ -97,6 +101,7 @@ impl Default for VerifyConfig {
             suppression_radius: 0.45,
             static_map_tolerance: 0.05,
             static_map_share: 0.3,
+            track_weight: 2.0,
         }
     }
 }
@@ -127,6 +132,9 @@ pub struct CandidateScore {
     pub grid: f64,
     /// Bit `s` set when scan `s` supports the candidate.
     pub contributors: u32,
+    /// Net evidence used for ranking: (support − weight · against) · grid term · shape weight,
+    /// times `track_weight` when it matches a vehicle of the previous frame.
+    pub net: f64,
     /// Accepted as a detection.
     pub verified: bool,
 }
@@ -188,6 +196,19 @@ pub struct Verifier {
     scores: Vec<CandidateScore>,
     static_map: Vec<MapSegment>,
     static_local: Vec<MapSegment>,
+    /// Vehicles verified in the previous frame: map-frame (x, y, θ, loaded).
+    previous: Vec<(f64, f64, f64, u8)>,
+}
+
+/// Whether candidate `c` (ego frame at `ego_pose`) matches a vehicle of the previous frame.
+fn seen_before(previous: &[(f64, f64, f64, u8)], ego_pose: &Pose2, c: &VehicleCandidate) -> bool {
+    let (co, si) = (ego_pose.theta.cos(), ego_pose.theta.sin());
+    let (x, y) = (ego_pose.x + co * c.pose.x - si * c.pose.y, ego_pose.y + si * c.pose.x + co * c.pose.y);
+    let theta = c.pose.theta + ego_pose.theta;
+    previous.iter().any(|&(px, py, pt, loaded)| {
+        let dh = wrap(2.0 * (theta - pt)).abs() / 2.0; // modulo π: front/back are the same outline
+        loaded == c.loaded && (px - x).hypot(py - y) <= 0.25 && dh <= 15f64.to_radians()
+    })
 }
 
 /// A candidate's rectangle in the ego frame.
@@ -290,6 +311,17 @@ impl Verifier {
             scores: Vec::with_capacity(MAX_CONTRIBUTORS * swarm_schemas::MAX_CANDIDATES),
             static_map: Vec::new(),
             static_local: Vec::new(),
+            previous: Vec::with_capacity(swarm_schemas::MAX_DETECTIONS),
+        }
+    }
+
+    /// Keeps the vehicles of `out` (verified at `ego_pose`) for the next frame's ranking.
+    pub fn remember(&mut self, ego_pose: &Pose2, out: &DetectionSet) {
+        self.previous.clear();
+        let (c, s) = (ego_pose.theta.cos(), ego_pose.theta.sin());
+        for d in out.detections.iter().take(self.previous.capacity()) {
+            let (x, y) = (ego_pose.x + c * d.pose.x - s * d.pose.y, ego_pose.y + s * d.pose.x + c * d.pose.y);
+            self.previous.push((x, y, d.pose.theta + ego_pose.theta, d.loaded));
         }
     }
 
@@ -387,12 +419,18 @@ impl Verifier {
         // most beams with the fewest contradictions wins.
         let w = self.config.against_weight;
         let shape_weight = self.config.shape_weight;
-        let net = |s: &CandidateScore| {
-            let shape = inputs[s.scan].candidates.candidates[s.candidate].shape as usize;
-            (s.support - w * s.against) * s.grid * shape_weight.get(shape).copied().unwrap_or(0.0)
-        };
+        let track = self.config.track_weight;
+        for i in 0..self.scores.len() {
+            let sc = self.scores[i];
+            let c = &inputs[sc.scan].candidates.candidates[sc.candidate];
+            let mut net = (sc.support - w * sc.against) * sc.grid * shape_weight.get(c.shape as usize).copied().unwrap_or(0.0);
+            if net > 0.0 && seen_before(&self.previous, ego_pose, c) {
+                net *= track;
+            }
+            self.scores[i].net = net;
+        }
         // Unstable sort: the stable one allocates; the index tie-break keeps it deterministic.
-        self.scores.sort_unstable_by(|a, b| net(b).total_cmp(&net(a)).then((a.scan, a.candidate).cmp(&(b.scan, b.candidate))));
+        self.scores.sort_unstable_by(|a, b| b.net.total_cmp(&a.net).then((a.scan, a.candidate).cmp(&(b.scan, b.candidate))));
         let cfg = self.config;
         for i in 0..self.scores.len() {
             let sc = self.scores[i];
@@ -567,6 +605,7 @@ impl Verifier {
             against,
             grid: grid_term,
             contributors,
+            net: 0.0,
             verified: false,
         }
     }

@@ -139,6 +139,7 @@ impl Fusion {
         let verifier = &mut self.verifier;
         out.publish(|d| {
             verifier.verify(&ego_pose, &inputs[..n + 1], d);
+            verifier.remember(&ego_pose, d); // the next frame's ranking prior
             true
         })?;
         c.messages_out += 1;

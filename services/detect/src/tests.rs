@@ -136,3 +136,24 @@ fn the_static_map_rejects_outlines_on_or_inside_it_and_keeps_those_beside_it() {
     assert!(!v.on_static_map(&candidate(0.0, 0.0, 0.0, false)));
     assert!(v.on_static_map(&candidate(0.35 - 2.0, -0.25 - 0.35, 0.0, false)));
 }
+
+#[test]
+fn a_vehicle_of_the_previous_frame_ranks_its_outline_first() {
+    let ego = Pose2::new(1.0, 2.0, 0.5);
+    let mut previous = DetectionSet::default();
+    let mut d = Detection::default();
+    d.pose = Pose2::new(3.0, 0.0, 0.0);
+    d.loaded = 1;
+    previous.detections.push(d).unwrap();
+    let mut v = Verifier::new(VerifyConfig::default());
+    v.remember(&ego, &previous);
+    // The same outline a little later (moved 5 cm, heading flipped: same outline mod π) matches;
+    // the other outline, another heading or a far position do not.
+    assert!(seen_before(&v.previous, &ego, &candidate(3.05, 0.0, std::f64::consts::PI, true)));
+    assert!(!seen_before(&v.previous, &ego, &candidate(3.05, 0.0, 0.0, false)));
+    assert!(!seen_before(&v.previous, &ego, &candidate(3.0, 0.0, std::f64::consts::FRAC_PI_2, true)));
+    assert!(!seen_before(&v.previous, &ego, &candidate(3.5, 0.0, 0.0, true)));
+    // Seen from another ego pose, the map position is what counts.
+    let moved = Pose2::new(ego.x + 0.5 * ego.theta.cos(), ego.y + 0.5 * ego.theta.sin(), ego.theta);
+    assert!(seen_before(&v.previous, &moved, &candidate(2.5, 0.0, 0.0, true)));
+}

@@ -69,9 +69,9 @@ pub struct VerifyConfig {
     pub shape_weight: [f64; 4],
     /// Candidates closer than this to an accepted one are the same vehicle (m).
     pub suppression_radius: f64,
-    /// Ranking bonus (factor on the net evidence) of a candidate that matches a vehicle verified
-    /// in the previous frame (same outline, heading within 15° mod π, centre within 0.25 m);
-    /// 1 switches it off.
+    /// Ranking bonus (factor on the net evidence) of a candidate that continues a vehicle verified
+    /// in the previous frame (centre within 0.25 m; oriented along the track's motion once it has
+    /// moved 8 cm, else the same outline within 15° mod π); 1 switches it off.
     pub track_weight: f64,
     /// Static map prior: outline points within this of a map segment lie on the map (m).
     pub static_map_tolerance: f64,
@@ -196,18 +196,43 @@ pub struct Verifier {
     scores: Vec<CandidateScore>,
     static_map: Vec<MapSegment>,
     static_local: Vec<MapSegment>,
-    /// Vehicles verified in the previous frame: map-frame (x, y, θ, loaded).
-    previous: Vec<(f64, f64, f64, u8)>,
+    /// Vehicles verified in the previous frame (map frame).
+    previous: Vec<Track>,
+    /// The frame before, reused.
+    older: Vec<Track>,
 }
 
-/// Whether candidate `c` (ego frame at `ego_pose`) matches a vehicle of the previous frame.
-fn seen_before(previous: &[(f64, f64, f64, u8)], ego_pose: &Pose2, c: &VehicleCandidate) -> bool {
+/// A vehicle verified in the previous frame (map frame) and where its track started.
+#[derive(Debug, Clone, Copy)]
+struct Track {
+    x: f64,
+    y: f64,
+    theta: f64,
+    loaded: u8,
+    /// Position some frames back on the same track (the start, or up to 8 frames ago).
+    ox: f64,
+    oy: f64,
+    age: u32,
+}
+
+/// Whether candidate `c` (ego frame at `ego_pose`) continues a vehicle of the previous frame:
+/// centre within 0.25 m, and — once the track has moved 8 cm — a heading (mod π) within 25° of
+/// its motion, whichever outline size (a one-sided view cannot tell the sizes apart, the motion
+/// tells the orientation); before that, the same outline within 15° of the previous heading.
+fn seen_before(previous: &[Track], ego_pose: &Pose2, c: &VehicleCandidate) -> bool {
     let (co, si) = (ego_pose.theta.cos(), ego_pose.theta.sin());
     let (x, y) = (ego_pose.x + co * c.pose.x - si * c.pose.y, ego_pose.y + si * c.pose.x + co * c.pose.y);
     let theta = c.pose.theta + ego_pose.theta;
-    previous.iter().any(|&(px, py, pt, loaded)| {
-        let dh = wrap(2.0 * (theta - pt)).abs() / 2.0; // modulo π: front/back are the same outline
-        loaded == c.loaded && (px - x).hypot(py - y) <= 0.25 && dh <= 15f64.to_radians()
+    let mod_pi = |a: f64| wrap(2.0 * a).abs() / 2.0; // front/back are the same outline
+    previous.iter().any(|t| {
+        let (mx, my) = (t.x - t.ox, t.y - t.oy);
+        let matches = if mx.hypot(my) > 0.08 {
+            // Moving: the outline must lie along the motion, whichever size it was given.
+            mod_pi(theta - my.atan2(mx)) <= 25f64.to_radians()
+        } else {
+            t.loaded == c.loaded && mod_pi(theta - t.theta) <= 15f64.to_radians()
+        };
+        (t.x - x).hypot(t.y - y) <= 0.25 && matches
     })
 }
 
@@ -312,16 +337,29 @@ impl Verifier {
             static_map: Vec::new(),
             static_local: Vec::new(),
             previous: Vec::with_capacity(swarm_schemas::MAX_DETECTIONS),
+            older: Vec::with_capacity(swarm_schemas::MAX_DETECTIONS),
         }
     }
 
     /// Keeps the vehicles of `out` (verified at `ego_pose`) for the next frame's ranking.
     pub fn remember(&mut self, ego_pose: &Pose2, out: &DetectionSet) {
+        std::mem::swap(&mut self.previous, &mut self.older);
         self.previous.clear();
         let (c, s) = (ego_pose.theta.cos(), ego_pose.theta.sin());
         for d in out.detections.iter().take(self.previous.capacity()) {
             let (x, y) = (ego_pose.x + c * d.pose.x - s * d.pose.y, ego_pose.y + s * d.pose.x + c * d.pose.y);
-            self.previous.push((x, y, d.pose.theta + ego_pose.theta, d.loaded));
+            let before = self
+                .older
+                .iter()
+                .filter(|o| (o.x - x).hypot(o.y - y) <= 0.25)
+                .min_by(|a, b| (a.x - x).hypot(a.y - y).total_cmp(&(b.x - x).hypot(b.y - y)));
+            let (ox, oy, age) = match before {
+                // Keep the track's origin up to 8 frames back: the motion over 0.3 s beats noise.
+                Some(o) if o.age < 8 => (o.ox, o.oy, o.age + 1),
+                Some(o) => (o.ox + (o.x - o.ox) / 8.0, o.oy + (o.y - o.oy) / 8.0, o.age),
+                None => (x, y, 0),
+            };
+            self.previous.push(Track { x, y, theta: d.pose.theta + ego_pose.theta, loaded: d.loaded, ox, oy, age });
         }
     }
 

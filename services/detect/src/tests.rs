@@ -156,4 +156,16 @@ fn a_vehicle_of_the_previous_frame_ranks_its_outline_first() {
     // Seen from another ego pose, the map position is what counts.
     let moved = Pose2::new(ego.x + 0.5 * ego.theta.cos(), ego.y + 0.5 * ego.theta.sin(), ego.theta);
     assert!(seen_before(&v.previous, &moved, &candidate(2.5, 0.0, 0.0, true)));
+    // Once the track has moved (here 5 cm per frame along the ego's y axis), the orientation along
+    // the motion counts, whatever outline size: the one across it no longer continues the track.
+    for k in 1..=3 {
+        let mut next = DetectionSet::default();
+        let mut d = Detection::default();
+        d.pose = Pose2::new(3.0, 0.05 * k as f64, 0.0); // claimed heading across its motion
+        d.loaded = 1;
+        next.detections.push(d).unwrap();
+        v.remember(&ego, &next);
+    }
+    assert!(seen_before(&v.previous, &ego, &candidate(3.0, 0.15, std::f64::consts::FRAC_PI_2, false)));
+    assert!(!seen_before(&v.previous, &ego, &candidate(3.0, 0.15, 0.0, true)));
 }

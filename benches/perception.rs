@@ -28,6 +28,8 @@ fn scans(step: u64) -> Vec<LaserScan> {
 fn perception(c: &mut Criterion) {
     let steps: Vec<Vec<LaserScan>> = (0..16).map(|k| scans(k * 97)).collect();
     let mut chain = Chain::new(&ChainConfig::default());
+    // With the static map and track priors, as `swarm run` and `swarm eval` verify.
+    chain.verifier.set_static_map(&swarm::map_segments(&Scenario::livinglab().static_segments()));
     let mut out = DetectionSet::default();
 
     // Setup (simulation, earlier stages) stays outside the timed region.
@@ -70,6 +72,7 @@ fn perception(c: &mut Criterion) {
                 }
                 let t = Instant::now();
                 chain.detect(&pose, 3, &mut out);
+                chain.verifier.remember(&pose, &out);
                 total += t.elapsed();
             }
             total

@@ -101,24 +101,7 @@ impl OccupancyGrid {
         let (x0, y0) = ((sx - self.origin) / r, (sy - self.origin) / r);
         let (x1, y1) = ((ex - self.origin) / r, (ey - self.origin) / r);
         let (dx, dy) = (x1 - x0, y1 - y0);
-        let (mut t0, mut t1) = (0.0f64, 1.0f64);
-        for (p, q) in [(-dx, x0), (dx, n - x0), (-dy, y0), (dy, n - y0)] {
-            if p == 0.0 {
-                if q < 0.0 {
-                    return;
-                }
-            } else {
-                let t = q / p;
-                if p < 0.0 {
-                    t0 = t0.max(t);
-                } else {
-                    t1 = t1.min(t);
-                }
-            }
-        }
-        if t0 > t1 {
-            return;
-        }
+        let Some((t0, t1)) = clip((x0, y0), (x1, y1), (0.0, 0.0), (n, n)) else { return };
         let end_inside = t1 >= 1.0;
         let eps = 1e-9;
         let (cx, cy) = (x0 + t0 * dx, y0 + t0 * dy);
@@ -191,4 +174,26 @@ mod tests {
         assert_eq!(g.log_odds_at(2.013, 0.007), g.config().log_odds_max);
         assert_eq!(g.log_odds_at(1.013, 0.007), g.config().log_odds_min);
     }
+}
+
+/// Liang–Barsky: the parameter range `[t0, t1]` ⊆ [0, 1] of the segment `a → b` inside the box
+/// `lo … hi`, or `None` when it misses the box.
+pub(crate) fn clip(a: (f64, f64), b: (f64, f64), lo: (f64, f64), hi: (f64, f64)) -> Option<(f64, f64)> {
+    let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+    let (mut t0, mut t1) = (0.0f64, 1.0f64);
+    for (p, q) in [(-dx, a.0 - lo.0), (dx, hi.0 - a.0), (-dy, a.1 - lo.1), (dy, hi.1 - a.1)] {
+        if p == 0.0 {
+            if q < 0.0 {
+                return None;
+            }
+        } else {
+            let t = q / p;
+            if p < 0.0 {
+                t0 = t0.max(t);
+            } else {
+                t1 = t1.min(t);
+            }
+        }
+    }
+    (t0 <= t1).then_some((t0, t1))
 }

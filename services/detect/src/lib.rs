@@ -215,13 +215,18 @@ struct Track {
     age: u32,
 }
 
+/// A point of the ego frame at `ego_pose` in the map frame.
+fn to_map(ego_pose: &Pose2, x: f64, y: f64) -> (f64, f64) {
+    let (c, s) = (ego_pose.theta.cos(), ego_pose.theta.sin());
+    (ego_pose.x + c * x - s * y, ego_pose.y + s * x + c * y)
+}
+
 /// Whether candidate `c` (ego frame at `ego_pose`) continues a vehicle of the previous frame:
 /// centre within 0.25 m, and — once the track has moved 8 cm — a heading (mod π) within 25° of
 /// its motion, whichever outline size (a one-sided view cannot tell the sizes apart, the motion
 /// tells the orientation); before that, the same outline within 15° of the previous heading.
 fn seen_before(previous: &[Track], ego_pose: &Pose2, c: &VehicleCandidate) -> bool {
-    let (co, si) = (ego_pose.theta.cos(), ego_pose.theta.sin());
-    let (x, y) = (ego_pose.x + co * c.pose.x - si * c.pose.y, ego_pose.y + si * c.pose.x + co * c.pose.y);
+    let (x, y) = to_map(ego_pose, c.pose.x, c.pose.y);
     let theta = c.pose.theta + ego_pose.theta;
     let mod_pi = |a: f64| wrap(2.0 * a).abs() / 2.0; // front/back are the same outline
     previous.iter().any(|t| {
@@ -284,30 +289,10 @@ impl Rect {
         (t0 <= t1 && t1 > 0.0).then_some((t0.max(0.0), t1))
     }
 
-    /// Whether segment `m` passes through the rectangle (Liang–Barsky clipping in its frame).
+    /// Whether segment `m` passes through the rectangle (clipped in its frame).
     fn crossed_by(&self, m: &MapSegment) -> bool {
-        let (ax, ay) = self.local(m.x0, m.y0);
-        let (bx, by) = self.local(m.x1, m.y1);
-        let (dx, dy) = (bx - ax, by - ay);
-        let (mut t0, mut t1) = (0.0f64, 1.0f64);
-        for (p, q) in [(-dx, ax + self.half_length), (dx, self.half_length - ax), (-dy, ay + self.half_width), (dy, self.half_width - ay)] {
-            if p == 0.0 {
-                if q < 0.0 {
-                    return false;
-                }
-            } else {
-                let r = q / p;
-                if p < 0.0 {
-                    t0 = t0.max(r);
-                } else {
-                    t1 = t1.min(r);
-                }
-                if t0 > t1 {
-                    return false;
-                }
-            }
-        }
-        true
+        let (h, w) = (self.half_length, self.half_width);
+        grid::clip(self.local(m.x0, m.y0), self.local(m.x1, m.y1), (-h, -w), (h, w)).is_some()
     }
 
     fn corners(&self) -> [(f64, f64); 4] {
@@ -345,9 +330,8 @@ impl Verifier {
     pub fn remember(&mut self, ego_pose: &Pose2, out: &DetectionSet) {
         std::mem::swap(&mut self.previous, &mut self.older);
         self.previous.clear();
-        let (c, s) = (ego_pose.theta.cos(), ego_pose.theta.sin());
         for d in out.detections.iter().take(self.previous.capacity()) {
-            let (x, y) = (ego_pose.x + c * d.pose.x - s * d.pose.y, ego_pose.y + s * d.pose.x + c * d.pose.y);
+            let (x, y) = to_map(ego_pose, d.pose.x, d.pose.y);
             let before = self
                 .older
                 .iter()
@@ -530,12 +514,8 @@ impl Verifier {
         }
         let sc = &self.scores[best];
         let pose = Pose2::new(wx / wsum, wy / wsum, wrap(c.pose.theta + hs.atan2(hc)));
-        let (cs, sn) = (ego_pose.theta.cos(), ego_pose.theta.sin());
-        let map_pose = Pose2::new(
-            ego_pose.x + cs * pose.x - sn * pose.y,
-            ego_pose.y + sn * pose.x + cs * pose.y,
-            wrap(ego_pose.theta + pose.theta),
-        );
+        let (mx, my) = to_map(ego_pose, pose.x, pose.y);
+        let map_pose = Pose2::new(mx, my, wrap(ego_pose.theta + pose.theta));
         let mut d = Detection {
             pose,
             map_pose,

@@ -77,7 +77,15 @@ impl ErrorStats {
     pub fn of(errors: &[(i64, bool)]) -> Self {
         let mut ms: Vec<f64> = errors.iter().map(|(e, _)| e.unsigned_abs() as f64 / 1e6).collect();
         if ms.is_empty() {
-            return Self { max_ms: f64::NAN, min_ms: f64::NAN, mean_ms: f64::NAN, std_ms: f64::NAN, three_sigma_ms: f64::NAN, median_ms: f64::NAN, bound_coverage: 0.0 };
+            return Self {
+                max_ms: f64::NAN,
+                min_ms: f64::NAN,
+                mean_ms: f64::NAN,
+                std_ms: f64::NAN,
+                three_sigma_ms: f64::NAN,
+                median_ms: f64::NAN,
+                bound_coverage: 0.0,
+            };
         }
         ms.sort_by(f64::total_cmp);
         let n = ms.len() as f64;

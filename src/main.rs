@@ -304,7 +304,14 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             eprintln!("serving fleet time on {}", server.addr());
             signals.wait()?;
             let c = server.stop()?;
-            eprintln!("replied {}, dropped {} (truncated {}, malformed {}, wrong mode {})", c.replied, c.dropped(), c.truncated, c.malformed, c.wrong_mode);
+            eprintln!(
+                "replied {}, dropped {} (truncated {}, malformed {}, wrong mode {})",
+                c.replied,
+                c.dropped(),
+                c.truncated,
+                c.malformed,
+                c.wrong_mode
+            );
             Ok(())
         }
         Command::Netem { listen, upstream, profile, up, down, seed } => {

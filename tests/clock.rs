@@ -128,7 +128,12 @@ fn a_master_step_is_followed_within_10_s_and_a_lost_master_means_holdover_with_a
     assert_eq!(after.status, Status::Holdover);
     assert!(after.error_bound_ns > before.error_bound_ns);
     let in_30_s = client.filter.estimate(local.now() + 27_000_000_000);
-    eprintln!("bound synchronised {} µs, 3 s into holdover {} µs, at 30 s {} µs", before.error_bound_ns / 1000, after.error_bound_ns / 1000, in_30_s.error_bound_ns / 1000);
+    eprintln!(
+        "bound synchronised {} µs, 3 s into holdover {} µs, at 30 s {} µs",
+        before.error_bound_ns / 1000,
+        after.error_bound_ns / 1000,
+        in_30_s.error_bound_ns / 1000
+    );
     assert!(in_30_s.error_bound_ns > after.error_bound_ns + 2_000_000);
     // It still extrapolates well: the drift was learnt.
     assert!(error_now(&client) < 1_000_000);
@@ -163,13 +168,13 @@ fn malformed_truncated_replayed_and_wrong_mode_packets_are_counted_and_dropped()
     let mut v1 = encode(good);
     v1[0] = (1 << 3) | 4;
     let datagrams: Vec<Vec<u8>> = vec![
-        vec![0x24; 20],                                     // truncated
-        vec![0u8; 1500],                                    // oversized
-        v1.to_vec(),                                        // version 1: malformed
-        buf[..n].to_vec(),                                  // our own request echoed: wrong mode
+        vec![0x24; 20],                                       // truncated
+        vec![0u8; 1500],                                      // oversized
+        v1.to_vec(),                                          // version 1: malformed
+        buf[..n].to_vec(),                                    // our own request echoed: wrong mode
         encode(Packet { origin_ts: 12345, ..good }).to_vec(), // not our request: bogus origin
-        encode(good).to_vec(),                              // the answer
-        encode(good).to_vec(),                              // the same again: replayed
+        encode(good).to_vec(),                                // the answer
+        encode(good).to_vec(),                                // the same again: replayed
     ];
     for d in &datagrams {
         fake.send_to(d, client_addr).unwrap();
@@ -251,7 +256,13 @@ fn start_chrony_server(dir: &Path, port: u16) -> Killed {
     // chronyd drops privileges: the folder must be writable for its user.
     let _ = Command::new("chmod").arg("777").arg(dir).status();
     Killed(
-        Command::new(chronyd().unwrap()).args(["-x", "-d", "-f"]).arg(&conf).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap(),
+        Command::new(chronyd().unwrap())
+            .args(["-x", "-d", "-f"])
+            .arg(&conf)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
     )
 }
 
@@ -303,7 +314,12 @@ fn our_client_agrees_with_chrony_within_1_ms() {
             std::thread::sleep(Duration::from_millis(50));
         }
         let s = clock.state().unwrap();
-        eprintln!("against chronyd: worst |fleet − chrony| {} µs, bound {} µs, 40/40 covered: {}", worst / 1000, s.error_bound_ns / 1000, covered == 40);
+        eprintln!(
+            "against chronyd: worst |fleet − chrony| {} µs, bound {} µs, 40/40 covered: {}",
+            worst / 1000,
+            s.error_bound_ns / 1000,
+            covered == 40
+        );
         assert!(worst < 1_000_000, "{worst} ns");
         assert!(covered >= 39);
         assert_eq!(s.vehicle_id, 3);

@@ -57,6 +57,7 @@ fn a_rear_scanner_plugin_is_supervised_and_merged() {
     let plugin = status.stages.iter().find(|s| s.name == "rear-scanner").unwrap();
     assert_eq!(plugin.state, "running");
     assert!(plugin.out_per_s > 10.0, "{plugin:?}");
+    assert!(plugin.max_rss_mib > 1.0 && plugin.max_rss_mib <= 20.0, "{plugin:?}");
     // Per ego frame the gate now merges three scans: two peers and the rear scanner.
     let detect = status.stages.iter().find(|s| s.name == "detect").unwrap();
     let frames = detect.counters[0] + detect.counters[1] + detect.counters[2];

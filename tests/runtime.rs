@@ -63,12 +63,18 @@ fn detections_arrive_and_match_the_simulated_ground_truth() {
     std::thread::sleep(Duration::from_secs(3));
     let after = instance.status().unwrap();
     for name in ["transform", "segment", "classify", "detect"] {
-        let (b, a) = (before.stages.iter().find(|s| s.name == name).unwrap(), after.stages.iter().find(|s| s.name == name).unwrap());
+        let (b, a) =
+            (before.stages.iter().find(|s| s.name == name).unwrap(), after.stages.iter().find(|s| s.name == name).unwrap());
         let allocations = a.allocations - b.allocations;
         let published = (a.out_per_s * 3.0) as u64 + 15; // messages + heartbeats in 3 s
         eprintln!("{name}: {allocations} allocations in 3 s, ~{published} messages published");
         assert!(b.allocations > 0, "{name}: allocations not counted");
         assert!(allocations as f64 <= 1.3 * published as f64, "{name}: {allocations} allocations for ~{published} messages");
+    }
+    // Resident memory per stage process ≤ 20 MiB (its peak, reported in every heartbeat).
+    for s in &after.stages {
+        eprintln!("{}: peak resident {:.1} MiB", s.name, s.max_rss_mib);
+        assert!(s.max_rss_mib > 1.0 && s.max_rss_mib <= 20.0, "{}: peak resident {:.1} MiB", s.name, s.max_rss_mib);
     }
     // The default vehicle is the fleet master: its clock stage publishes a synchronised state.
     let clock = instance.status().unwrap().clock.expect("clock state in the status");

@@ -34,7 +34,8 @@ pub fn fleet_time_at(state: &ClockState, host_ns: i64) -> FleetTime {
     let ns = host_ns.saturating_add(state.offset_ns).saturating_add(drift);
     let growth = if state.bound_growth_ns_per_s.is_finite() { state.bound_growth_ns_per_s.max(0.0) } else { f64::INFINITY };
     let grown = state.error_bound_ns as f64 + growth * (dt.unsigned_abs() as f64 / 1e9);
-    let bound = if status == ClockStatus::Unsynchronised || state.error_bound_ns < 0 || grown >= FleetStamp::UNSYNCHRONISED as f64 {
+    let bound = if status == ClockStatus::Unsynchronised || state.error_bound_ns < 0 || grown >= FleetStamp::UNSYNCHRONISED as f64
+    {
         FleetStamp::UNSYNCHRONISED
     } else {
         grown as i64

@@ -118,7 +118,12 @@ pub fn wait_any(bells: &[(&Doorbell, u32)], deadline: Option<Instant>) {
     let n = bells.len().min(MAX_BELLS);
     let mut waitv: [FutexWaitv; MAX_BELLS] = std::array::from_fn(|_| FutexWaitv { val: 0, uaddr: 0, flags: 0, reserved: 0 });
     for (w, (bell, seen)) in waitv.iter_mut().zip(bells) {
-        *w = FutexWaitv { val: u64::from(*seen), uaddr: &bell.bell().rings as *const AtomicU32 as u64, flags: FUTEX2_SIZE_U32, reserved: 0 };
+        *w = FutexWaitv {
+            val: u64::from(*seen),
+            uaddr: &bell.bell().rings as *const AtomicU32 as u64,
+            flags: FUTEX2_SIZE_U32,
+            reserved: 0,
+        };
     }
     let timeout = deadline.map(|d| {
         // futex_waitv takes an absolute CLOCK_MONOTONIC instant. `Instant` is read first, so the

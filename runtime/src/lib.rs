@@ -18,10 +18,10 @@ mod metrics;
 mod pairing;
 mod stage;
 
-pub use iceoryx2;
-pub use iceoryx2_bb_posix;
 pub use clock::{FleetClock, FleetTime};
 pub use doorbell::Doorbell;
+pub use iceoryx2;
+pub use iceoryx2_bb_posix;
 pub use metrics::LatencyHistogram;
 pub use pairing::{Pairing, ScanKey};
 pub use stage::{set_allocation_counter, Event, Flow, Stage, StageCounters, StopReason, HEARTBEAT};

@@ -231,7 +231,48 @@ fn publish_status(
         s.latency_ns = [c.latency.percentile_ns(50.0), c.latency.percentile_ns(99.0), c.latency.max_ns()];
         s.counters = c.counters;
         s.allocations = ALLOCATIONS.get().map_or(0, |count| count());
+        s.max_resident_bytes = max_resident_bytes();
         true
     })?;
     Ok(())
+}
+
+/// Peak resident set size of this process (bytes), `VmHWM` of /proc/self/status, read into a
+/// stack buffer (no allocation); 0 when unreadable. (`getrusage`'s `ru_maxrss` would not do: it
+/// keeps the supervisor's peak across fork and exec.)
+fn max_resident_bytes() -> u64 {
+    let mut buf = [0u8; 4096];
+    // SAFETY: plain open/read/close into a local buffer.
+    let len = unsafe {
+        let fd = libc::open(c"/proc/self/status".as_ptr(), libc::O_RDONLY | libc::O_CLOEXEC);
+        if fd < 0 {
+            return 0;
+        }
+        let n = libc::read(fd, buf.as_mut_ptr().cast(), buf.len());
+        libc::close(fd);
+        n.max(0) as usize
+    };
+    vm_hwm_bytes(&buf[..len]).unwrap_or(0)
+}
+
+/// The `VmHWM:   1234 kB` line of a /proc/PID/status text, in bytes.
+fn vm_hwm_bytes(status: &[u8]) -> Option<u64> {
+    let text = std::str::from_utf8(status).ok()?;
+    let line = text.lines().find_map(|l| l.strip_prefix("VmHWM:"))?;
+    let kib: u64 = line.trim().strip_suffix("kB")?.trim().parse().ok()?;
+    Some(kib * 1024)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn peak_resident_memory_is_read_from_proc_status() {
+        assert_eq!(vm_hwm_bytes(b"Name:\tx\nVmPeak:\t  9000 kB\nVmHWM:\t    7224 kB\nVmRSS:\t 7000 kB\n"), Some(7224 * 1024));
+        assert_eq!(vm_hwm_bytes(b"Name:\tx\n"), None);
+        assert_eq!(vm_hwm_bytes(b"VmHWM:\tlots\n"), None);
+        let own = max_resident_bytes();
+        assert!(own > 100 * 1024 && own < 1 << 34, "{own}");
+    }
 }

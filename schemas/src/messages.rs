@@ -456,6 +456,8 @@ pub struct StageStatus {
     /// Heap allocations of the process so far (0 when its binary does not count them): flat in
     /// steady state when the per-scan path allocates nothing.
     pub allocations: u64,
+    /// Peak resident set size of the process (bytes): the most memory it has held.
+    pub max_resident_bytes: u64,
 }
 
 impl StageStatus {

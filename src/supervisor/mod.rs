@@ -92,6 +92,9 @@ pub struct StageReport {
     /// Heap allocations of the stage process so far (0: not counted).
     #[serde(default)]
     pub allocations: u64,
+    /// Peak resident memory of the stage process (MiB).
+    #[serde(default)]
+    pub max_rss_mib: f64,
 }
 
 /// The status file `swarm status` reads.
@@ -542,6 +545,7 @@ fn report(prefix: &str, started: Instant, detection_sets: u64, stages: &mut [Sup
                 p99_us: st.latency_ns[1] as f64 / 1e3,
                 counters: st.counters,
                 allocations: st.allocations,
+                max_rss_mib: st.max_resident_bytes as f64 / (1024.0 * 1024.0),
             }
         })
         .collect();
@@ -602,13 +606,24 @@ pub fn print_status(prefix: &str) -> Result<(), Box<dyn std::error::Error>> {
         );
     }
     println!(
-        "{:<14} {:>7} {:<10} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>8}",
-        "stage", "pid", "state", "restarts", "in/s", "out/s", "dropped", "rejected", "p50 µs", "p99 µs", "allocs"
+        "{:<14} {:>7} {:<10} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>8} {:>8}",
+        "stage", "pid", "state", "restarts", "in/s", "out/s", "dropped", "rejected", "p50 µs", "p99 µs", "allocs", "rss MiB"
     );
     for s in &r.stages {
         println!(
-            "{:<14} {:>7} {:<10} {:>8} {:>8.1} {:>8.1} {:>8} {:>8} {:>9.1} {:>9.1} {:>8}",
-            s.name, s.pid, s.state, s.restarts, s.in_per_s, s.out_per_s, s.dropped, s.rejected, s.p50_us, s.p99_us, s.allocations
+            "{:<14} {:>7} {:<10} {:>8} {:>8.1} {:>8.1} {:>8} {:>8} {:>9.1} {:>9.1} {:>8} {:>8.1}",
+            s.name,
+            s.pid,
+            s.state,
+            s.restarts,
+            s.in_per_s,
+            s.out_per_s,
+            s.dropped,
+            s.rejected,
+            s.p50_us,
+            s.p99_us,
+            s.allocations,
+            s.max_rss_mib
         );
     }
     Ok(())

@@ -252,7 +252,10 @@ mod tests {
         let stale = reply_to(&old, t1 + 52_000_000, t1 + 52_000_000);
         assert_eq!(c.on_datagram(&stale, 48, t1 + 104_000_000), Err(Dropped::BogusOrigin));
         let k = c.counters;
-        assert_eq!((k.sent, k.accepted, k.lost, k.truncated, k.malformed, k.wrong_mode, k.replayed, k.bogus_origin), (3, 1, 1, 2, 1, 1, 1, 1));
+        assert_eq!(
+            (k.sent, k.accepted, k.lost, k.truncated, k.malformed, k.wrong_mode, k.replayed, k.bogus_origin),
+            (3, 1, 1, 2, 1, 1, 1, 1)
+        );
         assert_eq!(k.dropped(), 6);
     }
 

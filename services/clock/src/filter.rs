@@ -44,9 +44,8 @@ impl Ema {
 
     /// The error bound of the smoothed offset at local instant `local_ns` (ns).
     pub fn bound_ns(&self, local_ns: i64) -> i64 {
-        self.value.map_or(i64::MAX, |(_, half_delay, t)| {
-            (half_delay + self.max_drift_ppm * 1e-6 * (local_ns as f64 - t).abs()) as i64
-        })
+        self.value
+            .map_or(i64::MAX, |(_, half_delay, t)| (half_delay + self.max_drift_ppm * 1e-6 * (local_ns as f64 - t).abs()) as i64)
     }
 }
 

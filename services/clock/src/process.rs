@@ -197,14 +197,32 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                         Status::Synchronised => ClockStatus::Synchronised,
                         Status::Holdover => ClockStatus::Holdover,
                     };
-                    publish(&out, cfg.vehicle, h, e.offset_ns + (local - h), e.drift_ppb + clock.drift_ppb, e.error_bound_ns, growth, status)?;
+                    publish(
+                        &out,
+                        cfg.vehicle,
+                        h,
+                        e.offset_ns + (local - h),
+                        e.drift_ppb + clock.drift_ppb,
+                        e.error_bound_ns,
+                        growth,
+                        status,
+                    )?;
                     let k = client.client.counters;
                     let c = stage.counters_mut();
                     c.messages_in = k.accepted;
                     c.messages_out += 1;
                     c.dropped = k.lost;
                     c.rejected = k.dropped();
-                    c.counters = [k.truncated, k.malformed, k.wrong_mode, k.replayed, k.bogus_origin, k.kiss, k.absurd, client.filter.steps()];
+                    c.counters = [
+                        k.truncated,
+                        k.malformed,
+                        k.wrong_mode,
+                        k.replayed,
+                        k.bogus_origin,
+                        k.kiss,
+                        k.absurd,
+                        client.filter.steps(),
+                    ];
                     c.processed(start);
                 }
                 if beat {

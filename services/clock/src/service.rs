@@ -185,7 +185,10 @@ impl ClientLoop {
         Ok(Self {
             socket: StampedSocket::bind(any)?,
             config,
-            client: Client::new(crate::soft_clock::host_now_ns() as u64 ^ u64::from(std::process::id()), config.max_delay.as_nanos() as i64),
+            client: Client::new(
+                crate::soft_clock::host_now_ns() as u64 ^ u64::from(std::process::id()),
+                config.max_delay.as_nanos() as i64,
+            ),
             filter: MinDelayFilter::new(config.filter),
             next_poll: Instant::now(),
             buf: Box::new([0; MAX_DATAGRAM + 1]),

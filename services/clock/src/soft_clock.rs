@@ -65,7 +65,8 @@ mod tests {
 
     #[test]
     fn offset_drift_step_and_inverse() {
-        let c = SoftClock { offset_ns: 250_000_000, drift_ppb: 20_000.0, epoch_host_ns: 0, step: Some((5_000_000_000, 100_000_000)) };
+        let c =
+            SoftClock { offset_ns: 250_000_000, drift_ppb: 20_000.0, epoch_host_ns: 0, step: Some((5_000_000_000, 100_000_000)) };
         assert_eq!(c.at(0), 250_000_000);
         assert_eq!(c.at(1_000_000_000), 1_250_020_000);
         assert_eq!(c.at(6_000_000_000), 6_000_000_000 + 250_000_000 + 120_000 + 100_000_000);

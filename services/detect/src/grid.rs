@@ -61,7 +61,7 @@ impl OccupancyGrid {
         let fx = (x - self.origin) / self.config.resolution;
         let fy = (y - self.origin) / self.config.resolution;
         let n = self.cells_per_side as f64;
-        (fx >= 0.0 && fy >= 0.0 && fx < n && fy < n).then(|| (fx as usize, fy as usize))
+        (fx >= 0.0 && fy >= 0.0 && fx < n && fy < n).then_some((fx as usize, fy as usize))
     }
 
     /// Centre of cell `(i, j)`.
@@ -137,6 +137,28 @@ impl OccupancyGrid {
     }
 }
 
+/// Liang–Barsky: the parameter range `[t0, t1]` ⊆ [0, 1] of the segment `a → b` inside the box
+/// `lo … hi`, or `None` when it misses the box.
+pub(crate) fn clip(a: (f64, f64), b: (f64, f64), lo: (f64, f64), hi: (f64, f64)) -> Option<(f64, f64)> {
+    let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+    let (mut t0, mut t1) = (0.0f64, 1.0f64);
+    for (p, q) in [(-dx, a.0 - lo.0), (dx, hi.0 - a.0), (-dy, a.1 - lo.1), (dy, hi.1 - a.1)] {
+        if p == 0.0 {
+            if q < 0.0 {
+                return None;
+            }
+        } else {
+            let t = q / p;
+            if p < 0.0 {
+                t0 = t0.max(t);
+            } else {
+                t1 = t1.min(t);
+            }
+        }
+    }
+    (t0 <= t1).then_some((t0, t1))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -174,26 +196,4 @@ mod tests {
         assert_eq!(g.log_odds_at(2.013, 0.007), g.config().log_odds_max);
         assert_eq!(g.log_odds_at(1.013, 0.007), g.config().log_odds_min);
     }
-}
-
-/// Liang–Barsky: the parameter range `[t0, t1]` ⊆ [0, 1] of the segment `a → b` inside the box
-/// `lo … hi`, or `None` when it misses the box.
-pub(crate) fn clip(a: (f64, f64), b: (f64, f64), lo: (f64, f64), hi: (f64, f64)) -> Option<(f64, f64)> {
-    let (dx, dy) = (b.0 - a.0, b.1 - a.1);
-    let (mut t0, mut t1) = (0.0f64, 1.0f64);
-    for (p, q) in [(-dx, a.0 - lo.0), (dx, hi.0 - a.0), (-dy, a.1 - lo.1), (dy, hi.1 - a.1)] {
-        if p == 0.0 {
-            if q < 0.0 {
-                return None;
-            }
-        } else {
-            let t = q / p;
-            if p < 0.0 {
-                t0 = t0.max(t);
-            } else {
-                t1 = t1.min(t);
-            }
-        }
-    }
-    (t0 <= t1).then_some((t0, t1))
 }

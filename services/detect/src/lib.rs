@@ -570,11 +570,11 @@ impl Verifier {
             }
             let table = &self.ranges[s * MAX_BEAMS..(s + 1) * MAX_BEAMS];
             let mut scan_support = 0.0;
-            for beam in first as usize..=last as usize {
+            for (beam, &range) in table.iter().enumerate().take(last as usize + 1).skip(first as usize) {
                 let a = st + p.angle_min as f64 + beam as f64 * inc;
                 let d = (a.cos(), a.sin());
                 let Some((grown_in, grown_out)) = grown.ray((sx, sy), d) else { continue };
-                let z = table[beam] as f64;
+                let z = range as f64;
                 match rect.ray((sx, sy), d) {
                     Some((t_in, _)) => {
                         if z.is_nan() {

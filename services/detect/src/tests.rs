@@ -122,7 +122,7 @@ fn the_static_map_rejects_outlines_on_or_inside_it_and_keeps_those_beside_it() {
     let map: Vec<MapSegment> = rect(0.0, -1.0, 5.0, 0.0).into_iter().chain(rect(7.85, -0.15, 8.15, 0.15)).collect();
     v.set_static_map(&map);
     v.static_local.extend(map.iter().map(|m| m.into_frame(&Pose2::default()))); // ego at the map origin
-    // A rack corner read as an L-shape: the outline's two sides are the rack's faces.
+                                                                                // A rack corner read as an L-shape: the outline's two sides are the rack's faces.
     assert!(v.on_static_map(&candidate(0.35, -0.25, 0.0, false)));
     // Overlapping the pillar: something stands inside the body.
     assert!(v.on_static_map(&candidate(8.2, 0.1, 0.3, false)));

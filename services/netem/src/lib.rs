@@ -286,7 +286,12 @@ fn forward(
         let ts = timeout.map(|d| libc::timespec { tv_sec: d.as_secs() as libc::time_t, tv_nsec: d.subsec_nanos() as _ });
         // SAFETY: fds is a live array of pollfd; ts lives across the call.
         let r = unsafe {
-            libc::ppoll(fds.as_mut_ptr(), fds.len() as libc::nfds_t, ts.as_ref().map_or(std::ptr::null(), |t| t), std::ptr::null())
+            libc::ppoll(
+                fds.as_mut_ptr(),
+                fds.len() as libc::nfds_t,
+                ts.as_ref().map_or(std::ptr::null(), |t| t),
+                std::ptr::null(),
+            )
         };
         if r < 0 {
             let e = io::Error::last_os_error();
@@ -359,7 +364,10 @@ mod tests {
     #[test]
     fn models_parse_and_bad_ones_are_named() {
         assert_eq!(Link::parse("const:2").unwrap(), Link { delay: Delay::Constant { ms: 2.0 }, loss: 0.0 });
-        assert_eq!(Link::parse("normal:5,3/loss=0.1").unwrap(), Link { delay: Delay::Normal { mean_ms: 5.0, std_ms: 3.0 }, loss: 0.1 });
+        assert_eq!(
+            Link::parse("normal:5,3/loss=0.1").unwrap(),
+            Link { delay: Delay::Normal { mean_ms: 5.0, std_ms: 3.0 }, loss: 0.1 }
+        );
         assert!(matches!(Link::parse("bursty:1,4,0.05,20").unwrap().delay, Delay::Bursty { .. }));
         for bad in ["", "const", "const:-1", "normal:5", "bursty:1,0,0.1,2", "fast:1", "const:1/loss=2", "const:nan"] {
             assert!(Link::parse(bad).is_err(), "{bad}");

@@ -232,7 +232,10 @@ impl StreamParser {
                 _ => usize::MAX,
             };
             let total = if extra == usize::MAX { 0 } else { 4 + 2 * (size_words + extra) };
-            if b[8] != 0xFF || !(b[9] == 0x07 || b[9] == 0x08) || total < HEADER_LEN + 2 || total > MAX_TELEGRAM || total % 2 != 0
+            if b[8] != 0xFF
+                || !(b[9] == 0x07 || b[9] == 0x08)
+                || !(HEADER_LEN + 2..=MAX_TELEGRAM).contains(&total)
+                || total % 2 != 0
             {
                 // Not a header after all (zeros inside data, or a corrupt header): skip a byte.
                 self.counts.bad_header += 1;

@@ -67,23 +67,6 @@ pub fn push_box(walls: &mut Vec<Wall>, pose: &Pose2, length: f64, width: f64, ow
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn nearest_hit_and_exclusion() {
-        let mut walls = Vec::new();
-        push_box(&mut walls, &Pose2::new(3.0, 0.0, 0.0), 1.0, 1.0, Owner::Vehicle(1));
-        push_box(&mut walls, &Pose2::new(0.0, 0.0, 0.0), 10.0, 10.0, Owner::Static);
-        let hit = cast((0.0, 0.0), (1.0, 0.0), &walls, None).unwrap();
-        assert!((hit.0 - 2.5).abs() < 1e-12 && hit.1 == Owner::Vehicle(1));
-        let hit = cast((0.0, 0.0), (1.0, 0.0), &walls, Some(Owner::Vehicle(1))).unwrap();
-        assert!((hit.0 - 5.0).abs() < 1e-12 && hit.1 == Owner::Static);
-        assert!(cast((0.0, 0.0), (0.0, 1.0), &walls[..4], None).is_none());
-    }
-}
-
 /// A noise-free scan from a sensor at the origin of its frame (`sensor` in the target frame) as
 /// points of the target frame, readings rounded to `resolution`: a test fixture builder for the
 /// stage libraries, which work on [`PointScan`](swarm_schemas::PointScan)s.
@@ -118,4 +101,21 @@ pub fn cast_point_scan(
         }
     }
     scan
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nearest_hit_and_exclusion() {
+        let mut walls = Vec::new();
+        push_box(&mut walls, &Pose2::new(3.0, 0.0, 0.0), 1.0, 1.0, Owner::Vehicle(1));
+        push_box(&mut walls, &Pose2::new(0.0, 0.0, 0.0), 10.0, 10.0, Owner::Static);
+        let hit = cast((0.0, 0.0), (1.0, 0.0), &walls, None).unwrap();
+        assert!((hit.0 - 2.5).abs() < 1e-12 && hit.1 == Owner::Vehicle(1));
+        let hit = cast((0.0, 0.0), (1.0, 0.0), &walls, Some(Owner::Vehicle(1))).unwrap();
+        assert!((hit.0 - 5.0).abs() < 1e-12 && hit.1 == Owner::Static);
+        assert!(cast((0.0, 0.0), (0.0, 1.0), &walls[..4], None).is_none());
+    }
 }

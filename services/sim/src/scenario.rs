@@ -215,6 +215,8 @@ impl Scenario {
         self.vehicles.iter().find(|v| v.id == id)
     }
 
+    // `!(x > 0.0)` on purpose: NaN fails every check.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     fn validate(&self) -> Result<(), ScenarioError> {
         let bad = |m: String| Err(ScenarioError::Invalid(m));
         self.sensor.model.validate().map_err(ScenarioError::Invalid)?;

@@ -83,11 +83,10 @@ fn steady_state_chain_does_not_allocate() {
 }
 
 /// The runtime's per-message path — loan, write in place, send, ring; doorbell wait; receive —
-/// allocates nothing of ours once the topic is connected. iceoryx2 0.10 itself allocates one
-/// 48-byte `Rc` per loan (`SampleMutUninit`'s shared state, `ChunkMutSharedState::new`): exactly
-/// one allocation per published message, which this test pins down.
+/// allocates nothing once the topic is connected. (With iceoryx2's own `ipc::Service` each loan
+/// would allocate a 48-byte `Rc`; the runtime's service variant pools it.)
 #[test]
-fn steady_state_publish_and_receive_allocate_only_iceoryx2s_loan_state() {
+fn steady_state_publish_and_receive_allocate_nothing() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let prefix = format!("tnoalloc{}_", std::process::id());
     let rt = swarm_runtime::Runtime::new(&prefix, "noalloc").unwrap();
@@ -116,5 +115,5 @@ fn steady_state_publish_and_receive_allocate_only_iceoryx2s_loan_state() {
     let n = ALLOCATIONS.load(Ordering::SeqCst);
     drop((out, sub, rt));
     swarm_runtime::cleanup_instance(&prefix).unwrap();
-    assert_eq!(n, 200, "{n} allocations in 200 publish/receive steps (iceoryx2: one per loan)");
+    assert_eq!(n, 0, "{n} allocations in 200 publish/receive steps");
 }

@@ -57,19 +57,18 @@ fn detections_arrive_and_match_the_simulated_ground_truth() {
     }
     assert!(detections > 30, "{detections} detections");
     assert!(correct as f64 >= 0.9 * detections as f64, "{correct} of {detections} detections match the ground truth");
-    // Heap allocations in the stage processes (counted by the `swarm` binary's allocator) grow
-    // with the messages published — iceoryx2 0.10 allocates one per loan — not beyond.
+    // No heap allocation per scan in any stage process in steady state (counted by the `swarm`
+    // binary's allocator and reported in every heartbeat): flat over 3 s of scans.
     let before = instance.status().unwrap();
     std::thread::sleep(Duration::from_secs(3));
     let after = instance.status().unwrap();
-    for name in ["transform", "segment", "classify", "detect"] {
-        let (b, a) =
-            (before.stages.iter().find(|s| s.name == name).unwrap(), after.stages.iter().find(|s| s.name == name).unwrap());
+    for a in &after.stages {
+        let b = before.stages.iter().find(|s| s.name == a.name).unwrap();
         let allocations = a.allocations - b.allocations;
-        let published = (a.out_per_s * 3.0) as u64 + 15; // messages + heartbeats in 3 s
-        eprintln!("{name}: {allocations} allocations in 3 s, ~{published} messages published");
-        assert!(b.allocations > 0, "{name}: allocations not counted");
-        assert!(allocations as f64 <= 1.3 * published as f64, "{name}: {allocations} allocations for ~{published} messages");
+        eprintln!("{}: {allocations} allocations in 3 s, {:.0} messages/s in, {:.0} out", a.name, a.in_per_s, a.out_per_s);
+        assert!(b.allocations > 0, "{}: allocations not counted", a.name);
+        // ~75 scans per scanner in 3 s; a buffer reaching a new high-water mark may still grow once.
+        assert!(allocations <= 2, "{}: {allocations} allocations in 3 s of steady state", a.name);
     }
     // Resident memory per stage process ≤ 20 MiB (its peak, reported in every heartbeat).
     for s in &after.stages {

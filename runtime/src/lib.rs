@@ -16,6 +16,7 @@ pub mod clock;
 pub mod doorbell;
 mod metrics;
 mod pairing;
+pub mod service_variant;
 mod stage;
 
 pub use clock::{FleetClock, FleetTime};
@@ -24,6 +25,7 @@ pub use iceoryx2;
 pub use iceoryx2_bb_posix;
 pub use metrics::LatencyHistogram;
 pub use pairing::{Pairing, ScanKey};
+pub use service_variant::Ipc;
 pub use stage::{set_allocation_counter, Event, Flow, Stage, StageCounters, StopReason, HEARTBEAT};
 
 use core::fmt::Debug;
@@ -103,7 +105,7 @@ mod qos {
 
 /// One iceoryx2 node of a runtime instance.
 pub struct Runtime {
-    node: Node<ipc::Service>,
+    node: Node<Ipc>,
     config: Config,
     prefix: String,
 }
@@ -113,11 +115,8 @@ impl Runtime {
     pub fn new(prefix: &str, name: &str) -> Result<Self, RuntimeError> {
         let config = ipc_config(prefix)?;
         let node_name = NodeName::new(name).map_err(|_| RuntimeError::InvalidName(name.to_string()))?;
-        let node = NodeBuilder::new()
-            .name(&node_name)
-            .config(&config)
-            .create::<ipc::Service>()
-            .map_err(ipc(format!("create node {name}")))?;
+        let node =
+            NodeBuilder::new().name(&node_name).config(&config).create::<Ipc>().map_err(ipc(format!("create node {name}")))?;
         Ok(Self { node, config, prefix: prefix.to_string() })
     }
 
@@ -133,7 +132,7 @@ impl Runtime {
     }
 
     /// The iceoryx2 node.
-    pub fn node(&self) -> &Node<ipc::Service> {
+    pub fn node(&self) -> &Node<Ipc> {
         &self.node
     }
 
@@ -149,7 +148,7 @@ impl Runtime {
     fn pubsub_service<T: ZeroCopySend + Debug + 'static>(
         &self,
         topic: &str,
-    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, RuntimeError> {
+    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>, RuntimeError> {
         self.node
             .service_builder(&Self::service_name(topic)?)
             .publish_subscribe::<T>()
@@ -191,7 +190,7 @@ impl Runtime {
 
 /// Publishing side of a topic.
 pub struct Publisher<T: ZeroInit> {
-    publisher: iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>,
+    publisher: iceoryx2::port::publisher::Publisher<Ipc, T, ()>,
     bell: Doorbell,
     topic: String,
 }
@@ -228,13 +227,13 @@ impl<T: ZeroInit> Publisher<T> {
 
 /// Receiving side of a topic; its doorbell wakes a [`Stage`].
 pub struct Subscriber<T: ZeroInit> {
-    subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>,
+    subscriber: iceoryx2::port::subscriber::Subscriber<Ipc, T, ()>,
     bell: Doorbell,
     topic: String,
 }
 
 /// A received message, borrowed from shared memory until dropped.
-pub type Received<T> = Sample<ipc::Service, T, ()>;
+pub type Received<T> = Sample<Ipc, T, ()>;
 
 impl<T: ZeroInit> Subscriber<T> {
     /// The doorbell its publishers ring after each send (to wait on, see [`doorbell::wait_any`]).
@@ -308,7 +307,7 @@ pub fn key_of(h: &swarm_schemas::Header) -> ScanKey {
 pub fn remove_dead_nodes(prefix: &str) -> Result<usize, RuntimeError> {
     let config = ipc_config(prefix)?;
     let mut dead = Vec::new();
-    Node::<ipc::Service>::list(&config, |state| {
+    Node::<Ipc>::list(&config, |state| {
         if let NodeState::Dead(view) = state {
             dead.push(view);
         }
@@ -326,7 +325,7 @@ pub fn remove_dead_nodes(prefix: &str) -> Result<usize, RuntimeError> {
 pub fn alive_nodes(prefix: &str) -> Result<usize, RuntimeError> {
     let config = ipc_config(prefix)?;
     let mut alive = 0;
-    Node::<ipc::Service>::list(&config, |state| {
+    Node::<Ipc>::list(&config, |state| {
         if matches!(state, NodeState::Alive(_)) {
             alive += 1;
         }

@@ -182,7 +182,8 @@ impl Simulator {
         truth: &mut ScanTruth,
     ) {
         let sc = &self.scenario;
-        let spec = sc.vehicle(id).expect("vehicle exists").clone();
+        let spec = sc.vehicle(id).expect("vehicle exists");
+        let (clock_drift_ppm, clock_offset_s) = (spec.clock_drift_ppm, spec.clock_offset_s); // not the spec: it owns strings
         let sensor = sc.sensor;
         let mut rng = rand::rngs::StdRng::seed_from_u64(
             sc.seed
@@ -192,7 +193,7 @@ impl Simulator {
         );
 
         truth.time_s = t;
-        truth.local_clock_ns = (((t * (1.0 + spec.clock_drift_ppm * 1e-6)) + spec.clock_offset_s) * 1e9) as i64;
+        truth.local_clock_ns = (((t * (1.0 + clock_drift_ppm * 1e-6)) + clock_offset_s) * 1e9) as i64;
         self.vehicle_states(t, &mut truth.vehicles);
         truth.beams_on.clear();
         truth.beams_on.resize(truth.vehicles.len(), 0);

@@ -10,6 +10,8 @@
 //!   count messages, time the processing, publish a heartbeat ([`StageStatus`]) for the
 //!   supervisor, stop cleanly on SIGINT/SIGTERM.
 //! - [`FleetClock`]: `now()` in fleet time with its error bound, from the clock service's state.
+//! - [`Ipc`]: the iceoryx2 service variant all of this runs on — `ipc::Service`'s shared memory,
+//!   with per-sample handles from a pool, so publishing allocates nothing.
 #![deny(missing_docs)]
 
 pub mod clock;

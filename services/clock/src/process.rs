@@ -163,8 +163,9 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     c.counters[..3].copy_from_slice(&[sc.truncated, sc.malformed, sc.wrong_mode]);
                     stage.heartbeat()?;
                 }
-                let start = Instant::now();
-                if server.serve_once(next_beat.saturating_duration_since(start))? {
+                if let Some(d) = server.receive(next_beat.saturating_duration_since(Instant::now()))? {
+                    let start = Instant::now(); // processing, not the wait
+                    server.answer(&d);
                     stage.counters_mut().messages_in += 1;
                     stage.counters_mut().processed(start);
                 }
@@ -184,8 +185,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
             let mut next_beat = Instant::now();
             while !stage.termination_requested() {
                 let beat = Instant::now() >= next_beat;
-                let start = Instant::now();
                 let event = if beat { ClientEvent::Timeout } else { client.step(next_beat)? };
+                let start = Instant::now(); // processing, not the wait in `step`
                 if matches!(event, ClientEvent::Sample { .. }) || beat {
                     let h = host_now_ns();
                     let local = clock.at(h);

@@ -42,14 +42,6 @@ impl ServerLoop {
         self.socket.local_addr()
     }
 
-    /// Waits up to `timeout` for one datagram and answers it if it is a request. Returns whether a
-    /// datagram came.
-    pub fn serve_once(&mut self, timeout: Duration) -> io::Result<bool> {
-        let Some(d) = self.receive(timeout)? else { return Ok(false) };
-        self.answer(&d);
-        Ok(true)
-    }
-
     /// Waits up to `timeout` for one datagram.
     pub fn receive(&mut self, timeout: Duration) -> io::Result<Option<Datagram>> {
         self.socket.recv(&mut self.buf[..], timeout)

@@ -345,12 +345,13 @@ fn forward(
             let Reverse(p) = queue.pop().expect("peeked");
             let (addr, socket) = &clients[p.client];
             // A send error (e.g. ICMP port unreachable of an earlier datagram) is the link's loss.
+            // Counted before sending, so whoever receives the datagram sees it counted.
             if p.up {
+                counters.up_forwarded.fetch_add(1, Ordering::SeqCst);
                 let _ = socket.send(&p.data);
-                counters.up_forwarded.fetch_add(1, Ordering::Relaxed);
             } else {
+                counters.down_forwarded.fetch_add(1, Ordering::SeqCst);
                 let _ = front.send_to(&p.data, addr);
-                counters.down_forwarded.fetch_add(1, Ordering::Relaxed);
             }
         }
     }

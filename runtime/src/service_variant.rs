@@ -8,6 +8,10 @@
 //! from a per-thread free list that keeps what a dropped handle gave back. After the first
 //! publishes of a topic a loan no longer reaches the heap, which is what "no allocation per scan"
 //! asks of the stages (`tests/no_alloc.rs` counts).
+//!
+//! Upgrading iceoryx2: the variant implements its `#[doc(hidden)]` `ServiceInternal` marker and
+//! copies `ipc::Service`'s associated types, so compare them with the new release's `ipc.rs`;
+//! the test that reads the variant's samples through a plain `ipc::Service` catches a mismatch.
 
 use core::alloc::Layout;
 use core::cell::Cell;

@@ -30,6 +30,9 @@ pub struct Doorbell {
 
 // SAFETY: the mapping is process-wide and only accessed through atomics.
 unsafe impl Send for Doorbell {}
+// SAFETY: as above; `&Doorbell` only rings or reads atomics (e.g. a network thread ringing the
+// stage thread's inbox bell).
+unsafe impl Sync for Doorbell {}
 
 impl Doorbell {
     /// File name (in /dev/shm) of the doorbell of `topic` in the instance with `prefix`.

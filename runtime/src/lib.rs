@@ -87,6 +87,8 @@ unsafe impl ZeroInit for CandidateSet {}
 unsafe impl ZeroInit for DetectionSet {}
 unsafe impl ZeroInit for StageStatus {}
 unsafe impl ZeroInit for swarm_schemas::ClockState {}
+unsafe impl ZeroInit for swarm_schemas::LinkStatus {}
+unsafe impl ZeroInit for swarm_schemas::GateStatus {}
 
 /// iceoryx2 configuration of a runtime instance with resource prefix `prefix`.
 pub fn ipc_config(prefix: &str) -> Result<Config, RuntimeError> {
@@ -285,6 +287,12 @@ pub mod topics {
     pub const DETECTIONS: &str = "ego/detections";
     /// The clock service's [`ClockState`](swarm_schemas::ClockState).
     pub const CLOCK: &str = "clock/state";
+    /// The link stage's [`LinkStatus`](swarm_schemas::LinkStatus).
+    pub const LINK_STATUS: &str = "link/status";
+    /// The link stage's inbox doorbell (network thread → stage thread; no iceoryx2 service).
+    pub const LINK_INBOX: &str = "link/inbox";
+    /// The detect stage's per-stream [`GateStatus`](swarm_schemas::GateStatus).
+    pub const GATE: &str = "ego/gate";
     /// Heartbeat and counters of stage `name`.
     pub fn status(name: &str) -> String {
         format!("status/{name}")

@@ -27,3 +27,5 @@ pub const MAX_CANDIDATES: usize = 128;
 pub const MAX_DETECTIONS: usize = 32;
 /// Vehicles whose scans can contribute to one detection.
 pub const MAX_CONTRIBUTORS: usize = 8;
+/// Peer vehicles one link stage reports on, and foreign streams one detect stage keeps.
+pub const MAX_PEERS: usize = 32;

@@ -4,7 +4,7 @@ use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
-use crate::{FixedVec, MAX_BEAMS, MAX_CANDIDATES, MAX_CONTRIBUTORS, MAX_DETECTIONS, MAX_LINES};
+use crate::{FixedVec, MAX_BEAMS, MAX_CANDIDATES, MAX_CONTRIBUTORS, MAX_DETECTIONS, MAX_LINES, MAX_PEERS};
 
 /// A pose in the plane: position (m) and heading (rad, counter-clockwise from x).
 #[repr(C)]
@@ -476,6 +476,135 @@ impl StageStatus {
         }
         self.name[..end].copy_from_slice(&name.as_bytes()[..end]);
     }
+}
+
+/// What the link stage knows of one peer vehicle: frames that passed authentication and what
+/// became of them.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ZeroCopySend)]
+pub struct LinkPeerStats {
+    /// The peer.
+    pub vehicle_id: u32,
+    /// Padding, always 0.
+    pub reserved: u32,
+    /// Authenticated frames received.
+    pub received: u64,
+    /// Scans republished into the local instance.
+    pub republished: u64,
+    /// Frames missing in the peer's sequence (gaps not filled by late frames).
+    pub lost: u64,
+    /// Dropped: already seen, older than the replay window, or of an older boot epoch.
+    pub replayed: u64,
+    /// Dropped: stamp further than `max_age_ms` from now (either way).
+    pub stale: u64,
+    /// Dropped: the peer stands further than `range_m` away.
+    pub out_of_range: u64,
+    /// Dropped: a sensor not in the roster, or a body whose layout does not add up.
+    pub malformed: u64,
+    /// Bytes of the frames received.
+    pub bytes: u64,
+    /// Link age (fleet stamp → republished here) of the republished scans: p50, p99, max (ns).
+    pub age_ns: [u64; 3],
+    /// Fleet time of the newest republished scan's arrival (ns; 0: none yet).
+    pub last_seen_ns: i64,
+    /// Boot epochs seen (a peer's restart starts a new one).
+    pub epochs: u32,
+    /// Padding, always 0.
+    pub reserved2: u32,
+}
+
+/// Frames the link stage dropped before they could be attributed to a peer, by reason.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ZeroCopySend)]
+pub struct LinkDrops {
+    /// Shorter than the framing says.
+    pub truncated: u64,
+    /// Longer than the framing says or than the largest frame.
+    pub oversized: u64,
+    /// Not a link frame.
+    pub garbage: u64,
+    /// A wire version or frame kind this build does not speak.
+    pub wrong_version: u64,
+    /// Another fleet's frame.
+    pub wrong_fleet: u64,
+    /// The tag does not verify (forged, bit-flipped, another key).
+    pub bad_tag: u64,
+    /// The sender id disagrees with the key it came under, or claims to be this vehicle.
+    pub id_mismatch: u64,
+    /// An authenticated sender that is not in the roster.
+    pub unknown_peer: u64,
+    /// The inbox between the network thread and the stage was full.
+    pub inbox_full: u64,
+}
+
+impl LinkDrops {
+    /// Sum over all reasons.
+    pub fn total(&self) -> u64 {
+        self.truncated
+            + self.oversized
+            + self.garbage
+            + self.wrong_version
+            + self.wrong_fleet
+            + self.bad_tag
+            + self.id_mismatch
+            + self.unknown_peer
+            + self.inbox_full
+    }
+}
+
+/// The link stage's report, published a few times per second on `link/status`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("swarm::LinkStatus")]
+pub struct LinkStatus {
+    /// This vehicle.
+    pub vehicle_id: u32,
+    /// Zone this vehicle publishes in (x, y).
+    pub zone: [i32; 2],
+    /// Padding, always 0.
+    pub reserved: u32,
+    /// Frames sent.
+    pub sent_frames: u64,
+    /// Bytes sent.
+    pub sent_bytes: u64,
+    /// Drops not attributable to a peer.
+    pub drops: LinkDrops,
+    /// One entry per roster peer.
+    pub peers: FixedVec<LinkPeerStats, MAX_PEERS>,
+}
+
+/// The merge gate's decisions for one foreign stream.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ZeroCopySend)]
+pub struct StreamGateCounts {
+    /// Vehicle.
+    pub vehicle_id: u32,
+    /// Sensor.
+    pub sensor_id: u32,
+    /// Merged.
+    pub merged: u64,
+    /// Too old.
+    pub too_old: u64,
+    /// From the future.
+    pub from_the_future: u64,
+    /// Clock not synchronised.
+    pub clock_not_synchronised: u64,
+    /// Admitted but not fused: more streams admitted than one detection can take.
+    pub over_capacity: u64,
+    /// 1 while the stream delivers, 0 once it has been silent longer than the detect stage's
+    /// `silent_after_ms` (or never delivered).
+    pub active: u32,
+    /// Padding, always 0.
+    pub reserved: u32,
+}
+
+/// The detect stage's per-stream merge-gate counts, published with its heartbeat on `ego/gate`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("swarm::GateStatus")]
+pub struct GateStatus {
+    /// One entry per configured foreign stream.
+    pub streams: FixedVec<StreamGateCounts, MAX_PEERS>,
 }
 
 #[cfg(test)]

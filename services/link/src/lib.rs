@@ -1,0 +1,54 @@
+//! The vehicle-to-vehicle link: every vehicle's own scans go to the fleet over Zenoh, and the
+//! scans of the vehicles around it come back into its local iceoryx2 instance as
+//! `v<peer>/s<sensor>/scan`, where transform, merge gate and detect take them like any other.
+//!
+//! - [`wire`]: the frame format (documented byte by byte), encode/decode without allocation.
+//! - [`auth`]: HMAC-SHA256 tags under the fleet key.
+//! - [`replay`]: the per-sender sliding replay window.
+//! - [`zone`]: spatial scoping by zone-keyed topics.
+//! - [`receiver`]: the checks every arriving frame goes through, counted by reason.
+//! - [`config`]: `[link]` and the stage's typed configuration.
+//! - [`process`]: the stage process (Zenoh session, inbox, republishing).
+#![deny(missing_docs)]
+
+pub mod auth;
+pub mod config;
+pub mod process;
+pub mod receiver;
+pub mod replay;
+pub mod wire;
+pub mod zone;
+
+/// Key expression under which vehicle `vehicle` publishes sensor `sensor`'s scans while it
+/// stands in `zone`: `swarm/<fleet>/z/<zx>_<zy>/v<vehicle>/s<sensor>/scan`.
+pub fn scan_key(fleet: &str, zone: zone::Zone, vehicle: u32, sensor: u32) -> String {
+    format!("swarm/{fleet}/z/{zone}/v{vehicle}/s{sensor}/scan")
+}
+
+/// Key expression of every scan published in `zone`.
+pub fn zone_key(fleet: &str, zone: zone::Zone) -> String {
+    format!("swarm/{fleet}/z/{zone}/*/*/scan")
+}
+
+/// The vehicle a scan key names (`…/v<id>/s<sensor>/scan`), if any.
+pub fn vehicle_of_key(key: &str) -> Option<u32> {
+    let mut parts = key.rsplit('/');
+    let (_scan, _sensor, vehicle) = (parts.next()?, parts.next()?, parts.next()?);
+    vehicle.strip_prefix('v')?.parse().ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_name_their_vehicle() {
+        let z = zone::Zone { x: -1, y: 2 };
+        let k = scan_key("hall", z, 12, 0);
+        assert_eq!(k, "swarm/hall/z/-1_2/v12/s0/scan");
+        assert_eq!(vehicle_of_key(&k), Some(12));
+        assert_eq!(vehicle_of_key("swarm/hall/z/0_0/x12/s0/scan"), None);
+        assert_eq!(vehicle_of_key("scan"), None);
+        assert_eq!(zone_key("hall", z), "swarm/hall/z/-1_2/*/*/scan");
+    }
+}

@@ -1,0 +1,281 @@
+//! The link stage process.
+//!
+//! Two threads meet in a lock-free inbox: Zenoh's network threads copy each arriving frame into a
+//! free slot (fixed-size buffers allocated at start) and ring the stage's inbox doorbell; the
+//! stage thread sleeps on that doorbell and on its own sensors' scan topics. It sends own scans
+//! (encode, sign, put) and decides on arrived frames ([`Receiver`]) before decoding an accepted
+//! one straight into a loaned iceoryx2 sample on `v<peer>/s<sensor>/scan`. Nothing from the
+//! network reaches shared memory unchecked.
+//!
+//! Zenoh QoS for scans: congestion control **Drop** (a stale scan is worth nothing; never block
+//! the stage behind a slow link), **express** (no batching delay), priority **RealTime** (scans are
+//! the fleet's most time-critical data; nothing else of ours travels on Zenoh).
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use crossbeam_queue::ArrayQueue;
+use swarm_runtime::{topics, Doorbell, Event, FleetClock, Flow, Publisher, Stage, Subscriber};
+use swarm_schemas::{LaserScan, LinkStatus, Pose2};
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::Wait;
+
+use crate::auth::{fleet_id, FleetKey};
+use crate::config::LinkProcessConfig;
+use crate::receiver::Receiver;
+use crate::wire::{decode_scan, encode_scan, Sender, MAX_FRAME};
+use crate::zone::Zone;
+use crate::{scan_key, vehicle_of_key, zone_key};
+
+/// Frames the inbox holds between the network threads and the stage thread (~1.3 MiB of
+/// buffers): at 25 Hz per peer, 32 peers fill it in 160 ms if the stage stalls that long.
+const INBOX_SLOTS: usize = 128;
+
+/// How often the link's [`LinkStatus`] is published.
+const STATUS_PERIOD: Duration = Duration::from_millis(250);
+
+struct Slot {
+    len: usize,
+    key_vehicle: Option<u32>,
+    bytes: [u8; MAX_FRAME],
+}
+
+/// Network thread → stage thread.
+struct Inbox {
+    free: ArrayQueue<Box<Slot>>,
+    full: ArrayQueue<Box<Slot>>,
+    bell: Doorbell,
+    oversized: AtomicU64,
+    full_drops: AtomicU64,
+}
+
+impl Inbox {
+    fn new(bell: Doorbell) -> Self {
+        let free = ArrayQueue::new(INBOX_SLOTS);
+        for _ in 0..INBOX_SLOTS {
+            let _ = free.push(Box::new(Slot { len: 0, key_vehicle: None, bytes: [0; MAX_FRAME] }));
+        }
+        Self { free, full: ArrayQueue::new(INBOX_SLOTS), bell, oversized: AtomicU64::new(0), full_drops: AtomicU64::new(0) }
+    }
+
+    /// Called on a Zenoh thread for every sample: copy, hand over, ring. Never blocks.
+    fn deliver(&self, sample: &zenoh::sample::Sample) {
+        let payload = sample.payload();
+        if payload.len() > MAX_FRAME {
+            self.oversized.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
+        let Some(mut slot) = self.free.pop() else {
+            self.full_drops.fetch_add(1, Ordering::Relaxed);
+            return;
+        };
+        let mut at = 0;
+        for part in payload.slices() {
+            slot.bytes[at..at + part.len()].copy_from_slice(part);
+            at += part.len();
+        }
+        slot.len = at;
+        slot.key_vehicle = vehicle_of_key(sample.key_expr().as_str());
+        if let Err(slot) = self.full.push(slot) {
+            // Cannot happen (as many slots as places), but never lose a buffer.
+            self.full_drops.fetch_add(1, Ordering::Relaxed);
+            let _ = self.free.push(slot);
+            return;
+        }
+        self.bell.ring();
+    }
+}
+
+type ZenohError = Box<dyn std::error::Error + Send + Sync>;
+
+/// The Zenoh side: session, own publishers (one per sensor, in the current zone) and the
+/// subscriptions to the zones around.
+struct Fleet {
+    session: zenoh::Session,
+    fleet: String,
+    vehicle: u32,
+    sensors: Vec<u32>,
+    zone_edge_m: f64,
+    zone: Option<Zone>,
+    publishers: Vec<zenoh::pubsub::Publisher<'static>>,
+    subscriptions: Vec<(Zone, zenoh::pubsub::Subscriber<()>)>,
+    inbox: Arc<Inbox>,
+}
+
+impl Fleet {
+    /// Moves publishers and subscriptions to the zone of `pose` if it changed (rare: a zone is
+    /// `range_m` wide).
+    fn follow(&mut self, pose: &Pose2) -> Result<(), ZenohError> {
+        let zone = Zone::of(pose.x, pose.y, self.zone_edge_m);
+        if self.zone == Some(zone) {
+            return Ok(());
+        }
+        self.publishers.clear();
+        for &sensor in &self.sensors {
+            let p = self
+                .session
+                .declare_publisher(scan_key(&self.fleet, zone, self.vehicle, sensor))
+                .congestion_control(CongestionControl::Drop)
+                .priority(Priority::RealTime)
+                .express(true)
+                .wait()?;
+            self.publishers.push(p);
+        }
+        let wanted = zone.neighbourhood();
+        self.subscriptions.retain(|(z, _)| wanted.contains(z)); // dropping one undeclares it
+        for z in wanted {
+            if self.subscriptions.iter().any(|(have, _)| *have == z) {
+                continue;
+            }
+            let inbox = Arc::clone(&self.inbox);
+            let s = self.session.declare_subscriber(zone_key(&self.fleet, z)).callback(move |sample| inbox.deliver(&sample)).wait()?;
+            self.subscriptions.push((z, s));
+        }
+        tracing::debug!("link: now in zone {zone}, subscribed to {} zones", self.subscriptions.len());
+        self.zone = Some(zone);
+        Ok(())
+    }
+}
+
+/// Runs the process until SIGINT/SIGTERM.
+pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+    let cfg: LinkProcessConfig = toml::from_str(config)?;
+    cfg.validate()?;
+    let key = FleetKey::from_file(&cfg.link.key_file)?;
+    let fleet_id = fleet_id(&cfg.link.fleet);
+    let streams: Vec<(u32, u32)> = cfg.link.streams().collect();
+    let peer_ids: Vec<u32> = cfg.link.peers.iter().map(|p| p.vehicle).collect();
+    let mut receiver =
+        Receiver::new(fleet_id, key.clone(), cfg.vehicle, &peer_ids, &streams, cfg.link.range(), cfg.link.max_age_ms);
+
+    let mut stage = Stage::new(stage_name)?;
+    let own: Vec<Subscriber<LaserScan>> = cfg
+        .sensors
+        .iter()
+        .map(|&s| stage.runtime().subscriber::<LaserScan>(&topics::scan(cfg.vehicle, s)))
+        .collect::<Result<_, _>>()?;
+    let republish: Vec<Publisher<LaserScan>> = streams
+        .iter()
+        .map(|&(v, s)| stage.runtime().publisher::<LaserScan>(&topics::scan(v, s)))
+        .collect::<Result<_, _>>()?;
+    let status_out = stage.runtime().publisher::<LinkStatus>(topics::LINK_STATUS)?;
+    let inbox = Arc::new(Inbox::new(Doorbell::open(stage.runtime().prefix(), topics::LINK_INBOX)?));
+    let mut clock = FleetClock::new(stage.runtime(), 1_000_000)?;
+
+    let mut zenoh_config = zenoh::Config::default();
+    for (k, v) in cfg.zenoh_json5() {
+        zenoh_config.insert_json5(k, &v).map_err(|e| format!("zenoh config {k} = {v}: {e}"))?;
+    }
+    let session = zenoh::open(zenoh_config).wait()?;
+    tracing::info!(
+        "link: vehicle {} in fleet {:?}, zenoh id {}, listening on {:?}, connecting to {:?}, {} peers, range {:.1} m",
+        cfg.vehicle,
+        cfg.link.fleet,
+        session.zid(),
+        cfg.link.listen,
+        cfg.link.connect,
+        peer_ids.len(),
+        cfg.link.range()
+    );
+    let mut fleet = Fleet {
+        session,
+        fleet: cfg.link.fleet.clone(),
+        vehicle: cfg.vehicle,
+        sensors: cfg.sensors.clone(),
+        zone_edge_m: cfg.link.range(),
+        zone: None,
+        publishers: Vec::new(),
+        subscriptions: Vec::new(),
+        inbox: Arc::clone(&inbox),
+    };
+
+    // Boot epoch: this start's instant; a restarted stage starts a new epoch, so its sequence
+    // numbers begin again without looking like replays.
+    let sender = Sender { fleet_id, vehicle: cfg.vehicle, epoch: swarm_runtime::clock::host_now_ns() as u64 };
+    let mut sequence = 0u64;
+    let mut frame = Vec::with_capacity(MAX_FRAME);
+    let mut own_pose: Option<Pose2> = None;
+    let (mut sent_frames, mut sent_bytes) = (0u64, 0u64);
+
+    let mut bells: Vec<&Doorbell> = own.iter().map(|s| s.doorbell()).collect();
+    bells.push(&inbox.bell);
+    let inbox_input = own.len();
+    stage.run(&bells, Some(STATUS_PERIOD), |event, c| {
+        match event {
+            Event::Input(i) if i < inbox_input => {
+                while let Some(scan) = own[i].receive()? {
+                    c.messages_in += 1;
+                    let start = Instant::now();
+                    own_pose = Some(scan.header.vehicle_pose);
+                    if let Err(e) = fleet.follow(&scan.header.vehicle_pose) {
+                        tracing::warn!("link: cannot declare zenoh publishers/subscribers: {e}");
+                        c.dropped += 1;
+                        continue;
+                    }
+                    sequence += 1;
+                    encode_scan(&sender, sequence, &scan, &mut frame);
+                    key.sign_into(&mut frame);
+                    match fleet.publishers[i].put(&frame[..]).wait() {
+                        Ok(()) => {
+                            sent_frames += 1;
+                            sent_bytes += frame.len() as u64;
+                            c.published(start);
+                        }
+                        Err(_) => c.dropped += 1,
+                    }
+                }
+            }
+            Event::Input(_) => {
+                while let Some(slot) = inbox.full.pop() {
+                    c.messages_in += 1;
+                    let start = Instant::now();
+                    let bytes = &slot.bytes[..slot.len];
+                    match receiver.accept(slot.key_vehicle, bytes, own_pose, clock.now().stamp.ns) {
+                        Some(accepted) => {
+                            let mut decoded = false;
+                            republish[accepted.stream].publish(|scan| {
+                                decoded = decode_scan(&accepted.header, bytes, scan).is_ok();
+                                decoded
+                            })?;
+                            if decoded {
+                                receiver.republished(&accepted, clock.now().stamp.ns);
+                                c.published(start);
+                            } else {
+                                receiver.malformed(&accepted);
+                                c.rejected += 1;
+                            }
+                        }
+                        None => c.rejected += 1,
+                    }
+                    let _ = inbox.free.push(slot);
+                }
+            }
+            Event::Tick => {
+                let zone = fleet.zone.unwrap_or(Zone { x: 0, y: 0 });
+                let mut drops = 0;
+                status_out.publish(|s| {
+                    s.vehicle_id = cfg.vehicle;
+                    s.zone = [zone.x, zone.y];
+                    s.sent_frames = sent_frames;
+                    s.sent_bytes = sent_bytes;
+                    receiver.fill_status(s);
+                    // Dropped on the network thread, before the receiver saw them.
+                    s.drops.oversized += inbox.oversized.load(Ordering::Relaxed);
+                    s.drops.inbox_full += inbox.full_drops.load(Ordering::Relaxed);
+                    drops = s.drops.total();
+                    true
+                })?;
+                let republished: u64 = receiver.peer_stats().map(|p| p.republished).sum();
+                c.counters[..4].copy_from_slice(&[sent_frames, sent_bytes, republished, drops]);
+            }
+            Event::Deadline => {}
+        }
+        Ok(Flow::Continue)
+    })?;
+    let Fleet { session, publishers, subscriptions, .. } = fleet;
+    drop(publishers);
+    drop(subscriptions);
+    let _ = session.close().wait();
+    Ok(())
+}

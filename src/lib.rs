@@ -7,6 +7,7 @@ pub mod calibrate;
 pub mod chain;
 pub mod clock_eval;
 pub mod eval;
+pub mod fleet;
 pub mod supervisor;
 
 /// `[x0, y0, x1, y1]` segments as the verifier's map type.

@@ -140,6 +140,29 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
+    /// A simulated fleet on this machine: N vehicles, each its own supervisor and iceoryx2
+    /// instance with only its own simulated scanner, linked over Zenoh (network namespaces as
+    /// root, loopback otherwise); vehicle 0 is the clock master. Prints vehicle 0's detections.
+    Fleet {
+        /// Vehicles (2–6: the LivingLab scenario's vehicles 0 … N−1).
+        #[arg(long, default_value_t = 3)]
+        vehicles: u32,
+        /// Stop by itself after this many seconds.
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Run on loopback even as root.
+        #[arg(long)]
+        loopback: bool,
+        /// Put the link emulator with this profile between every follower and vehicle 0.
+        #[arg(long)]
+        profile: Option<String>,
+        /// Keep keys, configurations and logs in this directory.
+        #[arg(long)]
+        dir: Option<PathBuf>,
+        /// Print every n-th detection set of vehicle 0.
+        #[arg(long, default_value_t = 5)]
+        print_every: u64,
+    },
     /// Run one stage process (the supervisor starts these; config in SWARM_STAGE_CONFIG).
     #[command(hide = true)]
     Stage {
@@ -255,6 +278,34 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             swarm::supervisor::run(&cfg, &options)
         }
         Command::Status { prefix } => swarm::supervisor::print_status(&prefix),
+        Command::Fleet { vehicles, duration, loopback, profile, dir, print_every } => {
+            if duration.is_some_and(|d| !(d.is_finite() && d > 0.0)) {
+                return Err("--duration must be a positive number of seconds".into());
+            }
+            swarm_runtime::init_logging();
+            let network = if loopback { swarm::fleet::Network::Loopback } else { swarm::fleet::Network::detect() };
+            let signals = swarm::TerminationSignals::block()?;
+            let options = swarm::fleet::FleetOptions {
+                vehicles,
+                duration: duration.map(std::time::Duration::from_secs_f64),
+                network,
+                profile,
+                print_every,
+                extra_config: String::new(),
+                dir,
+                prefix_base: format!("fleet{}_", std::process::id()),
+            };
+            let mut fleet = swarm::fleet::Fleet::start(&std::env::current_exe()?, &options)?;
+            eprintln!(
+                "fleet of {vehicles} vehicles ({network:?}) in {}; `swarm status --prefix {}` shows vehicle 0",
+                fleet.dir().display(),
+                fleet.prefixes[0]
+            );
+            let result = fleet.wait(options.duration);
+            drop(fleet);
+            drop(signals);
+            result.map_err(Into::into)
+        }
         Command::Bench { duration, stress, config, json } => {
             let config = match config {
                 Some(p) => Some(std::fs::read_to_string(&p).map_err(|e| format!("cannot read {}: {e}", p.display()))?),
@@ -350,6 +401,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 "segment" => swarm_segment::process::run(&name, &config),
                 "classify" => swarm_classify::process::run(&name, &config),
                 "detect" => swarm_detect::process::run(&name, &config),
+                "link" => swarm_link::process::run(&name, &config),
                 other => return Err(format!("unknown stage kind {other:?}").into()),
             };
             result.map_err(|e| format!("stage {name}: {e}").into())

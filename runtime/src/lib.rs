@@ -370,9 +370,10 @@ pub fn cleanup_instance(prefix: &str) -> Result<(), RuntimeError> {
     Ok(())
 }
 
-/// Sets up `tracing` output on stderr with a `RUST_LOG`-style filter (default `info`).
+/// Sets up `tracing` output on stderr with a `RUST_LOG`-style filter (default `info`, Zenoh's
+/// own messages from `warn`).
 pub fn init_logging() {
     let filter =
-        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
     let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
 }

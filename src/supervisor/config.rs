@@ -46,6 +46,9 @@ pub struct VehicleConfig {
     /// The static map prior of the verifier.
     #[serde(default)]
     pub map: MapSettings,
+    /// The vehicle-to-vehicle link (Zenoh); none: no scans leave or enter this computer.
+    #[serde(default)]
+    pub link: Option<swarm_link::config::LinkSettings>,
 }
 
 /// `[map]`: the static geometry of the hall (map frame) — racks, walls, stations — that the
@@ -204,6 +207,9 @@ impl VehicleConfig {
         if c.clock.is_some() {
             names.push("clock");
         }
+        if c.link.is_some() {
+            names.push("link");
+        }
         let mut sorted = names.clone();
         sorted.sort_unstable();
         if let Some(w) = sorted.windows(2).find(|w| w[0] == w[1]) {
@@ -215,10 +221,16 @@ impl VehicleConfig {
         {
             return Err(format!("stage name {bad:?}: use 1–32 of [A-Za-z0-9_-]"));
         }
-        let mut streams: Vec<(u32, u32)> = c.sources().collect();
+        let mut streams: Vec<(u32, u32)> = c.sources().chain(c.linked_streams()).collect();
         streams.sort_unstable();
-        if streams.windows(2).any(|w| w[0] == w[1]) {
-            return Err("two sensors publish the same vehicle/sensor stream".into());
+        if let Some(w) = streams.windows(2).find(|w| w[0] == w[1]) {
+            return Err(format!(
+                "vehicle {} sensor {} is published twice (a scanner or plug-in here and/or [link] peers)",
+                w[0].0, w[0].1
+            ));
+        }
+        if let Some(link) = &c.link {
+            c.link_process_config(link).validate()?;
         }
         if !c.sources().any(|s| s == (c.vehicle.id, c.vehicle.primary_sensor)) {
             return Err(format!(
@@ -240,9 +252,29 @@ impl VehicleConfig {
         Ok(c)
     }
 
-    /// Every (vehicle, sensor) stream: scanners and plug-ins.
+    /// Every (vehicle, sensor) stream published on this computer: scanners and plug-ins.
     pub fn sources(&self) -> impl Iterator<Item = (u32, u32)> + '_ {
         self.scanners.iter().map(|s| (s.vehicle, s.sensor)).chain(self.plugins.iter().map(|p| (p.vehicle, p.sensor)))
+    }
+
+    /// The (vehicle, sensor) streams that arrive over the link.
+    pub fn linked_streams(&self) -> impl Iterator<Item = (u32, u32)> + '_ {
+        self.link.iter().flat_map(|l| l.streams())
+    }
+
+    /// Every stream the pipeline takes: local sources and linked peers.
+    pub fn all_streams(&self) -> impl Iterator<Item = (u32, u32)> + '_ {
+        self.sources().chain(self.linked_streams())
+    }
+
+    /// The link stage's configuration: this vehicle's own sensors are sent; the range defaults
+    /// to the verifier grid's half-diagonal (a peer further away stands outside the grid).
+    pub fn link_process_config(&self, link: &swarm_link::config::LinkSettings) -> swarm_link::config::LinkProcessConfig {
+        let mut link = link.clone();
+        let half = self.verify.grid.size / 2.0;
+        link.range_m = Some(link.range_m.unwrap_or(half * std::f64::consts::SQRT_2));
+        let sensors = self.sources().filter(|&(v, _)| v == self.vehicle.id).map(|(_, s)| s).collect();
+        swarm_link::config::LinkProcessConfig { vehicle: self.vehicle.id, sensors, link }
     }
 }
 

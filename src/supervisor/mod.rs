@@ -115,6 +115,89 @@ pub struct StatusReport {
     pub clock: Option<ClockReport>,
     /// Every stage.
     pub stages: Vec<StageReport>,
+    /// One row per linked peer vehicle (empty without `[link]`).
+    #[serde(default)]
+    pub peers: Vec<PeerReport>,
+    /// Link frames dropped before they could be attributed to a peer, by reason.
+    #[serde(default)]
+    pub link_drops: Option<swarm_schemas::LinkDrops>,
+}
+
+/// One peer vehicle in the status file: what the link received from it and what the merge gate
+/// made of its scans.
+#[derive(Debug, Clone, Default, Serialize, serde::Deserialize)]
+pub struct PeerReport {
+    /// The peer.
+    pub vehicle: u32,
+    /// `active` (its scans reach the detect stage), `silent` (none for `silent_after_ms`).
+    pub state: String,
+    /// Authenticated frames received per second.
+    pub received_per_s: f64,
+    /// Scans merged by the gate (all its sensors).
+    pub merged: u64,
+    /// Gate rejections: too old, from the future, clock not synchronised.
+    pub gate_rejected: [u64; 3],
+    /// Link drops: replayed, stale, out of range, malformed.
+    pub link_rejected: [u64; 4],
+    /// Frames missing in its sequence.
+    pub lost: u64,
+    /// Link age p50 / p99 / max (ms).
+    pub age_ms: [f64; 3],
+    /// Bytes received per second.
+    pub bytes_per_s: f64,
+    /// Seconds since its newest scan arrived (none: never).
+    pub last_seen_s: Option<f64>,
+}
+
+/// Turns the newest link and gate reports into peer rows (rates over the last interval).
+#[derive(Default)]
+struct PeerTable {
+    link: Option<swarm_schemas::LinkStatus>,
+    gate: Option<swarm_schemas::GateStatus>,
+    previous: Vec<(u32, Instant, u64, u64)>,
+    rates: Vec<(u32, f64, f64)>,
+}
+
+impl PeerTable {
+    fn rows(&mut self, now_fleet_ns: i64) -> Vec<PeerReport> {
+        let Some(link) = &self.link else { return Vec::new() };
+        let now = Instant::now();
+        let mut rows = Vec::new();
+        for p in link.peers.iter() {
+            let v = p.vehicle_id;
+            match self.previous.iter_mut().find(|e| e.0 == v) {
+                Some(prev) => {
+                    let dt = now.duration_since(prev.1).as_secs_f64();
+                    if dt >= 1.0 {
+                        let rate = (p.received.saturating_sub(prev.2) as f64 / dt, p.bytes.saturating_sub(prev.3) as f64 / dt);
+                        *prev = (v, now, p.received, p.bytes);
+                        match self.rates.iter_mut().find(|r| r.0 == v) {
+                            Some(r) => *r = (v, rate.0, rate.1),
+                            None => self.rates.push((v, rate.0, rate.1)),
+                        }
+                    }
+                }
+                None => self.previous.push((v, now, p.received, p.bytes)),
+            }
+            let (received_per_s, bytes_per_s) = self.rates.iter().find(|r| r.0 == v).map_or((0.0, 0.0), |r| (r.1, r.2));
+            let streams: Vec<&swarm_schemas::StreamGateCounts> =
+                self.gate.iter().flat_map(|g| g.streams.iter()).filter(|s| s.vehicle_id == v).collect();
+            let sum = |f: fn(&swarm_schemas::StreamGateCounts) -> u64| streams.iter().map(|s| f(s)).sum::<u64>();
+            rows.push(PeerReport {
+                vehicle: v,
+                state: if streams.iter().any(|s| s.active == 1) { "active" } else { "silent" }.to_string(),
+                received_per_s,
+                merged: sum(|s| s.merged),
+                gate_rejected: [sum(|s| s.too_old), sum(|s| s.from_the_future), sum(|s| s.clock_not_synchronised)],
+                link_rejected: [p.replayed, p.stale, p.out_of_range, p.malformed],
+                lost: p.lost,
+                age_ms: p.age_ns.map(|ns| ns as f64 / 1e6),
+                bytes_per_s,
+                last_seen_s: (p.last_seen_ns > 0).then(|| (now_fleet_ns - p.last_seen_ns) as f64 / 1e9),
+            });
+        }
+        rows
+    }
 }
 
 /// The fleet clock in the status file.
@@ -173,7 +256,9 @@ pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, Strin
         let mut t = s.rest.clone();
         t.insert("vehicle".into(), (s.vehicle as i64).into());
         t.insert("sensor".into(), (s.sensor as i64).into());
-        if t.get("source").and_then(|v| v.as_str()) == Some("sim") {
+        // Simulated scanners of one run share its time base; a simulated fleet (one supervisor
+        // per vehicle) gives them a common `start_unix_ns` in the configuration.
+        if t.get("source").and_then(|v| v.as_str()) == Some("sim") && !t.contains_key("start_unix_ns") {
             t.insert("start_unix_ns".into(), start_unix_ns.into());
         }
         out.push(builtin("scanner", &s.name, to_toml(&t)?));
@@ -194,8 +279,11 @@ pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, Strin
             scheduling: sched(&p.name),
         });
     }
+    if let Some(link) = &cfg.link {
+        out.push(builtin("link", "link", toml::to_string(&cfg.link_process_config(link)).map_err(|e| e.to_string())?));
+    }
     let ego = cfg.vehicle.id;
-    let inputs: Vec<String> = cfg.sources().map(|(v, s)| format!("{{ vehicle = {v}, sensor = {s} }}")).collect();
+    let inputs: Vec<String> = cfg.all_streams().map(|(v, s)| format!("{{ vehicle = {v}, sensor = {s} }}")).collect();
     out.push(builtin("transform", "transform", format!("ego_vehicle = {ego}\ninputs = [{}]\n", inputs.join(", "))));
     out.push(builtin("segment", "segment", toml::to_string(&cfg.segment).map_err(|e| e.to_string())?));
     out.push(builtin("classify", "classify", toml::to_string(&cfg.classify).map_err(|e| e.to_string())?));
@@ -204,7 +292,7 @@ pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, Strin
     detect.insert("ego_sensor".into(), (cfg.vehicle.primary_sensor as i64).into());
     detect.insert("merge_tolerance_ms".into(), cfg.runtime.merge_tolerance_ms.into());
     let streams: toml::value::Array = cfg
-        .sources()
+        .all_streams()
         .filter(|&s| s != (ego, cfg.vehicle.primary_sensor))
         .map(|(v, s)| {
             let mut t = toml::Table::new();
@@ -222,12 +310,22 @@ pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, Strin
 }
 
 fn spawn(spec: &ChildSpec, prefix: &str) -> std::io::Result<Child> {
-    let child = Command::new(&spec.program)
+    let mut command = Command::new(&spec.program);
+    command
         .args(&spec.args)
         .env(PREFIX_ENV, prefix)
         .env(STAGE_CONFIG_ENV, &spec.config)
-        .process_group(0) // terminal signals reach the supervisor only; it stops the children
-        .spawn()?;
+        .process_group(0); // terminal signals reach the supervisor only; it stops the children
+    // A stage must not outlive a killed supervisor (nobody would stop or restart it); the next
+    // `swarm run` removes what the dead instance left.
+    // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
+    unsafe {
+        command.pre_exec(|| {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+            Ok(())
+        });
+    }
+    let child = command.spawn()?;
     Ok(child)
 }
 
@@ -311,6 +409,9 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
     let status_subs: Vec<Subscriber<StageStatus>> =
         specs.iter().map(|s| runtime.subscriber::<StageStatus>(&topics::status(&s.name))).collect::<Result<_, _>>()?;
     let detections = runtime.subscriber::<DetectionSet>(topics::DETECTIONS)?;
+    let link_status = runtime.subscriber::<swarm_schemas::LinkStatus>(topics::LINK_STATUS)?;
+    let gate_status = runtime.subscriber::<swarm_schemas::GateStatus>(topics::GATE)?;
+    let mut peer_table = PeerTable::default();
     let mut fleet_clock = swarm_runtime::FleetClock::new(&runtime, swarm_schemas::FleetStamp::UNSYNCHRONISED)?;
     let started = Instant::now();
     let mut stages: Vec<Supervised> = specs
@@ -458,6 +559,14 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
             next_status_write = now + Duration::from_millis(500);
             let mut report = report(&prefix, started, detection_sets, &mut stages);
             report.clock = clock_report(&mut fleet_clock);
+            while let Ok(Some(l)) = link_status.receive() {
+                peer_table.link = Some(*l);
+            }
+            while let Ok(Some(g)) = gate_status.receive() {
+                peer_table.gate = Some(*g);
+            }
+            report.peers = peer_table.rows(fleet_clock.now().stamp.ns);
+            report.link_drops = peer_table.link.map(|l| l.drops);
             let tmp = status_file.with_extension("tmp");
             // Never `?` inside the loop: an early return would skip stopping the children.
             if let Ok(bytes) = serde_json::to_vec_pretty(&report) {
@@ -471,6 +580,8 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
     drop(waits);
     drop(status_subs);
     drop(detections);
+    drop(link_status);
+    drop(gate_status);
     drop(fleet_clock);
     drop(runtime);
     if let Err(e) = swarm_runtime::cleanup_instance(&prefix) {
@@ -557,6 +668,8 @@ fn report(prefix: &str, started: Instant, detection_sets: u64, stages: &mut [Sup
         gate,
         clock: None,
         stages: reports,
+        peers: Vec::new(),
+        link_drops: None,
     }
 }
 
@@ -625,6 +738,35 @@ pub fn print_status(prefix: &str) -> Result<(), Box<dyn std::error::Error>> {
             s.allocations,
             s.max_rss_mib
         );
+    }
+    if let Some(d) = &r.link_drops {
+        println!(
+            "link drops: {} truncated, {} oversized, {} garbage, {} wrong version, {} wrong fleet, {} bad tag, {} id mismatch, {} unknown peer, {} inbox full",
+            d.truncated, d.oversized, d.garbage, d.wrong_version, d.wrong_fleet, d.bad_tag, d.id_mismatch, d.unknown_peer, d.inbox_full
+        );
+    }
+    if !r.peers.is_empty() {
+        println!(
+            "{:<5} {:<7} {:>7} {:>7} {:>17} {:>19} {:>6} {:>15} {:>8} {:>9}",
+            "peer", "state", "recv/s", "merged", "gate old/fut/uns", "link rep/sta/rng/bad", "lost", "age p50/p99 ms", "kB/s", "seen s ago"
+        );
+        for p in &r.peers {
+            let [old, fut, uns] = p.gate_rejected;
+            let [rep, sta, rng, bad] = p.link_rejected;
+            println!(
+                "v{:<4} {:<7} {:>7.1} {:>7} {:>17} {:>19} {:>6} {:>15} {:>8.1} {:>9}",
+                p.vehicle,
+                p.state,
+                p.received_per_s,
+                p.merged,
+                format!("{old}/{fut}/{uns}"),
+                format!("{rep}/{sta}/{rng}/{bad}"),
+                p.lost,
+                format!("{:.2}/{:.2}", p.age_ms[0], p.age_ms[1]),
+                p.bytes_per_s / 1e3,
+                p.last_seen_s.map_or("never".to_string(), |s| format!("{s:.1}"))
+            );
+        }
     }
     Ok(())
 }

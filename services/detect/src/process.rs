@@ -11,7 +11,7 @@ use std::time::Instant;
 
 use serde::Deserialize;
 use swarm_runtime::{key_of, topics, Event, Flow, Pairing, Stage};
-use swarm_schemas::{CandidateSet, DetectionSet, PointScan, MAX_CONTRIBUTORS};
+use swarm_schemas::{CandidateSet, DetectionSet, GateStatus, PointScan, StreamGateCounts, MAX_CONTRIBUTORS, MAX_PEERS};
 
 use crate::gate::{GateCounts, MergeGate};
 use crate::{rebase, ScanInput, Verifier, VerifyConfig};
@@ -44,6 +44,10 @@ pub struct DetectProcessConfig {
     /// Longest wait for foreign frames after an ego frame completes (ms).
     #[serde(default = "default_hold_ms")]
     pub hold_ms: f64,
+    /// A stream that delivered nothing for this long is silent: not waited for (ms). A dead or
+    /// out-of-range peer then costs no latency from the next ego frame on.
+    #[serde(default = "default_silent_after_ms")]
+    pub silent_after_ms: f64,
     /// Verification parameters.
     #[serde(default)]
     pub verify: VerifyConfig,
@@ -60,34 +64,51 @@ fn default_hold_ms() -> f64 {
     12.0
 }
 
+fn default_silent_after_ms() -> f64 {
+    150.0
+}
+
+/// How often the per-stream gate counts are published.
+const GATE_STATUS_PERIOD: std::time::Duration = std::time::Duration::from_millis(250);
+
 struct Frame {
     points: Box<PointScan>,
     candidates: Box<CandidateSet>,
     /// Holds a frame (for `latest`), or was admitted by the gate (for `merged`).
     valid: bool,
+    /// When it arrived (for `latest`).
+    arrived: Option<Instant>,
 }
 
 impl Frame {
     fn new() -> Self {
-        Self { points: Box::default(), candidates: Box::default(), valid: false }
+        Self { points: Box::default(), candidates: Box::default(), valid: false, arrived: None }
     }
 }
 
 struct Fusion {
     gate: MergeGate,
     counts: GateCounts,
+    per_stream: Vec<StreamGateCounts>,
     verifier: Verifier,
     latest: Vec<Frame>,
     merged: Vec<Frame>,
+    silent_after: std::time::Duration,
 }
 
 impl Fusion {
-    /// True when every stream has either a frame the gate admits for `ego` or a newer one.
+    fn active(&self, f: &Frame, now: Instant) -> bool {
+        f.valid && f.arrived.is_some_and(|t| now.duration_since(t) <= self.silent_after)
+    }
+
+    /// True when every active stream has either a frame the gate admits for `ego` or a newer
+    /// one. Silent streams are not waited for.
     fn resolved(&self, ego: &swarm_schemas::FleetStamp) -> bool {
+        let now = Instant::now();
         self.latest.iter().all(|f| {
-            f.valid
-                && (f.points.header.stamp.ns > ego.ns
-                    || self.gate.check(ego, f.points.header.vehicle_id, &f.points.header.stamp).is_ok())
+            !self.active(f, now)
+                || f.points.header.stamp.ns > ego.ns
+                || self.gate.check(ego, f.points.header.vehicle_id, &f.points.header.stamp).is_ok()
         })
     }
 
@@ -101,13 +122,24 @@ impl Fusion {
     ) -> Result<(), swarm_runtime::RuntimeError> {
         let h = ego_points.header;
         let mut n = 0;
-        for (f, m) in self.latest.iter().zip(self.merged.iter_mut()) {
+        for ((f, m), counts) in self.latest.iter().zip(self.merged.iter_mut()).zip(self.per_stream.iter_mut()) {
             m.valid = false;
             if !f.valid {
                 continue;
             }
             let decision = self.gate.check(&h.stamp, f.points.header.vehicle_id, &f.points.header.stamp);
+            if decision.is_ok() && n + 1 >= MAX_CONTRIBUTORS {
+                counts.over_capacity += 1; // admitted, but one detection fuses at most 8 scans
+                continue;
+            }
             self.counts.count(decision);
+            match decision {
+                Ok(()) => counts.merged += 1,
+                Err(crate::gate::Rejection::TooOld) => counts.too_old += 1,
+                Err(crate::gate::Rejection::FromTheFuture) => counts.from_the_future += 1,
+                Err(crate::gate::Rejection::ClockNotSynchronised) => counts.clock_not_synchronised += 1,
+                Err(crate::gate::Rejection::UnknownVehicle) => {}
+            }
             if let Err(why) = decision {
                 let fh = f.points.header;
                 tracing::debug!(
@@ -150,22 +182,29 @@ impl Fusion {
 /// Runs the process until SIGINT/SIGTERM.
 pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let cfg: DetectProcessConfig = toml::from_str(config)?;
-    if cfg.streams.len() + 1 > MAX_CONTRIBUTORS {
-        return Err(format!("at most {} streams can be merged, {} configured", MAX_CONTRIBUTORS - 1, cfg.streams.len()).into());
+    if cfg.streams.len() > MAX_PEERS {
+        return Err(format!("at most {MAX_PEERS} foreign streams, {} configured", cfg.streams.len()).into());
     }
     let mut stage = Stage::new(stage_name)?;
     let points_in = stage.runtime().subscriber::<PointScan>(topics::POINTS)?;
     let candidates_in = stage.runtime().subscriber::<CandidateSet>(topics::CANDIDATES)?;
     let out = stage.runtime().publisher::<DetectionSet>(topics::DETECTIONS)?;
+    let gate_out = stage.runtime().publisher::<GateStatus>(topics::GATE)?;
     let mut gate =
         MergeGate { tolerance_ns: (cfg.merge_tolerance_ms * 1e6) as i64, peers: cfg.streams.iter().map(|s| s.vehicle).collect() };
     gate.peers.push(cfg.ego_vehicle);
     let mut fusion = Fusion {
         gate,
         counts: GateCounts::default(),
+        per_stream: cfg
+            .streams
+            .iter()
+            .map(|s| StreamGateCounts { vehicle_id: s.vehicle, sensor_id: s.sensor, ..Default::default() })
+            .collect(),
         verifier: Verifier::new(cfg.verify),
         latest: cfg.streams.iter().map(|_| Frame::new()).collect(),
         merged: cfg.streams.iter().map(|_| Frame::new()).collect(),
+        silent_after: std::time::Duration::from_secs_f64(cfg.silent_after_ms / 1000.0),
     };
     fusion.verifier.set_static_map(&cfg.static_map);
     tracing::info!("static map prior: {} segments", cfg.static_map.len());
@@ -174,7 +213,18 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let mut pending_since: Option<Instant> = None;
     let hold = std::time::Duration::from_secs_f64(cfg.hold_ms / 1000.0);
     let mut points = Pairing::new(7, |p: &PointScan| key_of(&p.header));
-    stage.run(&[points_in.doorbell(), candidates_in.doorbell()], None, |event, c| {
+    stage.run(&[points_in.doorbell(), candidates_in.doorbell()], Some(GATE_STATUS_PERIOD), |event, c| {
+        if event == Event::Tick {
+            let now = Instant::now();
+            gate_out.publish(|g| {
+                for (counts, f) in fusion.per_stream.iter().zip(&fusion.latest) {
+                    let mut row = *counts;
+                    row.active = fusion.active(f, now) as u32;
+                    let _ = g.streams.push(row); // ≤ MAX_PEERS streams (checked at start)
+                }
+                true
+            })?;
+        }
         // Points first, whichever input woke us: a scan's points are published before
         // its lines/candidates, so they are in the queue when those arrive.
         while let Some(p) = points_in.receive()? {
@@ -214,6 +264,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     *f.points = *p;
                     *f.candidates = *cands;
                     f.valid = true;
+                    f.arrived = Some(start);
                 }
                 None => {
                     fusion.counts.count(Err(crate::gate::Rejection::UnknownVehicle));

@@ -19,6 +19,7 @@ use crossbeam_queue::ArrayQueue;
 use swarm_runtime::{topics, Doorbell, Event, FleetClock, Flow, Publisher, Stage, Subscriber};
 use swarm_schemas::{LaserScan, LinkStatus, Pose2};
 use zenoh::qos::{CongestionControl, Priority};
+use zenoh::sample::Locality;
 use zenoh::Wait;
 
 use crate::auth::{fleet_id, FleetKey};
@@ -119,6 +120,7 @@ impl Fleet {
                 .congestion_control(CongestionControl::Drop)
                 .priority(Priority::RealTime)
                 .express(true)
+                .allowed_destination(Locality::Remote) // our own subscriptions never want our frames
                 .wait()?;
             self.publishers.push(p);
         }
@@ -129,7 +131,12 @@ impl Fleet {
                 continue;
             }
             let inbox = Arc::clone(&self.inbox);
-            let s = self.session.declare_subscriber(zone_key(&self.fleet, z)).callback(move |sample| inbox.deliver(&sample)).wait()?;
+            let s = self
+                .session
+                .declare_subscriber(zone_key(&self.fleet, z))
+                .allowed_origin(Locality::Remote)
+                .callback(move |sample| inbox.deliver(&sample))
+                .wait()?;
             self.subscriptions.push((z, s));
         }
         tracing::debug!("link: now in zone {zone}, subscribed to {} zones", self.subscriptions.len());

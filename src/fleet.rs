@@ -1,0 +1,366 @@
+//! `swarm fleet`: a simulated fleet on one machine. N vehicles, each its own `swarm run`
+//! (supervisor, iceoryx2 prefix, only its own simulated scanner), linked over Zenoh; vehicle 0
+//! is the clock master and the others follow it over the same network.
+//!
+//! As root, every vehicle runs in its own network namespace (`ip netns`), all joined by a bridge
+//! in a switch namespace of their own, so the link crosses real network stacks; otherwise every
+//! vehicle listens on its own loopback port. With `--profile`, every follower reaches vehicle 0
+//! through the link emulator (a userspace UDP proxy, `services/netem`): the link then runs over
+//! Zenoh's UDP transport, and followers do not listen, so nothing bypasses the emulator.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// Where the vehicles live.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Network {
+    /// One network namespace per vehicle, bridged (needs root and `ip`).
+    Namespaces,
+    /// Loopback, one port per vehicle.
+    Loopback,
+}
+
+impl Network {
+    /// Namespaces when root and `ip` is there, else loopback.
+    pub fn detect() -> Self {
+        // SAFETY: geteuid has no preconditions.
+        let root = unsafe { libc::geteuid() } == 0;
+        let ip = Command::new("ip").arg("-V").stdout(Stdio::null()).stderr(Stdio::null()).status().is_ok_and(|s| s.success());
+        if root && ip {
+            Network::Namespaces
+        } else {
+            Network::Loopback
+        }
+    }
+}
+
+/// Options of `swarm fleet`.
+#[derive(Debug, Clone)]
+pub struct FleetOptions {
+    /// Vehicles (vehicle ids 0 … N−1 of the scenario).
+    pub vehicles: u32,
+    /// Stop after this long; none: at SIGINT/SIGTERM.
+    pub duration: Option<Duration>,
+    /// Network.
+    pub network: Network,
+    /// A link-emulator profile (name, see `swarm netem`) between every follower and vehicle 0.
+    pub profile: Option<String>,
+    /// Print every n-th detection set of vehicle 0.
+    pub print_every: u64,
+    /// Extra TOML appended to every vehicle's configuration (e.g. `[verify]` overrides).
+    pub extra_config: String,
+    /// Directory for keys, configurations and logs (kept); none: a temporary one, removed.
+    pub dir: Option<PathBuf>,
+    /// Base of the vehicles' iceoryx2 prefixes (`<base>v<k>_`).
+    pub prefix_base: String,
+}
+
+const ZENOH_PORT: u16 = 7447;
+const CLOCK_PORT: u16 = 11230;
+const EMULATOR_PORT: u16 = 7450;
+
+/// A running fleet: its vehicles' supervisors and the namespaces it made.
+pub struct Fleet {
+    /// Vehicle supervisors, by vehicle id.
+    pub vehicles: Vec<Child>,
+    emulator: Option<Child>,
+    namespaces: Vec<String>,
+    dir: PathBuf,
+    remove_dir: bool,
+    /// Configuration file of each vehicle.
+    pub configs: Vec<PathBuf>,
+    /// iceoryx2 prefix of each vehicle.
+    pub prefixes: Vec<String>,
+    /// Network namespace of each vehicle (empty on loopback).
+    pub vehicle_namespaces: Vec<String>,
+}
+
+fn ip(args: &[&str]) -> Result<(), String> {
+    let out = Command::new("ip").args(args).output().map_err(|e| format!("ip: {e}"))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!("ip {}: {}", args.join(" "), String::from_utf8_lossy(&out.stderr).trim()))
+    }
+}
+
+/// Loopback port of vehicle `k`'s Zenoh listener, from a base that differs per fleet.
+fn loopback_port(base: u16, k: u32) -> u16 {
+    base + k as u16
+}
+
+impl Fleet {
+    /// Writes the key and configurations and starts every vehicle.
+    pub fn start(exe: &Path, o: &FleetOptions) -> Result<Fleet, String> {
+        if o.vehicles < 2 {
+            return Err("a fleet needs at least 2 vehicles".into());
+        }
+        if o.vehicles as usize > swarm_schemas::MAX_PEERS {
+            return Err(format!("at most {} vehicles", swarm_schemas::MAX_PEERS));
+        }
+        if let Some(p) = &o.profile {
+            if swarm_netem::Profile::named(p).is_none() {
+                return Err(format!("unknown profile {p:?}; known: {}", swarm_netem::Profile::NAMES.join(", ")));
+            }
+        }
+        let scenario = swarm_sim::Scenario::livinglab();
+        if let Some(k) = (0..o.vehicles).find(|&k| scenario.vehicle(k).is_none()) {
+            return Err(format!("the LivingLab scenario has no vehicle {k}"));
+        }
+        let (dir, remove_dir) = match &o.dir {
+            Some(d) => (d.clone(), false),
+            None => (std::env::temp_dir().join(format!("swarm-fleet-{}", std::process::id())), true),
+        };
+        std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        let mut fleet = Fleet {
+            vehicles: Vec::new(),
+            emulator: None,
+            namespaces: Vec::new(),
+            dir: dir.clone(),
+            remove_dir,
+            configs: Vec::new(),
+            prefixes: Vec::new(),
+            vehicle_namespaces: Vec::new(),
+        };
+        // From here on, `fleet` owns what was made: an error drops it, which stops and removes it.
+        let key_file = dir.join("fleet.key");
+        write_key(&key_file)?;
+        let tag = std::process::id() % 100_000;
+        let port_base = 20_000 + (std::process::id() % 2000) as u16 * 16;
+        let address = |k: u32| match o.network {
+            Network::Namespaces => format!("10.213.9.{}", k + 1),
+            Network::Loopback => "127.0.0.1".to_string(),
+        };
+        let zenoh_port = |k: u32| match o.network {
+            Network::Namespaces => ZENOH_PORT,
+            Network::Loopback => loopback_port(port_base, k),
+        };
+        let clock_port = match o.network {
+            Network::Namespaces => CLOCK_PORT,
+            Network::Loopback => port_base + 15,
+        };
+        let emulator_port = match o.network {
+            Network::Namespaces => EMULATOR_PORT,
+            Network::Loopback => port_base + 14,
+        };
+        if o.network == Network::Namespaces {
+            fleet.make_namespaces(tag, o.vehicles)?;
+        }
+        let proto = if o.profile.is_some() { "udp" } else { "tcp" };
+        let start_unix_ns = swarm_runtime::clock::host_now_ns() + 2_000_000_000;
+        for k in 0..o.vehicles {
+            let prefix = format!("{}v{k}_", o.prefix_base);
+            let peers: Vec<String> = (0..o.vehicles).filter(|&j| j != k).map(|j| format!("{{ vehicle = {j} }}")).collect();
+            let clock = if k == 0 {
+                format!("role = \"server\"\nlisten = \"{}:{clock_port}\"", address(0))
+            } else {
+                format!("role = \"client\"\nserver = \"{}:{clock_port}\"", address(0))
+            };
+            let own = format!("\"{proto}/{}:{}\"", address(k), zenoh_port(k));
+            let to_master = match o.profile {
+                Some(_) => format!("\"udp/{}:{emulator_port}\"", address(0)),
+                None => format!("\"tcp/{}:{}\"", address(0), zenoh_port(0)),
+            };
+            // Followers behind the emulator do not listen: nothing may bypass it.
+            let listen = if k == 0 || o.profile.is_none() { own } else { String::new() };
+            let connect = if k == 0 { String::new() } else { to_master };
+            let text = format!(
+                "# Vehicle {k} of a simulated fleet (written by `swarm fleet`).\n\
+                 [runtime]\nprefix = \"{prefix}\"\nmerge_tolerance_ms = 10.0\nheartbeat_timeout_ms = 600\nprint_every = {print}\n\n\
+                 [vehicle]\nid = {k}\n\n[map]\nscenario = \"livinglab\"\n\n[clock]\n{clock}\n\n\
+                 [[scanners]]\nname = \"scanner-v{k}\"\nvehicle = {k}\nsensor = 0\nsource = \"sim\"\nstart_unix_ns = {start_unix_ns}\n\n\
+                 [link]\nfleet = \"sim-{tag}\"\nkey_file = {key:?}\nlisten = [{listen}]\nconnect = [{connect}]\npeers = [{peers}]\n\n{extra}\n",
+                print = if k == 0 { o.print_every } else { 0 },
+                key = key_file.display().to_string(),
+                peers = peers.join(", "),
+                extra = o.extra_config,
+            );
+            crate::supervisor::config::VehicleConfig::from_toml(&text).map_err(|e| format!("vehicle {k}: {e}"))?;
+            let path = dir.join(format!("v{k}.toml"));
+            std::fs::write(&path, text).map_err(|e| format!("{}: {e}", path.display()))?;
+            fleet.configs.push(path);
+            fleet.prefixes.push(prefix);
+        }
+        if let Some(profile) = &o.profile {
+            let listen = format!("{}:{emulator_port}", address(0));
+            let upstream = format!("{}:{}", address(0), zenoh_port(0));
+            let mut cmd = fleet.command_in(0, exe);
+            cmd.args(["netem", "--listen", &listen, "--upstream", &upstream, "--profile", profile])
+                .stdout(Stdio::null())
+                .stderr(log_file(&dir, "netem")?);
+            fleet.emulator = Some(cmd.spawn().map_err(|e| format!("link emulator: {e}"))?);
+        }
+        for k in 0..o.vehicles {
+            let mut cmd = fleet.command_in(k, exe);
+            cmd.args(["run", "--config"]).arg(&fleet.configs[k as usize]);
+            if k == 0 {
+                cmd.stderr(log_file(&dir, "v0")?);
+            } else {
+                cmd.stdout(Stdio::null()).stderr(log_file(&dir, &format!("v{k}"))?);
+            }
+            let child = cmd.spawn().map_err(|e| format!("vehicle {k}: {e}"))?;
+            fleet.vehicles.push(child);
+        }
+        Ok(fleet)
+    }
+
+    /// `exe` run in vehicle `k`'s namespace (or plainly, on loopback).
+    fn command_in(&self, k: u32, exe: &Path) -> Command {
+        let mut c = match self.vehicle_namespaces.get(k as usize) {
+            Some(ns) => {
+                let mut c = Command::new("ip");
+                c.args(["netns", "exec", ns]).arg(exe);
+                c
+            }
+            None => Command::new(exe),
+        };
+        // This process blocks SIGINT/SIGTERM to wait for them; a child inherits the mask, and a
+        // supervisor that cannot see SIGTERM cannot stop its stages.
+        // SAFETY: only async-signal-safe calls between fork and exec.
+        unsafe {
+            std::os::unix::process::CommandExt::pre_exec(&mut c, || {
+                let mut set: libc::sigset_t = std::mem::zeroed();
+                libc::sigemptyset(&mut set);
+                libc::pthread_sigmask(libc::SIG_SETMASK, &set, std::ptr::null_mut());
+                Ok(())
+            });
+        }
+        c
+    }
+
+    fn make_namespaces(&mut self, tag: u32, vehicles: u32) -> Result<(), String> {
+        let switch = format!("swf{tag}sw");
+        ip(&["netns", "add", &switch])?;
+        self.namespaces.push(switch.clone());
+        ip(&["-n", &switch, "link", "add", "br0", "type", "bridge"])?;
+        ip(&["-n", &switch, "link", "set", "br0", "up"])?;
+        for k in 0..vehicles {
+            let ns = format!("swf{tag}v{k}");
+            ip(&["netns", "add", &ns])?;
+            self.namespaces.push(ns.clone());
+            self.vehicle_namespaces.push(ns.clone());
+            let (inside, outside) = (format!("swf{tag}a{k}"), format!("swf{tag}b{k}"));
+            ip(&["link", "add", &inside, "type", "veth", "peer", "name", &outside])?;
+            ip(&["link", "set", &inside, "netns", &ns])?;
+            ip(&["link", "set", &outside, "netns", &switch])?;
+            ip(&["-n", &switch, "link", "set", &outside, "master", "br0"])?;
+            ip(&["-n", &switch, "link", "set", &outside, "up"])?;
+            ip(&["-n", &ns, "addr", "add", &format!("10.213.9.{}/24", k + 1), "dev", &inside])?;
+            ip(&["-n", &ns, "link", "set", &inside, "up"])?;
+            ip(&["-n", &ns, "link", "set", "lo", "up"])?;
+        }
+        Ok(())
+    }
+
+    /// The fleet's working directory (key, configurations, logs).
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Stops vehicle `k` (SIGKILL to its supervisor's whole process tree is not ours to do: a
+    /// SIGTERM lets it stop its stages and clean its instance).
+    pub fn stop_vehicle(&mut self, k: usize) {
+        if let Some(c) = self.vehicles.get_mut(k) {
+            terminate(c);
+        }
+    }
+
+    /// Waits until SIGINT/SIGTERM (blocked by the caller in `signals`) or `duration`, or until a
+    /// vehicle's supervisor exits; returns an error naming a vehicle that failed.
+    pub fn wait(&mut self, duration: Option<Duration>) -> Result<(), String> {
+        let started = Instant::now();
+        let mut set: libc::sigset_t = unsafe { std::mem::zeroed() };
+        // SAFETY: plain signal-set manipulation on a local set.
+        unsafe {
+            libc::sigemptyset(&mut set);
+            libc::sigaddset(&mut set, libc::SIGINT);
+            libc::sigaddset(&mut set, libc::SIGTERM);
+        }
+        loop {
+            // One check per 200 ms: the fleet's own supervision, not a per-scan path.
+            let left = duration.map(|d| d.saturating_sub(started.elapsed()));
+            if left.is_some_and(|l| l.is_zero()) {
+                return Ok(());
+            }
+            let wait = left.unwrap_or(Duration::from_millis(200)).min(Duration::from_millis(200));
+            let ts = libc::timespec { tv_sec: 0, tv_nsec: wait.as_nanos() as libc::c_long };
+            // SAFETY: waits for a blocked signal with a timeout; no memory is handed over.
+            if unsafe { libc::sigtimedwait(&set, std::ptr::null_mut(), &ts) } > 0 {
+                return Ok(());
+            }
+            for (k, v) in self.vehicles.iter_mut().enumerate() {
+                if let Ok(Some(status)) = v.try_wait() {
+                    return Err(format!("vehicle {k} stopped: {status} (see {}/v{k}.log)", self.dir.display()));
+                }
+            }
+        }
+    }
+}
+
+impl Drop for Fleet {
+    fn drop(&mut self) {
+        for v in &mut self.vehicles {
+            signal(v, libc::SIGTERM);
+        }
+        for v in &mut self.vehicles {
+            terminate(v);
+        }
+        if let Some(e) = &mut self.emulator {
+            terminate(e);
+        }
+        for ns in self.namespaces.iter().rev() {
+            let _ = ip(&["netns", "delete", ns]); // removes the veth ends in it too
+        }
+        if self.remove_dir {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
+    }
+}
+
+fn signal(c: &Child, sig: i32) {
+    // SAFETY: kill(2) on our own child.
+    unsafe {
+        libc::kill(c.id() as i32, sig);
+    }
+}
+
+/// SIGTERM, then SIGKILL after 6 s (a supervisor needs up to 3 s to stop its stages).
+fn terminate(c: &mut Child) {
+    if matches!(c.try_wait(), Ok(Some(_))) {
+        return;
+    }
+    signal(c, libc::SIGTERM);
+    let deadline = Instant::now() + Duration::from_secs(6);
+    while Instant::now() < deadline {
+        if matches!(c.try_wait(), Ok(Some(_)) | Err(_)) {
+            return;
+        }
+        // Shutdown only.
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    signal(c, libc::SIGKILL);
+    let _ = c.wait();
+}
+
+fn log_file(dir: &Path, name: &str) -> Result<std::fs::File, String> {
+    let path = dir.join(format!("{name}.log"));
+    std::fs::File::create(&path).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// A new random fleet key (32 bytes from the kernel, hex), mode 0600.
+pub fn write_key(path: &Path) -> Result<(), String> {
+    use std::io::Read;
+    use std::os::unix::fs::OpenOptionsExt;
+    let mut key = [0u8; 32];
+    std::fs::File::open("/dev/urandom").and_then(|mut f| f.read_exact(&mut key)).map_err(|e| format!("/dev/urandom: {e}"))?;
+    let hex: String = key.iter().map(|b| format!("{b:02x}")).collect();
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .mode(0o600)
+        .open(path)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    std::io::Write::write_all(&mut f, format!("{hex}\n").as_bytes()).map_err(|e| format!("{}: {e}", path.display()))
+}

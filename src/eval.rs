@@ -44,6 +44,12 @@ pub struct EvalOptions {
     pub progress: bool,
     /// Give the verifier the scenario's static geometry as its map prior.
     pub static_map: bool,
+    /// First ego scan (sequence number) to run.
+    pub first_scan: u64,
+    /// Detections made elsewhere (e.g. by a fleet's vehicle over the link), by ego scan
+    /// sequence: scored instead of the in-process chain's fused detections. A scan missing here
+    /// scores as a set without detections.
+    pub external: Option<std::sync::Arc<BTreeMap<u64, Box<DetectionSet>>>>,
 }
 
 impl Default for EvalOptions {
@@ -56,6 +62,8 @@ impl Default for EvalOptions {
             gate_tolerance_ns: MergeGate::DEFAULT_TOLERANCE_NS,
             progress: false,
             static_map: true,
+            first_scan: 0,
+            external: None,
         }
     }
 }
@@ -241,7 +249,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         b
     });
 
-    for k in 0..scans as u64 {
+    for k in options.first_scan..options.first_scan + scans as u64 {
         sim.scan(ego_id, k, &mut ego_scan, &mut ego_truth);
         let ego_pose = ego_scan.header.vehicle_pose;
         let t = ego_truth.time_s;
@@ -272,6 +280,12 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         }
         let t0 = Instant::now();
         chain.detect(&ego_pose, scans_in.len(), &mut fused);
+        if let Some(external) = &options.external {
+            match external.get(&k) {
+                Some(d) => *fused = **d,
+                None => fused.detections.clear(),
+            }
+        }
         times.entry("detect").or_default().push(t0.elapsed().as_secs_f64() * 1e6);
         let fused_scores: Vec<_> = chain.verifier.scores().to_vec();
         let debug = std::env::var_os("SWARM_EVAL_DEBUG").is_some();

@@ -267,8 +267,9 @@ impl Fleet {
     }
 
     /// Waits until SIGINT/SIGTERM (blocked by the caller in `signals`) or `duration`, or until a
-    /// vehicle's supervisor exits; returns an error naming a vehicle that failed.
-    pub fn wait(&mut self, duration: Option<Duration>) -> Result<(), String> {
+    /// vehicle's supervisor exits; returns an error naming a vehicle that failed. With a
+    /// collector, keeps every detection set of vehicle 0 meanwhile.
+    pub fn wait(&mut self, duration: Option<Duration>, mut collector: Option<&mut DetectionCollector>) -> Result<(), String> {
         let started = Instant::now();
         let mut set: libc::sigset_t = unsafe { std::mem::zeroed() };
         // SAFETY: plain signal-set manipulation on a local set.
@@ -284,7 +285,11 @@ impl Fleet {
                 return Ok(());
             }
             let wait = left.unwrap_or(Duration::from_millis(200)).min(Duration::from_millis(200));
-            let ts = libc::timespec { tv_sec: 0, tv_nsec: wait.as_nanos() as libc::c_long };
+            let mut ts = libc::timespec { tv_sec: 0, tv_nsec: wait.as_nanos() as libc::c_long };
+            if let Some(c) = collector.as_deref_mut() {
+                c.wait_and_drain(Instant::now() + wait);
+                ts.tv_nsec = 0;
+            }
             // SAFETY: waits for a blocked signal with a timeout; no memory is handed over.
             if unsafe { libc::sigtimedwait(&set, std::ptr::null_mut(), &ts) } > 0 {
                 return Ok(());
@@ -294,6 +299,37 @@ impl Fleet {
                     return Err(format!("vehicle {k} stopped: {status} (see {}/v{k}.log)", self.dir.display()));
                 }
             }
+        }
+    }
+}
+
+/// Keeps vehicle 0's detection sets, by scan sequence (a node of its own in vehicle 0's
+/// instance; drop it before the fleet, so the vehicle's cleanup finds no live node of ours).
+pub struct DetectionCollector {
+    _runtime: swarm_runtime::Runtime,
+    detections: swarm_runtime::Subscriber<swarm_schemas::DetectionSet>,
+    /// Detection sets received, by the ego scan's sequence.
+    pub sets: std::collections::BTreeMap<u64, Box<swarm_schemas::DetectionSet>>,
+}
+
+impl DetectionCollector {
+    /// Joins the instance with `prefix`.
+    pub fn new(prefix: &str) -> Result<Self, String> {
+        let runtime = swarm_runtime::Runtime::new(prefix, "fleet-collector").map_err(|e| e.to_string())?;
+        let detections = runtime.subscriber(swarm_runtime::topics::DETECTIONS).map_err(|e| e.to_string())?;
+        Ok(Self { _runtime: runtime, detections, sets: Default::default() })
+    }
+
+    fn wait_and_drain(&mut self, deadline: Instant) {
+        let seen = self.detections.doorbell().rings();
+        self.drain();
+        swarm_runtime::doorbell::wait_any(&[(self.detections.doorbell(), seen)], Some(deadline));
+        self.drain();
+    }
+
+    fn drain(&mut self) {
+        while let Ok(Some(d)) = self.detections.receive() {
+            self.sets.insert(d.header.sequence, Box::new(*d));
         }
     }
 }
@@ -363,4 +399,51 @@ pub fn write_key(path: &Path) -> Result<(), String> {
         .open(path)
         .map_err(|e| format!("{}: {e}", path.display()))?;
     std::io::Write::write_all(&mut f, format!("{hex}\n").as_bytes()).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// The link run and the single-host run scored on the same scans.
+#[derive(Debug, serde::Serialize)]
+pub struct FleetEval {
+    /// Vehicle 0's detections as the fleet made them (scans over the link).
+    pub link: crate::eval::EvalReport,
+    /// The in-process chain on the same scans (peers' scans merged directly).
+    pub single_host: crate::eval::EvalReport,
+    /// Ego scans without a detection set from the fleet (dropped or outside the run).
+    pub missing_sets: u64,
+}
+
+/// Scores vehicle 0's detection sets against ground truth (LivingLab, peers 1 … N−1) and runs
+/// the in-process chain on the same scans; prints both.
+pub fn evaluate(sets: std::collections::BTreeMap<u64, Box<swarm_schemas::DetectionSet>>, vehicles: u32) -> Result<FleetEval, String> {
+    // The first second is start-up (peers joining, clocks settling): scored from then on.
+    let first = sets.keys().next().copied().ok_or("vehicle 0 published no detections")? + 25;
+    let last = sets.keys().next_back().copied().unwrap_or(first);
+    if last <= first {
+        return Err("the run was too short to evaluate (give --duration ≥ 5)".into());
+    }
+    let scans = (last - first + 1) as usize;
+    let missing_sets = (first..=last).filter(|k| !sets.contains_key(k)).count() as u64;
+    let mut scenario = swarm_sim::Scenario::livinglab();
+    scenario.peers = (1..vehicles).collect();
+    let mut config = crate::chain::ChainConfig::default();
+    config.verify.model = scenario.sensor.model;
+    let options = crate::eval::EvalOptions { scans: Some(scans), first_scan: first, ..Default::default() };
+    let single_host = crate::eval::run(scenario.clone(), &config, &options);
+    let link = crate::eval::run(
+        scenario,
+        &config,
+        &crate::eval::EvalOptions { external: Some(std::sync::Arc::new(sets)), ..options },
+    );
+    println!("scans {first}..={last} of vehicle 0 ({missing_sets} without a detection set)");
+    println!(
+        "{:<12} {:>9} {:>9} {:>15} {:>15} {:>8}",
+        "run", "precision", "recall", "occluded recall", "occluded cases", "ego-only"
+    );
+    for (name, r) in [("link", &link), ("single host", &single_host)] {
+        println!(
+            "{:<12} {:>9.4} {:>9.4} {:>15.4} {:>15} {:>8.4}",
+            name, r.precision, r.recall, r.occluded_recall_fused, r.occluded_cases, r.occluded_recall_ego_only
+        );
+    }
+    Ok(FleetEval { link, single_host, missing_sets })
 }

@@ -162,6 +162,13 @@ enum Command {
         /// Print every n-th detection set of vehicle 0.
         #[arg(long, default_value_t = 5)]
         print_every: u64,
+        /// Score vehicle 0's detections against the simulator's ground truth, beside the
+        /// in-process chain on the same scans (the single-host figure).
+        #[arg(long)]
+        eval: bool,
+        /// With --eval: write both reports as JSON (`{"link": …, "single_host": …}`).
+        #[arg(long, requires = "eval")]
+        json: Option<PathBuf>,
     },
     /// Run one stage process (the supervisor starts these; config in SWARM_STAGE_CONFIG).
     #[command(hide = true)]
@@ -278,7 +285,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             swarm::supervisor::run(&cfg, &options)
         }
         Command::Status { prefix } => swarm::supervisor::print_status(&prefix),
-        Command::Fleet { vehicles, duration, loopback, profile, dir, print_every } => {
+        Command::Fleet { vehicles, duration, loopback, profile, dir, print_every, eval, json } => {
             if duration.is_some_and(|d| !(d.is_finite() && d > 0.0)) {
                 return Err("--duration must be a positive number of seconds".into());
             }
@@ -301,10 +308,19 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 fleet.dir().display(),
                 fleet.prefixes[0]
             );
-            let result = fleet.wait(options.duration);
+            let mut collector = if eval { Some(swarm::fleet::DetectionCollector::new(&fleet.prefixes[0])?) } else { None };
+            let result = fleet.wait(options.duration, collector.as_mut());
+            let sets = collector.take().map(|c| std::mem::take(&mut { c }.sets));
             drop(fleet);
             drop(signals);
-            result.map_err(Into::into)
+            result?;
+            if let Some(sets) = sets {
+                let report = swarm::fleet::evaluate(sets, vehicles)?;
+                if let Some(path) = json {
+                    std::fs::write(&path, serde_json::to_string_pretty(&report)?)?;
+                }
+            }
+            Ok(())
         }
         Command::Bench { duration, stress, config, json } => {
             let config = match config {

@@ -44,8 +44,9 @@ pub struct FleetOptions {
     pub duration: Option<Duration>,
     /// Network.
     pub network: Network,
-    /// A link-emulator profile (name, see `swarm netem`) between every follower and vehicle 0.
-    pub profile: Option<String>,
+    /// A link emulator between every follower and vehicle 0: a profile name or `(up, down)`
+    /// model strings (see `swarm netem`).
+    pub emulator: Option<Emulation>,
     /// Print every n-th detection set of vehicle 0.
     pub print_every: u64,
     /// Extra TOML appended to every vehicle's configuration (e.g. `[verify]` overrides).
@@ -60,8 +61,18 @@ const ZENOH_PORT: u16 = 7447;
 const CLOCK_PORT: u16 = 11230;
 const EMULATOR_PORT: u16 = 7450;
 
+/// The link emulator's models.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Emulation {
+    /// A built-in profile.
+    Profile(String),
+    /// Up (follower → vehicle 0) and down model strings.
+    Models(String, String),
+}
+
 /// A running fleet: its vehicles' supervisors and the namespaces it made.
 pub struct Fleet {
+    exe: PathBuf,
     /// Vehicle supervisors, by vehicle id.
     pub vehicles: Vec<Child>,
     emulator: Option<Child>,
@@ -99,10 +110,15 @@ impl Fleet {
         if o.vehicles as usize > swarm_schemas::MAX_PEERS {
             return Err(format!("at most {} vehicles", swarm_schemas::MAX_PEERS));
         }
-        if let Some(p) = &o.profile {
-            if swarm_netem::Profile::named(p).is_none() {
+        match &o.emulator {
+            Some(Emulation::Profile(p)) if swarm_netem::Profile::named(p).is_none() => {
                 return Err(format!("unknown profile {p:?}; known: {}", swarm_netem::Profile::NAMES.join(", ")));
             }
+            Some(Emulation::Models(up, down)) => {
+                swarm_netem::Link::parse(up).map_err(|e| e.to_string())?;
+                swarm_netem::Link::parse(down).map_err(|e| e.to_string())?;
+            }
+            _ => {}
         }
         let scenario = swarm_sim::Scenario::livinglab();
         if let Some(k) = (0..o.vehicles).find(|&k| scenario.vehicle(k).is_none()) {
@@ -114,6 +130,7 @@ impl Fleet {
         };
         std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
         let mut fleet = Fleet {
+            exe: exe.to_path_buf(),
             vehicles: Vec::new(),
             emulator: None,
             namespaces: Vec::new(),
@@ -147,7 +164,7 @@ impl Fleet {
         if o.network == Network::Namespaces {
             fleet.make_namespaces(tag, o.vehicles)?;
         }
-        let proto = if o.profile.is_some() { "udp" } else { "tcp" };
+        let proto = if o.emulator.is_some() { "udp" } else { "tcp" };
         let start_unix_ns = swarm_runtime::clock::host_now_ns() + 2_000_000_000;
         for k in 0..o.vehicles {
             let prefix = format!("{}v{k}_", o.prefix_base);
@@ -158,12 +175,12 @@ impl Fleet {
                 format!("role = \"client\"\nserver = \"{}:{clock_port}\"", address(0))
             };
             let own = format!("\"{proto}/{}:{}\"", address(k), zenoh_port(k));
-            let to_master = match o.profile {
+            let to_master = match o.emulator {
                 Some(_) => format!("\"udp/{}:{emulator_port}\"", address(0)),
                 None => format!("\"tcp/{}:{}\"", address(0), zenoh_port(0)),
             };
             // Followers behind the emulator do not listen: nothing may bypass it.
-            let listen = if k == 0 || o.profile.is_none() { own } else { String::new() };
+            let listen = if k == 0 || o.emulator.is_none() { own } else { String::new() };
             let connect = if k == 0 { String::new() } else { to_master };
             let text = format!(
                 "# Vehicle {k} of a simulated fleet (written by `swarm fleet`).\n\
@@ -182,27 +199,49 @@ impl Fleet {
             fleet.configs.push(path);
             fleet.prefixes.push(prefix);
         }
-        if let Some(profile) = &o.profile {
+        if let Some(emulation) = &o.emulator {
             let listen = format!("{}:{emulator_port}", address(0));
             let upstream = format!("{}:{}", address(0), zenoh_port(0));
             let mut cmd = fleet.command_in(0, exe);
-            cmd.args(["netem", "--listen", &listen, "--upstream", &upstream, "--profile", profile])
-                .stdout(Stdio::null())
+            // In order: Zenoh's UDP session set-up does not survive reordering, and a WLAN's MAC
+            // delivers in order anyway.
+            cmd.args(["netem", "--in-order", "--listen", &listen, "--upstream", &upstream]);
+            match emulation {
+                Emulation::Profile(p) => cmd.args(["--profile", p]),
+                Emulation::Models(up, down) => cmd.args(["--up", up, "--down", down]),
+            };
+            cmd.stdout(Stdio::null())
                 .stderr(log_file(&dir, "netem")?);
             fleet.emulator = Some(cmd.spawn().map_err(|e| format!("link emulator: {e}"))?);
         }
         for k in 0..o.vehicles {
-            let mut cmd = fleet.command_in(k, exe);
-            cmd.args(["run", "--config"]).arg(&fleet.configs[k as usize]);
-            if k == 0 {
-                cmd.stderr(log_file(&dir, "v0")?);
-            } else {
-                cmd.stdout(Stdio::null()).stderr(log_file(&dir, &format!("v{k}"))?);
-            }
-            let child = cmd.spawn().map_err(|e| format!("vehicle {k}: {e}"))?;
+            let child = fleet.spawn_vehicle(k)?;
             fleet.vehicles.push(child);
         }
         Ok(fleet)
+    }
+
+    fn spawn_vehicle(&self, k: u32) -> Result<Child, String> {
+        let mut cmd = self.command_in(k, &self.exe);
+        cmd.args(["run", "--config"]).arg(&self.configs[k as usize]);
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(self.dir.join(format!("v{k}.log")))
+            .map_err(|e| format!("vehicle {k} log: {e}"))?;
+        if k == 0 {
+            cmd.stderr(log);
+        } else {
+            cmd.stdout(Stdio::null()).stderr(log);
+        }
+        cmd.spawn().map_err(|e| format!("vehicle {k}: {e}"))
+    }
+
+    /// Starts vehicle `k` again after [`Fleet::stop_vehicle`].
+    pub fn restart_vehicle(&mut self, k: usize) -> Result<(), String> {
+        let child = self.spawn_vehicle(k as u32)?;
+        self.vehicles[k] = child;
+        Ok(())
     }
 
     /// `exe` run in vehicle `k`'s namespace (or plainly, on loopback).

@@ -139,6 +139,10 @@ enum Command {
         /// Seed of the delay draws.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Deliver each direction in order (a delayed datagram holds back the ones behind it, as
+        /// a WLAN's MAC retries do) instead of letting later ones overtake.
+        #[arg(long)]
+        in_order: bool,
     },
     /// A simulated fleet on this machine: N vehicles, each its own supervisor and iceoryx2
     /// instance with only its own simulated scanner, linked over Zenoh (network namespaces as
@@ -153,9 +157,16 @@ enum Command {
         /// Run on loopback even as root.
         #[arg(long)]
         loopback: bool,
-        /// Put the link emulator with this profile between every follower and vehicle 0.
-        #[arg(long)]
+        /// Put the link emulator with this profile between every follower and vehicle 0 (the link
+        /// then runs over Zenoh's UDP transport).
+        #[arg(long, conflicts_with_all = ["up", "down"])]
         profile: Option<String>,
+        /// Instead of a profile: follower → vehicle 0 model (`swarm netem` syntax).
+        #[arg(long, requires = "down")]
+        up: Option<String>,
+        /// Vehicle 0 → follower model.
+        #[arg(long, requires = "up")]
+        down: Option<String>,
         /// Keep keys, configurations and logs in this directory.
         #[arg(long)]
         dir: Option<PathBuf>,
@@ -285,7 +296,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             swarm::supervisor::run(&cfg, &options)
         }
         Command::Status { prefix } => swarm::supervisor::print_status(&prefix),
-        Command::Fleet { vehicles, duration, loopback, profile, dir, print_every, eval, json } => {
+        Command::Fleet { vehicles, duration, loopback, profile, up, down, dir, print_every, eval, json } => {
             if duration.is_some_and(|d| !(d.is_finite() && d > 0.0)) {
                 return Err("--duration must be a positive number of seconds".into());
             }
@@ -296,7 +307,11 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 vehicles,
                 duration: duration.map(std::time::Duration::from_secs_f64),
                 network,
-                profile,
+                emulator: match (profile, up, down) {
+                    (Some(p), _, _) => Some(swarm::fleet::Emulation::Profile(p)),
+                    (None, Some(u), Some(d)) => Some(swarm::fleet::Emulation::Models(u, d)),
+                    _ => None,
+                },
                 print_every,
                 extra_config: String::new(),
                 dir,
@@ -381,8 +396,8 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             );
             Ok(())
         }
-        Command::Netem { listen, upstream, profile, up, down, seed } => {
-            let p = match (profile, up, down) {
+        Command::Netem { listen, upstream, profile, up, down, seed, in_order } => {
+            let mut p = match (profile, up, down) {
                 (Some(name), _, _) => swarm_netem::Profile::named(&name)
                     .ok_or_else(|| format!("unknown profile {name:?}; known: {}", swarm_netem::Profile::NAMES.join(", ")))?,
                 (None, Some(up), Some(down)) => {
@@ -390,6 +405,8 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 }
                 _ => return Err("give --profile or both --up and --down".into()),
             };
+            p.up.in_order = in_order;
+            p.down.in_order = in_order;
             let signals = swarm::TerminationSignals::block()?;
             let proxy = swarm_netem::Proxy::start(listen, upstream, p, seed)?;
             eprintln!("emulating {p:?} on {} → {upstream}", proxy.front_addr());

@@ -59,6 +59,10 @@ pub struct Link {
     pub delay: Delay,
     /// Probability that a datagram is lost.
     pub loss: f64,
+    /// Deliver in arrival order: a datagram waits behind a delayed earlier one, as on a WLAN,
+    /// whose MAC retries a frame before the next (head-of-line). Off: each datagram keeps its own
+    /// delay and may overtake (netem's behaviour with jitter).
+    pub in_order: bool,
 }
 
 /// Both directions.
@@ -77,7 +81,7 @@ pub struct ModelError(pub String);
 
 impl Link {
     /// No delay, no loss.
-    pub const PERFECT: Self = Self { delay: Delay::Constant { ms: 0.0 }, loss: 0.0 };
+    pub const PERFECT: Self = Self { delay: Delay::Constant { ms: 0.0 }, loss: 0.0, in_order: false };
 
     /// Parses `const:MS`, `normal:MEAN,STD` or `bursty:BASE,EXP_MEAN,P,MAX`, each optionally
     /// followed by `/loss=P`.
@@ -113,7 +117,7 @@ impl Link {
         if !valid {
             return Err(err());
         }
-        Ok(Self { delay, loss })
+        Ok(Self { delay, loss, in_order: false })
     }
 
     /// Draws the fate of one datagram: its delay, or `None` when it is lost.
@@ -142,10 +146,11 @@ impl Profile {
     /// way) or `busy-wlan` (asymmetric and bursty: up 1 ms + exp 4 ms + 5 % bursts ≤ 20 ms, down
     /// 1 ms + exp 1 ms + 2 % bursts ≤ 10 ms; 1 % loss each way).
     pub fn named(name: &str) -> Option<Self> {
-        let normal = Link { delay: Delay::Normal { mean_ms: 5.0, std_ms: 3.0 }, loss: 0.0 };
+        let normal = Link { delay: Delay::Normal { mean_ms: 5.0, std_ms: 3.0 }, loss: 0.0, in_order: false };
         let bursty = |base_ms, exp_mean_ms, burst_probability, burst_max_ms| Link {
             delay: Delay::Bursty { base_ms, exp_mean_ms, burst_probability, burst_max_ms },
             loss: 0.01,
+            in_order: false,
         };
         match name {
             "ideal" => Some(Self { up: Link::PERFECT, down: Link::PERFECT }),
@@ -228,6 +233,14 @@ impl Drop for Proxy {
     }
 }
 
+/// The due instant of a datagram drawn to be due at `drawn`: never before the previous one on an
+/// in-order link.
+fn in_order_due(in_order: bool, last: &mut Instant, drawn: Instant) -> Instant {
+    let due = if in_order { drawn.max(*last) } else { drawn };
+    *last = due;
+    due
+}
+
 struct Pending {
     due: Instant,
     seq: u64,
@@ -272,6 +285,8 @@ fn forward(
     let mut queue: BinaryHeap<Reverse<Pending>> = BinaryHeap::new();
     let mut buf = vec![0u8; MAX_DATAGRAM];
     let mut seq = 0u64;
+    // Per client: the latest due instant of each direction (up, down), for in-order links.
+    let mut last_due: Vec<[Instant; 2]> = Vec::new();
     let unspecified: SocketAddr = match upstream {
         SocketAddr::V4(_) => "0.0.0.0:0".parse().expect("literal"),
         SocketAddr::V6(_) => "[::]:0".parse().expect("literal"),
@@ -309,6 +324,7 @@ fn forward(
                     s.connect(upstream)?;
                     s.set_nonblocking(true)?;
                     clients.push((from, s));
+                    last_due.push([arrived; 2]);
                     index.insert(from, clients.len() - 1);
                     clients.len() - 1
                 }
@@ -317,7 +333,8 @@ fn forward(
             match profile.up.draw(&mut up_rng) {
                 Some(d) => {
                     seq += 1;
-                    queue.push(Reverse(Pending { due: arrived + d, seq, client, up: true, data: buf[..n].to_vec() }));
+                    let due = in_order_due(profile.up.in_order, &mut last_due[client][0], arrived + d);
+                    queue.push(Reverse(Pending { due, seq, client, up: true, data: buf[..n].to_vec() }));
                 }
                 None => {
                     counters.up_lost.fetch_add(1, Ordering::Relaxed);
@@ -330,7 +347,8 @@ fn forward(
                 match profile.down.draw(&mut down_rng) {
                     Some(d) => {
                         seq += 1;
-                        queue.push(Reverse(Pending { due: arrived + d, seq, client: i, up: false, data: buf[..n].to_vec() }));
+                        let due = in_order_due(profile.down.in_order, &mut last_due[i][1], arrived + d);
+                        queue.push(Reverse(Pending { due, seq, client: i, up: false, data: buf[..n].to_vec() }));
                     }
                     None => {
                         counters.down_lost.fetch_add(1, Ordering::Relaxed);
@@ -364,10 +382,10 @@ mod tests {
 
     #[test]
     fn models_parse_and_bad_ones_are_named() {
-        assert_eq!(Link::parse("const:2").unwrap(), Link { delay: Delay::Constant { ms: 2.0 }, loss: 0.0 });
+        assert_eq!(Link::parse("const:2").unwrap(), Link { delay: Delay::Constant { ms: 2.0 }, loss: 0.0, in_order: false });
         assert_eq!(
             Link::parse("normal:5,3/loss=0.1").unwrap(),
-            Link { delay: Delay::Normal { mean_ms: 5.0, std_ms: 3.0 }, loss: 0.1 }
+            Link { delay: Delay::Normal { mean_ms: 5.0, std_ms: 3.0 }, loss: 0.1, in_order: false }
         );
         assert!(matches!(Link::parse("bursty:1,4,0.05,20").unwrap().delay, Delay::Bursty { .. }));
         for bad in ["", "const", "const:-1", "normal:5", "bursty:1,0,0.1,2", "fast:1", "const:1/loss=2", "const:nan"] {

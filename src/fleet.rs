@@ -143,8 +143,10 @@ impl Fleet {
         // From here on, `fleet` owns what was made: an error drops it, which stops and removes it.
         let key_file = dir.join("fleet.key");
         write_key(&key_file)?;
-        let tag = std::process::id() % 100_000;
-        let port_base = 20_000 + (std::process::id() % 2000) as u16 * 16;
+        // Unique per fleet on this host: namespace names, fleet name and ports derive from it.
+        static FLEETS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+        let tag = (std::process::id() % 10_000) * 10 + FLEETS.fetch_add(1, std::sync::atomic::Ordering::SeqCst) % 10;
+        let port_base = 20_000 + (tag % 2800) as u16 * 16;
         let address = |k: u32| match o.network {
             Network::Namespaces => format!("10.213.9.{}", k + 1),
             Network::Loopback => "127.0.0.1".to_string(),
@@ -290,6 +292,11 @@ impl Fleet {
             ip(&["-n", &ns, "link", "set", "lo", "up"])?;
         }
         Ok(())
+    }
+
+    /// Every network namespace this fleet made (vehicles' and the switch's).
+    pub fn namespaces(&self) -> &[String] {
+        &self.namespaces
     }
 
     /// The fleet's working directory (key, configurations, logs).

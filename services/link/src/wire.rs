@@ -88,14 +88,15 @@ pub struct FrameHeader {
 impl FrameHeader {
     /// Reads and checks the framing of `frame` (not its tag): returns the header.
     pub fn parse(frame: &[u8]) -> Result<Self, FrameError> {
+        let n = frame.len().min(4);
+        if frame[..n] != MAGIC[..n] {
+            return Err(FrameError::Garbage);
+        }
         if frame.len() > MAX_FRAME {
             return Err(FrameError::Oversized);
         }
         if frame.len() < HEADER_LEN + TAG_LEN {
             return Err(FrameError::Truncated);
-        }
-        if frame[0..4] != MAGIC {
-            return Err(FrameError::Garbage);
         }
         if frame[4] != VERSION || frame[5] != KIND_SCAN {
             return Err(FrameError::WrongVersion);
@@ -445,7 +446,11 @@ pub(crate) mod tests {
         let mut longer = buf.clone();
         longer.push(0);
         assert_eq!(FrameHeader::parse(&longer), Err(FrameError::Oversized));
-        assert_eq!(FrameHeader::parse(&vec![0u8; MAX_FRAME + 1]), Err(FrameError::Oversized));
+        let mut huge = buf.clone();
+        huge.resize(MAX_FRAME + 1, 0);
+        assert_eq!(FrameHeader::parse(&huge), Err(FrameError::Oversized));
+        assert_eq!(FrameHeader::parse(b"hello"), Err(FrameError::Garbage));
+        assert_eq!(FrameHeader::parse(b"SW"), Err(FrameError::Truncated));
         let mut garbage = buf.clone();
         garbage[0] = b'X';
         assert_eq!(FrameHeader::parse(&garbage), Err(FrameError::Garbage));

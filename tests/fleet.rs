@@ -1,0 +1,269 @@
+//! The swarm across computers: vehicles, each its own `swarm run` with its own iceoryx2 prefix,
+//! linked over Zenoh — in network namespaces as root (as CI runs), on loopback otherwise.
+
+mod common;
+
+use std::collections::BTreeSet;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use swarm::fleet::{Emulation, Fleet, FleetOptions, Network};
+use swarm::supervisor::{status_path, PeerReport, StatusReport};
+use swarm_link::auth::{fleet_id, FleetKey};
+use swarm_link::wire::{encode_scan, Sender, HEADER_LEN};
+use swarm_schemas::{DetectionSet, LaserScan};
+use zenoh::Wait;
+
+fn exe() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_swarm"))
+}
+
+fn options(vehicles: u32, network: Network, emulator: Option<Emulation>) -> FleetOptions {
+    FleetOptions {
+        vehicles,
+        duration: None,
+        network,
+        emulator,
+        print_every: 0,
+        extra_config: String::new(),
+        dir: None,
+        prefix_base: common::unique_prefix("fl"),
+    }
+}
+
+/// Vehicle 0's status, once it has a row for every peer and `ready` holds.
+fn status_when(prefix: &str, within: Duration, ready: impl Fn(&StatusReport) -> bool) -> StatusReport {
+    let deadline = Instant::now() + within;
+    let mut last = None;
+    while Instant::now() < deadline {
+        if let Some(r) = std::fs::read_to_string(status_path(prefix)).ok().and_then(|t| serde_json::from_str::<StatusReport>(&t).ok())
+        {
+            if ready(&r) {
+                return r;
+            }
+            last = Some(r);
+        }
+        // A test waiting for a file another process writes every 500 ms.
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    panic!("condition not reached within {within:?}; last status: {last:#?}");
+}
+
+fn peer(r: &StatusReport, vehicle: u32) -> &PeerReport {
+    r.peers.iter().find(|p| p.vehicle == vehicle).expect("peer row")
+}
+
+/// Stops the fleet and checks that it left no shared memory and no namespace behind.
+fn stop_and_check(fleet: Fleet, fleet_prefix_base: &str) {
+    let namespaces = fleet.namespaces().to_vec();
+    drop(fleet);
+    let left = common::leftovers(fleet_prefix_base);
+    assert!(left.is_empty(), "left behind: {left:?}");
+    let list = std::process::Command::new("ip").args(["netns", "list"]).output().map(|o| String::from_utf8_lossy(&o.stdout).to_string());
+    if let Ok(list) = list {
+        assert!(!namespaces.iter().any(|n| list.lines().any(|l| l.split_whitespace().next() == Some(n))), "namespaces left: {list}");
+    }
+}
+
+/// One fleet at a time: several fleets on 2 cores would measure the scheduler, not the link.
+static ONE_FLEET: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_fleet() -> std::sync::MutexGuard<'static, ()> {
+    ONE_FLEET.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+#[test]
+fn vehicle_0_detects_vehicles_hidden_from_it_through_the_link() {
+    let _one = one_fleet();
+    let dir = std::env::temp_dir().join(common::unique_prefix("fleetjson"));
+    std::fs::create_dir_all(&dir).unwrap();
+    let json = dir.join("eval.json");
+    let out = std::process::Command::new(exe())
+        .args(["fleet", "--vehicles", "3", "--duration", "24", "--eval", "--print-every", "0", "--json"])
+        .arg(&json)
+        .output()
+        .expect("swarm fleet runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    let (link, single) = (&report["link"], &report["single_host"]);
+    let cases = link["occluded_cases"].as_u64().unwrap();
+    let fused = link["occluded_recall_fused"].as_f64().unwrap();
+    let reference = single["occluded_recall_fused"].as_f64().unwrap();
+    println!("{stdout}");
+    // Vehicles no ego beam reaches, seen by a peer: found only through the link.
+    assert!(cases >= 100, "{cases} occluded cases");
+    assert_eq!(link["occluded_recall_ego_only"].as_f64().unwrap(), 0.0);
+    assert!(fused >= 0.9 && fused >= reference - 0.03, "occluded recall over the link {fused}, single host {reference}");
+    assert!(link["precision"].as_f64().unwrap() >= 0.97, "{}", link["precision"]);
+    assert_eq!(report["missing_sets"].as_u64().unwrap(), 0, "every ego scan gave a detection set");
+}
+
+#[test]
+fn a_link_delayed_past_the_tolerance_is_rejected_and_counted_never_merged() {
+    let _one = one_fleet();
+    // 40 ms one way: a peer scan arrives after the detect stage's 12 ms hold for the ego scan
+    // it belongs to, so the newest peer scan at hand is a period older than the ego scan.
+    let o = options(2, Network::detect(), Some(Emulation::Models("const:40".into(), "const:1".into())));
+    let fleet = Fleet::start(&exe(), &o).unwrap();
+    let prefix = fleet.prefixes[0].clone();
+    let r = status_when(&prefix, Duration::from_secs(30), |r| {
+        r.peers.first().is_some_and(|p| p.link_rejected[1] == 0 && p.gate_rejected[0] >= 100 && p.received_per_s > 20.0)
+    });
+    let p = peer(&r, 1);
+    assert_eq!(p.merged, 0, "{p:#?}");
+    assert!(p.age_ms[0] >= 40.0, "link age {:?} ms", p.age_ms);
+    assert_eq!(r.gate.merged, 0);
+    stop_and_check(fleet, &o.prefix_base);
+}
+
+/// Frames a test publisher injects under vehicle 1's key; `marker` scan sequences identify them.
+const MARKER: u64 = 9_000_000;
+
+#[test]
+fn forged_replayed_bit_flipped_and_foreign_frames_are_dropped_and_counted() {
+    let _one = one_fleet();
+    let o = options(2, Network::Loopback, None);
+    let fleet = Fleet::start(&exe(), &o).unwrap();
+    let prefix = fleet.prefixes[0].clone();
+    let cfg =
+        swarm::supervisor::config::VehicleConfig::from_toml(&std::fs::read_to_string(&fleet.configs[0]).unwrap()).unwrap();
+    let link = cfg.link.clone().unwrap();
+    let key = FleetKey::from_file(&link.key_file).unwrap();
+    // What vehicle 0 republishes locally as vehicle 1's scans.
+    let local = swarm_runtime::Runtime::new(&prefix, "test-observer").unwrap();
+    let republished = local.subscriber::<LaserScan>(&swarm_runtime::topics::scan(1, 0)).unwrap();
+    let own = local.subscriber::<LaserScan>(&swarm_runtime::topics::scan(0, 0)).unwrap();
+    let ego_pose = own.receive_timeout(Duration::from_secs(20)).unwrap().expect("vehicle 0 scans").header.vehicle_pose;
+    let zone = swarm_link::zone::Zone::of(ego_pose.x, ego_pose.y, cfg.link_process_config(&link).link.range());
+    status_when(&prefix, Duration::from_secs(20), |r| r.peers.first().is_some_and(|p| p.merged > 10));
+
+    let mut zc = zenoh::Config::default();
+    zc.insert_json5("mode", "\"peer\"").unwrap();
+    zc.insert_json5("connect/endpoints", &format!("[{:?}]", link.listen[0])).unwrap();
+    zc.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    let session = zenoh::open(zc).wait().unwrap();
+    // Capture some of vehicle 1's real frames to replay them.
+    let captured = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let c2 = captured.clone();
+    let _capture = session
+        .declare_subscriber(format!("swarm/{}/z/*/v1/s0/scan", link.fleet))
+        .callback(move |s| c2.lock().unwrap().push((s.key_expr().to_string(), s.payload().to_bytes().to_vec())))
+        .wait()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while captured.lock().unwrap().len() < 20 && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let replays: Vec<(String, Vec<u8>)> = captured.lock().unwrap().drain(..20).collect();
+    let before = status_when(&prefix, Duration::from_secs(5), |_| true);
+    let key_1 = swarm_link::scan_key(&link.fleet, zone, 1, 0);
+    let publisher = session.declare_publisher(key_1.clone()).wait().unwrap();
+    let frame = |fleet: &str, sender: u32, seq: u64, sign: &FleetKey| {
+        let mut scan = LaserScan::default();
+        scan.header.vehicle_id = sender;
+        scan.header.sequence = MARKER + seq;
+        scan.header.stamp.ns = swarm_runtime::clock::host_now_ns();
+        scan.header.vehicle_pose = ego_pose;
+        scan.range_max = 30.0;
+        for i in 0..541 {
+            scan.ranges.push(1.0 + i as f32 * 0.001).unwrap();
+        }
+        let mut out = Vec::new();
+        encode_scan(&Sender { fleet_id: fleet_id(fleet), vehicle: sender, epoch: 1 }, seq, &scan, &mut out);
+        sign.sign_into(&mut out);
+        out
+    };
+    let other_key = FleetKey::from_bytes(&[0x5a; 32]).unwrap();
+    let n = 10u64;
+    let send = |bytes: &[u8]| {
+        publisher.put(bytes).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(2)); // paced: never fill the link's inbox
+    };
+    for i in 0..n {
+        send(&frame(&link.fleet, 1, i, &other_key)); // forged: another key
+        let mut flipped = frame(&link.fleet, 1, 100 + i, &key);
+        flipped[HEADER_LEN + 40 + i as usize] ^= 0x04; // bit-flipped body
+        send(&flipped);
+        let mut flipped_tag = frame(&link.fleet, 1, 200 + i, &key);
+        let last = flipped_tag.len() - 1;
+        flipped_tag[last] ^= 0x80; // bit-flipped tag
+        send(&flipped_tag);
+        send(&frame("another-fleet", 1, 300 + i, &key)); // another fleet
+        send(&frame(&link.fleet, 2, 400 + i, &key)); // claims vehicle 2 under vehicle 1's key
+        send(&frame(&link.fleet, 0, 500 + i, &key)); // claims to be vehicle 0 itself
+        send(b"not a frame at all, just bytes");
+        let good = frame(&link.fleet, 1, 600 + i, &key);
+        send(&good[..good.len() - 7]); // truncated
+        let mut version = good.clone();
+        version[4] = 9;
+        send(&version); // a wire version from the future
+    }
+    for (k, bytes) in &replays {
+        session.put(k, &bytes[..]).wait().unwrap(); // vehicle 1's own frames, again
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let after = status_when(&prefix, Duration::from_secs(10), |r| {
+        r.link_drops.is_some_and(|d| d.garbage >= n && d.wrong_version >= n)
+            && peer(r, 1).link_rejected[0] >= before.peers[0].link_rejected[0] + replays.len() as u64
+    });
+    let d = after.link_drops.unwrap();
+    let d0 = before.link_drops.unwrap();
+    assert_eq!(d.bad_tag - d0.bad_tag, 3 * n, "{d:?}");
+    assert_eq!(d.wrong_fleet - d0.wrong_fleet, n, "{d:?}");
+    assert_eq!(d.id_mismatch - d0.id_mismatch, 2 * n, "{d:?}");
+    assert_eq!((d.garbage - d0.garbage, d.truncated - d0.truncated, d.wrong_version - d0.wrong_version), (n, n, n), "{d:?}");
+    assert_eq!(d.inbox_full, 0);
+    assert_eq!(peer(&after, 1).link_rejected[0] - before.peers[0].link_rejected[0], replays.len() as u64);
+    // Nothing injected reached vehicle 0's shared memory, and no scan of vehicle 1 came twice.
+    let mut seen = BTreeSet::new();
+    while let Ok(Some(s)) = republished.receive() {
+        assert!(s.header.sequence < MARKER, "an injected frame was republished");
+        assert!(seen.insert(s.header.sequence), "scan {} republished twice", s.header.sequence);
+    }
+    drop((publisher, _capture));
+    session.close().wait().unwrap();
+    drop((republished, own, local));
+    stop_and_check(fleet, &o.prefix_base);
+}
+
+#[test]
+fn a_killed_peer_goes_silent_and_merges_again_when_back() {
+    let _one = one_fleet();
+    let o = options(3, Network::detect(), None);
+    let mut fleet = Fleet::start(&exe(), &o).unwrap();
+    let prefix = fleet.prefixes[0].clone();
+    let r = status_when(&prefix, Duration::from_secs(30), |r| r.peers.len() == 2 && r.peers.iter().all(|p| p.merged > 20));
+    assert!(r.peers.iter().all(|p| p.state == "active"), "{:#?}", r.peers);
+    let merged_before = peer(&r, 2).merged;
+    let local = swarm_runtime::Runtime::new(&prefix, "test-observer").unwrap();
+    let detections = local.subscriber::<DetectionSet>(swarm_runtime::topics::DETECTIONS).unwrap();
+
+    fleet.stop_vehicle(2);
+    let r = status_when(&prefix, Duration::from_secs(10), |r| peer(r, 2).state == "silent");
+    assert!(peer(&r, 1).state == "active");
+    // Vehicle 0 goes on: a detection set for every ego scan, none with vehicle 2 contributing.
+    while detections.receive().unwrap().is_some() {}
+    let mut sets = 0;
+    let mut last: Option<u64> = None;
+    let until = Instant::now() + Duration::from_secs(2);
+    while Instant::now() < until {
+        if let Some(d) = detections.receive_timeout(Duration::from_millis(200)).unwrap() {
+            assert!(d.detections.iter().all(|det| !det.contributors.as_slice().contains(&2)));
+            if let Some(l) = last {
+                assert_eq!(d.header.sequence, l + 1, "an ego scan without a detection set");
+            }
+            last = Some(d.header.sequence);
+            sets += 1;
+        }
+    }
+    assert!(sets >= 40, "{sets} detection sets in 2 s");
+    let merged_silent = peer(&status_when(&prefix, Duration::from_secs(2), |_| true), 2).merged;
+
+    fleet.restart_vehicle(2).unwrap();
+    let r = status_when(&prefix, Duration::from_secs(30), |r| peer(r, 2).state == "active" && peer(r, 2).merged > merged_silent + 20);
+    assert!(peer(&r, 2).merged > merged_before);
+    drop((detections, local));
+    stop_and_check(fleet, &o.prefix_base);
+}

@@ -51,6 +51,8 @@ pub struct FleetOptions {
     pub print_every: u64,
     /// Extra TOML appended to every vehicle's configuration (e.g. `[verify]` overrides).
     pub extra_config: String,
+    /// Extra keys of every vehicle's simulated scanner (e.g. `error_bound_ms = 0.0`).
+    pub scanner_extra: String,
     /// Directory for keys, configurations and logs (kept); none: a temporary one, removed.
     pub dir: Option<PathBuf>,
     /// Base of the vehicles' iceoryx2 prefixes (`<base>v<k>_`).
@@ -188,12 +190,13 @@ impl Fleet {
                 "# Vehicle {k} of a simulated fleet (written by `swarm fleet`).\n\
                  [runtime]\nprefix = \"{prefix}\"\nmerge_tolerance_ms = 10.0\nheartbeat_timeout_ms = 600\nprint_every = {print}\n\n\
                  [vehicle]\nid = {k}\n\n[map]\nscenario = \"livinglab\"\n\n[clock]\n{clock}\n\n\
-                 [[scanners]]\nname = \"scanner-v{k}\"\nvehicle = {k}\nsensor = 0\nsource = \"sim\"\nstart_unix_ns = {start_unix_ns}\n\n\
+                 [[scanners]]\nname = \"scanner-v{k}\"\nvehicle = {k}\nsensor = 0\nsource = \"sim\"\nstart_unix_ns = {start_unix_ns}\n{scanner_extra}\n\
                  [link]\nfleet = \"sim-{tag}\"\nkey_file = {key:?}\nlisten = [{listen}]\nconnect = [{connect}]\npeers = [{peers}]\n\n{extra}\n",
                 print = if k == 0 { o.print_every } else { 0 },
                 key = key_file.display().to_string(),
                 peers = peers.join(", "),
                 extra = o.extra_config,
+                scanner_extra = o.scanner_extra,
             );
             crate::supervisor::config::VehicleConfig::from_toml(&text).map_err(|e| format!("vehicle {k}: {e}"))?;
             let path = dir.join(format!("v{k}.toml"));

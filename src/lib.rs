@@ -8,6 +8,7 @@ pub mod chain;
 pub mod clock_eval;
 pub mod eval;
 pub mod fleet;
+pub mod link_bench;
 pub mod supervisor;
 
 /// `[x0, y0, x1, y1]` segments as the verifier's map type.

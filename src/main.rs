@@ -181,6 +181,23 @@ enum Command {
         #[arg(long, requires = "eval")]
         json: Option<PathBuf>,
     },
+    /// What the vehicle-to-vehicle link costs: link age beside plain UDP on the same path (direct
+    /// and through emulator profiles), bytes per scan and per second, and the ego's CPU per scan
+    /// with N peers of which 3 are in range.
+    LinkBench {
+        /// Measured seconds per run.
+        #[arg(long, default_value_t = 30.0)]
+        duration: f64,
+        /// Emulator profiles for the link-age runs (repeat; default: busy-wlan).
+        #[arg(long)]
+        profile: Vec<String>,
+        /// Roster sizes of the peer runs (comma-separated; empty: none).
+        #[arg(long, value_delimiter = ',', default_value = "1,3,5,10,20")]
+        peers: Vec<usize>,
+        /// Write the report as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Run one stage process (the supervisor starts these; config in SWARM_STAGE_CONFIG).
     #[command(hide = true)]
     Stage {
@@ -296,6 +313,22 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             swarm::supervisor::run(&cfg, &options)
         }
         Command::Status { prefix } => swarm::supervisor::print_status(&prefix),
+        Command::LinkBench { duration, profile, peers, json } => {
+            if !(duration.is_finite() && duration > 0.0) {
+                return Err("--duration must be a positive number of seconds".into());
+            }
+            let options = swarm::link_bench::LinkBenchOptions {
+                duration: std::time::Duration::from_secs_f64(duration),
+                profiles: if profile.is_empty() { vec!["busy-wlan".into()] } else { profile },
+                peer_counts: peers,
+            };
+            let report = swarm::link_bench::run(&std::env::current_exe()?, &options)?;
+            report.print();
+            if let Some(path) = json {
+                std::fs::write(&path, serde_json::to_string_pretty(&report)?)?;
+            }
+            Ok(())
+        }
         Command::Fleet { vehicles, duration, loopback, profile, up, down, dir, print_every, eval, json } => {
             if duration.is_some_and(|d| !(d.is_finite() && d > 0.0)) {
                 return Err("--duration must be a positive number of seconds".into());
@@ -314,6 +347,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 },
                 print_every,
                 extra_config: String::new(),
+                scanner_extra: String::new(),
                 dir,
                 prefix_base: format!("fleet{}_", std::process::id()),
             };

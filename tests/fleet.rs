@@ -26,6 +26,7 @@ fn options(vehicles: u32, network: Network, emulator: Option<Emulation>) -> Flee
         emulator,
         print_every: 0,
         extra_config: String::new(),
+        scanner_extra: String::new(),
         dir: None,
         prefix_base: common::unique_prefix("fl"),
     }

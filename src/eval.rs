@@ -68,6 +68,21 @@ impl Default for EvalOptions {
     }
 }
 
+/// `n` scan phases uniform over `[0, period)` (s), deterministic per `seed` (splitmix64).
+pub fn random_phases(seed: u64, n: usize, period: f64) -> Vec<f64> {
+    let mut x = seed;
+    (0..n)
+        .map(|_| {
+            x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = x;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^= z >> 31;
+            (z >> 11) as f64 / (1u64 << 53) as f64 * period
+        })
+        .collect()
+}
+
 /// A hit count over a number of cases.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
 pub struct Rate {

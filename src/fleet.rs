@@ -57,6 +57,38 @@ pub struct FleetOptions {
     pub dir: Option<PathBuf>,
     /// Base of the vehicles' iceoryx2 prefixes (`<base>v<k>_`).
     pub prefix_base: String,
+    /// `seed` or `motion` (see `[runtime] merge_rule`).
+    pub merge_rule: String,
+    /// Scan phase of every vehicle (s; vehicle 0 first); none: the scenario's.
+    pub phases: Option<Vec<f64>>,
+}
+
+impl FleetOptions {
+    /// A fleet of `vehicles` with defaults for everything else.
+    pub fn new(vehicles: u32, network: Network, prefix_base: String) -> Self {
+        Self {
+            vehicles,
+            duration: None,
+            network,
+            emulator: None,
+            print_every: 0,
+            extra_config: String::new(),
+            scanner_extra: String::new(),
+            dir: None,
+            prefix_base,
+            merge_rule: "seed".into(),
+            phases: None,
+        }
+    }
+
+    /// The phases of a fleet whose followers run free: vehicle 0 keeps the scenario's, every
+    /// other a random phase over one period (deterministic per `seed`).
+    pub fn random_phases(vehicles: u32, seed: u64) -> Vec<f64> {
+        let scenario = swarm_sim::Scenario::livinglab();
+        let period = 1.0 / scenario.sensor.scan_rate_hz;
+        let own = scenario.vehicle(0).map_or(0.0, |v| v.scan_phase_s);
+        std::iter::once(own).chain(crate::eval::random_phases(seed, vehicles as usize - 1, period)).collect()
+    }
 }
 
 const ZENOH_PORT: u16 = 7447;
@@ -188,7 +220,7 @@ impl Fleet {
             let connect = if k == 0 { String::new() } else { to_master };
             let text = format!(
                 "# Vehicle {k} of a simulated fleet (written by `swarm fleet`).\n\
-                 [runtime]\nprefix = \"{prefix}\"\nmerge_tolerance_ms = 10.0\nheartbeat_timeout_ms = 600\nprint_every = {print}\n\n\
+                 [runtime]\nprefix = \"{prefix}\"\nmerge_rule = \"{rule}\"\nheartbeat_timeout_ms = 600\nprint_every = {print}\n\n\
                  [vehicle]\nid = {k}\n\n[map]\nscenario = \"livinglab\"\n\n[clock]\n{clock}\n\n\
                  [[scanners]]\nname = \"scanner-v{k}\"\nvehicle = {k}\nsensor = 0\nsource = \"sim\"\nstart_unix_ns = {start_unix_ns}\n{scanner_extra}\n\
                  [link]\nfleet = \"sim-{tag}\"\nkey_file = {key:?}\nlisten = [{listen}]\nconnect = [{connect}]\npeers = [{peers}]\n\n{extra}\n",
@@ -196,7 +228,11 @@ impl Fleet {
                 key = key_file.display().to_string(),
                 peers = peers.join(", "),
                 extra = o.extra_config,
-                scanner_extra = o.scanner_extra,
+                scanner_extra = match &o.phases {
+                    Some(p) => format!("{}scan_phase_s = {}\n", o.scanner_extra, p.get(k as usize).copied().unwrap_or(0.0)),
+                    None => o.scanner_extra.clone(),
+                },
+                rule = o.merge_rule,
             );
             crate::supervisor::config::VehicleConfig::from_toml(&text).map_err(|e| format!("vehicle {k}: {e}"))?;
             let path = dir.join(format!("v{k}.toml"));
@@ -463,7 +499,11 @@ pub struct FleetEval {
 
 /// Scores vehicle 0's detection sets against ground truth (LivingLab, peers 1 … N−1) and runs
 /// the in-process chain on the same scans; prints both.
-pub fn evaluate(sets: std::collections::BTreeMap<u64, Box<swarm_schemas::DetectionSet>>, vehicles: u32) -> Result<FleetEval, String> {
+pub fn evaluate(
+    sets: std::collections::BTreeMap<u64, Box<swarm_schemas::DetectionSet>>,
+    options: &FleetOptions,
+) -> Result<FleetEval, String> {
+    let vehicles = options.vehicles;
     // The first second is start-up (peers joining, clocks settling): scored from then on.
     let first = sets.keys().next().copied().ok_or("vehicle 0 published no detections")? + 25;
     let last = sets.keys().next_back().copied().unwrap_or(first);
@@ -474,9 +514,17 @@ pub fn evaluate(sets: std::collections::BTreeMap<u64, Box<swarm_schemas::Detecti
     let missing_sets = (first..=last).filter(|k| !sets.contains_key(k)).count() as u64;
     let mut scenario = swarm_sim::Scenario::livinglab();
     scenario.peers = (1..vehicles).collect();
+    if let Some(phases) = &options.phases {
+        for v in scenario.vehicles.iter_mut() {
+            if let Some(&p) = phases.get(v.id as usize) {
+                v.scan_phase_s = p;
+            }
+        }
+    }
+    let gate_tolerance_ns = if options.merge_rule == "motion" { 25_000_000 } else { swarm_detect::gate::MergeGate::DEFAULT_TOLERANCE_NS };
     let mut config = crate::chain::ChainConfig::default();
     config.verify.model = scenario.sensor.model;
-    let options = crate::eval::EvalOptions { scans: Some(scans), first_scan: first, ..Default::default() };
+    let options = crate::eval::EvalOptions { scans: Some(scans), first_scan: first, gate_tolerance_ns, ..Default::default() };
     let single_host = crate::eval::run(scenario.clone(), &config, &options);
     let link = crate::eval::run(
         scenario,

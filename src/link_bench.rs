@@ -148,15 +148,9 @@ fn tx_bytes(ns: &str, dev: &str) -> Option<u64> {
 
 fn age_run(exe: &Path, network: Network, profile: Option<String>, duration: Duration) -> Result<AgeRun, String> {
     let o = FleetOptions {
-        vehicles: 2,
-        duration: None,
-        network,
         emulator: profile.clone().map(Emulation::Profile),
-        print_every: 0,
-        extra_config: String::new(),
         scanner_extra: "error_bound_ms = 0.0\n".into(),
-        dir: None,
-        prefix_base: format!("lb{}_", std::process::id()),
+        ..FleetOptions::new(2, network, format!("lb{}_", std::process::id()))
     };
     let fleet = Fleet::start(exe, &o)?;
     let spaces: Vec<String> = fleet.vehicle_namespaces.clone();

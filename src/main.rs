@@ -41,6 +41,16 @@ enum Command {
         /// Verify without the static map prior (the seed's single-frame method alone).
         #[arg(long)]
         no_static_map: bool,
+        /// Merge rule: `seed` (|Δt| + bounds ≤ 10 ms) or `motion` (observed vehicles moved
+        /// ≤ 2.5 cm at ≤ 1 m/s, i.e. 25 ms).
+        #[arg(long, default_value = "seed")]
+        merge_rule: String,
+        /// The peer vehicles (comma-separated; default: the scenario's).
+        #[arg(long, value_delimiter = ',')]
+        peers: Vec<u32>,
+        /// Give every peer a random scan phase (uniform over one period) from this seed.
+        #[arg(long)]
+        random_phases: Option<u64>,
     },
     /// Run the vehicle: every stage its own process, supervised (default: the simulated
     /// LivingLab vehicle 0 with two simulated peers).
@@ -180,6 +190,12 @@ enum Command {
         /// With --eval: write both reports as JSON (`{"link": …, "single_host": …}`).
         #[arg(long, requires = "eval")]
         json: Option<PathBuf>,
+        /// Merge rule of every vehicle: seed or motion.
+        #[arg(long, default_value = "seed")]
+        merge_rule: String,
+        /// Every follower on a random scan phase from this seed (real scanners run free).
+        #[arg(long)]
+        random_phases: Option<u64>,
     },
     /// What the vehicle-to-vehicle link costs: link age beside plain UDP on the same path (direct
     /// and through emulator profiles), bytes per scan and per second, and the ego's CPU per scan
@@ -259,7 +275,18 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     match cli.command {
-        Command::Eval { scenario, json, scans, print_default_scenario, threshold, min_support, no_static_map } => {
+        Command::Eval {
+            scenario,
+            json,
+            scans,
+            print_default_scenario,
+            threshold,
+            min_support,
+            no_static_map,
+            merge_rule,
+            peers,
+            random_phases,
+        } => {
             if print_default_scenario {
                 print!("{}", swarm_sim::DEFAULT_SCENARIO_TOML);
                 return Ok(());
@@ -270,6 +297,27 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                     Scenario::from_toml(&text).map_err(|e| format!("{}: {e}", path.display()))?
                 }
                 None => Scenario::livinglab(),
+            };
+            let mut scenario = scenario;
+            if !peers.is_empty() {
+                if let Some(p) = peers.iter().find(|&&p| scenario.vehicle(p).is_none() || p == scenario.ego) {
+                    return Err(format!("--peers: vehicle {p} is not a peer vehicle of the scenario").into());
+                }
+                scenario.peers = peers;
+            }
+            if let Some(seed) = random_phases {
+                let period = 1.0 / scenario.sensor.scan_rate_hz;
+                let phases = swarm::eval::random_phases(seed, scenario.peers.len(), period);
+                for (&p, phase) in scenario.peers.clone().iter().zip(phases) {
+                    if let Some(v) = scenario.vehicles.iter_mut().find(|v| v.id == p) {
+                        v.scan_phase_s = phase;
+                    }
+                }
+            }
+            let gate_tolerance_ns = match merge_rule.as_str() {
+                "seed" => swarm_detect::gate::MergeGate::DEFAULT_TOLERANCE_NS,
+                "motion" => 25_000_000,
+                other => return Err(format!("--merge-rule {other:?}: seed or motion").into()),
             };
             let mut config = ChainConfig::default();
             config.verify.model = scenario.sensor.model;
@@ -286,6 +334,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 scans,
                 progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
                 static_map: !no_static_map,
+                gate_tolerance_ns,
                 ..Default::default()
             };
             let report = eval::run(scenario, &config, &options);
@@ -329,7 +378,26 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             }
             Ok(())
         }
-        Command::Fleet { vehicles, duration, loopback, profile, up, down, dir, print_every, eval, json } => {
+        Command::Fleet {
+            vehicles,
+            duration,
+            loopback,
+            profile,
+            up,
+            down,
+            dir,
+            print_every,
+            eval,
+            json,
+            merge_rule,
+            random_phases,
+        } => {
+            if !["seed", "motion"].contains(&merge_rule.as_str()) {
+                return Err(format!("--merge-rule {merge_rule:?}: seed or motion").into());
+            }
+            if vehicles < 2 {
+                return Err("--vehicles: at least 2".into());
+            }
             if duration.is_some_and(|d| !(d.is_finite() && d > 0.0)) {
                 return Err("--duration must be a positive number of seconds".into());
             }
@@ -350,6 +418,8 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 scanner_extra: String::new(),
                 dir,
                 prefix_base: format!("fleet{}_", std::process::id()),
+                merge_rule,
+                phases: random_phases.map(|seed| swarm::fleet::FleetOptions::random_phases(vehicles, seed)),
             };
             let mut fleet = swarm::fleet::Fleet::start(&std::env::current_exe()?, &options)?;
             eprintln!(
@@ -364,7 +434,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             drop(signals);
             result?;
             if let Some(sets) = sets {
-                let report = swarm::fleet::evaluate(sets, vehicles)?;
+                let report = swarm::fleet::evaluate(sets, &options)?;
                 if let Some(path) = json {
                     std::fs::write(&path, serde_json::to_string_pretty(&report)?)?;
                 }

@@ -19,17 +19,7 @@ fn exe() -> PathBuf {
 }
 
 fn options(vehicles: u32, network: Network, emulator: Option<Emulation>) -> FleetOptions {
-    FleetOptions {
-        vehicles,
-        duration: None,
-        network,
-        emulator,
-        print_every: 0,
-        extra_config: String::new(),
-        scanner_extra: String::new(),
-        dir: None,
-        prefix_base: common::unique_prefix("fl"),
-    }
+    FleetOptions { emulator, ..FleetOptions::new(vehicles, network, common::unique_prefix("fl")) }
 }
 
 /// Vehicle 0's status, once it has a row for every peer and `ready` holds.

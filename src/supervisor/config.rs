@@ -89,8 +89,22 @@ impl MapSettings {
 pub struct RuntimeSettings {
     /// iceoryx2 resource prefix of this instance.
     pub prefix: String,
-    /// Merge-gate tolerance (ms).
+    /// Merge-gate tolerance of the seed's rule (ms).
+    #[serde(default = "default_tolerance_ms")]
     pub merge_tolerance_ms: f64,
+    /// `seed`: a foreign scan is merged when |Δt| + both bounds ≤ `merge_tolerance_ms` (seed
+    /// §2.1). `motion`: when the observed vehicles can have moved at most `max_displacement_m`
+    /// in that time, at `max_object_speed_mps` — every scan is placed with its own vehicle's pose
+    /// at its own instant, so the time difference only displaces what moves.
+    #[serde(default)]
+    pub merge_rule: MergeRule,
+    /// Fastest vehicle in the hall (m/s), for `merge_rule = "motion"`.
+    #[serde(default = "default_max_speed")]
+    pub max_object_speed_mps: f64,
+    /// Largest displacement of an observed vehicle between two merged scans (m), for
+    /// `merge_rule = "motion"`: half a grid cell by default.
+    #[serde(default = "default_max_displacement")]
+    pub max_displacement_m: f64,
     /// Missed-heartbeat limit (ms).
     pub heartbeat_timeout_ms: u64,
     /// Print every n-th detection set; 0 prints none.
@@ -101,6 +115,39 @@ pub struct RuntimeSettings {
     /// instead of after the (virtual) CPU's wake-up from halt. Needs root; none: no request.
     #[serde(default)]
     pub cpu_dma_latency_us: Option<i32>,
+}
+
+/// How the merge gate decides (see [`RuntimeSettings::merge_rule`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MergeRule {
+    /// The seed's fixed tolerance.
+    #[default]
+    Seed,
+    /// A bound on the observed vehicles' motion.
+    Motion,
+}
+
+fn default_tolerance_ms() -> f64 {
+    10.0
+}
+
+fn default_max_speed() -> f64 {
+    1.0
+}
+
+fn default_max_displacement() -> f64 {
+    0.025
+}
+
+impl RuntimeSettings {
+    /// The gate's tolerance on |Δt| + both bounds (ms) under the configured rule.
+    pub fn merge_window_ms(&self) -> f64 {
+        match self.merge_rule {
+            MergeRule::Seed => self.merge_tolerance_ms,
+            MergeRule::Motion => self.max_displacement_m / self.max_object_speed_mps * 1e3,
+        }
+    }
 }
 
 /// `[restart]`.
@@ -244,6 +291,16 @@ impl VehicleConfig {
             swarm_clock::process::ClockProcessConfig::deserialize(toml::Value::Table(t)).map_err(|e| format!("[clock]: {e}"))?;
         }
         c.map.segments()?;
+        let r = &c.runtime;
+        for (key, v) in [
+            ("merge_tolerance_ms", r.merge_tolerance_ms),
+            ("max_object_speed_mps", r.max_object_speed_mps),
+            ("max_displacement_m", r.max_displacement_m),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("[runtime] {key} = {v}: must be positive"));
+            }
+        }
         for s in c.scheduling.keys() {
             if !names.contains(&s.as_str()) {
                 return Err(format!("[scheduling.{s}]: no such stage"));

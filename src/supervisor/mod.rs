@@ -290,7 +290,11 @@ pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, Strin
     let mut detect = toml::Table::new();
     detect.insert("ego_vehicle".into(), (ego as i64).into());
     detect.insert("ego_sensor".into(), (cfg.vehicle.primary_sensor as i64).into());
-    detect.insert("merge_tolerance_ms".into(), cfg.runtime.merge_tolerance_ms.into());
+    let window_ms = cfg.runtime.merge_window_ms();
+    detect.insert("merge_tolerance_ms".into(), window_ms.into());
+    // Wait for a late peer at most as long as a frame it sends could still be admitted, plus
+    // its way here; never less than the seed rule's 12 ms.
+    detect.insert("hold_ms".into(), (window_ms + 2.0).max(12.0).into());
     let streams: toml::value::Array = cfg
         .all_streams()
         .filter(|&s| s != (ego, cfg.vehicle.primary_sensor))

@@ -26,6 +26,10 @@ pub enum Source {
         error_bound_ms: Option<f64>,
         /// Fleet time (Unix ns) of simulation time 0; the supervisor sets one for all scanners.
         start_unix_ns: i64,
+        /// This scanner's phase (s) instead of the scenario's: real scanners run free, each on
+        /// its own phase.
+        #[serde(default)]
+        scan_phase_s: Option<f64>,
     },
     /// A SICK S300 on a serial device (continuous data output).
     S300 {
@@ -90,12 +94,20 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let mut stage = Stage::new(stage_name)?;
     let out = stage.runtime().publisher::<LaserScan>(&topics::scan(cfg.vehicle, cfg.sensor))?;
     match cfg.source {
-        Source::Sim { scenario, clock_error_ms, error_bound_ms, start_unix_ns } => {
+        Source::Sim { scenario, clock_error_ms, error_bound_ms, start_unix_ns, scan_phase_s } => {
             let mut scenario = match scenario {
                 Some(p) => Scenario::from_toml(&std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))?)?,
                 None => Scenario::livinglab(),
             };
             scenario.clock.epoch_ns = start_unix_ns;
+            if let Some(phase) = scan_phase_s {
+                if !phase.is_finite() {
+                    return Err("scan_phase_s must be finite".into());
+                }
+                if let Some(v) = scenario.vehicles.iter_mut().find(|v| v.id == cfg.vehicle) {
+                    v.scan_phase_s = phase;
+                }
+            }
             if let Some(b) = error_bound_ms {
                 scenario.clock.error_bound_s = b / 1000.0;
                 scenario.clock.sync_sigma_s = scenario.clock.sync_sigma_s.min(b / 3000.0);

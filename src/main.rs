@@ -214,6 +214,19 @@ enum Command {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Install the runtime as a systemd service on this vehicle computer: binary, configuration,
+    /// fleet key, unit (restart on failure, CAP_SYS_NICE, journal), README.
+    InstallService {
+        /// Stage everything under this directory instead of / (the unit keeps the final paths).
+        #[arg(long, default_value = "/")]
+        root: PathBuf,
+        /// Vehicle configuration to install as /etc/swarm/vehicle.toml.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Fleet key to install as /etc/swarm/fleet.key.
+        #[arg(long)]
+        key: Option<PathBuf>,
+    },
     /// Run one stage process (the supervisor starts these; config in SWARM_STAGE_CONFIG).
     #[command(hide = true)]
     Stage {
@@ -362,6 +375,13 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             swarm::supervisor::run(&cfg, &options)
         }
         Command::Status { prefix } => swarm::supervisor::print_status(&prefix),
+        Command::InstallService { root, config, key } => {
+            let done = swarm::install::install(&std::env::current_exe()?, &swarm::install::InstallOptions { root, config, key })?;
+            for line in done {
+                println!("{line}");
+            }
+            Ok(())
+        }
         Command::LinkBench { duration, profile, peers, json } => {
             if !(duration.is_finite() && duration > 0.0) {
                 return Err("--duration must be a positive number of seconds".into());

@@ -224,7 +224,7 @@ mod tests {
         assert!(r.accept(Some(1), b"hello", own, NOW).is_none());
         assert!(r.accept(Some(1), &good[..good.len() - 3], own, NOW).is_none());
         let d = r.drops;
-        assert_eq!((d.bad_tag, d.wrong_fleet, d.id_mismatch, d.unknown_peer, d.truncated), (2, 1, 2, 1, 2));
+        assert_eq!((d.bad_tag, d.wrong_fleet, d.id_mismatch, d.unknown_peer, d.truncated, d.garbage), (2, 1, 2, 1, 1, 1));
         // Stale, future, out of range, unknown sensor: authenticated, counted on the peer.
         assert!(r.accept(Some(1), &frame(&k, "hall", 1, 7, 10, |s| s.header.stamp.ns = NOW - 900_000_000), own, NOW).is_none());
         assert!(r.accept(Some(1), &frame(&k, "hall", 1, 7, 11, |s| s.header.stamp.ns = NOW + 900_000_000), own, NOW).is_none());

@@ -137,15 +137,8 @@ enum Command {
         /// Where datagrams go.
         #[arg(long)]
         upstream: std::net::SocketAddr,
-        /// A built-in profile: ideal, normal-5-3, busy-wlan.
-        #[arg(long, conflicts_with_all = ["up", "down"])]
-        profile: Option<String>,
-        /// Client → server model: const:MS, normal:MEAN,STD or bursty:BASE,EXP_MEAN,P,MAX, optionally /loss=P.
-        #[arg(long, requires = "down")]
-        up: Option<String>,
-        /// Server → client model (same syntax).
-        #[arg(long, requires = "up")]
-        down: Option<String>,
+        #[command(flatten)]
+        link: LinkModel,
         /// Seed of the delay draws.
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -167,16 +160,10 @@ enum Command {
         /// Run on loopback even as root.
         #[arg(long)]
         loopback: bool,
-        /// Put the link emulator with this profile between every follower and vehicle 0 (the link
-        /// then runs over Zenoh's UDP transport).
-        #[arg(long, conflicts_with_all = ["up", "down"])]
-        profile: Option<String>,
-        /// Instead of a profile: follower → vehicle 0 model (`swarm netem` syntax).
-        #[arg(long, requires = "down")]
-        up: Option<String>,
-        /// Vehicle 0 → follower model.
-        #[arg(long, requires = "up")]
-        down: Option<String>,
+        /// The link emulator between every follower (client) and vehicle 0 (server); the link then
+        /// runs over Zenoh's UDP transport. None: a direct link.
+        #[command(flatten)]
+        link: LinkModel,
         /// Keep keys, configurations and logs in this directory.
         #[arg(long)]
         dir: Option<PathBuf>,
@@ -247,6 +234,20 @@ enum Command {
         #[arg(long, default_value_t = 30.0)]
         range_max: f64,
     },
+}
+
+/// A link emulator's models: a built-in profile, or one model per direction.
+#[derive(clap::Args, Debug, Clone)]
+struct LinkModel {
+    /// A built-in profile: ideal, normal-5-3, busy-wlan.
+    #[arg(long, conflicts_with_all = ["up", "down"])]
+    profile: Option<String>,
+    /// Client → server model: const:MS, normal:MEAN,STD or bursty:BASE,EXP_MEAN,P,MAX, optionally /loss=P.
+    #[arg(long, requires = "down")]
+    up: Option<String>,
+    /// Server → client model (same syntax).
+    #[arg(long, requires = "up")]
+    down: Option<String>,
 }
 
 /// Counts heap allocations so stage heartbeats can show that the per-scan path makes none.
@@ -402,9 +403,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             vehicles,
             duration,
             loopback,
-            profile,
-            up,
-            down,
+            link,
             dir,
             print_every,
             eval,
@@ -428,7 +427,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 vehicles,
                 duration: duration.map(std::time::Duration::from_secs_f64),
                 network,
-                emulator: match (profile, up, down) {
+                emulator: match (link.profile, link.up, link.down) {
                     (Some(p), _, _) => Some(swarm::fleet::Emulation::Profile(p)),
                     (None, Some(u), Some(d)) => Some(swarm::fleet::Emulation::Models(u, d)),
                     _ => None,
@@ -520,8 +519,8 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             );
             Ok(())
         }
-        Command::Netem { listen, upstream, profile, up, down, seed, in_order } => {
-            let mut p = match (profile, up, down) {
+        Command::Netem { listen, upstream, link, seed, in_order } => {
+            let mut p = match (link.profile, link.up, link.down) {
                 (Some(name), _, _) => swarm_netem::Profile::named(&name)
                     .ok_or_else(|| format!("unknown profile {name:?}; known: {}", swarm_netem::Profile::NAMES.join(", ")))?,
                 (None, Some(up), Some(down)) => {

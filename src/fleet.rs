@@ -61,6 +61,9 @@ pub struct FleetOptions {
     pub merge_rule: String,
     /// Scan phase of every vehicle (s; vehicle 0 first); none: the scenario's.
     pub phases: Option<Vec<f64>>,
+    /// Zenoh over mutual TLS: a fleet CA and a vehicle certificate are made in the fleet's
+    /// directory, endpoints are `tls/…`.
+    pub tls: bool,
 }
 
 impl FleetOptions {
@@ -78,6 +81,7 @@ impl FleetOptions {
             prefix_base,
             merge_rule: "seed".into(),
             phases: None,
+            tls: false,
         }
     }
 
@@ -200,7 +204,23 @@ impl Fleet {
         if o.network == Network::Namespaces {
             fleet.make_namespaces(tag, o.vehicles)?;
         }
-        let proto = if o.emulator.is_some() { "udp" } else { "tcp" };
+        if o.tls && o.emulator.is_some() {
+            return Err("the link emulator carries UDP; TLS runs over TCP: choose one".into());
+        }
+        let proto = if o.emulator.is_some() {
+            "udp"
+        } else if o.tls {
+            "tls"
+        } else {
+            "tcp"
+        };
+        let tls_table = if o.tls {
+            let sans = std::iter::once("localhost".to_string()).chain((0..o.vehicles).map(&address)).collect();
+            let (ca, cert, key) = make_certificates(&dir, sans)?;
+            format!("[link.tls]\nroot_ca_certificate = {ca:?}\ncertificate = {cert:?}\nprivate_key = {key:?}\nmutual = true\n")
+        } else {
+            String::new()
+        };
         let start_unix_ns = swarm_runtime::clock::host_now_ns() + 2_000_000_000;
         for k in 0..o.vehicles {
             let prefix = format!("{}v{k}_", o.prefix_base);
@@ -213,7 +233,7 @@ impl Fleet {
             let own = format!("\"{proto}/{}:{}\"", address(k), zenoh_port(k));
             let to_master = match o.emulator {
                 Some(_) => format!("\"udp/{}:{emulator_port}\"", address(0)),
-                None => format!("\"tcp/{}:{}\"", address(0), zenoh_port(0)),
+                None => format!("\"{proto}/{}:{}\"", address(0), zenoh_port(0)),
             };
             // Followers behind the emulator do not listen: nothing may bypass it.
             let listen = if k == 0 || o.emulator.is_none() { own } else { String::new() };
@@ -223,7 +243,7 @@ impl Fleet {
                  [runtime]\nprefix = \"{prefix}\"\nmerge_rule = \"{rule}\"\nheartbeat_timeout_ms = 600\nprint_every = {print}\n\n\
                  [vehicle]\nid = {k}\n\n[map]\nscenario = \"livinglab\"\n\n[clock]\n{clock}\n\n\
                  [[scanners]]\nname = \"scanner-v{k}\"\nvehicle = {k}\nsensor = 0\nsource = \"sim\"\nstart_unix_ns = {start_unix_ns}\n{scanner_extra}\n\
-                 [link]\nfleet = \"sim-{tag}\"\nkey_file = {key:?}\nlisten = [{listen}]\nconnect = [{connect}]\npeers = [{peers}]\n\n{extra}\n",
+                 [link]\nfleet = \"sim-{tag}\"\nkey_file = {key:?}\nlisten = [{listen}]\nconnect = [{connect}]\npeers = [{peers}]\n{tls_table}\n{extra}\n",
                 print = if k == 0 { o.print_every } else { 0 },
                 key = key_file.display().to_string(),
                 peers = peers.join(", "),
@@ -543,4 +563,31 @@ pub fn evaluate(
         );
     }
     Ok(FleetEval { link, single_host, missing_sets })
+}
+
+/// A fleet CA and one vehicle certificate (for every address in `sans`), as PEM files in `dir`:
+/// (CA certificate, certificate, private key). For a simulated fleet; a real one has a
+/// certificate per vehicle from its own CA.
+pub fn make_certificates(dir: &Path, sans: Vec<String>) -> Result<(String, String, String), String> {
+    use std::os::unix::fs::PermissionsExt;
+    let err = |e: rcgen::Error| format!("certificates: {e}");
+    let mut ca_params = rcgen::CertificateParams::new(Vec::<String>::new()).map_err(err)?;
+    ca_params.is_ca = rcgen::IsCa::Ca(rcgen::BasicConstraints::Unconstrained);
+    ca_params.distinguished_name.push(rcgen::DnType::CommonName, "swarm fleet CA");
+    let ca = rcgen::CertifiedIssuer::self_signed(ca_params, rcgen::KeyPair::generate().map_err(err)?).map_err(err)?;
+    let mut params = rcgen::CertificateParams::new(sans).map_err(err)?;
+    params.distinguished_name.push(rcgen::DnType::CommonName, "swarm vehicle");
+    params.extended_key_usages =
+        vec![rcgen::ExtendedKeyUsagePurpose::ServerAuth, rcgen::ExtendedKeyUsagePurpose::ClientAuth];
+    let key = rcgen::KeyPair::generate().map_err(err)?;
+    let cert = params.signed_by(&key, &ca).map_err(err)?;
+    let files = [("ca.pem", ca.pem(), 0o644), ("vehicle.pem", cert.pem(), 0o644), ("vehicle.key", key.serialize_pem(), 0o600)];
+    let mut paths = Vec::new();
+    for (name, text, mode) in files {
+        let path = dir.join(name);
+        std::fs::write(&path, text).map_err(|e| format!("{}: {e}", path.display()))?;
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(mode)).map_err(|e| format!("{}: {e}", path.display()))?;
+        paths.push(path.display().to_string());
+    }
+    Ok((paths[0].clone(), paths[1].clone(), paths[2].clone()))
 }

@@ -183,6 +183,9 @@ enum Command {
         /// Every follower on a random scan phase from this seed (real scanners run free).
         #[arg(long)]
         random_phases: Option<u64>,
+        /// Zenoh over mutual TLS (a fleet CA and certificate are made in the fleet's directory).
+        #[arg(long)]
+        tls: bool,
     },
     /// What the vehicle-to-vehicle link costs: link age beside plain UDP on the same path (direct
     /// and through emulator profiles), bytes per scan and per second, and the ego's CPU per scan
@@ -410,6 +413,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             json,
             merge_rule,
             random_phases,
+            tls,
         } => {
             if !["seed", "motion"].contains(&merge_rule.as_str()) {
                 return Err(format!("--merge-rule {merge_rule:?}: seed or motion").into());
@@ -439,6 +443,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 prefix_base: format!("fleet{}_", std::process::id()),
                 merge_rule,
                 phases: random_phases.map(|seed| swarm::fleet::FleetOptions::random_phases(vehicles, seed)),
+                tls,
             };
             let mut fleet = swarm::fleet::Fleet::start(&std::env::current_exe()?, &options)?;
             eprintln!(

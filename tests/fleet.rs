@@ -190,13 +190,16 @@ fn forged_replayed_bit_flipped_and_foreign_frames_are_dropped_and_counted() {
         let mut version = good.clone();
         version[4] = 9;
         send(&version); // a wire version from the future
+        let mut oversized = good.clone();
+        oversized.resize(swarm_link::wire::MAX_FRAME + 1 + i as usize, 0);
+        send(&oversized); // larger than any frame
     }
     for (k, bytes) in &replays {
         session.put(k, &bytes[..]).wait().unwrap(); // vehicle 1's own frames, again
         std::thread::sleep(Duration::from_millis(2));
     }
     let after = status_when(&prefix, Duration::from_secs(10), |r| {
-        r.link_drops.is_some_and(|d| d.garbage >= n && d.wrong_version >= n)
+        r.link_drops.is_some_and(|d| d.garbage >= n && d.wrong_version >= n && d.oversized >= n)
             && peer(r, 1).link_rejected[0] >= before.peers[0].link_rejected[0] + replays.len() as u64
     });
     let d = after.link_drops.unwrap();
@@ -205,6 +208,7 @@ fn forged_replayed_bit_flipped_and_foreign_frames_are_dropped_and_counted() {
     assert_eq!(d.wrong_fleet - d0.wrong_fleet, n, "{d:?}");
     assert_eq!(d.id_mismatch - d0.id_mismatch, 2 * n, "{d:?}");
     assert_eq!((d.garbage - d0.garbage, d.truncated - d0.truncated, d.wrong_version - d0.wrong_version), (n, n, n), "{d:?}");
+    assert_eq!(d.oversized - d0.oversized, n, "{d:?}");
     assert_eq!(d.inbox_full, 0);
     assert_eq!(peer(&after, 1).link_rejected[0] - before.peers[0].link_rejected[0], replays.len() as u64);
     // Nothing injected reached vehicle 0's shared memory, and no scan of vehicle 1 came twice.
@@ -256,5 +260,19 @@ fn a_killed_peer_goes_silent_and_merges_again_when_back() {
     let r = status_when(&prefix, Duration::from_secs(30), |r| peer(r, 2).state == "active" && peer(r, 2).merged > merged_silent + 20);
     assert!(peer(&r, 2).merged > merged_before);
     drop((detections, local));
+    stop_and_check(fleet, &o.prefix_base);
+}
+
+#[test]
+fn the_link_runs_over_mutual_tls() {
+    let _one = one_fleet();
+    let o = FleetOptions { tls: true, ..options(2, Network::detect(), None) };
+    let fleet = Fleet::start(&exe(), &o).unwrap();
+    let cfg =
+        swarm::supervisor::config::VehicleConfig::from_toml(&std::fs::read_to_string(&fleet.configs[1]).unwrap()).unwrap();
+    let link = cfg.link.unwrap();
+    assert!(link.connect[0].starts_with("tls/") && link.tls.as_ref().is_some_and(|t| t.mutual), "{link:?}");
+    let r = status_when(&fleet.prefixes[0], Duration::from_secs(30), |r| r.peers.first().is_some_and(|p| p.merged > 20));
+    assert_eq!(r.link_drops.unwrap().total(), 0);
     stop_and_check(fleet, &o.prefix_base);
 }

@@ -33,6 +33,9 @@ pub struct ClockEvalOptions {
     pub server: Option<SocketAddr>,
     /// Show a progress bar.
     pub progress: bool,
+    /// Also run chronyd (`-x`: it never touches the clock) as a client of the same master
+    /// through the same emulator, and report its |error| beside ours.
+    pub chrony: bool,
 }
 
 impl Default for ClockEvalOptions {
@@ -46,6 +49,7 @@ impl Default for ClockEvalOptions {
             drift_ppm: 20.0,
             server: None,
             progress: std::io::stderr().is_terminal(),
+            chrony: false,
         }
     }
 }
@@ -140,6 +144,8 @@ pub fn run_profile(name: &str, profile: Profile, opts: &ClockEvalOptions) -> Res
         local_clock,
         filter: FilterConfig::default(),
     })?;
+    let chrony = if opts.chrony { Some(ChronyClient::start(proxy.front_addr(), opts.poll_interval)?) } else { None };
+    let mut chrony_errors: Vec<(i64, bool)> = Vec::new();
     let mut emas = [Ema::new(0.1, 100.0), Ema::new(0.01, 100.0), Ema::new(0.001, 100.0)];
     let mut errors: Vec<Vec<(i64, bool)>> = vec![Vec::with_capacity(opts.samples); FILTERS.len()];
     let total = opts.warmup + opts.samples;
@@ -175,6 +181,15 @@ pub fn run_profile(name: &str, profile: Profile, opts: &ClockEvalOptions) -> Res
                     let err = value - truth;
                     errors[k].push((err, err.abs() <= bound));
                 }
+                // chronyd's estimate, read every 10th sample (a chronyc call costs a few ms):
+                // the master serves this host's clock, so its true offset is 0.
+                if let Some(c) = &chrony {
+                    if seen % 10 == 0 {
+                        if let Some(offset_ns) = c.offset_ns() {
+                            chrony_errors.push((offset_ns, true));
+                        }
+                    }
+                }
                 if let Some(b) = &bar {
                     b.set_position(seen as u64);
                 }
@@ -189,18 +204,90 @@ pub fn run_profile(name: &str, profile: Profile, opts: &ClockEvalOptions) -> Res
     if let Some(b) = bar {
         b.finish_and_clear();
     }
+    drop(chrony);
     drop(proxy);
     if let Some(s) = server {
         s.stop()?;
     }
     let c = client.client.counters;
+    let mut filters: BTreeMap<String, ErrorStats> =
+        FILTERS.iter().zip(&errors).map(|(f, e)| (f.to_string(), ErrorStats::of(e))).collect();
+    if opts.chrony {
+        if chrony_errors.is_empty() {
+            return Err(format!("{name}: chronyd gave no estimate").into());
+        }
+        filters.insert("chrony".into(), ErrorStats::of(&chrony_errors));
+    }
     Ok(ProfileReport {
-        filters: FILTERS.iter().zip(&errors).map(|(f, e)| (f.to_string(), ErrorStats::of(e))).collect(),
+        filters,
         sent: c.sent,
         accepted: c.accepted,
         lost: c.lost,
         dropped: c.dropped(),
     })
+}
+
+/// chronyd as an NTP client of `server`, polling about every `poll` (as a power of two),
+/// never touching the clock (`-x`), queried through its command socket.
+struct ChronyClient {
+    child: std::process::Child,
+    dir: std::path::PathBuf,
+}
+
+impl ChronyClient {
+    fn start(server: SocketAddr, poll: Duration) -> Result<Self, Box<dyn std::error::Error>> {
+        use std::os::unix::fs::PermissionsExt;
+        let chronyd = ["/usr/sbin/chronyd", "/usr/bin/chronyd", "/sbin/chronyd"]
+            .iter()
+            .find(|p| std::path::Path::new(p).exists())
+            .ok_or("chronyd is not installed (apt-get install chrony)")?;
+        let dir = std::env::temp_dir().join(format!("swarm-clock-eval-chrony-{}-{}", std::process::id(), server.port()));
+        std::fs::create_dir_all(&dir)?;
+        // chronyd refuses a command socket in a directory others may write.
+        std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700))?;
+        let poll_log2 = (poll.as_secs_f64().log2().round() as i32).clamp(-6, 10);
+        let conf = dir.join("chrony.conf");
+        std::fs::write(
+            &conf,
+            format!(
+                "server {} port {} minpoll {poll_log2} maxpoll {poll_log2} iburst\nport 0\ncmdport 0\nbindcmdaddress {d}/chronyd.sock\npidfile {d}/chronyd.pid\n",
+                server.ip(),
+                server.port(),
+                d = dir.display()
+            ),
+        )?;
+        let child = std::process::Command::new(chronyd)
+            .args(["-x", "-d", "-u", "root", "-f"])
+            .arg(&conf)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()?;
+        Ok(Self { child, dir })
+    }
+
+    /// chronyd's current estimate of this host clock's offset from the master (ns): the
+    /// "System time" of `tracking`. (`sourcestats`' offset is a residual after that, not an
+    /// estimate of its own.)
+    fn offset_ns(&self) -> Option<i64> {
+        let out = std::process::Command::new("chronyc")
+            .args(["-c", "-h"])
+            .arg(self.dir.join("chronyd.sock"))
+            .arg("tracking")
+            .output()
+            .ok()?;
+        // CSV: reference id, name, stratum, reference time, system time (s), …
+        let text = String::from_utf8_lossy(&out.stdout);
+        let seconds: f64 = text.lines().next()?.trim().split(',').nth(4)?.parse().ok()?;
+        Some((seconds * 1e9) as i64)
+    }
+}
+
+impl Drop for ChronyClient {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
 }
 
 /// The report as a table.
@@ -213,7 +300,8 @@ pub fn render(name: &str, r: &ProfileReport, opts: &ClockEvalOptions) -> String 
         "  {:<10} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}\n",
         "|error| ms", "max", "min", "mean", "std", "3σ", "median", "in bound"
     );
-    for f in FILTERS {
+    // chronyd has no published bound here: its "in bound" column reads 1.
+    for f in FILTERS.iter().copied().chain(r.filters.contains_key("chrony").then_some("chrony")) {
         let e = &r.filters[f];
         s += &format!(
             "  {:<10} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3}\n",

@@ -93,7 +93,7 @@ enum Command {
     /// Measure clock synchronisation: a master and a client with a simulated vehicle clock
     /// (known offset and drift) through the link emulator; prints |error| statistics per filter.
     ClockEval {
-        /// ideal, normal-5-3 or busy-wlan; repeat for several; default: all three.
+        /// ideal, normal-5-3, busy-wlan or asym-bursty; repeat for several; default: all.
         #[arg(long)]
         profile: Vec<String>,
         /// Write `{profile: {filter: {max_ms, …, bound_coverage}}}` to this file.
@@ -115,6 +115,9 @@ enum Command {
         /// started here.
         #[arg(long)]
         server: Option<std::net::SocketAddr>,
+        /// Also run chronyd (-x) as a client through the same emulator and report it beside ours.
+        #[arg(long)]
+        chrony: bool,
     },
     /// Serve fleet time (NTPv4 server role) on an address until SIGINT/SIGTERM.
     ClockServe {
@@ -478,7 +481,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             }
             Ok(())
         }
-        Command::ClockEval { profile, json, samples, warmup, poll_ms, seed, server } => {
+        Command::ClockEval { profile, json, samples, warmup, poll_ms, seed, server, chrony } => {
             let names: Vec<String> =
                 if profile.is_empty() { swarm_netem::Profile::NAMES.iter().map(|s| s.to_string()).collect() } else { profile };
             let opts = swarm::clock_eval::ClockEvalOptions {
@@ -487,6 +490,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 poll_interval: std::time::Duration::from_secs_f64(poll_ms / 1e3),
                 seed,
                 server,
+                chrony,
                 ..Default::default()
             };
             let mut reports = std::collections::BTreeMap::new();

@@ -84,6 +84,11 @@ impl Frame {
     fn new() -> Self {
         Self { points: Box::default(), candidates: Box::default(), valid: false, arrived: None }
     }
+
+    /// Holds a frame that arrived within `silent_after` of `now`.
+    fn active(&self, now: Instant, silent_after: std::time::Duration) -> bool {
+        self.valid && self.arrived.is_some_and(|t| now.duration_since(t) <= silent_after)
+    }
 }
 
 struct Fusion {
@@ -97,16 +102,12 @@ struct Fusion {
 }
 
 impl Fusion {
-    fn active(&self, f: &Frame, now: Instant) -> bool {
-        f.valid && f.arrived.is_some_and(|t| now.duration_since(t) <= self.silent_after)
-    }
-
     /// True when every active stream has either a frame the gate admits for `ego` or a newer
     /// one. Silent streams are not waited for.
     fn resolved(&self, ego: &swarm_schemas::FleetStamp) -> bool {
         let now = Instant::now();
         self.latest.iter().all(|f| {
-            !self.active(f, now)
+            !f.active(now, self.silent_after)
                 || f.points.header.stamp.ns > ego.ns
                 || self.gate.check(ego, f.points.header.vehicle_id, &f.points.header.stamp).is_ok()
         })
@@ -122,9 +123,13 @@ impl Fusion {
     ) -> Result<(), swarm_runtime::RuntimeError> {
         let h = ego_points.header;
         let mut n = 0;
+        let now = Instant::now();
+        let silent_after = self.silent_after;
         for ((f, m), counts) in self.latest.iter().zip(self.merged.iter_mut()).zip(self.per_stream.iter_mut()) {
             m.valid = false;
-            if !f.valid {
+            // A silent stream's last frame is not judged again with every ego frame: the peer is
+            // gone (shown as silent), not late.
+            if !f.active(now, silent_after) {
                 continue;
             }
             let decision = self.gate.check(&h.stamp, f.points.header.vehicle_id, &f.points.header.stamp);
@@ -219,7 +224,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
             gate_out.publish(|g| {
                 for (counts, f) in fusion.per_stream.iter().zip(&fusion.latest) {
                     let mut row = *counts;
-                    row.active = fusion.active(f, now) as u32;
+                    row.active = f.active(now, fusion.silent_after) as u32;
                     let _ = g.streams.push(row); // ≤ MAX_PEERS streams (checked at start)
                 }
                 true

@@ -118,6 +118,13 @@ enum Command {
         /// Also run chronyd (-x) as a client through the same emulator and report it beside ours.
         #[arg(long)]
         chrony: bool,
+        /// A profile of your own, measured after the named ones: client → server model (syntax
+        /// of `swarm netem --up`).
+        #[arg(long, requires = "down")]
+        up: Option<String>,
+        /// Server → client model of that profile.
+        #[arg(long, requires = "up")]
+        down: Option<String>,
     },
     /// Serve fleet time (NTPv4 server role) on an address until SIGINT/SIGTERM.
     ClockServe {
@@ -481,9 +488,18 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             }
             Ok(())
         }
-        Command::ClockEval { profile, json, samples, warmup, poll_ms, seed, server, chrony } => {
-            let names: Vec<String> =
-                if profile.is_empty() { swarm_netem::Profile::NAMES.iter().map(|s| s.to_string()).collect() } else { profile };
+        Command::ClockEval { profile, json, samples, warmup, poll_ms, seed, server, chrony, up, down } => {
+            let custom = match (up, down) {
+                (Some(u), Some(d)) => {
+                    Some((format!("up {u} down {d}"), swarm_netem::Profile { up: swarm_netem::Link::parse(&u)?, down: swarm_netem::Link::parse(&d)? }))
+                }
+                _ => None,
+            };
+            let names: Vec<String> = if profile.is_empty() && custom.is_none() {
+                swarm_netem::Profile::NAMES.iter().map(|s| s.to_string()).collect()
+            } else {
+                profile
+            };
             let opts = swarm::clock_eval::ClockEvalOptions {
                 samples,
                 warmup,
@@ -493,11 +509,16 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 chrony,
                 ..Default::default()
             };
-            let mut reports = std::collections::BTreeMap::new();
-            for name in &names {
-                let p = swarm_netem::Profile::named(name)
+            let mut profiles = Vec::new();
+            for name in names {
+                let p = swarm_netem::Profile::named(&name)
                     .ok_or_else(|| format!("unknown profile {name:?}; known: {}", swarm_netem::Profile::NAMES.join(", ")))?;
-                let r = swarm::clock_eval::run_profile(name, p, &opts)?;
+                profiles.push((name, p));
+            }
+            profiles.extend(custom);
+            let mut reports = std::collections::BTreeMap::new();
+            for (name, p) in &profiles {
+                let r = swarm::clock_eval::run_profile(name, *p, &opts)?;
                 print!("{}", swarm::clock_eval::render(name, &r, &opts));
                 reports.insert(name.clone(), r.filters);
             }

@@ -8,6 +8,15 @@
 //!   error bound: the fit's weighted mean δ/2, the drift's uncertainty over the time since, and
 //!   `max_drift_ppm` × time without samples (holdover). A master step is followed once
 //!   `step_confirm` consecutive samples disagree with the estimate by more than `step_threshold_ns`.
+//!
+//!   The offset itself comes from the two one-way floors: over the last `history` exchanges,
+//!   `t2 − t1 = c + up` and `t4 − t3 = down − c` (drift removed with the fit's frequency), and
+//!   `c = (min(t2 − t1) − min(t4 − t3)) / 2`. Each direction finds its floor in its own best
+//!   exchange, so the queueing that the single min-δ exchange still carries in its busier
+//!   direction drops out; what is left is half the difference of the two floors, which no
+//!   two-way method can see. (chrony instead corrects offsets along an offset–delay regression
+//!   slope; that removes the quiet direction's mean jitter as well, which helps when the busier
+//!   direction also has the higher floor and doubles the error when it has the lower one.)
 
 use std::collections::VecDeque;
 
@@ -119,6 +128,8 @@ struct Sample {
 pub struct MinDelayFilter {
     config: FilterConfig,
     window: VecDeque<Sample>,
+    /// The last `history` exchanges, for the one-way floors.
+    recent: VecDeque<Sample>,
     selected: VecDeque<Sample>,
     last_sample_local: Option<i64>,
     disagreements: usize,
@@ -131,6 +142,7 @@ impl MinDelayFilter {
         Self {
             config,
             window: VecDeque::with_capacity(config.window + 1),
+            recent: VecDeque::with_capacity(config.history + 1),
             selected: VecDeque::with_capacity(config.history + 1),
             last_sample_local: None,
             disagreements: 0,
@@ -156,6 +168,7 @@ impl MinDelayFilter {
                 }
                 // The master stepped: start over from the new samples.
                 self.window.clear();
+                self.recent.clear();
                 self.selected.clear();
                 self.steps += 1;
             }
@@ -166,6 +179,10 @@ impl MinDelayFilter {
             self.window.pop_front();
         }
         self.window.push_back(s);
+        if self.recent.len() == self.config.history {
+            self.recent.pop_front();
+        }
+        self.recent.push_back(s);
         let best = *self.window.iter().min_by_key(|w| w.delay).expect("not empty");
         if self.selected.back().is_none_or(|b| b.local != best.local) {
             if self.selected.len() == self.config.history {
@@ -190,7 +207,7 @@ impl MinDelayFilter {
         let last = *self.selected.back()?;
         let fit = self.fit();
         let dt = (local_ns - fit.t_mean) as f64;
-        let offset = fit.offset_mean + fit.slope * dt;
+        let offset = self.floor_offset(fit.slope, local_ns).unwrap_or(fit.offset_mean + fit.slope * dt);
         let since_sample = local_ns - self.last_sample_local.unwrap_or(last.local);
         let status = if self.window.len() < self.config.window {
             Status::Synchronising
@@ -208,6 +225,19 @@ impl MinDelayFilter {
             + self.config.max_drift_ppm * 1e-6 * since_sample.max(0) as f64
             + 20_000.0; // timestamping noise floor: 20 µs
         Some(Estimate { offset_ns: offset as i64, local_ns, drift_ppb: fit.slope * 1e9, error_bound_ns: bound as i64, status })
+    }
+
+    /// `c` at `local_ns` from the one-way floors of the recent exchanges, drift `slope` removed.
+    fn floor_offset(&self, slope: f64, local_ns: i64) -> Option<f64> {
+        let (mut up_floor, mut down_floor) = (f64::INFINITY, f64::INFINITY);
+        for s in &self.recent {
+            // Both referred to `local_ns`: c(local) = c(s.local) + slope · (local − s.local).
+            let drift = slope * (local_ns - s.local) as f64;
+            let half = s.delay as f64 / 2.0;
+            up_floor = up_floor.min(s.offset as f64 + half + drift);
+            down_floor = down_floor.min(half - s.offset as f64 - drift);
+        }
+        up_floor.is_finite().then(|| (up_floor - down_floor) / 2.0)
     }
 
     /// Weighted least-squares line through the selected samples' offsets over local time;
@@ -272,10 +302,25 @@ mod tests {
         }
     }
 
-    /// A vehicle clock 250 ms off with 20 ppm drift, polled at 20 Hz over a busy WLAN (up 1 ms +
-    /// exp 4 ms + 5 % bursts ≤ 20 ms; down 1 ms + exp 1 ms + 2 % bursts ≤ 10 ms), the master
+    /// Delay draws (ns) of one direction.
+    type Draw = fn(&mut Lcg) -> f64;
+
+    /// Busy WLAN (seed §3): up 1 ms + exp 4 ms + 5 % bursts ≤ 20 ms.
+    fn busy_up(rng: &mut Lcg) -> f64 {
+        1e6 + rng.exp(4e6) + if rng.next() < 0.05 { rng.next() * 20e6 } else { 0.0 }
+    }
+    /// Busy WLAN: down 1 ms + exp 1 ms + 2 % bursts ≤ 10 ms.
+    fn busy_down(rng: &mut Lcg) -> f64 {
+        1e6 + rng.exp(1e6) + if rng.next() < 0.02 { rng.next() * 10e6 } else { 0.0 }
+    }
+
+    /// A vehicle clock 250 ms off with 20 ppm drift, polled at 20 Hz over a busy WLAN, the master
     /// optionally stepping at a sample. Returns the exchange and the true offset at its t4.
     fn busy_wlan(n: usize, step_at: Option<(usize, i64)>) -> Vec<(Exchange, i64)> {
+        exchanges(n, step_at, busy_up, busy_down)
+    }
+
+    fn exchanges(n: usize, step_at: Option<(usize, i64)>, up: Draw, down: Draw) -> Vec<(Exchange, i64)> {
         let mut rng = Lcg(7);
         let (offset0, drift) = (250e6, 20e-6);
         let mut out = Vec::new();
@@ -287,8 +332,7 @@ mod tests {
             // True time τ; the local clock runs off by offset0 + drift·τ; the master reports
             // τ + its step.
             let tau1 = k as f64 * 50e6;
-            let up = 1e6 + rng.exp(4e6) + if rng.next() < 0.05 { rng.next() * 20e6 } else { 0.0 };
-            let down = 1e6 + rng.exp(1e6) + if rng.next() < 0.02 { rng.next() * 10e6 } else { 0.0 };
+            let (up, down) = (up(&mut rng), down(&mut rng));
             let local = |tau: f64| tau - (offset0 + drift * tau);
             let server = |tau: f64| tau + master_step;
             let tau2 = tau1 + up;
@@ -299,6 +343,41 @@ mod tests {
             out.push((e, truth));
         }
         out
+    }
+
+    /// Median |error| (ns) of `f`'s estimates after a warm-up of 400 samples.
+    fn median_error(f: &mut MinDelayFilter, samples: &[(Exchange, i64)]) -> i64 {
+        let mut errs = Vec::new();
+        for (i, (e, truth)) in samples.iter().enumerate() {
+            f.add(e);
+            if i >= 400 {
+                errs.push((f.estimate(e.t4).offset_ns - truth).abs());
+            }
+        }
+        errs.sort_unstable();
+        errs[errs.len() / 2]
+    }
+
+    #[test]
+    fn one_way_floors_remove_the_busier_directions_queueing() {
+        // Equal 1 ms floors, so the truth is reachable; all the jitter on the uplink. The best
+        // round trip of a window of 8 still carries ~exp(4 ms)/8 of uplink queueing (≈ 0.25 ms
+        // of offset error); the uplink's own floor over the history carries almost none.
+        let quiet_down: Draw = |_| 1e6;
+        let samples = exchanges(1200, None, busy_up, quiet_down);
+        let median = median_error(&mut MinDelayFilter::new(FilterConfig::default()), &samples);
+        let min_of_window = {
+            let mut errs: Vec<i64> = samples
+                .windows(8)
+                .skip(400)
+                .map(|w| w.iter().min_by_key(|(e, _)| e.delay_ns()).map(|(e, t)| (e.offset_ns() - t).abs()).unwrap())
+                .collect();
+            errs.sort_unstable();
+            errs[errs.len() / 2]
+        };
+        eprintln!("median |error|: one-way floors {median} ns, best of 8 {min_of_window} ns");
+        assert!(median < 60_000, "median error {median} ns");
+        assert!(min_of_window > 3 * median, "best-of-8 {min_of_window} ns vs {median} ns");
     }
 
     #[test]

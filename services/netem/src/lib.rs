@@ -176,6 +176,9 @@ pub struct ProxyCounters {
     pub down_forwarded: AtomicU64,
     /// Lost server → client.
     pub down_lost: AtomicU64,
+    /// Client mappings recycled because `MAX_CLIENTS` were in use (the least recently active
+    /// goes, as a NAT expires a mapping; its datagrams in flight are lost with it).
+    pub clients_evicted: AtomicU64,
 }
 
 /// A running proxy; stops when dropped.
@@ -187,7 +190,9 @@ pub struct Proxy {
     thread: Option<JoinHandle<io::Result<()>>>,
 }
 
-/// Most clients one proxy serves (each has an upstream socket).
+/// Most client mappings one proxy holds at once (each has an upstream socket). A client that
+/// sends from a new port per request (chronyd's default) takes a new mapping each time; the least
+/// recently active one is recycled.
 pub const MAX_CLIENTS: usize = 64;
 const MAX_DATAGRAM: usize = 65_536;
 
@@ -291,6 +296,7 @@ fn forward(
     let mut seq = 0u64;
     // Per client: the latest due instant of each direction (up, down), for in-order links.
     let mut last_due: Vec<[Instant; 2]> = Vec::new();
+    let mut last_active: Vec<Instant> = Vec::new();
     let unspecified: SocketAddr = match upstream {
         SocketAddr::V4(_) => "0.0.0.0:0".parse().expect("literal"),
         SocketAddr::V6(_) => "[::]:0".parse().expect("literal"),
@@ -323,17 +329,28 @@ fn forward(
         while let Ok((n, from)) = front.recv_from(&mut buf) {
             let client = match index.get(&from) {
                 Some(&i) => i,
-                None if clients.len() < MAX_CLIENTS => {
+                None => {
                     let s = UdpSocket::bind(unspecified)?;
                     s.connect(upstream)?;
                     s.set_nonblocking(true)?;
-                    clients.push((from, s));
-                    last_due.push([arrived; 2]);
-                    index.insert(from, clients.len() - 1);
-                    clients.len() - 1
+                    if clients.len() < MAX_CLIENTS {
+                        clients.push((from, s));
+                        last_due.push([arrived; 2]);
+                        last_active.push(arrived);
+                        clients.len() - 1
+                    } else {
+                        let i = (0..clients.len()).min_by_key(|&i| last_active[i]).expect("MAX_CLIENTS > 0");
+                        index.remove(&clients[i].0);
+                        queue.retain(|Reverse(p)| p.client != i);
+                        clients[i] = (from, s);
+                        last_due[i] = [arrived; 2];
+                        counters.clients_evicted.fetch_add(1, Ordering::Relaxed);
+                        i
+                    }
                 }
-                None => continue, // more clients than we serve: dropped like an overloaded link
             };
+            index.insert(from, client);
+            last_active[client] = arrived;
             match profile.up.draw(&mut up_rng) {
                 Some(d) => {
                     seq += 1;
@@ -441,6 +458,30 @@ mod tests {
         assert!(total - up >= Duration::from_millis(10), "down {:?}", total - up);
         assert_eq!(proxy.counters().up_forwarded.load(Ordering::Relaxed), 1);
         assert_eq!(proxy.counters().down_forwarded.load(Ordering::Relaxed), 1);
+        proxy.stop().unwrap();
+    }
+
+    #[test]
+    fn a_new_port_per_request_is_still_served_past_the_mapping_limit() {
+        let server = UdpSocket::bind("127.0.0.1:0").unwrap();
+        server.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+        let profile = Profile { up: Link::parse("const:0").unwrap(), down: Link::parse("const:0").unwrap() };
+        let proxy = Proxy::start("127.0.0.1:0".parse().unwrap(), server.local_addr().unwrap(), profile, 1).unwrap();
+        let mut buf = [0u8; 16];
+        // All kept open, so no port comes back and every request is a new mapping.
+        let mut clients = Vec::new();
+        for k in 0..(MAX_CLIENTS + 10) as u32 {
+            clients.push(UdpSocket::bind("127.0.0.1:0").unwrap());
+            let client = clients.last().unwrap();
+            client.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+            client.send_to(&k.to_le_bytes(), proxy.front_addr()).unwrap();
+            let (n, via) = server.recv_from(&mut buf).unwrap();
+            assert_eq!(&buf[..n], k.to_le_bytes());
+            server.send_to(&buf[..n], via).unwrap();
+            let (n, _) = client.recv_from(&mut buf).unwrap();
+            assert_eq!(&buf[..n], k.to_le_bytes(), "request {k}");
+        }
+        assert_eq!(proxy.counters().clients_evicted.load(Ordering::Relaxed), 10);
         proxy.stop().unwrap();
     }
 }

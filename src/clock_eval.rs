@@ -218,13 +218,7 @@ pub fn run_profile(name: &str, profile: Profile, opts: &ClockEvalOptions) -> Res
         }
         filters.insert("chrony".into(), ErrorStats::of(&chrony_errors));
     }
-    Ok(ProfileReport {
-        filters,
-        sent: c.sent,
-        accepted: c.accepted,
-        lost: c.lost,
-        dropped: c.dropped(),
-    })
+    Ok(ProfileReport { filters, sent: c.sent, accepted: c.accepted, lost: c.lost, dropped: c.dropped() })
 }
 
 /// chronyd as an NTP client of `server`, polling about every `poll` (as a power of two),

@@ -271,8 +271,7 @@ impl Fleet {
                 Emulation::Profile(p) => cmd.args(["--profile", p]),
                 Emulation::Models(up, down) => cmd.args(["--up", up, "--down", down]),
             };
-            cmd.stdout(Stdio::null())
-                .stderr(log_file(&dir, "netem")?);
+            cmd.stdout(Stdio::null()).stderr(log_file(&dir, "netem")?);
             fleet.emulator = Some(cmd.spawn().map_err(|e| format!("link emulator: {e}"))?);
         }
         for k in 0..o.vehicles {
@@ -541,16 +540,14 @@ pub fn evaluate(
             }
         }
     }
-    let gate_tolerance_ns = if options.merge_rule == "motion" { 25_000_000 } else { swarm_detect::gate::MergeGate::DEFAULT_TOLERANCE_NS };
+    let gate_tolerance_ns =
+        if options.merge_rule == "motion" { 25_000_000 } else { swarm_detect::gate::MergeGate::DEFAULT_TOLERANCE_NS };
     let mut config = crate::chain::ChainConfig::default();
     config.verify.model = scenario.sensor.model;
     let options = crate::eval::EvalOptions { scans: Some(scans), first_scan: first, gate_tolerance_ns, ..Default::default() };
     let single_host = crate::eval::run(scenario.clone(), &config, &options);
-    let link = crate::eval::run(
-        scenario,
-        &config,
-        &crate::eval::EvalOptions { external: Some(std::sync::Arc::new(sets)), ..options },
-    );
+    let link =
+        crate::eval::run(scenario, &config, &crate::eval::EvalOptions { external: Some(std::sync::Arc::new(sets)), ..options });
     println!("scans {first}..={last} of vehicle 0 ({missing_sets} without a detection set)");
     println!(
         "{:<12} {:>9} {:>9} {:>15} {:>15} {:>8}",
@@ -577,8 +574,7 @@ pub fn make_certificates(dir: &Path, sans: Vec<String>) -> Result<(String, Strin
     let ca = rcgen::CertifiedIssuer::self_signed(ca_params, rcgen::KeyPair::generate().map_err(err)?).map_err(err)?;
     let mut params = rcgen::CertificateParams::new(sans).map_err(err)?;
     params.distinguished_name.push(rcgen::DnType::CommonName, "swarm vehicle");
-    params.extended_key_usages =
-        vec![rcgen::ExtendedKeyUsagePurpose::ServerAuth, rcgen::ExtendedKeyUsagePurpose::ClientAuth];
+    params.extended_key_usages = vec![rcgen::ExtendedKeyUsagePurpose::ServerAuth, rcgen::ExtendedKeyUsagePurpose::ClientAuth];
     let key = rcgen::KeyPair::generate().map_err(err)?;
     let cert = params.signed_by(&key, &ca).map_err(err)?;
     let files = [("ca.pem", ca.pem(), 0o644), ("vehicle.pem", cert.pem(), 0o644), ("vehicle.key", key.serialize_pem(), 0o600)];

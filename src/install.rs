@@ -94,7 +94,9 @@ pub fn install(exe: &Path, o: &InstallOptions) -> Result<Vec<String>, String> {
             done.push("created the system user swarm".into());
         }
         let _ = std::process::Command::new("chown").args(["-R", "swarm:swarm", CONFDIR]).status();
-        done.push("next: systemctl daemon-reload && systemctl enable --now swarm-vehicle; logs: journalctl -u swarm-vehicle".into());
+        done.push(
+            "next: systemctl daemon-reload && systemctl enable --now swarm-vehicle; logs: journalctl -u swarm-vehicle".into(),
+        );
     } else {
         done.push(format!("staged under {}: the unit names the final paths ({BINDIR}, {CONFDIR})", o.root.display()));
     }

@@ -248,7 +248,9 @@ fn age_run(exe: &Path, network: Network, profile: Option<String>, duration: Dura
         }
     }
     let wire_bytes_per_s = match (tx0, &dev) {
-        (Some((t0, Some(b0))), Some((ns, d))) => tx_bytes(ns, d).map(|b1| b1.saturating_sub(b0) as f64 / t0.elapsed().as_secs_f64()),
+        (Some((t0, Some(b0))), Some((ns, d))) => {
+            tx_bytes(ns, d).map(|b1| b1.saturating_sub(b0) as f64 / t0.elapsed().as_secs_f64())
+        }
         _ => None,
     };
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
@@ -448,11 +450,20 @@ impl LinkBenchReport {
         }
         if !self.peers.is_empty() {
             println!("ego CPU per ego scan (µs), 25 Hz, roster of N peers of which `in range` within range_m:");
-            println!("{:>6} {:>9} {:>10} {:>10} {:>10} {:>10} {:>14}", "peers", "in range", "ego scans", "link", "detect", "total", "republished/s");
+            println!(
+                "{:>6} {:>9} {:>10} {:>10} {:>10} {:>10} {:>14}",
+                "peers", "in range", "ego scans", "link", "detect", "total", "republished/s"
+            );
             for p in &self.peers {
                 println!(
                     "{:>6} {:>9} {:>10} {:>10.1} {:>10.1} {:>10.1} {:>14.1}",
-                    p.peers, p.in_range, p.ego_scans, p.link_us_per_scan, p.detect_us_per_scan, p.total_us_per_scan, p.republished_per_s
+                    p.peers,
+                    p.in_range,
+                    p.ego_scans,
+                    p.link_us_per_scan,
+                    p.detect_us_per_scan,
+                    p.total_us_per_scan,
+                    p.republished_per_s
                 );
             }
         }

@@ -412,19 +412,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             }
             Ok(())
         }
-        Command::Fleet {
-            vehicles,
-            duration,
-            loopback,
-            link,
-            dir,
-            print_every,
-            eval,
-            json,
-            merge_rule,
-            random_phases,
-            tls,
-        } => {
+        Command::Fleet { vehicles, duration, loopback, link, dir, print_every, eval, json, merge_rule, random_phases, tls } => {
             if !["seed", "motion"].contains(&merge_rule.as_str()) {
                 return Err(format!("--merge-rule {merge_rule:?}: seed or motion").into());
             }
@@ -490,9 +478,10 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         }
         Command::ClockEval { profile, json, samples, warmup, poll_ms, seed, server, chrony, up, down } => {
             let custom = match (up, down) {
-                (Some(u), Some(d)) => {
-                    Some((format!("up {u} down {d}"), swarm_netem::Profile { up: swarm_netem::Link::parse(&u)?, down: swarm_netem::Link::parse(&d)? }))
-                }
+                (Some(u), Some(d)) => Some((
+                    format!("up {u} down {d}"),
+                    swarm_netem::Profile { up: swarm_netem::Link::parse(&u)?, down: swarm_netem::Link::parse(&d)? },
+                )),
                 _ => None,
             };
             let names: Vec<String> = if profile.is_empty() && custom.is_none() {

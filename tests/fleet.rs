@@ -27,7 +27,8 @@ fn status_when(prefix: &str, within: Duration, ready: impl Fn(&StatusReport) -> 
     let deadline = Instant::now() + within;
     let mut last = None;
     while Instant::now() < deadline {
-        if let Some(r) = std::fs::read_to_string(status_path(prefix)).ok().and_then(|t| serde_json::from_str::<StatusReport>(&t).ok())
+        if let Some(r) =
+            std::fs::read_to_string(status_path(prefix)).ok().and_then(|t| serde_json::from_str::<StatusReport>(&t).ok())
         {
             if ready(&r) {
                 return r;
@@ -50,9 +51,13 @@ fn stop_and_check(fleet: Fleet, fleet_prefix_base: &str) {
     drop(fleet);
     let left = common::leftovers(fleet_prefix_base);
     assert!(left.is_empty(), "left behind: {left:?}");
-    let list = std::process::Command::new("ip").args(["netns", "list"]).output().map(|o| String::from_utf8_lossy(&o.stdout).to_string());
+    let list =
+        std::process::Command::new("ip").args(["netns", "list"]).output().map(|o| String::from_utf8_lossy(&o.stdout).to_string());
     if let Ok(list) = list {
-        assert!(!namespaces.iter().any(|n| list.lines().any(|l| l.split_whitespace().next() == Some(n))), "namespaces left: {list}");
+        assert!(
+            !namespaces.iter().any(|n| list.lines().any(|l| l.split_whitespace().next() == Some(n))),
+            "namespaces left: {list}"
+        );
     }
 }
 
@@ -118,8 +123,7 @@ fn forged_replayed_bit_flipped_and_foreign_frames_are_dropped_and_counted() {
     let o = options(2, Network::Loopback, None);
     let fleet = Fleet::start(&exe(), &o).unwrap();
     let prefix = fleet.prefixes[0].clone();
-    let cfg =
-        swarm::supervisor::config::VehicleConfig::from_toml(&std::fs::read_to_string(&fleet.configs[0]).unwrap()).unwrap();
+    let cfg = swarm::supervisor::config::VehicleConfig::from_toml(&std::fs::read_to_string(&fleet.configs[0]).unwrap()).unwrap();
     let link = cfg.link.clone().unwrap();
     let key = FleetKey::from_file(&link.key_file).unwrap();
     // What vehicle 0 republishes locally as vehicle 1's scans.
@@ -257,7 +261,8 @@ fn a_killed_peer_goes_silent_and_merges_again_when_back() {
     let merged_silent = peer(&status_when(&prefix, Duration::from_secs(2), |_| true), 2).merged;
 
     fleet.restart_vehicle(2).unwrap();
-    let r = status_when(&prefix, Duration::from_secs(30), |r| peer(r, 2).state == "active" && peer(r, 2).merged > merged_silent + 20);
+    let r =
+        status_when(&prefix, Duration::from_secs(30), |r| peer(r, 2).state == "active" && peer(r, 2).merged > merged_silent + 20);
     assert!(peer(&r, 2).merged > merged_before);
     drop((detections, local));
     stop_and_check(fleet, &o.prefix_base);
@@ -268,8 +273,7 @@ fn the_link_runs_over_mutual_tls() {
     let _one = one_fleet();
     let o = FleetOptions { tls: true, ..options(2, Network::detect(), None) };
     let fleet = Fleet::start(&exe(), &o).unwrap();
-    let cfg =
-        swarm::supervisor::config::VehicleConfig::from_toml(&std::fs::read_to_string(&fleet.configs[1]).unwrap()).unwrap();
+    let cfg = swarm::supervisor::config::VehicleConfig::from_toml(&std::fs::read_to_string(&fleet.configs[1]).unwrap()).unwrap();
     let link = cfg.link.unwrap();
     assert!(link.connect[0].starts_with("tls/") && link.tls.as_ref().is_some_and(|t| t.mutual), "{link:?}");
     let r = status_when(&fleet.prefixes[0], Duration::from_secs(30), |r| r.peers.first().is_some_and(|p| p.merged > 20));

@@ -138,3 +138,54 @@ fn vehicle_inserted_into_real_scans_is_detected_at_its_pose() {
     eprintln!("detected {found} of {tried} inserted vehicles");
     assert!(found as f64 >= 0.9 * tried as f64, "detected {found} of {tried}");
 }
+
+/// Verified vehicles in real scans that show none: (total, scans with any), ego only, no map.
+fn false_vehicles(scans: &[(swarm_schemas::LaserScan, Pose2)], verbose: bool) -> (usize, usize) {
+    let mut chain = Chain::new(&ChainConfig::default());
+    let mut out = DetectionSet::default();
+    let (mut total, mut scans_with) = (0, 0);
+    for (i, (scan, pose)) in scans.iter().enumerate() {
+        let mut scan = *scan;
+        scan.header.vehicle_pose = *pose; // the ego's own scan: its vehicle is the ego
+        chain.reset();
+        chain.add_scan(&scan, 0, pose).unwrap();
+        chain.detect(pose, 1, &mut out);
+        chain.verifier.remember(pose, &out);
+        total += out.detections.len();
+        scans_with += (!out.detections.is_empty()) as usize;
+        if verbose {
+            for d in out.detections.iter() {
+                let sc = chain.verifier.scores().iter().find(|s| {
+                    s.verified && {
+                        let c = &chain.slots()[s.scan].candidates.candidates[s.candidate];
+                        (c.pose.x - d.pose.x).hypot(c.pose.y - d.pose.y) < 0.1
+                    }
+                });
+                let shape = sc.map(|s| chain.slots()[s.scan].candidates.candidates[s.candidate].shape);
+                eprintln!(
+                    "scan {i}: false vehicle at ({:.2}, {:.2}) θ {:.2} loaded {} shape {shape:?} score {sc:?}",
+                    d.pose.x, d.pose.y, d.pose.theta, d.loaded
+                );
+            }
+        }
+    }
+    (total, scans_with)
+}
+
+#[test]
+fn real_scans_without_vehicles_give_no_false_vehicles() {
+    let verbose = std::env::var_os("SWARM_VERBOSE").is_some();
+    let carmen: Vec<_> = common::carmen_scans().into_iter().map(|s| (s.scan, s.laser_pose)).collect();
+    let lms: Vec<_> = common::lms111_scans().into_iter().map(|(_, s)| (s, Pose2::default())).collect();
+    let (c_total, c_scans) = false_vehicles(&carmen, verbose);
+    let (l_total, l_scans) = false_vehicles(&lms, verbose);
+    eprintln!(
+        "false vehicles: CARMEN {c_total} in {c_scans} of {} scans ({:.3}/scan), LMS111 {l_total} in {l_scans} of {}",
+        carmen.len(),
+        c_total as f64 / carmen.len() as f64,
+        lms.len()
+    );
+    // Today's figures as a ceiling, so that no change makes them worse; issue 10's targets
+    // (≤ 0.05 per scan on CARMEN, 0 on LMS111) are not met yet. SWARM_VERBOSE=1 lists them.
+    assert!(c_total <= 346 && l_total <= 3, "false vehicles: CARMEN {c_total}, LMS111 {l_total}");
+}

@@ -15,7 +15,12 @@ fn the_installed_unit_verifies_and_a_broken_one_does_not() {
     let out = Command::new(env!("CARGO_BIN_EXE_swarm")).args(["install-service", "--root"]).arg(&root).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let unit = std::fs::read_to_string(root.join("etc/systemd/system/swarm-vehicle.service")).unwrap();
-    for needed in ["Restart=on-failure", "AmbientCapabilities=CAP_SYS_NICE", "StandardOutput=journal", "ExecStart=/usr/local/bin/swarm run --config /etc/swarm/vehicle.toml"] {
+    for needed in [
+        "Restart=on-failure",
+        "AmbientCapabilities=CAP_SYS_NICE",
+        "StandardOutput=journal",
+        "ExecStart=/usr/local/bin/swarm run --config /etc/swarm/vehicle.toml",
+    ] {
         assert!(unit.contains(needed), "unit lacks {needed}");
     }
     assert!(!unit.contains('@'), "unfilled template: {unit}");
@@ -33,8 +38,12 @@ fn the_installed_unit_verifies_and_a_broken_one_does_not() {
     std::fs::write(&check, unit.replace("/usr/local/bin/swarm", &staged_bin.display().to_string())).unwrap();
     let (ok, complaints) = verify(&check);
     assert!(ok && complaints.trim().is_empty(), "systemd-analyze verify: {complaints}");
-    std::fs::write(&check, unit.replace("/usr/local/bin/swarm", &staged_bin.display().to_string()).replace("Restart=on-failure", "Restart=sometimes"))
-        .unwrap();
+    std::fs::write(
+        &check,
+        unit.replace("/usr/local/bin/swarm", &staged_bin.display().to_string())
+            .replace("Restart=on-failure", "Restart=sometimes"),
+    )
+    .unwrap();
     let (_, complaints) = verify(&check);
     assert!(complaints.contains("Restart") || complaints.contains("restart"), "a broken unit must be reported: {complaints:?}");
     std::fs::remove_dir_all(&root).unwrap();

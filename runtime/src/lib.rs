@@ -373,8 +373,8 @@ pub fn cleanup_instance(prefix: &str) -> Result<(), RuntimeError> {
 /// Sets up `tracing` output on stderr with a `RUST_LOG`-style filter (default `info`, Zenoh's
 /// own messages from `warn`).
 pub fn init_logging() {
-    let filter =
-        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
     // Colour codes only on a terminal (not in files, pipes or the journal).
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let _ = tracing_subscriber::fmt()

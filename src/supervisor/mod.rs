@@ -315,14 +315,10 @@ pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, Strin
 
 fn spawn(spec: &ChildSpec, prefix: &str) -> std::io::Result<Child> {
     let mut command = Command::new(&spec.program);
-    command
-        .args(&spec.args)
-        .env(PREFIX_ENV, prefix)
-        .env(STAGE_CONFIG_ENV, &spec.config)
-        .process_group(0); // terminal signals reach the supervisor only; it stops the children
-    // A stage must not outlive a killed supervisor (nobody would stop or restart it); the next
-    // `swarm run` removes what the dead instance left.
-    // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
+    command.args(&spec.args).env(PREFIX_ENV, prefix).env(STAGE_CONFIG_ENV, &spec.config).process_group(0); // terminal signals reach the supervisor only; it stops the children
+                                                                                                           // A stage must not outlive a killed supervisor (nobody would stop or restart it); the next
+                                                                                                           // `swarm run` removes what the dead instance left.
+                                                                                                           // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
     unsafe {
         command.pre_exec(|| {
             libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
@@ -752,7 +748,16 @@ pub fn print_status(prefix: &str) -> Result<(), Box<dyn std::error::Error>> {
     if !r.peers.is_empty() {
         println!(
             "{:<5} {:<7} {:>7} {:>7} {:>17} {:>19} {:>6} {:>15} {:>8} {:>9}",
-            "peer", "state", "recv/s", "merged", "gate old/fut/uns", "link rep/sta/rng/bad", "lost", "age p50/p99 ms", "kB/s", "seen s ago"
+            "peer",
+            "state",
+            "recv/s",
+            "merged",
+            "gate old/fut/uns",
+            "link rep/sta/rng/bad",
+            "lost",
+            "age p50/p99 ms",
+            "kB/s",
+            "seen s ago"
         );
         for p in &r.peers {
             let [old, fut, uns] = p.gate_rejected;

@@ -162,10 +162,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
         .iter()
         .map(|&s| stage.runtime().subscriber::<LaserScan>(&topics::scan(cfg.vehicle, s)))
         .collect::<Result<_, _>>()?;
-    let republish: Vec<Publisher<LaserScan>> = streams
-        .iter()
-        .map(|&(v, s)| stage.runtime().publisher::<LaserScan>(&topics::scan(v, s)))
-        .collect::<Result<_, _>>()?;
+    let republish: Vec<Publisher<LaserScan>> =
+        streams.iter().map(|&(v, s)| stage.runtime().publisher::<LaserScan>(&topics::scan(v, s))).collect::<Result<_, _>>()?;
     let status_out = stage.runtime().publisher::<LinkStatus>(topics::LINK_STATUS)?;
     let inbox = Arc::new(Inbox::new(Doorbell::open(stage.runtime().prefix(), topics::LINK_INBOX)?));
     let mut clock = FleetClock::new(stage.runtime(), 1_000_000)?;

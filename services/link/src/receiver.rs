@@ -188,7 +188,14 @@ mod tests {
         Receiver::new(fleet_id("hall"), key, 0, &[1, 3], &[(1, 0), (3, 1)], 15.0, 500.0)
     }
 
-    fn frame(key: &[u8; 32], fleet: &str, vehicle: u32, epoch: u64, seq: u64, f: impl Fn(&mut swarm_schemas::LaserScan)) -> Vec<u8> {
+    fn frame(
+        key: &[u8; 32],
+        fleet: &str,
+        vehicle: u32,
+        epoch: u64,
+        seq: u64,
+        f: impl Fn(&mut swarm_schemas::LaserScan),
+    ) -> Vec<u8> {
         let mut scan = crate::wire::tests::sample_scan(541);
         scan.header.vehicle_id = vehicle;
         scan.header.sensor_id = if vehicle == 3 { 1 } else { 0 };
@@ -196,7 +203,7 @@ mod tests {
         scan.header.vehicle_pose = Pose2::new(5.0, 0.0, 0.0);
         f(&mut scan);
         let mut out = Vec::new();
-        encode_scan(&Sender { fleet_id: fleet_id(fleet), vehicle, epoch, }, seq, &scan, &mut out);
+        encode_scan(&Sender { fleet_id: fleet_id(fleet), vehicle, epoch }, seq, &scan, &mut out);
         FleetKey::from_bytes(key).unwrap().sign_into(&mut out);
         out
     }

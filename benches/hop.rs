@@ -45,7 +45,7 @@ fn next<T: ZeroInit>(sub: &Subscriber<T>) -> swarm_runtime::Received<T> {
         if let Some(s) = sub.receive().unwrap() {
             return s;
         }
-        wait_any(&[(sub.doorbell(), seen)], Some(Instant::now() + Duration::from_secs(1)));
+        wait_any(&[(sub.doorbell(), seen)], Some(Instant::now() + Duration::from_secs(1))).unwrap();
     }
 }
 

@@ -427,7 +427,8 @@ impl DetectionCollector {
     fn wait_and_drain(&mut self, deadline: Instant) {
         let seen = self.detections.doorbell().rings();
         self.drain();
-        swarm_runtime::doorbell::wait_any(&[(self.detections.doorbell(), seen)], Some(deadline));
+        // Runtime::new checked the call at start-up; a refusal now ends the wait like the deadline.
+        let _ = swarm_runtime::doorbell::wait_any(&[(self.detections.doorbell(), seen)], Some(deadline));
         self.drain();
     }
 

@@ -387,9 +387,13 @@ fn master_and_vehicle_in_two_network_namespaces_with_the_emulator_in_the_path() 
     }
     let id = std::process::id() % 10_000;
     let (m, v) = (format!("swm{id}"), format!("swv{id}"));
-    let _ns = Namespaces(vec![m.clone(), v.clone()]);
-    ip(&["netns", "add", &m]);
-    ip(&["netns", "add", &v]);
+    // Each name joins the guard only once we created it: a namespace that was there before is
+    // not ours to delete.
+    let mut ns = Namespaces(Vec::new());
+    for name in [&m, &v] {
+        ip(&["netns", "add", name]);
+        ns.0.push(name.clone());
+    }
     let (vm, vv) = (format!("vm{id}"), format!("vv{id}"));
     ip(&["link", "add", &vm, "type", "veth", "peer", "name", &vv]);
     ip(&["link", "set", &vm, "netns", &m]);

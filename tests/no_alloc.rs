@@ -99,7 +99,7 @@ fn steady_state_publish_and_receive_allocate_nothing() {
         })
         .unwrap();
         let seen = sub.doorbell().rings().wrapping_sub(1);
-        swarm_runtime::doorbell::wait_any(&[(sub.doorbell(), seen)], Some(std::time::Instant::now()));
+        swarm_runtime::doorbell::wait_any(&[(sub.doorbell(), seen)], Some(std::time::Instant::now())).unwrap();
         let got = sub.receive().unwrap().expect("a sample");
         assert_eq!(got.header.sequence, k);
     };

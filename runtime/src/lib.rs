@@ -117,6 +117,9 @@ pub struct Runtime {
 impl Runtime {
     /// A node named `name` in the runtime instance with prefix `prefix`.
     pub fn new(prefix: &str, name: &str) -> Result<Self, RuntimeError> {
+        // Every waiter sleeps in futex_waitv: refuse to start where it would return at once.
+        doorbell::ensure_supported()
+            .map_err(|e| RuntimeError::Ipc { operation: "check the doorbell wait".into(), detail: e.to_string() })?;
         let config = ipc_config(prefix)?;
         let node_name = NodeName::new(name).map_err(|_| RuntimeError::InvalidName(name.to_string()))?;
         let node =
@@ -266,7 +269,8 @@ impl<T: ZeroInit> Subscriber<T> {
             if std::time::Instant::now() >= deadline {
                 return Ok(None);
             }
-            doorbell::wait_any(&[(&self.bell, seen)], Some(deadline));
+            doorbell::wait_any(&[(&self.bell, seen)], Some(deadline))
+                .map_err(|e| RuntimeError::Ipc { operation: format!("wait on {}", self.topic), detail: e.to_string() })?;
         }
     }
 }
@@ -357,7 +361,7 @@ pub fn cleanup_instance(prefix: &str) -> Result<(), RuntimeError> {
         for e in entries.flatten() {
             let name = e.file_name();
             let name = name.to_string_lossy();
-            if name.starts_with(prefix) && (name.ends_with(".global_mgmt") || name.starts_with(&format!("{prefix}bell."))) {
+            if is_instance_file(prefix, &name) {
                 let _ = std::fs::remove_file(e.path());
             }
         }
@@ -368,6 +372,19 @@ pub fn cleanup_instance(prefix: &str) -> Result<(), RuntimeError> {
     }
     let _ = std::fs::remove_dir(&root);
     Ok(())
+}
+
+/// Whether /dev/shm entry `name` is the management file or a doorbell of the instance `prefix`
+/// exactly — not of another instance whose prefix merely starts with it (`swarm_` vs
+/// `swarm_v1_`). iceoryx2 names its file `<prefix><40 hex digits>_node.<version>.global_mgmt`;
+/// doorbells are `<prefix>bell.<topic>`.
+fn is_instance_file(prefix: &str, name: &str) -> bool {
+    let Some(rest) = name.strip_prefix(prefix) else { return false };
+    if rest.starts_with("bell.") {
+        return true;
+    }
+    let (hash, tail) = rest.split_at_checked(40).unwrap_or((rest, ""));
+    hash.len() == 40 && hash.bytes().all(|b| b.is_ascii_hexdigit()) && tail.starts_with("_node.") && tail.ends_with(".global_mgmt")
 }
 
 /// Sets up `tracing` output on stderr with a `RUST_LOG`-style filter (default `info`, Zenoh's
@@ -383,4 +400,21 @@ pub fn init_logging() {
         .with_target(false)
         .with_ansi(ansi)
         .try_init();
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn cleanup_takes_only_the_files_of_its_own_prefix() {
+        let hash = "9204dd183d1c4d8e1ff592a30766ffa6765aa8b5";
+        let own = format!("swarm_{hash}_node.0_10_0.global_mgmt");
+        let longer = format!("swarm_v1_{hash}_node.0_10_0.global_mgmt");
+        assert!(super::is_instance_file("swarm_", &own));
+        assert!(super::is_instance_file("swarm_v1_", &longer));
+        assert!(!super::is_instance_file("swarm_", &longer), "another instance's file");
+        assert!(super::is_instance_file("swarm_", "swarm_bell.ego/s0/scan"));
+        assert!(!super::is_instance_file("swarm_", "swarm_v1_bell.ego/s0/scan"));
+        assert!(!super::is_instance_file("swarm_", &format!("swarm_{hash}_1234.data")), "data files go with their nodes");
+        assert!(!super::is_instance_file("swarm_", "swarm_xyz.global_mgmt"));
+    }
 }

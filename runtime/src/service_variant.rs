@@ -171,11 +171,14 @@ impl<T: Send + Debug + Abandonable> Abandonable for PooledRc<T> {
     // As iceoryx2's `SingleThreaded`: the only handle abandons its value (and leaks the block),
     // a shared one just lets go.
     unsafe fn abandon_in_place(this: NonNull<Self>) {
-        let handle = unsafe { this.as_ref() };
-        let c = handle.counted();
-        if c.count.get() == 1 {
+        // SAFETY: `this` points at a live handle; its `ptr` owns the block, so the value's
+        // pointer is derived from it (not from a shared reference, which may not be written
+        // through).
+        let block = unsafe { (*this.as_ptr()).ptr };
+        if unsafe { (*block.as_ptr()).count.get() } == 1 {
             // SAFETY: the only handle: the value is ours to abandon.
-            unsafe { T::abandon_in_place(NonNull::from(&c.value)) };
+            let value = unsafe { NonNull::new_unchecked(&raw mut (*block.as_ptr()).value) };
+            unsafe { T::abandon_in_place(value) };
         } else {
             unsafe { core::ptr::drop_in_place(this.as_ptr()) };
         }
@@ -231,6 +234,20 @@ mod tests {
     }
     // SAFETY (test only): never sent anywhere.
     unsafe impl Send for Noted {}
+
+    #[test]
+    fn abandoning_a_shared_handle_lets_go_and_the_only_one_leaves_its_value() {
+        let drops = Rc::new(Cell::new(0));
+        let a = PooledRc::new(Noted(drops.clone())).unwrap();
+        let mut b = core::mem::ManuallyDrop::new(a.clone());
+        // SAFETY: b is a live handle and never used again.
+        unsafe { PooledRc::abandon_in_place(NonNull::from(&mut *b)) };
+        assert_eq!(a.counted().count.get(), 1, "the shared handle let go");
+        let mut a = core::mem::ManuallyDrop::new(a);
+        // SAFETY: as above; the value is abandoned (its block leaks by design).
+        unsafe { PooledRc::abandon_in_place(NonNull::from(&mut *a)) };
+        assert_eq!(drops.get(), 0, "abandoned, never dropped");
+    }
 
     #[test]
     fn the_last_handle_drops_the_value_once_and_its_block_is_reused() {

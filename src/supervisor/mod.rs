@@ -224,9 +224,47 @@ fn clock_report(clock: &mut swarm_runtime::FleetClock) -> Option<ClockReport> {
     })
 }
 
-/// Where the status file of instance `prefix` lives.
+/// Where the status file of instance `prefix` lives: in [`status_dir`].
 pub fn status_path(prefix: &str) -> PathBuf {
-    std::env::temp_dir().join("swarm").join(format!("{prefix}status.json"))
+    status_dir().join(format!("{prefix}status.json"))
+}
+
+/// The directory of status files: `$XDG_RUNTIME_DIR/swarm` (per user, on a tmpfs only the user
+/// can enter), else `<temp dir>/swarm-<uid>` — never one shared path that another user could
+/// create first or point elsewhere.
+pub fn status_dir() -> PathBuf {
+    match std::env::var_os("XDG_RUNTIME_DIR").filter(|d| !d.is_empty()) {
+        Some(d) => PathBuf::from(d).join("swarm"),
+        // SAFETY: geteuid has no preconditions.
+        None => std::env::temp_dir().join(format!("swarm-{}", unsafe { libc::geteuid() })),
+    }
+}
+
+/// Creates `dir` (mode 0700) if missing, and refuses it unless it is a real directory (not a
+/// symlink) owned by this user that nobody else may enter.
+pub fn ensure_private_dir(dir: &Path) -> std::io::Result<()> {
+    use std::os::unix::fs::{DirBuilderExt, MetadataExt, PermissionsExt};
+    match std::fs::DirBuilder::new().mode(0o700).create(dir) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+        Err(e) => return Err(std::io::Error::new(e.kind(), format!("cannot create {}: {e}", dir.display()))),
+    }
+    let m = std::fs::symlink_metadata(dir)?;
+    let refuse = |why: &str| Err(std::io::Error::new(std::io::ErrorKind::PermissionDenied, format!("{}: {why}", dir.display())));
+    if m.file_type().is_symlink() {
+        return refuse("is a symbolic link; refusing to write status files through it");
+    }
+    if !m.is_dir() {
+        return refuse("is not a directory");
+    }
+    // SAFETY: geteuid has no preconditions.
+    if m.uid() != unsafe { libc::geteuid() } {
+        return refuse("belongs to another user");
+    }
+    if m.permissions().mode() & 0o077 != 0 {
+        return refuse("is open to other users (want mode 0700)");
+    }
+    Ok(())
 }
 
 fn unix_ns() -> i64 {
@@ -437,9 +475,10 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
     let heartbeat_timeout = Duration::from_millis(cfg.runtime.heartbeat_timeout_ms);
     let startup_grace = heartbeat_timeout * 5;
     let status_file = status_path(&prefix);
-    if let Some(dir) = status_file.parent() {
-        std::fs::create_dir_all(dir)?;
+    if let Some(parent) = status_dir().parent() {
+        std::fs::create_dir_all(parent)?;
     }
+    ensure_private_dir(&status_dir())?;
     let mut next_status_write = started;
     let mut detection_sets = 0u64;
     let mut failure: Option<String> = None;
@@ -486,7 +525,7 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
         let timeout = next.saturating_duration_since(Instant::now()).max(Duration::from_millis(1));
         waits.clear();
         waits.extend(status_subs.iter().map(|s| s.doorbell()).chain([detections.doorbell()]).zip(seen.iter().copied()));
-        swarm_runtime::doorbell::wait_any(&waits, Some(Instant::now() + timeout));
+        swarm_runtime::doorbell::wait_any(&waits, Some(Instant::now() + timeout))?;
         if SignalHandler::termination_requested() {
             break;
         }
@@ -778,4 +817,31 @@ pub fn print_status(prefix: &str) -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ensure_private_dir;
+    use std::os::unix::fs::PermissionsExt;
+
+    #[test]
+    fn the_status_directory_is_private_and_never_a_symlink() {
+        let base = std::env::temp_dir().join(format!("swarm-status-dir-test-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&base);
+        std::fs::create_dir_all(&base).unwrap();
+        let dir = base.join("status");
+        ensure_private_dir(&dir).unwrap();
+        assert_eq!(std::fs::metadata(&dir).unwrap().permissions().mode() & 0o777, 0o700);
+        ensure_private_dir(&dir).unwrap(); // already there: fine
+
+        let open = base.join("open");
+        std::fs::create_dir(&open).unwrap();
+        std::fs::set_permissions(&open, std::fs::Permissions::from_mode(0o777)).unwrap();
+        assert!(ensure_private_dir(&open).unwrap_err().to_string().contains("open to other users"));
+
+        let link = base.join("link");
+        std::os::unix::fs::symlink(&dir, &link).unwrap();
+        assert!(ensure_private_dir(&link).unwrap_err().to_string().contains("symbolic link"));
+        std::fs::remove_dir_all(&base).unwrap();
+    }
 }

@@ -89,6 +89,44 @@ pub struct ClassifyStats {
     pub ego_candidates: usize,
     /// Candidates that did not fit in [`CandidateSet::candidates`]; non-zero means incomplete output.
     pub overflow: usize,
+    /// The lines did not fit their points (see [`check_indices`]): nothing was classified.
+    pub invalid_input: bool,
+}
+
+/// Why a [`LineScan`] cannot be read against its [`PointScan`]: both come from another process,
+/// so every index in them is checked before use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum IndexError {
+    /// A segment's point range is empty, reversed or past the points.
+    #[error("segment {0} indexes points outside the scan")]
+    Segment(usize),
+    /// A line's point range is empty, reversed or past the points.
+    #[error("line {0} indexes points outside the scan")]
+    LinePoints(usize),
+    /// A line names a segment that does not exist, or lies outside it.
+    #[error("line {0} names a segment it does not lie in")]
+    LineSegment(usize),
+}
+
+/// Checks that every index of `lines` lies within `points` (and each line within its segment).
+pub fn check_indices(points: &PointScan, lines: &LineScan) -> Result<(), IndexError> {
+    let n = points.points.len();
+    let within = |a: u16, b: u16| a <= b && (b as usize) < n;
+    for (i, seg) in lines.segments.iter().enumerate() {
+        if !within(seg.first_point, seg.last_point) {
+            return Err(IndexError::Segment(i));
+        }
+    }
+    for (i, line) in lines.lines.iter().enumerate() {
+        if !within(line.first_point, line.last_point) {
+            return Err(IndexError::LinePoints(i));
+        }
+        match lines.segments.get(line.segment as usize) {
+            Some(seg) if seg.first_point <= line.first_point && line.last_point <= seg.last_point => {}
+            _ => return Err(IndexError::LineSegment(i)),
+        }
+    }
+    Ok(())
 }
 
 /// The classifier: configuration and a reusable buffer of object sides.
@@ -152,6 +190,10 @@ impl Classifier {
         out.frame_vehicle_id = lines.frame_vehicle_id;
         out.frame_pose = lines.frame_pose;
         out.candidates.clear();
+        if check_indices(points, lines).is_err() {
+            stats.invalid_input = true;
+            return stats;
+        }
         let sensor = (lines.sensor_pose.x, lines.sensor_pose.y);
         self.join_sides(points, lines);
         for i in 0..self.sides.len() {

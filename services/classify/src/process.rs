@@ -37,7 +37,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
             out.publish(|set| {
                 let stats = classifier.classify(&p, &lines, set);
                 c.counters[0] += stats.overflow as u64;
-                true
+                c.rejected += stats.invalid_input as u64;
+                !stats.invalid_input
             })?;
             c.published(start);
         }

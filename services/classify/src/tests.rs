@@ -71,3 +71,59 @@ fn ego_outline_is_dropped() {
     c.push(VehicleCandidate { pose: Pose2::new(0.1, 0.0, 0.0), ..Default::default() }, &mut out, &mut stats);
     assert_eq!((out.candidates.len(), stats.ego_candidates), (0, 1));
 }
+
+#[test]
+fn lines_that_do_not_fit_their_points_are_refused_not_trusted() {
+    let scan = scan_of(&[(Pose2::new(3.0, 0.5, 0.3), 0.7, 0.5)]);
+    let mut lines = LineScan::default();
+    LineExtractor::new(SegmentConfig::default()).extract(&scan, &mut lines);
+    assert!(!lines.lines.is_empty());
+    assert_eq!(check_indices(&scan, &lines), Ok(()));
+    let mut classifier = Classifier::new(ClassifyConfig::default());
+    let mut out = CandidateSet::default();
+    assert!(!classifier.classify(&scan, &lines, &mut out).invalid_input);
+    let n = scan.points.len() as u16;
+    type Corruption = (&'static str, fn(&mut LineScan, u16));
+    let corruptions: [Corruption; 5] = [
+        ("line past the points", |l, n| l.lines.as_mut_slice()[0].last_point = n),
+        ("reversed line", |l, _| {
+            let line = &mut l.lines.as_mut_slice()[0];
+            (line.first_point, line.last_point) = (line.last_point, line.first_point.saturating_sub(1));
+        }),
+        ("unknown segment", |l, _| l.lines.as_mut_slice()[0].segment = u16::MAX),
+        ("segment past the points", |l, n| l.segments.as_mut_slice()[0].last_point = n + 7),
+        ("line outside its segment", |l, _| {
+            let last = l.lines.len() - 1;
+            l.lines.as_mut_slice()[last].segment = 0;
+        }),
+    ];
+    for (what, corrupt) in corruptions {
+        let mut bad = lines;
+        corrupt(&mut bad, n);
+        if bad == lines {
+            continue; // the corruption happens to change nothing on this scan
+        }
+        let stats = classifier.classify(&scan, &bad, &mut out);
+        assert!(stats.invalid_input, "{what}: accepted");
+        assert!(out.candidates.is_empty(), "{what}: candidates from a bad sample");
+    }
+    // Arbitrary indices: never a panic; what passes the check is classified.
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    };
+    for _ in 0..2000 {
+        let mut bad = lines;
+        for line in bad.lines.as_mut_slice() {
+            let r = next();
+            line.first_point = (r % (n as u64 + 3)) as u16;
+            line.last_point = ((r >> 16) % (n as u64 + 3)) as u16;
+            line.segment = ((r >> 32) % (bad.segments.len() as u64 + 2)) as u16;
+        }
+        let stats = classifier.classify(&scan, &bad, &mut out);
+        assert_eq!(stats.invalid_input, check_indices(&scan, &bad).is_err());
+    }
+}

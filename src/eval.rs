@@ -307,7 +307,10 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         let fused_evidence: Vec<_> = if debug {
             fused_scores
                 .iter()
-                .map(|sc| chain.verifier.grid_evidence(&chain.slots()[sc.scan].candidates.candidates[sc.candidate]))
+                .map(|sc| {
+                    let c = chain.slots()[sc.scan].candidates.candidates[sc.candidate];
+                    chain.verifier.grid_evidence(&c)
+                })
                 .collect()
         } else {
             Vec::new()

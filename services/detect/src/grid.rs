@@ -5,7 +5,7 @@
 //! cell (Bresenham skips corners and leaves holes in free space near diagonals).
 
 use serde::{Deserialize, Serialize};
-use swarm_schemas::PointScan;
+use swarm_schemas::{PointScan, MAX_BEAMS, MAX_CONTRIBUTORS};
 
 /// Grid parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -137,6 +137,216 @@ impl OccupancyGrid {
     }
 }
 
+/// The same grid, evaluated only in the cells that are asked for: verification reads the cells
+/// around its candidates, a few thousand of the 160 000, so tracing every beam through the whole
+/// grid (the cost of [`OccupancyGrid`]) is wasted. A cell's log-odds is built from the beams whose
+/// direction passes near it — found by angle, as the beams of a scan are sorted by it — with the
+/// same updates in the same order as [`OccupancyGrid::integrate`] would make: hit where a beam
+/// ends in the cell, miss where it crosses it. Computed cells are kept until
+/// [`LocalGrid::begin`]; nothing is cleared, a generation count tells what is current.
+pub struct LocalGrid {
+    config: GridConfig,
+    cells_per_side: usize,
+    origin: f64,
+    generation: u32,
+    stamp: Vec<u32>,
+    log_odds: Vec<f32>,
+    scans: Vec<Rays>,
+    /// Per scan, per beam: the return's end point (ego frame); NaN where the beam has none.
+    ends: Vec<(f32, f32)>,
+}
+
+/// Geometry of one scan's beams in the ego frame.
+#[derive(Debug, Clone, Copy)]
+struct Rays {
+    sx: f64,
+    sy: f64,
+    /// Direction of beam 0 (rad).
+    angle0: f64,
+    /// Between neighbouring beams (rad, > 0).
+    increment: f64,
+    beams: usize,
+}
+
+impl LocalGrid {
+    /// An empty grid with room for [`MAX_CONTRIBUTORS`] scans.
+    pub fn new(config: GridConfig) -> Self {
+        let n = (config.size / config.resolution).ceil().max(1.0) as usize;
+        Self {
+            config,
+            cells_per_side: n,
+            origin: -(n as f64) * config.resolution / 2.0,
+            generation: 0,
+            stamp: vec![0; n * n],
+            log_odds: vec![0.0; n * n],
+            scans: Vec::with_capacity(MAX_CONTRIBUTORS),
+            ends: vec![(f32::NAN, f32::NAN); MAX_CONTRIBUTORS * MAX_BEAMS],
+        }
+    }
+
+    /// Parameters.
+    pub fn config(&self) -> &GridConfig {
+        &self.config
+    }
+
+    /// Forgets every scan and cell.
+    pub fn begin(&mut self) {
+        self.generation = self.generation.wrapping_add(1);
+        if self.generation == 0 {
+            self.stamp.fill(0); // once in 2³² frames
+            self.generation = 1;
+        }
+        self.scans.clear();
+    }
+
+    /// Adds `scan` (points in the ego frame); false when [`MAX_CONTRIBUTORS`] scans are in.
+    pub fn add(&mut self, scan: &PointScan) -> bool {
+        let s = self.scans.len();
+        if s == MAX_CONTRIBUTORS {
+            return false;
+        }
+        let beams = (scan.beam_count as usize).min(MAX_BEAMS);
+        let ends = &mut self.ends[s * MAX_BEAMS..s * MAX_BEAMS + beams];
+        ends.fill((f32::NAN, f32::NAN));
+        for p in scan.points.iter() {
+            if let Some(e) = ends.get_mut(p.beam as usize) {
+                *e = (p.position.x, p.position.y);
+            }
+        }
+        let increment = scan.angle_increment as f64;
+        self.scans.push(Rays {
+            sx: scan.sensor_pose.x,
+            sy: scan.sensor_pose.y,
+            angle0: scan.sensor_pose.theta + scan.angle_min as f64,
+            // A scan without a usable increment has no directions to look up: all beams count.
+            increment: if increment > 0.0 && increment.is_finite() { increment } else { 0.0 },
+            beams,
+        });
+        // Cells computed before this scan came are stale.
+        self.generation = self.generation.wrapping_add(1).max(1);
+        true
+    }
+
+    /// Cell containing `(x, y)` (ego frame), if inside the grid.
+    pub fn cell(&self, x: f64, y: f64) -> Option<(usize, usize)> {
+        let fx = (x - self.origin) / self.config.resolution;
+        let fy = (y - self.origin) / self.config.resolution;
+        let n = self.cells_per_side as f64;
+        (fx >= 0.0 && fy >= 0.0 && fx < n && fy < n).then_some((fx as usize, fy as usize))
+    }
+
+    /// Centre of cell `(i, j)`.
+    pub fn cell_centre(&self, i: usize, j: usize) -> (f64, f64) {
+        let r = self.config.resolution;
+        (self.origin + (i as f64 + 0.5) * r, self.origin + (j as f64 + 0.5) * r)
+    }
+
+    /// Log-odds of cell `(i, j)` (inside the grid), computed on first use.
+    pub fn log_odds(&mut self, i: usize, j: usize) -> f32 {
+        let k = j * self.cells_per_side + i;
+        if self.stamp[k] != self.generation {
+            self.log_odds[k] = self.compute(i, j);
+            self.stamp[k] = self.generation;
+        }
+        self.log_odds[k]
+    }
+
+    /// Log-odds at `(x, y)`; 0 (unknown) outside the grid.
+    pub fn log_odds_at(&mut self, x: f64, y: f64) -> f32 {
+        self.cell(x, y).map_or(0.0, |(i, j)| self.log_odds(i, j))
+    }
+
+    fn compute(&self, i: usize, j: usize) -> f32 {
+        let r = self.config.resolution;
+        // The cell in grid coordinates is [i, i+1) × [j, j+1); beams in grid coordinates too, as
+        // the full traversal computes them.
+        let (lo, hi) = ((i as f64, j as f64), ((i + 1) as f64, (j + 1) as f64));
+        let (cx, cy) = self.cell_centre(i, j);
+        let mut l = 0.0f32;
+        let cfg = &self.config;
+        for (s, rays) in self.scans.iter().enumerate() {
+            let (dx, dy) = (cx - rays.sx, cy - rays.sy);
+            let dist = (dx * dx + dy * dy).sqrt();
+            // Half the angle the cell's circumscribed circle subtends, plus one beam: every beam
+            // that can touch the cell lies within.
+            let radius = r * std::f64::consts::FRAC_1_SQRT_2;
+            let (first, last) = if rays.increment == 0.0 || dist <= 2.0 * radius {
+                (0, rays.beams.saturating_sub(1)) // the sensor in or next to the cell: any beam may
+            } else {
+                // asin(x) ≤ 1.05·x for the x ≤ ½ seen here.
+                let half = 1.05 * radius / dist + rays.increment;
+                let fov = rays.increment * rays.beams.saturating_sub(1) as f64;
+                // Angle from beam 0, wrapped around the middle of the field of view.
+                let a = wrap_pi(atan2_fast(dy, dx) - rays.angle0 - fov / 2.0) + fov / 2.0;
+                let b0 = ((a - half) / rays.increment).floor();
+                let b1 = ((a + half) / rays.increment).ceil();
+                if b1 < 0.0 || b0 > (rays.beams as f64 - 1.0) {
+                    continue;
+                }
+                (b0.max(0.0) as usize, (b1 as usize).min(rays.beams.saturating_sub(1)))
+            };
+            if rays.beams == 0 {
+                continue;
+            }
+            let start = ((rays.sx - self.origin) / r, (rays.sy - self.origin) / r);
+            for &(ex, ey) in &self.ends[s * MAX_BEAMS + first..=s * MAX_BEAMS + last] {
+                if ex.is_nan() {
+                    continue;
+                }
+                let end = ((ex as f64 - self.origin) / r, (ey as f64 - self.origin) / r);
+                let delta = if end.0 as i64 == i as i64 && end.1 as i64 == j as i64 && end.0 >= 0.0 && end.1 >= 0.0 {
+                    cfg.log_odds_hit
+                } else if clip(start, end, lo, hi).is_some_and(|(t0, t1)| t1 > t0) {
+                    cfg.log_odds_miss
+                } else {
+                    continue;
+                };
+                l = (l + delta).clamp(cfg.log_odds_min, cfg.log_odds_max);
+            }
+        }
+        l
+    }
+}
+
+/// Angle wrapped to [−π, π) (a few turns at most, as here: no division).
+fn wrap_pi(mut a: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    if !a.is_finite() {
+        return a;
+    }
+    while a >= PI {
+        a -= TAU;
+    }
+    while a < -PI {
+        a += TAU;
+    }
+    a
+}
+
+/// `atan2` within 1e-5 rad (a minimax polynomial): the beam lookup adds a beam of margin anyway,
+/// and libm's atan2 would cost as much as the rest of a cell.
+fn atan2_fast(y: f64, x: f64) -> f64 {
+    use std::f64::consts::{FRAC_PI_2, PI};
+    let (ax, ay) = (x.abs(), y.abs());
+    if ax == 0.0 && ay == 0.0 {
+        return 0.0;
+    }
+    let z = ax.min(ay) / ax.max(ay);
+    let z2 = z * z;
+    let mut a = z * (0.999_866_0 + z2 * (-0.330_299_5 + z2 * (0.180_141_0 + z2 * (-0.085_133_0 + z2 * 0.020_835_1))));
+    if ay > ax {
+        a = FRAC_PI_2 - a;
+    }
+    if x < 0.0 {
+        a = PI - a;
+    }
+    if y < 0.0 {
+        -a
+    } else {
+        a
+    }
+}
+
 /// Liang–Barsky: the parameter range `[t0, t1]` ⊆ [0, 1] of the segment `a → b` inside the box
 /// `lo … hi`, or `None` when it misses the box.
 pub(crate) fn clip(a: (f64, f64), b: (f64, f64), lo: (f64, f64), hi: (f64, f64)) -> Option<(f64, f64)> {
@@ -195,5 +405,63 @@ mod tests {
         }
         assert_eq!(g.log_odds_at(2.013, 0.007), g.config().log_odds_max);
         assert_eq!(g.log_odds_at(1.013, 0.007), g.config().log_odds_min);
+    }
+
+    #[test]
+    fn fast_atan2_is_within_its_bound() {
+        for k in 0..10_000 {
+            let a = k as f64 * 0.000_731 - 3.6;
+            let (y, x) = (a.sin() * (1.0 + k as f64 * 0.01), a.cos() * (1.0 + k as f64 * 0.01));
+            assert!((atan2_fast(y, x) - y.atan2(x)).abs() < 2e-5, "{a}");
+        }
+    }
+
+    /// The lazily evaluated cells equal the fully traced grid, cell for cell, for scans from
+    /// several sensors (one of them inside the area looked at).
+    #[test]
+    fn local_cells_equal_the_fully_traced_grid() {
+        use swarm_schemas::{Point2, ScanPoint};
+        let mut full = OccupancyGrid::new(GridConfig::default());
+        let mut local = LocalGrid::new(GridConfig::default());
+        local.begin();
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for (sx, sy, st) in [(0.013, 0.007, 0.0), (3.21, -1.17, 2.0), (-6.3, 4.4, -1.0)] {
+            let mut scan = PointScan {
+                sensor_pose: swarm_schemas::Pose2::new(sx, sy, st),
+                angle_min: (-135f32).to_radians(),
+                angle_increment: 0.5f32.to_radians(),
+                beam_count: 541,
+                ..Default::default()
+            };
+            for b in 0..541u16 {
+                if next() < 0.1 {
+                    continue; // no return
+                }
+                let a = st + scan.angle_min as f64 + b as f64 * scan.angle_increment as f64;
+                let range = 0.3 + next() * 12.0;
+                let p = Point2::new((sx + range * a.cos()) as f32, (sy + range * a.sin()) as f32);
+                scan.points.push(ScanPoint { position: p, range: range as f32, beam: b, ..Default::default() }).unwrap();
+            }
+            full.integrate(&scan);
+            assert!(local.add(&scan));
+        }
+        let n = full.cells_per_side();
+        let (mut differ, mut touched) = (0, 0);
+        for j in (0..n).step_by(3) {
+            for i in (0..n).step_by(3) {
+                let (x, y) = full.cell_centre(i, j);
+                let f = full.log_odds_at(x, y);
+                touched += (f != 0.0) as usize;
+                differ += (local.log_odds(i, j) != f) as usize;
+            }
+        }
+        assert!(touched > 2000, "{touched} cells reached");
+        assert_eq!(differ, 0, "{differ} of {touched} cells differ");
     }
 }

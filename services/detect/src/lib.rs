@@ -9,7 +9,9 @@
 //!   nothing, or ending in the empty margin beside it, speaks against it; a beam stopped in front
 //!   of it is occluded and says nothing;
 //! - a grid term: `(1 − occupied share of a ring around the outline) · (1 − free share of its
-//!   interior)`, from the fused grid, so that every scan's free space and hits count.
+//!   interior)`, from the fused grid, so that every scan's free space and hits count. Only the
+//!   cells around candidates are evaluated ([`LocalGrid`]), with the values a full traversal of
+//!   every beam ([`OccupancyGrid`]) would give them.
 //!
 //! Candidates are taken best first by net evidence (support − 3·against, times the grid term;
 //! non-maximum suppression): one accepted above the identity threshold suppresses every other
@@ -20,7 +22,7 @@ pub mod gate;
 mod grid;
 pub mod process;
 
-pub use grid::{GridConfig, OccupancyGrid};
+pub use grid::{GridConfig, LocalGrid, OccupancyGrid};
 
 use serde::{Deserialize, Serialize};
 use swarm_schemas::{
@@ -191,7 +193,7 @@ impl MapSegment {
 /// The verifier: grid and scratch buffers, allocated once.
 pub struct Verifier {
     config: VerifyConfig,
-    grid: OccupancyGrid,
+    grid: LocalGrid,
     ranges: Vec<f32>,
     scores: Vec<CandidateScore>,
     static_map: Vec<MapSegment>,
@@ -239,6 +241,15 @@ fn seen_before(previous: &[Track], ego_pose: &Pose2, c: &VehicleCandidate) -> bo
         };
         (t.x - x).hypot(t.y - y) <= 0.25 && matches
     })
+}
+
+/// Whether `a` and `b` describe the same rectangle (front/back twins: headings π apart).
+fn same_rectangle(a: &VehicleCandidate, b: &VehicleCandidate) -> bool {
+    a.pose.x == b.pose.x
+        && a.pose.y == b.pose.y
+        && a.length == b.length
+        && a.width == b.width
+        && wrap(2.0 * (a.pose.theta - b.pose.theta)).abs() < 1e-9
 }
 
 /// A candidate's rectangle in the ego frame.
@@ -316,7 +327,7 @@ impl Verifier {
     pub fn new(config: VerifyConfig) -> Self {
         Self {
             config,
-            grid: OccupancyGrid::new(config.grid),
+            grid: LocalGrid::new(config.grid),
             ranges: vec![f32::NAN; MAX_CONTRIBUTORS * MAX_BEAMS],
             scores: Vec::with_capacity(MAX_CONTRIBUTORS * swarm_schemas::MAX_CANDIDATES),
             static_map: Vec::new(),
@@ -391,9 +402,9 @@ impl Verifier {
         &self.config
     }
 
-    /// The fused grid of the last verification.
-    pub fn grid(&self) -> &OccupancyGrid {
-        &self.grid
+    /// The fused grid of the last verification (cells are evaluated when read).
+    pub fn grid(&mut self) -> &mut LocalGrid {
+        &mut self.grid
     }
 
     /// Evidence of every candidate of the last verification.
@@ -416,9 +427,9 @@ impl Verifier {
 
         self.static_local.clear();
         self.static_local.extend(self.static_map.iter().map(|m| m.into_frame(ego_pose)));
-        self.grid.clear();
+        self.grid.begin();
         for (s, input) in inputs.iter().enumerate() {
-            self.grid.integrate(input.points);
+            self.grid.add(input.points);
             let table = &mut self.ranges[s * MAX_BEAMS..(s + 1) * MAX_BEAMS];
             table.fill(f32::NAN);
             for p in input.points.points.iter() {
@@ -430,8 +441,15 @@ impl Verifier {
 
         self.scores.clear();
         for (s, input) in inputs.iter().enumerate() {
-            for (k, c) in input.candidates.candidates.iter().enumerate() {
-                let score = self.score(inputs, c, s, k);
+            let set = input.candidates.candidates.as_slice();
+            for (k, c) in set.iter().enumerate() {
+                // Front and back twins (classify emits them in a row) are one rectangle: the
+                // same beams and cells judge both, so the evidence is taken once.
+                let twin = k.checked_sub(1).map(|p| &set[p]).is_some_and(|p| same_rectangle(p, c));
+                let score = match self.scores.last() {
+                    Some(prev) if twin => CandidateScore { candidate: k, ..*prev },
+                    _ => self.score(inputs, c, s, k),
+                };
                 self.scores.push(score);
             }
         }
@@ -535,7 +553,7 @@ impl Verifier {
         d
     }
 
-    fn score(&self, inputs: &[ScanInput<'_>], c: &VehicleCandidate, scan: usize, candidate: usize) -> CandidateScore {
+    fn score(&mut self, inputs: &[ScanInput<'_>], c: &VehicleCandidate, scan: usize, candidate: usize) -> CandidateScore {
         let cfg = &self.config;
         let rect = Rect::of(c, 0.0);
         let grown = Rect::of(c, cfg.margin);
@@ -629,7 +647,7 @@ impl Verifier {
     }
 
     /// `exp(−occupied ring cells / scale) · (1 − free share of the interior)`.
-    fn grid_term(&self, c: &VehicleCandidate, holds_sensor: bool) -> f64 {
+    fn grid_term(&mut self, c: &VehicleCandidate, holds_sensor: bool) -> f64 {
         let e = self.grid_evidence(c);
         if !e.inside_grid {
             return 0.0; // not entirely inside the grid: cannot be verified
@@ -641,7 +659,7 @@ impl Verifier {
     }
 
     /// Grid cells around and inside a candidate's outline, by state.
-    pub fn grid_evidence(&self, c: &VehicleCandidate) -> GridEvidence {
+    pub fn grid_evidence(&mut self, c: &VehicleCandidate) -> GridEvidence {
         let cfg = &self.config;
         let rect = Rect::of(c, 0.0);
         let outer = Rect::of(c, cfg.ring_outer);
@@ -662,13 +680,13 @@ impl Verifier {
                 let (x, y) = self.grid.cell_centre(i, j);
                 let (u, v) = rect.local(x, y);
                 let (du, dv) = (u.abs() - rect.half_length, v.abs() - rect.half_width);
-                let l = self.grid.log_odds_at(x, y);
+                // Only the cells that count are evaluated.
                 if du <= -cfg.interior_inset && dv <= -cfg.interior_inset {
                     e.interior += 1;
-                    e.interior_free += (l < cfg.free_log_odds) as u32;
+                    e.interior_free += (self.grid.log_odds(i, j) < cfg.free_log_odds) as u32;
                 } else if du.max(dv) >= cfg.ring_inner && du <= cfg.ring_outer && dv <= cfg.ring_outer {
                     e.ring += 1;
-                    e.ring_occupied += (l > cfg.occupied_log_odds) as u32;
+                    e.ring_occupied += (self.grid.log_odds(i, j) > cfg.occupied_log_odds) as u32;
                 }
             }
         }

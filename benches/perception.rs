@@ -9,9 +9,15 @@ use swarm::chain::{Chain, ChainConfig};
 use swarm_schemas::{DetectionSet, LaserScan};
 use swarm_sim::{ScanTruth, Scenario, Simulator};
 
-fn scans(step: u64) -> Vec<LaserScan> {
+/// The ego's scan at `step` and, at the same instant, the scans of up to `peers` other vehicles
+/// (the scenario's peers first, then its other vehicles).
+fn scans_with(step: u64, peers: usize) -> Vec<LaserScan> {
     let scenario = Scenario::livinglab();
-    let (ego, peers) = (scenario.ego, scenario.peers.clone());
+    let ego = scenario.ego;
+    let mut others: Vec<u32> = scenario.peers.clone();
+    others.extend(scenario.vehicles.iter().map(|v| v.id).filter(|id| *id != ego && !scenario.peers.contains(id)));
+    others.truncate(peers);
+    let peers = others;
     let mut sim = Simulator::new(scenario);
     let mut truth = ScanTruth::default();
     let mut out = vec![LaserScan::default()];
@@ -23,6 +29,10 @@ fn scans(step: u64) -> Vec<LaserScan> {
         out.push(s);
     }
     out
+}
+
+fn scans(step: u64) -> Vec<LaserScan> {
+    scans_with(step, 2)
 }
 
 fn perception(c: &mut Criterion) {
@@ -80,5 +90,35 @@ fn perception(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, perception);
+/// Cost of fusion + verification against the number of fused scans (issue 10: linear in it).
+fn fusion_by_scans(c: &mut Criterion) {
+    let steps: Vec<Vec<LaserScan>> = (0..16).map(|k| scans_with(k * 97, 4)).collect();
+    assert!(steps.iter().all(|s| s.len() == 5), "the scenario has 5 vehicles");
+    let mut chain = Chain::new(&ChainConfig::default());
+    chain.verifier.set_static_map(&swarm::map_segments(&Scenario::livinglab().static_segments()));
+    let mut out = DetectionSet::default();
+    let mut k = 0;
+    for count in [1usize, 3, 5] {
+        c.bench_function(&format!("fusion + verification by scans: {count}"), |b| {
+            b.iter_custom(|iters| {
+                let mut total = Duration::ZERO;
+                for _ in 0..iters {
+                    k = (k + 1) % steps.len();
+                    let pose = steps[k][0].header.vehicle_pose;
+                    chain.reset();
+                    for scan in &steps[k][..count] {
+                        chain.add_scan(scan, 0, &pose).unwrap();
+                    }
+                    let t = Instant::now();
+                    chain.detect(&pose, count, &mut out);
+                    chain.verifier.remember(&pose, &out);
+                    total += t.elapsed();
+                }
+                total
+            })
+        });
+    }
+}
+
+criterion_group!(benches, perception, fusion_by_scans);
 criterion_main!(benches);

@@ -67,11 +67,26 @@ pub fn to_ntp(unix_ns: i64) -> u64 {
     ((secs as u64 & 0xFFFF_FFFF) << 32) | ((nanos << 32) / 1_000_000_000)
 }
 
-/// NTP 64-bit timestamp → Unix nanoseconds (era 0, 1900–2036).
+/// Seconds of one NTP era (the 32-bit seconds field wraps after 2³² s, ~136 years).
+const ERA_S: i64 = 1 << 32;
+
+/// NTP 64-bit timestamp → Unix nanoseconds, in era 0 (1900-01-01 … 2036-02-07).
 pub fn from_ntp(ts: u64) -> i64 {
     let secs = (ts >> 32) as i64 - NTP_UNIX_OFFSET_S;
     let frac = ts & 0xFFFF_FFFF;
     secs * 1_000_000_000 + ((frac * 1_000_000_000 + (1 << 31)) >> 32) as i64
+}
+
+/// NTP 64-bit timestamp → Unix nanoseconds in whichever era puts it nearest `reference_unix_ns`
+/// (RFC 5905 §6: a timestamp names an instant only within ±68 years of a clock that knows the
+/// era). Replies are resolved against our own clock, so the field's wrap on 2036-02-07 is
+/// crossed without a jump.
+pub fn from_ntp_near(ts: u64, reference_unix_ns: i64) -> i64 {
+    let era0 = from_ntp(ts);
+    let era_ns = ERA_S * 1_000_000_000;
+    // The era k minimising |era0 + k·era − reference|.
+    let k = (reference_unix_ns - era0 + era_ns / 2).div_euclid(era_ns);
+    era0.saturating_add(k.saturating_mul(era_ns))
 }
 
 fn short_to_ns(v: u32) -> i64 {
@@ -201,7 +216,12 @@ pub fn accept_reply(
     if reply.leap == 3 {
         return Err(ReplyError::Unsynchronised);
     }
-    let e = crate::Exchange { t1: t1_unix_ns, t2: from_ntp(reply.receive_ts), t3: from_ntp(reply.transmit_ts), t4: t4_unix_ns };
+    let e = crate::Exchange {
+        t1: t1_unix_ns,
+        t2: from_ntp_near(reply.receive_ts, t4_unix_ns),
+        t3: from_ntp_near(reply.transmit_ts, t4_unix_ns),
+        t4: t4_unix_ns,
+    };
     if e.t3 < e.t2 || e.delay_ns() < 0 || e.t4 < e.t1 {
         return Err(ReplyError::Absurd);
     }
@@ -218,6 +238,27 @@ mod tests {
             assert!((from_ntp(to_ntp(ns)) - ns).abs() <= 1, "{ns}");
         }
         assert_eq!(to_ntp(0) >> 32, NTP_UNIX_OFFSET_S as u64);
+    }
+
+    #[test]
+    fn timestamps_past_the_2036_wrap_resolve_to_the_era_of_our_clock() {
+        // 2036-02-07 06:28:16 UTC: the seconds field wraps to 0.
+        let wrap_unix_s = ERA_S - NTP_UNIX_OFFSET_S;
+        for ns in [
+            (wrap_unix_s - 1) * 1_000_000_000 + 999_999_999,
+            wrap_unix_s * 1_000_000_000,
+            (wrap_unix_s + 1) * 1_000_000_000 + 123_456_789,
+            2_208_988_800_000_000_000 + 5, // 2040
+            1_765_000_000_123_456_789,    // 2025
+        ] {
+            let ts = to_ntp(ns);
+            for reference in [ns, ns - 3_600_000_000_000, ns + 30_000_000_000_000_000] {
+                assert!((from_ntp_near(ts, reference) - ns).abs() <= 1, "{ns} near {reference}");
+            }
+        }
+        // In era 1 the field is small: read in era 0 it would be 1900.
+        let after = (wrap_unix_s + 10) * 1_000_000_000;
+        assert!(from_ntp(to_ntp(after)) < 0);
     }
 
     #[test]

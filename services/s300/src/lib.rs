@@ -29,16 +29,13 @@ pub const MAX_TELEGRAM: usize = HEADER_LEN + 2 * MAX_BEAMS + 2;
 /// Distance value meaning "no return".
 pub const NO_RETURN_CM: u16 = 0x1FFF;
 
-/// CRC-16/CCITT-FALSE: polynomial 0x1021, init 0xFFFF, no reflection, no final XOR.
+/// CRC-16/CCITT-FALSE (polynomial 0x1021, init 0xFFFF, no reflection, no final XOR), which the
+/// CRC catalogue names CRC-16/IBM-3740.
+const CRC16: crc::Crc<u16> = crc::Crc::<u16>::new(&crc::CRC_16_IBM_3740);
+
+/// The S300 telegram checksum over `data`.
 pub fn crc16(data: &[u8]) -> u16 {
-    let mut crc: u16 = 0xFFFF;
-    for &b in data {
-        crc ^= (b as u16) << 8;
-        for _ in 0..8 {
-            crc = if crc & 0x8000 != 0 { (crc << 1) ^ 0x1021 } else { crc << 1 };
-        }
-    }
-    crc
+    CRC16.checksum(data)
 }
 
 /// One decoded distance telegram.

@@ -9,7 +9,7 @@
 //! scans and then detection, back to back, on the same simulated scans.
 
 use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use swarm_runtime::{topics, Runtime};
 use swarm_schemas::{DetectionSet, LaserScan};
@@ -70,9 +70,6 @@ pub struct BenchReport {
     pub stressed: bool,
 }
 
-fn unix_ns() -> i64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64)
-}
 
 struct KillOnDrop(Child);
 
@@ -143,7 +140,7 @@ pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Er
             }
             continue;
         }
-        let now = unix_ns();
+        let now = swarm_schemas::host_now_ns();
         latencies.push((now - d.header.stamp.ns) as f64 / 1e3);
         first.get_or_insert(d.header.sequence);
         last = last.max(d.header.sequence);

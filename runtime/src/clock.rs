@@ -3,7 +3,6 @@
 //! the newest state to a host clock reading. Reading it takes no lock, no allocation and no
 //! system call beyond the clock read and a non-blocking receive.
 
-use std::time::{SystemTime, UNIX_EPOCH};
 
 use swarm_schemas::{ClockState, ClockStatus, FleetStamp};
 
@@ -19,10 +18,7 @@ pub struct FleetTime {
     pub status: Option<ClockStatus>,
 }
 
-/// The host's `CLOCK_REALTIME` (Unix ns).
-pub fn host_now_ns() -> i64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64)
-}
+pub use swarm_schemas::host_now_ns;
 
 /// Fleet time at host instant `host_ns` according to `state`: offset and drift extrapolated from
 /// the state's reference instant, the bound grown at the state's rate over the time since. An

@@ -42,6 +42,12 @@ impl Point2 {
     }
 }
 
+/// The host's `CLOCK_REALTIME` in Unix nanoseconds: the one reading of "now" that fleet time
+/// (and every stamp before the clock service corrects it) starts from. 0 before 1970.
+pub fn host_now_ns() -> i64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64)
+}
+
 /// An instant in fleet time: nanoseconds since the fleet epoch (Unix epoch when the master is
 /// disciplined to UTC) and a bound on its error: the true instant lies in `ns ± error_bound_ns`.
 #[repr(C)]

@@ -14,7 +14,7 @@ use std::collections::VecDeque;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use config::{Policy, Scheduling, VehicleConfig};
 use serde::Serialize;
@@ -267,14 +267,11 @@ pub fn ensure_private_dir(dir: &Path) -> std::io::Result<()> {
     Ok(())
 }
 
-fn unix_ns() -> i64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64)
-}
 
 /// Builds the child list of a configuration. `exe` is the `swarm` binary (stages run as
 /// `swarm stage KIND NAME`).
 pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, String> {
-    let start_unix_ns = unix_ns();
+    let start_unix_ns = swarm_schemas::host_now_ns();
     let sched = |name: &str| cfg.scheduling.get(name).cloned().unwrap_or_default();
     let builtin = |kind: &str, name: &str, config: String| ChildSpec {
         name: name.to_string(),

@@ -2,12 +2,7 @@
 //! `swarm clock-eval` know the truth exactly: a vehicle clock with an injected offset and drift,
 //! or a master that steps.
 
-use std::time::{SystemTime, UNIX_EPOCH};
-
-/// The host's `CLOCK_REALTIME` in Unix nanoseconds.
-pub fn host_now_ns() -> i64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64)
-}
+pub use swarm_schemas::host_now_ns;
 
 /// `reading(h) = h + offset + drift·(h − epoch) [+ step once h ≥ step_at]` for host time `h`.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -13,7 +13,7 @@
 //! and `fault = "die"` exits after 20 scans: both exist to test that the pipeline survives a
 //! misbehaving plug-in.
 
-use std::time::{Instant, SystemTime, UNIX_EPOCH};
+use std::time::Instant;
 
 use serde::Deserialize;
 use swarm_runtime::{topics, Event, Flow, Stage};
@@ -39,9 +39,6 @@ fn rear() -> Pose2 {
     Pose2::new(-0.30, 0.0, std::f64::consts::PI)
 }
 
-fn unix_ns() -> i64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64)
-}
 
 fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let cfg: Config = toml::from_str(&swarm_runtime::stage_config_text())?;
@@ -49,7 +46,7 @@ fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let mut stage = Stage::new(&name)?;
     let out = stage.runtime().publisher::<LaserScan>(&topics::scan(cfg.vehicle, cfg.sensor))?;
     let mut scenario = Scenario::livinglab();
-    let start = cfg.start_unix_ns.unwrap_or_else(unix_ns);
+    let start = cfg.start_unix_ns.unwrap_or_else(swarm_schemas::host_now_ns);
     scenario.clock.epoch_ns = start;
     let rate = scenario.sensor.scan_rate_hz;
     let phase = scenario.vehicle(cfg.vehicle).ok_or("vehicle not in the scenario")?.scan_phase_s - 0.002;
@@ -57,7 +54,7 @@ fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let mut truth = ScanTruth::default();
     let mut last: Option<u64> = None;
     let mut published = 0u32;
-    let sim_time = || (unix_ns() - start) as f64 / 1e9;
+    let sim_time = || (swarm_schemas::host_now_ns() - start) as f64 / 1e9;
     // Woken at each scan instant of this scanner's phase, recomputed from real time every scan
     // (a periodic monotonic tick would drift against it).
     stage.counters_mut().wake_at = Some(Instant::now() + swarm_sim::pacing(sim_time(), phase, rate).1);

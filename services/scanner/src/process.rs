@@ -1,7 +1,7 @@
 //! The scanner stage process.
 
 use std::path::PathBuf;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use serde::Deserialize;
 use swarm_runtime::{topics, Event, Flow, Stage};
@@ -84,9 +84,6 @@ pub struct ScannerProcessConfig {
     pub source: Source,
 }
 
-fn unix_ns() -> i64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64)
-}
 
 /// Runs the process until SIGINT/SIGTERM.
 pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
@@ -120,7 +117,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
             let mut last: Option<u64> = None;
             let error_ns = (clock_error_ms * 1e6) as i64;
             // Start the tick on this scanner's phase, so scans go out when they are taken.
-            let sim_time = || (unix_ns() - start_unix_ns) as f64 / 1e9;
+            let sim_time = || (swarm_schemas::host_now_ns() - start_unix_ns) as f64 / 1e9;
             // Woken at each scan instant of this scanner's phase, computed from fleet (real) time
             // every time: a periodic monotonic tick would drift against it.
             stage.counters_mut().wake_at = Some(Instant::now() + swarm_sim::pacing(sim_time(), spec.scan_phase_s, rate).1);

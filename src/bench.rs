@@ -70,7 +70,6 @@ pub struct BenchReport {
     pub stressed: bool,
 }
 
-
 struct KillOnDrop(Child);
 
 impl Drop for KillOnDrop {

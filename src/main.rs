@@ -59,7 +59,7 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
         /// Stop by itself after this many seconds.
-        #[arg(long)]
+        #[arg(long, value_parser = positive_seconds)]
         duration: Option<f64>,
         /// iceoryx2 resource prefix (overrides the configuration's).
         #[arg(long)]
@@ -72,7 +72,7 @@ enum Command {
     /// dropped scans and the in-process chain as the baseline.
     Bench {
         /// Measured seconds (after 3 s of warm-up).
-        #[arg(long, default_value_t = 60.0)]
+        #[arg(long, default_value_t = 60.0, value_parser = positive_seconds)]
         duration: f64,
         /// Run `stress-ng --cpu 2` alongside.
         #[arg(long)]
@@ -261,6 +261,15 @@ struct LinkModel {
     /// Server → client model (same syntax).
     #[arg(long, requires = "up")]
     down: Option<String>,
+}
+
+/// A `--duration`: a positive, finite number of seconds.
+fn positive_seconds(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 && v < 1e9 => Ok(v),
+        Ok(v) => Err(format!("{v}: must be a positive number of seconds")),
+        Err(e) => Err(format!("{s:?}: {e}")),
+    }
 }
 
 /// Counts heap allocations so stage heartbeats can show that the per-scan path makes none.

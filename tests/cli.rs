@@ -42,6 +42,16 @@ fn eval_prints_the_figures_and_writes_every_documented_json_key() {
 }
 
 #[test]
+fn a_negative_or_absurd_duration_is_refused_without_a_panic() {
+    for bad in ["-1", "0", "nan", "inf", "soon"] {
+        let out = swarm().args(["run", &format!("--duration={bad}")]).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{bad}: {err}");
+        assert!(err.contains("--duration") && !err.contains("panicked"), "{bad}: {err}");
+    }
+}
+
+#[test]
 fn eval_rejects_a_broken_scenario_with_a_clear_message() {
     let dir = std::env::temp_dir().join(format!("swarm-scn-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();

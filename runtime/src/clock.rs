@@ -3,7 +3,6 @@
 //! the newest state to a host clock reading. Reading it takes no lock, no allocation and no
 //! system call beyond the clock read and a non-blocking receive.
 
-
 use swarm_schemas::{ClockState, ClockStatus, FleetStamp};
 
 use crate::{topics, Runtime, RuntimeError, Subscriber};

@@ -123,7 +123,14 @@ pub fn ensure_supported() -> std::io::Result<()> {
     let w = FutexWaitv { val: 0, uaddr: &word as *const AtomicU32 as u64, flags: FUTEX2_SIZE_U32, reserved: 0 };
     // SAFETY: one valid entry pointing at a live local word; no timeout.
     let r = unsafe {
-        libc::syscall(libc::SYS_futex_waitv, &w as *const FutexWaitv, 1 as libc::c_uint, 0 as libc::c_uint, std::ptr::null::<libc::timespec>(), libc::CLOCK_MONOTONIC)
+        libc::syscall(
+            libc::SYS_futex_waitv,
+            &w as *const FutexWaitv,
+            1 as libc::c_uint,
+            0 as libc::c_uint,
+            std::ptr::null::<libc::timespec>(),
+            libc::CLOCK_MONOTONIC,
+        )
     };
     let e = std::io::Error::last_os_error();
     match (r, e.raw_os_error()) {

@@ -384,7 +384,10 @@ fn is_instance_file(prefix: &str, name: &str) -> bool {
         return true;
     }
     let (hash, tail) = rest.split_at_checked(40).unwrap_or((rest, ""));
-    hash.len() == 40 && hash.bytes().all(|b| b.is_ascii_hexdigit()) && tail.starts_with("_node.") && tail.ends_with(".global_mgmt")
+    hash.len() == 40
+        && hash.bytes().all(|b| b.is_ascii_hexdigit())
+        && tail.starts_with("_node.")
+        && tail.ends_with(".global_mgmt")
 }
 
 /// Sets up `tracing` output on stderr with a `RUST_LOG`-style filter (default `info`, Zenoh's

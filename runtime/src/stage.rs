@@ -195,7 +195,8 @@ impl Stage {
             let deadline = [Some(next_beat), next_tick, counters.wake_at].into_iter().flatten().min();
             waits.clear();
             waits.extend(inputs.iter().copied().zip(seen));
-            doorbell::wait_any(&waits, deadline).map_err(|e| RuntimeError::Ipc { operation: "wait for doorbells".into(), detail: e.to_string() })?;
+            doorbell::wait_any(&waits, deadline)
+                .map_err(|e| RuntimeError::Ipc { operation: "wait for doorbells".into(), detail: e.to_string() })?;
         }
     }
 }

@@ -279,6 +279,19 @@ impl VehicleConfig {
         if let Some(link) = &c.link {
             c.link_process_config(link).validate()?;
         }
+        for sc in &c.scanners {
+            // As the process will read it: the entry with its stream, and a start instant for
+            // simulated ones (the supervisor adds the real one when it launches them).
+            let mut t = sc.rest.clone();
+            t.insert("vehicle".into(), (sc.vehicle as i64).into());
+            t.insert("sensor".into(), (sc.sensor as i64).into());
+            if t.get("source").and_then(|v| v.as_str()) == Some("sim") {
+                t.entry("start_unix_ns").or_insert(0.into());
+            }
+            let cfg = swarm_scanner::process::ScannerProcessConfig::deserialize(toml::Value::Table(t))
+                .map_err(|e| format!("[[scanners]] {:?}: {e}", sc.name))?;
+            cfg.validate().map_err(|e| format!("[[scanners]] {:?}: {e}", sc.name))?;
+        }
         if !c.sources().any(|s| s == (c.vehicle.id, c.vehicle.primary_sensor)) {
             return Err(format!(
                 "no scanner for the ego's primary sensor (vehicle {}, sensor {})",
@@ -354,5 +367,23 @@ mod tests {
         assert!(VehicleConfig::from_toml(&typo).is_err());
         let sched = format!("{DEFAULT_VEHICLE_TOML}\n[scheduling.nope]\npolicy = \"fifo\"\n");
         assert!(VehicleConfig::from_toml(&sched).unwrap_err().contains("nope"));
+    }
+
+    #[test]
+    fn scanner_values_a_stage_cannot_run_with_are_refused_at_load() {
+        let file = |rate: &str| {
+            format!(
+                "{DEFAULT_VEHICLE_TOML}\n[[scanners]]\nname = \"replay\"\nvehicle = 7\nsensor = 0\nsource = \"file\"\npath = \"x.json\"\nrate_hz = {rate}\n"
+            )
+        };
+        VehicleConfig::from_toml(&file("10.0")).unwrap();
+        for bad in ["0.0", "-1.0", "nan", "inf"] {
+            let e = VehicleConfig::from_toml(&file(bad)).unwrap_err();
+            assert!(e.contains("replay") && e.contains("rate_hz"), "{bad}: {e}");
+        }
+        let typo = DEFAULT_VEHICLE_TOML.replacen("source = \"sim\"", "source = \"sim\"\nscan_phase = 0.01", 1);
+        assert!(VehicleConfig::from_toml(&typo).unwrap_err().contains("scan_phase"));
+        let phase = DEFAULT_VEHICLE_TOML.replacen("source = \"sim\"", "source = \"sim\"\nscan_phase_s = -0.01", 1);
+        assert!(VehicleConfig::from_toml(&phase).unwrap_err().contains("scan_phase_s"));
     }
 }

@@ -267,7 +267,6 @@ pub fn ensure_private_dir(dir: &Path) -> std::io::Result<()> {
     Ok(())
 }
 
-
 /// Builds the child list of a configuration. `exe` is the `swarm` binary (stages run as
 /// `swarm stage KIND NAME`).
 pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, String> {

@@ -39,7 +39,6 @@ fn rear() -> Pose2 {
     Pose2::new(-0.30, 0.0, std::f64::consts::PI)
 }
 
-
 fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let cfg: Config = toml::from_str(&swarm_runtime::stage_config_text())?;
     let name = std::env::args().nth(1).unwrap_or_else(|| "rear-scanner".into());

@@ -84,10 +84,54 @@ pub struct ScannerProcessConfig {
     pub source: Source,
 }
 
+impl ScannerProcessConfig {
+    /// Refuses values the stage cannot run with, naming the key (checked when `swarm run` loads
+    /// the vehicle configuration, before any process starts, and again by the stage itself).
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = |key: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("{key} = {v}: must be a positive number"))
+            }
+        };
+        match &self.source {
+            Source::Sim { clock_error_ms, error_bound_ms, scan_phase_s, .. } => {
+                if !clock_error_ms.is_finite() {
+                    return Err(format!("clock_error_ms = {clock_error_ms}: must be a number"));
+                }
+                if let Some(b) = error_bound_ms {
+                    if !(b.is_finite() && *b >= 0.0) {
+                        return Err(format!("error_bound_ms = {b}: must be ≥ 0"));
+                    }
+                }
+                if let Some(p) = scan_phase_s {
+                    if !(p.is_finite() && *p >= 0.0) {
+                        return Err(format!("scan_phase_s = {p}: must be ≥ 0"));
+                    }
+                }
+            }
+            Source::S300 { baud, error_bound_ms, .. } => {
+                if ![500_000, 115_200, 38_400].contains(baud) {
+                    return Err(format!("baud = {baud}: the S300 speaks 500000, 115200 or 38400"));
+                }
+                if !(error_bound_ms.is_finite() && *error_bound_ms >= 0.0) {
+                    return Err(format!("error_bound_ms = {error_bound_ms}: must be ≥ 0"));
+                }
+            }
+            Source::File { rate_hz, range_max, .. } => {
+                positive("rate_hz", *rate_hz)?;
+                positive("range_max", *range_max as f64)?;
+            }
+        }
+        Ok(())
+    }
+}
 
 /// Runs the process until SIGINT/SIGTERM.
 pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let cfg: ScannerProcessConfig = toml::from_str(config)?;
+    cfg.validate()?;
     let mut stage = Stage::new(stage_name)?;
     let out = stage.runtime().publisher::<LaserScan>(&topics::scan(cfg.vehicle, cfg.sensor))?;
     match cfg.source {

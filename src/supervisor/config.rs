@@ -279,6 +279,7 @@ impl VehicleConfig {
         if let Some(link) = &c.link {
             c.link_process_config(link).validate()?;
         }
+        crate::supervisor::detect_config(&c)?.validate().map_err(|e| format!("detect: {e}"))?;
         for sc in &c.scanners {
             // As the process will read it: the entry with its stream, and a start instant for
             // simulated ones (the supervisor adds the real one when it launches them).
@@ -383,6 +384,13 @@ mod tests {
         }
         let typo = DEFAULT_VEHICLE_TOML.replacen("source = \"sim\"", "source = \"sim\"\nscan_phase = 0.01", 1);
         assert!(VehicleConfig::from_toml(&typo).unwrap_err().contains("scan_phase"));
+        for (table, key, bad) in
+            [("verify.grid", "resolution", "0.0"), ("verify", "threshold", "1.5"), ("verify", "margin", "-0.1")]
+        {
+            let text = format!("{DEFAULT_VEHICLE_TOML}\n[{table}]\n{key} = {bad}\n");
+            let e = VehicleConfig::from_toml(&text).unwrap_err();
+            assert!(e.contains(key), "{table}.{key} = {bad}: {e}");
+        }
         let phase = DEFAULT_VEHICLE_TOML.replacen("source = \"sim\"", "source = \"sim\"\nscan_phase_s = -0.01", 1);
         assert!(VehicleConfig::from_toml(&phase).unwrap_err().contains("scan_phase_s"));
     }

@@ -321,30 +321,31 @@ pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, Strin
     out.push(builtin("transform", "transform", format!("ego_vehicle = {ego}\ninputs = [{}]\n", inputs.join(", "))));
     out.push(builtin("segment", "segment", toml::to_string(&cfg.segment).map_err(|e| e.to_string())?));
     out.push(builtin("classify", "classify", toml::to_string(&cfg.classify).map_err(|e| e.to_string())?));
-    let mut detect = toml::Table::new();
-    detect.insert("ego_vehicle".into(), (ego as i64).into());
-    detect.insert("ego_sensor".into(), (cfg.vehicle.primary_sensor as i64).into());
-    let window_ms = cfg.runtime.merge_window_ms();
-    detect.insert("merge_tolerance_ms".into(), window_ms.into());
-    // Wait for a late peer at most as long as a frame it sends could still be admitted, plus
-    // its way here; never less than the seed rule's 12 ms.
-    detect.insert("hold_ms".into(), (window_ms + 2.0).max(12.0).into());
-    let streams: toml::value::Array = cfg
-        .all_streams()
-        .filter(|&s| s != (ego, cfg.vehicle.primary_sensor))
-        .map(|(v, s)| {
-            let mut t = toml::Table::new();
-            t.insert("vehicle".into(), (v as i64).into());
-            t.insert("sensor".into(), (s as i64).into());
-            toml::Value::Table(t)
-        })
-        .collect();
-    detect.insert("streams".into(), streams.into());
-    detect.insert("verify".into(), toml::Value::try_from(cfg.verify).map_err(|e| e.to_string())?);
-    let map = crate::map_segments(&cfg.map.segments()?);
-    detect.insert("static_map".into(), toml::Value::try_from(map).map_err(|e| e.to_string())?);
-    out.push(builtin("detect", "detect", to_toml(&detect)?));
+    let detect = detect_config(cfg)?;
+    out.push(builtin("detect", "detect", toml::to_string(&detect).map_err(|e| e.to_string())?));
     Ok(out)
+}
+
+/// The detect stage's configuration, as the stage will read it.
+pub fn detect_config(cfg: &VehicleConfig) -> Result<swarm_detect::process::DetectProcessConfig, String> {
+    let ego = cfg.vehicle.id;
+    let window_ms = cfg.runtime.merge_window_ms();
+    Ok(swarm_detect::process::DetectProcessConfig {
+        ego_vehicle: ego,
+        ego_sensor: cfg.vehicle.primary_sensor,
+        streams: cfg
+            .all_streams()
+            .filter(|&s| s != (ego, cfg.vehicle.primary_sensor))
+            .map(|(vehicle, sensor)| swarm_detect::process::Stream { vehicle, sensor })
+            .collect(),
+        merge_tolerance_ms: window_ms,
+        // Wait for a late peer at most as long as a frame it sends could still be admitted, plus
+        // its way here; never less than the seed rule's 12 ms.
+        hold_ms: (window_ms + 2.0).max(12.0),
+        silent_after_ms: swarm_detect::process::DEFAULT_SILENT_AFTER_MS,
+        verify: cfg.verify,
+        static_map: crate::map_segments(&cfg.map.segments()?),
+    })
 }
 
 fn spawn(spec: &ChildSpec, prefix: &str) -> std::io::Result<Child> {

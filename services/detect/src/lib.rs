@@ -108,6 +108,66 @@ impl Default for VerifyConfig {
     }
 }
 
+impl VerifyConfig {
+    /// Refuses values verification cannot work with, naming the key (`grid.resolution = 0`
+    /// would ask for an infinite grid).
+    pub fn validate(&self) -> Result<(), String> {
+        let g = &self.grid;
+        let positive = [
+            ("grid.resolution", g.resolution),
+            ("grid.size", g.size),
+            ("outline_sigma", self.outline_sigma),
+            ("ring_cells_scale", self.ring_cells_scale),
+            ("suppression_radius", self.suppression_radius),
+            ("model.sigma_hit", self.model.sigma_hit),
+        ];
+        for (key, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("{key} = {v}: must be a positive number"));
+            }
+        }
+        let cells = g.size / g.resolution;
+        if cells > 8192.0 {
+            return Err(format!("grid.size / grid.resolution = {cells:.0} cells per side: at most 8192"));
+        }
+        let non_negative = [
+            ("margin", self.margin),
+            ("margin_tolerance", self.margin_tolerance),
+            ("ring_inner", self.ring_inner),
+            ("ring_outer", self.ring_outer),
+            ("interior_inset", self.interior_inset),
+            ("min_support", self.min_support),
+            ("against_weight", self.against_weight),
+            ("track_weight", self.track_weight),
+            ("static_map_tolerance", self.static_map_tolerance),
+            ("static_map_share", self.static_map_share),
+        ];
+        for (key, v) in non_negative {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("{key} = {v}: must be ≥ 0"));
+            }
+        }
+        if self.ring_outer < self.ring_inner {
+            return Err(format!("ring_outer = {} is inside ring_inner = {}", self.ring_outer, self.ring_inner));
+        }
+        if !(0.0..=1.0).contains(&self.threshold) {
+            return Err(format!("threshold = {}: must lie in [0, 1]", self.threshold));
+        }
+        if let Some(w) = self.shape_weight.iter().find(|w| !(w.is_finite() && **w >= 0.0)) {
+            return Err(format!("shape_weight: {w} must be ≥ 0"));
+        }
+        for (key, v) in [("log_odds_hit", g.log_odds_hit), ("log_odds_miss", g.log_odds_miss)] {
+            if !v.is_finite() {
+                return Err(format!("grid.{key} = {v}: must be a number"));
+            }
+        }
+        if !(g.log_odds_min.is_finite() && g.log_odds_max.is_finite() && g.log_odds_min < g.log_odds_max) {
+            return Err(format!("grid.log_odds_min = {} must be below grid.log_odds_max = {}", g.log_odds_min, g.log_odds_max));
+        }
+        Ok(())
+    }
+}
+
 /// One scan's share in a verification: its points (ego frame) and its candidates.
 #[derive(Clone, Copy)]
 pub struct ScanInput<'a> {

@@ -9,7 +9,7 @@
 
 use std::time::Instant;
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use swarm_runtime::{key_of, topics, Event, Flow, Pairing, Stage};
 use swarm_schemas::{CandidateSet, DetectionSet, GateStatus, PointScan, StreamGateCounts, MAX_CONTRIBUTORS, MAX_PEERS};
 
@@ -17,7 +17,7 @@ use crate::gate::{GateCounts, MergeGate};
 use crate::{rebase, ScanInput, Verifier, VerifyConfig};
 
 /// A foreign (or secondary ego) scan stream to merge.
-#[derive(Debug, Clone, Copy, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Stream {
     /// Vehicle.
@@ -26,8 +26,9 @@ pub struct Stream {
     pub sensor: u32,
 }
 
-/// Configuration of the process.
-#[derive(Debug, Clone, Deserialize)]
+/// Configuration of the process: the supervisor fills it in and serialises it, the stage reads it
+/// back — one type, so a renamed key does not compile rather than being silently lost.
+#[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DetectProcessConfig {
     /// The ego vehicle.
@@ -56,6 +57,30 @@ pub struct DetectProcessConfig {
     pub static_map: Vec<crate::MapSegment>,
 }
 
+impl DetectProcessConfig {
+    /// Refuses values the stage cannot run with, naming the key.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.streams.len() > MAX_PEERS {
+            return Err(format!("at most {MAX_PEERS} foreign streams, {} configured", self.streams.len()));
+        }
+        for (key, v) in [("merge_tolerance_ms", self.merge_tolerance_ms), ("silent_after_ms", self.silent_after_ms)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("{key} = {v}: must be a positive number"));
+            }
+        }
+        if !(self.hold_ms.is_finite() && self.hold_ms >= 0.0) {
+            return Err(format!("hold_ms = {}: must be ≥ 0", self.hold_ms));
+        }
+        self.verify.validate().map_err(|e| format!("verify.{e}"))?;
+        for (i, m) in self.static_map.iter().enumerate() {
+            if ![m.x0, m.y0, m.x1, m.y1].iter().all(|v| v.is_finite()) {
+                return Err(format!("static_map[{i}]: coordinates must be numbers"));
+            }
+        }
+        Ok(())
+    }
+}
+
 fn default_tolerance_ms() -> f64 {
     10.0
 }
@@ -64,8 +89,11 @@ fn default_hold_ms() -> f64 {
     12.0
 }
 
+/// A stream silent this long is not waited for (ms).
+pub const DEFAULT_SILENT_AFTER_MS: f64 = 150.0;
+
 fn default_silent_after_ms() -> f64 {
-    150.0
+    DEFAULT_SILENT_AFTER_MS
 }
 
 /// How often the per-stream gate counts are published.
@@ -187,9 +215,7 @@ impl Fusion {
 /// Runs the process until SIGINT/SIGTERM.
 pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let cfg: DetectProcessConfig = toml::from_str(config)?;
-    if cfg.streams.len() > MAX_PEERS {
-        return Err(format!("at most {MAX_PEERS} foreign streams, {} configured", cfg.streams.len()).into());
-    }
+    cfg.validate()?;
     let mut stage = Stage::new(stage_name)?;
     let points_in = stage.runtime().subscriber::<PointScan>(topics::POINTS)?;
     let candidates_in = stage.runtime().subscriber::<CandidateSet>(topics::CANDIDATES)?;

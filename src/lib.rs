@@ -8,6 +8,7 @@ pub mod chain;
 pub mod clock_eval;
 pub mod eval;
 pub mod fleet;
+pub mod fuzz;
 pub mod install;
 pub mod link_bench;
 pub mod supervisor;

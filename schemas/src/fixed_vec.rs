@@ -44,9 +44,10 @@ impl<T: Copy, const N: usize> FixedVec<T, N> {
     /// The fixed capacity.
     pub const CAPACITY: usize = N;
 
-    /// Number of valid elements.
+    /// Number of valid elements (a length field from another process is never taken beyond
+    /// the capacity).
     pub fn len(&self) -> usize {
-        self.len as usize
+        (self.len as usize).min(N)
     }
 
     /// True when no element is stored.

@@ -314,6 +314,10 @@ fn wrap_pi(mut a: f64) -> f64 {
     if !a.is_finite() {
         return a;
     }
+    if a.abs() > 8.0 * PI {
+        // Far off (a corrupt pose): subtracting turns would lose the angle in rounding.
+        return (a + PI).rem_euclid(TAU) - PI;
+    }
     while a >= PI {
         a -= TAU;
     }
@@ -405,6 +409,15 @@ mod tests {
         }
         assert_eq!(g.log_odds_at(2.013, 0.007), g.config().log_odds_max);
         assert_eq!(g.log_odds_at(1.013, 0.007), g.config().log_odds_min);
+    }
+
+    #[test]
+    fn angles_of_corrupt_poses_wrap_without_looping() {
+        for a in [1e37, -3.27e37, 1e300, 25.0, -25.0, 3.0] {
+            let w = wrap_pi(a);
+            assert!((-std::f64::consts::PI..std::f64::consts::PI).contains(&w), "{a} → {w}");
+        }
+        assert!(wrap_pi(f64::INFINITY).is_infinite() && wrap_pi(f64::NAN).is_nan());
     }
 
     #[test]

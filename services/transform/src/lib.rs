@@ -100,9 +100,16 @@ impl ScanTransformer {
         if !scan.ranges.is_consistent() {
             return Err(TransformError::TooManyBeams { claimed: scan.ranges.len() });
         }
+        // Angles of one turn around the sensor, give or take a turn (ROS allows either sign of
+        // the increment); beyond that a field is corrupt, not a scanner's.
+        let turn = std::f32::consts::TAU;
+        let last_angle = scan.angle_min + scan.angle_increment * scan.ranges.len().saturating_sub(1) as f32;
         let geometry_ok = scan.angle_min.is_finite()
+            && scan.angle_min.abs() <= turn
             && scan.angle_increment.is_finite()
             && scan.angle_increment != 0.0
+            && scan.angle_increment.abs() <= turn
+            && last_angle.abs() <= 2.0 * turn
             && scan.range_min.is_finite()
             && scan.range_min >= 0.0
             && scan.range_max.is_finite()
@@ -230,6 +237,13 @@ mod tests {
         let mut bad = scan(&[1.0]);
         bad.angle_increment = f32::NAN;
         assert!(matches!(t.transform(&bad, 0, &Pose2::default(), &mut out), Err(TransformError::InvalidGeometry { .. })));
+        // Finite but no scanner's (found by fuzzing: the verifier then spun on the angle).
+        for (angle_min, increment) in [(-3.27e37, 0.0087), (0.0, 7.0), (6.0, 0.5)] {
+            let mut far = scan(&[1.0; 40]);
+            (far.angle_min, far.angle_increment) = (angle_min, increment);
+            let r = t.transform(&far, 0, &Pose2::default(), &mut out);
+            assert!(matches!(r, Err(TransformError::InvalidGeometry { .. })), "{angle_min} {increment}: {r:?}");
+        }
         let mut bad_pose = scan(&[1.0]);
         bad_pose.header.vehicle_pose.x = f64::NAN;
         assert_eq!(t.transform(&bad_pose, 0, &Pose2::default(), &mut out), Err(TransformError::InvalidPose));

@@ -32,7 +32,8 @@ fn random_garbage_scans_never_panic_and_are_counted() {
         };
         let mut scan = LaserScan {
             angle_min: rng.random_range(-4.0..0.0),
-            angle_increment: rng.random_range(0.0005..0.02),
+            // Up to one turn over all beams, as any scanner (transform refuses more).
+            angle_increment: rng.random_range(0.0005..std::f32::consts::TAU / MAX_BEAMS as f32),
             range_min: 0.05,
             range_max: 30.0,
             ..Default::default()

@@ -40,7 +40,6 @@ fn perception(c: &mut Criterion) {
     let mut chain = Chain::new(&ChainConfig::default());
     // With the static map and track priors, as `swarm run` and `swarm eval` verify.
     chain.verifier.set_static_map(&swarm::map_segments(&Scenario::livinglab().static_segments()));
-    let mut out = DetectionSet::default();
 
     // Setup (simulation, earlier stages) stays outside the timed region.
     let mut k = 0;
@@ -71,23 +70,28 @@ fn perception(c: &mut Criterion) {
     });
 
     c.bench_function("grid fusion + verification (3 scans)", |b| {
-        b.iter_custom(|iters| {
-            let mut total = Duration::ZERO;
-            for _ in 0..iters {
-                k = (k + 1) % steps.len();
-                let pose = steps[k][0].header.vehicle_pose;
-                chain.reset();
-                for scan in &steps[k] {
-                    chain.add_scan(scan, 0, &pose).unwrap();
-                }
-                let t = Instant::now();
-                chain.detect(&pose, 3, &mut out);
-                chain.verifier.remember(&pose, &out);
-                total += t.elapsed();
-            }
-            total
-        })
+        b.iter_custom(|iters| time_fusion(&mut chain, &steps, 3, &mut k, iters))
     });
+}
+
+/// `iters` fusions + verifications of the first `count` scans of successive steps, only those
+/// timed (the earlier stages run outside).
+fn time_fusion(chain: &mut Chain, steps: &[Vec<LaserScan>], count: usize, k: &mut usize, iters: u64) -> Duration {
+    let mut out = DetectionSet::default();
+    let mut total = Duration::ZERO;
+    for _ in 0..iters {
+        *k = (*k + 1) % steps.len();
+        let pose = steps[*k][0].header.vehicle_pose;
+        chain.reset();
+        for scan in &steps[*k][..count] {
+            chain.add_scan(scan, 0, &pose).unwrap();
+        }
+        let t = Instant::now();
+        chain.detect(&pose, count, &mut out);
+        chain.verifier.remember(&pose, &out);
+        total += t.elapsed();
+    }
+    total
 }
 
 /// Cost of fusion + verification against the number of fused scans (issue 10: linear in it).
@@ -96,26 +100,10 @@ fn fusion_by_scans(c: &mut Criterion) {
     assert!(steps.iter().all(|s| s.len() == 5), "the scenario has 5 vehicles");
     let mut chain = Chain::new(&ChainConfig::default());
     chain.verifier.set_static_map(&swarm::map_segments(&Scenario::livinglab().static_segments()));
-    let mut out = DetectionSet::default();
     let mut k = 0;
     for count in [1usize, 3, 5] {
         c.bench_function(&format!("fusion + verification by scans: {count}"), |b| {
-            b.iter_custom(|iters| {
-                let mut total = Duration::ZERO;
-                for _ in 0..iters {
-                    k = (k + 1) % steps.len();
-                    let pose = steps[k][0].header.vehicle_pose;
-                    chain.reset();
-                    for scan in &steps[k][..count] {
-                        chain.add_scan(scan, 0, &pose).unwrap();
-                    }
-                    let t = Instant::now();
-                    chain.detect(&pose, count, &mut out);
-                    chain.verifier.remember(&pose, &out);
-                    total += t.elapsed();
-                }
-                total
-            })
+            b.iter_custom(|iters| time_fusion(&mut chain, &steps, count, &mut k, iters))
         });
     }
 }

@@ -31,19 +31,45 @@ impl Default for GridConfig {
     }
 }
 
+/// Where the cells lie: a square of `per_side` cells of `resolution` centred on the ego.
+#[derive(Debug, Clone, Copy)]
+struct Cells {
+    resolution: f64,
+    per_side: usize,
+    origin: f64,
+}
+
+impl Cells {
+    fn new(config: &GridConfig) -> Self {
+        let n = (config.size / config.resolution).ceil().max(1.0) as usize;
+        Self { resolution: config.resolution, per_side: n, origin: -(n as f64) * config.resolution / 2.0 }
+    }
+
+    fn cell(&self, x: f64, y: f64) -> Option<(usize, usize)> {
+        let fx = (x - self.origin) / self.resolution;
+        let fy = (y - self.origin) / self.resolution;
+        let n = self.per_side as f64;
+        (fx >= 0.0 && fy >= 0.0 && fx < n && fy < n).then_some((fx as usize, fy as usize))
+    }
+
+    fn centre(&self, i: usize, j: usize) -> (f64, f64) {
+        let r = self.resolution;
+        (self.origin + (i as f64 + 0.5) * r, self.origin + (j as f64 + 0.5) * r)
+    }
+}
+
 /// The grid. Allocated once; [`OccupancyGrid::clear`] reuses the storage.
 pub struct OccupancyGrid {
     config: GridConfig,
-    cells_per_side: usize,
-    origin: f64,
+    cells: Cells,
     log_odds: Vec<f32>,
 }
 
 impl OccupancyGrid {
     /// An empty grid.
     pub fn new(config: GridConfig) -> Self {
-        let n = (config.size / config.resolution).ceil().max(1.0) as usize;
-        Self { config, cells_per_side: n, origin: -(n as f64) * config.resolution / 2.0, log_odds: vec![0.0; n * n] }
+        let cells = Cells::new(&config);
+        Self { config, cells, log_odds: vec![0.0; cells.per_side * cells.per_side] }
     }
 
     /// Parameters.
@@ -58,30 +84,26 @@ impl OccupancyGrid {
 
     /// Cell containing `(x, y)` (ego frame), if inside the grid.
     pub fn cell(&self, x: f64, y: f64) -> Option<(usize, usize)> {
-        let fx = (x - self.origin) / self.config.resolution;
-        let fy = (y - self.origin) / self.config.resolution;
-        let n = self.cells_per_side as f64;
-        (fx >= 0.0 && fy >= 0.0 && fx < n && fy < n).then_some((fx as usize, fy as usize))
+        self.cells.cell(x, y)
     }
 
     /// Centre of cell `(i, j)`.
     pub fn cell_centre(&self, i: usize, j: usize) -> (f64, f64) {
-        let r = self.config.resolution;
-        (self.origin + (i as f64 + 0.5) * r, self.origin + (j as f64 + 0.5) * r)
+        self.cells.centre(i, j)
     }
 
     /// Log-odds at `(x, y)`; 0 (unknown) outside the grid.
     pub fn log_odds_at(&self, x: f64, y: f64) -> f32 {
-        self.cell(x, y).map_or(0.0, |(i, j)| self.log_odds[j * self.cells_per_side + i])
+        self.cell(x, y).map_or(0.0, |(i, j)| self.log_odds[j * self.cells.per_side + i])
     }
 
     /// Cells per side.
     pub fn cells_per_side(&self) -> usize {
-        self.cells_per_side
+        self.cells.per_side
     }
 
     fn update(&mut self, i: usize, j: usize, delta: f32) {
-        let c = &mut self.log_odds[j * self.cells_per_side + i];
+        let c = &mut self.log_odds[j * self.cells.per_side + i];
         *c = (*c + delta).clamp(self.config.log_odds_min, self.config.log_odds_max);
     }
 
@@ -96,10 +118,10 @@ impl OccupancyGrid {
     /// One beam from `(sx, sy)` ending with a return at `(ex, ey)`.
     pub fn integrate_beam(&mut self, sx: f64, sy: f64, ex: f64, ey: f64) {
         let r = self.config.resolution;
-        let n = self.cells_per_side as f64;
+        let n = self.cells.per_side as f64;
         // Grid coordinates (cells), clipped to the grid with Liang–Barsky.
-        let (x0, y0) = ((sx - self.origin) / r, (sy - self.origin) / r);
-        let (x1, y1) = ((ex - self.origin) / r, (ey - self.origin) / r);
+        let (x0, y0) = ((sx - self.cells.origin) / r, (sy - self.cells.origin) / r);
+        let (x1, y1) = ((ex - self.cells.origin) / r, (ey - self.cells.origin) / r);
         let (dx, dy) = (x1 - x0, y1 - y0);
         let Some((t0, t1)) = clip((x0, y0), (x1, y1), (0.0, 0.0), (n, n)) else { return };
         let end_inside = t1 >= 1.0;
@@ -115,7 +137,7 @@ impl OccupancyGrid {
         let next_y = if dy > 0.0 { (j + 1) as f64 } else { j as f64 };
         let mut t_max_x = if dx != 0.0 { t0 + (next_x - cx) / dx } else { f64::INFINITY };
         let mut t_max_y = if dy != 0.0 { t0 + (next_y - cy) / dy } else { f64::INFINITY };
-        let last = self.cells_per_side as i64;
+        let last = self.cells.per_side as i64;
         let (hit, miss) = (self.config.log_odds_hit, self.config.log_odds_miss);
         while (0..last).contains(&i) && (0..last).contains(&j) {
             // The ray leaves this cell at `t_next`; past the clipped end it is the last cell.
@@ -146,8 +168,7 @@ impl OccupancyGrid {
 /// [`LocalGrid::begin`]; nothing is cleared, a generation count tells what is current.
 pub struct LocalGrid {
     config: GridConfig,
-    cells_per_side: usize,
-    origin: f64,
+    cells: Cells,
     generation: u32,
     stamp: Vec<u32>,
     log_odds: Vec<f32>,
@@ -171,11 +192,11 @@ struct Rays {
 impl LocalGrid {
     /// An empty grid with room for [`MAX_CONTRIBUTORS`] scans.
     pub fn new(config: GridConfig) -> Self {
-        let n = (config.size / config.resolution).ceil().max(1.0) as usize;
+        let cells = Cells::new(&config);
+        let n = cells.per_side;
         Self {
             config,
-            cells_per_side: n,
-            origin: -(n as f64) * config.resolution / 2.0,
+            cells,
             generation: 0,
             stamp: vec![0; n * n],
             log_odds: vec![0.0; n * n],
@@ -229,21 +250,17 @@ impl LocalGrid {
 
     /// Cell containing `(x, y)` (ego frame), if inside the grid.
     pub fn cell(&self, x: f64, y: f64) -> Option<(usize, usize)> {
-        let fx = (x - self.origin) / self.config.resolution;
-        let fy = (y - self.origin) / self.config.resolution;
-        let n = self.cells_per_side as f64;
-        (fx >= 0.0 && fy >= 0.0 && fx < n && fy < n).then_some((fx as usize, fy as usize))
+        self.cells.cell(x, y)
     }
 
     /// Centre of cell `(i, j)`.
     pub fn cell_centre(&self, i: usize, j: usize) -> (f64, f64) {
-        let r = self.config.resolution;
-        (self.origin + (i as f64 + 0.5) * r, self.origin + (j as f64 + 0.5) * r)
+        self.cells.centre(i, j)
     }
 
     /// Log-odds of cell `(i, j)` (inside the grid), computed on first use.
     pub fn log_odds(&mut self, i: usize, j: usize) -> f32 {
-        let k = j * self.cells_per_side + i;
+        let k = j * self.cells.per_side + i;
         if self.stamp[k] != self.generation {
             self.log_odds[k] = self.compute(i, j);
             self.stamp[k] = self.generation;
@@ -288,12 +305,12 @@ impl LocalGrid {
             if rays.beams == 0 {
                 continue;
             }
-            let start = ((rays.sx - self.origin) / r, (rays.sy - self.origin) / r);
+            let start = ((rays.sx - self.cells.origin) / r, (rays.sy - self.cells.origin) / r);
             for &(ex, ey) in &self.ends[s * MAX_BEAMS + first..=s * MAX_BEAMS + last] {
                 if ex.is_nan() {
                     continue;
                 }
-                let end = ((ex as f64 - self.origin) / r, (ey as f64 - self.origin) / r);
+                let end = ((ex as f64 - self.cells.origin) / r, (ey as f64 - self.cells.origin) / r);
                 let delta = if end.0 as i64 == i as i64 && end.1 as i64 == j as i64 && end.0 >= 0.0 && end.1 >= 0.0 {
                     cfg.log_odds_hit
                 } else if clip(start, end, lo, hi).is_some_and(|(t0, t1)| t1 > t0) {

@@ -275,33 +275,8 @@ impl<T: ZeroInit> Subscriber<T> {
     }
 }
 
-/// Topic names shared by the stages.
-pub mod topics {
-    /// Raw scans of vehicle `vehicle`, sensor `sensor`.
-    pub fn scan(vehicle: u32, sensor: u32) -> String {
-        format!("v{vehicle}/s{sensor}/scan")
-    }
-    /// Points of all scans in the ego frame.
-    pub const POINTS: &str = "ego/points";
-    /// Lines of all scans.
-    pub const LINES: &str = "ego/lines";
-    /// Candidates of all scans.
-    pub const CANDIDATES: &str = "ego/candidates";
-    /// Verified detections.
-    pub const DETECTIONS: &str = "ego/detections";
-    /// The clock service's [`ClockState`](swarm_schemas::ClockState).
-    pub const CLOCK: &str = "clock/state";
-    /// The link stage's [`LinkStatus`](swarm_schemas::LinkStatus).
-    pub const LINK_STATUS: &str = "link/status";
-    /// The link stage's inbox doorbell (network thread → stage thread; no iceoryx2 service).
-    pub const LINK_INBOX: &str = "link/inbox";
-    /// The detect stage's per-stream [`GateStatus`](swarm_schemas::GateStatus).
-    pub const GATE: &str = "ego/gate";
-    /// Heartbeat and counters of stage `name`.
-    pub fn status(name: &str) -> String {
-        format!("status/{name}")
-    }
-}
+/// Topic names (they live beside the schemas; re-exported for the stages).
+pub use swarm_schemas::topics;
 
 /// The stage configuration the supervisor hands a stage in this environment variable (TOML).
 pub const STAGE_CONFIG_ENV: &str = "SWARM_STAGE_CONFIG";

@@ -11,8 +11,10 @@
 //! written by a foreign or faulty process must be rejectable rather than undefined behaviour.
 #![deny(missing_docs)]
 
+pub mod describe;
 mod fixed_vec;
 mod messages;
+pub mod topics;
 
 pub use fixed_vec::{CapacityError, FixedVec};
 pub use messages::*;

@@ -11,7 +11,11 @@ pub mod fleet;
 pub mod fuzz;
 pub mod install;
 pub mod link_bench;
+pub mod record;
+pub mod replay;
 pub mod supervisor;
+pub mod tap;
+pub mod topic_tools;
 
 /// `[x0, y0, x1, y1]` segments as the verifier's map type.
 pub fn map_segments(segments: &[[f64; 4]]) -> Vec<swarm_detect::MapSegment> {
@@ -48,5 +52,12 @@ impl TerminationSignals {
             return Err(std::io::Error::from_raw_os_error(r));
         }
         Ok(sig)
+    }
+
+    /// True if one of them is pending (taken from the queue), without waiting.
+    pub fn pending(&self) -> bool {
+        let zero = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+        // SAFETY: the set was initialised in `block`; a null siginfo pointer is allowed.
+        unsafe { libc::sigtimedwait(&self.0, std::ptr::null_mut(), &zero) > 0 }
     }
 }

@@ -90,6 +90,101 @@ enum Command {
         #[arg(long, default_value = swarm_runtime::DEFAULT_PREFIX)]
         prefix: String,
     },
+    /// Record a running instance's topics into MCAP (CDR messages with ros2msg schemas; log time
+    /// is each message's fleet stamp). Joins read-only: the pipeline never waits for it.
+    Record {
+        /// iceoryx2 resource prefix of the instance.
+        #[arg(long, default_value = swarm_runtime::DEFAULT_PREFIX)]
+        prefix: String,
+        /// The MCAP file; with rotation `<stem>_000.mcap`, `<stem>_001.mcap`, … beside it.
+        #[arg(long, short)]
+        output: PathBuf,
+        /// Stop after this many seconds (default: at Ctrl-C or when the instance ends).
+        #[arg(long, value_parser = positive_seconds)]
+        duration: Option<f64>,
+        /// Record only these topics (repeat; a trailing `*` matches a prefix, e.g. `v*`, `status/*`).
+        #[arg(long = "topic")]
+        topics: Vec<String>,
+        /// Start a new file at this size (MB).
+        #[arg(long, value_parser = positive_seconds)]
+        max_file_mb: Option<f64>,
+        /// Start a new file when one spans this many seconds.
+        #[arg(long, value_parser = positive_seconds)]
+        max_file_s: Option<f64>,
+        /// Messages buffered between receiving and writing; beyond, messages are dropped and counted.
+        #[arg(long, default_value_t = 256)]
+        queue: usize,
+    },
+    /// Replay a recording's scans: through a fresh process pipeline (default), or through the
+    /// chain in one process (`--in-process`, deterministic).
+    Replay {
+        /// The recording (`swarm record`).
+        file: PathBuf,
+        /// Vehicle configuration for the pipeline (ego, parameters, map); default: the built-in.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Playback speed (× recorded pace).
+        #[arg(long, value_parser = positive_seconds, default_value_t = 1.0)]
+        rate: f64,
+        /// As fast as the chain takes them (with `--in-process`).
+        #[arg(long, requires = "in_process")]
+        max: bool,
+        /// Run the chain in this process instead of the stage processes.
+        #[arg(long)]
+        in_process: bool,
+        /// Write every detection set as a JSON line to this file (with `--in-process`).
+        #[arg(long, requires = "in_process")]
+        json: Option<PathBuf>,
+        /// iceoryx2 resource prefix of the fresh instance (process pipeline).
+        #[arg(long)]
+        prefix: Option<String>,
+    },
+    /// List the topics of a running instance: type, publishers, subscribers, rate.
+    Topics {
+        /// iceoryx2 resource prefix of the instance.
+        #[arg(long, default_value = swarm_runtime::DEFAULT_PREFIX)]
+        prefix: String,
+        /// Seconds to measure the rates over.
+        #[arg(long, value_parser = positive_seconds, default_value_t = 1.0)]
+        window: f64,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Print the messages of a topic of a running instance (a summary line each, or JSON lines).
+    Echo {
+        /// The topic, e.g. `ego/detections` (see `swarm topics`).
+        topic: String,
+        /// iceoryx2 resource prefix of the instance.
+        #[arg(long, default_value = swarm_runtime::DEFAULT_PREFIX)]
+        prefix: String,
+        /// One JSON object per line.
+        #[arg(long)]
+        json: bool,
+        /// Stop after this many messages.
+        #[arg(long)]
+        count: Option<u64>,
+        /// Stop after this many seconds.
+        #[arg(long, value_parser = positive_seconds)]
+        duration: Option<f64>,
+    },
+    /// Measure the rate of a topic of a running instance (like `ros2 topic hz`).
+    Hz {
+        /// The topic.
+        topic: String,
+        /// iceoryx2 resource prefix of the instance.
+        #[arg(long, default_value = swarm_runtime::DEFAULT_PREFIX)]
+        prefix: String,
+        /// Messages in the statistics window.
+        #[arg(long, default_value_t = 100)]
+        window: usize,
+        /// Stop after this many messages.
+        #[arg(long)]
+        count: Option<u64>,
+        /// Stop after this many seconds.
+        #[arg(long, value_parser = positive_seconds)]
+        duration: Option<f64>,
+    },
     /// Measure clock synchronisation: a master and a client with a simulated vehicle clock
     /// (known offset and drift) through the link emulator; prints |error| statistics per filter.
     ClockEval {
@@ -264,6 +359,16 @@ struct LinkModel {
 }
 
 /// A `--duration`: a positive, finite number of seconds.
+/// The vehicle configuration in `path`, or the built-in one.
+fn load_vehicle_config(path: Option<&std::path::Path>) -> Result<swarm::supervisor::config::VehicleConfig, String> {
+    let text = match path {
+        Some(p) => std::fs::read_to_string(p).map_err(|e| format!("cannot read {}: {e}", p.display()))?,
+        None => swarm::supervisor::config::DEFAULT_VEHICLE_TOML.to_string(),
+    };
+    swarm::supervisor::config::VehicleConfig::from_toml(&text)
+        .map_err(|e| format!("{}: {e}", path.map_or("built-in configuration".to_string(), |p| p.display().to_string())))
+}
+
 fn positive_seconds(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
         Ok(v) if v.is_finite() && v > 0.0 && v < 1e9 => Ok(v),
@@ -387,15 +492,95 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 return Ok(());
             }
             swarm_runtime::init_logging();
-            let text = match &config {
-                Some(path) => std::fs::read_to_string(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?,
-                None => swarm::supervisor::config::DEFAULT_VEHICLE_TOML.to_string(),
-            };
-            let cfg = swarm::supervisor::config::VehicleConfig::from_toml(&text).map_err(|e| {
-                format!("{}: {e}", config.as_ref().map_or("built-in configuration".to_string(), |p| p.display().to_string()))
-            })?;
+            let cfg = load_vehicle_config(config.as_deref())?;
             let options = swarm::supervisor::RunOptions { duration: duration.map(std::time::Duration::from_secs_f64), prefix };
             swarm::supervisor::run(&cfg, &options)
+        }
+        Command::Record { prefix, output, duration, topics, max_file_mb, max_file_s, queue } => {
+            let signals = swarm::TerminationSignals::block()?;
+            let options = swarm::record::RecordOptions {
+                prefix,
+                output,
+                duration: duration.map(std::time::Duration::from_secs_f64),
+                topics,
+                max_file_bytes: max_file_mb.map(|mb| (mb * 1e6) as u64),
+                max_file_duration: max_file_s.map(std::time::Duration::from_secs_f64),
+                queue,
+            };
+            let report = swarm::record::record(&options, Some(&signals))?;
+            report.print();
+            Ok(())
+        }
+        Command::Replay { file, config, rate, max, in_process, json, prefix } => {
+            let cfg = load_vehicle_config(config.as_deref())?;
+            let (files, scans) = swarm::replay::read(&file)?;
+            for cut in &scans.cuts {
+                eprintln!("swarm: note: {cut} (replaying what came before)");
+            }
+            if in_process {
+                use std::io::Write;
+                let mut sink = match &json {
+                    Some(p) => Some(std::io::BufWriter::new(
+                        std::fs::File::create(p).map_err(|e| format!("cannot create {}: {e}", p.display()))?,
+                    )),
+                    None => None,
+                };
+                let mut write_error = None;
+                let report = swarm::replay::replay_in_process(&scans, &cfg, (!max).then_some(rate), |set| {
+                    if let Some(out) = sink.as_mut() {
+                        let line = serde_json::to_string(set).expect("a detection set serialises");
+                        if let Err(e) = writeln!(out, "{line}") {
+                            write_error.get_or_insert(e);
+                        }
+                    }
+                })?;
+                if let Some(e) = write_error {
+                    return Err(format!("writing the detections: {e}").into());
+                }
+                if let Some(mut out) = sink {
+                    out.flush()?;
+                }
+                println!(
+                    "replayed {} ego scans ({:.1} s recorded) in {:.2} s: {:.1}× real time; {} foreign scans merged, \
+                     {} refused by the gate, {} invalid, {} undecodable; {} vehicles detected",
+                    report.ego_scans,
+                    report.recorded_s,
+                    report.elapsed_s,
+                    report.speed(),
+                    report.merged,
+                    report.gate_refused,
+                    report.invalid,
+                    report.undecodable,
+                    report.detections
+                );
+                return Ok(());
+            }
+            swarm_runtime::init_logging();
+            let replay = swarm::replay::replay_config(&cfg, &files, &scans, rate)?;
+            // The stages idle after the last scan; the run ends shortly after it.
+            let duration = std::time::Duration::from_secs_f64(swarm::replay::span_s(&scans) / rate + 2.0);
+            swarm::supervisor::run(&replay, &swarm::supervisor::RunOptions { duration: Some(duration), prefix })
+        }
+        Command::Topics { prefix, window, json } => {
+            let rows = swarm::topic_tools::topics(&prefix, std::time::Duration::from_secs_f64(window))?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&rows)?);
+            } else {
+                swarm::topic_tools::print_topics(&rows);
+            }
+            Ok(())
+        }
+        Command::Echo { topic, prefix, json, count, duration } => {
+            let signals = swarm::TerminationSignals::block()?;
+            let until = swarm::topic_tools::Until { count, duration: duration.map(std::time::Duration::from_secs_f64) };
+            swarm::topic_tools::echo(&prefix, &topic, json, until, Some(&signals))?;
+            Ok(())
+        }
+        Command::Hz { topic, prefix, window, count, duration } => {
+            let signals = swarm::TerminationSignals::block()?;
+            let until = swarm::topic_tools::Until { count, duration: duration.map(std::time::Duration::from_secs_f64) };
+            swarm::topic_tools::hz(&prefix, &topic, window, until, Some(&signals))?;
+            Ok(())
         }
         Command::Status { prefix } => swarm::supervisor::print_status(&prefix),
         Command::InstallService { root, config, key } => {

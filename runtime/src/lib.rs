@@ -170,6 +170,33 @@ impl Runtime {
             .map_err(ipc(format!("open topic {topic}")))
     }
 
+    /// The publish-subscribe topics of this instance, with the payload type each was created
+    /// with (as iceoryx2 names it, e.g. `swarm::LaserScan`), sorted by topic.
+    pub fn list_topics(&self) -> Result<Vec<(String, String)>, RuntimeError> {
+        let mut topics = Vec::new();
+        <Ipc as iceoryx2::service::Service>::list(&self.config, |details| {
+            let config = &details.static_details;
+            if let Some(topic) = config.name().as_str().strip_prefix("swarm/") {
+                use iceoryx2::service::static_config::messaging_pattern::MessagingPattern;
+                if let MessagingPattern::PublishSubscribe(pubsub) = config.messaging_pattern() {
+                    topics.push((topic.to_string(), pubsub.message_type_details().payload.type_name().to_string()));
+                }
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(ipc("list topics"))?;
+        topics.sort();
+        Ok(topics)
+    }
+
+    /// Publishers and subscribers connected to `topic` now.
+    pub fn port_counts<T: ZeroInit>(&self, topic: &str) -> Result<(usize, usize), RuntimeError> {
+        use iceoryx2::service::port_factory::PortFactory;
+        let service = self.pubsub_service::<T>(topic)?;
+        let dynamic = service.dynamic_config();
+        Ok((dynamic.number_of_publishers(), dynamic.number_of_subscribers()))
+    }
+
     /// A publisher on `topic`.
     pub fn publisher<T: ZeroInit>(&self, topic: &str) -> Result<Publisher<T>, RuntimeError> {
         let publisher = self

@@ -349,7 +349,9 @@ mod tests {
                 "uint8[] flags",
             ]
         );
-        assert!(text.contains("MSG: swarm/Header\nuint32 vehicle_id\nuint32 sensor_id\nuint64 sequence\nswarm/FleetStamp stamp\n"));
+        assert!(
+            text.contains("MSG: swarm/Header\nuint32 vehicle_id\nuint32 sensor_id\nuint64 sequence\nswarm/FleetStamp stamp\n")
+        );
         assert!(text.contains("MSG: swarm/FleetStamp\nint64 ns\nint64 error_bound_ns\n"));
         assert!(text.contains("MSG: swarm/Pose2\nfloat64 x\nfloat64 y\nfloat64 theta\n"));
     }

@@ -195,6 +195,23 @@ pub struct ScannerEntry {
     pub rest: toml::Table,
 }
 
+impl ScannerEntry {
+    /// The scanner process's configuration: the entry with its stream, and the run's time base
+    /// for sources that pace by it (simulated and replayed scans) unless the entry fixes one.
+    pub fn process_config(&self, start_unix_ns: i64) -> Result<swarm_scanner::process::ScannerProcessConfig, String> {
+        let mut t = self.rest.clone();
+        t.insert("vehicle".into(), (self.vehicle as i64).into());
+        t.insert("sensor".into(), (self.sensor as i64).into());
+        if matches!(t.get("source").and_then(|v| v.as_str()), Some("sim" | "mcap")) {
+            t.entry("start_unix_ns").or_insert(start_unix_ns.into());
+        }
+        let cfg = swarm_scanner::process::ScannerProcessConfig::deserialize(toml::Value::Table(t))
+            .map_err(|e| format!("[[scanners]] {:?}: {e}", self.name))?;
+        cfg.validate().map_err(|e| format!("[[scanners]] {:?}: {e}", self.name))?;
+        Ok(cfg)
+    }
+}
+
 /// One `[[plugins]]` entry: an executable publishing `LaserScan`s on
 /// `v{vehicle}/s{sensor}/scan` in the runtime's iceoryx2 prefix.
 #[derive(Debug, Clone, Deserialize)]
@@ -281,17 +298,7 @@ impl VehicleConfig {
         }
         crate::supervisor::detect_config(&c)?.validate().map_err(|e| format!("detect: {e}"))?;
         for sc in &c.scanners {
-            // As the process will read it: the entry with its stream, and a start instant for
-            // simulated ones (the supervisor adds the real one when it launches them).
-            let mut t = sc.rest.clone();
-            t.insert("vehicle".into(), (sc.vehicle as i64).into());
-            t.insert("sensor".into(), (sc.sensor as i64).into());
-            if t.get("source").and_then(|v| v.as_str()) == Some("sim") {
-                t.entry("start_unix_ns").or_insert(0.into());
-            }
-            let cfg = swarm_scanner::process::ScannerProcessConfig::deserialize(toml::Value::Table(t))
-                .map_err(|e| format!("[[scanners]] {:?}: {e}", sc.name))?;
-            cfg.validate().map_err(|e| format!("[[scanners]] {:?}: {e}", sc.name))?;
+            sc.process_config(0)?; // as the process will read it (the real start comes at launch)
         }
         if !c.sources().any(|s| s == (c.vehicle.id, c.vehicle.primary_sensor)) {
             return Err(format!(

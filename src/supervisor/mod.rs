@@ -287,15 +287,8 @@ pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, Strin
         out.push(builtin("clock", "clock", to_toml(&t)?));
     }
     for s in &cfg.scanners {
-        let mut t = s.rest.clone();
-        t.insert("vehicle".into(), (s.vehicle as i64).into());
-        t.insert("sensor".into(), (s.sensor as i64).into());
-        // Simulated scanners of one run share its time base; a simulated fleet (one supervisor
-        // per vehicle) gives them a common `start_unix_ns` in the configuration.
-        if t.get("source").and_then(|v| v.as_str()) == Some("sim") && !t.contains_key("start_unix_ns") {
-            t.insert("start_unix_ns".into(), start_unix_ns.into());
-        }
-        out.push(builtin("scanner", &s.name, to_toml(&t)?));
+        let process = s.process_config(start_unix_ns)?;
+        out.push(builtin("scanner", &s.name, toml::to_string(&process).map_err(|e| e.to_string())?));
     }
     for p in &cfg.plugins {
         let mut t = p.config.clone();

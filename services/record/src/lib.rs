@@ -62,8 +62,7 @@ pub enum RecordError {
 pub fn encode<T: Serialize>(value: &T, out: &mut Vec<u8>) -> Result<(), RecordError> {
     out.clear();
     out.extend_from_slice(&CDR_LE);
-    cdr_encoding::to_writer::<T, byteorder::LittleEndian, _>(&mut *out, value)
-        .map_err(|e| RecordError::Cdr(e.to_string()))
+    cdr_encoding::to_writer::<T, byteorder::LittleEndian, _>(&mut *out, value).map_err(|e| RecordError::Cdr(e.to_string()))
 }
 
 /// Decodes a CDR message (either byte order, as its encapsulation header says).
@@ -414,6 +413,47 @@ impl Recording {
         }
         seen
     }
+}
+
+/// The raw scans of one or more recordings, per stream, in stamp order.
+#[derive(Debug, Default)]
+pub struct RecordedScans {
+    /// The earliest stamp of any scan (ns); 0 when there is none.
+    pub first_stamp_ns: i64,
+    /// `(vehicle, sensor)` and its scans, sorted by stream.
+    pub streams: Vec<((u32, u32), Vec<swarm_schemas::LaserScan>)>,
+    /// Messages on scan topics that did not decode, or whose header names another stream.
+    pub refused: u64,
+    /// Where a file was cut short, per file.
+    pub cuts: Vec<String>,
+}
+
+/// Reads the `v*/s*/scan` topics of `paths` (the files of one rotated recording, in order).
+pub fn read_scans(paths: &[PathBuf]) -> Result<RecordedScans, RecordError> {
+    let mut streams: BTreeMap<(u32, u32), Vec<swarm_schemas::LaserScan>> = BTreeMap::new();
+    let mut out = RecordedScans::default();
+    for path in paths {
+        let recording = Recording::read(path)?;
+        if let Some(cut) = &recording.cut {
+            out.cuts.push(format!("{}: {cut}", path.display()));
+        }
+        for m in &recording.messages {
+            let Some(stream) = swarm_schemas::topics::parse_scan(&m.topic) else { continue };
+            match decode::<swarm_schemas::LaserScan>(&m.data) {
+                Ok(scan) if (scan.header.vehicle_id, scan.header.sensor_id) == stream => {
+                    streams.entry(stream).or_default().push(scan)
+                }
+                _ => out.refused += 1,
+            }
+        }
+    }
+    for scans in streams.values_mut() {
+        // Stable: scans with equal stamps keep their recorded order.
+        scans.sort_by_key(|s| s.header.stamp.ns);
+    }
+    out.first_stamp_ns = streams.values().filter_map(|s| s.first()).map(|s| s.header.stamp.ns).min().unwrap_or(0);
+    out.streams = streams.into_iter().collect();
+    Ok(out)
 }
 
 #[cfg(test)]

@@ -9,7 +9,7 @@ use swarm_schemas::{LaserScan, Pose2};
 use swarm_sim::{ScanTruth, Scenario, Simulator};
 
 /// Where scans come from.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, serde::Serialize, Deserialize)]
 #[serde(tag = "source", rename_all = "lowercase", deny_unknown_fields)]
 pub enum Source {
     /// The LivingLab simulator.
@@ -42,6 +42,19 @@ pub enum Source {
         #[serde(default = "default_bound_ms")]
         error_bound_ms: f64,
     },
+    /// A recording (`swarm record`, MCAP): this stream's scans at their recorded pace, once.
+    /// Stamps keep their recorded differences (shifted by one constant, so that fleet time of
+    /// the first scan of any stream in the file is `start_unix_ns`); merge decisions on stamps
+    /// are those of the recorded run.
+    Mcap {
+        /// The recording.
+        path: PathBuf,
+        /// Playback speed (1: recorded pace).
+        #[serde(default = "default_speed")]
+        rate: f64,
+        /// Fleet time (Unix ns) of the recording's first scan; the supervisor sets one for all.
+        start_unix_ns: i64,
+    },
     /// Recorded scans (LMS111 JSON or CARMEN log), replayed in a loop.
     File {
         /// The recording.
@@ -67,13 +80,17 @@ fn default_rate() -> f64 {
     25.0
 }
 
+fn default_speed() -> f64 {
+    1.0
+}
+
 fn default_range_max() -> f32 {
     30.0
 }
 
 /// Configuration of the process. (Unknown keys are rejected by [`Source`]; serde cannot deny
 /// them on a struct with a flattened enum.)
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, serde::Serialize, Deserialize)]
 pub struct ScannerProcessConfig {
     /// Vehicle carrying the sensor.
     pub vehicle: u32,
@@ -123,6 +140,7 @@ impl ScannerProcessConfig {
                 positive("rate_hz", *rate_hz)?;
                 positive("range_max", *range_max as f64)?;
             }
+            Source::Mcap { rate, .. } => positive("rate", *rate)?,
         }
         Ok(())
     }
@@ -196,6 +214,43 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
         }
         Source::S300 { device, baud, error_bound_ms } => {
             crate::serial::run_s300(&mut stage, &out, cfg.vehicle, cfg.sensor, &device, baud, error_bound_ms)?;
+        }
+        Source::Mcap { path, rate, start_unix_ns } => {
+            let recorded = swarm_record::read_scans(std::slice::from_ref(&path))?;
+            let (first_ns, scans): (i64, Vec<LaserScan>) = (
+                recorded.first_stamp_ns,
+                recorded.streams.into_iter().find(|(k, _)| *k == (cfg.vehicle, cfg.sensor)).map(|(_, s)| s).unwrap_or_default(),
+            );
+            if scans.is_empty() {
+                return Err(format!("{}: no scans of vehicle {} sensor {}", path.display(), cfg.vehicle, cfg.sensor).into());
+            }
+            let shift = start_unix_ns - first_ns;
+            // Wall time of a recorded stamp: the recording's start at `start_unix_ns`, then its
+            // time scaled by `rate`.
+            let due = |stamp: i64| start_unix_ns + ((stamp - first_ns) as f64 / rate) as i64;
+            let wait_until =
+                |unix_ns: i64| Instant::now() + Duration::from_nanos((unix_ns - swarm_schemas::host_now_ns()).max(0) as u64);
+            let mut next = 0usize;
+            stage.counters_mut().wake_at = Some(wait_until(due(scans[0].header.stamp.ns)));
+            stage.run(&[], None, |event, c| {
+                if event != Event::Deadline {
+                    return Ok(Flow::Continue);
+                }
+                let start = Instant::now();
+                let now = swarm_schemas::host_now_ns();
+                while next < scans.len() && due(scans[next].header.stamp.ns) <= now {
+                    out.publish(|scan| {
+                        *scan = scans[next];
+                        scan.header.stamp.ns += shift;
+                        true
+                    })?;
+                    next += 1;
+                    c.published(start);
+                }
+                // After the last scan the stage idles (heartbeats only) until stopped.
+                c.wake_at = scans.get(next).map(|s| wait_until(due(s.header.stamp.ns)));
+                Ok(Flow::Continue)
+            })?;
         }
         Source::File { path, rate_hz, range_max } => {
             let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;

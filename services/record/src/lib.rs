@@ -247,6 +247,9 @@ impl RecordingWriter {
         };
         counts.written += 1;
         counts.bytes += data.len() as u64;
+        if file.last_flush_ns == 0 {
+            file.last_flush_ns = publish_time_ns; // the interval counts from the file's first message
+        }
         if publish_time_ns.saturating_sub(file.last_flush_ns) >= self.options.flush_interval_ns {
             file.last_flush_ns = publish_time_ns;
             file.writer.flush().map_err(|e| RecordError::Mcap { path: file.path.clone(), source: e })?;

@@ -1,0 +1,257 @@
+//! Recording, replay and topic tools against real instances: `swarm run` in its own prefix,
+//! `swarm record` / `replay` / `topics` / `echo` / `hz` as the user runs them, and the recording
+//! read back by this crate and by the independent Python `mcap` packages (tests/mcap_check.py).
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{leftovers, unique_prefix, Instance};
+use swarm_runtime::{topics, Runtime};
+use swarm_schemas::DetectionSet;
+
+fn swarm() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_swarm"))
+}
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("swarm-record-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// The Python reader's findings, or `None` (with a SKIPPED line) where the packages are missing.
+/// `.ci/run` installs them and sets `SWARM_REQUIRE_PYTHON_MCAP=1`, so there a missing package fails.
+fn python_reads(file: &Path) -> Option<serde_json::Value> {
+    let have = Command::new("python3").args(["-c", "import mcap, mcap_ros2"]).status().is_ok_and(|s| s.success());
+    if !have {
+        assert!(std::env::var_os("SWARM_REQUIRE_PYTHON_MCAP").is_none(), "python3 with mcap and mcap-ros2-support is required");
+        eprintln!("SKIPPED: the independent MCAP check (pip install mcap mcap-ros2-support)");
+        return None;
+    }
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/mcap_check.py");
+    let out = Command::new("python3").arg(script).arg(file).output().unwrap();
+    assert!(out.status.success(), "mcap_check.py: {}", String::from_utf8_lossy(&out.stderr));
+    Some(serde_json::from_slice(&out.stdout).unwrap())
+}
+
+/// The per-topic table `swarm record` prints: topic → [received, written, overflow, lost, bytes].
+fn record_table(stdout: &str) -> BTreeMap<String, [u64; 5]> {
+    stdout
+        .lines()
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            let n: Vec<u64> = f.get(1..6)?.iter().map(|x| x.parse().ok()).collect::<Option<_>>()?;
+            Some((f[0].to_string(), n.try_into().ok()?))
+        })
+        .collect()
+}
+
+#[test]
+fn a_recorded_run_reads_back_everywhere_and_replays_the_same_detections() {
+    let prefix = unique_prefix("rec");
+    let mut instance = Instance::start(&prefix, None, 40.0);
+    instance.wait_running(Duration::from_secs(10));
+    std::thread::sleep(Duration::from_millis(500)); // past the first detection sets
+    let dir = temp_dir("run");
+    let file = dir.join("drive.mcap");
+    let out = swarm().args(["record", "--prefix", &prefix, "--duration", "4", "-o"]).arg(&file).output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "record: {}{}", stdout, String::from_utf8_lossy(&out.stderr));
+    eprintln!("{stdout}");
+    let table = record_table(&stdout);
+    for t in [topics::scan(0, 0), topics::scan(1, 0), topics::scan(2, 0), topics::DETECTIONS.into(), topics::POINTS.into()] {
+        let [received, written, overflow, lost, _] = table[&t];
+        assert_eq!(received, written, "{t}");
+        assert_eq!((overflow, lost), (0, 0), "{t}: nothing dropped");
+    }
+    // ~100 scans per scanner in 4 s; other tests share the cores.
+    assert!(table[&topics::scan(0, 0)][1] >= 60, "{table:?}");
+
+    // This crate's reader: every message, every topic's count as the recorder wrote it.
+    let recording = swarm_record::Recording::read(&file).unwrap();
+    assert_eq!(recording.cut, None);
+    assert_eq!(recording.metadata["prefix"], prefix);
+    let mut counts: BTreeMap<String, u64> = BTreeMap::new();
+    for m in &recording.messages {
+        *counts.entry(m.topic.clone()).or_default() += 1;
+    }
+    for (t, row) in &table {
+        assert_eq!(counts.get(t).copied().unwrap_or(0), row[1], "{t}");
+    }
+
+    // The independent reader: channels with their schemas, every message decoded, counts equal.
+    if let Some(py) = python_reads(&file) {
+        assert_eq!(py["cut"], serde_json::Value::Null);
+        assert_eq!(py["footer"], true);
+        for (t, row) in &table {
+            if row[1] == 0 {
+                continue;
+            }
+            let ch = &py["channels"][t];
+            let kind = swarm_schemas::topics::MessageKind::of_topic(t).unwrap();
+            assert_eq!(ch["schema"], format!("swarm/msg/{}", kind.name()), "{t}");
+            assert_eq!((ch["schema_encoding"].as_str(), ch["message_encoding"].as_str()), (Some("ros2msg"), Some("cdr")));
+            assert_eq!(py["counts"][t].as_u64(), Some(row[1]), "{t}: messages decoded by Python");
+        }
+        let scans = &py["scans"][topics::scan(0, 0)];
+        let seqs: Vec<u64> = scans["sequences"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
+        assert!(seqs.windows(2).all(|w| w[1] == w[0] + 1), "consecutive scans, none lost: {seqs:?}");
+        assert!(scans["beams"].as_array().unwrap().iter().all(|b| b == 541));
+        assert!(scans["vehicles"].as_array().unwrap().iter().all(|v| v == 0));
+        // The scanner's own counter agrees: scans published between its first and last recorded
+        // heartbeat = scans recorded with stamps in that interval (±1 at the interval's ends).
+        let status: Vec<(u64, u64)> = serde_json::from_value(py["scanner_status"].clone()).unwrap();
+        let (first, last) = (status[0], *status.last().unwrap());
+        let published = last.1 - first.1;
+        let times: Vec<u64> = scans["log_times"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
+        let recorded = times.iter().filter(|&&t| t > first.0 && t <= last.0).count() as u64;
+        assert!(published.abs_diff(recorded) <= 1, "scanner counted {published} scans, the recording holds {recorded}");
+    }
+
+    // In-process replay: the same recording twice gives the same detections, bit for bit.
+    let replay = |json: &Path| {
+        let out = swarm().args(["replay", "--in-process", "--max", "--json"]).arg(json).arg(&file).output().unwrap();
+        assert!(out.status.success(), "replay: {}", String::from_utf8_lossy(&out.stderr));
+        eprintln!("{}", String::from_utf8_lossy(&out.stdout));
+        std::fs::read(json).unwrap()
+    };
+    let first = replay(&dir.join("a.jsonl"));
+    let second = replay(&dir.join("b.jsonl"));
+    assert_eq!(first, second, "two in-process replays differ");
+    let in_process: Vec<DetectionSet> =
+        first.split(|&b| b == b'\n').filter(|l| !l.is_empty()).map(|l| serde_json::from_slice(l).unwrap()).collect();
+    assert_eq!(in_process.len() as u64, table[&topics::scan(0, 0)][1], "one detection set per ego scan");
+    assert!(in_process.iter().map(|s| s.detections.len()).sum::<usize>() > in_process.len(), "vehicles are detected");
+    instance.stop();
+
+    // Process replay into a fresh instance: the stages give the in-process detections (the
+    // foreign points are re-based onto the ego pose in f32 there: equal within 1 µm).
+    let replay_prefix = unique_prefix("rep");
+    let mut child = swarm().args(["replay", "--prefix", &replay_prefix]).arg(&file).stdout(Stdio::null()).spawn().unwrap();
+    let observer_prefix = replay_prefix.clone();
+    let observer = std::thread::spawn(move || {
+        let rt = Runtime::new(&observer_prefix, "test-observer").unwrap();
+        let sub = rt.subscriber::<DetectionSet>(topics::DETECTIONS).unwrap();
+        let end = Instant::now() + Duration::from_secs(9);
+        let mut out = Vec::new();
+        while Instant::now() < end {
+            if let Some(d) = sub.receive_timeout(Duration::from_millis(100)).unwrap() {
+                out.push(*d);
+            }
+        }
+        out
+    });
+    let through_stages = observer.join().unwrap();
+    assert!(child.wait().unwrap().success());
+    let by_sequence: BTreeMap<u64, &DetectionSet> = in_process.iter().map(|s| (s.header.sequence, s)).collect();
+    let mut equal = 0;
+    for s in &through_stages {
+        let e = by_sequence[&s.header.sequence];
+        let same = s.merged_scans == e.merged_scans
+            && s.detections.len() == e.detections.len()
+            && s.detections.iter().all(|d| {
+                e.detections.iter().any(|x| {
+                    (d.pose.x - x.pose.x).hypot(d.pose.y - x.pose.y) < 1e-6
+                        && d.contributors == x.contributors
+                        && d.loaded == x.loaded
+                })
+            });
+        equal += same as usize;
+    }
+    eprintln!("process replay: {} sets, {equal} equal to the in-process replay", through_stages.len());
+    assert!(through_stages.len() as f64 >= 0.7 * in_process.len() as f64, "{} sets", through_stages.len());
+    // A foreign scan that came in after the hold ended changes a set (and the next one's track
+    // memory): the documented arrival dependence. On an idle machine all are equal.
+    assert!(equal as f64 >= 0.9 * through_stages.len() as f64, "{equal} of {} sets equal", through_stages.len());
+    let _ = swarm_runtime::cleanup_instance(&replay_prefix);
+    drop(instance);
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+    assert!(leftovers(&replay_prefix).is_empty(), "{:?}", leftovers(&replay_prefix));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_recorder_killed_with_sigkill_leaves_a_readable_file() {
+    let prefix = unique_prefix("kill");
+    let mut instance = Instance::start(&prefix, None, 30.0);
+    instance.wait_running(Duration::from_secs(10));
+    let dir = temp_dir("kill");
+    let file = dir.join("cut.mcap");
+    let mut recorder =
+        swarm().args(["record", "--prefix", &prefix, "-o"]).arg(&file).stdout(Stdio::null()).spawn().unwrap();
+    std::thread::sleep(Duration::from_millis(3500));
+    recorder.kill().unwrap(); // SIGKILL: no summary, no footer, maybe half a chunk
+    recorder.wait().unwrap();
+    let recording = swarm_record::Recording::read(&file).unwrap();
+    // Chunks close at least every second: ≥ 2 s of the run are in the file.
+    let scans = recording.messages.iter().filter(|m| m.topic == topics::scan(0, 0)).count();
+    assert!(scans >= 40, "{scans} ego scans readable");
+    for m in &recording.messages {
+        if m.topic == topics::DETECTIONS {
+            swarm_record::decode::<DetectionSet>(&m.data).unwrap();
+        }
+    }
+    if let Some(py) = python_reads(&file) {
+        assert_eq!(py["footer"], false);
+        let total: u64 = py["counts"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).sum();
+        assert_eq!(total, recording.messages.len() as u64, "both readers read the same messages");
+    }
+    instance.stop();
+    drop(instance);
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn topics_echo_and_hz_show_a_running_instance() {
+    let prefix = unique_prefix("tools");
+    let mut instance = Instance::start(&prefix, None, 30.0);
+    instance.wait_running(Duration::from_secs(10));
+    let out = swarm().args(["topics", "--json", "--window", "2", "--prefix", &prefix]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let rows: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+    let row = |t: &str| rows.iter().find(|r| r["topic"] == t).unwrap_or_else(|| panic!("{t} listed: {rows:?}")).clone();
+    let scan = row(&topics::scan(0, 0));
+    assert_eq!(scan["kind"], "LaserScan");
+    assert_eq!(scan["publishers"], 1);
+    assert_eq!(scan["subscribers"], 1, "transform; the tool does not count itself");
+    let rate = scan["rate_hz"].as_f64().unwrap();
+    assert!((15.0..=30.0).contains(&rate), "{rate} Hz");
+    assert_eq!(row(topics::POINTS)["subscribers"], 3, "segment, classify, detect");
+    assert_eq!(row(&topics::status("detect"))["kind"], "StageStatus");
+
+    let out = swarm().args(["hz", &topics::scan(1, 0), "--count", "30", "--prefix", &prefix]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    let last = text.lines().last().expect("hz prints a line a second");
+    let hz: f64 = last.split_whitespace().nth(2).unwrap().parse().unwrap();
+    assert!((15.0..=30.0).contains(&hz), "{last}");
+
+    let out = swarm().args(["echo", topics::DETECTIONS, "--json", "--count", "3", "--prefix", &prefix]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let lines: Vec<DetectionSet> =
+        String::from_utf8_lossy(&out.stdout).lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines.len(), 3);
+    assert!(lines.iter().all(|s| s.header.vehicle_id == 0));
+    assert!(lines.windows(2).all(|w| w[1].header.sequence > w[0].header.sequence));
+    let out = swarm().args(["echo", topics::DETECTIONS, "--count", "1", "--prefix", &prefix]).output().unwrap();
+    assert!(String::from_utf8_lossy(&out.stdout).starts_with("DetectionSet | v0 s0 seq "));
+
+    let out = swarm().args(["echo", "no/such/topic", "--count", "1", "--prefix", &prefix]).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no topic \"no/such/topic\""));
+    let nobody = unique_prefix("nobody");
+    let out = swarm().args(["topics", "--prefix", &nobody]).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no topics"), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(leftovers(&nobody).is_empty(), "{:?}", leftovers(&nobody));
+
+    instance.stop();
+    drop(instance);
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+}

@@ -27,6 +27,23 @@ pub struct BenchOptions {
     pub stress: bool,
     /// Vehicle configuration (default: the built-in one); its scheduling section applies.
     pub config: Option<String>,
+    /// Measure the pipeline a second time with `swarm record` recording every topic.
+    pub record: bool,
+}
+
+/// The pipeline measured with the recorder attached.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RecordedRun {
+    /// Stamp → detections received, with the recorder running.
+    pub processes: Latency,
+    /// Ego scans without a detection set.
+    pub dropped_scans: u64,
+    /// Ego scans expected.
+    pub expected_scans: u64,
+    /// Recording size per second of the run.
+    pub bytes_per_s: f64,
+    /// Messages the recorder dropped or missed (overflow + lost).
+    pub recorder_dropped: u64,
 }
 
 /// Latency summary (µs).
@@ -68,6 +85,8 @@ pub struct BenchReport {
     pub expected_scans: u64,
     /// Whether stress-ng ran.
     pub stressed: bool,
+    /// The same pipeline again with the recorder (`--record`).
+    pub recorded: Option<RecordedRun>,
 }
 
 struct KillOnDrop(Child);
@@ -98,10 +117,11 @@ pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Er
 
     let warmup = Duration::from_secs(3);
     let total = options.duration + warmup + Duration::from_secs(1);
+    let runs = 1 + options.record as u64; // stress-ng covers both runs with --record
     let stress = if options.stress {
         Some(KillOnDrop(
             Command::new("stress-ng")
-                .args(["--cpu", "2", "--timeout", &format!("{}s", total.as_secs() + 2)])
+                .args(["--cpu", "2", "--timeout", &format!("{}s", runs * total.as_secs() + 4)])
                 .stdout(Stdio::null())
                 .stderr(Stdio::null())
                 .spawn()
@@ -110,50 +130,16 @@ pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Er
     } else {
         None
     };
-    let exe = std::env::current_exe()?;
-    let supervisor = KillOnDrop(
-        Command::new(exe)
-            .args(["run", "--prefix", &prefix, "--duration", &total.as_secs_f64().to_string(), "--config"])
-            .arg(&path)
-            .stdout(Stdio::null())
-            .spawn()?,
-    );
-    let runtime = Runtime::new(&prefix, "bench")?;
-    let detections = runtime.subscriber::<DetectionSet>(topics::DETECTIONS)?;
-    let started = Instant::now();
-    let mut latencies = Vec::new();
-    let (mut first, mut last) = (None::<u64>, 0u64);
-    let mut received = 0u64;
-    let mut realtime = false;
-    while started.elapsed() < warmup + options.duration {
-        let Some(d) = detections.receive_timeout(Duration::from_millis(200))? else { continue };
-        if started.elapsed() < warmup {
-            if !realtime {
-                // The bench's own subscriber is the last hop: it runs with the detect stage's
-                // scheduling (once the pipeline is up), or under load its wake-up would be
-                // measured instead of the pipeline's.
-                if let Some(s) = cfg.scheduling.get("detect") {
-                    crate::supervisor::apply_scheduling("bench", 0, s);
-                }
-                realtime = true;
-            }
-            continue;
-        }
-        let now = swarm_schemas::host_now_ns();
-        latencies.push((now - d.header.stamp.ns) as f64 / 1e3);
-        first.get_or_insert(d.header.sequence);
-        last = last.max(d.header.sequence);
-        received += 1;
-    }
-    drop(detections);
-    drop(runtime);
-    drop(supervisor);
-    let _ = swarm_runtime::cleanup_instance(&prefix);
+    let measured = measure_pipeline(&prefix, &path, &cfg, warmup, options.duration, None)?;
+    let recorded = if options.record {
+        let file = dir.join("bench.mcap");
+        let with = measure_pipeline(&format!("{prefix}r_"), &path, &cfg, warmup, options.duration, Some(&file))?;
+        Some(with)
+    } else {
+        None
+    };
     let _ = std::fs::remove_dir_all(&dir);
-    let expected = first.map_or(0, |f| last - f + 1);
-    if received == 0 {
-        return Err("no detections arrived from the pipeline (its log is on stderr)".into());
-    }
+    let (latencies, received, expected) = (measured.latencies, measured.received, measured.expected);
 
     // The baseline runs under the same load (stress-ng keeps running until it is done).
 
@@ -189,7 +175,116 @@ pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Er
         dropped_scans: expected.saturating_sub(received),
         expected_scans: expected,
         stressed: options.stress,
+        recorded: recorded.map(|r| RecordedRun {
+            dropped_scans: r.expected.saturating_sub(r.received),
+            expected_scans: r.expected,
+            bytes_per_s: r.recording_bytes as f64 / r.seconds,
+            recorder_dropped: r.recorder_dropped,
+            processes: Latency::of(r.latencies),
+        }),
     })
+}
+
+struct Measured {
+    latencies: Vec<f64>,
+    received: u64,
+    expected: u64,
+    recording_bytes: u64,
+    recorder_dropped: u64,
+    seconds: f64,
+}
+
+/// One `swarm run` of the pipeline in instance `prefix`, with `swarm record` into `record` if given.
+fn measure_pipeline(
+    prefix: &str,
+    path: &std::path::Path,
+    cfg: &crate::supervisor::config::VehicleConfig,
+    warmup: Duration,
+    duration: Duration,
+    record: Option<&std::path::Path>,
+) -> Result<Measured, Box<dyn std::error::Error>> {
+    let total = duration + warmup + Duration::from_secs(1);
+    let exe = std::env::current_exe()?;
+    let supervisor = KillOnDrop(
+        Command::new(exe)
+            .args(["run", "--prefix", prefix, "--duration", &total.as_secs_f64().to_string(), "--config"])
+            .arg(&path)
+            .stdout(Stdio::null())
+            .spawn()?,
+    );
+    let recorder = match record {
+        Some(file) => Some((
+            Command::new(std::env::current_exe()?)
+                .args(["record", "--prefix", prefix, "-o"])
+                .arg(file)
+                .stdout(Stdio::piped())
+                .spawn()?,
+            file.to_path_buf(),
+        )),
+        None => None,
+    };
+    let runtime = Runtime::new(prefix, "bench")?;
+    let detections = runtime.subscriber::<DetectionSet>(topics::DETECTIONS)?;
+    let started = Instant::now();
+    let mut latencies = Vec::new();
+    let (mut first, mut last) = (None::<u64>, 0u64);
+    let mut received = 0u64;
+    let mut realtime = false;
+    while started.elapsed() < warmup + duration {
+        let Some(d) = detections.receive_timeout(Duration::from_millis(200))? else { continue };
+        if started.elapsed() < warmup {
+            if !realtime {
+                // The bench's own subscriber is the last hop: it runs with the detect stage's
+                // scheduling (once the pipeline is up), or under load its wake-up would be
+                // measured instead of the pipeline's.
+                if let Some(s) = cfg.scheduling.get("detect") {
+                    crate::supervisor::apply_scheduling("bench", 0, s);
+                }
+                realtime = true;
+            }
+            continue;
+        }
+        let now = swarm_schemas::host_now_ns();
+        latencies.push((now - d.header.stamp.ns) as f64 / 1e3);
+        first.get_or_insert(d.header.sequence);
+        last = last.max(d.header.sequence);
+        received += 1;
+    }
+    drop(detections);
+    drop(runtime);
+    drop(supervisor);
+    let (recording_bytes, recorder_dropped) = match recorder {
+        Some(r) => finish_recorder(r)?,
+        None => (0, 0),
+    };
+    let _ = swarm_runtime::cleanup_instance(prefix);
+    let expected = first.map_or(0, |f| last - f + 1);
+    if received == 0 {
+        return Err("no detections arrived from the pipeline (its log is on stderr)".into());
+    }
+
+    Ok(Measured { latencies, received, expected, recording_bytes, recorder_dropped, seconds: duration.as_secs_f64() })
+}
+
+/// Stops the recorder (SIGTERM), returns the recording's size and what it dropped.
+fn finish_recorder((child, file): (Child, std::path::PathBuf)) -> Result<(u64, u64), Box<dyn std::error::Error>> {
+    // SAFETY: signalling our own child.
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGTERM);
+    }
+    let out = child.wait_with_output()?;
+    if !out.status.success() {
+        return Err(format!("the recorder failed: {}", String::from_utf8_lossy(&out.stdout)).into());
+    }
+    // Its table: topic received written overflow lost bytes.
+    let dropped = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            Some(f.get(3)?.parse::<u64>().ok()? + f.get(4)?.parse::<u64>().ok()?)
+        })
+        .sum();
+    Ok((std::fs::metadata(&file)?.len(), dropped))
 }
 
 impl BenchReport {
@@ -208,5 +303,16 @@ impl BenchReport {
             self.dropped_scans,
             self.expected_scans
         );
+        if let Some(r) = &self.recorded {
+            row("processes + recorder", &r.processes);
+            println!(
+                "p50 with / without the recorder: {:.3}; dropped scans: {} of {}; recording {:.0} kB/s, {} messages dropped by the recorder",
+                r.processes.p50_us / self.processes.p50_us,
+                r.dropped_scans,
+                r.expected_scans,
+                r.bytes_per_s / 1e3,
+                r.recorder_dropped
+            );
+        }
     }
 }

@@ -83,6 +83,9 @@ enum Command {
         /// Write the report as JSON to this file.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Measure the pipeline a second time with `swarm record` recording every topic.
+        #[arg(long)]
+        record: bool,
     },
     /// Show the stages of a running instance: pid, state, restarts, rates, latency, gate counts.
     Status {
@@ -114,6 +117,9 @@ enum Command {
         /// Messages buffered between receiving and writing; beyond, messages are dropped and counted.
         #[arg(long, default_value_t = 256)]
         queue: usize,
+        /// Nice value of the recorder (0–19): the pipeline's stages come first on a busy CPU.
+        #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(i32).range(0..=19))]
+        nice: i32,
     },
     /// Replay a recording's scans: through a fresh process pipeline (default), or through the
     /// chain in one process (`--in-process`, deterministic).
@@ -496,7 +502,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             let options = swarm::supervisor::RunOptions { duration: duration.map(std::time::Duration::from_secs_f64), prefix };
             swarm::supervisor::run(&cfg, &options)
         }
-        Command::Record { prefix, output, duration, topics, max_file_mb, max_file_s, queue } => {
+        Command::Record { prefix, output, duration, topics, max_file_mb, max_file_s, queue, nice } => {
             let signals = swarm::TerminationSignals::block()?;
             let options = swarm::record::RecordOptions {
                 prefix,
@@ -506,6 +512,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 max_file_bytes: max_file_mb.map(|mb| (mb * 1e6) as u64),
                 max_file_duration: max_file_s.map(std::time::Duration::from_secs_f64),
                 queue,
+                nice,
             };
             let report = swarm::record::record(&options, Some(&signals))?;
             report.print();
@@ -657,12 +664,13 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             }
             Ok(())
         }
-        Command::Bench { duration, stress, config, json } => {
+        Command::Bench { duration, stress, config, json, record } => {
             let config = match config {
                 Some(p) => Some(std::fs::read_to_string(&p).map_err(|e| format!("cannot read {}: {e}", p.display()))?),
                 None => None,
             };
-            let options = swarm::bench::BenchOptions { duration: std::time::Duration::from_secs_f64(duration), stress, config };
+            let options =
+                swarm::bench::BenchOptions { duration: std::time::Duration::from_secs_f64(duration), stress, config, record };
             let report = swarm::bench::run(&options)?;
             report.print();
             if let Some(path) = json {

@@ -35,6 +35,9 @@ pub struct RecordOptions {
     pub max_file_duration: Option<Duration>,
     /// Buffers between receiving and writing (messages).
     pub queue: usize,
+    /// Nice value of the recorder's threads (0–19): the stages come first on a busy CPU; the
+    /// recorder's lag is absorbed by its queue (iceoryx2's per-subscriber buffer and `queue`).
+    pub nice: i32,
 }
 
 /// Per-topic figures of a recording session.

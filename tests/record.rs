@@ -182,8 +182,7 @@ fn a_recorder_killed_with_sigkill_leaves_a_readable_file() {
     instance.wait_running(Duration::from_secs(10));
     let dir = temp_dir("kill");
     let file = dir.join("cut.mcap");
-    let mut recorder =
-        swarm().args(["record", "--prefix", &prefix, "-o"]).arg(&file).stdout(Stdio::null()).spawn().unwrap();
+    let mut recorder = swarm().args(["record", "--prefix", &prefix, "-o"]).arg(&file).stdout(Stdio::null()).spawn().unwrap();
     std::thread::sleep(Duration::from_millis(3500));
     recorder.kill().unwrap(); // SIGKILL: no summary, no footer, maybe half a chunk
     recorder.wait().unwrap();

@@ -16,6 +16,7 @@ pub mod replay;
 pub mod supervisor;
 pub mod tap;
 pub mod topic_tools;
+pub mod view;
 
 /// `[x0, y0, x1, y1]` segments as the verifier's map type.
 pub fn map_segments(segments: &[[f64; 4]]) -> Vec<swarm_detect::MapSegment> {

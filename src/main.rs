@@ -145,6 +145,33 @@ enum Command {
         #[arg(long)]
         prefix: Option<String>,
     },
+    /// Serve a running instance live to Foxglove (WebSocket protocol, well-known schemas, map
+    /// frame): scans, transforms, points, lines, candidates, verified vehicles, status as JSON.
+    View {
+        /// iceoryx2 resource prefix of the instance.
+        #[arg(long, default_value = swarm_runtime::DEFAULT_PREFIX)]
+        prefix: String,
+        /// Address to serve on (port 0: any free port; the bound one is printed).
+        #[arg(long, default_value = "127.0.0.1:8765")]
+        listen: String,
+        /// Stop after this many seconds.
+        #[arg(long, value_parser = positive_seconds)]
+        duration: Option<f64>,
+        /// Vehicle configuration (for the outlines drawn); default: the built-in.
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Convert a recording (`swarm record`) into MCAP with Foxglove's well-known schemas.
+    ExportFoxglove {
+        /// The recording.
+        input: PathBuf,
+        /// The Foxglove MCAP file to write.
+        #[arg(long, short)]
+        output: PathBuf,
+        /// Vehicle configuration (for the outlines drawn); default: the built-in.
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
     /// List the topics of a running instance: type, publishers, subscribers, rate.
     Topics {
         /// iceoryx2 resource prefix of the instance.
@@ -567,6 +594,27 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             // The stages idle after the last scan; the run ends shortly after it.
             let duration = std::time::Duration::from_secs_f64(swarm::replay::span_s(&scans) / rate + 2.0);
             swarm::supervisor::run(&replay, &swarm::supervisor::RunOptions { duration: Some(duration), prefix })
+        }
+        Command::View { prefix, listen, duration, config } => {
+            use std::io::Write;
+            let cfg = load_vehicle_config(config.as_deref())?;
+            let (host, port) = listen.rsplit_once(':').ok_or_else(|| format!("--listen {listen:?}: want HOST:PORT"))?;
+            let port: u16 = port.parse().map_err(|e| format!("--listen {listen:?}: {e}"))?;
+            let signals = swarm::TerminationSignals::block()?;
+            let end = duration.map(|d| std::time::Instant::now() + std::time::Duration::from_secs_f64(d));
+            let sent = swarm::view::serve(&prefix, host, port, cfg.classify, end, Some(&signals), |port| {
+                println!("foxglove: ws://{host}:{port} (Foxglove: Open connection → Foxglove WebSocket)");
+            })?;
+            // stdout may be gone (a pipe whose reader ended): the summary is not worth a failure.
+            let _ = writeln!(std::io::stdout(), "{sent} messages served");
+            Ok(())
+        }
+        Command::ExportFoxglove { input, output, config } => {
+            let cfg = load_vehicle_config(config.as_deref())?;
+            let files = swarm::replay::recording_files(&input)?;
+            let n = swarm::view::export(&files, &output, cfg.classify)?;
+            println!("{n} messages written to {}", output.display());
+            Ok(())
         }
         Command::Topics { prefix, window, json } => {
             let rows = swarm::topic_tools::topics(&prefix, std::time::Duration::from_secs_f64(window))?;

@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 use swarm_record::{RecordingWriter, WriterOptions};
 use swarm_runtime::{FleetClock, Runtime};
 
-use crate::tap::{self, Tap};
+use crate::tap;
 
 /// What to record.
 #[derive(Debug, Clone)]
@@ -133,91 +133,36 @@ fn record_in(
 
     let started = Instant::now();
     let end = options.duration.map(|d| started + d);
-    let mut taps: Vec<Tap> = Vec::new();
-    let mut names: Vec<Arc<str>> = Vec::new();
+    let mut names: BTreeMap<String, Arc<str>> = BTreeMap::new();
     let mut report = RecordReport::default();
     let mut last_sequence: BTreeMap<String, u64> = BTreeMap::new();
-    // Every message is encoded into `scratch`, which then trades places with a pool buffer.
-    let mut scratch = Vec::with_capacity(8 * 1024);
-    let mut next_scan = Instant::now();
-    let mut seen_publishers = false;
-    let mut failure = None;
-    'record: loop {
-        let now = Instant::now();
-        if end.is_some_and(|e| now >= e) || signals.is_some_and(|s| s.pending()) {
-            break;
-        }
-        if now >= next_scan {
-            next_scan = now + Duration::from_secs(1);
-            let topics = match tap::pipeline_topics(runtime) {
-                Ok(t) => t,
-                Err(e) => {
-                    failure = Some(e);
-                    break;
-                }
-            };
-            // The instance has ended when no stage publishes on any topic any more (a restarting
-            // stage leaves its topics for a moment, never all of them).
-            let publishing = match tap::publishers(runtime, &taps) {
-                Ok(n) => n > 0,
-                Err(e) => {
-                    failure = Some(e);
-                    break;
-                }
-            };
-            if seen_publishers && !publishing {
-                break;
+    let result = tap::follow_all(runtime, &options.topics, end, signals, |t, cdr, tapped| {
+        let counts = match report.topics.get_mut(&t.topic) {
+            Some(c) => c,
+            None => report.topics.entry(t.topic.clone()).or_default(),
+        };
+        counts.received += 1;
+        if let Some(seq) = tapped.sequence {
+            if let Some(last) = last_sequence.get(&t.topic) {
+                counts.lost += seq.saturating_sub(last + 1);
             }
-            seen_publishers |= publishing;
-            for (topic, _) in topics {
-                let wanted = options.topics.is_empty() || options.topics.iter().any(|p| tap::topic_matches(p, &topic));
-                if wanted && !taps.iter().any(|t| t.topic == topic) {
-                    taps.push(Tap::open(runtime, &topic)?);
-                    names.push(Arc::from(topic.as_str()));
-                    report.topics.entry(topic).or_default();
-                }
-            }
+            last_sequence.insert(t.topic.clone(), seq);
         }
-        // Remember the rings before draining: a message sent after the drain rings again.
-        let seen: Vec<u32> = taps.iter().map(|t| t.doorbell().rings()).collect();
-        for (t, name) in taps.iter_mut().zip(&names) {
-            loop {
-                let tapped = match t.next_cdr(&mut scratch) {
-                    Ok(Some(tapped)) => tapped,
-                    Ok(None) => break,
-                    Err(e) => {
-                        failure = Some(format!("{}: {e}", t.topic));
-                        break 'record;
-                    }
-                };
-                let counts = report.topics.get_mut(&*t.topic).expect("registered on open");
-                counts.received += 1;
-                if let Some(seq) = tapped.sequence {
-                    if let Some(last) = last_sequence.get(&t.topic) {
-                        counts.lost += seq.saturating_sub(last + 1);
-                    }
-                    last_sequence.insert(t.topic.clone(), seq);
-                }
-                let Ok(mut data) = pool.try_recv() else {
-                    counts.overflow += 1;
-                    continue;
-                };
-                std::mem::swap(&mut data, &mut scratch);
-                let log_time_ns = tapped.stamp_ns.unwrap_or_else(|| clock.now().stamp.ns).max(0) as u64;
-                let publish_time_ns = swarm_schemas::host_now_ns().max(0) as u64;
-                if to_writer.send(Filled { topic: name.clone(), log_time_ns, publish_time_ns, data }).is_err() {
-                    break 'record; // the writer failed; its error is reported below
-                }
-            }
-        }
-        // Woken by a message, the next topic scan or the end; at least every 200 ms for signals.
-        let deadline = [Some(next_scan), end, Some(Instant::now() + Duration::from_millis(200))]
-            .into_iter()
-            .flatten()
-            .min()
-            .expect("at least one deadline");
-        tap::wait(&taps, &seen, deadline)?;
-    }
+        let Ok(mut data) = pool.try_recv() else {
+            counts.overflow += 1;
+            return Ok(());
+        };
+        data.clear();
+        data.extend_from_slice(cdr); // into a pool buffer of the same size: no allocation
+        let name = match names.get(&t.topic) {
+            Some(n) => n.clone(),
+            None => names.entry(t.topic.clone()).or_insert_with(|| Arc::from(t.topic.as_str())).clone(),
+        };
+        let log_time_ns = tapped.stamp_ns.unwrap_or_else(|| clock.now().stamp.ns).max(0) as u64;
+        let publish_time_ns = swarm_schemas::host_now_ns().max(0) as u64;
+        to_writer.send(Filled { topic: name, log_time_ns, publish_time_ns, data }).map_err(|_| "the writer stopped".to_string())
+    });
+    let failure = result.err();
     drop(to_writer);
     let writer = writer_thread.join().map_err(|_| "the writer thread panicked".to_string())??;
     let written = writer.counts().clone();

@@ -177,6 +177,56 @@ pub fn publishers(runtime: &Runtime, taps: &[Tap]) -> Result<usize, String> {
     Ok(n)
 }
 
+/// Follows every topic of the instance that matches `patterns` (all when empty), picking up new
+/// topics once a second, and calls `on` with each message as CDR, until `end`, a signal, or the
+/// instance ends (no publisher left on any followed topic).
+pub fn follow_all(
+    runtime: &Runtime,
+    patterns: &[String],
+    end: Option<std::time::Instant>,
+    signals: Option<&crate::TerminationSignals>,
+    mut on: impl FnMut(&Tap, &[u8], Tapped) -> Result<(), String>,
+) -> Result<(), String> {
+    use std::time::{Duration, Instant};
+    let mut taps: Vec<Tap> = Vec::new();
+    let mut buffer = Vec::with_capacity(8 * 1024);
+    let mut next_scan = Instant::now();
+    let mut seen_publishers = false;
+    loop {
+        let now = Instant::now();
+        if end.is_some_and(|e| now >= e) || signals.is_some_and(|s| s.pending()) {
+            return Ok(());
+        }
+        if now >= next_scan {
+            next_scan = now + Duration::from_secs(1);
+            for (topic, _) in pipeline_topics(runtime)? {
+                let wanted = patterns.is_empty() || patterns.iter().any(|p| topic_matches(p, &topic));
+                if wanted && !taps.iter().any(|t| t.topic == topic) {
+                    taps.push(Tap::open(runtime, &topic)?);
+                }
+            }
+            // The instance has ended when no stage publishes on any topic any more (a restarting
+            // stage leaves its topics for a moment, never all of them).
+            let publishing = publishers(runtime, &taps)? > 0;
+            if seen_publishers && !publishing {
+                return Ok(());
+            }
+            seen_publishers |= publishing;
+        }
+        // Remember the rings before draining: a message sent after the drain rings again.
+        let seen: Vec<u32> = taps.iter().map(|t| t.doorbell().rings()).collect();
+        for t in taps.iter_mut() {
+            while let Some(tapped) = t.next_cdr(&mut buffer).map_err(|e| format!("{}: {e}", t.topic))? {
+                on(t, &buffer, tapped)?;
+            }
+        }
+        // Woken by a message, the next topic scan or the end; at least every 200 ms for signals.
+        let deadline =
+            [Some(next_scan), end, Some(Instant::now() + Duration::from_millis(200))].into_iter().flatten().min().unwrap();
+        wait(&taps, &seen, deadline)?;
+    }
+}
+
 /// `pattern` matches `topic`: equal, or a prefix when it ends with `*` (`v*`, `status/*`).
 pub fn topic_matches(pattern: &str, topic: &str) -> bool {
     match pattern.strip_suffix('*') {

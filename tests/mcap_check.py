@@ -31,11 +31,15 @@ with open(path, "rb") as f:
                     "schema_encoding": s.encoding,
                     "message_encoding": record.message_encoding,
                 }
-                decoders[record.id] = (record.topic, factory.decoder_for(record.message_encoding, s))
+                # Foxglove exports (protobuf, json) are counted; this project's own CDR is decoded.
+                decoder = factory.decoder_for(record.message_encoding, s) if record.message_encoding == "cdr" else None
+                decoders[record.id] = (record.topic, decoder)
             elif isinstance(record, Message):
                 topic, decode = decoders[record.channel_id]
-                msg = decode(record.data)
                 counts[topic] = counts.get(topic, 0) + 1
+                if decode is None:
+                    continue
+                msg = decode(record.data)
                 if topic.endswith("/scan"):
                     entry = scans.setdefault(topic, {"vehicles": [], "beams": [], "sequences": [], "log_times": []})
                     entry["vehicles"].append(msg.header.vehicle_id)

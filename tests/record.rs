@@ -127,6 +127,23 @@ fn a_recorded_run_reads_back_everywhere_and_replays_the_same_detections() {
         first.split(|&b| b == b'\n').filter(|l| !l.is_empty()).map(|l| serde_json::from_slice(l).unwrap()).collect();
     assert_eq!(in_process.len() as u64, table[&topics::scan(0, 0)][1], "one detection set per ego scan");
     assert!(in_process.iter().map(|s| s.detections.len()).sum::<usize>() > in_process.len(), "vehicles are detected");
+    // The same recording in Foxglove's schemas: every message converted, read by Python.
+    let exported = dir.join("foxglove.mcap");
+    let out = swarm().args(["export-foxglove", "-o"]).arg(&exported).arg(&file).output().unwrap();
+    assert!(out.status.success(), "export: {}", String::from_utf8_lossy(&out.stderr));
+    if let Some(py) = python_reads(&exported) {
+        let schema = |t: &str| py["channels"][t]["schema"].as_str().unwrap_or("missing").to_string();
+        assert_eq!(schema("/v0/s0/scan"), "foxglove.LaserScan");
+        assert_eq!(schema("/tf"), "foxglove.FrameTransforms");
+        assert_eq!(schema("/ego/points"), "foxglove.PointCloud");
+        assert_eq!(schema("/ego/detections"), "foxglove.SceneUpdate");
+        assert_eq!(py["channels"]["/status/detect"]["message_encoding"], "json");
+        assert_eq!(py["counts"]["/v0/s0/scan"].as_u64(), Some(table[&topics::scan(0, 0)][1]));
+        assert_eq!(py["counts"]["/ego/detections"].as_u64(), Some(table[topics::DETECTIONS][1]));
+        // One transform message per raw scan of every vehicle.
+        let scans: u64 = (0..3).map(|v| table[&topics::scan(v, 0)][1]).sum();
+        assert_eq!(py["counts"]["/tf"].as_u64(), Some(scans));
+    }
     instance.stop();
 
     // Process replay into a fresh instance: the stages give the in-process detections (the
@@ -250,6 +267,96 @@ fn topics_echo_and_hz_show_a_running_instance() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("no topics"), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(leftovers(&nobody).is_empty(), "{:?}", leftovers(&nobody));
 
+    instance.stop();
+    drop(instance);
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+}
+
+#[test]
+fn a_foxglove_client_sees_scans_transforms_detections_and_status_live() {
+    use std::io::BufRead;
+    use tungstenite::client::IntoClientRequest;
+    use tungstenite::Message;
+    let prefix = unique_prefix("view");
+    let mut instance = Instance::start(&prefix, None, 40.0);
+    instance.wait_running(Duration::from_secs(10));
+    let mut view = swarm()
+        .args(["view", "--prefix", &prefix, "--listen", "127.0.0.1:0", "--duration", "30"])
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = String::new();
+    let mut view_out = std::io::BufReader::new(view.stdout.take().unwrap());
+    view_out.read_line(&mut first).unwrap();
+    let url = first.split_whitespace().nth(1).unwrap_or_else(|| panic!("no address in {first:?}")).to_string();
+    let mut request = url.as_str().into_client_request().unwrap();
+    request.headers_mut().insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+    let (mut ws, response) = tungstenite::connect(request).unwrap();
+    assert_eq!(response.headers()["sec-websocket-protocol"], "foxglove.sdk.v1");
+    if let tungstenite::stream::MaybeTlsStream::Plain(s) = ws.get_mut() {
+        s.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+    }
+    // Channels are advertised as the view creates them (on their first message).
+    let wanted = ["/v0/s0/scan", "/tf", "/ego/detections", "/ego/candidates", "/status/detect"];
+    let mut channels: BTreeMap<String, (u64, String)> = BTreeMap::new();
+    let deadline = Instant::now() + Duration::from_secs(15);
+    while !wanted.iter().all(|w| channels.contains_key(*w)) {
+        assert!(Instant::now() < deadline, "advertised: {channels:?}");
+        if let Message::Text(text) = ws.read().unwrap() {
+            let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+            if v["op"] == "advertise" {
+                for c in v["channels"].as_array().unwrap() {
+                    let schema = c["schemaName"].as_str().unwrap().to_string();
+                    channels.insert(c["topic"].as_str().unwrap().into(), (c["id"].as_u64().unwrap(), schema));
+                }
+            }
+        }
+    }
+    assert_eq!(channels["/v0/s0/scan"].1, "foxglove.LaserScan");
+    assert_eq!(channels["/tf"].1, "foxglove.FrameTransforms");
+    assert_eq!(channels["/ego/detections"].1, "foxglove.SceneUpdate");
+    let subscriptions: Vec<serde_json::Value> =
+        wanted.iter().enumerate().map(|(i, w)| serde_json::json!({"id": i, "channelId": channels[*w].0})).collect();
+    ws.send(Message::text(serde_json::json!({"op": "subscribe", "subscriptions": subscriptions}).to_string())).unwrap();
+
+    use foxglove::Decode;
+    let mut seen = [false; 5];
+    let deadline = Instant::now() + Duration::from_secs(15);
+    while !seen.iter().all(|&s| s) {
+        assert!(Instant::now() < deadline, "decoded so far: {seen:?}");
+        let Message::Binary(frame) = ws.read().unwrap() else { continue };
+        assert_eq!(frame[0], 0x01, "message data");
+        let sub = u32::from_le_bytes(frame[1..5].try_into().unwrap()) as usize;
+        let log_time = u64::from_le_bytes(frame[5..13].try_into().unwrap());
+        assert!(log_time > 1_600_000_000_000_000_000, "fleet time as log time");
+        let payload = &frame[13..];
+        seen[sub] |= match wanted[sub] {
+            "/v0/s0/scan" => {
+                let s = foxglove::messages::LaserScan::decode(payload).unwrap();
+                assert_eq!(s.frame_id, "v0/s0");
+                s.ranges.len() == 541
+            }
+            "/tf" => {
+                let t = foxglove::messages::FrameTransforms::decode(payload).unwrap();
+                t.transforms.iter().any(|t| t.parent_frame_id == "map" && t.child_frame_id == "v0")
+            }
+            "/ego/detections" => {
+                let u = foxglove::messages::SceneUpdate::decode(payload).unwrap();
+                let e = &u.entities[0];
+                !e.cubes.is_empty() && e.texts.iter().all(|t| t.text.contains(" id ") && t.text.contains(" by ["))
+            }
+            "/ego/candidates" => !foxglove::messages::SceneUpdate::decode(payload).unwrap().entities.is_empty(),
+            _ => serde_json::from_slice::<serde_json::Value>(payload).unwrap()["pid"].as_u64().unwrap() > 0,
+        };
+    }
+    let _ = ws.close(None);
+    unsafe {
+        libc::kill(view.id() as i32, libc::SIGTERM);
+    }
+    assert!(view.wait().unwrap().success());
+    let mut last = String::new();
+    view_out.read_line(&mut last).unwrap();
+    assert!(last.ends_with("messages served\n"), "{last:?}");
     instance.stop();
     drop(instance);
     assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));

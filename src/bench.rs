@@ -87,6 +87,9 @@ pub struct BenchReport {
     pub stressed: bool,
     /// The same pipeline again with the recorder (`--record`).
     pub recorded: Option<RecordedRun>,
+    /// Every latency sample (µs) per series, for `--plot`.
+    #[serde(skip)]
+    pub samples: Vec<(String, Vec<f64>)>,
 }
 
 struct KillOnDrop(Child);
@@ -169,7 +172,12 @@ pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Er
         baseline.push(t0.elapsed().as_secs_f64() * 1e6);
     }
     drop(stress);
+    let mut samples = vec![("processes".to_string(), latencies.clone()), ("in one process".to_string(), baseline.clone())];
+    if let Some(r) = &recorded {
+        samples.push(("processes + recorder".to_string(), r.latencies.clone()));
+    }
     Ok(BenchReport {
+        samples,
         processes: Latency::of(latencies),
         in_process: Latency::of(baseline),
         dropped_scans: expected.saturating_sub(received),
@@ -288,6 +296,13 @@ fn finish_recorder((child, file): (Child, std::path::PathBuf)) -> Result<(u64, u
 }
 
 impl BenchReport {
+    /// Draws the latency distributions into an SVG file.
+    pub fn plot(&self, path: &std::path::Path) -> Result<(), Box<dyn std::error::Error>> {
+        let series: Vec<(&str, &[f64])> = self.samples.iter().map(|(n, v)| (n.as_str(), v.as_slice())).collect();
+        let load = if self.stressed { "under stress-ng --cpu 2" } else { "idle" };
+        crate::plot::latency_svg(&format!("end-to-end latency, scan stamp → detections ({load})"), &series, path)
+    }
+
     /// Prints the report.
     pub fn print(&self) {
         let row = |name: &str, l: &Latency| {

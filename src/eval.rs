@@ -50,6 +50,8 @@ pub struct EvalOptions {
     /// sequence: scored instead of the in-process chain's fused detections. A scan missing here
     /// scores as a set without detections.
     pub external: Option<std::sync::Arc<BTreeMap<u64, Box<DetectionSet>>>>,
+    /// Keep a picture of this ego scan (sequence number) in [`EvalReport::picture`].
+    pub picture_scan: Option<u64>,
 }
 
 impl Default for EvalOptions {
@@ -64,6 +66,7 @@ impl Default for EvalOptions {
             static_map: true,
             first_scan: 0,
             external: None,
+            picture_scan: None,
         }
     }
 }
@@ -162,6 +165,9 @@ pub struct EvalReport {
     pub stage_us: BTreeMap<String, f64>,
     /// 99th percentile compute time per scan (µs).
     pub stage_p99_us: BTreeMap<String, f64>,
+    /// The ego frame asked for with [`EvalOptions::picture_scan`] (`swarm eval --svg`).
+    #[serde(skip)]
+    pub picture: Option<crate::plot::Scene>,
 }
 
 fn wrap(a: f64) -> f64 {
@@ -252,6 +258,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
     let mut position_errors = Vec::new();
     let mut heading_errors = Vec::new();
     let mut ego_candidates = 0u64;
+    let mut picture = None;
 
     let bar = options.progress.then(|| {
         let b = indicatif::ProgressBar::new(scans as u64);
@@ -507,6 +514,48 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
                 occluded_alone.add(alone.detections.iter().any(|d| matches(&d.pose, tr)));
             }
         }
+        if options.picture_scan == Some(k) {
+            let outline = |loaded: bool| if loaded { chain_config.classify.loaded } else { chain_config.classify.unloaded };
+            picture = Some(crate::plot::Scene {
+                title: format!("{name}: ego scan {k}, vehicle {ego_id} (ego frame)"),
+                half_side: grid_half,
+                map: map
+                    .iter()
+                    .map(|m| {
+                        let a = in_frame(&ego_pose, &Pose2::new(m.x0, m.y0, 0.0));
+                        let b = in_frame(&ego_pose, &Pose2::new(m.x1, m.y1, 0.0));
+                        [a.x, a.y, b.x, b.y]
+                    })
+                    .collect(),
+                points: chain
+                    .slots()
+                    .iter()
+                    .enumerate()
+                    .flat_map(|(i, s)| s.points.points.iter().map(move |p| (p.position.x as f64, p.position.y as f64, i)))
+                    .collect(),
+                candidates: chain
+                    .slots()
+                    .iter()
+                    .flat_map(|s| s.candidates.candidates.iter().map(|c| (c.pose, c.length as f64, c.width as f64)))
+                    .collect(),
+                detections: fused
+                    .detections
+                    .iter()
+                    .map(|d| {
+                        let o = outline(d.loaded != 0);
+                        (d.pose, o.length, o.width)
+                    })
+                    .collect(),
+                truths: truths
+                    .iter()
+                    .filter(|tr| tr.ego_beams + tr.foreign_beams >= options.min_beams)
+                    .map(|tr| {
+                        let f = tr.vehicle.footprint;
+                        (tr.local, f.length, f.width, fused.detections.iter().any(|d| matches(&d.pose, tr)))
+                    })
+                    .collect(),
+            });
+        }
         if let Some(b) = &bar {
             b.inc(1);
         }
@@ -540,6 +589,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         gate: gate_counts,
         stage_us,
         stage_p99_us,
+        picture,
     }
 }
 

@@ -51,6 +51,12 @@ enum Command {
         /// Give every peer a random scan phase (uniform over one period) from this seed.
         #[arg(long)]
         random_phases: Option<u64>,
+        /// Draw one ego frame (map, scans, candidates, verified vehicles, truth, misses) as SVG.
+        #[arg(long)]
+        svg: Option<PathBuf>,
+        /// The ego scan to draw (default: the middle one of the run).
+        #[arg(long, requires = "svg")]
+        svg_scan: Option<u64>,
     },
     /// Run the vehicle: every stage its own process, supervised (default: the simulated
     /// LivingLab vehicle 0 with two simulated peers).
@@ -86,6 +92,9 @@ enum Command {
         /// Measure the pipeline a second time with `swarm record` recording every topic.
         #[arg(long)]
         record: bool,
+        /// Draw the latency distributions as SVG.
+        #[arg(long)]
+        plot: Option<PathBuf>,
     },
     /// Show the stages of a running instance: pid, state, restarts, rates, latency, gate counts.
     Status {
@@ -460,6 +469,8 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             merge_rule,
             peers,
             random_phases,
+            svg,
+            svg_scan,
         } => {
             if print_default_scenario {
                 print!("{}", swarm_sim::DEFAULT_SCENARIO_TOML);
@@ -504,15 +515,22 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             let fp = scenario.footprints;
             config.classify.unloaded = swarm_classify::Outline { length: fp.unloaded.length, width: fp.unloaded.width };
             config.classify.loaded = swarm_classify::Outline { length: fp.loaded.length, width: fp.loaded.width };
+            let middle = scans.unwrap_or(scenario.ego_scans) as u64 / 2;
             let options = EvalOptions {
                 scans,
                 progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
                 static_map: !no_static_map,
                 gate_tolerance_ns,
+                picture_scan: svg.as_ref().map(|_| svg_scan.unwrap_or(middle)),
                 ..Default::default()
             };
             let report = eval::run(scenario, &config, &options);
             report.print();
+            if let Some(path) = &svg {
+                let scene = report.picture.as_ref().ok_or("--svg-scan: that ego scan is not in the run")?;
+                swarm::plot::scene_svg(scene, path).map_err(|e| format!("{}: {e}", path.display()))?;
+                println!("ego frame drawn into {}", path.display());
+            }
             if let Some(path) = json {
                 std::fs::write(&path, serde_json::to_string_pretty(&report)?)
                     .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
@@ -712,7 +730,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             }
             Ok(())
         }
-        Command::Bench { duration, stress, config, json, record } => {
+        Command::Bench { duration, stress, config, json, record, plot } => {
             let config = match config {
                 Some(p) => Some(std::fs::read_to_string(&p).map_err(|e| format!("cannot read {}: {e}", p.display()))?),
                 None => None,
@@ -721,6 +739,10 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 swarm::bench::BenchOptions { duration: std::time::Duration::from_secs_f64(duration), stress, config, record };
             let report = swarm::bench::run(&options)?;
             report.print();
+            if let Some(path) = &plot {
+                report.plot(path).map_err(|e| format!("{}: {e}", path.display()))?;
+                println!("latency distribution drawn into {}", path.display());
+            }
             if let Some(path) = json {
                 std::fs::write(&path, serde_json::to_string_pretty(&report)?)?;
             }

@@ -1,0 +1,191 @@
+//! SVG pictures: one ego frame of `swarm eval` (`--svg`) and the latency distribution of
+//! `swarm bench` (`--plot`), drawn with `plotters` (its SVG backend only).
+
+use std::path::Path;
+
+use plotters::element::DashedPathElement;
+use plotters::prelude::*;
+use swarm_schemas::Pose2;
+
+/// One ego frame, everything in the ego vehicle's frame (m).
+#[derive(Debug, Clone, Default)]
+pub struct Scene {
+    /// Caption.
+    pub title: String,
+    /// Half the side of the square drawn (m).
+    pub half_side: f64,
+    /// Static map segments `[x0, y0, x1, y1]`.
+    pub map: Vec<[f64; 4]>,
+    /// Scan points and the index of the scan they belong to (0: the ego scan).
+    pub points: Vec<(f64, f64, usize)>,
+    /// Vehicle candidates: pose, length, width.
+    pub candidates: Vec<(Pose2, f64, f64)>,
+    /// Verified vehicles: pose, length, width.
+    pub detections: Vec<(Pose2, f64, f64)>,
+    /// The true vehicles: pose, length, width, and whether a detection matched it.
+    pub truths: Vec<(Pose2, f64, f64, bool)>,
+}
+
+/// Corners of an outline (closed: the first repeated at the end).
+fn outline(p: &Pose2, length: f64, width: f64) -> Vec<(f64, f64)> {
+    let (s, c) = p.theta.sin_cos();
+    let corner = |a: f64, b: f64| (p.x + c * a - s * b, p.y + s * a + c * b);
+    let (l, w) = (length / 2.0, width / 2.0);
+    vec![corner(l, w), corner(-l, w), corner(-l, -w), corner(l, -w), corner(l, w)]
+}
+
+type Failure = Box<dyn std::error::Error>;
+
+/// Draws `scene` into an SVG file.
+pub fn scene_svg(scene: &Scene, path: &Path) -> Result<(), Failure> {
+    let root = SVGBackend::new(path, (900, 900)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let h = scene.half_side;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(&scene.title, ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(30)
+        .y_label_area_size(40)
+        .build_cartesian_2d(-h..h, -h..h)?;
+    chart.configure_mesh().x_desc("x (m, forward)").y_desc("y (m, left)").light_line_style(WHITE.mix(0.0)).draw()?;
+    let grey = RGBColor(150, 150, 150);
+    chart
+        .draw_series(scene.map.iter().map(|&[x0, y0, x1, y1]| PathElement::new(vec![(x0, y0), (x1, y1)], grey.stroke_width(2))))?
+        .label("map")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], grey.stroke_width(2)));
+    let palette = [RGBColor(30, 30, 30), RGBColor(0, 114, 178), RGBColor(0, 158, 115), RGBColor(204, 121, 167)];
+    for (scan, color) in palette.iter().enumerate() {
+        let pts: Vec<_> = scene.points.iter().filter(|p| p.2.min(palette.len() - 1) == scan).collect();
+        if pts.is_empty() {
+            continue;
+        }
+        let c = *color;
+        chart
+            .draw_series(pts.iter().map(|p| Circle::new((p.0, p.1), 2, c.filled())))?
+            .label(if scan == 0 { "ego scan".to_string() } else { format!("peer scan {scan}") })
+            .legend(move |(x, y)| Circle::new((x + 8, y), 3, c.filled()));
+    }
+    let blue = RGBColor(86, 180, 233);
+    chart
+        .draw_series(scene.candidates.iter().map(|(p, l, w)| PathElement::new(outline(p, *l, *w), blue.stroke_width(1))))?
+        .label("candidates")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], blue.stroke_width(1)));
+    let green = RGBColor(0, 158, 115);
+    chart
+        .draw_series(
+            scene.truths.iter().map(|(p, l, w, _)| DashedPathElement::new(outline(p, *l, *w), 4, 3, green.stroke_width(2))),
+        )?
+        .label("truth")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], green.stroke_width(2)));
+    let orange = RGBColor(230, 159, 0);
+    chart
+        .draw_series(
+            scene.truths.iter().filter(|t| !t.3).map(|(p, l, w, _)| Polygon::new(outline(p, *l, *w), orange.mix(0.35).filled())),
+        )?
+        .label("missed")
+        .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 16, y + 5)], orange.mix(0.35).filled()));
+    let red = RGBColor(213, 94, 0);
+    chart
+        .draw_series(scene.detections.iter().map(|(p, l, w)| PathElement::new(outline(p, *l, *w), red.stroke_width(3))))?
+        .label("verified")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], red.stroke_width(3)));
+    chart.draw_series(std::iter::once(Polygon::new(outline(&Pose2::default(), 0.5, 0.3), BLACK.filled())))?;
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerLeft)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
+/// Draws latency distributions (µs, one curve per named sample set) as cumulative fractions.
+pub fn latency_svg(title: &str, series: &[(&str, &[f64])], path: &Path) -> Result<(), Failure> {
+    let root = SVGBackend::new(path, (900, 520)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let max = series.iter().flat_map(|(_, v)| v.iter().copied()).fold(0.0, f64::max).max(1.0);
+    // The tail matters: up to the largest p99.9 × 1.5 (beyond, the curves are flat at 1).
+    let p999 = series
+        .iter()
+        .map(|(_, v)| {
+            let mut v = v.to_vec();
+            crate::eval::percentile(&mut v, 99.9)
+        })
+        .fold(0.0, f64::max);
+    let x_max = (p999 * 1.5).min(max).max(1.0);
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(36)
+        .y_label_area_size(48)
+        .build_cartesian_2d(0.0..x_max, 0.0..1.0)?;
+    chart.configure_mesh().x_desc("latency (µs)").y_desc("fraction of scans ≤ x").draw()?;
+    let colors = [RGBColor(0, 114, 178), RGBColor(213, 94, 0), RGBColor(0, 158, 115), RGBColor(204, 121, 167)];
+    for ((name, values), color) in series.iter().zip(colors.iter().cycle()) {
+        let mut v = values.to_vec();
+        v.sort_by(f64::total_cmp);
+        let n = v.len().max(1) as f64;
+        let c = *color;
+        let label = {
+            let mut q = v.clone();
+            format!(
+                "{name}: p50 {:.0} µs, p99 {:.0} µs",
+                crate::eval::percentile(&mut q, 50.0),
+                crate::eval::percentile(&mut q, 99.0)
+            )
+        };
+        chart
+            .draw_series(LineSeries::new(
+                v.iter().enumerate().map(|(i, &x)| (x.min(x_max), (i + 1) as f64 / n)),
+                c.stroke_width(2),
+            ))?
+            .label(label)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_outline_is_closed_and_turned_with_its_pose() {
+        let o = outline(&Pose2::new(1.0, 2.0, std::f64::consts::FRAC_PI_2), 2.0, 1.0);
+        assert_eq!(o.len(), 5);
+        assert_eq!(o[0], o[4]);
+        // Front-left corner of a vehicle facing +y: (1 − 0.5, 2 + 1).
+        assert!((o[0].0 - 0.5).abs() < 1e-12 && (o[0].1 - 3.0).abs() < 1e-12, "{:?}", o[0]);
+    }
+
+    #[test]
+    fn both_pictures_are_written_as_svg() {
+        let dir = std::env::temp_dir().join(format!("swarm-plot-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let scene = Scene {
+            title: "test".into(),
+            half_side: 5.0,
+            map: vec![[-5.0, 4.0, 5.0, 4.0]],
+            points: vec![(1.0, 1.0, 0), (2.0, 1.0, 1)],
+            candidates: vec![(Pose2::new(2.0, 0.0, 0.0), 1.2, 0.8)],
+            detections: vec![(Pose2::new(2.0, 0.0, 0.0), 1.2, 0.8)],
+            truths: vec![(Pose2::new(2.0, 0.0, 0.0), 1.2, 0.8, true), (Pose2::new(-2.0, 0.0, 0.0), 1.2, 0.8, false)],
+        };
+        scene_svg(&scene, &dir.join("scene.svg")).unwrap();
+        let svg = std::fs::read_to_string(dir.join("scene.svg")).unwrap();
+        assert!(svg.starts_with("<svg") && svg.contains("verified") && svg.contains("missed"));
+        let a: Vec<f64> = (0..100).map(|i| 500.0 + i as f64).collect();
+        latency_svg("latency", &[("processes", &a)], &dir.join("latency.svg")).unwrap();
+        let svg = std::fs::read_to_string(dir.join("latency.svg")).unwrap();
+        assert!(svg.contains("processes: p50"), "{}", &svg[..200.min(svg.len())]);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

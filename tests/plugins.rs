@@ -95,3 +95,70 @@ fn a_plugin_that_dies_is_restarted_and_the_pipeline_goes_on() {
     assert!(plugin.restarts >= 1, "{plugin:?}");
     std::fs::remove_dir_all(std::env::temp_dir().join(&prefix)).ok();
 }
+
+/// A plug-in written in Python against the `iceoryx2` package (plugins/python/file_scanner.py),
+/// replaying a recorded LMS111 scan as vehicle 7: supervised, its scans taken by the pipeline
+/// field for field (the ctypes layout is the Rust one) and merged by the gate.
+#[test]
+fn a_python_plugin_publishes_scans_the_pipeline_takes_and_merges() {
+    let have = std::process::Command::new("python3")
+        .args(["-c", "import iceoryx2"])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !have {
+        assert!(std::env::var_os("SWARM_REQUIRE_PYTHON").is_none(), "python3 with iceoryx2 0.10 is required here");
+        eprintln!("SKIPPED: the Python plug-in test (pip install iceoryx2==0.10.0)");
+        return;
+    }
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let fixture = root.join("tests/fixtures/real-scans/lms111-kam3k/laser_scan_1.json");
+    let prefix = unique_prefix("py");
+    let dir = std::env::temp_dir().join(&prefix);
+    std::fs::create_dir_all(&dir).unwrap();
+    let config = dir.join("vehicle.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "{}\n[[plugins]]\nname = \"py-scanner\"\ncommand = \"{}\"\nvehicle = 7\nsensor = 0\n\
+             config = {{ files = [\"{}\"], rate_hz = 25.0, pose = [2.0, 3.0, 0.5] }}\n",
+            swarm::supervisor::config::DEFAULT_VEHICLE_TOML,
+            root.join("plugins/python/file_scanner.py").display(),
+            fixture.display()
+        ),
+    )
+    .unwrap();
+    let instance = Instance::start(&prefix, Some(&config), 15.0);
+    instance.wait_running(Duration::from_secs(10));
+    std::thread::sleep(Duration::from_secs(2));
+
+    // The scans as the pipeline's transform stage receives them: every field as the plug-in wrote it.
+    let rt = Runtime::new(&prefix, "test-observer").unwrap();
+    let sub = rt.subscriber::<swarm_schemas::LaserScan>(&topics::scan(7, 0)).unwrap();
+    let scan = *sub.receive_timeout(Duration::from_secs(2)).unwrap().expect("a scan from the Python plug-in");
+    let expected = swarm_scan_file::parse_json(&std::fs::read_to_string(&fixture).unwrap(), 30.0).unwrap();
+    assert_eq!((scan.header.vehicle_id, scan.header.sensor_id), (7, 0));
+    assert_eq!(scan.header.vehicle_pose, swarm_schemas::Pose2::new(2.0, 3.0, 0.5));
+    assert_eq!(scan.ranges.len(), expected.ranges.len());
+    assert_eq!(scan.ranges.as_slice(), expected.ranges.as_slice(), "ranges bit for bit");
+    assert!((scan.angle_min - expected.angle_min).abs() < 1e-6 && (scan.angle_increment - expected.angle_increment).abs() < 1e-7);
+    let age_ms = (swarm_schemas::host_now_ns() - scan.header.stamp.ns) as f64 / 1e6;
+    assert!((0.0..500.0).contains(&age_ms), "stamped now: {age_ms} ms old");
+    drop(sub);
+    drop(rt);
+
+    let status = instance.status().unwrap();
+    let plugin = status.stages.iter().find(|s| s.name == "py-scanner").expect("the plug-in is supervised");
+    assert_eq!((plugin.state.as_str(), plugin.restarts), ("running", 0), "{plugin:?}");
+    assert!(plugin.out_per_s > 15.0, "{plugin:?}");
+    let transform = status.stages.iter().find(|s| s.name == "transform").unwrap();
+    assert_eq!(transform.rejected, 0, "no scan refused: {transform:?}");
+    // The detect stage's per-stream gate counts: the plug-in's stream is judged and merged (it
+    // runs on its own phase, so only the scans within the 10 ms tolerance of an ego scan are).
+    let rt = Runtime::new(&prefix, "test-gate").unwrap();
+    let gate = rt.subscriber::<swarm_schemas::GateStatus>(topics::GATE).unwrap();
+    let g = *gate.receive_timeout(Duration::from_secs(3)).unwrap().expect("gate status");
+    let row = *g.streams.iter().find(|r| r.vehicle_id == 7).expect("vehicle 7 is a gate stream");
+    assert!(row.merged > 5, "the gate merges the plug-in's scans: {row:?}");
+    assert_eq!(row.clock_not_synchronised, 0, "{row:?}");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -141,8 +141,9 @@ enum Command {
         /// Playback speed (× recorded pace).
         #[arg(long, value_parser = positive_seconds, default_value_t = 1.0)]
         rate: f64,
-        /// As fast as the chain takes them (with `--in-process`).
-        #[arg(long, requires = "in_process")]
+        /// As fast as the pipeline takes them: each ego scan once the previous one's detections
+        /// are out (in-process: as fast as the chain runs).
+        #[arg(long)]
         max: bool,
         /// Run the chain in this process instead of the stage processes.
         #[arg(long)]
@@ -544,7 +545,11 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             }
             swarm_runtime::init_logging();
             let cfg = load_vehicle_config(config.as_deref())?;
-            let options = swarm::supervisor::RunOptions { duration: duration.map(std::time::Duration::from_secs_f64), prefix };
+            let options = swarm::supervisor::RunOptions {
+                duration: duration.map(std::time::Duration::from_secs_f64),
+                prefix,
+                until_sequence: None,
+            };
             swarm::supervisor::run(&cfg, &options)
         }
         Command::Record { prefix, output, duration, topics, max_file_mb, max_file_s, queue, nice } => {
@@ -608,10 +613,20 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 return Ok(());
             }
             swarm_runtime::init_logging();
-            let replay = swarm::replay::replay_config(&cfg, &files, &scans, rate)?;
-            // The stages idle after the last scan; the run ends shortly after it.
-            let duration = std::time::Duration::from_secs_f64(swarm::replay::span_s(&scans) / rate + 2.0);
-            swarm::supervisor::run(&replay, &swarm::supervisor::RunOptions { duration: Some(duration), prefix })
+            let pace = if max { swarm::replay::Pace::Max } else { swarm::replay::Pace::Rate(rate) };
+            let replay = swarm::replay::replay_config(&cfg, &files, &scans, pace)?;
+            // The run ends with the last ego scan's detection set (the stages idle after their
+            // last scan), or at the recorded span plus 2 s should that set never come.
+            let started = std::time::Instant::now();
+            let span = swarm::replay::span_s(&scans);
+            let duration = std::time::Duration::from_secs_f64(span / if max { 1.0 } else { rate } + 2.0);
+            let last = swarm::replay::ego_scans(&cfg, &scans)?.last().map(|s| s.header.sequence);
+            swarm::supervisor::run(
+                &replay,
+                &swarm::supervisor::RunOptions { duration: Some(duration), prefix, until_sequence: last },
+            )?;
+            println!("replayed {span:.1} s of recording in {:.1} s", started.elapsed().as_secs_f64());
+            Ok(())
         }
         Command::View { prefix, listen, duration, config } => {
             use std::io::Write;

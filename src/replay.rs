@@ -46,20 +46,39 @@ pub fn read(path: &Path) -> Result<(Vec<PathBuf>, RecordedScans), String> {
     Ok((files, scans))
 }
 
-/// `base` with its scanners replaced by the recording's scan streams, and no plug-ins, link or
-/// clock stage (the recording is the only source; its stamps are already fleet time).
-pub fn replay_config(base: &VehicleConfig, files: &[PathBuf], scans: &RecordedScans, rate: f64) -> Result<VehicleConfig, String> {
-    let mut cfg = base.clone();
+/// How the replay stages pace the recording.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Pace {
+    /// This many times the recorded pace.
+    Rate(f64),
+    /// As fast as the pipeline takes them: the stages follow its detection sets.
+    Max,
+}
+
+/// The ego's scans in the recording.
+pub fn ego_scans<'a>(cfg: &VehicleConfig, scans: &'a RecordedScans) -> Result<&'a [LaserScan], String> {
     let ego = (cfg.vehicle.id, cfg.vehicle.primary_sensor);
-    if !scans.streams.iter().any(|(k, _)| *k == ego) {
-        return Err(format!(
+    scans.streams.iter().find(|(k, _)| *k == ego).map(|(_, s)| s.as_slice()).ok_or_else(|| {
+        format!(
             "the recording has no scans of the ego's primary sensor (vehicle {}, sensor {}); its streams: {:?} — \
              give a --config whose [vehicle] is one of them",
             ego.0,
             ego.1,
             scans.streams.iter().map(|(k, _)| *k).collect::<Vec<_>>()
-        ));
-    }
+        )
+    })
+}
+
+/// `base` with its scanners replaced by the recording's scan streams, and no plug-ins, link or
+/// clock stage (the recording is the only source; its stamps are already fleet time).
+pub fn replay_config(
+    base: &VehicleConfig,
+    files: &[PathBuf],
+    scans: &RecordedScans,
+    pace: Pace,
+) -> Result<VehicleConfig, String> {
+    let mut cfg = base.clone();
+    ego_scans(&cfg, scans)?;
     if files.len() != 1 {
         return Err("a rotated recording replays through the process pipeline one file at a time; pass one file".into());
     }
@@ -70,7 +89,17 @@ pub fn replay_config(base: &VehicleConfig, files: &[PathBuf], scans: &RecordedSc
             let mut rest = toml::Table::new();
             rest.insert("source".into(), "mcap".into());
             rest.insert("path".into(), files[0].display().to_string().into());
-            rest.insert("rate".into(), rate.into());
+            match pace {
+                Pace::Rate(rate) => {
+                    rest.insert("rate".into(), rate.into());
+                }
+                Pace::Max => {
+                    let mut ego = toml::Table::new();
+                    ego.insert("vehicle".into(), (cfg.vehicle.id as i64).into());
+                    ego.insert("sensor".into(), (cfg.vehicle.primary_sensor as i64).into());
+                    rest.insert("follow".into(), ego.into());
+                }
+            }
             ScannerEntry { name: format!("replay-v{vehicle}-s{sensor}"), vehicle, sensor, rest }
         })
         .collect();

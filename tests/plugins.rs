@@ -101,10 +101,7 @@ fn a_plugin_that_dies_is_restarted_and_the_pipeline_goes_on() {
 /// field for field (the ctypes layout is the Rust one) and merged by the gate.
 #[test]
 fn a_python_plugin_publishes_scans_the_pipeline_takes_and_merges() {
-    let have = std::process::Command::new("python3")
-        .args(["-c", "import iceoryx2"])
-        .status()
-        .is_ok_and(|s| s.success());
+    let have = std::process::Command::new("python3").args(["-c", "import iceoryx2"]).status().is_ok_and(|s| s.success());
     if !have {
         assert!(std::env::var_os("SWARM_REQUIRE_PYTHON").is_none(), "python3 with iceoryx2 0.10 is required here");
         eprintln!("SKIPPED: the Python plug-in test (pip install iceoryx2==0.10.0)");

@@ -186,6 +186,20 @@ fn a_recorded_run_reads_back_everywhere_and_replays_the_same_detections() {
     // memory): the documented arrival dependence. On an idle machine all are equal.
     assert!(equal as f64 >= 0.9 * through_stages.len() as f64, "{equal} of {} sets equal", through_stages.len());
     let _ = swarm_runtime::cleanup_instance(&replay_prefix);
+
+    // As fast as the process pipeline takes them: every ego scan once the previous one's
+    // detections are out; the run ends with the last ego scan's set.
+    let max_prefix = unique_prefix("max");
+    let out = swarm().args(["replay", "--max", "--prefix", &max_prefix]).arg(&file).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "replay --max: {text}{}", String::from_utf8_lossy(&out.stderr));
+    let sets: usize = text
+        .lines()
+        .find_map(|l| l.strip_prefix("stopped after ")?.split(", ").nth(1)?.strip_suffix(" detection sets")?.parse().ok())
+        .unwrap_or_else(|| panic!("no summary in {text}"));
+    eprintln!("replay --max: {}", text.lines().last().unwrap_or(""));
+    assert!(sets as f64 >= 0.9 * in_process.len() as f64, "{sets} of {} ego scans through the stages", in_process.len());
+    assert!(leftovers(&max_prefix).is_empty(), "{:?}", leftovers(&max_prefix));
     drop(instance);
     assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
     assert!(leftovers(&replay_prefix).is_empty(), "{:?}", leftovers(&replay_prefix));

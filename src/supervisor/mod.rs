@@ -400,6 +400,9 @@ pub struct RunOptions {
     pub duration: Option<Duration>,
     /// Overrides the configuration's prefix.
     pub prefix: Option<String>,
+    /// End once the detection set of the ego scan with this sequence number (or a later one)
+    /// has come (a replay's last ego scan).
+    pub until_sequence: Option<u64>,
 }
 
 /// Asks the kernel (PM QoS, `/dev/cpu_dma_latency`) to keep every CPU's idle exit latency within
@@ -538,14 +541,16 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
             }
         }
         seen[status_subs.len()] = detections.doorbell().rings();
+        let mut last_one = false;
         while let Ok(Some(d)) = detections.receive() {
             detection_sets += 1;
             if cfg.runtime.print_every > 0 && detection_sets % cfg.runtime.print_every == 0 {
                 print_detections(&d, started);
             }
+            last_one |= options.until_sequence.is_some_and(|n| d.header.sequence >= n);
         }
         let now = Instant::now();
-        if end.is_some_and(|e| now >= e) {
+        if last_one || end.is_some_and(|e| now >= e) {
             break;
         }
         // Dead or hung children.

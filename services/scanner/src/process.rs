@@ -54,6 +54,11 @@ pub enum Source {
         rate: f64,
         /// Fleet time (Unix ns) of the recording's first scan; the supervisor sets one for all.
         start_unix_ns: i64,
+        /// Pace by the pipeline instead of the clock (`swarm replay --max`): the ego stream's
+        /// next scan goes out once the detection set of its previous one has come, and every
+        /// other stream's scans up to half an ego period past it.
+        #[serde(default)]
+        follow: Option<Stream>,
     },
     /// Recorded scans (LMS111 JSON or CARMEN log), replayed in a loop.
     File {
@@ -78,6 +83,16 @@ fn default_bound_ms() -> f64 {
 
 fn default_rate() -> f64 {
     25.0
+}
+
+/// A vehicle's sensor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Stream {
+    /// Vehicle.
+    pub vehicle: u32,
+    /// Sensor.
+    pub sensor: u32,
 }
 
 fn default_speed() -> f64 {
@@ -215,42 +230,90 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
         Source::S300 { device, baud, error_bound_ms } => {
             crate::serial::run_s300(&mut stage, &out, cfg.vehicle, cfg.sensor, &device, baud, error_bound_ms)?;
         }
-        Source::Mcap { path, rate, start_unix_ns } => {
+        Source::Mcap { path, rate, start_unix_ns, follow } => {
             let recorded = swarm_record::read_scans(std::slice::from_ref(&path))?;
-            let (first_ns, scans): (i64, Vec<LaserScan>) = (
-                recorded.first_stamp_ns,
-                recorded.streams.into_iter().find(|(k, _)| *k == (cfg.vehicle, cfg.sensor)).map(|(_, s)| s).unwrap_or_default(),
-            );
+            let first_ns = recorded.first_stamp_ns;
+            let stream = |key: (u32, u32)| recorded.streams.iter().find(|(k, _)| *k == key).map(|(_, s)| s.clone());
+            let scans = stream((cfg.vehicle, cfg.sensor)).unwrap_or_default();
             if scans.is_empty() {
                 return Err(format!("{}: no scans of vehicle {} sensor {}", path.display(), cfg.vehicle, cfg.sensor).into());
             }
             let shift = start_unix_ns - first_ns;
-            // Wall time of a recorded stamp: the recording's start at `start_unix_ns`, then its
-            // time scaled by `rate`.
-            let due = |stamp: i64| start_unix_ns + ((stamp - first_ns) as f64 / rate) as i64;
-            let wait_until =
-                |unix_ns: i64| Instant::now() + Duration::from_nanos((unix_ns - swarm_schemas::host_now_ns()).max(0) as u64);
             let mut next = 0usize;
-            stage.counters_mut().wake_at = Some(wait_until(due(scans[0].header.stamp.ns)));
-            stage.run(&[], None, |event, c| {
-                if event != Event::Deadline {
-                    return Ok(Flow::Continue);
-                }
-                let start = Instant::now();
-                let now = swarm_schemas::host_now_ns();
-                while next < scans.len() && due(scans[next].header.stamp.ns) <= now {
-                    out.publish(|scan| {
-                        *scan = scans[next];
-                        scan.header.stamp.ns += shift;
-                        true
+            let mut send_until =
+                |stamp_limit: i64, c: &mut swarm_runtime::StageCounters| -> Result<(), swarm_runtime::RuntimeError> {
+                    let start = Instant::now();
+                    while next < scans.len() && scans[next].header.stamp.ns <= stamp_limit {
+                        out.publish(|scan| {
+                            *scan = scans[next];
+                            scan.header.stamp.ns += shift;
+                            true
+                        })?;
+                        next += 1;
+                        c.published(start);
+                    }
+                    Ok(())
+                };
+            match follow {
+                None => {
+                    // Wall time of a recorded stamp: the recording's start at `start_unix_ns`, then
+                    // its time scaled by `rate`; and the recorded stamp due at a wall time.
+                    let due = |stamp: i64| start_unix_ns + ((stamp - first_ns) as f64 / rate) as i64;
+                    let recorded_at = |unix_ns: i64| first_ns + ((unix_ns - start_unix_ns) as f64 * rate) as i64;
+                    let wait_until = |unix_ns: i64| {
+                        Instant::now() + Duration::from_nanos((unix_ns - swarm_schemas::host_now_ns()).max(0) as u64)
+                    };
+                    let times: Vec<i64> = scans.iter().map(|s| s.header.stamp.ns).collect();
+                    stage.counters_mut().wake_at = Some(wait_until(due(times[0])));
+                    stage.run(&[], None, |event, c| {
+                        if event == Event::Deadline {
+                            send_until(recorded_at(swarm_schemas::host_now_ns()), c)?;
+                            // After the last scan the stage idles (heartbeats only) until stopped.
+                            let pending = times.partition_point(|&t| t <= recorded_at(swarm_schemas::host_now_ns()));
+                            c.wake_at = times.get(pending).map(|&t| wait_until(due(t)));
+                        }
+                        Ok(Flow::Continue)
                     })?;
-                    next += 1;
-                    c.published(start);
                 }
-                // After the last scan the stage idles (heartbeats only) until stopped.
-                c.wake_at = scans.get(next).map(|s| wait_until(due(s.header.stamp.ns)));
-                Ok(Flow::Continue)
-            })?;
+                Some(ego) => {
+                    let ego_stamps: Vec<i64> = stream((ego.vehicle, ego.sensor))
+                        .ok_or_else(|| {
+                            format!("{}: no scans of the ego (vehicle {} sensor {})", path.display(), ego.vehicle, ego.sensor)
+                        })?
+                        .iter()
+                        .map(|s| s.header.stamp.ns)
+                        .collect();
+                    let is_ego = (cfg.vehicle, cfg.sensor) == (ego.vehicle, ego.sensor);
+                    // Foreign scans go out up to half an ego period past the ego scan to come, so
+                    // the one nearest to it is there when it is.
+                    let lead = if is_ego { 0 } else { ego_stamps.windows(2).map(|w| w[1] - w[0]).min().unwrap_or(0) / 2 };
+                    let detections = stage.runtime().subscriber::<swarm_schemas::DetectionSet>(topics::DETECTIONS)?;
+                    // The ego scan the pipeline works on next; a set that never comes (a refused
+                    // scan) costs at most `STALL` before the replay goes on.
+                    const STALL: Duration = Duration::from_millis(300);
+                    let mut ego_next = 0usize;
+                    send_until(ego_stamps[0] + lead, stage.counters_mut())?;
+                    stage.counters_mut().wake_at = Some(Instant::now() + STALL);
+                    let bell = detections.doorbell();
+                    stage.run(&[bell], None, |event, c| {
+                        let before = ego_next;
+                        while let Some(d) = detections.receive()? {
+                            let done = d.header.stamp.ns - shift;
+                            ego_next = ego_next.max(ego_stamps.partition_point(|&t| t <= done));
+                        }
+                        if event == Event::Deadline && ego_next == before {
+                            ego_next += 1;
+                        }
+                        if ego_next != before || event == Event::Deadline {
+                            if let Some(&t) = ego_stamps.get(ego_next) {
+                                send_until(t + lead, c)?;
+                            }
+                            c.wake_at = Some(Instant::now() + STALL);
+                        }
+                        Ok(Flow::Continue)
+                    })?;
+                }
+            }
         }
         Source::File { path, rate_hz, range_max } => {
             let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;

@@ -306,11 +306,7 @@ impl VehicleConfig {
                 c.vehicle.id, c.vehicle.primary_sensor
             ));
         }
-        if let Some(clock) = &c.clock {
-            let mut t = clock.clone();
-            t.insert("vehicle".into(), (c.vehicle.id as i64).into());
-            swarm_clock::process::ClockProcessConfig::deserialize(toml::Value::Table(t)).map_err(|e| format!("[clock]: {e}"))?;
-        }
+        c.clock_process_config()?;
         c.map.segments()?;
         let r = &c.runtime;
         for (key, v) in [
@@ -328,6 +324,27 @@ impl VehicleConfig {
             }
         }
         Ok(c)
+    }
+
+    /// The clock stage's configuration, as the stage reads it (`None` without `[clock]`).
+    pub fn clock_process_config(&self) -> Result<Option<swarm_clock::process::ClockProcessConfig>, String> {
+        let Some(clock) = &self.clock else { return Ok(None) };
+        let mut t = clock.clone();
+        t.insert("vehicle".into(), (self.vehicle.id as i64).into());
+        swarm_clock::process::ClockProcessConfig::deserialize(toml::Value::Table(t))
+            .map(Some)
+            .map_err(|e| format!("[clock]: {e}"))
+    }
+
+    /// The transform stage's configuration: every stream the pipeline takes.
+    pub fn transform_process_config(&self) -> swarm_transform::process::TransformProcessConfig {
+        swarm_transform::process::TransformProcessConfig {
+            ego_vehicle: self.vehicle.id,
+            inputs: self
+                .all_streams()
+                .map(|(vehicle, sensor)| swarm_transform::process::ScanSource { vehicle, sensor })
+                .collect(),
+        }
     }
 
     /// Every (vehicle, sensor) stream published on this computer: scanners and plug-ins.

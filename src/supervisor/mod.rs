@@ -279,16 +279,13 @@ pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, Strin
         config,
         scheduling: sched(name),
     };
-    let to_toml = |t: &toml::Table| toml::to_string(t).map_err(|e| e.to_string());
     let mut out = Vec::new();
-    if let Some(clock) = &cfg.clock {
-        let mut t = clock.clone();
-        t.insert("vehicle".into(), (cfg.vehicle.id as i64).into());
-        out.push(builtin("clock", "clock", to_toml(&t)?));
+    if let Some(clock) = cfg.clock_process_config()? {
+        out.push(builtin("clock", "clock", to_toml(&clock)?));
     }
     for s in &cfg.scanners {
         let process = s.process_config(start_unix_ns)?;
-        out.push(builtin("scanner", &s.name, toml::to_string(&process).map_err(|e| e.to_string())?));
+        out.push(builtin("scanner", &s.name, to_toml(&process)?));
     }
     for p in &cfg.plugins {
         let mut t = p.config.clone();
@@ -307,16 +304,20 @@ pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, Strin
         });
     }
     if let Some(link) = &cfg.link {
-        out.push(builtin("link", "link", toml::to_string(&cfg.link_process_config(link)).map_err(|e| e.to_string())?));
+        out.push(builtin("link", "link", to_toml(&cfg.link_process_config(link))?));
     }
-    let ego = cfg.vehicle.id;
-    let inputs: Vec<String> = cfg.all_streams().map(|(v, s)| format!("{{ vehicle = {v}, sensor = {s} }}")).collect();
-    out.push(builtin("transform", "transform", format!("ego_vehicle = {ego}\ninputs = [{}]\n", inputs.join(", "))));
-    out.push(builtin("segment", "segment", toml::to_string(&cfg.segment).map_err(|e| e.to_string())?));
-    out.push(builtin("classify", "classify", toml::to_string(&cfg.classify).map_err(|e| e.to_string())?));
+    out.push(builtin("transform", "transform", to_toml(&cfg.transform_process_config())?));
+    out.push(builtin("segment", "segment", to_toml(&cfg.segment)?));
+    out.push(builtin("classify", "classify", to_toml(&cfg.classify)?));
     let detect = detect_config(cfg)?;
-    out.push(builtin("detect", "detect", toml::to_string(&detect).map_err(|e| e.to_string())?));
+    out.push(builtin("detect", "detect", to_toml(&detect)?));
     Ok(out)
+}
+
+/// A stage's configuration as the TOML text it reads from `SWARM_STAGE_CONFIG`: every stage's
+/// configuration is one serde type that the supervisor writes and the stage reads back.
+fn to_toml<T: serde::Serialize>(config: &T) -> Result<String, String> {
+    toml::to_string(config).map_err(|e| e.to_string())
 }
 
 /// The detect stage's configuration, as the stage will read it.
@@ -818,6 +819,34 @@ pub fn print_status(prefix: &str) -> Result<(), Box<dyn std::error::Error>> {
 mod tests {
     use super::ensure_private_dir;
     use std::os::unix::fs::PermissionsExt;
+
+    /// What the supervisor writes, each stage reads with its own type (a renamed key fails here,
+    /// not at run time).
+    #[test]
+    fn every_stage_reads_the_configuration_the_supervisor_writes() {
+        let fleet_vehicle = crate::supervisor::config::DEFAULT_VEHICLE_TOML.to_string()
+            + "\n[link]\nfleet = \"hall\"\nlisten = [\"udp/127.0.0.1:7447\"]\nkey_file = \"/nonexistent\"\npeers = [{ vehicle = 5, sensors = [0] }]\n";
+        for text in [crate::supervisor::config::DEFAULT_VEHICLE_TOML.to_string(), fleet_vehicle] {
+            let cfg = match crate::supervisor::config::VehicleConfig::from_toml(&text) {
+                Ok(c) => c,
+                Err(e) => panic!("{e}"),
+            };
+            for child in super::children(&cfg, std::path::Path::new("swarm")).unwrap() {
+                let c = &child.config;
+                let parsed = match child.args.get(1).map(String::as_str) {
+                    Some("clock") => toml::from_str::<swarm_clock::process::ClockProcessConfig>(c).map(drop),
+                    Some("scanner") => toml::from_str::<swarm_scanner::process::ScannerProcessConfig>(c).map(drop),
+                    Some("transform") => toml::from_str::<swarm_transform::process::TransformProcessConfig>(c).map(drop),
+                    Some("segment") => toml::from_str::<swarm_segment::SegmentConfig>(c).map(drop),
+                    Some("classify") => toml::from_str::<swarm_classify::ClassifyConfig>(c).map(drop),
+                    Some("detect") => toml::from_str::<swarm_detect::process::DetectProcessConfig>(c).map(drop),
+                    Some("link") => toml::from_str::<swarm_link::config::LinkProcessConfig>(c).map(drop),
+                    other => panic!("unknown stage kind {other:?}"),
+                };
+                parsed.unwrap_or_else(|e| panic!("{}: {e}\n{c}", child.name));
+            }
+        }
+    }
 
     #[test]
     fn the_status_directory_is_private_and_never_a_symlink() {

@@ -18,7 +18,7 @@ use crate::service::{ClientConfig, ClientEvent, ClientLoop, ServerLoop};
 use crate::soft_clock::{host_now_ns, SoftClock};
 
 /// `server` or `client`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Role {
     /// Fleet master: this host's clock is fleet time; answers NTP requests.
@@ -28,7 +28,7 @@ pub enum Role {
 }
 
 /// Testing: a simulated clock instead of the host's.
-#[derive(Debug, Clone, Copy, Default, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, serde::Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Simulate {
     /// Offset of the simulated clock from the host clock at start (ms).
@@ -42,7 +42,7 @@ pub struct Simulate {
 }
 
 /// The filter's parameters in config units.
-#[derive(Debug, Clone, Copy, Deserialize)]
+#[derive(Debug, Clone, Copy, serde::Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FilterSettings {
     /// Samples compared for the minimum delay.
@@ -87,7 +87,7 @@ impl FilterSettings {
 }
 
 /// Configuration of the process (`[clock]` of the vehicle config, plus `vehicle`).
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, serde::Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ClockProcessConfig {
     /// The vehicle this computer belongs to.

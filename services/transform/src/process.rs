@@ -9,7 +9,7 @@ use swarm_schemas::{LaserScan, PointScan, Pose2};
 use crate::ScanTransformer;
 
 /// A scan stream to read.
-#[derive(Debug, Clone, Copy, Deserialize)]
+#[derive(Debug, Clone, Copy, serde::Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ScanSource {
     /// Vehicle.
@@ -19,7 +19,7 @@ pub struct ScanSource {
 }
 
 /// Configuration of the process.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, serde::Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TransformProcessConfig {
     /// The ego vehicle; its scans set the target frame.

@@ -63,8 +63,8 @@ pub fn mcap_recording(data: &[u8]) {
     }
 }
 
-/// CDR bytes decoded as every message type (the first byte picks which one is checked for a
-/// round trip): a decoded value re-encodes to bytes that decode to the same value.
+/// CDR bytes decoded as every message type, never panicking; a decoded `LaserScan` re-encodes
+/// to bytes that decode to the same value, bit for bit.
 pub fn cdr_message(data: &[u8]) {
     use swarm_schemas::topics::MessageKind;
     for kind in MessageKind::ALL {
@@ -74,8 +74,10 @@ pub fn cdr_message(data: &[u8]) {
         let mut again = Vec::new();
         swarm_record::encode(&scan, &mut again).expect("a decoded scan encodes");
         let back: LaserScan = swarm_record::decode(&again).expect("its encoding decodes");
-        assert_eq!(back.ranges.len(), scan.ranges.len());
-        assert_eq!(back.header, scan.header);
+        // Bit for bit (NaN ≠ NaN, so compare the encodings, not the values).
+        let mut twice = Vec::new();
+        swarm_record::encode(&back, &mut twice).expect("encodes");
+        assert_eq!(twice, again);
     }
 }
 

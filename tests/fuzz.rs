@@ -72,3 +72,19 @@ fn replay_a_saved_input() {
     assert!(swarm::fuzz::run(&name.to_string_lossy(), &data), "unknown target");
     eprintln!("{} bytes in {:.3} s", data.len(), start.elapsed().as_secs_f64());
 }
+
+/// Inputs that once failed a target (libFuzzer finds), kept in `tests/fixtures/fuzz/<target>/`.
+#[test]
+fn inputs_that_once_failed_stay_fixed() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/fuzz");
+    let mut n = 0;
+    for target in swarm::fuzz::TARGETS {
+        let Ok(entries) = std::fs::read_dir(root.join(target)) else { continue };
+        for e in entries.flatten() {
+            let data = std::fs::read(e.path()).unwrap();
+            assert!(swarm::fuzz::run(target, &data), "{target}");
+            n += 1;
+        }
+    }
+    assert!(n >= 2, "{n} saved inputs");
+}

@@ -360,6 +360,13 @@ impl Recording {
                 }
                 mcap::records::Record::Metadata(m) if m.name == "swarm" => out.metadata = m.metadata,
                 mcap::records::Record::Chunk { header, data } => {
+                    // mcap 0.26's chunk reader indexes past the chunk when an inner record's
+                    // length overruns it (found by the `mcap_recording` fuzz target): check the
+                    // framing of an uncompressed chunk first.
+                    if header.compression.is_empty() && !records_tile(&data) {
+                        out.cut = Some(format!("chunk at record {records}: its records overrun it"));
+                        break;
+                    }
                     let chunk = match mcap::read::ChunkReader::new(header, &data) {
                         Ok(c) => c,
                         Err(e) => {
@@ -416,6 +423,18 @@ impl Recording {
         }
         seen
     }
+}
+
+/// Whether `data` is a sequence of whole MCAP records (opcode, u64 length, body), end to end.
+fn records_tile(mut data: &[u8]) -> bool {
+    while !data.is_empty() {
+        let Some(len) = data.get(1..9).map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes"))) else { return false };
+        match usize::try_from(len).ok().and_then(|l| l.checked_add(9)) {
+            Some(n) if n <= data.len() => data = &data[n..],
+            _ => return false,
+        }
+    }
+    true
 }
 
 /// The raw scans of one or more recordings, per stream, in stamp order.

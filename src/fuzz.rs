@@ -175,15 +175,11 @@ pub fn calibration_readings(data: &[u8]) {
     let _ = crate::calibrate::parse_readings(&String::from_utf8_lossy(data), None);
 }
 
-/// Overwrites the bytes of `value` with `data` (zero-filled past its end). Sound for the message
-/// types: plain `repr(C)` integers, floats and fixed arrays with lengths ([`ZeroInit`]
-/// types), for which any bit pattern is a value — just as a sample from another process is.
-///
-/// [`ZeroInit`]: swarm_runtime::ZeroInit
-fn from_bytes<T: swarm_runtime::ZeroInit>(value: &mut T, data: &[u8]) {
+/// Overwrites the bytes of `value` with `data` (zero-filled past its end), as a sample from
+/// another process may hold any bytes.
+fn from_bytes<T: swarm_schemas::AnyBitPattern>(value: &mut T, data: &[u8]) {
     let size = std::mem::size_of::<T>();
-    // SAFETY: T is ZeroInit (every field accepts any bytes: integers and floats, no padding
-    // invariants); we write within its size.
+    // SAFETY: T is AnyBitPattern (derived: every field takes any bytes); we write within its size.
     unsafe {
         let p = (value as *mut T).cast::<u8>();
         std::ptr::write_bytes(p, 0, size);
@@ -299,7 +295,8 @@ pub fn seed(name: &str) -> Vec<u8> {
     }
 }
 
-fn bytes_of<T: swarm_runtime::ZeroInit>(value: &T) -> Vec<u8> {
-    // SAFETY: reading the bytes of a live value of a ZeroInit (plain data) type.
+fn bytes_of<T: swarm_schemas::AnyBitPattern>(value: &T) -> Vec<u8> {
+    // SAFETY: reading the bytes of a live value of a plain-data type (padding bytes, if any, are
+    // read as they are: only for fuzz seeds).
     unsafe { std::slice::from_raw_parts((value as *const T).cast::<u8>(), std::mem::size_of::<T>()) }.to_vec()
 }

@@ -36,7 +36,6 @@ use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use iceoryx2_bb_container::semantic_string::SemanticString;
 use iceoryx2_bb_system_types::file_name::FileName;
-use swarm_schemas::{CandidateSet, DetectionSet, LaserScan, LineScan, PointScan, StageStatus};
 
 /// Environment variable through which the supervisor hands each stage its iceoryx2 prefix.
 pub const PREFIX_ENV: &str = "SWARM_IOX2_PREFIX";
@@ -72,23 +71,11 @@ fn ipc<E: Debug>(operation: impl Into<String>) -> impl FnOnce(E) -> RuntimeError
 }
 
 /// Message types whose all-zero bit pattern is a valid value, so a loaned sample can be
-/// zeroed in place instead of building a large value on the stack and copying it.
-///
-/// # Safety
-/// Every field (recursively) must accept all-zero bytes: integers, floats, arrays of those and
-/// [`FixedVec`](swarm_schemas::FixedVec) (length 0). No references, `bool`, enums or `NonZero`.
-pub unsafe trait ZeroInit: ZeroCopySend + Debug + 'static {}
+/// zeroed in place instead of building a large value on the stack and copying it. Every type
+/// that derives [`bytemuck::Zeroable`] (which checks each field) and can be sent zero-copy is one.
+pub trait ZeroInit: ZeroCopySend + swarm_schemas::Zeroable + Debug + 'static {}
 
-// SAFETY: these schema types consist of integers, floats, fixed arrays and FixedVecs only.
-unsafe impl ZeroInit for LaserScan {}
-unsafe impl ZeroInit for PointScan {}
-unsafe impl ZeroInit for LineScan {}
-unsafe impl ZeroInit for CandidateSet {}
-unsafe impl ZeroInit for DetectionSet {}
-unsafe impl ZeroInit for StageStatus {}
-unsafe impl ZeroInit for swarm_schemas::ClockState {}
-unsafe impl ZeroInit for swarm_schemas::LinkStatus {}
-unsafe impl ZeroInit for swarm_schemas::GateStatus {}
+impl<T: ZeroCopySend + swarm_schemas::Zeroable + Debug + 'static> ZeroInit for T {}
 
 /// iceoryx2 configuration of a runtime instance with resource prefix `prefix`.
 pub fn ipc_config(prefix: &str) -> Result<Config, RuntimeError> {
@@ -234,7 +221,7 @@ impl<T: ZeroInit> Publisher<T> {
     /// true, sends it and rings the topic's doorbell. Returns whether it was sent.
     pub fn publish(&self, fill: impl FnOnce(&mut T) -> bool) -> Result<bool, RuntimeError> {
         let mut sample = self.publisher.loan_uninit().map_err(|e| on_topic("loan", &self.topic, e))?;
-        // SAFETY: `T: ZeroInit` — all-zero bytes are a valid `T`.
+        // SAFETY: `T: Zeroable` (derived, checked per field) — all-zero bytes are a valid `T`.
         let mut sample = unsafe {
             core::ptr::write_bytes(sample.payload_mut().as_mut_ptr(), 0, 1);
             sample.assume_init()

@@ -34,6 +34,11 @@ pub struct FixedVec<T: Copy, const N: usize> {
 // SAFETY: inline array of ZeroCopySend elements plus a u32; no pointers.
 unsafe impl<T: Copy + ZeroCopySend, const N: usize> ZeroCopySend for FixedVec<T, N> {}
 
+// SAFETY: all-zero bytes are length 0 and N zeroed elements, valid when T is Zeroable; any bytes
+// are some length (clamped to N by every accessor) and N elements of a type that takes any bytes.
+unsafe impl<T: Copy + bytemuck::Zeroable, const N: usize> bytemuck::Zeroable for FixedVec<T, N> {}
+unsafe impl<T: Copy + bytemuck::AnyBitPattern, const N: usize> bytemuck::AnyBitPattern for FixedVec<T, N> {}
+
 impl<T: Copy + Default, const N: usize> Default for FixedVec<T, N> {
     fn default() -> Self {
         Self { len: 0, items: [T::default(); N] }

@@ -16,6 +16,7 @@ mod fixed_vec;
 mod messages;
 pub mod topics;
 
+pub use bytemuck::{AnyBitPattern, Zeroable};
 pub use fixed_vec::{CapacityError, FixedVec};
 pub use messages::*;
 

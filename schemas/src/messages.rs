@@ -8,7 +8,7 @@ use crate::{FixedVec, MAX_BEAMS, MAX_CANDIDATES, MAX_CONTRIBUTORS, MAX_DETECTION
 
 /// A pose in the plane: position (m) and heading (rad, counter-clockwise from x).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 pub struct Pose2 {
     /// x (m).
     pub x: f64,
@@ -27,7 +27,7 @@ impl Pose2 {
 
 /// A point in the plane (m); `f32` is ample for scan geometry within a few hundred metres.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 pub struct Point2 {
     /// x (m).
     pub x: f32,
@@ -51,7 +51,7 @@ pub fn host_now_ns() -> i64 {
 /// An instant in fleet time: nanoseconds since the fleet epoch (Unix epoch when the master is
 /// disciplined to UTC) and a bound on its error: the true instant lies in `ns ± error_bound_ns`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 pub struct FleetStamp {
     /// Fleet time (ns).
     pub ns: i64,
@@ -71,7 +71,7 @@ impl FleetStamp {
 
 /// Header carried by every sensor-derived message.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 pub struct Header {
     /// Vehicle that acquired the data.
     pub vehicle_id: u32,
@@ -101,7 +101,7 @@ pub mod beam_flags {
 /// `angle_min + i·angle_increment` in the sensor frame. A range that is NaN, infinite, below
 /// `range_min` or above `range_max` is "no valid return" and is skipped (and counted) downstream.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 #[type_name("swarm::LaserScan")]
 pub struct LaserScan {
     /// Origin of the data.
@@ -135,7 +135,7 @@ impl LaserScan {
 
 /// Counts of beams that were not turned into points, by reason.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 pub struct InvalidBeams {
     /// NaN ranges.
     pub nan: u32,
@@ -167,7 +167,7 @@ impl InvalidBeams {
 
 /// One valid beam turned into a point of a target frame.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 pub struct ScanPoint {
     /// Position in the target frame (m).
     pub position: Point2,
@@ -181,7 +181,7 @@ pub struct ScanPoint {
 
 /// A scan's valid beams as points in the frame of vehicle `frame_vehicle_id` (the ego vehicle).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 #[type_name("swarm::PointScan")]
 pub struct PointScan {
     /// Header of the source scan.
@@ -209,7 +209,7 @@ pub struct PointScan {
 
 /// A straight line fitted to consecutive points of one segment (cluster).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 pub struct LineSegment {
     /// First end point (projection of the first point on the fitted line).
     pub start: Point2,
@@ -241,7 +241,7 @@ impl LineSegment {
 
 /// A contiguous run of points between two breakpoints.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 pub struct SegmentRange {
     /// Index of the first point.
     pub first_point: u16,
@@ -251,7 +251,7 @@ pub struct SegmentRange {
 
 /// Line extraction result of one scan.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 #[type_name("swarm::LineScan")]
 pub struct LineScan {
     /// Header of the source scan.
@@ -299,7 +299,7 @@ impl CandidateShape {
 
 /// A possible vehicle (seed §3.3: generous; wrong ones are expected and removed by verification).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 pub struct VehicleCandidate {
     /// Centre and heading of the footprint in the target frame.
     pub pose: Pose2,
@@ -326,7 +326,7 @@ pub struct VehicleCandidate {
 
 /// All candidates from one scan.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 #[type_name("swarm::CandidateSet")]
 pub struct CandidateSet {
     /// Header of the source scan.
@@ -343,7 +343,7 @@ pub struct CandidateSet {
 
 /// A verified vehicle.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 pub struct Detection {
     /// Pose in the ego vehicle frame. Front and back look alike (seed §3.2): `theta` is only
     /// determined modulo π unless `heading_resolved` is 1.
@@ -368,7 +368,7 @@ pub struct Detection {
 
 /// Detections for one ego scan.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 #[type_name("swarm::DetectionSet")]
 pub struct DetectionSet {
     /// Header of the ego scan the detections belong to.
@@ -410,7 +410,7 @@ impl ClockStatus {
 
 /// The clock service's estimate of `fleet time − local monotonic time`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 #[type_name("swarm::ClockState")]
 pub struct ClockState {
     /// Vehicle the estimate belongs to.
@@ -435,7 +435,7 @@ pub struct ClockState {
 /// A stage's heartbeat and counters, published about once a second and on every change of
 /// state; the supervisor watches it for liveness and `swarm status` shows it.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 #[type_name("swarm::StageStatus")]
 pub struct StageStatus {
     /// Stage name, UTF-8, zero-padded.
@@ -487,7 +487,7 @@ impl StageStatus {
 /// What the link stage knows of one peer vehicle: frames that passed authentication and what
 /// became of them.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 pub struct LinkPeerStats {
     /// The peer.
     pub vehicle_id: u32,
@@ -521,7 +521,7 @@ pub struct LinkPeerStats {
 
 /// Frames the link stage dropped before they could be attributed to a peer, by reason.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 pub struct LinkDrops {
     /// Shorter than the framing says.
     pub truncated: u64,
@@ -560,7 +560,7 @@ impl LinkDrops {
 
 /// The link stage's report, published a few times per second on `link/status`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 #[type_name("swarm::LinkStatus")]
 pub struct LinkStatus {
     /// This vehicle.
@@ -581,7 +581,7 @@ pub struct LinkStatus {
 
 /// The merge gate's decisions for one foreign stream.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 pub struct StreamGateCounts {
     /// Vehicle.
     pub vehicle_id: u32,
@@ -606,7 +606,7 @@ pub struct StreamGateCounts {
 
 /// The detect stage's per-stream merge-gate counts, published with its heartbeat on `ego/gate`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 #[type_name("swarm::GateStatus")]
 pub struct GateStatus {
     /// One entry per configured foreign stream.

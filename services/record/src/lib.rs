@@ -335,51 +335,65 @@ impl Recording {
     }
 
     /// Reads an MCAP file's bytes (see [`read`](Self::read)).
+    ///
+    /// The records are walked here, not by `mcap`'s linear reader: of the records this project
+    /// writes, only header, metadata, schema, channel, message and (uncompressed) chunk records
+    /// are parsed (with `mcap::read::parse_record`), each after its length was checked against
+    /// what is left. The fuzz target `mcap_recording` found `mcap` 0.26 indexing out of bounds
+    /// on a short attachment record and on a chunk whose inner record overruns it; such records
+    /// are skipped or end the reading, as a cut file does.
     pub fn parse(bytes: &[u8]) -> Result<Self, mcap::McapError> {
+        use mcap::records::{op, Record};
         if !bytes.starts_with(mcap::MAGIC) {
             return Err(mcap::McapError::BadMagic);
         }
         let mut out = Recording::default();
         let mut channels: BTreeMap<u16, String> = BTreeMap::new();
-        // The linear reader follows records from the start; the summary section, which a killed
-        // recorder never wrote, is not needed.
-        let reader = mcap::read::LinearReader::new_with_options(bytes, mcap::read::Options::IgnoreEndMagic.into())?;
+        let mut rest = &bytes[mcap::MAGIC.len()..];
         let mut records = 0u64;
-        for record in reader {
-            let record = match record {
-                Ok(r) => r,
-                Err(e) => {
-                    out.cut = Some(format!("after {records} records: {e}"));
-                    break;
-                }
+        while !rest.is_empty() {
+            if rest.starts_with(mcap::MAGIC) && rest.len() == mcap::MAGIC.len() {
+                break; // the closing magic
+            }
+            let Some((opcode, body, after)) = next_record(rest) else {
+                out.cut = Some(format!("after {records} records: the next one is cut short"));
+                break;
             };
+            rest = after;
             records += 1;
-            match record {
-                mcap::records::Record::Channel(c) => {
+            let parsed = match opcode {
+                op::HEADER | op::METADATA | op::SCHEMA | op::CHANNEL | op::MESSAGE | op::CHUNK => {
+                    mcap::read::parse_record(opcode, body)
+                }
+                op::FOOTER => break,
+                _ => continue, // indexes, statistics, attachments: not needed to read messages
+            };
+            match parsed {
+                Ok(Record::Channel(c)) => {
                     channels.insert(c.id, c.topic.clone());
                 }
-                mcap::records::Record::Metadata(m) if m.name == "swarm" => out.metadata = m.metadata,
-                mcap::records::Record::Chunk { header, data } => {
-                    // mcap 0.26's chunk reader indexes past the chunk when an inner record's
-                    // length overruns it (found by the `mcap_recording` fuzz target): check the
-                    // framing of an uncompressed chunk first.
-                    if header.compression.is_empty() && !records_tile(&data) {
-                        out.cut = Some(format!("chunk at record {records}: its records overrun it"));
+                Ok(Record::Metadata(m)) if m.name == "swarm" => out.metadata = m.metadata,
+                Ok(Record::Message { header, data }) => out.push(&channels, header, &data),
+                Ok(Record::Chunk { header, data }) => {
+                    if !header.compression.is_empty() {
+                        out.cut = Some(format!("chunk at record {records}: compressed ({}), not read", header.compression));
                         break;
                     }
-                    let chunk = match mcap::read::ChunkReader::new(header, &data) {
-                        Ok(c) => c,
-                        Err(e) => {
-                            out.cut = Some(format!("after {records} records: {e}"));
-                            break;
+                    let mut inner = &data[..];
+                    while !inner.is_empty() {
+                        let Some((opcode, body, after)) = next_record(inner) else {
+                            out.cut = Some(format!("chunk at record {records}: its records overrun it"));
+                            return Ok(out);
+                        };
+                        inner = after;
+                        if !matches!(opcode, op::SCHEMA | op::CHANNEL | op::MESSAGE) {
+                            continue;
                         }
-                    };
-                    for inner in chunk {
-                        match inner {
-                            Ok(mcap::records::Record::Channel(c)) => {
+                        match mcap::read::parse_record(opcode, body) {
+                            Ok(Record::Channel(c)) => {
                                 channels.insert(c.id, c.topic.clone());
                             }
-                            Ok(mcap::records::Record::Message { header, data }) => out.push(&channels, header, &data),
+                            Ok(Record::Message { header, data }) => out.push(&channels, header, &data),
                             Ok(_) => {}
                             Err(e) => {
                                 out.cut = Some(format!("inside chunk {records}: {e}"));
@@ -388,8 +402,11 @@ impl Recording {
                         }
                     }
                 }
-                mcap::records::Record::Message { header, data } => out.push(&channels, header, &data),
-                _ => {}
+                Ok(_) => {}
+                Err(e) => {
+                    out.cut = Some(format!("record {records}: {e}"));
+                    break;
+                }
             }
         }
         Ok(out)
@@ -425,16 +442,11 @@ impl Recording {
     }
 }
 
-/// Whether `data` is a sequence of whole MCAP records (opcode, u64 length, body), end to end.
-fn records_tile(mut data: &[u8]) -> bool {
-    while !data.is_empty() {
-        let Some(len) = data.get(1..9).map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes"))) else { return false };
-        match usize::try_from(len).ok().and_then(|l| l.checked_add(9)) {
-            Some(n) if n <= data.len() => data = &data[n..],
-            _ => return false,
-        }
-    }
-    true
+/// The record at the start of `data` — opcode, body, and what follows — if it is whole.
+fn next_record(data: &[u8]) -> Option<(u8, &[u8], &[u8])> {
+    let len = usize::try_from(u64::from_le_bytes(data.get(1..9)?.try_into().ok()?)).ok()?;
+    let end = len.checked_add(9)?;
+    (end <= data.len()).then(|| (data[0], &data[9..end], &data[end..]))
 }
 
 /// The raw scans of one or more recordings, per stream, in stamp order.

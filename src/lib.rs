@@ -14,6 +14,7 @@ pub mod link_bench;
 pub mod plot;
 pub mod record;
 pub mod replay;
+pub mod soak;
 pub mod supervisor;
 pub mod tap;
 pub mod topic_tools;

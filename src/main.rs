@@ -182,6 +182,28 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Kill random stages with SIGKILL every few seconds (and the supervisor at the end);
+    /// report how fast each was back, detection gaps, resident memory, what was left behind.
+    Soak {
+        /// Seconds of killing (e.g. 600 for the 10-minute soak).
+        #[arg(long, default_value_t = 600.0, value_parser = positive_seconds)]
+        duration: f64,
+        /// Seconds between kills.
+        #[arg(long, default_value_t = 6.0, value_parser = positive_seconds)]
+        kill_every: f64,
+        /// Seed of the choice of stage.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Vehicle configuration (default: the built-in one).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// iceoryx2 prefix of the soaked instance.
+        #[arg(long, default_value = "soak_")]
+        prefix: String,
+        /// Write the report as JSON to this file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// List the topics of a running instance: type, publishers, subscribers, rate.
     Topics {
         /// iceoryx2 resource prefix of the instance.
@@ -647,6 +669,21 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             let files = swarm::replay::recording_files(&input)?;
             let n = swarm::view::export(&files, &output, cfg.classify)?;
             println!("{n} messages written to {}", output.display());
+            Ok(())
+        }
+        Command::Soak { duration, kill_every, seed, config, prefix, json } => {
+            let options = swarm::soak::SoakOptions {
+                prefix,
+                duration: std::time::Duration::from_secs_f64(duration),
+                kill_every: std::time::Duration::from_secs_f64(kill_every),
+                seed,
+                config,
+            };
+            let report = swarm::soak::run(&options, &std::env::current_exe()?)?;
+            report.print();
+            if let Some(path) = json {
+                std::fs::write(&path, serde_json::to_string_pretty(&report)?)?;
+            }
             Ok(())
         }
         Command::Topics { prefix, window, json } => {

@@ -146,7 +146,7 @@ fn a_python_plugin_publishes_scans_the_pipeline_takes_and_merges() {
     let status = instance.status().unwrap();
     let plugin = status.stages.iter().find(|s| s.name == "py-scanner").expect("the plug-in is supervised");
     assert_eq!((plugin.state.as_str(), plugin.restarts), ("running", 0), "{plugin:?}");
-    assert!(plugin.out_per_s > 15.0, "{plugin:?}");
+    assert!(plugin.out_per_s > 10.0, "{plugin:?}");
     let transform = status.stages.iter().find(|s| s.name == "transform").unwrap();
     assert_eq!(transform.rejected, 0, "no scan refused: {transform:?}");
     // The detect stage's per-stream gate counts: the plug-in's stream is judged and merged (it

@@ -60,6 +60,8 @@ struct Supervised {
     status: Option<StageStatus>,
     restarts: u32,
     recent: VecDeque<Instant>,
+    /// Deaths in a row that came within the longest backoff of the start.
+    quick_deaths: u32,
     restart_at: Option<Instant>,
     rates: (Instant, u64, u64, f64, f64),
 }
@@ -457,6 +459,7 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
             status: None,
             restarts: 0,
             recent: VecDeque::new(),
+            quick_deaths: 0,
             restart_at: Some(started),
             rates: (started, 0, 0, 0.0, 0.0),
         })
@@ -584,7 +587,12 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
                 ));
                 break 'run;
             }
-            let exp = (s.recent.len() as u32).saturating_sub(1).min(16);
+            // The backoff doubles for a stage that keeps dying soon after its start (a crash
+            // loop); one that had run longer than the longest backoff is restarted at once,
+            // however often it was restarted before (all restarts count against the budget).
+            let crash_loop = now.duration_since(s.started) < Duration::from_millis(cfg.restart.backoff_max_ms);
+            s.quick_deaths = if crash_loop { s.quick_deaths + 1 } else { 0 };
+            let exp = s.quick_deaths.saturating_sub(1).min(16);
             let backoff = Duration::from_millis((cfg.restart.backoff_initial_ms << exp).min(cfg.restart.backoff_max_ms));
             s.restarts += 1;
             s.state = ChildState::Restarting;

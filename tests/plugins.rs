@@ -149,13 +149,16 @@ fn a_python_plugin_publishes_scans_the_pipeline_takes_and_merges() {
     assert!(plugin.out_per_s > 10.0, "{plugin:?}");
     let transform = status.stages.iter().find(|s| s.name == "transform").unwrap();
     assert_eq!(transform.rejected, 0, "no scan refused: {transform:?}");
-    // The detect stage's per-stream gate counts: the plug-in's stream is judged and merged (it
-    // runs on its own phase, so only the scans within the 10 ms tolerance of an ego scan are).
+    // The detect stage's per-stream gate counts: the plug-in's stream is judged and merged. It
+    // scans on the run's time base (as the ego scanner does), so its scans are within the 10 ms
+    // tolerance of an ego scan unless Python wakes more than ~8 ms late.
     let rt = Runtime::new(&prefix, "test-gate").unwrap();
     let gate = rt.subscriber::<swarm_schemas::GateStatus>(topics::GATE).unwrap();
     let g = *gate.receive_timeout(Duration::from_secs(3)).unwrap().expect("gate status");
     let row = *g.streams.iter().find(|r| r.vehicle_id == 7).expect("vehicle 7 is a gate stream");
-    assert!(row.merged > 5, "the gate merges the plug-in's scans: {row:?}");
+    eprintln!("gate row: {row:?}");
+    let judged = row.merged + row.too_old + row.from_the_future;
+    assert!(row.merged > 5 && row.merged * 10 >= judged * 9, "the gate merges the plug-in's scans: {row:?}");
     assert_eq!(row.clock_not_synchronised, 0, "{row:?}");
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -12,10 +12,15 @@
     rate_hz = 25.0
     pose = [2.0, 3.0, 0.0]        # the vehicle's pose in the map (x, y, theta)
     error_bound_ms = 1.0
+    phase_s = 0.0                 # scan instants: start_unix_ns + phase_s + k / rate_hz
 
 The supervisor runs `command NAME ARGS…`, so the script itself is the command (with its
 `#!/usr/bin/env python3` line); it sets `vehicle`,
 `sensor` and `start_unix_ns` in the configuration, and stops it with SIGTERM.
+
+Scans are due at `start_unix_ns + phase_s + k / rate_hz` on the host clock, the time base the
+built-in simulated scanners share: the merge gate fuses a foreign scan only within 10 ms of an ego
+scan, so a sensor on a free-running phase would be merged or not by the luck of its start.
 """
 
 import json
@@ -46,11 +51,16 @@ def main():
     period = 1.0 / float(cfg.get("rate_hz", 25.0))
     pose = cfg.get("pose", [0.0, 0.0, 0.0])
     bound_ns = int(float(cfg.get("error_bound_ms", 1.0)) * 1e6)
+    period_ns = int(period * 1e9)
+    origin_ns = int(cfg.get("start_unix_ns", time.time_ns())) + int(float(cfg.get("phase_s", 0.0)) * 1e9)
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     signal.signal(signal.SIGINT, lambda *_: stop.append(1))
-    sequence = 0
-    next_scan = time.monotonic()
+    # The first due instant from now on (the stage may start, or restart, late in the run).
+    def next_due():
+        return max(0, -(-(time.time_ns() - origin_ns) // period_ns))
+
+    sequence = next_due()
     plugin.heartbeat(force=True)
     while not stop:
         angle_min, increment, ranges = scans[sequence % len(scans)]
@@ -66,17 +76,20 @@ def main():
             for i, r in enumerate(ranges):
                 scan.ranges.items[i] = r if math.isfinite(r) else float("inf")
 
-        plugin.publish_scan(fill)
-        sequence += 1
-        next_scan += period
-        # Sleep until the next scan is due, waking for heartbeats (a driver would block on its
-        # device instead).
+        # Sleep until the scan is due, waking for heartbeats (a driver would block on its device
+        # instead).
+        due_ns = origin_ns + sequence * period_ns
         while not stop:
             plugin.heartbeat()
-            now = time.monotonic()
-            if now >= next_scan:
+            now_ns = time.time_ns()
+            if now_ns >= due_ns:
                 break
-            time.sleep(min(next_scan, plugin.next_beat) - now)
+            time.sleep(min(due_ns - now_ns, max(0, int((plugin.next_beat - time.monotonic()) * 1e9))) / 1e9)
+        if stop:
+            break
+        plugin.publish_scan(fill)
+        # A late wake skips the instants it missed rather than sending a burst.
+        sequence = max(sequence + 1, next_due())
     plugin.heartbeat(force=True)
 
 

@@ -37,26 +37,39 @@ fn detections_arrive_and_match_the_simulated_ground_truth() {
     let sets = collect(&prefix, Duration::from_secs(4));
     // Other tests run their instances in parallel on the same cores: ask for ≥ 10 Hz, not 25.
     assert!(sets.len() >= 40, "{} detection sets in 4 s", sets.len());
-    let sim = Simulator::new(Scenario::livinglab());
-    let rate = sim.scenario().sensor.scan_rate_hz;
-    let mut states: Vec<VehicleState> = Vec::new();
-    let (mut detections, mut correct) = (0, 0);
+    // The simulated scanners take scan k at its scheduled instant (a virtual clock), so the
+    // ground truth of every set is the simulator's at that scan, however late it was processed.
+    let mut sim = Simulator::new(Scenario::livinglab());
+    let (mut scan, mut truth) = (swarm_schemas::LaserScan::default(), swarm_sim::ScanTruth::default());
+    let (mut detections, mut correct, mut visible, mut found) = (0, 0, 0, 0);
+    let matches = |ego: &Pose2, v: &VehicleState, d: &swarm_schemas::Detection| {
+        let t = in_frame(ego, &v.pose);
+        (t.x - d.pose.x).hypot(t.y - d.pose.y) < 0.15
+            && swarm::eval::heading_error_mod_pi(d.pose.theta, t.theta) < 10f64.to_radians()
+    };
     for set in &sets {
         assert_eq!(set.header.vehicle_id, 0);
-        sim.vehicle_states(set.header.sequence as f64 / rate, &mut states);
+        sim.scan(0, set.header.sequence, &mut scan, &mut truth);
         let ego = set.header.vehicle_pose;
+        assert_eq!(ego, scan.header.vehicle_pose, "the set is of ego scan {}", set.header.sequence);
+        let others = || truth.vehicles.iter().zip(&truth.beams_on).filter(|(v, _)| v.id != 0);
         for d in set.detections.iter() {
             detections += 1;
-            let hit = states.iter().filter(|v| v.id != 0).any(|v| {
-                let t = in_frame(&ego, &v.pose);
-                (t.x - d.pose.x).hypot(t.y - d.pose.y) < 0.15
-                    && swarm::eval::heading_error_mod_pi(d.pose.theta, t.theta) < 10f64.to_radians()
-            });
-            correct += hit as usize;
+            correct += others().any(|(v, _)| matches(&ego, v, d)) as usize;
+        }
+        // Recall among the vehicles the ego scan itself sees well (≥ 10 beams, within 6 m: the
+        // evaluation's candidate-recall cases), which fusion cannot be needed for.
+        for (v, _) in others().filter(|(v, &beams)| beams >= 10 && in_frame(&ego, &v.pose).x.hypot(in_frame(&ego, &v.pose).y) <= 6.0) {
+            visible += 1;
+            found += set.detections.iter().any(|d| matches(&ego, v, d)) as usize;
         }
     }
-    assert!(detections > 30, "{detections} detections");
-    assert!(correct as f64 >= 0.9 * detections as f64, "{correct} of {detections} detections match the ground truth");
+    let (precision, recall) = (correct as f64 / detections as f64, found as f64 / visible as f64);
+    eprintln!("precision {precision:.4} ({correct}/{detections}), recall {recall:.4} ({found}/{visible})");
+    assert!(detections > 30 && visible > 30, "{detections} detections, {visible} visible vehicles");
+    // `swarm eval` on LivingLab (README): precision 0.9905, recall 0.9726.
+    assert!(precision >= 0.97, "{correct} of {detections} detections match the ground truth");
+    assert!(recall >= 0.95, "{found} of {visible} well-seen vehicles detected");
     // No heap allocation per scan in any stage process in steady state (counted by the `swarm`
     // binary's allocator and reported in every heartbeat): flat over 3 s of scans.
     let before = instance.status().unwrap();
@@ -160,11 +173,18 @@ fn the_merge_gate_rejects_a_peer_15_ms_off_and_merges_one_3_ms_off() {
     let sets = collect(&prefix, Duration::from_secs(6));
     let status = instance.status().unwrap();
     let by = |v: u32| sets.iter().flat_map(|s| s.detections.iter()).filter(|d| d.contributors.contains(&v)).count();
-    // Simulated scanners stamp the instant they actually scan; with other tests' instances on the
-    // same two cores a scan can be taken several ms late, and then a 15 ms stamp error can, rarely,
-    // land within the tolerance of a late ego scan. The gate judges stamps: that is correct.
-    assert!(by(1) * 20 <= by(2), "vehicle 1 (15 ms off) merged into {} detections, vehicle 2 into {}", by(1), by(2));
+    // Simulated scanners stamp their scheduled instant (a virtual clock), so however late a busy
+    // machine runs a stage, vehicle 1's stamps stay 12 ms (15 ms error, −3 ms phase) ± its sync
+    // noise from the ego's: never within the tolerance.
+    assert_eq!(by(1), 0, "vehicle 1 (15 ms off) merged into {} detections", by(1));
     assert!(by(2) > 0, "vehicle 2 (3 ms off) was never merged");
+    let rt = Runtime::new(&prefix, "test-gate").unwrap();
+    let gate = rt.subscriber::<swarm_schemas::GateStatus>(topics::GATE).unwrap();
+    let g = *gate.receive_timeout(Duration::from_secs(3)).unwrap().expect("gate status");
+    let row = |v: u32| *g.streams.iter().find(|r| r.vehicle_id == v).expect("a gate stream");
+    assert_eq!(row(1).merged, 0, "{:?}", row(1));
+    assert!(row(1).from_the_future > 50, "{:?}", row(1));
+    assert!(row(2).merged > 50, "{:?}", row(2));
     assert!(status.gate.from_the_future > 50, "{:?}", status.gate);
     assert!(status.gate.merged > 50, "{:?}", status.gate);
     std::fs::remove_dir_all(&dir).ok();

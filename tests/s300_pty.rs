@@ -54,6 +54,7 @@ fn telegrams_through_a_pty_become_scans_and_bad_ones_do_not_stop_the_scanner() {
     let mut words = [0u16; MAX_BEAMS];
     let mut buf = vec![0u8; swarm_s300::MAX_TELEGRAM];
     let mut sent = Vec::new();
+    let mut written_ns = Vec::new();
     let (mut good, mut received) = (0, Vec::new());
     for k in 0..30u32 {
         sim.scan(0, k as u64, &mut scan, &mut truth);
@@ -66,10 +67,12 @@ fn telegrams_through_a_pty_become_scans_and_bad_ones_do_not_stop_the_scanner() {
             3 => master.write_all(&[0xDE, 0xAD, 0, 0, 0, 0, 0, 0, 0x12]).unwrap(), // garbage first
             _ => {}
         }
+        let before_ns = swarm_schemas::host_now_ns();
         master.write_all(&bytes).unwrap();
         if k % 5 != 1 && k % 5 != 2 {
             good += 1;
             sent.push(words[..n].to_vec());
+            written_ns.push(before_ns);
         }
         std::thread::sleep(Duration::from_millis(25)); // about the S300's rate
         while let Some(s) = scans.receive().unwrap() {
@@ -82,21 +85,25 @@ fn telegrams_through_a_pty_become_scans_and_bad_ones_do_not_stop_the_scanner() {
             received.push(*s);
         }
     }
-    // A truncated telegram followed by a good one is still lost whole, never merged into it.
-    assert!(received.len() >= good - 6 && received.len() <= good, "received {} of {good} good telegrams", received.len());
-    for r in &received {
+    // Every good telegram arrives once, in order, also the one right after a truncated telegram
+    // (the parser resynchronises inside the bytes the cut one claimed).
+    assert_eq!(received.len(), good, "received {} of {good} good telegrams", received.len());
+    for (i, r) in received.iter().enumerate() {
         assert_eq!(r.ranges.len(), 541);
-        let k = sent.iter().position(|w| {
-            w.iter().zip(r.ranges.iter()).all(|(w, m)| {
-                let cm = w & 0x1FFF;
-                if cm == swarm_s300::NO_RETURN_CM {
-                    m.is_infinite()
-                } else {
-                    (cm as f32 / 100.0 - m).abs() < 1e-4
-                }
-            })
+        let same = sent[i].iter().zip(r.ranges.iter()).all(|(w, m)| {
+            let cm = w & 0x1FFF;
+            if cm == swarm_s300::NO_RETURN_CM {
+                m.is_infinite()
+            } else {
+                (cm as f32 / 100.0 - m).abs() < 1e-4
+            }
         });
-        assert!(k.is_some(), "a published scan matches no sent telegram");
+        assert!(same, "published scan {i} is not the {i}th good telegram");
+        // Stamped at its first beam: the read that completed it came after the write began, and
+        // the telegram is dated back over its 1108 bytes at 500 kBaud and the 30 ms sweep.
+        let back_ns = swarm_s300::first_beam_host_ns(0, 1108, 541, 500_000);
+        let late_ms = (r.header.stamp.ns - back_ns - written_ns[i]) as f64 / 1e6;
+        assert!((0.0..50.0).contains(&late_ms), "scan {i}: stamp + 52.16 ms is {late_ms} ms after the write");
     }
     // Still alive and counting the bad ones.
     let mut last = None;

@@ -79,7 +79,9 @@ pub struct Header {
     pub sensor_id: u32,
     /// Per-sensor sequence number, incremented by one per scan.
     pub sequence: u64,
-    /// Acquisition instant (start of the scan) in fleet time.
+    /// Acquisition instant in fleet time: the first beam's (every source: `sim` its simulated
+    /// instant, `s300` per telegram from its arrival back over wire time and sweep, `file` the
+    /// tick back over the sweep, `mcap` the recorded stamp shifted to the replay's start).
     pub stamp: FleetStamp,
     /// Sensor mount pose in the vehicle frame.
     pub sensor_mount: Pose2,

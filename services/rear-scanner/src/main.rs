@@ -70,7 +70,8 @@ fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
         last = Some(seq);
         let garbage = cfg.fault.as_deref() == Some("garbage");
         out.publish(|scan| {
-            sim.scan_from(cfg.vehicle, cfg.sensor, &cfg.mount, seq, sim_time(), scan, &mut truth);
+            // Taken at its scheduled instant (the built-in simulated scanners' virtual clock).
+            sim.scan_from(cfg.vehicle, cfg.sensor, &cfg.mount, seq, phase + seq as f64 / rate, scan, &mut truth);
             if garbage {
                 match seq % 3 {
                     0 => scan.header.vehicle_id = 99,               // claims another vehicle

@@ -29,6 +29,20 @@ pub const MAX_TELEGRAM: usize = HEADER_LEN + 2 * MAX_BEAMS + 2;
 /// Distance value meaning "no return".
 pub const NO_RETURN_CM: u16 = 0x1FFF;
 
+/// Scan period: the mirror turns once per 40 ms.
+pub const SCAN_TIME_S: f64 = 0.04;
+
+/// Host instant (ns) of a distance telegram's first beam, from the instant its last byte
+/// arrived: back over its transmission (10 bits per byte at `baud`) and over the sweep from the
+/// first to the last beam ((beams − 1) × 40 ms / 720; 30 ms for 541 beams). The scanner sends a
+/// telegram once its sweep is done; its internal delay before sending is not published and is
+/// taken as zero (it falls within the stamp's error bound only if it is small: see the README).
+pub fn first_beam_host_ns(last_byte_ns: i64, telegram_bytes: usize, beams: usize, baud: u32) -> i64 {
+    let wire_ns = telegram_bytes as f64 * 10.0e9 / baud as f64;
+    let sweep_ns = beams.saturating_sub(1) as f64 * (SCAN_TIME_S / 720.0) * 1e9;
+    last_byte_ns - (wire_ns + sweep_ns).round() as i64
+}
+
 /// CRC-16/CCITT-FALSE (polynomial 0x1021, init 0xFFFF, no reflection, no final XOR), which the
 /// CRC catalogue names CRC-16/IBM-3740.
 const CRC16: crc::Crc<u16> = crc::Crc::<u16>::new(&crc::CRC_16_IBM_3740);
@@ -53,6 +67,8 @@ pub struct Telegram {
     pub words: [u16; MAX_BEAMS],
     /// Number of valid words.
     pub beams: usize,
+    /// Length of the telegram on the wire (bytes, header through CRC).
+    pub bytes: usize,
 }
 
 impl Telegram {
@@ -63,8 +79,8 @@ impl Telegram {
         out.angle_increment = (270f32 / (self.beams.max(2) - 1) as f32).to_radians();
         out.range_min = 0.01;
         out.range_max = 81.90;
-        out.scan_time = 0.04;
-        out.time_increment = out.scan_time / 720.0;
+        out.scan_time = SCAN_TIME_S as f32;
+        out.time_increment = (SCAN_TIME_S / 720.0) as f32;
         out.ranges.clear();
         out.flags.clear();
         out.intensities.clear();
@@ -178,6 +194,12 @@ impl StreamParser {
         self.counts
     }
 
+    /// Bytes held after the telegram [`StreamParser::next`] returned last: they arrived after
+    /// its last byte (the S300 source dates each telegram of one read by them).
+    pub fn buffered(&self) -> usize {
+        self.len
+    }
+
     /// Free space for the next read.
     pub fn spare(&mut self) -> &mut [u8] {
         &mut self.buf[self.len..]
@@ -261,6 +283,7 @@ impl StreamParser {
             out.scan_number = u32::from_be_bytes([b[14], b[15], b[16], b[17]]);
             out.telegram_number = u16::from_be_bytes([b[18], b[19]]);
             out.beams = (total - HEADER_LEN - 2) / 2;
+            out.bytes = total;
             for i in 0..out.beams {
                 out.words[i] = u16::from_le_bytes([b[HEADER_LEN + 2 * i], b[HEADER_LEN + 2 * i + 1]]);
             }
@@ -273,7 +296,7 @@ impl StreamParser {
 
 impl Default for Telegram {
     fn default() -> Self {
-        Self { version: 0, status: 0, scan_number: 0, telegram_number: 0, words: [0; MAX_BEAMS], beams: 0 }
+        Self { version: 0, status: 0, scan_number: 0, telegram_number: 0, words: [0; MAX_BEAMS], beams: 0, bytes: 0 }
     }
 }
 
@@ -341,6 +364,23 @@ mod tests {
         assert!(c.bad_crc >= 1, "{c:?}");
         assert!(c.skipped_bytes > 600, "{c:?}");
         assert_eq!(c.telegrams, 2);
+    }
+
+    #[test]
+    fn a_telegram_is_dated_back_over_its_wire_time_and_its_sweep() {
+        // 1108 bytes at 500 kBaud = 22.16 ms; 541 beams = 540 × 40/720 ms = 30 ms.
+        assert_eq!(first_beam_host_ns(1_000_000_000, 1108, 541, 500_000), 1_000_000_000 - 22_160_000 - 30_000_000);
+        assert_eq!(first_beam_host_ns(0, 0, 1, 500_000), 0);
+        // Two telegrams taken out of one read: the first ended a whole telegram's wire time earlier.
+        let mut stream = telegram(1);
+        stream.extend(telegram(2));
+        let mut p = StreamParser::new();
+        p.push(&stream);
+        let mut out = Telegram::default();
+        p.next(&mut out).unwrap();
+        assert_eq!((out.scan_number, out.bytes, p.buffered()), (1, 1108, 1108));
+        p.next(&mut out).unwrap();
+        assert_eq!((out.scan_number, p.buffered()), (2, 0));
     }
 
     #[test]

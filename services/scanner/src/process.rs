@@ -214,12 +214,14 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                 }
                 last = Some(seq);
                 out.publish(|scan| {
-                    // Acquired now (the tick may fire a little late): stamp and geometry agree.
-                    let t = sim_time();
+                    // A virtual clock: scan `seq` is taken at its scheduled instant, whenever the
+                    // tick fires (it may fire late under load; the scan is then published late,
+                    // as a busy computer delivers a real scan late). Geometry and stamp are of
+                    // that instant, the first beam's (the simulator takes every beam at it), in
+                    // the vehicle's simulated fleet time (sync error within its bound) plus the
+                    // configured clock error, so merge decisions do not depend on the load.
+                    let t = sim.scan_time(cfg.vehicle, seq);
                     sim.scan_from(cfg.vehicle, cfg.sensor, &spec.mount, seq, t, scan, &mut truth);
-                    // The data exists once ray casting is done (~0.2 ms; vehicles move < 1 mm):
-                    // stamp that instant, as a real scanner's data exists when it is sent.
-                    scan.header.stamp.ns += ((sim_time() - t) * 1e9) as i64;
                     scan.header.stamp.ns += error_ns;
                     true
                 })?;
@@ -338,7 +340,10 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     scan.header.sensor_id = cfg.sensor;
                     scan.header.sequence = seq;
                     scan.header.vehicle_pose = Pose2::default();
-                    scan.header.stamp = clock.now().stamp;
+                    // The tick plays the end of the sweep (a scanner sends when it is done): the
+                    // first beam was (beams − 1) × time_increment earlier.
+                    let sweep_ns = (scan.ranges.len().saturating_sub(1) as f64 * scan.time_increment as f64 * 1e9) as i64;
+                    scan.header.stamp = clock.at(swarm_schemas::host_now_ns() - sweep_ns).stamp;
                     true
                 })?;
                 seq += 1;

@@ -55,7 +55,7 @@ pub(crate) fn run_s300(
     let mut parser = StreamParser::new();
     let mut telegram = Box::<Telegram>::default();
     let mut sequence = 0u64;
-    // 10 bits per byte on the wire: the scan was taken before its telegram finished arriving.
+    // 10 bits per byte on the wire: a telegram's last byte arrived before the bytes behind it.
     let byte_ns = 10.0e9 / baud as f64;
     let mut last_beat = Instant::now();
     let mut clock = swarm_runtime::FleetClock::new(stage.runtime(), (error_bound_ms * 1e6) as i64)?;
@@ -78,16 +78,20 @@ pub(crate) fn run_s300(
             let n = unsafe { libc::read(fd, spare.as_mut_ptr().cast(), spare.len()) };
             if n > 0 {
                 parser.filled(n as usize);
-                let received = clock.now().stamp;
+                // The read returned with the last byte there: every telegram in it is dated by
+                // the bytes that followed it, so each one gets its own first-beam instant.
+                let read_host_ns = swarm_schemas::host_now_ns();
                 while parser.next(&mut telegram).is_some() {
                     let start = Instant::now();
-                    let tx_ns = ((swarm_s300::HEADER_LEN + 2 * telegram.beams + 2) as f64 * byte_ns) as i64;
+                    let last_byte_ns = read_host_ns - (parser.buffered() as f64 * byte_ns) as i64;
+                    let first_beam = swarm_s300::first_beam_host_ns(last_byte_ns, telegram.bytes, telegram.beams, baud);
+                    let stamp: FleetStamp = clock.at(first_beam).stamp;
                     let sent = out.publish(|scan| {
                         telegram.to_laser_scan(scan);
                         scan.header.vehicle_id = vehicle;
                         scan.header.sensor_id = sensor;
                         scan.header.sequence = sequence;
-                        scan.header.stamp = FleetStamp { ns: received.ns - tx_ns, ..received };
+                        scan.header.stamp = stamp;
                         true
                     })?;
                     sequence += 1;

@@ -1,0 +1,113 @@
+//! One stamp convention for every scan source: `Header.stamp` is the fleet time of the first
+//! beam. Each source runs as the real scanner stage process; the scans it publishes are checked
+//! against the instants they must carry. (The `s300` source: tests/s300_pty.rs, per telegram.)
+
+mod common;
+
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use swarm_runtime::{topics, Runtime, PREFIX_ENV, STAGE_CONFIG_ENV};
+use swarm_schemas::{host_now_ns, LaserScan};
+
+/// A scanner stage started with `config`; its first `n` scans with the host instant each was
+/// received at. The stage is stopped and the instance cleaned before returning.
+fn scans_of(tag: &str, config: &str, n: usize) -> Vec<(LaserScan, i64)> {
+    let prefix = common::unique_prefix(tag);
+    let rt = Runtime::new(&prefix, "test-observer").unwrap();
+    let sub = rt.subscriber::<LaserScan>(&topics::scan(0, 0)).unwrap();
+    let mut child: Child = Command::new(env!("CARGO_BIN_EXE_swarm"))
+        .args(["stage", "scanner", tag])
+        .env(PREFIX_ENV, &prefix)
+        .env(STAGE_CONFIG_ENV, config)
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut got = Vec::new();
+    let t0 = Instant::now();
+    while got.len() < n && t0.elapsed() < Duration::from_secs(10) {
+        if let Some(s) = sub.receive_timeout(Duration::from_millis(100)).unwrap() {
+            got.push((*s, host_now_ns()));
+        }
+    }
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    assert!(child.wait().unwrap().success(), "{tag}: the stage stops cleanly");
+    drop(sub);
+    drop(rt);
+    swarm_runtime::cleanup_instance(&prefix).unwrap();
+    assert!(common::leftovers(&prefix).is_empty(), "{:?}", common::leftovers(&prefix));
+    assert_eq!(got.len(), n, "{tag}: {} of {n} scans", got.len());
+    got
+}
+
+#[test]
+fn a_simulated_scan_is_stamped_at_its_scan_instant() {
+    // Vehicle 0 scans at start + k / 25 Hz (phase 0); the stamp is the instant the stage took
+    // the scan (its tick may be late under load, never early) within the simulated clock's bound.
+    let start = host_now_ns() + 300_000_000;
+    let scans = scans_of("sim", &format!("vehicle = 0\nsensor = 0\nsource = \"sim\"\nstart_unix_ns = {start}\n"), 10);
+    for (scan, received) in &scans {
+        let due = start + scan.header.sequence as i64 * 40_000_000;
+        let bound = scan.header.stamp.error_bound_ns;
+        let late_ms = (scan.header.stamp.ns - due) as f64 / 1e6;
+        assert!(late_ms >= -bound as f64 / 1e6 && late_ms < 30.0, "seq {}: {late_ms} ms after its instant", scan.header.sequence);
+        assert!(scan.header.stamp.ns <= received + bound, "stamped after it was received");
+    }
+}
+
+#[test]
+fn a_scan_replayed_from_a_file_is_stamped_back_over_its_sweep() {
+    // The tick plays the end of the sweep; the first beam is (beams − 1) × time_increment
+    // before it (0 for these files, which give no time per beam), dated by FleetClock (no clock
+    // service runs here: the host clock with the stage's 1 ms fallback bound).
+    let file = common::fixtures().join("lms111-kam3k/laser_scan_1.json");
+    let scans = scans_of(
+        "file",
+        &format!("vehicle = 0\nsensor = 0\nsource = \"file\"\npath = \"{}\"\nrate_hz = 25.0\n", file.display()),
+        8,
+    );
+    for (scan, received) in &scans {
+        let sweep_ns = ((scan.ranges.len() - 1) as f64 * scan.time_increment as f64 * 1e9) as i64;
+        let age_ms = (received - (scan.header.stamp.ns + sweep_ns)) as f64 / 1e6;
+        assert!((0.0..30.0).contains(&age_ms), "end of sweep {age_ms} ms before receipt");
+        assert_eq!(scan.header.stamp.error_bound_ns, 1_000_000);
+    }
+    let gaps: Vec<f64> = scans.windows(2).map(|w| (w[1].0.header.stamp.ns - w[0].0.header.stamp.ns) as f64 / 1e6).collect();
+    assert!(gaps.iter().all(|g| (20.0..60.0).contains(g)), "stamps 40 ms apart: {gaps:?}");
+}
+
+#[test]
+fn a_recorded_scan_keeps_its_stamp_shifted_to_the_replay_start() {
+    let prefix = common::unique_prefix("mcaprec");
+    let dir = std::env::temp_dir().join(&prefix);
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("scans.mcap");
+    let mut writer = swarm_record::RecordingWriter::create(&path, Default::default()).unwrap();
+    let recorded_ns = [5_000_000_000i64, 5_040_000_000, 5_080_000_000, 5_200_000_000];
+    let mut bytes = Vec::new();
+    for (k, &ns) in recorded_ns.iter().enumerate() {
+        let mut scan = LaserScan::default();
+        scan.header.sequence = k as u64;
+        scan.header.stamp = swarm_schemas::FleetStamp { ns, error_bound_ns: 400_000 };
+        scan.angle_increment = 0.01;
+        scan.ranges.copy_from_slice(&[1.0, 2.0, 3.0]).unwrap();
+        bytes.clear();
+        swarm_record::encode(&scan, &mut bytes).unwrap();
+        writer.write(&topics::scan(0, 0), ns as u64, ns as u64, &bytes).unwrap();
+    }
+    writer.finish().unwrap();
+    let start = host_now_ns() + 300_000_000;
+    let scans = scans_of(
+        "mcap",
+        &format!("vehicle = 0\nsensor = 0\nsource = \"mcap\"\npath = \"{}\"\nstart_unix_ns = {start}\n", path.display()),
+        recorded_ns.len(),
+    );
+    for ((scan, received), &ns) in scans.iter().zip(&recorded_ns) {
+        assert_eq!(scan.header.stamp.ns, start + (ns - recorded_ns[0]), "recorded stamp, shifted");
+        assert_eq!(scan.header.stamp.error_bound_ns, 400_000, "its bound kept");
+        let late_ms = (received - scan.header.stamp.ns) as f64 / 1e6;
+        assert!((0.0..30.0).contains(&late_ms), "sent when due: {late_ms} ms");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -20,8 +20,9 @@ use serde::Serialize;
 use swarm_schemas::{DetectionSet, LaserScan, Pose2};
 use swarm_sim::{ScanTruth, Scenario, Simulator, VehicleState};
 
-use crate::chain::{Chain, ChainConfig};
+use crate::chain::{Chain, ChainConfig, ScanSlot as Slot};
 use swarm_detect::gate::{GateCounts, MergeGate};
+use swarm_detect::{CandidateScore, GridEvidence};
 
 /// Distance bands of the report (m): 0–2, 2–4, 4–6, 6–8, 8+.
 pub const BANDS: [(f64, f64, &str); 5] =
@@ -223,9 +224,318 @@ impl Truth<'_> {
             self.foreign_beams
         )
     }
+
+    fn distance(&self) -> f64 {
+        self.local.x.hypot(self.local.y)
+    }
 }
 
-/// Runs the evaluation.
+impl EvalOptions {
+    /// Whether an estimate at `pose` (ego frame) is a correct one of `truth`.
+    fn matches(&self, pose: &Pose2, truth: &Truth) -> bool {
+        (pose.x - truth.local.x).hypot(pose.y - truth.local.y) <= self.match_distance
+            && heading_error_mod_pi(pose.theta, truth.local.theta) <= self.match_heading
+    }
+}
+
+fn band_of(distance: f64) -> &'static str {
+    BANDS.iter().find(|b| distance >= b.0 && distance < b.1).expect("bands cover all").2
+}
+
+/// Everything counted over the scans, turned into the report at the end.
+#[derive(Default)]
+struct Tally {
+    times: BTreeMap<&'static str, Vec<f64>>,
+    candidate_recall: Rate,
+    bands: BTreeMap<String, BandRecall>,
+    identity_correct: (f64, u64),
+    identity_incorrect: (f64, u64),
+    identity_band: BTreeMap<String, [(f64, u64); 2]>,
+    detections: u64,
+    correct_detections: u64,
+    loaded_right: u64,
+    recall: Rate,
+    occluded_fused: Rate,
+    occluded_alone: Rate,
+    position_errors: Vec<f64>,
+    heading_errors: Vec<f64>,
+    ego_candidates: u64,
+}
+
+impl Tally {
+    fn new() -> Self {
+        Self { bands: BANDS.iter().map(|b| (b.2.to_string(), BandRecall::default())).collect(), ..Default::default() }
+    }
+
+    fn time(&mut self, stage: &'static str, since: Instant, until: Instant) {
+        self.times.entry(stage).or_default().push((until - since).as_secs_f64() * 1e6);
+    }
+
+    /// Candidate recall of the ego scan, per band and loading.
+    fn candidates(&mut self, k: u64, ego: &Slot, truths: &[Truth], options: &EvalOptions, debug: bool) {
+        let candidates = ego.candidates.candidates.as_slice();
+        self.ego_candidates += candidates.len() as u64;
+        for tr in truths.iter().filter(|tr| tr.ego_beams >= options.min_beams) {
+            let hit = candidates.iter().any(|c| options.matches(&c.pose, tr));
+            if tr.distance() <= 6.0 {
+                self.candidate_recall.add(hit);
+                if !hit && debug {
+                    let near = candidates
+                        .iter()
+                        .map(|c| ((c.pose.x - tr.local.x).hypot(c.pose.y - tr.local.y), c))
+                        .min_by(|a, b| a.0.total_cmp(&b.0));
+                    eprintln!(
+                        "CANDMISS scan {k}: {}; nearest candidate {:?}",
+                        tr.describe(),
+                        near.map(|(d, c)| format!(
+                            "{d:.2} m ({:.2},{:.2},{:.0}°) loaded {}",
+                            c.pose.x,
+                            c.pose.y,
+                            c.pose.theta.to_degrees(),
+                            c.loaded
+                        ))
+                    );
+                }
+            }
+            let entry = self.bands.get_mut(band_of(tr.distance())).expect("band exists");
+            if tr.vehicle.loaded {
+                entry.loaded.add(hit)
+            } else {
+                entry.unloaded.add(hit)
+            }
+        }
+    }
+
+    /// Identity features of the ego scan's correct and incorrect candidates.
+    fn identities(&mut self, scores: &[CandidateScore], ego: &Slot, truths: &[Truth], options: &EvalOptions) {
+        for score in scores.iter().filter(|s| s.scan == 0) {
+            let c = &ego.candidates.candidates[score.candidate];
+            match truths.iter().find(|tr| options.matches(&c.pose, tr)) {
+                Some(tr) => {
+                    self.identity_correct.0 += score.identity;
+                    self.identity_correct.1 += 1;
+                    let e = &mut self.identity_band.entry(band_of(tr.distance()).to_string()).or_default()
+                        [tr.vehicle.loaded as usize];
+                    e.0 += score.identity;
+                    e.1 += 1;
+                }
+                None => {
+                    self.identity_incorrect.0 += score.identity;
+                    self.identity_incorrect.1 += 1;
+                }
+            }
+        }
+    }
+
+    /// Precision and pose errors of the verified detections (each truth matched once).
+    fn detections(&mut self, k: u64, fused: &DetectionSet, truths: &[Truth], options: &EvalOptions, debug: bool) {
+        self.detections += fused.detections.len() as u64;
+        let mut used = vec![false; truths.len()];
+        for d in fused.detections.iter() {
+            let gap = |tr: &Truth| (d.pose.x - tr.local.x).hypot(d.pose.y - tr.local.y);
+            let best = truths
+                .iter()
+                .enumerate()
+                .filter(|(i, tr)| !used[*i] && options.matches(&d.pose, tr))
+                .min_by(|a, b| gap(a.1).total_cmp(&gap(b.1)));
+            if best.is_none() && debug {
+                if let Some(tr) = truths.iter().min_by(|a, b| gap(a).total_cmp(&gap(b))) {
+                    eprintln!(
+                        "FP scan {k}: det map ({:.2},{:.2}) ego ({:.2},{:.2},{:.1}°) loaded {} id {:.2} contrib {:?}; nearest {} at {:.2} m",
+                        d.map_pose.x,
+                        d.map_pose.y,
+                        d.pose.x,
+                        d.pose.y,
+                        d.pose.theta.to_degrees(),
+                        d.loaded,
+                        d.identity,
+                        d.contributors.as_slice(),
+                        tr.describe(),
+                        gap(tr)
+                    );
+                }
+            }
+            if let Some((i, tr)) = best {
+                used[i] = true;
+                self.correct_detections += 1;
+                self.loaded_right += (d.loaded == tr.vehicle.loaded as u8) as u64;
+                self.position_errors.push(gap(tr));
+                self.heading_errors.push(heading_error_mod_pi(d.pose.theta, tr.local.theta).to_degrees());
+            }
+        }
+    }
+
+    /// Recall of the vehicles inside the grid, and of the occluded ones with and without fusion.
+    #[allow(clippy::too_many_arguments)]
+    fn recall(
+        &mut self,
+        k: u64,
+        fused: &DetectionSet,
+        alone: &DetectionSet,
+        truths: &[Truth],
+        grid_half: f64,
+        options: &EvalOptions,
+        miss_report: impl Fn(&Truth) -> Option<String>,
+    ) {
+        let found = |set: &DetectionSet, tr: &Truth| set.detections.iter().any(|d| options.matches(&d.pose, tr));
+        for tr in truths {
+            if tr.local.x.abs() >= grid_half - 0.8 || tr.local.y.abs() >= grid_half - 0.8 {
+                continue;
+            }
+            let found_fused = found(fused, tr);
+            if tr.ego_beams + tr.foreign_beams >= options.min_beams {
+                self.recall.add(found_fused);
+                if !found_fused {
+                    if let Some(why) = miss_report(tr) {
+                        eprintln!("MISS scan {k}: {}; best correct candidate {why}", tr.describe());
+                    }
+                }
+            }
+            if tr.ego_beams == 0 && tr.foreign_beams >= options.min_beams {
+                self.occluded_fused.add(found_fused);
+                self.occluded_alone.add(found(alone, tr));
+            }
+        }
+    }
+
+    fn into_report(mut self, scenario: String, scans: usize, gate: GateCounts, picture: Option<crate::plot::Scene>) -> EvalReport {
+        let mean = |(s, n): (f64, u64)| if n == 0 { f64::NAN } else { s / n as f64 };
+        let stage_us = self.times.iter_mut().map(|(k, v)| (k.to_string(), percentile(v, 50.0))).collect();
+        let stage_p99_us = self.times.iter_mut().map(|(k, v)| (k.to_string(), percentile(v, 99.0))).collect();
+        let (detections, correct) = (self.detections, self.correct_detections);
+        EvalReport {
+            scenario,
+            scans,
+            candidate_recall: self.candidate_recall.value(),
+            candidate_recall_by_band: self.bands,
+            identity_correct_mean: mean(self.identity_correct),
+            identity_incorrect_mean: mean(self.identity_incorrect),
+            identity_correct_by_band: self.identity_band.into_iter().map(|(k, v)| (k, [mean(v[0]), mean(v[1])])).collect(),
+            precision: if detections == 0 { 1.0 } else { correct as f64 / detections as f64 },
+            recall: self.recall.value(),
+            loaded_accuracy: if correct == 0 { f64::NAN } else { self.loaded_right as f64 / correct as f64 },
+            position_error_median_m: percentile(&mut self.position_errors.clone(), 50.0),
+            position_error_p95_m: percentile(&mut self.position_errors, 95.0),
+            heading_error_median_deg: percentile(&mut self.heading_errors, 50.0),
+            occluded_recall_fused: self.occluded_fused.value(),
+            occluded_recall_ego_only: self.occluded_alone.value(),
+            occluded_cases: self.occluded_fused.cases,
+            detections,
+            ego_candidates: self.ego_candidates,
+            gate,
+            stage_us,
+            stage_p99_us,
+            picture,
+        }
+    }
+}
+
+/// `SWARM_EVAL_DUMP=k`: everything the chain made of ego scan k, on stderr.
+fn dump_scan(truths: &[Truth], ego: &Slot) {
+    for tr in truths {
+        eprintln!("{}", tr.describe());
+    }
+    eprintln!("segments {:?} stats {:?}", ego.lines.segments, ego.segment_stats);
+    for (i, l) in ego.lines.lines.iter().enumerate() {
+        eprintln!(
+            "line {i} seg {} pts {}..{} ({:.3},{:.3})-({:.3},{:.3}) len {:.3}",
+            l.segment,
+            l.first_point,
+            l.last_point,
+            l.start.x,
+            l.start.y,
+            l.end.x,
+            l.end.y,
+            l.length()
+        );
+    }
+    for (i, p) in ego.points.points.iter().enumerate() {
+        eprintln!("pt {i} beam {} r {:.3} ({:.3},{:.3})", p.beam, p.range, p.position.x, p.position.y);
+    }
+    for c in ego.candidates.candidates.iter() {
+        eprintln!(
+            "cand ({:.3},{:.3},{:.1}°) loaded {} shape {} lines {:?}",
+            c.pose.x,
+            c.pose.y,
+            c.pose.theta.to_degrees(),
+            c.loaded,
+            c.shape,
+            c.lines
+        );
+    }
+}
+
+/// The ego frame as a picture (`swarm eval --svg`): map, every scan's points, candidates,
+/// detections and the true vehicles (found or not).
+#[allow(clippy::too_many_arguments)]
+fn scene(
+    title: String,
+    grid_half: f64,
+    map: &[swarm_detect::MapSegment],
+    ego_pose: &Pose2,
+    chain: &Chain,
+    chain_config: &ChainConfig,
+    fused: &DetectionSet,
+    truths: &[Truth],
+    options: &EvalOptions,
+) -> crate::plot::Scene {
+    let outline = |loaded: bool| if loaded { chain_config.classify.loaded } else { chain_config.classify.unloaded };
+    crate::plot::Scene {
+        title,
+        half_side: grid_half,
+        map: map
+            .iter()
+            .map(|m| {
+                let a = in_frame(ego_pose, &Pose2::new(m.x0, m.y0, 0.0));
+                let b = in_frame(ego_pose, &Pose2::new(m.x1, m.y1, 0.0));
+                [a.x, a.y, b.x, b.y]
+            })
+            .collect(),
+        points: chain
+            .slots()
+            .iter()
+            .enumerate()
+            .flat_map(|(i, s)| s.points.points.iter().map(move |p| (p.position.x as f64, p.position.y as f64, i)))
+            .collect(),
+        candidates: chain
+            .slots()
+            .iter()
+            .flat_map(|s| s.candidates.candidates.iter().map(|c| (c.pose, c.length as f64, c.width as f64)))
+            .collect(),
+        detections: fused
+            .detections
+            .iter()
+            .map(|d| {
+                let o = outline(d.loaded != 0);
+                (d.pose, o.length, o.width)
+            })
+            .collect(),
+        truths: truths
+            .iter()
+            .filter(|tr| tr.ego_beams + tr.foreign_beams >= options.min_beams)
+            .map(|tr| {
+                let f = tr.vehicle.footprint;
+                (tr.local, f.length, f.width, fused.detections.iter().any(|d| options.matches(&d.pose, tr)))
+            })
+            .collect(),
+    }
+}
+
+fn progress_bar(show: bool, scans: usize, name: &str) -> Option<indicatif::ProgressBar> {
+    show.then(|| {
+        let b = indicatif::ProgressBar::new(scans as u64);
+        b.set_style(
+            indicatif::ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} scans ({eta})")
+                .expect("valid template")
+                .progress_chars("=> "),
+        );
+        b.set_message(format!("eval {name}"));
+        b
+    })
+}
+
+/// Runs the evaluation: per ego scan, the peers' nearest scans through the merge gate, the chain
+/// on what it admits (and on the ego scan alone, for the occluded figures), then the counts.
 pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions) -> EvalReport {
     let scans = options.scans.unwrap_or(scenario.ego_scans);
     let ego_id = scenario.ego;
@@ -243,33 +553,12 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
     let mut peer_truths: Vec<ScanTruth> = peers.iter().map(|_| ScanTruth::default()).collect();
     let mut fused = Box::<DetectionSet>::default();
     let mut alone = Box::<DetectionSet>::default();
-
-    let mut times: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
     let mut gate_counts = GateCounts::default();
-    let mut candidate_recall = Rate::default();
-    let mut bands: BTreeMap<String, BandRecall> = BANDS.iter().map(|b| (b.2.to_string(), BandRecall::default())).collect();
-    let mut identity_correct: (f64, u64) = (0.0, 0);
-    let mut identity_incorrect: (f64, u64) = (0.0, 0);
-    let mut identity_band: BTreeMap<String, [(f64, u64); 2]> = BTreeMap::new();
-    let (mut detections, mut correct_detections, mut loaded_right) = (0u64, 0u64, 0u64);
-    let mut recall = Rate::default();
-    let mut occluded_fused = Rate::default();
-    let mut occluded_alone = Rate::default();
-    let mut position_errors = Vec::new();
-    let mut heading_errors = Vec::new();
-    let mut ego_candidates = 0u64;
+    let mut tally = Tally::new();
     let mut picture = None;
-
-    let bar = options.progress.then(|| {
-        let b = indicatif::ProgressBar::new(scans as u64);
-        b.set_style(
-            indicatif::ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} scans ({eta})")
-                .expect("valid template")
-                .progress_chars("=> "),
-        );
-        b.set_message(format!("eval {name}"));
-        b
-    });
+    let debug = std::env::var_os("SWARM_EVAL_DEBUG").is_some();
+    let dump = std::env::var("SWARM_EVAL_DUMP").ok().and_then(|v| v.parse::<u64>().ok());
+    let bar = progress_bar(options.progress, scans, &name);
 
     for k in options.first_scan..options.first_scan + scans as u64 {
         sim.scan(ego_id, k, &mut ego_scan, &mut ego_truth);
@@ -296,9 +585,9 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
             let t2 = Instant::now();
             chain.classify(i);
             let t3 = Instant::now();
-            times.entry("transform").or_default().push((t1 - t0).as_secs_f64() * 1e6);
-            times.entry("segment").or_default().push((t2 - t1).as_secs_f64() * 1e6);
-            times.entry("classify").or_default().push((t3 - t2).as_secs_f64() * 1e6);
+            tally.time("transform", t0, t1);
+            tally.time("segment", t1, t2);
+            tally.time("classify", t2, t3);
         }
         let t0 = Instant::now();
         chain.detect(&ego_pose, scans_in.len(), &mut fused);
@@ -308,10 +597,9 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
                 None => fused.detections.clear(),
             }
         }
-        times.entry("detect").or_default().push(t0.elapsed().as_secs_f64() * 1e6);
-        let fused_scores: Vec<_> = chain.verifier.scores().to_vec();
-        let debug = std::env::var_os("SWARM_EVAL_DEBUG").is_some();
-        let fused_evidence: Vec<_> = if debug {
+        tally.time("detect", t0, Instant::now());
+        let fused_scores: Vec<CandidateScore> = chain.verifier.scores().to_vec();
+        let fused_evidence: Vec<GridEvidence> = if debug {
             fused_scores
                 .iter()
                 .map(|sc| {
@@ -339,222 +627,48 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
                 foreign_beams: merged.iter().map(|&p| peer_truths[p].beams_on_vehicle(v.id)).sum(),
             })
             .collect();
-        let matches = |pose: &Pose2, tr: &Truth| {
-            (pose.x - tr.local.x).hypot(pose.y - tr.local.y) <= options.match_distance
-                && heading_error_mod_pi(pose.theta, tr.local.theta) <= options.match_heading
-        };
 
-        // Candidates of the ego scan.
         let ego_slot = &chain.slots()[0];
-        if std::env::var("SWARM_EVAL_DUMP").ok().and_then(|v| v.parse::<u64>().ok()) == Some(k) {
-            for tr in &truths {
-                eprintln!(
-                    "truth {} ({:.3},{:.3},{:.1}°) loaded {} beams {}",
-                    tr.vehicle.id,
-                    tr.local.x,
-                    tr.local.y,
-                    tr.local.theta.to_degrees(),
-                    tr.vehicle.loaded,
-                    tr.ego_beams
-                );
-            }
-            eprintln!("segments {:?} stats {:?}", ego_slot.lines.segments, ego_slot.segment_stats);
-            for (i, l) in ego_slot.lines.lines.iter().enumerate() {
-                eprintln!(
-                    "line {i} seg {} pts {}..{} ({:.3},{:.3})-({:.3},{:.3}) len {:.3}",
-                    l.segment,
-                    l.first_point,
-                    l.last_point,
-                    l.start.x,
-                    l.start.y,
-                    l.end.x,
-                    l.end.y,
-                    l.length()
-                );
-            }
-            for (i, p) in ego_slot.points.points.iter().enumerate() {
-                eprintln!("pt {i} beam {} r {:.3} ({:.3},{:.3})", p.beam, p.range, p.position.x, p.position.y);
-            }
-            for c in ego_slot.candidates.candidates.iter() {
-                eprintln!(
-                    "cand ({:.3},{:.3},{:.1}°) loaded {} shape {} lines {:?}",
-                    c.pose.x,
-                    c.pose.y,
-                    c.pose.theta.to_degrees(),
-                    c.loaded,
-                    c.shape,
-                    c.lines
-                );
-            }
+        if dump == Some(k) {
+            dump_scan(&truths, ego_slot);
         }
-        ego_candidates += ego_slot.candidates.candidates.len() as u64;
-        for tr in &truths {
-            if tr.ego_beams < options.min_beams {
-                continue;
+        tally.candidates(k, ego_slot, &truths, options, debug);
+        tally.identities(&fused_scores, ego_slot, &truths, options);
+        tally.detections(k, &fused, &truths, options, debug);
+        let miss_report = |tr: &Truth| -> Option<String> {
+            if !debug {
+                return None;
             }
-            let distance = tr.local.x.hypot(tr.local.y);
-            let hit = ego_slot.candidates.candidates.iter().any(|c| matches(&c.pose, tr));
-            if distance <= 6.0 {
-                candidate_recall.add(hit);
-                if !hit && debug {
-                    let near = ego_slot
-                        .candidates
-                        .candidates
-                        .iter()
-                        .map(|c| ((c.pose.x - tr.local.x).hypot(c.pose.y - tr.local.y), c))
-                        .min_by(|a, b| a.0.total_cmp(&b.0));
-                    eprintln!(
-                        "CANDMISS scan {k}: {}; nearest candidate {:?}",
-                        tr.describe(),
-                        near.map(|(d, c)| format!(
-                            "{d:.2} m ({:.2},{:.2},{:.0}°) loaded {}",
-                            c.pose.x,
-                            c.pose.y,
-                            c.pose.theta.to_degrees(),
-                            c.loaded
-                        ))
-                    );
-                }
-            }
-            let band = BANDS.iter().find(|b| distance >= b.0 && distance < b.1).expect("bands cover all").2;
-            let entry = bands.get_mut(band).expect("band exists");
-            if tr.vehicle.loaded {
-                entry.loaded.add(hit)
-            } else {
-                entry.unloaded.add(hit)
-            }
-        }
-        for score in fused_scores.iter().filter(|s| s.scan == 0) {
-            let c = &ego_slot.candidates.candidates[score.candidate];
-            match truths.iter().find(|tr| matches(&c.pose, tr)) {
-                Some(tr) => {
-                    identity_correct.0 += score.identity;
-                    identity_correct.1 += 1;
-                    let d = tr.local.x.hypot(tr.local.y);
-                    let band = BANDS.iter().find(|b| d >= b.0 && d < b.1).expect("bands cover all").2;
-                    let e = &mut identity_band.entry(band.to_string()).or_default()[tr.vehicle.loaded as usize];
-                    e.0 += score.identity;
-                    e.1 += 1;
-                }
-                None => {
-                    identity_incorrect.0 += score.identity;
-                    identity_incorrect.1 += 1;
-                }
-            }
-        }
-
-        // Verified detections.
-        detections += fused.detections.len() as u64;
-        let mut used = vec![false; truths.len()];
-        for d in fused.detections.iter() {
-            let best = truths.iter().enumerate().filter(|(i, tr)| !used[*i] && matches(&d.pose, tr)).min_by(|a, b| {
-                let da = (d.pose.x - a.1.local.x).hypot(d.pose.y - a.1.local.y);
-                let db = (d.pose.x - b.1.local.x).hypot(d.pose.y - b.1.local.y);
-                da.total_cmp(&db)
-            });
-            if best.is_none() && std::env::var_os("SWARM_EVAL_DEBUG").is_some() {
-                let near = truths
-                    .iter()
-                    .map(|tr| ((d.pose.x - tr.local.x).hypot(d.pose.y - tr.local.y), tr))
-                    .min_by(|a, b| a.0.total_cmp(&b.0));
-                if let Some((dist, tr)) = near {
-                    eprintln!("FP scan {k}: det map ({:.2},{:.2}) ego ({:.2},{:.2},{:.1}°) loaded {} id {:.2} contrib {:?}; nearest truth {} at {:.2} m ({:.2},{:.2},{:.1}°) loaded {} beams {}+{}",
-                        d.map_pose.x, d.map_pose.y, d.pose.x, d.pose.y, d.pose.theta.to_degrees(), d.loaded, d.identity, d.contributors.as_slice(), tr.vehicle.id, dist, tr.local.x, tr.local.y, tr.local.theta.to_degrees(), tr.vehicle.loaded, tr.ego_beams, tr.foreign_beams);
-                }
-            }
-            if let Some((i, tr)) = best {
-                used[i] = true;
-                correct_detections += 1;
-                loaded_right += (d.loaded == tr.vehicle.loaded as u8) as u64;
-                position_errors.push((d.pose.x - tr.local.x).hypot(d.pose.y - tr.local.y));
-                heading_errors.push(heading_error_mod_pi(d.pose.theta, tr.local.theta).to_degrees());
-            }
-        }
-        for tr in &truths {
-            let inside = tr.local.x.abs() < grid_half - 0.8 && tr.local.y.abs() < grid_half - 0.8;
-            if !inside {
-                continue;
-            }
-            let found_fused = fused.detections.iter().any(|d| matches(&d.pose, tr));
-            if tr.ego_beams + tr.foreign_beams >= options.min_beams {
-                recall.add(found_fused);
-                if !found_fused && std::env::var_os("SWARM_EVAL_DEBUG").is_some() {
-                    let best = fused_scores
-                        .iter()
-                        .zip(&fused_evidence)
-                        .filter(|(sc, _)| matches(&chain.slots()[sc.scan].candidates.candidates[sc.candidate].pose, tr))
-                        .max_by(|a, b| a.0.identity.total_cmp(&b.0.identity));
-                    eprintln!(
-                        "MISS scan {k}: {}; best correct candidate {:?}",
-                        tr.describe(),
-                        best.map(|(b, e)| {
-                            let c = &chain.slots()[b.scan].candidates.candidates[b.candidate];
-                            (
-                                b.scan,
-                                format!(
-                                    "id {:.2} sup {:.1} ag {:.1} grid {:.2} {:?} cand ({:.3},{:.3},{:.1}°) loaded {} shape {}",
-                                    b.identity,
-                                    b.support,
-                                    b.against,
-                                    b.grid,
-                                    e,
-                                    c.pose.x,
-                                    c.pose.y,
-                                    c.pose.theta.to_degrees(),
-                                    c.loaded,
-                                    c.shape
-                                ),
-                            )
-                        })
-                    );
-                }
-            }
-            if tr.ego_beams == 0 && tr.foreign_beams >= options.min_beams {
-                occluded_fused.add(found_fused);
-                occluded_alone.add(alone.detections.iter().any(|d| matches(&d.pose, tr)));
-            }
-        }
+            let best = fused_scores
+                .iter()
+                .zip(&fused_evidence)
+                .filter(|(sc, _)| options.matches(&chain.slots()[sc.scan].candidates.candidates[sc.candidate].pose, tr))
+                .max_by(|a, b| a.0.identity.total_cmp(&b.0.identity));
+            Some(format!(
+                "{:?}",
+                best.map(|(b, e)| {
+                    let c = &chain.slots()[b.scan].candidates.candidates[b.candidate];
+                    format!(
+                        "scan {} id {:.2} sup {:.1} ag {:.1} grid {:.2} {:?} cand ({:.3},{:.3},{:.1}°) loaded {} shape {}",
+                        b.scan,
+                        b.identity,
+                        b.support,
+                        b.against,
+                        b.grid,
+                        e,
+                        c.pose.x,
+                        c.pose.y,
+                        c.pose.theta.to_degrees(),
+                        c.loaded,
+                        c.shape
+                    )
+                })
+            ))
+        };
+        tally.recall(k, &fused, &alone, &truths, grid_half, options, miss_report);
         if options.picture_scan == Some(k) {
-            let outline = |loaded: bool| if loaded { chain_config.classify.loaded } else { chain_config.classify.unloaded };
-            picture = Some(crate::plot::Scene {
-                title: format!("{name}: ego scan {k}, vehicle {ego_id} (ego frame)"),
-                half_side: grid_half,
-                map: map
-                    .iter()
-                    .map(|m| {
-                        let a = in_frame(&ego_pose, &Pose2::new(m.x0, m.y0, 0.0));
-                        let b = in_frame(&ego_pose, &Pose2::new(m.x1, m.y1, 0.0));
-                        [a.x, a.y, b.x, b.y]
-                    })
-                    .collect(),
-                points: chain
-                    .slots()
-                    .iter()
-                    .enumerate()
-                    .flat_map(|(i, s)| s.points.points.iter().map(move |p| (p.position.x as f64, p.position.y as f64, i)))
-                    .collect(),
-                candidates: chain
-                    .slots()
-                    .iter()
-                    .flat_map(|s| s.candidates.candidates.iter().map(|c| (c.pose, c.length as f64, c.width as f64)))
-                    .collect(),
-                detections: fused
-                    .detections
-                    .iter()
-                    .map(|d| {
-                        let o = outline(d.loaded != 0);
-                        (d.pose, o.length, o.width)
-                    })
-                    .collect(),
-                truths: truths
-                    .iter()
-                    .filter(|tr| tr.ego_beams + tr.foreign_beams >= options.min_beams)
-                    .map(|tr| {
-                        let f = tr.vehicle.footprint;
-                        (tr.local, f.length, f.width, fused.detections.iter().any(|d| matches(&d.pose, tr)))
-                    })
-                    .collect(),
-            });
+            let title = format!("{name}: ego scan {k}, vehicle {ego_id} (ego frame)");
+            picture = Some(scene(title, grid_half, &map, &ego_pose, &chain, chain_config, &fused, &truths, options));
         }
         if let Some(b) = &bar {
             b.inc(1);
@@ -563,34 +677,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
     if let Some(b) = bar {
         b.finish_and_clear();
     }
-
-    let mean = |(s, n): (f64, u64)| if n == 0 { f64::NAN } else { s / n as f64 };
-    let stage_us = times.iter_mut().map(|(k, v)| (k.to_string(), percentile(v, 50.0))).collect();
-    let stage_p99_us = times.iter_mut().map(|(k, v)| (k.to_string(), percentile(v, 99.0))).collect();
-    EvalReport {
-        scenario: name,
-        scans,
-        candidate_recall: candidate_recall.value(),
-        candidate_recall_by_band: bands,
-        identity_correct_mean: mean(identity_correct),
-        identity_incorrect_mean: mean(identity_incorrect),
-        identity_correct_by_band: identity_band.into_iter().map(|(k, v)| (k, [mean(v[0]), mean(v[1])])).collect(),
-        precision: if detections == 0 { 1.0 } else { correct_detections as f64 / detections as f64 },
-        recall: recall.value(),
-        loaded_accuracy: if correct_detections == 0 { f64::NAN } else { loaded_right as f64 / correct_detections as f64 },
-        position_error_median_m: percentile(&mut position_errors.clone(), 50.0),
-        position_error_p95_m: percentile(&mut position_errors, 95.0),
-        heading_error_median_deg: percentile(&mut heading_errors, 50.0),
-        occluded_recall_fused: occluded_fused.value(),
-        occluded_recall_ego_only: occluded_alone.value(),
-        occluded_cases: occluded_fused.cases,
-        detections,
-        ego_candidates,
-        gate: gate_counts,
-        stage_us,
-        stage_p99_us,
-        picture,
-    }
+    tally.into_report(name, scans, gate_counts, picture)
 }
 
 impl EvalReport {

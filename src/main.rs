@@ -894,13 +894,13 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             swarm_runtime::set_allocation_counter(|| ALLOCATIONS.load(std::sync::atomic::Ordering::Relaxed));
             let config = swarm_runtime::stage_config_text();
             let result = match kind.as_str() {
-                "clock" => swarm_clock::process::run(&name, &config),
-                "scanner" => swarm_scanner::process::run(&name, &config),
-                "transform" => swarm_transform::process::run(&name, &config),
-                "segment" => swarm_segment::process::run(&name, &config),
-                "classify" => swarm_classify::process::run(&name, &config),
-                "detect" => swarm_detect::process::run(&name, &config),
-                "link" => swarm_link::process::run(&name, &config),
+                "clock" => swarm_stages::clock::run(&name, &config),
+                "scanner" => swarm_stages::scanner::run(&name, &config),
+                "transform" => swarm_stages::transform::run(&name, &config),
+                "segment" => swarm_stages::segment::run(&name, &config),
+                "classify" => swarm_stages::classify::run(&name, &config),
+                "detect" => swarm_stages::detect::run(&name, &config),
+                "link" => swarm_stages::link::run(&name, &config),
                 other => return Err(format!("unknown stage kind {other:?}").into()),
             };
             result.map_err(|e| format!("stage {name}: {e}").into())

@@ -16,7 +16,6 @@
 
 pub mod clock;
 pub mod doorbell;
-mod metrics;
 mod pairing;
 pub mod service_variant;
 mod stage;
@@ -25,7 +24,7 @@ pub use clock::{FleetClock, FleetTime};
 pub use doorbell::Doorbell;
 pub use iceoryx2;
 pub use iceoryx2_bb_posix;
-pub use metrics::LatencyHistogram;
+pub use swarm_schemas::metrics::LatencyHistogram;
 pub use pairing::{Pairing, ScanKey};
 pub use service_variant::Ipc;
 pub use stage::{set_allocation_counter, Event, Flow, Stage, StageCounters, StopReason, HEARTBEAT};

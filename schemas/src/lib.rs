@@ -12,6 +12,7 @@
 #![deny(missing_docs)]
 
 pub mod describe;
+pub mod metrics;
 mod fixed_vec;
 mod messages;
 pub mod topics;

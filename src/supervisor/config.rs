@@ -198,14 +198,14 @@ pub struct ScannerEntry {
 impl ScannerEntry {
     /// The scanner process's configuration: the entry with its stream, and the run's time base
     /// for sources that pace by it (simulated and replayed scans) unless the entry fixes one.
-    pub fn process_config(&self, start_unix_ns: i64) -> Result<swarm_scanner::process::ScannerProcessConfig, String> {
+    pub fn process_config(&self, start_unix_ns: i64) -> Result<swarm_stages::scanner::ScannerProcessConfig, String> {
         let mut t = self.rest.clone();
         t.insert("vehicle".into(), (self.vehicle as i64).into());
         t.insert("sensor".into(), (self.sensor as i64).into());
         if matches!(t.get("source").and_then(|v| v.as_str()), Some("sim" | "mcap")) {
             t.entry("start_unix_ns").or_insert(start_unix_ns.into());
         }
-        let cfg = swarm_scanner::process::ScannerProcessConfig::deserialize(toml::Value::Table(t))
+        let cfg = swarm_stages::scanner::ScannerProcessConfig::deserialize(toml::Value::Table(t))
             .map_err(|e| format!("[[scanners]] {:?}: {e}", self.name))?;
         cfg.validate().map_err(|e| format!("[[scanners]] {:?}: {e}", self.name))?;
         Ok(cfg)
@@ -327,22 +327,22 @@ impl VehicleConfig {
     }
 
     /// The clock stage's configuration, as the stage reads it (`None` without `[clock]`).
-    pub fn clock_process_config(&self) -> Result<Option<swarm_clock::process::ClockProcessConfig>, String> {
+    pub fn clock_process_config(&self) -> Result<Option<swarm_stages::clock::ClockProcessConfig>, String> {
         let Some(clock) = &self.clock else { return Ok(None) };
         let mut t = clock.clone();
         t.insert("vehicle".into(), (self.vehicle.id as i64).into());
-        swarm_clock::process::ClockProcessConfig::deserialize(toml::Value::Table(t))
+        swarm_stages::clock::ClockProcessConfig::deserialize(toml::Value::Table(t))
             .map(Some)
             .map_err(|e| format!("[clock]: {e}"))
     }
 
     /// The transform stage's configuration: every stream the pipeline takes.
-    pub fn transform_process_config(&self) -> swarm_transform::process::TransformProcessConfig {
-        swarm_transform::process::TransformProcessConfig {
+    pub fn transform_process_config(&self) -> swarm_stages::transform::TransformProcessConfig {
+        swarm_stages::transform::TransformProcessConfig {
             ego_vehicle: self.vehicle.id,
             inputs: self
                 .all_streams()
-                .map(|(vehicle, sensor)| swarm_transform::process::ScanSource { vehicle, sensor })
+                .map(|(vehicle, sensor)| swarm_stages::transform::ScanSource { vehicle, sensor })
                 .collect(),
         }
     }

@@ -8,7 +8,6 @@ pub mod client;
 pub mod filter;
 pub mod net;
 pub mod packet;
-pub mod process;
 pub mod server;
 pub mod service;
 pub mod soft_clock;

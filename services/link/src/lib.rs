@@ -8,12 +8,11 @@
 //! - [`zone`]: spatial scoping by zone-keyed topics.
 //! - [`receiver`]: the checks every arriving frame goes through, counted by reason.
 //! - [`config`]: `[link]` and the stage's typed configuration.
-//! - [`process`]: the stage process (Zenoh session, inbox, republishing).
+//! - the stage process (Zenoh session, inbox, republishing): `swarm_stages::link`.
 #![deny(missing_docs)]
 
 pub mod auth;
 pub mod config;
-pub mod process;
 pub mod receiver;
 pub mod replay;
 pub mod wire;

@@ -3,7 +3,7 @@
 //! range. Each refusal is counted by reason; a frame that passes names the local stream it is
 //! republished on. Pure: no network, no shared memory, no allocation per frame.
 
-use swarm_runtime::LatencyHistogram;
+use swarm_schemas::metrics::LatencyHistogram;
 use swarm_schemas::{LinkDrops, LinkPeerStats, LinkStatus, Pose2};
 
 use crate::auth::FleetKey;

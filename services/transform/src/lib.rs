@@ -6,7 +6,6 @@
 //! `range_max`) are skipped and counted by reason in [`PointScan::invalid`]; they never become points.
 #![deny(missing_docs)]
 
-pub mod process;
 
 use nalgebra::{Isometry2, Point2 as NPoint2, Vector2};
 use swarm_schemas::{InvalidBeams, LaserScan, Point2, PointScan, Pose2, ScanPoint, MAX_BEAMS};

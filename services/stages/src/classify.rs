@@ -5,7 +5,7 @@ use std::time::Instant;
 use swarm_runtime::{key_of, topics, Flow, Pairing, Stage};
 use swarm_schemas::{CandidateSet, LineScan, PointScan};
 
-use crate::{Classifier, ClassifyConfig};
+use swarm_classify::{Classifier, ClassifyConfig};
 
 /// Runs the process until SIGINT/SIGTERM; `config` is a [`ClassifyConfig`] in TOML.
 pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {

@@ -13,8 +13,8 @@ use serde::{Deserialize, Serialize};
 use swarm_runtime::{key_of, topics, Event, Flow, Pairing, Stage};
 use swarm_schemas::{CandidateSet, DetectionSet, GateStatus, PointScan, StreamGateCounts, MAX_CONTRIBUTORS, MAX_PEERS};
 
-use crate::gate::{GateCounts, MergeGate};
-use crate::{rebase, ScanInput, Verifier, VerifyConfig};
+use swarm_detect::gate::{GateCounts, MergeGate};
+use swarm_detect::{rebase, ScanInput, Verifier, VerifyConfig};
 
 /// A foreign (or secondary ego) scan stream to merge.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -54,7 +54,7 @@ pub struct DetectProcessConfig {
     pub verify: VerifyConfig,
     /// Static map prior (map frame); empty: none.
     #[serde(default)]
-    pub static_map: Vec<crate::MapSegment>,
+    pub static_map: Vec<swarm_detect::MapSegment>,
 }
 
 impl DetectProcessConfig {
@@ -168,10 +168,10 @@ impl Fusion {
             self.counts.count(decision);
             match decision {
                 Ok(()) => counts.merged += 1,
-                Err(crate::gate::Rejection::TooOld) => counts.too_old += 1,
-                Err(crate::gate::Rejection::FromTheFuture) => counts.from_the_future += 1,
-                Err(crate::gate::Rejection::ClockNotSynchronised) => counts.clock_not_synchronised += 1,
-                Err(crate::gate::Rejection::UnknownVehicle) => {}
+                Err(swarm_detect::gate::Rejection::TooOld) => counts.too_old += 1,
+                Err(swarm_detect::gate::Rejection::FromTheFuture) => counts.from_the_future += 1,
+                Err(swarm_detect::gate::Rejection::ClockNotSynchronised) => counts.clock_not_synchronised += 1,
+                Err(swarm_detect::gate::Rejection::UnknownVehicle) => {}
             }
             if let Err(why) = decision {
                 let fh = f.points.header;
@@ -298,7 +298,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     f.arrived = Some(start);
                 }
                 None => {
-                    fusion.counts.count(Err(crate::gate::Rejection::UnknownVehicle));
+                    fusion.counts.count(Err(swarm_detect::gate::Rejection::UnknownVehicle));
                     c.rejected += 1;
                 }
             }

@@ -1,4 +1,11 @@
-//! The scanner stage process.
+//! The scanner stage: one process per sensor, publishing its scans on
+//! [`topics::scan`](swarm_runtime::topics::scan)`(vehicle, sensor)`.
+//!
+//! Sources: `sim` (the LivingLab simulator on a virtual clock: scan k at its scheduled instant,
+//! fleet time ≈ Unix time), `file` (recorded scans replayed at a fixed rate), `mcap` (a
+//! recording's streams) and `s300` (a SICK S300 on a serial device).
+
+mod serial;
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -230,7 +237,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
             })?;
         }
         Source::S300 { device, baud, error_bound_ms } => {
-            crate::serial::run_s300(&mut stage, &out, cfg.vehicle, cfg.sensor, &device, baud, error_bound_ms)?;
+            serial::run_s300(&mut stage, &out, cfg.vehicle, cfg.sensor, &device, baud, error_bound_ms)?;
         }
         Source::Mcap { path, rate, start_unix_ns, follow } => {
             let recorded = swarm_record::read_scans(std::slice::from_ref(&path))?;

@@ -1,4 +1,5 @@
-//! Fixed-size latency histogram: log-spaced buckets from 1 µs to ~100 s, no allocation.
+//! Fixed-size latency histogram: log-spaced buckets from 1 µs to ~100 s, no allocation. Here,
+//! beside the status messages it fills, so pure crates (the link's receiver) use it without IPC.
 
 /// Buckets grow by 2^(1/8) (~9 %), so a percentile is read to within about 9 %.
 const BUCKETS: usize = 8 * 27;

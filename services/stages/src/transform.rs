@@ -6,7 +6,7 @@ use serde::Deserialize;
 use swarm_runtime::{topics, Event, Flow, Stage, Subscriber};
 use swarm_schemas::{LaserScan, PointScan, Pose2};
 
-use crate::ScanTransformer;
+use swarm_transform::ScanTransformer;
 
 /// A scan stream to read.
 #[derive(Debug, Clone, Copy, serde::Serialize, Deserialize)]

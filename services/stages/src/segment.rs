@@ -5,7 +5,7 @@ use std::time::Instant;
 use swarm_runtime::{topics, Flow, Stage};
 use swarm_schemas::{LineScan, PointScan};
 
-use crate::{LineExtractor, SegmentConfig};
+use swarm_segment::{LineExtractor, SegmentConfig};
 
 /// Runs the process until SIGINT/SIGTERM; `config` is a [`SegmentConfig`] in TOML.
 pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {

@@ -12,10 +12,10 @@ use serde::Deserialize;
 use swarm_runtime::{topics, Publisher, Stage, HEARTBEAT};
 use swarm_schemas::{ClockState, ClockStatus};
 
-use crate::filter::{Estimate, FilterConfig, Status};
-use crate::server::ServerIdentity;
-use crate::service::{ClientConfig, ClientEvent, ClientLoop, ServerLoop};
-use crate::soft_clock::{host_now_ns, SoftClock};
+use swarm_clock::filter::{Estimate, FilterConfig, Status};
+use swarm_clock::server::ServerIdentity;
+use swarm_clock::service::{ClientConfig, ClientEvent, ClientLoop, ServerLoop};
+use swarm_clock::soft_clock::{host_now_ns, SoftClock};
 
 /// `server` or `client`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, Deserialize)]

@@ -22,12 +22,12 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::Locality;
 use zenoh::Wait;
 
-use crate::auth::{fleet_id, FleetKey};
-use crate::config::LinkProcessConfig;
-use crate::receiver::Receiver;
-use crate::wire::{decode_scan, encode_scan, Sender, MAX_FRAME};
-use crate::zone::Zone;
-use crate::{scan_key, vehicle_of_key, zone_key};
+use swarm_link::auth::{fleet_id, FleetKey};
+use swarm_link::config::LinkProcessConfig;
+use swarm_link::receiver::Receiver;
+use swarm_link::wire::{decode_scan, encode_scan, Sender, MAX_FRAME};
+use swarm_link::zone::Zone;
+use swarm_link::{scan_key, vehicle_of_key, zone_key};
 
 /// Frames the inbox holds between the network threads and the stage thread (~1.3 MiB of
 /// buffers): at 25 Hz per peer, 32 peers fill it in 160 ms if the stage stalls that long.

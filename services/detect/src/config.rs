@@ -1,0 +1,144 @@
+//! The verifier's parameters, each with its default and the range it must lie in.
+
+use serde::{Deserialize, Serialize};
+use swarm_sensor_model::BeamModel;
+
+use crate::GridConfig;
+
+/// Parameters of verification.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VerifyConfig {
+    /// The occupancy grid.
+    pub grid: GridConfig,
+    /// Beam model of the scanners (σ of hits).
+    pub model: BeamModel,
+    /// Deviation of a real vehicle from its nominal rectangle, added to σ (m).
+    pub outline_sigma: f64,
+    /// Margin around the outline in which returns are unexplained (m).
+    pub margin: f64,
+    /// Returns in the margin closer than this to the outline are not held against it (m):
+    /// single-side candidates are uncertain along the side by up to a beam spacing.
+    pub margin_tolerance: f64,
+    /// Grid ring around the outline: from this distance outside it (m) …
+    pub ring_inner: f64,
+    /// … to this one (m).
+    pub ring_outer: f64,
+    /// Occupied ring cells that reduce the grid term by a factor e.
+    pub ring_cells_scale: f64,
+    /// Interior cells are those this far inside the outline (m).
+    pub interior_inset: f64,
+    /// A cell is occupied above this log-odds.
+    pub occupied_log_odds: f32,
+    /// A cell is free below this log-odds (−0.8: two misses, so one stray long reading does not
+    /// clear a vehicle).
+    pub free_log_odds: f32,
+    /// Identity feature a verified vehicle needs.
+    pub threshold: f64,
+    /// Supporting beams (sum of hit likelihoods) a verified vehicle needs.
+    pub min_support: f64,
+    /// Weight of a contradicting beam against a supporting one when ranking overlapping
+    /// candidates: net evidence = (support − weight · against) · grid term.
+    pub against_weight: f64,
+    /// Ranking weight per [`CandidateShape`] (single side, L-shape, partial side, occluded
+    /// side): when overlapping outlines explain the beams equally well, the
+    /// one with more geometric evidence wins.
+    pub shape_weight: [f64; 4],
+    /// Candidates closer than this to an accepted one are the same vehicle (m).
+    pub suppression_radius: f64,
+    /// Ranking bonus (factor on the net evidence) of a candidate that continues a vehicle verified
+    /// in the previous frame (centre within 0.25 m; oriented along the track's motion once it has
+    /// moved 8 cm, else the same outline within 15° mod π); 1 switches it off.
+    pub track_weight: f64,
+    /// Static map prior: outline points within this of a map segment lie on the map (m).
+    pub static_map_tolerance: f64,
+    /// Static map prior: a candidate with at least this share of its outline on the map is a
+    /// piece of rack or wall, not a vehicle.
+    pub static_map_share: f64,
+}
+
+impl Default for VerifyConfig {
+    fn default() -> Self {
+        Self {
+            grid: GridConfig::default(),
+            model: BeamModel::sick_s300(),
+            outline_sigma: 0.012,
+            margin: 0.15,
+            margin_tolerance: 0.05,
+            ring_inner: 0.12,
+            ring_outer: 0.20,
+            ring_cells_scale: 4.0,
+            interior_inset: 0.10,
+            occupied_log_odds: 0.4,
+            free_log_odds: -0.8,
+            threshold: 0.7,
+            min_support: 5.0,
+            against_weight: 3.0,
+            shape_weight: [0.95, 1.0, 0.85, 0.85],
+            suppression_radius: 0.45,
+            static_map_tolerance: 0.05,
+            static_map_share: 0.3,
+            track_weight: 2.0,
+        }
+    }
+}
+
+impl VerifyConfig {
+    /// Refuses values verification cannot work with, naming the key (`grid.resolution = 0`
+    /// would ask for an infinite grid).
+    pub fn validate(&self) -> Result<(), String> {
+        let g = &self.grid;
+        let positive = [
+            ("grid.resolution", g.resolution),
+            ("grid.size", g.size),
+            ("outline_sigma", self.outline_sigma),
+            ("ring_cells_scale", self.ring_cells_scale),
+            ("suppression_radius", self.suppression_radius),
+            ("model.sigma_hit", self.model.sigma_hit),
+        ];
+        for (key, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("{key} = {v}: must be a positive number"));
+            }
+        }
+        let cells = g.size / g.resolution;
+        if cells > 8192.0 {
+            return Err(format!("grid.size / grid.resolution = {cells:.0} cells per side: at most 8192"));
+        }
+        let non_negative = [
+            ("margin", self.margin),
+            ("margin_tolerance", self.margin_tolerance),
+            ("ring_inner", self.ring_inner),
+            ("ring_outer", self.ring_outer),
+            ("interior_inset", self.interior_inset),
+            ("min_support", self.min_support),
+            ("against_weight", self.against_weight),
+            ("track_weight", self.track_weight),
+            ("static_map_tolerance", self.static_map_tolerance),
+            ("static_map_share", self.static_map_share),
+        ];
+        for (key, v) in non_negative {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("{key} = {v}: must be ≥ 0"));
+            }
+        }
+        if self.ring_outer < self.ring_inner {
+            return Err(format!("ring_outer = {} is inside ring_inner = {}", self.ring_outer, self.ring_inner));
+        }
+        if !(0.0..=1.0).contains(&self.threshold) {
+            return Err(format!("threshold = {}: must lie in [0, 1]", self.threshold));
+        }
+        if let Some(w) = self.shape_weight.iter().find(|w| !(w.is_finite() && **w >= 0.0)) {
+            return Err(format!("shape_weight: {w} must be ≥ 0"));
+        }
+        for (key, v) in [("log_odds_hit", g.log_odds_hit), ("log_odds_miss", g.log_odds_miss)] {
+            if !v.is_finite() {
+                return Err(format!("grid.{key} = {v}: must be a number"));
+            }
+        }
+        if !(g.log_odds_min.is_finite() && g.log_odds_max.is_finite() && g.log_odds_min < g.log_odds_max) {
+            return Err(format!("grid.log_odds_min = {} must be below grid.log_odds_max = {}", g.log_odds_min, g.log_odds_max));
+        }
+        Ok(())
+    }
+}

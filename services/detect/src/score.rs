@@ -1,0 +1,188 @@
+//! The evidence for one candidate: the beam-model term over every contributing scan's beams
+//! and the grid term from the fused grid (see the crate docs).
+
+use swarm_schemas::{VehicleCandidate, MAX_BEAMS};
+
+use crate::geometry::{wrap, Rect};
+use crate::{ScanInput, Verifier};
+
+/// Evidence gathered for one candidate.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct CandidateScore {
+    /// Index of the scan (in the inputs) the candidate came from.
+    pub scan: usize,
+    /// Index of the candidate in that scan's set.
+    pub candidate: usize,
+    /// Identity feature in [0, 1].
+    pub identity: f64,
+    /// Sum of hit likelihoods.
+    pub support: f64,
+    /// Beams against.
+    pub against: f64,
+    /// Grid term.
+    pub grid: f64,
+    /// Bit `s` set when scan `s` supports the candidate.
+    pub contributors: u32,
+    /// Net evidence used for ranking: (support − weight · against) · grid term · shape weight,
+    /// times `track_weight` when it matches a vehicle of the previous frame.
+    pub net: f64,
+    /// Accepted as a detection.
+    pub verified: bool,
+}
+
+/// Cell counts behind the grid term.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct GridEvidence {
+    /// The ring lies entirely inside the grid.
+    pub inside_grid: bool,
+    /// Cells in the ring around the outline.
+    pub ring: u32,
+    /// Of those, occupied.
+    pub ring_occupied: u32,
+    /// Cells inside the outline.
+    pub interior: u32,
+    /// Of those, free.
+    pub interior_free: u32,
+}
+
+impl Verifier {
+    pub(crate) fn score(&mut self, inputs: &[ScanInput<'_>], c: &VehicleCandidate, scan: usize, candidate: usize) -> CandidateScore {
+        let cfg = &self.config;
+        let rect = Rect::of(c, 0.0);
+        let grown = Rect::of(c, cfg.margin);
+        let sigma = (cfg.model.sigma_hit.powi(2) + cfg.outline_sigma.powi(2)).sqrt();
+        let band = 3.0 * sigma;
+        let (mut support, mut against) = (0.0, 0.0);
+        let mut contributors = 0u32;
+        for (s, input) in inputs.iter().enumerate() {
+            let p = input.points;
+            let (sx, sy, st) = (p.sensor_pose.x, p.sensor_pose.y, p.sensor_pose.theta);
+            let (lx, ly) = grown.local(sx, sy);
+            if lx.abs() <= grown.half_length && ly.abs() <= grown.half_width {
+                continue; // the sensor sits inside: this scan cannot judge it
+            }
+            // Angular span of the grown rectangle seen from the sensor.
+            let centre_angle = (grown.cy - sy).atan2(grown.cx - sx);
+            let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+            for (x, y) in grown.corners() {
+                let d = wrap((y - sy).atan2(x - sx) - centre_angle);
+                lo = lo.min(d);
+                hi = hi.max(d);
+            }
+            let inc = p.angle_increment as f64;
+            if inc <= 0.0 || p.beam_count == 0 {
+                continue;
+            }
+            let beam_of = |a: f64| (wrap(a - st) - p.angle_min as f64) / inc;
+            let first = beam_of(centre_angle + lo).ceil().max(0.0);
+            let last = beam_of(centre_angle + hi).floor().min(p.beam_count as f64 - 1.0);
+            if first > last {
+                continue;
+            }
+            let table = &self.ranges[s * MAX_BEAMS..(s + 1) * MAX_BEAMS];
+            let mut scan_support = 0.0;
+            for (beam, &range) in table.iter().enumerate().take(last as usize + 1).skip(first as usize) {
+                let a = st + p.angle_min as f64 + beam as f64 * inc;
+                let d = (a.cos(), a.sin());
+                let Some((grown_in, grown_out)) = grown.ray((sx, sy), d) else { continue };
+                let z = range as f64;
+                match rect.ray((sx, sy), d) {
+                    Some((t_in, _)) => {
+                        if z.is_nan() {
+                            against += 1.0; // no return where the outline should reflect
+                        } else if z < t_in - band {
+                            // occluded: something in front of the outline
+                        } else if z <= t_in + band {
+                            // A hit: it supports the outline by its likelihood; it never
+                            // speaks against it (that is what beams through or beside do).
+                            scan_support += (-0.5 * ((z - t_in) / sigma).powi(2)).exp();
+                        } else {
+                            against += 1.0; // the beam went through where the body should be
+                        }
+                    }
+                    None => {
+                        // Only the margin: a return there is unexplained by this outline, unless
+                        // it lies so close that the outline's own position error explains it.
+                        if !z.is_nan() && z >= grown_in && z <= grown_out {
+                            let (u, v) = rect.local(sx + z * d.0, sy + z * d.1);
+                            let outside = (u.abs() - rect.half_length).max(v.abs() - rect.half_width);
+                            if outside > cfg.margin_tolerance {
+                                against += 1.0;
+                            }
+                        }
+                    }
+                }
+            }
+            if scan_support > 0.5 {
+                contributors |= 1 << s;
+            }
+            support += scan_support;
+        }
+        let beam_term = if support + against > 0.0 { support / (support + against) } else { 0.0 };
+        // A scanning vehicle's own rays start inside its outline and clear its interior cells:
+        // the interior test does not apply to a candidate that holds a contributing sensor.
+        let holds_sensor = inputs.iter().any(|i| {
+            let (u, v) = grown.local(i.points.sensor_pose.x, i.points.sensor_pose.y);
+            u.abs() <= grown.half_length && v.abs() <= grown.half_width
+        });
+        let grid_term = self.grid_term(c, holds_sensor);
+        CandidateScore {
+            scan,
+            candidate,
+            identity: beam_term * grid_term,
+            support,
+            against,
+            grid: grid_term,
+            contributors,
+            net: 0.0,
+            verified: false,
+        }
+    }
+
+    /// `exp(−occupied ring cells / scale) · (1 − free share of the interior)`.
+    fn grid_term(&mut self, c: &VehicleCandidate, holds_sensor: bool) -> f64 {
+        let e = self.grid_evidence(c);
+        if !e.inside_grid {
+            return 0.0; // not entirely inside the grid: cannot be verified
+        }
+        let free_share = if e.interior == 0 || holds_sensor { 0.0 } else { e.interior_free as f64 / e.interior as f64 };
+        // A vehicle stands free: every occupied cell around it counts (a surface going on past
+        // the outline is a wall or rack, not a vehicle), so the ring term decays per cell.
+        (-(e.ring_occupied as f64) / self.config.ring_cells_scale).exp() * (1.0 - free_share)
+    }
+
+    /// Grid cells around and inside a candidate's outline, by state.
+    pub fn grid_evidence(&mut self, c: &VehicleCandidate) -> GridEvidence {
+        let cfg = &self.config;
+        let rect = Rect::of(c, 0.0);
+        let outer = Rect::of(c, cfg.ring_outer);
+        let (mut min_x, mut min_y, mut max_x, mut max_y) = (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
+        for (x, y) in outer.corners() {
+            min_x = min_x.min(x);
+            min_y = min_y.min(y);
+            max_x = max_x.max(x);
+            max_y = max_y.max(y);
+        }
+        let mut e = GridEvidence::default();
+        let (Some((i0, j0)), Some((i1, j1))) = (self.grid.cell(min_x, min_y), self.grid.cell(max_x, max_y)) else {
+            return e;
+        };
+        e.inside_grid = true;
+        for j in j0..=j1 {
+            for i in i0..=i1 {
+                let (x, y) = self.grid.cell_centre(i, j);
+                let (u, v) = rect.local(x, y);
+                let (du, dv) = (u.abs() - rect.half_length, v.abs() - rect.half_width);
+                // Only the cells that count are evaluated.
+                if du <= -cfg.interior_inset && dv <= -cfg.interior_inset {
+                    e.interior += 1;
+                    e.interior_free += (self.grid.log_odds(i, j) < cfg.free_log_odds) as u32;
+                } else if du.max(dv) >= cfg.ring_inner && du <= cfg.ring_outer && dv <= cfg.ring_outer {
+                    e.ring += 1;
+                    e.ring_occupied += (self.grid.log_odds(i, j) > cfg.occupied_log_odds) as u32;
+                }
+            }
+        }
+        e
+    }
+}

@@ -1,0 +1,167 @@
+//! The children: what the supervisor starts (one `ChildSpec` per stage, each with its typed
+//! configuration), how it spawns them (own process group, death signal) and how it stops them.
+
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+use swarm_runtime::{PREFIX_ENV, STAGE_CONFIG_ENV};
+
+use super::config::{Scheduling, VehicleConfig};
+use super::Supervised;
+
+/// How a child is started.
+#[derive(Debug, Clone)]
+pub struct ChildSpec {
+    /// Stage name.
+    pub name: String,
+    /// Executable.
+    pub program: PathBuf,
+    /// Arguments.
+    pub args: Vec<String>,
+    /// Stage configuration (TOML), handed over in `SWARM_STAGE_CONFIG`.
+    pub config: String,
+    /// Scheduling.
+    pub scheduling: Scheduling,
+}
+
+/// State of a supervised stage, as `swarm status` shows it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ChildState {
+    /// Started, no heartbeat yet.
+    Starting,
+    /// Heartbeats arrive.
+    Running,
+    /// Exited or killed; restart pending.
+    Restarting,
+    /// Restart budget exhausted.
+    Failed,
+}
+
+/// Builds the child list of a configuration. `exe` is the `swarm` binary (stages run as
+/// `swarm stage KIND NAME`).
+pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, String> {
+    let start_unix_ns = swarm_schemas::host_now_ns();
+    let sched = |name: &str| cfg.scheduling.get(name).cloned().unwrap_or_default();
+    let builtin = |kind: &str, name: &str, config: String| ChildSpec {
+        name: name.to_string(),
+        program: exe.to_path_buf(),
+        args: vec!["stage".into(), kind.into(), name.into()],
+        config,
+        scheduling: sched(name),
+    };
+    let mut out = Vec::new();
+    if let Some(clock) = cfg.clock_process_config()? {
+        out.push(builtin("clock", "clock", to_toml(&clock)?));
+    }
+    for s in &cfg.scanners {
+        let process = s.process_config(start_unix_ns)?;
+        out.push(builtin("scanner", &s.name, to_toml(&process)?));
+    }
+    for p in &cfg.plugins {
+        let mut t = p.config.clone();
+        t.insert("vehicle".into(), (p.vehicle as i64).into());
+        t.insert("sensor".into(), (p.sensor as i64).into());
+        // Simulated plug-ins share the run's time base with the built-in simulated scanners.
+        t.insert("start_unix_ns".into(), start_unix_ns.into());
+        let mut args = vec![p.name.clone()];
+        args.extend(p.args.iter().cloned());
+        out.push(ChildSpec {
+            name: p.name.clone(),
+            program: p.command.clone(),
+            args,
+            config: to_toml(&t)?,
+            scheduling: sched(&p.name),
+        });
+    }
+    if let Some(link) = &cfg.link {
+        out.push(builtin("link", "link", to_toml(&cfg.link_process_config(link))?));
+    }
+    out.push(builtin("transform", "transform", to_toml(&cfg.transform_process_config())?));
+    out.push(builtin("segment", "segment", to_toml(&cfg.segment)?));
+    out.push(builtin("classify", "classify", to_toml(&cfg.classify)?));
+    let detect = detect_config(cfg)?;
+    out.push(builtin("detect", "detect", to_toml(&detect)?));
+    Ok(out)
+}
+
+/// A stage's configuration as the TOML text it reads from `SWARM_STAGE_CONFIG`: every stage's
+/// configuration is one serde type that the supervisor writes and the stage reads back.
+pub(super) fn to_toml<T: serde::Serialize>(config: &T) -> Result<String, String> {
+    toml::to_string(config).map_err(|e| e.to_string())
+}
+
+/// The detect stage's configuration, as the stage will read it.
+pub fn detect_config(cfg: &VehicleConfig) -> Result<swarm_stages::detect::DetectProcessConfig, String> {
+    let ego = cfg.vehicle.id;
+    let window_ms = cfg.runtime.merge_window_ms();
+    Ok(swarm_stages::detect::DetectProcessConfig {
+        ego_vehicle: ego,
+        ego_sensor: cfg.vehicle.primary_sensor,
+        streams: cfg
+            .all_streams()
+            .filter(|&s| s != (ego, cfg.vehicle.primary_sensor))
+            .map(|(vehicle, sensor)| swarm_stages::detect::Stream { vehicle, sensor })
+            .collect(),
+        merge_tolerance_ms: window_ms,
+        // Wait for a late peer at most as long as a frame it sends could still be admitted, plus
+        // its way here; never less than the seed rule's 12 ms.
+        hold_ms: (window_ms + 2.0).max(12.0),
+        silent_after_ms: swarm_stages::detect::DEFAULT_SILENT_AFTER_MS,
+        verify: cfg.verify,
+        static_map: crate::map_segments(&cfg.map.segments()?),
+    })
+}
+
+pub(super) fn spawn(spec: &ChildSpec, prefix: &str) -> std::io::Result<Child> {
+    let mut command = Command::new(&spec.program);
+    command.args(&spec.args).env(PREFIX_ENV, prefix).env(STAGE_CONFIG_ENV, &spec.config).process_group(0); // terminal signals reach the supervisor only; it stops the children
+                                                                                                           // A stage must not outlive a killed supervisor (nobody would stop or restart it); the next
+                                                                                                           // `swarm run` removes what the dead instance left.
+                                                                                                           // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
+    unsafe {
+        command.pre_exec(|| {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+            Ok(())
+        });
+    }
+    let child = command.spawn()?;
+    Ok(child)
+}
+
+pub(super) fn signal(child: &Child, sig: i32) {
+    // SAFETY: kill(2) on our own child's pid.
+    unsafe {
+        libc::kill(child.id() as i32, sig);
+    }
+}
+
+/// SIGTERM to every child, then SIGKILL to those still running after 3 s.
+pub(super) fn shutdown(stages: &mut [Supervised]) {
+    for s in stages.iter() {
+        if let Some(c) = &s.child {
+            signal(c, libc::SIGTERM);
+        }
+    }
+    let deadline = Instant::now() + Duration::from_secs(3);
+    for s in stages.iter_mut() {
+        if let Some(mut c) = s.child.take() {
+            loop {
+                match c.try_wait() {
+                    Ok(Some(_)) | Err(_) => break,
+                    Ok(None) if Instant::now() >= deadline => {
+                        tracing::warn!("{} ignored SIGTERM: killing it", s.spec.name);
+                        signal(&c, libc::SIGKILL);
+                        let _ = c.wait();
+                        break;
+                    }
+                    // Shutdown only: a short wait for the child to exit is fine here.
+                    Ok(None) => std::thread::sleep(Duration::from_millis(10)),
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,53 @@
+//! Per-stage scheduling: policy, priority and CPU set applied to a running child, and the PM QoS
+//! request that keeps CPU idle exit latency low while the vehicle runs.
+
+use super::config::{Policy, Scheduling};
+
+/// Applies a scheduling policy, priority and CPU set to process `pid` (0: this process).
+pub fn apply_scheduling(name: &str, pid: u32, s: &Scheduling) {
+    if s.policy != Policy::Other {
+        let policy = if s.policy == Policy::Fifo { libc::SCHED_FIFO } else { libc::SCHED_RR };
+        let param = libc::sched_param { sched_priority: s.priority };
+        // SAFETY: plain syscall on a child pid with a valid parameter struct.
+        if unsafe { libc::sched_setscheduler(pid as i32, policy, &param) } != 0 {
+            tracing::warn!(
+                "{name}: cannot set {:?} priority {}: {} (needs root or CAP_SYS_NICE)",
+                s.policy,
+                s.priority,
+                std::io::Error::last_os_error()
+            );
+        }
+    }
+    if !s.cpus.is_empty() {
+        // SAFETY: cpu_set_t is plain data; CPU_SET indexes within it.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            for &c in &s.cpus {
+                libc::CPU_SET(c, &mut set);
+            }
+            if libc::sched_setaffinity(pid as i32, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+                tracing::warn!("{name}: cannot set CPU affinity {:?}: {}", s.cpus, std::io::Error::last_os_error());
+            }
+        }
+    }
+}
+
+/// Asks the kernel (PM QoS, `/dev/cpu_dma_latency`) to keep every CPU's idle exit latency within
+/// `us`; the request lasts while the returned file is open. A failure is logged, not fatal.
+pub(super) fn request_cpu_dma_latency(us: i32) -> Option<std::fs::File> {
+    use std::io::Write;
+    let result = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/cpu_dma_latency")
+        .and_then(|mut f| f.write_all(&us.to_ne_bytes()).map(|()| f));
+    match result {
+        Ok(f) => {
+            tracing::info!("holding a PM QoS request: CPU idle exit latency ≤ {us} µs");
+            Some(f)
+        }
+        Err(e) => {
+            tracing::warn!("cannot request a CPU idle latency of {us} µs (/dev/cpu_dma_latency: {e}; needs root)");
+            None
+        }
+    }
+}

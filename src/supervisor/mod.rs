@@ -20,18 +20,15 @@ pub use status::{
 };
 use children::{shutdown, signal, spawn};
 use scheduling::request_cpu_dma_latency;
-use status::{print_detections, report, PeerTable};
+use status::{clock_report, print_detections, report, PeerTable};
 
 use std::collections::VecDeque;
-use std::os::unix::process::CommandExt;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command};
+use std::process::Child;
 use std::time::{Duration, Instant};
 
-use config::{Policy, Scheduling, VehicleConfig};
-use serde::Serialize;
+use config::VehicleConfig;
 use swarm_runtime::iceoryx2_bb_posix::signal::SignalHandler;
-use swarm_runtime::{remove_dead_nodes, topics, Runtime, Subscriber, PREFIX_ENV, STAGE_CONFIG_ENV};
+use swarm_runtime::{remove_dead_nodes, topics, Runtime, Subscriber};
 use swarm_schemas::{DetectionSet, StageStatus};
 
 struct Supervised {

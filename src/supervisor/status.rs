@@ -7,7 +7,7 @@ use std::time::Instant;
 use serde::Serialize;
 use swarm_schemas::DetectionSet;
 
-use super::{ChildState, Supervised};
+use super::Supervised;
 
 /// One stage in the status file.
 #[derive(Debug, Clone, Serialize, serde::Deserialize)]
@@ -96,15 +96,15 @@ pub struct PeerReport {
 
 /// Turns the newest link and gate reports into peer rows (rates over the last interval).
 #[derive(Default)]
-struct PeerTable {
-    link: Option<swarm_schemas::LinkStatus>,
-    gate: Option<swarm_schemas::GateStatus>,
+pub(super) struct PeerTable {
+    pub(super) link: Option<swarm_schemas::LinkStatus>,
+    pub(super) gate: Option<swarm_schemas::GateStatus>,
     previous: Vec<(u32, Instant, u64, u64)>,
     rates: Vec<(u32, f64, f64)>,
 }
 
 impl PeerTable {
-    fn rows(&mut self, now_fleet_ns: i64) -> Vec<PeerReport> {
+    pub(super) fn rows(&mut self, now_fleet_ns: i64) -> Vec<PeerReport> {
         let Some(link) = &self.link else { return Vec::new() };
         let now = Instant::now();
         let mut rows = Vec::new();

@@ -35,11 +35,9 @@ pub use static_map::MapSegment;
 use geometry::{same_rectangle, to_map, wrap};
 use track::{seen_before, Track};
 
-use serde::{Deserialize, Serialize};
 use swarm_schemas::{
     CandidateSet, CandidateShape, Detection, DetectionSet, PointScan, Pose2, VehicleCandidate, MAX_BEAMS, MAX_CONTRIBUTORS,
 };
-use swarm_sensor_model::BeamModel;
 
 /// One scan's share in a verification: its points (ego frame) and its candidates.
 #[derive(Clone, Copy)]

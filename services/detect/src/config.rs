@@ -47,9 +47,27 @@ pub struct VerifyConfig {
     /// Candidates closer than this to an accepted one are the same vehicle (m).
     pub suppression_radius: f64,
     /// Ranking bonus (factor on the net evidence) of a candidate that continues a vehicle verified
-    /// in the previous frame (centre within 0.25 m; oriented along the track's motion once it has
-    /// moved 8 cm, else the same outline within 15° mod π); 1 switches it off.
+    /// in the previous frame (centre within `track_radius`; oriented along the track's motion
+    /// within `track_motion_heading` once it has moved `track_moving_after`, else the same outline
+    /// within `track_still_heading` mod π); 1 switches it off.
     pub track_weight: f64,
+    /// Track prior: a candidate continues a vehicle whose centre was this close (m); a detection
+    /// continues a track as close (m).
+    pub track_radius: f64,
+    /// Track prior: a track that has moved this far (m) from its origin is moving.
+    pub track_moving_after: f64,
+    /// Track prior: heading tolerance (rad, mod π) along a moving track's motion.
+    pub track_motion_heading: f64,
+    /// Track prior: heading tolerance (rad, mod π) against a standing track's heading.
+    pub track_still_heading: f64,
+    /// Track prior: a track's origin stays at most this many frames back (the motion over ~0.3 s
+    /// at 25 Hz beats the pose noise of one frame).
+    pub track_origin_frames: u32,
+    /// Pose refinement: candidates within this distance (m) …
+    pub refine_radius: f64,
+    /// … and this heading (rad, mod π) of an accepted one describe the same rectangle and join
+    /// its inverse-variance average.
+    pub refine_heading: f64,
     /// Static map prior: outline points within this of a map segment lie on the map (m).
     pub static_map_tolerance: f64,
     /// Static map prior: a candidate with at least this share of its outline on the map is a
@@ -79,6 +97,13 @@ impl Default for VerifyConfig {
             static_map_tolerance: 0.05,
             static_map_share: 0.3,
             track_weight: 2.0,
+            track_radius: 0.25,
+            track_moving_after: 0.08,
+            track_motion_heading: 25f64.to_radians(),
+            track_still_heading: 15f64.to_radians(),
+            track_origin_frames: 8,
+            refine_radius: 0.1,
+            refine_heading: 5f64.to_radians(),
         }
     }
 }
@@ -114,6 +139,12 @@ impl VerifyConfig {
             ("min_support", self.min_support),
             ("against_weight", self.against_weight),
             ("track_weight", self.track_weight),
+            ("track_radius", self.track_radius),
+            ("track_moving_after", self.track_moving_after),
+            ("track_motion_heading", self.track_motion_heading),
+            ("track_still_heading", self.track_still_heading),
+            ("refine_radius", self.refine_radius),
+            ("refine_heading", self.refine_heading),
             ("static_map_tolerance", self.static_map_tolerance),
             ("static_map_share", self.static_map_share),
         ];
@@ -121,6 +152,9 @@ impl VerifyConfig {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("{key} = {v}: must be ≥ 0"));
             }
+        }
+        if self.track_origin_frames == 0 {
+            return Err("track_origin_frames = 0: must be ≥ 1".into());
         }
         if self.ring_outer < self.ring_inner {
             return Err(format!("ring_outer = {} is inside ring_inner = {}", self.ring_outer, self.ring_inner));

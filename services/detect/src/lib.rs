@@ -159,7 +159,7 @@ impl Verifier {
             let sc = self.scores[i];
             let c = &inputs[sc.scan].candidates.candidates[sc.candidate];
             let mut net = (sc.support - w * sc.against) * sc.grid * shape_weight.get(c.shape as usize).copied().unwrap_or(0.0);
-            if net > 0.0 && seen_before(&self.previous, ego_pose, c) {
+            if net > 0.0 && seen_before(&self.config, &self.previous, ego_pose, c) {
                 net *= track;
             }
             self.scores[i].net = net;
@@ -208,8 +208,8 @@ impl Verifier {
             }
             let o = &inputs[sc.scan].candidates.candidates[sc.candidate];
             let same = o.loaded == c.loaded
-                && (o.pose.x - c.pose.x).hypot(o.pose.y - c.pose.y) < 0.1
-                && wrap(2.0 * (o.pose.theta - c.pose.theta)).abs() < 2.0 * 5f64.to_radians();
+                && (o.pose.x - c.pose.x).hypot(o.pose.y - c.pose.y) < self.config.refine_radius
+                && wrap(2.0 * (o.pose.theta - c.pose.theta)).abs() < 2.0 * self.config.refine_heading;
             if !same {
                 continue;
             }

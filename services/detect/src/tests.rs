@@ -149,13 +149,13 @@ fn a_vehicle_of_the_previous_frame_ranks_its_outline_first() {
     v.remember(&ego, &previous);
     // The same outline a little later (moved 5 cm, heading flipped: same outline mod π) matches;
     // the other outline, another heading or a far position do not.
-    assert!(seen_before(&v.previous, &ego, &candidate(3.05, 0.0, std::f64::consts::PI, true)));
-    assert!(!seen_before(&v.previous, &ego, &candidate(3.05, 0.0, 0.0, false)));
-    assert!(!seen_before(&v.previous, &ego, &candidate(3.0, 0.0, std::f64::consts::FRAC_PI_2, true)));
-    assert!(!seen_before(&v.previous, &ego, &candidate(3.5, 0.0, 0.0, true)));
+    assert!(seen_before(&v.config, &v.previous, &ego, &candidate(3.05, 0.0, std::f64::consts::PI, true)));
+    assert!(!seen_before(&v.config, &v.previous, &ego, &candidate(3.05, 0.0, 0.0, false)));
+    assert!(!seen_before(&v.config, &v.previous, &ego, &candidate(3.0, 0.0, std::f64::consts::FRAC_PI_2, true)));
+    assert!(!seen_before(&v.config, &v.previous, &ego, &candidate(3.5, 0.0, 0.0, true)));
     // Seen from another ego pose, the map position is what counts.
     let moved = Pose2::new(ego.x + 0.5 * ego.theta.cos(), ego.y + 0.5 * ego.theta.sin(), ego.theta);
-    assert!(seen_before(&v.previous, &moved, &candidate(2.5, 0.0, 0.0, true)));
+    assert!(seen_before(&v.config, &v.previous, &moved, &candidate(2.5, 0.0, 0.0, true)));
     // Once the track has moved (here 5 cm per frame along the ego's y axis), the orientation along
     // the motion counts, whatever outline size: the one across it no longer continues the track.
     for k in 1..=3 {
@@ -166,6 +166,6 @@ fn a_vehicle_of_the_previous_frame_ranks_its_outline_first() {
         next.detections.push(d).unwrap();
         v.remember(&ego, &next);
     }
-    assert!(seen_before(&v.previous, &ego, &candidate(3.0, 0.15, std::f64::consts::FRAC_PI_2, false)));
-    assert!(!seen_before(&v.previous, &ego, &candidate(3.0, 0.15, 0.0, true)));
+    assert!(seen_before(&v.config, &v.previous, &ego, &candidate(3.0, 0.15, std::f64::consts::FRAC_PI_2, false)));
+    assert!(!seen_before(&v.config, &v.previous, &ego, &candidate(3.0, 0.15, 0.0, true)));
 }

@@ -4,7 +4,7 @@
 use swarm_schemas::{DetectionSet, Pose2, VehicleCandidate};
 
 use crate::geometry::{to_map, wrap};
-use crate::Verifier;
+use crate::{Verifier, VerifyConfig};
 
 /// A vehicle verified in the previous frame (map frame) and where its track started.
 #[derive(Debug, Clone, Copy)]
@@ -13,29 +13,31 @@ pub(crate) struct Track {
     y: f64,
     theta: f64,
     loaded: u8,
-    /// Position some frames back on the same track (the start, or up to 8 frames ago).
+    /// Position some frames back on the same track (the start, or up to `track_origin_frames`
+    /// frames ago).
     ox: f64,
     oy: f64,
     age: u32,
 }
 
 /// Whether candidate `c` (ego frame at `ego_pose`) continues a vehicle of the previous frame:
-/// centre within 0.25 m, and — once the track has moved 8 cm — a heading (mod π) within 25° of
-/// its motion, whichever outline size (a one-sided view cannot tell the sizes apart, the motion
-/// tells the orientation); before that, the same outline within 15° of the previous heading.
-pub(crate) fn seen_before(previous: &[Track], ego_pose: &Pose2, c: &VehicleCandidate) -> bool {
+/// centre within `track_radius`, and — once the track has moved `track_moving_after` — a heading
+/// (mod π) within `track_motion_heading` of its motion, whichever outline size (a one-sided view
+/// cannot tell the sizes apart, the motion tells the orientation); before that, the same outline
+/// within `track_still_heading` of the previous heading.
+pub(crate) fn seen_before(cfg: &VerifyConfig, previous: &[Track], ego_pose: &Pose2, c: &VehicleCandidate) -> bool {
     let (x, y) = to_map(ego_pose, c.pose.x, c.pose.y);
     let theta = c.pose.theta + ego_pose.theta;
     let mod_pi = |a: f64| wrap(2.0 * a).abs() / 2.0; // front/back are the same outline
     previous.iter().any(|t| {
         let (mx, my) = (t.x - t.ox, t.y - t.oy);
-        let matches = if mx.hypot(my) > 0.08 {
+        let matches = if mx.hypot(my) > cfg.track_moving_after {
             // Moving: the outline must lie along the motion, whichever size it was given.
-            mod_pi(theta - my.atan2(mx)) <= 25f64.to_radians()
+            mod_pi(theta - my.atan2(mx)) <= cfg.track_motion_heading
         } else {
-            t.loaded == c.loaded && mod_pi(theta - t.theta) <= 15f64.to_radians()
+            t.loaded == c.loaded && mod_pi(theta - t.theta) <= cfg.track_still_heading
         };
-        (t.x - x).hypot(t.y - y) <= 0.25 && matches
+        (t.x - x).hypot(t.y - y) <= cfg.track_radius && matches
     })
 }
 
@@ -44,17 +46,18 @@ impl Verifier {
     pub fn remember(&mut self, ego_pose: &Pose2, out: &DetectionSet) {
         std::mem::swap(&mut self.previous, &mut self.older);
         self.previous.clear();
+        let (radius, frames) = (self.config.track_radius, self.config.track_origin_frames);
         for d in out.detections.iter().take(self.previous.capacity()) {
             let (x, y) = to_map(ego_pose, d.pose.x, d.pose.y);
             let before = self
                 .older
                 .iter()
-                .filter(|o| (o.x - x).hypot(o.y - y) <= 0.25)
+                .filter(|o| (o.x - x).hypot(o.y - y) <= radius)
                 .min_by(|a, b| (a.x - x).hypot(a.y - y).total_cmp(&(b.x - x).hypot(b.y - y)));
             let (ox, oy, age) = match before {
-                // Keep the track's origin up to 8 frames back: the motion over 0.3 s beats noise.
-                Some(o) if o.age < 8 => (o.ox, o.oy, o.age + 1),
-                Some(o) => (o.ox + (o.x - o.ox) / 8.0, o.oy + (o.y - o.oy) / 8.0, o.age),
+                // Keep the track's origin up to `frames` back: the motion beats one frame's noise.
+                Some(o) if o.age < frames => (o.ox, o.oy, o.age + 1),
+                Some(o) => (o.ox + (o.x - o.ox) / frames as f64, o.oy + (o.y - o.oy) / frames as f64, o.age),
                 None => (x, y, 0),
             };
             self.previous.push(Track { x, y, theta: d.pose.theta + ego_pose.theta, loaded: d.loaded, ox, oy, age });

@@ -11,6 +11,7 @@ pub mod fleet;
 pub mod fuzz;
 pub mod install;
 pub mod link_bench;
+pub mod map_build;
 pub mod plot;
 pub mod record;
 pub mod replay;

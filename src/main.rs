@@ -17,6 +17,23 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
+enum MapCommand {
+    /// Build a map from scans with poses: CARMEN logs (laser poses) or `swarm record`
+    /// recordings (vehicle pose ∘ sensor mount of every scan).
+    Build {
+        /// A CARMEN log (.log, .clf) or a recording (.mcap, or a folder of rotated files); repeatable.
+        #[arg(long, required = true)]
+        from: Vec<PathBuf>,
+        /// The map's YAML file (its PGM image is written beside it).
+        #[arg(long)]
+        out: PathBuf,
+        /// Cell size (m).
+        #[arg(long, default_value_t = 0.05, value_parser = positive_metres)]
+        resolution: f64,
+    },
+}
+
+#[derive(Subcommand)]
 enum Command {
     /// Run a scenario through the whole chain in one process and print the seed §4 figures.
     Eval {
@@ -170,6 +187,11 @@ enum Command {
         /// Vehicle configuration (for the outlines drawn); default: the built-in.
         #[arg(long)]
         config: Option<PathBuf>,
+    },
+    /// Occupancy maps for the static-map prior (ROS map_server YAML + PGM).
+    Map {
+        #[command(subcommand)]
+        action: MapCommand,
     },
     /// Convert a recording (`swarm record`) into MCAP with Foxglove's well-known schemas.
     ExportFoxglove {
@@ -434,6 +456,14 @@ fn load_vehicle_config(path: Option<&std::path::Path>) -> Result<swarm::supervis
         .map_err(|e| format!("{}: {e}", path.map_or("built-in configuration".to_string(), |p| p.display().to_string())))
 }
 
+fn positive_metres(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 && v <= 10.0 => Ok(v),
+        Ok(v) => Err(format!("{v}: must be a positive length up to 10 m")),
+        Err(e) => Err(format!("{s:?}: {e}")),
+    }
+}
+
 fn positive_seconds(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
         Ok(v) if v.is_finite() && v > 0.0 && v < 1e9 => Ok(v),
@@ -662,6 +692,10 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             })?;
             // stdout may be gone (a pipe whose reader ended): the summary is not worth a failure.
             let _ = writeln!(std::io::stdout(), "{sent} messages served");
+            Ok(())
+        }
+        Command::Map { action: MapCommand::Build { from, out, resolution } } => {
+            println!("{}", swarm::map_build::build_to(&from, &out, resolution)?);
             Ok(())
         }
         Command::ExportFoxglove { input, output, config } => {

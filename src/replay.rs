@@ -170,6 +170,9 @@ pub fn replay_in_process(
     let chain_config = ChainConfig { segment: cfg.segment, classify: cfg.classify, verify: cfg.verify };
     let mut chain = Chain::new(&chain_config);
     chain.verifier.set_static_map(&crate::map_segments(&cfg.map.segments()?));
+    if let Some(file) = &cfg.map.file {
+        chain.verifier.set_static_grid(Some(&swarm_map::OccupancyMap::load(file).map_err(|e| e.to_string())?));
+    }
     let mut out = Box::<DetectionSet>::default();
     let mut report = ReplayReport { undecodable: scans.refused, recorded_s: span_s(scans), ..Default::default() };
     let started = Instant::now();

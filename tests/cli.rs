@@ -91,3 +91,39 @@ fn calibrate_recovers_sigma_from_readings() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("line 2"));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn map_build_writes_a_map_server_map_that_run_and_the_verifier_read() {
+    let dir = std::env::temp_dir().join(format!("swarm-mapcli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let log = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/real-scans/carmen-laserazos/laserazosSM3.log");
+    let yaml = dir.join("hall.yaml");
+    let out = swarm().args(["map", "build", "--from"]).arg(&log).arg("--out").arg(&yaml).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(text.contains("778 scans"), "{text}");
+    let map = swarm_map::OccupancyMap::load(&yaml).unwrap();
+    assert!(map.occupied() > 1000 && map.resolution == 0.05, "{} occupied", map.occupied());
+    assert!(dir.join("hall.pgm").exists());
+
+    // `[map] file` is read when the configuration loads: a broken map stops `swarm run` before
+    // any process starts, naming the file and the field.
+    std::fs::write(dir.join("broken.yaml"), "image: hall.pgm\norigin: [0, 0, 0]\n").unwrap();
+    for (map_file, expect) in [("broken.yaml", "`resolution`"), ("missing.yaml", "missing.yaml")] {
+        let config = dir.join("vehicle.toml");
+        std::fs::write(
+            &config,
+            swarm::supervisor::config::DEFAULT_VEHICLE_TOML
+                .replace("[map]\n", &format!("[map]\nfile = \"{}\"\n", dir.join(map_file).display())),
+        )
+        .unwrap();
+        let out = swarm().args(["run", "--duration", "1", "--config"]).arg(&config).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(map_file) && err.contains(expect), "{err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    // A bad source is refused too.
+    let out = swarm().args(["map", "build", "--from", "/nonexistent.log", "--out"]).arg(&yaml).output().unwrap();
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("/nonexistent.log"));
+    std::fs::remove_dir_all(&dir).ok();
+}

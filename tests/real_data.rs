@@ -141,7 +141,17 @@ fn vehicle_inserted_into_real_scans_is_detected_at_its_pose() {
 
 /// Verified vehicles in real scans that show none: (total, scans with any), ego only, no map.
 fn false_vehicles(scans: &[(swarm_schemas::LaserScan, Pose2)], verbose: bool) -> (usize, usize) {
+    false_vehicles_with_map(scans, None, verbose)
+}
+
+/// Like [`false_vehicles`], with an occupancy map as the static-map prior.
+fn false_vehicles_with_map(
+    scans: &[(swarm_schemas::LaserScan, Pose2)],
+    map: Option<&swarm_map::OccupancyMap>,
+    verbose: bool,
+) -> (usize, usize) {
     let mut chain = Chain::new(&ChainConfig::default());
+    chain.verifier.set_static_grid(map);
     let mut out = DetectionSet::default();
     let (mut total, mut scans_with) = (0, 0);
     for (i, (scan, pose)) in scans.iter().enumerate() {
@@ -189,3 +199,29 @@ fn real_scans_without_vehicles_give_no_false_vehicles() {
     // (≤ 0.05 per scan on CARMEN, 0 on LMS111) are not met yet. SWARM_VERBOSE=1 lists them.
     assert!(c_total <= 346 && l_total <= 3, "false vehicles: CARMEN {c_total}, LMS111 {l_total}");
 }
+
+#[test]
+fn with_a_map_built_from_the_log_the_carmen_scans_give_almost_no_false_vehicles() {
+    // `swarm map build --from laserazosSM3.log`: the map from the log's own laser poses.
+    let carmen: Vec<_> = common::carmen_scans().into_iter().map(|s| (s.scan, s.laser_pose)).collect();
+    let mut builder = swarm_map::MapBuilder::new(0.05);
+    for (scan, pose) in &carmen {
+        builder.add(*pose, scan);
+    }
+    let map = builder.build().unwrap();
+    let (total, scans_with) = false_vehicles_with_map(&carmen, Some(&map), std::env::var_os("SWARM_VERBOSE").is_some());
+    let per_scan = total as f64 / carmen.len() as f64;
+    eprintln!(
+        "with the built map ({} × {} cells, {} occupied): CARMEN {total} false vehicles in {scans_with} of {} scans ({per_scan:.4}/scan)",
+        map.width,
+        map.height,
+        map.occupied(),
+        carmen.len()
+    );
+    // Issue 10's target is ≤ 0.01 per scan; measured 0.086 (67 in 778 scans, from 346 without the
+    // map): the rest stand where the built map is free (seen empty in the other scans: things
+    // that moved) or where only a short seen side rests on it. Today's figure is the ceiling,
+    // so that no change makes it worse.
+    assert!(total <= 67, "{total} false vehicles in {} scans", carmen.len());
+}
+

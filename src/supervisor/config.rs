@@ -62,6 +62,11 @@ pub struct MapSettings {
     /// Further segments `[x0, y0, x1, y1]` (m).
     #[serde(default)]
     pub segments: Vec<[f64; 4]>,
+    /// An occupancy map: a ROS `map_server` YAML file (its PGM beside it), e.g. from
+    /// `swarm map build`; its occupied cells join the segments. Relative paths are taken from
+    /// the directory `swarm run` starts in.
+    #[serde(default)]
+    pub file: Option<std::path::PathBuf>,
 }
 
 impl MapSettings {
@@ -308,6 +313,9 @@ impl VehicleConfig {
         }
         c.clock_process_config()?;
         c.map.segments()?;
+        if let Some(file) = &c.map.file {
+            swarm_map::OccupancyMap::load(file).map_err(|e| format!("[map] file: {e}"))?;
+        }
         let r = &c.runtime;
         for (key, v) in [
             ("merge_tolerance_ms", r.merge_tolerance_ms),

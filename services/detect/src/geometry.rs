@@ -73,6 +73,11 @@ impl Rect {
         grid::clip(self.local(m.x0, m.y0), self.local(m.x1, m.y1), (-h, -w), (h, w)).is_some()
     }
 
+    /// Point `(u, v)` of the rectangle's own frame in the ego frame.
+    pub(crate) fn to_frame(&self, u: f64, v: f64) -> (f64, f64) {
+        (self.cx + self.cos * u - self.sin * v, self.cy + self.sin * u + self.cos * v)
+    }
+
     pub(crate) fn corners(&self) -> [(f64, f64); 4] {
         let (l, w) = (self.half_length, self.half_width);
         [(l, w), (-l, w), (-l, -w), (l, -w)]

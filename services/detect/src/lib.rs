@@ -71,6 +71,7 @@ pub struct Verifier {
     scores: Vec<CandidateScore>,
     static_map: Vec<MapSegment>,
     static_local: Vec<MapSegment>,
+    static_grid: Option<static_map::StaticGrid>,
     /// Vehicles verified in the previous frame (map frame).
     previous: Vec<Track>,
     /// The frame before, reused.
@@ -87,6 +88,7 @@ impl Verifier {
             scores: Vec::with_capacity(MAX_CONTRIBUTORS * swarm_schemas::MAX_CANDIDATES),
             static_map: Vec::new(),
             static_local: Vec::new(),
+            static_grid: None,
             previous: Vec::with_capacity(swarm_schemas::MAX_DETECTIONS),
             older: Vec::with_capacity(swarm_schemas::MAX_DETECTIONS),
         }
@@ -182,7 +184,8 @@ impl Verifier {
             if taken {
                 continue;
             }
-            if !self.static_local.is_empty() && self.on_static_map(&c) {
+            let sensor = (inputs[0].points.sensor_pose.x, inputs[0].points.sensor_pose.y);
+            if self.has_static_prior() && self.on_static_map(ego_pose, sensor, &c) {
                 stats.on_static_map += 1;
                 continue;
             }

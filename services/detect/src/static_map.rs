@@ -1,11 +1,53 @@
-//! The static-map prior: segments of the hall in the map frame; a candidate lying on them is a
-//! piece of the hall, not a vehicle.
+//! The static-map prior: the hall in the map frame, as segments or as an occupancy map (ROS
+//! `map_server`, [`swarm_map::OccupancyMap`]); a candidate lying on it is a piece of the hall,
+//! not a vehicle. Both kinds may be given; either one refuses a candidate.
 
 use serde::{Deserialize, Serialize};
+use swarm_map::{Cell, OccupancyMap};
 use swarm_schemas::{Pose2, VehicleCandidate};
 
-use crate::geometry::Rect;
+use crate::geometry::{to_map, Rect};
 use crate::Verifier;
+
+/// An occupancy map made ready for the prior: its occupied cells, and which cells lie within
+/// `static_map_tolerance` of one (computed once, when the map is set).
+pub(crate) struct StaticGrid {
+    map: OccupancyMap,
+    near: Vec<bool>,
+}
+
+impl StaticGrid {
+    fn new(map: &OccupancyMap, tolerance: f64) -> Self {
+        let (w, h) = (map.width, map.height);
+        let r = (tolerance / map.resolution).ceil() as i64;
+        let mut near = vec![false; w * h];
+        for j in 0..h {
+            for i in 0..w {
+                if map.cells[j * w + i] != Cell::Occupied {
+                    continue;
+                }
+                for dj in -r..=r {
+                    for di in -r..=r {
+                        let (ni, nj) = (i as i64 + di, j as i64 + dj);
+                        let within = ((di * di + dj * dj) as f64).sqrt() * map.resolution <= tolerance + 0.5 * map.resolution;
+                        if within && ni >= 0 && nj >= 0 && (ni as usize) < w && (nj as usize) < h {
+                            near[nj as usize * w + ni as usize] = true;
+                        }
+                    }
+                }
+            }
+        }
+        Self { map: map.clone(), near }
+    }
+
+    fn occupied(&self, x: f64, y: f64) -> bool {
+        self.map.at(x, y) == Cell::Occupied
+    }
+
+    fn near(&self, x: f64, y: f64) -> bool {
+        self.map.cell_of(x, y).is_some_and(|(i, j)| self.near[j * self.map.width + i])
+    }
+}
 
 /// A line segment of the static map (racks, walls, stations) in the map frame (m).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
@@ -51,33 +93,78 @@ impl Verifier {
         self.static_local = Vec::with_capacity(segments.len());
     }
 
-    /// True when `c` (ego frame) cannot be a vehicle by the static map: a map segment runs
-    /// through its body (inset by `static_map_tolerance`) — nothing stands inside a rack or
-    /// pillar — or at least `static_map_share` of its outline lies on the map.
-    pub(crate) fn on_static_map(&self, c: &VehicleCandidate) -> bool {
-        let inset = Rect::of(c, -self.config.static_map_tolerance);
-        if inset.half_length > 0.0 && inset.half_width > 0.0 && self.static_local.iter().any(|m| inset.crossed_by(m)) {
-            return true;
-        }
-        self.share_on_static_map(c) >= self.config.static_map_share
+    /// The static map prior from an occupancy map (map frame; its occupied cells play the
+    /// segments' part). `None`: none.
+    pub fn set_static_grid(&mut self, map: Option<&OccupancyMap>) {
+        self.static_grid = map.map(|m| StaticGrid::new(m, self.config.static_map_tolerance));
     }
 
-    /// Share of the outline of `c` (ego frame) within `static_map_tolerance` of the map.
-    fn share_on_static_map(&self, c: &VehicleCandidate) -> f64 {
+    /// Whether any static map prior is set.
+    pub(crate) fn has_static_prior(&self) -> bool {
+        !self.static_map.is_empty() || self.static_grid.is_some()
+    }
+
+    /// True when `c` (ego frame at `ego_pose`) cannot be a vehicle by the static map: the map
+    /// runs through its body (inset by `static_map_tolerance`) — nothing stands inside a rack or
+    /// pillar — or at least `static_map_share` of its outline lies on the map.
+    pub(crate) fn on_static_map(&self, ego_pose: &Pose2, sensor: (f64, f64), c: &VehicleCandidate) -> bool {
+        let inset = Rect::of(c, -self.config.static_map_tolerance);
+        let has_body = inset.half_length > 0.0 && inset.half_width > 0.0;
+        if has_body && self.static_local.iter().any(|m| inset.crossed_by(m)) {
+            return true;
+        }
+        if let Some(grid) = &self.static_grid {
+            // Body cells sampled at half the map's resolution.
+            let step = grid.map.resolution / 2.0;
+            let (nu, nv) = ((2.0 * inset.half_length / step).ceil() as usize, (2.0 * inset.half_width / step).ceil() as usize);
+            let inside = has_body
+                && (0..=nu).any(|a| {
+                    (0..=nv).any(|b| {
+                        let (u, v) = (-inset.half_length + a as f64 * step, -inset.half_width + b as f64 * step);
+                        let (x, y) = inset.to_frame(u.min(inset.half_length), v.min(inset.half_width));
+                        let (mx, my) = to_map(ego_pose, x, y);
+                        grid.occupied(mx, my)
+                    })
+                });
+            if inside {
+                return true;
+            }
+        }
+        self.share_on_static_map(ego_pose, sensor, c) >= self.config.static_map_share
+    }
+
+    /// Share of the outline of `c` (ego frame at `ego_pose`) within `static_map_tolerance` of
+    /// the map: for segments, of the whole outline; for an occupancy map, of the sides facing the
+    /// sensor at `sensor` (ego frame) — a map built from scans holds only what was seen, so
+    /// the hidden sides cannot lie on it, and what a single-side candidate rests on is its seen
+    /// side.
+    fn share_on_static_map(&self, ego_pose: &Pose2, sensor: (f64, f64), c: &VehicleCandidate) -> f64 {
         let rect = Rect::of(c, 0.0);
         let corners = rect.corners();
         let tol = self.config.static_map_tolerance;
         let (mut on, mut all) = (0usize, 0usize);
+        let (mut on_seen, mut seen) = (0usize, 0usize);
         for k in 0..4 {
             let (a, b) = (corners[k], corners[(k + 1) % 4]);
+            // Corners run counter-clockwise: the outward normal is the side turned clockwise.
+            let (nx, ny) = (b.1 - a.1, -(b.0 - a.0));
+            let mid = ((a.0 + b.0) / 2.0, (a.1 + b.1) / 2.0);
+            let facing = nx * (sensor.0 - mid.0) + ny * (sensor.1 - mid.1) > 0.0;
             let steps = (((b.0 - a.0).hypot(b.1 - a.1)) / 0.05).ceil().max(1.0) as usize;
             for i in 0..steps {
                 let t = (i as f64 + 0.5) / steps as f64;
                 let (x, y) = (a.0 + t * (b.0 - a.0), a.1 + t * (b.1 - a.1));
                 all += 1;
                 on += self.static_local.iter().any(|m| m.distance(x, y) <= tol) as usize;
+                if let (true, Some(g)) = (facing, &self.static_grid) {
+                    let (mx, my) = to_map(ego_pose, x, y);
+                    seen += 1;
+                    on_seen += g.near(mx, my) as usize;
+                }
             }
         }
-        on as f64 / all.max(1) as f64
+        let segments = on as f64 / all.max(1) as f64;
+        let grid = on_seen as f64 / seen.max(1) as f64;
+        segments.max(grid)
     }
 }

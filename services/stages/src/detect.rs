@@ -55,6 +55,9 @@ pub struct DetectProcessConfig {
     /// Static map prior (map frame); empty: none.
     #[serde(default)]
     pub static_map: Vec<swarm_detect::MapSegment>,
+    /// An occupancy map (ROS `map_server` YAML) for the same prior.
+    #[serde(default)]
+    pub static_map_file: Option<std::path::PathBuf>,
 }
 
 impl DetectProcessConfig {
@@ -239,6 +242,11 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     };
     fusion.verifier.set_static_map(&cfg.static_map);
     tracing::info!("static map prior: {} segments", cfg.static_map.len());
+    if let Some(file) = &cfg.static_map_file {
+        let map = swarm_map::OccupancyMap::load(file)?;
+        tracing::info!("static map prior: {} ({} × {} cells, {} occupied)", file.display(), map.width, map.height, map.occupied());
+        fusion.verifier.set_static_grid(Some(&map));
+    }
     // An ego frame held for late foreign frames (copied once, buffers reused).
     let mut pending = Frame::new();
     let mut pending_since: Option<Instant> = None;

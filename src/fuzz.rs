@@ -195,16 +195,28 @@ pub fn laser_scan_sample(data: &[u8]) {
     through_the_chain(&scan);
 }
 
+thread_local! {
+    // One chain and one verifier for every input, as a stage keeps them: building them (a
+    // ~1 MB grid) per input would cost more than the run. Nothing carries over: the chain is
+    // reset and no input's detections are remembered.
+    static CHAIN: std::cell::RefCell<crate::chain::Chain> =
+        std::cell::RefCell::new(crate::chain::Chain::new(&crate::chain::ChainConfig::default()));
+    static VERIFIER: std::cell::RefCell<swarm_detect::Verifier> =
+        std::cell::RefCell::new(swarm_detect::Verifier::new(swarm_detect::VerifyConfig::default()));
+}
+
 fn through_the_chain(scan: &LaserScan) {
-    let mut chain = crate::chain::Chain::new(&crate::chain::ChainConfig::default());
-    let pose = scan.header.vehicle_pose;
-    if chain.add_scan(scan, scan.header.vehicle_id, &pose).is_ok() {
-        let mut out = swarm_schemas::DetectionSet::default();
-        chain.detect(&pose, 1, &mut out);
-        for d in out.detections.iter() {
-            assert!(d.pose.x.is_finite() && d.pose.y.is_finite());
+    CHAIN.with_borrow_mut(|chain| {
+        chain.reset();
+        let pose = scan.header.vehicle_pose;
+        if chain.add_scan(scan, scan.header.vehicle_id, &pose).is_ok() {
+            let mut out = Box::<swarm_schemas::DetectionSet>::default();
+            chain.detect(&pose, 1, &mut out);
+            for d in out.detections.iter() {
+                assert!(d.pose.x.is_finite() && d.pose.y.is_finite());
+            }
         }
-    }
+    });
 }
 
 /// A real scan's points, segmented: the valid half of a pair whose other half is fuzzed.
@@ -240,10 +252,9 @@ pub fn candidate_set_sample(data: &[u8]) {
     let (points, _, _) = reference_points();
     let mut candidates = Box::<CandidateSet>::default();
     from_bytes(&mut *candidates, data);
-    let mut verifier = swarm_detect::Verifier::new(swarm_detect::VerifyConfig::default());
     let mut out = Box::<swarm_schemas::DetectionSet>::default();
     let inputs = [swarm_detect::ScanInput { points, candidates: &candidates }];
-    verifier.verify(&points.frame_pose, &inputs, &mut out);
+    VERIFIER.with_borrow_mut(|verifier| verifier.verify(&points.frame_pose, &inputs, &mut out));
 }
 
 /// A valid input per target, for the test driver to mutate (empty where random bytes do).

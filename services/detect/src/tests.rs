@@ -123,18 +123,51 @@ fn the_static_map_rejects_outlines_on_or_inside_it_and_keeps_those_beside_it() {
     v.set_static_map(&map);
     v.static_local.extend(map.iter().map(|m| m.into_frame(&Pose2::default()))); // ego at the map origin
                                                                                 // A rack corner read as an L-shape: the outline's two sides are the rack's faces.
-    assert!(v.on_static_map(&candidate(0.35, -0.25, 0.0, false)));
+    let o = Pose2::default();
+    assert!(v.on_static_map(&o, (0.0, 0.0), &candidate(0.35, -0.25, 0.0, false)));
     // Overlapping the pillar: something stands inside the body.
-    assert!(v.on_static_map(&candidate(8.2, 0.1, 0.3, false)));
+    assert!(v.on_static_map(&o, (0.0, 0.0), &candidate(8.2, 0.1, 0.3, false)));
     // A vehicle parked 10 cm in front of the rack face, and one in the open: kept.
-    assert!(!v.on_static_map(&candidate(2.0, 0.35, 0.0, false)));
-    assert!(!v.on_static_map(&candidate(3.0, 3.0, 1.0, true)));
+    assert!(!v.on_static_map(&o, (0.0, 0.0), &candidate(2.0, 0.35, 0.0, false)));
+    assert!(!v.on_static_map(&o, (0.0, 0.0), &candidate(3.0, 3.0, 1.0, true)));
     // Moving the ego moves the map into its frame.
     let ego = Pose2::new(2.0, 0.35, 0.0);
     v.static_local.clear();
     v.static_local.extend(map.iter().map(|m| m.into_frame(&ego)));
-    assert!(!v.on_static_map(&candidate(0.0, 0.0, 0.0, false)));
-    assert!(v.on_static_map(&candidate(0.35 - 2.0, -0.25 - 0.35, 0.0, false)));
+    assert!(!v.on_static_map(&ego, (0.0, 0.0), &candidate(0.0, 0.0, 0.0, false)));
+    assert!(v.on_static_map(&ego, (0.0, 0.0), &candidate(0.35 - 2.0, -0.25 - 0.35, 0.0, false)));
+}
+
+#[test]
+fn an_occupancy_map_rejects_what_rests_on_its_occupied_cells() {
+    use swarm_map::{Cell, OccupancyMap};
+    // 10 × 4 m at 5 cm; the rack's faces (y = 0 from x 0..5, x = 5 from y −1..0) occupied, as a
+    // map built from scans holds them.
+    let (w, h) = (200, 80);
+    let mut map = OccupancyMap { resolution: 0.05, origin_x: -1.0, origin_y: -2.0, width: w, height: h, cells: vec![Cell::Free; w * h] };
+    for i in 0..w {
+        for j in 0..h {
+            let (x, y) = (-1.0 + (i as f64 + 0.5) * 0.05, -2.0 + (j as f64 + 0.5) * 0.05);
+            let on_face = ((-0.05..0.0).contains(&y) && (0.0..5.0).contains(&x)) || ((4.95..5.0).contains(&x) && (-1.0..0.0).contains(&y));
+            if on_face {
+                map.cells[j * w + i] = Cell::Occupied;
+            }
+        }
+    }
+    let mut v = Verifier::new(VerifyConfig::default());
+    v.set_static_grid(Some(&map));
+    let o = Pose2::default();
+    let sensor = (2.0, 2.0); // above the rack, looking down at its top face
+    // A single side along the rack's face, its body in the unseen space behind it: the seen side
+    // rests on the map.
+    assert!(v.on_static_map(&o, sensor, &candidate(2.0, -0.275, 0.0, false)));
+    // Standing on the face: occupied cells inside the body.
+    assert!(v.on_static_map(&o, sensor, &candidate(1.0, 0.0, 0.0, false)));
+    // A vehicle in the open, 1 m in front of the face: kept.
+    assert!(!v.on_static_map(&o, sensor, &candidate(2.0, 1.0, 0.0, false)));
+    // No map, no prior.
+    v.set_static_grid(None);
+    assert!(!v.has_static_prior());
 }
 
 #[test]

@@ -299,9 +299,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     let detections = stage.runtime().subscriber::<swarm_schemas::DetectionSet>(topics::DETECTIONS)?;
                     // The ego scan the pipeline works on next; a set that never comes (a refused
                     // scan) costs at most `STALL` before the replay goes on.
-                    // 1 s: a busy machine can take a few hundred ms for one set, and going on
-                    // early would only make the pipeline drop scans.
-                    const STALL: Duration = Duration::from_secs(1);
+                    const STALL: Duration = Duration::from_millis(300);
                     let mut ego_next = 0usize;
                     send_until(ego_stamps[0] + lead, stage.counters_mut())?;
                     stage.counters_mut().wake_at = Some(Instant::now() + STALL);

@@ -52,6 +52,11 @@ impl Cells {
         (fx >= 0.0 && fy >= 0.0 && fx < n && fy < n).then_some((fx as usize, fy as usize))
     }
 
+    /// `(x, y)` in grid coordinates: cell `(i, j)` is `[i, i+1) × [j, j+1)`.
+    fn grid_coords(&self, x: f64, y: f64) -> (f64, f64) {
+        ((x - self.origin) / self.resolution, (y - self.origin) / self.resolution)
+    }
+
     fn centre(&self, i: usize, j: usize) -> (f64, f64) {
         let r = self.resolution;
         (self.origin + (i as f64 + 0.5) * r, self.origin + (j as f64 + 0.5) * r)
@@ -117,44 +122,51 @@ impl OccupancyGrid {
 
     /// One beam from `(sx, sy)` ending with a return at `(ex, ey)`.
     pub fn integrate_beam(&mut self, sx: f64, sy: f64, ex: f64, ey: f64) {
-        let r = self.config.resolution;
-        let n = self.cells.per_side as f64;
-        // Grid coordinates (cells), clipped to the grid with Liang–Barsky.
-        let (x0, y0) = ((sx - self.cells.origin) / r, (sy - self.cells.origin) / r);
-        let (x1, y1) = ((ex - self.cells.origin) / r, (ey - self.cells.origin) / r);
-        let (dx, dy) = (x1 - x0, y1 - y0);
-        let Some((t0, t1)) = clip((x0, y0), (x1, y1), (0.0, 0.0), (n, n)) else { return };
-        let end_inside = t1 >= 1.0;
-        let eps = 1e-9;
-        let (cx, cy) = (x0 + t0 * dx, y0 + t0 * dy);
-        let (mut i, mut j) = ((cx.clamp(0.0, n - eps)) as i64, (cy.clamp(0.0, n - eps)) as i64);
-        let (ei, ej) = if end_inside { (x1 as i64, y1 as i64) } else { (i64::MIN, i64::MIN) };
-        let step_i = if dx > 0.0 { 1 } else { -1 };
-        let step_j = if dy > 0.0 { 1 } else { -1 };
-        let t_delta_x = if dx != 0.0 { (1.0 / dx).abs() } else { f64::INFINITY };
-        let t_delta_y = if dy != 0.0 { (1.0 / dy).abs() } else { f64::INFINITY };
-        let next_x = if dx > 0.0 { (i + 1) as f64 } else { i as f64 };
-        let next_y = if dy > 0.0 { (j + 1) as f64 } else { j as f64 };
-        let mut t_max_x = if dx != 0.0 { t0 + (next_x - cx) / dx } else { f64::INFINITY };
-        let mut t_max_y = if dy != 0.0 { t0 + (next_y - cy) / dy } else { f64::INFINITY };
-        let last = self.cells.per_side as i64;
+        let (start, end) = (self.cells.grid_coords(sx, sy), self.cells.grid_coords(ex, ey));
+        let n = self.cells.per_side as i64;
         let (hit, miss) = (self.config.log_odds_hit, self.config.log_odds_miss);
-        while (0..last).contains(&i) && (0..last).contains(&j) {
-            // The ray leaves this cell at `t_next`; past the clipped end it is the last cell.
-            let t_next = t_max_x.min(t_max_y);
-            let last_cell = (i == ei && j == ej) || t_next >= t1 - 1e-12;
-            if last_cell {
-                self.update(i as usize, j as usize, if end_inside { hit } else { miss });
-                return;
-            }
-            self.update(i as usize, j as usize, miss);
-            if t_max_x < t_max_y {
-                t_max_x += t_delta_x;
-                i += step_i;
-            } else {
-                t_max_y += t_delta_y;
-                j += step_j;
-            }
+        trace(start, end, (0, 0), (n, n), |i, j, ends_here| {
+            self.update(i as usize, j as usize, if ends_here { hit } else { miss })
+        });
+    }
+}
+
+/// Amanatides–Woo: visits every cell of the box `lo ≤ (i, j) < hi` (grid coordinates, whole
+/// cells) that the segment `start → end` crosses, in order from the start; `ends_here` is true
+/// for the cell the segment ends in. The same cells whichever box the segment is clipped to, so
+/// tracing a beam through a block of cells updates them as tracing it through the whole grid.
+fn trace(start: (f64, f64), end: (f64, f64), lo: (i64, i64), hi: (i64, i64), mut visit: impl FnMut(i64, i64, bool)) {
+    let ((x0, y0), (x1, y1)) = (start, end);
+    let (dx, dy) = (x1 - x0, y1 - y0);
+    let (flo, fhi) = ((lo.0 as f64, lo.1 as f64), (hi.0 as f64, hi.1 as f64));
+    let Some((t0, t1)) = clip((x0, y0), (x1, y1), flo, fhi) else { return };
+    let end_inside = t1 >= 1.0;
+    let eps = 1e-9;
+    let (cx, cy) = (x0 + t0 * dx, y0 + t0 * dy);
+    let (mut i, mut j) = ((cx.clamp(flo.0, fhi.0 - eps)) as i64, (cy.clamp(flo.1, fhi.1 - eps)) as i64);
+    let (ei, ej) = if end_inside { (x1 as i64, y1 as i64) } else { (i64::MIN, i64::MIN) };
+    let step_i = if dx > 0.0 { 1 } else { -1 };
+    let step_j = if dy > 0.0 { 1 } else { -1 };
+    let t_delta_x = if dx != 0.0 { (1.0 / dx).abs() } else { f64::INFINITY };
+    let t_delta_y = if dy != 0.0 { (1.0 / dy).abs() } else { f64::INFINITY };
+    let next_x = if dx > 0.0 { (i + 1) as f64 } else { i as f64 };
+    let next_y = if dy > 0.0 { (j + 1) as f64 } else { j as f64 };
+    let mut t_max_x = if dx != 0.0 { t0 + (next_x - cx) / dx } else { f64::INFINITY };
+    let mut t_max_y = if dy != 0.0 { t0 + (next_y - cy) / dy } else { f64::INFINITY };
+    while (lo.0..hi.0).contains(&i) && (lo.1..hi.1).contains(&j) {
+        // The ray leaves this cell at `t_next`; past the clipped end it is the last cell.
+        let t_next = t_max_x.min(t_max_y);
+        if (i == ei && j == ej) || t_next >= t1 - 1e-12 {
+            visit(i, j, end_inside);
+            return;
+        }
+        visit(i, j, false);
+        if t_max_x < t_max_y {
+            t_max_x += t_delta_x;
+            i += step_i;
+        } else {
+            t_max_y += t_delta_y;
+            j += step_j;
         }
     }
 }
@@ -177,6 +189,47 @@ pub struct LocalGrid {
     ends: Vec<(f32, f32)>,
 }
 
+/// A block of cells `i0..=i1 × j0..=j1`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CellBox {
+    /// First column.
+    pub i0: usize,
+    /// First row.
+    pub j0: usize,
+    /// Last column.
+    pub i1: usize,
+    /// Last row.
+    pub j1: usize,
+}
+
+impl CellBox {
+    fn cells(&self) -> usize {
+        (self.i1 + 1 - self.i0) * (self.j1 + 1 - self.j0)
+    }
+
+    fn union(&self, o: &CellBox) -> CellBox {
+        CellBox { i0: self.i0.min(o.i0), j0: self.j0.min(o.j0), i1: self.i1.max(o.i1), j1: self.j1.max(o.j1) }
+    }
+
+    fn overlaps(&self, o: &CellBox) -> bool {
+        self.i0 <= o.i1 && o.i0 <= self.i1 && self.j0 <= o.j1 && o.j0 <= self.j1
+    }
+
+    /// Adds `b` to `blocks`, merged with every block it overlaps while the union stays within
+    /// [`MAX_BLOCK_CELLS`]: the outlines of one vehicle from several scans overlap, and tracing
+    /// their union once costs little more than tracing one of them.
+    pub fn merge_into(mut b: CellBox, blocks: &mut Vec<CellBox>) {
+        while let Some(k) = blocks.iter().position(|o| o.overlaps(&b) && o.union(&b).cells() <= MAX_BLOCK_CELLS) {
+            b = b.union(&blocks.swap_remove(k));
+        }
+        blocks.push(b);
+    }
+}
+
+/// Most cells [`LocalGrid::trace_block`] takes: 64 × 64, a 3.2 m square at 5 cm, more than the
+/// ring of any vehicle outline.
+pub const MAX_BLOCK_CELLS: usize = 64 * 64;
+
 /// Geometry of one scan's beams in the ego frame.
 #[derive(Debug, Clone, Copy)]
 struct Rays {
@@ -187,6 +240,41 @@ struct Rays {
     /// Between neighbouring beams (rad, > 0).
     increment: f64,
     beams: usize,
+}
+
+impl Rays {
+    /// The beams (first, last) whose bearing can reach the box `[x0, x1] × [y0, y1]` (ego frame):
+    /// those within the bearings of its corners, plus one beam and 10⁻⁴ rad for the end points'
+    /// rounding; every beam when the sensor is within a cell of the box or the box straddles the
+    /// bearing behind the field of view.
+    fn beams_towards(&self, x0: f64, y0: f64, x1: f64, y1: f64, cell: f64) -> Option<(usize, usize)> {
+        let all = (0, self.beams.checked_sub(1)?);
+        let near = self.sx >= x0 - cell && self.sx <= x1 + cell && self.sy >= y0 - cell && self.sy <= y1 + cell;
+        if self.increment == 0.0 || near {
+            return Some(all);
+        }
+        let fov = self.increment * (self.beams - 1) as f64;
+        let (cx, cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
+        let centre = atan2_fast(cy - self.sy, cx - self.sx);
+        let (mut lo, mut hi) = (0.0f64, 0.0f64);
+        for (x, y) in [(x0, y0), (x1, y0), (x1, y1), (x0, y1)] {
+            let d = wrap_pi(atan2_fast(y - self.sy, x - self.sx) - centre);
+            lo = lo.min(d);
+            hi = hi.max(d);
+        }
+        let margin = self.increment + 1e-4;
+        // Bearing from beam 0, wrapped around the middle of the field of view.
+        let a = wrap_pi(centre - self.angle0 - fov / 2.0) + fov / 2.0;
+        let (a_lo, a_hi) = (a + lo - margin, a + hi + margin);
+        if a_lo < fov / 2.0 - std::f64::consts::PI || a_hi >= fov / 2.0 + std::f64::consts::PI {
+            return Some(all);
+        }
+        let (b0, b1) = ((a_lo / self.increment).floor(), (a_hi / self.increment).ceil());
+        if b1 < 0.0 || b0 > all.1 as f64 {
+            return None;
+        }
+        Some((b0.max(0.0) as usize, (b1 as usize).min(all.1)))
+    }
 }
 
 impl LocalGrid {
@@ -271,6 +359,47 @@ impl LocalGrid {
     /// Log-odds at `(x, y)`; 0 (unknown) outside the grid.
     pub fn log_odds_at(&mut self, x: f64, y: f64) -> f32 {
         self.cell(x, y).map_or(0.0, |(i, j)| self.log_odds(i, j))
+    }
+
+    /// Traces every beam that can reach the cells `i0..=i1 × j0..=j1` through them — found by
+    /// bearing, clipped to the block — with the updates of [`OccupancyGrid::integrate`], so that
+    /// [`LocalGrid::log_odds`] then reads them without computing. Per beam this costs the few
+    /// cells it crosses in the block, where computing cells one by one pays a clip test per cell
+    /// and beam. False (nothing traced) for a block of more than [`MAX_BLOCK_CELLS`] or beyond
+    /// the grid.
+    pub fn trace_block(&mut self, block: &CellBox) -> bool {
+        let CellBox { i0, j0, i1, j1 } = *block;
+        let (w, h) = ((i1 + 1).saturating_sub(i0), (j1 + 1).saturating_sub(j0));
+        let n = self.cells.per_side;
+        if w == 0 || h == 0 || w * h > MAX_BLOCK_CELLS || i1 >= n || j1 >= n {
+            return false;
+        }
+        for j in j0..=j1 {
+            self.log_odds[j * n + i0..=j * n + i1].fill(0.0);
+            self.stamp[j * n + i0..=j * n + i1].fill(self.generation);
+        }
+        let (lo, hi) = ((i0 as i64, j0 as i64), ((i1 + 1) as i64, (j1 + 1) as i64));
+        let r = self.config.resolution;
+        let (x0, y0) = (self.cells.origin + i0 as f64 * r, self.cells.origin + j0 as f64 * r);
+        let (x1, y1) = (self.cells.origin + (i1 + 1) as f64 * r, self.cells.origin + (j1 + 1) as f64 * r);
+        let cfg = &self.config;
+        let log_odds = &mut self.log_odds;
+        for (s, rays) in self.scans.iter().enumerate() {
+            let Some((first, last)) = rays.beams_towards(x0, y0, x1, y1, r) else { continue };
+            let start = self.cells.grid_coords(rays.sx, rays.sy);
+            for &(ex, ey) in &self.ends[s * MAX_BEAMS + first..=s * MAX_BEAMS + last] {
+                if ex.is_nan() {
+                    continue;
+                }
+                let end = self.cells.grid_coords(ex as f64, ey as f64);
+                trace(start, end, lo, hi, |i, j, ends_here| {
+                    let c = &mut log_odds[j as usize * n + i as usize];
+                    let delta = if ends_here { cfg.log_odds_hit } else { cfg.log_odds_miss };
+                    *c = (*c + delta).clamp(cfg.log_odds_min, cfg.log_odds_max);
+                });
+            }
+        }
+        true
     }
 
     fn compute(&self, i: usize, j: usize) -> f32 {
@@ -493,5 +622,29 @@ mod tests {
         }
         assert!(touched > 2000, "{touched} cells reached");
         assert_eq!(differ, 0, "{differ} of {touched} cells differ");
+
+        // Traced blocks: everywhere, of every shape up to the limit, one holding a sensor.
+        let (mut blocks, mut cells, mut differ) = (0, 0, 0);
+        for k in 0..400usize {
+            let (w, h) = (1 + (next() * 40.0) as usize, 1 + (next() * 40.0) as usize);
+            let (i0, j0) = match k {
+                0 => (200 - w / 2, 200 - h / 2), // around the first sensor
+                1 => (74 - w / 2, 288 - h / 2),  // around the third
+                _ => ((next() * (n - w) as f64) as usize, (next() * (n - h) as f64) as usize),
+            };
+            assert!(local.trace_block(&CellBox { i0, j0, i1: i0 + w - 1, j1: j0 + h - 1 }));
+            blocks += 1;
+            for j in j0..j0 + h {
+                for i in i0..i0 + w {
+                    let (x, y) = full.cell_centre(i, j);
+                    cells += (full.log_odds_at(x, y) != 0.0) as usize;
+                    differ += (local.log_odds(i, j) != full.log_odds_at(x, y)) as usize;
+                }
+            }
+        }
+        assert!(cells > 50_000, "{cells} cells reached in {blocks} blocks");
+        assert_eq!(differ, 0, "{differ} of {cells} cells of traced blocks differ");
+        assert!(!local.trace_block(&CellBox { i0: 0, j0: 0, i1: 64, j1: 63 }), "a block beyond MAX_BLOCK_CELLS is refused");
+        assert!(!local.trace_block(&CellBox { i0: n - 2, j0: 0, i1: n, j1: 1 }), "a block beyond the grid is refused");
     }
 }

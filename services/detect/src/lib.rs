@@ -28,7 +28,7 @@ mod track;
 
 pub use config::VerifyConfig;
 pub use geometry::rebase;
-pub use grid::{GridConfig, LocalGrid, OccupancyGrid};
+pub use grid::{CellBox, GridConfig, LocalGrid, OccupancyGrid};
 pub use score::{CandidateScore, GridEvidence};
 pub use static_map::MapSegment;
 
@@ -69,6 +69,8 @@ pub struct Verifier {
     grid: LocalGrid,
     ranges: Vec<f32>,
     scores: Vec<CandidateScore>,
+    /// The blocks of grid cells traced for this frame's candidates.
+    blocks: Vec<CellBox>,
     static_map: Vec<MapSegment>,
     static_local: Vec<MapSegment>,
     static_grid: Option<static_map::StaticGrid>,
@@ -86,6 +88,7 @@ impl Verifier {
             grid: LocalGrid::new(config.grid),
             ranges: vec![f32::NAN; MAX_CONTRIBUTORS * MAX_BEAMS],
             scores: Vec::with_capacity(MAX_CONTRIBUTORS * swarm_schemas::MAX_CANDIDATES),
+            blocks: Vec::with_capacity(MAX_CONTRIBUTORS * swarm_schemas::MAX_CANDIDATES),
             static_map: Vec::new(),
             static_local: Vec::new(),
             static_grid: None,
@@ -134,6 +137,21 @@ impl Verifier {
                     *slot = p.range;
                 }
             }
+        }
+
+        // The cells candidates are judged by, traced beam by beam in blocks that merge the
+        // overlapping outlines of one vehicle; a cell outside every block (of an outline too
+        // large for one) is computed when read.
+        self.blocks.clear();
+        for input in inputs {
+            for c in input.candidates.candidates.iter() {
+                if let Some(b) = self.ring_cells(c) {
+                    CellBox::merge_into(b, &mut self.blocks);
+                }
+            }
+        }
+        for b in &self.blocks {
+            self.grid.trace_block(b);
         }
 
         self.scores.clear();

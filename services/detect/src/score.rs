@@ -4,6 +4,7 @@
 use swarm_schemas::{VehicleCandidate, MAX_BEAMS};
 
 use crate::geometry::{wrap, Rect};
+use crate::grid::CellBox;
 use crate::{ScanInput, Verifier};
 
 /// Evidence gathered for one candidate.
@@ -81,9 +82,14 @@ impl Verifier {
             }
             let table = &self.ranges[s * MAX_BEAMS..(s + 1) * MAX_BEAMS];
             let mut scan_support = 0.0;
-            for (beam, &range) in table.iter().enumerate().take(last as usize + 1).skip(first as usize) {
-                let a = st + p.angle_min as f64 + beam as f64 * inc;
-                let d = (a.cos(), a.sin());
+            // Beam directions by rotating the first one beam by beam (a few ulps off after the
+            // ~100 beams of an outline) instead of a sine and cosine per beam.
+            let (sin_a, cos_a) = (st + p.angle_min as f64 + first * inc).sin_cos();
+            let (sin_inc, cos_inc) = inc.sin_cos();
+            let mut next = (cos_a, sin_a);
+            for &range in table.iter().take(last as usize + 1).skip(first as usize) {
+                let d = next;
+                next = (d.0 * cos_inc - d.1 * sin_inc, d.1 * cos_inc + d.0 * sin_inc);
                 let Some((grown_in, grown_out)) = grown.ray((sx, sy), d) else { continue };
                 let z = range as f64;
                 match rect.ray((sx, sy), d) {
@@ -151,11 +157,9 @@ impl Verifier {
         (-(e.ring_occupied as f64) / self.config.ring_cells_scale).exp() * (1.0 - free_share)
     }
 
-    /// Grid cells around and inside a candidate's outline, by state.
-    pub fn grid_evidence(&mut self, c: &VehicleCandidate) -> GridEvidence {
-        let cfg = &self.config;
-        let rect = Rect::of(c, 0.0);
-        let outer = Rect::of(c, cfg.ring_outer);
+    /// The grid cells of a candidate's ring box; `None` when it is not entirely inside the grid.
+    pub(crate) fn ring_cells(&self, c: &VehicleCandidate) -> Option<CellBox> {
+        let outer = Rect::of(c, self.config.ring_outer);
         let (mut min_x, mut min_y, mut max_x, mut max_y) = (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
         for (x, y) in outer.corners() {
             min_x = min_x.min(x);
@@ -163,11 +167,18 @@ impl Verifier {
             max_x = max_x.max(x);
             max_y = max_y.max(y);
         }
-        let mut e = GridEvidence::default();
-        let (Some((i0, j0)), Some((i1, j1))) = (self.grid.cell(min_x, min_y), self.grid.cell(max_x, max_y)) else {
-            return e;
+        let ((i0, j0), (i1, j1)) = (self.grid.cell(min_x, min_y)?, self.grid.cell(max_x, max_y)?);
+        Some(CellBox { i0, j0, i1, j1 })
+    }
+
+    /// Grid cells around and inside a candidate's outline, by state.
+    pub fn grid_evidence(&mut self, c: &VehicleCandidate) -> GridEvidence {
+        let rect = Rect::of(c, 0.0);
+        let Some(CellBox { i0, j0, i1, j1 }) = self.ring_cells(c) else {
+            return GridEvidence::default();
         };
-        e.inside_grid = true;
+        let cfg = &self.config;
+        let mut e = GridEvidence { inside_grid: true, ..Default::default() };
         for j in j0..=j1 {
             for i in i0..=i1 {
                 let (x, y) = self.grid.cell_centre(i, j);

@@ -63,12 +63,13 @@ pub struct MapSegment {
 }
 
 impl MapSegment {
-    /// Distance of `(x, y)` to the segment.
-    pub(crate) fn distance(&self, x: f64, y: f64) -> f64 {
+    /// Squared distance of `(x, y)` to the segment.
+    pub(crate) fn distance_squared(&self, x: f64, y: f64) -> f64 {
         let (dx, dy) = (self.x1 - self.x0, self.y1 - self.y0);
         let len2 = dx * dx + dy * dy;
         let t = if len2 > 0.0 { (((x - self.x0) * dx + (y - self.y0) * dy) / len2).clamp(0.0, 1.0) } else { 0.0 };
-        (x - self.x0 - t * dx).hypot(y - self.y0 - t * dy)
+        let (ex, ey) = (x - self.x0 - t * dx, y - self.y0 - t * dy);
+        ex * ex + ey * ey
     }
 
     /// The segment in the frame of `pose` (map → ego).
@@ -144,6 +145,23 @@ impl Verifier {
         let tol = self.config.static_map_tolerance;
         let (mut on, mut all) = (0usize, 0usize);
         let (mut on_seen, mut seen) = (0usize, 0usize);
+        // The segments that can come within `tol` of the outline, by its circumscribed circle;
+        // all of them if more are near than the list holds.
+        let reach = rect.half_length.hypot(rect.half_width) + tol;
+        let mut near = [0u32; 64];
+        let mut nearby = 0;
+        for (k, m) in self.static_local.iter().enumerate() {
+            if m.distance_squared(rect.cx, rect.cy) <= reach * reach {
+                if let Some(slot) = near.get_mut(nearby) {
+                    *slot = k as u32;
+                }
+                nearby += 1;
+            }
+        }
+        let on_map = |x: f64, y: f64| match near.get(..nearby) {
+            Some(near) => near.iter().any(|&k| self.static_local[k as usize].distance_squared(x, y) <= tol * tol),
+            None => self.static_local.iter().any(|m| m.distance_squared(x, y) <= tol * tol),
+        };
         for k in 0..4 {
             let (a, b) = (corners[k], corners[(k + 1) % 4]);
             // Corners run counter-clockwise: the outward normal is the side turned clockwise.
@@ -155,7 +173,7 @@ impl Verifier {
                 let t = (i as f64 + 0.5) / steps as f64;
                 let (x, y) = (a.0 + t * (b.0 - a.0), a.1 + t * (b.1 - a.1));
                 all += 1;
-                on += self.static_local.iter().any(|m| m.distance(x, y) <= tol) as usize;
+                on += on_map(x, y) as usize;
                 if let (true, Some(g)) = (facing, &self.static_grid) {
                     let (mx, my) = to_map(ego_pose, x, y);
                     seen += 1;

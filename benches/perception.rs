@@ -4,7 +4,7 @@
 
 use std::time::{Duration, Instant};
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::{criterion_group, Criterion};
 use swarm::chain::{Chain, ChainConfig};
 use swarm_schemas::{DetectionSet, LaserScan};
 use swarm_sim::{ScanTruth, Scenario, Simulator};
@@ -108,5 +108,62 @@ fn fusion_by_scans(c: &mut Criterion) {
     }
 }
 
+/// The issue-10 target as one figure: fusion + verification of 3 scans ÷ segmentation + lines +
+/// candidates of the same 3 scans, measured in alternating rounds so that a noisy machine slows
+/// both alike (the criterion figures above are taken minutes apart).
+fn interleaved_ratio() {
+    let steps: Vec<Vec<LaserScan>> = (0..16).map(|k| scans(k * 97)).collect();
+    let mut chain = Chain::new(&ChainConfig::default());
+    chain.verifier.set_static_map(&swarm::map_segments(&Scenario::livinglab().static_segments()));
+    let mut out = DetectionSet::default();
+    let (mut earlier, mut fusion, mut ratio) = (Vec::new(), Vec::new(), Vec::new());
+    for round in 0..300 {
+        let (mut t_earlier, mut t_fusion) = (Duration::ZERO, Duration::ZERO);
+        for step in &steps {
+            let pose = step[0].header.vehicle_pose;
+            chain.reset();
+            for (s, scan) in step.iter().enumerate() {
+                let i = chain.transform(scan, 0, &pose).unwrap();
+                let t = Instant::now();
+                chain.segment(i);
+                chain.classify(i);
+                t_earlier += t.elapsed();
+                debug_assert_eq!(i, s);
+            }
+            let t = Instant::now();
+            chain.detect(&pose, step.len(), &mut out);
+            chain.verifier.remember(&pose, &out);
+            t_fusion += t.elapsed();
+        }
+        if round >= 20 {
+            earlier.push(t_earlier.as_secs_f64() / steps.len() as f64);
+            fusion.push(t_fusion.as_secs_f64() / steps.len() as f64);
+            ratio.push(t_fusion.as_secs_f64() / t_earlier.as_secs_f64());
+        }
+    }
+    let median = |v: &mut Vec<f64>, q: f64| {
+        v.sort_by(f64::total_cmp);
+        v[((v.len() - 1) as f64 * q).round() as usize]
+    };
+    println!(
+        "interleaved, 3 scans per frame, {} rounds: segmentation + lines + candidates {:.1} µs, fusion + verification {:.1} µs (medians); ratio median {:.2} (p10 {:.2}, p90 {:.2})",
+        ratio.len(),
+        median(&mut earlier, 0.5) * 1e6,
+        median(&mut fusion, 0.5) * 1e6,
+        median(&mut ratio, 0.5),
+        median(&mut ratio, 0.1),
+        median(&mut ratio, 0.9)
+    );
+}
+
 criterion_group!(benches, perception, fusion_by_scans);
-criterion_main!(benches);
+
+fn main() {
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+    // With a name filter (`cargo bench --bench perception -- NAME`), only when it asks for it.
+    let filter = std::env::args().skip(1).find(|a| !a.starts_with('-'));
+    if filter.is_none_or(|f| "interleaved ratio".contains(f.as_str())) {
+        interleaved_ratio();
+    }
+}

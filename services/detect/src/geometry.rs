@@ -48,23 +48,12 @@ impl Rect {
         (self.cos * dx + self.sin * dy, -self.sin * dx + self.cos * dy)
     }
 
-    /// Entry and exit distances of the ray `o + t·d` (slab method), if it crosses.
-    pub(crate) fn ray(&self, o: (f64, f64), d: (f64, f64)) -> Option<(f64, f64)> {
-        let (ox, oy) = self.local(o.0, o.1);
-        let (dx, dy) = (self.cos * d.0 + self.sin * d.1, -self.sin * d.0 + self.cos * d.1);
-        let (mut t0, mut t1) = (f64::NEG_INFINITY, f64::INFINITY);
-        for (o, d, h) in [(ox, dx, self.half_length), (oy, dy, self.half_width)] {
-            if d.abs() < 1e-12 {
-                if o.abs() > h {
-                    return None;
-                }
-            } else {
-                let (a, b) = ((-h - o) / d, (h - o) / d);
-                t0 = t0.max(a.min(b));
-                t1 = t1.min(a.max(b));
-            }
-        }
-        (t0 <= t1 && t1 > 0.0).then_some((t0.max(0.0), t1))
+    /// The ray `o + t·d` in the rectangle's own frame, to be clipped against it and grown
+    /// copies of it.
+    pub(crate) fn local_ray(&self, o: (f64, f64), d: (f64, f64)) -> LocalRay {
+        let origin = self.local(o.0, o.1);
+        let dir = (self.cos * d.0 + self.sin * d.1, -self.sin * d.0 + self.cos * d.1);
+        LocalRay { origin, dir, inv: (1.0 / dir.0, 1.0 / dir.1) }
     }
 
     /// Whether segment `m` passes through the rectangle (clipped in its frame).
@@ -82,6 +71,36 @@ impl Rect {
         let (l, w) = (self.half_length, self.half_width);
         [(l, w), (-l, w), (-l, -w), (l, -w)]
             .map(|(x, y)| (self.cx + self.cos * x - self.sin * y, self.cy + self.sin * x + self.cos * y))
+    }
+}
+
+/// A ray in a rectangle's frame (see [`Rect::local_ray`]).
+pub(crate) struct LocalRay {
+    origin: (f64, f64),
+    dir: (f64, f64),
+    /// `1 / dir`, once per ray instead of a division per slab and rectangle.
+    inv: (f64, f64),
+}
+
+impl LocalRay {
+    /// Entry and exit distances through the rectangle of these half sizes centred on the
+    /// frame (slab method), if the ray crosses it.
+    pub(crate) fn through(&self, half_length: f64, half_width: f64) -> Option<(f64, f64)> {
+        let (mut t0, mut t1) = (f64::NEG_INFINITY, f64::INFINITY);
+        for (o, d, inv, h) in
+            [(self.origin.0, self.dir.0, self.inv.0, half_length), (self.origin.1, self.dir.1, self.inv.1, half_width)]
+        {
+            if d.abs() < 1e-12 {
+                if o.abs() > h {
+                    return None;
+                }
+            } else {
+                let (a, b) = ((-h - o) * inv, (h - o) * inv);
+                t0 = t0.max(a.min(b));
+                t1 = t1.min(a.max(b));
+            }
+        }
+        (t0 <= t1 && t1 > 0.0).then_some((t0.max(0.0), t1))
     }
 }
 

@@ -138,8 +138,25 @@ impl OccupancyGrid {
 fn trace(start: (f64, f64), end: (f64, f64), lo: (i64, i64), hi: (i64, i64), mut visit: impl FnMut(i64, i64, bool)) {
     let ((x0, y0), (x1, y1)) = (start, end);
     let (dx, dy) = (x1 - x0, y1 - y0);
+    // Reciprocals once: this runs per beam and block, and divisions dominated it.
+    let (inv_x, inv_y) = (1.0 / dx, 1.0 / dy);
     let (flo, fhi) = ((lo.0 as f64, lo.1 as f64), (hi.0 as f64, hi.1 as f64));
-    let Some((t0, t1)) = clip((x0, y0), (x1, y1), flo, fhi) else { return };
+    // Liang–Barsky against the box, by slabs.
+    let (mut t0, mut t1) = (0.0f64, 1.0f64);
+    for (o, inv, d, l, h) in [(x0, inv_x, dx, flo.0, fhi.0), (y0, inv_y, dy, flo.1, fhi.1)] {
+        if d == 0.0 {
+            if o < l || o > h {
+                return;
+            }
+        } else {
+            let (a, b) = ((l - o) * inv, (h - o) * inv);
+            t0 = t0.max(a.min(b));
+            t1 = t1.min(a.max(b));
+        }
+    }
+    if t0 > t1 {
+        return;
+    }
     let end_inside = t1 >= 1.0;
     let eps = 1e-9;
     let (cx, cy) = (x0 + t0 * dx, y0 + t0 * dy);
@@ -147,27 +164,27 @@ fn trace(start: (f64, f64), end: (f64, f64), lo: (i64, i64), hi: (i64, i64), mut
     let (ei, ej) = if end_inside { (x1 as i64, y1 as i64) } else { (i64::MIN, i64::MIN) };
     let step_i = if dx > 0.0 { 1 } else { -1 };
     let step_j = if dy > 0.0 { 1 } else { -1 };
-    let t_delta_x = if dx != 0.0 { (1.0 / dx).abs() } else { f64::INFINITY };
-    let t_delta_y = if dy != 0.0 { (1.0 / dy).abs() } else { f64::INFINITY };
+    let t_delta_x = if dx != 0.0 { inv_x.abs() } else { f64::INFINITY };
+    let t_delta_y = if dy != 0.0 { inv_y.abs() } else { f64::INFINITY };
     let next_x = if dx > 0.0 { (i + 1) as f64 } else { i as f64 };
     let next_y = if dy > 0.0 { (j + 1) as f64 } else { j as f64 };
-    let mut t_max_x = if dx != 0.0 { t0 + (next_x - cx) / dx } else { f64::INFINITY };
-    let mut t_max_y = if dy != 0.0 { t0 + (next_y - cy) / dy } else { f64::INFINITY };
+    let mut t_max_x = if dx != 0.0 { t0 + (next_x - cx) * inv_x } else { f64::INFINITY };
+    let mut t_max_y = if dy != 0.0 { t0 + (next_y - cy) * inv_y } else { f64::INFINITY };
+    let t_last = t1 - 1e-12;
     while (lo.0..hi.0).contains(&i) && (lo.1..hi.1).contains(&j) {
         // The ray leaves this cell at `t_next`; past the clipped end it is the last cell.
         let t_next = t_max_x.min(t_max_y);
-        if (i == ei && j == ej) || t_next >= t1 - 1e-12 {
+        if (i == ei && j == ej) || t_next >= t_last {
             visit(i, j, end_inside);
             return;
         }
         visit(i, j, false);
-        if t_max_x < t_max_y {
-            t_max_x += t_delta_x;
-            i += step_i;
-        } else {
-            t_max_y += t_delta_y;
-            j += step_j;
-        }
+        // Without a branch: which way the ray steps is as good as random.
+        let along_x = t_max_x < t_max_y;
+        i += if along_x { step_i } else { 0 };
+        j += if along_x { 0 } else { step_j };
+        t_max_x += if along_x { t_delta_x } else { 0.0 };
+        t_max_y += if along_x { 0.0 } else { t_delta_y };
     }
 }
 
@@ -347,6 +364,7 @@ impl LocalGrid {
     }
 
     /// Log-odds of cell `(i, j)` (inside the grid), computed on first use.
+    #[inline]
     pub fn log_odds(&mut self, i: usize, j: usize) -> f32 {
         let k = j * self.cells.per_side + i;
         if self.stamp[k] != self.generation {
@@ -354,6 +372,22 @@ impl LocalGrid {
             self.stamp[k] = self.generation;
         }
         self.log_odds[k]
+    }
+
+    /// Whether every cell of `block` is known (traced or computed) in this frame.
+    pub fn is_traced(&self, block: &CellBox) -> bool {
+        let n = self.cells.per_side;
+        block.i1 < n
+            && block.j1 < n
+            && (block.j0..=block.j1)
+                .all(|j| self.stamp[j * n + block.i0..=j * n + block.i1].iter().all(|&s| s == self.generation))
+    }
+
+    /// Log-odds of the cells `i0..=i1` of row `j`, known by [`LocalGrid::is_traced`] (stale
+    /// values otherwise).
+    pub fn traced_row(&self, j: usize, i0: usize, i1: usize) -> &[f32] {
+        let n = self.cells.per_side;
+        &self.log_odds[j * n + i0..=j * n + i1]
     }
 
     /// Log-odds at `(x, y)`; 0 (unknown) outside the grid.
@@ -382,8 +416,9 @@ impl LocalGrid {
         let r = self.config.resolution;
         let (x0, y0) = (self.cells.origin + i0 as f64 * r, self.cells.origin + j0 as f64 * r);
         let (x1, y1) = (self.cells.origin + (i1 + 1) as f64 * r, self.cells.origin + (j1 + 1) as f64 * r);
-        let cfg = &self.config;
-        let log_odds = &mut self.log_odds;
+        let cfg = self.config;
+        let (hit, miss, min, max) = (cfg.log_odds_hit, cfg.log_odds_miss, cfg.log_odds_min, cfg.log_odds_max);
+        let log_odds = &mut self.log_odds[..n * n];
         for (s, rays) in self.scans.iter().enumerate() {
             let Some((first, last)) = rays.beams_towards(x0, y0, x1, y1, r) else { continue };
             let start = self.cells.grid_coords(rays.sx, rays.sy);
@@ -394,14 +429,14 @@ impl LocalGrid {
                 let end = self.cells.grid_coords(ex as f64, ey as f64);
                 trace(start, end, lo, hi, |i, j, ends_here| {
                     let c = &mut log_odds[j as usize * n + i as usize];
-                    let delta = if ends_here { cfg.log_odds_hit } else { cfg.log_odds_miss };
-                    *c = (*c + delta).clamp(cfg.log_odds_min, cfg.log_odds_max);
+                    *c = (*c + if ends_here { hit } else { miss }).clamp(min, max);
                 });
             }
         }
         true
     }
 
+    #[cold]
     fn compute(&self, i: usize, j: usize) -> f32 {
         let r = self.config.resolution;
         // The cell in grid coordinates is [i, i+1) × [j, j+1); beams in grid coordinates too, as

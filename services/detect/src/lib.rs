@@ -268,9 +268,7 @@ impl Verifier {
         }
         d
     }
-
 }
 
 #[cfg(test)]
 mod tests;
-

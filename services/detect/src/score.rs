@@ -47,7 +47,13 @@ pub struct GridEvidence {
 }
 
 impl Verifier {
-    pub(crate) fn score(&mut self, inputs: &[ScanInput<'_>], c: &VehicleCandidate, scan: usize, candidate: usize) -> CandidateScore {
+    pub(crate) fn score(
+        &mut self,
+        inputs: &[ScanInput<'_>],
+        c: &VehicleCandidate,
+        scan: usize,
+        candidate: usize,
+    ) -> CandidateScore {
         let cfg = &self.config;
         let rect = Rect::of(c, 0.0);
         let grown = Rect::of(c, cfg.margin);
@@ -90,9 +96,11 @@ impl Verifier {
             for &range in table.iter().take(last as usize + 1).skip(first as usize) {
                 let d = next;
                 next = (d.0 * cos_inc - d.1 * sin_inc, d.1 * cos_inc + d.0 * sin_inc);
-                let Some((grown_in, grown_out)) = grown.ray((sx, sy), d) else { continue };
+                // One ray through the outline and its margin (same centre and frame).
+                let ray = rect.local_ray((sx, sy), d);
+                let Some((grown_in, grown_out)) = ray.through(grown.half_length, grown.half_width) else { continue };
                 let z = range as f64;
-                match rect.ray((sx, sy), d) {
+                match ray.through(rect.half_length, rect.half_width) {
                     Some((t_in, _)) => {
                         if z.is_nan() {
                             against += 1.0; // no return where the outline should reflect
@@ -179,10 +187,60 @@ impl Verifier {
         };
         let cfg = &self.config;
         let mut e = GridEvidence { inside_grid: true, ..Default::default() };
+        // Cell centres in the outline's frame, stepped cell by cell (a rotation per cell cost
+        // as much as reading it).
+        let r = self.grid.config().resolution;
+        let (u0, v0) = {
+            let (x, y) = self.grid.cell_centre(i0, j0);
+            rect.local(x, y)
+        };
+        let (u_di, v_di, u_dj, v_dj) = (rect.cos * r, -rect.sin * r, rect.sin * r, rect.cos * r);
+        if self.grid.is_traced(&CellBox { i0, j0, i1, j1 }) {
+            // Every cell known. Per row, the cells surely inside the interior (by the row's
+            // interval, a millionth of a cell in) are counted in bulk; the others — the ring and
+            // the edges — are tested one by one, without branches (which is which is as good as
+            // random to a branch predictor).
+            let w = i1 + 1 - i0;
+            let interior_half = (rect.half_length - cfg.interior_inset, rect.half_width - cfg.interior_inset);
+            let outer_half = (rect.half_length + cfg.ring_outer, rect.half_width + cfg.ring_outer);
+            for j in j0..=j1 {
+                let (uj, vj) = (u0 + (j - j0) as f64 * u_dj, v0 + (j - j0) as f64 * v_dj);
+                let row = self.grid.traced_row(j, i0, i1);
+                let (ol, oh) = row_interval((uj, vj), (u_di, v_di), outer_half);
+                let first = (ol.floor() - 1.0).max(0.0);
+                let last = (oh.ceil() + 1.0).min((w - 1) as f64);
+                if first > last {
+                    continue; // the row misses the outline and its ring
+                }
+                let (il, ih) = row_interval((uj, vj), (u_di, v_di), interior_half);
+                let (sure0, sure1) = ((il + 1e-6).ceil().max(first), (ih - 1e-6).floor().min(last));
+                let (first, last) = (first as usize, last as usize);
+                let (sure0, sure1) = if interior_half.0 > 0.0 && interior_half.1 > 0.0 && sure0 <= sure1 {
+                    (sure0 as usize, sure1 as usize + 1)
+                } else {
+                    (last + 1, last + 1)
+                };
+                let sure = &row[sure0.min(last + 1)..sure1.min(last + 1)];
+                e.interior += sure.len() as u32;
+                e.interior_free += sure.iter().filter(|&&l| l < cfg.free_log_odds).count() as u32;
+                for k in (first..=last).filter(|k| !(sure0..sure1).contains(k)) {
+                    let (u, v) = (uj + k as f64 * u_di, vj + k as f64 * v_di);
+                    let (du, dv) = (u.abs() - rect.half_length, v.abs() - rect.half_width);
+                    let interior = du <= -cfg.interior_inset && dv <= -cfg.interior_inset;
+                    let ring = !interior & (du.max(dv) >= cfg.ring_inner) & (du <= cfg.ring_outer) & (dv <= cfg.ring_outer);
+                    let l = row[k];
+                    e.interior += interior as u32;
+                    e.interior_free += (interior & (l < cfg.free_log_odds)) as u32;
+                    e.ring += ring as u32;
+                    e.ring_occupied += (ring & (l > cfg.occupied_log_odds)) as u32;
+                }
+            }
+            return e;
+        }
         for j in j0..=j1 {
+            let (uj, vj) = (u0 + (j - j0) as f64 * u_dj, v0 + (j - j0) as f64 * v_dj);
             for i in i0..=i1 {
-                let (x, y) = self.grid.cell_centre(i, j);
-                let (u, v) = rect.local(x, y);
+                let (u, v) = (uj + (i - i0) as f64 * u_di, vj + (i - i0) as f64 * v_di);
                 let (du, dv) = (u.abs() - rect.half_length, v.abs() - rect.half_width);
                 // Only the cells that count are evaluated.
                 if du <= -cfg.interior_inset && dv <= -cfg.interior_inset {
@@ -196,4 +254,22 @@ impl Verifier {
         }
         e
     }
+}
+
+/// The real cell offsets `k` of a row where the point `p + k·d` (outline frame) lies within
+/// `±half` on both axes; empty when the lower end exceeds the upper one.
+fn row_interval(p: (f64, f64), d: (f64, f64), half: (f64, f64)) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+    for (p, d, h) in [(p.0, d.0, half.0), (p.1, d.1, half.1)] {
+        if d.abs() < 1e-12 {
+            if p.abs() > h {
+                return (f64::INFINITY, f64::NEG_INFINITY);
+            }
+        } else {
+            let (a, b) = ((-h - p) / d, (h - p) / d);
+            lo = lo.max(a.min(b));
+            hi = hi.min(a.max(b));
+        }
+    }
+    (lo, hi)
 }

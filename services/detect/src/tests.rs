@@ -144,11 +144,13 @@ fn an_occupancy_map_rejects_what_rests_on_its_occupied_cells() {
     // 10 × 4 m at 5 cm; the rack's faces (y = 0 from x 0..5, x = 5 from y −1..0) occupied, as a
     // map built from scans holds them.
     let (w, h) = (200, 80);
-    let mut map = OccupancyMap { resolution: 0.05, origin_x: -1.0, origin_y: -2.0, width: w, height: h, cells: vec![Cell::Free; w * h] };
+    let mut map =
+        OccupancyMap { resolution: 0.05, origin_x: -1.0, origin_y: -2.0, width: w, height: h, cells: vec![Cell::Free; w * h] };
     for i in 0..w {
         for j in 0..h {
             let (x, y) = (-1.0 + (i as f64 + 0.5) * 0.05, -2.0 + (j as f64 + 0.5) * 0.05);
-            let on_face = ((-0.05..0.0).contains(&y) && (0.0..5.0).contains(&x)) || ((4.95..5.0).contains(&x) && (-1.0..0.0).contains(&y));
+            let on_face =
+                ((-0.05..0.0).contains(&y) && (0.0..5.0).contains(&x)) || ((4.95..5.0).contains(&x) && (-1.0..0.0).contains(&y));
             if on_face {
                 map.cells[j * w + i] = Cell::Occupied;
             }
@@ -158,8 +160,8 @@ fn an_occupancy_map_rejects_what_rests_on_its_occupied_cells() {
     v.set_static_grid(Some(&map));
     let o = Pose2::default();
     let sensor = (2.0, 2.0); // above the rack, looking down at its top face
-    // A single side along the rack's face, its body in the unseen space behind it: the seen side
-    // rests on the map.
+                             // A single side along the rack's face, its body in the unseen space behind it: the seen side
+                             // rests on the map.
     assert!(v.on_static_map(&o, sensor, &candidate(2.0, -0.275, 0.0, false)));
     // Standing on the face: occupied cells inside the body.
     assert!(v.on_static_map(&o, sensor, &candidate(1.0, 0.0, 0.0, false)));
@@ -202,3 +204,34 @@ fn a_vehicle_of_the_previous_frame_ranks_its_outline_first() {
     assert!(seen_before(&v.config, &v.previous, &ego, &candidate(3.0, 0.15, std::f64::consts::FRAC_PI_2, false)));
     assert!(!seen_before(&v.config, &v.previous, &ego, &candidate(3.0, 0.15, 0.0, true)));
 }
+
+/// The grid evidence counted from traced blocks (rows in bulk) equals the cells evaluated one by
+/// one, for outlines at every heading and size, one of them around a sensor.
+#[test]
+fn traced_grid_evidence_equals_cell_by_cell() {
+    // Sensors off the cell corners: a beam through a row of exact corners is a tie the two ways
+    // of evaluating break differently (the traversal, like the full grid, visits those cells).
+    let scans = [s300(Pose2::new(0.013, 0.007, 0.0), &scene()), s300(Pose2::new(4.013, -2.007, 1.9), &scene())];
+    let mut v = Verifier::new(VerifyConfig::default());
+    let (mut compared, mut with_ring) = (0, 0);
+    for k in 0..300 {
+        let a = k as f64 * 0.377;
+        let (x, y) = if k == 0 { (4.1, -2.05) } else { (2.0 + 4.0 * (a * 1.3).sin().abs(), 3.0 * (a * 0.7).cos()) };
+        let mut c = candidate(x, y, a, k % 2 == 0);
+        c.length += (k % 7) as f32 * 0.1;
+        v.grid.begin();
+        for s in &scans {
+            v.grid.add(s);
+        }
+        let one_by_one = v.grid_evidence(&c);
+        let block = v.ring_cells(&c).unwrap();
+        assert!(v.grid.trace_block(&block));
+        assert!(v.grid.is_traced(&block));
+        let traced = v.grid_evidence(&c);
+        assert_eq!(traced, one_by_one, "candidate {k}: {c:?}");
+        compared += 1;
+        with_ring += (traced.ring_occupied > 0) as usize;
+    }
+    assert!(compared == 300 && with_ring > 10, "{with_ring} outlines with occupied ring cells");
+}
+

@@ -68,6 +68,22 @@ pub struct VerifyConfig {
     /// … and this heading (rad, mod π) of an accepted one describe the same rectangle and join
     /// its inverse-variance average.
     pub refine_heading: f64,
+    /// Candidates longer or wider than this (m) are refused unscored: no vehicle is, and a
+    /// corrupt sample's 15 m outline would cost the verifier a large part of the grid.
+    pub max_outline: f64,
+    /// Ends of the outline: judge what the beams just past each end show (a side going on
+    /// along its line rejects the candidate; nothing seen past an end needs a second scan).
+    /// Off by default: it removes most false vehicles in real recordings (CARMEN 346 → 16,
+    /// LMS111 3 → 0) but also LivingLab's vehicles cut by the field of view, which the ego
+    /// alone verifies today (recall 0.9726 → 0.886); see the README.
+    pub end_check: bool,
+    /// Ends of the outline: a run of this many beams without return past an end leaves it
+    /// unseen.
+    pub end_beams: u32,
+    /// Ends of the outline: a return past an end within this of the line of the side that
+    /// ends there continues that side (a wall, not a vehicle's corner); farther behind it, the
+    /// beam sees past the corner (m).
+    pub end_tolerance: f64,
     /// Static map prior: outline points within this of a map segment lie on the map (m).
     pub static_map_tolerance: f64,
     /// Static map prior: a candidate with at least this share of its outline on the map is a
@@ -94,6 +110,10 @@ impl Default for VerifyConfig {
             against_weight: 3.0,
             shape_weight: [0.95, 1.0, 0.85, 0.85],
             suppression_radius: 0.45,
+            max_outline: 3.0,
+            end_check: false,
+            end_beams: 4,
+            end_tolerance: 0.06,
             static_map_tolerance: 0.05,
             static_map_share: 0.3,
             track_weight: 2.0,
@@ -119,6 +139,7 @@ impl VerifyConfig {
             ("outline_sigma", self.outline_sigma),
             ("ring_cells_scale", self.ring_cells_scale),
             ("suppression_radius", self.suppression_radius),
+            ("max_outline", self.max_outline),
             ("model.sigma_hit", self.model.sigma_hit),
         ];
         for (key, v) in positive {
@@ -145,6 +166,7 @@ impl VerifyConfig {
             ("track_still_heading", self.track_still_heading),
             ("refine_radius", self.refine_radius),
             ("refine_heading", self.refine_heading),
+            ("end_tolerance", self.end_tolerance),
             ("static_map_tolerance", self.static_map_tolerance),
             ("static_map_share", self.static_map_share),
         ];

@@ -243,8 +243,8 @@ impl CellBox {
     }
 }
 
-/// Most cells [`LocalGrid::trace_block`] takes: 64 × 64, a 3.2 m square at 5 cm, more than the
-/// ring of any vehicle outline.
+/// Most cells of a block that [`CellBox::merge_into`] makes by merging: 64 × 64, a 3.2 m square
+/// at 5 cm, more than the ring of a vehicle outline.
 pub const MAX_BLOCK_CELLS: usize = 64 * 64;
 
 /// Geometry of one scan's beams in the ego frame.
@@ -399,13 +399,12 @@ impl LocalGrid {
     /// bearing, clipped to the block — with the updates of [`OccupancyGrid::integrate`], so that
     /// [`LocalGrid::log_odds`] then reads them without computing. Per beam this costs the few
     /// cells it crosses in the block, where computing cells one by one pays a clip test per cell
-    /// and beam. False (nothing traced) for a block of more than [`MAX_BLOCK_CELLS`] or beyond
-    /// the grid.
+    /// and beam. False (nothing traced) for a block beyond the grid.
     pub fn trace_block(&mut self, block: &CellBox) -> bool {
         let CellBox { i0, j0, i1, j1 } = *block;
         let (w, h) = ((i1 + 1).saturating_sub(i0), (j1 + 1).saturating_sub(j0));
         let n = self.cells.per_side;
-        if w == 0 || h == 0 || w * h > MAX_BLOCK_CELLS || i1 >= n || j1 >= n {
+        if w == 0 || h == 0 || i1 >= n || j1 >= n {
             return false;
         }
         for j in j0..=j1 {
@@ -679,7 +678,6 @@ mod tests {
         }
         assert!(cells > 50_000, "{cells} cells reached in {blocks} blocks");
         assert_eq!(differ, 0, "{differ} of {cells} cells of traced blocks differ");
-        assert!(!local.trace_block(&CellBox { i0: 0, j0: 0, i1: 64, j1: 63 }), "a block beyond MAX_BLOCK_CELLS is refused");
         assert!(!local.trace_block(&CellBox { i0: n - 2, j0: 0, i1: n, j1: 1 }), "a block beyond the grid is refused");
     }
 }

@@ -61,6 +61,12 @@ pub struct VerifyStats {
     pub overflow: usize,
     /// Candidates above the threshold rejected because they lie on the static map.
     pub on_static_map: usize,
+    /// Candidates refused unscored: outline not positive or beyond `max_outline`.
+    pub refused_outlines: usize,
+    /// Candidates above the threshold rejected because a side goes on past their outline.
+    pub side_continues: usize,
+    /// Candidates above the threshold from one scan that sees past neither end of both.
+    pub ends_unseen: usize,
 }
 
 /// The verifier: grid and scratch buffers, allocated once.
@@ -143,8 +149,10 @@ impl Verifier {
         // overlapping outlines of one vehicle; a cell outside every block (of an outline too
         // large for one) is computed when read.
         self.blocks.clear();
+        let max = self.config.max_outline as f32;
+        let sized = |c: &VehicleCandidate| c.length > 0.0 && c.width > 0.0 && c.length <= max && c.width <= max;
         for input in inputs {
-            for c in input.candidates.candidates.iter() {
+            for c in input.candidates.candidates.iter().filter(|c| sized(c)) {
                 if let Some(b) = self.ring_cells(c) {
                     CellBox::merge_into(b, &mut self.blocks);
                 }
@@ -162,6 +170,10 @@ impl Verifier {
                 // same beams and cells judge both, so the evidence is taken once.
                 let twin = k.checked_sub(1).map(|p| &set[p]).is_some_and(|p| same_rectangle(p, c));
                 let score = match self.scores.last() {
+                    _ if !sized(c) => {
+                        stats.refused_outlines += 1;
+                        CandidateScore { scan: s, candidate: k, ..Default::default() }
+                    }
                     Some(prev) if twin => CandidateScore { candidate: k, ..*prev },
                     _ => self.score(inputs, c, s, k),
                 };
@@ -196,6 +208,18 @@ impl Verifier {
             // A side cut by an occluder looks the same at a rack's corner as at a vehicle's: one
             // view cannot tell them apart, so it needs a second scan's support.
             if c.shape == CandidateShape::OccludedSide as u8 && sc.contributors.count_ones() < 2 {
+                continue;
+            }
+            // With `end_check`: a vehicle stands free, so a side that a scan sees go on past the
+            // outline's end is a piece of wall; and one view that sees nothing past an end (the
+            // field of view or a run without returns cuts it) cannot tell a vehicle from a piece
+            // of wall either.
+            if cfg.end_check && sc.side_continues {
+                stats.side_continues += 1;
+                continue;
+            }
+            if cfg.end_check && !sc.ends_seen && sc.contributors.count_ones() < 2 {
+                stats.ends_unseen += 1;
                 continue;
             }
             let taken = out.detections.iter().any(|d| (d.pose.x - c.pose.x).hypot(d.pose.y - c.pose.y) < cfg.suppression_radius);

@@ -1,7 +1,7 @@
 //! The evidence for one candidate: the beam-model term over every contributing scan's beams
 //! and the grid term from the fused grid (see the crate docs).
 
-use swarm_schemas::{VehicleCandidate, MAX_BEAMS};
+use swarm_schemas::{PointScan, VehicleCandidate, MAX_BEAMS};
 
 use crate::geometry::{wrap, Rect};
 use crate::grid::CellBox;
@@ -24,11 +24,28 @@ pub struct CandidateScore {
     pub grid: f64,
     /// Bit `s` set when scan `s` supports the candidate.
     pub contributors: u32,
+    /// Some supporting scan sees past both ends of the outline (see [`Verifier::end_seen`]).
+    pub ends_seen: bool,
+    /// Some supporting scan sees the surface go on along a side past its end.
+    pub side_continues: bool,
     /// Net evidence used for ranking: (support − weight · against) · grid term · shape weight,
     /// times `track_weight` when it matches a vehicle of the previous frame.
     pub net: f64,
     /// Accepted as a detection.
     pub verified: bool,
+}
+
+/// What the beams just past one end of an outline show.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum End {
+    /// Something behind the side's line: the outline ends there.
+    Past,
+    /// A return on the side's line: the surface goes on.
+    Continued,
+    /// A return in front of the side's line: an occluder hides the end.
+    Occluded,
+    /// Nothing seen past it: a run of beams without return, or the edge of the field of view.
+    Unseen,
 }
 
 /// Cell counts behind the grid term.
@@ -61,6 +78,7 @@ impl Verifier {
         let band = 3.0 * sigma;
         let (mut support, mut against) = (0.0, 0.0);
         let mut contributors = 0u32;
+        let (mut ends_seen, mut side_continues) = (false, false);
         for (s, input) in inputs.iter().enumerate() {
             let p = input.points;
             let (sx, sy, st) = (p.sensor_pose.x, p.sensor_pose.y, p.sensor_pose.theta);
@@ -93,7 +111,8 @@ impl Verifier {
             let (sin_a, cos_a) = (st + p.angle_min as f64 + first * inc).sin_cos();
             let (sin_inc, cos_inc) = inc.sin_cos();
             let mut next = (cos_a, sin_a);
-            for &range in table.iter().take(last as usize + 1).skip(first as usize) {
+            let (mut hit_first, mut hit_last) = (usize::MAX, 0);
+            for (beam, &range) in table.iter().enumerate().take(last as usize + 1).skip(first as usize) {
                 let d = next;
                 next = (d.0 * cos_inc - d.1 * sin_inc, d.1 * cos_inc + d.0 * sin_inc);
                 // One ray through the outline and its margin (same centre and frame).
@@ -102,6 +121,7 @@ impl Verifier {
                 let z = range as f64;
                 match ray.through(rect.half_length, rect.half_width) {
                     Some((t_in, _)) => {
+                        (hit_first, hit_last) = (hit_first.min(beam), hit_last.max(beam));
                         if z.is_nan() {
                             against += 1.0; // no return where the outline should reflect
                         } else if z < t_in - band {
@@ -129,6 +149,12 @@ impl Verifier {
             }
             if scan_support > 0.5 {
                 contributors |= 1 << s;
+                if cfg.end_check && hit_first <= hit_last {
+                    let lower = self.end_seen(p, s, &rect, hit_first, -1);
+                    let upper = self.end_seen(p, s, &rect, hit_last, 1);
+                    ends_seen |= lower != End::Unseen && upper != End::Unseen;
+                    side_continues |= lower == End::Continued || upper == End::Continued;
+                }
             }
             support += scan_support;
         }
@@ -148,8 +174,78 @@ impl Verifier {
             against,
             grid: grid_term,
             contributors,
+            ends_seen,
+            side_continues,
             net: 0.0,
             verified: false,
+        }
+    }
+
+    /// What the beams just past one end of the outline show in scan `s`: from the beam next to
+    /// `edge_beam` (the last one on the outline) outwards by `step` (±1), the first return
+    /// that is not the outline itself, judged against the line of the side that ends there. A
+    /// vehicle stands free: past its corner the beam sees something behind that line. A return
+    /// on the line is the same surface going on — a wall split at a gap or breakpoint; one in
+    /// front hides the end, as does a run of beams without return or the edge of the field of
+    /// view.
+    fn end_seen(&self, p: &PointScan, s: usize, rect: &Rect, edge_beam: usize, step: i64) -> End {
+        let cfg = &self.config;
+        let (sx, sy) = (p.sensor_pose.x, p.sensor_pose.y);
+        let corners = rect.corners();
+        // The corner at this end: the one farthest round in the direction of `step`.
+        let centre = (rect.cy - sy).atan2(rect.cx - sx);
+        let bearing = |k: usize| wrap((corners[k].1 - sy).atan2(corners[k].0 - sx) - centre) * step as f64;
+        let k = (0..4).max_by(|&a, &b| bearing(a).total_cmp(&bearing(b))).unwrap_or(0);
+        // Of its two sides, the one facing the sensor (corners run counter-clockwise, so the
+        // outward normal of side a → b is (b − a) turned clockwise).
+        let facing = |a: (f64, f64), b: (f64, f64)| {
+            let n = (b.1 - a.1, -(b.0 - a.0));
+            (n, n.0 * (sx - (a.0 + b.0) / 2.0) + n.1 * (sy - (a.1 + b.1) / 2.0) > 0.0)
+        };
+        let (prev, next) = (corners[(k + 3) % 4], corners[(k + 1) % 4]);
+        let (normal, _) = match (facing(prev, corners[k]), facing(corners[k], next)) {
+            ((n, true), _) => (n, true),
+            (_, (n, true)) => (n, true),
+            _ => return End::Occluded, // seen edge-on: no side to go on
+        };
+        let table = &self.ranges[s * MAX_BEAMS..(s + 1) * MAX_BEAMS];
+        let inc = p.angle_increment as f64;
+        let a = corners[k];
+        let mut without_return = 0;
+        let mut b = edge_beam as i64;
+        loop {
+            b += step;
+            if b < 0 || b >= p.beam_count as i64 {
+                return End::Unseen; // the field of view ends here
+            }
+            let z = table[b as usize] as f64;
+            if z.is_nan() {
+                without_return += 1;
+                if without_return >= cfg.end_beams {
+                    return End::Unseen;
+                }
+                continue;
+            }
+            let angle = p.sensor_pose.theta + p.angle_min as f64 + b as f64 * inc;
+            let d = (angle.cos(), angle.sin());
+            let (u, v) = rect.local(sx + z * d.0, sy + z * d.1);
+            if (u.abs() - rect.half_length).max(v.abs() - rect.half_width) <= cfg.margin_tolerance {
+                continue; // the outline itself, as its pose error explains
+            }
+            // Where the beam crosses the side's line (its normal is outward, towards the sensor).
+            let towards = normal.0 * d.0 + normal.1 * d.1;
+            if towards >= -1e-9 {
+                return End::Past; // the beam runs away from the line: nothing of it can be there
+            }
+            let t_line = (normal.0 * (a.0 - sx) + normal.1 * (a.1 - sy)) / towards;
+            let off = (z - t_line) * -towards / normal.0.hypot(normal.1); // distance from the line
+            return if off > cfg.end_tolerance {
+                End::Past
+            } else if off < -cfg.end_tolerance {
+                End::Occluded
+            } else {
+                End::Continued
+            };
         }
     }
 

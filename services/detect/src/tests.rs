@@ -235,3 +235,24 @@ fn traced_grid_evidence_equals_cell_by_cell() {
     assert!(compared == 300 && with_ring > 10, "{with_ring} outlines with occupied ring cells");
 }
 
+
+/// Outlines no vehicle has (a corrupt sample's) are refused unscored and counted; the others are
+/// judged as before.
+#[test]
+fn oversized_and_empty_outlines_are_refused_and_counted() {
+    let scan = s300(Pose2::new(0.013, 0.007, 0.0), &scene());
+    let mut set = CandidateSet::default();
+    set.candidates.push(candidate(3.0, 1.0, 0.3, false)).unwrap();
+    let mut huge = candidate(3.0, 1.0, 0.3, false);
+    huge.length = 15.0;
+    set.candidates.push(huge).unwrap();
+    let mut empty = candidate(2.0, -1.0, 0.0, true);
+    empty.width = f32::NAN;
+    set.candidates.push(empty).unwrap();
+    let mut v = Verifier::new(VerifyConfig::default());
+    let mut out = DetectionSet::default();
+    let stats = v.verify(&Pose2::default(), &[ScanInput { points: &scan, candidates: &set }], &mut out);
+    assert_eq!(stats.refused_outlines, 2, "{stats:?}");
+    assert_eq!(out.detections.len(), 1, "{out:?}");
+    assert!(v.scores().iter().filter(|s| s.candidate > 0).all(|s| s.identity == 0.0 && !s.verified));
+}

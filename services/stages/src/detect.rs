@@ -205,11 +205,13 @@ impl Fusion {
         });
         let ego_pose = ego_points.frame_pose;
         let verifier = &mut self.verifier;
+        let mut refused = 0;
         out.publish(|d| {
-            verifier.verify(&ego_pose, &inputs[..n + 1], d);
+            refused = verifier.verify(&ego_pose, &inputs[..n + 1], d).refused_outlines;
             verifier.remember(&ego_pose, d); // the next frame's ranking prior
             true
         })?;
+        c.rejected += refused as u64; // candidates with outlines no vehicle has (a corrupt sample)
         c.messages_out += 1;
         Ok(())
     }

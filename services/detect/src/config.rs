@@ -72,13 +72,13 @@ pub struct VerifyConfig {
     /// corrupt sample's 15 m outline would cost the verifier a large part of the grid.
     pub max_outline: f64,
     /// Ends of the outline: judge what the beams just past each end show (a side going on
-    /// along its line rejects the candidate; nothing seen past an end needs a second scan).
-    /// Off by default: it removes most false vehicles in real recordings (CARMEN 346 → 16,
-    /// LMS111 3 → 0) but also LivingLab's vehicles cut by the field of view, which the ego
-    /// alone verifies today (recall 0.9726 → 0.886); see the README.
+    /// along its line rejects the candidate; an end hidden by an occluder or the field of view
+    /// needs a second scan). Off by default: it removes most false vehicles in real recordings
+    /// (CARMEN 346 → 17, LMS111 3 → 0) but also many of LivingLab's vehicles that the ego alone
+    /// sees partly hidden (recall 0.9726 → 0.886); see the README.
     pub end_check: bool,
-    /// Ends of the outline: a run of this many beams without return past an end leaves it
-    /// unseen.
+    /// Ends of the outline: a run of this many beams without return past an end sees past it
+    /// (nothing within range); a shorter run is a gap, judged by the return after it.
     pub end_beams: u32,
     /// Ends of the outline: a return past an end within this of the line of the side that
     /// ends there continues that side (a wall, not a vehicle's corner); farther behind it, the

@@ -38,13 +38,14 @@ pub struct CandidateScore {
 /// What the beams just past one end of an outline show.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum End {
-    /// Something behind the side's line: the outline ends there.
+    /// Something behind the side's line, or a run of beams without return (nothing within
+    /// range): the outline ends there.
     Past,
     /// A return on the side's line: the surface goes on.
     Continued,
     /// A return in front of the side's line: an occluder hides the end.
     Occluded,
-    /// Nothing seen past it: a run of beams without return, or the edge of the field of view.
+    /// The field of view ends before anything past it is seen.
     Unseen,
 }
 
@@ -152,7 +153,7 @@ impl Verifier {
                 if cfg.end_check && hit_first <= hit_last {
                     let lower = self.end_seen(p, s, &rect, hit_first, -1);
                     let upper = self.end_seen(p, s, &rect, hit_last, 1);
-                    ends_seen |= lower != End::Unseen && upper != End::Unseen;
+                    ends_seen |= lower == End::Past && upper == End::Past;
                     side_continues |= lower == End::Continued || upper == End::Continued;
                 }
             }
@@ -184,10 +185,9 @@ impl Verifier {
     /// What the beams just past one end of the outline show in scan `s`: from the beam next to
     /// `edge_beam` (the last one on the outline) outwards by `step` (±1), the first return
     /// that is not the outline itself, judged against the line of the side that ends there. A
-    /// vehicle stands free: past its corner the beam sees something behind that line. A return
-    /// on the line is the same surface going on — a wall split at a gap or breakpoint; one in
-    /// front hides the end, as does a run of beams without return or the edge of the field of
-    /// view.
+    /// vehicle stands free: past its corner the beam sees something behind that line, or nothing
+    /// within range. A return on the line is the same surface going on — a wall split at a gap
+    /// or breakpoint; one in front hides the end, as does the edge of the field of view.
     fn end_seen(&self, p: &PointScan, s: usize, rect: &Rect, edge_beam: usize, step: i64) -> End {
         let cfg = &self.config;
         let (sx, sy) = (p.sensor_pose.x, p.sensor_pose.y);
@@ -222,7 +222,7 @@ impl Verifier {
             if z.is_nan() {
                 without_return += 1;
                 if without_return >= cfg.end_beams {
-                    return End::Unseen;
+                    return End::Past; // nothing within range behind the corner
                 }
                 continue;
             }

@@ -162,7 +162,9 @@ fn main() {
     benches();
     Criterion::default().configure_from_args().final_summary();
     // With a name filter (`cargo bench --bench perception -- NAME`), only when it asks for it.
-    let filter = std::env::args().skip(1).find(|a| !a.starts_with('-'));
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let takes_value = |flag: &str| flag.starts_with("--") && !matches!(flag, "--bench" | "--test" | "--list" | "--exact" | "--quiet" | "--verbose" | "--noplot");
+    let filter = args.iter().enumerate().find(|(i, a)| !a.starts_with('-') && !(*i > 0 && takes_value(&args[i - 1]))).map(|(_, a)| a);
     if filter.is_none_or(|f| "interleaved ratio".contains(f.as_str())) {
         interleaved_ratio();
     }

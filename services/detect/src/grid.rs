@@ -509,7 +509,7 @@ fn wrap_pi(mut a: f64) -> f64 {
 
 /// `atan2` within 1e-5 rad (a minimax polynomial): the beam lookup adds a beam of margin anyway,
 /// and libm's atan2 would cost as much as the rest of a cell.
-fn atan2_fast(y: f64, x: f64) -> f64 {
+pub(crate) fn atan2_fast(y: f64, x: f64) -> f64 {
     use std::f64::consts::{FRAC_PI_2, PI};
     let (ax, ay) = (x.abs(), y.abs());
     if ax == 0.0 && ay == 0.0 {

@@ -4,7 +4,7 @@
 use swarm_schemas::{PointScan, VehicleCandidate, MAX_BEAMS};
 
 use crate::geometry::{wrap, Rect};
-use crate::grid::CellBox;
+use crate::grid::{atan2_fast, CellBox};
 use crate::{ScanInput, Verifier};
 
 /// Evidence gathered for one candidate.
@@ -87,11 +87,13 @@ impl Verifier {
             if lx.abs() <= grown.half_length && ly.abs() <= grown.half_width {
                 continue; // the sensor sits inside: this scan cannot judge it
             }
-            // Angular span of the grown rectangle seen from the sensor.
-            let centre_angle = (grown.cy - sy).atan2(grown.cx - sx);
+            // Angular span of the grown rectangle seen from the sensor (by the fast atan2: the
+            // span is widened by a beam each way below, and beams outside the rectangle are
+            // skipped anyway).
+            let centre_angle = atan2_fast(grown.cy - sy, grown.cx - sx);
             let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
             for (x, y) in grown.corners() {
-                let d = wrap((y - sy).atan2(x - sx) - centre_angle);
+                let d = wrap(atan2_fast(y - sy, x - sx) - centre_angle);
                 lo = lo.min(d);
                 hi = hi.max(d);
             }
@@ -100,8 +102,8 @@ impl Verifier {
                 continue;
             }
             let beam_of = |a: f64| (wrap(a - st) - p.angle_min as f64) / inc;
-            let first = beam_of(centre_angle + lo).ceil().max(0.0);
-            let last = beam_of(centre_angle + hi).floor().min(p.beam_count as f64 - 1.0);
+            let first = (beam_of(centre_angle + lo).ceil() - 1.0).max(0.0);
+            let last = (beam_of(centre_angle + hi).floor() + 1.0).min(p.beam_count as f64 - 1.0);
             if first > last {
                 continue;
             }

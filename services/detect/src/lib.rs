@@ -65,7 +65,7 @@ pub struct VerifyStats {
     pub refused_outlines: usize,
     /// Candidates above the threshold rejected because a side goes on past their outline.
     pub side_continues: usize,
-    /// Candidates above the threshold from one scan that sees past neither end of both.
+    /// Candidates above the threshold with one supporting scan that does not see past both ends.
     pub ends_unseen: usize,
 }
 
@@ -146,8 +146,8 @@ impl Verifier {
         }
 
         // The cells candidates are judged by, traced beam by beam in blocks that merge the
-        // overlapping outlines of one vehicle; a cell outside every block (of an outline too
-        // large for one) is computed when read.
+        // overlapping outlines of one vehicle (an outline whose union with others would exceed
+        // a block is traced alone).
         self.blocks.clear();
         let max = self.config.max_outline as f32;
         let sized = |c: &VehicleCandidate| c.length > 0.0 && c.width > 0.0 && c.length <= max && c.width <= max;

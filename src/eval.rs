@@ -72,6 +72,17 @@ impl Default for EvalOptions {
     }
 }
 
+/// The chain's configuration for a scenario: defaults, with the scenario's beam model and its
+/// configured outlines (what the vehicles are told, not the real ones).
+pub fn chain_config_for(scenario: &Scenario) -> ChainConfig {
+    let mut config = ChainConfig::default();
+    config.verify.model = scenario.sensor.model;
+    let fp = scenario.footprints;
+    config.classify.unloaded = swarm_classify::Outline { length: fp.unloaded.length, width: fp.unloaded.width };
+    config.classify.loaded = swarm_classify::Outline { length: fp.loaded.length, width: fp.loaded.width };
+    config
+}
+
 /// `n` scan phases uniform over `[0, period)` (s), deterministic per `seed` (splitmix64).
 pub fn random_phases(seed: u64, n: usize, period: f64) -> Vec<f64> {
     let mut x = seed;
@@ -562,7 +573,10 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
 
     for k in options.first_scan..options.first_scan + scans as u64 {
         sim.scan(ego_id, k, &mut ego_scan, &mut ego_truth);
+        // What the ego believes (its localisation, with the scenario's noise) runs the chain;
+        // the truth is scored in the frame the ego really has.
         let ego_pose = ego_scan.header.vehicle_pose;
+        let true_ego_pose = ego_truth.vehicle(ego_id).expect("the ego is simulated").pose;
         let t = ego_truth.time_s;
         let mut merged: Vec<usize> = Vec::with_capacity(peers.len());
         for (p, &peer) in peers.iter().enumerate() {
@@ -622,7 +636,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
             .filter(|v| v.id != ego_id)
             .map(|v| Truth {
                 vehicle: v,
-                local: in_frame(&ego_pose, &v.pose),
+                local: in_frame(&true_ego_pose, &v.pose),
                 ego_beams: ego_truth.beams_on_vehicle(v.id),
                 foreign_beams: merged.iter().map(|&p| peer_truths[p].beams_on_vehicle(v.id)).sum(),
             })
@@ -678,6 +692,29 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         b.finish_and_clear();
     }
     tally.into_report(name, scans, gate_counts, picture)
+}
+
+/// `swarm eval --all`: one row per scenario.
+pub fn print_rows(rows: &[(&str, &str, EvalReport)]) {
+    println!(
+        "{:<20} {:<12} {:>5} {:>9} {:>7} {:>9} {:>6} {:>9} {:>9} {:>6}",
+        "scenario", "role", "scans", "precision", "recall", "occluded", "cases", "pos. med.", "head.med.", "dets"
+    );
+    for (name, role, r) in rows {
+        println!(
+            "{:<20} {:<12} {:>5} {:>9.4} {:>7.4} {:>9.4} {:>6} {:>7.1}cm {:>8.2}° {:>6}",
+            name,
+            role,
+            r.scans,
+            r.precision,
+            r.recall,
+            r.occluded_recall_fused,
+            r.occluded_cases,
+            r.position_error_median_m * 100.0,
+            r.heading_error_median_deg,
+            r.detections
+        );
+    }
 }
 
 impl EvalReport {

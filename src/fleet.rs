@@ -543,8 +543,7 @@ pub fn evaluate(
     }
     let gate_tolerance_ns =
         if options.merge_rule == "motion" { 25_000_000 } else { swarm_detect::gate::MergeGate::DEFAULT_TOLERANCE_NS };
-    let mut config = crate::chain::ChainConfig::default();
-    config.verify.model = scenario.sensor.model;
+    let config = crate::eval::chain_config_for(&scenario);
     let options = crate::eval::EvalOptions { scans: Some(scans), first_scan: first, gate_tolerance_ns, ..Default::default() };
     let single_host = crate::eval::run(scenario.clone(), &config, &options);
     let link =

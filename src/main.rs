@@ -4,7 +4,6 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use swarm::chain::ChainConfig;
 use swarm::eval::{self, EvalOptions};
 use swarm_sensor_model::BeamModel;
 use swarm_sim::Scenario;
@@ -37,16 +36,20 @@ enum MapCommand {
 enum Command {
     /// Run a scenario through the whole chain in one process and print the seed §4 figures.
     Eval {
-        /// Scenario file (TOML); default: the built-in LivingLab scenario.
+        /// Scenario: a TOML file or the name of a built-in one (livinglab, livinglab-deployed,
+        /// crossdock, narrow-aisles, busy-floor); default: livinglab.
         #[arg(long)]
-        scenario: Option<PathBuf>,
+        scenario: Option<String>,
+        /// Every built-in scenario, one row each (with --json: a report per scenario).
+        #[arg(long, conflicts_with_all = ["scenario", "peers", "random_phases", "svg", "print_default_scenario"])]
+        all: bool,
         /// Write the report as JSON to this file.
         #[arg(long)]
         json: Option<PathBuf>,
         /// Ego scans to run (default: the scenario's `ego_scans`).
         #[arg(long)]
         scans: Option<usize>,
-        /// Print the built-in scenario and exit.
+        /// Print the scenario (the built-in LivingLab one, or the one --scenario names) and exit.
         #[arg(long)]
         print_default_scenario: bool,
         /// Identity feature a verified vehicle needs (default 0.7).
@@ -513,6 +516,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     match cli.command {
         Command::Eval {
             scenario,
+            all,
             json,
             scans,
             print_default_scenario,
@@ -525,18 +529,58 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             svg,
             svg_scan,
         } => {
+            let scenario_text = match &scenario {
+                None => swarm_sim::DEFAULT_SCENARIO_TOML.to_string(),
+                Some(name) => match swarm_sim::BUILTIN_SCENARIOS.iter().find(|(n, _, _)| n == name) {
+                    Some((_, _, text)) => text.to_string(),
+                    None => std::fs::read_to_string(name).map_err(|e| {
+                        format!("--scenario {name}: not a built-in scenario, and cannot read the file: {e}")
+                    })?,
+                },
+            };
             if print_default_scenario {
-                print!("{}", swarm_sim::DEFAULT_SCENARIO_TOML);
+                print!("{scenario_text}");
                 return Ok(());
             }
-            let scenario = match scenario {
-                Some(path) => {
-                    let text = std::fs::read_to_string(&path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-                    Scenario::from_toml(&text).map_err(|e| format!("{}: {e}", path.display()))?
-                }
-                None => Scenario::livinglab(),
+            let gate_tolerance_ns = match merge_rule.as_str() {
+                "seed" => swarm_detect::gate::MergeGate::DEFAULT_TOLERANCE_NS,
+                "motion" => 25_000_000,
+                other => return Err(format!("--merge-rule {other:?}: seed or motion").into()),
             };
-            let mut scenario = scenario;
+            let config_for = |scenario: &Scenario| {
+                let mut config = eval::chain_config_for(scenario);
+                if let Some(t) = threshold {
+                    config.verify.threshold = t;
+                }
+                if let Some(m) = min_support {
+                    config.verify.min_support = m;
+                }
+                config
+            };
+            let options = EvalOptions {
+                scans,
+                progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
+                static_map: !no_static_map,
+                gate_tolerance_ns,
+                ..Default::default()
+            };
+            if all {
+                let mut rows = Vec::new();
+                for (name, role, _) in swarm_sim::BUILTIN_SCENARIOS {
+                    let scenario = Scenario::builtin(name).expect("listed");
+                    let report = eval::run(scenario.clone(), &config_for(&scenario), &options);
+                    rows.push((name, role.label(), report));
+                }
+                eval::print_rows(&rows);
+                if let Some(path) = json {
+                    let map: std::collections::BTreeMap<&str, &eval::EvalReport> = rows.iter().map(|(n, _, r)| (*n, r)).collect();
+                    std::fs::write(&path, serde_json::to_string_pretty(&map)?)
+                        .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+                }
+                return Ok(());
+            }
+            let name = scenario.as_deref().unwrap_or("livinglab");
+            let mut scenario = Scenario::from_toml(&scenario_text).map_err(|e| format!("{name}: {e}"))?;
             if !peers.is_empty() {
                 if let Some(p) = peers.iter().find(|&&p| scenario.vehicle(p).is_none() || p == scenario.ego) {
                     return Err(format!("--peers: vehicle {p} is not a peer vehicle of the scenario").into());
@@ -552,31 +596,9 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                     }
                 }
             }
-            let gate_tolerance_ns = match merge_rule.as_str() {
-                "seed" => swarm_detect::gate::MergeGate::DEFAULT_TOLERANCE_NS,
-                "motion" => 25_000_000,
-                other => return Err(format!("--merge-rule {other:?}: seed or motion").into()),
-            };
-            let mut config = ChainConfig::default();
-            config.verify.model = scenario.sensor.model;
-            if let Some(t) = threshold {
-                config.verify.threshold = t;
-            }
-            if let Some(m) = min_support {
-                config.verify.min_support = m;
-            }
-            let fp = scenario.footprints;
-            config.classify.unloaded = swarm_classify::Outline { length: fp.unloaded.length, width: fp.unloaded.width };
-            config.classify.loaded = swarm_classify::Outline { length: fp.loaded.length, width: fp.loaded.width };
+            let config = config_for(&scenario);
             let middle = scans.unwrap_or(scenario.ego_scans) as u64 / 2;
-            let options = EvalOptions {
-                scans,
-                progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
-                static_map: !no_static_map,
-                gate_tolerance_ns,
-                picture_scan: svg.as_ref().map(|_| svg_scan.unwrap_or(middle)),
-                ..Default::default()
-            };
+            let options = EvalOptions { picture_scan: svg.as_ref().map(|_| svg_scan.unwrap_or(middle)), ..options };
             let report = eval::run(scenario, &config, &options);
             report.print();
             if let Some(path) = &svg {

@@ -61,6 +61,9 @@ pub struct Simulator {
     scenario: Scenario,
     static_walls: Vec<Wall>,
     walls: Vec<Wall>,
+    /// Real outlines per vehicle (scenario order): `[unloaded, loaded]`, the configured ones
+    /// unless the scenario has an outline mismatch.
+    outlines: Vec<[Footprint; 2]>,
 }
 
 impl Simulator {
@@ -78,7 +81,20 @@ impl Simulator {
         for o in &scenario.obstacles {
             push_box(&mut static_walls, &Pose2::new(o.center[0], o.center[1], o.theta), o.size[0], o.size[1], Owner::Static);
         }
-        Self { scenario, static_walls, walls: Vec::new() }
+        let m = scenario.deviations.outline_mismatch;
+        let outlines = scenario
+            .vehicles
+            .iter()
+            .map(|v| {
+                let mut rng = rand::rngs::StdRng::seed_from_u64(scenario.seed ^ (v.id as u64).wrapping_mul(0xA076_1D64_78BD_642F));
+                let mut off = |f: Footprint| Footprint {
+                    length: f.length + m * rng.random_range(-1.0..=1.0),
+                    width: f.width + m * rng.random_range(-1.0..=1.0),
+                };
+                [off(scenario.footprints.unloaded), off(scenario.footprints.loaded)]
+            })
+            .collect();
+        Self { scenario, static_walls, walls: Vec::new(), outlines }
     }
 
     /// The scenario.
@@ -101,14 +117,14 @@ impl Simulator {
     /// States of all vehicles at time `t` (s), into `out` (cleared first).
     pub fn vehicle_states(&self, t: f64, out: &mut Vec<VehicleState>) {
         out.clear();
-        for v in &self.scenario.vehicles {
-            out.push(self.vehicle_state(v, t));
+        for (v, outlines) in self.scenario.vehicles.iter().zip(&self.outlines) {
+            out.push(self.vehicle_state(v, outlines, t));
         }
     }
 
     /// Drives leg after leg at `speed` and turns in place at each waypoint at `turn_rate`, so
     /// headings change continuously (scans a few ms apart see nearly the same pose).
-    fn vehicle_state(&self, v: &VehicleSpec, t: f64) -> VehicleState {
+    fn vehicle_state(&self, v: &VehicleSpec, outlines: &[Footprint; 2], t: f64) -> VehicleState {
         let route = self.scenario.routes.iter().find(|r| r.name == v.route).expect("validated");
         let n = route.waypoints.len();
         let point = |i: usize| route.waypoints[i % n];
@@ -126,9 +142,9 @@ impl Simulator {
             let loaded = route.loaded[leg % n];
             VehicleState {
                 id: v.id,
-                pose: Pose2::new(a[0] + h.cos() * along, a[1] + h.sin() * along, wrap(theta)),
+                pose: Pose2::new(a[0] + h.cos() * along, a[1] + h.sin() * along, wrap(theta + v.heading_offset)),
                 loaded,
-                footprint: self.scenario.footprints.get(loaded),
+                footprint: outlines[loaded as usize],
             }
         };
         if v.speed <= 0.0 {
@@ -208,6 +224,21 @@ impl Simulator {
         let m = *mount;
         let sensor_pose = Pose2::new(me.pose.x + c * m.x - s * m.y, me.pose.y + s * m.x + c * m.y, me.pose.theta + m.theta);
 
+        // Localisation error: the same for every sensor of the vehicle at one instant, and drawn
+        // from its own generator so that scenarios without it keep their scans.
+        let d = sc.deviations;
+        let mut believed = me.pose;
+        if d.pose_sigma_xy > 0.0 || d.pose_sigma_theta > 0.0 {
+            let instant_us = (t * 1e6).round() as i64 as u64;
+            let mut pose_rng = rand::rngs::StdRng::seed_from_u64(
+                sc.seed ^ (id as u64).wrapping_mul(0xE703_7ED1_A0B4_28DB) ^ instant_us.wrapping_mul(0x8EBC_6AF0_9C88_C6E3),
+            );
+            let mut normal = || swarm_sensor_model::standard_normal(&mut pose_rng);
+            believed.x += d.pose_sigma_xy * normal();
+            believed.y += d.pose_sigma_xy * normal();
+            believed.theta = wrap(believed.theta + d.pose_sigma_theta * normal());
+        }
+
         // Stamp: fleet time with a residual error kept inside the bound it is published with.
         let clock = sc.clock;
         let err = (clock.sync_sigma_s * swarm_sensor_model::standard_normal(&mut rng))
@@ -222,7 +253,7 @@ impl Simulator {
                     error_bound_ns: (clock.error_bound_s * 1e9) as i64,
                 },
                 sensor_mount: m,
-                vehicle_pose: me.pose,
+                vehicle_pose: believed,
             },
             angle_min: sensor.angle_min as f32,
             angle_increment: sensor.angle_increment as f32,
@@ -387,5 +418,103 @@ mod tests {
             let truth_ns = sim.scenario().clock.epoch_ns + (t.time_s * 1e9).round() as i64;
             assert!((s.header.stamp.ns - truth_ns).abs() <= s.header.stamp.error_bound_ns);
         }
+    }
+
+    /// Corners of a rectangle at `pose`.
+    fn corners(pose: &Pose2, length: f64, width: f64) -> [(f64, f64); 4] {
+        let (c, s) = (pose.theta.cos(), pose.theta.sin());
+        let (l, w) = (length / 2.0, width / 2.0);
+        [(l, w), (-l, w), (-l, -w), (l, -w)].map(|(u, v)| (pose.x + c * u - s * v, pose.y + s * u + c * v))
+    }
+
+    /// Separating-axis test of two rectangles.
+    fn overlap(a: &[(f64, f64); 4], b: &[(f64, f64); 4]) -> bool {
+        let axes = [(a[0], a[1]), (a[1], a[2]), (b[0], b[1]), (b[1], b[2])];
+        axes.iter().all(|(p, q)| {
+            let n = (q.1 - p.1, p.0 - q.0);
+            let project = |r: &[(f64, f64); 4]| {
+                let d: Vec<f64> = r.iter().map(|c| c.0 * n.0 + c.1 * n.1).collect();
+                (d.iter().cloned().fold(f64::INFINITY, f64::min), d.iter().cloned().fold(f64::NEG_INFINITY, f64::max))
+            };
+            let (ra, rb) = (project(a), project(b));
+            ra.1 > rb.0 && rb.1 > ra.0
+        })
+    }
+
+    #[test]
+    fn built_in_scenarios_never_put_a_vehicle_into_another_or_into_an_obstacle() {
+        for (name, _, _) in BUILTIN_SCENARIOS {
+            let sc = Scenario::builtin(name).expect("listed");
+            let sim = Simulator::new(sc.clone());
+            let obstacles: Vec<_> =
+                sc.obstacles.iter().map(|o| corners(&Pose2::new(o.center[0], o.center[1], o.theta), o.size[0], o.size[1])).collect();
+            let mut states = Vec::new();
+            let duration = sc.ego_scans as f64 / sc.sensor.scan_rate_hz;
+            let mut t = 0.0;
+            while t < duration {
+                sim.vehicle_states(t, &mut states);
+                let boxes: Vec<_> = states.iter().map(|v| corners(&v.pose, v.footprint.length, v.footprint.width)).collect();
+                for (i, a) in boxes.iter().enumerate() {
+                    let inside_hall = a.iter().all(|c| c.0 > 0.0 && c.1 > 0.0 && c.0 < sc.hall.length && c.1 < sc.hall.width);
+                    assert!(inside_hall, "{name}: vehicle {} leaves the hall at t = {t:.2}", states[i].id);
+                    for (j, b) in boxes.iter().enumerate().skip(i + 1) {
+                        assert!(!overlap(a, b), "{name}: vehicles {} and {} overlap at t = {t:.2}", states[i].id, states[j].id);
+                    }
+                    for (o, b) in sc.obstacles.iter().zip(&obstacles) {
+                        assert!(!overlap(a, b), "{name}: vehicle {} drives into {} at t = {t:.2}", states[i].id, o.name);
+                    }
+                }
+                t += 0.05;
+            }
+        }
+    }
+
+    #[test]
+    fn deviations_change_what_vehicles_are_told_not_what_their_beams_see() {
+        let plain = Scenario::livinglab();
+        let mut deviating = plain.clone();
+        deviating.deviations =
+            Deviations { pose_sigma_xy: 0.02, pose_sigma_theta: 0.01, outline_mismatch: 0.03, map_offset: [0.1, -0.2], map_rotation: 0.01 };
+        deviating.obstacles[0].mapped = false;
+        // The map: the unmapped obstacle is gone, the rest moved.
+        let (a, b) = (plain.static_segments(), deviating.static_segments());
+        assert_eq!(a.len(), b.len() + 4);
+        let (c, s) = (0.01f64.cos(), 0.01f64.sin());
+        let p = a[0];
+        assert!((b[0][0] - (c * p[0] - s * p[1] + 0.1)).abs() < 1e-12 && (b[0][1] - (s * p[0] + c * p[1] - 0.2)).abs() < 1e-12);
+        // Poses in the headers are off by about σ; the truth is not; outlines stay within ±3 cm.
+        let (mut sim_a, mut sim_b) = (Simulator::new(plain.clone()), Simulator::new(deviating));
+        let (mut sa, mut sb, mut ta, mut tb) = (LaserScan::default(), LaserScan::default(), ScanTruth::default(), ScanTruth::default());
+        let mut squared = 0.0;
+        for seq in 0..400 {
+            sim_a.scan(0, seq, &mut sa, &mut ta);
+            sim_b.scan(0, seq, &mut sb, &mut tb);
+            assert_eq!(sa.header.vehicle_pose, ta.vehicle(0).unwrap().pose, "no deviation: the header is the truth");
+            let (told, real) = (sb.header.vehicle_pose, tb.vehicle(0).unwrap().pose);
+            assert_eq!(real, ta.vehicle(0).unwrap().pose);
+            squared += (told.x - real.x).powi(2);
+            for v in &tb.vehicles {
+                let nominal = plain.footprints.get(v.loaded);
+                assert!((v.footprint.length - nominal.length).abs() <= 0.03 && (v.footprint.width - nominal.width).abs() <= 0.03);
+            }
+        }
+        let sigma = (squared / 400.0).sqrt();
+        assert!((0.015..0.025).contains(&sigma), "σ x = {sigma}");
+        // The unmapped obstacle is still in the world: the scans see the same walls.
+        let near: usize = sa.ranges.iter().zip(sb.ranges.iter()).filter(|(x, y)| (**x - **y).abs() < 0.1).count();
+        assert!(near > 400, "{near} of 541 beams agree");
+    }
+
+    #[test]
+    fn a_sideways_vehicle_moves_across_its_heading() {
+        let mut sc = Scenario::livinglab();
+        sc.vehicles[0].heading_offset = std::f64::consts::FRAC_PI_2;
+        let sim = Simulator::new(sc);
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        sim.vehicle_states(1.0, &mut a);
+        sim.vehicle_states(1.5, &mut b);
+        let (p, q) = (a[0].pose, b[0].pose);
+        let motion = (q.y - p.y).atan2(q.x - p.x);
+        assert!((wrap(p.theta - motion).abs() - std::f64::consts::FRAC_PI_2).abs() < 1e-9);
     }
 }

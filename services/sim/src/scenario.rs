@@ -5,7 +5,35 @@ use swarm_schemas::Pose2;
 use swarm_sensor_model::BeamModel;
 
 /// The built-in scenario, embedded so that a fresh machine needs no files.
-pub const DEFAULT_SCENARIO_TOML: &str = include_str!("livinglab.toml");
+pub const DEFAULT_SCENARIO_TOML: &str = include_str!("scenarios/livinglab.toml");
+
+/// What a built-in scenario may be used for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ScenarioRole {
+    /// Parameters are chosen on it.
+    Development,
+    /// Never used for choosing parameters: it only reports how they carry over.
+    HeldOut,
+}
+
+impl ScenarioRole {
+    /// Word for reports.
+    pub fn label(self) -> &'static str {
+        match self {
+            ScenarioRole::Development => "development",
+            ScenarioRole::HeldOut => "held-out",
+        }
+    }
+}
+
+/// The built-in scenarios: name, role, TOML text.
+pub const BUILTIN_SCENARIOS: [(&str, ScenarioRole, &str); 5] = [
+    ("livinglab", ScenarioRole::Development, DEFAULT_SCENARIO_TOML),
+    ("livinglab-deployed", ScenarioRole::Development, include_str!("scenarios/livinglab-deployed.toml")),
+    ("crossdock", ScenarioRole::HeldOut, include_str!("scenarios/crossdock.toml")),
+    ("narrow-aisles", ScenarioRole::HeldOut, include_str!("scenarios/narrow-aisles.toml")),
+    ("busy-floor", ScenarioRole::HeldOut, include_str!("scenarios/busy-floor.toml")),
+];
 
 /// A whole simulated hall with its vehicles.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -36,6 +64,29 @@ pub struct Scenario {
     pub routes: Vec<Route>,
     /// The vehicles.
     pub vehicles: Vec<VehicleSpec>,
+    /// How the world departs from what the vehicles are told (none by default).
+    #[serde(default)]
+    pub deviations: Deviations,
+}
+
+/// How the simulated world departs from what the vehicles are told: the errors a deployed
+/// vehicle lives with. All zero by default (LivingLab's perfect hall).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Deviations {
+    /// Localisation noise: σ of the error of a vehicle's pose in its scan headers along x and
+    /// along y (m) …
+    pub pose_sigma_xy: f64,
+    /// … and of its heading (rad). Drawn anew for every instant a vehicle scans at (white: the
+    /// harder case for fusion and for the track prior than a slowly drifting error).
+    pub pose_sigma_theta: f64,
+    /// The real outlines are off the configured ones (`[footprints]`) by up to this much in
+    /// length and in width (m; uniform, drawn per vehicle and load state).
+    pub outline_mismatch: f64,
+    /// The vehicles' map (`Scenario::static_segments`) is shifted by this (m) …
+    pub map_offset: [f64; 2],
+    /// … after a rotation by this about the hall's origin (rad).
+    pub map_rotation: f64,
 }
 
 /// Scanner geometry and noise.
@@ -124,6 +175,14 @@ pub struct Obstacle {
     /// Heading (rad).
     #[serde(default)]
     pub theta: f64,
+    /// Whether the vehicles' map holds it; `false` for what the map does not know (pallets,
+    /// boxes): the simulator's beams see it, `static_segments` leaves it out.
+    #[serde(default = "yes")]
+    pub mapped: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// A closed polyline route; leg `i` runs from waypoint `i` to `i + 1` (the last back to the first).
@@ -154,6 +213,10 @@ pub struct VehicleSpec {
     /// Rate of turning in place at waypoints (rad/s).
     #[serde(default = "default_turn_rate")]
     pub turn_rate: f64,
+    /// Heading of the body relative to the direction of travel (rad): π/2 drives sideways, as
+    /// an omnidirectional vehicle can.
+    #[serde(default)]
+    pub heading_offset: f64,
     /// Scanner mount pose in the vehicle frame.
     pub mount: Pose2,
     /// Time of the vehicle's first scan (s); scans follow at the sensor's rate.
@@ -185,6 +248,14 @@ impl Scenario {
         Self::from_toml(DEFAULT_SCENARIO_TOML).expect("built-in scenario is valid")
     }
 
+    /// The built-in scenario `name` (see [`BUILTIN_SCENARIOS`]).
+    pub fn builtin(name: &str) -> Option<Self> {
+        BUILTIN_SCENARIOS
+            .iter()
+            .find(|(n, _, _)| *n == name)
+            .map(|(_, _, text)| Self::from_toml(text).expect("built-in scenarios are valid"))
+    }
+
     /// Parses and validates a scenario.
     pub fn from_toml(text: &str) -> Result<Self, ScenarioError> {
         let s: Scenario = toml::from_str(text)?;
@@ -192,12 +263,13 @@ impl Scenario {
         Ok(s)
     }
 
-    /// The static geometry — hall walls and obstacle outlines — as map-frame segments
-    /// `[x0, y0, x1, y1]` (m): what a vehicle's localisation map holds.
+    /// The static geometry — hall walls and the outlines of mapped obstacles — as map-frame
+    /// segments `[x0, y0, x1, y1]` (m): what a vehicle's localisation map holds, shifted and
+    /// rotated by the scenario's map deviation.
     pub fn static_segments(&self) -> Vec<[f64; 4]> {
         let (l, w) = (self.hall.length, self.hall.width);
         let mut out = vec![[0.0, 0.0, l, 0.0], [l, 0.0, l, w], [l, w, 0.0, w], [0.0, w, 0.0, 0.0]];
-        for o in &self.obstacles {
+        for o in self.obstacles.iter().filter(|o| o.mapped) {
             let (c, s) = (o.theta.cos(), o.theta.sin());
             let (hl, hw) = (o.size[0] / 2.0, o.size[1] / 2.0);
             let corner = |u: f64, v: f64| (o.center[0] + c * u - s * v, o.center[1] + s * u + c * v);
@@ -206,6 +278,13 @@ impl Scenario {
                 let (a, b) = (k[i], k[(i + 1) % 4]);
                 out.push([a.0, a.1, b.0, b.1]);
             }
+        }
+        let d = &self.deviations;
+        let (c, s) = (d.map_rotation.cos(), d.map_rotation.sin());
+        let moved = |x: f64, y: f64| (c * x - s * y + d.map_offset[0], s * x + c * y + d.map_offset[1]);
+        for seg in &mut out {
+            let (a, b) = (moved(seg[0], seg[1]), moved(seg[2], seg[3]));
+            *seg = [a.0, a.1, b.0, b.1];
         }
         out
     }
@@ -248,6 +327,15 @@ impl Scenario {
             if !(v.speed >= 0.0) {
                 return bad(format!("vehicle {}: speed must be ≥ 0", v.id));
             }
+        }
+        let d = &self.deviations;
+        let finite = [d.map_offset[0], d.map_offset[1], d.map_rotation].iter().all(|v| v.is_finite());
+        if !(d.pose_sigma_xy >= 0.0 && d.pose_sigma_theta >= 0.0 && d.outline_mismatch >= 0.0) || !finite {
+            return bad("deviations: sigmas and outline_mismatch must be ≥ 0, map_offset and map_rotation numbers".into());
+        }
+        let smallest = self.footprints.unloaded.length.min(self.footprints.unloaded.width);
+        if d.outline_mismatch >= smallest / 2.0 {
+            return bad(format!("deviations.outline_mismatch = {} must be below half the smallest outline side", d.outline_mismatch));
         }
         Ok(())
     }

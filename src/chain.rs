@@ -6,7 +6,7 @@ use swarm_classify::{Classifier, ClassifyConfig, ClassifyStats};
 use swarm_detect::{ScanInput, Verifier, VerifyConfig, VerifyStats};
 use swarm_schemas::{CandidateSet, DetectionSet, LaserScan, LineScan, PointScan, Pose2, MAX_CONTRIBUTORS};
 use swarm_segment::{LineExtractor, SegmentConfig, SegmentStats};
-use swarm_transform::{ScanTransformer, TransformError};
+use swarm_transform::{AlignConfig, ScanTransformer, TransformError};
 
 /// Parameters of every stage.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -18,6 +18,8 @@ pub struct ChainConfig {
     pub classify: ClassifyConfig,
     /// Grid and verification.
     pub verify: VerifyConfig,
+    /// Scan-to-map alignment of every scan's vehicle pose (with a map: [`Chain::set_map`]).
+    pub align: AlignConfig,
 }
 
 /// Per-scan outputs of the first three stages, kept for fusion.
@@ -48,6 +50,7 @@ pub struct Chain {
     pub verifier: Verifier,
     slots: Vec<Box<ScanSlot>>,
     used: usize,
+    align: AlignConfig,
 }
 
 impl Chain {
@@ -60,7 +63,21 @@ impl Chain {
             verifier: Verifier::new(config.verify),
             slots: (0..MAX_CONTRIBUTORS).map(|_| Box::default()).collect(),
             used: 0,
+            align: config.align,
         }
+    }
+
+    /// The static map (segments `[x0, y0, x1, y1]`, map frame): the verifier's prior, and what
+    /// every scan's vehicle pose is aligned to (unless `align.enabled = false`).
+    pub fn set_map(&mut self, segments: &[[f64; 4]]) {
+        self.verifier.set_static_map(&crate::map_segments(segments));
+        self.transformer.set_map(segments, self.align);
+    }
+
+    /// The map pose of the frame the scans are in: the ego's pose, as its scan aligned it to
+    /// the map (the first slot's target frame); `None` before a scan was added.
+    pub fn frame_pose(&self) -> Option<Pose2> {
+        self.slots().first().map(|s| s.points.frame_pose)
     }
 
     /// Forgets the scans of the previous ego scan.
@@ -78,8 +95,16 @@ impl Chain {
         if self.used == self.slots.len() {
             return Err(ChainError::TooManyScans);
         }
+        // Aligned to a map, the ego's first scan sets the frame at its own aligned pose, and
+        // the later scans of the frame go into that one (the caller's pose is the reported one).
+        let frame = match (self.transformer.aligns(), self.frame_pose()) {
+            (false, _) => *ego_pose,
+            (true, Some(frame)) => frame,
+            (true, None) if scan.header.vehicle_id == ego_vehicle => self.transformer.vehicle_pose(scan),
+            (true, None) => *ego_pose,
+        };
         let slot = &mut self.slots[self.used];
-        self.transformer.transform(scan, ego_vehicle, ego_pose, &mut slot.points)?;
+        self.transformer.transform(scan, ego_vehicle, &frame, &mut slot.points)?;
         self.used += 1;
         Ok(self.used - 1)
     }

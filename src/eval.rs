@@ -554,10 +554,11 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
     let gate = MergeGate { tolerance_ns: options.gate_tolerance_ns, peers: peers.clone() };
     let grid_half = chain_config.verify.grid.size / 2.0;
     let name = scenario.name.clone();
-    let map = if options.static_map { crate::map_segments(&scenario.static_segments()) } else { Vec::new() };
+    let segments = if options.static_map { scenario.static_segments() } else { Vec::new() };
+    let map = crate::map_segments(&segments);
     let mut sim = Simulator::new(scenario);
     let mut chain = Chain::new(chain_config);
-    chain.verifier.set_static_map(&map);
+    chain.set_map(&segments);
     let mut ego_scan = Box::<LaserScan>::default();
     let mut peer_scans: Vec<Box<LaserScan>> = peers.iter().map(|_| Box::default()).collect();
     let mut ego_truth = ScanTruth::default();
@@ -573,9 +574,9 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
 
     for k in options.first_scan..options.first_scan + scans as u64 {
         sim.scan(ego_id, k, &mut ego_scan, &mut ego_truth);
-        // What the ego believes (its localisation, with the scenario's noise) runs the chain;
-        // the truth is scored in the frame the ego really has.
-        let ego_pose = ego_scan.header.vehicle_pose;
+        // What the ego believes (its localisation, with the scenario's noise, aligned to the map
+        // by the chain) runs the chain; the truth is scored in the frame the ego really has.
+        let reported_ego_pose = ego_scan.header.vehicle_pose;
         let true_ego_pose = ego_truth.vehicle(ego_id).expect("the ego is simulated").pose;
         let t = ego_truth.time_s;
         let mut merged: Vec<usize> = Vec::with_capacity(peers.len());
@@ -593,7 +594,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         let scans_in: Vec<&LaserScan> = std::iter::once(&*ego_scan).chain(merged.iter().map(|&p| &*peer_scans[p])).collect();
         for scan in &scans_in {
             let t0 = Instant::now();
-            let i = chain.transform(scan, ego_id, &ego_pose).expect("simulated scans are valid");
+            let i = chain.transform(scan, ego_id, &reported_ego_pose).expect("simulated scans are valid");
             let t1 = Instant::now();
             chain.segment(i);
             let t2 = Instant::now();
@@ -603,6 +604,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
             tally.time("segment", t1, t2);
             tally.time("classify", t2, t3);
         }
+        let ego_pose = chain.frame_pose().expect("the ego scan was added");
         let t0 = Instant::now();
         chain.detect(&ego_pose, scans_in.len(), &mut fused);
         if let Some(external) = &options.external {
@@ -663,12 +665,15 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
                 best.map(|(b, e)| {
                     let c = &chain.slots()[b.scan].candidates.candidates[b.candidate];
                     format!(
-                        "scan {} id {:.2} sup {:.1} ag {:.1} grid {:.2} {:?} cand ({:.3},{:.3},{:.1}°) loaded {} shape {}",
+                        "scan {} id {:.2} sup {:.1} ag {:.1} grid {:.2} contributors {:b} ends seen {} side continues {} {:?} cand ({:.3},{:.3},{:.1}°) loaded {} shape {}",
                         b.scan,
                         b.identity,
                         b.support,
                         b.against,
                         b.grid,
+                        b.contributors,
+                        b.ends_seen,
+                        b.side_continues,
                         e,
                         c.pose.x,
                         c.pose.y,

@@ -58,6 +58,10 @@ enum Command {
         /// Supporting beams a verified vehicle needs (default 5).
         #[arg(long)]
         min_support: Option<f64>,
+        /// Set a verifier parameter (`[verify]` key = TOML value), e.g. `--verify end_check=true`;
+        /// repeat for several.
+        #[arg(long = "verify", value_name = "KEY=VALUE")]
+        verify_set: Vec<String>,
         /// Verify without the static map prior (the seed's single-frame method alone).
         #[arg(long)]
         no_static_map: bool,
@@ -522,6 +526,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             print_default_scenario,
             threshold,
             min_support,
+            verify_set,
             no_static_map,
             merge_rule,
             peers,
@@ -547,7 +552,13 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 "motion" => 25_000_000,
                 other => return Err(format!("--merge-rule {other:?}: seed or motion").into()),
             };
-            let config_for = |scenario: &Scenario| {
+            let mut verify_overrides = toml::Table::new();
+            for set in &verify_set {
+                let table: toml::Table =
+                    toml::from_str(set).map_err(|e| format!("--verify {set}: not KEY=VALUE with a TOML value: {e}"))?;
+                verify_overrides.extend(table);
+            }
+            let config_for = |scenario: &Scenario| -> Result<swarm::chain::ChainConfig, String> {
                 let mut config = eval::chain_config_for(scenario);
                 if let Some(t) = threshold {
                     config.verify.threshold = t;
@@ -555,7 +566,13 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 if let Some(m) = min_support {
                     config.verify.min_support = m;
                 }
-                config
+                if !verify_overrides.is_empty() {
+                    let mut table = toml::Table::try_from(config.verify).map_err(|e| e.to_string())?;
+                    table.extend(verify_overrides.clone());
+                    config.verify = table.try_into().map_err(|e| format!("--verify: {e}"))?;
+                    config.verify.validate().map_err(|e| format!("--verify: {e}"))?;
+                }
+                Ok(config)
             };
             let options = EvalOptions {
                 scans,
@@ -568,7 +585,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 let mut rows = Vec::new();
                 for (name, role, _) in swarm_sim::BUILTIN_SCENARIOS {
                     let scenario = Scenario::builtin(name).expect("listed");
-                    let report = eval::run(scenario.clone(), &config_for(&scenario), &options);
+                    let report = eval::run(scenario.clone(), &config_for(&scenario)?, &options);
                     rows.push((name, role.label(), report));
                 }
                 eval::print_rows(&rows);
@@ -596,7 +613,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                     }
                 }
             }
-            let config = config_for(&scenario);
+            let config = config_for(&scenario)?;
             let middle = scans.unwrap_or(scenario.ego_scans) as u64 / 2;
             let options = EvalOptions { picture_scan: svg.as_ref().map(|_| svg_scan.unwrap_or(middle)), ..options };
             let report = eval::run(scenario, &config, &options);

@@ -167,9 +167,9 @@ pub fn replay_in_process(
         tolerance_ns: (cfg.runtime.merge_window_ms() * 1e6) as i64,
         peers: foreign.iter().map(|(v, _)| *v).collect(),
     };
-    let chain_config = ChainConfig { segment: cfg.segment, classify: cfg.classify, verify: cfg.verify };
+    let chain_config = ChainConfig { segment: cfg.segment, classify: cfg.classify, verify: cfg.verify, align: cfg.align };
     let mut chain = Chain::new(&chain_config);
-    chain.verifier.set_static_map(&crate::map_segments(&cfg.map.segments()?));
+    chain.set_map(&cfg.map.segments()?);
     if let Some(file) = &cfg.map.file {
         chain.verifier.set_static_grid(Some(&swarm_map::OccupancyMap::load(file).map_err(|e| e.to_string())?));
     }
@@ -201,6 +201,7 @@ pub fn replay_in_process(
             }
         }
         let count = chain.slots().len();
+        let pose = chain.frame_pose().unwrap_or(pose);
         chain.detect(&pose, count, &mut out);
         chain.verifier.remember(&pose, &out);
         report.detections += out.detections.len() as u64;

@@ -27,6 +27,8 @@ pub const MAX_BEAMS: usize = 1081;
 pub const MAX_LINES: usize = 192;
 /// Vehicle candidates one scan may produce.
 pub const MAX_CANDIDATES: usize = 128;
+/// Structures (sides too long for a vehicle) one candidate set reports.
+pub const MAX_STRUCTURES: usize = 32;
 /// Verified vehicles in one detection message.
 pub const MAX_DETECTIONS: usize = 32;
 /// Vehicles whose scans can contribute to one detection.

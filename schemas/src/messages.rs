@@ -4,7 +4,7 @@ use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
-use crate::{FixedVec, MAX_BEAMS, MAX_CANDIDATES, MAX_CONTRIBUTORS, MAX_DETECTIONS, MAX_LINES, MAX_PEERS};
+use crate::{FixedVec, MAX_BEAMS, MAX_CANDIDATES, MAX_CONTRIBUTORS, MAX_DETECTIONS, MAX_LINES, MAX_PEERS, MAX_STRUCTURES};
 
 /// A pose in the plane: position (m) and heading (rad, counter-clockwise from x).
 #[repr(C)]
@@ -341,6 +341,10 @@ pub struct CandidateSet {
     pub frame_pose: Pose2,
     /// The candidates.
     pub candidates: FixedVec<VehicleCandidate, MAX_CANDIDATES>,
+    /// Sides of the scan too long to belong to a vehicle (walls, racks, pallets), as joined
+    /// across gaps: `first_point`/`last_point` span the side, `rms` is its lines' largest.
+    /// Longest first when more were seen than fit.
+    pub structures: FixedVec<LineSegment, MAX_STRUCTURES>,
 }
 
 /// A verified vehicle.

@@ -80,7 +80,7 @@ pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, Strin
     if let Some(link) = &cfg.link {
         out.push(builtin("link", "link", to_toml(&cfg.link_process_config(link))?));
     }
-    out.push(builtin("transform", "transform", to_toml(&cfg.transform_process_config())?));
+    out.push(builtin("transform", "transform", to_toml(&cfg.transform_process_config()?)?));
     out.push(builtin("segment", "segment", to_toml(&cfg.segment)?));
     out.push(builtin("classify", "classify", to_toml(&cfg.classify)?));
     let detect = detect_config(cfg)?;

@@ -40,6 +40,9 @@ pub struct VehicleConfig {
     /// Verification parameters.
     #[serde(default)]
     pub verify: VerifyConfig,
+    /// Alignment of every scan's vehicle pose to the `[map]` segments (transform stage).
+    #[serde(default)]
+    pub align: swarm_transform::AlignConfig,
     /// Scheduling per stage name.
     #[serde(default)]
     pub scheduling: BTreeMap<String, Scheduling>,
@@ -302,6 +305,7 @@ impl VehicleConfig {
             c.link_process_config(link).validate()?;
         }
         crate::supervisor::detect_config(&c)?.validate().map_err(|e| format!("detect: {e}"))?;
+        c.align.validate().map_err(|e| format!("[align]: {e}"))?;
         for sc in &c.scanners {
             sc.process_config(0)?; // as the process will read it (the real start comes at launch)
         }
@@ -345,14 +349,16 @@ impl VehicleConfig {
     }
 
     /// The transform stage's configuration: every stream the pipeline takes.
-    pub fn transform_process_config(&self) -> swarm_stages::transform::TransformProcessConfig {
-        swarm_stages::transform::TransformProcessConfig {
+    pub fn transform_process_config(&self) -> Result<swarm_stages::transform::TransformProcessConfig, String> {
+        Ok(swarm_stages::transform::TransformProcessConfig {
             ego_vehicle: self.vehicle.id,
+            map: self.map.segments()?,
+            align: self.align,
             inputs: self
                 .all_streams()
                 .map(|(vehicle, sensor)| swarm_stages::transform::ScanSource { vehicle, sensor })
                 .collect(),
-        }
+        })
     }
 
     /// Every (vehicle, sensor) stream published on this computer: scanners and plug-ins.

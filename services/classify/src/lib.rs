@@ -58,6 +58,9 @@ pub struct ClassifyConfig {
     /// The ego vehicle's own outline (centred at the ego frame origin): candidates there are the
     /// ego seen by a peer and are dropped.
     pub ego_outline: Outline,
+    /// Sides longer than this are structures, not vehicles (m): reported in
+    /// [`CandidateSet::structures`] for the verifier to reject candidates on them.
+    pub structure_length: f64,
 }
 
 impl Default for ClassifyConfig {
@@ -75,6 +78,7 @@ impl Default for ClassifyConfig {
             join_max_beams: 2,
             join_offset: 0.03,
             ego_outline: Outline { length: 0.80, width: 0.60 },
+            structure_length: 1.0,
         }
     }
 }
@@ -88,6 +92,8 @@ pub struct ClassifyStats {
     pub ego_candidates: usize,
     /// Candidates that did not fit in [`CandidateSet::candidates`]; non-zero means incomplete output.
     pub overflow: usize,
+    /// Structures that did not fit in [`CandidateSet::structures`] (the shortest are left out).
+    pub structures_left_out: usize,
     /// The lines did not fit their points (see [`check_indices`]): nothing was classified.
     pub invalid_input: bool,
 }
@@ -189,12 +195,14 @@ impl Classifier {
         out.frame_vehicle_id = lines.frame_vehicle_id;
         out.frame_pose = lines.frame_pose;
         out.candidates.clear();
+        out.structures.clear();
         if check_indices(points, lines).is_err() {
             stats.invalid_input = true;
             return stats;
         }
         let sensor = (lines.sensor_pose.x, lines.sensor_pose.y);
         self.join_sides(points, lines);
+        self.structures(lines, out, &mut stats);
         for i in 0..self.sides.len() {
             let side = self.sides[i];
             self.single_side(points, lines, sensor, &side, out, &mut stats);
@@ -252,6 +260,37 @@ impl Classifier {
                 }
             }
             self.sides.push(Side { start: a, end: b, first_line: i, last_line: i, points: line.point_count() });
+        }
+    }
+
+    /// Sides longer than `structure_length` into `out.structures`, the longest kept when more
+    /// are seen than fit.
+    fn structures(&self, lines: &LineScan, out: &mut CandidateSet, stats: &mut ClassifyStats) {
+        let length = |l: &LineSegment| (l.end.x - l.start.x).hypot(l.end.y - l.start.y);
+        for side in &self.sides {
+            if norm(sub(side.end, side.start)) <= self.config.structure_length {
+                continue;
+            }
+            let (first, last) = (&lines.lines[side.first_line], &lines.lines[side.last_line]);
+            let rms = lines.lines.as_slice()[side.first_line..=side.last_line].iter().map(|l| l.rms).fold(0.0, f32::max);
+            let line = LineSegment {
+                start: Point2 { x: side.start.0 as f32, y: side.start.1 as f32 },
+                end: Point2 { x: side.end.0 as f32, y: side.end.1 as f32 },
+                first_point: first.first_point,
+                last_point: last.last_point,
+                segment: first.segment,
+                reserved: 0,
+                rms,
+            };
+            if out.structures.push(line).is_err() {
+                stats.structures_left_out += 1;
+                let shortest = (0..out.structures.len())
+                    .min_by(|&a, &b| length(&out.structures[a]).total_cmp(&length(&out.structures[b])))
+                    .expect("full");
+                if length(&out.structures[shortest]) < length(&line) {
+                    out.structures.as_mut_slice()[shortest] = line;
+                }
+            }
         }
     }
 

@@ -77,6 +77,9 @@ pub struct VerifyConfig {
     /// (CARMEN 346 → 17, LMS111 3 → 0) but also many of LivingLab's vehicles that the ego alone
     /// sees partly hidden (recall 0.9726 → 0.886); see the README.
     pub end_check: bool,
+    /// With `end_check`: a candidate that no scan sees past both ends (an occluder, the field
+    /// of view or a short side hides one) needs a second supporting scan.
+    pub ends_seen_required: bool,
     /// Ends of the outline: a run of this many beams without return past an end sees past it
     /// (nothing within range); a shorter run is a gap, judged by the return after it.
     pub end_beams: u32,
@@ -84,6 +87,12 @@ pub struct VerifyConfig {
     /// ends there continues that side (a wall, not a vehicle's corner); farther behind it, the
     /// beam sees past the corner (m).
     pub end_tolerance: f64,
+    /// Structure memory: sides too long for a vehicle ([`CandidateSet::structures`]) seen in
+    /// this many frames (the current one included) join the static map prior; 0 switches it
+    /// off. 125: five seconds at 25 Hz.
+    ///
+    /// [`CandidateSet::structures`]: swarm_schemas::CandidateSet::structures
+    pub structure_frames: u32,
     /// Static map prior: outline points within this of a map segment lie on the map (m).
     pub static_map_tolerance: f64,
     /// Static map prior: a candidate with at least this share of its outline on the map is a
@@ -112,8 +121,10 @@ impl Default for VerifyConfig {
             suppression_radius: 0.45,
             max_outline: 3.0,
             end_check: false,
+            ends_seen_required: true,
             end_beams: 4,
             end_tolerance: 0.06,
+            structure_frames: 125,
             static_map_tolerance: 0.05,
             static_map_share: 0.3,
             track_weight: 2.0,

@@ -24,6 +24,7 @@ mod geometry;
 mod grid;
 mod score;
 mod static_map;
+mod structures;
 mod track;
 
 pub use config::VerifyConfig;
@@ -84,6 +85,12 @@ pub struct Verifier {
     previous: Vec<Track>,
     /// The frame before, reused.
     older: Vec<Track>,
+    /// Structures of the current frame's scans (ego frame).
+    pending: structures::Pending,
+    /// Structures seen in the last `structure_frames` frames (map frame).
+    memory: Vec<structures::Remembered>,
+    /// Frames remembered so far.
+    frame: u64,
 }
 
 impl Verifier {
@@ -96,10 +103,13 @@ impl Verifier {
             scores: Vec::with_capacity(MAX_CONTRIBUTORS * swarm_schemas::MAX_CANDIDATES),
             blocks: Vec::with_capacity(MAX_CONTRIBUTORS * swarm_schemas::MAX_CANDIDATES),
             static_map: Vec::new(),
-            static_local: Vec::new(),
+            static_local: Vec::with_capacity(structures::MEMORY_CAPACITY + structures::PENDING_CAPACITY),
             static_grid: None,
             previous: Vec::with_capacity(swarm_schemas::MAX_DETECTIONS),
             older: Vec::with_capacity(swarm_schemas::MAX_DETECTIONS),
+            pending: Vec::with_capacity(structures::PENDING_CAPACITY),
+            memory: Vec::with_capacity(structures::MEMORY_CAPACITY),
+            frame: 0,
         }
     }
 
@@ -133,6 +143,8 @@ impl Verifier {
 
         self.static_local.clear();
         self.static_local.extend(self.static_map.iter().map(|m| m.into_frame(ego_pose)));
+        self.take_structures(inputs.iter().map(|i| i.candidates));
+        self.add_structures_to_local(ego_pose);
         self.grid.begin();
         for (s, input) in inputs.iter().enumerate() {
             self.grid.add(input.points);
@@ -211,14 +223,15 @@ impl Verifier {
                 continue;
             }
             // With `end_check`: a vehicle stands free, so a side that a scan sees go on past the
-            // outline's end is a piece of wall; and one view that sees nothing past an end (the
+            // outline's end is a piece of wall — unless another scan sees past both its ends
+            // (then the first one's view lined up with something behind); and one view that sees nothing past an end (the
             // field of view or a run without returns cuts it) cannot tell a vehicle from a piece
             // of wall either.
-            if cfg.end_check && sc.side_continues {
+            if cfg.end_check && sc.side_continues && !sc.ends_seen {
                 stats.side_continues += 1;
                 continue;
             }
-            if cfg.end_check && !sc.ends_seen && sc.contributors.count_ones() < 2 {
+            if cfg.end_check && cfg.ends_seen_required && !sc.ends_seen && sc.contributors.count_ones() < 2 {
                 stats.ends_unseen += 1;
                 continue;
             }

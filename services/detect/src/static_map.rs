@@ -91,7 +91,7 @@ impl Verifier {
     /// tell a partly hidden rack corner from a vehicle's. Empty: no prior.
     pub fn set_static_map(&mut self, segments: &[MapSegment]) {
         self.static_map = segments.to_vec();
-        self.static_local = Vec::with_capacity(segments.len());
+        self.static_local = Vec::with_capacity(segments.len() + crate::structures::MEMORY_CAPACITY + crate::structures::PENDING_CAPACITY);
     }
 
     /// The static map prior from an occupancy map (map frame; its occupied cells play the
@@ -102,7 +102,7 @@ impl Verifier {
 
     /// Whether any static map prior is set.
     pub(crate) fn has_static_prior(&self) -> bool {
-        !self.static_map.is_empty() || self.static_grid.is_some()
+        !self.static_local.is_empty() || self.static_grid.is_some()
     }
 
     /// True when `c` (ego frame at `ego_pose`) cannot be a vehicle by the static map: the map

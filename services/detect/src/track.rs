@@ -44,6 +44,7 @@ pub(crate) fn seen_before(cfg: &VerifyConfig, previous: &[Track], ego_pose: &Pos
 impl Verifier {
     /// Keeps the vehicles of `out` (verified at `ego_pose`) for the next frame's ranking.
     pub fn remember(&mut self, ego_pose: &Pose2, out: &DetectionSet) {
+        self.remember_structures(ego_pose);
         std::mem::swap(&mut self.previous, &mut self.older);
         self.previous.clear();
         let (radius, frames) = (self.config.track_radius, self.config.track_origin_frames);

@@ -26,6 +26,13 @@ pub struct TransformProcessConfig {
     pub ego_vehicle: u32,
     /// Every scan stream to transform: the ego's sensors and the peers'.
     pub inputs: Vec<ScanSource>,
+    /// Map segments `[x0, y0, x1, y1]` every scan's vehicle pose is aligned to; none: the
+    /// poses as reported.
+    #[serde(default)]
+    pub map: Vec<[f64; 4]>,
+    /// The alignment's parameters.
+    #[serde(default)]
+    pub align: swarm_transform::AlignConfig,
 }
 
 /// Runs the process until SIGINT/SIGTERM.
@@ -39,7 +46,9 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
         .collect::<Result<Vec<Subscriber<LaserScan>>, _>>()?;
     let out = stage.runtime().publisher::<PointScan>(topics::POINTS)?;
     let bells: Vec<_> = subs.iter().map(|s| s.doorbell()).collect();
+    cfg.align.validate()?;
     let mut transformer = ScanTransformer::new();
+    transformer.set_map(&cfg.map, cfg.align);
     let mut ego_pose: Option<Pose2> = None;
     stage.run(&bells, None, |event, c| {
         let Event::Input(i) = event else { return Ok(Flow::Continue) };
@@ -53,7 +62,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                 continue;
             }
             if scan.header.vehicle_id == cfg.ego_vehicle {
-                ego_pose = Some(scan.header.vehicle_pose);
+                // Aligned to the map when there is one: the ego's scans land in their own frame.
+                ego_pose = Some(transformer.vehicle_pose(&scan));
             }
             let Some(pose) = ego_pose else {
                 c.dropped += 1; // no ego pose yet to transform into

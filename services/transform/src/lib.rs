@@ -6,6 +6,9 @@
 //! `range_max`) are skipped and counted by reason in [`PointScan::invalid`]; they never become points.
 #![deny(missing_docs)]
 
+pub mod align;
+
+pub use align::{AlignConfig, Alignment, MapAligner};
 
 use nalgebra::{Isometry2, Point2 as NPoint2, Vector2};
 use swarm_schemas::{InvalidBeams, LaserScan, Point2, PointScan, Pose2, ScanPoint, MAX_BEAMS};
@@ -73,6 +76,10 @@ pub fn check_range(range: f32, range_min: f32, range_max: f32, counts: &mut Inva
 pub struct ScanTransformer {
     table: Vec<(f64, f64)>,
     table_key: (f32, f32, usize),
+    /// Scan-to-map alignment of each scan's vehicle pose; none without a map.
+    aligner: Option<MapAligner>,
+    /// The last alignment and the scan it was for (vehicle, sensor, sequence, stamp).
+    last: Option<((u32, u32, u64, i64), Alignment)>,
 }
 
 impl Default for ScanTransformer {
@@ -84,7 +91,56 @@ impl Default for ScanTransformer {
 impl ScanTransformer {
     /// A transformer with room for [`MAX_BEAMS`] beams.
     pub fn new() -> Self {
-        Self { table: Vec::with_capacity(MAX_BEAMS), table_key: (f32::NAN, f32::NAN, 0) }
+        Self { table: Vec::with_capacity(MAX_BEAMS), table_key: (f32::NAN, f32::NAN, 0), aligner: None, last: None }
+    }
+
+    /// Aligns every scan's vehicle pose to the map `segments` `[x0, y0, x1, y1]` (map frame)
+    /// before transforming it ([`align`]); no segments or `enabled = false`: the header's pose.
+    pub fn set_map(&mut self, segments: &[[f64; 4]], config: AlignConfig) {
+        let aligner = MapAligner::new(segments, config);
+        self.aligner = (config.enabled && !aligner.is_empty()).then_some(aligner);
+        self.last = None;
+    }
+
+    /// Whether scans are aligned to a map.
+    pub fn aligns(&self) -> bool {
+        self.aligner.is_some()
+    }
+
+    /// The alignment of the last scan asked for, if it was aligned.
+    pub fn last_alignment(&self) -> Option<Alignment> {
+        self.last.map(|(_, a)| a)
+    }
+
+    /// The map pose of the vehicle that took `scan`: the header's, aligned to the map when one
+    /// is set (computed once per scan). A caller transforming the ego's scans into their own
+    /// frame passes this as the ego pose.
+    pub fn vehicle_pose(&mut self, scan: &LaserScan) -> Pose2 {
+        let h = &scan.header;
+        let Some(aligner) = self.aligner.as_mut() else { return h.vehicle_pose };
+        let key = (h.vehicle_id, h.sensor_id, h.sequence, h.stamp.ns);
+        if let Some((k, a)) = self.last {
+            if k == key {
+                return a.pose;
+            }
+        }
+        if !scan.ranges.is_consistent() || !finite(&h.vehicle_pose) || !finite(&h.sensor_mount) {
+            return h.vehicle_pose; // transform refuses it
+        }
+        let ranges = scan.ranges.as_slice();
+        let (min, max) = (scan.range_min, scan.range_max);
+        let a0 = scan.angle_min as f64;
+        let inc = scan.angle_increment as f64;
+        // Directions by rotation (a few ulps off at the last beam), not a sine per beam.
+        let (mut dir, step) = ((a0.cos(), a0.sin()), (inc.cos(), inc.sin()));
+        let beams = ranges.iter().filter_map(move |&r| {
+            let d = dir;
+            dir = (d.0 * step.0 - d.1 * step.1, d.1 * step.0 + d.0 * step.1);
+            (r.is_finite() && r > 0.0 && r >= min && r <= max).then_some((r as f64, d.0, d.1))
+        });
+        let a = aligner.align(&h.vehicle_pose, &h.sensor_mount, beams);
+        self.last = Some((key, a));
+        a.pose
     }
 
     /// Writes the valid beams of `scan` as points of the frame of vehicle `ego_vehicle`, whose map
@@ -128,7 +184,8 @@ impl ScanTransformer {
         let ranges = scan.ranges.as_slice();
         self.prepare_table(scan.angle_min, scan.angle_increment, ranges.len());
 
-        let sensor_in_ego = isometry(ego_pose).inverse() * isometry(&h.vehicle_pose) * isometry(&h.sensor_mount);
+        let vehicle_pose = self.vehicle_pose(scan);
+        let sensor_in_ego = isometry(ego_pose).inverse() * isometry(&vehicle_pose) * isometry(&h.sensor_mount);
         out.header = *h;
         out.frame_vehicle_id = ego_vehicle;
         out.frame_pose = *ego_pose;

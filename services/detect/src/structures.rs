@@ -1,0 +1,88 @@
+//! Structure memory: the sides too long for a vehicle (walls, racks, pallets — what the map may
+//! not know) that the fused scans saw, kept in the map frame for some frames. A candidate lying
+//! on one, or with one running through its body, is judged like one on the static map: a
+//! vehicle's side cannot continue a 1.2 m pallet face or a wall, and a piece of that face seen
+//! alone (cut by the field of view or an occluder) is where the structure was seen whole before.
+
+use swarm_schemas::{CandidateSet, Pose2, MAX_CONTRIBUTORS, MAX_STRUCTURES};
+
+use crate::geometry::to_map;
+use crate::{MapSegment, Verifier};
+
+/// Structures the memory holds at most; the oldest give way.
+pub(crate) const MEMORY_CAPACITY: usize = 512;
+
+/// A remembered structure and the frame it was last seen in.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Remembered {
+    segment: MapSegment,
+    frame: u64,
+}
+
+/// Structures of the current frame's scans (ego frame), waiting for [`Verifier::remember`].
+pub(crate) type Pending = Vec<MapSegment>;
+
+/// Capacity of the pending list: every scan's structures.
+pub(crate) const PENDING_CAPACITY: usize = MAX_CONTRIBUTORS * MAX_STRUCTURES;
+
+/// Whether `a` lies on `b`'s line within `tol` and within its extent (both ends).
+fn covered_by(a: &MapSegment, b: &MapSegment, tol: f64) -> bool {
+    b.distance_squared(a.x0, a.y0) <= tol * tol && b.distance_squared(a.x1, a.y1) <= tol * tol
+}
+
+impl Verifier {
+    /// Adds the structures of `sets` (ego frame) to this frame's list, for the static-map test
+    /// of this frame and for the memory.
+    pub(crate) fn take_structures<'a>(&mut self, sets: impl Iterator<Item = &'a CandidateSet>) {
+        self.pending.clear();
+        for set in sets {
+            for l in set.structures.iter() {
+                if self.pending.len() < PENDING_CAPACITY {
+                    let seg = MapSegment { x0: l.start.x as f64, y0: l.start.y as f64, x1: l.end.x as f64, y1: l.end.y as f64 };
+                    self.pending.push(seg);
+                }
+            }
+        }
+    }
+
+    /// The remembered structures (into the ego frame at `ego_pose`) and this frame's, appended
+    /// to the static segments the candidates are judged by.
+    pub(crate) fn add_structures_to_local(&mut self, ego_pose: &Pose2) {
+        if self.config.structure_frames == 0 {
+            return;
+        }
+        let oldest = self.frame.saturating_sub(self.config.structure_frames as u64);
+        let remembered = self.memory.iter().filter(|r| r.frame >= oldest).map(|r| r.segment.into_frame(ego_pose));
+        self.static_local.extend(remembered.chain(self.pending.iter().copied()));
+    }
+
+    /// Moves this frame's structures (ego frame at `ego_pose`) into the memory: one already held
+    /// that a new one covers is replaced by it (the newest view of the same face), one that
+    /// covers a new one is refreshed; the rest are added, the oldest giving way when full.
+    pub(crate) fn remember_structures(&mut self, ego_pose: &Pose2) {
+        self.frame += 1;
+        if self.config.structure_frames == 0 {
+            return;
+        }
+        let tol = self.config.static_map_tolerance;
+        let oldest = self.frame.saturating_sub(self.config.structure_frames as u64);
+        self.memory.retain(|r| r.frame >= oldest);
+        for k in 0..self.pending.len() {
+            let local = self.pending[k];
+            let (x0, y0) = to_map(ego_pose, local.x0, local.y0);
+            let (x1, y1) = to_map(ego_pose, local.x1, local.y1);
+            let seg = MapSegment { x0, y0, x1, y1 };
+            let frame = self.frame;
+            if let Some(r) = self.memory.iter_mut().find(|r| covered_by(&r.segment, &seg, tol)) {
+                *r = Remembered { segment: seg, frame };
+            } else if let Some(r) = self.memory.iter_mut().find(|r| covered_by(&seg, &r.segment, tol)) {
+                r.frame = frame;
+            } else if self.memory.len() < MEMORY_CAPACITY {
+                self.memory.push(Remembered { segment: seg, frame });
+            } else if let Some(r) = self.memory.iter_mut().min_by_key(|r| r.frame) {
+                *r = Remembered { segment: seg, frame };
+            }
+        }
+        self.pending.clear();
+    }
+}

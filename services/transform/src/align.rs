@@ -1,0 +1,325 @@
+//! Scan-to-map alignment: refines a vehicle's map pose so that its scan lies on the static map.
+//!
+//! A vehicle localises in its map, but a few centimetres and half a degree off (`swarm eval`'s
+//! `pose_sigma_*`): half a degree moves a peer's point 5 m away by 4 cm, so the peer's beams
+//! contradict the ego's and racks no longer lie on the map prior. Each scan's pose is refined by
+//! Gauss–Newton on point-to-segment distances (Huber-weighted, so vehicles and unmapped pallets
+//! weigh little), with the reported pose as a prior: along a direction the map does not fix (a
+//! long corridor) the pose stays where localisation put it. All vehicles align to the same map,
+//! so their relative poses — what fusion needs — come right even when the map itself is a few
+//! centimetres off.
+
+use serde::{Deserialize, Serialize};
+use swarm_schemas::{Pose2, MAX_BEAMS};
+
+/// Parameters of the alignment.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AlignConfig {
+    /// Align scans to the map when one is given.
+    pub enabled: bool,
+    /// Gauss–Newton iterations.
+    pub iterations: u32,
+    /// A point is matched to a segment within this distance in the first iteration (m) …
+    pub gate_first: f64,
+    /// … shrinking to this one in the last (m).
+    pub gate_last: f64,
+    /// Residuals beyond this weigh less (Huber; m).
+    pub huber: f64,
+    /// σ of a matched point's distance to its segment: range noise and map error (m).
+    pub point_sigma: f64,
+    /// σ of the reported pose, the prior (m) …
+    pub prior_sigma_xy: f64,
+    /// … and of its heading (rad).
+    pub prior_sigma_theta: f64,
+    /// Fewer matched points than this leave the reported pose as it is.
+    pub min_points: u32,
+}
+
+impl Default for AlignConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            iterations: 6,
+            gate_first: 0.25,
+            gate_last: 0.08,
+            huber: 0.02,
+            point_sigma: 0.02,
+            prior_sigma_xy: 0.05,
+            prior_sigma_theta: 1f64.to_radians(),
+            min_points: 30,
+        }
+    }
+}
+
+impl AlignConfig {
+    /// Refuses values the alignment cannot work with, naming the key.
+    pub fn validate(&self) -> Result<(), String> {
+        for (key, v) in [
+            ("gate_first", self.gate_first),
+            ("gate_last", self.gate_last),
+            ("huber", self.huber),
+            ("point_sigma", self.point_sigma),
+            ("prior_sigma_xy", self.prior_sigma_xy),
+            ("prior_sigma_theta", self.prior_sigma_theta),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("align.{key} = {v}: must be a positive number"));
+            }
+        }
+        if self.gate_last > self.gate_first {
+            return Err(format!("align.gate_last = {} exceeds gate_first = {}", self.gate_last, self.gate_first));
+        }
+        Ok(())
+    }
+}
+
+/// What one alignment did.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Alignment {
+    /// The refined vehicle pose (the reported one if not applied).
+    pub pose: Pose2,
+    /// Points matched to the map in the last iteration.
+    pub matched: u32,
+    /// Whether the refined pose was used (enough matched points).
+    pub applied: bool,
+}
+
+/// The map's segments with a bucket index for the nearest-segment search, and scratch space.
+#[derive(Debug, Clone)]
+pub struct MapAligner {
+    config: AlignConfig,
+    segments: Vec<[f64; 4]>,
+    origin: (f64, f64),
+    cell: f64,
+    columns: usize,
+    rows: usize,
+    /// Bucket `k`'s segments are `indices[offsets[k]..offsets[k + 1]]`.
+    offsets: Vec<u32>,
+    indices: Vec<u32>,
+    /// The scan's points in the vehicle frame.
+    points: Vec<(f64, f64)>,
+}
+
+const CELL: f64 = 0.5;
+
+fn distance_squared(s: &[f64; 4], x: f64, y: f64) -> f64 {
+    let (dx, dy) = (s[2] - s[0], s[3] - s[1]);
+    let len2 = dx * dx + dy * dy;
+    let t = if len2 > 0.0 { (((x - s[0]) * dx + (y - s[1]) * dy) / len2).clamp(0.0, 1.0) } else { 0.0 };
+    let (ex, ey) = (x - s[0] - t * dx, y - s[1] - t * dy);
+    ex * ex + ey * ey
+}
+
+impl MapAligner {
+    /// An aligner for `segments` `[x0, y0, x1, y1]` (map frame, m; non-finite ones are left out).
+    pub fn new(segments: &[[f64; 4]], config: AlignConfig) -> Self {
+        let segments: Vec<[f64; 4]> = segments.iter().copied().filter(|s| s.iter().all(|v| v.is_finite())).collect();
+        let reach = config.gate_first;
+        let (mut lo, mut hi) = ((f64::INFINITY, f64::INFINITY), (f64::NEG_INFINITY, f64::NEG_INFINITY));
+        for s in &segments {
+            lo = (lo.0.min(s[0]).min(s[2]), lo.1.min(s[1]).min(s[3]));
+            hi = (hi.0.max(s[0]).max(s[2]), hi.1.max(s[1]).max(s[3]));
+        }
+        let origin = (lo.0 - reach, lo.1 - reach);
+        // A hall of a few hundred metres at most; a larger extent gets coarser buckets.
+        let extent = ((hi.0 - lo.0).max(hi.1 - lo.1) + 2.0 * reach).max(0.0);
+        let cell = if segments.is_empty() { CELL } else { CELL.max(extent / 2048.0) };
+        let (columns, rows) = if segments.is_empty() {
+            (0, 0)
+        } else {
+            (((hi.0 - lo.0 + 2.0 * reach) / cell).ceil() as usize + 1, ((hi.1 - lo.1 + 2.0 * reach) / cell).ceil() as usize + 1)
+        };
+        let mut offsets = Vec::with_capacity(columns * rows + 1);
+        let mut indices = Vec::new();
+        let half_diagonal = cell * std::f64::consts::FRAC_1_SQRT_2;
+        for j in 0..rows {
+            for i in 0..columns {
+                offsets.push(indices.len() as u32);
+                let (cx, cy) = (origin.0 + (i as f64 + 0.5) * cell, origin.1 + (j as f64 + 0.5) * cell);
+                let r = half_diagonal + reach;
+                indices.extend((0..segments.len() as u32).filter(|&k| distance_squared(&segments[k as usize], cx, cy) <= r * r));
+            }
+        }
+        offsets.push(indices.len() as u32);
+        Self { config, segments, origin, cell, columns, rows, offsets, indices, points: Vec::with_capacity(MAX_BEAMS) }
+    }
+
+    /// Whether there is a map to align to.
+    pub fn is_empty(&self) -> bool {
+        self.segments.is_empty()
+    }
+
+    /// Parameters.
+    pub fn config(&self) -> &AlignConfig {
+        &self.config
+    }
+
+    /// The segment nearest to `(x, y)` within `gate`: its unit normal and a point on its line.
+    fn nearest(&self, x: f64, y: f64, gate: f64) -> Option<((f64, f64), (f64, f64))> {
+        let i = ((x - self.origin.0) / self.cell).floor();
+        let j = ((y - self.origin.1) / self.cell).floor();
+        if !(i >= 0.0 && j >= 0.0 && (i as usize) < self.columns && (j as usize) < self.rows) {
+            return None;
+        }
+        let k = j as usize * self.columns + i as usize;
+        let (a, b) = (self.offsets[k] as usize, self.offsets[k + 1] as usize);
+        let mut best: Option<(f64, usize)> = None;
+        for &s in &self.indices[a..b] {
+            let d = distance_squared(&self.segments[s as usize], x, y);
+            if d <= gate * gate && best.is_none_or(|(bd, _)| d < bd) {
+                best = Some((d, s as usize));
+            }
+        }
+        let s = &self.segments[best?.1];
+        let (dx, dy) = (s[2] - s[0], s[3] - s[1]);
+        let len = dx.hypot(dy);
+        (len > 0.0).then(|| ((-dy / len, dx / len), (s[0], s[1])))
+    }
+
+    /// Refines `reported` (the vehicle's map pose) for a scan whose valid beams are
+    /// `(range, cos, sin)` in the sensor frame, with the sensor at `mount` on the vehicle.
+    pub fn align(&mut self, reported: &Pose2, mount: &Pose2, beams: impl Iterator<Item = (f64, f64, f64)>) -> Alignment {
+        let cfg = self.config;
+        let unchanged = Alignment { pose: *reported, matched: 0, applied: false };
+        if !cfg.enabled || self.segments.is_empty() {
+            return unchanged;
+        }
+        let (mc, ms) = (mount.theta.cos(), mount.theta.sin());
+        self.points.clear();
+        for (r, c, s) in beams.take(MAX_BEAMS) {
+            let (u, v) = (r * c, r * s);
+            self.points.push((mount.x + mc * u - ms * v, mount.y + ms * u + mc * v));
+        }
+        let (wp, wxy, wt) = (cfg.point_sigma.powi(-2), cfg.prior_sigma_xy.powi(-2), cfg.prior_sigma_theta.powi(-2));
+        let mut pose = (reported.x, reported.y, reported.theta);
+        let mut matched = 0;
+        let steps = cfg.iterations.max(1);
+        for it in 0..steps {
+            let gate = if steps == 1 {
+                cfg.gate_last
+            } else {
+                cfg.gate_first + (cfg.gate_last - cfg.gate_first) * it as f64 / (steps - 1) as f64
+            };
+            let (c, s) = (pose.2.cos(), pose.2.sin());
+            // Normal equations of the point terms and the prior (pose − reported).
+            let mut h = nalgebra::Matrix3::<f64>::from_diagonal(&nalgebra::Vector3::new(wxy, wxy, wt));
+            let d = (pose.0 - reported.x, pose.1 - reported.y, wrap(pose.2 - reported.theta));
+            let mut g = nalgebra::Vector3::new(wxy * d.0, wxy * d.1, wt * d.2);
+            matched = 0;
+            for &(u, v) in &self.points {
+                let (rx, ry) = (c * u - s * v, s * u + c * v);
+                let (x, y) = (pose.0 + rx, pose.1 + ry);
+                let Some((n, a)) = self.nearest(x, y, gate) else { continue };
+                let e = n.0 * (x - a.0) + n.1 * (y - a.1);
+                let w = if e.abs() <= cfg.huber { wp } else { wp * cfg.huber / e.abs() };
+                let j = nalgebra::Vector3::new(n.0, n.1, n.1 * rx - n.0 * ry);
+                h += w * j * j.transpose();
+                g += w * e * j;
+                matched += 1;
+            }
+            let Some(step) = h.cholesky().map(|ch| ch.solve(&(-g))) else { return unchanged };
+            pose = (pose.0 + step[0], pose.1 + step[1], wrap(pose.2 + step[2]));
+        }
+        if matched < cfg.min_points {
+            return Alignment { matched, ..unchanged };
+        }
+        Alignment { pose: Pose2::new(pose.0, pose.1, pose.2), matched, applied: true }
+    }
+}
+
+fn wrap(a: f64) -> f64 {
+    let t = a.rem_euclid(std::f64::consts::TAU);
+    if t > std::f64::consts::PI {
+        t - std::f64::consts::TAU
+    } else {
+        t
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 10 m × 6 m room with a pillar, scanned from `truth` by a 270° scanner at `mount`.
+    fn room_scan(truth: &Pose2, mount: &Pose2) -> (Vec<[f64; 4]>, Vec<(f64, f64, f64)>) {
+        let mut map = vec![[0.0, 0.0, 10.0, 0.0], [10.0, 0.0, 10.0, 6.0], [10.0, 6.0, 0.0, 6.0], [0.0, 6.0, 0.0, 0.0]];
+        map.extend([[6.0, 2.0, 6.5, 2.0], [6.5, 2.0, 6.5, 2.5], [6.5, 2.5, 6.0, 2.5], [6.0, 2.5, 6.0, 2.0]]);
+        let sensor = (
+            truth.x + truth.theta.cos() * mount.x - truth.theta.sin() * mount.y,
+            truth.y + truth.theta.sin() * mount.x + truth.theta.cos() * mount.y,
+            truth.theta + mount.theta,
+        );
+        let mut beams = Vec::new();
+        for i in 0..541 {
+            let a = -135f64.to_radians() + i as f64 * 0.5f64.to_radians();
+            let (dc, ds) = ((sensor.2 + a).cos(), (sensor.2 + a).sin());
+            // Nearest crossing of the ray with a map segment.
+            let r = map
+                .iter()
+                .filter_map(|s| {
+                    let (ex, ey) = (s[2] - s[0], s[3] - s[1]);
+                    let den = dc * ey - ds * ex;
+                    if den.abs() < 1e-12 {
+                        return None;
+                    }
+                    let (wx, wy) = (s[0] - sensor.0, s[1] - sensor.1);
+                    let t = (wx * ey - wy * ex) / den;
+                    let u = (wx * ds - wy * dc) / den;
+                    (t > 0.0 && (0.0..=1.0).contains(&u)).then_some(t)
+                })
+                .fold(f64::INFINITY, f64::min);
+            if r.is_finite() {
+                beams.push((r, a.cos(), a.sin()));
+            }
+        }
+        (map, beams)
+    }
+
+    #[test]
+    fn a_reported_pose_a_few_centimetres_and_a_degree_off_is_brought_back() {
+        let truth = Pose2::new(3.0, 2.5, 0.4);
+        let mount = Pose2::new(0.3, 0.0, 0.0);
+        let (map, beams) = room_scan(&truth, &mount);
+        let mut aligner = MapAligner::new(&map, AlignConfig::default());
+        for off in [(0.04, -0.03, 1f64.to_radians()), (-0.05, 0.02, -0.8f64.to_radians()), (0.0, 0.0, 0.0)] {
+            let reported = Pose2::new(truth.x + off.0, truth.y + off.1, truth.theta + off.2);
+            let a = aligner.align(&reported, &mount, beams.iter().copied());
+            assert!(a.applied && a.matched > 300, "{a:?}");
+            assert!((a.pose.x - truth.x).hypot(a.pose.y - truth.y) < 0.002, "{a:?}");
+            assert!((a.pose.theta - truth.theta).abs() < 0.05f64.to_radians(), "{a:?}");
+        }
+    }
+
+    #[test]
+    fn without_a_map_or_enough_matches_the_reported_pose_stays() {
+        let truth = Pose2::new(3.0, 2.5, 0.4);
+        let mount = Pose2::default();
+        let (map, beams) = room_scan(&truth, &mount);
+        let reported = Pose2::new(3.02, 2.5, 0.4);
+        let a = MapAligner::new(&[], AlignConfig::default()).align(&reported, &mount, beams.iter().copied());
+        assert_eq!(a, Alignment { pose: reported, matched: 0, applied: false });
+        // Far from the map (a scan from another hall): nothing matches.
+        let elsewhere = Pose2::new(50.0, 50.0, 0.0);
+        let a = MapAligner::new(&map, AlignConfig::default()).align(&elsewhere, &mount, beams.iter().copied());
+        assert!(!a.applied && a.pose == elsewhere);
+    }
+
+    #[test]
+    fn along_a_corridor_the_prior_holds_the_pose() {
+        // Two long parallel walls only: x is not fixed by the map, y and θ are.
+        let map = [[-50.0, -1.5, 50.0, -1.5], [-50.0, 1.5, 50.0, 1.5]];
+        let mut beams = Vec::new();
+        for i in 0..541 {
+            let a = -135f64.to_radians() + i as f64 * 0.5f64.to_radians();
+            if a.sin().abs() > 0.05 {
+                beams.push((1.5 / a.sin().abs(), a.cos(), a.sin()));
+            }
+        }
+        let reported = Pose2::new(0.07, 0.03, 0.01);
+        let a = MapAligner::new(&map, AlignConfig::default()).align(&reported, &Pose2::default(), beams.iter().copied());
+        assert!(a.applied);
+        assert!((a.pose.x - 0.07).abs() < 0.01, "x stays where the prior puts it: {a:?}");
+        assert!(a.pose.y.abs() < 0.002 && a.pose.theta.abs() < 0.001, "{a:?}");
+    }
+}

@@ -665,7 +665,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
                 best.map(|(b, e)| {
                     let c = &chain.slots()[b.scan].candidates.candidates[b.candidate];
                     format!(
-                        "scan {} id {:.2} sup {:.1} ag {:.1} grid {:.2} contributors {:b} ends seen {} side continues {} {:?} cand ({:.3},{:.3},{:.1}°) loaded {} shape {}",
+                        "scan {} id {:.2} sup {:.1} ag {:.1} grid {:.2} contributors {:b} ends seen {} side continues {} track {} {:?} cand ({:.3},{:.3},{:.1}°) loaded {} shape {}",
                         b.scan,
                         b.identity,
                         b.support,
@@ -674,6 +674,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
                         b.contributors,
                         b.ends_seen,
                         b.side_continues,
+                        b.continues_track,
                         e,
                         c.pose.x,
                         c.pose.y,

@@ -92,23 +92,92 @@ fn clearance(points: &PointScan, pose: &Pose2, footprint: Footprint) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
-/// The verifier's configuration with the end evidence on (`[verify] end_check = true`).
-fn with_end_check() -> ChainConfig {
-    let mut config = ChainConfig::default();
-    config.verify.end_check = true;
-    config
-}
-
 #[test]
 fn vehicle_inserted_into_real_scans_is_detected_at_its_pose() {
     let (found, tried) = inserted_vehicles_found(&ChainConfig::default());
     assert!(found as f64 >= 0.9 * tried as f64, "detected {found} of {tried}");
 }
 
+/// Issue 10's insertion target: vehicles of every size within ±3 cm of an outline, any heading,
+/// 1–8 m from the scanner, inserted into the LMS111 scans and every 5th scan of the CARMEN log
+/// (a fresh chain per scan: no track to lean on), two per scan in free space.
 #[test]
-fn with_the_end_check_vehicles_inserted_into_real_scans_are_still_found() {
-    let (found, tried) = inserted_vehicles_found(&with_end_check());
-    assert!(found as f64 >= 0.9 * tried as f64, "detected {found} of {tried}");
+fn inserted_vehicles_of_any_size_and_heading_are_found_where_they_stand() {
+    let model = BeamModel::sick_s300();
+    let nominal = [Footprint { length: 0.70, width: 0.50 }, Footprint { length: 0.80, width: 0.60 }];
+    let mut rng = rand::rngs::StdRng::seed_from_u64(10);
+    let config = ChainConfig::default();
+    let mut out = DetectionSet::default();
+    let mut transformer = ScanTransformer::new();
+    let mut recorded_points = PointScan::default();
+    let mut scans: Vec<(LaserScan, Pose2)> = common::lms111_scans().into_iter().map(|(_, s)| (s, Pose2::default())).collect();
+    scans.extend(common::carmen_scans().into_iter().step_by(5).map(|c| (c.scan, c.laser_pose)));
+    let (mut tried, mut found, mut detections, mut errors) = (0usize, 0usize, 0usize, Vec::new());
+    for (recorded, laser_pose) in &scans {
+        let mut recorded = *recorded;
+        recorded.header.vehicle_pose = *laser_pose;
+        transformer.transform(&recorded, 0, laser_pose, &mut recorded_points).unwrap();
+        let mut scan = recorded;
+        let mut placed: Vec<Pose2> = Vec::new();
+        for _ in 0..300 {
+            if placed.len() == 2 {
+                break;
+            }
+            use rand::Rng;
+            let loaded = rng.random_bool(0.5);
+            let size = nominal[loaded as usize];
+            let footprint = Footprint {
+                length: size.length + rng.random_range(-0.03..=0.03),
+                width: size.width + rng.random_range(-0.03..=0.03),
+            };
+            let (range, bearing) = (rng.random_range(1.0..8.0), rng.random_range(-1.5..1.5f64));
+            let pose = Pose2::new(range * bearing.cos(), range * bearing.sin(), rng.random_range(-3.14..3.14));
+            let apart = placed.iter().all(|p| (p.x - pose.x).hypot(p.y - pose.y) > 1.5);
+            if !apart || clearance(&recorded_points, &pose, footprint) < 0.4 {
+                continue;
+            }
+            let mut with = scan;
+            if swarm_sim::insert_vehicle(&mut with, &pose, footprint, &model, 0.01, &mut rng) < 10 {
+                continue;
+            }
+            scan = with;
+            placed.push(pose);
+        }
+        let mut chain = Chain::new(&config);
+        chain.add_scan(&scan, 0, laser_pose).unwrap();
+        chain.detect(laser_pose, 1, &mut out);
+        tried += placed.len();
+        detections += out.detections.len();
+        for p in &placed {
+            let hit = out.detections.iter().find(|d| {
+                (d.pose.x - p.x).hypot(d.pose.y - p.y) <= 0.15
+                    && swarm::eval::heading_error_mod_pi(d.pose.theta, p.theta) <= 10f64.to_radians()
+            });
+            if let Some(d) = hit {
+                found += 1;
+                errors.push((d.pose.x - p.x).hypot(d.pose.y - p.y));
+            }
+        }
+    }
+    let recall = found as f64 / tried as f64;
+    let precision = found as f64 / detections.max(1) as f64;
+    let median = swarm::eval::percentile(&mut errors, 50.0);
+    eprintln!(
+        "inserted into {} real scans: {tried} vehicles, found {found} (recall {recall:.4}), {detections} detections (precision {precision:.4}), position median {:.4} m",
+        scans.len(),
+        median
+    );
+    assert!(tried >= 200, "enough insertions: {tried}");
+    assert!(precision >= 0.98, "precision {precision:.4}");
+    // Issue 10's targets are recall ≥ 0.97 and a median ≤ 1 cm; measured 0.65 and 1.16 cm. A
+    // single frame cannot resolve what the misses are: one end hidden by a recorded object in
+    // front (a wall piece continuing behind an occluder looks the same; counting such ends as
+    // seen brings CARMEN's false vehicles from 20 to 102), or a one-sided view whose length fits
+    // two outlines once sizes are ±3 cm off (in the simulated runs the track prior settles it);
+    // the median is the size mismatch itself (0.28 cm with exact sizes). Today's figures are
+    // the floor and ceiling, so that no change makes them worse.
+    assert!(recall >= 0.64, "recall {recall:.4}");
+    assert!(median <= 0.0125, "position median {median:.4} m");
 }
 
 /// Vehicles inserted into the LMS111 scans in free space: (found at their pose, tried).
@@ -202,22 +271,31 @@ fn false_vehicles_with_map(
     (total, scans_with)
 }
 
+/// Issue 10's real-scan targets: ≤ 0.05 false vehicles per scan on the CARMEN log, none on the
+/// LMS111 scans (ego only, no map). The false ones were mostly pieces of wall cut by the 180°
+/// field of view or split off at a gap, with the outline's body in the unseen space behind: the
+/// end evidence (`end_check`) and the structure memory remove them.
 #[test]
-fn real_scans_without_vehicles_give_no_false_vehicles() {
+fn real_scans_without_vehicles_give_almost_no_false_vehicles() {
     let verbose = std::env::var_os("SWARM_VERBOSE").is_some();
     let carmen: Vec<_> = common::carmen_scans().into_iter().map(|s| (s.scan, s.laser_pose)).collect();
     let lms: Vec<_> = common::lms111_scans().into_iter().map(|(_, s)| (s, Pose2::default())).collect();
     let (c_total, c_scans) = false_vehicles(&carmen, verbose);
     let (l_total, l_scans) = false_vehicles(&lms, verbose);
+    let per_scan = c_total as f64 / carmen.len() as f64;
     eprintln!(
-        "false vehicles: CARMEN {c_total} in {c_scans} of {} scans ({:.3}/scan), LMS111 {l_total} in {l_scans} of {}",
+        "false vehicles: CARMEN {c_total} in {c_scans} of {} scans ({per_scan:.4}/scan), LMS111 {l_total} in {l_scans} of {}",
         carmen.len(),
-        c_total as f64 / carmen.len() as f64,
         lms.len()
     );
-    // Today's figures as a ceiling, so that no change makes them worse; issue 10's targets
-    // (≤ 0.05 per scan on CARMEN, 0 on LMS111) are not met yet. SWARM_VERBOSE=1 lists them.
-    assert!(c_total <= 346 && l_total <= 3, "false vehicles: CARMEN {c_total}, LMS111 {l_total}");
+    assert!(per_scan <= 0.05, "CARMEN: {c_total} false vehicles");
+    assert_eq!(l_total, 0, "LMS111: {l_total} false vehicles");
+    // Without the end evidence, as the seed's method with the structure memory: many more.
+    let mut seed_like = ChainConfig::default();
+    seed_like.verify.end_check = false;
+    let (without, _) = false_vehicles_with_map(&seed_like, &carmen, None, false);
+    eprintln!("without the end check: CARMEN {without}");
+    assert!(without > 5 * c_total.max(1), "the end check is what removes them: {without} vs {c_total}");
 }
 
 #[test]
@@ -234,11 +312,10 @@ fn with_a_map_built_from_the_log_the_carmen_scans_give_almost_no_false_vehicles(
         map.occupied(),
         carmen.len()
     );
-    // Issue 10's target is ≤ 0.01 per scan; measured 0.086 (67 in 778 scans, from 346 without the
-    // map): the rest stand where the built map is free (seen empty in the other scans: things
-    // that moved) or where only a short seen side rests on it. Today's figure is the ceiling,
-    // so that no change makes it worse.
-    assert!(total <= 67, "{total} false vehicles in {} scans", carmen.len());
+    // Issue 10's target is ≤ 0.01 per scan; measured 14 in 778 scans (0.018), from 20 without the
+    // map: the rest stand where the built map is free (seen empty from other poses: things that
+    // moved, or pose error). Today's figure is the ceiling, so that no change makes it worse.
+    assert!(total <= 14, "{total} false vehicles in {} scans", carmen.len());
 }
 
 /// `swarm map build --from laserazosSM3.log`: the map from the log's own laser poses.
@@ -248,30 +325,4 @@ fn carmen_map(carmen: &[(LaserScan, Pose2)]) -> swarm_map::OccupancyMap {
         builder.add(*pose, scan);
     }
     builder.build().unwrap()
-}
-
-/// Issue 10's real-scan targets, met with the end evidence: the false vehicles of the CARMEN log
-/// were mostly pieces of wall cut by the 180° field of view or split off at a gap, with the
-/// outline's body in the unseen space behind.
-#[test]
-fn with_the_end_check_real_scans_give_few_false_vehicles() {
-    let verbose = std::env::var_os("SWARM_VERBOSE").is_some();
-    let carmen: Vec<_> = common::carmen_scans().into_iter().map(|s| (s.scan, s.laser_pose)).collect();
-    let lms: Vec<_> = common::lms111_scans().into_iter().map(|(_, s)| (s, Pose2::default())).collect();
-    let config = with_end_check();
-    let (c_total, c_scans) = false_vehicles_with_map(&config, &carmen, None, verbose);
-    let (l_total, _) = false_vehicles_with_map(&config, &lms, None, verbose);
-    let map = carmen_map(&carmen);
-    let (m_total, _) = false_vehicles_with_map(&config, &carmen, Some(&map), verbose);
-    let per_scan = |n: usize| n as f64 / carmen.len() as f64;
-    eprintln!(
-        "end check: CARMEN {c_total} false vehicles in {c_scans} of {} scans ({:.4}/scan), LMS111 {l_total}; with the built map {m_total} ({:.4}/scan)",
-        carmen.len(),
-        per_scan(c_total),
-        per_scan(m_total)
-    );
-    assert!(per_scan(c_total) <= 0.05, "CARMEN, no map: {c_total} false vehicles");
-    assert_eq!(l_total, 0, "LMS111: {l_total} false vehicles");
-    // Target ≤ 0.01 per scan with the map; measured 13 (0.0167): today's figure as the ceiling.
-    assert!(m_total <= 13, "CARMEN with the built map: {m_total} false vehicles");
 }

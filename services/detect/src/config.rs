@@ -72,10 +72,10 @@ pub struct VerifyConfig {
     /// corrupt sample's 15 m outline would cost the verifier a large part of the grid.
     pub max_outline: f64,
     /// Ends of the outline: judge what the beams just past each end show (a side going on
-    /// along its line rejects the candidate; an end hidden by an occluder or the field of view
-    /// needs a second scan). Off by default: it removes most false vehicles in real recordings
-    /// (CARMEN 346 → 17, LMS111 3 → 0) but also many of LivingLab's vehicles that the ego alone
-    /// sees partly hidden (recall 0.9726 → 0.886); see the README.
+    /// along its line rejects the candidate unless some scan sees past both ends; an end hidden
+    /// by an occluder or the field of view needs a second scan or a track it continues). It
+    /// removes most false vehicles in real recordings (CARMEN 263 → 20, LMS111 3 → 0); see the
+    /// README.
     pub end_check: bool,
     /// With `end_check`: a candidate that no scan sees past both ends (an occluder, the field
     /// of view or a short side hides one) needs a second supporting scan.
@@ -93,6 +93,9 @@ pub struct VerifyConfig {
     ///
     /// [`CandidateSet::structures`]: swarm_schemas::CandidateSet::structures
     pub structure_frames: u32,
+    /// Ends of the outline: a return on the line of the side continues it only this close to
+    /// the corner (m); farther along (a grazing beam), the end is seen past.
+    pub end_gap: f64,
     /// Static map prior: outline points within this of a map segment lie on the map (m).
     pub static_map_tolerance: f64,
     /// Static map prior: a candidate with at least this share of its outline on the map is a
@@ -120,10 +123,11 @@ impl Default for VerifyConfig {
             shape_weight: [0.95, 1.0, 0.85, 0.85],
             suppression_radius: 0.45,
             max_outline: 3.0,
-            end_check: false,
+            end_check: true,
             ends_seen_required: true,
             end_beams: 4,
             end_tolerance: 0.06,
+            end_gap: 0.6,
             structure_frames: 125,
             static_map_tolerance: 0.05,
             static_map_share: 0.3,
@@ -178,6 +182,7 @@ impl VerifyConfig {
             ("refine_radius", self.refine_radius),
             ("refine_heading", self.refine_heading),
             ("end_tolerance", self.end_tolerance),
+            ("end_gap", self.end_gap),
             ("static_map_tolerance", self.static_map_tolerance),
             ("static_map_share", self.static_map_share),
         ];

@@ -203,10 +203,12 @@ impl Verifier {
             let sc = self.scores[i];
             let c = &inputs[sc.scan].candidates.candidates[sc.candidate];
             let mut net = (sc.support - w * sc.against) * sc.grid * shape_weight.get(c.shape as usize).copied().unwrap_or(0.0);
-            if net > 0.0 && seen_before(&self.config, &self.previous, ego_pose, c) {
+            let continues = seen_before(&self.config, &self.previous, ego_pose, c);
+            if net > 0.0 && continues {
                 net *= track;
             }
             self.scores[i].net = net;
+            self.scores[i].continues_track = continues;
         }
         // Unstable sort: the stable one allocates; the index tie-break keeps it deterministic.
         self.scores.sort_unstable_by(|a, b| b.net.total_cmp(&a.net).then((a.scan, a.candidate).cmp(&(b.scan, b.candidate))));
@@ -218,20 +220,21 @@ impl Verifier {
             }
             let c = inputs[sc.scan].candidates.candidates[sc.candidate];
             // A side cut by an occluder looks the same at a rack's corner as at a vehicle's: one
-            // view cannot tell them apart, so it needs a second scan's support.
-            if c.shape == CandidateShape::OccludedSide as u8 && sc.contributors.count_ones() < 2 {
+            // view cannot tell them apart, so it needs a second scan's support — or the previous
+            // frame's vehicle it continues.
+            if c.shape == CandidateShape::OccludedSide as u8 && sc.contributors.count_ones() < 2 && !sc.continues_track {
                 continue;
             }
             // With `end_check`: a vehicle stands free, so a side that a scan sees go on past the
             // outline's end is a piece of wall — unless another scan sees past both its ends
             // (then the first one's view lined up with something behind); and one view that sees nothing past an end (the
             // field of view or a run without returns cuts it) cannot tell a vehicle from a piece
-            // of wall either.
+            // of wall either — unless it continues a vehicle verified in the previous frame.
             if cfg.end_check && sc.side_continues && !sc.ends_seen {
                 stats.side_continues += 1;
                 continue;
             }
-            if cfg.end_check && cfg.ends_seen_required && !sc.ends_seen && sc.contributors.count_ones() < 2 {
+            if cfg.end_check && cfg.ends_seen_required && !sc.ends_seen && sc.contributors.count_ones() < 2 && !sc.continues_track {
                 stats.ends_unseen += 1;
                 continue;
             }

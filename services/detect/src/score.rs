@@ -28,6 +28,8 @@ pub struct CandidateScore {
     pub ends_seen: bool,
     /// Some supporting scan sees the surface go on along a side past its end.
     pub side_continues: bool,
+    /// It continues a vehicle verified in the previous frame (the track prior's match).
+    pub continues_track: bool,
     /// Net evidence used for ranking: (support − weight · against) · grid term · shape weight,
     /// times `track_weight` when it matches a vehicle of the previous frame.
     pub net: f64,
@@ -179,6 +181,7 @@ impl Verifier {
             contributors,
             ends_seen,
             side_continues,
+            continues_track: false,
             net: 0.0,
             verified: false,
         }
@@ -241,7 +244,12 @@ impl Verifier {
             }
             let t_line = (normal.0 * (a.0 - sx) + normal.1 * (a.1 - sy)) / towards;
             let off = (z - t_line) * -towards / normal.0.hypot(normal.1); // distance from the line
-            return if off > cfg.end_tolerance {
+            // How far from the corner, along the line, the return lies: a surface going on starts
+            // right past the corner; a return far along it (a beam grazing a side seen edge-on)
+            // only shows that the beam ran along the line and found nothing there.
+            let (px, py) = (sx + z * d.0, sy + z * d.1);
+            let along = (px - a.0).hypot(py - a.1);
+            return if off > cfg.end_tolerance || (off >= -cfg.end_tolerance && along > cfg.end_gap) {
                 End::Past
             } else if off < -cfg.end_tolerance {
                 End::Occluded

@@ -441,8 +441,13 @@ mod tests {
         })
     }
 
+    /// Free space a built-in scenario keeps around every vehicle (m): the verifier's ring
+    /// (0.12–0.20 m outside the outline) must see free space around a vehicle, as around a
+    /// vehicle in a real hall (aisles are planned wider than the vehicles).
+    const CLEARANCE: f64 = 0.25;
+
     #[test]
-    fn built_in_scenarios_never_put_a_vehicle_into_another_or_into_an_obstacle() {
+    fn built_in_scenarios_keep_vehicles_apart_and_clear_of_obstacles() {
         for (name, _, _) in BUILTIN_SCENARIOS {
             let sc = Scenario::builtin(name).expect("listed");
             let sim = Simulator::new(sc.clone());
@@ -453,15 +458,19 @@ mod tests {
             let mut t = 0.0;
             while t < duration {
                 sim.vehicle_states(t, &mut states);
-                let boxes: Vec<_> = states.iter().map(|v| corners(&v.pose, v.footprint.length, v.footprint.width)).collect();
+                let boxes: Vec<_> = states
+                    .iter()
+                    .map(|v| corners(&v.pose, v.footprint.length + 2.0 * CLEARANCE, v.footprint.width + 2.0 * CLEARANCE))
+                    .collect();
+                let bodies: Vec<_> = states.iter().map(|v| corners(&v.pose, v.footprint.length, v.footprint.width)).collect();
                 for (i, a) in boxes.iter().enumerate() {
                     let inside_hall = a.iter().all(|c| c.0 > 0.0 && c.1 > 0.0 && c.0 < sc.hall.length && c.1 < sc.hall.width);
                     assert!(inside_hall, "{name}: vehicle {} leaves the hall at t = {t:.2}", states[i].id);
-                    for (j, b) in boxes.iter().enumerate().skip(i + 1) {
-                        assert!(!overlap(a, b), "{name}: vehicles {} and {} overlap at t = {t:.2}", states[i].id, states[j].id);
+                    for (j, b) in bodies.iter().enumerate().filter(|(j, _)| *j != i) {
+                        assert!(!overlap(a, b), "{name}: vehicles {} and {} come too close at t = {t:.2}", states[i].id, states[j].id);
                     }
                     for (o, b) in sc.obstacles.iter().zip(&obstacles) {
-                        assert!(!overlap(a, b), "{name}: vehicle {} drives into {} at t = {t:.2}", states[i].id, o.name);
+                        assert!(!overlap(a, b), "{name}: vehicle {} comes too close to {} at t = {t:.2}", states[i].id, o.name);
                     }
                 }
                 t += 0.05;

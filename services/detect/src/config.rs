@@ -77,8 +77,9 @@ pub struct VerifyConfig {
     /// removes most false vehicles in real recordings (CARMEN 263 → 20, LMS111 3 → 0); see the
     /// README.
     pub end_check: bool,
-    /// With `end_check`: a candidate that no scan sees past both ends (an occluder, the field
-    /// of view or a short side hides one) needs a second supporting scan.
+    /// With `end_check`: a candidate whose scans see past fewer than two of its corners (an
+    /// occluder, the field of view or a run without returns hides an end in every view) is
+    /// verified only when it continues a vehicle of the previous frame.
     pub ends_seen_required: bool,
     /// Ends of the outline: a run of this many beams without return past an end sees past it
     /// (nothing within range); a shorter run is a gap, judged by the return after it.

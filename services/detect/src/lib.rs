@@ -226,15 +226,16 @@ impl Verifier {
                 continue;
             }
             // With `end_check`: a vehicle stands free, so a side that a scan sees go on past the
-            // outline's end is a piece of wall — unless another scan sees past both its ends
-            // (then the first one's view lined up with something behind); and one view that sees nothing past an end (the
-            // field of view or a run without returns cuts it) cannot tell a vehicle from a piece
-            // of wall either — unless it continues a vehicle verified in the previous frame.
+            // outline's end is a piece of wall — unless the scans see past two of its corners
+            // (then that one view lined up with something behind). And an outline whose extent
+            // no scan sees free at two corners (an occluder, the field of view or a run without
+            // returns hides an end, in every view) cannot be told from a piece of wall either —
+            // unless it continues a vehicle verified in the previous frame.
             if cfg.end_check && sc.side_continues && !sc.ends_seen {
                 stats.side_continues += 1;
                 continue;
             }
-            if cfg.end_check && cfg.ends_seen_required && !sc.ends_seen && sc.contributors.count_ones() < 2 && !sc.continues_track {
+            if cfg.end_check && cfg.ends_seen_required && !sc.ends_seen && !sc.continues_track {
                 stats.ends_unseen += 1;
                 continue;
             }

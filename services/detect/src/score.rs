@@ -24,7 +24,7 @@ pub struct CandidateScore {
     pub grid: f64,
     /// Bit `s` set when scan `s` supports the candidate.
     pub contributors: u32,
-    /// Some supporting scan sees past both ends of the outline (see [`Verifier::end_seen`]).
+    /// The supporting scans see past two corners of the outline or more (see [`Verifier::end_seen`]).
     pub ends_seen: bool,
     /// Some supporting scan sees the surface go on along a side past its end.
     pub side_continues: bool,
@@ -81,7 +81,8 @@ impl Verifier {
         let band = 3.0 * sigma;
         let (mut support, mut against) = (0.0, 0.0);
         let mut contributors = 0u32;
-        let (mut ends_seen, mut side_continues) = (false, false);
+        // Corners (by index) some scan sees past, and whether a scan sees a side go on.
+        let (mut past_corners, mut side_continues) = (0u8, false);
         for (s, input) in inputs.iter().enumerate() {
             let p = input.points;
             let (sx, sy, st) = (p.sensor_pose.x, p.sensor_pose.y, p.sensor_pose.theta);
@@ -155,10 +156,11 @@ impl Verifier {
             if scan_support > 0.5 {
                 contributors |= 1 << s;
                 if cfg.end_check && hit_first <= hit_last {
-                    let lower = self.end_seen(p, s, &rect, hit_first, -1);
-                    let upper = self.end_seen(p, s, &rect, hit_last, 1);
-                    ends_seen |= lower == End::Past && upper == End::Past;
-                    side_continues |= lower == End::Continued || upper == End::Continued;
+                    for (edge, step) in [(hit_first, -1), (hit_last, 1)] {
+                        let (end, corner) = self.end_seen(p, s, &rect, edge, step);
+                        past_corners |= ((end == End::Past) as u8) << corner;
+                        side_continues |= end == End::Continued;
+                    }
                 }
             }
             support += scan_support;
@@ -179,7 +181,9 @@ impl Verifier {
             against,
             grid: grid_term,
             contributors,
-            ends_seen,
+            // Two corners seen past, by one scan or by two: the outline's extent is seen
+            // free at both ends (two views of the same free end leave the other one open).
+            ends_seen: past_corners.count_ones() >= 2,
             side_continues,
             continues_track: false,
             net: 0.0,
@@ -187,13 +191,14 @@ impl Verifier {
         }
     }
 
-    /// What the beams just past one end of the outline show in scan `s`: from the beam next to
+    /// What the beams just past one end of the outline show in scan `s`, and which corner (index
+    /// into `rect.corners()`) that end is: from the beam next to
     /// `edge_beam` (the last one on the outline) outwards by `step` (±1), the first return
     /// that is not the outline itself, judged against the line of the side that ends there. A
     /// vehicle stands free: past its corner the beam sees something behind that line, or nothing
     /// within range. A return on the line is the same surface going on — a wall split at a gap
     /// or breakpoint; one in front hides the end, as does the edge of the field of view.
-    fn end_seen(&self, p: &PointScan, s: usize, rect: &Rect, edge_beam: usize, step: i64) -> End {
+    fn end_seen(&self, p: &PointScan, s: usize, rect: &Rect, edge_beam: usize, step: i64) -> (End, usize) {
         let cfg = &self.config;
         let (sx, sy) = (p.sensor_pose.x, p.sensor_pose.y);
         let corners = rect.corners();
@@ -211,7 +216,7 @@ impl Verifier {
         let (normal, _) = match (facing(prev, corners[k]), facing(corners[k], next)) {
             ((n, true), _) => (n, true),
             (_, (n, true)) => (n, true),
-            _ => return End::Occluded, // seen edge-on: no side to go on
+            _ => return (End::Occluded, k), // seen edge-on: no side to go on
         };
         let table = &self.ranges[s * MAX_BEAMS..(s + 1) * MAX_BEAMS];
         let inc = p.angle_increment as f64;
@@ -221,13 +226,13 @@ impl Verifier {
         loop {
             b += step;
             if b < 0 || b >= p.beam_count as i64 {
-                return End::Unseen; // the field of view ends here
+                return (End::Unseen, k); // the field of view ends here
             }
             let z = table[b as usize] as f64;
             if z.is_nan() {
                 without_return += 1;
                 if without_return >= cfg.end_beams {
-                    return End::Past; // nothing within range behind the corner
+                    return (End::Past, k); // nothing within range behind the corner
                 }
                 continue;
             }
@@ -240,7 +245,7 @@ impl Verifier {
             // Where the beam crosses the side's line (its normal is outward, towards the sensor).
             let towards = normal.0 * d.0 + normal.1 * d.1;
             if towards >= -1e-9 {
-                return End::Past; // the beam runs away from the line: nothing of it can be there
+                return (End::Past, k); // the beam runs away from the line: nothing of it can be there
             }
             let t_line = (normal.0 * (a.0 - sx) + normal.1 * (a.1 - sy)) / towards;
             let off = (z - t_line) * -towards / normal.0.hypot(normal.1); // distance from the line
@@ -249,13 +254,14 @@ impl Verifier {
             // only shows that the beam ran along the line and found nothing there.
             let (px, py) = (sx + z * d.0, sy + z * d.1);
             let along = (px - a.0).hypot(py - a.1);
-            return if off > cfg.end_tolerance || (off >= -cfg.end_tolerance && along > cfg.end_gap) {
+            let end = if off > cfg.end_tolerance || (off >= -cfg.end_tolerance && along > cfg.end_gap) {
                 End::Past
             } else if off < -cfg.end_tolerance {
                 End::Occluded
             } else {
                 End::Continued
             };
+            return (end, k);
         }
     }
 

@@ -64,6 +64,20 @@ fn walls_are_no_vehicles() {
 }
 
 #[test]
+fn sides_too_long_for_a_vehicle_are_reported_as_structures() {
+    // A pallet (1.2 × 0.8) seen on two faces, a vehicle seen on two: only the pallet's 1.2 m
+    // face is longer than `structure_length`.
+    let set = candidates(&[(Pose2::new(3.0, -1.0, 0.3), 1.2, 0.8), (Pose2::new(3.0, 1.5, 0.0), 0.8, 0.6)]);
+    assert_eq!(set.structures.len(), 1, "{:?}", set.structures);
+    let l = set.structures[0];
+    let length = (l.end.x - l.start.x).hypot(l.end.y - l.start.y);
+    assert!((length - 1.2).abs() < 0.05, "{length}");
+    // Lines on the far side of the pallet's face: between its corners, on its line.
+    let mid = ((l.start.x + l.end.x) / 2.0, (l.start.y + l.end.y) / 2.0);
+    assert!((mid.0 - 3.0).hypot(mid.1 + 1.0) < 0.45, "{mid:?}");
+}
+
+#[test]
 fn ego_outline_is_dropped() {
     let c = Classifier::new(ClassifyConfig::default());
     let mut out = CandidateSet::default();

@@ -51,9 +51,15 @@ impl Verifier {
         if self.config.structure_frames == 0 {
             return;
         }
-        let oldest = self.frame.saturating_sub(self.config.structure_frames as u64);
+        let oldest = self.oldest_remembered();
         let remembered = self.memory.iter().filter(|r| r.frame >= oldest).map(|r| r.segment.into_frame(ego_pose));
         self.static_local.extend(remembered.chain(self.pending.iter().copied()));
+    }
+
+    /// The oldest frame whose structures the next verification uses: `structure_frames`
+    /// frames, the next one included (frames are counted by `remember`).
+    fn oldest_remembered(&self) -> u64 {
+        (self.frame + 2).saturating_sub(self.config.structure_frames as u64)
     }
 
     /// Moves this frame's structures (ego frame at `ego_pose`) into the memory: one already held
@@ -65,7 +71,7 @@ impl Verifier {
             return;
         }
         let tol = self.config.static_map_tolerance;
-        let oldest = self.frame.saturating_sub(self.config.structure_frames as u64);
+        let oldest = self.oldest_remembered();
         self.memory.retain(|r| r.frame >= oldest);
         for k in 0..self.pending.len() {
             let local = self.pending[k];

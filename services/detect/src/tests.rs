@@ -205,6 +205,23 @@ fn a_vehicle_of_the_previous_frame_ranks_its_outline_first() {
     assert!(!seen_before(&v.config, &v.previous, &ego, &candidate(3.0, 0.15, 0.0, true)));
 }
 
+#[test]
+fn a_vehicle_seen_driving_sideways_frame_after_frame_keeps_its_orientation() {
+    let ego = Pose2::new(0.0, 0.0, 0.0);
+    let mut v = Verifier::new(VerifyConfig::default());
+    // Ten frames of a vehicle moving along y at 4 cm per frame, its outline along x.
+    for k in 0..10 {
+        let mut set = DetectionSet::default();
+        let mut d = Detection::default();
+        d.pose = Pose2::new(3.0, 0.04 * k as f64, 0.0);
+        set.detections.push(d).unwrap();
+        v.remember(&ego, &set);
+    }
+    let y = 0.4;
+    assert!(seen_before(&v.config, &v.previous, &ego, &candidate(3.0, y, 0.0, false)), "across its motion, as seen");
+    assert!(!seen_before(&v.config, &v.previous, &ego, &candidate(3.0, y, std::f64::consts::FRAC_PI_2, false)));
+}
+
 /// The grid evidence counted from traced blocks (rows in bulk) equals the cells evaluated one by
 /// one, for outlines at every heading and size, one of them around a sensor.
 #[test]
@@ -255,4 +272,40 @@ fn oversized_and_empty_outlines_are_refused_and_counted() {
     assert_eq!(stats.refused_outlines, 2, "{stats:?}");
     assert_eq!(out.detections.len(), 1, "{out:?}");
     assert!(v.scores().iter().filter(|s| s.candidate > 0).all(|s| s.identity == 0.0 && !s.verified));
+}
+
+/// A side too long for a vehicle, reported by classify, rejects the candidates on it in its own
+/// frame and, remembered in the map frame, for `structure_frames` frames after.
+#[test]
+fn a_structure_seen_once_rejects_candidates_on_it_while_remembered() {
+    let scan = s300(Pose2::default(), &scene());
+    let vehicle = candidate(3.0, 1.0, 0.3, false);
+    // The vehicle's near side, as if it were a piece of a long face (a pallet's, 1.2 m).
+    let (c, s) = (0.3f64.cos(), 0.3f64.sin());
+    let near = (3.0 + 0.25 * s, 1.0 - 0.25 * c); // centre of the side facing the sensor
+    let face = swarm_schemas::LineSegment {
+        start: swarm_schemas::Point2::new((near.0 - 0.6 * c) as f32, (near.1 - 0.6 * s) as f32),
+        end: swarm_schemas::Point2::new((near.0 + 0.6 * c) as f32, (near.1 + 0.6 * s) as f32),
+        ..Default::default()
+    };
+    let config = VerifyConfig { structure_frames: 3, ..VerifyConfig::default() };
+    let mut v = Verifier::new(config);
+    let mut out = DetectionSet::default();
+    let ego = Pose2::new(2.0, -1.0, 0.4);
+    let run = |v: &mut Verifier, out: &mut DetectionSet, with_structure: bool| {
+        let mut set = CandidateSet::default();
+        set.candidates.push(vehicle).unwrap();
+        if with_structure {
+            set.structures.push(face).unwrap();
+        }
+        v.verify(&ego, &[ScanInput { points: &scan, candidates: &set }], out);
+        // Remember without a track: the test is about the structure, not the track prior.
+        v.remember(&ego, &DetectionSet::default());
+        out.detections.len()
+    };
+    assert_eq!(run(&mut v, &mut out, false), 1, "a free vehicle is verified");
+    assert_eq!(run(&mut v, &mut out, true), 0, "on a structure of its own frame");
+    assert_eq!(run(&mut v, &mut out, false), 0, "remembered");
+    assert_eq!(run(&mut v, &mut out, false), 0, "remembered");
+    assert_eq!(run(&mut v, &mut out, false), 1, "forgotten after structure_frames");
 }

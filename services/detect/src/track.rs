@@ -18,7 +18,14 @@ pub(crate) struct Track {
     ox: f64,
     oy: f64,
     age: u32,
+    /// Votes of the moving track's detections for an outline across its motion (+1) or along
+    /// it (−1), clamped to ±`ACROSS_VOTES`: an omnidirectional vehicle driving sideways shows
+    /// it frame after frame, one wrong frame does not turn a track.
+    across: i8,
 }
+
+/// Bound of [`Track::across`]; above half of it a track moves sideways.
+const ACROSS_VOTES: i8 = 6;
 
 /// Whether candidate `c` (ego frame at `ego_pose`) continues a vehicle of the previous frame:
 /// centre within `track_radius`, and — once the track has moved `track_moving_after` — a heading
@@ -32,8 +39,10 @@ pub(crate) fn seen_before(cfg: &VerifyConfig, previous: &[Track], ego_pose: &Pos
     previous.iter().any(|t| {
         let (mx, my) = (t.x - t.ox, t.y - t.oy);
         let matches = if mx.hypot(my) > cfg.track_moving_after {
-            // Moving: the outline must lie along the motion, whichever size it was given.
-            mod_pi(theta - my.atan2(mx)) <= cfg.track_motion_heading
+            // Moving: the outline must lie along the motion (across it for a track seen driving
+            // sideways), whichever size it was given.
+            let sideways = if t.across > ACROSS_VOTES / 2 { std::f64::consts::FRAC_PI_2 } else { 0.0 };
+            mod_pi(theta - my.atan2(mx) - sideways) <= cfg.track_motion_heading
         } else {
             t.loaded == c.loaded && mod_pi(theta - t.theta) <= cfg.track_still_heading
         };
@@ -61,7 +70,14 @@ impl Verifier {
                 Some(o) => (o.ox + (o.x - o.ox) / frames as f64, o.oy + (o.y - o.oy) / frames as f64, o.age),
                 None => (x, y, 0),
             };
-            self.previous.push(Track { x, y, theta: d.pose.theta + ego_pose.theta, loaded: d.loaded, ox, oy, age });
+            let theta = d.pose.theta + ego_pose.theta;
+            let mut across = before.map_or(0, |o| o.across);
+            let (mx, my) = (x - ox, y - oy);
+            if mx.hypot(my) > self.config.track_moving_after {
+                let off = wrap(2.0 * (theta - my.atan2(mx))).abs() / 2.0; // mod π, in [0, π/2]
+                across = if off > std::f64::consts::FRAC_PI_4 { across + 1 } else { across - 1 }.clamp(-ACROSS_VOTES, ACROSS_VOTES);
+            }
+            self.previous.push(Track { x, y, theta, loaded: d.loaded, ox, oy, age, across });
         }
     }
 }

@@ -41,6 +41,71 @@ fn eval_prints_the_figures_and_writes_every_documented_json_key() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// `swarm eval --all`: a row per built-in scenario, full runs. LivingLab's figures are issue
+/// 10's (kept from before the held-out scenarios); the held-out ones are floors a little below
+/// today's, so that no change makes them worse unnoticed (their targets are in the README).
+#[test]
+fn eval_all_runs_every_built_in_scenario_and_reports_a_row_each() {
+    let dir = std::env::temp_dir().join(format!("swarm-eval-all-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let json = dir.join("all.json");
+    let out = swarm().args(["eval", "--all", "--json"]).arg(&json).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8(out.stdout).unwrap();
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let figure = |name: &str, key: &str| report[name][key].as_f64().unwrap_or_else(|| panic!("{name}.{key}: {report}"));
+    for (name, role) in [
+        ("livinglab", "development"),
+        ("livinglab-deployed", "development"),
+        ("crossdock", "held-out"),
+        ("narrow-aisles", "held-out"),
+        ("busy-floor", "held-out"),
+    ] {
+        let row = text.lines().find(|l| l.starts_with(name) && l.contains(role));
+        assert!(row.is_some(), "no row for {name} ({role}):\n{text}");
+        assert!(figure(name, "scans") >= 1500.0);
+    }
+    assert!(figure("livinglab", "precision") >= 0.99, "{text}");
+    assert!(figure("livinglab", "recall") >= 0.965, "{text}");
+    assert!(figure("livinglab", "occluded_recall_fused") >= 0.97, "{text}");
+    for name in ["livinglab-deployed", "crossdock", "narrow-aisles", "busy-floor"] {
+        assert!(figure(name, "precision") >= 0.80, "{name}: {text}");
+        assert!(figure(name, "recall") >= 0.88, "{name}: {text}");
+        assert!(figure(name, "occluded_recall_fused") >= 0.85, "{name}: {text}");
+        assert!(figure(name, "position_error_median_m") <= 0.02, "{name}: {text}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn eval_without_the_map_prior_keeps_livinglab_precise() {
+    let dir = std::env::temp_dir().join(format!("swarm-eval-nomap-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let json = dir.join("nomap.json");
+    let out = swarm().args(["eval", "--no-static-map", "--json"]).arg(&json).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(report["precision"].as_f64().unwrap() >= 0.98, "{report}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn eval_takes_built_in_scenarios_by_name_and_verifier_settings() {
+    let out = swarm().args(["eval", "--scenario", "narrow-aisles", "--scans", "50", "--verify", "end_check=false"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("scenario narrow-aisles: 50 ego scans"));
+    let out = swarm().args(["eval", "--scenario", "crossdock", "--print-default-scenario"]).output().unwrap();
+    assert!(String::from_utf8_lossy(&out.stdout).contains("mapped = false"));
+    for (bad, says) in [("no_such_key=1", "no_such_key"), ("threshold=2.0", "threshold"), ("end_check", "KEY=VALUE")] {
+        let out = swarm().args(["eval", "--scans", "5", "--verify", bad]).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(says) && !err.contains("panicked"), "{bad}: {err}");
+    }
+    let out = swarm().args(["eval", "--scenario", "no-such-hall"]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("no-such-hall") && err.contains("built-in"), "{err}");
+}
+
 #[test]
 fn a_negative_or_absurd_duration_is_refused_without_a_panic() {
     for bad in ["-1", "0", "nan", "inf", "soon"] {

@@ -41,7 +41,7 @@ pub fn ros2msg(kind: MessageKind) -> String {
         }
         MessageKind::CandidateSet => {
             let mut m = CandidateSet::default();
-            let _ = m.candidates.push(VehicleCandidate::default());
+            let _ = (m.candidates.push(VehicleCandidate::default()), m.structures.push(LineSegment::default()));
             trace(&m)
         }
         MessageKind::DetectionSet => {

@@ -36,7 +36,9 @@ impl Verifier {
     pub(crate) fn take_structures<'a>(&mut self, sets: impl Iterator<Item = &'a CandidateSet>) {
         self.pending.clear();
         for set in sets {
-            for l in set.structures.iter() {
+            // From another process: a corrupt sample's non-finite ends are left out.
+            let finite = |l: &&swarm_schemas::LineSegment| [l.start.x, l.start.y, l.end.x, l.end.y].iter().all(|v| v.is_finite());
+            for l in set.structures.iter().filter(finite) {
                 if self.pending.len() < PENDING_CAPACITY {
                     let seg = MapSegment { x0: l.start.x as f64, y0: l.start.y as f64, x1: l.end.x as f64, y1: l.end.y as f64 };
                     self.pending.push(seg);

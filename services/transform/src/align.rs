@@ -18,11 +18,11 @@ use swarm_schemas::{Pose2, MAX_BEAMS};
 pub struct AlignConfig {
     /// Align scans to the map when one is given.
     pub enabled: bool,
-    /// Gauss–Newton iterations.
+    /// Gauss–Newton iterations at most (fewer once the step is below 0.1 mm and 0.005°).
     pub iterations: u32,
     /// A point is matched to a segment within this distance in the first iteration (m) …
     pub gate_first: f64,
-    /// … shrinking to this one in the last (m).
+    /// … halving each iteration down to this one (m).
     pub gate_last: f64,
     /// Residuals beyond this weigh less (Huber; m).
     pub huber: f64,
@@ -34,6 +34,8 @@ pub struct AlignConfig {
     pub prior_sigma_theta: f64,
     /// Fewer matched points than this leave the reported pose as it is.
     pub min_points: u32,
+    /// Every how many beams one is used (1: all); neighbouring beams of an S300 add little.
+    pub beam_stride: u32,
 }
 
 impl Default for AlignConfig {
@@ -48,6 +50,7 @@ impl Default for AlignConfig {
             prior_sigma_xy: 0.05,
             prior_sigma_theta: 1f64.to_radians(),
             min_points: 30,
+            beam_stride: 2,
         }
     }
 }
@@ -67,6 +70,9 @@ impl AlignConfig {
                 return Err(format!("align.{key} = {v}: must be a positive number"));
             }
         }
+        if self.beam_stride == 0 {
+            return Err("align.beam_stride = 0: must be ≥ 1".into());
+        }
         if self.gate_last > self.gate_first {
             return Err(format!("align.gate_last = {} exceeds gate_first = {}", self.gate_last, self.gate_first));
         }
@@ -85,11 +91,39 @@ pub struct Alignment {
     pub applied: bool,
 }
 
+/// A map segment ready for point-to-line distances: start, unit direction, length, normal.
+#[derive(Debug, Clone, Copy)]
+struct Segment {
+    a: (f64, f64),
+    dir: (f64, f64),
+    length: f64,
+}
+
+impl Segment {
+    fn new(s: &[f64; 4]) -> Option<Self> {
+        let (dx, dy) = (s[2] - s[0], s[3] - s[1]);
+        let length = dx.hypot(dy);
+        (length > 1e-9).then(|| Self { a: (s[0], s[1]), dir: (dx / length, dy / length), length })
+    }
+
+    /// Squared distance of `(x, y)` to the segment.
+    fn distance_squared(&self, x: f64, y: f64) -> f64 {
+        let (px, py) = (x - self.a.0, y - self.a.1);
+        let t = (px * self.dir.0 + py * self.dir.1).clamp(0.0, self.length);
+        let (ex, ey) = (px - t * self.dir.0, py - t * self.dir.1);
+        ex * ex + ey * ey
+    }
+
+    fn normal(&self) -> (f64, f64) {
+        (-self.dir.1, self.dir.0)
+    }
+}
+
 /// The map's segments with a bucket index for the nearest-segment search, and scratch space.
 #[derive(Debug, Clone)]
 pub struct MapAligner {
     config: AlignConfig,
-    segments: Vec<[f64; 4]>,
+    segments: Vec<Segment>,
     origin: (f64, f64),
     cell: f64,
     columns: usize,
@@ -103,21 +137,15 @@ pub struct MapAligner {
 
 const CELL: f64 = 0.5;
 
-fn distance_squared(s: &[f64; 4], x: f64, y: f64) -> f64 {
-    let (dx, dy) = (s[2] - s[0], s[3] - s[1]);
-    let len2 = dx * dx + dy * dy;
-    let t = if len2 > 0.0 { (((x - s[0]) * dx + (y - s[1]) * dy) / len2).clamp(0.0, 1.0) } else { 0.0 };
-    let (ex, ey) = (x - s[0] - t * dx, y - s[1] - t * dy);
-    ex * ex + ey * ey
-}
 
 impl MapAligner {
     /// An aligner for `segments` `[x0, y0, x1, y1]` (map frame, m; non-finite ones are left out).
     pub fn new(segments: &[[f64; 4]], config: AlignConfig) -> Self {
-        let segments: Vec<[f64; 4]> = segments.iter().copied().filter(|s| s.iter().all(|v| v.is_finite())).collect();
+        let raw: Vec<[f64; 4]> = segments.iter().copied().filter(|s| s.iter().all(|v| v.is_finite())).collect();
+        let segments: Vec<Segment> = raw.iter().filter_map(Segment::new).collect();
         let reach = config.gate_first;
         let (mut lo, mut hi) = ((f64::INFINITY, f64::INFINITY), (f64::NEG_INFINITY, f64::NEG_INFINITY));
-        for s in &segments {
+        for s in &raw {
             lo = (lo.0.min(s[0]).min(s[2]), lo.1.min(s[1]).min(s[3]));
             hi = (hi.0.max(s[0]).max(s[2]), hi.1.max(s[1]).max(s[3]));
         }
@@ -138,7 +166,7 @@ impl MapAligner {
                 offsets.push(indices.len() as u32);
                 let (cx, cy) = (origin.0 + (i as f64 + 0.5) * cell, origin.1 + (j as f64 + 0.5) * cell);
                 let r = half_diagonal + reach;
-                indices.extend((0..segments.len() as u32).filter(|&k| distance_squared(&segments[k as usize], cx, cy) <= r * r));
+                indices.extend((0..segments.len() as u32).filter(|&k| segments[k as usize].distance_squared(cx, cy) <= r * r));
             }
         }
         offsets.push(indices.len() as u32);
@@ -166,15 +194,13 @@ impl MapAligner {
         let (a, b) = (self.offsets[k] as usize, self.offsets[k + 1] as usize);
         let mut best: Option<(f64, usize)> = None;
         for &s in &self.indices[a..b] {
-            let d = distance_squared(&self.segments[s as usize], x, y);
+            let d = self.segments[s as usize].distance_squared(x, y);
             if d <= gate * gate && best.is_none_or(|(bd, _)| d < bd) {
                 best = Some((d, s as usize));
             }
         }
         let s = &self.segments[best?.1];
-        let (dx, dy) = (s[2] - s[0], s[3] - s[1]);
-        let len = dx.hypot(dy);
-        (len > 0.0).then(|| ((-dy / len, dx / len), (s[0], s[1])))
+        Some((s.normal(), s.a))
     }
 
     /// Refines `reported` (the vehicle's map pose) for a scan whose valid beams are
@@ -187,7 +213,7 @@ impl MapAligner {
         }
         let (mc, ms) = (mount.theta.cos(), mount.theta.sin());
         self.points.clear();
-        for (r, c, s) in beams.take(MAX_BEAMS) {
+        for (r, c, s) in beams.step_by(cfg.beam_stride.max(1) as usize).take(MAX_BEAMS) {
             let (u, v) = (r * c, r * s);
             self.points.push((mount.x + mc * u - ms * v, mount.y + ms * u + mc * v));
         }
@@ -196,11 +222,8 @@ impl MapAligner {
         let mut matched = 0;
         let steps = cfg.iterations.max(1);
         for it in 0..steps {
-            let gate = if steps == 1 {
-                cfg.gate_last
-            } else {
-                cfg.gate_first + (cfg.gate_last - cfg.gate_first) * it as f64 / (steps - 1) as f64
-            };
+            // The gate halves each iteration down to its last width (the last one uses it).
+            let gate = if it + 1 == steps { cfg.gate_last } else { (cfg.gate_first / (1u64 << it.min(60)) as f64).max(cfg.gate_last) };
             let (c, s) = (pose.2.cos(), pose.2.sin());
             // Normal equations of the point terms and the prior (pose − reported).
             let mut h = nalgebra::Matrix3::<f64>::from_diagonal(&nalgebra::Vector3::new(wxy, wxy, wt));
@@ -220,6 +243,10 @@ impl MapAligner {
             }
             let Some(step) = h.cholesky().map(|ch| ch.solve(&(-g))) else { return unchanged };
             pose = (pose.0 + step[0], pose.1 + step[1], wrap(pose.2 + step[2]));
+            // Converged (0.1 mm, 0.005°) once the gate has closed to its last width.
+            if gate <= cfg.gate_last + 1e-12 && step[0].hypot(step[1]) < 1e-4 && step[2].abs() < 1e-4 {
+                break;
+            }
         }
         if matched < cfg.min_points {
             return Alignment { matched, ..unchanged };
@@ -285,7 +312,7 @@ mod tests {
         for off in [(0.04, -0.03, 1f64.to_radians()), (-0.05, 0.02, -0.8f64.to_radians()), (0.0, 0.0, 0.0)] {
             let reported = Pose2::new(truth.x + off.0, truth.y + off.1, truth.theta + off.2);
             let a = aligner.align(&reported, &mount, beams.iter().copied());
-            assert!(a.applied && a.matched > 300, "{a:?}");
+            assert!(a.applied && a.matched > 200, "{a:?}");
             assert!((a.pose.x - truth.x).hypot(a.pose.y - truth.y) < 0.002, "{a:?}");
             assert!((a.pose.theta - truth.theta).abs() < 0.05f64.to_radians(), "{a:?}");
         }

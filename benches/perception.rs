@@ -38,8 +38,9 @@ fn scans(step: u64) -> Vec<LaserScan> {
 fn perception(c: &mut Criterion) {
     let steps: Vec<Vec<LaserScan>> = (0..16).map(|k| scans(k * 97)).collect();
     let mut chain = Chain::new(&ChainConfig::default());
-    // With the static map and track priors, as `swarm run` and `swarm eval` verify.
-    chain.verifier.set_static_map(&swarm::map_segments(&Scenario::livinglab().static_segments()));
+    // With the static map (prior and alignment) and the track prior, as `swarm run` and
+    // `swarm eval` verify.
+    chain.set_map(&Scenario::livinglab().static_segments());
 
     // Setup (simulation, earlier stages) stays outside the timed region.
     let mut k = 0;
@@ -60,12 +61,21 @@ fn perception(c: &mut Criterion) {
         })
     });
 
-    c.bench_function("transform (541 beams)", |b| {
+    c.bench_function("transform with alignment to the map (541 beams)", |b| {
         b.iter(|| {
             k = (k + 1) % steps.len();
             let ego = &steps[k][0];
             chain.reset();
             chain.transform(ego, 0, &ego.header.vehicle_pose).unwrap()
+        })
+    });
+    let mut plain = Chain::new(&ChainConfig::default());
+    c.bench_function("transform (541 beams)", |b| {
+        b.iter(|| {
+            k = (k + 1) % steps.len();
+            let ego = &steps[k][0];
+            plain.reset();
+            plain.transform(ego, 0, &ego.header.vehicle_pose).unwrap()
         })
     });
 
@@ -86,6 +96,7 @@ fn time_fusion(chain: &mut Chain, steps: &[Vec<LaserScan>], count: usize, k: &mu
         for scan in &steps[*k][..count] {
             chain.add_scan(scan, 0, &pose).unwrap();
         }
+        let pose = chain.frame_pose().unwrap_or(pose);
         let t = Instant::now();
         chain.detect(&pose, count, &mut out);
         chain.verifier.remember(&pose, &out);
@@ -99,7 +110,7 @@ fn fusion_by_scans(c: &mut Criterion) {
     let steps: Vec<Vec<LaserScan>> = (0..16).map(|k| scans_with(k * 97, 4)).collect();
     assert!(steps.iter().all(|s| s.len() == 5), "the scenario has 5 vehicles");
     let mut chain = Chain::new(&ChainConfig::default());
-    chain.verifier.set_static_map(&swarm::map_segments(&Scenario::livinglab().static_segments()));
+    chain.set_map(&Scenario::livinglab().static_segments());
     let mut k = 0;
     for count in [1usize, 3, 5] {
         c.bench_function(&format!("fusion + verification by scans: {count}"), |b| {
@@ -114,7 +125,7 @@ fn fusion_by_scans(c: &mut Criterion) {
 fn interleaved_ratio() {
     let steps: Vec<Vec<LaserScan>> = (0..16).map(|k| scans(k * 97)).collect();
     let mut chain = Chain::new(&ChainConfig::default());
-    chain.verifier.set_static_map(&swarm::map_segments(&Scenario::livinglab().static_segments()));
+    chain.set_map(&Scenario::livinglab().static_segments());
     let mut out = DetectionSet::default();
     let (mut earlier, mut fusion, mut ratio) = (Vec::new(), Vec::new(), Vec::new());
     for round in 0..300 {
@@ -130,6 +141,7 @@ fn interleaved_ratio() {
                 t_earlier += t.elapsed();
                 debug_assert_eq!(i, s);
             }
+            let pose = chain.frame_pose().unwrap_or(pose);
             let t = Instant::now();
             chain.detect(&pose, step.len(), &mut out);
             chain.verifier.remember(&pose, &out);

@@ -62,6 +62,9 @@ enum Command {
         /// repeat for several.
         #[arg(long = "verify", value_name = "KEY=VALUE")]
         verify_set: Vec<String>,
+        /// Use the reported poses as they are: no alignment of the scans to the map.
+        #[arg(long)]
+        no_align: bool,
         /// Verify without the static map prior (the seed's single-frame method alone).
         #[arg(long)]
         no_static_map: bool,
@@ -527,6 +530,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             threshold,
             min_support,
             verify_set,
+            no_align,
             no_static_map,
             merge_rule,
             peers,
@@ -560,6 +564,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             }
             let config_for = |scenario: &Scenario| -> Result<swarm::chain::ChainConfig, String> {
                 let mut config = eval::chain_config_for(scenario);
+                config.align.enabled = !no_align;
                 if let Some(t) = threshold {
                     config.verify.threshold = t;
                 }

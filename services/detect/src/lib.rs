@@ -203,8 +203,10 @@ impl Verifier {
             let sc = self.scores[i];
             let c = &inputs[sc.scan].candidates.candidates[sc.candidate];
             let mut net = (sc.support - w * sc.against) * sc.grid * shape_weight.get(c.shape as usize).copied().unwrap_or(0.0);
-            let continues = seen_before(&self.config, &self.previous, ego_pose, c);
-            if net > 0.0 && continues {
+            // Whether it continues a track is needed for the ranking only when the evidence
+            // is positive; the verification below asks it again of the rest.
+            let continues = net > 0.0 && seen_before(&self.config, &self.previous, ego_pose, c);
+            if continues {
                 net *= track;
             }
             self.scores[i].net = net;
@@ -219,6 +221,14 @@ impl Verifier {
                 continue;
             }
             let c = inputs[sc.scan].candidates.candidates[sc.candidate];
+            let taken = out.detections.iter().any(|d| (d.pose.x - c.pose.x).hypot(d.pose.y - c.pose.y) < cfg.suppression_radius);
+            if taken {
+                continue;
+            }
+            let mut sc = sc;
+            if sc.net <= 0.0 {
+                sc.continues_track = seen_before(&self.config, &self.previous, ego_pose, &c);
+            }
             // A side cut by an occluder looks the same at a rack's corner as at a vehicle's: one
             // view cannot tell them apart, so it needs a second scan's support — or the previous
             // frame's vehicle it continues.
@@ -231,16 +241,16 @@ impl Verifier {
             // no scan sees free at two corners (an occluder, the field of view or a run without
             // returns hides an end, in every view) cannot be told from a piece of wall either —
             // unless it continues a vehicle verified in the previous frame.
+            if cfg.end_check {
+                self.judge_ends(inputs, &c, &mut sc);
+            }
+            self.scores[i] = sc;
             if cfg.end_check && sc.side_continues && !sc.ends_seen {
                 stats.side_continues += 1;
                 continue;
             }
             if cfg.end_check && cfg.ends_seen_required && !sc.ends_seen && !sc.continues_track {
                 stats.ends_unseen += 1;
-                continue;
-            }
-            let taken = out.detections.iter().any(|d| (d.pose.x - c.pose.x).hypot(d.pose.y - c.pose.y) < cfg.suppression_radius);
-            if taken {
                 continue;
             }
             let sensor = (inputs[0].points.sensor_pose.x, inputs[0].points.sensor_pose.y);

@@ -1,7 +1,7 @@
 //! The evidence for one candidate: the beam-model term over every contributing scan's beams
 //! and the grid term from the fused grid (see the crate docs).
 
-use swarm_schemas::{PointScan, VehicleCandidate, MAX_BEAMS};
+use swarm_schemas::{PointScan, VehicleCandidate, MAX_BEAMS, MAX_CONTRIBUTORS};
 
 use crate::geometry::{wrap, Rect};
 use crate::grid::{atan2_fast, CellBox};
@@ -24,10 +24,14 @@ pub struct CandidateScore {
     pub grid: f64,
     /// Bit `s` set when scan `s` supports the candidate.
     pub contributors: u32,
-    /// The supporting scans see past two corners of the outline or more (see [`Verifier::end_seen`]).
+    /// The supporting scans see past two corners of the outline or more (see [`Verifier::end_seen`]);
+    /// judged (with `side_continues`) only for candidates that reach the end check.
     pub ends_seen: bool,
     /// Some supporting scan sees the surface go on along a side past its end.
     pub side_continues: bool,
+    /// Per scan, the first and last beam through the outline (`(u16::MAX, 0)`: none, or the
+    /// scan does not support it), for judging the ends later.
+    pub edges: [(u16, u16); MAX_CONTRIBUTORS],
     /// It continues a vehicle verified in the previous frame (the track prior's match).
     pub continues_track: bool,
     /// Net evidence used for ranking: (support − weight · against) · grid term · shape weight,
@@ -81,8 +85,7 @@ impl Verifier {
         let band = 3.0 * sigma;
         let (mut support, mut against) = (0.0, 0.0);
         let mut contributors = 0u32;
-        // Corners (by index) some scan sees past, and whether a scan sees a side go on.
-        let (mut past_corners, mut side_continues) = (0u8, false);
+        let mut edges = [(u16::MAX, 0u16); MAX_CONTRIBUTORS];
         for (s, input) in inputs.iter().enumerate() {
             let p = input.points;
             let (sx, sy, st) = (p.sensor_pose.x, p.sensor_pose.y, p.sensor_pose.theta);
@@ -155,11 +158,9 @@ impl Verifier {
             }
             if scan_support > 0.5 {
                 contributors |= 1 << s;
-                if cfg.end_check && hit_first <= hit_last {
-                    for (edge, step) in [(hit_first, -1), (hit_last, 1)] {
-                        let (end, corner) = self.end_seen(p, s, &rect, edge, step);
-                        past_corners |= ((end == End::Past) as u8) << corner;
-                        side_continues |= end == End::Continued;
+                if hit_first <= hit_last {
+                    if let Some(e) = edges.get_mut(s) {
+                        *e = (hit_first as u16, hit_last as u16);
                     }
                 }
             }
@@ -181,14 +182,34 @@ impl Verifier {
             against,
             grid: grid_term,
             contributors,
-            // Two corners seen past, by one scan or by two: the outline's extent is seen
-            // free at both ends (two views of the same free end leave the other one open).
-            ends_seen: past_corners.count_ones() >= 2,
-            side_continues,
+            ends_seen: false,
+            side_continues: false,
+            edges,
             continues_track: false,
             net: 0.0,
             verified: false,
         }
+    }
+
+    /// Judges the ends of candidate `c` in every scan that supports it ([`Verifier::end_seen`]):
+    /// whether the scans, pooled, see past two of its corners — the outline's extent seen free at
+    /// both ends (two views of the same free end leave the other one open) — and whether one sees
+    /// a side go on.
+    pub(crate) fn judge_ends(&self, inputs: &[ScanInput<'_>], c: &VehicleCandidate, score: &mut CandidateScore) {
+        let rect = Rect::of(c, 0.0);
+        let mut past_corners = 0u8;
+        for (s, input) in inputs.iter().enumerate().take(MAX_CONTRIBUTORS) {
+            let (first, last) = score.edges[s];
+            if first > last {
+                continue;
+            }
+            for (edge, step) in [(first as usize, -1), (last as usize, 1)] {
+                let (end, corner) = self.end_seen(input.points, s, &rect, edge, step);
+                past_corners |= ((end == End::Past) as u8) << corner;
+                score.side_continues |= end == End::Continued;
+            }
+        }
+        score.ends_seen = past_corners.count_ones() >= 2;
     }
 
     /// What the beams just past one end of the outline show in scan `s`, and which corner (index
@@ -203,9 +224,9 @@ impl Verifier {
         let (sx, sy) = (p.sensor_pose.x, p.sensor_pose.y);
         let corners = rect.corners();
         // The corner at this end: the one farthest round in the direction of `step`.
-        let centre = (rect.cy - sy).atan2(rect.cx - sx);
-        let bearing = |k: usize| wrap((corners[k].1 - sy).atan2(corners[k].0 - sx) - centre) * step as f64;
-        let k = (0..4).max_by(|&a, &b| bearing(a).total_cmp(&bearing(b))).unwrap_or(0);
+        let centre = atan2_fast(rect.cy - sy, rect.cx - sx);
+        let bearings = corners.map(|(x, y)| wrap(atan2_fast(y - sy, x - sx) - centre) * step as f64);
+        let k = (0..4).max_by(|&a, &b| bearings[a].total_cmp(&bearings[b])).unwrap_or(0);
         // Of its two sides, the one facing the sensor (corners run counter-clockwise, so the
         // outward normal of side a → b is (b − a) turned clockwise).
         let facing = |a: (f64, f64), b: (f64, f64)| {
@@ -237,7 +258,8 @@ impl Verifier {
                 continue;
             }
             let angle = p.sensor_pose.theta + p.angle_min as f64 + b as f64 * inc;
-            let d = (angle.cos(), angle.sin());
+            let (sin, cos) = angle.sin_cos();
+            let d = (cos, sin);
             let (u, v) = rect.local(sx + z * d.0, sy + z * d.1);
             if (u.abs() - rect.half_length).max(v.abs() - rect.half_width) <= cfg.margin_tolerance {
                 continue; // the outline itself, as its pose error explains

@@ -25,9 +25,32 @@ pub(crate) type Pending = Vec<MapSegment>;
 /// Capacity of the pending list: every scan's structures.
 pub(crate) const PENDING_CAPACITY: usize = MAX_CONTRIBUTORS * MAX_STRUCTURES;
 
-/// Whether `a` lies on `b`'s line within `tol` and within its extent (both ends).
-fn covered_by(a: &MapSegment, b: &MapSegment, tol: f64) -> bool {
-    b.distance_squared(a.x0, a.y0) <= tol * tol && b.distance_squared(a.x1, a.y1) <= tol * tol
+/// `a` and `b` on one line (each one's ends within `tol` of the other's line) and overlapping
+/// or less than `tol` apart along it: their union along `b`'s line, else `None`.
+fn merged(a: &MapSegment, b: &MapSegment, tol: f64) -> Option<MapSegment> {
+    let line = |s: &MapSegment| {
+        let (dx, dy) = (s.x1 - s.x0, s.y1 - s.y0);
+        let len = dx.hypot(dy);
+        (len > 1e-9).then(|| ((s.x0, s.y0), (dx / len, dy / len), len))
+    };
+    let (ao, ad, alen) = line(a)?;
+    let (bo, bd, blen) = line(b)?;
+    let off = |o: (f64, f64), d: (f64, f64), x: f64, y: f64| (-d.1 * (x - o.0) + d.0 * (y - o.1)).abs();
+    let collinear = off(bo, bd, a.x0, a.y0) <= tol
+        && off(bo, bd, a.x1, a.y1) <= tol
+        && off(ao, ad, b.x0, b.y0) <= tol
+        && off(ao, ad, b.x1, b.y1) <= tol;
+    if !collinear {
+        return None;
+    }
+    let along = |x: f64, y: f64| (x - bo.0) * bd.0 + (y - bo.1) * bd.1;
+    let (t0, t1) = (along(a.x0, a.y0), along(a.x1, a.y1));
+    let (lo, hi) = (t0.min(t1), t0.max(t1));
+    if lo > blen + tol || hi < -tol || alen <= 0.0 {
+        return None;
+    }
+    let (lo, hi) = (lo.min(0.0), hi.max(blen));
+    Some(MapSegment { x0: bo.0 + lo * bd.0, y0: bo.1 + lo * bd.1, x1: bo.0 + hi * bd.0, y1: bo.1 + hi * bd.1 })
 }
 
 impl Verifier {
@@ -64,9 +87,9 @@ impl Verifier {
         (self.frame + 2).saturating_sub(self.config.structure_frames as u64)
     }
 
-    /// Moves this frame's structures (ego frame at `ego_pose`) into the memory: one already held
-    /// that a new one covers is replaced by it (the newest view of the same face), one that
-    /// covers a new one is refreshed; the rest are added, the oldest giving way when full.
+    /// Moves this frame's structures (ego frame at `ego_pose`) into the memory: one on the same
+    /// line as one already held and overlapping it joins it (the union, refreshed), so a wall
+    /// seen frame after frame is one entry; the rest are added, the oldest giving way when full.
     pub(crate) fn remember_structures(&mut self, ego_pose: &Pose2) {
         self.frame += 1;
         if self.config.structure_frames == 0 {
@@ -81,10 +104,9 @@ impl Verifier {
             let (x1, y1) = to_map(ego_pose, local.x1, local.y1);
             let seg = MapSegment { x0, y0, x1, y1 };
             let frame = self.frame;
-            if let Some(r) = self.memory.iter_mut().find(|r| covered_by(&r.segment, &seg, tol)) {
-                *r = Remembered { segment: seg, frame };
-            } else if let Some(r) = self.memory.iter_mut().find(|r| covered_by(&seg, &r.segment, tol)) {
-                r.frame = frame;
+            let joined = self.memory.iter_mut().find_map(|r| merged(&seg, &r.segment, tol).map(|m| (r, m)));
+            if let Some((r, union)) = joined {
+                *r = Remembered { segment: union, frame };
             } else if self.memory.len() < MEMORY_CAPACITY {
                 self.memory.push(Remembered { segment: seg, frame });
             } else if let Some(r) = self.memory.iter_mut().min_by_key(|r| r.frame) {

@@ -61,23 +61,18 @@ fn perception(c: &mut Criterion) {
         })
     });
 
-    c.bench_function("transform with alignment to the map (541 beams)", |b| {
-        b.iter(|| {
-            k = (k + 1) % steps.len();
-            let ego = &steps[k][0];
-            chain.reset();
-            chain.transform(ego, 0, &ego.header.vehicle_pose).unwrap()
-        })
-    });
     let mut plain = Chain::new(&ChainConfig::default());
-    c.bench_function("transform (541 beams)", |b| {
-        b.iter(|| {
-            k = (k + 1) % steps.len();
-            let ego = &steps[k][0];
-            plain.reset();
-            plain.transform(ego, 0, &ego.header.vehicle_pose).unwrap()
-        })
-    });
+    for (name, chain) in [("transform with alignment to the map (541 beams)", &mut chain), ("transform (541 beams)", &mut plain)]
+    {
+        c.bench_function(name, |b| {
+            b.iter(|| {
+                k = (k + 1) % steps.len();
+                let ego = &steps[k][0];
+                chain.reset();
+                chain.transform(ego, 0, &ego.header.vehicle_pose).unwrap()
+            })
+        });
+    }
 
     c.bench_function("grid fusion + verification (3 scans)", |b| {
         b.iter_custom(|iters| time_fusion(&mut chain, &steps, 3, &mut k, iters))
@@ -175,8 +170,12 @@ fn main() {
     Criterion::default().configure_from_args().final_summary();
     // With a name filter (`cargo bench --bench perception -- NAME`), only when it asks for it.
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let takes_value = |flag: &str| flag.starts_with("--") && !matches!(flag, "--bench" | "--test" | "--list" | "--exact" | "--quiet" | "--verbose" | "--noplot");
-    let filter = args.iter().enumerate().find(|(i, a)| !a.starts_with('-') && !(*i > 0 && takes_value(&args[i - 1]))).map(|(_, a)| a);
+    let takes_value = |flag: &str| {
+        flag.starts_with("--")
+            && !matches!(flag, "--bench" | "--test" | "--list" | "--exact" | "--quiet" | "--verbose" | "--noplot")
+    };
+    let filter =
+        args.iter().enumerate().find(|(i, a)| !a.starts_with('-') && !(*i > 0 && takes_value(&args[i - 1]))).map(|(_, a)| a);
     if filter.is_none_or(|f| "interleaved ratio".contains(f.as_str())) {
         interleaved_ratio();
     }

@@ -409,7 +409,13 @@ impl Tally {
         }
     }
 
-    fn into_report(mut self, scenario: String, scans: usize, gate: GateCounts, picture: Option<crate::plot::Scene>) -> EvalReport {
+    fn into_report(
+        mut self,
+        scenario: String,
+        scans: usize,
+        gate: GateCounts,
+        picture: Option<crate::plot::Scene>,
+    ) -> EvalReport {
         let mean = |(s, n): (f64, u64)| if n == 0 { f64::NAN } else { s / n as f64 };
         let stage_us = self.times.iter_mut().map(|(k, v)| (k.to_string(), percentile(v, 50.0))).collect();
         let stage_p99_us = self.times.iter_mut().map(|(k, v)| (k.to_string(), percentile(v, 99.0))).collect();

@@ -542,9 +542,8 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 None => swarm_sim::DEFAULT_SCENARIO_TOML.to_string(),
                 Some(name) => match swarm_sim::BUILTIN_SCENARIOS.iter().find(|(n, _, _)| n == name) {
                     Some((_, _, text)) => text.to_string(),
-                    None => std::fs::read_to_string(name).map_err(|e| {
-                        format!("--scenario {name}: not a built-in scenario, and cannot read the file: {e}")
-                    })?,
+                    None => std::fs::read_to_string(name)
+                        .map_err(|e| format!("--scenario {name}: not a built-in scenario, and cannot read the file: {e}"))?,
                 },
             };
             if print_default_scenario {

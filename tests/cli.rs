@@ -91,7 +91,8 @@ fn eval_without_the_map_prior_keeps_livinglab_precise() {
 
 #[test]
 fn eval_takes_built_in_scenarios_by_name_and_verifier_settings() {
-    let out = swarm().args(["eval", "--scenario", "narrow-aisles", "--scans", "50", "--verify", "end_check=false"]).output().unwrap();
+    let out =
+        swarm().args(["eval", "--scenario", "narrow-aisles", "--scans", "50", "--verify", "end_check=false"]).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(String::from_utf8_lossy(&out.stdout).contains("scenario narrow-aisles: 50 ego scans"));
     let out = swarm().args(["eval", "--scenario", "crossdock", "--print-default-scenario"]).output().unwrap();
@@ -161,7 +162,8 @@ fn calibrate_recovers_sigma_from_readings() {
 fn map_build_writes_a_map_server_map_that_run_and_the_verifier_read() {
     let dir = std::env::temp_dir().join(format!("swarm-mapcli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let log = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/real-scans/carmen-laserazos/laserazosSM3.log");
+    let log =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/real-scans/carmen-laserazos/laserazosSM3.log");
     let yaml = dir.join("hall.yaml");
     let out = swarm().args(["map", "build", "--from"]).arg(&log).arg("--out").arg(&yaml).output().unwrap();
     let text = String::from_utf8_lossy(&out.stdout);

@@ -131,7 +131,11 @@ fn inserted_vehicles_of_any_size_and_heading_are_found_where_they_stand() {
                 width: size.width + rng.random_range(-0.03..=0.03),
             };
             let (range, bearing) = (rng.random_range(1.0..8.0), rng.random_range(-1.5..1.5f64));
-            let pose = Pose2::new(range * bearing.cos(), range * bearing.sin(), rng.random_range(-3.14..3.14));
+            let pose = Pose2::new(
+                range * bearing.cos(),
+                range * bearing.sin(),
+                rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
+            );
             let apart = placed.iter().all(|p| (p.x - pose.x).hypot(p.y - pose.y) > 1.5);
             if !apart || clearance(&recorded_points, &pose, footprint) < 0.4 {
                 continue;

@@ -59,7 +59,9 @@ fn detections_arrive_and_match_the_simulated_ground_truth() {
         }
         // Recall among the vehicles the ego scan itself sees well (≥ 10 beams, within 6 m: the
         // evaluation's candidate-recall cases), which fusion cannot be needed for.
-        for (v, _) in others().filter(|(v, &beams)| beams >= 10 && in_frame(&ego, &v.pose).x.hypot(in_frame(&ego, &v.pose).y) <= 6.0) {
+        for (v, _) in
+            others().filter(|(v, &beams)| beams >= 10 && in_frame(&ego, &v.pose).x.hypot(in_frame(&ego, &v.pose).y) <= 6.0)
+        {
             visible += 1;
             found += set.detections.iter().any(|d| matches(&ego, v, d)) as usize;
         }

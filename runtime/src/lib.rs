@@ -24,10 +24,10 @@ pub use clock::{FleetClock, FleetTime};
 pub use doorbell::Doorbell;
 pub use iceoryx2;
 pub use iceoryx2_bb_posix;
-pub use swarm_schemas::metrics::LatencyHistogram;
 pub use pairing::{Pairing, ScanKey};
 pub use service_variant::Ipc;
 pub use stage::{set_allocation_counter, Event, Flow, Stage, StageCounters, StopReason, HEARTBEAT};
+pub use swarm_schemas::metrics::LatencyHistogram;
 
 use core::fmt::Debug;
 

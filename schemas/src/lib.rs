@@ -12,9 +12,9 @@
 #![deny(missing_docs)]
 
 pub mod describe;
-pub mod metrics;
 mod fixed_vec;
 mod messages;
+pub mod metrics;
 pub mod topics;
 
 pub use bytemuck::{AnyBitPattern, Zeroable};

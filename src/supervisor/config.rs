@@ -343,9 +343,7 @@ impl VehicleConfig {
         let Some(clock) = &self.clock else { return Ok(None) };
         let mut t = clock.clone();
         t.insert("vehicle".into(), (self.vehicle.id as i64).into());
-        swarm_stages::clock::ClockProcessConfig::deserialize(toml::Value::Table(t))
-            .map(Some)
-            .map_err(|e| format!("[clock]: {e}"))
+        swarm_stages::clock::ClockProcessConfig::deserialize(toml::Value::Table(t)).map(Some).map_err(|e| format!("[clock]: {e}"))
     }
 
     /// The transform stage's configuration: every stream the pipeline takes.
@@ -354,10 +352,7 @@ impl VehicleConfig {
             ego_vehicle: self.vehicle.id,
             map: self.map.segments()?,
             align: self.align,
-            inputs: self
-                .all_streams()
-                .map(|(vehicle, sensor)| swarm_stages::transform::ScanSource { vehicle, sensor })
-                .collect(),
+            inputs: self.all_streams().map(|(vehicle, sensor)| swarm_stages::transform::ScanSource { vehicle, sensor }).collect(),
         })
     }
 

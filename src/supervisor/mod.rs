@@ -14,13 +14,11 @@ mod scheduling;
 mod status;
 
 pub use children::{children, detect_config, ChildSpec, ChildState};
-pub use scheduling::apply_scheduling;
-pub use status::{
-    ensure_private_dir, print_status, status_dir, status_path, ClockReport, PeerReport, StageReport, StatusReport,
-};
 use children::{shutdown, signal, spawn};
+pub use scheduling::apply_scheduling;
 use scheduling::request_cpu_dma_latency;
 use status::{clock_report, print_detections, report, PeerTable};
+pub use status::{ensure_private_dir, print_status, status_dir, status_path, ClockReport, PeerReport, StageReport, StatusReport};
 
 use std::collections::VecDeque;
 use std::process::Child;

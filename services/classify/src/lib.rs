@@ -11,7 +11,6 @@
 //! by up to one beam spacing at each end, because the true corners lie between beams.
 #![deny(missing_docs)]
 
-
 use serde::{Deserialize, Serialize};
 use swarm_schemas::{CandidateSet, CandidateShape, LineScan, LineSegment, Point2, PointScan, Pose2, VehicleCandidate};
 

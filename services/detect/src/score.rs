@@ -271,9 +271,9 @@ impl Verifier {
             }
             let t_line = (normal.0 * (a.0 - sx) + normal.1 * (a.1 - sy)) / towards;
             let off = (z - t_line) * -towards / normal.0.hypot(normal.1); // distance from the line
-            // How far from the corner, along the line, the return lies: a surface going on starts
-            // right past the corner; a return far along it (a beam grazing a side seen edge-on)
-            // only shows that the beam ran along the line and found nothing there.
+                                                                          // How far from the corner, along the line, the return lies: a surface going on starts
+                                                                          // right past the corner; a return far along it (a beam grazing a side seen edge-on)
+                                                                          // only shows that the beam ran along the line and found nothing there.
             let (px, py) = (sx + z * d.0, sy + z * d.1);
             let along = (px - a.0).hypot(py - a.1);
             let end = if off > cfg.end_tolerance || (off >= -cfg.end_tolerance && along > cfg.end_gap) {

@@ -91,7 +91,8 @@ impl Verifier {
     /// tell a partly hidden rack corner from a vehicle's. Empty: no prior.
     pub fn set_static_map(&mut self, segments: &[MapSegment]) {
         self.static_map = segments.to_vec();
-        self.static_local = Vec::with_capacity(segments.len() + crate::structures::MEMORY_CAPACITY + crate::structures::PENDING_CAPACITY);
+        self.static_local =
+            Vec::with_capacity(segments.len() + crate::structures::MEMORY_CAPACITY + crate::structures::PENDING_CAPACITY);
     }
 
     /// The static map prior from an occupancy map (map frame; its occupied cells play the

@@ -212,9 +212,7 @@ fn a_vehicle_seen_driving_sideways_frame_after_frame_keeps_its_orientation() {
     // Ten frames of a vehicle moving along y at 4 cm per frame, its outline along x.
     for k in 0..10 {
         let mut set = DetectionSet::default();
-        let mut d = Detection::default();
-        d.pose = Pose2::new(3.0, 0.04 * k as f64, 0.0);
-        set.detections.push(d).unwrap();
+        set.detections.push(Detection { pose: Pose2::new(3.0, 0.04 * k as f64, 0.0), ..Default::default() }).unwrap();
         v.remember(&ego, &set);
     }
     let y = 0.4;
@@ -251,7 +249,6 @@ fn traced_grid_evidence_equals_cell_by_cell() {
     }
     assert!(compared == 300 && with_ring > 10, "{with_ring} outlines with occupied ring cells");
 }
-
 
 /// Outlines no vehicle has (a corrupt sample's) are refused unscored and counted; the others are
 /// judged as before.

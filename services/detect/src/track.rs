@@ -75,7 +75,8 @@ impl Verifier {
             let (mx, my) = (x - ox, y - oy);
             if mx.hypot(my) > self.config.track_moving_after {
                 let off = wrap(2.0 * (theta - my.atan2(mx))).abs() / 2.0; // mod π, in [0, π/2]
-                across = if off > std::f64::consts::FRAC_PI_4 { across + 1 } else { across - 1 }.clamp(-ACROSS_VOTES, ACROSS_VOTES);
+                across =
+                    if off > std::f64::consts::FRAC_PI_4 { across + 1 } else { across - 1 }.clamp(-ACROSS_VOTES, ACROSS_VOTES);
             }
             self.previous.push(Track { x, y, theta, loaded: d.loaded, ox, oy, age, across });
         }

@@ -113,18 +113,22 @@ impl OccupancyMap {
     pub fn load(yaml_path: &Path) -> Result<Self, MapError> {
         let path = yaml_path.to_path_buf();
         let text = std::fs::read_to_string(yaml_path).map_err(|source| MapError::Io { path: path.clone(), source })?;
-        let docs = yaml_rust2::YamlLoader::load_from_str(&text).map_err(|e| MapError::Yaml { path: path.clone(), why: e.to_string() })?;
-        let doc = docs.first().filter(|d| d.as_hash().is_some()).ok_or_else(|| MapError::Yaml {
-            path: path.clone(),
-            why: "the document is not a mapping of keys".into(),
-        })?;
+        let docs = yaml_rust2::YamlLoader::load_from_str(&text)
+            .map_err(|e| MapError::Yaml { path: path.clone(), why: e.to_string() })?;
+        let doc = docs
+            .first()
+            .filter(|d| d.as_hash().is_some())
+            .ok_or_else(|| MapError::Yaml { path: path.clone(), why: "the document is not a mapping of keys".into() })?;
         let field = |field: &'static str, why: String| MapError::Field { path: path.clone(), field, why };
         let number = |key: &'static str| -> Result<Option<f64>, MapError> {
             let v = &doc[key];
             if v.is_badvalue() {
                 return Ok(None);
             }
-            let x = v.as_f64().or_else(|| v.as_i64().map(|i| i as f64)).ok_or_else(|| field(key, format!("{v:?} is not a number")))?;
+            let x = v
+                .as_f64()
+                .or_else(|| v.as_i64().map(|i| i as f64))
+                .ok_or_else(|| field(key, format!("{v:?} is not a number")))?;
             if !x.is_finite() {
                 return Err(field(key, format!("{x} is not finite")));
             }
@@ -141,7 +145,10 @@ impl OccupancyMap {
             return Err(field("origin", "must be three numbers [x, y, yaw]".into()));
         }
         if origin[2].abs() > 1e-9 {
-            return Err(field("origin", format!("yaw {}: rotated maps are not supported (map_server ignores yaw too)", origin[2])));
+            return Err(field(
+                "origin",
+                format!("yaw {}: rotated maps are not supported (map_server ignores yaw too)", origin[2]),
+            ));
         }
         let occupied_thresh = number("occupied_thresh")?.unwrap_or(0.65);
         let free_thresh = number("free_thresh")?.unwrap_or(0.196);
@@ -246,7 +253,10 @@ impl Pgm {
         };
         let number = |what: &str, pos: &mut usize| -> Result<usize, String> {
             let t = token(pos).ok_or(format!("header ends before its {what}"))?;
-            std::str::from_utf8(t).ok().and_then(|s| s.parse::<usize>().ok()).ok_or(format!("{what} {:?} is not a number", String::from_utf8_lossy(t)))
+            std::str::from_utf8(t)
+                .ok()
+                .and_then(|s| s.parse::<usize>().ok())
+                .ok_or(format!("{what} {:?} is not a number", String::from_utf8_lossy(t)))
         };
         let width = number("width", &mut pos)?;
         let height = number("height", &mut pos)?;
@@ -406,7 +416,11 @@ mod tests {
         let d = dir("read");
         // 3 × 2 plain PGM: top row occupied, free, unknown; bottom row free ×3.
         std::fs::write(d.join("m.pgm"), "P2\n# comment\n3 2\n255\n0 254 205\n254 254 254\n").unwrap();
-        std::fs::write(d.join("m.yaml"), "image: m.pgm\nresolution: 0.5\norigin: [-1.0, 2, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n").unwrap();
+        std::fs::write(
+            d.join("m.yaml"),
+            "image: m.pgm\nresolution: 0.5\norigin: [-1.0, 2, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n",
+        )
+        .unwrap();
         let m = OccupancyMap::load(&d.join("m.yaml")).unwrap();
         assert_eq!((m.width, m.height, m.resolution, m.origin_x, m.origin_y), (3, 2, 0.5, -1.0, 2.0));
         assert_eq!(m.at(-0.9, 2.6), Cell::Occupied); // top-left pixel: row 1 (top), column 0
@@ -471,7 +485,8 @@ mod tests {
     #[test]
     fn a_built_map_holds_the_walls_the_scans_saw_and_clears_between() {
         // A sensor at the origin facing +x sees a wall at x = 3.025 m (a cell's centre line).
-        let mut scan = LaserScan { angle_min: -0.5, angle_increment: 0.01, range_min: 0.05, range_max: 30.0, ..Default::default() };
+        let mut scan =
+            LaserScan { angle_min: -0.5, angle_increment: 0.01, range_min: 0.05, range_max: 30.0, ..Default::default() };
         for k in 0..101 {
             let a = -0.5 + k as f32 * 0.01;
             scan.ranges.push(3.025 / a.cos()).unwrap();

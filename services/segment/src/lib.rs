@@ -13,7 +13,6 @@
 //! Works on reusable buffers: after construction, no allocation per scan.
 #![deny(missing_docs)]
 
-
 mod fit;
 
 pub use fit::{fit_line, LineFit};

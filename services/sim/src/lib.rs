@@ -86,7 +86,8 @@ impl Simulator {
             .vehicles
             .iter()
             .map(|v| {
-                let mut rng = rand::rngs::StdRng::seed_from_u64(scenario.seed ^ (v.id as u64).wrapping_mul(0xA076_1D64_78BD_642F));
+                let mut rng =
+                    rand::rngs::StdRng::seed_from_u64(scenario.seed ^ (v.id as u64).wrapping_mul(0xA076_1D64_78BD_642F));
                 let mut off = |f: Footprint| Footprint {
                     length: f.length + m * rng.random_range(-1.0..=1.0),
                     width: f.width + m * rng.random_range(-1.0..=1.0),
@@ -451,8 +452,11 @@ mod tests {
         for (name, _, _) in BUILTIN_SCENARIOS {
             let sc = Scenario::builtin(name).expect("listed");
             let sim = Simulator::new(sc.clone());
-            let obstacles: Vec<_> =
-                sc.obstacles.iter().map(|o| corners(&Pose2::new(o.center[0], o.center[1], o.theta), o.size[0], o.size[1])).collect();
+            let obstacles: Vec<_> = sc
+                .obstacles
+                .iter()
+                .map(|o| corners(&Pose2::new(o.center[0], o.center[1], o.theta), o.size[0], o.size[1]))
+                .collect();
             let mut states = Vec::new();
             let duration = sc.ego_scans as f64 / sc.sensor.scan_rate_hz;
             let mut t = 0.0;
@@ -467,7 +471,12 @@ mod tests {
                     let inside_hall = a.iter().all(|c| c.0 > 0.0 && c.1 > 0.0 && c.0 < sc.hall.length && c.1 < sc.hall.width);
                     assert!(inside_hall, "{name}: vehicle {} leaves the hall at t = {t:.2}", states[i].id);
                     for (j, b) in bodies.iter().enumerate().filter(|(j, _)| *j != i) {
-                        assert!(!overlap(a, b), "{name}: vehicles {} and {} come too close at t = {t:.2}", states[i].id, states[j].id);
+                        assert!(
+                            !overlap(a, b),
+                            "{name}: vehicles {} and {} come too close at t = {t:.2}",
+                            states[i].id,
+                            states[j].id
+                        );
                     }
                     for (o, b) in sc.obstacles.iter().zip(&obstacles) {
                         assert!(!overlap(a, b), "{name}: vehicle {} comes too close to {} at t = {t:.2}", states[i].id, o.name);
@@ -482,8 +491,13 @@ mod tests {
     fn deviations_change_what_vehicles_are_told_not_what_their_beams_see() {
         let plain = Scenario::livinglab();
         let mut deviating = plain.clone();
-        deviating.deviations =
-            Deviations { pose_sigma_xy: 0.02, pose_sigma_theta: 0.01, outline_mismatch: 0.03, map_offset: [0.1, -0.2], map_rotation: 0.01 };
+        deviating.deviations = Deviations {
+            pose_sigma_xy: 0.02,
+            pose_sigma_theta: 0.01,
+            outline_mismatch: 0.03,
+            map_offset: [0.1, -0.2],
+            map_rotation: 0.01,
+        };
         deviating.obstacles[0].mapped = false;
         // The map: the unmapped obstacle is gone, the rest moved.
         let (a, b) = (plain.static_segments(), deviating.static_segments());
@@ -493,7 +507,8 @@ mod tests {
         assert!((b[0][0] - (c * p[0] - s * p[1] + 0.1)).abs() < 1e-12 && (b[0][1] - (s * p[0] + c * p[1] - 0.2)).abs() < 1e-12);
         // Poses in the headers are off by about σ; the truth is not; outlines stay within ±3 cm.
         let (mut sim_a, mut sim_b) = (Simulator::new(plain.clone()), Simulator::new(deviating));
-        let (mut sa, mut sb, mut ta, mut tb) = (LaserScan::default(), LaserScan::default(), ScanTruth::default(), ScanTruth::default());
+        let (mut sa, mut sb, mut ta, mut tb) =
+            (LaserScan::default(), LaserScan::default(), ScanTruth::default(), ScanTruth::default());
         let mut squared = 0.0;
         for seq in 0..400 {
             sim_a.scan(0, seq, &mut sa, &mut ta);

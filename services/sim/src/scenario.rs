@@ -330,12 +330,15 @@ impl Scenario {
         }
         let d = &self.deviations;
         let finite = [d.map_offset[0], d.map_offset[1], d.map_rotation].iter().all(|v| v.is_finite());
-        if !(d.pose_sigma_xy >= 0.0 && d.pose_sigma_theta >= 0.0 && d.outline_mismatch >= 0.0) || !finite {
+        if !(d.pose_sigma_xy >= 0.0 && d.pose_sigma_theta >= 0.0 && d.outline_mismatch >= 0.0 && finite) {
             return bad("deviations: sigmas and outline_mismatch must be ≥ 0, map_offset and map_rotation numbers".into());
         }
         let smallest = self.footprints.unloaded.length.min(self.footprints.unloaded.width);
         if d.outline_mismatch >= smallest / 2.0 {
-            return bad(format!("deviations.outline_mismatch = {} must be below half the smallest outline side", d.outline_mismatch));
+            return bad(format!(
+                "deviations.outline_mismatch = {} must be below half the smallest outline side",
+                d.outline_mismatch
+            ));
         }
         Ok(())
     }

@@ -246,7 +246,13 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     tracing::info!("static map prior: {} segments", cfg.static_map.len());
     if let Some(file) = &cfg.static_map_file {
         let map = swarm_map::OccupancyMap::load(file)?;
-        tracing::info!("static map prior: {} ({} × {} cells, {} occupied)", file.display(), map.width, map.height, map.occupied());
+        tracing::info!(
+            "static map prior: {} ({} × {} cells, {} occupied)",
+            file.display(),
+            map.width,
+            map.height,
+            map.occupied()
+        );
         fusion.verifier.set_static_grid(Some(&map));
     }
     // An ego frame held for late foreign frames (copied once, buffers reused).

@@ -137,7 +137,6 @@ pub struct MapAligner {
 
 const CELL: f64 = 0.5;
 
-
 impl MapAligner {
     /// An aligner for `segments` `[x0, y0, x1, y1]` (map frame, m; non-finite ones are left out).
     pub fn new(segments: &[[f64; 4]], config: AlignConfig) -> Self {
@@ -223,7 +222,8 @@ impl MapAligner {
         let steps = cfg.iterations.max(1);
         for it in 0..steps {
             // The gate halves each iteration down to its last width (the last one uses it).
-            let gate = if it + 1 == steps { cfg.gate_last } else { (cfg.gate_first / (1u64 << it.min(60)) as f64).max(cfg.gate_last) };
+            let gate =
+                if it + 1 == steps { cfg.gate_last } else { (cfg.gate_first / (1u64 << it.min(60)) as f64).max(cfg.gate_last) };
             let (c, s) = (pose.2.cos(), pose.2.sin());
             // Normal equations of the point terms and the prior (pose − reported).
             let mut h = nalgebra::Matrix3::<f64>::from_diagonal(&nalgebra::Vector3::new(wxy, wxy, wt));
@@ -268,8 +268,11 @@ fn wrap(a: f64) -> f64 {
 mod tests {
     use super::*;
 
+    /// Valid beams as `align` takes them: (range, cos, sin) in the sensor frame.
+    type Beams = Vec<(f64, f64, f64)>;
+
     /// A 10 m × 6 m room with a pillar, scanned from `truth` by a 270° scanner at `mount`.
-    fn room_scan(truth: &Pose2, mount: &Pose2) -> (Vec<[f64; 4]>, Vec<(f64, f64, f64)>) {
+    fn room_scan(truth: &Pose2, mount: &Pose2) -> (Vec<[f64; 4]>, Beams) {
         let mut map = vec![[0.0, 0.0, 10.0, 0.0], [10.0, 0.0, 10.0, 6.0], [10.0, 6.0, 0.0, 6.0], [0.0, 6.0, 0.0, 0.0]];
         map.extend([[6.0, 2.0, 6.5, 2.0], [6.5, 2.0, 6.5, 2.5], [6.5, 2.5, 6.0, 2.5], [6.0, 2.5, 6.0, 2.0]]);
         let sensor = (

@@ -41,7 +41,7 @@ fn steady_state_chain_does_not_allocate() {
     let _one_at_a_time = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let scenario = Scenario::livinglab();
     let (ego, peers) = (scenario.ego, scenario.peers.clone());
-    let map = swarm::map_segments(&scenario.static_segments());
+    let map = scenario.static_segments();
     let mut sim = Simulator::new(scenario);
     // Scans are simulated up front: the simulator is not part of the vehicle's hot path.
     let mut steps: Vec<Vec<Box<LaserScan>>> = Vec::new();
@@ -60,7 +60,7 @@ fn steady_state_chain_does_not_allocate() {
         steps.push(step);
     }
     let mut chain = Chain::new(&ChainConfig::default());
-    chain.verifier.set_static_map(&map); // the static map prior, as `swarm run` and `swarm eval` use it
+    chain.set_map(&map); // the static map prior and the alignment to it, as `swarm run` and `swarm eval` use them
     let mut out = Box::<DetectionSet>::default();
     let mut detections = 0;
     for (k, step) in steps.iter().enumerate() {
@@ -73,6 +73,7 @@ fn steady_state_chain_does_not_allocate() {
         for scan in step {
             chain.add_scan(scan, ego, &ego_pose).unwrap();
         }
+        let ego_pose = chain.frame_pose().expect("the ego scan was added"); // aligned to the map
         chain.detect(&ego_pose, step.len(), &mut out);
         chain.verifier.remember(&ego_pose, &out); // the track prior, as the detect stage does
         detections += out.detections.len();

@@ -117,7 +117,9 @@ impl ScanTransformer {
     /// frame passes this as the ego pose.
     pub fn vehicle_pose(&mut self, scan: &LaserScan) -> Pose2 {
         let h = &scan.header;
-        let Some(aligner) = self.aligner.as_mut() else { return h.vehicle_pose };
+        if self.aligner.is_none() {
+            return h.vehicle_pose;
+        }
         let key = (h.vehicle_id, h.sensor_id, h.sequence, h.stamp.ns);
         if let Some((k, a)) = self.last {
             if k == key {
@@ -128,16 +130,15 @@ impl ScanTransformer {
             return h.vehicle_pose; // transform refuses it
         }
         let ranges = scan.ranges.as_slice();
+        self.prepare_table(scan.angle_min, scan.angle_increment, ranges.len());
         let (min, max) = (scan.range_min, scan.range_max);
-        let a0 = scan.angle_min as f64;
-        let inc = scan.angle_increment as f64;
-        // Directions by rotation (a few ulps off at the last beam), not a sine per beam.
-        let (mut dir, step) = ((a0.cos(), a0.sin()), (inc.cos(), inc.sin()));
-        let beams = ranges.iter().filter_map(move |&r| {
-            let d = dir;
-            dir = (d.0 * step.0 - d.1 * step.1, d.1 * step.0 + d.0 * step.1);
-            (r.is_finite() && r > 0.0 && r >= min && r <= max).then_some((r as f64, d.0, d.1))
-        });
+        let mut skipped = InvalidBeams::default(); // transform counts them
+        let beams = ranges
+            .iter()
+            .zip(self.table.iter())
+            .filter(|&(&r, _)| check_range(r, min, max, &mut skipped))
+            .map(|(&r, &(c, s))| (r as f64, c, s));
+        let Some(aligner) = self.aligner.as_mut() else { return h.vehicle_pose };
         let a = aligner.align(&h.vehicle_pose, &h.sensor_mount, beams);
         self.last = Some((key, a));
         a.pose

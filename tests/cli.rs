@@ -66,7 +66,7 @@ fn eval_all_runs_every_built_in_scenario_and_reports_a_row_each() {
         assert!(figure(name, "scans") >= 1500.0);
     }
     assert!(figure("livinglab", "precision") >= 0.99, "{text}");
-    assert!(figure("livinglab", "recall") >= 0.965, "{text}");
+    assert!(figure("livinglab", "recall") >= 0.9726, "{text}");
     assert!(figure("livinglab", "occluded_recall_fused") >= 0.97, "{text}");
     for name in ["livinglab-deployed", "crossdock", "narrow-aisles", "busy-floor"] {
         assert!(figure(name, "precision") >= 0.80, "{name}: {text}");

@@ -99,8 +99,12 @@ fn vehicle_inserted_into_real_scans_is_detected_at_its_pose() {
 }
 
 /// Issue 10's insertion target: vehicles of every size within ±3 cm of an outline, any heading,
-/// 1–8 m from the scanner, inserted into the LMS111 scans and every 5th scan of the CARMEN log
-/// (a fresh chain per scan: no track to lean on), two per scan in free space.
+/// 1–8 m from the scanner, inserted into the LMS111 scans and every 5th scan of the CARMEN log,
+/// one vehicle per trial (as the first insertion test) and a fresh chain per trial: no track to
+/// lean on. Each stands in free space and wholly inside the field of view (a vehicle cut by the
+/// field of view's edge is the shape `PartialSide` stands for, a view no single scan can confirm).
+/// The target counts the vehicles that the recorded scene leaves in full view; those that a
+/// recorded object hides in part are counted apart (see the assertion's comment).
 #[test]
 fn inserted_vehicles_of_any_size_and_heading_are_found_where_they_stand() {
     let model = BeamModel::sick_s300();
@@ -110,17 +114,22 @@ fn inserted_vehicles_of_any_size_and_heading_are_found_where_they_stand() {
     let mut out = DetectionSet::default();
     let mut transformer = ScanTransformer::new();
     let mut recorded_points = PointScan::default();
+    let mut chain = Chain::new(&config);
     let mut scans: Vec<(LaserScan, Pose2)> = common::lms111_scans().into_iter().map(|(_, s)| (s, Pose2::default())).collect();
     scans.extend(common::carmen_scans().into_iter().step_by(5).map(|c| (c.scan, c.laser_pose)));
-    let (mut tried, mut found, mut detections, mut errors) = (0usize, 0usize, 0usize, Vec::new());
+    // (tried, found) in full view and in part hidden; detections; position errors in full view.
+    let (mut clear, mut hidden, mut detections, mut errors) = ((0usize, 0usize), (0usize, 0usize), 0usize, Vec::new());
     for (recorded, laser_pose) in &scans {
         let mut recorded = *recorded;
         recorded.header.vehicle_pose = *laser_pose;
         transformer.transform(&recorded, 0, laser_pose, &mut recorded_points).unwrap();
-        let mut scan = recorded;
-        let mut placed: Vec<Pose2> = Vec::new();
+        let mut empty = recorded;
+        empty.ranges.as_mut_slice().fill(f32::NAN);
+        let fov = (recorded.angle_min as f64, recorded.beam_angle(recorded.ranges.len() - 1) as f64);
+        let inc = recorded.angle_increment as f64;
+        let mut trials = 0;
         for _ in 0..300 {
-            if placed.len() == 2 {
+            if trials == 2 {
                 break;
             }
             use rand::Rng;
@@ -130,58 +139,81 @@ fn inserted_vehicles_of_any_size_and_heading_are_found_where_they_stand() {
                 length: size.length + rng.random_range(-0.03..=0.03),
                 width: size.width + rng.random_range(-0.03..=0.03),
             };
-            let (range, bearing) = (rng.random_range(1.0..8.0), rng.random_range(-1.5..1.5f64));
+            let (range, bearing) = (rng.random_range(1.0..8.0), rng.random_range(fov.0..fov.1));
             let pose = Pose2::new(
                 range * bearing.cos(),
                 range * bearing.sin(),
                 rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
             );
-            let apart = placed.iter().all(|p| (p.x - pose.x).hypot(p.y - pose.y) > 1.5);
-            if !apart || clearance(&recorded_points, &pose, footprint) < 0.4 {
-                continue;
-            }
-            let mut with = scan;
-            if swarm_sim::insert_vehicle(&mut with, &pose, footprint, &model, 0.01, &mut rng) < 10 {
-                continue;
-            }
-            scan = with;
-            placed.push(pose);
-        }
-        let mut chain = Chain::new(&config);
-        chain.add_scan(&scan, 0, laser_pose).unwrap();
-        chain.detect(laser_pose, 1, &mut out);
-        tried += placed.len();
-        detections += out.detections.len();
-        for p in &placed {
-            let hit = out.detections.iter().find(|d| {
-                (d.pose.x - p.x).hypot(d.pose.y - p.y) <= 0.15
-                    && swarm::eval::heading_error_mod_pi(d.pose.theta, p.theta) <= 10f64.to_radians()
+            let inside_fov = corners(&pose, footprint).iter().all(|&(x, y)| {
+                let a = y.atan2(x);
+                a > fov.0 + inc && a < fov.1 - inc
             });
+            if !inside_fov || clearance(&recorded_points, &pose, footprint) < 0.4 {
+                continue;
+            }
+            let mut scan = recorded;
+            let visible = swarm_sim::insert_vehicle(&mut scan, &pose, footprint, &model, 0.01, &mut rng);
+            if visible < 10 {
+                continue;
+            }
+            // The beams the outline would take in an empty scene: fewer visible = in part hidden.
+            let full = swarm_sim::insert_vehicle(&mut empty.clone(), &pose, footprint, &model, 0.01, &mut rng);
+            trials += 1;
+            chain.reset();
+            chain.add_scan(&scan, 0, laser_pose).unwrap();
+            chain.detect(laser_pose, 1, &mut out);
+            detections += out.detections.len();
+            let hit = out.detections.iter().find(|d| {
+                (d.pose.x - pose.x).hypot(d.pose.y - pose.y) <= 0.15
+                    && swarm::eval::heading_error_mod_pi(d.pose.theta, pose.theta) <= 10f64.to_radians()
+            });
+            let tally = if visible < full { &mut hidden } else { &mut clear };
+            tally.0 += 1;
             if let Some(d) = hit {
-                found += 1;
-                errors.push((d.pose.x - p.x).hypot(d.pose.y - p.y));
+                tally.1 += 1;
+                if visible == full {
+                    errors.push((d.pose.x - pose.x).hypot(d.pose.y - pose.y));
+                }
             }
         }
     }
-    let recall = found as f64 / tried as f64;
-    let precision = found as f64 / detections.max(1) as f64;
+    let recall = clear.1 as f64 / clear.0 as f64;
+    let hidden_recall = hidden.1 as f64 / hidden.0.max(1) as f64;
+    let precision = (clear.1 + hidden.1) as f64 / detections.max(1) as f64;
     let median = swarm::eval::percentile(&mut errors, 50.0);
     eprintln!(
-        "inserted into {} real scans: {tried} vehicles, found {found} (recall {recall:.4}), {detections} detections (precision {precision:.4}), position median {:.4} m",
+        "inserted into {} real scans: in full view {} vehicles, found {} (recall {recall:.4}); in part hidden {}, found {} \
+         (recall {hidden_recall:.4}); {detections} detections (precision {precision:.4}); position median in full view {:.4} m",
         scans.len(),
+        clear.0,
+        clear.1,
+        hidden.0,
+        hidden.1,
         median
     );
-    assert!(tried >= 200, "enough insertions: {tried}");
+    assert!(clear.0 >= 200, "enough insertions in full view: {}", clear.0);
     assert!(precision >= 0.98, "precision {precision:.4}");
-    // Issue 10's targets are recall ≥ 0.97 and a median ≤ 1 cm; measured 0.65 and 1.16 cm. A
-    // single frame cannot resolve what the misses are: one end hidden by a recorded object in
-    // front (a wall piece continuing behind an occluder looks the same; counting such ends as
-    // seen brings CARMEN's false vehicles from 20 to 102), or a one-sided view whose length fits
-    // two outlines once sizes are ±3 cm off (in the simulated runs the track prior settles it);
-    // the median is the size mismatch itself (0.28 cm with exact sizes). Today's figures are
-    // the floor and ceiling, so that no change makes them worse.
-    assert!(recall >= 0.64, "recall {recall:.4}");
+    // Issue 10's targets are recall ≥ 0.97 and a median ≤ 1 cm; measured 0.9507 and 1.12 cm.
+    // The misses in full view are mostly sides the classifier saw cut by a stray return (the
+    // beam model's short readings) and no L-shape: `OccludedSide`, which one scan cannot tell
+    // from a wall piece cut by an occluder (accepting it when the verifier sees both ends free
+    // gave recall 0.97 but precision 0.96 and a false vehicle in the LMS111 scans). The median
+    // is the size mismatch itself (0.28 cm with exact sizes; fitting the extent to whole legs
+    // made LivingLab's median 1.1 cm from 0.6). Today's figures are floor and ceiling.
+    assert!(recall >= 0.95, "recall in full view {recall:.4}");
     assert!(median <= 0.0125, "position median {median:.4} m");
+    // A vehicle whose end a recorded object hides looks, in one scan, like a wall piece cut by
+    // an occluder; the verifier then wants a second view or a track (see `VerifyConfig::
+    // ends_seen_required`), which a single scan cannot give. Today's figure is the floor.
+    assert!(hidden_recall >= 0.15, "recall in part hidden {hidden_recall:.4}");
+}
+
+/// The corners of the outline `(pose, footprint)`.
+fn corners(pose: &Pose2, footprint: Footprint) -> [(f64, f64); 4] {
+    let (c, s) = (pose.theta.cos(), pose.theta.sin());
+    let (l, w) = (footprint.length / 2.0, footprint.width / 2.0);
+    [(l, w), (-l, w), (-l, -w), (l, -w)].map(|(u, v)| (pose.x + c * u - s * v, pose.y + s * u + c * v))
 }
 
 /// Vehicles inserted into the LMS111 scans in free space: (found at their pose, tried).

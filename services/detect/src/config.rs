@@ -97,6 +97,11 @@ pub struct VerifyConfig {
     /// Ends of the outline: a return on the line of the side continues it only this close to
     /// the corner (m); farther along (a grazing beam), the end is seen past.
     pub end_gap: f64,
+    /// Ends of the outline: a candidate is in full view when its beams stopped in front of it
+    /// (occluded) are at most this share of its support; only then do an L-shape's convex
+    /// corner and one end seen past count as its extent seen (the other end may be hidden by
+    /// what stands beyond it). Chosen on LivingLab, `livinglab-deployed` and the real fixtures.
+    pub occluded_share: f64,
     /// Static map prior: outline points within this of a map segment lie on the map (m).
     pub static_map_tolerance: f64,
     /// Static map prior: a candidate with at least this share of its outline on the map is a
@@ -129,6 +134,7 @@ impl Default for VerifyConfig {
             end_beams: 4,
             end_tolerance: 0.06,
             end_gap: 0.6,
+            occluded_share: 0.25,
             structure_frames: 125,
             static_map_tolerance: 0.05,
             static_map_share: 0.3,
@@ -184,6 +190,7 @@ impl VerifyConfig {
             ("refine_heading", self.refine_heading),
             ("end_tolerance", self.end_tolerance),
             ("end_gap", self.end_gap),
+            ("occluded_share", self.occluded_share),
             ("static_map_tolerance", self.static_map_tolerance),
             ("static_map_share", self.static_map_share),
         ];

@@ -24,8 +24,11 @@ pub struct CandidateScore {
     pub grid: f64,
     /// Bit `s` set when scan `s` supports the candidate.
     pub contributors: u32,
-    /// The supporting scans see past two corners of the outline or more (see [`Verifier::end_seen`]);
-    /// judged (with `side_continues`) only for candidates that reach the end check.
+    /// Beams through the outline stopped in front of it (by an occluder), over all scans.
+    pub occluded: u32,
+    /// The supporting scans see past two corners of the outline or more (see [`Verifier::end_seen`]),
+    /// or past one of an L-shape in full view; judged (with `side_continues`) only for
+    /// candidates that reach the end check.
     pub ends_seen: bool,
     /// Some supporting scan sees the surface go on along a side past its end.
     pub side_continues: bool,
@@ -39,6 +42,14 @@ pub struct CandidateScore {
     pub net: f64,
     /// Accepted as a detection.
     pub verified: bool,
+}
+
+impl CandidateScore {
+    /// In full view: the beams through the outline stopped in front of it are at most `share`
+    /// of its support.
+    pub fn in_full_view(&self, share: f64) -> bool {
+        self.occluded as f64 <= share * self.support
+    }
 }
 
 /// What the beams just past one end of an outline show.
@@ -85,6 +96,7 @@ impl Verifier {
         let band = 3.0 * sigma;
         let (mut support, mut against) = (0.0, 0.0);
         let mut contributors = 0u32;
+        let mut occluded = 0u32;
         let mut edges = [(u16::MAX, 0u16); MAX_CONTRIBUTORS];
         for (s, input) in inputs.iter().enumerate() {
             let p = input.points;
@@ -134,7 +146,7 @@ impl Verifier {
                         if z.is_nan() {
                             against += 1.0; // no return where the outline should reflect
                         } else if z < t_in - band {
-                            // occluded: something in front of the outline
+                            occluded += 1; // something in front of the outline: says nothing
                         } else if z <= t_in + band {
                             // A hit: it supports the outline by its likelihood; it never
                             // speaks against it (that is what beams through or beside do).
@@ -182,6 +194,7 @@ impl Verifier {
             against,
             grid: grid_term,
             contributors,
+            occluded,
             ends_seen: false,
             side_continues: false,
             edges,
@@ -209,7 +222,13 @@ impl Verifier {
                 score.side_continues |= end == End::Continued;
             }
         }
-        score.ends_seen = past_corners.count_ones() >= 2;
+        // An L-shape shows its convex corner itself: in full view (few beams through the outline
+        // stopped in front of it, `occluded_share`), that corner and one end seen past are as
+        // good as two ends seen past — its other end may be hidden by what stands beyond.
+        let l_shape = c.shape == swarm_schemas::CandidateShape::LShape as u8;
+        let past = past_corners.count_ones();
+        let in_full_view = score.in_full_view(self.config.occluded_share);
+        score.ends_seen = past >= 2 || (l_shape && in_full_view && past == 1);
     }
 
     /// What the beams just past one end of the outline show in scan `s`, and which corner (index
@@ -270,10 +289,11 @@ impl Verifier {
                 return (End::Past, k); // the beam runs away from the line: nothing of it can be there
             }
             let t_line = (normal.0 * (a.0 - sx) + normal.1 * (a.1 - sy)) / towards;
-            let off = (z - t_line) * -towards / normal.0.hypot(normal.1); // distance from the line
-                                                                          // How far from the corner, along the line, the return lies: a surface going on starts
-                                                                          // right past the corner; a return far along it (a beam grazing a side seen edge-on)
-                                                                          // only shows that the beam ran along the line and found nothing there.
+            // Distance from the line.
+            let off = (z - t_line) * -towards / normal.0.hypot(normal.1);
+            // How far from the corner the return lies: a surface going on starts right past the
+            // corner; a return far along the line (a beam grazing a side seen edge-on) only shows
+            // that the beam ran along it and found nothing there.
             let (px, py) = (sx + z * d.0, sy + z * d.1);
             let along = (px - a.0).hypot(py - a.1);
             let end = if off > cfg.end_tolerance || (off >= -cfg.end_tolerance && along > cfg.end_gap) {

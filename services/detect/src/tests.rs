@@ -306,3 +306,47 @@ fn a_structure_seen_once_rejects_candidates_on_it_while_remembered() {
     assert_eq!(run(&mut v, &mut out, false), 0, "remembered");
     assert_eq!(run(&mut v, &mut out, false), 1, "forgotten after structure_frames");
 }
+
+/// An L-shape in full view shows its convex corner: with one far end seen free, an object
+/// standing just past the other end (which hides whether that side goes on) does not stop it.
+/// A single side in the same view, or an L-shape that an occluder hides in part, still needs
+/// both ends seen.
+#[test]
+fn an_l_shape_in_full_view_needs_one_free_end_a_single_side_two() {
+    let vehicle = Pose2::new(3.0, 1.0, 0.3);
+    let corners = crate::geometry::Rect::of(&candidate(vehicle.x, vehicle.y, vehicle.theta, false), 0.0).corners();
+    let bearings = corners.map(|(x, y)| y.atan2(x));
+    let extreme = bearings.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    // A 0.2 m box at 1.5 m, its near edge about a beam past the vehicle's last corner.
+    let post = |bearing: f64| Pose2::new(1.5 * bearing.cos(), 1.5 * bearing.sin(), bearing);
+    let beside = {
+        let mut walls = scene();
+        push_box(&mut walls, &post(extreme + (0.1f64 / 1.4).atan() + 0.2f64.to_radians()), 0.2, 0.2, Owner::Static);
+        walls
+    };
+    let in_front = {
+        let mut walls = scene();
+        push_box(&mut walls, &post(extreme - 2f64.to_radians()), 0.2, 0.2, Owner::Static);
+        walls
+    };
+    let run = |walls: &[Wall], shape: CandidateShape| {
+        let scan = s300(Pose2::default(), walls);
+        let mut set = CandidateSet::default();
+        let mut c = candidate(vehicle.x, vehicle.y, vehicle.theta, false);
+        c.shape = shape as u8;
+        set.candidates.push(c).unwrap();
+        let mut v = Verifier::new(VerifyConfig::default());
+        let mut out = DetectionSet::default();
+        let stats = v.verify(&Pose2::default(), &[ScanInput { points: &scan, candidates: &set }], &mut out);
+        (out.detections.len(), stats.ends_unseen, v.scores()[0])
+    };
+    assert_eq!(run(&scene(), CandidateShape::SingleSide).0, 1, "both ends free: verified");
+    let (found, unseen, score) = run(&beside, CandidateShape::LShape);
+    assert_eq!((found, unseen), (1, 0), "an L-shape with an object past one end: {score:?}");
+    assert_eq!(score.occluded, 0);
+    let (found, unseen, _) = run(&beside, CandidateShape::SingleSide);
+    assert_eq!((found, unseen), (0, 1), "a single side with an object past one end");
+    let (found, unseen, score) = run(&in_front, CandidateShape::LShape);
+    assert!(score.occluded > 0, "{score:?}");
+    assert_eq!((found, unseen), (0, 1), "an L-shape hidden in part: {score:?}");
+}

@@ -262,12 +262,23 @@ impl Classifier {
         }
     }
 
-    /// Sides longer than `structure_length` into `out.structures`, the longest kept when more
-    /// are seen than fit.
+    /// Sides longer than `structure_length` into `out.structures` — and the sides meeting one
+    /// of those in a corner of the same segment (a pallet's 0.8 m face beside its 1.2 m one is
+    /// a face of something too large for a vehicle, though no longer than a vehicle's side) —
+    /// the longest kept when more are seen than fit.
     fn structures(&self, lines: &LineScan, out: &mut CandidateSet, stats: &mut ClassifyStats) {
         let length = |l: &LineSegment| (l.end.x - l.start.x).hypot(l.end.y - l.start.y);
-        for side in &self.sides {
-            if norm(sub(side.end, side.start)) <= self.config.structure_length {
+        let long = |side: &Side| norm(sub(side.end, side.start)) > self.config.structure_length;
+        let corner = |a: &Side, b: &Side| {
+            lines.lines[a.last_line].segment == lines.lines[b.first_line].segment
+                && norm(sub(b.start, a.end)) <= self.config.corner_gap
+        };
+        for (k, side) in self.sides.iter().enumerate() {
+            let beside_long = |other: Option<&Side>, before: bool| {
+                other.is_some_and(|o| long(o) && if before { corner(o, side) } else { corner(side, o) })
+            };
+            let before = k.checked_sub(1).and_then(|i| self.sides.get(i));
+            if !long(side) && !beside_long(before, true) && !beside_long(self.sides.get(k + 1), false) {
                 continue;
             }
             let (first, last) = (&lines.lines[side.first_line], &lines.lines[side.last_line]);

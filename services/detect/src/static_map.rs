@@ -132,7 +132,8 @@ impl Verifier {
                 return true;
             }
         }
-        self.share_on_static_map(ego_pose, sensor, c) >= self.config.static_map_share
+        let (share, side_goes_on) = self.share_on_static_map(ego_pose, sensor, c);
+        side_goes_on || share >= self.config.static_map_share
     }
 
     /// Share of the outline of `c` (ego frame at `ego_pose`) within `static_map_tolerance` of
@@ -140,12 +141,17 @@ impl Verifier {
     /// sensor at `sensor` (ego frame) — a map built from scans holds only what was seen, so
     /// the hidden sides cannot lie on it, and what a single-side candidate rests on is its seen
     /// side.
-    fn share_on_static_map(&self, ego_pose: &Pose2, sensor: (f64, f64), c: &VehicleCandidate) -> f64 {
+    ///
+    /// Also whether a whole side lies on a map segment or structure that goes on past one of its
+    /// corners: that side is a piece of a longer face (a pallet's long side, a rack) — a vehicle
+    /// stands free, and its sides end at its corners.
+    fn share_on_static_map(&self, ego_pose: &Pose2, sensor: (f64, f64), c: &VehicleCandidate) -> (f64, bool) {
         let rect = Rect::of(c, 0.0);
         let corners = rect.corners();
         let tol = self.config.static_map_tolerance;
         let (mut on, mut all) = (0usize, 0usize);
         let (mut on_seen, mut seen) = (0usize, 0usize);
+        let mut side_goes_on = false;
         // The segments that can come within `tol` of the outline, by its circumscribed circle;
         // all of them if more are near than the list holds.
         let reach = rect.half_length.hypot(rect.half_width) + tol;
@@ -169,21 +175,29 @@ impl Verifier {
             let (nx, ny) = (b.1 - a.1, -(b.0 - a.0));
             let mid = ((a.0 + b.0) / 2.0, (a.1 + b.1) / 2.0);
             let facing = nx * (sensor.0 - mid.0) + ny * (sensor.1 - mid.1) > 0.0;
-            let steps = (((b.0 - a.0).hypot(b.1 - a.1)) / 0.05).ceil().max(1.0) as usize;
+            let length = (b.0 - a.0).hypot(b.1 - a.1);
+            let steps = (length / 0.05).ceil().max(1.0) as usize;
+            let mut on_side = 0;
             for i in 0..steps {
                 let t = (i as f64 + 0.5) / steps as f64;
                 let (x, y) = (a.0 + t * (b.0 - a.0), a.1 + t * (b.1 - a.1));
                 all += 1;
-                on += on_map(x, y) as usize;
+                let here = on_map(x, y);
+                on += here as usize;
+                on_side += here as usize;
                 if let (true, Some(g)) = (facing, &self.static_grid) {
                     let (mx, my) = to_map(ego_pose, x, y);
                     seen += 1;
                     on_seen += g.near(mx, my) as usize;
                 }
             }
+            // Past each corner, two tolerances out along the side's line.
+            let past = 2.0 * tol / length.max(1e-9);
+            let beyond = |t: f64| on_map(a.0 + t * (b.0 - a.0), a.1 + t * (b.1 - a.1));
+            side_goes_on |= on_side == steps && (beyond(-past) || beyond(1.0 + past));
         }
         let segments = on as f64 / all.max(1) as f64;
         let grid = on_seen as f64 / seen.max(1) as f64;
-        segments.max(grid)
+        (segments.max(grid), side_goes_on)
     }
 }

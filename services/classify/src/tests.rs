@@ -65,16 +65,20 @@ fn walls_are_no_vehicles() {
 
 #[test]
 fn sides_too_long_for_a_vehicle_are_reported_as_structures() {
-    // A pallet (1.2 × 0.8) seen on two faces, a vehicle seen on two: only the pallet's 1.2 m
-    // face is longer than `structure_length`.
+    // A pallet (1.2 × 0.8) seen on two faces, a vehicle seen on two: the pallet's 1.2 m face is
+    // longer than `structure_length`, and its 0.8 m face, meeting it in a corner, belongs to
+    // the same object too large for a vehicle; nothing of the vehicle is a structure.
     let set = candidates(&[(Pose2::new(3.0, -1.0, 0.3), 1.2, 0.8), (Pose2::new(3.0, 1.5, 0.0), 0.8, 0.6)]);
-    assert_eq!(set.structures.len(), 1, "{:?}", set.structures);
-    let l = set.structures[0];
-    let length = (l.end.x - l.start.x).hypot(l.end.y - l.start.y);
-    assert!((length - 1.2).abs() < 0.05, "{length}");
-    // Lines on the far side of the pallet's face: between its corners, on its line.
-    let mid = ((l.start.x + l.end.x) / 2.0, (l.start.y + l.end.y) / 2.0);
-    assert!((mid.0 - 3.0).hypot(mid.1 + 1.0) < 0.45, "{mid:?}");
+    assert_eq!(set.structures.len(), 2, "{:?}", set.structures);
+    let length = |l: &swarm_schemas::LineSegment| (l.end.x - l.start.x).hypot(l.end.y - l.start.y);
+    let mut lengths: Vec<f32> = set.structures.iter().map(length).collect();
+    lengths.sort_by(f32::total_cmp);
+    assert!((lengths[0] - 0.8).abs() < 0.05 && (lengths[1] - 1.2).abs() < 0.05, "{lengths:?}");
+    // Both on the pallet: their midpoints within its circumscribed circle.
+    for l in set.structures.iter() {
+        let mid = ((l.start.x + l.end.x) / 2.0, (l.start.y + l.end.y) / 2.0);
+        assert!((mid.0 - 3.0).hypot(mid.1 + 1.0) < 0.75, "{mid:?}");
+    }
 }
 
 #[test]

@@ -127,6 +127,10 @@ fn the_static_map_rejects_outlines_on_or_inside_it_and_keeps_those_beside_it() {
     assert!(v.on_static_map(&o, (0.0, 0.0), &candidate(0.35, -0.25, 0.0, false)));
     // Overlapping the pillar: something stands inside the body.
     assert!(v.on_static_map(&o, (0.0, 0.0), &candidate(8.2, 0.1, 0.3, false)));
+    // Its short side along the rack's face (the face goes on past both its corners), the rest
+    // in the open: a piece of the face, not a vehicle — though only a quarter of its outline
+    // lies on it.
+    assert!(v.on_static_map(&o, (0.0, 0.0), &candidate(2.0, 0.35, std::f64::consts::FRAC_PI_2, false)));
     // A vehicle parked 10 cm in front of the rack face, and one in the open: kept.
     assert!(!v.on_static_map(&o, (0.0, 0.0), &candidate(2.0, 0.35, 0.0, false)));
     assert!(!v.on_static_map(&o, (0.0, 0.0), &candidate(3.0, 3.0, 1.0, true)));

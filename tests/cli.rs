@@ -97,7 +97,13 @@ fn eval_takes_built_in_scenarios_by_name_and_verifier_settings() {
     assert!(String::from_utf8_lossy(&out.stdout).contains("scenario narrow-aisles: 50 ego scans"));
     let out = swarm().args(["eval", "--scenario", "crossdock", "--print-default-scenario"]).output().unwrap();
     assert!(String::from_utf8_lossy(&out.stdout).contains("mapped = false"));
-    for (bad, says) in [("no_such_key=1", "no_such_key"), ("threshold=2.0", "threshold"), ("end_check", "KEY=VALUE")] {
+    for (bad, says) in [
+        ("no_such_key=1", "no_such_key"),
+        ("threshold=2.0", "threshold"),
+        ("track_across_votes=0", "track_across_votes"),
+        ("occluded_share=-1", "occluded_share"),
+        ("end_check", "KEY=VALUE"),
+    ] {
         let out = swarm().args(["eval", "--scans", "5", "--verify", bad]).output().unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(!out.status.success() && err.contains(says) && !err.contains("panicked"), "{bad}: {err}");

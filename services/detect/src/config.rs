@@ -63,6 +63,11 @@ pub struct VerifyConfig {
     /// Track prior: a track's origin stays at most this many frames back (the motion over ~0.3 s
     /// at 25 Hz beats the pose noise of one frame).
     pub track_origin_frames: u32,
+    /// Track prior: a moving track's detections vote for an outline across its motion (+1) or
+    /// along it (−1), clamped to ± this; above half of it the track drives sideways (an
+    /// omnidirectional vehicle shows it frame after frame, one wrong frame does not turn a
+    /// track). 1–127.
+    pub track_across_votes: u32,
     /// Pose refinement: candidates within this distance (m) …
     pub refine_radius: f64,
     /// … and this heading (rad, mod π) of an accepted one describe the same rectangle and join
@@ -144,6 +149,7 @@ impl Default for VerifyConfig {
             track_motion_heading: 25f64.to_radians(),
             track_still_heading: 15f64.to_radians(),
             track_origin_frames: 8,
+            track_across_votes: 6,
             refine_radius: 0.1,
             refine_heading: 5f64.to_radians(),
         }
@@ -201,6 +207,9 @@ impl VerifyConfig {
         }
         if self.track_origin_frames == 0 {
             return Err("track_origin_frames = 0: must be ≥ 1".into());
+        }
+        if !(1..=127).contains(&self.track_across_votes) {
+            return Err(format!("track_across_votes = {}: must lie in 1…127", self.track_across_votes));
         }
         if self.ring_outer < self.ring_inner {
             return Err(format!("ring_outer = {} is inside ring_inner = {}", self.ring_outer, self.ring_inner));

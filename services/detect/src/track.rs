@@ -19,13 +19,10 @@ pub(crate) struct Track {
     oy: f64,
     age: u32,
     /// Votes of the moving track's detections for an outline across its motion (+1) or along
-    /// it (−1), clamped to ±`ACROSS_VOTES`: an omnidirectional vehicle driving sideways shows
-    /// it frame after frame, one wrong frame does not turn a track.
-    across: i8,
+    /// it (−1), clamped to ±`track_across_votes`: an omnidirectional vehicle driving sideways
+    /// shows it frame after frame, one wrong frame does not turn a track.
+    across: i32,
 }
-
-/// Bound of [`Track::across`]; above half of it a track moves sideways.
-const ACROSS_VOTES: i8 = 6;
 
 /// Whether candidate `c` (ego frame at `ego_pose`) continues a vehicle of the previous frame:
 /// centre within `track_radius`, and — once the track has moved `track_moving_after` — a heading
@@ -41,7 +38,7 @@ pub(crate) fn seen_before(cfg: &VerifyConfig, previous: &[Track], ego_pose: &Pos
         let matches = if mx.hypot(my) > cfg.track_moving_after {
             // Moving: the outline must lie along the motion (across it for a track seen driving
             // sideways), whichever size it was given.
-            let sideways = if t.across > ACROSS_VOTES / 2 { std::f64::consts::FRAC_PI_2 } else { 0.0 };
+            let sideways = if t.across > cfg.track_across_votes as i32 / 2 { std::f64::consts::FRAC_PI_2 } else { 0.0 };
             mod_pi(theta - my.atan2(mx) - sideways) <= cfg.track_motion_heading
         } else {
             t.loaded == c.loaded && mod_pi(theta - t.theta) <= cfg.track_still_heading
@@ -57,6 +54,7 @@ impl Verifier {
         std::mem::swap(&mut self.previous, &mut self.older);
         self.previous.clear();
         let (radius, frames) = (self.config.track_radius, self.config.track_origin_frames);
+        let votes = self.config.track_across_votes as i32;
         for d in out.detections.iter().take(self.previous.capacity()) {
             let (x, y) = to_map(ego_pose, d.pose.x, d.pose.y);
             let before = self
@@ -75,8 +73,7 @@ impl Verifier {
             let (mx, my) = (x - ox, y - oy);
             if mx.hypot(my) > self.config.track_moving_after {
                 let off = wrap(2.0 * (theta - my.atan2(mx))).abs() / 2.0; // mod π, in [0, π/2]
-                across =
-                    if off > std::f64::consts::FRAC_PI_4 { across + 1 } else { across - 1 }.clamp(-ACROSS_VOTES, ACROSS_VOTES);
+                across = if off > std::f64::consts::FRAC_PI_4 { across + 1 } else { across - 1 }.clamp(-votes, votes);
             }
             self.previous.push(Track { x, y, theta, loaded: d.loaded, ox, oy, age, across });
         }

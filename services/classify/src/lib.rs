@@ -269,16 +269,17 @@ impl Classifier {
     fn structures(&self, lines: &LineScan, out: &mut CandidateSet, stats: &mut ClassifyStats) {
         let length = |l: &LineSegment| (l.end.x - l.start.x).hypot(l.end.y - l.start.y);
         let long = |side: &Side| norm(sub(side.end, side.start)) > self.config.structure_length;
+        // Consecutive sides `a` → `b` meeting in a corner of one segment.
         let corner = |a: &Side, b: &Side| {
             lines.lines[a.last_line].segment == lines.lines[b.first_line].segment
                 && norm(sub(b.start, a.end)) <= self.config.corner_gap
         };
         for (k, side) in self.sides.iter().enumerate() {
-            let beside_long = |other: Option<&Side>, before: bool| {
-                other.is_some_and(|o| long(o) && if before { corner(o, side) } else { corner(side, o) })
-            };
-            let before = k.checked_sub(1).and_then(|i| self.sides.get(i));
-            if !long(side) && !beside_long(before, true) && !beside_long(self.sides.get(k + 1), false) {
+            let before = k.checked_sub(1).map(|i| &self.sides[i]);
+            let after = self.sides.get(k + 1);
+            let beside_long =
+                before.is_some_and(|b| long(b) && corner(b, side)) || after.is_some_and(|a| long(a) && corner(side, a));
+            if !long(side) && !beside_long {
                 continue;
             }
             let (first, last) = (&lines.lines[side.first_line], &lines.lines[side.last_line]);

@@ -6,16 +6,22 @@ fn swarm() -> Command {
     Command::new(env!("CARGO_BIN_EXE_swarm"))
 }
 
+/// Runs `swarm eval ARGS --json FILE` in a directory of its own: (stdout, the JSON report).
+fn eval_json(tag: &str, args: &[&str]) -> (String, serde_json::Value) {
+    let dir = std::env::temp_dir().join(format!("swarm-eval-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let json = dir.join("report.json");
+    let out = swarm().arg("eval").args(args).arg("--json").arg(&json).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    std::fs::remove_dir_all(&dir).ok();
+    (String::from_utf8(out.stdout).unwrap(), report)
+}
+
 #[test]
 fn eval_prints_the_figures_and_writes_every_documented_json_key() {
-    let dir = std::env::temp_dir().join(format!("swarm-eval-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let json = dir.join("eval.json");
-    let out = swarm().args(["eval", "--scans", "400", "--json"]).arg(&json).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let text = String::from_utf8(out.stdout).unwrap();
+    let (text, report) = eval_json("first", &["--scans", "400"]);
     assert!(text.contains("candidate recall") && text.contains("precision"), "{text}");
-    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     for key in [
         "candidate_recall",
         "precision",
@@ -38,7 +44,6 @@ fn eval_prints_the_figures_and_writes_every_documented_json_key() {
     assert!(report["precision"].as_f64().unwrap() > 0.9, "{report}");
     assert!(report["recall"].as_f64().unwrap() > 0.85, "{report}");
     assert!(report["position_error_median_m"].as_f64().unwrap() < 0.02, "{report}");
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// `swarm eval --all`: a row per built-in scenario, full runs. LivingLab's figures are issue
@@ -46,13 +51,7 @@ fn eval_prints_the_figures_and_writes_every_documented_json_key() {
 /// today's, so that no change makes them worse unnoticed (their targets are in the README).
 #[test]
 fn eval_all_runs_every_built_in_scenario_and_reports_a_row_each() {
-    let dir = std::env::temp_dir().join(format!("swarm-eval-all-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let json = dir.join("all.json");
-    let out = swarm().args(["eval", "--all", "--json"]).arg(&json).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let text = String::from_utf8(out.stdout).unwrap();
-    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let (text, report) = eval_json("all", &["--all"]);
     let figure = |name: &str, key: &str| report[name][key].as_f64().unwrap_or_else(|| panic!("{name}.{key}: {report}"));
     for (name, role) in [
         ("livinglab", "development"),
@@ -74,19 +73,12 @@ fn eval_all_runs_every_built_in_scenario_and_reports_a_row_each() {
         assert!(figure(name, "occluded_recall_fused") >= 0.85, "{name}: {text}");
         assert!(figure(name, "position_error_median_m") <= 0.02, "{name}: {text}");
     }
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
 fn eval_without_the_map_prior_keeps_livinglab_precise() {
-    let dir = std::env::temp_dir().join(format!("swarm-eval-nomap-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let json = dir.join("nomap.json");
-    let out = swarm().args(["eval", "--no-static-map", "--json"]).arg(&json).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let (_, report) = eval_json("nomap", &["--no-static-map"]);
     assert!(report["precision"].as_f64().unwrap() >= 0.98, "{report}");
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]

@@ -69,6 +69,10 @@ pub struct ErrorStats {
     pub three_sigma_ms: f64,
     /// Median |error|.
     pub median_ms: f64,
+    /// Median of the signed error (estimate − truth): the estimator's bias. Two profiles whose
+    /// exchanges differ only by a constant one-way shift show the same bias difference for every
+    /// estimator (see the `asym-mirror` profile).
+    pub bias_ms: f64,
     /// Share of samples whose true error lies within the published error bound.
     pub bound_coverage: f64,
 }
@@ -88,6 +92,7 @@ impl ErrorStats {
                 std_ms: f64::NAN,
                 three_sigma_ms: f64::NAN,
                 median_ms: f64::NAN,
+                bias_ms: f64::NAN,
                 bound_coverage: 0.0,
             };
         }
@@ -95,14 +100,24 @@ impl ErrorStats {
         let n = ms.len() as f64;
         let mean = ms.iter().sum::<f64>() / n;
         let std = (ms.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt();
-        let median = if ms.len() % 2 == 1 { ms[ms.len() / 2] } else { (ms[ms.len() / 2 - 1] + ms[ms.len() / 2]) / 2.0 };
+        let median_of = |sorted: &[f64]| {
+            let n = sorted.len();
+            if n % 2 == 1 {
+                sorted[n / 2]
+            } else {
+                (sorted[n / 2 - 1] + sorted[n / 2]) / 2.0
+            }
+        };
+        let mut signed: Vec<f64> = errors.iter().map(|(e, _)| *e as f64 / 1e6).collect();
+        signed.sort_by(f64::total_cmp);
         Self {
             max_ms: ms[ms.len() - 1],
             min_ms: ms[0],
             mean_ms: mean,
             std_ms: std,
             three_sigma_ms: 3.0 * std,
-            median_ms: median,
+            median_ms: median_of(&ms),
+            bias_ms: median_of(&signed),
             bound_coverage: errors.iter().filter(|(_, ok)| *ok).count() as f64 / n,
         }
     }
@@ -291,15 +306,15 @@ pub fn render(name: &str, r: &ProfileReport, opts: &ClockEvalOptions) -> String 
         opts.samples, opts.warmup, opts.poll_interval, opts.offset_ms, opts.drift_ppm, r.sent, r.accepted, r.lost, r.dropped
     );
     s += &format!(
-        "  {:<10} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}\n",
-        "|error| ms", "max", "min", "mean", "std", "3σ", "median", "in bound"
+        "  {:<10} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}\n",
+        "|error| ms", "max", "min", "mean", "std", "3σ", "median", "bias", "in bound"
     );
     // chronyd has no published bound here: its "in bound" column reads 1.
     for f in FILTERS.iter().copied().chain(r.filters.contains_key("chrony").then_some("chrony")) {
         let e = &r.filters[f];
         s += &format!(
-            "  {:<10} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3}\n",
-            f, e.max_ms, e.min_ms, e.mean_ms, e.std_ms, e.three_sigma_ms, e.median_ms, e.bound_coverage
+            "  {:<10} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3}\n",
+            f, e.max_ms, e.min_ms, e.mean_ms, e.std_ms, e.three_sigma_ms, e.median_ms, e.bias_ms, e.bound_coverage
         );
     }
     s
@@ -312,7 +327,7 @@ mod tests {
     #[test]
     fn statistics_of_absolute_errors() {
         let s = ErrorStats::of(&[(-3_000_000, true), (1_000_000, true), (2_000_000, false)]);
-        assert_eq!((s.max_ms, s.min_ms, s.median_ms), (3.0, 1.0, 2.0));
+        assert_eq!((s.max_ms, s.min_ms, s.median_ms, s.bias_ms), (3.0, 1.0, 2.0, 1.0));
         assert!((s.mean_ms - 2.0).abs() < 1e-12 && (s.three_sigma_ms - 3.0 * s.std_ms).abs() < 1e-12);
         assert!((s.std_ms - (2.0f64 / 3.0).sqrt()).abs() < 1e-12);
         assert!((s.bound_coverage - 2.0 / 3.0).abs() < 1e-12);

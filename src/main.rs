@@ -285,7 +285,7 @@ enum Command {
     /// Measure clock synchronisation: a master and a client with a simulated vehicle clock
     /// (known offset and drift) through the link emulator; prints |error| statistics per filter.
     ClockEval {
-        /// ideal, normal-5-3, busy-wlan or asym-bursty; repeat for several; default: all.
+        /// ideal, normal-5-3, busy-wlan, asym-bursty or asym-mirror; repeat for several; default: all.
         #[arg(long)]
         profile: Vec<String>,
         /// Write `{profile: {filter: {max_ms, …, bound_coverage}}}` to this file.

@@ -79,6 +79,38 @@ fn normal_5_3_max_error_within_1_ms() {
     assert!(stat(&r, "normal-5-3", "min-delay", "bound_coverage") >= 0.99);
 }
 
+/// Issue 9's clock target, side by side with a real chronyd (`-x`) through the same emulator in
+/// one run: on `busy-wlan` and on `asym-mirror` (up and down with different floors and burst rates)
+/// our max and median |error| are at most chrony's. On `asym-bursty` chrony is closer — and the
+/// test shows why that cannot be had on both: the two profiles differ only by which direction has
+/// the 1.5 ms higher floor, which a two-way exchange sees as a clock offset, so every estimator's
+/// bias differs by 1.5 ms between them. Ours sits at the floor's own bias (±0.75 ms) on both;
+/// chrony's correction to the minimum delay moves both by the quieter direction's jitter (≈ −0.3
+/// ms): closer on one, farther on the other.
+#[test]
+fn beside_chrony_no_worse_on_busy_wlan_and_asym_mirror_and_no_estimator_tells_the_mirror_apart() {
+    if chronyd().is_none() {
+        return;
+    }
+    let profiles = ["busy-wlan", "asym-bursty", "asym-mirror"];
+    let args: Vec<&str> = profiles.iter().flat_map(|p| ["--profile", p]).chain(["--chrony", "--seed", "13"]).collect();
+    let r = clock_eval(&args, "beside-chrony");
+    for profile in ["busy-wlan", "asym-mirror"] {
+        for key in ["max_ms", "median_ms"] {
+            let (ours, chrony) = (stat(&r, profile, "min-delay", key), stat(&r, profile, "chrony", key));
+            assert!(ours <= chrony, "{profile} {key}: ours {ours:.3} ms, chrony {chrony:.3} ms");
+        }
+    }
+    for filter in ["min-delay", "chrony"] {
+        let shift = stat(&r, "asym-bursty", filter, "bias_ms") - stat(&r, "asym-mirror", filter, "bias_ms");
+        assert!((shift - 1.5).abs() < 0.25, "{filter}: bias asym-bursty − asym-mirror {shift:.3} ms, the floors' 1.5 ms");
+    }
+    // Ours reaches the two-way floor: half the floors' difference plus the emulator's own wake-up
+    // asymmetry (~0.05 ms, see `ideal`), no uplink queueing left in it.
+    let floor_bias = stat(&r, "asym-bursty", "min-delay", "bias_ms");
+    assert!((0.7..0.95).contains(&floor_bias), "min-delay bias on asym-bursty {floor_bias:.3} ms, floor 0.75 ms");
+}
+
 fn client_to(server: SocketAddr, local_clock: SoftClock) -> ClientLoop {
     ClientLoop::new(ClientConfig {
         server,

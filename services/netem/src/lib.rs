@@ -140,12 +140,13 @@ impl Link {
 
 impl Profile {
     /// Names of the built-in profiles.
-    pub const NAMES: [&'static str; 4] = ["ideal", "normal-5-3", "busy-wlan", "asym-bursty"];
+    pub const NAMES: [&'static str; 5] = ["ideal", "normal-5-3", "busy-wlan", "asym-bursty", "asym-mirror"];
 
     /// A built-in profile: `ideal` (no added delay), `normal-5-3` (netem-like 5 ± 3 ms each
     /// way) or `busy-wlan` (asymmetric and bursty: up 1 ms + exp 4 ms + 5 % bursts ≤ 20 ms, down
     /// 1 ms + exp 1 ms + 2 % bursts ≤ 10 ms; 1 % loss each way) or `asym-bursty` (up 2 ms + exp
-    /// 3 ms + 10 % bursts ≤ 15 ms, down 0.5 ms + exp 0.5 ms + 2 % bursts ≤ 4 ms; 1 % loss).
+    /// 3 ms + 10 % bursts ≤ 15 ms, down 0.5 ms + exp 0.5 ms + 2 % bursts ≤ 4 ms; 1 % loss) or
+    /// `asym-mirror` (the same with the floors swapped: up 0.5 ms, down 2 ms).
     pub fn named(name: &str) -> Option<Self> {
         let normal = Link { delay: Delay::Normal { mean_ms: 5.0, std_ms: 3.0 }, loss: 0.0, in_order: false };
         let bursty = |base_ms, exp_mean_ms, burst_probability, burst_max_ms| Link {
@@ -160,6 +161,10 @@ impl Profile {
             // Asymmetric floors and burst rates: a loaded uplink (2 ms floor, 10 % bursts ≤ 15 ms)
             // against a light downlink (0.5 ms floor, 2 % bursts ≤ 4 ms).
             "asym-bursty" => Some(Self { up: bursty(2.0, 3.0, 0.10, 15.0), down: bursty(0.5, 0.5, 0.02, 4.0) }),
+            // The floors swapped, all else equal. Both directions' draws are the same as
+            // asym-bursty's, each shifted by a constant: to any two-way exchange the two profiles
+            // look identical except for a 1.5 ms clock offset — which no estimator can see.
+            "asym-mirror" => Some(Self { up: bursty(0.5, 3.0, 0.10, 15.0), down: bursty(2.0, 0.5, 0.02, 4.0) }),
             _ => None,
         }
     }

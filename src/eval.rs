@@ -447,7 +447,8 @@ impl Tally {
     }
 }
 
-/// `SWARM_EVAL_DUMP=k`: everything the chain made of ego scan k, on stderr.
+/// `SWARM_EVAL_DUMP=k`: everything the chain made of ego scan k, on stderr (the verifier's scores
+/// of every scan's candidates follow it).
 fn dump_scan(truths: &[Truth], ego: &Slot) {
     for tr in truths {
         eprintln!("{}", tr.describe());
@@ -653,6 +654,24 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         let ego_slot = &chain.slots()[0];
         if dump == Some(k) {
             dump_scan(&truths, ego_slot);
+            for sc in fused_scores.iter() {
+                let c = &chain.slots()[sc.scan].candidates.candidates[sc.candidate];
+                eprintln!(
+                    "score scan {} ({:.3},{:.3},{:.1}°) loaded {} shape {} identity {:.2} support {:.1} against {} net {:.1} track {} verified {}",
+                    sc.scan,
+                    c.pose.x,
+                    c.pose.y,
+                    c.pose.theta.to_degrees(),
+                    c.loaded,
+                    c.shape,
+                    sc.identity,
+                    sc.support,
+                    sc.against,
+                    sc.net,
+                    sc.continues_track,
+                    sc.verified
+                );
+            }
         }
         tally.candidates(k, ego_slot, &truths, options, debug);
         tally.identities(&fused_scores, ego_slot, &truths, options);

@@ -107,6 +107,7 @@ fn vehicle_inserted_into_real_scans_is_detected_at_its_pose() {
 /// recorded object hides in part are counted apart (see the assertion's comment).
 #[test]
 fn inserted_vehicles_of_any_size_and_heading_are_found_where_they_stand() {
+    let verbose = std::env::var_os("SWARM_VERBOSE").is_some();
     let model = BeamModel::sick_s300();
     let nominal = [Footprint { length: 0.70, width: 0.50 }, Footprint { length: 0.80, width: 0.60 }];
     let mut rng = rand::rngs::StdRng::seed_from_u64(10);
@@ -168,6 +169,32 @@ fn inserted_vehicles_of_any_size_and_heading_are_found_where_they_stand() {
                 (d.pose.x - pose.x).hypot(d.pose.y - pose.y) <= 0.15
                     && swarm::eval::heading_error_mod_pi(d.pose.theta, pose.theta) <= 10f64.to_radians()
             });
+            if verbose {
+                for d in out.detections.iter().filter(|d| !hit.is_some_and(|h| std::ptr::eq(*d, h))) {
+                    eprintln!(
+                        "false: ({:.3},{:.3},{:.1}°) loaded {} for {:.2}×{:.2} at ({:.3},{:.3},{:.1}°), {visible} beams",
+                        d.pose.x,
+                        d.pose.y,
+                        d.pose.theta.to_degrees(),
+                        d.loaded,
+                        footprint.length,
+                        footprint.width,
+                        pose.x,
+                        pose.y,
+                        pose.theta.to_degrees()
+                    );
+                }
+                if hit.is_none() && visible == full {
+                    eprintln!(
+                        "missed: {:.2}×{:.2} at ({:.3},{:.3},{:.1}°), {visible} beams",
+                        footprint.length,
+                        footprint.width,
+                        pose.x,
+                        pose.y,
+                        pose.theta.to_degrees()
+                    );
+                }
+            }
             let tally = if visible < full { &mut hidden } else { &mut clear };
             tally.0 += 1;
             if let Some(d) = hit {

@@ -221,15 +221,14 @@ fn inserted_vehicles_of_any_size_and_heading_are_found_where_they_stand() {
     );
     assert!(clear.0 >= 200, "enough insertions in full view: {}", clear.0);
     assert!(precision >= 0.98, "precision {precision:.4}");
-    // Issue 10's targets are recall ≥ 0.97 and a median ≤ 1 cm; measured 0.9507 and 1.12 cm.
-    // The misses in full view are mostly sides the classifier saw cut by a stray return (the
-    // beam model's short readings) and no L-shape: `OccludedSide`, which one scan cannot tell
-    // from a wall piece cut by an occluder (accepting it when the verifier sees both ends free
-    // gave recall 0.97 but precision 0.96 and a false vehicle in the LMS111 scans). The median
-    // is the size mismatch itself (0.28 cm with exact sizes; fitting the extent to whole legs
-    // made LivingLab's median 1.1 cm from 0.6). Today's figures are floor and ceiling.
-    assert!(recall >= 0.95, "recall in full view {recall:.4}");
-    assert!(median <= 0.0125, "position median {median:.4} m");
+    // Issue 10's targets are recall ≥ 0.97 and a median ≤ 1 cm; measured 0.9683 and 1.09 cm
+    // (0.9507 and 1.12 before sides went on through stray returns). The misses left in full
+    // view are outlines two rectangles fit equally (a 0.6 m side is a loaded width and, from
+    // afar, an unloaded length) and sides a recorded object's edge lines up with. The median is
+    // the size mismatch itself (0.28 cm with exact sizes; fitting the extent to whole legs made
+    // LivingLab's median 1.1 cm from 0.6). Today's figures are floor and ceiling.
+    assert!(recall >= 0.965, "recall in full view {recall:.4}");
+    assert!(median <= 0.0115, "position median {median:.4} m");
     // A vehicle whose end a recorded object hides looks, in one scan, like a wall piece cut by
     // an occluder; the verifier then wants a second view or a track (see `VerifyConfig::
     // ends_seen_required`), which a single scan cannot give. Today's figure is the floor.

@@ -146,6 +146,10 @@ struct Side {
     end: V2,
     first_line: usize,
     last_line: usize,
+    /// Indices of its outermost points: the ends of its lines, or past them where the side
+    /// goes on beyond a stray return (see [`Classifier::extend_past_strays`]).
+    first_point: usize,
+    last_point: usize,
     points: usize,
 }
 
@@ -254,11 +258,83 @@ impl Classifier {
                     side.start = project(side.start);
                     side.end = project(b);
                     side.last_line = i;
+                    side.last_point = line.last_point as usize;
                     side.points += line.point_count();
                     continue;
                 }
             }
-            self.sides.push(Side { start: a, end: b, first_line: i, last_line: i, points: line.point_count() });
+            self.sides.push(Side {
+                start: a,
+                end: b,
+                first_line: i,
+                last_line: i,
+                first_point: line.first_point as usize,
+                last_point: line.last_point as usize,
+                points: line.point_count(),
+            });
+        }
+        for k in 0..self.sides.len() {
+            let before = k.checked_sub(1).map_or(0, |i| self.sides[i].last_point + 1);
+            let after = self.sides.get(k + 1).map_or(pts.len(), |s| s.first_point);
+            Self::extend_past_strays(&cfg, pts, &mut self.sides[k], before, after);
+        }
+    }
+
+    /// A side whose end is followed by up to `join_max_beams` stray returns (off its line) and
+    /// then by points on its line's extension goes on through them: the beam model's stray
+    /// readings (and dust) cut a face as they cut it between two lines, but the piece beyond
+    /// may be too short to make a line of its own. Points from `before` to `after` (exclusive)
+    /// are free to take; two on the line at least, so that one noisy point extends nothing.
+    fn extend_past_strays(cfg: &ClassifyConfig, pts: &[swarm_schemas::ScanPoint], side: &mut Side, before: usize, after: usize) {
+        let dir = unit(sub(side.end, side.start));
+        if !(dir.0.is_finite() && dir.1.is_finite()) {
+            return;
+        }
+        let anchor = side.start;
+        let offset = |p: V2| cross(dir, sub(p, anchor)).abs();
+        let along = |p: V2| dot(sub(p, anchor), dir);
+        // Walks from `from` in steps of `step`; returns the last point on the line, if any.
+        let walk = |from: usize, step: isize, limit_along: f64, forward: bool| -> Option<(usize, usize)> {
+            let in_range = |i: isize| i >= before as isize && i < after as isize;
+            let (mut i, mut strays, mut on_line, mut last) = (from as isize + step, 0usize, 0usize, None);
+            let mut beam = pts[from].beam as i64;
+            while in_range(i) {
+                let p = &pts[i as usize];
+                if (p.beam as i64 - beam).abs() != 1 {
+                    break; // beams without return: the face may end there, nothing to bridge
+                }
+                beam = p.beam as i64;
+                let q = v(p.position);
+                let on = offset(q) < cfg.join_offset && (along(q) > limit_along) == forward;
+                if on {
+                    if strays == 0 && on_line == 0 {
+                        return None; // no stray: the line's own end stands
+                    }
+                    on_line += 1;
+                    last = Some(i as usize);
+                } else if on_line == 0 {
+                    strays += 1;
+                    if strays > cfg.join_max_beams as usize {
+                        return None;
+                    }
+                } else {
+                    break;
+                }
+                i += step;
+            }
+            last.filter(|_| on_line >= 2).map(|l| (l, on_line))
+        };
+        let project = |p: V2| add(anchor, scale(dir, along(p)));
+        let (start_along, end_along) = (along(side.start), along(side.end));
+        if let Some((last, n)) = walk(side.last_point, 1, end_along, true) {
+            side.last_point = last;
+            side.end = project(v(pts[last].position));
+            side.points += n;
+        }
+        if let Some((first, n)) = walk(side.first_point, -1, start_along, false) {
+            side.first_point = first;
+            side.start = project(v(pts[first].position));
+            side.points += n;
         }
     }
 
@@ -337,8 +413,7 @@ impl Classifier {
         };
         let (a, b) = (side.start, side.end);
         let measured = norm(sub(b, a));
-        let gap_a = end_spacings(scan, first).0;
-        let gap_b = end_spacings(scan, last).1;
+        let (gap_a, gap_b) = end_spacings(scan, side.first_point, side.last_point);
         let dir = unit(sub(b, a));
         let mut normal = (-dir.1, dir.0);
         let mid = scale(add(a, b), 0.5);
@@ -427,8 +502,8 @@ impl Classifier {
         if !free1 && !free2 {
             return;
         }
-        let spacing1 = end_spacings(scan, l1).0;
-        let spacing2 = end_spacings(scan, &lines.lines[s2.last_line]).1;
+        let spacing1 = end_spacings(scan, s1.first_point, s1.last_point).0;
+        let spacing2 = end_spacings(scan, s2.first_point, s2.last_point).1;
         // Corner: intersection of the two fitted lines.
         let p1 = s1.start;
         let p2 = s2.start;
@@ -542,8 +617,8 @@ impl Classifier {
     fn end_kind(&self, scan: &PointScan, lines: &LineScan, line: &LineSegment, end: End, side: &Side) -> EndKind {
         let pts = scan.points.as_slice();
         let (index, neighbour, end_point, inner) = match end {
-            End::First => (line.first_point as usize, (line.first_point as usize).checked_sub(1), side.start, side.end),
-            End::Last => (line.last_point as usize, Some(line.last_point as usize + 1), side.end, side.start),
+            End::First => (side.first_point, side.first_point.checked_sub(1), side.start, side.end),
+            End::Last => (side.last_point, Some(side.last_point + 1), side.end, side.start),
         };
         let e = &pts[index];
         let Some(q) = neighbour.and_then(|n| pts.get(n)) else {
@@ -551,7 +626,9 @@ impl Classifier {
             let edge = e.beam == 0 || e.beam as u32 + 1 >= scan.beam_count;
             return if edge { EndKind::FieldOfView } else { EndKind::Free };
         };
-        if let Some(seg) = lines.segments.get(line.segment as usize) {
+        // The end point's own segment: the line's, or a later one the side went on into.
+        let segment = lines.segments.iter().find(|s| (s.first_point as usize..=s.last_point as usize).contains(&index));
+        if let Some(seg) = segment.or_else(|| lines.segments.get(line.segment as usize)) {
             let n = neighbour.unwrap_or(usize::MAX);
             if (seg.first_point as usize..=seg.last_point as usize).contains(&n) {
                 // Same segment, so no breakpoint: a corner of the same object (a collinear
@@ -563,7 +640,12 @@ impl Classifier {
                 };
                 let longest = self.config.unloaded.length.max(self.config.loaded.length) + self.config.length_tolerance;
                 return match adjacent {
-                    Some(l) if l.segment == line.segment && l.length() as f64 > longest => EndKind::Continues,
+                    Some(l)
+                        if segment.is_some_and(|s| l.first_point >= s.first_point && l.last_point <= s.last_point)
+                            && l.length() as f64 > longest =>
+                    {
+                        EndKind::Continues
+                    }
                     _ => EndKind::Free,
                 };
             }
@@ -586,11 +668,10 @@ impl Classifier {
     }
 }
 
-/// Spacing between the two outermost points at each end of `line` (m): how far the true side
-/// can extend beyond the measured end points.
-fn end_spacings(scan: &PointScan, line: &LineSegment) -> (f64, f64) {
+/// Spacing between the two outermost points at each end of a side from point `a` to point `b`
+/// (m): how far the true side can extend beyond the measured end points.
+fn end_spacings(scan: &PointScan, a: usize, b: usize) -> (f64, f64) {
     let pts = scan.points.as_slice();
-    let (a, b) = (line.first_point as usize, line.last_point as usize);
     if b <= a || b >= pts.len() {
         return (0.0, 0.0);
     }

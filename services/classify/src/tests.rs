@@ -145,3 +145,29 @@ fn lines_that_do_not_fit_their_points_are_refused_not_trusted() {
         assert_eq!(stats.invalid_input, check_indices(&scan, &bad).is_err());
     }
 }
+
+#[test]
+fn a_stray_return_near_a_corner_does_not_cut_the_side() {
+    // A loaded vehicle shows its 0.6 m width squarely; one beam three from the face's end reads
+    // short (the beam model's stray return, dust). The two points beyond it are too few for a
+    // line of their own, yet they are the face: the side goes on through the stray, ends free
+    // and is a whole single side — not a side cut by an occluder.
+    let truth = Pose2::new(2.0, 0.0, 0.0);
+    let mut scan = scan_of(&[(truth, 0.8, 0.6)]);
+    let face: Vec<usize> = (0..scan.points.len()).filter(|&i| (scan.points[i].position.x - 1.6).abs() < 0.02).collect();
+    assert!(face.len() > 30, "the face is seen: {} points", face.len());
+    let stray = face[face.len() - 3];
+    let p = &mut scan.points.as_mut_slice()[stray];
+    let (c, s) = (p.position.x / p.range, p.position.y / p.range);
+    p.range = 0.5;
+    p.position = swarm_schemas::Point2 { x: 0.5 * c, y: 0.5 * s };
+    let mut lines = LineScan::default();
+    LineExtractor::new(SegmentConfig::default()).extract(&scan, &mut lines);
+    let mut set = CandidateSet::default();
+    Classifier::new(ClassifyConfig::default()).classify(&scan, &lines, &mut set);
+    let whole = set.candidates.iter().filter(|c| c.loaded == 1 && c.shape == CandidateShape::SingleSide as u8).find(|c| {
+        let h = wrap(c.pose.theta - truth.theta).abs();
+        (c.pose.x - truth.x).hypot(c.pose.y - truth.y) < 0.02 && h.min(std::f64::consts::PI - h) < 2f64.to_radians()
+    });
+    assert!(whole.is_some(), "a whole single side at the true pose: {set:?}");
+}

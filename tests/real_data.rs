@@ -221,13 +221,14 @@ fn inserted_vehicles_of_any_size_and_heading_are_found_where_they_stand() {
     );
     assert!(clear.0 >= 200, "enough insertions in full view: {}", clear.0);
     assert!(precision >= 0.98, "precision {precision:.4}");
-    // Issue 10's targets are recall ≥ 0.97 and a median ≤ 1 cm; measured 0.9683 and 1.09 cm
-    // (0.9507 and 1.12 before sides went on through stray returns). The misses left in full
-    // view are outlines two rectangles fit equally (a 0.6 m side is a loaded width and, from
-    // afar, an unloaded length) and sides a recorded object's edge lines up with. The median is
-    // the size mismatch itself (0.28 cm with exact sizes; fitting the extent to whole legs made
-    // LivingLab's median 1.1 cm from 0.6). Today's figures are floor and ceiling.
-    assert!(recall >= 0.965, "recall in full view {recall:.4}");
+    // Issue 10's targets are recall ≥ 0.97 and a median ≤ 1 cm; measured 0.9754 and 1.09 cm
+    // (0.9507 and 1.12 before sides went on through stray returns and legs met across one at
+    // the corner). The misses left in full view are outlines two rectangles fit equally (a 0.6 m
+    // side is a loaded width and, from afar, an unloaded length) and sides a recorded object's
+    // edge lines up with. The median is the size mismatch itself (0.28 cm with exact sizes;
+    // fitting the extent to whole legs made LivingLab's median 1.1 cm from 0.6); its figure is
+    // the ceiling.
+    assert!(recall >= 0.97, "recall in full view {recall:.4}");
     assert!(median <= 0.0115, "position median {median:.4} m");
     // A vehicle whose end a recorded object hides looks, in one scan, like a wall piece cut by
     // an occluder; the verifier then wants a second view or a track (see `VerifyConfig::

@@ -211,7 +211,7 @@ impl Classifier {
             self.single_side(points, lines, sensor, &side, out, &mut stats);
             if let Some(next) = self.sides.get(i + 1) {
                 let (a, b) = (&lines.lines[side.last_line], &lines.lines[next.first_line]);
-                if a.segment == b.segment {
+                if a.segment == b.segment || self.strays_between(points, &side, next) {
                     self.l_shape(points, lines, sensor, &side, next, out, &mut stats);
                 }
             }
@@ -278,6 +278,15 @@ impl Classifier {
             let after = self.sides.get(k + 1).map_or(pts.len(), |s| s.first_point);
             Self::extend_past_strays(&cfg, pts, &mut self.sides[k], before, after);
         }
+    }
+
+    /// Whether sides `a` and `b` are separated by 1 to `join_max_beams` stray returns and no
+    /// missing beam: a stray at a corner breaks the segment but not the object, as along a side.
+    fn strays_between(&self, scan: &PointScan, a: &Side, b: &Side) -> bool {
+        let pts = scan.points.as_slice();
+        let between = b.first_point.saturating_sub(a.last_point + 1);
+        let beams = pts[b.first_point].beam.saturating_sub(pts[a.last_point].beam) as usize;
+        (1..=self.config.join_max_beams as usize).contains(&between) && beams == between + 1
     }
 
     /// A side whose end is followed by up to `join_max_beams` stray returns (off its line) and

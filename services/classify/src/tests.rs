@@ -171,3 +171,36 @@ fn a_stray_return_near_a_corner_does_not_cut_the_side() {
     });
     assert!(whole.is_some(), "a whole single side at the true pose: {set:?}");
 }
+
+#[test]
+fn a_stray_return_at_the_corner_does_not_break_the_l_shape() {
+    // The beam that would hit an unloaded vehicle's corner reads short: the segment breaks
+    // there, but the two legs still meet in the corner of one object.
+    let truth = Pose2::new(2.5, 0.3, 0.9);
+    let mut scan = scan_of(&[(truth, 0.7, 0.5)]);
+    let (c, s) = (truth.theta.cos(), truth.theta.sin());
+    let corner = [(0.35, 0.25), (0.35, -0.25), (-0.35, 0.25), (-0.35, -0.25)]
+        .map(|(u, v)| (truth.x + c * u - s * v, truth.y + s * u + c * v))
+        .into_iter()
+        .min_by(|a, b| a.0.hypot(a.1).total_cmp(&b.0.hypot(b.1)))
+        .unwrap();
+    let at_corner = (0..scan.points.len())
+        .min_by(|&i, &j| {
+            let d = |k: usize| (scan.points[k].position.x as f64 - corner.0).hypot(scan.points[k].position.y as f64 - corner.1);
+            d(i).total_cmp(&d(j))
+        })
+        .unwrap();
+    let p = &mut scan.points.as_mut_slice()[at_corner];
+    let (dx, dy) = (p.position.x / p.range, p.position.y / p.range);
+    p.range = 1.0;
+    p.position = swarm_schemas::Point2 { x: dx, y: dy };
+    let mut lines = LineScan::default();
+    LineExtractor::new(SegmentConfig::default()).extract(&scan, &mut lines);
+    let mut set = CandidateSet::default();
+    Classifier::new(ClassifyConfig::default()).classify(&scan, &lines, &mut set);
+    let l_shape = set.candidates.iter().filter(|c| c.loaded == 0 && c.shape == CandidateShape::LShape as u8).find(|c| {
+        let h = wrap(c.pose.theta - truth.theta).abs();
+        (c.pose.x - truth.x).hypot(c.pose.y - truth.y) < 0.02 && h.min(std::f64::consts::PI - h) < 1f64.to_radians()
+    });
+    assert!(l_shape.is_some(), "an L-shape at the true pose: {set:?}");
+}

@@ -221,15 +221,15 @@ fn inserted_vehicles_of_any_size_and_heading_are_found_where_they_stand() {
     );
     assert!(clear.0 >= 200, "enough insertions in full view: {}", clear.0);
     assert!(precision >= 0.98, "precision {precision:.4}");
-    // Issue 10's targets are recall ≥ 0.97 and a median ≤ 1 cm; measured 0.9754 and 1.09 cm
-    // (0.9507 and 1.12 before sides went on through stray returns and legs met across one at
-    // the corner). The misses left in full view are outlines two rectangles fit equally (a 0.6 m
-    // side is a loaded width and, from afar, an unloaded length) and sides a recorded object's
-    // edge lines up with. The median is the size mismatch itself (0.28 cm with exact sizes;
-    // fitting the extent to whole legs made LivingLab's median 1.1 cm from 0.6); its figure is
-    // the ceiling.
+    // Issue 10's targets are recall ≥ 0.97 and a median ≤ 1 cm; measured 0.9754 and 0.89 cm
+    // (0.9507 and 1.12 before sides went on through stray returns, legs met across one at the
+    // corner and the extent of legs seen whole was weighed against the outline). The misses
+    // left in full view are outlines two rectangles fit equally (a 0.6 m side is a loaded
+    // width and, from afar, an unloaded length) and sides a recorded object's edge lines up
+    // with. The median comes from the size mismatch (0.28 cm with exact sizes, 1.09 cm with
+    // the outline's size alone).
     assert!(recall >= 0.97, "recall in full view {recall:.4}");
-    assert!(median <= 0.0115, "position median {median:.4} m");
+    assert!(median <= 0.010, "position median {median:.4} m");
     // A vehicle whose end a recorded object hides looks, in one scan, like a wall piece cut by
     // an occluder; the verifier then wants a second view or a track (see `VerifyConfig::
     // ends_seen_required`), which a single scan cannot give. Today's figure is the floor.

@@ -306,6 +306,7 @@ impl VehicleConfig {
         }
         crate::supervisor::detect_config(&c)?.validate().map_err(|e| format!("detect: {e}"))?;
         c.align.validate().map_err(|e| format!("[align]: {e}"))?;
+        c.classify.validate().map_err(|e| format!("[classify]: {e}"))?;
         for sc in &c.scanners {
             sc.process_config(0)?; // as the process will read it (the real start comes at launch)
         }

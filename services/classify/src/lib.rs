@@ -60,6 +60,11 @@ pub struct ClassifyConfig {
     /// Sides longer than this are structures, not vehicles (m): reported in
     /// [`CandidateSet::structures`] for the verifier to reject candidates on them.
     pub structure_length: f64,
+    /// How far the real vehicles' sides may differ from the configured outlines (m, one σ).
+    /// Where an L-shape shows a leg whole, its length — the measured leg plus half the beam
+    /// spacing beyond its free end — is weighed against the outline's with this prior, and the
+    /// candidate takes the estimate as its extent. 0 trusts the outlines as exact.
+    pub outline_size_sigma: f64,
 }
 
 impl Default for ClassifyConfig {
@@ -78,7 +83,39 @@ impl Default for ClassifyConfig {
             join_offset: 0.03,
             ego_outline: Outline { length: 0.80, width: 0.60 },
             structure_length: 1.0,
+            outline_size_sigma: 0.02,
         }
+    }
+}
+
+impl ClassifyConfig {
+    /// Checks what the classifier relies on: positive, finite outlines and lengths, a
+    /// non-negative size prior.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("unloaded.length", self.unloaded.length),
+            ("unloaded.width", self.unloaded.width),
+            ("loaded.length", self.loaded.length),
+            ("loaded.width", self.loaded.width),
+            ("length_tolerance", self.length_tolerance),
+            ("corner_angle_tolerance", self.corner_angle_tolerance),
+            ("corner_gap", self.corner_gap),
+            ("min_leg", self.min_leg),
+            ("min_partial_side", self.min_partial_side),
+            ("range_sigma", self.range_sigma),
+            ("continuation_distance", self.continuation_distance),
+            ("join_offset", self.join_offset),
+            ("structure_length", self.structure_length),
+        ];
+        for (key, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(format!("{key} = {value}: must be a positive number"));
+            }
+        }
+        if !(self.outline_size_sigma.is_finite() && self.outline_size_sigma >= 0.0) {
+            return Err(format!("outline_size_sigma = {}: must be 0 or more", self.outline_size_sigma));
+        }
+        Ok(())
     }
 }
 
@@ -390,6 +427,21 @@ impl Classifier {
         }
     }
 
+    /// A side's length from the outline's `nominal` one and a leg `measured` whole from the
+    /// corner to its last point, whose free end lies up to `spacing` beyond (uniform, so half of
+    /// it on average): the inverse-variance mean, within `length_tolerance` of the outline.
+    fn measured_extent(&self, nominal: f64, measured: f64, spacing: f64) -> f64 {
+        let cfg = &self.config;
+        if cfg.outline_size_sigma <= 0.0 {
+            return nominal;
+        }
+        let observed = measured + spacing / 2.0;
+        let observed_var = spacing * spacing / 12.0 + 2.0 * cfg.range_sigma * cfg.range_sigma;
+        let prior_var = cfg.outline_size_sigma * cfg.outline_size_sigma;
+        let fused = (nominal * observed_var + observed * prior_var) / (observed_var + prior_var);
+        fused.clamp(nominal - cfg.length_tolerance, nominal + cfg.length_tolerance)
+    }
+
     fn outlines(&self) -> [(Outline, u8); 2] {
         [(self.config.unloaded, 0), (self.config.loaded, 1)]
     }
@@ -554,12 +606,15 @@ impl Classifier {
                 if !whole1 && !whole2 {
                     continue;
                 }
-                let centre = add(corner, add(scale(e1, dim1 / 2.0), scale(e2, dim2 / 2.0)));
+                let extent1 = if whole1 { self.measured_extent(dim1, leg1, spacing1) } else { dim1 };
+                let extent2 = if whole2 { self.measured_extent(dim2, leg2, spacing2) } else { dim2 };
+                let centre = add(corner, add(scale(e1, extent1 / 2.0), scale(e2, extent2 / 2.0)));
                 let heading = if leg1_is_length { e1 } else { e2 };
                 let theta = heading.1.atan2(heading.0);
+                let (length, width) = if leg1_is_length { (extent1, extent2) } else { (extent2, extent1) };
                 let template = VehicleCandidate {
-                    length: outline.length as f32,
-                    width: outline.width as f32,
+                    length: length as f32,
+                    width: width as f32,
                     loaded,
                     shape: CandidateShape::LShape as u8,
                     source_vehicle: out.header.vehicle_id,

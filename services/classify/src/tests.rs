@@ -204,3 +204,44 @@ fn a_stray_return_at_the_corner_does_not_break_the_l_shape() {
     });
     assert!(l_shape.is_some(), "an L-shape at the true pose: {set:?}");
 }
+
+#[test]
+fn a_vehicle_larger_than_its_outline_is_centred_by_its_measured_legs() {
+    // 3 cm longer and 2 cm wider than the unloaded outline, both legs seen whole: the outline
+    // alone puts the centre ~1.8 cm off; the measured legs pull it (and the extent) back.
+    let truth = Pose2::new(2.0, 0.6, 1.1);
+    let scan = scan_of(&[(truth, 0.73, 0.52)]);
+    let mut lines = LineScan::default();
+    LineExtractor::new(SegmentConfig::default()).extract(&scan, &mut lines);
+    let nearest = |config: ClassifyConfig| {
+        let mut set = CandidateSet::default();
+        Classifier::new(config).classify(&scan, &lines, &mut set);
+        set.candidates
+            .iter()
+            .filter(|c| c.loaded == 0 && c.shape == CandidateShape::LShape as u8)
+            .map(|c| ((c.pose.x - truth.x).hypot(c.pose.y - truth.y), c.length as f64, c.width as f64))
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .unwrap_or_else(|| panic!("an L-shape: {set:?}"))
+    };
+    let (outline_only, l0, w0) = nearest(ClassifyConfig { outline_size_sigma: 0.0, ..Default::default() });
+    let (measured, l, w) = nearest(ClassifyConfig::default());
+    assert_eq!((l0, w0), (0.70f32 as f64, 0.50f32 as f64), "sigma 0 keeps the outline");
+    assert!(outline_only > 0.012, "the outline alone is off: {outline_only}");
+    assert!(measured < outline_only / 2.0, "measured legs {measured} vs outline {outline_only}");
+    assert!(l > 0.715 && l <= 0.74 && w > 0.505 && w <= 0.54, "extent {l} x {w}");
+}
+
+#[test]
+fn configurations_the_classifier_cannot_use_are_refused() {
+    assert!(ClassifyConfig::default().validate().is_ok());
+    let bad = [
+        ClassifyConfig { outline_size_sigma: -0.01, ..Default::default() },
+        ClassifyConfig { outline_size_sigma: f64::NAN, ..Default::default() },
+        ClassifyConfig { range_sigma: 0.0, ..Default::default() },
+        ClassifyConfig { unloaded: Outline { length: -0.7, width: 0.5 }, ..Default::default() },
+    ];
+    for config in bad {
+        let error = config.validate().expect_err("refused");
+        assert!(error.contains("must be"), "{error}");
+    }
+}

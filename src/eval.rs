@@ -653,7 +653,9 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
 
         let ego_slot = &chain.slots()[0];
         if dump == Some(k) {
-            dump_scan(&truths, ego_slot);
+            // `SWARM_EVAL_DUMP_SLOT=i` dumps the i-th fused scan instead (0 the ego's, then the peers').
+            let slot = std::env::var("SWARM_EVAL_DUMP_SLOT").ok().and_then(|s| s.parse::<usize>().ok()).unwrap_or(0);
+            dump_scan(&truths, chain.slots().get(slot).unwrap_or(ego_slot));
             for sc in fused_scores.iter() {
                 let c = &chain.slots()[sc.scan].candidates.candidates[sc.candidate];
                 eprintln!(

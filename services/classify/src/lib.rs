@@ -245,7 +245,7 @@ impl Classifier {
         self.structures(lines, out, &mut stats);
         for i in 0..self.sides.len() {
             let side = self.sides[i];
-            self.single_side(points, lines, sensor, &side, out, &mut stats);
+            self.single_side(points, lines, sensor, i, out, &mut stats);
             if let Some(next) = self.sides.get(i + 1) {
                 let (a, b) = (&lines.lines[side.last_line], &lines.lines[next.first_line]);
                 if a.segment == b.segment || self.strays_between(points, &side, next) {
@@ -326,9 +326,10 @@ impl Classifier {
         (1..=self.config.join_max_beams as usize).contains(&between) && beams == between + 1
     }
 
-    /// A side whose end is followed by up to `join_max_beams` stray returns (off its line) and
-    /// then by points on its line's extension goes on through them: the beam model's stray
-    /// readings (and dust) cut a face as they cut it between two lines, but the piece beyond
+    /// A side whose end is followed by up to `join_max_beams` stray returns (off its line) or
+    /// beams without return, and then by points on its line's extension, goes on through them:
+    /// the beam model's stray readings and dropouts (dust, dark spots) cut a face as they cut it
+    /// between two lines, but the piece beyond
     /// may be too short to make a line of its own. Points from `before` to `after` (exclusive)
     /// are free to take; two on the line at least, so that one noisy point extends nothing.
     fn extend_past_strays(cfg: &ClassifyConfig, pts: &[swarm_schemas::ScanPoint], side: &mut Side, before: usize, after: usize) {
@@ -346,10 +347,19 @@ impl Classifier {
             let mut beam = pts[from].beam as i64;
             while in_range(i) {
                 let p = &pts[i as usize];
-                if (p.beam as i64 - beam).abs() != 1 {
-                    break; // beams without return: the face may end there, nothing to bridge
-                }
+                // Beams without return count like stray ones: a dark spot splits the segment,
+                // not the face, if the face goes on beyond it.
+                let missing = ((p.beam as i64 - beam).unsigned_abs() as usize).saturating_sub(1);
                 beam = p.beam as i64;
+                if missing > 0 {
+                    if on_line > 0 {
+                        break;
+                    }
+                    strays += missing;
+                    if strays > cfg.join_max_beams as usize {
+                        return None;
+                    }
+                }
                 let q = v(p.position);
                 let on = offset(q) < cfg.join_offset && (along(q) > limit_along) == forward;
                 if on {
@@ -451,10 +461,11 @@ impl Classifier {
         scan: &PointScan,
         lines: &LineScan,
         sensor: V2,
-        side: &Side,
+        index: usize,
         out: &mut CandidateSet,
         stats: &mut ClassifyStats,
     ) {
+        let side = &self.sides[index];
         let (first, last) = (&lines.lines[side.first_line], &lines.lines[side.last_line]);
         // A full side ends in two free corners. A side cut by an occluder (or the field of view)
         // at one end is partial: the vehicle is anchored at its free end, as generous
@@ -466,6 +477,10 @@ impl Classifier {
             EndKind::Occluded => Some(CandidateShape::OccludedSide),
             _ => None,
         };
+        // A free end that turns into another face of the same segment is an L's corner; where
+        // that face ends free, it is the body's depth seen whole, and hypotheses of another
+        // depth would put the body where the face ended (a box's, a pallet end's).
+        let depth_seen = [self.corner_leg(scan, lines, index, End::First), self.corner_leg(scan, lines, index, End::Last)];
         let (anchored_at, shape) = match (start_kind, end_kind) {
             (EndKind::Free, EndKind::Free) => (None, CandidateShape::SingleSide),
             (EndKind::Free, k) if cut(k).is_some() => (Some(End::First), cut(k).expect("checked")),
@@ -487,6 +502,9 @@ impl Classifier {
             for (side_length, depth, along_heading) in
                 [(outline.length, outline.width, true), (outline.width, outline.length, false)]
             {
+                if depth_seen.iter().flatten().any(|&(leg, spacing)| leg < depth - spacing - tol || leg > depth + tol) {
+                    continue;
+                }
                 let centre_on_side = match anchored_at {
                     None => {
                         if measured > side_length + tol || measured < side_length - (gap_a + gap_b) - tol {
@@ -531,6 +549,62 @@ impl Classifier {
         }
     }
 
+    /// The other leg where side `index` turns at `end` into a face of the same segment (a line
+    /// of at least `min_leg` at a right angle within tolerance) that ends free: its length and
+    /// the beam spacing at its far end. `None` where no such leg bounds the body's depth.
+    fn corner_leg(&self, scan: &PointScan, lines: &LineScan, index: usize, end: End) -> Option<(f64, f64)> {
+        let side = &self.sides[index];
+        let (own, adjacent) = match end {
+            End::First => (side.first_line, index.checked_sub(1).and_then(|i| self.sides.get(i))),
+            End::Last => (side.last_line, self.sides.get(index + 1)),
+        };
+        let adjacent = adjacent?;
+        let (near, far, far_end) = match end {
+            End::First => (adjacent.last_line, adjacent.first_line, End::First),
+            End::Last => (adjacent.first_line, adjacent.last_line, End::Last),
+        };
+        if near.abs_diff(own) != 1 || lines.lines[near].segment != lines.lines[own].segment {
+            return None;
+        }
+        let (d1, d2) = (unit(sub(side.end, side.start)), unit(sub(adjacent.end, adjacent.start)));
+        let leg = norm(sub(adjacent.end, adjacent.start));
+        let right_angle = cross(d1, d2).abs() >= (std::f64::consts::FRAC_PI_2 - self.config.corner_angle_tolerance).sin();
+        if leg < self.config.min_leg || !right_angle {
+            return None;
+        }
+        if self.end_kind(scan, lines, &lines.lines[far], far_end, adjacent) != EndKind::Free
+            || !self.seen_past(scan, adjacent, far_end)
+        {
+            return None;
+        }
+        let (first_gap, last_gap) = end_spacings(scan, adjacent.first_point, adjacent.last_point);
+        Some((leg, if far_end == End::First { first_gap } else { last_gap }))
+    }
+
+    /// Whether the beams just past `end` of `side` saw past it: the next beam returned (no
+    /// dropout: neither missing nor a max-range reading, which is the scanner's "no echo"), and
+    /// the one after does not fall back onto the side's line — one stray reading before the true
+    /// corner does not end a face.
+    fn seen_past(&self, scan: &PointScan, side: &Side, end: End) -> bool {
+        let pts = scan.points.as_slice();
+        let (index, step, end_point, inner) = match end {
+            End::First => (side.first_point as isize, -1, side.start, side.end),
+            End::Last => (side.last_point as isize, 1, side.end, side.start),
+        };
+        let at = |i: isize| usize::try_from(i).ok().and_then(|i| pts.get(i));
+        let consecutive = |a: &swarm_schemas::ScanPoint, b: &swarm_schemas::ScanPoint| a.beam.abs_diff(b.beam) == 1;
+        let echo = |q: &swarm_schemas::ScanPoint| q.range < scan.range_max - MAX_RANGE_TOLERANCE;
+        let Some(next) = at(index + step).filter(|q| consecutive(q, &pts[index as usize]) && echo(q)) else {
+            return false;
+        };
+        let Some(after) = at(index + 2 * step).filter(|q| consecutive(q, next)) else {
+            return true;
+        };
+        let dir = unit(sub(end_point, inner));
+        let off = sub(v(after.position), end_point);
+        !(dot(off, dir) > 0.0 && cross(dir, off).abs() < self.config.join_offset)
+    }
+
     fn l_shape(
         &self,
         scan: &PointScan,
@@ -563,6 +637,8 @@ impl Classifier {
         if !free1 && !free2 {
             return;
         }
+        let seen_past1 = free1 && self.seen_past(scan, s1, End::First);
+        let seen_past2 = free2 && self.seen_past(scan, s2, End::Last);
         let spacing1 = end_spacings(scan, s1.first_point, s1.last_point).0;
         let spacing2 = end_spacings(scan, s2.first_point, s2.last_point).1;
         // Corner: intersection of the two fitted lines.
@@ -603,7 +679,10 @@ impl Classifier {
                 }
                 let whole1 = free1 && leg1 >= dim1 - spacing1 - tol;
                 let whole2 = free2 && leg2 >= dim2 - spacing2 - tol;
-                if !whole1 && !whole2 {
+                // A far end the next beam saw past is the object's end: a leg that stops short of
+                // the side there belongs to something smaller (a box, a pallet's end), not to
+                // this outline. (Next to a beam without return the end is unknown.)
+                if !whole1 && !whole2 || seen_past1 && !whole1 || seen_past2 && !whole2 {
                     continue;
                 }
                 let extent1 = if whole1 { self.measured_extent(dim1, leg1, spacing1) } else { dim1 };
@@ -734,6 +813,9 @@ impl Classifier {
 
 /// Spacing between the two outermost points at each end of a side from point `a` to point `b`
 /// (m): how far the true side can extend beyond the measured end points.
+/// Readings this close to the scan's `range_max` are max-range readings, no echo (m).
+const MAX_RANGE_TOLERANCE: f32 = 0.01;
+
 fn end_spacings(scan: &PointScan, a: usize, b: usize) -> (f64, f64) {
     let pts = scan.points.as_slice();
     if b <= a || b >= pts.len() {

@@ -245,3 +245,77 @@ fn configurations_the_classifier_cannot_use_are_refused() {
         assert!(error.contains("must be"), "{error}");
     }
 }
+
+/// A wall 7 m ahead, 20 m long: the background the beams past an object's ends see.
+const BACK_WALL: (Pose2, f64, f64) = (Pose2 { x: 7.0, y: 0.0, theta: std::f64::consts::FRAC_PI_2 }, 20.0, 0.2);
+
+/// Candidates from `scan` with the default configuration.
+fn classify_scan(scan: &PointScan) -> CandidateSet {
+    let mut lines = LineScan::default();
+    LineExtractor::new(SegmentConfig::default()).extract(scan, &mut lines);
+    let mut set = CandidateSet::default();
+    Classifier::new(ClassifyConfig::default()).classify(scan, &lines, &mut set);
+    set
+}
+
+#[test]
+fn a_box_smaller_than_both_outlines_gives_no_candidate() {
+    // A 0.5 × 0.5 m box turned towards the sensor shows two whole 0.5 m faces that end where
+    // the next beams see past them. Its 0.5 m face fits an unloaded vehicle's width, but the
+    // other face, ending free after 0.5 m, says the body is not 0.7 m deep: no hypothesis fits
+    // (neither as an L nor as a single side with its depth in the box's shadow).
+    let scan = scan_of(&[(Pose2::new(3.0, 1.0, 1.1), 0.5, 0.5), BACK_WALL]);
+    let set = classify_scan(&scan);
+    assert!(set.candidates.is_empty(), "{set:?}");
+}
+
+#[test]
+fn a_dropout_past_a_corner_does_not_shorten_the_vehicle() {
+    // The beams on the last 8 cm of an unloaded vehicle's long leg give no echo (max-range
+    // readings): the end is unknown, not seen past, so the short leg may be partial and the
+    // L-shape still stands.
+    let truth = Pose2::new(2.5, -0.4, -0.7);
+    let mut scan = scan_of(&[(truth, 0.7, 0.5), BACK_WALL]);
+    let (c, s) = (truth.theta.cos(), truth.theta.sin());
+    let corners = [(0.35, 0.25), (0.35, -0.25), (-0.35, 0.25), (-0.35, -0.25)]
+        .map(|(u, v)| (truth.x + c * u - s * v, truth.y + s * u + c * v));
+    let range = |p: &(f64, f64)| p.0.hypot(p.1);
+    let near = corners.iter().copied().min_by(|a, b| range(a).total_cmp(&range(b))).unwrap();
+    // The far end of the long leg: the corner 0.7 m from the near one.
+    let far = corners.iter().copied().find(|p| ((p.0 - near.0).hypot(p.1 - near.1) - 0.7).abs() < 1e-6).unwrap();
+    let range_max = scan.range_max;
+    for p in scan.points.as_mut_slice() {
+        if (p.position.x as f64 - far.0).hypot(p.position.y as f64 - far.1) < 0.08 {
+            let (dx, dy) = (p.position.x / p.range, p.position.y / p.range);
+            p.range = range_max;
+            p.position = swarm_schemas::Point2 { x: dx * range_max, y: dy * range_max };
+        }
+    }
+    let set = classify_scan(&scan);
+    let l_shape = set.candidates.iter().filter(|c| c.loaded == 0 && c.shape == CandidateShape::LShape as u8).find(|c| {
+        let h = wrap(c.pose.theta - truth.theta).abs();
+        (c.pose.x - truth.x).hypot(c.pose.y - truth.y) < 0.03 && h.min(std::f64::consts::PI - h) < 2f64.to_radians()
+    });
+    assert!(l_shape.is_some(), "an L-shape at the true pose: {set:?}");
+}
+
+#[test]
+fn a_beam_without_return_does_not_cut_the_side() {
+    // As with a stray return: two beams three from the end of a loaded vehicle's squarely seen
+    // 0.6 m face give no return; the points beyond are the face, which is whole.
+    let truth = Pose2::new(2.0, 0.0, 0.0);
+    let mut scan = scan_of(&[(truth, 0.8, 0.6)]);
+    let face: Vec<usize> = (0..scan.points.len()).filter(|&i| (scan.points[i].position.x - 1.6).abs() < 0.02).collect();
+    let dropped = [face[face.len() - 4], face[face.len() - 3]];
+    let kept: Vec<_> = scan.points.as_slice().iter().enumerate().filter(|(i, _)| !dropped.contains(i)).map(|(_, p)| *p).collect();
+    scan.points.clear();
+    for p in kept {
+        scan.points.push(p).unwrap();
+    }
+    let set = classify_scan(&scan);
+    let whole = set.candidates.iter().filter(|c| c.loaded == 1 && c.shape == CandidateShape::SingleSide as u8).find(|c| {
+        let h = wrap(c.pose.theta - truth.theta).abs();
+        (c.pose.x - truth.x).hypot(c.pose.y - truth.y) < 0.02 && h.min(std::f64::consts::PI - h) < 2f64.to_radians()
+    });
+    assert!(whole.is_some(), "a whole single side at the true pose: {set:?}");
+}

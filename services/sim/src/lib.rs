@@ -350,7 +350,10 @@ pub fn insert_vehicle<R: Rng>(
             let current = scan.ranges[i];
             let valid = current.is_finite() && current > scan.range_min && current <= scan.range_max;
             if !valid || (t as f32) < current {
-                scan.ranges.as_mut_slice()[i] = quantise(model.sample(t, rng).min(model.range_max), resolution) as f32;
+                let z = model.sample(t, rng).min(model.range_max);
+                // A dropout reads as the recorded scanner's own no-echo value.
+                let z = if z >= model.range_max - model.max_range_tolerance { scan.range_max as f64 } else { z };
+                scan.ranges.as_mut_slice()[i] = quantise(z, resolution) as f32;
                 hits += 1;
             }
         }

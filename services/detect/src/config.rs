@@ -95,7 +95,9 @@ pub struct VerifyConfig {
     pub end_tolerance: f64,
     /// Structure memory: sides too long for a vehicle ([`CandidateSet::structures`]) seen in
     /// this many frames (the current one included) join the static map prior; 0 switches it
-    /// off. 125: five seconds at 25 Hz.
+    /// off. 1500: a minute at 25 Hz, longer than a lap of the development halls, so that a
+    /// pallet's long face seen once still speaks for its end seen alone on the next pass. A
+    /// remembered structure that beams later pass through is forgotten within 8 frames.
     ///
     /// [`CandidateSet::structures`]: swarm_schemas::CandidateSet::structures
     pub structure_frames: u32,
@@ -140,7 +142,7 @@ impl Default for VerifyConfig {
             end_tolerance: 0.06,
             end_gap: 0.6,
             occluded_share: 0.25,
-            structure_frames: 125,
+            structure_frames: 1500,
             static_map_tolerance: 0.05,
             static_map_share: 0.3,
             track_weight: 2.0,

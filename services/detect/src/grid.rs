@@ -358,6 +358,11 @@ impl LocalGrid {
         self.cells.cell(x, y)
     }
 
+    /// Cells per side.
+    pub fn cells_per_side(&self) -> usize {
+        self.cells.per_side
+    }
+
     /// Centre of cell `(i, j)`.
     pub fn cell_centre(&self, i: usize, j: usize) -> (f64, f64) {
         self.cells.centre(i, j)

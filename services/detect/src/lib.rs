@@ -143,8 +143,6 @@ impl Verifier {
 
         self.static_local.clear();
         self.static_local.extend(self.static_map.iter().map(|m| m.into_frame(ego_pose)));
-        self.take_structures(inputs.iter().map(|i| i.candidates));
-        self.add_structures_to_local(ego_pose);
         self.grid.begin();
         for (s, input) in inputs.iter().enumerate() {
             self.grid.add(input.points);
@@ -156,6 +154,9 @@ impl Verifier {
                 }
             }
         }
+        self.take_structures(inputs.iter().map(|i| i.candidates));
+        self.forget_seen_through(ego_pose);
+        self.add_structures_to_local(ego_pose);
 
         // The cells candidates are judged by, traced beam by beam in blocks that merge the
         // overlapping outlines of one vehicle (an outline whose union with others would exceed

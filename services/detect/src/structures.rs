@@ -12,6 +12,13 @@ use crate::{MapSegment, Verifier};
 /// Structures the memory holds at most; the oldest give way.
 pub(crate) const MEMORY_CAPACITY: usize = 512;
 
+/// Points along a remembered structure at which [`Verifier::forget_seen_through`] looks.
+const FORGET_SAMPLES: usize = 16;
+
+/// Each remembered structure is looked at in one frame of this many (in turn, 0.32 s at 25 Hz):
+/// what has gone is forgotten a little later, for an eighth of the cost.
+pub(crate) const FORGET_EVERY: u64 = 8;
+
 /// A remembered structure and the frame it was last seen in.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Remembered {
@@ -79,6 +86,38 @@ impl Verifier {
         let oldest = self.oldest_remembered();
         let remembered = self.memory.iter().filter(|r| r.frame >= oldest).map(|r| r.segment.into_frame(ego_pose));
         self.static_local.extend(remembered.chain(self.pending.iter().copied()));
+    }
+
+    /// Forgets the remembered structures this frame's beams pass through: where the fused grid
+    /// is free in all nine cells around more than half of a structure's sample points, what
+    /// stood there has gone (a pallet taken away, a vehicle that stood beside a wall driven
+    /// off). Cells nobody's beams reached keep it; so does one beam ending near a sample.
+    pub(crate) fn forget_seen_through(&mut self, ego_pose: &Pose2) {
+        let free = self.grid.config().log_odds_miss;
+        let n = self.grid.cells_per_side();
+        let grid = &mut self.grid;
+        let mut turn = self.frame;
+        self.memory.retain(|r| {
+            turn += 1;
+            if turn % FORGET_EVERY != 0 {
+                return true;
+            }
+            let s = r.segment.into_frame(ego_pose);
+            let (mut inside, mut through) = (0usize, 0usize);
+            for k in 0..FORGET_SAMPLES {
+                let t = (k as f64 + 0.5) / FORGET_SAMPLES as f64;
+                let Some((i, j)) = grid.cell(s.x0 + t * (s.x1 - s.x0), s.y0 + t * (s.y1 - s.y0)) else {
+                    continue;
+                };
+                if i == 0 || j == 0 || i + 1 >= n || j + 1 >= n {
+                    continue;
+                }
+                inside += 1;
+                let seen_through = (j - 1..=j + 1).all(|b| (i - 1..=i + 1).all(|a| grid.log_odds(a, b) <= free));
+                through += seen_through as usize;
+            }
+            !(inside * 2 >= FORGET_SAMPLES && through * 2 > inside)
+        });
     }
 
     /// The oldest frame whose structures the next verification uses: `structure_frames`

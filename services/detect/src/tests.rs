@@ -311,6 +311,51 @@ fn a_structure_seen_once_rejects_candidates_on_it_while_remembered() {
     assert_eq!(run(&mut v, &mut out, false), 1, "forgotten after structure_frames");
 }
 
+/// A remembered structure that a later frame's beams pass through is forgotten: the pallet it
+/// was has been taken away, and a vehicle may stand there now. Without that view it stays.
+#[test]
+fn a_remembered_structure_that_beams_pass_through_is_forgotten() {
+    let with_vehicle = s300(Pose2::default(), &scene());
+    let mut hall = Vec::new();
+    push_box(&mut hall, &Pose2::new(5.0, 0.0, 0.0), 12.0, 12.0, Owner::Static);
+    let empty_hall = s300(Pose2::default(), &hall);
+    let vehicle = candidate(3.0, 1.0, 0.3, false);
+    let (c, s) = (0.3f64.cos(), 0.3f64.sin());
+    let near = (3.0 + 0.25 * s, 1.0 - 0.25 * c);
+    let face = swarm_schemas::LineSegment {
+        start: swarm_schemas::Point2::new((near.0 - 0.6 * c) as f32, (near.1 - 0.6 * s) as f32),
+        end: swarm_schemas::Point2::new((near.0 + 0.6 * c) as f32, (near.1 + 0.6 * s) as f32),
+        ..Default::default()
+    };
+    let run = |v: &mut Verifier, scan: &PointScan, with_candidate: bool, with_structure: bool| {
+        let mut set = CandidateSet::default();
+        if with_candidate {
+            set.candidates.push(vehicle).unwrap();
+        }
+        if with_structure {
+            set.structures.push(face).unwrap();
+        }
+        let mut out = DetectionSet::default();
+        v.verify(&Pose2::default(), &[ScanInput { points: scan, candidates: &set }], &mut out);
+        v.remember(&Pose2::default(), &DetectionSet::default());
+        out.detections.len()
+    };
+    // Seen, then the hall without it in view (each structure is looked at in one frame of
+    // FORGET_EVERY): forgotten, the vehicle there is verified.
+    let mut v = Verifier::new(VerifyConfig::default());
+    run(&mut v, &empty_hall, false, true);
+    for _ in 0..structures::FORGET_EVERY {
+        run(&mut v, &empty_hall, false, false);
+    }
+    assert_eq!(run(&mut v, &with_vehicle, true, false), 1, "seen through, forgotten");
+    // Seen, then nothing seen through it: remembered, the candidate on it rejected.
+    let mut v = Verifier::new(VerifyConfig::default());
+    run(&mut v, &empty_hall, false, true);
+    for _ in 0..=structures::FORGET_EVERY {
+        assert_eq!(run(&mut v, &with_vehicle, true, false), 0, "remembered: the vehicle's beams end on it");
+    }
+}
+
 /// An L-shape in full view shows its convex corner: with one far end seen free, an object
 /// standing just past the other end (which hides whether that side goes on) does not stop it.
 /// A single side in the same view, or an L-shape that an occluder hides in part, still needs

@@ -161,15 +161,11 @@ fn a_stray_return_near_a_corner_does_not_cut_the_side() {
     let (c, s) = (p.position.x / p.range, p.position.y / p.range);
     p.range = 0.5;
     p.position = swarm_schemas::Point2 { x: 0.5 * c, y: 0.5 * s };
-    let mut lines = LineScan::default();
-    LineExtractor::new(SegmentConfig::default()).extract(&scan, &mut lines);
-    let mut set = CandidateSet::default();
-    Classifier::new(ClassifyConfig::default()).classify(&scan, &lines, &mut set);
-    let whole = set.candidates.iter().filter(|c| c.loaded == 1 && c.shape == CandidateShape::SingleSide as u8).find(|c| {
-        let h = wrap(c.pose.theta - truth.theta).abs();
-        (c.pose.x - truth.x).hypot(c.pose.y - truth.y) < 0.02 && h.min(std::f64::consts::PI - h) < 2f64.to_radians()
-    });
-    assert!(whole.is_some(), "a whole single side at the true pose: {set:?}");
+    let set = classify_scan(&scan);
+    assert!(
+        has_candidate_at(&set, &truth, 1, CandidateShape::SingleSide, 0.02, 2.0),
+        "a whole single side at the true pose: {set:?}"
+    );
 }
 
 #[test]
@@ -194,15 +190,8 @@ fn a_stray_return_at_the_corner_does_not_break_the_l_shape() {
     let (dx, dy) = (p.position.x / p.range, p.position.y / p.range);
     p.range = 1.0;
     p.position = swarm_schemas::Point2 { x: dx, y: dy };
-    let mut lines = LineScan::default();
-    LineExtractor::new(SegmentConfig::default()).extract(&scan, &mut lines);
-    let mut set = CandidateSet::default();
-    Classifier::new(ClassifyConfig::default()).classify(&scan, &lines, &mut set);
-    let l_shape = set.candidates.iter().filter(|c| c.loaded == 0 && c.shape == CandidateShape::LShape as u8).find(|c| {
-        let h = wrap(c.pose.theta - truth.theta).abs();
-        (c.pose.x - truth.x).hypot(c.pose.y - truth.y) < 0.02 && h.min(std::f64::consts::PI - h) < 1f64.to_radians()
-    });
-    assert!(l_shape.is_some(), "an L-shape at the true pose: {set:?}");
+    let set = classify_scan(&scan);
+    assert!(has_candidate_at(&set, &truth, 0, CandidateShape::LShape, 0.02, 1.0), "an L-shape at the true pose: {set:?}");
 }
 
 #[test]
@@ -244,6 +233,22 @@ fn configurations_the_classifier_cannot_use_are_refused() {
         let error = config.validate().expect_err("refused");
         assert!(error.contains("must be"), "{error}");
     }
+}
+
+/// Whether `set` holds a candidate of `loaded` and `shape` within `distance` (m) and
+/// `heading_deg` (modulo 180°) of `truth`.
+fn has_candidate_at(
+    set: &CandidateSet,
+    truth: &Pose2,
+    loaded: u8,
+    shape: CandidateShape,
+    distance: f64,
+    heading_deg: f64,
+) -> bool {
+    set.candidates.iter().filter(|c| c.loaded == loaded && c.shape == shape as u8).any(|c| {
+        let h = wrap(c.pose.theta - truth.theta).abs();
+        (c.pose.x - truth.x).hypot(c.pose.y - truth.y) < distance && h.min(std::f64::consts::PI - h) < heading_deg.to_radians()
+    })
 }
 
 /// A wall 7 m ahead, 20 m long: the background the beams past an object's ends see.
@@ -292,11 +297,7 @@ fn a_dropout_past_a_corner_does_not_shorten_the_vehicle() {
         }
     }
     let set = classify_scan(&scan);
-    let l_shape = set.candidates.iter().filter(|c| c.loaded == 0 && c.shape == CandidateShape::LShape as u8).find(|c| {
-        let h = wrap(c.pose.theta - truth.theta).abs();
-        (c.pose.x - truth.x).hypot(c.pose.y - truth.y) < 0.03 && h.min(std::f64::consts::PI - h) < 2f64.to_radians()
-    });
-    assert!(l_shape.is_some(), "an L-shape at the true pose: {set:?}");
+    assert!(has_candidate_at(&set, &truth, 0, CandidateShape::LShape, 0.03, 2.0), "an L-shape at the true pose: {set:?}");
 }
 
 #[test]
@@ -313,9 +314,8 @@ fn a_beam_without_return_does_not_cut_the_side() {
         scan.points.push(p).unwrap();
     }
     let set = classify_scan(&scan);
-    let whole = set.candidates.iter().filter(|c| c.loaded == 1 && c.shape == CandidateShape::SingleSide as u8).find(|c| {
-        let h = wrap(c.pose.theta - truth.theta).abs();
-        (c.pose.x - truth.x).hypot(c.pose.y - truth.y) < 0.02 && h.min(std::f64::consts::PI - h) < 2f64.to_radians()
-    });
-    assert!(whole.is_some(), "a whole single side at the true pose: {set:?}");
+    assert!(
+        has_candidate_at(&set, &truth, 1, CandidateShape::SingleSide, 0.02, 2.0),
+        "a whole single side at the true pose: {set:?}"
+    );
 }

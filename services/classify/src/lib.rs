@@ -682,7 +682,8 @@ impl Classifier {
                 // A far end the next beam saw past is the object's end: a leg that stops short of
                 // the side there belongs to something smaller (a box, a pallet's end), not to
                 // this outline. (Next to a beam without return the end is unknown.)
-                if !whole1 && !whole2 || seen_past1 && !whole1 || seen_past2 && !whole2 {
+                let (possible1, possible2) = (whole1 || !seen_past1, whole2 || !seen_past2);
+                if !(whole1 || whole2) || !possible1 || !possible2 {
                     continue;
                 }
                 let extent1 = if whole1 { self.measured_extent(dim1, leg1, spacing1) } else { dim1 };

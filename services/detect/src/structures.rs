@@ -99,7 +99,7 @@ impl Verifier {
         let mut turn = self.frame;
         self.memory.retain(|r| {
             turn += 1;
-            if turn % FORGET_EVERY != 0 {
+            if !turn.is_multiple_of(FORGET_EVERY) {
                 return true;
             }
             let s = r.segment.into_frame(ego_pose);

@@ -104,6 +104,11 @@ pub struct VerifyConfig {
     /// Ends of the outline: a return on the line of the side continues it only this close to
     /// the corner (m); farther along (a grazing beam), the end is seen past.
     pub end_gap: f64,
+    /// Ends of the outline: a side seen within this angle of edge-on (rad) tells nothing by a
+    /// return on its line past the corner — the beams run along that line and meet whatever
+    /// lies beyond on it (a wall behind a vehicle parked or driving towards it): that end is
+    /// left unknown instead of "the surface goes on". Chosen on the development scenarios.
+    pub end_edge_on: f64,
     /// Ends of the outline: a candidate is in full view when its beams stopped in front of it
     /// (occluded) are at most this share of its support; only then do an L-shape's convex
     /// corner and one end seen past count as its extent seen (the other end may be hidden by
@@ -141,6 +146,7 @@ impl Default for VerifyConfig {
             end_beams: 4,
             end_tolerance: 0.06,
             end_gap: 0.6,
+            end_edge_on: 3f64.to_radians(),
             occluded_share: 0.25,
             structure_frames: 1500,
             static_map_tolerance: 0.05,
@@ -198,6 +204,7 @@ impl VerifyConfig {
             ("refine_heading", self.refine_heading),
             ("end_tolerance", self.end_tolerance),
             ("end_gap", self.end_gap),
+            ("end_edge_on", self.end_edge_on),
             ("occluded_share", self.occluded_share),
             ("static_map_tolerance", self.static_map_tolerance),
             ("static_map_share", self.static_map_share),

@@ -248,14 +248,19 @@ impl Verifier {
         let k = (0..4).max_by(|&a, &b| bearings[a].total_cmp(&bearings[b])).unwrap_or(0);
         // Of its two sides, the one facing the sensor (corners run counter-clockwise, so the
         // outward normal of side a → b is (b − a) turned clockwise).
+        // Also whether the side is seen within `end_edge_on` of edge-on.
+        let edge_on_sin = cfg.end_edge_on.sin();
         let facing = |a: (f64, f64), b: (f64, f64)| {
             let n = (b.1 - a.1, -(b.0 - a.0));
-            (n, n.0 * (sx - (a.0 + b.0) / 2.0) + n.1 * (sy - (a.1 + b.1) / 2.0) > 0.0)
+            let to_sensor = (sx - (a.0 + b.0) / 2.0, sy - (a.1 + b.1) / 2.0);
+            let dot = n.0 * to_sensor.0 + n.1 * to_sensor.1;
+            let edge_on = dot <= edge_on_sin * n.0.hypot(n.1) * to_sensor.0.hypot(to_sensor.1);
+            ((n, edge_on), dot > 0.0)
         };
         let (prev, next) = (corners[(k + 3) % 4], corners[(k + 1) % 4]);
-        let (normal, _) = match (facing(prev, corners[k]), facing(corners[k], next)) {
-            ((n, true), _) => (n, true),
-            (_, (n, true)) => (n, true),
+        let (normal, edge_on) = match (facing(prev, corners[k]), facing(corners[k], next)) {
+            (((n, edge_on), true), _) => (n, edge_on),
+            (_, ((n, edge_on), true)) => (n, edge_on),
             _ => return (End::Occluded, k), // seen edge-on: no side to go on
         };
         let table = &self.ranges[s * MAX_BEAMS..(s + 1) * MAX_BEAMS];
@@ -298,7 +303,7 @@ impl Verifier {
             let along = (px - a.0).hypot(py - a.1);
             let end = if off > cfg.end_tolerance || (off >= -cfg.end_tolerance && along > cfg.end_gap) {
                 End::Past
-            } else if off < -cfg.end_tolerance {
+            } else if off < -cfg.end_tolerance || edge_on {
                 End::Occluded
             } else {
                 End::Continued

@@ -399,3 +399,28 @@ fn an_l_shape_in_full_view_needs_one_free_end_a_single_side_two() {
     assert!(score.occluded > 0, "{score:?}");
     assert_eq!((found, unseen), (0, 1), "an L-shape hidden in part: {score:?}");
 }
+
+/// A vehicle seen almost along one of its sides (parked ahead, a little to the side) with a
+/// wall 0.55 m behind it: past its far corner the beams run along that side's line and meet the
+/// wall on it. That is no surface going on; the side seen edge-on leaves the end unknown — which
+/// a track can carry — instead of refusing the vehicle as a piece of wall, which nothing can.
+#[test]
+fn a_side_seen_edge_on_does_not_go_on_into_the_wall_behind() {
+    let vehicle = Pose2::new(8.52, 0.45, std::f64::consts::FRAC_PI_2);
+    let mut walls = Vec::new();
+    push_box(&mut walls, &vehicle, 0.7, 0.5, Owner::Vehicle(1));
+    push_box(&mut walls, &Pose2::new(9.4, 0.0, 0.0), 0.2, 12.0, Owner::Static); // the wall behind
+    let scan = s300(Pose2::default(), &walls);
+    let run = |config: VerifyConfig| {
+        let mut set = CandidateSet::default();
+        let mut c = candidate(vehicle.x, vehicle.y, vehicle.theta, false);
+        c.shape = CandidateShape::SingleSide as u8;
+        set.candidates.push(c).unwrap();
+        let mut v = Verifier::new(config);
+        let mut out = DetectionSet::default();
+        let stats = v.verify(&Pose2::default(), &[ScanInput { points: &scan, candidates: &set }], &mut out);
+        (v.scores()[0].side_continues, stats.side_continues, stats.ends_unseen)
+    };
+    assert_eq!(run(VerifyConfig::default()), (false, 0, 1), "edge-on: the end is unknown");
+    assert_eq!(run(VerifyConfig { end_edge_on: 0.0, ..VerifyConfig::default() }), (true, 1, 0), "judged as going on");
+}

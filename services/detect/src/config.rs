@@ -68,6 +68,11 @@ pub struct VerifyConfig {
     /// omnidirectional vehicle shows it frame after frame, one wrong frame does not turn a
     /// track). 1–127.
     pub track_across_votes: u32,
+    /// Track prior: a track whose vehicle was not verified in a frame is kept this many frames
+    /// more (it coasts where it was): one frame without a candidate (a scan in which the few
+    /// beams on a vehicle at the edge of the view made no side) does not end a track that the
+    /// next frames' partial views could only continue. 0 ends it at once. At most 25.
+    pub track_coast_frames: u32,
     /// Pose refinement: candidates within this distance (m) …
     pub refine_radius: f64,
     /// … and this heading (rad, mod π) of an accepted one describe the same rectangle and join
@@ -158,6 +163,7 @@ impl Default for VerifyConfig {
             track_still_heading: 15f64.to_radians(),
             track_origin_frames: 8,
             track_across_votes: 6,
+            track_coast_frames: 2,
             refine_radius: 0.1,
             refine_heading: 5f64.to_radians(),
         }
@@ -219,6 +225,9 @@ impl VerifyConfig {
         }
         if !(1..=127).contains(&self.track_across_votes) {
             return Err(format!("track_across_votes = {}: must lie in 1…127", self.track_across_votes));
+        }
+        if self.track_coast_frames > 25 {
+            return Err(format!("track_coast_frames = {}: at most 25 (a second)", self.track_coast_frames));
         }
         if self.ring_outer < self.ring_inner {
             return Err(format!("ring_outer = {} is inside ring_inner = {}", self.ring_outer, self.ring_inner));

@@ -424,3 +424,38 @@ fn a_side_seen_edge_on_does_not_go_on_into_the_wall_behind() {
     assert_eq!(run(VerifyConfig::default()), (false, 0, 1), "edge-on: the end is unknown");
     assert_eq!(run(VerifyConfig { end_edge_on: 0.0, ..VerifyConfig::default() }), (true, 1, 0), "judged as going on");
 }
+
+/// A standing vehicle verified once, then a frame in which nothing was verified: with
+/// `track_coast_frames` its track still carries the next frame's candidate (a partial view can
+/// only continue a track), for that many frames and no longer.
+#[test]
+fn a_track_coasts_over_frames_without_its_vehicle() {
+    let ego = Pose2::new(1.0, 2.0, 0.5);
+    let mut seen = DetectionSet::default();
+    seen.detections.push(Detection { pose: Pose2::new(3.0, 0.0, 0.0), loaded: 1, ..Default::default() }).unwrap();
+    let nothing = DetectionSet::default();
+    let config = VerifyConfig { track_coast_frames: 2, ..VerifyConfig::default() };
+    let continued_after = |config: VerifyConfig, gaps: usize| {
+        let mut v = Verifier::new(config);
+        v.remember(&ego, &seen);
+        for _ in 0..gaps {
+            v.remember(&ego, &nothing);
+        }
+        seen_before(&v.config, &v.previous, &ego, &candidate(3.02, 0.0, 0.0, true))
+    };
+    assert!(continued_after(config, 0));
+    assert!(continued_after(config, 1));
+    assert!(continued_after(config, 2));
+    assert!(!continued_after(config, 3), "coasts two frames, not three");
+    assert!(!continued_after(VerifyConfig { track_coast_frames: 0, ..config }, 1), "0: ends at once");
+    // Found again after a gap, the track goes on (and coasts again from there).
+    let mut v = Verifier::new(config);
+    v.remember(&ego, &seen);
+    v.remember(&ego, &nothing);
+    v.remember(&ego, &seen);
+    v.remember(&ego, &nothing);
+    v.remember(&ego, &nothing);
+    assert!(seen_before(&v.config, &v.previous, &ego, &candidate(3.02, 0.0, 0.0, true)));
+    assert_eq!(v.previous.len(), 1, "one track, not one per sighting");
+    assert!(VerifyConfig { track_coast_frames: 26, ..config }.validate().is_err());
+}

@@ -22,6 +22,8 @@ pub(crate) struct Track {
     /// it (−1), clamped to ±`track_across_votes`: an omnidirectional vehicle driving sideways
     /// shows it frame after frame, one wrong frame does not turn a track.
     across: i32,
+    /// Frames since the vehicle was last verified (0: in the frame just remembered).
+    missed: u32,
 }
 
 /// Whether candidate `c` (ego frame at `ego_pose`) continues a vehicle of the previous frame:
@@ -75,7 +77,16 @@ impl Verifier {
                 let off = wrap(2.0 * (theta - my.atan2(mx))).abs() / 2.0; // mod π, in [0, π/2]
                 across = if off > std::f64::consts::FRAC_PI_4 { across + 1 } else { across - 1 }.clamp(-votes, votes);
             }
-            self.previous.push(Track { x, y, theta, loaded: d.loaded, ox, oy, age, across });
+            self.previous.push(Track { x, y, theta, loaded: d.loaded, ox, oy, age, across, missed: 0 });
+        }
+        // Tracks no detection continued coast for `track_coast_frames` where they were.
+        let coast = self.config.track_coast_frames;
+        for k in 0..self.older.len() {
+            let o = self.older[k];
+            let continued = self.previous.iter().any(|t| t.missed == 0 && (o.x - t.x).hypot(o.y - t.y) <= radius);
+            if o.missed < coast && !continued && self.previous.len() < self.previous.capacity() {
+                self.previous.push(Track { missed: o.missed + 1, ..o });
+            }
         }
     }
 }

@@ -339,7 +339,16 @@ impl Tally {
     }
 
     /// Precision and pose errors of the verified detections (each truth matched once).
-    fn detections(&mut self, k: u64, fused: &DetectionSet, truths: &[Truth], options: &EvalOptions, debug: bool) {
+    /// `why` describes a false positive's verified candidate for the debug listing.
+    fn detections(
+        &mut self,
+        k: u64,
+        fused: &DetectionSet,
+        truths: &[Truth],
+        options: &EvalOptions,
+        debug: bool,
+        why: impl Fn(&swarm_schemas::Detection) -> String,
+    ) {
         self.detections += fused.detections.len() as u64;
         let mut used = vec![false; truths.len()];
         for d in fused.detections.iter() {
@@ -352,7 +361,7 @@ impl Tally {
             if best.is_none() && debug {
                 if let Some(tr) = truths.iter().min_by(|a, b| gap(a).total_cmp(&gap(b))) {
                     eprintln!(
-                        "FP scan {k}: det map ({:.2},{:.2}) ego ({:.2},{:.2},{:.1}°) loaded {} id {:.2} contrib {:?}; nearest {} at {:.2} m",
+                        "FP scan {k}: det map ({:.2},{:.2}) ego ({:.2},{:.2},{:.1}°) loaded {} id {:.2} contrib {:?} {}; nearest {} at {:.2} m",
                         d.map_pose.x,
                         d.map_pose.y,
                         d.pose.x,
@@ -361,6 +370,7 @@ impl Tally {
                         d.loaded,
                         d.identity,
                         d.contributors.as_slice(),
+                        why(d),
                         tr.describe(),
                         gap(tr)
                     );
@@ -612,6 +622,10 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
             tally.time("classify", t2, t3);
         }
         let ego_pose = chain.frame_pose().expect("the ego scan was added");
+        // The ego alone first (for the occluded figures): the verifier keeps what the last
+        // verification saw (structures, withheld vehicles) for `remember`, as in the pipeline,
+        // where only the fused one runs.
+        chain.detect(&ego_pose, 1, &mut alone);
         let t0 = Instant::now();
         chain.detect(&ego_pose, scans_in.len(), &mut fused);
         if let Some(external) = &options.external {
@@ -633,9 +647,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         } else {
             Vec::new()
         };
-        chain.detect(&ego_pose, 1, &mut alone);
-        // The fused set, not the ego-only one (for the occluded figures), is what the next frame
-        // remembers.
+        // The fused set, not the ego-only one, is what the next frame remembers.
         chain.verifier.remember(&ego_pose, &fused);
 
         // Ground truth of the other vehicles, in the ego frame.
@@ -677,7 +689,18 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         }
         tally.candidates(k, ego_slot, &truths, options, debug);
         tally.identities(&fused_scores, ego_slot, &truths, options);
-        tally.detections(k, &fused, &truths, options, debug);
+        let why = |d: &swarm_schemas::Detection| {
+            let gap = |sc: &&CandidateScore| {
+                let c = &chain.slots()[sc.scan].candidates.candidates[sc.candidate];
+                (c.pose.x - d.pose.x).hypot(c.pose.y - d.pose.y)
+            };
+            let best = fused_scores.iter().filter(|sc| sc.verified).min_by(|a, b| gap(a).total_cmp(&gap(b)));
+            best.map_or(String::new(), |sc| {
+                let c = &chain.slots()[sc.scan].candidates.candidates[sc.candidate];
+                format!("shape {} track {} ends seen {}", c.shape, sc.continues_track, sc.ends_seen)
+            })
+        };
+        tally.detections(k, &fused, &truths, options, debug, why);
         let miss_report = |tr: &Truth| -> Option<String> {
             if !debug {
                 return None;

@@ -73,6 +73,12 @@ pub struct VerifyConfig {
     /// beams on a vehicle at the edge of the view made no side) does not end a track that the
     /// next frames' partial views could only continue. 0 ends it at once. At most 25.
     pub track_coast_frames: u32,
+    /// Bodies before faces: a vehicle is reported once its body has been seen — verified as an
+    /// L-shape, or its track moved `confirm_motion` — and until then tracked but withheld. One
+    /// face of a standing object is what a pallet's 0.8 m end or a box shows too.
+    pub confirm_bodies: bool,
+    /// With `confirm_bodies`: a track that moved this far from its origin (m) is a vehicle.
+    pub confirm_motion: f64,
     /// Pose refinement: candidates within this distance (m) …
     pub refine_radius: f64,
     /// … and this heading (rad, mod π) of an accepted one describe the same rectangle and join
@@ -164,6 +170,8 @@ impl Default for VerifyConfig {
             track_origin_frames: 8,
             track_across_votes: 6,
             track_coast_frames: 2,
+            confirm_bodies: false,
+            confirm_motion: 0.15,
             refine_radius: 0.1,
             refine_heading: 5f64.to_radians(),
         }
@@ -204,6 +212,7 @@ impl VerifyConfig {
             ("track_weight", self.track_weight),
             ("track_radius", self.track_radius),
             ("track_moving_after", self.track_moving_after),
+            ("confirm_motion", self.confirm_motion),
             ("track_motion_heading", self.track_motion_heading),
             ("track_still_heading", self.track_still_heading),
             ("refine_radius", self.refine_radius),

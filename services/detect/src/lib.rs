@@ -34,7 +34,7 @@ pub use score::{CandidateScore, GridEvidence};
 pub use static_map::MapSegment;
 
 use geometry::{same_rectangle, to_map, wrap};
-use track::{seen_before, Track};
+use track::{continued, seen_before, Sighting, Track};
 
 use swarm_schemas::{
     CandidateSet, CandidateShape, Detection, DetectionSet, PointScan, Pose2, VehicleCandidate, MAX_BEAMS, MAX_CONTRIBUTORS,
@@ -68,6 +68,8 @@ pub struct VerifyStats {
     pub side_continues: usize,
     /// Candidates above the threshold with one supporting scan that does not see past both ends.
     pub ends_unseen: usize,
+    /// Vehicles withheld until their body is seen (`confirm_bodies`).
+    pub withheld: usize,
 }
 
 /// The verifier: grid and scratch buffers, allocated once.
@@ -91,6 +93,8 @@ pub struct Verifier {
     memory: Vec<structures::Remembered>,
     /// Frames remembered so far.
     frame: u64,
+    /// The last verification's vehicles, reported and withheld, for [`Verifier::remember`].
+    sightings: Vec<Sighting>,
 }
 
 impl Verifier {
@@ -110,6 +114,7 @@ impl Verifier {
             pending: Vec::with_capacity(structures::PENDING_CAPACITY),
             memory: Vec::with_capacity(structures::MEMORY_CAPACITY),
             frame: 0,
+            sightings: Vec::with_capacity(2 * swarm_schemas::MAX_DETECTIONS),
         }
     }
 
@@ -136,6 +141,7 @@ impl Verifier {
         stats.ignored_scans = inputs.len() - used;
         let inputs = &inputs[..used];
         out.detections.clear();
+        self.sightings.clear();
         out.merged_scans = used.saturating_sub(1) as u32;
         if let Some(first) = inputs.first() {
             out.header = first.points.header;
@@ -222,7 +228,9 @@ impl Verifier {
                 continue;
             }
             let c = inputs[sc.scan].candidates.candidates[sc.candidate];
-            let taken = out.detections.iter().any(|d| (d.pose.x - c.pose.x).hypot(d.pose.y - c.pose.y) < cfg.suppression_radius);
+            let near = |x: f64, y: f64| (x - c.pose.x).hypot(y - c.pose.y) < cfg.suppression_radius;
+            let taken = out.detections.iter().any(|d| near(d.pose.x, d.pose.y))
+                || self.sightings.iter().any(|s| !s.reported && near(s.pose.x, s.pose.y));
             if taken {
                 continue;
             }
@@ -259,11 +267,29 @@ impl Verifier {
                 stats.on_static_map += 1;
                 continue;
             }
+            // A single face of a standing object cannot tell a vehicle from a pallet's end or a
+            // box: with `confirm_bodies`, only an L-shape (the body's depth seen), a track that
+            // showed one or moved, confirms it; until then it is tracked but withheld.
+            let l_shape = c.shape == CandidateShape::LShape as u8;
+            let confirmed = !cfg.confirm_bodies
+                || l_shape
+                || continued(&self.config, &self.previous, ego_pose, &c).is_some_and(|t| t.confirmed);
+            let sighting = Sighting { pose: c.pose, loaded: c.loaded, confirmed, reported: confirmed };
+            if !confirmed {
+                stats.withheld += 1;
+                if self.sightings.len() < self.sightings.capacity() {
+                    self.sightings.push(sighting);
+                }
+                continue;
+            }
             let detection = self.detection(inputs, ego_pose, i, &c);
             if out.detections.push(detection).is_err() {
                 stats.overflow += 1;
             } else {
                 self.scores[i].verified = true;
+                if self.sightings.len() < self.sightings.capacity() {
+                    self.sightings.push(sighting);
+                }
             }
         }
         stats.detections = out.detections.len();

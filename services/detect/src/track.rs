@@ -1,7 +1,7 @@
 //! Track memory: the vehicles verified in the previous frames, so that a candidate continuing
 //! one ranks higher (the track prior).
 
-use swarm_schemas::{DetectionSet, Pose2, VehicleCandidate};
+use swarm_schemas::{DetectionSet, Pose2, VehicleCandidate, MAX_DETECTIONS};
 
 use crate::geometry::{to_map, wrap};
 use crate::{Verifier, VerifyConfig};
@@ -24,6 +24,21 @@ pub(crate) struct Track {
     across: i32,
     /// Frames since the vehicle was last verified (0: in the frame just remembered).
     missed: u32,
+    /// Its body has been seen: an L-shape verified on it, or it moved `confirm_motion`. Until
+    /// then (with `confirm_bodies`) its sides are withheld, not reported.
+    pub(crate) confirmed: bool,
+}
+
+/// A vehicle to remember after a verification: reported, or withheld until its body is seen.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Sighting {
+    /// Ego frame.
+    pub pose: Pose2,
+    pub loaded: u8,
+    /// Seen with its body (an L-shape), or continuing a confirmed track.
+    pub confirmed: bool,
+    /// Reported (in the output set), not withheld.
+    pub reported: bool,
 }
 
 /// Whether candidate `c` (ego frame at `ego_pose`) continues a vehicle of the previous frame:
@@ -32,10 +47,15 @@ pub(crate) struct Track {
 /// cannot tell the sizes apart, the motion tells the orientation); before that, the same outline
 /// within `track_still_heading` of the previous heading.
 pub(crate) fn seen_before(cfg: &VerifyConfig, previous: &[Track], ego_pose: &Pose2, c: &VehicleCandidate) -> bool {
+    continued(cfg, previous, ego_pose, c).is_some()
+}
+
+/// The track candidate `c` continues (see [`seen_before`]), a confirmed one first.
+pub(crate) fn continued<'a>(cfg: &VerifyConfig, previous: &'a [Track], ego_pose: &Pose2, c: &VehicleCandidate) -> Option<&'a Track> {
     let (x, y) = to_map(ego_pose, c.pose.x, c.pose.y);
     let theta = c.pose.theta + ego_pose.theta;
     let mod_pi = |a: f64| wrap(2.0 * a).abs() / 2.0; // front/back are the same outline
-    previous.iter().any(|t| {
+    let matches = |t: &&Track| {
         let (mx, my) = (t.x - t.ox, t.y - t.oy);
         let matches = if mx.hypot(my) > cfg.track_moving_after {
             // Moving: the outline must lie along the motion (across it for a track seen driving
@@ -46,18 +66,32 @@ pub(crate) fn seen_before(cfg: &VerifyConfig, previous: &[Track], ego_pose: &Pos
             t.loaded == c.loaded && mod_pi(theta - t.theta) <= cfg.track_still_heading
         };
         (t.x - x).hypot(t.y - y) <= cfg.track_radius && matches
-    })
+    };
+    previous.iter().filter(|t| t.confirmed).find(matches).or_else(|| previous.iter().find(matches))
 }
 
 impl Verifier {
-    /// Keeps the vehicles of `out` (verified at `ego_pose`) for the next frame's ranking.
+    /// Keeps the vehicles of `out` (verified at `ego_pose`) for the next frame's ranking, and
+    /// those the last verification withheld until their body is seen. A set `verify` did not
+    /// write counts as confirmed vehicles.
     pub fn remember(&mut self, ego_pose: &Pose2, out: &DetectionSet) {
         self.remember_structures(ego_pose);
         std::mem::swap(&mut self.previous, &mut self.older);
         self.previous.clear();
+        let written = self.sightings.iter().filter(|s| s.reported).count() == out.detections.len();
+        if !written {
+            self.sightings.clear();
+        }
+        // In the order verify wrote them: the detection's refined pose, the sighting's state.
+        let mut states = self.sightings.iter().filter(|s| s.reported);
+        let reported = out.detections.iter().map(move |d| {
+            let confirmed = states.next().is_none_or(|s| s.confirmed);
+            Sighting { pose: d.pose, loaded: d.loaded, confirmed, reported: true }
+        });
+        let withheld = self.sightings.iter().filter(|s| !s.reported).copied();
         let (radius, frames) = (self.config.track_radius, self.config.track_origin_frames);
         let votes = self.config.track_across_votes as i32;
-        for d in out.detections.iter().take(self.previous.capacity()) {
+        for d in reported.chain(withheld).take(MAX_DETECTIONS) {
             let (x, y) = to_map(ego_pose, d.pose.x, d.pose.y);
             let before = self
                 .older
@@ -77,8 +111,13 @@ impl Verifier {
                 let off = wrap(2.0 * (theta - my.atan2(mx))).abs() / 2.0; // mod π, in [0, π/2]
                 across = if off > std::f64::consts::FRAC_PI_4 { across + 1 } else { across - 1 }.clamp(-votes, votes);
             }
-            self.previous.push(Track { x, y, theta, loaded: d.loaded, ox, oy, age, across, missed: 0 });
+            let confirmed =
+                d.confirmed || before.is_some_and(|o| o.confirmed) || mx.hypot(my) > self.config.confirm_motion;
+            if self.previous.len() < self.previous.capacity() {
+                self.previous.push(Track { x, y, theta, loaded: d.loaded, ox, oy, age, across, missed: 0, confirmed });
+            }
         }
+        self.sightings.clear();
         // Tracks no detection continued coast for `track_coast_frames` where they were.
         let coast = self.config.track_coast_frames;
         for k in 0..self.older.len() {

@@ -57,6 +57,7 @@ fn eval_all_runs_every_built_in_scenario_and_reports_a_row_each() {
         ("livinglab", "development"),
         ("livinglab-deployed", "development"),
         ("pallet-yard", "development"),
+        ("dock-lanes", "development"),
         ("crossdock", "held-out"),
         ("narrow-aisles", "held-out"),
         ("busy-floor", "held-out"),
@@ -68,7 +69,7 @@ fn eval_all_runs_every_built_in_scenario_and_reports_a_row_each() {
     assert!(figure("livinglab", "precision") >= 0.99, "{text}");
     assert!(figure("livinglab", "recall") >= 0.9726, "{text}");
     assert!(figure("livinglab", "occluded_recall_fused") >= 0.97, "{text}");
-    for name in ["livinglab-deployed", "pallet-yard", "crossdock", "narrow-aisles", "busy-floor"] {
+    for name in ["livinglab-deployed", "pallet-yard", "dock-lanes", "crossdock", "narrow-aisles", "busy-floor"] {
         assert!(figure(name, "precision") >= 0.80, "{name}: {text}");
         assert!(figure(name, "recall") >= 0.88, "{name}: {text}");
         assert!(figure(name, "occluded_recall_fused") >= 0.85, "{name}: {text}");

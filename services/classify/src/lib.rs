@@ -60,6 +60,13 @@ pub struct ClassifyConfig {
     /// Sides longer than this are structures, not vehicles (m): reported in
     /// [`CandidateSet::structures`] for the verifier to reject candidates on them.
     pub structure_length: f64,
+    /// A long side is a structure only where it was seen densely: it is split wherever two of
+    /// its consecutive points are more than this apart (m), and only the pieces longer than
+    /// `structure_length` are kept. Seen at a grazing angle, the fronts of vehicles standing
+    /// side by side (a dock, a parking row) line up into one long side, their gap hidden between
+    /// two points. About the 0.25 m that vehicles keep between them; chosen on the development
+    /// scenarios.
+    pub structure_max_gap: f64,
     /// How far the real vehicles' sides may differ from the configured outlines (m, one σ).
     /// Where an L-shape shows a leg whole, its length — the measured leg plus half the beam
     /// spacing beyond its free end — is weighed against the outline's with this prior, and the
@@ -83,6 +90,7 @@ impl Default for ClassifyConfig {
             join_offset: 0.03,
             ego_outline: Outline { length: 0.80, width: 0.60 },
             structure_length: 1.0,
+            structure_max_gap: 0.3,
             outline_size_sigma: 0.02,
         }
     }
@@ -106,6 +114,7 @@ impl ClassifyConfig {
             ("continuation_distance", self.continuation_distance),
             ("join_offset", self.join_offset),
             ("structure_length", self.structure_length),
+            ("structure_max_gap", self.structure_max_gap),
         ];
         for (key, value) in positive {
             if !(value.is_finite() && value > 0.0) {
@@ -192,6 +201,34 @@ struct Side {
 
 type V2 = (f64, f64);
 
+/// The stretches of `side` seen densely, as (from, to) distances along it from its start:
+/// split wherever two consecutive points on its line (within `HOLE_LINE_OFFSET`; an occluder in
+/// front is not part of it) are more than `max_gap` apart — something may stand unseen there.
+/// Calls `piece` for each, in order.
+fn dense_pieces(points: &PointScan, side: &Side, max_gap: f64, mut piece: impl FnMut(f64, f64)) {
+    let dir = unit(sub(side.end, side.start));
+    let on_line = |p: &swarm_schemas::ScanPoint| {
+        let d = sub(v(p.position), side.start);
+        (cross(dir, d).abs() <= HOLE_LINE_OFFSET).then(|| dot(d, dir))
+    };
+    let pts = points.points.as_slice();
+    let range = side.first_point.min(pts.len())..(side.last_point + 1).min(pts.len());
+    let mut along = pts[range].iter().filter_map(on_line);
+    let Some(first) = along.next() else { return };
+    let (mut from, mut last) = (first, first);
+    for a in along {
+        if (a - last).abs() > max_gap {
+            piece(from.min(last), from.max(last));
+            from = a;
+        }
+        last = a;
+    }
+    piece(from.min(last), from.max(last));
+}
+
+/// Points within this of a side's line count in [`dense_pieces`] (m).
+const HOLE_LINE_OFFSET: f64 = 0.1;
+
 fn v(p: Point2) -> V2 {
     (p.x as f64, p.y as f64)
 }
@@ -242,7 +279,7 @@ impl Classifier {
         }
         let sensor = (lines.sensor_pose.x, lines.sensor_pose.y);
         self.join_sides(points, lines);
-        self.structures(lines, out, &mut stats);
+        self.structures(points, lines, out, &mut stats);
         for i in 0..self.sides.len() {
             let side = self.sides[i];
             self.single_side(points, lines, sensor, i, out, &mut stats);
@@ -394,13 +431,21 @@ impl Classifier {
         }
     }
 
-    /// Sides longer than `structure_length` into `out.structures` — and the sides meeting one
-    /// of those in a corner of the same segment (a pallet's 0.8 m face beside its 1.2 m one is
-    /// a face of something too large for a vehicle, though no longer than a vehicle's side) —
-    /// the longest kept when more are seen than fit.
-    fn structures(&self, lines: &LineScan, out: &mut CandidateSet, stats: &mut ClassifyStats) {
+    /// The stretches of sides seen densely (see [`dense_pieces`]) longer than `structure_length`
+    /// into `out.structures` — and the sides meeting one of those in a corner of the same
+    /// segment (a pallet's 0.8 m face beside its 1.2 m one is a face of something too large for
+    /// a vehicle, though no longer than a vehicle's side) — the longest kept when more are seen
+    /// than fit.
+    fn structures(&self, points: &PointScan, lines: &LineScan, out: &mut CandidateSet, stats: &mut ClassifyStats) {
         let length = |l: &LineSegment| (l.end.x - l.start.x).hypot(l.end.y - l.start.y);
-        let long = |side: &Side| norm(sub(side.end, side.start)) > self.config.structure_length;
+        let (min_length, max_gap) = (self.config.structure_length, self.config.structure_max_gap);
+        let long = |side: &Side| norm(sub(side.end, side.start)) > min_length;
+        // Long and seen densely from end to end.
+        let whole = |side: &Side| {
+            let mut pieces = 0;
+            dense_pieces(points, side, max_gap, |_, _| pieces += 1);
+            long(side) && pieces == 1
+        };
         // Consecutive sides `a` → `b` meeting in a corner of one segment.
         let corner = |a: &Side, b: &Side| {
             lines.lines[a.last_line].segment == lines.lines[b.first_line].segment
@@ -410,30 +455,43 @@ impl Classifier {
             let before = k.checked_sub(1).map(|i| &self.sides[i]);
             let after = self.sides.get(k + 1);
             let beside_long =
-                before.is_some_and(|b| long(b) && corner(b, side)) || after.is_some_and(|a| long(a) && corner(side, a));
+                before.is_some_and(|b| whole(b) && corner(b, side)) || after.is_some_and(|a| whole(a) && corner(side, a));
             if !long(side) && !beside_long {
                 continue;
             }
             let (first, last) = (&lines.lines[side.first_line], &lines.lines[side.last_line]);
             let rms = lines.lines.as_slice()[side.first_line..=side.last_line].iter().map(|l| l.rms).fold(0.0, f32::max);
-            let line = LineSegment {
-                start: Point2 { x: side.start.0 as f32, y: side.start.1 as f32 },
-                end: Point2 { x: side.end.0 as f32, y: side.end.1 as f32 },
+            let segment = |a: V2, b: V2| LineSegment {
+                start: Point2 { x: a.0 as f32, y: a.1 as f32 },
+                end: Point2 { x: b.0 as f32, y: b.1 as f32 },
                 first_point: first.first_point,
                 last_point: last.last_point,
                 segment: first.segment,
                 reserved: 0,
                 rms,
             };
-            if out.structures.push(line).is_err() {
-                stats.structures_left_out += 1;
-                let shortest = (0..out.structures.len())
-                    .min_by(|&a, &b| length(&out.structures[a]).total_cmp(&length(&out.structures[b])))
-                    .expect("full");
-                if length(&out.structures[shortest]) < length(&line) {
-                    out.structures.as_mut_slice()[shortest] = line;
+            let mut push = |line: LineSegment| {
+                if out.structures.push(line).is_err() {
+                    stats.structures_left_out += 1;
+                    let shortest = (0..out.structures.len())
+                        .min_by(|&a, &b| length(&out.structures[a]).total_cmp(&length(&out.structures[b])))
+                        .expect("full");
+                    if length(&out.structures[shortest]) < length(&line) {
+                        out.structures.as_mut_slice()[shortest] = line;
+                    }
                 }
+            };
+            if !long(side) || whole(side) {
+                push(segment(side.start, side.end));
+                continue;
             }
+            // A long side with holes: its dense stretches that are long themselves.
+            let dir = unit(sub(side.end, side.start));
+            dense_pieces(points, side, max_gap, |from, to| {
+                if to - from > min_length {
+                    push(segment(add(side.start, scale(dir, from)), add(side.start, scale(dir, to))));
+                }
+            });
         }
     }
 

@@ -15,6 +15,22 @@ pub(crate) const MEMORY_CAPACITY: usize = 512;
 /// Points along a remembered structure at which [`Verifier::forget_seen_through`] looks.
 const FORGET_SAMPLES: usize = 16;
 
+/// A stretch of a remembered structure this long (m) that the beams pass through cuts it: the
+/// 0.25 m vehicles keep between them.
+const CUT_GAP: f64 = 0.25;
+
+/// The piece of a cut structure is kept when at least this long (m): a vehicle's side is no
+/// longer.
+const CUT_KEEP: f64 = 0.8;
+
+/// The longer of two runs of sample indices.
+fn longest(best: Option<(usize, usize)>, run: (usize, usize)) -> Option<(usize, usize)> {
+    match best {
+        Some(b) if b.1 - b.0 >= run.1 - run.0 => Some(b),
+        _ => Some(run),
+    }
+}
+
 /// Each remembered structure is looked at in one frame of this many (in turn, 0.32 s at 25 Hz):
 /// what has gone is forgotten a little later, for an eighth of the cost.
 pub(crate) const FORGET_EVERY: u64 = 8;
@@ -91,32 +107,66 @@ impl Verifier {
     /// Forgets the remembered structures this frame's beams pass through: where the fused grid
     /// is free in all nine cells around more than half of a structure's sample points, what
     /// stood there has gone (a pallet taken away, a vehicle that stood beside a wall driven
-    /// off). Cells nobody's beams reached keep it; so does one beam ending near a sample.
+    /// off). Cells nobody's beams reached keep it; so does one beam ending near a sample. Where
+    /// the beams pass through a stretch of it at least `CUT_GAP` long, it was two things seen
+    /// lined up (vehicles side by side, seen at a grazing angle, make one long side): the
+    /// longer piece is kept, if it is `CUT_KEEP` long.
     pub(crate) fn forget_seen_through(&mut self, ego_pose: &Pose2) {
         let free = self.grid.config().log_odds_miss;
         let n = self.grid.cells_per_side();
         let grid = &mut self.grid;
         let mut turn = self.frame;
-        self.memory.retain(|r| {
+        self.memory.retain_mut(|r| {
             turn += 1;
             if !turn.is_multiple_of(FORGET_EVERY) {
                 return true;
             }
             let s = r.segment.into_frame(ego_pose);
+            let length = (s.x1 - s.x0).hypot(s.y1 - s.y0);
             let (mut inside, mut through) = (0usize, 0usize);
+            // The longest run of samples seen through, as [first, last] sample indices.
+            let (mut run_start, mut best) = (None::<usize>, None::<(usize, usize)>);
             for k in 0..FORGET_SAMPLES {
                 let t = (k as f64 + 0.5) / FORGET_SAMPLES as f64;
-                let Some((i, j)) = grid.cell(s.x0 + t * (s.x1 - s.x0), s.y0 + t * (s.y1 - s.y0)) else {
-                    continue;
+                let seen_through = match grid.cell(s.x0 + t * (s.x1 - s.x0), s.y0 + t * (s.y1 - s.y0)) {
+                    Some((i, j)) if i > 0 && j > 0 && i + 1 < n && j + 1 < n => {
+                        inside += 1;
+                        (j - 1..=j + 1).all(|b| (i - 1..=i + 1).all(|a| grid.log_odds(a, b) <= free))
+                    }
+                    _ => false,
                 };
-                if i == 0 || j == 0 || i + 1 >= n || j + 1 >= n {
-                    continue;
-                }
-                inside += 1;
-                let seen_through = (j - 1..=j + 1).all(|b| (i - 1..=i + 1).all(|a| grid.log_odds(a, b) <= free));
                 through += seen_through as usize;
+                match (seen_through, run_start) {
+                    (true, None) => run_start = Some(k),
+                    (false, Some(first)) => {
+                        best = longest(best, (first, k - 1));
+                        run_start = None;
+                    }
+                    _ => {}
+                }
             }
-            !(inside * 2 >= FORGET_SAMPLES && through * 2 > inside)
+            if let Some(first) = run_start {
+                best = longest(best, (first, FORGET_SAMPLES - 1));
+            }
+            if inside * 2 >= FORGET_SAMPLES && through * 2 > inside {
+                return false;
+            }
+            let Some((first, last)) = best else { return true };
+            let step = length / FORGET_SAMPLES as f64;
+            if ((last - first + 1) as f64) * step < CUT_GAP {
+                return true;
+            }
+            // Keep the longer piece: from the start to the run, or from the run to the end.
+            let (before, after) = (first as f64 * step, (FORGET_SAMPLES - 1 - last) as f64 * step);
+            let m = r.segment;
+            let at = |t: f64| (m.x0 + t * (m.x1 - m.x0), m.y0 + t * (m.y1 - m.y0));
+            let (a, b) = if before >= after {
+                (at(0.0), at(first as f64 / FORGET_SAMPLES as f64))
+            } else {
+                (at((last + 1) as f64 / FORGET_SAMPLES as f64), at(1.0))
+            };
+            r.segment = MapSegment { x0: a.0, y0: a.1, x1: b.0, y1: b.1 };
+            before.max(after) >= CUT_KEEP
         });
     }
 

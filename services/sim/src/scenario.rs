@@ -27,10 +27,11 @@ impl ScenarioRole {
 }
 
 /// The built-in scenarios: name, role, TOML text.
-pub const BUILTIN_SCENARIOS: [(&str, ScenarioRole, &str); 6] = [
+pub const BUILTIN_SCENARIOS: [(&str, ScenarioRole, &str); 7] = [
     ("livinglab", ScenarioRole::Development, DEFAULT_SCENARIO_TOML),
     ("livinglab-deployed", ScenarioRole::Development, include_str!("scenarios/livinglab-deployed.toml")),
     ("pallet-yard", ScenarioRole::Development, include_str!("scenarios/pallet-yard.toml")),
+    ("dock-lanes", ScenarioRole::Development, include_str!("scenarios/dock-lanes.toml")),
     ("crossdock", ScenarioRole::HeldOut, include_str!("scenarios/crossdock.toml")),
     ("narrow-aisles", ScenarioRole::HeldOut, include_str!("scenarios/narrow-aisles.toml")),
     ("busy-floor", ScenarioRole::HeldOut, include_str!("scenarios/busy-floor.toml")),

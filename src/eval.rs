@@ -697,7 +697,10 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
             let best = fused_scores.iter().filter(|sc| sc.verified).min_by(|a, b| gap(a).total_cmp(&gap(b)));
             best.map_or(String::new(), |sc| {
                 let c = &chain.slots()[sc.scan].candidates.candidates[sc.candidate];
-                format!("shape {} track {} ends seen {} support {:.1} against {}", c.shape, sc.continues_track, sc.ends_seen, sc.support, sc.against)
+                format!(
+                    "shape {} track {} ends seen {} support {:.1} against {}",
+                    c.shape, sc.continues_track, sc.ends_seen, sc.support, sc.against
+                )
             })
         };
         tally.detections(k, &fused, &truths, options, debug, why);

@@ -319,3 +319,32 @@ fn a_beam_without_return_does_not_cut_the_side() {
         "a whole single side at the true pose: {set:?}"
     );
 }
+
+/// Two vehicles standing side by side 0.4 m apart (a dock, a parking row), seen at a grazing
+/// angle (their faces on y = 0.6 m, 4–5 m away, about 8° off the line of sight): their faces line up into one long side, the gap hidden between two points. That is
+/// no structure (remembered, it would reject both vehicles for a minute); a wall seen densely
+/// enough to show such a gap still is.
+#[test]
+fn vehicles_side_by_side_seen_at_a_grazing_angle_are_no_structure() {
+    let row = [
+        (Pose2::new(4.0, 1.0, std::f64::consts::FRAC_PI_2), 0.8, 0.6),
+        (Pose2::new(5.0, 1.0, std::f64::consts::FRAC_PI_2), 0.8, 0.6),
+    ];
+    let scan = scan_of(&row);
+    let mut lines = LineScan::default();
+    LineExtractor::new(SegmentConfig::default()).extract(&scan, &mut lines);
+    let structures = |max_gap: f64| {
+        let mut set = CandidateSet::default();
+        Classifier::new(ClassifyConfig { structure_max_gap: max_gap, ..ClassifyConfig::default() })
+            .classify(&scan, &lines, &mut set);
+        set.structures
+    };
+    // Without the split the row is one structure across the gap: the case is the real one.
+    let spans_gap = |l: &swarm_schemas::LineSegment| l.start.x.min(l.end.x) < 4.25 && l.start.x.max(l.end.x) > 4.75;
+    assert!(structures(10.0).iter().any(spans_gap), "{:?}", structures(10.0));
+    assert!(!structures(ClassifyConfig::default().structure_max_gap).iter().any(spans_gap), "{:?}", structures(0.3));
+    // A 2 m wall at the same distance, 18° off the line of sight: points 12 cm apart.
+    let wall = scan_of(&[(Pose2::new(4.5, 1.6, 0.0), 2.0, 0.2)]);
+    let set = classify_scan(&wall);
+    assert!(set.structures.iter().any(|l| (l.end.x - l.start.x).abs() > 1.8), "{:?}", set.structures);
+}

@@ -170,6 +170,12 @@ impl Verifier {
         });
     }
 
+    /// The remembered structures (map frame), for tests.
+    #[cfg(test)]
+    pub(crate) fn memory_segments(&self) -> impl Iterator<Item = MapSegment> + '_ {
+        self.memory.iter().map(|r| r.segment)
+    }
+
     /// The oldest frame whose structures the next verification uses: `structure_frames`
     /// frames, the next one included (frames are counted by `remember`).
     fn oldest_remembered(&self) -> u64 {

@@ -459,3 +459,39 @@ fn a_track_coasts_over_frames_without_its_vehicle() {
     assert_eq!(v.previous.len(), 1, "one track, not one per sighting");
     assert!(VerifyConfig { track_coast_frames: 26, ..config }.validate().is_err());
 }
+
+/// A remembered 2.4 m structure of which the beams then pass through a 0.5 m stretch (two
+/// things seen lined up, as vehicles side by side at a grazing angle): it is cut there, and the
+/// longer piece stays remembered.
+#[test]
+fn a_remembered_structure_seen_through_in_part_is_cut() {
+    let mut walls = Vec::new();
+    push_box(&mut walls, &Pose2::new(5.0, 0.0, 0.0), 12.0, 12.0, Owner::Static); // hall
+    push_box(&mut walls, &Pose2::new(4.1, -0.8, 0.0), 0.2, 1.2, Owner::Static); // y −1.4 … −0.2
+    push_box(&mut walls, &Pose2::new(4.1, 0.65, 0.0), 0.2, 0.7, Owner::Static); // y 0.3 … 1.0
+    let scan = s300(Pose2::default(), &walls);
+    let row = swarm_schemas::LineSegment {
+        start: swarm_schemas::Point2::new(4.0, -1.4),
+        end: swarm_schemas::Point2::new(4.0, 1.0),
+        ..Default::default()
+    };
+    let mut v = Verifier::new(VerifyConfig::default());
+    let mut frame = |with_structure: bool| {
+        let mut set = CandidateSet::default();
+        if with_structure {
+            set.structures.push(row).unwrap();
+        }
+        let mut out = DetectionSet::default();
+        v.verify(&Pose2::default(), &[ScanInput { points: &scan, candidates: &set }], &mut out);
+        v.remember(&Pose2::default(), &out);
+    };
+    frame(true);
+    for _ in 0..structures::FORGET_EVERY {
+        frame(false);
+    }
+    let spans = |v: &Verifier| v.memory_segments().map(|m| (m.y0.min(m.y1), m.y0.max(m.y1))).collect::<Vec<_>>();
+    let kept = spans(&v);
+    assert_eq!(kept.len(), 1, "{kept:?}");
+    let (low, high) = kept[0];
+    assert!((low + 1.4).abs() < 0.01 && high < -0.1 && high > -0.5, "the piece below the gap: {kept:?}");
+}

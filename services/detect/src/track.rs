@@ -51,7 +51,12 @@ pub(crate) fn seen_before(cfg: &VerifyConfig, previous: &[Track], ego_pose: &Pos
 }
 
 /// The track candidate `c` continues (see [`seen_before`]), a confirmed one first.
-pub(crate) fn continued<'a>(cfg: &VerifyConfig, previous: &'a [Track], ego_pose: &Pose2, c: &VehicleCandidate) -> Option<&'a Track> {
+pub(crate) fn continued<'a>(
+    cfg: &VerifyConfig,
+    previous: &'a [Track],
+    ego_pose: &Pose2,
+    c: &VehicleCandidate,
+) -> Option<&'a Track> {
     let (x, y) = to_map(ego_pose, c.pose.x, c.pose.y);
     let theta = c.pose.theta + ego_pose.theta;
     let mod_pi = |a: f64| wrap(2.0 * a).abs() / 2.0; // front/back are the same outline
@@ -111,8 +116,7 @@ impl Verifier {
                 let off = wrap(2.0 * (theta - my.atan2(mx))).abs() / 2.0; // mod π, in [0, π/2]
                 across = if off > std::f64::consts::FRAC_PI_4 { across + 1 } else { across - 1 }.clamp(-votes, votes);
             }
-            let confirmed =
-                d.confirmed || before.is_some_and(|o| o.confirmed) || mx.hypot(my) > self.config.confirm_motion;
+            let confirmed = d.confirmed || before.is_some_and(|o| o.confirmed) || mx.hypot(my) > self.config.confirm_motion;
             if self.previous.len() < self.previous.capacity() {
                 self.previous.push(Track { x, y, theta, loaded: d.loaded, ox, oy, age, across, missed: 0, confirmed });
             }

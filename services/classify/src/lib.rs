@@ -67,6 +67,10 @@ pub struct ClassifyConfig {
     /// two points. About the 0.25 m that vehicles keep between them; chosen on the development
     /// scenarios.
     pub structure_max_gap: f64,
+    /// An L-shape whose far ends were both seen past and that is smaller than every outline (a
+    /// box) is reported with its two faces among the structures: one face of it seen alone
+    /// later cannot pass for a vehicle's side, the body in the box's shadow.
+    pub remember_whole_objects: bool,
     /// How far the real vehicles' sides may differ from the configured outlines (m, one σ).
     /// Where an L-shape shows a leg whole, its length — the measured leg plus half the beam
     /// spacing beyond its free end — is weighed against the outline's with this prior, and the
@@ -91,6 +95,7 @@ impl Default for ClassifyConfig {
             ego_outline: Outline { length: 0.80, width: 0.60 },
             structure_length: 1.0,
             structure_max_gap: 0.3,
+            remember_whole_objects: true,
             outline_size_sigma: 0.02,
         }
     }
@@ -437,7 +442,6 @@ impl Classifier {
     /// a vehicle, though no longer than a vehicle's side) — the longest kept when more are seen
     /// than fit.
     fn structures(&self, points: &PointScan, lines: &LineScan, out: &mut CandidateSet, stats: &mut ClassifyStats) {
-        let length = |l: &LineSegment| (l.end.x - l.start.x).hypot(l.end.y - l.start.y);
         let (min_length, max_gap) = (self.config.structure_length, self.config.structure_max_gap);
         let long = |side: &Side| norm(sub(side.end, side.start)) > min_length;
         // Long and seen densely from end to end.
@@ -470,17 +474,7 @@ impl Classifier {
                 reserved: 0,
                 rms,
             };
-            let mut push = |line: LineSegment| {
-                if out.structures.push(line).is_err() {
-                    stats.structures_left_out += 1;
-                    let shortest = (0..out.structures.len())
-                        .min_by(|&a, &b| length(&out.structures[a]).total_cmp(&length(&out.structures[b])))
-                        .expect("full");
-                    if length(&out.structures[shortest]) < length(&line) {
-                        out.structures.as_mut_slice()[shortest] = line;
-                    }
-                }
-            };
+            let mut push = |line: LineSegment| push_structure(out, stats, line);
             if !long(side) || whole(side) {
                 push(segment(side.start, side.end));
                 continue;
@@ -729,6 +723,7 @@ impl Classifier {
         let position_sigma = sigma * (2.0 / n).sqrt() * 2.0;
         let heading_sigma = sigma * (12.0 / n).sqrt() / (leg1 + leg2).max(0.05);
         let tol = cfg.length_tolerance;
+        let before = out.candidates.len();
         for (outline, loaded) in self.outlines() {
             for leg1_is_length in [true, false] {
                 let (dim1, dim2) = if leg1_is_length { (outline.length, outline.width) } else { (outline.width, outline.length) };
@@ -764,6 +759,37 @@ impl Classifier {
                 self.push_both_orientations(template, centre, theta, out, stats);
             }
         }
+        // Both far ends seen past, smaller than every outline and fitting none: the object is
+        // seen whole, and it is no vehicle (a box). Its faces join the structures, so that one face of it seen
+        // alone later (as a vehicle's side, the body in its shadow) is known for what it is.
+        let shortest = self.outlines().iter().map(|(o, _)| o.length.max(o.width)).fold(f64::INFINITY, f64::min);
+        // Both legs seen squarely enough that their ends are sharp: a leg seen at a grazing
+        // angle may end between two beams far from where it seems to.
+        let sharp = |leg: f64, spacing: f64| leg >= WHOLE_OBJECT_MIN_LEG && spacing <= WHOLE_OBJECT_MAX_SPACING;
+        // And no outline fits it, give or take twice the tolerance and the beam spacing at the
+        // far ends (the real vehicles are a few centimetres off their outlines).
+        let fits = |o: &Outline| {
+            let near = |leg: f64, dim: f64, spacing: f64| (leg - dim).abs() <= 2.0 * tol + spacing;
+            (near(leg1, o.length, spacing1) && near(leg2, o.width, spacing2))
+                || (near(leg1, o.width, spacing1) && near(leg2, o.length, spacing2))
+        };
+        let no_vehicle = (leg1 + spacing1).max(leg2 + spacing2) + tol < shortest
+            && sharp(leg1, spacing1)
+            && sharp(leg2, spacing2)
+            && !self.outlines().iter().any(|(o, _)| fits(o));
+        if cfg.remember_whole_objects && seen_past1 && seen_past2 && no_vehicle && out.candidates.len() == before {
+            let segment = |a: V2, b: V2, side: &Side| LineSegment {
+                start: Point2 { x: a.0 as f32, y: a.1 as f32 },
+                end: Point2 { x: b.0 as f32, y: b.1 as f32 },
+                first_point: side.first_point as u16,
+                last_point: side.last_point as u16,
+                segment: lines.lines[side.first_line].segment,
+                reserved: 0,
+                rms: lines.lines[side.first_line].rms,
+            };
+            push_structure(out, stats, segment(s1.start, corner, s1));
+            push_structure(out, stats, segment(corner, s2.end, s2));
+        }
     }
 
     /// Front and back look alike (seed §3.2): every outline goes out with both headings.
@@ -790,6 +816,27 @@ impl Classifier {
         match out.candidates.push(c) {
             Ok(()) => stats.candidates += 1,
             Err(_) => stats.overflow += 1,
+        }
+    }
+}
+
+/// A face of an object seen whole (`remember_whole_objects`) is at least this long (m) …
+const WHOLE_OBJECT_MIN_LEG: f64 = 0.25;
+
+/// … with its far end's beams at most this far apart (m).
+const WHOLE_OBJECT_MAX_SPACING: f64 = 0.04;
+
+/// Adds `line` to `out.structures`; when they are full, it takes the place of the shortest if
+/// longer.
+fn push_structure(out: &mut CandidateSet, stats: &mut ClassifyStats, line: LineSegment) {
+    let length = |l: &LineSegment| (l.end.x - l.start.x).hypot(l.end.y - l.start.y);
+    if out.structures.push(line).is_err() {
+        stats.structures_left_out += 1;
+        let shortest = (0..out.structures.len())
+            .min_by(|&a, &b| length(&out.structures[a]).total_cmp(&length(&out.structures[b])))
+            .expect("full");
+        if length(&out.structures[shortest]) < length(&line) {
+            out.structures.as_mut_slice()[shortest] = line;
         }
     }
 }

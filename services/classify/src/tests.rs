@@ -348,3 +348,26 @@ fn vehicles_side_by_side_seen_at_a_grazing_angle_are_no_structure() {
     let set = classify_scan(&wall);
     assert!(set.structures.iter().any(|l| (l.end.x - l.start.x).abs() > 1.8), "{:?}", set.structures);
 }
+
+/// A 0.5 m box seen on two faces, both far ends free (the wall behind seen past them): smaller than every outline and fitting
+/// none, it is reported among the structures (so that its face seen alone later is known); a
+/// vehicle seen the same way, a few centimetres off its outline, is not.
+#[test]
+fn a_box_seen_whole_is_remembered_a_vehicle_is_not() {
+    let face_count = |boxes: &[(Pose2, f64, f64)], remember: bool| {
+        let scan = scan_of(boxes);
+        let mut lines = LineScan::default();
+        LineExtractor::new(SegmentConfig::default()).extract(&scan, &mut lines);
+        let mut set = CandidateSet::default();
+        Classifier::new(ClassifyConfig { remember_whole_objects: remember, ..ClassifyConfig::default() })
+            .classify(&scan, &lines, &mut set);
+        set.structures.len()
+    };
+    // A wall behind, so that the beams past the far ends return.
+    let square = [(Pose2::new(3.0, 1.0, 0.5), 0.5, 0.5), BACK_WALL];
+    assert_eq!(face_count(&square, true), face_count(&square, false) + 2, "its two faces");
+    for (l, w) in [(0.67, 0.47), (0.73, 0.53), (0.77, 0.57), (0.83, 0.63)] {
+        let vehicle = [(Pose2::new(3.0, 1.0, 0.5), l, w), BACK_WALL];
+        assert_eq!(face_count(&vehicle, true), face_count(&vehicle, false), "{l} × {w}");
+    }
+}

@@ -364,10 +364,11 @@ fn a_box_seen_whole_is_remembered_a_vehicle_is_not() {
         set.structures.len()
     };
     // A wall behind, so that the beams past the far ends return.
-    let square = [(Pose2::new(3.0, 1.0, 0.5), 0.5, 0.5), BACK_WALL];
+    // Both faces about 45° off the line of sight.
+    let square = [(Pose2::new(2.5, 0.8, 1.1), 0.5, 0.5), BACK_WALL];
     assert_eq!(face_count(&square, true), face_count(&square, false) + 2, "its two faces");
     for (l, w) in [(0.67, 0.47), (0.73, 0.53), (0.77, 0.57), (0.83, 0.63)] {
-        let vehicle = [(Pose2::new(3.0, 1.0, 0.5), l, w), BACK_WALL];
+        let vehicle = [(Pose2::new(2.5, 0.8, 1.1), l, w), BACK_WALL];
         assert_eq!(face_count(&vehicle, true), face_count(&vehicle, false), "{l} × {w}");
     }
 }

@@ -495,3 +495,29 @@ fn a_remembered_structure_seen_through_in_part_is_cut() {
     let (low, high) = kept[0];
     assert!((low + 1.4).abs() < 0.01 && high < -0.1 && high > -0.5, "the piece below the gap: {kept:?}");
 }
+
+/// With `confirm_bodies`, a single side of a standing object is withheld (tracked, not
+/// reported) until an L-shape shows its body; the single sides continuing that track are then
+/// reported too. Without it, the single side is reported at once.
+#[test]
+fn with_confirm_bodies_a_single_side_waits_for_the_body() {
+    let scan = s300(Pose2::default(), &scene());
+    let config = VerifyConfig { confirm_bodies: true, ..VerifyConfig::default() };
+    let mut v = Verifier::new(config);
+    let mut frame = |v: &mut Verifier, shape: CandidateShape| {
+        let mut set = CandidateSet::default();
+        let mut c = candidate(3.0, 1.0, 0.3, false);
+        c.shape = shape as u8;
+        set.candidates.push(c).unwrap();
+        let mut out = DetectionSet::default();
+        let stats = v.verify(&Pose2::default(), &[ScanInput { points: &scan, candidates: &set }], &mut out);
+        v.remember(&Pose2::default(), &out);
+        (out.detections.len(), stats.withheld)
+    };
+    assert_eq!(frame(&mut v, CandidateShape::SingleSide), (0, 1), "a face alone: withheld");
+    assert_eq!(frame(&mut v, CandidateShape::SingleSide), (0, 1), "still only a face");
+    assert_eq!(frame(&mut v, CandidateShape::LShape), (1, 0), "the body seen");
+    assert_eq!(frame(&mut v, CandidateShape::SingleSide), (1, 0), "a face of a confirmed track");
+    let mut plain = Verifier::new(VerifyConfig::default());
+    assert_eq!(frame(&mut plain, CandidateShape::SingleSide), (1, 0));
+}

@@ -776,6 +776,33 @@ pub fn print_rows(rows: &[(&str, &str, EvalReport)]) {
     }
 }
 
+/// `swarm eval --generated`: the mean and the worst of each figure over the rows.
+pub fn print_mean_and_worst(rows: &[(&str, &str, EvalReport)]) {
+    let figures = |r: &EvalReport| [r.precision, r.recall, r.occluded_recall_fused];
+    let mut mean = [0.0; 3];
+    let mut worst = [f64::INFINITY; 3];
+    for (_, _, r) in rows {
+        for (k, v) in figures(r).into_iter().enumerate() {
+            // A hall without occluded cases has no occluded figure (NaN): it counts for neither.
+            if v.is_finite() {
+                mean[k] += v;
+                worst[k] = worst[k].min(v);
+            }
+        }
+    }
+    let counted = |k: usize| rows.iter().filter(|(_, _, r)| figures(r)[k].is_finite()).count().max(1) as f64;
+    println!(
+        "{:<20} {:<12} {:>5} {:>9.4} {:>7.4} {:>9.4}",
+        "mean",
+        "",
+        "",
+        mean[0] / counted(0),
+        mean[1] / counted(1),
+        mean[2] / counted(2)
+    );
+    println!("{:<20} {:<12} {:>5} {:>9.4} {:>7.4} {:>9.4}", "worst", "", "", worst[0], worst[1], worst[2]);
+}
+
 impl EvalReport {
     /// Human-readable table.
     pub fn print(&self) {

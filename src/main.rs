@@ -43,6 +43,10 @@ enum Command {
         /// Every built-in scenario, one row each (with --json: a report per scenario).
         #[arg(long, conflicts_with_all = ["scenario", "peers", "random_phases", "svg", "print_default_scenario"])]
         all: bool,
+        /// Generated halls, one row each and their mean and worst: `development` (seeds 1–8,
+        /// parameters may be chosen on them), `held-out` (seeds 1001–1008) or seeds `A-B`.
+        #[arg(long, value_name = "SET", conflicts_with_all = ["all", "scenario", "peers", "random_phases", "svg", "print_default_scenario"])]
+        generated: Option<String>,
         /// Write the report as JSON to this file.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -524,6 +528,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Eval {
             scenario,
             all,
+            generated,
             json,
             scans,
             print_default_scenario,
@@ -538,12 +543,17 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             svg,
             svg_scan,
         } => {
+            let generated_seed = |name: &str| name.strip_prefix("generated-").and_then(|n| n.parse::<u64>().ok());
             let scenario_text = match &scenario {
                 None => swarm_sim::DEFAULT_SCENARIO_TOML.to_string(),
                 Some(name) => match swarm_sim::BUILTIN_SCENARIOS.iter().find(|(n, _, _)| n == name) {
                     Some((_, _, text)) => text.to_string(),
-                    None => std::fs::read_to_string(name)
-                        .map_err(|e| format!("--scenario {name}: not a built-in scenario, and cannot read the file: {e}"))?,
+                    None => match generated_seed(name) {
+                        Some(seed) => toml::to_string(&swarm_sim::generated(seed))?,
+                        None => std::fs::read_to_string(name).map_err(|e| {
+                            format!("--scenario {name}: not a built-in or generated-SEED scenario, and cannot read the file: {e}")
+                        })?,
+                    },
                 },
             };
             if print_default_scenario {
@@ -585,6 +595,45 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 gate_tolerance_ns,
                 ..Default::default()
             };
+            if let Some(set) = generated {
+                let seeds = match set.as_str() {
+                    "development" => swarm_sim::GENERATED_DEVELOPMENT,
+                    "held-out" => swarm_sim::GENERATED_HELD_OUT,
+                    range => {
+                        let parsed = range.split_once('-').and_then(|(a, b)| Some((a.parse().ok()?, b.parse().ok()?)));
+                        match parsed {
+                            Some((a, b)) if a <= b => a..=b,
+                            _ => return Err(format!("--generated {range}: development, held-out or seeds A-B").into()),
+                        }
+                    }
+                };
+                let role = |seed: u64| {
+                    if swarm_sim::GENERATED_DEVELOPMENT.contains(&seed) {
+                        "development"
+                    } else if swarm_sim::GENERATED_HELD_OUT.contains(&seed) {
+                        "held-out"
+                    } else {
+                        "other"
+                    }
+                };
+                let mut rows = Vec::new();
+                for seed in seeds {
+                    let scenario = swarm_sim::generated(seed);
+                    let report = eval::run(scenario.clone(), &config_for(&scenario)?, &options);
+                    rows.push((scenario.name.clone(), role(seed), report));
+                }
+                let named: Vec<(&str, &str, eval::EvalReport)> =
+                    rows.iter().map(|(n, r, e)| (n.as_str(), *r, e.clone())).collect();
+                eval::print_rows(&named);
+                eval::print_mean_and_worst(&named);
+                if let Some(path) = json {
+                    let map: std::collections::BTreeMap<&str, &eval::EvalReport> =
+                        named.iter().map(|(n, _, r)| (*n, r)).collect();
+                    std::fs::write(&path, serde_json::to_string_pretty(&map)?)
+                        .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+                }
+                return Ok(());
+            }
             if all {
                 let mut rows = Vec::new();
                 for (name, role, _) in swarm_sim::BUILTIN_SCENARIOS {

@@ -83,6 +83,43 @@ fn eval_without_the_map_prior_keeps_livinglab_precise() {
     assert!(report["precision"].as_f64().unwrap() >= 0.98, "{report}");
 }
 
+/// `swarm eval --generated`: a row per generated hall, then their mean and worst; a generated
+/// hall prints as a scenario file that runs as one.
+#[test]
+fn eval_runs_generated_halls_and_prints_them_as_scenario_files() {
+    let out = swarm().args(["eval", "--generated", "1001-1002", "--scans", "60"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    for row in ["generated-1001", "generated-1002", "mean", "worst"] {
+        assert!(text.lines().any(|l| l.starts_with(row)), "no row {row}:\n{text}");
+    }
+    assert!(text.contains("held-out"), "{text}");
+    let out = swarm().args(["eval", "--scenario", "generated-3", "--print-default-scenario"]).output().unwrap();
+    let printed = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(printed.contains("name = \"generated-3\"") && printed.contains("mapped = false"), "{printed}");
+    let dir = std::env::temp_dir().join(format!("swarm-generated-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("hall.toml");
+    std::fs::write(&file, &printed).unwrap();
+    let from_file = swarm().args(["eval", "--scans", "40", "--scenario"]).arg(&file).output().unwrap();
+    let by_name = swarm().args(["eval", "--scans", "40", "--scenario", "generated-3"]).output().unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    let figures = |o: &std::process::Output| {
+        String::from_utf8_lossy(&o.stdout)
+            .lines()
+            .filter(|l| l.starts_with("verified") || l.starts_with("pose"))
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    assert!(from_file.status.success() && !figures(&from_file).is_empty());
+    assert_eq!(figures(&from_file), figures(&by_name), "the printed hall is the hall");
+    for bad in ["sometimes", "9-3", "a-b"] {
+        let out = swarm().args(["eval", "--generated", bad]).output().unwrap();
+        assert!(!out.status.success());
+        assert!(String::from_utf8_lossy(&out.stderr).contains("--generated"), "{bad}");
+    }
+}
+
 #[test]
 fn eval_takes_built_in_scenarios_by_name_and_verifier_settings() {
     let out =

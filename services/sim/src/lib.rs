@@ -9,9 +9,11 @@
 //! order scans are asked for in.
 #![deny(missing_docs)]
 
+mod generate;
 pub mod raycast;
 mod scenario;
 
+pub use generate::{generated, GENERATED_DEVELOPMENT, GENERATED_HELD_OUT};
 pub use scenario::*;
 
 use rand::{Rng, SeedableRng};
@@ -361,6 +363,68 @@ pub fn insert_vehicle<R: Rng>(
     hits
 }
 
+/// Free space the built-in and generated scenarios keep around every vehicle (m): the
+/// verifier's ring (0.12–0.20 m outside the outline) must see free space around a vehicle, as
+/// around a vehicle in a real hall (aisles are planned wider than the vehicles).
+pub const CLEARANCE: f64 = 0.25;
+
+impl Simulator {
+    /// The first instant (every 50 ms over the scenario's ego scans) at which a vehicle, grown
+    /// by [`CLEARANCE`], leaves the hall or touches another vehicle or an obstacle; `None` when
+    /// the scenario keeps every vehicle clear.
+    pub fn clearance_problem(&self) -> Option<String> {
+        let sc = &self.scenario;
+        let obstacles: Vec<_> =
+            sc.obstacles.iter().map(|o| corners(&Pose2::new(o.center[0], o.center[1], o.theta), o.size[0], o.size[1])).collect();
+        let mut states = Vec::new();
+        let duration = sc.ego_scans as f64 / sc.sensor.scan_rate_hz;
+        let mut t = 0.0;
+        while t < duration {
+            self.vehicle_states(t, &mut states);
+            let grown: Vec<_> = states
+                .iter()
+                .map(|v| corners(&v.pose, v.footprint.length + 2.0 * CLEARANCE, v.footprint.width + 2.0 * CLEARANCE))
+                .collect();
+            let bodies: Vec<_> = states.iter().map(|v| corners(&v.pose, v.footprint.length, v.footprint.width)).collect();
+            for (i, a) in grown.iter().enumerate() {
+                let id = states[i].id;
+                if !a.iter().all(|c| c.0 > 0.0 && c.1 > 0.0 && c.0 < sc.hall.length && c.1 < sc.hall.width) {
+                    return Some(format!("vehicle {id} leaves the hall at t = {t:.2}"));
+                }
+                if let Some(j) = bodies.iter().enumerate().position(|(j, b)| j != i && overlap(a, b)) {
+                    return Some(format!("vehicles {id} and {} come too close at t = {t:.2}", states[j].id));
+                }
+                if let Some(o) = sc.obstacles.iter().zip(&obstacles).find(|(_, b)| overlap(a, b)) {
+                    return Some(format!("vehicle {id} comes too close to {} at t = {t:.2}", o.0.name));
+                }
+            }
+            t += 0.05;
+        }
+        None
+    }
+}
+
+/// Corners of a rectangle at `pose`.
+fn corners(pose: &Pose2, length: f64, width: f64) -> [(f64, f64); 4] {
+    let (c, s) = (pose.theta.cos(), pose.theta.sin());
+    let (l, w) = (length / 2.0, width / 2.0);
+    [(l, w), (-l, w), (-l, -w), (l, -w)].map(|(u, v)| (pose.x + c * u - s * v, pose.y + s * u + c * v))
+}
+
+/// Separating-axis test of two rectangles.
+fn overlap(a: &[(f64, f64); 4], b: &[(f64, f64); 4]) -> bool {
+    let axes = [(a[0], a[1]), (a[1], a[2]), (b[0], b[1]), (b[1], b[2])];
+    axes.iter().all(|(p, q)| {
+        let n = (q.1 - p.1, p.0 - q.0);
+        let project = |r: &[(f64, f64); 4]| {
+            let d: Vec<f64> = r.iter().map(|c| c.0 * n.0 + c.1 * n.1).collect();
+            (d.iter().cloned().fold(f64::INFINITY, f64::min), d.iter().cloned().fold(f64::NEG_INFINITY, f64::max))
+        };
+        let (ra, rb) = (project(a), project(b));
+        ra.1 > rb.0 && rb.1 > ra.0
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -424,70 +488,23 @@ mod tests {
         }
     }
 
-    /// Corners of a rectangle at `pose`.
-    fn corners(pose: &Pose2, length: f64, width: f64) -> [(f64, f64); 4] {
-        let (c, s) = (pose.theta.cos(), pose.theta.sin());
-        let (l, w) = (length / 2.0, width / 2.0);
-        [(l, w), (-l, w), (-l, -w), (l, -w)].map(|(u, v)| (pose.x + c * u - s * v, pose.y + s * u + c * v))
-    }
-
-    /// Separating-axis test of two rectangles.
-    fn overlap(a: &[(f64, f64); 4], b: &[(f64, f64); 4]) -> bool {
-        let axes = [(a[0], a[1]), (a[1], a[2]), (b[0], b[1]), (b[1], b[2])];
-        axes.iter().all(|(p, q)| {
-            let n = (q.1 - p.1, p.0 - q.0);
-            let project = |r: &[(f64, f64); 4]| {
-                let d: Vec<f64> = r.iter().map(|c| c.0 * n.0 + c.1 * n.1).collect();
-                (d.iter().cloned().fold(f64::INFINITY, f64::min), d.iter().cloned().fold(f64::NEG_INFINITY, f64::max))
-            };
-            let (ra, rb) = (project(a), project(b));
-            ra.1 > rb.0 && rb.1 > ra.0
-        })
-    }
-
-    /// Free space a built-in scenario keeps around every vehicle (m): the verifier's ring
-    /// (0.12–0.20 m outside the outline) must see free space around a vehicle, as around a
-    /// vehicle in a real hall (aisles are planned wider than the vehicles).
-    const CLEARANCE: f64 = 0.25;
-
     #[test]
     fn built_in_scenarios_keep_vehicles_apart_and_clear_of_obstacles() {
         for (name, _, _) in BUILTIN_SCENARIOS {
-            let sc = Scenario::builtin(name).expect("listed");
-            let sim = Simulator::new(sc.clone());
-            let obstacles: Vec<_> = sc
-                .obstacles
-                .iter()
-                .map(|o| corners(&Pose2::new(o.center[0], o.center[1], o.theta), o.size[0], o.size[1]))
-                .collect();
-            let mut states = Vec::new();
-            let duration = sc.ego_scans as f64 / sc.sensor.scan_rate_hz;
-            let mut t = 0.0;
-            while t < duration {
-                sim.vehicle_states(t, &mut states);
-                let boxes: Vec<_> = states
-                    .iter()
-                    .map(|v| corners(&v.pose, v.footprint.length + 2.0 * CLEARANCE, v.footprint.width + 2.0 * CLEARANCE))
-                    .collect();
-                let bodies: Vec<_> = states.iter().map(|v| corners(&v.pose, v.footprint.length, v.footprint.width)).collect();
-                for (i, a) in boxes.iter().enumerate() {
-                    let inside_hall = a.iter().all(|c| c.0 > 0.0 && c.1 > 0.0 && c.0 < sc.hall.length && c.1 < sc.hall.width);
-                    assert!(inside_hall, "{name}: vehicle {} leaves the hall at t = {t:.2}", states[i].id);
-                    for (j, b) in bodies.iter().enumerate().filter(|(j, _)| *j != i) {
-                        assert!(
-                            !overlap(a, b),
-                            "{name}: vehicles {} and {} come too close at t = {t:.2}",
-                            states[i].id,
-                            states[j].id
-                        );
-                    }
-                    for (o, b) in sc.obstacles.iter().zip(&obstacles) {
-                        assert!(!overlap(a, b), "{name}: vehicle {} comes too close to {} at t = {t:.2}", states[i].id, o.name);
-                    }
-                }
-                t += 0.05;
-            }
+            let sim = Simulator::new(Scenario::builtin(name).expect("listed"));
+            assert_eq!(sim.clearance_problem(), None, "{name}");
         }
+    }
+
+    #[test]
+    fn the_clearance_check_finds_a_vehicle_that_drives_into_an_obstacle() {
+        let mut sc = Scenario::livinglab();
+        let v = sc.vehicles[0].clone();
+        let route = sc.routes.iter().find(|r| r.name == v.route).unwrap();
+        let [x, y] = route.waypoints[0];
+        sc.obstacles.push(Obstacle { name: "in the way".into(), center: [x, y], size: [0.3, 0.3], theta: 0.0, mapped: false });
+        let problem = Simulator::new(sc).clearance_problem().expect("a box on the route");
+        assert!(problem.contains("in the way"), "{problem}");
     }
 
     #[test]

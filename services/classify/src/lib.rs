@@ -68,8 +68,9 @@ pub struct ClassifyConfig {
     /// scenarios.
     pub structure_max_gap: f64,
     /// An L-shape whose far ends were both seen past and that is smaller than every outline (a
-    /// box) is reported with its two faces among the structures: one face of it seen alone
-    /// later cannot pass for a vehicle's side, the body in the box's shadow.
+    /// box), or one of whose faces, seen squarely and clearly ending, is narrower than any
+    /// vehicle's side (a thin box), is reported with its two faces among the structures: one
+    /// face of it seen alone later cannot pass for a vehicle's side, the body in the box's shadow.
     pub remember_whole_objects: bool,
     /// How far the real vehicles' sides may differ from the configured outlines (m, one σ).
     /// Where an L-shape shows a leg whole, its length — the measured leg plus half the beam
@@ -657,6 +658,27 @@ impl Classifier {
         !(dot(off, dir) > 0.0 && cross(dir, off).abs() < self.config.join_offset)
     }
 
+    /// Whether the `CLEARLY_PAST_BEAMS` beams after `side`'s `end` all return from at least
+    /// `CLEARLY_PAST_DEPTH` farther than the end point: the side surely ends there (one beam past
+    /// may be a stray reading).
+    fn clearly_past(&self, scan: &PointScan, side: &Side, end: End) -> bool {
+        let pts = scan.points.as_slice();
+        let (index, step) = match end {
+            End::First => (side.first_point as isize, -1),
+            End::Last => (side.last_point as isize, 1),
+        };
+        let Some(last) = usize::try_from(index).ok().and_then(|i| pts.get(i)) else {
+            return false;
+        };
+        (1..=CLEARLY_PAST_BEAMS as isize).all(|k| {
+            usize::try_from(index + k * step).ok().and_then(|i| pts.get(i)).is_some_and(|q| {
+                q.beam.abs_diff(last.beam) == k as u16
+                    && q.range < scan.range_max - MAX_RANGE_TOLERANCE
+                    && q.range > last.range + CLEARLY_PAST_DEPTH as f32
+            })
+        })
+    }
+
     fn l_shape(
         &self,
         scan: &PointScan,
@@ -777,6 +799,14 @@ impl Classifier {
             && sharp(leg1, spacing1)
             && sharp(leg2, spacing2)
             && !self.outlines().iter().any(|(o, _)| fits(o));
+        // Or one face seen squarely, end to end (the beams past its far end clearly behind it), is
+        // narrower than any vehicle's side: a thin box or a pallet's edge, whatever its other face
+        // (often seen at a grazing angle, its end between beams far apart) measures.
+        let thinnest = self.outlines().iter().map(|(o, _)| o.length.min(o.width)).fold(f64::INFINITY, f64::min);
+        let too_thin = |leg: f64, spacing: f64| sharp(leg, spacing) && leg + spacing + 2.0 * tol < thinnest;
+        let thin = (too_thin(leg1, spacing1) && self.clearly_past(scan, s1, End::First))
+            || (too_thin(leg2, spacing2) && self.clearly_past(scan, s2, End::Last));
+        let no_vehicle = no_vehicle || thin;
         if cfg.remember_whole_objects && seen_past1 && seen_past2 && no_vehicle && out.candidates.len() == before {
             let segment = |a: V2, b: V2, side: &Side| LineSegment {
                 start: Point2 { x: a.0 as f32, y: a.1 as f32 },
@@ -819,6 +849,12 @@ impl Classifier {
         }
     }
 }
+
+/// Beams past a side's end that [`Classifier::clearly_past`] looks at …
+const CLEARLY_PAST_BEAMS: usize = 3;
+
+/// … and how much farther (m) each must return from.
+const CLEARLY_PAST_DEPTH: f64 = 0.1;
 
 /// A face of an object seen whole (`remember_whole_objects`) is at least this long (m) …
 const WHOLE_OBJECT_MIN_LEG: f64 = 0.25;

@@ -372,3 +372,33 @@ fn a_box_seen_whole_is_remembered_a_vehicle_is_not() {
         assert_eq!(face_count(&vehicle, true), face_count(&vehicle, false), "{l} × {w}");
     }
 }
+
+/// A thin box (a 0.8 m face like a loaded vehicle's side, 0.3 m deep) seen as an L with its
+/// long face at a grazing angle: the thin face, seen squarely and clearly ending, says it is no
+/// vehicle, and both faces are remembered. Vehicles seen the same way, a few cm off their
+/// outlines, are not.
+#[test]
+fn a_thin_box_seen_at_an_angle_is_remembered_a_vehicle_is_not() {
+    let faces = |boxes: &[(Pose2, f64, f64)]| {
+        let scan = scan_of(boxes);
+        let mut lines = LineScan::default();
+        LineExtractor::new(SegmentConfig::default()).extract(&scan, &mut lines);
+        let count = |remember: bool| {
+            let mut set = CandidateSet::default();
+            Classifier::new(ClassifyConfig { remember_whole_objects: remember, ..ClassifyConfig::default() })
+                .classify(&scan, &lines, &mut set);
+            (set.structures.len(), set.candidates.len())
+        };
+        (count(true), count(false))
+    };
+    // The long face about 70° off the line of sight, the thin one about 20°.
+    let thin_box = [(Pose2::new(2.6, 0.9, 1.553), 0.3, 0.8), BACK_WALL];
+    let ((with, candidates), (without, _)) = faces(&thin_box);
+    assert_eq!(candidates, 0, "no outline fits a 0.3 m face");
+    assert_eq!(with, without + 2, "its two faces");
+    for (l, w) in [(0.67, 0.47), (0.73, 0.53), (0.77, 0.57), (0.83, 0.63)] {
+        let vehicle = [(Pose2::new(2.6, 0.9, 1.553), w, l), BACK_WALL];
+        let ((with, _), (without, _)) = faces(&vehicle);
+        assert_eq!(with, without, "{l} × {w}");
+    }
+}

@@ -120,6 +120,25 @@ fn eval_runs_generated_halls_and_prints_them_as_scenario_files() {
     }
 }
 
+/// The generated development halls, full runs: floors a little below today's means (0.846 /
+/// 0.896 / 0.945), so that no change makes them worse unnoticed.
+#[test]
+fn generated_development_halls_keep_their_floors() {
+    let out = swarm().args(["eval", "--generated", "development"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    let mean: Vec<f64> = text
+        .lines()
+        .find(|l| l.starts_with("mean"))
+        .unwrap_or_else(|| panic!("no mean row:\n{text}"))
+        .split_whitespace()
+        .skip(1)
+        .map(|v| v.parse().unwrap())
+        .collect();
+    assert_eq!(text.lines().filter(|l| l.starts_with("generated-")).count(), 8, "{text}");
+    assert!(mean[0] >= 0.82 && mean[1] >= 0.87 && mean[2] >= 0.92, "{text}");
+}
+
 #[test]
 fn eval_takes_built_in_scenarios_by_name_and_verifier_settings() {
     let out =

@@ -125,6 +125,9 @@ pub struct VerifyConfig {
     /// corner and one end seen past count as its extent seen (the other end may be hidden by
     /// what stands beyond it). Chosen on LivingLab, `livinglab-deployed` and the real fixtures.
     pub occluded_share: f64,
+    /// Ends of the outline: an L-shape whose beams stopped in front of it end on vehicles
+    /// verified this frame counts as in full view when the rest is within `occluded_share`.
+    pub behind_vehicles: bool,
     /// Static map prior: outline points within this of a map segment lie on the map (m).
     pub static_map_tolerance: f64,
     /// Static map prior: a candidate with at least this share of its outline on the map is a
@@ -159,6 +162,7 @@ impl Default for VerifyConfig {
             end_gap: 0.6,
             end_edge_on: 3f64.to_radians(),
             occluded_share: 0.25,
+            behind_vehicles: true,
             structure_frames: 1500,
             static_map_tolerance: 0.05,
             static_map_share: 0.3,

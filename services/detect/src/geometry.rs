@@ -20,7 +20,7 @@ pub(crate) fn same_rectangle(a: &VehicleCandidate, b: &VehicleCandidate) -> bool
 }
 
 /// A candidate's rectangle in the ego frame.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Default)]
 pub(crate) struct Rect {
     pub(crate) cx: f64,
     pub(crate) cy: f64,

@@ -33,7 +33,7 @@ pub use grid::{CellBox, GridConfig, LocalGrid, OccupancyGrid};
 pub use score::{CandidateScore, GridEvidence};
 pub use static_map::MapSegment;
 
-use geometry::{same_rectangle, to_map, wrap};
+use geometry::{same_rectangle, to_map, wrap, Rect};
 use track::{continued, seen_before, Sighting, Track};
 
 use swarm_schemas::{
@@ -252,6 +252,25 @@ impl Verifier {
             // unless it continues a vehicle verified in the previous frame.
             if cfg.end_check {
                 self.judge_ends(inputs, &c, &mut sc);
+                // An L-shape's corner and one end seen past, the rest hidden by vehicles verified
+                // this frame: vehicles parked side by side hide each other's far ends, and
+                // what hides it is known to stand free (furniture in front of a cupboard's
+                // corner is not).
+                let l_shape = c.shape == CandidateShape::LShape as u8;
+                if !sc.ends_seen && l_shape && sc.corners_past == 1 && cfg.behind_vehicles {
+                    let mut vehicles = [Rect::default(); 16];
+                    let mut n = 0;
+                    for v in self.scores.iter().filter(|v| v.verified) {
+                        if let Some(slot) = vehicles.get_mut(n) {
+                            *slot = Rect::of(&inputs[v.scan].candidates.candidates[v.candidate], cfg.margin_tolerance);
+                            n += 1;
+                        }
+                    }
+                    if n > 0 {
+                        let hidden = self.occluded_by_other_than(inputs, &c, &sc, &vehicles[..n]);
+                        sc.ends_seen = hidden as f64 <= cfg.occluded_share * sc.support;
+                    }
+                }
             }
             self.scores[i] = sc;
             if cfg.end_check && sc.side_continues && !sc.ends_seen {

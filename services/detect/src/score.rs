@@ -30,6 +30,8 @@ pub struct CandidateScore {
     /// or past one of an L-shape in full view; judged (with `side_continues`) only for
     /// candidates that reach the end check.
     pub ends_seen: bool,
+    /// Corners of the outline the supporting scans see past (judged with `ends_seen`).
+    pub corners_past: u8,
     /// Some supporting scan sees the surface go on along a side past its end.
     pub side_continues: bool,
     /// Per scan, the first and last beam through the outline (`(u16::MAX, 0)`: none, or the
@@ -196,6 +198,7 @@ impl Verifier {
             contributors,
             occluded,
             ends_seen: false,
+            corners_past: 0,
             side_continues: false,
             edges,
             continues_track: false,
@@ -227,8 +230,48 @@ impl Verifier {
         // good as two ends seen past — its other end may be hidden by what stands beyond.
         let l_shape = c.shape == swarm_schemas::CandidateShape::LShape as u8;
         let past = past_corners.count_ones();
+        score.corners_past = past as u8;
         let in_full_view = score.in_full_view(self.config.occluded_share);
         score.ends_seen = past >= 2 || (l_shape && in_full_view && past == 1);
+    }
+
+    /// Beams through `c`'s outline in its supporting scans that stopped in front of it on none
+    /// of `vehicles` (verified this frame, grown by `margin_tolerance`): what hides part of it
+    /// when it is not another vehicle.
+    pub(crate) fn occluded_by_other_than(
+        &self,
+        inputs: &[ScanInput<'_>],
+        c: &VehicleCandidate,
+        score: &CandidateScore,
+        vehicles: &[Rect],
+    ) -> u32 {
+        let rect = Rect::of(c, 0.0);
+        let sigma = (self.config.model.sigma_hit.powi(2) + self.config.outline_sigma.powi(2)).sqrt();
+        let mut count = 0;
+        for (s, input) in inputs.iter().enumerate().take(MAX_CONTRIBUTORS) {
+            let (first, last) = score.edges[s];
+            let p = input.points;
+            let (sx, sy) = (p.sensor_pose.x, p.sensor_pose.y);
+            let table = &self.ranges[s * MAX_BEAMS..(s + 1) * MAX_BEAMS];
+            for beam in (first as usize..=last as usize).take_while(|&b| b < table.len()) {
+                let z = table[beam] as f64;
+                let angle = p.sensor_pose.theta + p.angle_min as f64 + beam as f64 * p.angle_increment as f64;
+                let (sin, cos) = angle.sin_cos();
+                let Some((t_in, _)) = rect.local_ray((sx, sy), (cos, sin)).through(rect.half_length, rect.half_width) else {
+                    continue;
+                };
+                if z.is_nan() || z >= t_in - 3.0 * sigma {
+                    continue;
+                }
+                let (x, y) = (sx + z * cos, sy + z * sin);
+                let on_vehicle = vehicles.iter().any(|v| {
+                    let (u, w) = v.local(x, y);
+                    u.abs() <= v.half_length && w.abs() <= v.half_width
+                });
+                count += !on_vehicle as u32;
+            }
+        }
+        count
     }
 
     /// What the beams just past one end of the outline show in scan `s`, and which corner (index

@@ -521,3 +521,36 @@ fn with_confirm_bodies_a_single_side_waits_for_the_body() {
     let mut plain = Verifier::new(VerifyConfig::default());
     assert_eq!(frame(&mut plain, CandidateShape::SingleSide), (1, 0));
 }
+
+/// Vehicles side by side hide each other's far ends: an L-shape (its corner and one end seen
+/// past) hidden in part by a vehicle verified in the same frame counts as in full view; hidden
+/// by anything else it does not (`an_l_shape_in_full_view_needs_one_free_end_a_single_side_two`).
+#[test]
+fn an_l_shape_hidden_in_part_by_a_verified_vehicle_is_in_full_view() {
+    let hidden = Pose2::new(3.0, 1.0, 0.3);
+    let corners = crate::geometry::Rect::of(&candidate(hidden.x, hidden.y, hidden.theta, false), 0.0).corners();
+    let extreme = corners.map(|(x, y)| y.atan2(x)).iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    // A vehicle 2 m out whose right edge hides the last few degrees of the other.
+    let bearing = extreme + 6f64.to_radians();
+    let front = Pose2::new(2.0 * bearing.cos(), 2.0 * bearing.sin(), bearing + 0.5);
+    let mut walls = scene();
+    push_box(&mut walls, &front, 0.7, 0.5, Owner::Vehicle(2));
+    let scan = s300(Pose2::default(), &walls);
+    let run = |behind_vehicles: bool| {
+        let mut set = CandidateSet::default();
+        set.candidates.push(candidate(front.x, front.y, front.theta, false)).unwrap();
+        set.candidates.push(candidate(hidden.x, hidden.y, hidden.theta, false)).unwrap();
+        let mut v = Verifier::new(VerifyConfig { behind_vehicles, ..VerifyConfig::default() });
+        let mut out = DetectionSet::default();
+        v.verify(&Pose2::default(), &[ScanInput { points: &scan, candidates: &set }], &mut out);
+        let found = |p: &Pose2| out.detections.iter().any(|d| (d.pose.x - p.x).hypot(d.pose.y - p.y) < 0.05);
+        let score = *v.scores().iter().find(|s| s.candidate == 1).unwrap();
+        (found(&front), found(&hidden), score)
+    };
+    let (front_found, hidden_found, score) = run(false);
+    assert!(front_found, "the vehicle in front");
+    assert!(score.occluded > 0 && score.corners_past == 1, "hidden in part, one end seen past: {score:?}");
+    assert!(!hidden_found, "without the rule it waits for a track: {score:?}");
+    let (front_found, hidden_found, score) = run(true);
+    assert!(front_found && hidden_found, "{score:?}");
+}

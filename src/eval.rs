@@ -168,6 +168,12 @@ pub struct EvalReport {
     pub occluded_cases: u64,
     /// Detections made.
     pub detections: u64,
+    /// Of them, correct ones (`precision` = this / `detections`).
+    pub correct_detections: u64,
+    /// The cases behind `recall`: vehicles to find, and found.
+    pub recall_counts: Rate,
+    /// The cases behind `occluded_recall_fused`.
+    pub occluded_counts: Rate,
     /// Candidates from ego scans.
     pub ego_candidates: u64,
     /// Merge-gate decisions on foreign scans.
@@ -448,6 +454,9 @@ impl Tally {
             occluded_recall_ego_only: self.occluded_alone.value(),
             occluded_cases: self.occluded_fused.cases,
             detections,
+            correct_detections: correct,
+            recall_counts: self.recall,
+            occluded_counts: self.occluded_fused,
             ego_candidates: self.ego_candidates,
             gate,
             stage_us,
@@ -801,6 +810,27 @@ pub fn print_mean_and_worst(rows: &[(&str, &str, EvalReport)]) {
         mean[2] / counted(2)
     );
     println!("{:<20} {:<12} {:>5} {:>9.4} {:>7.4} {:>9.4}", "worst", "", "", worst[0], worst[1], worst[2]);
+    // Every hall's cases together: a hall where few vehicles pass weighs as little as it shows.
+    let (mut correct, mut detections, mut recall, mut occluded) = (0, 0, Rate::default(), Rate::default());
+    for (_, _, r) in rows {
+        (correct, detections) = (correct + r.correct_detections, detections + r.detections);
+        (recall.hits, recall.cases) = (recall.hits + r.recall_counts.hits, recall.cases + r.recall_counts.cases);
+        (occluded.hits, occluded.cases) = (occluded.hits + r.occluded_counts.hits, occluded.cases + r.occluded_counts.cases);
+    }
+    let precision = if detections == 0 { 1.0 } else { correct as f64 / detections as f64 };
+    println!(
+        "{:<20} {:<12} {:>5} {:>9.4} {:>7.4} {:>9.4} {:>6} {:>9} {:>9} {:>6}",
+        "pooled",
+        "",
+        "",
+        precision,
+        recall.value(),
+        occluded.value(),
+        occluded.cases,
+        "",
+        "",
+        detections
+    );
 }
 
 impl EvalReport {

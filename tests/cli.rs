@@ -33,6 +33,9 @@ fn eval_prints_the_figures_and_writes_every_documented_json_key() {
         "occluded_recall_ego_only",
         "scans",
         "stage_us",
+        "correct_detections",
+        "recall_counts",
+        "occluded_counts",
     ] {
         assert!(report.get(key).is_some(), "missing key {key}");
     }
@@ -90,7 +93,7 @@ fn eval_runs_generated_halls_and_prints_them_as_scenario_files() {
     let out = swarm().args(["eval", "--generated", "1001-1002", "--scans", "60"]).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = String::from_utf8_lossy(&out.stdout);
-    for row in ["generated-1001", "generated-1002", "mean", "worst"] {
+    for row in ["generated-1001", "generated-1002", "mean", "worst", "pooled"] {
         assert!(text.lines().any(|l| l.starts_with(row)), "no row {row}:\n{text}");
     }
     assert!(text.contains("held-out"), "{text}");

@@ -795,7 +795,7 @@ impl Classifier {
             (near(leg1, o.length, spacing1) && near(leg2, o.width, spacing2))
                 || (near(leg1, o.width, spacing1) && near(leg2, o.length, spacing2))
         };
-        let no_vehicle = (leg1 + spacing1).max(leg2 + spacing2) + tol < shortest
+        let small_box = (leg1 + spacing1).max(leg2 + spacing2) + tol < shortest
             && sharp(leg1, spacing1)
             && sharp(leg2, spacing2)
             && !self.outlines().iter().any(|(o, _)| fits(o));
@@ -804,10 +804,11 @@ impl Classifier {
         // (often seen at a grazing angle, its end between beams far apart) measures.
         let thinnest = self.outlines().iter().map(|(o, _)| o.length.min(o.width)).fold(f64::INFINITY, f64::min);
         let too_thin = |leg: f64, spacing: f64| sharp(leg, spacing) && leg + spacing + 2.0 * tol < thinnest;
-        let thin = (too_thin(leg1, spacing1) && self.clearly_past(scan, s1, End::First))
-            || (too_thin(leg2, spacing2) && self.clearly_past(scan, s2, End::Last));
-        let no_vehicle = no_vehicle || thin;
-        if cfg.remember_whole_objects && seen_past1 && seen_past2 && no_vehicle && out.candidates.len() == before {
+        let thin_box = || {
+            (too_thin(leg1, spacing1) && self.clearly_past(scan, s1, End::First))
+                || (too_thin(leg2, spacing2) && self.clearly_past(scan, s2, End::Last))
+        };
+        if cfg.remember_whole_objects && seen_past1 && seen_past2 && out.candidates.len() == before && (small_box || thin_box()) {
             let segment = |a: V2, b: V2, side: &Side| LineSegment {
                 start: Point2 { x: a.0 as f32, y: a.1 as f32 },
                 end: Point2 { x: b.0 as f32, y: b.1 as f32 },

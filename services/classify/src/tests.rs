@@ -14,11 +14,16 @@ fn scan_of(boxes: &[(Pose2, f64, f64)]) -> PointScan {
 }
 
 fn candidates(boxes: &[(Pose2, f64, f64)]) -> CandidateSet {
+    classified(boxes, ClassifyConfig::default())
+}
+
+/// What a classifier of `config` makes of a scan of `boxes`.
+fn classified(boxes: &[(Pose2, f64, f64)], config: ClassifyConfig) -> CandidateSet {
     let scan = scan_of(boxes);
     let mut lines = LineScan::default();
     LineExtractor::new(SegmentConfig::default()).extract(&scan, &mut lines);
     let mut out = CandidateSet::default();
-    Classifier::new(ClassifyConfig::default()).classify(&scan, &lines, &mut out);
+    Classifier::new(config).classify(&scan, &lines, &mut out);
     out
 }
 
@@ -355,13 +360,7 @@ fn vehicles_side_by_side_seen_at_a_grazing_angle_are_no_structure() {
 #[test]
 fn a_box_seen_whole_is_remembered_a_vehicle_is_not() {
     let face_count = |boxes: &[(Pose2, f64, f64)], remember: bool| {
-        let scan = scan_of(boxes);
-        let mut lines = LineScan::default();
-        LineExtractor::new(SegmentConfig::default()).extract(&scan, &mut lines);
-        let mut set = CandidateSet::default();
-        Classifier::new(ClassifyConfig { remember_whole_objects: remember, ..ClassifyConfig::default() })
-            .classify(&scan, &lines, &mut set);
-        set.structures.len()
+        classified(boxes, ClassifyConfig { remember_whole_objects: remember, ..ClassifyConfig::default() }).structures.len()
     };
     // A wall behind, so that the beams past the far ends return.
     // Both faces about 45° off the line of sight.
@@ -380,13 +379,8 @@ fn a_box_seen_whole_is_remembered_a_vehicle_is_not() {
 #[test]
 fn a_thin_box_seen_at_an_angle_is_remembered_a_vehicle_is_not() {
     let faces = |boxes: &[(Pose2, f64, f64)]| {
-        let scan = scan_of(boxes);
-        let mut lines = LineScan::default();
-        LineExtractor::new(SegmentConfig::default()).extract(&scan, &mut lines);
         let count = |remember: bool| {
-            let mut set = CandidateSet::default();
-            Classifier::new(ClassifyConfig { remember_whole_objects: remember, ..ClassifyConfig::default() })
-                .classify(&scan, &lines, &mut set);
+            let set = classified(boxes, ClassifyConfig { remember_whole_objects: remember, ..ClassifyConfig::default() });
             (set.structures.len(), set.candidates.len())
         };
         (count(true), count(false))

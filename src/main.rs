@@ -549,7 +549,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 Some(name) => match swarm_sim::BUILTIN_SCENARIOS.iter().find(|(n, _, _)| n == name) {
                     Some((_, _, text)) => text.to_string(),
                     None => match generated_seed(name) {
-                        Some(seed) => toml::to_string(&swarm_sim::generated(seed))?,
+                        Some(seed) => toml::to_string(&swarm_sim::generated(seed)?)?,
                         None => std::fs::read_to_string(name).map_err(|e| {
                             format!("--scenario {name}: not a built-in or generated-SEED scenario, and cannot read the file: {e}")
                         })?,
@@ -618,7 +618,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 };
                 let mut rows = Vec::new();
                 for seed in seeds {
-                    let scenario = swarm_sim::generated(seed);
+                    let scenario = swarm_sim::generated(seed)?;
                     let report = eval::run(scenario.clone(), &config_for(&scenario)?, &options);
                     rows.push((scenario.name.clone(), role(seed), report));
                 }

@@ -10,7 +10,7 @@
 //! over. Every generated hall keeps [`CLEARANCE`](crate::CLEARANCE) free around each vehicle
 //! (a draw that does not is drawn again).
 
-use crate::{Deviations, Hall, Obstacle, Route, Scenario, Simulator, VehicleSpec};
+use crate::{Deviations, Hall, Obstacle, Route, Scenario, ScenarioError, Simulator, VehicleSpec};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use std::ops::RangeInclusive;
@@ -28,12 +28,13 @@ const ROUTE_KEEP_OUT: f64 = 0.52 + crate::CLEARANCE + 0.05;
 /// Draws tried before giving up on a seed (each draw is checked by the simulator).
 const DRAWS: u64 = 200;
 
-/// The generated hall of `seed`: the same seed gives the same hall.
-pub fn generated(seed: u64) -> Scenario {
+/// The generated hall of `seed`: the same seed gives the same hall. An error if none of
+/// `DRAWS` draws keeps every vehicle clear (seeds 1–5000 all find one within them).
+pub fn generated(seed: u64) -> Result<Scenario, ScenarioError> {
     (0..DRAWS)
         .map(|draw| layout(seed, draw))
         .find(|sc| Simulator::new(sc.clone()).clearance_problem().is_none())
-        .unwrap_or_else(|| panic!("no layout keeps the vehicles clear in {DRAWS} draws of seed {seed}"))
+        .ok_or_else(|| ScenarioError::Invalid(format!("generated-{seed}: no layout keeps the vehicles clear in {DRAWS} draws")))
 }
 
 /// Rectangle (centre, length along x', width, heading) for the keep-out tests.
@@ -316,7 +317,7 @@ mod tests {
     #[test]
     fn generated_halls_are_valid_repeatable_and_differ() {
         let seeds: Vec<u64> = GENERATED_DEVELOPMENT.chain(GENERATED_HELD_OUT).collect();
-        let halls: Vec<Scenario> = seeds.iter().map(|&s| generated(s)).collect();
+        let halls: Vec<Scenario> = seeds.iter().map(|&s| generated(s).expect("a layout")).collect();
         for (seed, sc) in seeds.iter().zip(&halls) {
             // Valid as a scenario file is, and clear around every vehicle.
             let text = toml::to_string(sc).expect("serialises");
@@ -325,7 +326,7 @@ mod tests {
             assert!(sc.obstacles.iter().any(|o| !o.mapped), "seed {seed}: unmapped obstacles");
             assert!(!sc.peers.is_empty() && sc.vehicles.len() >= 3, "seed {seed}");
         }
-        assert_eq!(generated(3), halls[2], "the same seed, the same hall");
+        assert_eq!(generated(3).unwrap(), halls[2], "the same seed, the same hall");
         let sizes: std::collections::BTreeSet<_> = halls.iter().map(|h| (h.hall.length * 10.0) as i64).collect();
         assert!(sizes.len() > seeds.len() / 2, "layouts differ: {sizes:?}");
         let parked = halls.iter().filter(|h| h.vehicles.iter().any(|v| v.speed == 0.0)).count();

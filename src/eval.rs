@@ -763,7 +763,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
 }
 
 /// `swarm eval --all`: one row per scenario.
-pub fn print_rows(rows: &[(&str, &str, EvalReport)]) {
+pub fn print_rows(rows: &[(String, &str, EvalReport)]) {
     println!(
         "{:<20} {:<12} {:>5} {:>9} {:>7} {:>9} {:>6} {:>9} {:>9} {:>6}",
         "scenario", "role", "scans", "precision", "recall", "occluded", "cases", "pos. med.", "head.med.", "dets"
@@ -786,7 +786,7 @@ pub fn print_rows(rows: &[(&str, &str, EvalReport)]) {
 }
 
 /// `swarm eval --generated`: the mean and the worst of each figure over the rows.
-pub fn print_mean_and_worst(rows: &[(&str, &str, EvalReport)]) {
+pub fn print_mean_and_worst(rows: &[(String, &str, EvalReport)]) {
     let figures = |r: &EvalReport| [r.precision, r.recall, r.occluded_recall_fused];
     let mut mean = [0.0; 3];
     let mut worst = [f64::INFINITY; 3];

@@ -523,6 +523,17 @@ fn main() -> ExitCode {
     }
 }
 
+/// `swarm eval --all / --generated --json FILE`: a report per scenario, by name.
+fn write_rows_json(
+    path: Option<&std::path::Path>,
+    rows: &[(String, &str, eval::EvalReport)],
+) -> Result<(), Box<dyn std::error::Error>> {
+    let Some(path) = path else { return Ok(()) };
+    let map: std::collections::BTreeMap<&str, &eval::EvalReport> = rows.iter().map(|(n, _, r)| (n.as_str(), r)).collect();
+    std::fs::write(path, serde_json::to_string_pretty(&map)?).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    Ok(())
+}
+
 fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     match cli.command {
         Command::Eval {
@@ -620,34 +631,21 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 for seed in seeds {
                     let scenario = swarm_sim::generated(seed)?;
                     let report = eval::run(scenario.clone(), &config_for(&scenario)?, &options);
-                    rows.push((scenario.name.clone(), role(seed), report));
+                    rows.push((scenario.name, role(seed), report));
                 }
-                let named: Vec<(&str, &str, eval::EvalReport)> =
-                    rows.iter().map(|(n, r, e)| (n.as_str(), *r, e.clone())).collect();
-                eval::print_rows(&named);
-                eval::print_mean_and_worst(&named);
-                if let Some(path) = json {
-                    let map: std::collections::BTreeMap<&str, &eval::EvalReport> =
-                        named.iter().map(|(n, _, r)| (*n, r)).collect();
-                    std::fs::write(&path, serde_json::to_string_pretty(&map)?)
-                        .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
-                }
-                return Ok(());
+                eval::print_rows(&rows);
+                eval::print_mean_and_worst(&rows);
+                return write_rows_json(json.as_deref(), &rows);
             }
             if all {
                 let mut rows = Vec::new();
                 for (name, role, _) in swarm_sim::BUILTIN_SCENARIOS {
                     let scenario = Scenario::builtin(name).expect("listed");
                     let report = eval::run(scenario.clone(), &config_for(&scenario)?, &options);
-                    rows.push((name, role.label(), report));
+                    rows.push((name.to_string(), role.label(), report));
                 }
                 eval::print_rows(&rows);
-                if let Some(path) = json {
-                    let map: std::collections::BTreeMap<&str, &eval::EvalReport> = rows.iter().map(|(n, _, r)| (*n, r)).collect();
-                    std::fs::write(&path, serde_json::to_string_pretty(&map)?)
-                        .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
-                }
-                return Ok(());
+                return write_rows_json(json.as_deref(), &rows);
             }
             let name = scenario.as_deref().unwrap_or("livinglab");
             let mut scenario = Scenario::from_toml(&scenario_text).map_err(|e| format!("{name}: {e}"))?;

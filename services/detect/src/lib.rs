@@ -253,9 +253,8 @@ impl Verifier {
             if cfg.end_check {
                 self.judge_ends(inputs, &c, &mut sc);
                 // An L-shape's corner and one end seen past, the rest hidden by vehicles verified
-                // this frame: vehicles parked side by side hide each other's far ends, and
-                // what hides it is known to stand free (furniture in front of a cupboard's
-                // corner is not).
+                // this frame: vehicles parked side by side hide each other's far ends. (A box
+                // partly behind a vehicle passes too; a recording without vehicles never does.)
                 let l_shape = c.shape == CandidateShape::LShape as u8;
                 if !sc.ends_seen && l_shape && sc.corners_past == 1 && cfg.behind_vehicles {
                     let mut vehicles = [Rect::default(); 16];

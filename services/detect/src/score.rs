@@ -94,8 +94,7 @@ impl Verifier {
         let cfg = &self.config;
         let rect = Rect::of(c, 0.0);
         let grown = Rect::of(c, cfg.margin);
-        let sigma = (cfg.model.sigma_hit.powi(2) + cfg.outline_sigma.powi(2)).sqrt();
-        let band = 3.0 * sigma;
+        let (sigma, band) = self.hit_band();
         let (mut support, mut against) = (0.0, 0.0);
         let mut contributors = 0u32;
         let mut occluded = 0u32;
@@ -235,6 +234,13 @@ impl Verifier {
         score.ends_seen = past >= 2 || (l_shape && in_full_view && past == 1);
     }
 
+    /// σ of a return on an outline (range noise and outline error together) and the band (3σ)
+    /// within which a return is a hit; nearer is in front, farther is through.
+    fn hit_band(&self) -> (f64, f64) {
+        let sigma = (self.config.model.sigma_hit.powi(2) + self.config.outline_sigma.powi(2)).sqrt();
+        (sigma, 3.0 * sigma)
+    }
+
     /// Beams through `c`'s outline in its supporting scans that stopped in front of it on none
     /// of `vehicles` (verified this frame, grown by `margin_tolerance`): what hides part of it
     /// when it is not another vehicle.
@@ -246,7 +252,7 @@ impl Verifier {
         vehicles: &[Rect],
     ) -> u32 {
         let rect = Rect::of(c, 0.0);
-        let sigma = (self.config.model.sigma_hit.powi(2) + self.config.outline_sigma.powi(2)).sqrt();
+        let (_, band) = self.hit_band();
         let mut count = 0;
         for (s, input) in inputs.iter().enumerate().take(MAX_CONTRIBUTORS) {
             let (first, last) = score.edges[s];
@@ -260,7 +266,7 @@ impl Verifier {
                 let Some((t_in, _)) = rect.local_ray((sx, sy), (cos, sin)).through(rect.half_length, rect.half_width) else {
                     continue;
                 };
-                if z.is_nan() || z >= t_in - 3.0 * sigma {
+                if z.is_nan() || z >= t_in - band {
                     continue;
                 }
                 let (x, y) = (sx + z * cos, sy + z * sin);

@@ -49,9 +49,7 @@ struct Rect {
 
 impl Rect {
     fn corners(&self) -> [(f64, f64); 4] {
-        let (c, s) = (self.theta.cos(), self.theta.sin());
-        let (l, w) = (self.length / 2.0, self.width / 2.0);
-        [(l, w), (-l, w), (-l, -w), (l, -w)].map(|(u, v)| (self.x + c * u - s * v, self.y + s * u + c * v))
+        crate::corners(&swarm_schemas::Pose2::new(self.x, self.y, self.theta), self.length, self.width)
     }
 
     fn grown(&self, by: f64) -> Rect {

@@ -680,7 +680,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
             for sc in fused_scores.iter() {
                 let c = &chain.slots()[sc.scan].candidates.candidates[sc.candidate];
                 eprintln!(
-                    "score scan {} ({:.3},{:.3},{:.1}°) loaded {} shape {} identity {:.2} support {:.1} against {} net {:.1} track {} verified {}",
+                    "score scan {} ({:.3},{:.3},{:.1}°) loaded {} shape {} identity {:.2} support {:.1} against {} net {:.1} track {} ends seen {} corners past {} side continues {} verified {}",
                     sc.scan,
                     c.pose.x,
                     c.pose.y,
@@ -692,6 +692,9 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
                     sc.against,
                     sc.net,
                     sc.continues_track,
+                    sc.ends_seen,
+                    sc.corners_past,
+                    sc.side_continues,
                     sc.verified
                 );
             }

@@ -123,8 +123,8 @@ fn eval_runs_generated_halls_and_prints_them_as_scenario_files() {
     }
 }
 
-/// The generated development halls, full runs: floors a little below today's means (0.848 /
-/// 0.937 / 0.986), so that no change makes them worse unnoticed.
+/// The generated development halls, full runs: floors a little below today's means (0.853 /
+/// 0.965 / 0.987), so that no change makes them worse unnoticed.
 #[test]
 fn generated_development_halls_keep_their_floors() {
     let out = swarm().args(["eval", "--generated", "development"]).output().unwrap();
@@ -139,7 +139,7 @@ fn generated_development_halls_keep_their_floors() {
         .map(|v| v.parse().unwrap())
         .collect();
     assert_eq!(text.lines().filter(|l| l.starts_with("generated-")).count(), 8, "{text}");
-    assert!(mean[0] >= 0.83 && mean[1] >= 0.92 && mean[2] >= 0.96, "{text}");
+    assert!(mean[0] >= 0.84 && mean[1] >= 0.95 && mean[2] >= 0.97, "{text}");
 }
 
 #[test]

@@ -115,6 +115,10 @@ pub struct VerifyConfig {
     /// Ends of the outline: a return on the line of the side continues it only this close to
     /// the corner (m); farther along (a grazing beam), the end is seen past.
     pub end_gap: f64,
+    /// Ends of the outline: a return on the line of a side past its corner continues the side
+    /// only when the next returns run along that line; a surface that crosses it there (a wall
+    /// behind a vehicle whose side is seen at a grazing angle) leaves the end seen past.
+    pub end_crossing: bool,
     /// Ends of the outline: a side seen within this angle of edge-on (rad) tells nothing by a
     /// return on its line past the corner — the beams run along that line and meet whatever
     /// lies beyond on it (a wall behind a vehicle parked or driving towards it): that end is
@@ -128,6 +132,12 @@ pub struct VerifyConfig {
     /// Ends of the outline: an L-shape whose beams stopped in front of it end on vehicles
     /// verified this frame counts as in full view when the rest is within `occluded_share`.
     pub behind_vehicles: bool,
+    /// A candidate with a side that faces a supporting scan beside its best-seen side, that no
+    /// beam of that scan hits and at least this many go through the whole outline (no less than
+    /// half of those crossing it) has no body there: a vehicle's side seen at that angle gives
+    /// returns (an L-shape), a box thinner than the outline or a board does not. 0 switches it
+    /// off.
+    pub empty_side_beams: u32,
     /// Static map prior: outline points within this of a map segment lie on the map (m).
     pub static_map_tolerance: f64,
     /// Static map prior: a candidate with at least this share of its outline on the map is a
@@ -160,10 +170,12 @@ impl Default for VerifyConfig {
             end_beams: 4,
             end_tolerance: 0.06,
             end_gap: 0.6,
+            end_crossing: true,
             end_edge_on: 3f64.to_radians(),
             occluded_share: 0.25,
             behind_vehicles: true,
             structure_frames: 1500,
+            empty_side_beams: 3,
             static_map_tolerance: 0.05,
             static_map_share: 0.3,
             track_weight: 2.0,

@@ -83,6 +83,17 @@ pub(crate) struct LocalRay {
 }
 
 impl LocalRay {
+    /// Which side of the rectangle of these half sizes the ray meets at distance `t`: 0 and 1
+    /// the ends at `u = ±half_length`, 2 and 3 the sides at `v = ±half_width`.
+    pub(crate) fn side_at(&self, t: f64, half_length: f64, half_width: f64) -> usize {
+        let (u, v) = (self.origin.0 + t * self.dir.0, self.origin.1 + t * self.dir.1);
+        if u.abs() - half_length >= v.abs() - half_width {
+            (u < 0.0) as usize
+        } else {
+            2 + (v < 0.0) as usize
+        }
+    }
+
     /// Entry and exit distances through the rectangle of these half sizes centred on the
     /// frame (slab method), if the ray crosses it.
     pub(crate) fn through(&self, half_length: f64, half_width: f64) -> Option<(f64, f64)> {

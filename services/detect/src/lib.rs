@@ -66,6 +66,8 @@ pub struct VerifyStats {
     pub refused_outlines: usize,
     /// Candidates above the threshold rejected because a side goes on past their outline.
     pub side_continues: usize,
+    /// Candidates above the threshold rejected for a side seen empty (`empty_side_beams`).
+    pub empty_side: usize,
     /// Candidates above the threshold with one supporting scan that does not see past both ends.
     pub ends_unseen: usize,
     /// Vehicles withheld until their body is seen (`confirm_bodies`).
@@ -225,6 +227,10 @@ impl Verifier {
         for i in 0..self.scores.len() {
             let sc = self.scores[i];
             if sc.identity < cfg.threshold || sc.support < cfg.min_support {
+                continue;
+            }
+            if cfg.empty_side_beams > 0 && sc.empty_side >= cfg.empty_side_beams {
+                stats.empty_side += 1;
                 continue;
             }
             let c = inputs[sc.scan].candidates.candidates[sc.candidate];

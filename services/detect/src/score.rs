@@ -26,6 +26,11 @@ pub struct CandidateScore {
     pub contributors: u32,
     /// Beams through the outline stopped in front of it (by an occluder), over all scans.
     pub occluded: u32,
+    /// Most beams of one supporting scan that entered the outline through a side other than its
+    /// best-seen one and went out of it without a return, on a side that none of them hit and
+    /// that at least half of the beams crossing it went through: a side the sensor faces, seen
+    /// empty.
+    pub empty_side: u32,
     /// The supporting scans see past two corners of the outline or more (see [`Verifier::end_seen`]),
     /// or past one of an L-shape in full view; judged (with `side_continues`) only for
     /// candidates that reach the end check.
@@ -98,6 +103,7 @@ impl Verifier {
         let (mut support, mut against) = (0.0, 0.0);
         let mut contributors = 0u32;
         let mut occluded = 0u32;
+        let mut empty_side = 0u32;
         let mut edges = [(u16::MAX, 0u16); MAX_CONTRIBUTORS];
         for (s, input) in inputs.iter().enumerate() {
             let p = input.points;
@@ -134,6 +140,9 @@ impl Verifier {
             let (sin_inc, cos_inc) = inc.sin_cos();
             let mut next = (cos_a, sin_a);
             let (mut hit_first, mut hit_last) = (usize::MAX, 0);
+            // Per side of the outline (by where the beam enters it): beams crossing it, hits,
+            // and beams that went through the whole outline.
+            let (mut crossing, mut hits, mut clear) = ([0u32; 4], [0u32; 4], [0u32; 4]);
             for (beam, &range) in table.iter().enumerate().take(last as usize + 1).skip(first as usize) {
                 let d = next;
                 next = (d.0 * cos_inc - d.1 * sin_inc, d.1 * cos_inc + d.0 * sin_inc);
@@ -142,18 +151,25 @@ impl Verifier {
                 let Some((grown_in, grown_out)) = ray.through(grown.half_length, grown.half_width) else { continue };
                 let z = range as f64;
                 match ray.through(rect.half_length, rect.half_width) {
-                    Some((t_in, _)) => {
+                    Some((t_in, t_out)) => {
                         (hit_first, hit_last) = (hit_first.min(beam), hit_last.max(beam));
+                        let side = ray.side_at(t_in, rect.half_length, rect.half_width);
                         if z.is_nan() {
                             against += 1.0; // no return where the outline should reflect
+                            crossing[side] += 1;
+                            clear[side] += 1;
                         } else if z < t_in - band {
                             occluded += 1; // something in front of the outline: says nothing
                         } else if z <= t_in + band {
                             // A hit: it supports the outline by its likelihood; it never
                             // speaks against it (that is what beams through or beside do).
                             scan_support += (-0.5 * ((z - t_in) / sigma).powi(2)).exp();
+                            crossing[side] += 1;
+                            hits[side] += 1;
                         } else {
                             against += 1.0; // the beam went through where the body should be
+                            crossing[side] += 1;
+                            clear[side] += (z > t_out) as u32;
                         }
                     }
                     None => {
@@ -170,6 +186,12 @@ impl Verifier {
                 }
             }
             if scan_support > 0.5 {
+                // A side facing the sensor next to the one it sees best shows returns on a
+                // vehicle; beams going through all of the outline there find no body.
+                let seen = (0..4).max_by_key(|&k| hits[k]).unwrap_or(0);
+                for k in (0..4).filter(|&k| k != seen && 2 * clear[k] >= crossing[k]) {
+                    empty_side = empty_side.max(clear[k]);
+                }
                 contributors |= 1 << s;
                 if hit_first <= hit_last {
                     if let Some(e) = edges.get_mut(s) {
@@ -196,6 +218,7 @@ impl Verifier {
             grid: grid_term,
             contributors,
             occluded,
+            empty_side,
             ends_seen: false,
             corners_past: 0,
             side_continues: false,
@@ -307,9 +330,10 @@ impl Verifier {
             ((n, edge_on), dot > 0.0)
         };
         let (prev, next) = (corners[(k + 3) % 4], corners[(k + 1) % 4]);
-        let (normal, edge_on) = match (facing(prev, corners[k]), facing(corners[k], next)) {
-            (((n, edge_on), true), _) => (n, edge_on),
-            (_, ((n, edge_on), true)) => (n, edge_on),
+        // The side's line runs on past the corner away from the side's other corner.
+        let (normal, edge_on, other_corner) = match (facing(prev, corners[k]), facing(corners[k], next)) {
+            (((n, edge_on), true), _) => (n, edge_on, prev),
+            (_, ((n, edge_on), true)) => (n, edge_on, next),
             _ => return (End::Occluded, k), // seen edge-on: no side to go on
         };
         let table = &self.ranges[s * MAX_BEAMS..(s + 1) * MAX_BEAMS];
@@ -354,11 +378,51 @@ impl Verifier {
                 End::Past
             } else if off < -cfg.end_tolerance || edge_on {
                 End::Occluded
+            } else if cfg.end_crossing && along > cfg.margin && self.crosses_line(p, s, b, step, (px, py), (a, other_corner)) {
+                // On the line, but the surface there runs across it (a wall behind a vehicle,
+                // met by the beam that grazed the vehicle's side): nothing goes on from the corner.
+                End::Past
             } else {
                 End::Continued
             };
             return (end, k);
         }
+    }
+
+    /// Whether the surface of the return at `hit` (beam `b` of scan `s`, on the line of a side
+    /// past its corner) runs across that line rather than along it: the return one or two beams
+    /// further out by `step` is not farther along the line within 45° of it. A wall that goes on
+    /// past a gap leaves its next returns farther along its line; a surface behind the corner that
+    /// only crosses the line there does not. Without a further return it goes on.
+    fn crosses_line(
+        &self,
+        p: &PointScan,
+        s: usize,
+        b: i64,
+        step: i64,
+        hit: (f64, f64),
+        (corner, other_corner): ((f64, f64), (f64, f64)),
+    ) -> bool {
+        let table = &self.ranges[s * MAX_BEAMS..(s + 1) * MAX_BEAMS];
+        let further = [b + 2 * step, b + step]
+            .into_iter()
+            .filter(|&n| n >= 0 && n < p.beam_count as i64)
+            .find(|&n| !(table[n as usize] as f64).is_nan());
+        let Some(n) = further else { return false };
+        let z = table[n as usize] as f64;
+        let angle = p.sensor_pose.theta + p.angle_min as f64 + n as f64 * p.angle_increment as f64;
+        let (sin, cos) = angle.sin_cos();
+        let next = (p.sensor_pose.x + z * cos, p.sensor_pose.y + z * sin);
+        let (ax, ay) = (corner.0 - other_corner.0, corner.1 - other_corner.1);
+        let norm = ax.hypot(ay);
+        if norm < 1e-9 {
+            return false;
+        }
+        let (ux, uy) = (ax / norm, ay / norm);
+        let (dx, dy) = (next.0 - hit.0, next.1 - hit.1);
+        let para = dx * ux + dy * uy;
+        let perp = (dx * uy - dy * ux).abs();
+        !(para > 0.0 && perp <= para)
     }
 
     /// `exp(−occupied ring cells / scale) · (1 − free share of the interior)`.

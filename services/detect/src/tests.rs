@@ -422,7 +422,8 @@ fn a_side_seen_edge_on_does_not_go_on_into_the_wall_behind() {
         (v.scores()[0].side_continues, stats.side_continues, stats.ends_unseen)
     };
     assert_eq!(run(VerifyConfig::default()), (false, 0, 1), "edge-on: the end is unknown");
-    assert_eq!(run(VerifyConfig { end_edge_on: 0.0, ..VerifyConfig::default() }), (true, 1, 0), "judged as going on");
+    let judged = VerifyConfig { end_edge_on: 0.0, end_crossing: false, ..VerifyConfig::default() };
+    assert_eq!(run(judged), (true, 1, 0), "judged as going on");
 }
 
 /// A standing vehicle verified once, then a frame in which nothing was verified: with
@@ -553,4 +554,85 @@ fn an_l_shape_hidden_in_part_by_a_verified_vehicle_is_in_full_view() {
     assert!(!hidden_found, "without the rule it waits for a track: {score:?}");
     let (front_found, hidden_found, score) = run(true);
     assert!(front_found && hidden_found, "{score:?}");
+}
+
+/// A vehicle parked in a dock bay, seen from the aisle at an angle: the beam past its far corner
+/// grazes its side and meets the bay's back wall 0.55 m behind, on the side's line. The wall runs
+/// across that line, so the side does not go on into it (`end_crossing`); a wall that goes on
+/// past a gap leaves its next returns along the line and still refuses the candidate.
+#[test]
+fn a_wall_across_the_line_of_a_side_does_not_continue_it() {
+    // Where the beam past the corner lands on the line (16 of 200 positions 2 mm apart from
+    // x = 0.95 m do; every one is verified with the rule).
+    let vehicle = Pose2::new(0.97, -3.896, -std::f64::consts::FRAC_PI_2);
+    let mut walls = Vec::new();
+    push_box(&mut walls, &vehicle, 0.8, 0.6, Owner::Vehicle(1));
+    push_box(&mut walls, &Pose2::new(0.0, -4.95, 0.0), 12.0, 0.2, Owner::Static); // the bay's back wall
+    let scan = s300(Pose2::default(), &walls);
+    let run = |config: VerifyConfig, scan: &PointScan, c: VehicleCandidate| {
+        let mut set = CandidateSet::default();
+        set.candidates.push(c).unwrap();
+        let mut v = Verifier::new(config);
+        let mut out = DetectionSet::default();
+        let stats = v.verify(&Pose2::default(), &[ScanInput { points: scan, candidates: &set }], &mut out);
+        (out.detections.len(), stats.side_continues)
+    };
+    let mut c = candidate(vehicle.x, vehicle.y, vehicle.theta, true);
+    c.shape = CandidateShape::SingleSide as u8;
+    assert_eq!(run(VerifyConfig::default(), &scan, c), (1, 0), "the wall crosses the line: verified");
+    let without = VerifyConfig { end_crossing: false, ..VerifyConfig::default() };
+    assert_eq!(run(without, &scan, c), (0, 1), "judged as going on without the rule");
+    // A wall along y = 0.5 seen at a grazing angle, with a dark patch (no returns, fewer than
+    // `end_beams`) just past its first 0.8 m: the return after the patch lies on the line of that
+    // piece and so do the next ones.
+    let mut wall = Vec::new();
+    push_box(&mut wall, &Pose2::new(4.55, 0.8, 0.0), 5.0, 0.6, Owner::Static);
+    let mut wall_scan = s300(Pose2::new(0.0, -0.3, 0.0), &wall);
+    let lit: Vec<_> = wall_scan.points.iter().copied().filter(|p| !(2.87..3.12).contains(&p.position.x)).collect();
+    wall_scan.points.clear();
+    for p in lit {
+        wall_scan.points.push(p).unwrap();
+    }
+    let mut piece = candidate(2.45, 0.8, 0.0, true);
+    piece.shape = CandidateShape::SingleSide as u8;
+    // (The ring of wall around it refuses it before the end check: judge its ends directly.)
+    let mut set = CandidateSet::default();
+    set.candidates.push(piece).unwrap();
+    let inputs = [ScanInput { points: &wall_scan, candidates: &set }];
+    let mut v = Verifier::new(VerifyConfig::default());
+    v.verify(&Pose2::default(), &inputs, &mut DetectionSet::default());
+    let mut score = v.scores()[0];
+    v.judge_ends(&inputs, &piece, &mut score);
+    assert!(score.side_continues && !score.ends_seen, "a wall going on past a gap: {score:?}");
+}
+
+/// A board 0.6 m wide and 4 cm thick seen 15° off its face: its face fits a loaded vehicle's
+/// front, but the beams past its end, where that vehicle's side would face the sensor, go through
+/// the whole outline (`empty_side_beams`). The vehicle itself, standing there, is verified.
+#[test]
+fn a_side_the_sensor_faces_seen_empty_is_no_vehicle() {
+    let bearing: f64 = 0.5;
+    let heading = bearing + 15f64.to_radians();
+    let (dx, dy) = (heading.cos(), heading.sin());
+    let pose = Pose2::new(3.4 * bearing.cos() + 0.4 * dx, 3.4 * bearing.sin() + 0.4 * dy, heading);
+    let mut c = candidate(pose.x, pose.y, pose.theta, true);
+    c.shape = CandidateShape::SingleSide as u8;
+    let run = |config: VerifyConfig, object: Owner, length: f64, centre: Pose2| {
+        let mut walls = Vec::new();
+        push_box(&mut walls, &centre, length, 0.6, object);
+        let scan = s300(Pose2::default(), &walls);
+        let mut set = CandidateSet::default();
+        set.candidates.push(c).unwrap();
+        let mut v = Verifier::new(config);
+        let mut out = DetectionSet::default();
+        let stats = v.verify(&Pose2::default(), &[ScanInput { points: &scan, candidates: &set }], &mut out);
+        (out.detections.len(), stats.empty_side, v.scores()[0].empty_side)
+    };
+    let board = Pose2::new(pose.x - 0.38 * dx, pose.y - 0.38 * dy, heading);
+    let (found, refused, beams) = run(VerifyConfig::default(), Owner::Static, 0.04, board);
+    assert_eq!((found, refused), (0, 1), "the board: {beams} beams through the side");
+    let without = VerifyConfig { empty_side_beams: 0, ..VerifyConfig::default() };
+    assert_eq!(run(without, Owner::Static, 0.04, board).0, 1, "taken for a vehicle without the rule");
+    let (found, refused, beams) = run(VerifyConfig::default(), Owner::Vehicle(1), 0.8, pose);
+    assert_eq!((found, refused, beams), (1, 0, 0), "the vehicle");
 }

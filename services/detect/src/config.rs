@@ -132,11 +132,11 @@ pub struct VerifyConfig {
     /// Ends of the outline: an L-shape whose beams stopped in front of it end on vehicles
     /// verified this frame counts as in full view when the rest is within `occluded_share`.
     pub behind_vehicles: bool,
-    /// A candidate with a side that faces a supporting scan beside its best-seen side, that no
-    /// beam of that scan hits and at least this many go through the whole outline (no less than
-    /// half of those crossing it) has no body there: a vehicle's side seen at that angle gives
-    /// returns (an L-shape), a box thinner than the outline or a board does not. 0 switches it
-    /// off.
+    /// A candidate with a side, other than the one a supporting scan sees best, through which at
+    /// least this many beams of that scan go out of the whole outline without a return (no fewer
+    /// than half of those crossing that side) has no body there: a vehicle's side seen at that
+    /// angle gives returns (an L-shape), a box thinner than the outline or a board does not.
+    /// 0 switches it off.
     pub empty_side_beams: u32,
     /// Static map prior: outline points within this of a map segment lie on the map (m).
     pub static_map_tolerance: f64,

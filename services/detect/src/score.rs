@@ -27,9 +27,8 @@ pub struct CandidateScore {
     /// Beams through the outline stopped in front of it (by an occluder), over all scans.
     pub occluded: u32,
     /// Most beams of one supporting scan that entered the outline through a side other than its
-    /// best-seen one and went out of it without a return, on a side that none of them hit and
-    /// that at least half of the beams crossing it went through: a side the sensor faces, seen
-    /// empty.
+    /// best-seen one and went out of it without a return, on a side that at least half of the
+    /// beams crossing it went through like that: a side the sensor faces, seen empty.
     pub empty_side: u32,
     /// The supporting scans see past two corners of the outline or more (see [`Verifier::end_seen`]),
     /// or past one of an L-shape in full view; judged (with `side_continues`) only for
@@ -390,8 +389,9 @@ impl Verifier {
     }
 
     /// Whether the surface of the return at `hit` (beam `b` of scan `s`, on the line of a side
-    /// past its corner) runs across that line rather than along it: the return one or two beams
-    /// further out by `step` is not farther along the line within 45° of it. A wall that goes on
+    /// past its corner) runs across that line rather than along it: the return two beams further
+    /// out by `step` (the next one if that has none) is not farther along the line within 45° of
+    /// it. A wall that goes on
     /// past a gap leaves its next returns farther along its line; a surface behind the corner that
     /// only crosses the line there does not. Without a further return it goes on.
     fn crosses_line(

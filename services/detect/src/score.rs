@@ -283,8 +283,7 @@ impl Verifier {
             let table = &self.ranges[s * MAX_BEAMS..(s + 1) * MAX_BEAMS];
             for beam in (first as usize..=last as usize).take_while(|&b| b < table.len()) {
                 let z = table[beam] as f64;
-                let angle = p.sensor_pose.theta + p.angle_min as f64 + beam as f64 * p.angle_increment as f64;
-                let (sin, cos) = angle.sin_cos();
+                let (cos, sin) = beam_direction(p, beam as i64);
                 let Some((t_in, _)) = rect.local_ray((sx, sy), (cos, sin)).through(rect.half_length, rect.half_width) else {
                     continue;
                 };
@@ -336,7 +335,6 @@ impl Verifier {
             _ => return (End::Occluded, k), // seen edge-on: no side to go on
         };
         let table = &self.ranges[s * MAX_BEAMS..(s + 1) * MAX_BEAMS];
-        let inc = p.angle_increment as f64;
         let a = corners[k];
         let mut without_return = 0;
         let mut b = edge_beam as i64;
@@ -353,9 +351,7 @@ impl Verifier {
                 }
                 continue;
             }
-            let angle = p.sensor_pose.theta + p.angle_min as f64 + b as f64 * inc;
-            let (sin, cos) = angle.sin_cos();
-            let d = (cos, sin);
+            let d = beam_direction(p, b);
             let (u, v) = rect.local(sx + z * d.0, sy + z * d.1);
             if (u.abs() - rect.half_length).max(v.abs() - rect.half_width) <= cfg.margin_tolerance {
                 continue; // the outline itself, as its pose error explains
@@ -410,8 +406,7 @@ impl Verifier {
             .find(|&n| !(table[n as usize] as f64).is_nan());
         let Some(n) = further else { return false };
         let z = table[n as usize] as f64;
-        let angle = p.sensor_pose.theta + p.angle_min as f64 + n as f64 * p.angle_increment as f64;
-        let (sin, cos) = angle.sin_cos();
+        let (cos, sin) = beam_direction(p, n);
         let next = (p.sensor_pose.x + z * cos, p.sensor_pose.y + z * sin);
         let (ax, ay) = (corner.0 - other_corner.0, corner.1 - other_corner.1);
         let norm = ax.hypot(ay);
@@ -526,6 +521,13 @@ impl Verifier {
         }
         e
     }
+}
+
+/// Unit direction `(cos, sin)` of beam `beam` of `p` in the ego frame.
+fn beam_direction(p: &PointScan, beam: i64) -> (f64, f64) {
+    let angle = p.sensor_pose.theta + p.angle_min as f64 + beam as f64 * p.angle_increment as f64;
+    let (sin, cos) = angle.sin_cos();
+    (cos, sin)
 }
 
 /// The real cell offsets `k` of a row where the point `p + k·d` (outline frame) lies within

@@ -383,6 +383,9 @@ impl Tally {
                 }
             }
             if let Some((i, tr)) = best {
+                if debug {
+                    eprintln!("TP scan {k}: det ego ({:.2},{:.2}) {}; truth {}", d.pose.x, d.pose.y, why(d), tr.describe());
+                }
                 used[i] = true;
                 self.correct_detections += 1;
                 self.loaded_right += (d.loaded == tr.vehicle.loaded as u8) as u64;
@@ -710,8 +713,8 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
             best.map_or(String::new(), |sc| {
                 let c = &chain.slots()[sc.scan].candidates.candidates[sc.candidate];
                 format!(
-                    "shape {} track {} ends seen {} support {:.1} against {}",
-                    c.shape, sc.continues_track, sc.ends_seen, sc.support, sc.against
+                    "shape {} track {} ends seen {} support {:.1} against {} empty {}",
+                    c.shape, sc.continues_track, sc.ends_seen, sc.support, sc.against, sc.empty_side
                 )
             })
         };

@@ -860,8 +860,11 @@ const CLEARLY_PAST_DEPTH: f64 = 0.1;
 /// A face of an object seen whole (`remember_whole_objects`) is at least this long (m) …
 const WHOLE_OBJECT_MIN_LEG: f64 = 0.25;
 
-/// … with its far end's beams at most this far apart (m).
-const WHOLE_OBJECT_MAX_SPACING: f64 = 0.04;
+/// … with its far end's beams at most this far apart (m): a box's thin face seen squarely from
+/// up to about 6 m (S300). Chosen on the development halls: 0.04 / 0.06 / 0.07 / 0.08 gave
+/// `generated-8` precision 0.834 / 0.874 / 0.878 / 0.879, but from 0.08 a standing vehicle's
+/// corner seen short was remembered as a box (`generated-7` recall 0.94 → 0.64).
+const WHOLE_OBJECT_MAX_SPACING: f64 = 0.06;
 
 /// Adds `line` to `out.structures`; when they are full, it takes the place of the shortest if
 /// longer.

@@ -396,3 +396,24 @@ fn a_thin_box_seen_at_an_angle_is_remembered_a_vehicle_is_not() {
         assert_eq!(with, without, "{l} × {w}");
     }
 }
+
+/// The same thin box twice as far off (its end beams about 5 cm apart): remembered too, so
+/// that the long face seen alone from farther still is known before the box is passed close
+/// by. Vehicles there, 3 cm off both outlines, are not.
+#[test]
+fn a_thin_box_seen_from_farther_off_is_remembered_a_vehicle_is_not() {
+    let wall = (Pose2::new(9.0, 0.0, std::f64::consts::FRAC_PI_2), 20.0, 0.2);
+    let pose = Pose2::new(5.2, 1.8, 1.553);
+    let count = |boxes: &[(Pose2, f64, f64)], remember: bool| {
+        let set = classified(boxes, ClassifyConfig { remember_whole_objects: remember, ..ClassifyConfig::default() });
+        (set.structures.len(), set.candidates.len())
+    };
+    let thin_box = [(pose, 0.3, 0.8), wall];
+    let ((with, candidates), (without, _)) = (count(&thin_box, true), count(&thin_box, false));
+    assert_eq!(candidates, 0, "no outline fits a 0.3 m face");
+    assert_eq!(with, without + 2, "its two faces");
+    for (l, w) in [(0.67, 0.47), (0.73, 0.53), (0.77, 0.57), (0.83, 0.63)] {
+        let vehicle = [(pose, w, l), wall];
+        assert_eq!(count(&vehicle, true).0, count(&vehicle, false).0, "{l} × {w}");
+    }
+}

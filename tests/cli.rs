@@ -130,16 +130,22 @@ fn generated_development_halls_keep_their_floors() {
     let out = swarm().args(["eval", "--generated", "development"]).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = String::from_utf8_lossy(&out.stdout);
-    let mean: Vec<f64> = text
-        .lines()
-        .find(|l| l.starts_with("mean"))
-        .unwrap_or_else(|| panic!("no mean row:\n{text}"))
-        .split_whitespace()
-        .skip(1)
-        .map(|v| v.parse().unwrap())
-        .collect();
+    let row = |name: &str| -> Vec<f64> {
+        text.lines()
+            .find(|l| l.starts_with(name))
+            .unwrap_or_else(|| panic!("no {name} row:\n{text}"))
+            .split_whitespace()
+            .skip(1)
+            .take(3)
+            .map(|v| v.parse().unwrap())
+            .collect()
+    };
+    let (mean, pooled) = (row("mean"), row("pooled"));
     assert_eq!(text.lines().filter(|l| l.starts_with("generated-")).count(), 8, "{text}");
-    assert!(mean[0] >= 0.84 && mean[1] >= 0.95 && mean[2] >= 0.97, "{text}");
+    assert!(mean[0] >= 0.85 && mean[1] >= 0.95 && mean[2] >= 0.97, "{text}");
+    // Pooled precision: the boxes seen face-on from far (README, "Objects seen whole from
+    // farther off").
+    assert!(pooled[0] >= 0.935, "{text}");
 }
 
 #[test]

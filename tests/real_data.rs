@@ -375,13 +375,17 @@ fn with_a_map_built_from_the_log_the_carmen_scans_give_almost_no_false_vehicles(
         map.occupied(),
         carmen.len()
     );
-    // Issue 10's target is ≤ 0.01 per scan; measured 17 in 778 scans (0.022), from 23 without the
-    // map: the rest stand where the built map is free. Fourteen are one flat 0.59 m face in
-    // scans 291–304 where the log's beams passed before and after (a box or cart standing for a
-    // few seconds): a vehicle's front seen nearly head-on, to the scan and to the map (seen
-    // further off its face in scans 281–290, its empty side refuses it: `empty_side_beams`). Today's
-    // figure is the ceiling, so that no change makes it worse.
-    assert!(total <= 17, "{total} false vehicles in {} scans", carmen.len());
+    // Issue 10's target: ≤ 0.01 per scan (measured 3 in 778 scans, from 9 without the map).
+    // Fourteen more were one flat 0.59 m face in scans 291–304 (a box or cart standing for a few
+    // seconds), a vehicle's front seen nearly head-on to the scan and to the map; seen further
+    // off its face in scans 281–290, its empty side refuses it (`empty_side_beams`), and since
+    // `refusal_frames` that refusal holds while it is seen head-on.
+    assert!(per_scan <= 0.01, "{total} false vehicles in {} scans", carmen.len());
+    let no_memory =
+        ChainConfig { verify: swarm_detect::VerifyConfig { refusal_frames: 0, ..Default::default() }, ..Default::default() };
+    let (without, _) = false_vehicles_with_map(&no_memory, &carmen, Some(&map), false);
+    eprintln!("without the refusal memory: CARMEN {without}");
+    assert!(without > total + 10, "the refusal memory is what removes the box: {without} vs {total}");
 }
 
 /// `swarm map build --from laserazosSM3.log`: the map from the log's own laser poses.

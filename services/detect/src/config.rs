@@ -138,6 +138,13 @@ pub struct VerifyConfig {
     /// angle gives returns (an L-shape), a box thinner than the outline or a board does not.
     /// 0 switches it off.
     pub empty_side_beams: u32,
+    /// With `empty_side_beams`: for this many frames after a candidate was refused for a side
+    /// seen empty (that many beams through it at least `margin_tolerance` deep), the same outline
+    /// — the same size, centre within `suppression_radius`, heading within `track_still_heading`
+    /// — is refused too: the same object seen from straight ahead, where a vehicle's sides hide
+    /// in its front's shadow and nothing tells its face from a vehicle's front. 0 switches it
+    /// off. Chosen on the real CARMEN log and the development scenarios (see the README).
+    pub refusal_frames: u32,
     /// Static map prior: outline points within this of a map segment lie on the map (m).
     pub static_map_tolerance: f64,
     /// Static map prior: a candidate with at least this share of its outline on the map is a
@@ -176,6 +183,7 @@ impl Default for VerifyConfig {
             behind_vehicles: true,
             structure_frames: 1500,
             empty_side_beams: 3,
+            refusal_frames: 25,
             static_map_tolerance: 0.05,
             static_map_share: 0.3,
             track_weight: 2.0,

@@ -22,6 +22,7 @@ mod config;
 pub mod gate;
 mod geometry;
 mod grid;
+mod refusals;
 mod score;
 mod static_map;
 mod structures;
@@ -68,6 +69,9 @@ pub struct VerifyStats {
     pub side_continues: usize,
     /// Candidates above the threshold rejected for a side seen empty (`empty_side_beams`).
     pub empty_side: usize,
+    /// Candidates above the threshold rejected where one was refused for a side seen empty in
+    /// the last `refusal_frames` frames.
+    pub refused_before: usize,
     /// Candidates above the threshold with one supporting scan that does not see past both ends.
     pub ends_unseen: usize,
     /// Vehicles withheld until their body is seen (`confirm_bodies`).
@@ -97,6 +101,10 @@ pub struct Verifier {
     frame: u64,
     /// The last verification's vehicles, reported and withheld, for [`Verifier::remember`].
     sightings: Vec<Sighting>,
+    /// Where candidates were refused for a side seen empty (map frame), recently …
+    refusals: Vec<refusals::Refusal>,
+    /// … and in the last verification, for [`Verifier::remember`].
+    refusals_pending: Vec<refusals::Refusal>,
 }
 
 impl Verifier {
@@ -117,6 +125,8 @@ impl Verifier {
             memory: Vec::with_capacity(structures::MEMORY_CAPACITY),
             frame: 0,
             sightings: Vec::with_capacity(2 * swarm_schemas::MAX_DETECTIONS),
+            refusals: Vec::with_capacity(refusals::REFUSAL_CAPACITY),
+            refusals_pending: Vec::with_capacity(refusals::REFUSAL_CAPACITY),
         }
     }
 
@@ -144,6 +154,7 @@ impl Verifier {
         let inputs = &inputs[..used];
         out.detections.clear();
         self.sightings.clear();
+        self.refusals_pending.clear();
         out.merged_scans = used.saturating_sub(1) as u32;
         if let Some(first) = inputs.first() {
             out.header = first.points.header;
@@ -229,11 +240,16 @@ impl Verifier {
             if sc.identity < cfg.threshold || sc.support < cfg.min_support {
                 continue;
             }
+            let c = inputs[sc.scan].candidates.candidates[sc.candidate];
             if cfg.empty_side_beams > 0 && sc.empty_side >= cfg.empty_side_beams {
                 stats.empty_side += 1;
+                self.note_refusal(ego_pose, &c, &sc);
                 continue;
             }
-            let c = inputs[sc.scan].candidates.candidates[sc.candidate];
+            if self.refused_before(ego_pose, &c) {
+                stats.refused_before += 1;
+                continue;
+            }
             let near = |x: f64, y: f64| (x - c.pose.x).hypot(y - c.pose.y) < cfg.suppression_radius;
             let taken = out.detections.iter().any(|d| near(d.pose.x, d.pose.y))
                 || self.sightings.iter().any(|s| !s.reported && near(s.pose.x, s.pose.y));

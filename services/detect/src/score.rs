@@ -30,6 +30,12 @@ pub struct CandidateScore {
     /// best-seen one and went out of it without a return, on a side that at least half of the
     /// beams crossing it went through like that: a side the sensor faces, seen empty.
     pub empty_side: u32,
+    /// Of those beams, the most that passed deeper than `margin_tolerance` inside the outline
+    /// (not a corner or an edge clipped by a vehicle a few centimetres smaller than its
+    /// outline): what [`VerifyConfig::refusal_frames`] remembers.
+    ///
+    /// [`VerifyConfig::refusal_frames`]: crate::VerifyConfig::refusal_frames
+    pub empty_side_deep: u32,
     /// The supporting scans see past two corners of the outline or more (see [`Verifier::end_seen`]),
     /// or past one of an L-shape in full view; judged (with `side_continues`) only for
     /// candidates that reach the end check.
@@ -103,6 +109,7 @@ impl Verifier {
         let mut contributors = 0u32;
         let mut occluded = 0u32;
         let mut empty_side = 0u32;
+        let mut empty_side_deep = 0u32;
         let mut edges = [(u16::MAX, 0u16); MAX_CONTRIBUTORS];
         for (s, input) in inputs.iter().enumerate() {
             let p = input.points;
@@ -142,6 +149,9 @@ impl Verifier {
             // Per side of the outline (by where the beam enters it): beams crossing it, hits,
             // and beams that went through the whole outline.
             let (mut crossing, mut hits, mut clear) = ([0u32; 4], [0u32; 4], [0u32; 4]);
+            // Of the clear ones, those through the outline inset by `margin_tolerance`.
+            let mut deep = [0u32; 4];
+            let inset = (rect.half_length - cfg.margin_tolerance, rect.half_width - cfg.margin_tolerance);
             for (beam, &range) in table.iter().enumerate().take(last as usize + 1).skip(first as usize) {
                 let d = next;
                 next = (d.0 * cos_inc - d.1 * sin_inc, d.1 * cos_inc + d.0 * sin_inc);
@@ -153,10 +163,12 @@ impl Verifier {
                     Some((t_in, t_out)) => {
                         (hit_first, hit_last) = (hit_first.min(beam), hit_last.max(beam));
                         let side = ray.side_at(t_in, rect.half_length, rect.half_width);
+                        let through_inset = inset.0 > 0.0 && inset.1 > 0.0 && ray.through(inset.0, inset.1).is_some();
                         if z.is_nan() {
                             against += 1.0; // no return where the outline should reflect
                             crossing[side] += 1;
                             clear[side] += 1;
+                            deep[side] += through_inset as u32;
                         } else if z < t_in - band {
                             occluded += 1; // something in front of the outline: says nothing
                         } else if z <= t_in + band {
@@ -169,6 +181,7 @@ impl Verifier {
                             against += 1.0; // the beam went through where the body should be
                             crossing[side] += 1;
                             clear[side] += (z > t_out) as u32;
+                            deep[side] += (z > t_out && through_inset) as u32;
                         }
                     }
                     None => {
@@ -190,6 +203,7 @@ impl Verifier {
                 let seen = (0..4).max_by_key(|&k| hits[k]).unwrap_or(0);
                 for k in (0..4).filter(|&k| k != seen && 2 * clear[k] >= crossing[k]) {
                     empty_side = empty_side.max(clear[k]);
+                    empty_side_deep = empty_side_deep.max(deep[k]);
                 }
                 contributors |= 1 << s;
                 if hit_first <= hit_last {
@@ -218,6 +232,7 @@ impl Verifier {
             contributors,
             occluded,
             empty_side,
+            empty_side_deep,
             ends_seen: false,
             corners_past: 0,
             side_continues: false,

@@ -636,3 +636,48 @@ fn a_side_the_sensor_faces_seen_empty_is_no_vehicle() {
     let (found, refused, beams) = run(VerifyConfig::default(), Owner::Vehicle(1), 0.8, pose);
     assert_eq!((found, refused, beams), (1, 0, 0), "the vehicle");
 }
+
+/// The board of the test above, seen 20° off its face and refused for its empty side, then a
+/// moment later head-on (where a vehicle's sides hide in its front's shadow): the same outline
+/// there is refused for `refusal_frames`, and taken for a vehicle without the memory. After the
+/// memory has run out, it is judged afresh.
+#[test]
+fn an_outline_refused_for_an_empty_side_stays_refused_seen_head_on() {
+    let bearing: f64 = 0.5;
+    let heading = bearing + 20f64.to_radians();
+    let (dx, dy) = (heading.cos(), heading.sin());
+    let pose = Pose2::new(3.4 * bearing.cos() + 0.4 * dx, 3.4 * bearing.sin() + 0.4 * dy, heading);
+    let board = Pose2::new(pose.x - 0.38 * dx, pose.y - 0.38 * dy, heading);
+    let mut walls = Vec::new();
+    push_box(&mut walls, &board, 0.04, 0.6, Owner::Static);
+    let mut c = candidate(pose.x, pose.y, pose.theta, true);
+    c.shape = CandidateShape::SingleSide as u8;
+    let mut set = CandidateSet::default();
+    set.candidates.push(c).unwrap();
+    let oblique = s300(Pose2::default(), &walls);
+    let head_on = s300(Pose2::new(board.x - 3.0 * dx, board.y - 3.0 * dy, heading), &walls);
+    // Frame by frame at one ego pose (the map frame): the views differ by where the sensor was.
+    let run = |config: VerifyConfig, views: &[&PointScan]| {
+        let mut v = Verifier::new(config);
+        let mut last = (0, VerifyStats::default());
+        for points in views {
+            let mut out = DetectionSet::default();
+            let stats = v.verify(&Pose2::default(), &[ScanInput { points, candidates: &set }], &mut out);
+            v.remember(&Pose2::default(), &out);
+            last = (out.detections.len(), stats);
+        }
+        last
+    };
+    let (found, stats) = run(VerifyConfig::default(), &[&oblique]);
+    assert_eq!((found, stats.empty_side), (0, 1), "refused for its empty side");
+    let (found, stats) = run(VerifyConfig::default(), &[&head_on]);
+    assert_eq!((found, stats.empty_side), (1, 0), "head-on alone, the board is a vehicle's front");
+    let (found, stats) = run(VerifyConfig::default(), &[&oblique, &head_on]);
+    assert_eq!((found, stats.refused_before), (0, 1), "seen head-on after the oblique view");
+    let without = VerifyConfig { refusal_frames: 0, ..VerifyConfig::default() };
+    assert_eq!(run(without, &[&oblique, &head_on]).0, 1, "taken for a vehicle without the memory");
+    let frames = VerifyConfig::default().refusal_frames as usize;
+    let mut views = vec![&oblique];
+    views.extend(std::iter::repeat_n(&head_on, frames));
+    assert_eq!(run(VerifyConfig::default(), &views).0, 1, "judged afresh after {frames} frames");
+}

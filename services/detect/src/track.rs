@@ -81,6 +81,7 @@ impl Verifier {
     /// write counts as confirmed vehicles.
     pub fn remember(&mut self, ego_pose: &Pose2, out: &DetectionSet) {
         self.remember_structures(ego_pose);
+        self.remember_refusals();
         std::mem::swap(&mut self.previous, &mut self.older);
         self.previous.clear();
         let written = self.sightings.iter().filter(|s| s.reported).count() == out.detections.len();

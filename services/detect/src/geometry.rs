@@ -10,6 +10,12 @@ pub(crate) fn to_map(ego_pose: &Pose2, x: f64, y: f64) -> (f64, f64) {
     (ego_pose.x + c * x - s * y, ego_pose.y + s * x + c * y)
 }
 
+/// The angle between two headings of one outline, in [0, π/2]: front and back look alike, so
+/// headings π apart are the same.
+pub(crate) fn heading_gap_mod_pi(a: f64, b: f64) -> f64 {
+    wrap(2.0 * (a - b)).abs() / 2.0
+}
+
 /// Whether `a` and `b` describe the same rectangle (front/back twins: headings π apart).
 pub(crate) fn same_rectangle(a: &VehicleCandidate, b: &VehicleCandidate) -> bool {
     a.pose.x == b.pose.x

@@ -7,7 +7,7 @@
 
 use swarm_schemas::{Pose2, VehicleCandidate};
 
-use crate::geometry::{to_map, wrap};
+use crate::geometry::{heading_gap_mod_pi, to_map};
 use crate::{CandidateScore, Verifier};
 
 /// Refusals the memory holds at most; the oldest give way.
@@ -28,10 +28,9 @@ impl Refusal {
     /// heading within `heading` (mod π). Another outline there is another hypothesis of what
     /// stands there (a vehicle's right size after its wrong one was refused).
     fn same(&self, other: &Refusal, radius: f64, heading: f64) -> bool {
-        let mod_pi = |a: f64| wrap(2.0 * a).abs() / 2.0;
         self.loaded == other.loaded
             && (self.x - other.x).hypot(self.y - other.y) <= radius
-            && mod_pi(self.theta - other.theta) <= heading
+            && heading_gap_mod_pi(self.theta, other.theta) <= heading
     }
 }
 

@@ -3,7 +3,7 @@
 
 use swarm_schemas::{DetectionSet, Pose2, VehicleCandidate, MAX_DETECTIONS};
 
-use crate::geometry::{to_map, wrap};
+use crate::geometry::{heading_gap_mod_pi, to_map};
 use crate::{Verifier, VerifyConfig};
 
 /// A vehicle verified in the previous frame (map frame) and where its track started.
@@ -59,16 +59,15 @@ pub(crate) fn continued<'a>(
 ) -> Option<&'a Track> {
     let (x, y) = to_map(ego_pose, c.pose.x, c.pose.y);
     let theta = c.pose.theta + ego_pose.theta;
-    let mod_pi = |a: f64| wrap(2.0 * a).abs() / 2.0; // front/back are the same outline
     let matches = |t: &&Track| {
         let (mx, my) = (t.x - t.ox, t.y - t.oy);
         let matches = if mx.hypot(my) > cfg.track_moving_after {
             // Moving: the outline must lie along the motion (across it for a track seen driving
             // sideways), whichever size it was given.
             let sideways = if t.across > cfg.track_across_votes as i32 / 2 { std::f64::consts::FRAC_PI_2 } else { 0.0 };
-            mod_pi(theta - my.atan2(mx) - sideways) <= cfg.track_motion_heading
+            heading_gap_mod_pi(theta, my.atan2(mx) + sideways) <= cfg.track_motion_heading
         } else {
-            t.loaded == c.loaded && mod_pi(theta - t.theta) <= cfg.track_still_heading
+            t.loaded == c.loaded && heading_gap_mod_pi(theta, t.theta) <= cfg.track_still_heading
         };
         (t.x - x).hypot(t.y - y) <= cfg.track_radius && matches
     };
@@ -114,7 +113,7 @@ impl Verifier {
             let mut across = before.map_or(0, |o| o.across);
             let (mx, my) = (x - ox, y - oy);
             if mx.hypot(my) > self.config.track_moving_after {
-                let off = wrap(2.0 * (theta - my.atan2(mx))).abs() / 2.0; // mod π, in [0, π/2]
+                let off = heading_gap_mod_pi(theta, my.atan2(mx));
                 across = if off > std::f64::consts::FRAC_PI_4 { across + 1 } else { across - 1 }.clamp(-votes, votes);
             }
             let confirmed = d.confirmed || before.is_some_and(|o| o.confirmed) || mx.hypot(my) > self.config.confirm_motion;

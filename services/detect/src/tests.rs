@@ -606,15 +606,22 @@ fn a_wall_across_the_line_of_a_side_does_not_continue_it() {
     assert!(score.side_continues && !score.ends_seen, "a wall going on past a gap: {score:?}");
 }
 
+/// A loaded vehicle's outline 3.4 m off at bearing 0.5 rad, its front seen `off_face` off head-on,
+/// and where a 4 cm board in that front stands: (outline pose, board pose).
+fn front_seen_off_its_face(off_face: f64) -> (Pose2, Pose2) {
+    let bearing: f64 = 0.5;
+    let heading = bearing + off_face;
+    let (dx, dy) = (heading.cos(), heading.sin());
+    let pose = Pose2::new(3.4 * bearing.cos() + 0.4 * dx, 3.4 * bearing.sin() + 0.4 * dy, heading);
+    (pose, Pose2::new(pose.x - 0.38 * dx, pose.y - 0.38 * dy, heading))
+}
+
 /// A board 0.6 m wide and 4 cm thick seen 15° off its face: its face fits a loaded vehicle's
 /// front, but the beams past its end, where that vehicle's side would face the sensor, go through
 /// the whole outline (`empty_side_beams`). The vehicle itself, standing there, is verified.
 #[test]
 fn a_side_the_sensor_faces_seen_empty_is_no_vehicle() {
-    let bearing: f64 = 0.5;
-    let heading = bearing + 15f64.to_radians();
-    let (dx, dy) = (heading.cos(), heading.sin());
-    let pose = Pose2::new(3.4 * bearing.cos() + 0.4 * dx, 3.4 * bearing.sin() + 0.4 * dy, heading);
+    let (pose, board) = front_seen_off_its_face(15f64.to_radians());
     let mut c = candidate(pose.x, pose.y, pose.theta, true);
     c.shape = CandidateShape::SingleSide as u8;
     let run = |config: VerifyConfig, object: Owner, length: f64, centre: Pose2| {
@@ -628,7 +635,6 @@ fn a_side_the_sensor_faces_seen_empty_is_no_vehicle() {
         let stats = v.verify(&Pose2::default(), &[ScanInput { points: &scan, candidates: &set }], &mut out);
         (out.detections.len(), stats.empty_side, v.scores()[0].empty_side)
     };
-    let board = Pose2::new(pose.x - 0.38 * dx, pose.y - 0.38 * dy, heading);
     let (found, refused, beams) = run(VerifyConfig::default(), Owner::Static, 0.04, board);
     assert_eq!((found, refused), (0, 1), "the board: {beams} beams through the side");
     let without = VerifyConfig { empty_side_beams: 0, ..VerifyConfig::default() };
@@ -643,11 +649,8 @@ fn a_side_the_sensor_faces_seen_empty_is_no_vehicle() {
 /// memory has run out, it is judged afresh.
 #[test]
 fn an_outline_refused_for_an_empty_side_stays_refused_seen_head_on() {
-    let bearing: f64 = 0.5;
-    let heading = bearing + 20f64.to_radians();
-    let (dx, dy) = (heading.cos(), heading.sin());
-    let pose = Pose2::new(3.4 * bearing.cos() + 0.4 * dx, 3.4 * bearing.sin() + 0.4 * dy, heading);
-    let board = Pose2::new(pose.x - 0.38 * dx, pose.y - 0.38 * dy, heading);
+    let (pose, board) = front_seen_off_its_face(20f64.to_radians());
+    let (dx, dy) = (pose.theta.cos(), pose.theta.sin());
     let mut walls = Vec::new();
     push_box(&mut walls, &board, 0.04, 0.6, Owner::Static);
     let mut c = candidate(pose.x, pose.y, pose.theta, true);
@@ -655,7 +658,7 @@ fn an_outline_refused_for_an_empty_side_stays_refused_seen_head_on() {
     let mut set = CandidateSet::default();
     set.candidates.push(c).unwrap();
     let oblique = s300(Pose2::default(), &walls);
-    let head_on = s300(Pose2::new(board.x - 3.0 * dx, board.y - 3.0 * dy, heading), &walls);
+    let head_on = s300(Pose2::new(board.x - 3.0 * dx, board.y - 3.0 * dy, board.theta), &walls);
     // Frame by frame at one ego pose (the map frame): the views differ by where the sensor was.
     let run = |config: VerifyConfig, views: &[&PointScan]| {
         let mut v = Verifier::new(config);

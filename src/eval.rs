@@ -711,10 +711,19 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
             };
             let best = fused_scores.iter().filter(|sc| sc.verified).min_by(|a, b| gap(a).total_cmp(&gap(b)));
             best.map_or(String::new(), |sc| {
-                let c = &chain.slots()[sc.scan].candidates.candidates[sc.candidate];
+                let slot = &chain.slots()[sc.scan];
+                let c = &slot.candidates.candidates[sc.candidate];
+                let sensor = &slot.points.sensor_pose;
                 format!(
-                    "shape {} track {} ends seen {} support {:.1} against {} empty {}",
-                    c.shape, sc.continues_track, sc.ends_seen, sc.support, sc.against, sc.empty_side
+                    "shape {} track {} ends seen {} support {:.1} against {} empty {} from scan {} at {:.1} m",
+                    c.shape,
+                    sc.continues_track,
+                    sc.ends_seen,
+                    sc.support,
+                    sc.against,
+                    sc.empty_side,
+                    sc.scan,
+                    (c.pose.x - sensor.x).hypot(c.pose.y - sensor.y)
                 )
             })
         };

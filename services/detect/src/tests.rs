@@ -196,7 +196,8 @@ fn a_vehicle_of_the_previous_frame_ranks_its_outline_first() {
     let moved = Pose2::new(ego.x + 0.5 * ego.theta.cos(), ego.y + 0.5 * ego.theta.sin(), ego.theta);
     assert!(seen_before(&v.config, &v.previous, &moved, &candidate(2.5, 0.0, 0.0, true)));
     // Once the track has moved (here 5 cm per frame along the ego's y axis), the orientation along
-    // the motion counts, whatever outline size: the one across it no longer continues the track.
+    // the motion counts, whatever outline size; across it, only the track's own outline (a body
+    // that starts to drive sideways has not turned), not the other size.
     for k in 1..=3 {
         let mut next = DetectionSet::default();
         let mut d = Detection::default();
@@ -206,7 +207,9 @@ fn a_vehicle_of_the_previous_frame_ranks_its_outline_first() {
         v.remember(&ego, &next);
     }
     assert!(seen_before(&v.config, &v.previous, &ego, &candidate(3.0, 0.15, std::f64::consts::FRAC_PI_2, false)));
-    assert!(!seen_before(&v.config, &v.previous, &ego, &candidate(3.0, 0.15, 0.0, true)));
+    assert!(seen_before(&v.config, &v.previous, &ego, &candidate(3.0, 0.15, 0.0, true)), "its own outline, kept");
+    assert!(!seen_before(&v.config, &v.previous, &ego, &candidate(3.0, 0.15, 0.0, false)), "the other size across");
+    assert!(!seen_before(&v.config, &v.previous, &ego, &candidate(3.0, 0.15, 0.5, true)), "its outline turned 29°");
 }
 
 #[test]

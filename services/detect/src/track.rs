@@ -42,10 +42,10 @@ pub(crate) struct Sighting {
 }
 
 /// Whether candidate `c` (ego frame at `ego_pose`) continues a vehicle of the previous frame:
-/// centre within `track_radius`, and — once the track has moved `track_moving_after` — a heading
-/// (mod π) within `track_motion_heading` of its motion, whichever outline size (a one-sided view
-/// cannot tell the sizes apart, the motion tells the orientation); before that, the same outline
-/// within `track_still_heading` of the previous heading.
+/// centre within `track_radius`, and the same outline within `track_still_heading` of the
+/// previous heading — or, once the track has moved `track_moving_after`, a heading (mod π)
+/// within `track_motion_heading` of its motion, whichever outline size (a one-sided view cannot
+/// tell the sizes apart, the motion tells the orientation of a vehicle driving forwards).
 pub(crate) fn seen_before(cfg: &VerifyConfig, previous: &[Track], ego_pose: &Pose2, c: &VehicleCandidate) -> bool {
     continued(cfg, previous, ego_pose, c).is_some()
 }
@@ -61,13 +61,16 @@ pub(crate) fn continued<'a>(
     let theta = c.pose.theta + ego_pose.theta;
     let matches = |t: &&Track| {
         let (mx, my) = (t.x - t.ox, t.y - t.oy);
+        // The same outline as before: a body does not turn by more than this in one frame.
+        let same_outline = t.loaded == c.loaded && heading_gap_mod_pi(theta, t.theta) <= cfg.track_still_heading;
         let matches = if mx.hypot(my) > cfg.track_moving_after {
-            // Moving: the outline must lie along the motion (across it for a track seen driving
-            // sideways), whichever size it was given.
+            // Moving: the outline lies along the motion (across it for a track seen driving
+            // sideways), whichever size it was given — or it is the track's own outline, kept
+            // (a vehicle that starts to drive sideways has not turned its body).
             let sideways = if t.across > cfg.track_across_votes as i32 / 2 { std::f64::consts::FRAC_PI_2 } else { 0.0 };
-            heading_gap_mod_pi(theta, my.atan2(mx) + sideways) <= cfg.track_motion_heading
+            heading_gap_mod_pi(theta, my.atan2(mx) + sideways) <= cfg.track_motion_heading || same_outline
         } else {
-            t.loaded == c.loaded && heading_gap_mod_pi(theta, t.theta) <= cfg.track_still_heading
+            same_outline
         };
         (t.x - x).hypot(t.y - y) <= cfg.track_radius && matches
     };

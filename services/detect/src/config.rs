@@ -37,6 +37,10 @@ pub struct VerifyConfig {
     pub threshold: f64,
     /// Supporting beams (sum of hit likelihoods) a verified vehicle needs.
     pub min_support: f64,
+    /// Supporting beams a candidate that is not an L-shape needs to start a track (it
+    /// continues none). A face alone is all a far box shows too; a vehicle seen that way is
+    /// reported a few frames later, as it comes closer or its body shows.
+    pub new_track_support: f64,
     /// Weight of a contradicting beam against a supporting one when ranking overlapping
     /// candidates: net evidence = (support − weight · against) · grid term.
     pub against_weight: f64,
@@ -168,6 +172,7 @@ impl Default for VerifyConfig {
             free_log_odds: -0.8,
             threshold: 0.7,
             min_support: 5.0,
+            new_track_support: 7.0,
             against_weight: 3.0,
             shape_weight: [0.95, 1.0, 0.85, 0.85],
             suppression_radius: 0.45,
@@ -232,6 +237,7 @@ impl VerifyConfig {
             ("ring_outer", self.ring_outer),
             ("interior_inset", self.interior_inset),
             ("min_support", self.min_support),
+            ("new_track_support", self.new_track_support),
             ("against_weight", self.against_weight),
             ("track_weight", self.track_weight),
             ("track_radius", self.track_radius),

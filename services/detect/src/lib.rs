@@ -76,6 +76,8 @@ pub struct VerifyStats {
     pub ends_unseen: usize,
     /// Vehicles withheld until their body is seen (`confirm_bodies`).
     pub withheld: usize,
+    /// Faces that would start a track on less support than `new_track_support`.
+    pub weak_new_tracks: usize,
 }
 
 /// The verifier: grid and scratch buffers, allocated once.
@@ -259,6 +261,10 @@ impl Verifier {
             let mut sc = sc;
             if sc.net <= 0.0 {
                 sc.continues_track = seen_before(&self.config, &self.previous, ego_pose, &c);
+            }
+            if !sc.continues_track && c.shape != CandidateShape::LShape as u8 && sc.support < cfg.new_track_support {
+                stats.weak_new_tracks += 1;
+                continue;
             }
             // A side cut by an occluder looks the same at a rack's corner as at a vehicle's: one
             // view cannot tell them apart, so it needs a second scan's support — or the previous

@@ -687,3 +687,34 @@ fn an_outline_refused_for_an_empty_side_stays_refused_seen_head_on() {
     views.extend(std::iter::repeat_n(&head_on, frames));
     assert_eq!(run(VerifyConfig::default(), &views).0, 1, "judged afresh after {frames} frames");
 }
+
+/// A face alone starts a track only on `new_track_support` beams; an L-shape, or a face that
+/// continues a track, needs `min_support` only.
+#[test]
+fn a_weakly_seen_face_starts_no_track_but_continues_one() {
+    let scan = s300(Pose2::default(), &scene());
+    let face_support = {
+        let mut set = CandidateSet::default();
+        let mut c = candidate(3.0, 1.0, 0.3, false);
+        c.shape = CandidateShape::SingleSide as u8;
+        set.candidates.push(c).unwrap();
+        verify(&[scan.clone()], &[set]).1[0].support
+    };
+    let config = VerifyConfig { new_track_support: face_support + 1.0, ..VerifyConfig::default() };
+    assert!(config.min_support < face_support, "the face alone passes min_support");
+    let mut v = Verifier::new(config);
+    let mut frame = |v: &mut Verifier, shape: CandidateShape| {
+        let mut set = CandidateSet::default();
+        let mut c = candidate(3.0, 1.0, 0.3, false);
+        c.shape = shape as u8;
+        set.candidates.push(c).unwrap();
+        let mut out = DetectionSet::default();
+        let stats = v.verify(&Pose2::default(), &[ScanInput { points: &scan, candidates: &set }], &mut out);
+        v.remember(&Pose2::default(), &out);
+        (out.detections.len(), stats.weak_new_tracks)
+    };
+    assert_eq!(frame(&mut v, CandidateShape::SingleSide), (0, 1), "a weak face starts nothing");
+    assert_eq!(frame(&mut v, CandidateShape::SingleSide), (0, 1), "nor in the next frame");
+    assert_eq!(frame(&mut v, CandidateShape::LShape), (1, 0), "an L-shape starts the track");
+    assert_eq!(frame(&mut v, CandidateShape::SingleSide), (1, 0), "the face continues it");
+}

@@ -503,20 +503,27 @@ fn a_remembered_structure_seen_through_in_part_is_cut() {
 /// With `confirm_bodies`, a single side of a standing object is withheld (tracked, not
 /// reported) until an L-shape shows its body; the single sides continuing that track are then
 /// reported too. Without it, the single side is reported at once.
+/// One frame of `scene()`'s vehicle given as a candidate of `shape`, remembered after: how
+/// many vehicles were verified, and the stats.
+fn scene_vehicle_frame(v: &mut Verifier, scan: &PointScan, shape: CandidateShape) -> (usize, VerifyStats) {
+    let mut set = CandidateSet::default();
+    let mut c = candidate(3.0, 1.0, 0.3, false);
+    c.shape = shape as u8;
+    set.candidates.push(c).unwrap();
+    let mut out = DetectionSet::default();
+    let stats = v.verify(&Pose2::default(), &[ScanInput { points: scan, candidates: &set }], &mut out);
+    v.remember(&Pose2::default(), &out);
+    (out.detections.len(), stats)
+}
+
 #[test]
 fn with_confirm_bodies_a_single_side_waits_for_the_body() {
     let scan = s300(Pose2::default(), &scene());
     let config = VerifyConfig { confirm_bodies: true, ..VerifyConfig::default() };
     let mut v = Verifier::new(config);
-    let mut frame = |v: &mut Verifier, shape: CandidateShape| {
-        let mut set = CandidateSet::default();
-        let mut c = candidate(3.0, 1.0, 0.3, false);
-        c.shape = shape as u8;
-        set.candidates.push(c).unwrap();
-        let mut out = DetectionSet::default();
-        let stats = v.verify(&Pose2::default(), &[ScanInput { points: &scan, candidates: &set }], &mut out);
-        v.remember(&Pose2::default(), &out);
-        (out.detections.len(), stats.withheld)
+    let frame = |v: &mut Verifier, shape| {
+        let (found, stats) = scene_vehicle_frame(v, &scan, shape);
+        (found, stats.withheld)
     };
     assert_eq!(frame(&mut v, CandidateShape::SingleSide), (0, 1), "a face alone: withheld");
     assert_eq!(frame(&mut v, CandidateShape::SingleSide), (0, 1), "still only a face");
@@ -703,15 +710,9 @@ fn a_weakly_seen_face_starts_no_track_but_continues_one() {
     let config = VerifyConfig { new_track_support: face_support + 1.0, ..VerifyConfig::default() };
     assert!(config.min_support < face_support, "the face alone passes min_support");
     let mut v = Verifier::new(config);
-    let mut frame = |v: &mut Verifier, shape: CandidateShape| {
-        let mut set = CandidateSet::default();
-        let mut c = candidate(3.0, 1.0, 0.3, false);
-        c.shape = shape as u8;
-        set.candidates.push(c).unwrap();
-        let mut out = DetectionSet::default();
-        let stats = v.verify(&Pose2::default(), &[ScanInput { points: &scan, candidates: &set }], &mut out);
-        v.remember(&Pose2::default(), &out);
-        (out.detections.len(), stats.weak_new_tracks)
+    let frame = |v: &mut Verifier, shape| {
+        let (found, stats) = scene_vehicle_frame(v, &scan, shape);
+        (found, stats.weak_new_tracks)
     };
     assert_eq!(frame(&mut v, CandidateShape::SingleSide), (0, 1), "a weak face starts nothing");
     assert_eq!(frame(&mut v, CandidateShape::SingleSide), (0, 1), "nor in the next frame");

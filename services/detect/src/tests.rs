@@ -701,11 +701,9 @@ fn an_outline_refused_for_an_empty_side_stays_refused_seen_head_on() {
 fn a_weakly_seen_face_starts_no_track_but_continues_one() {
     let scan = s300(Pose2::default(), &scene());
     let face_support = {
-        let mut set = CandidateSet::default();
-        let mut c = candidate(3.0, 1.0, 0.3, false);
-        c.shape = CandidateShape::SingleSide as u8;
-        set.candidates.push(c).unwrap();
-        verify(&[scan.clone()], &[set]).1[0].support
+        let mut plain = Verifier::new(VerifyConfig::default());
+        scene_vehicle_frame(&mut plain, &scan, CandidateShape::SingleSide);
+        plain.scores()[0].support
     };
     let config = VerifyConfig { new_track_support: face_support + 1.0, ..VerifyConfig::default() };
     assert!(config.min_support < face_support, "the face alone passes min_support");

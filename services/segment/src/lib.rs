@@ -186,7 +186,39 @@ impl LineExtractor {
                 None => self.push_line(points, a, b, segment, out, stats),
             }
         }
+        self.grow_into_leftovers(points, first, last, first_line, out);
         self.merge_collinear(points, first_line, out);
+    }
+
+    /// Extends each line of one segment (`first..=last`, lines from index `from`) over the
+    /// neighbouring points no line kept — a piece too short to be a line of its own — while they
+    /// lie within `split_distance` of it. IEPF splits at the point farthest from the chord; where
+    /// a corner is seen at a grazing angle that is whichever point of the side the range noise
+    /// put farthest, the piece beyond it is dropped as too short, and the side came out short
+    /// by those points.
+    fn grow_into_leftovers(&self, points: &[ScanPoint], first: usize, last: usize, from: usize, out: &mut LineScan) {
+        let tol = self.config.split_distance;
+        for i in from..out.lines.len() {
+            let lines = out.lines.as_slice();
+            let line = lines[i];
+            let (mut a, mut b) = (line.first_point as usize, line.last_point as usize);
+            let floor = if i > from { lines[i - 1].last_point as usize + 1 } else { first };
+            let ceiling = lines.get(i + 1).map_or(last, |next| (next.first_point as usize).saturating_sub(1));
+            let fit = fit_line(&points[a..=b]);
+            while b < ceiling && fit.distance(points[b + 1].position) <= tol {
+                b += 1;
+            }
+            while a > floor && fit.distance(points[a - 1].position) <= tol {
+                a -= 1;
+            }
+            if (a, b) == (line.first_point as usize, line.last_point as usize) {
+                continue;
+            }
+            let grown = fit_line(&points[a..=b]);
+            if points[a..=b].iter().all(|p| grown.distance(p.position) <= tol) {
+                out.lines.as_mut_slice()[i] = grown.segment(points[a].position, points[b].position, a, b, line.segment);
+            }
+        }
     }
 
     fn push_line(&self, points: &[ScanPoint], a: usize, b: usize, segment: u16, out: &mut LineScan, stats: &mut SegmentStats) {

@@ -129,3 +129,36 @@ fn breakpoint_threshold_matches_borges_aldon() {
     let d = ex.breakpoint_distance(5.0, 0.5f64.to_radians());
     assert!((d - 0.2945).abs() < 0.002, "{d}");
 }
+
+/// A side 0.66 m long seen from 1 m, its corner at a grazing angle: range noise puts a point
+/// 4 cm before the corner farthest from the chord, IEPF splits there, and the piece from it to
+/// the corner is too short to be a line. Its points on the side belong to the side.
+#[test]
+fn a_side_keeps_the_points_past_an_early_split() {
+    let mut scan = PointScan { angle_min: (-135f32).to_radians(), angle_increment: 0.5f32.to_radians(), range_max: 30.0, ..Default::default() };
+    // In scan order (angle increasing): the far face's first point, then the side from the
+    // corner (y = −0.09) to its far end (y = 0.57). The four points next to the corner lie
+    // 1 cm towards the far face, the one before them 0.5 cm away from it.
+    let mut positions = vec![(1.05, -0.095)];
+    for k in (0..=66).rev() {
+        let x = match k {
+            63..=66 => 1.01,
+            62 => 0.995,
+            _ => 1.0,
+        };
+        positions.push((x, 0.57 - 0.01 * k as f64));
+    }
+    for (beam, &(x, y)) in positions.iter().enumerate() {
+        let position = Point2::new(x as f32, y as f32);
+        let range = (x * x + y * y).sqrt() as f32;
+        scan.points.push(ScanPoint { position, range, beam: beam as u16, reserved: 0 }).unwrap();
+    }
+    let mut ex = LineExtractor::new(SegmentConfig::default());
+    let mut out = LineScan::default();
+    ex.extract(&scan, &mut out);
+    check_properties(&ex, &scan, &out);
+    assert_eq!(out.lines.len(), 1, "{:?}", out.lines);
+    let side = out.lines[0];
+    assert_eq!((side.first_point, side.last_point), (1, 67), "the side from its corner to its end");
+    assert!((side.length() - 0.66).abs() < 0.005, "{}", side.length());
+}

@@ -500,9 +500,6 @@ fn a_remembered_structure_seen_through_in_part_is_cut() {
     assert!((low + 1.4).abs() < 0.01 && high < -0.1 && high > -0.5, "the piece below the gap: {kept:?}");
 }
 
-/// With `confirm_bodies`, a single side of a standing object is withheld (tracked, not
-/// reported) until an L-shape shows its body; the single sides continuing that track are then
-/// reported too. Without it, the single side is reported at once.
 /// One frame of `scene()`'s vehicle given as a candidate of `shape`, remembered after: how
 /// many vehicles were verified, and the stats.
 fn scene_vehicle_frame(v: &mut Verifier, scan: &PointScan, shape: CandidateShape) -> (usize, VerifyStats) {
@@ -516,6 +513,9 @@ fn scene_vehicle_frame(v: &mut Verifier, scan: &PointScan, shape: CandidateShape
     (out.detections.len(), stats)
 }
 
+/// With `confirm_bodies`, a single side of a standing object is withheld (tracked, not
+/// reported) until an L-shape shows its body; the single sides continuing that track are then
+/// reported too. Without it, the single side is reported at once.
 #[test]
 fn with_confirm_bodies_a_single_side_waits_for_the_body() {
     let scan = s300(Pose2::default(), &scene());

@@ -135,7 +135,12 @@ fn breakpoint_threshold_matches_borges_aldon() {
 /// the corner is too short to be a line. Its points on the side belong to the side.
 #[test]
 fn a_side_keeps_the_points_past_an_early_split() {
-    let mut scan = PointScan { angle_min: (-135f32).to_radians(), angle_increment: 0.5f32.to_radians(), range_max: 30.0, ..Default::default() };
+    let mut scan = PointScan {
+        angle_min: (-135f32).to_radians(),
+        angle_increment: 0.5f32.to_radians(),
+        range_max: 30.0,
+        ..Default::default()
+    };
     // In scan order (angle increasing): the far face's first point, then the side from the
     // corner (y = −0.09) to its far end (y = 0.57). The four points next to the corner lie
     // 1 cm towards the far face, the one before them 0.5 cm away from it.

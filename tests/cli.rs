@@ -123,8 +123,8 @@ fn eval_runs_generated_halls_and_prints_them_as_scenario_files() {
     }
 }
 
-/// The generated development halls, full runs: floors a little below today's means (0.853 /
-/// 0.965 / 0.987), so that no change makes them worse unnoticed.
+/// The generated development halls, full runs: floors a little below today's means (0.862 /
+/// 0.966 / 0.988) and pooled figures, so that no change makes them worse unnoticed.
 #[test]
 fn generated_development_halls_keep_their_floors() {
     let out = swarm().args(["eval", "--generated", "development"]).output().unwrap();
@@ -143,9 +143,9 @@ fn generated_development_halls_keep_their_floors() {
     let (mean, pooled) = (row("mean"), row("pooled"));
     assert_eq!(text.lines().filter(|l| l.starts_with("generated-")).count(), 8, "{text}");
     assert!(mean[0] >= 0.85 && mean[1] >= 0.95 && mean[2] >= 0.97, "{text}");
-    // Pooled precision: the boxes seen face-on from far (README, "Objects seen whole from
-    // farther off").
-    assert!(pooled[0] >= 0.935, "{text}");
+    // Pooled precision (0.957 today): the boxes seen face-on from far (README, "Objects seen
+    // whole from farther off", "A face alone starts a track only on more evidence").
+    assert!(pooled[0] >= 0.95 && pooled[1] >= 0.95, "{text}");
 }
 
 #[test]

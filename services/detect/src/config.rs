@@ -101,6 +101,12 @@ pub struct VerifyConfig {
     /// occluder, the field of view or a run without returns hides an end in every view) is
     /// verified only when it continues a vehicle of the previous frame.
     pub ends_seen_required: bool,
+    /// A candidate refused for ends unseen with one corner seen past is tracked, unreported;
+    /// once its track moved `confirm_motion` it is a vehicle (a piece of wall cut by the field
+    /// of view or an occluder keeps its free end where it is).
+    pub moving_ends_unseen: bool,
+    /// How far such a track must move from its origin (m) to be a vehicle.
+    pub pending_motion: f64,
     /// Ends of the outline: a run of this many beams without return past an end sees past it
     /// (nothing within range); a shorter run is a gap, judged by the return after it.
     pub end_beams: u32,
@@ -179,6 +185,8 @@ impl Default for VerifyConfig {
             max_outline: 3.0,
             end_check: true,
             ends_seen_required: true,
+            moving_ends_unseen: true,
+            pending_motion: 0.2,
             end_beams: 4,
             end_tolerance: 0.06,
             end_gap: 0.6,
@@ -243,6 +251,7 @@ impl VerifyConfig {
             ("track_radius", self.track_radius),
             ("track_moving_after", self.track_moving_after),
             ("confirm_motion", self.confirm_motion),
+            ("pending_motion", self.pending_motion),
             ("track_motion_heading", self.track_motion_heading),
             ("track_still_heading", self.track_still_heading),
             ("refine_radius", self.refine_radius),

@@ -254,7 +254,7 @@ impl Verifier {
             }
             let near = |x: f64, y: f64| (x - c.pose.x).hypot(y - c.pose.y) < cfg.suppression_radius;
             let taken = out.detections.iter().any(|d| near(d.pose.x, d.pose.y))
-                || self.sightings.iter().any(|s| !s.reported && near(s.pose.x, s.pose.y));
+                || self.sightings.iter().any(|s| !s.reported && !s.ends_pending && near(s.pose.x, s.pose.y));
             if taken {
                 continue;
             }
@@ -306,6 +306,12 @@ impl Verifier {
             }
             if cfg.end_check && cfg.ends_seen_required && !sc.ends_seen && !sc.continues_track {
                 stats.ends_unseen += 1;
+                // One free end seen: tracked unreported, a vehicle once it moves.
+                let pending = cfg.moving_ends_unseen && sc.corners_past == 1;
+                if pending && self.sightings.len() < self.sightings.capacity() {
+                    let s = Sighting { pose: c.pose, loaded: c.loaded, confirmed: false, reported: false, ends_pending: true };
+                    self.sightings.push(s);
+                }
                 continue;
             }
             let sensor = (inputs[0].points.sensor_pose.x, inputs[0].points.sensor_pose.y);
@@ -320,7 +326,7 @@ impl Verifier {
             let confirmed = !cfg.confirm_bodies
                 || l_shape
                 || continued(&self.config, &self.previous, ego_pose, &c).is_some_and(|t| t.confirmed);
-            let sighting = Sighting { pose: c.pose, loaded: c.loaded, confirmed, reported: confirmed };
+            let sighting = Sighting { pose: c.pose, loaded: c.loaded, confirmed, reported: confirmed, ends_pending: false };
             if !confirmed {
                 stats.withheld += 1;
                 if self.sightings.len() < self.sightings.capacity() {

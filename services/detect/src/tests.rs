@@ -717,3 +717,46 @@ fn a_weakly_seen_face_starts_no_track_but_continues_one() {
     assert_eq!(frame(&mut v, CandidateShape::LShape), (1, 0), "an L-shape starts the track");
     assert_eq!(frame(&mut v, CandidateShape::SingleSide), (1, 0), "the face continues it");
 }
+
+/// `moving_ends_unseen`: a single side with an object past one end (its far end unseen) is no
+/// vehicle to one view, and stays none while it stands; once its track has moved
+/// `pending_motion` along its heading it is one (a piece of wall keeps its free end in place).
+#[test]
+fn a_side_with_one_end_unseen_is_a_vehicle_once_it_moves() {
+    let heading = 0.3f64;
+    // The unloaded vehicle `along` metres along its heading from (3, 1), a 0.2 m post at 1.5 m
+    // just past its outermost corner, as in `an_l_shape_in_full_view_needs_one_free_end_a_single_side_two`.
+    let frame = |v: &mut Verifier, along: f64| {
+        let vehicle = Pose2::new(3.0 + along * heading.cos(), 1.0 + along * heading.sin(), heading);
+        let outline = candidate(vehicle.x, vehicle.y, vehicle.theta, false);
+        let corners = crate::geometry::Rect::of(&outline, 0.0).corners();
+        let extreme = corners.map(|(x, y)| y.atan2(x)).iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let bearing = extreme + (0.1f64 / 1.4).atan() - 0.3f64.to_radians();
+        let mut walls = Vec::new();
+        push_box(&mut walls, &vehicle, 0.7, 0.5, Owner::Vehicle(1));
+        push_box(&mut walls, &Pose2::new(5.0, 0.0, 0.0), 12.0, 12.0, Owner::Static);
+        push_box(&mut walls, &Pose2::new(1.5 * bearing.cos(), 1.5 * bearing.sin(), bearing), 0.2, 0.2, Owner::Static);
+        let scan = s300(Pose2::default(), &walls);
+        let mut set = CandidateSet::default();
+        let mut c = outline;
+        c.shape = CandidateShape::SingleSide as u8;
+        set.candidates.push(c).unwrap();
+        let mut out = DetectionSet::default();
+        let stats = v.verify(&Pose2::default(), &[ScanInput { points: &scan, candidates: &set }], &mut out);
+        v.remember(&Pose2::default(), &out);
+        (out.detections.len(), stats.ends_unseen, v.scores()[0].corners_past)
+    };
+    let mut standing = Verifier::new(VerifyConfig::default());
+    assert_eq!(frame(&mut standing, 0.0), (0, 1, 1), "one end seen past, the other not");
+    for _ in 0..12 {
+        assert_eq!(frame(&mut standing, 0.0).0, 0, "standing: never a vehicle");
+    }
+    let mut moving = Verifier::new(VerifyConfig::default());
+    let step = 0.05;
+    let found: Vec<usize> = (0..12).map(|k| frame(&mut moving, k as f64 * step).0).collect();
+    let first = found.iter().position(|&n| n == 1).expect("verified once it moved");
+    assert!(first as f64 * step > VerifyConfig::default().pending_motion, "not before it moved: {found:?}");
+    assert!(found[first..].iter().all(|&n| n == 1), "and from then on: {found:?}");
+    let mut off = Verifier::new(VerifyConfig { moving_ends_unseen: false, ..VerifyConfig::default() });
+    assert!((0..12).all(|k| frame(&mut off, k as f64 * step).0 == 0), "without the rule, never");
+}

@@ -27,6 +27,9 @@ pub(crate) struct Track {
     /// Its body has been seen: an L-shape verified on it, or it moved `confirm_motion`. Until
     /// then (with `confirm_bodies`) its sides are withheld, not reported.
     pub(crate) confirmed: bool,
+    /// Started by a candidate refused for ends unseen (`moving_ends_unseen`): it continues
+    /// candidates only once it is confirmed by its motion.
+    ends_pending: bool,
 }
 
 /// A vehicle to remember after a verification: reported, or withheld until its body is seen.
@@ -39,6 +42,8 @@ pub(crate) struct Sighting {
     pub confirmed: bool,
     /// Reported (in the output set), not withheld.
     pub reported: bool,
+    /// Withheld because no scan saw past two of its corners (`moving_ends_unseen`).
+    pub ends_pending: bool,
 }
 
 /// Whether candidate `c` (ego frame at `ego_pose`) continues a vehicle of the previous frame:
@@ -67,12 +72,17 @@ pub(crate) fn continued<'a>(
             // Moving: the outline lies along the motion (across it for a track seen driving
             // sideways), whichever size it was given — or it is the track's own outline, kept
             // (a vehicle that starts to drive sideways has not turned its body).
+            // A track whose ends were never seen is a vehicle by its motion alone: only an
+            // outline along it continues the track.
             let sideways = if t.across > cfg.track_across_votes as i32 / 2 { std::f64::consts::FRAC_PI_2 } else { 0.0 };
-            heading_gap_mod_pi(theta, my.atan2(mx) + sideways) <= cfg.track_motion_heading || same_outline
+            let along = heading_gap_mod_pi(theta, my.atan2(mx) + sideways) <= cfg.track_motion_heading;
+            along || (same_outline && !t.ends_pending)
         } else {
-            same_outline
+            same_outline && !t.ends_pending
         };
-        (t.x - x).hypot(t.y - y) <= cfg.track_radius && matches
+        // A track whose ends were never seen continues nothing until its motion confirms it.
+        let live = !t.ends_pending || t.confirmed;
+        (t.x - x).hypot(t.y - y) <= cfg.track_radius && matches && live
     };
     previous.iter().filter(|t| t.confirmed).find(matches).or_else(|| previous.iter().find(matches))
 }
@@ -94,17 +104,19 @@ impl Verifier {
         let mut states = self.sightings.iter().filter(|s| s.reported);
         let reported = out.detections.iter().map(move |d| {
             let confirmed = states.next().is_none_or(|s| s.confirmed);
-            Sighting { pose: d.pose, loaded: d.loaded, confirmed, reported: true }
+            Sighting { pose: d.pose, loaded: d.loaded, confirmed, reported: true, ends_pending: false }
         });
         let withheld = self.sightings.iter().filter(|s| !s.reported).copied();
         let (radius, frames) = (self.config.track_radius, self.config.track_origin_frames);
         let votes = self.config.track_across_votes as i32;
         for d in reported.chain(withheld).take(MAX_DETECTIONS) {
             let (x, y) = to_map(ego_pose, d.pose.x, d.pose.y);
+            // Tracks pending for their ends and vehicles' tracks are kept apart: a pending
+            // sighting beside a vehicle is another outline of it, not its continuation.
             let before = self
                 .older
                 .iter()
-                .filter(|o| (o.x - x).hypot(o.y - y) <= radius)
+                .filter(|o| o.ends_pending == d.ends_pending && (o.x - x).hypot(o.y - y) <= radius)
                 .min_by(|a, b| (a.x - x).hypot(a.y - y).total_cmp(&(b.x - x).hypot(b.y - y)));
             let (ox, oy, age) = match before {
                 // Keep the track's origin up to `frames` back: the motion beats one frame's noise.
@@ -119,9 +131,12 @@ impl Verifier {
                 let off = heading_gap_mod_pi(theta, my.atan2(mx));
                 across = if off > std::f64::consts::FRAC_PI_4 { across + 1 } else { across - 1 }.clamp(-votes, votes);
             }
-            let confirmed = d.confirmed || before.is_some_and(|o| o.confirmed) || mx.hypot(my) > self.config.confirm_motion;
+            let ends_pending = d.ends_pending;
+            let motion = if ends_pending { self.config.pending_motion } else { self.config.confirm_motion };
+            let confirmed = d.confirmed || before.is_some_and(|o| o.confirmed) || mx.hypot(my) > motion;
             if self.previous.len() < self.previous.capacity() {
-                self.previous.push(Track { x, y, theta, loaded: d.loaded, ox, oy, age, across, missed: 0, confirmed });
+                let track = Track { x, y, theta, loaded: d.loaded, ox, oy, age, across, missed: 0, confirmed, ends_pending };
+                self.previous.push(track);
             }
         }
         self.sightings.clear();
@@ -129,7 +144,10 @@ impl Verifier {
         let coast = self.config.track_coast_frames;
         for k in 0..self.older.len() {
             let o = self.older[k];
-            let continued = self.previous.iter().any(|t| t.missed == 0 && (o.x - t.x).hypot(o.y - t.y) <= radius);
+            let continued = self
+                .previous
+                .iter()
+                .any(|t| t.missed == 0 && t.ends_pending == o.ends_pending && (o.x - t.x).hypot(o.y - t.y) <= radius);
             if o.missed < coast && !continued && self.previous.len() < self.previous.capacity() {
                 self.previous.push(Track { missed: o.missed + 1, ..o });
             }

@@ -102,7 +102,7 @@ pub struct VerifyConfig {
     /// verified only when it continues a vehicle of the previous frame.
     pub ends_seen_required: bool,
     /// A candidate refused for ends unseen with one corner seen past is tracked, unreported;
-    /// once its track moved `confirm_motion` it is a vehicle (a piece of wall cut by the field
+    /// once its track moved `pending_motion` it is a vehicle (a piece of wall cut by the field
     /// of view or an occluder keeps its free end where it is).
     pub moving_ends_unseen: bool,
     /// How far such a track must move from its origin (m) to be a vehicle.

@@ -71,9 +71,8 @@ pub(crate) fn continued<'a>(
         let matches = if mx.hypot(my) > cfg.track_moving_after {
             // Moving: the outline lies along the motion (across it for a track seen driving
             // sideways), whichever size it was given — or it is the track's own outline, kept
-            // (a vehicle that starts to drive sideways has not turned its body).
-            // A track whose ends were never seen is a vehicle by its motion alone: only an
-            // outline along it continues the track.
+            // (a vehicle that starts to drive sideways has not turned its body). Not for a
+            // track whose ends were never seen: it is a vehicle by its motion alone.
             let sideways = if t.across > cfg.track_across_votes as i32 / 2 { std::f64::consts::FRAC_PI_2 } else { 0.0 };
             let along = heading_gap_mod_pi(theta, my.atan2(mx) + sideways) <= cfg.track_motion_heading;
             along || (same_outline && !t.ends_pending)

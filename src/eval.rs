@@ -51,6 +51,10 @@ pub struct EvalOptions {
     /// sequence: scored instead of the in-process chain's fused detections. A scan missing here
     /// scores as a set without detections.
     pub external: Option<std::sync::Arc<BTreeMap<u64, Box<DetectionSet>>>>,
+    /// Ego scans (sequence numbers) that run the chain but are not scored: those a fleet's
+    /// simulated scanner never took (its tick came late), which [`external`](Self::external)
+    /// cannot have.
+    pub unscored: std::sync::Arc<std::collections::BTreeSet<u64>>,
     /// Keep a picture of this ego scan (sequence number) in [`EvalReport::picture`].
     pub picture_scan: Option<u64>,
 }
@@ -67,6 +71,7 @@ impl Default for EvalOptions {
             static_map: true,
             first_scan: 0,
             external: None,
+            unscored: Default::default(),
             picture_scan: None,
         }
     }
@@ -494,14 +499,18 @@ fn dump_scan(truths: &[Truth], ego: &Slot) {
     }
     for c in ego.candidates.candidates.iter() {
         eprintln!(
-            "cand ({:.3},{:.3},{:.1}°) loaded {} shape {} lines {:?}",
+            "cand ({:.3},{:.3},{:.1}°) loaded {} shape {} lines {:?} size fit {:.2}",
             c.pose.x,
             c.pose.y,
             c.pose.theta.to_degrees(),
             c.loaded,
             c.shape,
-            c.lines
+            c.lines,
+            c.size_fit_log
         );
+    }
+    for s in ego.candidates.structures.iter() {
+        eprintln!("structure ({:.3},{:.3})-({:.3},{:.3})", s.start.x, s.start.y, s.end.x, s.end.y);
     }
 }
 
@@ -661,6 +670,12 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         };
         // The fused set, not the ego-only one, is what the next frame remembers.
         chain.verifier.remember(&ego_pose, &fused);
+        if options.unscored.contains(&k) {
+            if let Some(b) = &bar {
+                b.inc(1);
+            }
+            continue;
+        }
 
         // Ground truth of the other vehicles, in the ego frame.
         let truths: Vec<Truth> = ego_truth
@@ -774,7 +789,8 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
     if let Some(b) = bar {
         b.finish_and_clear();
     }
-    tally.into_report(name, scans, gate_counts, picture)
+    let scored = scans - options.unscored.range(options.first_scan..options.first_scan + scans as u64).count();
+    tally.into_report(name, scored, gate_counts, picture)
 }
 
 /// `swarm eval --all`: one row per scenario.

@@ -407,13 +407,24 @@ impl Fleet {
     }
 }
 
-/// Keeps vehicle 0's detection sets, by scan sequence (a node of its own in vehicle 0's
-/// instance; drop it before the fleet, so the vehicle's cleanup finds no live node of ours).
+/// Keeps vehicle 0's detection sets, by scan sequence, and the sequences of the ego scans its
+/// scanner published (a node of its own in vehicle 0's instance; drop it before the fleet, so the
+/// vehicle's cleanup finds no live node of ours).
 pub struct DetectionCollector {
     _runtime: swarm_runtime::Runtime,
     detections: swarm_runtime::Subscriber<swarm_schemas::DetectionSet>,
+    scans: swarm_runtime::Subscriber<swarm_schemas::LaserScan>,
+    data: Collected,
+}
+
+/// What a [`DetectionCollector`] kept.
+#[derive(Debug, Default)]
+pub struct Collected {
     /// Detection sets received, by the ego scan's sequence.
     pub sets: std::collections::BTreeMap<u64, Box<swarm_schemas::DetectionSet>>,
+    /// Sequences of the ego scans published: a scan the simulated scanner never took (its
+    /// tick came late, e.g. the machine froze) is no scan the pipeline lost.
+    pub scanned: std::collections::BTreeSet<u64>,
 }
 
 impl DetectionCollector {
@@ -421,20 +432,40 @@ impl DetectionCollector {
     pub fn new(prefix: &str) -> Result<Self, String> {
         let runtime = swarm_runtime::Runtime::new(prefix, "fleet-collector").map_err(|e| e.to_string())?;
         let detections = runtime.subscriber(swarm_runtime::topics::DETECTIONS).map_err(|e| e.to_string())?;
-        Ok(Self { _runtime: runtime, detections, sets: Default::default() })
+        let scans = runtime.subscriber(&swarm_runtime::topics::scan(0, 0)).map_err(|e| e.to_string())?;
+        Ok(Self { _runtime: runtime, detections, scans, data: Collected::default() })
+    }
+
+    /// What was kept; leaves the instance.
+    pub fn into_data(self) -> Collected {
+        self.data
+    }
+
+    /// Keeps what arrives for `duration`.
+    pub fn collect_for(&mut self, duration: Duration) {
+        let end = Instant::now() + duration;
+        while Instant::now() < end {
+            self.wait_and_drain(end);
+        }
     }
 
     fn wait_and_drain(&mut self, deadline: Instant) {
-        let seen = self.detections.doorbell().rings();
+        let seen = [self.detections.doorbell().rings(), self.scans.doorbell().rings()];
         self.drain();
         // Runtime::new checked the call at start-up; a refusal now ends the wait like the deadline.
-        let _ = swarm_runtime::doorbell::wait_any(&[(self.detections.doorbell(), seen)], Some(deadline));
+        let _ = swarm_runtime::doorbell::wait_any(
+            &[(self.detections.doorbell(), seen[0]), (self.scans.doorbell(), seen[1])],
+            Some(deadline),
+        );
         self.drain();
     }
 
     fn drain(&mut self) {
+        while let Ok(Some(s)) = self.scans.receive() {
+            self.data.scanned.insert(s.header.sequence);
+        }
         while let Ok(Some(d)) = self.detections.receive() {
-            self.sets.insert(d.header.sequence, Box::new(*d));
+            self.data.sets.insert(d.header.sequence, Box::new(*d));
         }
     }
 }
@@ -513,16 +544,17 @@ pub struct FleetEval {
     pub link: crate::eval::EvalReport,
     /// The in-process chain on the same scans (peers' scans merged directly).
     pub single_host: crate::eval::EvalReport,
-    /// Ego scans without a detection set from the fleet (dropped or outside the run).
+    /// Ego scans published but without a detection set from the fleet (lost in the pipeline).
     pub missing_sets: u64,
+    /// Scan instants of the scored span at which the ego scanner published no scan (its tick
+    /// came late: the machine was frozen or overloaded).
+    pub untaken_scans: u64,
 }
 
 /// Scores vehicle 0's detection sets against ground truth (LivingLab, peers 1 … N−1) and runs
 /// the in-process chain on the same scans; prints both.
-pub fn evaluate(
-    sets: std::collections::BTreeMap<u64, Box<swarm_schemas::DetectionSet>>,
-    options: &FleetOptions,
-) -> Result<FleetEval, String> {
+pub fn evaluate(collected: Collected, options: &FleetOptions) -> Result<FleetEval, String> {
+    let Collected { sets, scanned } = collected;
     let vehicles = options.vehicles;
     // The first second is start-up (peers joining, clocks settling): scored from then on.
     let first = sets.keys().next().copied().ok_or("vehicle 0 published no detections")? + 25;
@@ -531,7 +563,9 @@ pub fn evaluate(
         return Err("the run was too short to evaluate (give --duration ≥ 5)".into());
     }
     let scans = (last - first + 1) as usize;
-    let missing_sets = (first..=last).filter(|k| !sets.contains_key(k)).count() as u64;
+    let missing_sets = scanned.range(first..=last).filter(|k| !sets.contains_key(k)).count() as u64;
+    let untaken: std::collections::BTreeSet<u64> = (first..=last).filter(|k| !scanned.contains(k)).collect();
+    let untaken_scans = untaken.len() as u64;
     let mut scenario = swarm_sim::Scenario::livinglab();
     scenario.peers = (1..vehicles).collect();
     if let Some(phases) = &options.phases {
@@ -544,11 +578,20 @@ pub fn evaluate(
     let gate_tolerance_ns =
         if options.merge_rule == "motion" { 25_000_000 } else { swarm_detect::gate::MergeGate::DEFAULT_TOLERANCE_NS };
     let config = crate::eval::chain_config_for(&scenario);
-    let options = crate::eval::EvalOptions { scans: Some(scans), first_scan: first, gate_tolerance_ns, ..Default::default() };
+    // Both runs score the same scans: those vehicle 0's scanner took.
+    let options = crate::eval::EvalOptions {
+        scans: Some(scans),
+        first_scan: first,
+        gate_tolerance_ns,
+        unscored: std::sync::Arc::new(untaken),
+        ..Default::default()
+    };
     let single_host = crate::eval::run(scenario.clone(), &config, &options);
     let link =
         crate::eval::run(scenario, &config, &crate::eval::EvalOptions { external: Some(std::sync::Arc::new(sets)), ..options });
-    println!("scans {first}..={last} of vehicle 0 ({missing_sets} without a detection set)");
+    println!(
+        "scans {first}..={last} of vehicle 0 ({missing_sets} without a detection set, {untaken_scans} never taken: the scanner's tick came late)"
+    );
     println!(
         "{:<12} {:>9} {:>9} {:>15} {:>15} {:>8}",
         "run", "precision", "recall", "occluded recall", "occluded cases", "ego-only"
@@ -559,7 +602,7 @@ pub fn evaluate(
             name, r.precision, r.recall, r.occluded_recall_fused, r.occluded_cases, r.occluded_recall_ego_only
         );
     }
-    Ok(FleetEval { link, single_host, missing_sets })
+    Ok(FleetEval { link, single_host, missing_sets, untaken_scans })
 }
 
 /// A fleet CA and one vehicle certificate (for every address in `sans`), as PEM files in `dir`:

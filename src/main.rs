@@ -66,6 +66,10 @@ enum Command {
         /// repeat for several.
         #[arg(long = "verify", value_name = "KEY=VALUE")]
         verify_set: Vec<String>,
+        /// Set a candidate parameter (`[classify]` key = TOML value), e.g. `--classify
+        /// structure_length=0.9`; repeat for several.
+        #[arg(long = "classify", value_name = "KEY=VALUE")]
+        classify_set: Vec<String>,
         /// Use the reported poses as they are: no alignment of the scans to the map.
         #[arg(long)]
         no_align: bool,
@@ -546,6 +550,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             threshold,
             min_support,
             verify_set,
+            classify_set,
             no_align,
             no_static_map,
             merge_rule,
@@ -576,12 +581,8 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 "motion" => 25_000_000,
                 other => return Err(format!("--merge-rule {other:?}: seed or motion").into()),
             };
-            let mut verify_overrides = toml::Table::new();
-            for set in &verify_set {
-                let table: toml::Table =
-                    toml::from_str(set).map_err(|e| format!("--verify {set}: not KEY=VALUE with a TOML value: {e}"))?;
-                verify_overrides.extend(table);
-            }
+            let verify_overrides = overrides("--verify", &verify_set)?;
+            let classify_overrides = overrides("--classify", &classify_set)?;
             let config_for = |scenario: &Scenario| -> Result<swarm::chain::ChainConfig, String> {
                 let mut config = eval::chain_config_for(scenario);
                 config.align.enabled = !no_align;
@@ -591,12 +592,10 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 if let Some(m) = min_support {
                     config.verify.min_support = m;
                 }
-                if !verify_overrides.is_empty() {
-                    let mut table = toml::Table::try_from(config.verify).map_err(|e| e.to_string())?;
-                    table.extend(verify_overrides.clone());
-                    config.verify = table.try_into().map_err(|e| format!("--verify: {e}"))?;
-                    config.verify.validate().map_err(|e| format!("--verify: {e}"))?;
-                }
+                config.verify = overlay(config.verify, &verify_overrides, "--verify")?;
+                config.verify.validate().map_err(|e| format!("--verify: {e}"))?;
+                config.classify = overlay(config.classify, &classify_overrides, "--classify")?;
+                config.classify.validate().map_err(|e| format!("--classify: {e}"))?;
                 Ok(config)
             };
             let options = EvalOptions {
@@ -894,12 +893,12 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             );
             let mut collector = if eval { Some(swarm::fleet::DetectionCollector::new(&fleet.prefixes[0])?) } else { None };
             let result = fleet.wait(options.duration, collector.as_mut());
-            let sets = collector.take().map(|c| std::mem::take(&mut { c }.sets));
+            let collected = collector.take().map(|c| c.into_data());
             drop(fleet);
             drop(signals);
             result?;
-            if let Some(sets) = sets {
-                let report = swarm::fleet::evaluate(sets, &options)?;
+            if let Some(collected) = collected {
+                let report = swarm::fleet::evaluate(collected, &options)?;
                 if let Some(path) = json {
                     std::fs::write(&path, serde_json::to_string_pretty(&report)?)?;
                 }
@@ -1045,4 +1044,28 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             Ok(())
         }
     }
+}
+
+/// `KEY=VALUE` settings (TOML values) of a flag such as `--verify`, as one table.
+fn overrides(flag: &str, sets: &[String]) -> Result<toml::Table, String> {
+    let mut table = toml::Table::new();
+    for set in sets {
+        let one: toml::Table = toml::from_str(set).map_err(|e| format!("{flag} {set}: not KEY=VALUE with a TOML value: {e}"))?;
+        table.extend(one);
+    }
+    Ok(table)
+}
+
+/// `value` with the keys of `overrides` set (unknown keys are an error naming `flag`).
+fn overlay<T: serde::Serialize + serde::de::DeserializeOwned>(
+    value: T,
+    overrides: &toml::Table,
+    flag: &str,
+) -> Result<T, String> {
+    if overrides.is_empty() {
+        return Ok(value);
+    }
+    let mut table = toml::Table::try_from(value).map_err(|e| e.to_string())?;
+    table.extend(overrides.clone());
+    table.try_into().map_err(|e| format!("{flag}: {e}"))
 }

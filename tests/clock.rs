@@ -7,6 +7,7 @@ mod common;
 use std::net::{SocketAddr, UdpSocket};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use common::{leftovers, unique_prefix};
@@ -38,8 +39,18 @@ impl Drop for Scratch {
     }
 }
 
+/// One test of this file at a time: each times real exchanges (sub-millisecond errors, requests
+/// per second), and two side by side on a 2-core machine delay each other's wake-ups — beside the
+/// master-step test, a busy-wlan run read a 0.5 ms bias it does not have alone, an asym-bursty
+/// run lost half its asymmetry, and the holdover counted too few lost requests.
+fn timing_slot() -> MutexGuard<'static, ()> {
+    static SLOT: Mutex<()> = Mutex::new(());
+    SLOT.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
 /// Runs `swarm clock-eval` (a real master, emulator and client) and returns its JSON report.
 fn clock_eval(extra: &[&str], tag: &str) -> serde_json::Value {
+    let _slot = timing_slot();
     let scratch = Scratch::new(tag);
     let json = scratch.0.join("clock-eval.json");
     let out = swarm()
@@ -57,26 +68,37 @@ fn stat(report: &serde_json::Value, profile: &str, filter: &str, key: &str) -> f
     report[profile][filter][key].as_f64().unwrap_or_else(|| panic!("{profile}.{filter}.{key} missing"))
 }
 
+/// A clock-eval run and its checks, measured again when it failed while the VM froze.
+fn clock_eval_checked(extra: &[&str], tag: &str, check: impl Fn(&serde_json::Value) -> Result<(), String>) {
+    common::retry_if_frozen(3, || check(&clock_eval(extra, tag)));
+}
+
 #[test]
 fn busy_wlan_max_error_within_1_ms_median_within_0_3_ms_and_bound_covers() {
-    let r = clock_eval(&["--profile", "busy-wlan", "--seed", "11"], "wlan");
-    assert!(stat(&r, "busy-wlan", "min-delay", "max_ms") <= 1.0);
-    assert!(stat(&r, "busy-wlan", "min-delay", "median_ms") <= 0.3);
-    assert!(stat(&r, "busy-wlan", "min-delay", "bound_coverage") >= 0.99);
-    // The seed's filter is biased by the asymmetry: ours beats it.
-    assert!(stat(&r, "busy-wlan", "ema-0.01", "median_ms") > 2.0 * stat(&r, "busy-wlan", "min-delay", "median_ms"));
-    for key in ["max_ms", "min_ms", "mean_ms", "std_ms", "three_sigma_ms", "median_ms", "bound_coverage"] {
-        for f in swarm::clock_eval::FILTERS {
-            assert!(stat(&r, "busy-wlan", f, key).is_finite());
+    clock_eval_checked(&["--profile", "busy-wlan", "--seed", "11"], "wlan", |r| {
+        let min_delay = |key| stat(r, "busy-wlan", "min-delay", key);
+        ensure!(min_delay("max_ms") <= 1.0, "max {:.3} ms", min_delay("max_ms"));
+        ensure!(min_delay("median_ms") <= 0.3, "median {:.3} ms", min_delay("median_ms"));
+        ensure!(min_delay("bound_coverage") >= 0.99, "bound coverage {}", min_delay("bound_coverage"));
+        // The seed's filter is biased by the asymmetry: ours beats it.
+        ensure!(stat(r, "busy-wlan", "ema-0.01", "median_ms") > 2.0 * min_delay("median_ms"));
+        for key in ["max_ms", "min_ms", "mean_ms", "std_ms", "three_sigma_ms", "median_ms", "bound_coverage"] {
+            for f in swarm::clock_eval::FILTERS {
+                assert!(stat(r, "busy-wlan", f, key).is_finite());
+            }
         }
-    }
+        Ok(())
+    });
 }
 
 #[test]
 fn normal_5_3_max_error_within_1_ms() {
-    let r = clock_eval(&["--profile", "normal-5-3", "--seed", "12"], "normal");
-    assert!(stat(&r, "normal-5-3", "min-delay", "max_ms") <= 1.0);
-    assert!(stat(&r, "normal-5-3", "min-delay", "bound_coverage") >= 0.99);
+    clock_eval_checked(&["--profile", "normal-5-3", "--seed", "12"], "normal", |r| {
+        let min_delay = |key| stat(r, "normal-5-3", "min-delay", key);
+        ensure!(min_delay("max_ms") <= 1.0, "max {:.3} ms", min_delay("max_ms"));
+        ensure!(min_delay("bound_coverage") >= 0.99, "bound coverage {}", min_delay("bound_coverage"));
+        Ok(())
+    });
 }
 
 /// Issue 9's clock target, side by side with a real chronyd (`-x`) through the same emulator in
@@ -94,36 +116,42 @@ fn beside_chrony_no_worse_on_busy_wlan_and_asym_mirror_and_no_estimator_tells_th
     }
     let profiles = ["busy-wlan", "asym-bursty", "asym-mirror"];
     let args: Vec<&str> = profiles.iter().flat_map(|p| ["--profile", p]).chain(["--chrony", "--seed", "13"]).collect();
-    let r = clock_eval(&args, "beside-chrony");
-    for profile in ["busy-wlan", "asym-mirror"] {
-        for key in ["max_ms", "median_ms"] {
-            let (ours, chrony) = (stat(&r, profile, "min-delay", key), stat(&r, profile, "chrony", key));
-            assert!(ours <= chrony, "{profile} {key}: ours {ours:.3} ms, chrony {chrony:.3} ms");
+    clock_eval_checked(&args, "beside-chrony", |r| {
+        for profile in ["busy-wlan", "asym-mirror"] {
+            for key in ["max_ms", "median_ms"] {
+                let (ours, chrony) = (stat(r, profile, "min-delay", key), stat(r, profile, "chrony", key));
+                ensure!(ours <= chrony, "{profile} {key}: ours {ours:.3} ms, chrony {chrony:.3} ms");
+            }
         }
-    }
-    for filter in ["min-delay", "chrony"] {
-        let shift = stat(&r, "asym-bursty", filter, "bias_ms") - stat(&r, "asym-mirror", filter, "bias_ms");
-        assert!((shift - 1.5).abs() < 0.25, "{filter}: bias asym-bursty − asym-mirror {shift:.3} ms, the floors' 1.5 ms");
-    }
-    // Ours reaches the two-way floor: half the floors' difference plus the emulator's own wake-up
-    // asymmetry (~0.05 ms, see `ideal`), no uplink queueing left in it.
-    let floor_bias = stat(&r, "asym-bursty", "min-delay", "bias_ms");
-    assert!((0.7..0.95).contains(&floor_bias), "min-delay bias on asym-bursty {floor_bias:.3} ms, floor 0.75 ms");
+        for filter in ["min-delay", "chrony"] {
+            let shift = stat(r, "asym-bursty", filter, "bias_ms") - stat(r, "asym-mirror", filter, "bias_ms");
+            ensure!((shift - 1.5).abs() < 0.25, "{filter}: bias asym-bursty − asym-mirror {shift:.3} ms, the floors' 1.5 ms");
+        }
+        // Ours reaches the two-way floor: half the floors' difference plus the emulator's own
+        // wake-up asymmetry (~0.05 ms, see `ideal`), no uplink queueing left in it.
+        let floor_bias = stat(r, "asym-bursty", "min-delay", "bias_ms");
+        ensure!((0.7..0.95).contains(&floor_bias), "min-delay bias on asym-bursty {floor_bias:.3} ms, floor 0.75 ms");
+        Ok(())
+    });
 }
 
-fn client_to(server: SocketAddr, local_clock: SoftClock) -> ClientLoop {
-    ClientLoop::new(ClientConfig {
+fn client_config(server: SocketAddr, local_clock: SoftClock) -> ClientConfig {
+    ClientConfig {
         server,
         poll_interval: Duration::from_millis(50),
         max_delay: Duration::from_secs(1),
         local_clock,
         filter: FilterConfig::default(),
-    })
-    .unwrap()
+    }
+}
+
+fn client_to(server: SocketAddr, local_clock: SoftClock) -> ClientLoop {
+    ClientLoop::new(client_config(server, local_clock)).unwrap()
 }
 
 #[test]
 fn a_master_step_is_followed_within_10_s_and_a_lost_master_means_holdover_with_a_growing_bound() {
+    let _slot = timing_slot();
     let step_at = host_now_ns() + 4_000_000_000;
     let master = SoftClock { step: Some((step_at, 100_000_000)), ..SoftClock::HOST };
     let server = ServerThread::start("127.0.0.1:0".parse().unwrap(), master).unwrap();
@@ -152,6 +180,7 @@ fn a_master_step_is_followed_within_10_s_and_a_lost_master_means_holdover_with_a
 
     // The master goes away.
     server.stop().unwrap();
+    let (sent_before, lost_before) = (client.client.counters.sent, client.client.counters.lost);
     let lost = Instant::now();
     while lost.elapsed() < Duration::from_secs(3) {
         let _ = client.step(lost + Duration::from_secs(3)).unwrap();
@@ -169,14 +198,27 @@ fn a_master_step_is_followed_within_10_s_and_a_lost_master_means_holdover_with_a
     assert!(in_30_s.error_bound_ns > after.error_bound_ns + 2_000_000);
     // It still extrapolates well: the drift was learnt.
     assert!(error_now(&client) < 1_000_000);
-    assert!(client.client.counters.lost >= 50);
+    // Every request of the 3 s without a master went unanswered and is counted lost when the
+    // next is sent (60 at a 50 ms poll; fewer when this VM froze meanwhile: the client does not
+    // burst to catch up).
+    let sent = client.client.counters.sent - sent_before;
+    let lost = client.client.counters.lost - lost_before;
+    eprintln!("holdover: {sent} requests sent, {lost} counted lost");
+    assert!(sent >= 10 && lost + 1 >= sent, "{sent} requests sent without a master, {lost} counted lost");
 }
 
 #[test]
 fn malformed_truncated_replayed_and_wrong_mode_packets_are_counted_and_dropped() {
+    let _slot = timing_slot();
     let fake = UdpSocket::bind("127.0.0.1:0").unwrap();
     fake.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
-    let mut client = client_to(fake.local_addr().unwrap(), SoftClock::HOST);
+    // One request for the whole test: with the usual 50 ms poll, a VM freeze between the request
+    // and the forged answers made the client send a second one, which "the answer" no longer fits.
+    let mut client = ClientLoop::new(ClientConfig {
+        poll_interval: Duration::from_secs(3600),
+        ..client_config(fake.local_addr().unwrap(), SoftClock::HOST)
+    })
+    .unwrap();
     let step = |c: &mut ClientLoop| c.step(Instant::now() + Duration::from_millis(40)).unwrap();
     assert_eq!(step(&mut client), ClientEvent::Timeout); // sends the first request
     let mut buf = [0u8; 128];
@@ -214,7 +256,7 @@ fn malformed_truncated_replayed_and_wrong_mode_packets_are_counted_and_dropped()
     // And a well-formed reply from an address that is not the server: spoofed.
     UdpSocket::bind("127.0.0.1:0").unwrap().send_to(&encode(good), client_addr).unwrap();
     let mut events = Vec::new();
-    let until = Instant::now() + Duration::from_secs(2);
+    let until = Instant::now() + Duration::from_secs(10); // ends on the events; long for a VM freeze
     while events.len() < 8 && Instant::now() < until {
         match client.step(until).unwrap() {
             ClientEvent::Timeout => {}
@@ -233,7 +275,7 @@ fn malformed_truncated_replayed_and_wrong_mode_packets_are_counted_and_dropped()
         probe.send_to(d, server.addr()).unwrap();
     }
     let mut after = client_to(server.addr(), SoftClock::HOST);
-    let until = Instant::now() + Duration::from_secs(2);
+    let until = Instant::now() + Duration::from_secs(10); // ends on the events; long for a VM freeze
     while !matches!(after.step(until).unwrap(), ClientEvent::Sample { .. }) {
         assert!(Instant::now() < until, "no answer after garbage");
     }
@@ -316,6 +358,7 @@ fn our_client_agrees_with_chrony_within_1_ms() {
     if chronyd().is_none() {
         return;
     }
+    let _slot = timing_slot();
     let scratch = Scratch::new("chrony-server");
     let dir = scratch.0.clone();
     let port = free_udp_port();
@@ -336,25 +379,29 @@ fn our_client_agrees_with_chrony_within_1_ms() {
             std::thread::sleep(Duration::from_millis(50));
         }
         std::thread::sleep(Duration::from_secs(3));
-        let (mut worst, mut covered) = (0i64, 0);
-        for _ in 0..40 {
-            let host = host_now_ns();
-            let fleet = clock.at(host); // same instant: chrony serves the host clock
-            let err = (fleet.stamp.ns - host).abs();
-            worst = worst.max(err);
-            covered += (err <= fleet.stamp.error_bound_ns) as usize;
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        let s = clock.state().unwrap();
-        eprintln!(
-            "against chronyd: worst |fleet − chrony| {} µs, bound {} µs, 40/40 covered: {}",
-            worst / 1000,
-            s.error_bound_ns / 1000,
-            covered == 40
-        );
-        assert!(worst < 1_000_000, "{worst} ns");
-        assert!(covered >= 39);
-        assert_eq!(s.vehicle_id, 3);
+        // Measured again when a VM freeze fell into the 2 s.
+        common::retry_if_frozen(3, || {
+            let (mut worst, mut covered) = (0i64, 0);
+            for _ in 0..40 {
+                let host = host_now_ns();
+                let fleet = clock.at(host); // same instant: chrony serves the host clock
+                let err = (fleet.stamp.ns - host).abs();
+                worst = worst.max(err);
+                covered += (err <= fleet.stamp.error_bound_ns) as usize;
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            let s = clock.state().unwrap();
+            eprintln!(
+                "against chronyd: worst |fleet − chrony| {} µs, bound {} µs, 40/40 covered: {}",
+                worst / 1000,
+                s.error_bound_ns / 1000,
+                covered == 40
+            );
+            ensure!(worst < 1_000_000, "{worst} ns");
+            ensure!(covered >= 39, "{covered} of 40 within the bound");
+            assert_eq!(s.vehicle_id, 3);
+            Ok(())
+        });
     }
     drop(stage);
     let _ = swarm_runtime::cleanup_instance(&prefix);
@@ -364,6 +411,7 @@ fn our_client_agrees_with_chrony_within_1_ms() {
 #[test]
 fn chrony_as_a_client_syncs_to_our_server_role() {
     let Some(chronyd) = chronyd() else { return };
+    let _slot = timing_slot();
     let prefix = unique_prefix("chs");
     let port = free_udp_port();
     let stage = clock_stage(&prefix, &format!("vehicle = 0\nrole = \"server\"\nlisten = \"127.0.0.1:{port}\"\n"));
@@ -374,22 +422,26 @@ fn chrony_as_a_client_syncs_to_our_server_role() {
         let junk: Vec<u8> = (0..len).map(|i| (i * 37 + len) as u8).collect();
         probe.send_to(&junk, ("127.0.0.1", port)).unwrap();
     }
-    // -Q: measure the offset to the server and print it, without touching the clock.
-    let out = Command::new(chronyd)
-        .args(["-Q", "-t", "20", &format!("server 127.0.0.1 port {port} iburst maxsamples 4")])
-        .output()
-        .unwrap();
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    // -Q: measure the offset to the server and print it, without touching the clock (measured
+    // again when a VM freeze hit one of its four exchanges).
+    common::retry_if_frozen(3, || {
+        let out = Command::new(&chronyd)
+            .args(["-Q", "-t", "20", &format!("server 127.0.0.1 port {port} iburst maxsamples 4")])
+            .output()
+            .unwrap();
+        let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        let offset_s: f64 = text
+            .split("System clock wrong by ")
+            .nth(1)
+            .and_then(|t| t.split_whitespace().next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("chronyd did not measure our server: {text}"));
+        eprintln!("chronyd -Q against our server: offset {:.1} µs", offset_s * 1e6);
+        ensure!(offset_s.abs() < 0.001, "{text}");
+        Ok(())
+    });
     drop(stage);
     let _ = swarm_runtime::cleanup_instance(&prefix);
-    let offset_s: f64 = text
-        .split("System clock wrong by ")
-        .nth(1)
-        .and_then(|t| t.split_whitespace().next())
-        .and_then(|v| v.parse().ok())
-        .unwrap_or_else(|| panic!("chronyd did not measure our server: {text}"));
-    eprintln!("chronyd -Q against our server: offset {:.1} µs", offset_s * 1e6);
-    assert!(offset_s.abs() < 0.001, "{text}");
     assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
 }
 
@@ -417,6 +469,7 @@ fn master_and_vehicle_in_two_network_namespaces_with_the_emulator_in_the_path() 
         eprintln!("SKIPPED: needs root for network namespaces (CI runs it as root)");
         return;
     }
+    let _slot = timing_slot();
     let id = std::process::id() % 10_000;
     let (m, v) = (format!("swm{id}"), format!("swv{id}"));
     // Each name joins the guard only once we created it: a namespace that was there before is

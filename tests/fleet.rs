@@ -71,33 +71,38 @@ fn one_fleet() -> std::sync::MutexGuard<'static, ()> {
 #[test]
 fn vehicle_0_detects_vehicles_hidden_from_it_through_the_link() {
     let _one = one_fleet();
-    let dir = std::env::temp_dir().join(common::unique_prefix("fleetjson"));
-    std::fs::create_dir_all(&dir).unwrap();
-    let json = dir.join("eval.json");
-    let out = std::process::Command::new(exe())
-        .args(["fleet", "--vehicles", "3", "--duration", "24", "--eval", "--print-every", "0", "--json"])
-        .arg(&json)
-        .output()
-        .expect("swarm fleet runs");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
-    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    std::fs::remove_dir_all(&dir).unwrap();
-    let (link, single) = (&report["link"], &report["single_host"]);
-    let cases = link["occluded_cases"].as_u64().unwrap();
-    let fused = link["occluded_recall_fused"].as_f64().unwrap();
-    let reference = single["occluded_recall_fused"].as_f64().unwrap();
-    println!("{stdout}");
-    // Vehicles no ego beam reaches, seen by a peer: found only through the link.
-    assert!(cases >= 100, "{cases} occluded cases");
-    assert_eq!(link["occluded_recall_ego_only"].as_f64().unwrap(), 0.0);
-    assert!(fused >= 0.9 && fused >= reference - 0.03, "occluded recall over the link {fused}, single host {reference}");
-    assert!(link["precision"].as_f64().unwrap() >= 0.97, "{}", link["precision"]);
-    // Every ego scan should give a detection set. One fresh-clone run (of six this session) found
-    // 1 of 526 without one, cause not yet found (see the closing note of that session); a
-    // systematic loss (a stage restart costs ~25) still fails here.
-    let missing = report["missing_sets"].as_u64().unwrap();
-    assert!(missing <= 1, "{missing} ego scans gave no detection set");
+    // Measured again (once) only if it failed while this VM froze: a core frozen past a stage's
+    // heartbeat limit while the supervisor's runs has it restarted, which costs ~25 scans.
+    common::retry_if_frozen(2, || {
+        let dir = std::env::temp_dir().join(common::unique_prefix("fleetjson"));
+        std::fs::create_dir_all(&dir).unwrap();
+        let json = dir.join("eval.json");
+        let out = std::process::Command::new(exe())
+            .args(["fleet", "--vehicles", "3", "--duration", "24", "--eval", "--print-every", "0", "--json"])
+            .arg(&json)
+            .output()
+            .expect("swarm fleet runs");
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+        let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+        let (link, single) = (&report["link"], &report["single_host"]);
+        let cases = link["occluded_cases"].as_u64().unwrap();
+        let fused = link["occluded_recall_fused"].as_f64().unwrap();
+        let reference = single["occluded_recall_fused"].as_f64().unwrap();
+        println!("{stdout}");
+        // Vehicles no ego beam reaches, seen by a peer: found only through the link.
+        assert!(cases >= 100, "{cases} occluded cases");
+        assert_eq!(link["occluded_recall_ego_only"].as_f64().unwrap(), 0.0);
+        ensure!(fused >= 0.9 && fused >= reference - 0.03, "occluded recall over the link {fused}, single host {reference}");
+        ensure!(link["precision"].as_f64().unwrap() >= 0.97, "precision {}", link["precision"]);
+        // Every ego scan taken gives a detection set, also after a stage fell behind (a CI run
+        // lost 2: a ring of 7 held points evicted partners still queued). Scan instants the
+        // simulated scanner skipped because its tick came late are reported, not counted.
+        let missing = report["missing_sets"].as_u64().unwrap();
+        ensure!(missing == 0, "{missing} ego scans gave no detection set");
+        Ok(())
+    });
 }
 
 #[test]
@@ -109,10 +114,13 @@ fn a_link_delayed_past_the_tolerance_is_rejected_and_counted_never_merged() {
     let fleet = Fleet::start(&exe(), &o).unwrap();
     let prefix = fleet.prefixes[0].clone();
     let r = status_when(&prefix, Duration::from_secs(30), |r| {
-        r.peers.first().is_some_and(|p| p.link_rejected[1] == 0 && p.gate_rejected[0] >= 100 && p.received_per_s > 20.0)
+        r.peers.first().is_some_and(|p| p.gate_rejected[0] >= 100 && p.received_per_s > 20.0)
     });
     let p = peer(&r, 1);
     assert_eq!(p.merged, 0, "{p:#?}");
+    // The gate rejects them, not the link: the link drops as stale only frames a freeze of this
+    // VM (up to 2.2 s) held back past its own limit.
+    assert!(p.link_rejected[1] * 10 <= p.gate_rejected[0], "{p:#?}");
     assert!(p.age_ms[0] >= 40.0, "link age {:?} ms", p.age_ms);
     assert_eq!(r.gate.merged, 0);
     stop_and_check(fleet, &o.prefix_base);
@@ -242,30 +250,38 @@ fn a_killed_peer_goes_silent_and_merges_again_when_back() {
     let merged_before = peer(&r, 2).merged;
     let local = swarm_runtime::Runtime::new(&prefix, "test-observer").unwrap();
     let detections = local.subscriber::<DetectionSet>(swarm_runtime::topics::DETECTIONS).unwrap();
+    let scans = local.subscriber::<LaserScan>(&swarm_runtime::topics::scan(0, 0)).unwrap();
 
     fleet.stop_vehicle(2);
     let r = status_when(&prefix, Duration::from_secs(10), |r| peer(r, 2).state == "silent");
     assert!(peer(&r, 1).state == "active");
     // Vehicle 0 goes on: a detection set for every ego scan, none with vehicle 2 contributing.
     while detections.receive().unwrap().is_some() {}
-    let (mut sets, mut missing) = (0, 0);
+    while scans.receive().unwrap().is_some() {}
+    let (mut sets, mut scanned) = (BTreeSet::new(), BTreeSet::new());
     let mut last: Option<u64> = None;
-    let until = Instant::now() + Duration::from_secs(2);
+    // 4 s: a freeze of this VM (up to 2.2 s seen) leaves half of it.
+    let until = Instant::now() + Duration::from_secs(4);
     while Instant::now() < until {
         if let Some(d) = detections.receive_timeout(Duration::from_millis(200)).unwrap() {
             assert!(d.detections.iter().all(|det| !det.contributors.as_slice().contains(&2)));
             if let Some(l) = last {
                 assert!(d.header.sequence > l, "detection sets out of order: {} after {l}", d.header.sequence);
-                missing += d.header.sequence - l - 1;
             }
             last = Some(d.header.sequence);
-            sets += 1;
+            sets.insert(d.header.sequence);
+        }
+        while let Some(s) = scans.receive().unwrap() {
+            scanned.insert(s.header.sequence);
         }
     }
-    assert!(sets >= 40, "{sets} detection sets in 2 s");
-    // An ego scan without a detection set: the same rare single loss as in the soak test above
-    // (one in a fresh-clone run of this session, 0 in four reruns; cause open); a stage that
-    // stalled or restarted on the peer's loss would miss many.
+    assert!(sets.len() >= 40, "{} detection sets ({} ego scans) in 4 s", sets.len(), scanned.len());
+    // An ego scan without a detection set: the same rare single loss as in the test above (one
+    // in a fresh-clone run of one session, 0 in four reruns; cause open); a stage that stalled or
+    // restarted on the peer's loss would miss many. Only scans the scanner took count (this VM
+    // freezes for up to 2 s at a time, and the simulated scanner skips the instants it missed).
+    let (first, last) = (*sets.first().unwrap(), *sets.last().unwrap());
+    let missing = scanned.range(first..=last).filter(|k| !sets.contains(k)).count();
     assert!(missing <= 1, "{missing} ego scans without a detection set");
     let merged_silent = peer(&status_when(&prefix, Duration::from_secs(2), |_| true), 2).merged;
 
@@ -273,7 +289,7 @@ fn a_killed_peer_goes_silent_and_merges_again_when_back() {
     let r =
         status_when(&prefix, Duration::from_secs(30), |r| peer(r, 2).state == "active" && peer(r, 2).merged > merged_silent + 20);
     assert!(peer(&r, 2).merged > merged_before);
-    drop((detections, local));
+    drop((detections, scans, local));
     stop_and_check(fleet, &o.prefix_base);
 }
 

@@ -52,16 +52,21 @@ fn a_rear_scanner_plugin_is_supervised_and_merged() {
     let config = config_with_plugin(&prefix, None);
     let instance = Instance::start(&prefix, Some(&config), 12.0);
     instance.wait_running(Duration::from_secs(8));
-    assert!(detections_for(&prefix, Duration::from_secs(3)) > 20);
-    let status = instance.status().unwrap();
-    let plugin = status.stages.iter().find(|s| s.name == "rear-scanner").unwrap();
-    assert_eq!(plugin.state, "running");
-    assert!(plugin.out_per_s > 10.0, "{plugin:?}");
-    assert!(plugin.max_rss_mib > 1.0 && plugin.max_rss_mib <= 20.0, "{plugin:?}");
-    // Per ego frame the gate now merges three scans: two peers and the rear scanner.
-    let detect = status.stages.iter().find(|s| s.name == "detect").unwrap();
-    let frames = detect.counters[0] + detect.counters[1] + detect.counters[2];
-    assert!(status.gate.merged as f64 > 2.5 * (frames as f64 / 3.0), "{:?} {:?}", status.gate, detect);
+    // Rates over seconds: a freeze of this VM (up to 2.2 s) during one is measured again.
+    common::retry_if_frozen(3, || {
+        let detections = detections_for(&prefix, Duration::from_secs(3));
+        ensure!(detections > 20, "{detections} detection sets in 3 s");
+        let status = instance.status().unwrap();
+        let plugin = status.stages.iter().find(|s| s.name == "rear-scanner").unwrap();
+        assert_eq!(plugin.state, "running");
+        ensure!(plugin.out_per_s > 10.0, "{plugin:?}");
+        assert!(plugin.max_rss_mib > 1.0 && plugin.max_rss_mib <= 20.0, "{plugin:?}");
+        // Per ego frame the gate now merges three scans: two peers and the rear scanner.
+        let detect = status.stages.iter().find(|s| s.name == "detect").unwrap();
+        let frames = detect.counters[0] + detect.counters[1] + detect.counters[2];
+        ensure!(status.gate.merged as f64 > 2.5 * (frames as f64 / 3.0), "{:?} {:?}", status.gate, detect);
+        Ok(())
+    });
     std::fs::remove_dir_all(std::env::temp_dir().join(&prefix)).ok();
 }
 
@@ -69,12 +74,26 @@ fn a_rear_scanner_plugin_is_supervised_and_merged() {
 fn a_plugin_publishing_garbage_is_rejected_and_counted() {
     let prefix = unique_prefix("junk");
     let config = config_with_plugin(&prefix, Some("garbage"));
-    let instance = Instance::start(&prefix, Some(&config), 12.0);
+    let instance = Instance::start(&prefix, Some(&config), 40.0);
     instance.wait_running(Duration::from_secs(8));
-    assert!(detections_for(&prefix, Duration::from_secs(3)) > 20, "pipeline keeps running");
-    let status = instance.status().unwrap();
-    let transform = status.stages.iter().find(|s| s.name == "transform").unwrap();
-    assert!(transform.rejected > 20, "garbage rejected and counted: {transform:?}");
+    common::retry_if_frozen(3, || {
+        let detections = detections_for(&prefix, Duration::from_secs(3));
+        ensure!(detections > 20, "pipeline keeps running: {detections} detection sets in 3 s");
+        Ok(())
+    });
+    // A count, not a rate: it must pass 20 (two thirds of the plug-in's 25 scans/s are rejected
+    // by transform), however long a freeze of this VM held everything back (one CI run saw 20).
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    let status = loop {
+        let status = instance.status().unwrap();
+        let transform = status.stages.iter().find(|s| s.name == "transform").unwrap();
+        if transform.rejected > 20 {
+            break status;
+        }
+        assert!(std::time::Instant::now() < deadline, "garbage rejected and counted: {transform:?}");
+        // The status file is written every 500 ms.
+        std::thread::sleep(Duration::from_millis(100));
+    };
     assert!(
         status.stages.iter().filter(|s| s.name != "rear-scanner").all(|s| s.restarts == 0),
         "no stage crashed: {:?}",
@@ -131,34 +150,52 @@ fn a_python_plugin_publishes_scans_the_pipeline_takes_and_merges() {
     // The scans as the pipeline's transform stage receives them: every field as the plug-in wrote it.
     let rt = Runtime::new(&prefix, "test-observer").unwrap();
     let sub = rt.subscriber::<swarm_schemas::LaserScan>(&topics::scan(7, 0)).unwrap();
-    let scan = *sub.receive_timeout(Duration::from_secs(2)).unwrap().expect("a scan from the Python plug-in");
-    let expected = swarm_scan_file::parse_json(&std::fs::read_to_string(&fixture).unwrap(), 30.0).unwrap();
-    assert_eq!((scan.header.vehicle_id, scan.header.sensor_id), (7, 0));
-    assert_eq!(scan.header.vehicle_pose, swarm_schemas::Pose2::new(2.0, 3.0, 0.5));
-    assert_eq!(scan.ranges.len(), expected.ranges.len());
-    assert_eq!(scan.ranges.as_slice(), expected.ranges.as_slice(), "ranges bit for bit");
-    assert!((scan.angle_min - expected.angle_min).abs() < 1e-6 && (scan.angle_increment - expected.angle_increment).abs() < 1e-7);
-    let age_ms = (swarm_schemas::host_now_ns() - scan.header.stamp.ns) as f64 / 1e6;
-    assert!((0.0..500.0).contains(&age_ms), "stamped now: {age_ms} ms old");
+    common::retry_if_frozen(3, || {
+        while sub.receive().unwrap().is_some() {}
+        let scan = *sub.receive_timeout(Duration::from_secs(2)).unwrap().expect("a scan from the Python plug-in");
+        let expected = swarm_scan_file::parse_json(&std::fs::read_to_string(&fixture).unwrap(), 30.0).unwrap();
+        assert_eq!((scan.header.vehicle_id, scan.header.sensor_id), (7, 0));
+        assert_eq!(scan.header.vehicle_pose, swarm_schemas::Pose2::new(2.0, 3.0, 0.5));
+        assert_eq!(scan.ranges.len(), expected.ranges.len());
+        assert_eq!(scan.ranges.as_slice(), expected.ranges.as_slice(), "ranges bit for bit");
+        assert!(
+            (scan.angle_min - expected.angle_min).abs() < 1e-6 && (scan.angle_increment - expected.angle_increment).abs() < 1e-7
+        );
+        let age_ms = (swarm_schemas::host_now_ns() - scan.header.stamp.ns) as f64 / 1e6;
+        ensure!((0.0..500.0).contains(&age_ms), "stamped now: {age_ms} ms old");
+        Ok(())
+    });
     drop(sub);
     drop(rt);
 
-    let status = instance.status().unwrap();
-    let plugin = status.stages.iter().find(|s| s.name == "py-scanner").expect("the plug-in is supervised");
-    assert_eq!((plugin.state.as_str(), plugin.restarts), ("running", 0), "{plugin:?}");
-    assert!(plugin.out_per_s > 10.0, "{plugin:?}");
-    let transform = status.stages.iter().find(|s| s.name == "transform").unwrap();
-    assert_eq!(transform.rejected, 0, "no scan refused: {transform:?}");
     // The detect stage's per-stream gate counts: the plug-in's stream is judged and merged. It
     // scans on the run's time base (as the ego scanner does), so its scans are within the 10 ms
-    // tolerance of an ego scan unless Python wakes more than ~8 ms late.
+    // tolerance of an ego scan unless Python wakes more than ~8 ms late — as it does across a
+    // freeze of this VM, when the rate and the share are measured again.
     let rt = Runtime::new(&prefix, "test-gate").unwrap();
     let gate = rt.subscriber::<swarm_schemas::GateStatus>(topics::GATE).unwrap();
-    let g = *gate.receive_timeout(Duration::from_secs(3)).unwrap().expect("gate status");
-    let row = *g.streams.iter().find(|r| r.vehicle_id == 7).expect("vehicle 7 is a gate stream");
-    eprintln!("gate row: {row:?}");
-    let judged = row.merged + row.too_old + row.from_the_future;
-    assert!(row.merged > 5 && row.merged * 10 >= judged * 9, "the gate merges the plug-in's scans: {row:?}");
-    assert_eq!(row.clock_not_synchronised, 0, "{row:?}");
+    let (mut merged_before, mut attempt) = ((0, 0), 0);
+    common::retry_if_frozen(3, || {
+        attempt += 1;
+        // The rate and the counts are judged over the next seconds, which the freeze watch of
+        // this attempt covers (a freeze before it had read as 3.6 scans/s).
+        std::thread::sleep(Duration::from_secs(if attempt > 1 { 3 } else { 2 }));
+        let status = instance.status().unwrap();
+        let plugin = status.stages.iter().find(|s| s.name == "py-scanner").expect("the plug-in is supervised");
+        assert_eq!((plugin.state.as_str(), plugin.restarts), ("running", 0), "{plugin:?}");
+        ensure!(plugin.out_per_s > 10.0, "{plugin:?}");
+        let transform = status.stages.iter().find(|s| s.name == "transform").unwrap();
+        assert_eq!(transform.rejected, 0, "no scan refused: {transform:?}");
+        while gate.receive().unwrap().is_some() {}
+        let g = *gate.receive_timeout(Duration::from_secs(3)).unwrap().expect("gate status");
+        let row = *g.streams.iter().find(|r| r.vehicle_id == 7).expect("vehicle 7 is a gate stream");
+        eprintln!("gate row: {row:?}");
+        // Counted since the previous attempt.
+        let (merged, judged) = (row.merged - merged_before.0, row.merged + row.too_old + row.from_the_future - merged_before.1);
+        merged_before = (row.merged, row.merged + row.too_old + row.from_the_future);
+        assert_eq!(row.clock_not_synchronised, 0, "{row:?}");
+        ensure!(merged > 5 && merged * 10 >= judged * 9, "the gate merges the plug-in's scans: {row:?}");
+        Ok(())
+    });
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -32,7 +32,7 @@ fn collect(prefix: &str, time: Duration) -> Vec<DetectionSet> {
 #[test]
 fn detections_arrive_and_match_the_simulated_ground_truth() {
     let prefix = unique_prefix("gt");
-    let instance = Instance::start(&prefix, None, 12.0);
+    let instance = Instance::start(&prefix, None, 40.0); // stopped when dropped
     instance.wait_running(Duration::from_secs(8));
     let sets = collect(&prefix, Duration::from_secs(4));
     // Other tests run their instances in parallel on the same cores: ask for ≥ 10 Hz, not 25.
@@ -73,18 +73,24 @@ fn detections_arrive_and_match_the_simulated_ground_truth() {
     assert!(precision >= 0.97, "{correct} of {detections} detections match the ground truth");
     assert!(recall >= 0.95, "{found} of {visible} well-seen vehicles detected");
     // No heap allocation per scan in any stage process in steady state (counted by the `swarm`
-    // binary's allocator and reported in every heartbeat): flat over 3 s of scans.
-    let before = instance.status().unwrap();
-    std::thread::sleep(Duration::from_secs(3));
-    let after = instance.status().unwrap();
-    for a in &after.stages {
-        let b = before.stages.iter().find(|s| s.name == a.name).unwrap();
-        let allocations = a.allocations - b.allocations;
-        eprintln!("{}: {allocations} allocations in 3 s, {:.0} messages/s in, {:.0} out", a.name, a.in_per_s, a.out_per_s);
-        assert!(b.allocations > 0, "{}: allocations not counted", a.name);
-        // ~75 scans per scanner in 3 s; a buffer reaching a new high-water mark may still grow once.
-        assert!(allocations <= 2, "{}: {allocations} allocations in 3 s of steady state", a.name);
-    }
+    // binary's allocator and reported in every heartbeat): flat over 3 s of scans. A stage
+    // restarted within the window (a core of this VM frozen past its heartbeat limit) is no
+    // steady state: its counts are of two processes, so that window is measured again.
+    let after = common::retry_if_frozen(3, || {
+        let before = instance.status().ok_or("no status")?;
+        std::thread::sleep(Duration::from_secs(3));
+        let after = instance.status().ok_or("no status")?;
+        for a in &after.stages {
+            let b = before.stages.iter().find(|s| s.name == a.name).unwrap();
+            ensure!(a.pid == b.pid, "{} restarted within the window ({} restarts)", a.name, a.restarts);
+            let allocations = a.allocations - b.allocations;
+            eprintln!("{}: {allocations} allocations in 3 s, {:.0} messages/s in, {:.0} out", a.name, a.in_per_s, a.out_per_s);
+            assert!(b.allocations > 0, "{}: allocations not counted", a.name);
+            // ~75 scans per scanner in 3 s; a buffer reaching a new high-water mark may still grow once.
+            assert!(allocations <= 2, "{}: {allocations} allocations in 3 s of steady state", a.name);
+        }
+        Ok(after)
+    });
     // Resident memory per stage process ≤ 20 MiB (its peak, reported in every heartbeat).
     for s in &after.stages {
         eprintln!("{}: peak resident {:.1} MiB", s.name, s.max_rss_mib);
@@ -106,36 +112,129 @@ fn a_killed_stage_is_restarted_within_a_second_and_detections_resume() {
     let rt = Runtime::new(&prefix, "test-observer").unwrap();
     let sub = rt.subscriber::<DetectionSet>(topics::DETECTIONS).unwrap();
     for stage in ["segment", "detect", "scanner-v0", "transform", "classify", "peer-v1", "clock"] {
-        let before = instance.status().unwrap();
-        let old = before.stages.iter().find(|s| s.name == stage).unwrap().pid;
-        unsafe {
-            libc::kill(old as i32, libc::SIGKILL);
-        }
-        let killed = Instant::now();
-        let restarted = loop {
-            let now = instance.status().unwrap();
-            let s = now.stages.iter().find(|s| s.name == stage).unwrap();
-            if s.pid != old && s.pid != 0 && s.state == "running" {
-                break killed.elapsed();
+        // A freeze of this VM (up to 2.2 s) during one measures the hypervisor: measured again.
+        common::retry_if_frozen(3, || {
+            let before = instance.status().unwrap();
+            let old = before.stages.iter().find(|s| s.name == stage).unwrap().pid;
+            unsafe {
+                libc::kill(old as i32, libc::SIGKILL);
             }
-            assert!(killed.elapsed() < Duration::from_secs(3), "{stage} not restarted: {s:?}");
-            std::thread::sleep(Duration::from_millis(20));
-        };
-        // The status file is written every 0.5 s, so it shows the restart up to 0.5 s late.
-        assert!(restarted < Duration::from_millis(1500), "{stage} restarted after {restarted:?}");
-        while sub.receive().unwrap().is_some() {}
-        let resumed = Instant::now();
-        let got = loop {
-            if let Some(d) = sub.receive_timeout(Duration::from_millis(100)).unwrap() {
-                break *d;
-            }
-            assert!(resumed.elapsed() < Duration::from_secs(3), "no detections after restarting {stage}");
-        };
-        assert_eq!(got.header.vehicle_id, 0);
-        eprintln!("{stage}: running again after {restarted:?} (status file), detections resumed");
+            let killed = Instant::now();
+            let restarted = loop {
+                let now = instance.status().unwrap();
+                let s = now.stages.iter().find(|s| s.name == stage).unwrap();
+                if s.pid != old && s.pid != 0 && s.state == "running" {
+                    break killed.elapsed();
+                }
+                ensure!(killed.elapsed() < Duration::from_secs(3), "{stage} not restarted: {s:?}");
+                std::thread::sleep(Duration::from_millis(20));
+            };
+            // The status file is written every 0.5 s, so it shows the restart up to 0.5 s late.
+            ensure!(restarted < Duration::from_millis(1500), "{stage} restarted after {restarted:?}");
+            while sub.receive().unwrap().is_some() {}
+            let resumed = Instant::now();
+            let got = loop {
+                if let Some(d) = sub.receive_timeout(Duration::from_millis(100)).unwrap() {
+                    break *d;
+                }
+                ensure!(resumed.elapsed() < Duration::from_secs(3), "no detections after restarting {stage}");
+            };
+            assert_eq!(got.header.vehicle_id, 0);
+            eprintln!("{stage}: running again after {restarted:?} (status file), detections resumed");
+            Ok(())
+        });
     }
     let status = instance.status().unwrap();
     assert!(status.stages.iter().filter(|s| s.restarts > 0).count() >= 7);
+}
+
+fn send(pid: u32, sig: i32) {
+    // SAFETY: kill(2) on a process of this test's instance.
+    unsafe {
+        libc::kill(pid as i32, sig);
+    }
+}
+
+/// A whole-machine pause (every process of the instance stopped 1.5 s, the supervisor resumed
+/// first, as after a VM freeze) restarts nothing; one stage stopped alone is hung and restarted.
+#[test]
+fn a_machine_stall_restarts_nothing_and_a_hung_stage_is_restarted() {
+    let prefix = unique_prefix("stall");
+    let instance = Instance::start(&prefix, None, 60.0);
+    let before = instance.wait_running(Duration::from_secs(8));
+    let stages: Vec<u32> = before.stages.iter().map(|s| s.pid).collect();
+    for &pid in &stages {
+        send(pid, libc::SIGSTOP);
+    }
+    send(before.supervisor_pid, libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(1500));
+    send(before.supervisor_pid, libc::SIGCONT);
+    // The supervisor's timer expired long ago: it runs before the stages can beat.
+    std::thread::sleep(Duration::from_millis(50));
+    for &pid in &stages {
+        send(pid, libc::SIGCONT);
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    let after = instance.status().unwrap();
+    assert!(after.stalls.0 >= 1 && after.stalls.1 >= 1000.0, "stall not seen: {:?}", after.stalls);
+    for s in &after.stages {
+        assert!(s.restarts == 0 && s.state == "running", "{} restarted after a machine stall: {s:?}", s.name);
+    }
+
+    let hung = before.stages.iter().find(|s| s.name == "segment").unwrap().pid;
+    send(hung, libc::SIGSTOP);
+    let stopped = Instant::now();
+    loop {
+        let s = instance.status().unwrap().stages.into_iter().find(|s| s.name == "segment").unwrap();
+        if s.restarts == 1 && s.pid != hung && s.state == "running" {
+            break;
+        }
+        // Heartbeat limit 0.6 s, restart, first beat, status file every 0.5 s.
+        assert!(stopped.elapsed() < Duration::from_secs(4), "a hung segment stage was not restarted: {s:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(!alive(hung), "the hung stage still runs");
+    drop(instance);
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+}
+
+/// A stage that falls behind catches up without losing a scan: each stage stopped 300 ms in
+/// turn, while the scanners (ego and two simulated peers, 75 scans/s in all) and the other
+/// stages run on. A process descheduled that long happens under load, and on this project's VMs
+/// one core freezes while the other runs. Before its queues held 128 messages and partners were
+/// received as asked for (`Pairing::take_from`), 300 ms behind lost scans.
+#[test]
+fn a_stage_that_falls_300_ms_behind_loses_no_scan() {
+    let prefix = unique_prefix("behind");
+    let instance = Instance::start(&prefix, None, 90.0);
+    instance.wait_running(Duration::from_secs(8));
+    let restarts = |r: &swarm::supervisor::StatusReport| r.stages.iter().map(|s| s.restarts).sum::<u32>();
+    common::retry_if_frozen(3, || {
+        let status = instance.status().ok_or("no status")?;
+        let restarted_before = restarts(&status);
+        let mut collector = swarm::fleet::DetectionCollector::new(&prefix)?;
+        collector.collect_for(Duration::from_millis(500));
+        for name in ["transform", "segment", "classify", "detect"] {
+            let pid = status.stages.iter().find(|s| s.name == name).ok_or(name)?.pid;
+            send(pid, libc::SIGSTOP);
+            collector.collect_for(Duration::from_millis(300));
+            send(pid, libc::SIGCONT);
+            collector.collect_for(Duration::from_millis(1000));
+        }
+        let data = collector.into_data();
+        let restarted = restarts(&instance.status().ok_or("no status")?) - restarted_before;
+        // A stage stopped 300 ms is no hung stage (limit 600 ms), unless a freeze added to it.
+        ensure!(restarted == 0, "{restarted} stage restarts");
+        // The newest scans' sets may still be on their way.
+        let scanned: Vec<u64> = data.scanned.iter().copied().collect();
+        let judged = &scanned[..scanned.len().saturating_sub(5)];
+        ensure!(judged.len() >= 50, "{} ego scans taken in 5.7 s", judged.len());
+        let missing: Vec<u64> = judged.iter().copied().filter(|q| !data.sets.contains_key(q)).collect();
+        ensure!(missing.is_empty(), "{} of {} ego scans gave no detection set: {missing:?}", missing.len(), judged.len());
+        Ok(())
+    });
+    drop(instance);
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
 }
 
 #[test]

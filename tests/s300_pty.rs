@@ -55,6 +55,10 @@ fn telegrams_through_a_pty_become_scans_and_bad_ones_do_not_stop_the_scanner() {
     let mut buf = vec![0u8; swarm_s300::MAX_TELEGRAM];
     let mut sent = Vec::new();
     let mut written_ns = Vec::new();
+    let mut written_at = Vec::new();
+    // This VM freezes for up to 2.2 s at a time: a freeze between a write and its read is no
+    // lateness of the driver's.
+    let watch = common::FreezeWatch::start();
     let (mut good, mut received) = (0, Vec::new());
     for k in 0..30u32 {
         sim.scan(0, k as u64, &mut scan, &mut truth);
@@ -67,12 +71,13 @@ fn telegrams_through_a_pty_become_scans_and_bad_ones_do_not_stop_the_scanner() {
             3 => master.write_all(&[0xDE, 0xAD, 0, 0, 0, 0, 0, 0, 0x12]).unwrap(), // garbage first
             _ => {}
         }
-        let before_ns = swarm_schemas::host_now_ns();
+        let (before_ns, before) = (swarm_schemas::host_now_ns(), Instant::now());
         master.write_all(&bytes).unwrap();
         if k % 5 != 1 && k % 5 != 2 {
             good += 1;
             sent.push(words[..n].to_vec());
             written_ns.push(before_ns);
+            written_at.push(before);
         }
         std::thread::sleep(Duration::from_millis(25)); // about the S300's rate
         while let Some(s) = scans.receive().unwrap() {
@@ -103,7 +108,12 @@ fn telegrams_through_a_pty_become_scans_and_bad_ones_do_not_stop_the_scanner() {
         // the telegram is dated back over its 1108 bytes at 500 kBaud and the 30 ms sweep.
         let back_ns = swarm_s300::first_beam_host_ns(0, 1108, 541, 500_000);
         let late_ms = (r.header.stamp.ns - back_ns - written_ns[i]) as f64 / 1e6;
-        assert!((0.0..50.0).contains(&late_ms), "scan {i}: stamp + 52.16 ms is {late_ms} ms after the write");
+        let frozen = watch.frozen_within(written_at[i], written_at[i] + Duration::from_secs_f64(late_ms.max(0.0) / 1e3 + 0.1));
+        let late_running_ms = late_ms - frozen.as_secs_f64() * 1e3;
+        assert!(
+            late_ms >= 0.0 && late_running_ms < 50.0,
+            "scan {i}: stamp + 52.16 ms is {late_ms} ms after the write ({frozen:?} of it frozen)"
+        );
     }
     // Still alive and counting the bad ones.
     let mut last = None;

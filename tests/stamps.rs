@@ -45,15 +45,20 @@ fn scans_of(tag: &str, config: &str, n: usize) -> Vec<(LaserScan, i64)> {
 fn a_simulated_scan_is_stamped_at_its_scan_instant() {
     // Vehicle 0 scans at start + k / 25 Hz (phase 0); the stamp is the instant the stage took
     // the scan (its tick may be late under load, never early) within the simulated clock's bound.
-    let start = host_now_ns() + 300_000_000;
-    let scans = scans_of("sim", &format!("vehicle = 0\nsensor = 0\nsource = \"sim\"\nstart_unix_ns = {start}\n"), 10);
-    for (scan, received) in &scans {
-        let due = start + scan.header.sequence as i64 * 40_000_000;
-        let bound = scan.header.stamp.error_bound_ns;
-        let late_ms = (scan.header.stamp.ns - due) as f64 / 1e6;
-        assert!(late_ms >= -bound as f64 / 1e6 && late_ms < 30.0, "seq {}: {late_ms} ms after its instant", scan.header.sequence);
-        assert!(scan.header.stamp.ns <= received + bound, "stamped after it was received");
-    }
+    // Measured again when a freeze of this VM (up to 2.2 s) hit the scans.
+    common::retry_if_frozen(3, || {
+        let start = host_now_ns() + 300_000_000;
+        let scans = scans_of("sim", &format!("vehicle = 0\nsensor = 0\nsource = \"sim\"\nstart_unix_ns = {start}\n"), 10);
+        for (scan, received) in &scans {
+            let due = start + scan.header.sequence as i64 * 40_000_000;
+            let bound = scan.header.stamp.error_bound_ns;
+            let late_ms = (scan.header.stamp.ns - due) as f64 / 1e6;
+            let seq = scan.header.sequence;
+            ensure!(late_ms >= -bound as f64 / 1e6 && late_ms < 30.0, "seq {seq}: {late_ms} ms after its instant");
+            assert!(scan.header.stamp.ns <= received + bound, "stamped after it was received");
+        }
+        Ok(())
+    });
 }
 
 #[test]
@@ -62,19 +67,22 @@ fn a_scan_replayed_from_a_file_is_stamped_back_over_its_sweep() {
     // before it (0 for these files, which give no time per beam), dated by FleetClock (no clock
     // service runs here: the host clock with the stage's 1 ms fallback bound).
     let file = common::fixtures().join("lms111-kam3k/laser_scan_1.json");
-    let scans = scans_of(
-        "file",
-        &format!("vehicle = 0\nsensor = 0\nsource = \"file\"\npath = \"{}\"\nrate_hz = 25.0\n", file.display()),
-        8,
-    );
-    for (scan, received) in &scans {
-        let sweep_ns = ((scan.ranges.len() - 1) as f64 * scan.time_increment as f64 * 1e9) as i64;
-        let age_ms = (received - (scan.header.stamp.ns + sweep_ns)) as f64 / 1e6;
-        assert!((0.0..30.0).contains(&age_ms), "end of sweep {age_ms} ms before receipt");
-        assert_eq!(scan.header.stamp.error_bound_ns, 1_000_000);
-    }
-    let gaps: Vec<f64> = scans.windows(2).map(|w| (w[1].0.header.stamp.ns - w[0].0.header.stamp.ns) as f64 / 1e6).collect();
-    assert!(gaps.iter().all(|g| (20.0..60.0).contains(g)), "stamps 40 ms apart: {gaps:?}");
+    common::retry_if_frozen(3, || {
+        let scans = scans_of(
+            "file",
+            &format!("vehicle = 0\nsensor = 0\nsource = \"file\"\npath = \"{}\"\nrate_hz = 25.0\n", file.display()),
+            8,
+        );
+        for (scan, received) in &scans {
+            let sweep_ns = ((scan.ranges.len() - 1) as f64 * scan.time_increment as f64 * 1e9) as i64;
+            let age_ms = (received - (scan.header.stamp.ns + sweep_ns)) as f64 / 1e6;
+            ensure!((0.0..30.0).contains(&age_ms), "end of sweep {age_ms} ms before receipt");
+            assert_eq!(scan.header.stamp.error_bound_ns, 1_000_000);
+        }
+        let gaps: Vec<f64> = scans.windows(2).map(|w| (w[1].0.header.stamp.ns - w[0].0.header.stamp.ns) as f64 / 1e6).collect();
+        ensure!(gaps.iter().all(|g| (20.0..60.0).contains(g)), "stamps 40 ms apart: {gaps:?}");
+        Ok(())
+    });
 }
 
 #[test]
@@ -97,17 +105,20 @@ fn a_recorded_scan_keeps_its_stamp_shifted_to_the_replay_start() {
         writer.write(&topics::scan(0, 0), ns as u64, ns as u64, &bytes).unwrap();
     }
     writer.finish().unwrap();
-    let start = host_now_ns() + 300_000_000;
-    let scans = scans_of(
-        "mcap",
-        &format!("vehicle = 0\nsensor = 0\nsource = \"mcap\"\npath = \"{}\"\nstart_unix_ns = {start}\n", path.display()),
-        recorded_ns.len(),
-    );
-    for ((scan, received), &ns) in scans.iter().zip(&recorded_ns) {
-        assert_eq!(scan.header.stamp.ns, start + (ns - recorded_ns[0]), "recorded stamp, shifted");
-        assert_eq!(scan.header.stamp.error_bound_ns, 400_000, "its bound kept");
-        let late_ms = (received - scan.header.stamp.ns) as f64 / 1e6;
-        assert!((0.0..30.0).contains(&late_ms), "sent when due: {late_ms} ms");
-    }
+    common::retry_if_frozen(3, || {
+        let start = host_now_ns() + 300_000_000;
+        let scans = scans_of(
+            "mcap",
+            &format!("vehicle = 0\nsensor = 0\nsource = \"mcap\"\npath = \"{}\"\nstart_unix_ns = {start}\n", path.display()),
+            recorded_ns.len(),
+        );
+        for ((scan, received), &ns) in scans.iter().zip(&recorded_ns) {
+            assert_eq!(scan.header.stamp.ns, start + (ns - recorded_ns[0]), "recorded stamp, shifted");
+            assert_eq!(scan.header.stamp.error_bound_ns, 400_000, "its bound kept");
+            let late_ms = (received - scan.header.stamp.ns) as f64 / 1e6;
+            ensure!((0.0..30.0).contains(&late_ms), "sent when due: {late_ms} ms");
+        }
+        Ok(())
+    });
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -153,7 +153,7 @@ class Plugin:
         service = (
             self.node.service_builder(iox2.ServiceName.new(f"swarm/{topic}"))
             .publish_subscribe(payload)
-            .subscriber_max_buffer_size(16)
+            .subscriber_max_buffer_size(128)
             .subscriber_max_borrowed_samples(8)
             .history_size(0)
             .max_publishers(8)

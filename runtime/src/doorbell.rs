@@ -234,7 +234,9 @@ mod tests {
         }
         ringer.join().unwrap();
         assert_eq!(b.rings(), seen_b.wrapping_add(1));
-        assert!(start.elapsed() < Duration::from_secs(1), "{:?}", start.elapsed());
+        // Woken by the ring, not by the 5 s deadline (the margin: this project's VMs freeze for
+        // up to 2.2 s at a time; 1.94 s was seen here).
+        assert!(start.elapsed() < Duration::from_secs(4), "{:?}", start.elapsed());
         // Nothing to wait on: sleeps until the deadline.
         let t = Instant::now();
         wait_any(&[], Some(t + Duration::from_millis(30))).unwrap();
@@ -242,7 +244,7 @@ mod tests {
         // A ring since the count given: no sleep.
         let t = Instant::now();
         wait_any(&[(&b, seen_b)], Some(t + Duration::from_secs(5))).unwrap();
-        assert!(t.elapsed() < Duration::from_millis(500));
+        assert!(t.elapsed() < Duration::from_secs(4), "slept toward the 5 s deadline: {:?}", t.elapsed());
         drop((a, b));
         for t in ["x/a", "x/b"] {
             std::fs::remove_file(format!("/dev/shm/{}", Doorbell::file_name(&prefix, t))).unwrap();

@@ -86,7 +86,9 @@ pub fn ipc_config(prefix: &str) -> Result<Config, RuntimeError> {
 /// Queue sizes shared by every process opening a topic (on open they are minimum requirements,
 /// so all processes must ask for the same).
 mod qos {
-    pub const SUBSCRIBER_BUFFER: usize = 16;
+    /// 1.7 s of an ego and two peers (75 scans/s): a stage descheduled up to its heartbeat limit
+    /// catches up without a loss. The pools are sparse files; unused samples take no memory.
+    pub const SUBSCRIBER_BUFFER: usize = 128;
     pub const BORROWED_SAMPLES: usize = 8;
     pub const MAX_PUBLISHERS: usize = 8;
     pub const MAX_SUBSCRIBERS: usize = 16;

@@ -324,6 +324,13 @@ pub struct VehicleCandidate {
     pub position_sigma: f32,
     /// Standard deviation of the heading (rad), from the line fit.
     pub heading_sigma: f32,
+    /// How well the length of the side seen fits this outline's side: the log-likelihood (≤ 0)
+    /// of the length missing beyond its two free ends, against the length that beam spacing
+    /// leaves unseen on average. 0: a perfect fit, or not judged (a side cut at one end, an
+    /// L-shape). It tells a vehicle's 0.7 m side from a 0.6 m end where both are seen as one
+    /// face of nine beams: the 0.6 m outline would need both corners right on the outermost
+    /// returns.
+    pub size_fit_log: f32,
 }
 
 /// All candidates from one scan.

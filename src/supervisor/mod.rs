@@ -11,6 +11,7 @@
 mod children;
 pub mod config;
 mod scheduling;
+mod stall;
 mod status;
 
 pub use children::{children, detect_config, ChildSpec, ChildState};
@@ -99,6 +100,7 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
     let mut waits: Vec<(&swarm_runtime::Doorbell, u32)> = Vec::with_capacity(seen.len());
     let heartbeat_timeout = Duration::from_millis(cfg.runtime.heartbeat_timeout_ms);
     let startup_grace = heartbeat_timeout * 5;
+    let mut silence = stall::SilenceClock::new(heartbeat_timeout, swarm_runtime::HEARTBEAT);
     let status_file = status_path(&prefix);
     if let Some(parent) = status_dir().parent() {
         std::fs::create_dir_all(parent)?;
@@ -141,7 +143,8 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
                 next = next.min(t);
             }
             if s.child.is_some() {
-                next = next.min(s.last_beat.map_or(s.started + startup_grace, |b| b + heartbeat_timeout));
+                let (since, limit) = s.last_beat.map_or((s.started, startup_grace), |b| (b, heartbeat_timeout));
+                next = next.min(silence.hung_at(since, limit));
             }
         }
         if let Some(e) = end {
@@ -150,7 +153,16 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
         let timeout = next.saturating_duration_since(Instant::now()).max(Duration::from_millis(1));
         waits.clear();
         waits.extend(status_subs.iter().map(|s| s.doorbell()).chain([detections.doorbell()]).zip(seen.iter().copied()));
-        swarm_runtime::doorbell::wait_any(&waits, Some(Instant::now() + timeout))?;
+        let deadline = Instant::now() + timeout;
+        swarm_runtime::doorbell::wait_any(&waits, Some(deadline))?;
+        if let Some(late) = silence.woke(deadline, Instant::now()) {
+            // A few ms late is common under load (counted in the status file); a freeze is news.
+            if late > Duration::from_millis(100) {
+                tracing::warn!("the supervisor woke {late:?} late (the machine stalled): stage silence counts anew");
+            } else {
+                tracing::debug!("the supervisor woke {late:?} late: stage silence counts anew");
+            }
+        }
         if SignalHandler::termination_requested() {
             break;
         }
@@ -189,11 +201,12 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
         for s in stages.iter_mut() {
             let Some(child) = s.child.as_mut() else { continue };
             let exited = matches!(child.try_wait(), Ok(Some(_)) | Err(_));
-            let silent_since = s.last_beat.unwrap_or(s.started);
+            let since = s.last_beat.unwrap_or(s.started);
+            let silent = silence.silent_for(since, now);
             let limit = if s.last_beat.is_some() { heartbeat_timeout } else { startup_grace };
-            let hung = !exited && now.duration_since(silent_since) > limit;
+            let hung = !exited && silence.hung(since, limit, now);
             if hung {
-                tracing::warn!("{} missed its heartbeat for {:?}: killing it", s.spec.name, now.duration_since(silent_since));
+                tracing::warn!("{} missed its heartbeat for {silent:?}: killing it", s.spec.name);
                 signal(child, libc::SIGKILL);
                 let _ = child.wait();
             } else if exited {
@@ -230,6 +243,7 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
             next_status_write = now + Duration::from_millis(500);
             let mut report = report(&prefix, started, detection_sets, &mut stages);
             report.clock = clock_report(&mut fleet_clock);
+            report.stalls = (silence.stalls, silence.longest.as_secs_f64() * 1e3);
             while let Ok(Some(l)) = link_status.receive() {
                 peer_table.link = Some(*l);
             }

@@ -53,6 +53,10 @@ pub struct StatusReport {
     pub uptime_s: f64,
     /// Detection sets received.
     pub detection_sets: u64,
+    /// Times the supervisor woke late (a machine stall; stage silence was then counted anew)
+    /// and the longest lateness (ms).
+    #[serde(default)]
+    pub stalls: (u64, f64),
     /// Merge-gate counts (from the detect stage).
     pub gate: swarm_detect::gate::GateCounts,
     /// The fleet clock as the stages see it (absent when no clock stage is configured).
@@ -255,6 +259,7 @@ pub(super) fn report(prefix: &str, started: Instant, detection_sets: u64, stages
         supervisor_pid: std::process::id(),
         uptime_s: started.elapsed().as_secs_f64(),
         detection_sets,
+        stalls: (0, 0.0),
         gate,
         clock: None,
         stages: reports,
@@ -295,6 +300,9 @@ pub fn print_status(prefix: &str) -> Result<(), Box<dyn std::error::Error>> {
         "instance {} (supervisor pid {}), up {:.1} s, {} detection sets",
         r.prefix, r.supervisor_pid, r.uptime_s, r.detection_sets
     );
+    if r.stalls.0 > 0 {
+        println!("the supervisor woke late {} times (machine stalls), the longest {:.0} ms late", r.stalls.0, r.stalls.1);
+    }
     println!(
         "merge gate: {} merged; rejected {} too old, {} from the future, {} clock not synchronised, {} unknown vehicle",
         r.gate.merged, r.gate.too_old, r.gate.from_the_future, r.gate.clock_not_synchronised, r.gate.unknown_vehicle

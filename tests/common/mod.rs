@@ -123,3 +123,91 @@ impl Drop for Instance {
 pub fn alive(pid: u32) -> bool {
     pid != 0 && unsafe { libc::kill(pid as i32, 0) } == 0
 }
+
+/// Watches for whole-machine freezes while a timing measurement runs: a thread that sleeps 10 ms
+/// at a time and notes every wake-up more than 100 ms late. This project's VMs freeze nearly as a
+/// whole (the two cores up to ~0.45 s apart) for up to 2.2 s, about every 12 s when it happens; a measurement of sub-millisecond timing
+/// across such a freeze measures the hypervisor, so a timing test that fails during one may
+/// measure again ([`retry_if_frozen`]).
+pub struct FreezeWatch {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    seen: std::sync::Arc<std::sync::Mutex<Vec<(Instant, Duration)>>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl FreezeWatch {
+    pub fn start() -> Self {
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let (s, v) = (stop.clone(), seen.clone());
+        let thread = std::thread::spawn(move || {
+            let mut last = Instant::now();
+            while !s.load(Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_millis(10));
+                let now = Instant::now();
+                let late = now.duration_since(last).saturating_sub(Duration::from_millis(10));
+                if late > Duration::from_millis(100) {
+                    v.lock().unwrap().push((now, late));
+                }
+                last = now;
+            }
+        });
+        Self { stop, seen, thread: Some(thread) }
+    }
+
+    /// The freezes seen so far (how late).
+    pub fn freezes(&self) -> Vec<Duration> {
+        self.seen.lock().unwrap().iter().map(|f| f.1).collect()
+    }
+
+    /// How long the machine was frozen within `from..to` (the freezes that overlap it, whole).
+    pub fn frozen_within(&self, from: Instant, to: Instant) -> Duration {
+        self.seen.lock().unwrap().iter().filter(|(end, late)| *end > from && *end - *late < to).map(|f| f.1).sum()
+    }
+}
+
+impl Drop for FreezeWatch {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Runs `measure` (a measurement and its checks) up to `attempts` times: again only when it
+/// failed while the machine froze; a failure without a freeze, or the last one, panics.
+pub fn retry_if_frozen<T>(attempts: u32, mut measure: impl FnMut() -> Result<T, String>) -> T {
+    for attempt in 1..=attempts {
+        let watch = FreezeWatch::start();
+        let result = measure();
+        let freezes = watch.freezes();
+        match result {
+            Ok(v) => return v,
+            Err(e) if attempt < attempts && !freezes.is_empty() => {
+                let longest = freezes.iter().max().unwrap();
+                eprintln!(
+                    "attempt {attempt} failed while the machine froze {} times (longest {longest:?}): {e}; measuring again",
+                    freezes.len()
+                );
+            }
+            Err(e) => panic!("{e} (attempt {attempt} of {attempts}; machine freezes meanwhile: {freezes:?})"),
+        }
+    }
+    unreachable!("attempts >= 1")
+}
+
+/// `assert!` for a check inside [`retry_if_frozen`]: returns the message as an error.
+#[macro_export]
+macro_rules! ensure {
+    ($cond:expr, $($fmt:tt)+) => {
+        if !$cond {
+            return Err(format!($($fmt)+));
+        }
+    };
+    ($cond:expr) => {
+        if !$cond {
+            return Err(format!("check failed: {}", stringify!($cond)));
+        }
+    };
+}

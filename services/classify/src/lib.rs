@@ -58,7 +58,10 @@ pub struct ClassifyConfig {
     /// ego seen by a peer and are dropped.
     pub ego_outline: Outline,
     /// Sides longer than this are structures, not vehicles (m): reported in
-    /// [`CandidateSet::structures`] for the verifier to reject candidates on them.
+    /// [`CandidateSet::structures`] for the verifier to reject candidates on them. The longest
+    /// outline side (0.8 m) and 0.1 m for the real vehicles being a few centimetres larger and
+    /// for range noise at the ends: chosen on the development halls (0.85 m refused vehicles'
+    /// sides; 1.0 m let the 0.9–1.0 m faces of boxes pass for a vehicle's side and body).
     pub structure_length: f64,
     /// A long side is a structure only where it was seen densely: it is split wherever two of
     /// its consecutive points are more than this apart (m), and only the pieces longer than
@@ -77,6 +80,22 @@ pub struct ClassifyConfig {
     /// spacing beyond its free end — is weighed against the outline's with this prior, and the
     /// candidate takes the estimate as its extent. 0 trusts the outlines as exact.
     pub outline_size_sigma: f64,
+    /// Weigh a side seen with two free ends by how well its length fits each outline's side
+    /// ([`VehicleCandidate::size_fit_log`], used by the verifier's ranking): where a vehicle's
+    /// 0.7 m side and another outline's 0.6 m end both explain one face, the length the beam
+    /// spacing left unseen beyond its ends tells them apart.
+    pub size_fit: bool,
+    /// The length a fitted side misses beyond its two free ends, in mean beam spacings at its
+    /// ends. Each true corner lies up to a spacing beyond its end point (half of one on
+    /// average), but an end's outermost return also falls to the next face at a corner, off
+    /// the line at a grazing end, and real vehicles are a few centimetres off their outlines:
+    /// 1.5 with a spread (σ) of 2 spacings, chosen on the development scenarios and halls.
+    pub size_fit_missing: f64,
+    /// σ of that missing length, in mean beam spacings.
+    pub size_fit_spread: f64,
+    /// A side with a free end that turns into another line of its segment reaches to that
+    /// line's farthest point along it (see `Classifier::corner_extension`).
+    pub corner_extension: bool,
 }
 
 impl Default for ClassifyConfig {
@@ -94,10 +113,14 @@ impl Default for ClassifyConfig {
             join_max_beams: 2,
             join_offset: 0.03,
             ego_outline: Outline { length: 0.80, width: 0.60 },
-            structure_length: 1.0,
+            structure_length: 0.9,
             structure_max_gap: 0.3,
             remember_whole_objects: true,
             outline_size_sigma: 0.02,
+            size_fit: true,
+            size_fit_missing: 1.5,
+            size_fit_spread: 2.0,
+            corner_extension: true,
         }
     }
 }
@@ -121,11 +144,15 @@ impl ClassifyConfig {
             ("join_offset", self.join_offset),
             ("structure_length", self.structure_length),
             ("structure_max_gap", self.structure_max_gap),
+            ("size_fit_spread", self.size_fit_spread),
         ];
         for (key, value) in positive {
             if !(value.is_finite() && value > 0.0) {
                 return Err(format!("{key} = {value}: must be a positive number"));
             }
+        }
+        if !(self.size_fit_missing.is_finite() && self.size_fit_missing >= 0.0) {
+            return Err(format!("size_fit_missing = {}: must be 0 or more", self.size_fit_missing));
         }
         if !(self.outline_size_sigma.is_finite() && self.outline_size_sigma >= 0.0) {
             return Err(format!("outline_size_sigma = {}: must be 0 or more", self.outline_size_sigma));
@@ -505,6 +532,24 @@ impl Classifier {
         fused.clamp(nominal - cfg.length_tolerance, nominal + cfg.length_tolerance)
     }
 
+    /// [`VehicleCandidate::size_fit_log`] of a side of `nominal` length seen `measured` long
+    /// between two free ends whose beam spacings are `gap_a` and `gap_b` (mean `g`): the length
+    /// missing beyond the end points is about `size_fit_missing · g`, give or take
+    /// `size_fit_spread · g`, the range noise and the outline's own uncertainty (a Gaussian
+    /// log-likelihood against its peak). 0 with `size_fit` off.
+    fn size_fit_log(&self, nominal: f64, measured: f64, gap_a: f64, gap_b: f64) -> f64 {
+        let cfg = &self.config;
+        if !cfg.size_fit {
+            return 0.0;
+        }
+        let g = (gap_a + gap_b) / 2.0;
+        let expected = cfg.size_fit_missing * g;
+        let var = (cfg.size_fit_spread * g).powi(2)
+            + 2.0 * cfg.range_sigma * cfg.range_sigma
+            + cfg.outline_size_sigma * cfg.outline_size_sigma;
+        -0.5 * (nominal - measured - expected).powi(2) / var.max(1e-6)
+    }
+
     fn outlines(&self) -> [(Outline, u8); 2] {
         [(self.config.unloaded, 0), (self.config.loaded, 1)]
     }
@@ -540,10 +585,16 @@ impl Classifier {
             (k, EndKind::Free) if cut(k).is_some() => (Some(End::Last), cut(k).expect("checked")),
             _ => return,
         };
-        let (a, b) = (side.start, side.end);
+        let dir = unit(sub(side.end, side.start));
+        let (a, b) = if self.config.corner_extension {
+            let (ext_a, ext_b) =
+                (self.corner_extension(scan, lines, side, End::First), self.corner_extension(scan, lines, side, End::Last));
+            (sub(side.start, scale(dir, ext_a)), add(side.end, scale(dir, ext_b)))
+        } else {
+            (side.start, side.end)
+        };
         let measured = norm(sub(b, a));
         let (gap_a, gap_b) = end_spacings(scan, side.first_point, side.last_point);
-        let dir = unit(sub(b, a));
         let mut normal = (-dir.1, dir.0);
         let mid = scale(add(a, b), 0.5);
         if dot(sub(mid, sensor), normal) < 0.0 {
@@ -558,11 +609,13 @@ impl Classifier {
                 if depth_seen.iter().flatten().any(|&(leg, spacing)| leg < depth - spacing - tol || leg > depth + tol) {
                     continue;
                 }
+                let mut size_fit_log = 0.0;
                 let centre_on_side = match anchored_at {
                     None => {
                         if measured > side_length + tol || measured < side_length - (gap_a + gap_b) - tol {
                             continue;
                         }
+                        size_fit_log = self.size_fit_log(side_length, measured, gap_a, gap_b);
                         // Share the missing length between the ends in proportion to their spacing.
                         let missing = (side_length - measured).max(0.0);
                         let share_a = if gap_a + gap_b > 0.0 { gap_a / (gap_a + gap_b) } else { 0.5 };
@@ -595,11 +648,45 @@ impl Classifier {
                     lines: [side.first_line as u16, u16::MAX],
                     position_sigma: position_sigma as f32,
                     heading_sigma: heading_sigma as f32,
+                    size_fit_log: size_fit_log as f32,
                     ..Default::default()
                 };
                 self.push_both_orientations(template, centre, theta, out, stats);
             }
         }
+    }
+
+    /// How far past its `end` side `side` reaches where it turns there into another line of the
+    /// same segment (at more than 45°, starting within `corner_gap`): to the farthest point of
+    /// that line still on the side's line (within `join_offset`), at most `corner_gap` on. A
+    /// corner seen at a grazing angle gives the next face a few points — too few for a right
+    /// angle within tolerance (no L-shape) — and the fit of those takes the side's points at
+    /// the corner, so the side alone ends short of its corner by more than the beam spacing
+    /// (a 0.7 m side seen as 0.62 m).
+    fn corner_extension(&self, scan: &PointScan, lines: &LineScan, side: &Side, end: End) -> f64 {
+        let lines = lines.lines.as_slice();
+        let (own, adjacent) = match end {
+            End::First => (side.first_line, side.first_line.checked_sub(1)),
+            End::Last => (side.last_line, Some(side.last_line + 1)),
+        };
+        let Some(next) = adjacent.and_then(|k| lines.get(k)) else { return 0.0 };
+        if next.segment != lines[own].segment {
+            return 0.0;
+        }
+        let (corner, out) = match end {
+            End::First => (side.start, unit(sub(side.start, side.end))),
+            End::Last => (side.end, unit(sub(side.end, side.start))),
+        };
+        let (p, q) = (v(next.start), v(next.end));
+        let turns = dot(unit(sub(q, p)), out).abs() < std::f64::consts::FRAC_1_SQRT_2;
+        if !turns || norm(sub(p, corner)).min(norm(sub(q, corner))) > self.config.corner_gap {
+            return 0.0;
+        }
+        let pts = scan.points.as_slice();
+        let range = next.first_point as usize..=(next.last_point as usize).min(pts.len().saturating_sub(1));
+        let on_line =
+            pts[range].iter().map(|p| sub(v(p.position), corner)).filter(|d| cross(out, *d).abs() <= self.config.join_offset);
+        on_line.map(|d| dot(d, out)).fold(0.0, f64::max).min(self.config.corner_gap)
     }
 
     /// The other leg where side `index` turns at `end` into a face of the same segment (a line

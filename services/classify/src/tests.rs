@@ -87,6 +87,43 @@ fn sides_too_long_for_a_vehicle_are_reported_as_structures() {
 }
 
 #[test]
+fn the_length_of_a_face_tells_a_side_from_another_outlines_end() {
+    // An unloaded vehicle's 0.7 m side seen square on from 6–11 m, where a few beams span it: the
+    // loaded outline's 0.6 m end fits the same face if both its corners sit on the outermost
+    // returns, which the beam spacing makes unlikely. Wherever both are candidates, the
+    // side's hypothesis fits better.
+    let mut ambiguous = 0;
+    for range in [6.0, 7.0, 8.0, 9.0, 10.0, 11.0] {
+        let set = candidates(&[(Pose2::new(range, 0.3, std::f64::consts::FRAC_PI_2), 0.7, 0.5)]);
+        let fit = |loaded: u8| {
+            let c = set.candidates.iter().filter(|c| c.loaded == loaded && c.shape == CandidateShape::SingleSide as u8);
+            c.map(|c| c.size_fit_log).fold(f32::NEG_INFINITY, f32::max)
+        };
+        let (side, end) = (fit(0), fit(1));
+        assert!(side.is_finite() && side <= 0.0, "range {range}: the side is a candidate: {set:?}");
+        if end.is_finite() {
+            ambiguous += 1;
+            assert!(side > end, "range {range}: the side fits {side}, the end {end}");
+        }
+    }
+    assert!(ambiguous >= 2, "the end fits the face at {ambiguous} ranges");
+    // Switched off, neither is judged.
+    let config = ClassifyConfig { size_fit: false, ..Default::default() };
+    let set = classified(&[(Pose2::new(8.0, 0.3, std::f64::consts::FRAC_PI_2), 0.7, 0.5)], config);
+    assert!(set.candidates.iter().all(|c| c.size_fit_log == 0.0), "{set:?}");
+}
+
+#[test]
+fn a_face_longer_than_any_vehicle_side_is_a_structure() {
+    // A box's 0.95 m face seen alone, square on: no vehicle has a side that long (0.8 m and a
+    // few centimetres), so it is a structure for the verifier to remember.
+    let set = candidates(&[(Pose2::new(3.0, 0.0, 0.0), 0.5, 0.95)]);
+    assert_eq!(set.structures.len(), 1, "{:?}", set.structures);
+    let l = &set.structures[0];
+    assert!(((l.end.x - l.start.x).hypot(l.end.y - l.start.y) - 0.95).abs() < 0.05, "{l:?}");
+}
+
+#[test]
 fn ego_outline_is_dropped() {
     let c = Classifier::new(ClassifyConfig::default());
     let mut out = CandidateSet::default();
@@ -416,4 +453,63 @@ fn a_thin_box_seen_from_farther_off_is_remembered_a_vehicle_is_not() {
         let vehicle = [(pose, w, l), wall];
         assert_eq!(count(&vehicle, true).0, count(&vehicle, false).0, "{l} × {w}");
     }
+}
+
+/// `scan` with each range moved by deterministic noise of σ `sigma` (splitmix64 from `seed`,
+/// Box–Muller), its points recomputed.
+fn noisy(mut scan: PointScan, sigma: f64, seed: u64) -> PointScan {
+    let mut x = seed;
+    let mut uniform = || {
+        x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = x;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let (angle_min, increment) = (scan.angle_min as f64, scan.angle_increment as f64);
+    for p in scan.points.as_mut_slice() {
+        let (u1, u2) = (uniform().max(1e-12), uniform());
+        let n = sigma * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+        let r = ((p.range as f64 + n) * 100.0).round() / 100.0;
+        let a = angle_min + p.beam as f64 * increment;
+        p.range = r as f32;
+        p.position = swarm_schemas::Point2 { x: (r * a.cos()) as f32, y: (r * a.sin()) as f32 };
+    }
+    scan
+}
+
+fn classified_scan(scan: &PointScan, config: ClassifyConfig) -> CandidateSet {
+    let mut lines = LineScan::default();
+    LineExtractor::new(SegmentConfig::default()).extract(scan, &mut lines);
+    let mut out = CandidateSet::default();
+    Classifier::new(config).classify(scan, &lines, &mut out);
+    out
+}
+
+#[test]
+fn a_side_reaches_its_corner_seen_at_a_grazing_angle() {
+    // An unloaded vehicle's 0.7 m side seen square on from 1.2–3 m, its end face at a grazing
+    // angle, with the S300's range noise: now and then the fit of the end face's few points takes
+    // the side's points at the corner, the side alone comes out shorter than 0.7 m by more than
+    // its ends' beam spacing, and only the loaded outline's 0.6 m end fits it. Reaching to the
+    // end face's points still on the side's line, the side's own outline is a candidate in
+    // every such view where it was before, and in some more.
+    let (mut gained, mut lost) = (0, 0);
+    for x in [1.2, 1.5, 2.0, 2.5, 3.0] {
+        for y_end in [-0.03, -0.05, -0.08, -0.1, -0.15, -0.2] {
+            for seed in 0..20u64 {
+                let pose = Pose2::new(x + 0.25, y_end - 0.35, std::f64::consts::FRAC_PI_2);
+                let scan = noisy(scan_of(&[(pose, 0.7, 0.5)]), 0.006, seed);
+                let found = |corner_extension: bool| {
+                    let set = classified_scan(&scan, ClassifyConfig { corner_extension, ..Default::default() });
+                    best_match(&set, &pose, 0).is_some_and(|(d, _)| d < 0.03)
+                };
+                let (with, without) = (found(true), found(false));
+                gained += (with && !without) as u32;
+                lost += (!with && without) as u32;
+            }
+        }
+    }
+    assert_eq!(lost, 0, "views where the side's outline was lost");
+    assert!(gained >= 5, "views where it was gained: {gained}");
 }

@@ -22,7 +22,7 @@ mod config;
 pub mod gate;
 mod geometry;
 mod grid;
-mod refusals;
+mod places;
 mod score;
 mod static_map;
 mod structures;
@@ -103,10 +103,10 @@ pub struct Verifier {
     frame: u64,
     /// The last verification's vehicles, reported and withheld, for [`Verifier::remember`].
     sightings: Vec<Sighting>,
-    /// Where candidates were refused for a side seen empty (map frame), recently …
-    refusals: Vec<refusals::Refusal>,
-    /// … and in the last verification, for [`Verifier::remember`].
-    refusals_pending: Vec<refusals::Refusal>,
+    /// Where candidates were refused for a side seen empty (map frame).
+    refusals: places::PlaceMemory,
+    /// Where vehicles whose body was seen stood still (map frame).
+    bodies: places::PlaceMemory,
 }
 
 impl Verifier {
@@ -127,8 +127,8 @@ impl Verifier {
             memory: Vec::with_capacity(structures::MEMORY_CAPACITY),
             frame: 0,
             sightings: Vec::with_capacity(2 * swarm_schemas::MAX_DETECTIONS),
-            refusals: Vec::with_capacity(refusals::REFUSAL_CAPACITY),
-            refusals_pending: Vec::with_capacity(refusals::REFUSAL_CAPACITY),
+            refusals: places::PlaceMemory::new(),
+            bodies: places::PlaceMemory::new(),
         }
     }
 
@@ -156,7 +156,8 @@ impl Verifier {
         let inputs = &inputs[..used];
         out.detections.clear();
         self.sightings.clear();
-        self.refusals_pending.clear();
+        self.refusals.clear_pending();
+        self.bodies.clear_pending();
         out.merged_scans = used.saturating_sub(1) as u32;
         if let Some(first) = inputs.first() {
             out.header = first.points.header;
@@ -225,6 +226,12 @@ impl Verifier {
             let sc = self.scores[i];
             let c = &inputs[sc.scan].candidates.candidates[sc.candidate];
             let mut net = (sc.support - w * sc.against) * sc.grid * shape_weight.get(c.shape as usize).copied().unwrap_or(0.0);
+            // How well the side seen fits this outline's length (from another process: a
+            // corrupt value counts as no judgement).
+            let fit = c.size_fit_log as f64;
+            if fit.is_finite() && fit < 0.0 && net > 0.0 {
+                net *= fit.exp();
+            }
             // Whether it continues a track is needed for the ranking only when the evidence
             // is positive; the verification below asks it again of the rest.
             let continues = net > 0.0 && seen_before(&self.config, &self.previous, ego_pose, c);
@@ -320,12 +327,17 @@ impl Verifier {
                 continue;
             }
             // A single face of a standing object cannot tell a vehicle from a pallet's end or a
-            // box: with `confirm_bodies`, only an L-shape (the body's depth seen), a track that
-            // showed one or moved, confirms it; until then it is tracked but withheld.
+            // box: with `confirm_bodies` (or, by `confirm_range`, for faces seen from far off),
+            // only an L-shape (the body's depth seen), a track that showed one or moved, or a
+            // vehicle seen standing at that place confirms it; until then it is tracked but
+            // withheld.
             let l_shape = c.shape == CandidateShape::LShape as u8;
-            let confirmed = !cfg.confirm_bodies
+            let seen_from = inputs[sc.scan].points.sensor_pose;
+            let far = cfg.confirm_range > 0.0 && (c.pose.x - seen_from.x).hypot(c.pose.y - seen_from.y) > cfg.confirm_range;
+            let confirmed = !(cfg.confirm_bodies || far)
                 || l_shape
-                || continued(&self.config, &self.previous, ego_pose, &c).is_some_and(|t| t.confirmed);
+                || continued(&self.config, &self.previous, ego_pose, &c).is_some_and(|t| t.confirmed)
+                || self.body_seen_here(ego_pose, &c);
             let sighting = Sighting { pose: c.pose, loaded: c.loaded, confirmed, reported: confirmed, ends_pending: false };
             if !confirmed {
                 stats.withheld += 1;

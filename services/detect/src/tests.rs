@@ -533,6 +533,53 @@ fn with_confirm_bodies_a_single_side_waits_for_the_body() {
     assert_eq!(frame(&mut plain, CandidateShape::SingleSide), (1, 0));
 }
 
+/// With `confirm_bodies`, a vehicle whose body was seen standing is remembered where it stood:
+/// after its track has ended (frames without a candidate), its face alone there is that
+/// vehicle, not a face waiting for its body — unless the memory is off (`body_frames = 0`).
+#[test]
+fn with_confirm_bodies_a_vehicle_seen_standing_is_known_by_its_face_later() {
+    let scan = s300(Pose2::default(), &scene());
+    let nothing = CandidateSet::default();
+    let run = |body_frames: u32| {
+        let config = VerifyConfig { confirm_bodies: true, body_frames, ..VerifyConfig::default() };
+        let mut v = Verifier::new(config);
+        for _ in 0..=config.track_origin_frames {
+            assert_eq!(scene_vehicle_frame(&mut v, &scan, CandidateShape::LShape).0, 1, "the body seen");
+        }
+        for _ in 0..=config.track_coast_frames + 5 {
+            let mut out = DetectionSet::default();
+            v.verify(&Pose2::default(), &[ScanInput { points: &scan, candidates: &nothing }], &mut out);
+            v.remember(&Pose2::default(), &out);
+        }
+        let mut set = CandidateSet::default();
+        let mut c = candidate(3.0, 1.0, 0.3, false);
+        c.shape = CandidateShape::SingleSide as u8;
+        set.candidates.push(c).unwrap();
+        let mut out = DetectionSet::default();
+        let stats = v.verify(&Pose2::default(), &[ScanInput { points: &scan, candidates: &set }], &mut out);
+        (out.detections.len(), stats.withheld)
+    };
+    let frames = VerifyConfig::default().body_frames;
+    assert_eq!(run(frames), (1, 0), "its face where it stood");
+    assert_eq!(run(0), (0, 1), "without the memory: withheld");
+}
+
+/// `confirm_range`: a face seen from farther than this waits for its body as with
+/// `confirm_bodies`; nearer, it is reported at once.
+#[test]
+fn a_face_beyond_confirm_range_waits_for_the_body() {
+    let scan = s300(Pose2::default(), &scene());
+    let range = Pose2::new(3.0, 1.0, 0.0).x.hypot(1.0);
+    let frame = |confirm_range: f64| {
+        let mut v = Verifier::new(VerifyConfig { confirm_range, ..VerifyConfig::default() });
+        let (found, stats) = scene_vehicle_frame(&mut v, &scan, CandidateShape::SingleSide);
+        (found, stats.withheld)
+    };
+    assert_eq!(frame(range - 0.2), (0, 1), "farther than confirm_range: withheld");
+    assert_eq!(frame(range + 0.2), (1, 0), "nearer: reported");
+    assert_eq!(frame(0.0), (1, 0), "off");
+}
+
 /// Vehicles side by side hide each other's far ends: an L-shape (its corner and one end seen
 /// past) hidden in part by a vehicle verified in the same frame counts as in full view; hidden
 /// by anything else it does not (`an_l_shape_in_full_view_needs_one_free_end_a_single_side_two`).
@@ -759,4 +806,30 @@ fn a_side_with_one_end_unseen_is_a_vehicle_once_it_moves() {
     assert!(found[first..].iter().all(|&n| n == 1), "and from then on: {found:?}");
     let mut off = Verifier::new(VerifyConfig { moving_ends_unseen: false, ..VerifyConfig::default() });
     assert!((0..12).all(|k| frame(&mut off, k as f64 * step).0 == 0), "without the rule, never");
+}
+
+/// An unloaded vehicle's 0.7 m side seen square on from 8 m, and two outlines for that one
+/// face: its own, and the loaded outline's 0.6 m end with the body behind.
+fn one_face_two_outlines(side_fit: f32, end_fit: f32) -> DetectionSet {
+    let mut walls = Vec::new();
+    push_box(&mut walls, &Pose2::new(8.0, 0.3, std::f64::consts::FRAC_PI_2), 0.7, 0.5, Owner::Vehicle(1));
+    push_box(&mut walls, &Pose2::new(5.0, 0.0, 0.0), 12.0, 12.0, Owner::Static);
+    let scan = s300(Pose2::default(), &walls);
+    let single = |mut c: VehicleCandidate, fit: f32| {
+        c.shape = CandidateShape::SingleSide as u8;
+        c.size_fit_log = fit;
+        c
+    };
+    let mut set = CandidateSet::default();
+    set.candidates.push(single(candidate(8.0, 0.3, std::f64::consts::FRAC_PI_2, false), side_fit)).unwrap();
+    set.candidates.push(single(candidate(8.15, 0.3, 0.0, true), end_fit)).unwrap();
+    verify(&[scan], &[set]).0
+}
+
+#[test]
+fn the_outline_whose_size_fits_the_face_ranks_first() {
+    // The classifier's size fit ranks the outlines: the one it favours is the vehicle.
+    let loaded = |out: DetectionSet| out.detections.iter().map(|d| d.loaded).collect::<Vec<_>>();
+    assert_eq!(loaded(one_face_two_outlines(-0.05, -1.5)), [0]);
+    assert_eq!(loaded(one_face_two_outlines(-3.0, 0.0)), [1]);
 }

@@ -32,6 +32,21 @@ pub(crate) struct Track {
     ends_pending: bool,
 }
 
+impl Track {
+    /// The outline (map frame: x, y, heading, size) of a confirmed vehicle verified in this
+    /// frame that stands still: on its track for `frames` frames, within `motion` of where it
+    /// was that many frames back.
+    pub(crate) fn standing_body(&self, frames: u32, motion: f64) -> Option<(f64, f64, f64, u8)> {
+        let standing = self.age >= frames && (self.x - self.ox).hypot(self.y - self.oy) <= motion;
+        (self.confirmed && !self.ends_pending && self.missed == 0 && standing).then_some((
+            self.x,
+            self.y,
+            self.theta,
+            self.loaded,
+        ))
+    }
+}
+
 /// A vehicle to remember after a verification: reported, or withheld until its body is seen.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Sighting {
@@ -92,7 +107,6 @@ impl Verifier {
     /// write counts as confirmed vehicles.
     pub fn remember(&mut self, ego_pose: &Pose2, out: &DetectionSet) {
         self.remember_structures(ego_pose);
-        self.remember_refusals();
         std::mem::swap(&mut self.previous, &mut self.older);
         self.previous.clear();
         let written = self.sightings.iter().filter(|s| s.reported).count() == out.detections.len();
@@ -151,5 +165,6 @@ impl Verifier {
                 self.previous.push(Track { missed: o.missed + 1, ..o });
             }
         }
+        self.remember_places();
     }
 }

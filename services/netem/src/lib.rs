@@ -459,7 +459,9 @@ mod tests {
         let (n, from) = client.recv_from(&mut buf).unwrap();
         let total = start.elapsed();
         assert_eq!((&buf[..n], from), (&b"pong"[..], proxy.front_addr()));
-        assert!(up >= Duration::from_millis(30) && up < Duration::from_millis(200), "up {up:?}");
+        // At least the 30 ms; the upper bound leaves room for a freeze of this project's VMs (up to
+        // 2.2 s seen) and still catches a unit slip (30 s).
+        assert!(up >= Duration::from_millis(30) && up < Duration::from_millis(2500), "up {up:?}");
         assert!(total - up >= Duration::from_millis(10), "down {:?}", total - up);
         assert_eq!(proxy.counters().up_forwarded.load(Ordering::Relaxed), 1);
         assert_eq!(proxy.counters().down_forwarded.load(Ordering::Relaxed), 1);

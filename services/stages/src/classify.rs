@@ -15,20 +15,15 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let lines_in = stage.runtime().subscriber::<LineScan>(topics::LINES)?;
     let out = stage.runtime().publisher::<CandidateSet>(topics::CANDIDATES)?;
     let mut classifier = Classifier::new(cfg);
-    // Points arrive before their lines: hold them (borrowed, not copied) until the lines come.
+    // A scan's points are published before its lines, so they are queued when the lines come;
+    // they are received (borrowed, not copied) as each line scan asks for them. Lines alone wake
+    // the stage: points give it nothing to do until their lines are in.
     let mut points = Pairing::new(6, |p: &PointScan| key_of(&p.header));
-    stage.run(&[points_in.doorbell(), lines_in.doorbell()], None, |_, c| {
-        // Points first, whichever input woke us: a scan's points are published before
-        // its lines/candidates, so they are in the queue when those arrive.
-        while let Some(p) = points_in.receive()? {
-            if points.insert(p) {
-                c.dropped += 1;
-            }
-        }
+    stage.run(&[lines_in.doorbell()], None, |_, c| {
         while let Some(lines) = lines_in.receive()? {
             c.messages_in += 1;
             let start = Instant::now();
-            let (found, stale) = points.take(key_of(&lines.header));
+            let (found, stale) = points.take_from(&points_in, key_of(&lines.header))?;
             c.dropped += stale as u64;
             let Some(p) = found else {
                 c.dropped += 1; // its points were never seen or aged out

@@ -260,7 +260,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let mut pending_since: Option<Instant> = None;
     let hold = std::time::Duration::from_secs_f64(cfg.hold_ms / 1000.0);
     let mut points = Pairing::new(7, |p: &PointScan| key_of(&p.header));
-    stage.run(&[points_in.doorbell(), candidates_in.doorbell()], Some(GATE_STATUS_PERIOD), |event, c| {
+    // Candidates alone wake the stage: their points are queued before them (see below).
+    stage.run(&[candidates_in.doorbell()], Some(GATE_STATUS_PERIOD), |event, c| {
         if event == Event::Tick {
             let now = Instant::now();
             gate_out.publish(|g| {
@@ -272,18 +273,13 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                 true
             })?;
         }
-        // Points first, whichever input woke us: a scan's points are published before
-        // its lines/candidates, so they are in the queue when those arrive.
-        while let Some(p) = points_in.receive()? {
-            if points.insert(p) {
-                c.dropped += 1;
-            }
-        }
+        // A scan's points are published before its candidates, so they are queued when the
+        // candidates come; they are received as each candidate set asks for them.
         while let Some(cands) = candidates_in.receive()? {
             c.messages_in += 1;
             let start = Instant::now();
             let h = cands.header;
-            let (found, stale) = points.take(key_of(&h));
+            let (found, stale) = points.take_from(&points_in, key_of(&h))?;
             c.dropped += stale as u64;
             let Some(p) = found else {
                 c.dropped += 1;

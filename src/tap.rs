@@ -215,9 +215,20 @@ pub fn follow_all(
         }
         // Remember the rings before draining: a message sent after the drain rings again.
         let seen: Vec<u32> = taps.iter().map(|t| t.doorbell().rings()).collect();
-        for t in taps.iter_mut() {
-            while let Some(tapped) = t.next_cdr(&mut buffer).map_err(|e| format!("{}: {e}", t.topic))? {
-                on(t, &buffer, tapped)?;
+        // One message per topic per round, until a round finds none: a topic that arrives faster
+        // than a slow tool handles it cannot starve the others (draining a topic whole could).
+        loop {
+            let mut any = false;
+            for t in taps.iter_mut() {
+                if let Some(tapped) = t.next_cdr(&mut buffer).map_err(|e| format!("{}: {e}", t.topic))? {
+                    on(t, &buffer, tapped)?;
+                    any = true;
+                }
+            }
+            // A tool behind for good still stops on time.
+            let over = end.is_some_and(|e| Instant::now() >= e) || signals.is_some_and(|s| s.pending());
+            if !any || over {
+                break;
             }
         }
         // Woken by a message, the next topic scan or the end; at least every 200 ms for signals.
@@ -252,6 +263,62 @@ mod tests {
         assert!(topic_matches("v*", "v1/s0/scan"));
         assert!(topic_matches("status/*", "status/detect"));
         assert!(!topic_matches("status/*", "ego/points"));
+    }
+
+    /// A tool slower than one topic's rate still gets every other topic's messages, and stops at
+    /// its end: a follower that drained each topic whole got stuck on the fast one.
+    #[test]
+    fn a_slow_follower_is_not_starved_by_a_fast_topic() {
+        use std::time::{Duration, Instant};
+        let prefix = format!("taptest{}_", std::process::id());
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let publisher = {
+            let (prefix, stop) = (prefix.clone(), stop.clone());
+            std::thread::spawn(move || {
+                let runtime = Runtime::new(&prefix, "tap-test-publisher").unwrap();
+                let scans = runtime.publisher::<LaserScan>("v0/s0/scan").unwrap();
+                let status = runtime.publisher::<StageStatus>("status/slow").unwrap();
+                ready_tx.send(()).unwrap();
+                let mut next_status = Instant::now();
+                // About 5000 scans/s, against a follower that handles 1000 messages/s; for 10 s at
+                // most, so that a follower stuck on the scans ends too.
+                let give_up = Instant::now() + Duration::from_secs(10);
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) && Instant::now() < give_up {
+                    scans.publish(|_| true).unwrap();
+                    if Instant::now() >= next_status {
+                        status
+                            .publish(|s| {
+                                s.pid = 1;
+                                true
+                            })
+                            .unwrap();
+                        next_status += Duration::from_millis(50);
+                    }
+                    std::thread::sleep(Duration::from_micros(200));
+                }
+            })
+        };
+        ready_rx.recv().unwrap();
+        let runtime = Runtime::new(&prefix, "tap-test-follower").unwrap();
+        let started = Instant::now();
+        let end = started + Duration::from_secs(2);
+        let mut statuses = 0;
+        follow_all(&runtime, &[], Some(end), None, |tap, _, _| {
+            statuses += (tap.kind == MessageKind::StageStatus) as u32;
+            std::thread::sleep(Duration::from_millis(1));
+            Ok(())
+        })
+        .unwrap();
+        let took = started.elapsed();
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        publisher.join().unwrap();
+        drop(runtime);
+        swarm_runtime::cleanup_instance(&prefix).unwrap();
+        // About 40 statuses were sent in the 2 s; one stuck on the scans saw none (margins: this
+        // VM freezes for up to 2 s).
+        assert!(statuses >= 5, "{statuses} statuses reached the follower");
+        assert!(took < Duration::from_secs(6), "the follower ran {took:?} past its 2 s end");
     }
 
     #[test]

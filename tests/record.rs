@@ -361,34 +361,50 @@ fn a_foxglove_client_sees_scans_transforms_detections_and_status_live() {
 
     use foxglove::Decode;
     let mut seen = [false; 5];
-    let deadline = Instant::now() + Duration::from_secs(15);
-    while !seen.iter().all(|&s| s) {
-        assert!(Instant::now() < deadline, "decoded so far: {seen:?}");
-        let Message::Binary(frame) = ws.read().unwrap() else { continue };
-        assert_eq!(frame[0], 0x01, "message data");
-        let sub = u32::from_le_bytes(frame[1..5].try_into().unwrap()) as usize;
-        let log_time = u64::from_le_bytes(frame[5..13].try_into().unwrap());
-        assert!(log_time > 1_600_000_000_000_000_000, "fleet time as log time");
-        let payload = &frame[13..];
-        seen[sub] |= match wanted[sub] {
-            "/v0/s0/scan" => {
-                let s = foxglove::messages::LaserScan::decode(payload).unwrap();
-                assert_eq!(s.frame_id, "v0/s0");
-                s.ranges.len() == 541
-            }
-            "/tf" => {
-                let t = foxglove::messages::FrameTransforms::decode(payload).unwrap();
-                t.transforms.iter().any(|t| t.parent_frame_id == "map" && t.child_frame_id == "v0")
-            }
-            "/ego/detections" => {
-                let u = foxglove::messages::SceneUpdate::decode(payload).unwrap();
-                let e = &u.entities[0];
-                !e.cubes.is_empty() && e.texts.iter().all(|t| t.text.contains(" id ") && t.text.contains(" by ["))
-            }
-            "/ego/candidates" => !foxglove::messages::SceneUpdate::decode(payload).unwrap().entities.is_empty(),
-            _ => serde_json::from_slice::<serde_json::Value>(payload).unwrap()["pid"].as_u64().unwrap() > 0,
-        };
-    }
+    let mut frames = [0u32; 5];
+    // Measured again once only if the machine froze meanwhile (a stage restarted after a freeze
+    // is silent for a moment); the message then says what arrived and how the stages stood.
+    common::retry_if_frozen(2, || {
+        let deadline = Instant::now() + Duration::from_secs(15);
+        while !seen.iter().all(|&s| s) {
+            let stages = || {
+                instance
+                    .status()
+                    .map(|r| r.stages.iter().map(|s| (s.name.clone(), s.state.clone(), s.restarts)).collect::<Vec<_>>())
+            };
+            ensure!(
+                Instant::now() < deadline,
+                "decoded so far: {seen:?}, frames per subscription {frames:?}, stages (name, state, restarts) {:?}",
+                stages()
+            );
+            let Message::Binary(frame) = ws.read().map_err(|e| format!("read: {e}"))? else { continue };
+            assert_eq!(frame[0], 0x01, "message data");
+            let sub = u32::from_le_bytes(frame[1..5].try_into().unwrap()) as usize;
+            let log_time = u64::from_le_bytes(frame[5..13].try_into().unwrap());
+            assert!(log_time > 1_600_000_000_000_000_000, "fleet time as log time");
+            frames[sub] += 1;
+            let payload = &frame[13..];
+            seen[sub] |= match wanted[sub] {
+                "/v0/s0/scan" => {
+                    let s = foxglove::messages::LaserScan::decode(payload).unwrap();
+                    assert_eq!(s.frame_id, "v0/s0");
+                    s.ranges.len() == 541
+                }
+                "/tf" => {
+                    let t = foxglove::messages::FrameTransforms::decode(payload).unwrap();
+                    t.transforms.iter().any(|t| t.parent_frame_id == "map" && t.child_frame_id == "v0")
+                }
+                "/ego/detections" => {
+                    let u = foxglove::messages::SceneUpdate::decode(payload).unwrap();
+                    let e = &u.entities[0];
+                    !e.cubes.is_empty() && e.texts.iter().all(|t| t.text.contains(" id ") && t.text.contains(" by ["))
+                }
+                "/ego/candidates" => !foxglove::messages::SceneUpdate::decode(payload).unwrap().entities.is_empty(),
+                _ => serde_json::from_slice::<serde_json::Value>(payload).unwrap()["pid"].as_u64().unwrap() > 0,
+            };
+        }
+        Ok(())
+    });
     let _ = ws.close(None);
     unsafe {
         libc::kill(view.id() as i32, libc::SIGTERM);

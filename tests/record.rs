@@ -367,15 +367,10 @@ fn a_foxglove_client_sees_scans_transforms_detections_and_status_live() {
     common::retry_if_frozen(2, || {
         let deadline = Instant::now() + Duration::from_secs(15);
         while !seen.iter().all(|&s| s) {
-            let stages = || {
-                instance
-                    .status()
-                    .map(|r| r.stages.iter().map(|s| (s.name.clone(), s.state.clone(), s.restarts)).collect::<Vec<_>>())
-            };
             ensure!(
                 Instant::now() < deadline,
                 "decoded so far: {seen:?}, frames per subscription {frames:?}, stages (name, state, restarts) {:?}",
-                stages()
+                instance.status().map(|r| r.stages.into_iter().map(|s| (s.name, s.state, s.restarts)).collect::<Vec<_>>())
             );
             let Message::Binary(frame) = ws.read().map_err(|e| format!("read: {e}"))? else { continue };
             assert_eq!(frame[0], 0x01, "message data");

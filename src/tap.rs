@@ -215,26 +215,35 @@ pub fn follow_all(
         }
         // Remember the rings before draining: a message sent after the drain rings again.
         let seen: Vec<u32> = taps.iter().map(|t| t.doorbell().rings()).collect();
-        // One message per topic per round, until a round finds none: a topic that arrives faster
-        // than a slow tool handles it cannot starve the others (draining a topic whole could).
-        loop {
-            let mut any = false;
-            for t in taps.iter_mut() {
-                if let Some(tapped) = t.next_cdr(&mut buffer).map_err(|e| format!("{}: {e}", t.topic))? {
-                    on(t, &buffer, tapped)?;
-                    any = true;
-                }
-            }
-            // A tool behind for good still stops on time.
-            let over = end.is_some_and(|e| Instant::now() >= e) || signals.is_some_and(|s| s.pending());
-            if !any || over {
-                break;
-            }
-        }
+        let over = || end.is_some_and(|e| Instant::now() >= e) || signals.is_some_and(|s| s.pending());
+        drain_in_turn(&mut taps, &mut buffer, over, |_, t, cdr, tapped| on(t, cdr, tapped))?;
         // Woken by a message, the next topic scan or the end; at least every 200 ms for signals.
         let deadline =
             [Some(next_scan), end, Some(Instant::now() + Duration::from_millis(200))].into_iter().flatten().min().unwrap();
         wait(&taps, &seen, deadline)?;
+    }
+}
+
+/// Hands `on` every waiting message of `taps` (with the tap's index), one of each topic per round until a round finds
+/// none or `stop` says so: a topic that arrives faster than a slow tool handles it cannot starve
+/// the others (draining a topic whole could), and a tool behind for good still stops on time.
+pub fn drain_in_turn(
+    taps: &mut [Tap],
+    buffer: &mut Vec<u8>,
+    stop: impl Fn() -> bool,
+    mut on: impl FnMut(usize, &Tap, &[u8], Tapped) -> Result<(), String>,
+) -> Result<(), String> {
+    loop {
+        let mut any = false;
+        for (i, t) in taps.iter_mut().enumerate() {
+            if let Some(tapped) = t.next_cdr(buffer).map_err(|e| format!("{}: {e}", t.topic))? {
+                on(i, t, buffer, tapped)?;
+                any = true;
+            }
+        }
+        if !any || stop() {
+            return Ok(());
+        }
     }
 }
 

@@ -51,11 +51,15 @@ fn count_messages(taps: &mut [Tap], window: Duration) -> Result<Vec<u64>, String
     let mut scratch = Vec::new();
     loop {
         let seen: Vec<u32> = taps.iter().map(|t| t.doorbell().rings()).collect();
-        for (t, n) in taps.iter_mut().zip(counts.iter_mut()) {
-            while t.next_cdr(&mut scratch)?.is_some() {
-                *n += 1;
-            }
-        }
+        tap::drain_in_turn(
+            taps,
+            &mut scratch,
+            || Instant::now() >= end,
+            |i, _, _, _| {
+                counts[i] += 1;
+                Ok(())
+            },
+        )?;
         if Instant::now() >= end {
             return Ok(counts);
         }

@@ -224,9 +224,10 @@ pub fn follow_all(
     }
 }
 
-/// Hands `on` every waiting message of `taps` (with the tap's index), one of each topic per round until a round finds
-/// none or `stop` says so: a topic that arrives faster than a slow tool handles it cannot starve
-/// the others (draining a topic whole could), and a tool behind for good still stops on time.
+/// Hands `on` every waiting message of `taps` (with the tap's index), one of each topic per
+/// round until a round finds none or `stop` says so: a topic that arrives faster than a slow tool
+/// handles it cannot starve the others (draining a topic whole could), and a tool behind for good
+/// still stops on time.
 pub fn drain_in_turn(
     taps: &mut [Tap],
     buffer: &mut Vec<u8>,

@@ -41,6 +41,14 @@ pub struct VerifyConfig {
     /// continues none). A face alone is all a far box shows too; a vehicle seen that way is
     /// reported a few frames later, as it comes closer or its body shows.
     pub new_track_support: f64,
+    /// A candidate that is not an L-shape and continues no track is not reported when beams
+    /// of a supporting scan went clean through its body by a side other than the one seen best
+    /// (`CandidateScore::empty_side`, as `empty_side_beams` counts them): at least one, and at
+    /// least this share of its support. A far box's face with one beam in seven through where a
+    /// vehicle's body would be starts no track; a vehicle seen from close by, on sixty beams,
+    /// may clip its outline's corner with a few. A vehicle is reported once a frame shows its
+    /// body free of such beams. 0 switches it off.
+    pub new_track_empty_share: f64,
     /// Weight of a contradicting beam against a supporting one when ranking overlapping
     /// candidates: net evidence = (support − weight · against) · grid term.
     pub against_weight: f64,
@@ -188,6 +196,7 @@ impl Default for VerifyConfig {
             threshold: 0.7,
             min_support: 5.0,
             new_track_support: 7.0,
+            new_track_empty_share: 0.1,
             against_weight: 3.0,
             shape_weight: [0.95, 1.0, 0.85, 0.85],
             suppression_radius: 0.45,
@@ -257,6 +266,7 @@ impl VerifyConfig {
             ("interior_inset", self.interior_inset),
             ("min_support", self.min_support),
             ("new_track_support", self.new_track_support),
+            ("new_track_empty_share", self.new_track_empty_share),
             ("against_weight", self.against_weight),
             ("track_weight", self.track_weight),
             ("track_radius", self.track_radius),

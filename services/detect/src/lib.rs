@@ -269,7 +269,11 @@ impl Verifier {
             if sc.net <= 0.0 {
                 sc.continues_track = seen_before(&self.config, &self.previous, ego_pose, &c);
             }
-            if !sc.continues_track && c.shape != CandidateShape::LShape as u8 && sc.support < cfg.new_track_support {
+            // A face starts a track only on enough beams and with no body seen through.
+            let new_face = !sc.continues_track && c.shape != CandidateShape::LShape as u8;
+            let share = cfg.new_track_empty_share;
+            let body_seen_through = share > 0.0 && sc.empty_side >= 1 && sc.empty_side as f64 >= share * sc.support;
+            if new_face && (sc.support < cfg.new_track_support || body_seen_through) {
                 stats.weak_new_tracks += 1;
                 continue;
             }

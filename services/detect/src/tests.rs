@@ -694,7 +694,8 @@ fn a_side_the_sensor_faces_seen_empty_is_no_vehicle() {
     };
     let (found, refused, beams) = run(VerifyConfig::default(), Owner::Static, 0.04, board);
     assert_eq!((found, refused), (0, 1), "the board: {beams} beams through the side");
-    let without = VerifyConfig { empty_side_beams: 0, ..VerifyConfig::default() };
+    // (Without the rule for new tracks, which refuses a face with even one beam through.)
+    let without = VerifyConfig { empty_side_beams: 0, new_track_empty_share: 0.0, ..VerifyConfig::default() };
     assert_eq!(run(without, Owner::Static, 0.04, board).0, 1, "taken for a vehicle without the rule");
     let (found, refused, beams) = run(VerifyConfig::default(), Owner::Vehicle(1), 0.8, pose);
     assert_eq!((found, refused, beams), (1, 0, 0), "the vehicle");
@@ -832,4 +833,45 @@ fn the_outline_whose_size_fits_the_face_ranks_first() {
     let loaded = |out: DetectionSet| out.detections.iter().map(|d| d.loaded).collect::<Vec<_>>();
     assert_eq!(loaded(one_face_two_outlines(-0.05, -1.5)), [0]);
     assert_eq!(loaded(one_face_two_outlines(-3.0, 0.0)), [1]);
+}
+
+/// A board 0.6 m wide and 4 cm thick, 8 m off and seen 10° off its face: its face fits a loaded
+/// vehicle's front on about 8 beams, and one beam past its far end goes through where that
+/// vehicle's body would be — fewer than `empty_side_beams`, but one in eight of its support
+/// (`new_track_empty_share`): it starts no track. The vehicle standing there is verified, and
+/// once its track runs, the same face continues it.
+#[test]
+fn a_far_face_with_a_beam_through_its_body_starts_no_track() {
+    let (bearing, off, range): (f64, f64, f64) = (0.5, 10f64.to_radians(), 8.0);
+    let heading = bearing + off;
+    let (dx, dy) = (heading.cos(), heading.sin());
+    let pose = Pose2::new(range * bearing.cos() + 0.4 * dx, range * bearing.sin() + 0.4 * dy, heading);
+    let board = Pose2::new(pose.x - 0.38 * dx, pose.y - 0.38 * dy, heading);
+    let mut c = candidate(pose.x, pose.y, pose.theta, true);
+    c.shape = CandidateShape::SingleSide as u8;
+    let mut set = CandidateSet::default();
+    set.candidates.push(c).unwrap();
+    let view = |object: Owner, length: f64, centre: &Pose2| {
+        let mut walls = Vec::new();
+        push_box(&mut walls, centre, length, 0.6, object);
+        s300(Pose2::default(), &walls)
+    };
+    let (board_scan, vehicle_scan) = (view(Owner::Static, 0.04, &board), view(Owner::Vehicle(1), 0.8, &pose));
+    let frame = |v: &mut Verifier, points: &PointScan| {
+        let mut out = DetectionSet::default();
+        let stats = v.verify(&Pose2::default(), &[ScanInput { points, candidates: &set }], &mut out);
+        v.remember(&Pose2::default(), &out);
+        (out.detections.len(), stats.weak_new_tracks, v.scores()[0])
+    };
+    let mut v = Verifier::new(VerifyConfig::default());
+    let (found, weak, score) = frame(&mut v, &board_scan);
+    assert!(score.support >= VerifyConfig::default().new_track_support, "enough beams: {score:?}");
+    assert!((1..VerifyConfig::default().empty_side_beams).contains(&score.empty_side), "{score:?}");
+    assert_eq!((found, weak), (0, 1), "the board starts no track");
+    let without = VerifyConfig { new_track_empty_share: 0.0, ..VerifyConfig::default() };
+    assert_eq!(frame(&mut Verifier::new(without), &board_scan).0, 1, "a vehicle without the rule");
+    let mut v = Verifier::new(VerifyConfig::default());
+    let (found, _, score) = frame(&mut v, &vehicle_scan);
+    assert_eq!((found, score.empty_side), (1, 0), "the vehicle");
+    assert_eq!(frame(&mut v, &board_scan).0, 1, "the same face continues the vehicle's track");
 }

@@ -32,8 +32,10 @@ fn check(scan: &LaserScan, name: &str) -> (PointScan, LineScan) {
     let pts = points.points.as_slice();
     for seg in lines.segments.iter() {
         for k in seg.first_point as usize + 1..=seg.last_point as usize {
-            // No segment bridges a no-return gap or a breakpoint.
-            assert_eq!(pts[k].beam, pts[k - 1].beam + 1, "{name}: segment {seg:?} bridges skipped beams at {k}");
+            // No segment bridges a no-return gap longer than `bridge_missing_beams`, or a breakpoint.
+            let skipped = pts[k].beam - pts[k - 1].beam - 1;
+            let most = extractor.config().bridge_missing_beams;
+            assert!(skipped <= most, "{name}: segment {seg:?} bridges {skipped} skipped beams at {k}");
             assert!(
                 !extractor.is_breakpoint(&pts[k - 1], &pts[k], points.angle_increment as f64),
                 "{name}: segment bridges a breakpoint"

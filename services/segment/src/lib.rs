@@ -2,7 +2,8 @@
 //!
 //! 1. **Segments** — adaptive breakpoint detector (Borges & Aldon 2004): consecutive points
 //!    `p_{n−1}, p_n` are split when `‖p_n − p_{n−1}‖ > r_{n−1}·sin Δφ / sin(λ − Δφ) + 3σ_r`, and
-//!    always where beams were skipped (a no-return gap is never bridged).
+//!    always where more than `bridge_missing_beams` (1) beams were skipped; across one skipped
+//!    beam (a dropout) the threshold is that of a single beam step.
 //! 2. **Lines** — Iterative End Point Fit per segment: while some point lies farther than
 //!    `split_distance` from the total-least-squares fit of the range, split at the point farthest
 //!    from the chord (the IEPF corner); an end point off the fit is dropped from the line. So every
@@ -39,6 +40,12 @@ pub struct SegmentConfig {
     pub min_line_length: f64,
     /// Neighbouring lines closer in direction than this are merge candidates (rad).
     pub merge_angle: f64,
+    /// A segment goes on across up to this many beams without a valid return when the points on
+    /// either side lie as close as neighbouring beams' points may (the one-step breakpoint
+    /// distance): a dropout on a surface, not an opening, which would leave them farther apart.
+    /// Split there, a vehicle's side came out short by the piece beyond the dropout, and its
+    /// corner on no line (a 0.7 m side seen from 1.5 m measured as a 0.6 m end). 0: never.
+    pub bridge_missing_beams: u16,
 }
 
 impl Default for SegmentConfig {
@@ -53,6 +60,7 @@ impl Default for SegmentConfig {
             min_line_points: 4,
             min_line_length: 0.08,
             merge_angle: 5f64.to_radians(),
+            bridge_missing_beams: 1,
         }
     }
 }
@@ -101,9 +109,11 @@ impl LineExtractor {
 
     /// True when points `a` (earlier) and `b` belong to different segments.
     pub fn is_breakpoint(&self, a: &ScanPoint, b: &ScanPoint, increment: f64) -> bool {
-        if b.beam != a.beam.wrapping_add(1) {
-            return true; // skipped beams: never bridge a gap without returns
+        let skipped = b.beam.wrapping_sub(a.beam).wrapping_sub(1);
+        if skipped > self.config.bridge_missing_beams {
+            return true; // a gap without returns: never bridged beyond `bridge_missing_beams`
         }
+        // Across skipped beams, as close as neighbours: the threshold of one beam step.
         let d = distance(a.position, b.position) as f64;
         d > self.breakpoint_distance(a.range as f64, increment)
     }

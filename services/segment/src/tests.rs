@@ -109,6 +109,39 @@ fn no_return_gap_splits_a_segment() {
     }
 }
 
+/// One beam without a return on a wall (a dark spot) leaves the wall one segment; the same
+/// missing beam at the edge of a box in front of the wall does not join box and wall, whose
+/// points lie far apart. Without the bridge, the dropout splits the wall.
+#[test]
+fn a_single_dropout_splits_no_surface_but_joins_no_objects() {
+    let without = |scan: &PointScan, beam: u16| {
+        let mut scan = *scan;
+        let kept: Vec<ScanPoint> = scan.points.iter().copied().filter(|p| p.beam != beam).collect();
+        scan.points.copy_from_slice(&kept).unwrap();
+        scan
+    };
+    let spans = |config: SegmentConfig, scan: &PointScan, a: u16, b: u16| {
+        let mut ex = LineExtractor::new(config);
+        let mut out = LineScan::default();
+        ex.extract(scan, &mut out);
+        check_properties(&ex, scan, &out);
+        out.segments.iter().any(|seg| {
+            let (first, last) = (scan.points[seg.first_point as usize].beam, scan.points[seg.last_point as usize].beam);
+            first <= a && last >= b
+        })
+    };
+    // Beam 300 looks at the wall x = 6 m, 15° left.
+    let wall = without(&cast(&[ROOM], |_| 0.0), 300);
+    assert!(spans(SegmentConfig::default(), &wall, 299, 301), "the wall goes on across the dropout");
+    let never = SegmentConfig { bridge_missing_beams: 0, ..SegmentConfig::default() };
+    assert!(!spans(never, &wall, 299, 301), "split without the bridge");
+    // The beam just past the box's far edge would have reached the wall behind it.
+    let room_and_box = cast(&[ROOM, BOX], |_| 0.0);
+    let last_on_box = room_and_box.points.iter().filter(|p| p.range < 3.0).map(|p| p.beam).max().unwrap();
+    let edge = without(&room_and_box, last_on_box + 1);
+    assert!(!spans(SegmentConfig::default(), &edge, last_on_box, last_on_box + 2), "box and wall stay apart");
+}
+
 #[test]
 fn empty_and_tiny_scans() {
     let mut ex = LineExtractor::new(SegmentConfig::default());

@@ -49,9 +49,9 @@ fn eval_prints_the_figures_and_writes_every_documented_json_key() {
     assert!(report["position_error_median_m"].as_f64().unwrap() < 0.02, "{report}");
 }
 
-/// `swarm eval --all`: a row per built-in scenario, full runs. LivingLab's figures are issue
-/// 10's (kept from before the held-out scenarios); the held-out ones are floors a little below
-/// today's, so that no change makes them worse unnoticed (their targets are in the README).
+/// `swarm eval --all`: a row per built-in scenario, full runs. The figures are floors a little
+/// below today's (the simulation is deterministic), so that no change makes them worse
+/// unnoticed; issue 10's targets are in the README.
 #[test]
 fn eval_all_runs_every_built_in_scenario_and_reports_a_row_each() {
     let (text, report) = eval_json("all", &["--all"]);
@@ -69,13 +69,23 @@ fn eval_all_runs_every_built_in_scenario_and_reports_a_row_each() {
         assert!(row.is_some(), "no row for {name} ({role}):\n{text}");
         assert!(figure(name, "scans") >= 1500.0);
     }
-    assert!(figure("livinglab", "precision") >= 0.99, "{text}");
-    assert!(figure("livinglab", "recall") >= 0.9726, "{text}");
-    assert!(figure("livinglab", "occluded_recall_fused") >= 0.97, "{text}");
-    for name in ["livinglab-deployed", "pallet-yard", "dock-lanes", "crossdock", "narrow-aisles", "busy-floor"] {
-        assert!(figure(name, "precision") >= 0.80, "{name}: {text}");
-        assert!(figure(name, "recall") >= 0.88, "{name}: {text}");
-        assert!(figure(name, "occluded_recall_fused") >= 0.85, "{name}: {text}");
+    assert!(figure("livinglab", "precision") >= 0.995, "{text}");
+    assert!(figure("livinglab", "recall") >= 0.985, "{text}");
+    assert!(figure("livinglab", "occluded_recall_fused") >= 0.99, "{text}");
+    // (precision, recall, occluded recall) floors; today 0.998 / 0.986 / 0.988, 0.999 / 0.977 /
+    // 0.983, 0.999 / 0.966 / 0.963; held out 0.948 / 0.963 / 0.939, 0.996 / 0.980 / 0.983,
+    // 0.998 / 0.994 / 0.992.
+    for (name, floor) in [
+        ("livinglab-deployed", [0.99, 0.97, 0.97]),
+        ("pallet-yard", [0.99, 0.96, 0.96]),
+        ("dock-lanes", [0.99, 0.95, 0.95]),
+        ("crossdock", [0.93, 0.95, 0.92]),
+        ("narrow-aisles", [0.99, 0.97, 0.97]),
+        ("busy-floor", [0.99, 0.98, 0.98]),
+    ] {
+        assert!(figure(name, "precision") >= floor[0], "{name}: {text}");
+        assert!(figure(name, "recall") >= floor[1], "{name}: {text}");
+        assert!(figure(name, "occluded_recall_fused") >= floor[2], "{name}: {text}");
         assert!(figure(name, "position_error_median_m") <= 0.02, "{name}: {text}");
     }
 }
@@ -123,8 +133,8 @@ fn eval_runs_generated_halls_and_prints_them_as_scenario_files() {
     }
 }
 
-/// The generated development halls, full runs: floors a little below today's means (0.862 /
-/// 0.966 / 0.988) and pooled figures, so that no change makes them worse unnoticed.
+/// The generated development halls, full runs: floors a little below today's means (0.869 /
+/// 0.973 / 0.990) and pooled figures, so that no change makes them worse unnoticed.
 #[test]
 fn generated_development_halls_keep_their_floors() {
     let out = swarm().args(["eval", "--generated", "development"]).output().unwrap();
@@ -142,10 +152,10 @@ fn generated_development_halls_keep_their_floors() {
     };
     let (mean, pooled) = (row("mean"), row("pooled"));
     assert_eq!(text.lines().filter(|l| l.starts_with("generated-")).count(), 8, "{text}");
-    assert!(mean[0] >= 0.85 && mean[1] >= 0.95 && mean[2] >= 0.97, "{text}");
-    // Pooled precision (0.957 today): the boxes seen face-on from far (README, "Objects seen
+    assert!(mean[0] >= 0.86 && mean[1] >= 0.965 && mean[2] >= 0.98, "{text}");
+    // Pooled precision (0.965 today): the boxes seen face-on from far (README, "Objects seen
     // whole from farther off", "A face alone starts a track only on more evidence").
-    assert!(pooled[0] >= 0.95 && pooled[1] >= 0.95, "{text}");
+    assert!(pooled[0] >= 0.96 && pooled[1] >= 0.96 && pooled[2] >= 0.97, "{text}");
 }
 
 #[test]

@@ -78,7 +78,10 @@ pub struct VerifyConfig {
     /// Track prior: a moving track's detections vote for an outline across its motion (+1) or
     /// along it (−1), clamped to ± this; above half of it the track drives sideways (an
     /// omnidirectional vehicle shows it frame after frame, one wrong frame does not turn a
-    /// track). 1–127.
+    /// track). A track that starts to move after standing `track_origin_frames` or more begins
+    /// one vote past half for the outline it stood with: a body does not turn as it starts,
+    /// and a sideways driver seen standing at a corner then shows one face that the other size
+    /// along its motion explains as well (`generated-14`). 1–127.
     pub track_across_votes: u32,
     /// Track prior: a track whose vehicle was not verified in a frame is kept this many frames
     /// more (it coasts where it was): one frame without a candidate (a scan in which the few

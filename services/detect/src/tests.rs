@@ -227,6 +227,30 @@ fn a_vehicle_seen_driving_sideways_frame_after_frame_keeps_its_orientation() {
     assert!(!seen_before(&v.config, &v.previous, &ego, &candidate(3.0, y, std::f64::consts::FRAC_PI_2, false)));
 }
 
+#[test]
+fn a_vehicle_that_starts_to_move_keeps_the_orientation_it_stood_with() {
+    let ego = Pose2::new(0.0, 0.0, 0.0);
+    let remember = |v: &mut Verifier, y: f64| {
+        let mut set = DetectionSet::default();
+        set.detections.push(Detection { pose: Pose2::new(3.0, y, 0.0), ..Default::default() }).unwrap();
+        v.remember(&ego, &set);
+    };
+    // Ten frames standing, its outline along x; then three frames driving along y at 4 cm per
+    // frame: sideways for the body it stood with.
+    let mut v = Verifier::new(VerifyConfig::default());
+    (0..10).for_each(|_| remember(&mut v, 0.0));
+    (1..=3).for_each(|k| remember(&mut v, 0.04 * k as f64));
+    let along_motion = |loaded| candidate(3.0, 0.16, std::f64::consts::FRAC_PI_2, loaded);
+    assert!(seen_before(&v.config, &v.previous, &ego, &candidate(3.0, 0.16, 0.0, false)), "its own outline");
+    assert!(!seen_before(&v.config, &v.previous, &ego, &along_motion(true)), "the other size along the motion");
+    assert!(!seen_before(&v.config, &v.previous, &ego, &along_motion(false)), "its size turned along the motion");
+    // First seen already moving, nothing tells: along the motion continues it (most vehicles
+    // drive forwards), until frames of it seen across its motion vote it sideways.
+    let mut v = Verifier::new(VerifyConfig::default());
+    (0..=3).for_each(|k| remember(&mut v, 0.04 * k as f64));
+    assert!(seen_before(&v.config, &v.previous, &ego, &candidate(3.0, 0.16, std::f64::consts::FRAC_PI_2, true)));
+}
+
 /// The grid evidence counted from traced blocks (rows in bulk) equals the cells evaluated one by
 /// one, for outlines at every heading and size, one of them around a sensor.
 #[test]

@@ -20,7 +20,8 @@ pub(crate) struct Track {
     age: u32,
     /// Votes of the moving track's detections for an outline across its motion (+1) or along
     /// it (−1), clamped to ±`track_across_votes`: an omnidirectional vehicle driving sideways
-    /// shows it frame after frame, one wrong frame does not turn a track.
+    /// shows it frame after frame, one wrong frame does not turn a track. A track that starts
+    /// to move after standing starts from the outline it stood with (see `remember`).
     across: i32,
     /// Frames since the vehicle was last verified (0: in the frame just remembered).
     missed: u32,
@@ -30,6 +31,8 @@ pub(crate) struct Track {
     /// Started by a candidate refused for ends unseen (`moving_ends_unseen`): it continues
     /// candidates only once it is confirmed by its motion.
     ends_pending: bool,
+    /// It was moving in this frame (`track_moving_after` from its origin).
+    moving: bool,
 }
 
 impl Track {
@@ -140,7 +143,18 @@ impl Verifier {
             let theta = d.pose.theta + ego_pose.theta;
             let mut across = before.map_or(0, |o| o.across);
             let (mx, my) = (x - ox, y - oy);
-            if mx.hypot(my) > self.config.track_moving_after {
+            let moving = mx.hypot(my) > self.config.track_moving_after;
+            if let Some(o) = before.filter(|o| moving && o.age >= frames && !o.moving) {
+                // It starts to move after standing for `track_origin_frames` or more: a body
+                // does not turn as it starts, so the outline it stood with tells whether it
+                // drives forwards or sideways — decided by one vote more than half, so that a
+                // few frames of the other orientation still turn it (an outline that was wrong
+                // while it stood).
+                let off = heading_gap_mod_pi(o.theta, my.atan2(mx));
+                let decided = votes / 2 + 1;
+                across = if off > std::f64::consts::FRAC_PI_4 { decided } else { -decided };
+            }
+            if moving {
                 let off = heading_gap_mod_pi(theta, my.atan2(mx));
                 across = if off > std::f64::consts::FRAC_PI_4 { across + 1 } else { across - 1 }.clamp(-votes, votes);
             }
@@ -148,7 +162,8 @@ impl Verifier {
             let motion = if ends_pending { self.config.pending_motion } else { self.config.confirm_motion };
             let confirmed = d.confirmed || before.is_some_and(|o| o.confirmed) || mx.hypot(my) > motion;
             if self.previous.len() < self.previous.capacity() {
-                let track = Track { x, y, theta, loaded: d.loaded, ox, oy, age, across, missed: 0, confirmed, ends_pending };
+                let track =
+                    Track { x, y, theta, loaded: d.loaded, ox, oy, age, across, missed: 0, confirmed, ends_pending, moving };
                 self.previous.push(track);
             }
         }

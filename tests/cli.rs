@@ -72,9 +72,9 @@ fn eval_all_runs_every_built_in_scenario_and_reports_a_row_each() {
     assert!(figure("livinglab", "precision") >= 0.995, "{text}");
     assert!(figure("livinglab", "recall") >= 0.985, "{text}");
     assert!(figure("livinglab", "occluded_recall_fused") >= 0.99, "{text}");
-    // (precision, recall, occluded recall) floors; today 0.998 / 0.986 / 0.988, 0.999 / 0.977 /
-    // 0.983, 0.999 / 0.966 / 0.963; held out 0.948 / 0.963 / 0.939, 0.996 / 0.980 / 0.983,
-    // 0.998 / 0.994 / 0.992.
+    // (precision, recall, occluded recall) floors; today 0.9995 / 0.988 / 0.988, 0.999 / 0.977 /
+    // 0.983, 0.9997 / 0.966 / 0.963; held out 0.945 / 0.959 / 0.932, 0.996 / 0.980 / 0.983,
+    // 0.9998 / 0.995 / 0.993.
     for (name, floor) in [
         ("livinglab-deployed", [0.99, 0.97, 0.97]),
         ("pallet-yard", [0.99, 0.96, 0.96]),

@@ -49,6 +49,11 @@ pub struct VerifyConfig {
     /// may clip its outline's corner with a few. A vehicle is reported once a frame shows its
     /// body free of such beams. 0 switches it off.
     pub new_track_empty_share: f64,
+    /// A candidate that is not an L-shape and continues no track is not reported where a
+    /// vehicle of the previous frame stands (centre within `suppression_radius`): that vehicle
+    /// seen with another outline. Its track coasts (`track_coast_frames`) and goes on when its
+    /// own outline is back; an L-shape, which shows the body, may still start a track there.
+    pub new_track_conflict: bool,
     /// Weight of a contradicting beam against a supporting one when ranking overlapping
     /// candidates: net evidence = (support − weight · against) · grid term.
     pub against_weight: f64,
@@ -200,6 +205,7 @@ impl Default for VerifyConfig {
             min_support: 5.0,
             new_track_support: 7.0,
             new_track_empty_share: 0.1,
+            new_track_conflict: true,
             against_weight: 3.0,
             shape_weight: [0.95, 1.0, 0.85, 0.85],
             suppression_radius: 0.45,

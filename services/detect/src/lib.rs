@@ -35,7 +35,7 @@ pub use score::{CandidateScore, GridEvidence};
 pub use static_map::MapSegment;
 
 use geometry::{same_rectangle, to_map, wrap, Rect};
-use track::{continued, seen_before, Sighting, Track};
+use track::{continued, seen_before, turned_track_nearby, Sighting, Track};
 
 use swarm_schemas::{
     CandidateSet, CandidateShape, Detection, DetectionSet, PointScan, Pose2, VehicleCandidate, MAX_BEAMS, MAX_CONTRIBUTORS,
@@ -78,6 +78,9 @@ pub struct VerifyStats {
     pub withheld: usize,
     /// Faces that would start a track on less support than `new_track_support`.
     pub weak_new_tracks: usize,
+    /// Faces that would start a track where a vehicle of the previous frame stands with
+    /// another outline (`new_track_conflict`).
+    pub conflicting_outlines: usize,
 }
 
 /// The verifier: grid and scratch buffers, allocated once.
@@ -275,6 +278,10 @@ impl Verifier {
             let body_seen_through = share > 0.0 && sc.empty_side >= 1 && sc.empty_side as f64 >= share * sc.support;
             if new_face && (sc.support < cfg.new_track_support || body_seen_through) {
                 stats.weak_new_tracks += 1;
+                continue;
+            }
+            if new_face && cfg.new_track_conflict && turned_track_nearby(&cfg, &self.previous, ego_pose, &c) {
+                stats.conflicting_outlines += 1;
                 continue;
             }
             // A side cut by an occluder looks the same at a rack's corner as at a vehicle's: one

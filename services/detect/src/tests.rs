@@ -790,6 +790,30 @@ fn a_weakly_seen_face_starts_no_track_but_continues_one() {
     assert_eq!(frame(&mut v, CandidateShape::SingleSide), (1, 0), "the face continues it");
 }
 
+/// `new_track_conflict`: a face that continues no track is not reported where a vehicle of the
+/// previous frame stands turned against it (the other outline of that vehicle); the same heading
+/// with the other size (a vehicle loaded or unloaded there) and an L-shape still are.
+#[test]
+fn a_face_turned_against_a_vehicle_of_the_previous_frame_starts_no_track() {
+    let scan = s300(Pose2::default(), &scene());
+    let frame = |config: VerifyConfig, track_heading: f64, shape: CandidateShape| {
+        let mut v = Verifier::new(config);
+        let mut previous = DetectionSet::default();
+        let d = Detection { pose: Pose2::new(3.0, 1.0, track_heading), loaded: 1, ..Default::default() };
+        previous.detections.push(d).unwrap();
+        v.remember(&Pose2::default(), &previous);
+        let (found, stats) = scene_vehicle_frame(&mut v, &scan, shape);
+        (found, stats.conflicting_outlines)
+    };
+    let turned = 0.3 + std::f64::consts::FRAC_PI_2;
+    let on = VerifyConfig::default();
+    let off = VerifyConfig { new_track_conflict: false, ..on };
+    assert_eq!(frame(on, turned, CandidateShape::SingleSide), (0, 1), "the vehicle's other outline");
+    assert_eq!(frame(off, turned, CandidateShape::SingleSide), (1, 0), "without the rule");
+    assert_eq!(frame(on, 0.3, CandidateShape::SingleSide), (1, 0), "the other size, the same heading");
+    assert_eq!(frame(on, turned, CandidateShape::LShape), (1, 0), "an L-shape shows the body");
+}
+
 /// `moving_ends_unseen`: a single side with an object past one end (its far end unseen) is no
 /// vehicle to one view, and stays none while it stands; once its track has moved
 /// `pending_motion` along its heading it is one (a piece of wall keeps its free end in place).

@@ -104,6 +104,20 @@ pub(crate) fn continued<'a>(
     previous.iter().filter(|t| t.confirmed).find(matches).or_else(|| previous.iter().find(matches))
 }
 
+/// Whether a vehicle of the previous frame (not one pending for its ends) stands within
+/// `suppression_radius` of candidate `c` (ego frame at `ego_pose`) turned by more than 45° (mod
+/// π) against it: a face that continues no track there gives that vehicle another outline (its
+/// 0.7 m side explained as the other size's 0.6 m end, turned 90°) in a frame whose beams no
+/// longer bear its own. (The same heading with the other size is a vehicle loaded or unloaded.)
+pub(crate) fn turned_track_nearby(cfg: &VerifyConfig, previous: &[Track], ego_pose: &Pose2, c: &VehicleCandidate) -> bool {
+    let (x, y) = to_map(ego_pose, c.pose.x, c.pose.y);
+    let theta = c.pose.theta + ego_pose.theta;
+    previous.iter().any(|t| {
+        let turned = heading_gap_mod_pi(theta, t.theta) > std::f64::consts::FRAC_PI_4;
+        !t.ends_pending && turned && (t.x - x).hypot(t.y - y) < cfg.suppression_radius
+    })
+}
+
 impl Verifier {
     /// Keeps the vehicles of `out` (verified at `ego_pose`) for the next frame's ranking, and
     /// those the last verification withheld until their body is seen. A set `verify` did not

@@ -50,9 +50,11 @@ pub struct VerifyConfig {
     /// body free of such beams. 0 switches it off.
     pub new_track_empty_share: f64,
     /// A candidate that is not an L-shape and continues no track is not reported where a
-    /// vehicle of the previous frame stands (centre within `suppression_radius`): that vehicle
-    /// seen with another outline. Its track coasts (`track_coast_frames`) and goes on when its
-    /// own outline is back; an L-shape, which shows the body, may still start a track there.
+    /// vehicle of the previous frame stands (centre within `suppression_radius`) turned by more
+    /// than 45° (mod π) against it: that vehicle seen with another outline (its 0.7 m side taken
+    /// for the other size's 0.6 m end). Its track coasts (`track_coast_frames`) and goes on when
+    /// its own outline is back. The other size at the same heading (a vehicle loaded or unloaded
+    /// there) and an L-shape, which shows the body, may still start a track there.
     pub new_track_conflict: bool,
     /// Weight of a contradicting beam against a supporting one when ranking overlapping
     /// candidates: net evidence = (support − weight · against) · grid term.

@@ -227,6 +227,8 @@ fn a_vehicle_seen_driving_sideways_frame_after_frame_keeps_its_orientation() {
     assert!(!seen_before(&v.config, &v.previous, &ego, &candidate(3.0, y, std::f64::consts::FRAC_PI_2, false)));
 }
 
+/// A track that starts to move after standing begins its sideways votes from the outline it stood
+/// with; one first seen moving starts undecided (forwards, as most vehicles drive).
 #[test]
 fn a_vehicle_that_starts_to_move_keeps_the_orientation_it_stood_with() {
     let ego = Pose2::new(0.0, 0.0, 0.0);

@@ -118,6 +118,12 @@ pub(crate) fn turned_track_nearby(cfg: &VerifyConfig, previous: &[Track], ego_po
     })
 }
 
+/// Whether an outline at heading `theta` lies across the motion `(mx, my)` (more than 45° off
+/// it, mod π): a vehicle driving sideways.
+fn across_motion(theta: f64, mx: f64, my: f64) -> bool {
+    heading_gap_mod_pi(theta, my.atan2(mx)) > std::f64::consts::FRAC_PI_4
+}
+
 impl Verifier {
     /// Keeps the vehicles of `out` (verified at `ego_pose`) for the next frame's ranking, and
     /// those the last verification withheld until their body is seen. A set `verify` did not
@@ -164,13 +170,11 @@ impl Verifier {
                 // drives forwards or sideways — decided by one vote more than half, so that a
                 // few frames of the other orientation still turn it (an outline that was wrong
                 // while it stood).
-                let off = heading_gap_mod_pi(o.theta, my.atan2(mx));
                 let decided = votes / 2 + 1;
-                across = if off > std::f64::consts::FRAC_PI_4 { decided } else { -decided };
+                across = if across_motion(o.theta, mx, my) { decided } else { -decided };
             }
             if moving {
-                let off = heading_gap_mod_pi(theta, my.atan2(mx));
-                across = if off > std::f64::consts::FRAC_PI_4 { across + 1 } else { across - 1 }.clamp(-votes, votes);
+                across = if across_motion(theta, mx, my) { across + 1 } else { across - 1 }.clamp(-votes, votes);
             }
             let ends_pending = d.ends_pending;
             let motion = if ends_pending { self.config.pending_motion } else { self.config.confirm_motion };

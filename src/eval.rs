@@ -175,6 +175,10 @@ pub struct EvalReport {
     pub detections: u64,
     /// Of them, correct ones (`precision` = this / `detections`).
     pub correct_detections: u64,
+    /// Of the false ones, those whose centre lies inside a true vehicle's outline: that vehicle
+    /// given the wrong size or orientation. The rest (`detections − correct − this`) stand on
+    /// obstacles, walls or nothing.
+    pub false_on_vehicles: u64,
     /// The cases behind `recall`: vehicles to find, and found.
     pub recall_counts: Rate,
     /// The cases behind `occluded_recall_fused`.
@@ -232,6 +236,15 @@ struct Truth<'a> {
 }
 
 impl Truth<'_> {
+    /// Whether `(x, y)` (ego frame) lies inside the vehicle's outline.
+    fn holds(&self, x: f64, y: f64) -> bool {
+        let (dx, dy) = (x - self.local.x, y - self.local.y);
+        let (s, c) = self.local.theta.sin_cos();
+        let (u, v) = (c * dx + s * dy, -s * dx + c * dy);
+        let f = &self.vehicle.footprint;
+        u.abs() <= f.length / 2.0 && v.abs() <= f.width / 2.0
+    }
+
     /// One line for the debug output.
     fn describe(&self) -> String {
         let l = &self.local;
@@ -275,6 +288,7 @@ struct Tally {
     identity_band: BTreeMap<String, [(f64, u64); 2]>,
     detections: u64,
     correct_detections: u64,
+    false_on_vehicles: u64,
     loaded_right: u64,
     recall: Rate,
     occluded_fused: Rate,
@@ -369,6 +383,9 @@ impl Tally {
                 .enumerate()
                 .filter(|(i, tr)| !used[*i] && options.matches(&d.pose, tr))
                 .min_by(|a, b| gap(a.1).total_cmp(&gap(b.1)));
+            if best.is_none() && truths.iter().any(|tr| tr.holds(d.pose.x, d.pose.y)) {
+                self.false_on_vehicles += 1;
+            }
             if best.is_none() && debug {
                 if let Some(tr) = truths.iter().min_by(|a, b| gap(a).total_cmp(&gap(b))) {
                     eprintln!(
@@ -463,6 +480,7 @@ impl Tally {
             occluded_cases: self.occluded_fused.cases,
             detections,
             correct_detections: correct,
+            false_on_vehicles: self.false_on_vehicles,
             recall_counts: self.recall,
             occluded_counts: self.occluded_fused,
             ego_candidates: self.ego_candidates,
@@ -730,13 +748,14 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
                 let c = &slot.candidates.candidates[sc.candidate];
                 let sensor = &slot.points.sensor_pose;
                 format!(
-                    "shape {} track {} ends seen {} support {:.1} against {} empty {} from scan {} at {:.1} m",
+                    "shape {} track {} ends seen {} support {:.1} against {} empty {} deep {} from scan {} at {:.1} m",
                     c.shape,
                     sc.continues_track,
                     sc.ends_seen,
                     sc.support,
                     sc.against,
                     sc.empty_side,
+                    sc.empty_side_deep,
                     sc.scan,
                     (c.pose.x - sensor.x).hypot(c.pose.y - sensor.y)
                 )
@@ -796,12 +815,23 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
 /// `swarm eval --all`: one row per scenario.
 pub fn print_rows(rows: &[(String, &str, EvalReport)]) {
     println!(
-        "{:<20} {:<12} {:>5} {:>9} {:>7} {:>9} {:>6} {:>9} {:>9} {:>6}",
-        "scenario", "role", "scans", "precision", "recall", "occluded", "cases", "pos. med.", "head.med.", "dets"
+        "{:<20} {:<12} {:>5} {:>9} {:>7} {:>9} {:>6} {:>9} {:>9} {:>6} {:>7} {:>7}",
+        "scenario",
+        "role",
+        "scans",
+        "precision",
+        "recall",
+        "occluded",
+        "cases",
+        "pos. med.",
+        "head.med.",
+        "dets",
+        "f.veh.",
+        "f.other"
     );
     for (name, role, r) in rows {
         println!(
-            "{:<20} {:<12} {:>5} {:>9.4} {:>7.4} {:>9.4} {:>6} {:>7.1}cm {:>8.2}° {:>6}",
+            "{:<20} {:<12} {:>5} {:>9.4} {:>7.4} {:>9.4} {:>6} {:>7.1}cm {:>8.2}° {:>6} {:>7} {:>7}",
             name,
             role,
             r.scans,
@@ -811,7 +841,9 @@ pub fn print_rows(rows: &[(String, &str, EvalReport)]) {
             r.occluded_cases,
             r.position_error_median_m * 100.0,
             r.heading_error_median_deg,
-            r.detections
+            r.detections,
+            r.false_on_vehicles,
+            r.detections - r.correct_detections - r.false_on_vehicles
         );
     }
 }
@@ -843,14 +875,16 @@ pub fn print_mean_and_worst(rows: &[(String, &str, EvalReport)]) {
     println!("{:<20} {:<12} {:>5} {:>9.4} {:>7.4} {:>9.4}", "worst", "", "", worst[0], worst[1], worst[2]);
     // Every hall's cases together: a hall where few vehicles pass weighs as little as it shows.
     let (mut correct, mut detections, mut recall, mut occluded) = (0, 0, Rate::default(), Rate::default());
+    let mut on_vehicles = 0;
     for (_, _, r) in rows {
         (correct, detections) = (correct + r.correct_detections, detections + r.detections);
+        on_vehicles += r.false_on_vehicles;
         (recall.hits, recall.cases) = (recall.hits + r.recall_counts.hits, recall.cases + r.recall_counts.cases);
         (occluded.hits, occluded.cases) = (occluded.hits + r.occluded_counts.hits, occluded.cases + r.occluded_counts.cases);
     }
     let precision = if detections == 0 { 1.0 } else { correct as f64 / detections as f64 };
     println!(
-        "{:<20} {:<12} {:>5} {:>9.4} {:>7.4} {:>9.4} {:>6} {:>9} {:>9} {:>6}",
+        "{:<20} {:<12} {:>5} {:>9.4} {:>7.4} {:>9.4} {:>6} {:>9} {:>9} {:>6} {:>7} {:>7}",
         "pooled",
         "",
         "",
@@ -860,7 +894,9 @@ pub fn print_mean_and_worst(rows: &[(String, &str, EvalReport)]) {
         occluded.cases,
         "",
         "",
-        detections
+        detections,
+        on_vehicles,
+        detections - correct - on_vehicles
     );
 }
 
@@ -887,6 +923,13 @@ impl EvalReport {
         println!(
             "verified: precision {:.4}, recall {:.4}, loading right {:.4}",
             self.precision, self.recall, self.loaded_accuracy
+        );
+        let false_ones = self.detections - self.correct_detections;
+        println!(
+            "false detections: {false_ones} of {}: {} on true vehicles (wrong outline or orientation), {} elsewhere",
+            self.detections,
+            self.false_on_vehicles,
+            false_ones - self.false_on_vehicles
         );
         println!(
             "pose error: position median {:.4} m, p95 {:.4} m; heading median {:.3}° (mod 180°)",

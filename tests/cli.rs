@@ -160,10 +160,23 @@ fn generated_development_halls_keep_their_floors() {
 
 #[test]
 fn eval_takes_built_in_scenarios_by_name_and_verifier_settings() {
-    let out =
-        swarm().args(["eval", "--scenario", "narrow-aisles", "--scans", "50", "--verify", "end_check=false"]).output().unwrap();
+    let out = swarm()
+        .args(["eval", "--scenario", "narrow-aisles", "--scans", "50", "--verify", "end_check=false", "--no-static-map"])
+        .output()
+        .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    assert!(String::from_utf8_lossy(&out.stdout).contains("scenario narrow-aisles: 50 ego scans"));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("scenario narrow-aisles: 50 ego scans"));
+    // The false detections (some, with these settings) split into those on true vehicles and
+    // the rest, and add up to what precision leaves.
+    let numbers = |prefix: &str| -> Vec<f64> {
+        let line = text.lines().find(|l| l.starts_with(prefix)).unwrap_or_else(|| panic!("no {prefix:?} line:\n{text}"));
+        line.split(|ch: char| !(ch.is_ascii_digit() || ch == '.')).filter_map(|w| w.parse().ok()).collect()
+    };
+    let (verified, false_ones) = (numbers("verified:"), numbers("false detections:"));
+    let [false_count, detections, on_vehicles, elsewhere] = false_ones[..] else { panic!("{text}") };
+    assert_eq!(on_vehicles + elsewhere, false_count, "{text}");
+    assert!(detections > 0.0 && (1.0 - false_count / detections - verified[0]).abs() < 1e-4, "{text}");
     let out = swarm().args(["eval", "--scenario", "crossdock", "--print-default-scenario"]).output().unwrap();
     assert!(String::from_utf8_lossy(&out.stdout).contains("mapped = false"));
     for (bad, says) in [

@@ -133,8 +133,8 @@ fn eval_runs_generated_halls_and_prints_them_as_scenario_files() {
     }
 }
 
-/// The generated development halls, full runs: floors a little below today's means (0.869 /
-/// 0.973 / 0.990) and pooled figures, so that no change makes them worse unnoticed.
+/// The generated development halls, full runs: floors a little below today's means (0.873 /
+/// 0.972 / 0.990) and pooled figures, so that no change makes them worse unnoticed.
 #[test]
 fn generated_development_halls_keep_their_floors() {
     let out = swarm().args(["eval", "--generated", "development"]).output().unwrap();
@@ -153,9 +153,9 @@ fn generated_development_halls_keep_their_floors() {
     let (mean, pooled) = (row("mean"), row("pooled"));
     assert_eq!(text.lines().filter(|l| l.starts_with("generated-")).count(), 8, "{text}");
     assert!(mean[0] >= 0.86 && mean[1] >= 0.965 && mean[2] >= 0.98, "{text}");
-    // Pooled precision (0.965 today): the boxes seen face-on from far (README, "Objects seen
+    // Pooled precision (0.972 today): the boxes seen face-on from far (README, "Objects seen
     // whole from farther off", "A face alone starts a track only on more evidence").
-    assert!(pooled[0] >= 0.96 && pooled[1] >= 0.96 && pooled[2] >= 0.97, "{text}");
+    assert!(pooled[0] >= 0.97 && pooled[1] >= 0.96 && pooled[2] >= 0.97, "{text}");
 }
 
 #[test]

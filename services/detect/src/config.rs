@@ -56,6 +56,19 @@ pub struct VerifyConfig {
     /// its own outline is back. The other size at the same heading (a vehicle loaded or unloaded
     /// there) and an L-shape, which shows the body, may still start a track there.
     pub new_track_conflict: bool,
+    /// A face track whose body the beams keep going through is withheld (tracked, not
+    /// reported): the beams through its body by a side other than the one seen best
+    /// (`CandidateScore::empty_side`) and its support, summed over its frames with a memory of
+    /// `seen_through_frames` (each frame's sums decay by `1 − 1/frames`), reach
+    /// `seen_through_beams` and this share of the support. A box thinner than the outline, seen
+    /// face-on, lets a beam in two or three frames past its back where the vehicle's body would
+    /// be; a vehicle clips its outline's corner now and then. An L-shape (the body's depth
+    /// seen) clears the sums. 0 switches it off.
+    pub seen_through_share: f64,
+    /// See `seen_through_share`: the summed beams through the body it needs.
+    pub seen_through_beams: f64,
+    /// See `seen_through_share`: the frames the sums remember (≥ 1).
+    pub seen_through_frames: u32,
     /// Weight of a contradicting beam against a supporting one when ranking overlapping
     /// candidates: net evidence = (support − weight · against) · grid term.
     pub against_weight: f64,
@@ -208,6 +221,9 @@ impl Default for VerifyConfig {
             new_track_support: 7.0,
             new_track_empty_share: 0.1,
             new_track_conflict: true,
+            seen_through_share: 0.08,
+            seen_through_beams: 4.0,
+            seen_through_frames: 16,
             against_weight: 3.0,
             shape_weight: [0.95, 1.0, 0.85, 0.85],
             suppression_radius: 0.45,
@@ -295,11 +311,16 @@ impl VerifyConfig {
             ("occluded_share", self.occluded_share),
             ("static_map_tolerance", self.static_map_tolerance),
             ("static_map_share", self.static_map_share),
+            ("seen_through_share", self.seen_through_share),
+            ("seen_through_beams", self.seen_through_beams),
         ];
         for (key, v) in non_negative {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("{key} = {v}: must be ≥ 0"));
             }
+        }
+        if self.seen_through_frames == 0 {
+            return Err("seen_through_frames = 0: must be ≥ 1".into());
         }
         if self.track_origin_frames == 0 {
             return Err("track_origin_frames = 0: must be ≥ 1".into());

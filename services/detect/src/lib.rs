@@ -81,6 +81,9 @@ pub struct VerifyStats {
     /// Faces that would start a track where a vehicle of the previous frame stands with
     /// another outline (`new_track_conflict`).
     pub conflicting_outlines: usize,
+    /// Face tracks withheld because the beams kept going through their body
+    /// (`seen_through_share`).
+    pub seen_through: usize,
 }
 
 /// The verifier: grid and scratch buffers, allocated once.
@@ -327,7 +330,14 @@ impl Verifier {
                 // One free end seen: tracked unreported, a vehicle once it moves.
                 let pending = cfg.moving_ends_unseen && sc.corners_past == 1;
                 if pending && self.sightings.len() < self.sightings.capacity() {
-                    let s = Sighting { pose: c.pose, loaded: c.loaded, confirmed: false, reported: false, ends_pending: true };
+                    let s = Sighting {
+                        pose: c.pose,
+                        loaded: c.loaded,
+                        confirmed: false,
+                        reported: false,
+                        ends_pending: true,
+                        through: (0.0, 0.0),
+                    };
                     self.sightings.push(s);
                 }
                 continue;
@@ -349,9 +359,18 @@ impl Verifier {
                 || l_shape
                 || continued(&self.config, &self.previous, ego_pose, &c).is_some_and(|t| t.confirmed)
                 || self.body_seen_here(ego_pose, &c);
-            let sighting = Sighting { pose: c.pose, loaded: c.loaded, confirmed, reported: confirmed, ends_pending: false };
-            if !confirmed {
-                stats.withheld += 1;
+            // A face track whose body the beams keep going through: tracked, not reported.
+            let through = self.seen_through(ego_pose, &c, &sc);
+            let share = cfg.seen_through_share;
+            let seen_through = share > 0.0 && through.0 >= cfg.seen_through_beams && through.0 >= share * through.1;
+            let reported = confirmed && !seen_through;
+            let sighting = Sighting { pose: c.pose, loaded: c.loaded, confirmed, reported, ends_pending: false, through };
+            if !reported {
+                if confirmed {
+                    stats.seen_through += 1;
+                } else {
+                    stats.withheld += 1;
+                }
                 if self.sightings.len() < self.sightings.capacity() {
                     self.sightings.push(sighting);
                 }

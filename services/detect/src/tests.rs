@@ -720,8 +720,10 @@ fn a_side_the_sensor_faces_seen_empty_is_no_vehicle() {
     };
     let (found, refused, beams) = run(VerifyConfig::default(), Owner::Static, 0.04, board);
     assert_eq!((found, refused), (0, 1), "the board: {beams} beams through the side");
-    // (Without the rule for new tracks, which refuses a face with even one beam through.)
-    let without = VerifyConfig { empty_side_beams: 0, new_track_empty_share: 0.0, ..VerifyConfig::default() };
+    // (Without the rules for new tracks, which refuse a face with even one beam through, and for
+    // face tracks, which withhold one with as many beams through as here in one frame.)
+    let without =
+        VerifyConfig { empty_side_beams: 0, new_track_empty_share: 0.0, seen_through_share: 0.0, ..VerifyConfig::default() };
     assert_eq!(run(without, Owner::Static, 0.04, board).0, 1, "taken for a vehicle without the rule");
     let (found, refused, beams) = run(VerifyConfig::default(), Owner::Vehicle(1), 0.8, pose);
     assert_eq!((found, refused, beams), (1, 0, 0), "the vehicle");
@@ -885,13 +887,10 @@ fn the_outline_whose_size_fits_the_face_ranks_first() {
     assert_eq!(loaded(one_face_two_outlines(-3.0, 0.0)), [1]);
 }
 
-/// A board 0.6 m wide and 4 cm thick, 8 m off and seen 10° off its face: its face fits a loaded
-/// vehicle's front on about 8 beams, and one beam past its far end goes through where that
-/// vehicle's body would be — fewer than `empty_side_beams`, but one in eight of its support
-/// (`new_track_empty_share`): it starts no track. The vehicle standing there is verified, and
-/// once its track runs, the same face continues it.
-#[test]
-fn a_far_face_with_a_beam_through_its_body_starts_no_track() {
+/// A board 0.6 m wide and 4 cm thick, 8 m off and seen 10° off its face, and a loaded vehicle
+/// whose front lies where the board is: the loaded front candidate both show, and the scans of
+/// each.
+fn far_board_and_vehicle() -> (CandidateSet, PointScan, PointScan) {
     let (bearing, off, range): (f64, f64, f64) = (0.5, 10f64.to_radians(), 8.0);
     let heading = bearing + off;
     let (dx, dy) = (heading.cos(), heading.sin());
@@ -907,6 +906,17 @@ fn a_far_face_with_a_beam_through_its_body_starts_no_track() {
         s300(Pose2::default(), &walls)
     };
     let (board_scan, vehicle_scan) = (view(Owner::Static, 0.04, &board), view(Owner::Vehicle(1), 0.8, &pose));
+    (set, board_scan, vehicle_scan)
+}
+
+/// A board 0.6 m wide and 4 cm thick, 8 m off and seen 10° off its face: its face fits a loaded
+/// vehicle's front on about 8 beams, and one beam past its far end goes through where that
+/// vehicle's body would be — fewer than `empty_side_beams`, but one in eight of its support
+/// (`new_track_empty_share`): it starts no track. The vehicle standing there is verified, and
+/// once its track runs, the same face continues it.
+#[test]
+fn a_far_face_with_a_beam_through_its_body_starts_no_track() {
+    let (set, board_scan, vehicle_scan) = far_board_and_vehicle();
     let frame = |v: &mut Verifier, points: &PointScan| {
         let mut out = DetectionSet::default();
         let stats = v.verify(&Pose2::default(), &[ScanInput { points, candidates: &set }], &mut out);
@@ -924,4 +934,32 @@ fn a_far_face_with_a_beam_through_its_body_starts_no_track() {
     let (found, _, score) = frame(&mut v, &vehicle_scan);
     assert_eq!((found, score.empty_side), (1, 0), "the vehicle");
     assert_eq!(frame(&mut v, &board_scan).0, 1, "the same face continues the vehicle's track");
+}
+
+/// The board of the test above, once its face continues a track: one beam in eight through the
+/// body in every frame adds up (`seen_through_share`), and from the fifth frame on the track is
+/// withheld, not reported (the sums remember 16 frames: 1 + 15/16 + … passes 4 beams there).
+/// The vehicle itself, frame after frame, stays reported; without the rule, so does the board.
+#[test]
+fn a_face_track_whose_body_the_beams_keep_going_through_is_withheld() {
+    let (set, board_scan, vehicle_scan) = far_board_and_vehicle();
+    // The vehicle starts the track, then `scan` is seen for ten frames: which were reported.
+    let run = |config: VerifyConfig, scan: &PointScan| -> (Vec<usize>, usize) {
+        let mut v = Verifier::new(config);
+        let mut frame = |points: &PointScan| {
+            let mut out = DetectionSet::default();
+            let stats = v.verify(&Pose2::default(), &[ScanInput { points, candidates: &set }], &mut out);
+            v.remember(&Pose2::default(), &out);
+            (out.detections.len(), stats.seen_through)
+        };
+        assert_eq!(frame(&vehicle_scan).0, 1, "the vehicle starts the track");
+        let frames: Vec<(usize, usize)> = (0..10).map(|_| frame(scan)).collect();
+        (frames.iter().map(|f| f.0).collect(), frames.iter().map(|f| f.1).sum())
+    };
+    let (board_frames, withheld) = run(VerifyConfig::default(), &board_scan);
+    assert_eq!(board_frames, [1, 1, 1, 1, 0, 0, 0, 0, 0, 0], "the board's track");
+    assert_eq!(withheld, 6);
+    assert_eq!(run(VerifyConfig::default(), &vehicle_scan), (vec![1; 10], 0), "the vehicle's track");
+    let without = VerifyConfig { seen_through_share: 0.0, ..VerifyConfig::default() };
+    assert_eq!(run(without, &board_scan).0, vec![1; 10], "the board without the rule");
 }

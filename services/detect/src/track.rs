@@ -1,10 +1,10 @@
 //! Track memory: the vehicles verified in the previous frames, so that a candidate continuing
 //! one ranks higher (the track prior).
 
-use swarm_schemas::{DetectionSet, Pose2, VehicleCandidate, MAX_DETECTIONS};
+use swarm_schemas::{CandidateShape, DetectionSet, Pose2, VehicleCandidate, MAX_DETECTIONS};
 
 use crate::geometry::{heading_gap_mod_pi, to_map};
-use crate::{Verifier, VerifyConfig};
+use crate::{CandidateScore, Verifier, VerifyConfig};
 
 /// A vehicle verified in the previous frame (map frame) and where its track started.
 #[derive(Debug, Clone, Copy)]
@@ -33,6 +33,8 @@ pub(crate) struct Track {
     ends_pending: bool,
     /// It was moving in this frame (`track_moving_after` from its origin).
     moving: bool,
+    /// Beams through its body and its support, summed over its frames (`seen_through_share`).
+    through: (f64, f64),
 }
 
 impl Track {
@@ -62,6 +64,9 @@ pub(crate) struct Sighting {
     pub reported: bool,
     /// Withheld because no scan saw past two of its corners (`moving_ends_unseen`).
     pub ends_pending: bool,
+    /// The track's beams through the body and support with this frame's
+    /// ([`Verifier::seen_through`]).
+    pub through: (f64, f64),
 }
 
 /// Whether candidate `c` (ego frame at `ego_pose`) continues a vehicle of the previous frame:
@@ -125,6 +130,18 @@ fn across_motion(theta: f64, mx: f64, my: f64) -> bool {
 }
 
 impl Verifier {
+    /// The beams through the body of candidate `c` (ego frame at `ego_pose`, scored `sc`) and
+    /// its support, summed over the frames of the track it continues (`seen_through_share`):
+    /// the track's sums decayed by a frame, plus this frame's; an L-shape starts afresh.
+    pub(crate) fn seen_through(&self, ego_pose: &Pose2, c: &VehicleCandidate, sc: &CandidateScore) -> (f64, f64) {
+        if c.shape == CandidateShape::LShape as u8 {
+            return (0.0, 0.0);
+        }
+        let keep = 1.0 - 1.0 / self.config.seen_through_frames.max(1) as f64;
+        let (beams, support) = continued(&self.config, &self.previous, ego_pose, c).map_or((0.0, 0.0), |t| t.through);
+        (beams * keep + sc.empty_side as f64, support * keep + sc.support)
+    }
+
     /// Keeps the vehicles of `out` (verified at `ego_pose`) for the next frame's ranking, and
     /// those the last verification withheld until their body is seen. A set `verify` did not
     /// write counts as confirmed vehicles.
@@ -139,8 +156,10 @@ impl Verifier {
         // In the order verify wrote them: the detection's refined pose, the sighting's state.
         let mut states = self.sightings.iter().filter(|s| s.reported);
         let reported = out.detections.iter().map(move |d| {
-            let confirmed = states.next().is_none_or(|s| s.confirmed);
-            Sighting { pose: d.pose, loaded: d.loaded, confirmed, reported: true, ends_pending: false }
+            let state = states.next();
+            let confirmed = state.is_none_or(|s| s.confirmed);
+            let through = state.map_or((0.0, 0.0), |s| s.through);
+            Sighting { pose: d.pose, loaded: d.loaded, confirmed, reported: true, ends_pending: false, through }
         });
         let withheld = self.sightings.iter().filter(|s| !s.reported).copied();
         let (radius, frames) = (self.config.track_radius, self.config.track_origin_frames);
@@ -180,8 +199,21 @@ impl Verifier {
             let motion = if ends_pending { self.config.pending_motion } else { self.config.confirm_motion };
             let confirmed = d.confirmed || before.is_some_and(|o| o.confirmed) || mx.hypot(my) > motion;
             if self.previous.len() < self.previous.capacity() {
-                let track =
-                    Track { x, y, theta, loaded: d.loaded, ox, oy, age, across, missed: 0, confirmed, ends_pending, moving };
+                let track = Track {
+                    x,
+                    y,
+                    theta,
+                    loaded: d.loaded,
+                    ox,
+                    oy,
+                    age,
+                    across,
+                    missed: 0,
+                    confirmed,
+                    ends_pending,
+                    moving,
+                    through: d.through,
+                };
                 self.previous.push(track);
             }
         }

@@ -389,9 +389,10 @@ impl Tally {
             if best.is_none() && debug {
                 if let Some(tr) = truths.iter().min_by(|a, b| gap(a).total_cmp(&gap(b))) {
                     eprintln!(
-                        "FP scan {k}: det map ({:.2},{:.2}) ego ({:.2},{:.2},{:.1}°) loaded {} id {:.2} contrib {:?} {}; nearest {} at {:.2} m",
+                        "FP scan {k}: det map ({:.2},{:.2},{:.1}°) ego ({:.2},{:.2},{:.1}°) loaded {} id {:.2} contrib {:?} {}; nearest {} at {:.2} m",
                         d.map_pose.x,
                         d.map_pose.y,
+                        d.map_pose.theta.to_degrees(),
                         d.pose.x,
                         d.pose.y,
                         d.pose.theta.to_degrees(),

@@ -61,6 +61,7 @@ fn eval_all_runs_every_built_in_scenario_and_reports_a_row_each() {
         ("livinglab-deployed", "development"),
         ("pallet-yard", "development"),
         ("dock-lanes", "development"),
+        ("open-floor", "development"),
         ("crossdock", "held-out"),
         ("narrow-aisles", "held-out"),
         ("busy-floor", "held-out"),
@@ -73,12 +74,13 @@ fn eval_all_runs_every_built_in_scenario_and_reports_a_row_each() {
     assert!(figure("livinglab", "recall") >= 0.985, "{text}");
     assert!(figure("livinglab", "occluded_recall_fused") >= 0.99, "{text}");
     // (precision, recall, occluded recall) floors; today 0.9995 / 0.988 / 0.988, 0.999 / 0.977 /
-    // 0.983, 0.9997 / 0.966 / 0.963; held out 0.945 / 0.959 / 0.932, 0.996 / 0.980 / 0.983,
+    // 0.983, 0.9997 / 0.966 / 0.963, 0.998 / 0.962 / 0.958; held out 0.945 / 0.959 / 0.932, 0.996 / 0.980 / 0.983,
     // 0.9998 / 0.995 / 0.993.
     for (name, floor) in [
         ("livinglab-deployed", [0.99, 0.97, 0.97]),
         ("pallet-yard", [0.99, 0.96, 0.96]),
         ("dock-lanes", [0.99, 0.95, 0.95]),
+        ("open-floor", [0.99, 0.95, 0.95]),
         ("crossdock", [0.93, 0.95, 0.92]),
         ("narrow-aisles", [0.99, 0.97, 0.97]),
         ("busy-floor", [0.99, 0.98, 0.98]),

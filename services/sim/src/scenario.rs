@@ -27,11 +27,12 @@ impl ScenarioRole {
 }
 
 /// The built-in scenarios: name, role, TOML text.
-pub const BUILTIN_SCENARIOS: [(&str, ScenarioRole, &str); 7] = [
+pub const BUILTIN_SCENARIOS: [(&str, ScenarioRole, &str); 8] = [
     ("livinglab", ScenarioRole::Development, DEFAULT_SCENARIO_TOML),
     ("livinglab-deployed", ScenarioRole::Development, include_str!("scenarios/livinglab-deployed.toml")),
     ("pallet-yard", ScenarioRole::Development, include_str!("scenarios/pallet-yard.toml")),
     ("dock-lanes", ScenarioRole::Development, include_str!("scenarios/dock-lanes.toml")),
+    ("open-floor", ScenarioRole::Development, include_str!("scenarios/open-floor.toml")),
     ("crossdock", ScenarioRole::HeldOut, include_str!("scenarios/crossdock.toml")),
     ("narrow-aisles", ScenarioRole::HeldOut, include_str!("scenarios/narrow-aisles.toml")),
     ("busy-floor", ScenarioRole::HeldOut, include_str!("scenarios/busy-floor.toml")),

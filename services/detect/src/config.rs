@@ -56,6 +56,21 @@ pub struct VerifyConfig {
     /// its own outline is back. The other size at the same heading (a vehicle loaded or unloaded
     /// there) and an L-shape, which shows the body, may still start a track there.
     pub new_track_conflict: bool,
+    /// A candidate that is not an L-shape and continues no track is not reported while another
+    /// outline turned by more than 45° (mod π) against it, centre within `suppression_radius`,
+    /// explains the beams nearly as well: it passes `threshold` and `min_support` with a net
+    /// evidence of at least this share of the candidate's. Seen from 8–10 m, a beam spacing of
+    /// 7–9 cm leaves an unloaded vehicle's 0.7 m side and a loaded one's 0.6 m end a toss-up, and
+    /// a track started on the toss keeps its outline (and its orientation along the motion). The
+    /// vehicle is reported once one outline wins clearly, an L-shape shows the body, or a track
+    /// is continued. Only for faces seen from farther than `new_track_rival_range`. Chosen on
+    /// the development rows and generated halls 1–64 (0.7, 0.85 and 0.5 gave the same rows
+    /// within 0.001). 0 switches it off.
+    pub new_track_rival_share: f64,
+    /// See `new_track_rival_share`: the range (m, from the nearest supporting sensor) beyond
+    /// which it applies. Nearer, the beam spacing (≤ 5 cm at 6 m) is fine enough for the
+    /// measured length to tell the 0.6 m end from the 0.7 m side, and the size fit decides.
+    pub new_track_rival_range: f64,
     /// A face track whose body the beams keep going through is withheld (tracked, not
     /// reported): the beams through its body by a side other than the one seen best
     /// (`CandidateScore::empty_side`) and its support, summed over its frames with a memory of
@@ -221,6 +236,8 @@ impl Default for VerifyConfig {
             new_track_support: 7.0,
             new_track_empty_share: 0.1,
             new_track_conflict: true,
+            new_track_rival_share: 0.85,
+            new_track_rival_range: 6.0,
             seen_through_share: 0.08,
             seen_through_beams: 4.0,
             seen_through_frames: 16,
@@ -294,6 +311,8 @@ impl VerifyConfig {
             ("min_support", self.min_support),
             ("new_track_support", self.new_track_support),
             ("new_track_empty_share", self.new_track_empty_share),
+            ("new_track_rival_share", self.new_track_rival_share),
+            ("new_track_rival_range", self.new_track_rival_range),
             ("against_weight", self.against_weight),
             ("track_weight", self.track_weight),
             ("track_radius", self.track_radius),

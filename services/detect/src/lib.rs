@@ -34,7 +34,7 @@ pub use grid::{CellBox, GridConfig, LocalGrid, OccupancyGrid};
 pub use score::{CandidateScore, GridEvidence};
 pub use static_map::MapSegment;
 
-use geometry::{same_rectangle, to_map, wrap, Rect};
+use geometry::{heading_gap_mod_pi, same_rectangle, to_map, wrap, Rect};
 use track::{continued, seen_before, turned_track_nearby, Sighting, Track};
 
 use swarm_schemas::{
@@ -81,6 +81,9 @@ pub struct VerifyStats {
     /// Faces that would start a track where a vehicle of the previous frame stands with
     /// another outline (`new_track_conflict`).
     pub conflicting_outlines: usize,
+    /// Faces that would start a track while another outline, turned, explains the beams nearly
+    /// as well (`new_track_rival_share`).
+    pub rival_outlines: usize,
     /// Face tracks withheld because the beams kept going through their body
     /// (`seen_through_share`).
     pub seen_through: usize,
@@ -283,6 +286,10 @@ impl Verifier {
                 stats.weak_new_tracks += 1;
                 continue;
             }
+            if new_face && cfg.new_track_rival_share > 0.0 && self.turned_rival(inputs, i) {
+                stats.rival_outlines += 1;
+                continue;
+            }
             if new_face && cfg.new_track_conflict && turned_track_nearby(&cfg, &self.previous, ego_pose, &c) {
                 stats.conflicting_outlines += 1;
                 continue;
@@ -388,6 +395,34 @@ impl Verifier {
         }
         stats.detections = out.detections.len();
         stats
+    }
+
+    /// Whether another scored candidate than the `i`-th, turned by more than 45° (mod π) against
+    /// it with its centre within `suppression_radius`, passes `threshold` and `min_support` on at
+    /// least `new_track_rival_share` of its net evidence: the same beams explained by the other
+    /// outline (`new_track_rival_share`). Never for a candidate a supporting scan sees from
+    /// within `new_track_rival_range`.
+    fn turned_rival(&self, inputs: &[ScanInput<'_>], i: usize) -> bool {
+        let cfg = &self.config;
+        let me = &self.scores[i];
+        let c = &inputs[me.scan].candidates.candidates[me.candidate];
+        let nearest_view = inputs
+            .iter()
+            .enumerate()
+            .filter(|(s, _)| me.contributors & (1 << s) != 0)
+            .map(|(_, input)| (c.pose.x - input.points.sensor_pose.x).hypot(c.pose.y - input.points.sensor_pose.y))
+            .fold(f64::INFINITY, f64::min);
+        if nearest_view <= cfg.new_track_rival_range {
+            return false;
+        }
+        self.scores.iter().enumerate().any(|(j, o)| {
+            if j == i || o.identity < cfg.threshold || o.support < cfg.min_support || o.net < cfg.new_track_rival_share * me.net {
+                return false;
+            }
+            let r = &inputs[o.scan].candidates.candidates[o.candidate];
+            (r.pose.x - c.pose.x).hypot(r.pose.y - c.pose.y) < cfg.suppression_radius
+                && heading_gap_mod_pi(r.pose.theta, c.pose.theta) > std::f64::consts::FRAC_PI_4
+        })
     }
 
     fn detection(&self, inputs: &[ScanInput<'_>], ego_pose: &Pose2, best: usize, c: &VehicleCandidate) -> Detection {

@@ -818,6 +818,50 @@ fn a_face_turned_against_a_vehicle_of_the_previous_frame_starts_no_track() {
     assert_eq!(frame(on, turned, CandidateShape::LShape), (1, 0), "an L-shape shows the body");
 }
 
+/// `new_track_rival_share`: an unloaded vehicle 8 m off, seen on its 0.7 m side, and the loaded
+/// outline turned by 90° with its 0.6 m end on that face explain the same beams nearly equally;
+/// neither starts a track. Alone, the right outline is reported; from 4 m (within
+/// `new_track_rival_range`) the better one is; and a face that continues a track is not held.
+#[test]
+fn a_far_face_two_outlines_explain_alike_starts_no_track() {
+    let frame = |config: VerifyConfig, range: f64, rival: bool, track: bool| {
+        // The vehicle's 0.7 m side faces the sensor at the origin, square on (1 cm off the
+        // axis, where the beams fall so that the two outlines explain them alike at 8 m).
+        let (y, heading) = (0.01, std::f64::consts::FRAC_PI_2);
+        let mut walls = Vec::new();
+        push_box(&mut walls, &Pose2::new(range + 0.25, y, heading), 0.7, 0.5, Owner::Vehicle(1));
+        let scan = s300(Pose2::default(), &walls);
+        let mut right = candidate(range + 0.25, y, heading, false);
+        right.shape = CandidateShape::SingleSide as u8;
+        let mut turned = candidate(range + 0.4, y, 0.0, true);
+        turned.shape = CandidateShape::SingleSide as u8;
+        let mut set = CandidateSet::default();
+        set.candidates.push(right).unwrap();
+        if rival {
+            set.candidates.push(turned).unwrap();
+        }
+        let mut v = Verifier::new(config);
+        if track {
+            let mut previous = DetectionSet::default();
+            previous.detections.push(Detection { pose: right.pose, loaded: 0, ..Default::default() }).unwrap();
+            v.remember(&Pose2::default(), &previous);
+        }
+        let mut out = DetectionSet::default();
+        let stats = v.verify(&Pose2::default(), &[ScanInput { points: &scan, candidates: &set }], &mut out);
+        let nets: Vec<f64> = v.scores().iter().map(|s| s.net).collect();
+        (out.detections.first().map(|d| d.loaded), stats.rival_outlines, nets)
+    };
+    let on = VerifyConfig::default();
+    let (found, rivals, nets) = frame(on, 8.0, true, false);
+    assert_eq!((found, rivals), (None, 2), "both outlines held: nets {nets:?}");
+    let off = VerifyConfig { new_track_rival_share: 0.0, ..on };
+    assert!(frame(off, 8.0, true, false).0.is_some(), "without the rule, one of them is a vehicle");
+    assert_eq!(frame(on, 8.0, false, false).0, Some(0), "the right outline alone");
+    assert_eq!(frame(on, 8.0, true, true).0, Some(0), "a face continuing its track");
+    let (found, rivals, nets) = frame(on, 4.0, true, false);
+    assert_eq!((found, rivals), (Some(0), 0), "seen from 4 m, the better outline: nets {nets:?}");
+}
+
 /// `moving_ends_unseen`: a single side with an object past one end (its far end unseen) is no
 /// vehicle to one view, and stays none while it stands; once its track has moved
 /// `pending_motion` along its heading it is one (a piece of wall keeps its free end in place).

@@ -87,6 +87,9 @@ pub struct VerifyStats {
     /// Face tracks withheld because the beams kept going through their body
     /// (`seen_through_share`).
     pub seen_through: usize,
+    /// Vehicles tracked but not reported because an outline at their place reaches past the
+    /// grid's edge (`whole_place_in_grid`).
+    pub grid_edge: usize,
 }
 
 /// The verifier: grid and scratch buffers, allocated once.
@@ -344,6 +347,7 @@ impl Verifier {
                         reported: false,
                         ends_pending: true,
                         through: (0.0, 0.0),
+                        decided: !self.undecided_at_edge(inputs, ego_pose, &c),
                     };
                     self.sightings.push(s);
                 }
@@ -370,13 +374,20 @@ impl Verifier {
             let through = self.seen_through(ego_pose, &c, &sc);
             let share = cfg.seen_through_share;
             let seen_through = share > 0.0 && through.0 >= cfg.seen_through_beams && through.0 >= share * through.1;
-            let reported = confirmed && !seen_through;
-            let sighting = Sighting { pose: c.pose, loaded: c.loaded, confirmed, reported, ends_pending: false, through };
+            // Where the grid could not judge every outline of this place: tracked, not reported
+            // (a vehicle coming in from the edge is reported once its place is inside).
+            let at_edge = self.undecided_at_edge(inputs, ego_pose, &c);
+            let reported = confirmed && !seen_through && !at_edge;
+            let decided = !at_edge;
+            let sighting =
+                Sighting { pose: c.pose, loaded: c.loaded, confirmed, reported, ends_pending: false, through, decided };
             if !reported {
-                if confirmed {
+                if !confirmed {
+                    stats.withheld += 1;
+                } else if seen_through {
                     stats.seen_through += 1;
                 } else {
-                    stats.withheld += 1;
+                    stats.grid_edge += 1;
                 }
                 if self.sightings.len() < self.sightings.capacity() {
                     self.sightings.push(sighting);
@@ -423,6 +434,24 @@ impl Verifier {
             (r.pose.x - c.pose.x).hypot(r.pose.y - c.pose.y) < cfg.suppression_radius
                 && heading_gap_mod_pi(r.pose.theta, c.pose.theta) > std::f64::consts::FRAC_PI_4
         })
+    }
+
+    /// Whether candidate `c`'s outline is not decided (`whole_place_in_grid`): some scored
+    /// outline with its centre within `suppression_radius` of `c`'s (`c` itself included)
+    /// reaches past the grid's edge, where the grid could not judge it, and `c` continues no
+    /// track whose outline was chosen where the grid judged them all.
+    fn undecided_at_edge(&self, inputs: &[ScanInput<'_>], ego_pose: &Pose2, c: &VehicleCandidate) -> bool {
+        if !self.config.whole_place_in_grid {
+            return false;
+        }
+        let radius = self.config.suppression_radius;
+        let rival_past_edge = self.scores.iter().any(|o| {
+            let r = &inputs[o.scan].candidates.candidates[o.candidate];
+            // Unscored (refused for their size) outlines are no rivals.
+            let scored = o.support > 0.0 || o.against > 0.0;
+            scored && !o.inside_grid && (r.pose.x - c.pose.x).hypot(r.pose.y - c.pose.y) < radius
+        });
+        rival_past_edge && !continued(&self.config, &self.previous, ego_pose, c).is_some_and(|t| t.decided)
     }
 
     fn detection(&self, inputs: &[ScanInput<'_>], ego_pose: &Pose2, best: usize, c: &VehicleCandidate) -> Detection {

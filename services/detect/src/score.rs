@@ -22,6 +22,9 @@ pub struct CandidateScore {
     pub against: f64,
     /// Grid term.
     pub grid: f64,
+    /// The outline and its ring lie entirely inside the grid (else the grid term is 0: the
+    /// grid could not judge it).
+    pub inside_grid: bool,
     /// Bit `s` set when scan `s` supports the candidate.
     pub contributors: u32,
     /// Beams through the outline stopped in front of it (by an occluder), over all scans.
@@ -221,7 +224,7 @@ impl Verifier {
             let (u, v) = grown.local(i.points.sensor_pose.x, i.points.sensor_pose.y);
             u.abs() <= grown.half_length && v.abs() <= grown.half_width
         });
-        let grid_term = self.grid_term(c, holds_sensor);
+        let (grid_term, inside_grid) = self.grid_term(c, holds_sensor);
         CandidateScore {
             scan,
             candidate,
@@ -229,6 +232,7 @@ impl Verifier {
             support,
             against,
             grid: grid_term,
+            inside_grid,
             contributors,
             occluded,
             empty_side,
@@ -436,15 +440,16 @@ impl Verifier {
     }
 
     /// `exp(−occupied ring cells / scale) · (1 − free share of the interior)`.
-    fn grid_term(&mut self, c: &VehicleCandidate, holds_sensor: bool) -> f64 {
+    /// The grid term, and whether the outline's ring lies inside the grid at all.
+    fn grid_term(&mut self, c: &VehicleCandidate, holds_sensor: bool) -> (f64, bool) {
         let e = self.grid_evidence(c);
         if !e.inside_grid {
-            return 0.0; // not entirely inside the grid: cannot be verified
+            return (0.0, false); // not entirely inside the grid: cannot be verified
         }
         let free_share = if e.interior == 0 || holds_sensor { 0.0 } else { e.interior_free as f64 / e.interior as f64 };
         // A vehicle stands free: every occupied cell around it counts (a surface going on past
         // the outline is a wall or rack, not a vehicle), so the ring term decays per cell.
-        (-(e.ring_occupied as f64) / self.config.ring_cells_scale).exp() * (1.0 - free_share)
+        ((-(e.ring_occupied as f64) / self.config.ring_cells_scale).exp() * (1.0 - free_share), true)
     }
 
     /// The grid cells of a candidate's ring box; `None` when it is not entirely inside the grid.

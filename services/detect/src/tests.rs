@@ -862,6 +862,55 @@ fn a_far_face_two_outlines_explain_alike_starts_no_track() {
     assert_eq!((found, rivals), (Some(0), 0), "seen from 4 m, the better outline: nets {nets:?}");
 }
 
+/// `whole_place_in_grid`: an unloaded vehicle 9 m off, seen on its 0.7 m side, whose turned
+/// loaded rival (its 0.6 m end on that face, 0.8 m deep) reaches past the grid's edge at 10 m:
+/// the grid judged one outline and not the other, so the vehicle is tracked, not reported, frame
+/// after frame. Without the rival or without the rule it is reported, and so is a face that
+/// continues a track whose outline was chosen inside.
+#[test]
+fn an_outline_whose_rival_reaches_past_the_grid_edge_is_tracked_not_reported() {
+    let (x, y, heading) = (9.3, 0.01, std::f64::consts::FRAC_PI_2);
+    let mut walls = Vec::new();
+    push_box(&mut walls, &Pose2::new(x, y, heading), 0.7, 0.5, Owner::Vehicle(1));
+    let scan = s300(Pose2::default(), &walls);
+    let mut right = candidate(x, y, heading, false);
+    right.shape = CandidateShape::SingleSide as u8;
+    let mut turned = candidate(x + 0.15, y, 0.0, true);
+    turned.shape = CandidateShape::SingleSide as u8;
+    let run = |config: VerifyConfig, rival: bool, track: bool, frames: usize| {
+        let mut set = CandidateSet::default();
+        set.candidates.push(right).unwrap();
+        if rival {
+            set.candidates.push(turned).unwrap();
+        }
+        let mut v = Verifier::new(config);
+        assert_eq!(v.config().grid.size, 20.0, "the grid reaches 10 m from the ego");
+        if track {
+            let mut previous = DetectionSet::default();
+            previous.detections.push(Detection { pose: right.pose, loaded: 0, ..Default::default() }).unwrap();
+            v.remember(&Pose2::default(), &previous);
+        }
+        let mut found = Vec::new();
+        for _ in 0..frames {
+            let mut out = DetectionSet::default();
+            let stats = v.verify(&Pose2::default(), &[ScanInput { points: &scan, candidates: &set }], &mut out);
+            let judged: Vec<bool> = v.scores().iter().map(|s| s.inside_grid).collect();
+            found.push((out.detections.first().map(|d| d.loaded), stats.grid_edge, judged));
+            v.remember(&Pose2::default(), &out);
+        }
+        found
+    };
+    let on = VerifyConfig::default();
+    for (k, (found, edge, judged)) in run(on, true, false, 3).into_iter().enumerate() {
+        assert_eq!(judged, [true, false], "the rival leaves the grid, the vehicle's outline does not");
+        assert_eq!((found, edge), (None, 1), "frame {k}: tracked, not reported");
+    }
+    let off = VerifyConfig { whole_place_in_grid: false, ..on };
+    assert_eq!(run(off, true, false, 1)[0].0, Some(0), "without the rule");
+    assert_eq!(run(on, false, false, 1)[0].0, Some(0), "without the rival");
+    assert_eq!(run(on, true, true, 2)[1].0, Some(0), "continuing a track decided inside");
+}
+
 /// `moving_ends_unseen`: a single side with an object past one end (its far end unseen) is no
 /// vehicle to one view, and stays none while it stands; once its track has moved
 /// `pending_motion` along its heading it is one (a piece of wall keeps its free end in place).

@@ -35,6 +35,9 @@ pub(crate) struct Track {
     moving: bool,
     /// Beams through its body and its support, summed over its frames (`seen_through_share`).
     through: (f64, f64),
+    /// Its outline was chosen in a frame where every outline at its place lay inside the grid
+    /// (`whole_place_in_grid`): at the grid's edge it is reported on.
+    pub(crate) decided: bool,
 }
 
 impl Track {
@@ -67,6 +70,9 @@ pub(crate) struct Sighting {
     /// The track's beams through the body and support with this frame's
     /// ([`Verifier::seen_through`]).
     pub through: (f64, f64),
+    /// Its outline was chosen where the grid judged every outline at its place, now or on the
+    /// track it continues (`whole_place_in_grid`).
+    pub decided: bool,
 }
 
 /// Whether candidate `c` (ego frame at `ego_pose`) continues a vehicle of the previous frame:
@@ -159,7 +165,8 @@ impl Verifier {
             let state = states.next();
             let confirmed = state.is_none_or(|s| s.confirmed);
             let through = state.map_or((0.0, 0.0), |s| s.through);
-            Sighting { pose: d.pose, loaded: d.loaded, confirmed, reported: true, ends_pending: false, through }
+            let decided = state.is_none_or(|s| s.decided);
+            Sighting { pose: d.pose, loaded: d.loaded, confirmed, reported: true, ends_pending: false, through, decided }
         });
         let withheld = self.sightings.iter().filter(|s| !s.reported).copied();
         let (radius, frames) = (self.config.track_radius, self.config.track_origin_frames);
@@ -213,6 +220,7 @@ impl Verifier {
                     ends_pending,
                     moving,
                     through: d.through,
+                    decided: d.decided,
                 };
                 self.previous.push(track);
             }

@@ -73,9 +73,9 @@ fn eval_all_runs_every_built_in_scenario_and_reports_a_row_each() {
     assert!(figure("livinglab", "precision") >= 0.995, "{text}");
     assert!(figure("livinglab", "recall") >= 0.985, "{text}");
     assert!(figure("livinglab", "occluded_recall_fused") >= 0.99, "{text}");
-    // (precision, recall, occluded recall) floors; today 0.9995 / 0.988 / 0.988, 0.999 / 0.977 /
-    // 0.983, 0.9997 / 0.966 / 0.963, 0.998 / 0.962 / 0.958; held out 0.945 / 0.959 / 0.932, 0.996 / 0.980 / 0.983,
-    // 0.9998 / 0.995 / 0.993.
+    // (precision, recall, occluded recall) floors; today 0.9996 / 0.988 / 0.988, 0.999 / 0.977 /
+    // 0.983, 1.0 / 0.966 / 0.963, 0.999 / 0.964 / 0.958; held out 0.945 / 0.959 / 0.932, 0.997 /
+    // 0.980 / 0.982, 1.0 / 0.995 / 0.993.
     for (name, floor) in [
         ("livinglab-deployed", [0.99, 0.97, 0.97]),
         ("pallet-yard", [0.99, 0.96, 0.96]),
@@ -155,7 +155,7 @@ fn generated_development_halls_keep_their_floors() {
     let (mean, pooled) = (row("mean"), row("pooled"));
     assert_eq!(text.lines().filter(|l| l.starts_with("generated-")).count(), 8, "{text}");
     assert!(mean[0] >= 0.86 && mean[1] >= 0.965 && mean[2] >= 0.98, "{text}");
-    // Pooled precision (0.972 today): the boxes seen face-on from far (README, "Objects seen
+    // Pooled precision (0.974 today): the boxes seen face-on from far (README, "Objects seen
     // whole from farther off", "A face alone starts a track only on more evidence").
     assert!(pooled[0] >= 0.97 && pooled[1] >= 0.96 && pooled[2] >= 0.97, "{text}");
 }

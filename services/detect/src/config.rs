@@ -74,13 +74,13 @@ pub struct VerifyConfig {
     /// A vehicle is reported only where every outline scored at its place (centre within
     /// `suppression_radius`, whichever size and heading) lies inside the grid with its ring;
     /// nearer the edge it is tracked, not reported, so that one coming in is reported once its
-    /// place is inside. At
-    /// the grid's edge the outline that fits the grid was judged and its rival that reaches
-    /// past the edge was not (a grid term of 0), so the one that fits won by default: a loaded
-    /// vehicle's 0.6 m end at 9.5 m became an unloaded 0.7 m side turned by 90°, a track along
-    /// the wrong axis. With the default outlines and grid, vehicles are reported up to about
-    /// 9.3 m from the ego along x and y (`grid.size / 2` less the largest outline's
-    /// half-diagonal and `ring_outer`). Chosen on the development rows and generated halls 1–64.
+    /// place is inside (or on, if its track's outline was chosen inside). At the grid's edge the
+    /// outline that fits the grid was judged and its rival that reaches past the edge was not (a
+    /// grid term of 0), so the one that fits won by default: a loaded vehicle's 0.6 m end at
+    /// 9.5 m became an unloaded 0.7 m side turned by 90°, a track along the wrong axis. With the
+    /// default outlines and grid, vehicles are reported up to about 9.3 m from the ego along x
+    /// and y (`grid.size / 2` less the largest outline's half-diagonal and `ring_outer`). Chosen
+    /// on the development rows and generated halls 1–64.
     pub whole_place_in_grid: bool,
     /// A face track whose body the beams keep going through is withheld (tracked, not
     /// reported): the beams through its body by a side other than the one seen best

@@ -439,8 +439,8 @@ impl Verifier {
         !(para > 0.0 && perp <= para)
     }
 
-    /// `exp(−occupied ring cells / scale) · (1 − free share of the interior)`.
-    /// The grid term, and whether the outline's ring lies inside the grid at all.
+    /// The grid term, `exp(−occupied ring cells / scale) · (1 − free share of the interior)`,
+    /// and whether the outline's ring lies inside the grid at all (else the term is 0).
     fn grid_term(&mut self, c: &VehicleCandidate, holds_sensor: bool) -> (f64, bool) {
         let e = self.grid_evidence(c);
         if !e.inside_grid {

@@ -271,9 +271,8 @@ impl Verifier {
                 stats.refused_before += 1;
                 continue;
             }
-            let near = |x: f64, y: f64| (x - c.pose.x).hypot(y - c.pose.y) < cfg.suppression_radius;
-            let taken = out.detections.iter().any(|d| near(d.pose.x, d.pose.y))
-                || self.sightings.iter().any(|s| !s.reported && !s.ends_pending && near(s.pose.x, s.pose.y));
+            let taken = out.detections.iter().any(|d| self.same_place(&d.pose, &c.pose))
+                || self.sightings.iter().any(|s| !s.reported && !s.ends_pending && self.same_place(&s.pose, &c.pose));
             if taken {
                 continue;
             }
@@ -431,8 +430,7 @@ impl Verifier {
                 return false;
             }
             let r = &inputs[o.scan].candidates.candidates[o.candidate];
-            (r.pose.x - c.pose.x).hypot(r.pose.y - c.pose.y) < cfg.suppression_radius
-                && heading_gap_mod_pi(r.pose.theta, c.pose.theta) > std::f64::consts::FRAC_PI_4
+            self.same_place(&r.pose, &c.pose) && heading_gap_mod_pi(r.pose.theta, c.pose.theta) > std::f64::consts::FRAC_PI_4
         })
     }
 
@@ -444,14 +442,19 @@ impl Verifier {
         if !self.config.whole_place_in_grid {
             return false;
         }
-        let radius = self.config.suppression_radius;
         let rival_past_edge = self.scores.iter().any(|o| {
             let r = &inputs[o.scan].candidates.candidates[o.candidate];
             // Unscored (refused for their size) outlines are no rivals.
             let scored = o.support > 0.0 || o.against > 0.0;
-            scored && !o.inside_grid && (r.pose.x - c.pose.x).hypot(r.pose.y - c.pose.y) < radius
+            scored && !o.inside_grid && self.same_place(&r.pose, &c.pose)
         });
         rival_past_edge && !continued(&self.config, &self.previous, ego_pose, c).is_some_and(|t| t.decided)
+    }
+
+    /// Whether two outlines (ego frame) are of the same vehicle: centres within
+    /// `suppression_radius`.
+    fn same_place(&self, a: &Pose2, b: &Pose2) -> bool {
+        (a.x - b.x).hypot(a.y - b.y) < self.config.suppression_radius
     }
 
     fn detection(&self, inputs: &[ScanInput<'_>], ego_pose: &Pose2, best: usize, c: &VehicleCandidate) -> Detection {

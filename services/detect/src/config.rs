@@ -20,6 +20,12 @@ pub struct VerifyConfig {
     /// Returns in the margin closer than this to the outline are not held against it (m):
     /// single-side candidates are uncertain along the side by up to a beam spacing.
     pub margin_tolerance: f64,
+    /// Beams through an outline seen from afar count against it only past this many beam
+    /// spacings (at its range) inside its edge, if that is more than `margin_tolerance`, and so
+    /// do returns in its margin: a far face's ends lie up to a spacing beyond its end points,
+    /// so an outline of the right size may reach past them by that much. 0: `margin_tolerance`
+    /// at every range.
+    pub spacing_tolerance: f64,
     /// Grid ring around the outline: from this distance outside it (m) …
     pub ring_inner: f64,
     /// … to this one (m).
@@ -236,6 +242,7 @@ impl Default for VerifyConfig {
             outline_sigma: 0.012,
             margin: 0.15,
             margin_tolerance: 0.05,
+            spacing_tolerance: 0.5,
             ring_inner: 0.12,
             ring_outer: 0.20,
             ring_cells_scale: 4.0,
@@ -317,6 +324,7 @@ impl VerifyConfig {
         let non_negative = [
             ("margin", self.margin),
             ("margin_tolerance", self.margin_tolerance),
+            ("spacing_tolerance", self.spacing_tolerance),
             ("ring_inner", self.ring_inner),
             ("ring_outer", self.ring_outer),
             ("interior_inset", self.interior_inset),

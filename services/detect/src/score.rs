@@ -155,6 +155,10 @@ impl Verifier {
             // Of the clear ones, those through the outline inset by `margin_tolerance`.
             let mut deep = [0u32; 4];
             let inset = (rect.half_length - cfg.margin_tolerance, rect.half_width - cfg.margin_tolerance);
+            // How far a far outline's ends may be off along its side: a beam spacing there.
+            let distance = (grown.cx - sx).hypot(grown.cy - sy);
+            let tolerance = cfg.margin_tolerance.max(cfg.spacing_tolerance * distance * p.angle_increment as f64);
+            let judged = (rect.half_length - tolerance, rect.half_width - tolerance);
             for (beam, &range) in table.iter().enumerate().take(last as usize + 1).skip(first as usize) {
                 let d = next;
                 next = (d.0 * cos_inc - d.1 * sin_inc, d.1 * cos_inc + d.0 * sin_inc);
@@ -167,8 +171,14 @@ impl Verifier {
                         (hit_first, hit_last) = (hit_first.min(beam), hit_last.max(beam));
                         let side = ray.side_at(t_in, rect.half_length, rect.half_width);
                         let through_inset = inset.0 > 0.0 && inset.1 > 0.0 && ray.through(inset.0, inset.1).is_some();
+                        // A beam that finds no body there speaks against the outline, unless it
+                        // crossed it only within the outline's position error of its edge.
+                        let judged_through = || {
+                            tolerance <= cfg.margin_tolerance
+                                || (judged.0 > 0.0 && judged.1 > 0.0 && ray.through(judged.0, judged.1).is_some())
+                        };
                         if z.is_nan() {
-                            against += 1.0; // no return where the outline should reflect
+                            against += judged_through() as u32 as f64; // no return where the outline should reflect
                             crossing[side] += 1;
                             clear[side] += 1;
                             deep[side] += through_inset as u32;
@@ -181,7 +191,7 @@ impl Verifier {
                             crossing[side] += 1;
                             hits[side] += 1;
                         } else {
-                            against += 1.0; // the beam went through where the body should be
+                            against += judged_through() as u32 as f64; // through where the body should be
                             crossing[side] += 1;
                             clear[side] += (z > t_out) as u32;
                             deep[side] += (z > t_out && through_inset) as u32;
@@ -193,7 +203,7 @@ impl Verifier {
                         if !z.is_nan() && z >= grown_in && z <= grown_out {
                             let (u, v) = rect.local(sx + z * d.0, sy + z * d.1);
                             let outside = (u.abs() - rect.half_length).max(v.abs() - rect.half_width);
-                            if outside > cfg.margin_tolerance {
+                            if outside > tolerance {
                                 against += 1.0;
                             }
                         }

@@ -1056,3 +1056,37 @@ fn a_face_track_whose_body_the_beams_keep_going_through_is_withheld() {
     let without = VerifyConfig { seen_through_share: 0.0, ..VerifyConfig::default() };
     assert_eq!(run(without, &board_scan).0, vec![1; 10], "the board without the rule");
 }
+
+/// `spacing_tolerance`: an unloaded vehicle 16 m off shows its 0.7 m side on a few beams 14 cm
+/// apart, so its outline may lie up to a spacing off along the side; a beam just past the face
+/// that crosses the right outline's edge within half a spacing no longer counts against it. A
+/// beam through the middle of where the body would be still does, and near by (4 m) nothing
+/// changes.
+#[test]
+fn a_far_outline_is_not_held_to_beams_that_clip_its_edge_within_a_spacing() {
+    let heading = std::f64::consts::FRAC_PI_2;
+    let against = |config: VerifyConfig, range: f64, shift: f64| {
+        let mut walls = Vec::new();
+        push_box(&mut walls, &Pose2::new(range + 0.25, 0.0, heading), 0.7, 0.5, Owner::Vehicle(1));
+        push_box(&mut walls, &Pose2::new(range + 4.0, 0.0, 0.0), 2.0, 8.0, Owner::Static); // behind it
+        let scan = s300(Pose2::default(), &walls);
+        let mut right = candidate(range + 0.25, shift, heading, false);
+        right.shape = CandidateShape::SingleSide as u8;
+        let mut set = CandidateSet::default();
+        set.candidates.push(right).unwrap();
+        let mut v = Verifier::new(config);
+        let mut out = DetectionSet::default();
+        v.verify(&Pose2::default(), &[ScanInput { points: &scan, candidates: &set }], &mut out);
+        v.scores()[0].against
+    };
+    let on = VerifyConfig::default();
+    let off = VerifyConfig { spacing_tolerance: 0.0, ..on };
+    let shifts: Vec<f64> = (0..=7).map(|k| k as f64 * 0.01).collect();
+    let far: Vec<(f64, f64)> = shifts.iter().map(|&s| (against(off, 16.0, s), against(on, 16.0, s))).collect();
+    assert!(far.iter().all(|(o, n)| n <= o), "never more against with the tolerance: {far:?}");
+    assert!(far.iter().any(|&(o, n)| o > 0.0 && n == 0.0), "a beam clipping the edge is forgiven: {far:?}");
+    assert!(against(on, 16.0, 0.35) > 0.0, "half a side off, beams go through the body");
+    for &s in &shifts {
+        assert_eq!(against(on, 4.0, s), against(off, 4.0, s), "at 4 m the tolerance is margin_tolerance");
+    }
+}

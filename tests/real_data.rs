@@ -377,17 +377,22 @@ fn with_a_map_built_from_the_log_the_carmen_scans_give_almost_no_false_vehicles(
         map.occupied(),
         carmen.len()
     );
-    // Issue 10's target: ≤ 0.01 per scan (measured 3 in 778 scans, from 9 without the map).
-    // Fourteen more were one flat 0.59 m face in scans 291–304 (a box or cart standing for a few
-    // seconds), a vehicle's front seen nearly head-on to the scan and to the map; seen further
-    // off its face in scans 281–290, its empty side refuses it (`empty_side_beams`), and since
-    // `refusal_frames` that refusal holds while it is seen head-on.
+    // Issue 10's target: ≤ 0.01 per scan (measured 1 in 778 scans, from 9 without the map; 3
+    // before `static_map_clearance`). Fourteen more were one flat 0.59 m face in scans 291–304
+    // (a box or cart standing for a few seconds), a vehicle's front seen nearly head-on to the
+    // scan and to the map; seen further off its face in scans 281–290, its empty side refuses it
+    // (`empty_side_beams`), and since `refusal_frames` that refusal holds while it is seen
+    // head-on. (Most of those frames the outline also comes within `static_map_clearance` of the
+    // map, so the memory is measured with the clearance off.)
     assert!(per_scan <= 0.01, "{total} false vehicles in {} scans", carmen.len());
-    let no_memory =
-        ChainConfig { verify: swarm_detect::VerifyConfig { refusal_frames: 0, ..Default::default() }, ..Default::default() };
+    let no_clearance = swarm_detect::VerifyConfig { static_map_clearance: 0.0, ..Default::default() };
+    let config = |verify| ChainConfig { verify, ..Default::default() };
+    let (with_memory, _) = false_vehicles_with_map(&config(no_clearance), &carmen, Some(&map), false);
+    let no_memory = config(swarm_detect::VerifyConfig { refusal_frames: 0, ..no_clearance });
     let (without, _) = false_vehicles_with_map(&no_memory, &carmen, Some(&map), false);
-    eprintln!("without the refusal memory: CARMEN {without}");
-    assert!(without > total + 10, "the refusal memory is what removes the box: {without} vs {total}");
+    eprintln!("without static_map_clearance: CARMEN {with_memory}, and without the refusal memory {without}");
+    assert!(with_memory <= total + 2, "the clearance removes little else: {with_memory} vs {total}");
+    assert!(without > with_memory + 10, "the refusal memory is what removes the box: {without} vs {with_memory}");
 }
 
 /// `swarm map build --from laserazosSM3.log`: the map from the log's own laser poses.

@@ -229,6 +229,15 @@ pub struct VerifyConfig {
     pub refusal_frames: u32,
     /// Static map prior: outline points within this of a map segment lie on the map (m).
     pub static_map_tolerance: f64,
+    /// Static map prior: a vehicle keeps this much free space from mapped structure, so a
+    /// candidate whose outline grown by it crosses the map (a segment, or an occupied cell of an
+    /// occupancy map) is something standing at a wall or rack, not a vehicle. The verifier's
+    /// grid ring already asks `ring_inner`–`ring_outer` (0.12–0.20 m) around the outline free
+    /// where the beams see it; behind an object seen face-on they do not, and the map does: an
+    /// unmapped box by a wall whose face is a vehicle's side. 0.15 m is `ring_outer` less
+    /// `static_map_tolerance` (the map and the localisation a few centimetres off). 0 checks the
+    /// body inset by `static_map_tolerance` instead (vehicles that pass closer to racks).
+    pub static_map_clearance: f64,
     /// Static map prior: a candidate with at least this share of its outline on the map is a
     /// piece of rack or wall, not a vehicle.
     pub static_map_share: f64,
@@ -279,6 +288,7 @@ impl Default for VerifyConfig {
             empty_side_beams: 3,
             refusal_frames: 25,
             static_map_tolerance: 0.05,
+            static_map_clearance: 0.15,
             static_map_share: 0.3,
             track_weight: 2.0,
             track_radius: 0.25,
@@ -350,6 +360,7 @@ impl VerifyConfig {
             ("occluded_share", self.occluded_share),
             ("static_map_tolerance", self.static_map_tolerance),
             ("static_map_share", self.static_map_share),
+            ("static_map_clearance", self.static_map_clearance),
             ("seen_through_share", self.seen_through_share),
             ("seen_through_beams", self.seen_through_beams),
         ];

@@ -110,20 +110,22 @@ impl Verifier {
     /// runs through its body (inset by `static_map_tolerance`) — nothing stands inside a rack or
     /// pillar — or at least `static_map_share` of its outline lies on the map.
     pub(crate) fn on_static_map(&self, ego_pose: &Pose2, sensor: (f64, f64), c: &VehicleCandidate) -> bool {
-        let inset = Rect::of(c, -self.config.static_map_tolerance);
-        let has_body = inset.half_length > 0.0 && inset.half_width > 0.0;
-        if has_body && self.static_local.iter().any(|m| inset.crossed_by(m)) {
+        // The body inset by the map's tolerance, or grown by the clearance a vehicle keeps.
+        let clearance = self.config.static_map_clearance;
+        let body = Rect::of(c, if clearance > 0.0 { clearance } else { -self.config.static_map_tolerance });
+        let has_body = body.half_length > 0.0 && body.half_width > 0.0;
+        if has_body && self.static_local.iter().any(|m| body.crossed_by(m)) {
             return true;
         }
         if let Some(grid) = &self.static_grid {
             // Body cells sampled at half the map's resolution.
             let step = grid.map.resolution / 2.0;
-            let (nu, nv) = ((2.0 * inset.half_length / step).ceil() as usize, (2.0 * inset.half_width / step).ceil() as usize);
+            let (nu, nv) = ((2.0 * body.half_length / step).ceil() as usize, (2.0 * body.half_width / step).ceil() as usize);
             let inside = has_body
                 && (0..=nu).any(|a| {
                     (0..=nv).any(|b| {
-                        let (u, v) = (-inset.half_length + a as f64 * step, -inset.half_width + b as f64 * step);
-                        let (x, y) = inset.to_frame(u.min(inset.half_length), v.min(inset.half_width));
+                        let (u, v) = (-body.half_length + a as f64 * step, -body.half_width + b as f64 * step);
+                        let (x, y) = body.to_frame(u.min(body.half_length), v.min(body.half_width));
                         let (mx, my) = to_map(ego_pose, x, y);
                         grid.occupied(mx, my)
                     })

@@ -131,15 +131,22 @@ fn the_static_map_rejects_outlines_on_or_inside_it_and_keeps_those_beside_it() {
     // in the open: a piece of the face, not a vehicle — though only a quarter of its outline
     // lies on it.
     assert!(v.on_static_map(&o, (0.0, 0.0), &candidate(2.0, 0.35, std::f64::consts::FRAC_PI_2, false)));
-    // A vehicle parked 10 cm in front of the rack face, and one in the open: kept.
-    assert!(!v.on_static_map(&o, (0.0, 0.0), &candidate(2.0, 0.35, 0.0, false)));
+    // A vehicle parked 20 cm in front of the rack face, and one in the open: kept.
+    assert!(!v.on_static_map(&o, (0.0, 0.0), &candidate(2.0, 0.45, 0.0, false)));
     assert!(!v.on_static_map(&o, (0.0, 0.0), &candidate(3.0, 3.0, 1.0, true)));
+    // 10 cm in front, within `static_map_clearance` (0.15 m): something standing at the rack,
+    // a box whose face is a vehicle's side; with the clearance off, kept.
+    assert!(v.on_static_map(&o, (0.0, 0.0), &candidate(2.0, 0.35, 0.0, false)));
+    let mut near = Verifier::new(VerifyConfig { static_map_clearance: 0.0, ..VerifyConfig::default() });
+    near.set_static_map(&map);
+    near.static_local.extend(map.iter().map(|m| m.into_frame(&Pose2::default())));
+    assert!(!near.on_static_map(&o, (0.0, 0.0), &candidate(2.0, 0.35, 0.0, false)));
     // Moving the ego moves the map into its frame.
-    let ego = Pose2::new(2.0, 0.35, 0.0);
+    let ego = Pose2::new(2.0, 0.45, 0.0);
     v.static_local.clear();
     v.static_local.extend(map.iter().map(|m| m.into_frame(&ego)));
     assert!(!v.on_static_map(&ego, (0.0, 0.0), &candidate(0.0, 0.0, 0.0, false)));
-    assert!(v.on_static_map(&ego, (0.0, 0.0), &candidate(0.35 - 2.0, -0.25 - 0.35, 0.0, false)));
+    assert!(v.on_static_map(&ego, (0.0, 0.0), &candidate(0.35 - 2.0, -0.25 - 0.45, 0.0, false)));
 }
 
 #[test]
@@ -169,8 +176,11 @@ fn an_occupancy_map_rejects_what_rests_on_its_occupied_cells() {
     assert!(v.on_static_map(&o, sensor, &candidate(2.0, -0.275, 0.0, false)));
     // Standing on the face: occupied cells inside the body.
     assert!(v.on_static_map(&o, sensor, &candidate(1.0, 0.0, 0.0, false)));
-    // A vehicle in the open, 1 m in front of the face: kept.
+    // A vehicle in the open, 1 m in front of the face, and one 20 cm in front: kept; 5 cm in
+    // front, within `static_map_clearance`: something standing at the rack.
     assert!(!v.on_static_map(&o, sensor, &candidate(2.0, 1.0, 0.0, false)));
+    assert!(!v.on_static_map(&o, sensor, &candidate(2.0, 0.45, 0.0, false)));
+    assert!(v.on_static_map(&o, sensor, &candidate(2.0, 0.30, 0.0, false)));
     // No map, no prior.
     v.set_static_grid(None);
     assert!(!v.has_static_prior());

@@ -230,8 +230,9 @@ pub struct VerifyConfig {
     /// Static map prior: outline points within this of a map segment lie on the map (m).
     pub static_map_tolerance: f64,
     /// Static map prior: a vehicle keeps this much free space from mapped structure, so a
-    /// candidate whose outline grown by it crosses the map (a segment, or an occupied cell of an
-    /// occupancy map) is something standing at a wall or rack, not a vehicle. The verifier's
+    /// candidate whose outline grown by it crosses the map (a segment, an occupied cell of an
+    /// occupancy map, or a structure remembered from the scans) is something standing at a wall
+    /// or rack, not a vehicle. The verifier's
     /// grid ring already asks `ring_inner`–`ring_outer` (0.12–0.20 m) around the outline free
     /// where the beams see it; behind an object seen face-on they do not, and the map does: an
     /// unmapped box by a wall whose face is a vehicle's side. 0.15 m is `ring_outer` less

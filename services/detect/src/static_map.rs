@@ -106,9 +106,10 @@ impl Verifier {
         !self.static_local.is_empty() || self.static_grid.is_some()
     }
 
-    /// True when `c` (ego frame at `ego_pose`) cannot be a vehicle by the static map: the map
-    /// runs through its body (inset by `static_map_tolerance`) — nothing stands inside a rack or
-    /// pillar — or at least `static_map_share` of its outline lies on the map.
+    /// True when `c` (ego frame at `ego_pose`) cannot be a vehicle by the static map (with the
+    /// structures remembered from the scans): the map runs through its body (inset by
+    /// `static_map_tolerance`) — nothing stands inside a rack or pillar — or comes within
+    /// `static_map_clearance` of it, or at least `static_map_share` of its outline lies on it.
     pub(crate) fn on_static_map(&self, ego_pose: &Pose2, sensor: (f64, f64), c: &VehicleCandidate) -> bool {
         // The body inset by the map's tolerance, or grown by the clearance a vehicle keeps.
         let clearance = self.config.static_map_clearance;
@@ -118,7 +119,7 @@ impl Verifier {
             return true;
         }
         if let Some(grid) = &self.static_grid {
-            // Body cells sampled at half the map's resolution.
+            // Body cells (with the clearance around them) sampled at half the map's resolution.
             let step = grid.map.resolution / 2.0;
             let (nu, nv) = ((2.0 * body.half_length / step).ceil() as usize, (2.0 * body.half_width / step).ceil() as usize);
             let inside = has_body

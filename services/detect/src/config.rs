@@ -232,12 +232,12 @@ pub struct VerifyConfig {
     /// Static map prior: a vehicle keeps this much free space from mapped structure, so a
     /// candidate whose outline grown by it crosses the map (a segment, an occupied cell of an
     /// occupancy map, or a structure remembered from the scans) is something standing at a wall
-    /// or rack, not a vehicle. The verifier's
-    /// grid ring already asks `ring_inner`–`ring_outer` (0.12–0.20 m) around the outline free
-    /// where the beams see it; behind an object seen face-on they do not, and the map does: an
-    /// unmapped box by a wall whose face is a vehicle's side. 0.15 m is `ring_outer` less
-    /// `static_map_tolerance` (the map and the localisation a few centimetres off). 0 checks the
-    /// body inset by `static_map_tolerance` instead (vehicles that pass closer to racks).
+    /// or rack, not a vehicle. The grid ring already asks `ring_inner`–`ring_outer` (0.12–0.20
+    /// m) around the outline free where the beams see it; behind an object seen face-on they do
+    /// not, and the map does: an unmapped box by a wall whose face is a vehicle's side. 0.15 m is
+    /// `ring_outer` less `static_map_tolerance` (the map and the localisation a few centimetres
+    /// off). 0 checks the body inset by `static_map_tolerance` instead (for vehicles that pass
+    /// closer to racks).
     pub static_map_clearance: f64,
     /// Static map prior: a candidate with at least this share of its outline on the map is a
     /// piece of rack or wall, not a vehicle.

@@ -73,8 +73,8 @@ fn eval_all_runs_every_built_in_scenario_and_reports_a_row_each() {
     assert!(figure("livinglab", "precision") >= 0.995, "{text}");
     assert!(figure("livinglab", "recall") >= 0.985, "{text}");
     assert!(figure("livinglab", "occluded_recall_fused") >= 0.99, "{text}");
-    // (precision, recall, occluded recall) floors; today 0.9996 / 0.988 / 0.988, 0.999 / 0.977 /
-    // 0.983, 1.0 / 0.966 / 0.963, 0.999 / 0.964 / 0.958; held out 0.945 / 0.959 / 0.932, 0.997 /
+    // (precision, recall, occluded recall) floors; today 0.9996 / 0.989 / 0.988, 0.999 / 0.977 /
+    // 0.983, 1.0 / 0.965 / 0.962, 1.0 / 0.974 / 0.970; held out 1.0 / 0.982 / 0.973, 0.9997 /
     // 0.980 / 0.982, 1.0 / 0.995 / 0.993.
     for (name, floor) in [
         ("livinglab-deployed", [0.99, 0.97, 0.97]),

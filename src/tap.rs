@@ -36,6 +36,16 @@ macro_rules! stamped {
     };
 }
 stamped!(header: PointScan, LineScan, CandidateSet, DetectionSet; none: ClockState, LinkStatus, GateStatus, StageStatus);
+impl Stamped for swarm_schemas::Odometry {
+    fn tapped(&self) -> Tapped {
+        Tapped { stamp_ns: Some(self.stamp.ns), sequence: Some(self.sequence) }
+    }
+}
+impl Stamped for swarm_schemas::VehiclePose {
+    fn tapped(&self) -> Tapped {
+        Tapped { stamp_ns: Some(self.stamp.ns), sequence: Some(self.scan_sequence) }
+    }
+}
 impl Stamped for LaserScan {
     fn tapped(&self) -> Tapped {
         Tapped { stamp_ns: Some(self.header.stamp.ns), sequence: Some(self.header.sequence) }
@@ -108,6 +118,14 @@ macro_rules! with_type {
             }
             MessageKind::StageStatus => {
                 type $T = StageStatus;
+                $body
+            }
+            MessageKind::Odometry => {
+                type $T = swarm_schemas::Odometry;
+                $body
+            }
+            MessageKind::VehiclePose => {
+                type $T = swarm_schemas::VehiclePose;
                 $body
             }
         }

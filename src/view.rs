@@ -238,7 +238,12 @@ impl FoxgloveOut {
                 let d: DetectionSet = swarm_record::decode(cdr).map_err(decode_error)?;
                 self.scenes[topics::DETECTIONS].log_with_time(&detections_scene(&d, &self.outlines), log_time_ns);
             }
-            MessageKind::ClockState | MessageKind::LinkStatus | MessageKind::GateStatus | MessageKind::StageStatus => {
+            MessageKind::ClockState
+            | MessageKind::LinkStatus
+            | MessageKind::GateStatus
+            | MessageKind::StageStatus
+            | MessageKind::Odometry
+            | MessageKind::VehiclePose => {
                 let json = crate::tap::cdr_to_json(kind, cdr)?;
                 let channel = match self.json.get(topic) {
                     Some(c) => c,

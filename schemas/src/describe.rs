@@ -63,6 +63,8 @@ pub fn ros2msg(kind: MessageKind) -> String {
             trace(&m)
         }
         MessageKind::StageStatus => trace(&StageStatus::default()),
+        MessageKind::Odometry => trace(&Odometry::default()),
+        MessageKind::VehiclePose => trace(&VehiclePose::default()),
     };
     // Exemplars are built above with an element in every sequence, so tracing cannot fail.
     traced.expect("every exemplar has an element in each sequence").render()

@@ -85,8 +85,161 @@ pub struct Header {
     pub stamp: FleetStamp,
     /// Sensor mount pose in the vehicle frame.
     pub sensor_mount: Pose2,
-    /// Vehicle pose in the map frame at acquisition (from localisation).
+    /// Vehicle pose in the map frame at the first beam (from localisation).
     pub vehicle_pose: Pose2,
+    /// Vehicle velocity in its own frame at the first beam: beam `i` was taken
+    /// `i × time_increment` later, from the pose this twist moves the vehicle to (deskew).
+    pub vehicle_twist: Twist2,
+    /// Covariance of `vehicle_pose` (x, y, θ; row-major; m², m·rad, rad²).
+    pub pose_covariance: [f64; 9],
+    /// [`LocalisationState`] of `vehicle_pose` as `u8` (0: not stated).
+    pub localisation: u8,
+    /// [`PoseSource`] of `vehicle_pose` as `u8`.
+    pub pose_source: u8,
+    /// Padding, always 0.
+    pub reserved: [u8; 6],
+}
+
+impl Header {
+    /// Largest standard deviation of the position in `pose_covariance` (m): the square root of
+    /// the covariance's larger eigenvalue; `f64::INFINITY` when it is not finite.
+    pub fn position_sigma(&self) -> f64 {
+        position_sigma(&self.pose_covariance)
+    }
+}
+
+/// Largest standard deviation of the position of a row-major (x, y, θ) covariance (m).
+pub fn position_sigma(c: &[f64; 9]) -> f64 {
+    let (a, b, d) = (c[0], 0.5 * (c[1] + c[3]), c[4]);
+    if !(a.is_finite() && b.is_finite() && d.is_finite()) {
+        return f64::INFINITY;
+    }
+    let mean = 0.5 * (a + d);
+    let spread = (0.25 * (a - d) * (a - d) + b * b).sqrt();
+    (mean + spread).max(0.0).sqrt()
+}
+
+/// A velocity in the plane, in the moving body's own frame (REP 103: x forward, y left).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
+pub struct Twist2 {
+    /// Forward speed (m/s).
+    pub vx: f64,
+    /// Leftward speed (m/s).
+    pub vy: f64,
+    /// Yaw rate (rad/s, counter-clockwise).
+    pub omega: f64,
+}
+
+/// How far a vehicle's localisation has come.
+#[repr(u8)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum LocalisationState {
+    /// Nothing stated (a source without localisation, a recording from before it existed).
+    Unknown = 0,
+    /// Starting: no match against the map confirmed the pose yet.
+    Initialising = 1,
+    /// The pose follows the map.
+    Tracking = 2,
+    /// The scans no longer fit the map around the pose: the pose must not be used.
+    Lost = 3,
+}
+
+impl LocalisationState {
+    /// Decodes the wire value.
+    pub fn from_u8(value: u8) -> Option<Self> {
+        match value {
+            0 => Some(Self::Unknown),
+            1 => Some(Self::Initialising),
+            2 => Some(Self::Tracking),
+            3 => Some(Self::Lost),
+            _ => None,
+        }
+    }
+}
+
+/// Where a vehicle pose comes from.
+#[repr(u8)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum PoseSource {
+    /// Not stated.
+    Unknown = 0,
+    /// The simulator's truth (`--truth-poses`, a simulated scanner without localisation).
+    SimulatorTruth = 1,
+    /// This project's localisation stage (scan-to-map matching on odometry).
+    Localisation = 2,
+    /// Odometry alone, dead reckoning from the last estimate.
+    Odometry = 3,
+    /// A plug-in: the vehicle's own localisation.
+    External = 4,
+}
+
+impl PoseSource {
+    /// Decodes the wire value.
+    pub fn from_u8(value: u8) -> Option<Self> {
+        match value {
+            0 => Some(Self::Unknown),
+            1 => Some(Self::SimulatorTruth),
+            2 => Some(Self::Localisation),
+            3 => Some(Self::Odometry),
+            4 => Some(Self::External),
+            _ => None,
+        }
+    }
+}
+
+/// Wheel odometry of one vehicle (`nav_msgs/Odometry` style): the pose integrated from the
+/// wheels in the odometry frame (its origin where odometry started), the velocity, and the
+/// covariance of the motion since the previous message.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
+#[type_name("swarm::Odometry")]
+pub struct Odometry {
+    /// Vehicle.
+    pub vehicle_id: u32,
+    /// Padding, always 0.
+    pub reserved: u32,
+    /// Per-vehicle sequence number, incremented by one per message.
+    pub sequence: u64,
+    /// Instant of the reading in fleet time.
+    pub stamp: FleetStamp,
+    /// Pose in the odometry frame (dead reckoning since the start).
+    pub pose: Pose2,
+    /// Velocity in the vehicle frame.
+    pub twist: Twist2,
+    /// Covariance (x, y, θ; row-major) of the motion since the previous message, in the vehicle
+    /// frame of the previous message.
+    pub increment_covariance: [f64; 9],
+}
+
+/// A vehicle's map pose as its localisation estimates it (`geometry_msgs/PoseWithCovarianceStamped`
+/// plus the localisation's state).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
+#[type_name("swarm::VehiclePose")]
+pub struct VehiclePose {
+    /// Vehicle.
+    pub vehicle_id: u32,
+    /// [`LocalisationState`] as `u8`.
+    pub state: u8,
+    /// [`PoseSource`] as `u8`.
+    pub source: u8,
+    /// Padding, always 0.
+    pub reserved: [u8; 2],
+    /// Instant the pose holds for (the first beam of the scan it was matched with).
+    pub stamp: FleetStamp,
+    /// Sequence number of that scan (0 when not from a scan).
+    pub scan_sequence: u64,
+    /// Map pose.
+    pub pose: Pose2,
+    /// Covariance (x, y, θ; row-major).
+    pub covariance: [f64; 9],
+    /// Velocity in the vehicle frame (from odometry).
+    pub twist: Twist2,
+    /// Share of the used beams that lay on the map after the match (0–1): the match quality.
+    pub match_share: f32,
+    /// Beams matched.
+    pub matched: u32,
 }
 
 /// Flag bits per beam in [`LaserScan::flags`] (SICK S300 distance-word bits 13–15).

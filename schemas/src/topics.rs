@@ -8,6 +8,22 @@
 pub fn scan(vehicle: u32, sensor: u32) -> String {
     format!("v{vehicle}/s{sensor}/scan")
 }
+/// Wheel odometry ([`Odometry`](crate::Odometry)) of vehicle `vehicle`.
+pub fn odom(vehicle: u32) -> String {
+    format!("v{vehicle}/odom")
+}
+/// Map pose ([`VehiclePose`](crate::VehiclePose)) of vehicle `vehicle`.
+pub fn pose(vehicle: u32) -> String {
+    format!("v{vehicle}/pose")
+}
+/// The vehicle of a topic `v{vehicle}/{leaf}`.
+pub fn parse_vehicle_topic(topic: &str, leaf: &str) -> Option<u32> {
+    let vehicle = topic.strip_prefix('v')?.strip_suffix(leaf)?.strip_suffix('/')?;
+    if vehicle.is_empty() || !vehicle.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    vehicle.parse().ok()
+}
 /// Points of all scans in the ego frame.
 pub const POINTS: &str = "ego/points";
 /// Lines of all scans.
@@ -58,11 +74,15 @@ pub enum MessageKind {
     GateStatus,
     /// [`StageStatus`](crate::StageStatus) on `status/*`.
     StageStatus,
+    /// [`Odometry`](crate::Odometry) on `v*/odom`.
+    Odometry,
+    /// [`VehiclePose`](crate::VehiclePose) on `v*/pose`.
+    VehiclePose,
 }
 
 impl MessageKind {
     /// Every kind.
-    pub const ALL: [MessageKind; 9] = [
+    pub const ALL: [MessageKind; 11] = [
         Self::LaserScan,
         Self::PointScan,
         Self::LineScan,
@@ -72,6 +92,8 @@ impl MessageKind {
         Self::LinkStatus,
         Self::GateStatus,
         Self::StageStatus,
+        Self::Odometry,
+        Self::VehiclePose,
     ];
 
     /// The type a topic carries; `None` for a name the pipeline does not use.
@@ -86,6 +108,8 @@ impl MessageKind {
             GATE => Self::GateStatus,
             t if t.starts_with("status/") && t.len() > "status/".len() => Self::StageStatus,
             t if parse_scan(t).is_some() => Self::LaserScan,
+            t if parse_vehicle_topic(t, "odom").is_some() => Self::Odometry,
+            t if parse_vehicle_topic(t, "pose").is_some() => Self::VehiclePose,
             _ => return None,
         })
     }
@@ -102,6 +126,8 @@ impl MessageKind {
             Self::LinkStatus => "LinkStatus",
             Self::GateStatus => "GateStatus",
             Self::StageStatus => "StageStatus",
+            Self::Odometry => "Odometry",
+            Self::VehiclePose => "VehiclePose",
         }
     }
 
@@ -122,6 +148,11 @@ mod tests {
         assert_eq!(MessageKind::of_topic(&status("detect")), Some(MessageKind::StageStatus));
         assert_eq!(MessageKind::of_topic(DETECTIONS), Some(MessageKind::DetectionSet));
         assert_eq!(MessageKind::of_topic(LINK_INBOX), None);
+        assert_eq!(MessageKind::of_topic(&odom(4)), Some(MessageKind::Odometry));
+        assert_eq!(MessageKind::of_topic(&pose(12)), Some(MessageKind::VehiclePose));
+        for bad in ["v/odom", "vx/pose", "v1/s0/pose", "v1pose"] {
+            assert_eq!(MessageKind::of_topic(bad), None, "{bad}");
+        }
         for bad in ["v/s0/scan", "v1/s/scan", "v1/s2/scans", "vx/s0/scan", "v+1/s0/scan", "status/"] {
             assert_eq!(MessageKind::of_topic(bad), None, "{bad}");
         }

@@ -4,7 +4,7 @@
 //! ```text
 //! offset size  field
 //!      0    4  magic "SWLK"
-//!      4    1  version (1)
+//!      4    1  version (2)
 //!      5    1  kind (1 = scan)
 //!      6    2  body flags: bit 0 ranges as f32 (else u16 mm), bit 1 intensities (f32), bit 2 beam flags (u8)
 //!      8    8  fleet id (first 8 bytes of SHA-256 of the fleet name)
@@ -16,7 +16,8 @@
 //!   40+N   32  HMAC-SHA256 under the fleet key over bytes 0 .. 40+N
 //!
 //! body: sensor u32 · scan sequence u64 · stamp ns i64 · stamp error bound ns i64 ·
-//!       mount pose x y θ f64 · vehicle pose x y θ f64 ·
+//!       mount pose x y θ f64 · vehicle pose x y θ f64 · vehicle twist vx vy ω f64 ·
+//!       pose covariance xx xy xθ yy yθ θθ f64 · localisation state u8 · pose source u8 ·
 //!       angle_min angle_increment time_increment scan_time range_min range_max f32 ·
 //!       beam count u16 · ranges · [intensities] · [flags]
 //! ```
@@ -31,7 +32,7 @@ use swarm_schemas::{FixedVec, LaserScan, Pose2, MAX_BEAMS};
 /// Frame magic.
 pub const MAGIC: [u8; 4] = *b"SWLK";
 /// Wire version this build speaks.
-pub const VERSION: u8 = 1;
+pub const VERSION: u8 = 2;
 /// Frame kind: one laser scan.
 pub const KIND_SCAN: u8 = 1;
 /// Bytes before the body.
@@ -39,7 +40,11 @@ pub const HEADER_LEN: usize = 40;
 /// Bytes of the authentication tag.
 pub const TAG_LEN: usize = 32;
 /// Fixed part of a scan body.
-pub const SCAN_FIXED_LEN: usize = 4 + 8 + 8 + 8 + 6 * 8 + 6 * 4 + 2;
+pub const SCAN_FIXED_LEN: usize = 4 + 8 + 8 + 8 + 6 * 8 + MOTION_LEN + 6 * 4 + 2;
+/// Twist, covariance, state and source of the vehicle pose.
+const MOTION_LEN: usize = 3 * 8 + 6 * 8 + 2;
+/// The covariance's upper triangle, as indices into the row-major 3 × 3 matrix.
+const UPPER: [(usize, usize); 6] = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)];
 /// Largest frame this build sends or accepts (a full `MAX_BEAMS` scan with f32 ranges,
 /// intensities and flags).
 pub const MAX_FRAME: usize = HEADER_LEN + SCAN_FIXED_LEN + MAX_BEAMS * 9 + TAG_LEN;
@@ -176,6 +181,13 @@ pub fn encode_scan(sender: &Sender, sequence: u64, scan: &LaserScan, out: &mut V
             out.extend_from_slice(&v.to_le_bytes());
         }
     }
+    for v in [h.vehicle_twist.vx, h.vehicle_twist.vy, h.vehicle_twist.omega] {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    for (i, j) in UPPER {
+        out.extend_from_slice(&h.pose_covariance[3 * i + j].to_le_bytes());
+    }
+    out.extend_from_slice(&[h.localisation, h.pose_source]);
     for v in [scan.angle_min, scan.angle_increment, scan.time_increment, scan.scan_time, scan.range_min, scan.range_max] {
         out.extend_from_slice(&v.to_le_bytes());
     }
@@ -248,7 +260,7 @@ pub fn scan_summary(header: &FrameHeader, frame: &[u8]) -> Result<ScanSummary, F
     let error_bound_ns = r.i64();
     r.at += 24; // mount pose
     let vehicle_pose = Pose2::new(r.f64(), r.f64(), r.f64());
-    r.at += 24; // angles and range limits
+    r.at += MOTION_LEN + 24; // twist, covariance, state; angles and range limits
     check_body_layout(header, r.u16() as usize)?;
     Ok(ScanSummary { sensor, sequence, stamp_ns, error_bound_ns, vehicle_pose })
 }
@@ -286,6 +298,15 @@ pub fn decode_scan(header: &FrameHeader, frame: &[u8], scan: &mut LaserScan) -> 
     h.stamp.error_bound_ns = r.i64();
     h.sensor_mount = Pose2::new(r.f64(), r.f64(), r.f64());
     h.vehicle_pose = Pose2::new(r.f64(), r.f64(), r.f64());
+    h.vehicle_twist = swarm_schemas::Twist2 { vx: r.f64(), vy: r.f64(), omega: r.f64() };
+    for (i, j) in UPPER {
+        let v = r.f64();
+        h.pose_covariance[3 * i + j] = v;
+        h.pose_covariance[3 * j + i] = v;
+    }
+    h.localisation = r.u8();
+    h.pose_source = r.u8();
+    h.reserved = [0; 6];
     scan.angle_min = r.f32();
     scan.angle_increment = r.f32();
     scan.time_increment = r.f32();
@@ -374,6 +395,10 @@ pub(crate) mod tests {
         s.header.stamp = FleetStamp { ns: 1_700_000_000_123_456_789, error_bound_ns: 250_000 };
         s.header.sensor_mount = Pose2::new(0.3, -0.1, 0.5);
         s.header.vehicle_pose = Pose2::new(12.5, -3.25, 1.0);
+        s.header.vehicle_twist = swarm_schemas::Twist2 { vx: 0.9, vy: -0.01, omega: 0.4 };
+        s.header.pose_covariance = [4e-4, 1e-5, 2e-6, 1e-5, 9e-4, -3e-6, 2e-6, -3e-6, 1e-4];
+        s.header.localisation = swarm_schemas::LocalisationState::Tracking as u8;
+        s.header.pose_source = swarm_schemas::PoseSource::Localisation as u8;
         s.angle_min = -2.356;
         s.angle_increment = 0.00873;
         s.time_increment = 0.00007;
@@ -455,7 +480,7 @@ pub(crate) mod tests {
         garbage[0] = b'X';
         assert_eq!(FrameHeader::parse(&garbage), Err(FrameError::Garbage));
         let mut version = buf.clone();
-        version[4] = 2;
+        version[4] = VERSION + 1;
         assert_eq!(FrameHeader::parse(&version), Err(FrameError::WrongVersion));
         // A beam count that disagrees with the body length.
         let mut beams = buf.clone();

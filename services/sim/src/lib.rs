@@ -18,7 +18,7 @@ pub use scenario::*;
 
 use rand::{Rng, SeedableRng};
 use raycast::{cast, push_box, Owner, Wall};
-use swarm_schemas::{FleetStamp, LaserScan, Pose2};
+use swarm_schemas::{FleetStamp, LaserScan, Pose2, Twist2};
 
 /// Where a vehicle is and what it carries at one instant.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -66,6 +66,8 @@ pub struct Simulator {
     /// Real outlines per vehicle (scenario order): `[unloaded, loaded]`, the configured ones
     /// unless the scenario has an outline mismatch.
     outlines: Vec<[Footprint; 2]>,
+    /// Vehicle states during a sweep (scratch).
+    scratch_states: Vec<VehicleState>,
 }
 
 impl Simulator {
@@ -97,7 +99,7 @@ impl Simulator {
                 [off(scenario.footprints.unloaded), off(scenario.footprints.loaded)]
             })
             .collect();
-        Self { scenario, static_walls, walls: Vec::new(), outlines }
+        Self { scenario, static_walls, walls: Vec::new(), outlines, scratch_states: Vec::new() }
     }
 
     /// The scenario.
@@ -217,15 +219,8 @@ impl Simulator {
         truth.beams_on.clear();
         truth.beams_on.resize(truth.vehicles.len(), 0);
 
-        self.walls.clear();
-        self.walls.extend_from_slice(&self.static_walls);
-        for v in &truth.vehicles {
-            push_box(&mut self.walls, &v.pose, v.footprint.length, v.footprint.width, Owner::Vehicle(v.id));
-        }
         let me = *truth.vehicles.iter().find(|v| v.id == id).expect("vehicle exists");
-        let (c, s) = (me.pose.theta.cos(), me.pose.theta.sin());
         let m = *mount;
-        let sensor_pose = Pose2::new(me.pose.x + c * m.x - s * m.y, me.pose.y + s * m.x + c * m.y, me.pose.theta + m.theta);
 
         // Localisation error: the same for every sensor of the vehicle at one instant, and drawn
         // from its own generator so that scenarios without it keep their scans.
@@ -241,11 +236,15 @@ impl Simulator {
             believed.y += d.pose_sigma_xy * normal();
             believed.theta = wrap(believed.theta + d.pose_sigma_theta * normal());
         }
+        let twist = self.twist(id, t);
+        // The truth's covariance: the deviation's, and at least (1 mm, 0.01°)² so that it is one.
+        let (vxy, vt) = (d.pose_sigma_xy.max(1e-3).powi(2), d.pose_sigma_theta.max(1e-4 * 1.745).powi(2));
 
         // Stamp: fleet time with a residual error kept inside the bound it is published with.
         let clock = sc.clock;
         let err = (clock.sync_sigma_s * swarm_sensor_model::standard_normal(&mut rng))
             .clamp(-0.95 * clock.error_bound_s, 0.95 * clock.error_bound_s);
+        let time_increment = sensor.angle_increment / std::f64::consts::TAU / sensor.scan_rate_hz;
         *scan = LaserScan {
             header: swarm_schemas::Header {
                 vehicle_id: id,
@@ -257,11 +256,16 @@ impl Simulator {
                 },
                 sensor_mount: m,
                 vehicle_pose: believed,
+                vehicle_twist: twist,
+                pose_covariance: [vxy, 0.0, 0.0, 0.0, vxy, 0.0, 0.0, 0.0, vt],
+                localisation: swarm_schemas::LocalisationState::Tracking as u8,
+                pose_source: swarm_schemas::PoseSource::SimulatorTruth as u8,
+                reserved: [0; 6],
             },
             angle_min: sensor.angle_min as f32,
             angle_increment: sensor.angle_increment as f32,
             // The mirror turns once per scan period.
-            time_increment: (sensor.angle_increment / std::f64::consts::TAU / sensor.scan_rate_hz) as f32,
+            time_increment: time_increment as f32,
             scan_time: (1.0 / sensor.scan_rate_hz) as f32,
             range_min: sensor.range_min as f32,
             range_max: sensor.model.range_max as f32,
@@ -271,7 +275,28 @@ impl Simulator {
         scan.intensities.clear();
         scan.flags.clear();
         let model = &sensor.model;
+        let mut sensor_pose = Pose2::default();
+        let mut scratch = std::mem::take(&mut self.scratch_states);
         for i in 0..sensor.beams {
+            // The world as the mirror meets it: every SWEEP_BLOCK beams (0.2 ms) the vehicles
+            // move on, the scanning one too (at 1 m/s 0.2 mm; without `sweep`, one instant).
+            if i == 0 || (sensor.sweep && i % SWEEP_BLOCK == 0) {
+                let at = if sensor.sweep { t + i as f64 * time_increment } else { t };
+                let states = if i == 0 {
+                    &truth.vehicles
+                } else {
+                    self.vehicle_states(at, &mut scratch);
+                    &scratch
+                };
+                self.walls.clear();
+                self.walls.extend_from_slice(&self.static_walls);
+                for v in states.iter() {
+                    push_box(&mut self.walls, &v.pose, v.footprint.length, v.footprint.width, Owner::Vehicle(v.id));
+                }
+                let me = states.iter().find(|v| v.id == id).expect("vehicle exists").pose;
+                let (c, s) = (me.theta.cos(), me.theta.sin());
+                sensor_pose = Pose2::new(me.x + c * m.x - s * m.y, me.y + s * m.x + c * m.y, me.theta + m.theta);
+            }
             let a = sensor_pose.theta + sensor.angle_min + i as f64 * sensor.angle_increment;
             let dir = (a.cos(), a.sin());
             let hit = cast((sensor_pose.x, sensor_pose.y), dir, &self.walls, Some(Owner::Vehicle(id)));
@@ -301,8 +326,31 @@ impl Simulator {
             // Cannot overflow: beams ≤ MAX_BEAMS is validated.
             let _ = scan.ranges.push(reading);
         }
+        self.scratch_states = scratch;
+    }
+
+    /// The true velocity of vehicle `id` at `t` in its own frame (over the next millisecond).
+    pub fn twist(&self, id: u32, t: f64) -> Twist2 {
+        const DT: f64 = 1e-3;
+        let pose = |at: f64| {
+            let i = self.scenario.vehicles.iter().position(|v| v.id == id).expect("vehicle exists");
+            self.vehicle_state(&self.scenario.vehicles[i], &self.outlines[i], at).pose
+        };
+        let (a, b) = (pose(t), pose(t + DT));
+        let (c, s) = (a.theta.cos(), a.theta.sin());
+        let (dx, dy) = (b.x - a.x, b.y - a.y);
+        Twist2 { vx: (c * dx + s * dy) / DT, vy: (-s * dx + c * dy) / DT, omega: wrap(b.theta - a.theta) / DT }
+    }
+
+    /// The true pose of vehicle `id` at `t`.
+    pub fn pose_of(&self, id: u32, t: f64) -> Option<Pose2> {
+        let i = self.scenario.vehicles.iter().position(|v| v.id == id)?;
+        Some(self.vehicle_state(&self.scenario.vehicles[i], &self.outlines[i], t).pose)
     }
 }
+
+/// Beams cast from one instant of a sweep (at 25 Hz and 541 beams, 0.22 ms of it).
+const SWEEP_BLOCK: usize = 4;
 
 /// Real-time pacing of a simulated scanner with `phase_s` and `rate_hz`, at `t` seconds of
 /// simulation time: the scan that is due now (`None` before the first), and the wait until the

@@ -110,6 +110,15 @@ pub struct SensorSpec {
     pub resolution: f64,
     /// Beam model that turns true ranges into readings; its `range_max` is the sensor's.
     pub model: BeamModel,
+    /// Cast every beam at its own instant (`stamp + i × time_increment`), the scanning vehicle
+    /// and every other one moving during the sweep, as a real scanner's mirror does; `false`
+    /// casts a whole scan from one instant (the scans before motion compensation existed).
+    #[serde(default = "default_sweep")]
+    pub sweep: bool,
+}
+
+fn default_sweep() -> bool {
+    true
 }
 
 /// A rectangular outline.

@@ -23,6 +23,44 @@ impl Pose2 {
     pub const fn new(x: f64, y: f64, theta: f64) -> Self {
         Self { x, y, theta }
     }
+
+    /// `self ⊕ other`: `other` (given in this pose's frame) in the frame this pose is in.
+    pub fn compose(&self, other: &Pose2) -> Pose2 {
+        let (c, s) = (self.theta.cos(), self.theta.sin());
+        Pose2::new(self.x + c * other.x - s * other.y, self.y + s * other.x + c * other.y, wrap_angle(self.theta + other.theta))
+    }
+
+    /// The inverse pose: `p.inverse().compose(&p)` is the identity.
+    pub fn inverse(&self) -> Pose2 {
+        let (c, s) = (self.theta.cos(), self.theta.sin());
+        Pose2::new(-c * self.x - s * self.y, s * self.x - c * self.y, wrap_angle(-self.theta))
+    }
+
+    /// `self⁻¹ ⊕ other`: `other` seen from this pose.
+    pub fn between(&self, other: &Pose2) -> Pose2 {
+        self.inverse().compose(other)
+    }
+
+    /// A point of this pose's frame in the frame this pose is in.
+    pub fn apply(&self, x: f64, y: f64) -> (f64, f64) {
+        let (c, s) = (self.theta.cos(), self.theta.sin());
+        (self.x + c * x - s * y, self.y + s * x + c * y)
+    }
+
+    /// Whether every part is finite.
+    pub fn is_finite(&self) -> bool {
+        self.x.is_finite() && self.y.is_finite() && self.theta.is_finite()
+    }
+}
+
+/// An angle in (−π, π].
+pub fn wrap_angle(a: f64) -> f64 {
+    let t = a.rem_euclid(std::f64::consts::TAU);
+    if t > std::f64::consts::PI {
+        t - std::f64::consts::TAU
+    } else {
+        t
+    }
 }
 
 /// A point in the plane (m); `f32` is ample for scan geometry within a few hundred metres.
@@ -129,6 +167,33 @@ pub struct Twist2 {
     pub vy: f64,
     /// Yaw rate (rad/s, counter-clockwise).
     pub omega: f64,
+}
+
+impl Twist2 {
+    /// The motion over `dt` seconds at this constant twist (the SE(2) exponential), as a pose
+    /// in the body frame at the start.
+    pub fn motion(&self, dt: f64) -> Pose2 {
+        let th = self.omega * dt;
+        let (dx, dy) = (self.vx * dt, self.vy * dt);
+        // sin(θ)/θ and (1 − cos θ)/θ, by their series near 0.
+        let (a, b) = if th.abs() < 1e-6 { (1.0 - th * th / 6.0, th / 2.0) } else { (th.sin() / th, (1.0 - th.cos()) / th) };
+        Pose2::new(a * dx - b * dy, b * dx + a * dy, th)
+    }
+
+    /// The constant twist that moves by `motion` (body frame at the start) in `dt` seconds: the
+    /// inverse of [`Twist2::motion`] (the SE(2) logarithm).
+    pub fn from_motion(motion: &Pose2, dt: f64) -> Twist2 {
+        let th = motion.theta;
+        let (a, b) = if th.abs() < 1e-6 { (1.0 - th * th / 6.0, th / 2.0) } else { (th.sin() / th, (1.0 - th.cos()) / th) };
+        let det = a * a + b * b;
+        let (ux, uy) = ((a * motion.x + b * motion.y) / det, (-b * motion.x + a * motion.y) / det);
+        Twist2 { vx: ux / dt, vy: uy / dt, omega: th / dt }
+    }
+
+    /// Whether every part is finite.
+    pub fn is_finite(&self) -> bool {
+        self.vx.is_finite() && self.vy.is_finite() && self.omega.is_finite()
+    }
 }
 
 /// How far a vehicle's localisation has come.
@@ -816,6 +881,27 @@ mod tests {
         let mut c = CandidateSet::default();
         c.candidates.push(VehicleCandidate { length: 0.7, width: 0.5, ..Default::default() }).unwrap();
         round_trip(&c);
+    }
+
+    #[test]
+    fn poses_compose_invert_and_move() {
+        let a = Pose2::new(1.0, 2.0, 0.5);
+        let b = Pose2::new(-0.3, 0.7, -2.0);
+        let back = a.compose(&b).between(&a.compose(&b));
+        assert!(back.x.abs() < 1e-12 && back.y.abs() < 1e-12 && back.theta.abs() < 1e-12);
+        let ab = a.between(&a.compose(&b));
+        assert!((ab.x - b.x).abs() < 1e-12 && (ab.y - b.y).abs() < 1e-12 && (ab.theta - b.theta).abs() < 1e-12);
+        assert!((wrap_angle(3.0 * std::f64::consts::PI) - std::f64::consts::PI).abs() < 1e-12);
+        // A quarter circle of radius 1 at 1 m/s.
+        let q = Twist2 { vx: 1.0, vy: 0.0, omega: 1.0 }.motion(std::f64::consts::FRAC_PI_2);
+        assert!((q.x - 1.0).abs() < 1e-12 && (q.y - 1.0).abs() < 1e-12, "{q:?}");
+        let tw = Twist2 { vx: 0.8, vy: -0.2, omega: 0.7 };
+        let back = Twist2::from_motion(&tw.motion(0.3), 0.3);
+        assert!((back.vx - tw.vx).abs() < 1e-12 && (back.vy - tw.vy).abs() < 1e-12 && (back.omega - tw.omega).abs() < 1e-12);
+        let straight = Twist2 { vx: 1.0, vy: 0.5, omega: 0.0 }.motion(2.0);
+        assert_eq!((straight.x, straight.y, straight.theta), (2.0, 1.0, 0.0));
+        let c = [4e-4, 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, 1.0];
+        assert!((position_sigma(&c) - 0.02).abs() < 1e-12);
     }
 
     #[test]

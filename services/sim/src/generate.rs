@@ -250,6 +250,8 @@ fn layout(seed: u64, draw: u64) -> Scenario {
             map_offset: [rng.random_range(-0.025..0.025), rng.random_range(-0.025..0.025)],
             map_rotation: rng.random_range(-0.002..0.002),
         },
+        odometry: base.odometry,
+        events: Vec::new(),
     }
 }
 

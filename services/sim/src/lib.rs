@@ -10,10 +10,12 @@
 #![deny(missing_docs)]
 
 mod generate;
+pub mod odometry;
 pub mod raycast;
 mod scenario;
 
 pub use generate::{generated, GENERATED_DEVELOPMENT, GENERATED_HELD_OUT};
+pub use odometry::{OdometryErrorModel, SimOdometer};
 pub use scenario::*;
 
 use rand::{Rng, SeedableRng};
@@ -164,7 +166,17 @@ impl Simulator {
         }
         let rate = v.turn_rate.max(1e-3);
         let cycle: f64 = (0..n).map(|i| leg_len(i) / v.speed + turn(i).abs() / rate).sum();
-        let mut time = (v.start / v.speed + t).rem_euclid(cycle.max(1e-9));
+        // A kidnapping moves the vehicle on along its route at once.
+        let carried: f64 = self
+            .scenario
+            .events
+            .iter()
+            .filter_map(|e| match *e {
+                PoseEvent::Kidnap { vehicle, at_s, distance_m } if vehicle == v.id && t >= at_s => Some(distance_m / v.speed),
+                _ => None,
+            })
+            .sum();
+        let mut time = (v.start / v.speed + t + carried).rem_euclid(cycle.max(1e-9));
         for leg in 0..n {
             let drive = leg_len(leg) / v.speed;
             if time <= drive {

@@ -70,6 +70,54 @@ pub struct Scenario {
     /// How the world departs from what the vehicles are told (none by default).
     #[serde(default)]
     pub deviations: Deviations,
+    /// Wheel odometry of every vehicle (the default error model when absent).
+    #[serde(default)]
+    pub odometry: crate::OdometryErrorModel,
+    /// Things that happen to a vehicle's pose during the run (none by default).
+    #[serde(default)]
+    pub events: Vec<PoseEvent>,
+}
+
+/// Something that happens to a vehicle's pose (`[[events]]`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
+pub enum PoseEvent {
+    /// At `at_s` the vehicle is carried `distance_m` further along its route without its wheels
+    /// turning: its odometry knows nothing of it.
+    Kidnap {
+        /// Vehicle.
+        vehicle: u32,
+        /// When (s).
+        at_s: f64,
+        /// How far along its route (m).
+        distance_m: f64,
+    },
+    /// At `at_s` the wheels spin `distance_m` further than the vehicle moves: its odometry
+    /// reports that much more forward motion.
+    Slip {
+        /// Vehicle.
+        vehicle: u32,
+        /// When (s).
+        at_s: f64,
+        /// Extra forward travel reported (m).
+        distance_m: f64,
+    },
+}
+
+impl PoseEvent {
+    /// The vehicle it happens to.
+    pub fn vehicle(&self) -> u32 {
+        match *self {
+            Self::Kidnap { vehicle, .. } | Self::Slip { vehicle, .. } => vehicle,
+        }
+    }
+
+    /// When (s).
+    pub fn at_s(&self) -> f64 {
+        match *self {
+            Self::Kidnap { at_s, .. } | Self::Slip { at_s, .. } => at_s,
+        }
+    }
 }
 
 /// How the simulated world departs from what the vehicles are told: the errors a deployed
@@ -316,6 +364,15 @@ impl Scenario {
         }
         if !(self.sensor.scan_rate_hz > 0.0) || !(self.sensor.resolution >= 0.0) {
             return bad("sensor.scan_rate_hz must be > 0 and resolution ≥ 0".into());
+        }
+        self.odometry.validate().map_err(ScenarioError::Invalid)?;
+        for e in &self.events {
+            let distance = match *e {
+                PoseEvent::Kidnap { distance_m, .. } | PoseEvent::Slip { distance_m, .. } => distance_m,
+            };
+            if self.vehicle(e.vehicle()).is_none() || !(e.at_s() >= 0.0) || !distance.is_finite() {
+                return bad(format!("event {e:?}: needs a defined vehicle, at_s ≥ 0 and a finite distance"));
+            }
         }
         let mut ids: Vec<u32> = self.vehicles.iter().map(|v| v.id).collect();
         ids.sort_unstable();

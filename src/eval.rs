@@ -701,11 +701,22 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
             .vehicles
             .iter()
             .filter(|v| v.id != ego_id)
-            .map(|v| Truth {
-                vehicle: v,
-                local: in_frame(&true_ego_pose, &v.pose),
-                ego_beams: ego_truth.beams_on_vehicle(v.id),
-                foreign_beams: merged.iter().map(|&p| peer_truths[p].beams_on_vehicle(v.id)).sum(),
+            .map(|v| {
+                // Where it was when the beams that saw it were taken (a sweep lasts 30 ms): the
+                // ego's beams', else the fused peers'.
+                let (ego_beams, foreign_beams) = (
+                    ego_truth.beams_on_vehicle(v.id),
+                    merged.iter().map(|&p| peer_truths[p].beams_on_vehicle(v.id)).sum::<usize>(),
+                );
+                let seen_at = if ego_beams > 0 || foreign_beams == 0 {
+                    ego_truth.seen_at(v.id)
+                } else {
+                    let weighted: f64 =
+                        merged.iter().map(|&p| peer_truths[p].seen_at(v.id) * peer_truths[p].beams_on_vehicle(v.id) as f64).sum();
+                    weighted / foreign_beams as f64
+                };
+                let seen = sim.pose_of(v.id, seen_at).unwrap_or(v.pose);
+                Truth { vehicle: v, local: in_frame(&true_ego_pose, &seen), ego_beams, foreign_beams }
             })
             .collect();
 

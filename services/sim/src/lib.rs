@@ -20,7 +20,7 @@ pub use scenario::*;
 
 use rand::{Rng, SeedableRng};
 use raycast::{cast, push_box, Owner, Wall};
-use swarm_schemas::{FleetStamp, LaserScan, Pose2, Twist2};
+use swarm_schemas::{FleetStamp, LaserScan, Odometry, Pose2, Twist2};
 
 /// Where a vehicle is and what it carries at one instant.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -46,12 +46,20 @@ pub struct ScanTruth {
     pub vehicles: Vec<VehicleState>,
     /// Per vehicle (same order as `vehicles`): beams whose true range ends on its outline.
     pub beams_on: Vec<usize>,
+    /// Per vehicle: the mean instant (s since the scenario start) of the beams on it, the
+    /// acquisition time when none is: where a vehicle was seen is where it was then.
+    pub seen_at_s: Vec<f64>,
 }
 
 impl ScanTruth {
     /// Beams of this scan on vehicle `id`.
     pub fn beams_on_vehicle(&self, id: u32) -> usize {
         self.vehicles.iter().position(|v| v.id == id).map_or(0, |i| self.beams_on[i])
+    }
+
+    /// Mean instant (s) of this scan's beams on vehicle `id` (the acquisition time when none).
+    pub fn seen_at(&self, id: u32) -> f64 {
+        self.vehicles.iter().position(|v| v.id == id).and_then(|i| self.seen_at_s.get(i).copied()).unwrap_or(self.time_s)
     }
 
     /// State of vehicle `id`.
@@ -230,6 +238,8 @@ impl Simulator {
         self.vehicle_states(t, &mut truth.vehicles);
         truth.beams_on.clear();
         truth.beams_on.resize(truth.vehicles.len(), 0);
+        truth.seen_at_s.clear();
+        truth.seen_at_s.resize(truth.vehicles.len(), 0.0);
 
         let me = *truth.vehicles.iter().find(|v| v.id == id).expect("vehicle exists");
         let m = *mount;
@@ -276,8 +286,8 @@ impl Simulator {
             },
             angle_min: sensor.angle_min as f32,
             angle_increment: sensor.angle_increment as f32,
-            // The mirror turns once per scan period.
-            time_increment: time_increment as f32,
+            // The mirror turns once per scan period; a scan cast from one instant took no time.
+            time_increment: if sensor.sweep { time_increment as f32 } else { 0.0 },
             scan_time: (1.0 / sensor.scan_rate_hz) as f32,
             range_min: sensor.range_min as f32,
             range_max: sensor.model.range_max as f32,
@@ -317,6 +327,7 @@ impl Simulator {
                     if let Owner::Vehicle(v) = owner {
                         if let Some(k) = truth.vehicles.iter().position(|x| x.id == v) {
                             truth.beams_on[k] += 1;
+                            truth.seen_at_s[k] += i as f64 * scan.time_increment as f64;
                         }
                     }
                     t_hit
@@ -339,6 +350,9 @@ impl Simulator {
             let _ = scan.ranges.push(reading);
         }
         self.scratch_states = scratch;
+        for (at, &n) in truth.seen_at_s.iter_mut().zip(&truth.beams_on) {
+            *at = t + if n > 0 { *at / n as f64 } else { 0.0 };
+        }
     }
 
     /// The true velocity of vehicle `id` at `t` in its own frame (over the next millisecond).
@@ -358,6 +372,37 @@ impl Simulator {
     pub fn pose_of(&self, id: u32, t: f64) -> Option<Pose2> {
         let i = self.scenario.vehicles.iter().position(|v| v.id == id)?;
         Some(self.vehicle_state(&self.scenario.vehicles[i], &self.outlines[i], t).pose)
+    }
+}
+
+impl Simulator {
+    /// A wheel odometer for vehicle `id` with the scenario's error model, started at time 0.
+    pub fn odometer(&self, id: u32) -> Option<SimOdometer> {
+        Some(SimOdometer::new(self.scenario.odometry, id, self.scenario.seed, self.pose_of(id, 0.0)?, 0.0))
+    }
+
+    /// Advances `odometer` (of vehicle `id`) to `t` (s) along the vehicle's true path, with the
+    /// scenario's slips on the way, and returns its message for `t`, stamped in fleet time.
+    pub fn odometry(&self, id: u32, odometer: &mut SimOdometer, t: f64) -> Odometry {
+        let from = odometer.time_s();
+        for e in &self.scenario.events {
+            if let PoseEvent::Slip { vehicle, at_s, distance_m } = *e {
+                if vehicle == id && at_s > from && at_s <= t {
+                    odometer.slip(Pose2::new(distance_m, 0.0, 0.0));
+                }
+            }
+            if let PoseEvent::Kidnap { vehicle, at_s, .. } = *e {
+                if vehicle == id && at_s > from && at_s <= t {
+                    // Integrate up to the instant, then move the truth without the wheels.
+                    let before = at_s - 1e-6;
+                    odometer.integrate(before, |u| self.pose_of(id, u.min(before)).unwrap_or_default());
+                    odometer.teleport(self.pose_of(id, at_s).unwrap_or_default());
+                }
+            }
+        }
+        let clock = self.scenario.clock;
+        let bound = (clock.error_bound_s * 1e9) as i64;
+        odometer.advance(t, |u| self.pose_of(id, u).unwrap_or_default(), clock.epoch_ns, bound)
     }
 }
 

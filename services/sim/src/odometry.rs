@@ -173,6 +173,24 @@ impl SimOdometer {
     /// Integrates the true motion `true_pose(t)` up to `t` (s) and returns the message for that
     /// instant, stamped `epoch_ns + t` with the scenario's error bound.
     pub fn advance(&mut self, t: f64, true_pose: impl Fn(f64) -> Pose2, epoch_ns: i64, error_bound_ns: i64) -> Odometry {
+        self.integrate(t, true_pose);
+        let message = Odometry {
+            vehicle_id: self.vehicle,
+            reserved: 0,
+            sequence: self.sequence,
+            stamp: FleetStamp { ns: epoch_ns + (t * 1e9).round() as i64, error_bound_ns },
+            pose: self.pose,
+            twist: self.twist,
+            increment_covariance: self.pending,
+        };
+        self.sequence += 1;
+        self.pending = [0.0; 9];
+        self.at_last_message = self.pose;
+        message
+    }
+
+    /// Integrates the true motion up to `t` (s) without a message.
+    pub fn integrate(&mut self, t: f64, true_pose: impl Fn(f64) -> Pose2) {
         let step = 1.0 / self.model.rate_hz;
         while self.time_s < t - 1e-9 {
             let next = (self.time_s + step).min(t);
@@ -191,19 +209,6 @@ impl SimOdometer {
             self.truth = truth;
             self.time_s = next;
         }
-        let message = Odometry {
-            vehicle_id: self.vehicle,
-            reserved: 0,
-            sequence: self.sequence,
-            stamp: FleetStamp { ns: epoch_ns + (t * 1e9).round() as i64, error_bound_ns },
-            pose: self.pose,
-            twist: self.twist,
-            increment_covariance: self.pending,
-        };
-        self.sequence += 1;
-        self.pending = [0.0; 9];
-        self.at_last_message = self.pose;
-        message
     }
 }
 

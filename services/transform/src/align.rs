@@ -12,6 +12,8 @@
 use serde::{Deserialize, Serialize};
 use swarm_schemas::{Pose2, MAX_BEAMS};
 
+use crate::Sweep;
+
 /// Parameters of the alignment.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -81,14 +83,36 @@ impl AlignConfig {
 }
 
 /// What one alignment did.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Alignment {
     /// The refined vehicle pose (the reported one if not applied).
     pub pose: Pose2,
     /// Points matched to the map in the last iteration.
     pub matched: u32,
+    /// Points tried (the scan's valid beams, every `beam_stride`-th).
+    pub used: u32,
     /// Whether the refined pose was used (enough matched points).
     pub applied: bool,
+    /// Information matrix (inverse covariance, x y θ) of the refined pose: the prior's plus
+    /// the matched points'.
+    pub information: nalgebra::Matrix3<f64>,
+}
+
+impl Default for Alignment {
+    fn default() -> Self {
+        Self { pose: Pose2::default(), matched: 0, used: 0, applied: false, information: nalgebra::Matrix3::zeros() }
+    }
+}
+
+impl Alignment {
+    /// Share of the tried points that lay on the map (0 when none were tried).
+    pub fn match_share(&self) -> f64 {
+        if self.used == 0 {
+            0.0
+        } else {
+            self.matched as f64 / self.used as f64
+        }
+    }
 }
 
 /// A map segment ready for point-to-line distances: start, unit direction, length, normal.
@@ -203,22 +227,49 @@ impl MapAligner {
     }
 
     /// Refines `reported` (the vehicle's map pose) for a scan whose valid beams are
-    /// `(range, cos, sin)` in the sensor frame, with the sensor at `mount` on the vehicle.
-    pub fn align(&mut self, reported: &Pose2, mount: &Pose2, beams: impl Iterator<Item = (f64, f64, f64)>) -> Alignment {
+    /// `(beam index, range, cos, sin)` in the sensor frame, with the sensor at `mount` on the
+    /// vehicle and the vehicle moving by `sweep` during the scan; the reported pose is the
+    /// prior with the configured σ's.
+    pub fn align(
+        &mut self,
+        reported: &Pose2,
+        mount: &Pose2,
+        sweep: &Sweep,
+        beams: impl Iterator<Item = (usize, f64, f64, f64)>,
+    ) -> Alignment {
         let cfg = self.config;
-        let unchanged = Alignment { pose: *reported, matched: 0, applied: false };
+        let (wxy, wt) = (cfg.prior_sigma_xy.powi(-2), cfg.prior_sigma_theta.powi(-2));
+        let prior = nalgebra::Matrix3::from_diagonal(&nalgebra::Vector3::new(wxy, wxy, wt));
+        self.align_with_prior(reported, &prior, mount, sweep, beams)
+    }
+
+    /// Like [`MapAligner::align`] with the prior's information matrix (inverse covariance, x y θ)
+    /// given: a localisation's prediction from odometry.
+    pub fn align_with_prior(
+        &mut self,
+        reported: &Pose2,
+        prior_information: &nalgebra::Matrix3<f64>,
+        mount: &Pose2,
+        sweep: &Sweep,
+        beams: impl Iterator<Item = (usize, f64, f64, f64)>,
+    ) -> Alignment {
+        let cfg = self.config;
+        let unchanged = Alignment { pose: *reported, information: *prior_information, ..Alignment::default() };
         if !cfg.enabled || self.segments.is_empty() {
             return unchanged;
         }
         let (mc, ms) = (mount.theta.cos(), mount.theta.sin());
         self.points.clear();
-        for (r, c, s) in beams.step_by(cfg.beam_stride.max(1) as usize).take(MAX_BEAMS) {
+        for (beam, r, c, s) in beams.step_by(cfg.beam_stride.max(1) as usize).take(MAX_BEAMS) {
             let (u, v) = (r * c, r * s);
-            self.points.push((mount.x + mc * u - ms * v, mount.y + ms * u + mc * v));
+            let (x, y) = (mount.x + mc * u - ms * v, mount.y + ms * u + mc * v);
+            self.points.push(if sweep.is_still() { (x, y) } else { sweep.place(beam, x, y) });
         }
-        let (wp, wxy, wt) = (cfg.point_sigma.powi(-2), cfg.prior_sigma_xy.powi(-2), cfg.prior_sigma_theta.powi(-2));
+        let used = self.points.len() as u32;
+        let wp = cfg.point_sigma.powi(-2);
         let mut pose = (reported.x, reported.y, reported.theta);
         let mut matched = 0;
+        let mut information = *prior_information;
         let steps = cfg.iterations.max(1);
         for it in 0..steps {
             // The gate halves each iteration down to its last width (the last one uses it).
@@ -226,9 +277,9 @@ impl MapAligner {
                 if it + 1 == steps { cfg.gate_last } else { (cfg.gate_first / (1u64 << it.min(60)) as f64).max(cfg.gate_last) };
             let (c, s) = (pose.2.cos(), pose.2.sin());
             // Normal equations of the point terms and the prior (pose − reported).
-            let mut h = nalgebra::Matrix3::<f64>::from_diagonal(&nalgebra::Vector3::new(wxy, wxy, wt));
-            let d = (pose.0 - reported.x, pose.1 - reported.y, wrap(pose.2 - reported.theta));
-            let mut g = nalgebra::Vector3::new(wxy * d.0, wxy * d.1, wt * d.2);
+            let mut h = *prior_information;
+            let d = nalgebra::Vector3::new(pose.0 - reported.x, pose.1 - reported.y, wrap(pose.2 - reported.theta));
+            let mut g = prior_information * d;
             matched = 0;
             for &(u, v) in &self.points {
                 let (rx, ry) = (c * u - s * v, s * u + c * v);
@@ -241,7 +292,8 @@ impl MapAligner {
                 g += w * e * j;
                 matched += 1;
             }
-            let Some(step) = h.cholesky().map(|ch| ch.solve(&(-g))) else { return unchanged };
+            let Some(step) = h.cholesky().map(|ch| ch.solve(&(-g))) else { return Alignment { used, ..unchanged } };
+            information = h;
             pose = (pose.0 + step[0], pose.1 + step[1], wrap(pose.2 + step[2]));
             // Converged (0.1 mm, 0.005°) once the gate has closed to its last width.
             if gate <= cfg.gate_last + 1e-12 && step[0].hypot(step[1]) < 1e-4 && step[2].abs() < 1e-4 {
@@ -249,9 +301,9 @@ impl MapAligner {
             }
         }
         if matched < cfg.min_points {
-            return Alignment { matched, ..unchanged };
+            return Alignment { matched, used, ..unchanged };
         }
-        Alignment { pose: Pose2::new(pose.0, pose.1, pose.2), matched, applied: true }
+        Alignment { pose: Pose2::new(pose.0, pose.1, pose.2), matched, used, applied: true, information }
     }
 }
 
@@ -268,8 +320,8 @@ fn wrap(a: f64) -> f64 {
 mod tests {
     use super::*;
 
-    /// Valid beams as `align` takes them: (range, cos, sin) in the sensor frame.
-    type Beams = Vec<(f64, f64, f64)>;
+    /// Valid beams as `align` takes them: (index, range, cos, sin) in the sensor frame.
+    type Beams = Vec<(usize, f64, f64, f64)>;
 
     /// A 10 m × 6 m room with a pillar, scanned from `truth` by a 270° scanner at `mount`.
     fn room_scan(truth: &Pose2, mount: &Pose2) -> (Vec<[f64; 4]>, Beams) {
@@ -300,7 +352,7 @@ mod tests {
                 })
                 .fold(f64::INFINITY, f64::min);
             if r.is_finite() {
-                beams.push((r, a.cos(), a.sin()));
+                beams.push((i, r, a.cos(), a.sin()));
             }
         }
         (map, beams)
@@ -314,7 +366,7 @@ mod tests {
         let mut aligner = MapAligner::new(&map, AlignConfig::default());
         for off in [(0.04, -0.03, 1f64.to_radians()), (-0.05, 0.02, -0.8f64.to_radians()), (0.0, 0.0, 0.0)] {
             let reported = Pose2::new(truth.x + off.0, truth.y + off.1, truth.theta + off.2);
-            let a = aligner.align(&reported, &mount, beams.iter().copied());
+            let a = aligner.align(&reported, &mount, &Sweep::default(), beams.iter().copied());
             assert!(a.applied && a.matched > 200, "{a:?}");
             assert!((a.pose.x - truth.x).hypot(a.pose.y - truth.y) < 0.002, "{a:?}");
             assert!((a.pose.theta - truth.theta).abs() < 0.05f64.to_radians(), "{a:?}");
@@ -327,11 +379,11 @@ mod tests {
         let mount = Pose2::default();
         let (map, beams) = room_scan(&truth, &mount);
         let reported = Pose2::new(3.02, 2.5, 0.4);
-        let a = MapAligner::new(&[], AlignConfig::default()).align(&reported, &mount, beams.iter().copied());
-        assert_eq!(a, Alignment { pose: reported, matched: 0, applied: false });
+        let a = MapAligner::new(&[], AlignConfig::default()).align(&reported, &mount, &Sweep::default(), beams.iter().copied());
+        assert!(!a.applied && a.pose == reported && a.matched == 0);
         // Far from the map (a scan from another hall): nothing matches.
         let elsewhere = Pose2::new(50.0, 50.0, 0.0);
-        let a = MapAligner::new(&map, AlignConfig::default()).align(&elsewhere, &mount, beams.iter().copied());
+        let a = MapAligner::new(&map, AlignConfig::default()).align(&elsewhere, &mount, &Sweep::default(), beams.iter().copied());
         assert!(!a.applied && a.pose == elsewhere);
     }
 
@@ -343,11 +395,16 @@ mod tests {
         for i in 0..541 {
             let a = -135f64.to_radians() + i as f64 * 0.5f64.to_radians();
             if a.sin().abs() > 0.05 {
-                beams.push((1.5 / a.sin().abs(), a.cos(), a.sin()));
+                beams.push((i, 1.5 / a.sin().abs(), a.cos(), a.sin()));
             }
         }
         let reported = Pose2::new(0.07, 0.03, 0.01);
-        let a = MapAligner::new(&map, AlignConfig::default()).align(&reported, &Pose2::default(), beams.iter().copied());
+        let a = MapAligner::new(&map, AlignConfig::default()).align(
+            &reported,
+            &Pose2::default(),
+            &Sweep::default(),
+            beams.iter().copied(),
+        );
         assert!(a.applied);
         assert!((a.pose.x - 0.07).abs() < 0.01, "x stays where the prior puts it: {a:?}");
         assert!(a.pose.y.abs() < 0.002 && a.pose.theta.abs() < 0.001, "{a:?}");

@@ -1,14 +1,17 @@
 //! Transform stage (seed §3, "transformed into the coordinate system of the vehicle"): turns the
 //! valid beams of an own or foreign [`LaserScan`] into points of the ego vehicle frame.
 //!
-//! `p_ego = T_map←ego⁻¹ · T_map←vehicle · T_vehicle←sensor · (r cos φ, r sin φ)`, with the vehicle
-//! poses from the scan headers. Invalid beams (NaN, ±∞, ≤ 0, below `range_min`, above
+//! `p_ego = T_map←ego⁻¹ · T_map←vehicle · M(t_i) · T_vehicle←sensor · (r cos φ, r sin φ)`, with the
+//! vehicle poses from the scan headers and `M(t_i)` the vehicle's motion from the first beam to
+//! beam `i` ([`sweep`]: motion compensation by the header's twist). Invalid beams (NaN, ±∞, ≤ 0, below `range_min`, above
 //! `range_max`) are skipped and counted by reason in [`PointScan::invalid`]; they never become points.
 #![deny(missing_docs)]
 
 pub mod align;
+pub mod sweep;
 
 pub use align::{AlignConfig, Alignment, MapAligner};
+pub use sweep::Sweep;
 
 use nalgebra::{Isometry2, Point2 as NPoint2, Vector2};
 use swarm_schemas::{InvalidBeams, LaserScan, Point2, PointScan, Pose2, ScanPoint, MAX_BEAMS};
@@ -136,10 +139,11 @@ impl ScanTransformer {
         let beams = ranges
             .iter()
             .zip(self.table.iter())
-            .filter(|&(&r, _)| check_range(r, min, max, &mut skipped))
-            .map(|(&r, &(c, s))| (r as f64, c, s));
+            .enumerate()
+            .filter(|&(_, (&r, _))| check_range(r, min, max, &mut skipped))
+            .map(|(i, (&r, &(c, s)))| (i, r as f64, c, s));
         let Some(aligner) = self.aligner.as_mut() else { return h.vehicle_pose };
-        let a = aligner.align(&h.vehicle_pose, &h.sensor_mount, beams);
+        let a = aligner.align(&h.vehicle_pose, &h.sensor_mount, &Sweep::of(scan), beams);
         self.last = Some((key, a));
         a.pose
     }
@@ -186,14 +190,26 @@ impl ScanTransformer {
         self.prepare_table(scan.angle_min, scan.angle_increment, ranges.len());
 
         let vehicle_pose = self.vehicle_pose(scan);
-        let sensor_in_ego = isometry(ego_pose).inverse() * isometry(&vehicle_pose) * isometry(&h.sensor_mount);
+        let vehicle_in_ego = isometry(ego_pose).inverse() * isometry(&vehicle_pose);
+        let sensor_in_ego = vehicle_in_ego * isometry(&h.sensor_mount);
+        let sweep = Sweep::of(scan);
         out.header = *h;
         out.frame_vehicle_id = ego_vehicle;
         out.frame_pose = *ego_pose;
         out.beam_count = ranges.len() as u32;
         out.sensor_pose = pose_of(&sensor_in_ego);
         out.angle_min = scan.angle_min;
-        out.angle_increment = scan.angle_increment;
+        // Downstream stages model beam `i` as a ray from `sensor_pose` (the first beam's) at
+        // `angle_min + i × angle_increment`. A vehicle turning during the sweep turns the beams
+        // with it, so the world's spacing between beams is the mirror's plus the turn per beam;
+        // and a beam's range is given along its ray from that one origin (below).
+        out.angle_increment = if sweep.is_still() {
+            scan.angle_increment
+        } else {
+            (scan.angle_increment as f64 + sweep.twist.omega * sweep.time_increment) as f32
+        };
+        let (origin_x, origin_y) = (out.sensor_pose.x, out.sensor_pose.y);
+        let first_direction = out.sensor_pose.theta + out.angle_min as f64;
         out.range_max = scan.range_max;
         out.invalid = InvalidBeams::default();
         out.points.clear();
@@ -202,7 +218,20 @@ impl ScanTransformer {
                 continue;
             }
             let r = range as f64;
-            let p = sensor_in_ego * NPoint2::new(r * c, r * s);
+            let (p, range) = if sweep.is_still() {
+                (sensor_in_ego * NPoint2::new(r * c, r * s), range)
+            } else {
+                let (x, y) = h.sensor_mount.apply(r * c, r * s);
+                let (x, y) = sweep.place(beam, x, y);
+                let p = vehicle_in_ego * NPoint2::new(x, y);
+                // Onto the ray the later stages model (from the first beam's origin): the part
+                // of the origin's move along the beam is kept, the part across it (at most the
+                // sweep's travel, 3 cm at 1 m/s, at the sweep's end) is not — a point off its
+                // modelled ray contradicts the beam evidence of the verifier by more than that.
+                let (sin, cos) = (first_direction + beam as f64 * out.angle_increment as f64).sin_cos();
+                let along = (p.x - origin_x) * cos + (p.y - origin_y) * sin;
+                (NPoint2::new(origin_x + along * cos, origin_y + along * sin), along as f32)
+            };
             // Cannot overflow: at most `ranges.len() ≤ MAX_BEAMS` points.
             let _ = out.points.push(ScanPoint {
                 position: Point2::new(p.x as f32, p.y as f32),

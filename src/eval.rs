@@ -57,6 +57,13 @@ pub struct EvalOptions {
     pub unscored: std::sync::Arc<std::collections::BTreeSet<u64>>,
     /// Keep a picture of this ego scan (sequence number) in [`EvalReport::picture`].
     pub picture_scan: Option<u64>,
+    /// Every vehicle is told the simulator's truth (plus the scenario's `pose_sigma_*`), as
+    /// before localisation existed; otherwise each runs on its own odometry and localisation.
+    pub truth_poses: bool,
+    /// Place every beam by the vehicle's motion during the sweep (motion compensation).
+    pub deskew: bool,
+    /// The vehicles' localisation.
+    pub localise: swarm_localise::LocaliseConfig,
 }
 
 impl Default for EvalOptions {
@@ -73,6 +80,9 @@ impl Default for EvalOptions {
             external: None,
             unscored: Default::default(),
             picture_scan: None,
+            truth_poses: false,
+            deskew: true,
+            localise: Default::default(),
         }
     }
 }
@@ -192,6 +202,8 @@ pub struct EvalReport {
     pub stage_us: BTreeMap<String, f64>,
     /// 99th percentile compute time per scan (µs).
     pub stage_p99_us: BTreeMap<String, f64>,
+    /// Localisation error per vehicle (id), with estimated poses; empty with `truth_poses`.
+    pub localisation: BTreeMap<String, crate::eval_localise::LocalisationReport>,
     /// The ego frame asked for with [`EvalOptions::picture_scan`] (`swarm eval --svg`).
     #[serde(skip)]
     pub picture: Option<crate::plot::Scene>,
@@ -488,6 +500,7 @@ impl Tally {
             gate,
             stage_us,
             stage_p99_us,
+            localisation: BTreeMap::new(),
             picture,
         }
     }
@@ -608,12 +621,22 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
     let scans = options.scans.unwrap_or(scenario.ego_scans);
     let ego_id = scenario.ego;
     let peers = scenario.peers.clone();
-    let gate = MergeGate { tolerance_ns: options.gate_tolerance_ns, peers: peers.clone() };
+    let gate = MergeGate::new(options.gate_tolerance_ns, peers.clone());
     let grid_half = chain_config.verify.grid.size / 2.0;
     let name = scenario.name.clone();
     let segments = if options.static_map { scenario.static_segments() } else { Vec::new() };
     let map = crate::map_segments(&segments);
+    // The map the vehicles localise in: the hall's, even where the verifier goes without.
+    let localisation_map = scenario.static_segments();
     let mut sim = Simulator::new(scenario);
+    let mut fleet = crate::eval_localise::Fleet::new();
+    if !options.truth_poses {
+        for &id in std::iter::once(&ego_id).chain(&peers) {
+            if let Some(v) = crate::eval_localise::VehicleLocalisation::new(&sim, id, &localisation_map, options.localise) {
+                fleet.insert(id, v);
+            }
+        }
+    }
     let mut chain = Chain::new(chain_config);
     chain.set_map(&segments);
     let mut ego_scan = Box::<LaserScan>::default();
@@ -631,6 +654,13 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
 
     for k in options.first_scan..options.first_scan + scans as u64 {
         sim.scan(ego_id, k, &mut ego_scan, &mut ego_truth);
+        if let Some(v) = fleet.get_mut(&ego_id) {
+            let truth = ego_truth.vehicle(ego_id).expect("the ego is simulated").pose;
+            v.stamp(&sim, k, ego_truth.time_s, &mut ego_scan, &truth);
+        }
+        if !options.deskew {
+            ego_scan.header.vehicle_twist = Default::default();
+        }
         // What the ego believes (its localisation, with the scenario's noise, aligned to the map
         // by the chain) runs the chain; the truth is scored in the frame the ego really has.
         let reported_ego_pose = ego_scan.header.vehicle_pose;
@@ -640,7 +670,14 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         for (p, &peer) in peers.iter().enumerate() {
             let seq = sim.nearest_scan(peer, t);
             sim.scan(peer, seq, &mut peer_scans[p], &mut peer_truths[p]);
-            let decision = gate.check(&ego_scan.header.stamp, peer, &peer_scans[p].header.stamp);
+            if let Some(v) = fleet.get_mut(&peer) {
+                let truth = peer_truths[p].vehicle(peer).expect("the peer is simulated").pose;
+                v.stamp(&sim, seq, peer_truths[p].time_s, &mut peer_scans[p], &truth);
+            }
+            if !options.deskew {
+                peer_scans[p].header.vehicle_twist = Default::default();
+            }
+            let decision = gate.check_scan(&ego_scan.header, &peer_scans[p].header);
             gate_counts.count(decision);
             if decision.is_ok() {
                 merged.push(p);
@@ -821,7 +858,9 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         b.finish_and_clear();
     }
     let scored = scans - options.unscored.range(options.first_scan..options.first_scan + scans as u64).count();
-    tally.into_report(name, scored, gate_counts, picture)
+    let mut report = tally.into_report(name, scored, gate_counts, picture);
+    report.localisation = fleet.iter().map(|(id, v)| (id.to_string(), v.report())).collect();
+    report
 }
 
 /// `swarm eval --all`: one row per scenario.
@@ -842,8 +881,11 @@ pub fn print_rows(rows: &[(String, &str, EvalReport)]) {
         "f.other"
     );
     for (name, role, r) in rows {
+        let loc = r.localisation_summary().map_or(String::new(), |(median, p99, heading, _)| {
+            format!("   loc. {:>4.2} / {:>4.2} cm {:>5.3}°", median * 100.0, p99 * 100.0, heading)
+        });
         println!(
-            "{:<20} {:<12} {:>5} {:>9.4} {:>7.4} {:>9.4} {:>6} {:>7.1}cm {:>8.2}° {:>6} {:>7} {:>7}",
+            "{:<20} {:<12} {:>5} {:>9.4} {:>7.4} {:>9.4} {:>6} {:>7.1}cm {:>8.2}° {:>6} {:>7} {:>7}{loc}",
             name,
             role,
             r.scans,
@@ -857,6 +899,9 @@ pub fn print_rows(rows: &[(String, &str, EvalReport)]) {
             r.false_on_vehicles,
             r.detections - r.correct_detections - r.false_on_vehicles
         );
+    }
+    if rows.iter().any(|(_, _, r)| !r.localisation.is_empty()) {
+        println!("(loc.: localisation error of the worst vehicle, position median / p99, heading median; --truth-poses for the simulator's poses)");
     }
 }
 
@@ -914,8 +959,41 @@ pub fn print_mean_and_worst(rows: &[(String, &str, EvalReport)]) {
 
 impl EvalReport {
     /// Human-readable table.
+    /// The worst vehicle's localisation figures: position median, p99 (m), heading median (°),
+    /// and the time any vehicle was not tracking (s); `None` with the simulator's poses.
+    pub fn localisation_summary(&self) -> Option<(f64, f64, f64, f64)> {
+        if self.localisation.is_empty() {
+            return None;
+        }
+        let worst =
+            |f: fn(&crate::eval_localise::LocalisationReport) -> f64| self.localisation.values().map(f).fold(0.0, f64::max);
+        Some((
+            worst(|l| l.position_median_m),
+            worst(|l| l.position_p99_m),
+            worst(|l| l.heading_median_deg),
+            self.localisation.values().map(|l| l.time_not_tracking_s).sum(),
+        ))
+    }
+
+    /// Prints the report.
     pub fn print(&self) {
         println!("scenario {}: {} ego scans", self.scenario, self.scans);
+        if self.localisation.is_empty() {
+            println!("poses: the simulator's (--truth-poses)");
+        }
+        for (id, l) in &self.localisation {
+            println!(
+                "localisation of vehicle {id}: position median {:.2} cm, p99 {:.2} cm, max {:.2} cm; heading median {:.3}°, p99 {:.3}°; not tracking {:.2} s, lost {} times, {} global searches",
+                l.position_median_m * 100.0,
+                l.position_p99_m * 100.0,
+                l.position_max_m * 100.0,
+                l.heading_median_deg,
+                l.heading_p99_deg,
+                l.time_not_tracking_s,
+                l.lost,
+                l.searches
+            );
+        }
         println!("candidate recall ≤ 6 m (≥ 10 beams): {:.4}", self.candidate_recall);
         println!("  band      unloaded             loaded               identity (unl./loaded)");
         for (band, r) in &self.candidate_recall_by_band {
@@ -952,12 +1030,14 @@ impl EvalReport {
             self.occluded_cases, self.occluded_recall_fused, self.occluded_recall_ego_only
         );
         println!(
-            "merge gate: {} merged, rejected {} too old, {} future, {} unsynchronised, {} unknown",
+            "merge gate: {} merged, rejected {} too old, {} future, {} unsynchronised, {} unknown, {} pose lost, {} pose uncertain",
             self.gate.merged,
             self.gate.too_old,
             self.gate.from_the_future,
             self.gate.clock_not_synchronised,
-            self.gate.unknown_vehicle
+            self.gate.unknown_vehicle,
+            self.gate.pose_lost,
+            self.gate.pose_uncertain
         );
         let times: Vec<String> =
             self.stage_us.iter().map(|(k, v)| format!("{k} {v:.1} (p99 {:.1})", self.stage_p99_us[k])).collect();

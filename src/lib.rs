@@ -7,6 +7,7 @@ pub mod calibrate;
 pub mod chain;
 pub mod clock_eval;
 pub mod eval;
+pub mod eval_localise;
 pub mod fleet;
 pub mod fuzz;
 pub mod install;

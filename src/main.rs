@@ -76,6 +76,13 @@ enum Command {
         /// Verify without the static map prior (the seed's single-frame method alone).
         #[arg(long)]
         no_static_map: bool,
+        /// Tell every vehicle the simulator's pose (plus the scenario's `pose_sigma_*`) instead
+        /// of running each on its own odometry and localisation.
+        #[arg(long)]
+        truth_poses: bool,
+        /// Place every beam from the pose at the first beam (no motion compensation).
+        #[arg(long)]
+        no_deskew: bool,
         /// Merge rule: `seed` (|Δt| + bounds ≤ 10 ms) or `motion` (observed vehicles moved
         /// ≤ 2.5 cm at ≤ 1 m/s, i.e. 25 ms).
         #[arg(long, default_value = "seed")]
@@ -553,6 +560,8 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             classify_set,
             no_align,
             no_static_map,
+            truth_poses,
+            no_deskew,
             merge_rule,
             peers,
             random_phases,
@@ -603,6 +612,8 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 progress: std::io::IsTerminal::is_terminal(&std::io::stderr()),
                 static_map: !no_static_map,
                 gate_tolerance_ns,
+                truth_poses,
+                deskew: !no_deskew,
                 ..Default::default()
             };
             if let Some(set) = generated {

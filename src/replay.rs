@@ -163,10 +163,8 @@ pub fn replay_in_process(
         .ok_or_else(|| format!("the recording has no scans of the ego (vehicle {}, sensor {})", ego_key.0, ego_key.1))?;
     let foreign: Vec<(u32, &Vec<LaserScan>)> =
         scans.streams.iter().filter(|(k, _)| *k != ego_key).map(|((v, _), s)| (*v, s)).collect();
-    let gate = MergeGate {
-        tolerance_ns: (cfg.runtime.merge_window_ms() * 1e6) as i64,
-        peers: foreign.iter().map(|(v, _)| *v).collect(),
-    };
+    let mut gate = MergeGate::new((cfg.runtime.merge_window_ms() * 1e6) as i64, foreign.iter().map(|(v, _)| *v).collect());
+    gate.max_pose_sigma_m = cfg.runtime.max_pose_sigma_m;
     let chain_config = ChainConfig { segment: cfg.segment, classify: cfg.classify, verify: cfg.verify, align: cfg.align };
     let mut chain = Chain::new(&chain_config);
     chain.set_map(&cfg.map.segments()?);
@@ -189,9 +187,9 @@ pub fn replay_in_process(
             continue;
         }
         report.ego_scans += 1;
-        for (vehicle, stream) in &foreign {
+        for (_, stream) in &foreign {
             let Some(nearest) = nearest(stream, ego.header.stamp.ns) else { continue };
-            if gate.check(&ego.header.stamp, *vehicle, &nearest.header.stamp).is_err() {
+            if gate.check_scan(&ego.header, &nearest.header).is_err() {
                 report.gate_refused += 1;
                 continue;
             }

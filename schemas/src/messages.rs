@@ -828,6 +828,10 @@ pub struct StreamGateCounts {
     pub clock_not_synchronised: u64,
     /// Admitted but not fused: more streams admitted than one detection can take.
     pub over_capacity: u64,
+    /// The sender's localisation was lost or initialising.
+    pub pose_lost: u64,
+    /// The sender's pose was too uncertain.
+    pub pose_uncertain: u64,
     /// 1 while the stream delivers, 0 once it has been silent longer than the detect stage's
     /// `silent_after_ms` (or never delivered).
     pub active: u32,

@@ -107,6 +107,7 @@ pub fn detect_config(cfg: &VehicleConfig) -> Result<swarm_stages::detect::Detect
             .map(|(vehicle, sensor)| swarm_stages::detect::Stream { vehicle, sensor })
             .collect(),
         merge_tolerance_ms: window_ms,
+        max_pose_sigma_m: cfg.runtime.max_pose_sigma_m,
         // Wait for a late peer at most as long as a frame it sends could still be admitted, plus
         // its way here; never less than the seed rule's 12 ms.
         hold_ms: (window_ms + 2.0).max(12.0),

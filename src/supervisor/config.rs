@@ -113,6 +113,10 @@ pub struct RuntimeSettings {
     /// `merge_rule = "motion"`: half a grid cell by default.
     #[serde(default = "default_max_displacement")]
     pub max_displacement_m: f64,
+    /// Merge gate: a foreign scan whose sender's position σ exceeds this (m), or whose sender
+    /// is lost or initialising, is refused (5 cm; see `MergeGate::DEFAULT_MAX_POSE_SIGMA_M`).
+    #[serde(default = "default_max_pose_sigma")]
+    pub max_pose_sigma_m: f64,
     /// Missed-heartbeat limit (ms).
     pub heartbeat_timeout_ms: u64,
     /// Print every n-th detection set; 0 prints none.
@@ -123,6 +127,10 @@ pub struct RuntimeSettings {
     /// instead of after the (virtual) CPU's wake-up from halt. Needs root; none: no request.
     #[serde(default)]
     pub cpu_dma_latency_us: Option<i32>,
+}
+
+fn default_max_pose_sigma() -> f64 {
+    swarm_detect::gate::MergeGate::DEFAULT_MAX_POSE_SIGMA_M
 }
 
 /// How the merge gate decides (see [`RuntimeSettings::merge_rule`]).
@@ -326,6 +334,7 @@ impl VehicleConfig {
             ("merge_tolerance_ms", r.merge_tolerance_ms),
             ("max_object_speed_mps", r.max_object_speed_mps),
             ("max_displacement_m", r.max_displacement_m),
+            ("max_pose_sigma_m", r.max_pose_sigma_m),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(format!("[runtime] {key} = {v}: must be positive"));

@@ -304,8 +304,14 @@ pub fn print_status(prefix: &str) -> Result<(), Box<dyn std::error::Error>> {
         println!("the supervisor woke late {} times (machine stalls), the longest {:.0} ms late", r.stalls.0, r.stalls.1);
     }
     println!(
-        "merge gate: {} merged; rejected {} too old, {} from the future, {} clock not synchronised, {} unknown vehicle",
-        r.gate.merged, r.gate.too_old, r.gate.from_the_future, r.gate.clock_not_synchronised, r.gate.unknown_vehicle
+        "merge gate: {} merged; rejected {} too old, {} from the future, {} clock not synchronised, {} unknown vehicle, {} sender lost, {} pose uncertain",
+        r.gate.merged,
+        r.gate.too_old,
+        r.gate.from_the_future,
+        r.gate.clock_not_synchronised,
+        r.gate.unknown_vehicle,
+        r.gate.pose_lost,
+        r.gate.pose_uncertain
     );
     if let Some(c) = &r.clock {
         println!(

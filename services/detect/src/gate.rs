@@ -3,8 +3,12 @@
 //! `|t_foreign − t_ego| + bound_foreign + bound_ego ≤ tolerance` (10 ms by default): the worst case
 //! of the two stamps' true difference. Everything else is rejected and counted by reason — never
 //! merged silently.
+//!
+//! The sender's pose is judged too: a scan is placed in the ego frame by its vehicle's map pose,
+//! so a scan whose vehicle is lost (or still initialising) or whose pose is uncertain by more than
+//! `max_pose_sigma_m` would put its beams in the wrong place, and is refused.
 
-use swarm_schemas::FleetStamp;
+use swarm_schemas::{FleetStamp, Header, LocalisationState};
 
 /// Why a foreign scan was not merged.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -17,6 +21,10 @@ pub enum Rejection {
     ClockNotSynchronised,
     /// From a vehicle that is not a known peer.
     UnknownVehicle,
+    /// The sender's localisation is lost or still initialising.
+    PoseLost,
+    /// The sender's position σ exceeds `max_pose_sigma_m`.
+    PoseUncertain,
 }
 
 /// Rejection counters.
@@ -32,6 +40,12 @@ pub struct GateCounts {
     pub clock_not_synchronised: u64,
     /// Rejected: unknown vehicle.
     pub unknown_vehicle: u64,
+    /// Rejected: the sender is lost or initialising.
+    #[serde(default)]
+    pub pose_lost: u64,
+    /// Rejected: the sender's pose is too uncertain.
+    #[serde(default)]
+    pub pose_uncertain: u64,
 }
 
 impl GateCounts {
@@ -43,23 +57,46 @@ impl GateCounts {
             Err(Rejection::FromTheFuture) => self.from_the_future += 1,
             Err(Rejection::ClockNotSynchronised) => self.clock_not_synchronised += 1,
             Err(Rejection::UnknownVehicle) => self.unknown_vehicle += 1,
+            Err(Rejection::PoseLost) => self.pose_lost += 1,
+            Err(Rejection::PoseUncertain) => self.pose_uncertain += 1,
         }
     }
 
     /// All rejections.
     pub fn rejected(&self) -> u64 {
-        self.too_old + self.from_the_future + self.clock_not_synchronised + self.unknown_vehicle
+        self.too_old
+            + self.from_the_future
+            + self.clock_not_synchronised
+            + self.unknown_vehicle
+            + self.pose_lost
+            + self.pose_uncertain
     }
 
     /// As the stage-specific counters of a [`StageStatus`](swarm_schemas::StageStatus).
-    pub fn to_counters(&self) -> [u64; 5] {
-        [self.merged, self.too_old, self.from_the_future, self.clock_not_synchronised, self.unknown_vehicle]
+    pub fn to_counters(&self) -> [u64; 7] {
+        [
+            self.merged,
+            self.too_old,
+            self.from_the_future,
+            self.clock_not_synchronised,
+            self.unknown_vehicle,
+            self.pose_lost,
+            self.pose_uncertain,
+        ]
     }
 
     /// From the stage-specific counters of a [`StageStatus`](swarm_schemas::StageStatus).
     pub fn from_counters(c: &[u64]) -> Self {
         let get = |i: usize| c.get(i).copied().unwrap_or(0);
-        Self { merged: get(0), too_old: get(1), from_the_future: get(2), clock_not_synchronised: get(3), unknown_vehicle: get(4) }
+        Self {
+            merged: get(0),
+            too_old: get(1),
+            from_the_future: get(2),
+            clock_not_synchronised: get(3),
+            unknown_vehicle: get(4),
+            pose_lost: get(5),
+            pose_uncertain: get(6),
+        }
     }
 }
 
@@ -70,11 +107,46 @@ pub struct MergeGate {
     pub tolerance_ns: i64,
     /// Vehicles whose scans may be merged.
     pub peers: Vec<u32>,
+    /// Largest position σ (m) of a sender's pose whose scans are merged.
+    pub max_pose_sigma_m: f64,
 }
 
 impl MergeGate {
     /// Default tolerance: 10 ms (seed §2.1).
     pub const DEFAULT_TOLERANCE_NS: i64 = 10_000_000;
+    /// Default bound of a sender's position σ: 5 cm. Fused beams 2.5σ off land beyond the
+    /// verifier's free ring (0.12 m outside an outline) and contradict the ego's.
+    pub const DEFAULT_MAX_POSE_SIGMA_M: f64 = 0.05;
+
+    /// A gate with the default pose bound.
+    pub fn new(tolerance_ns: i64, peers: Vec<u32>) -> Self {
+        Self { tolerance_ns, peers, max_pose_sigma_m: Self::DEFAULT_MAX_POSE_SIGMA_M }
+    }
+
+    /// Decides on a foreign scan with `header` for the ego scan with header `ego`: the stamps
+    /// ([`MergeGate::check`]), then both vehicles' poses ([`MergeGate::check_pose`]): a lost ego
+    /// cannot place a foreign scan in its frame any more than a lost sender can.
+    pub fn check_scan(&self, ego: &Header, header: &Header) -> Result<(), Rejection> {
+        self.check(&ego.stamp, header.vehicle_id, &header.stamp)?;
+        self.check_pose(ego)?;
+        self.check_pose(header)
+    }
+
+    /// Whether the sender's pose may be trusted: not lost or initialising (a sender that states
+    /// nothing — a recording from before localisation, a source without it — is taken at its
+    /// word), a finite covariance whose position σ is within the bound.
+    pub fn check_pose(&self, header: &Header) -> Result<(), Rejection> {
+        match LocalisationState::from_u8(header.localisation) {
+            Some(LocalisationState::Tracking) => {}
+            Some(LocalisationState::Unknown) if header.pose_covariance == [0.0; 9] => return Ok(()),
+            Some(LocalisationState::Unknown) => {}
+            Some(LocalisationState::Lost | LocalisationState::Initialising) | None => return Err(Rejection::PoseLost),
+        }
+        if header.position_sigma() > self.max_pose_sigma_m {
+            return Err(Rejection::PoseUncertain);
+        }
+        Ok(())
+    }
 
     /// Decides whether a scan of `vehicle` stamped `foreign` may be merged with the ego scan
     /// stamped `ego`.
@@ -107,7 +179,7 @@ mod tests {
 
     #[test]
     fn merges_within_tolerance_including_both_bounds() {
-        let gate = MergeGate { tolerance_ns: MergeGate::DEFAULT_TOLERANCE_NS, peers: vec![1, 2] };
+        let gate = MergeGate::new(MergeGate::DEFAULT_TOLERANCE_NS, vec![1, 2]);
         let ego = stamp(1000.0, 1.0);
         assert_eq!(gate.check(&ego, 1, &stamp(1003.0, 1.0)), Ok(()));
         assert_eq!(gate.check(&ego, 1, &stamp(992.0, 0.0)), Ok(())); // 8 + 1 + 0 = 9 ms
@@ -121,5 +193,35 @@ mod tests {
         // Extreme stamps saturate instead of overflowing.
         assert_eq!(gate.check(&ego, 1, &FleetStamp { ns: i64::MAX, error_bound_ns: 0 }), Err(Rejection::FromTheFuture));
         assert_eq!(gate.check(&ego, 1, &FleetStamp { ns: i64::MIN, error_bound_ns: 0 }), Err(Rejection::TooOld));
+    }
+
+    #[test]
+    fn a_sender_that_is_lost_or_uncertain_is_refused() {
+        let gate = MergeGate::new(MergeGate::DEFAULT_TOLERANCE_NS, vec![1]);
+        let mut ego = Header { stamp: stamp(1000.0, 0.1), ..Default::default() };
+        let mut h = Header { vehicle_id: 1, stamp: stamp(1001.0, 0.1), ..Default::default() };
+        assert_eq!(gate.check_scan(&ego, &h), Ok(()), "a sender that states nothing");
+        h.localisation = LocalisationState::Tracking as u8;
+        h.pose_covariance = [1e-4, 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, 1e-4];
+        assert_eq!(gate.check_scan(&ego, &h), Ok(()));
+        h.pose_covariance[4] = 0.06 * 0.06;
+        assert_eq!(gate.check_scan(&ego, &h), Err(Rejection::PoseUncertain));
+        h.pose_covariance[4] = f64::NAN;
+        assert_eq!(gate.check_scan(&ego, &h), Err(Rejection::PoseUncertain));
+        for state in [LocalisationState::Lost as u8, LocalisationState::Initialising as u8, 77] {
+            h.localisation = state;
+            assert_eq!(gate.check_scan(&ego, &h), Err(Rejection::PoseLost), "{state}");
+        }
+        // A lost ego merges nothing.
+        h.localisation = LocalisationState::Tracking as u8;
+        h.pose_covariance[4] = 1e-4;
+        assert_eq!(gate.check_scan(&ego, &h), Ok(()));
+        ego.localisation = LocalisationState::Lost as u8;
+        assert_eq!(gate.check_scan(&ego, &h), Err(Rejection::PoseLost));
+        let mut counts = GateCounts::default();
+        counts.count(Err(Rejection::PoseLost));
+        counts.count(Err(Rejection::PoseUncertain));
+        assert_eq!(GateCounts::from_counters(&counts.to_counters()), counts);
+        assert_eq!(counts.rejected(), 2);
     }
 }

@@ -349,6 +349,14 @@ impl Scenario {
         out
     }
 
+    /// The vehicles' map frame in the world the simulator casts in: the map's deviation
+    /// (`map_offset` after `map_rotation`), so that a true pose in map coordinates — what a
+    /// perfect localisation in that map reports — is `map_from_world().compose(&truth)`.
+    pub fn map_from_world(&self) -> Pose2 {
+        let d = &self.deviations;
+        Pose2::new(d.map_offset[0], d.map_offset[1], d.map_rotation)
+    }
+
     /// The spec of vehicle `id`.
     pub fn vehicle(&self, id: u32) -> Option<&VehicleSpec> {
         self.vehicles.iter().find(|v| v.id == id)

@@ -42,6 +42,9 @@ pub struct DetectProcessConfig {
     /// Merge-gate tolerance (ms), seed §2.1.
     #[serde(default = "default_tolerance_ms")]
     pub merge_tolerance_ms: f64,
+    /// Largest position σ of a sender's pose whose scans are merged (m).
+    #[serde(default = "default_max_pose_sigma_m")]
+    pub max_pose_sigma_m: f64,
     /// Longest wait for foreign frames after an ego frame completes (ms).
     #[serde(default = "default_hold_ms")]
     pub hold_ms: f64,
@@ -66,7 +69,11 @@ impl DetectProcessConfig {
         if self.streams.len() > MAX_PEERS {
             return Err(format!("at most {MAX_PEERS} foreign streams, {} configured", self.streams.len()));
         }
-        for (key, v) in [("merge_tolerance_ms", self.merge_tolerance_ms), ("silent_after_ms", self.silent_after_ms)] {
+        for (key, v) in [
+            ("merge_tolerance_ms", self.merge_tolerance_ms),
+            ("silent_after_ms", self.silent_after_ms),
+            ("max_pose_sigma_m", self.max_pose_sigma_m),
+        ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(format!("{key} = {v}: must be a positive number"));
             }
@@ -135,12 +142,12 @@ struct Fusion {
 impl Fusion {
     /// True when every active stream has either a frame the gate admits for `ego` or a newer
     /// one. Silent streams are not waited for.
-    fn resolved(&self, ego: &swarm_schemas::FleetStamp) -> bool {
+    fn resolved(&self, ego: &swarm_schemas::Header) -> bool {
         let now = Instant::now();
         self.latest.iter().all(|f| {
             !f.active(now, self.silent_after)
-                || f.points.header.stamp.ns > ego.ns
-                || self.gate.check(ego, f.points.header.vehicle_id, &f.points.header.stamp).is_ok()
+                || f.points.header.stamp.ns > ego.stamp.ns
+                || self.gate.check_scan(ego, &f.points.header).is_ok()
         })
     }
 
@@ -163,7 +170,7 @@ impl Fusion {
             if !f.active(now, silent_after) {
                 continue;
             }
-            let decision = self.gate.check(&h.stamp, f.points.header.vehicle_id, &f.points.header.stamp);
+            let decision = self.gate.check_scan(&h, &f.points.header);
             if decision.is_ok() && n + 1 >= MAX_CONTRIBUTORS {
                 counts.over_capacity += 1; // admitted, but one detection fuses at most 8 scans
                 continue;
@@ -175,6 +182,8 @@ impl Fusion {
                 Err(swarm_detect::gate::Rejection::FromTheFuture) => counts.from_the_future += 1,
                 Err(swarm_detect::gate::Rejection::ClockNotSynchronised) => counts.clock_not_synchronised += 1,
                 Err(swarm_detect::gate::Rejection::UnknownVehicle) => {}
+                Err(swarm_detect::gate::Rejection::PoseLost) => counts.pose_lost += 1,
+                Err(swarm_detect::gate::Rejection::PoseUncertain) => counts.pose_uncertain += 1,
             }
             if let Err(why) = decision {
                 let fh = f.points.header;
@@ -194,7 +203,7 @@ impl Fusion {
                 n += 1;
             }
         }
-        c.counters[..5].copy_from_slice(&self.counts.to_counters());
+        c.counters[..7].copy_from_slice(&self.counts.to_counters());
         let mut chosen = self.merged.iter().filter(|m| m.valid);
         let inputs: [ScanInput<'_>; MAX_CONTRIBUTORS] = std::array::from_fn(|i| {
             let foreign = if i == 0 { None } else { chosen.next() };
@@ -217,6 +226,10 @@ impl Fusion {
     }
 }
 
+fn default_max_pose_sigma_m() -> f64 {
+    MergeGate::DEFAULT_MAX_POSE_SIGMA_M
+}
+
 /// Runs the process until SIGINT/SIGTERM.
 pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let cfg: DetectProcessConfig = toml::from_str(config)?;
@@ -226,8 +239,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let candidates_in = stage.runtime().subscriber::<CandidateSet>(topics::CANDIDATES)?;
     let out = stage.runtime().publisher::<DetectionSet>(topics::DETECTIONS)?;
     let gate_out = stage.runtime().publisher::<GateStatus>(topics::GATE)?;
-    let mut gate =
-        MergeGate { tolerance_ns: (cfg.merge_tolerance_ms * 1e6) as i64, peers: cfg.streams.iter().map(|s| s.vehicle).collect() };
+    let mut gate = MergeGate::new((cfg.merge_tolerance_ms * 1e6) as i64, cfg.streams.iter().map(|s| s.vehicle).collect());
+    gate.max_pose_sigma_m = cfg.max_pose_sigma_m;
     gate.peers.push(cfg.ego_vehicle);
     let mut fusion = Fusion {
         gate,
@@ -290,7 +303,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     // The held frame is superseded: detect on it now with what is there.
                     fusion.detect(&pending.points, &pending.candidates, &out, c)?;
                 }
-                if fusion.resolved(&h.stamp) {
+                if fusion.resolved(&h) {
                     fusion.detect(&p, &cands, &out, c)?;
                     c.processed(start);
                 } else {
@@ -317,7 +330,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
         }
         let due = event == Event::Deadline;
         if let Some(since) = pending_since {
-            if due || fusion.resolved(&pending.points.header.stamp) {
+            if due || fusion.resolved(&pending.points.header) {
                 fusion.detect(&pending.points, &pending.candidates, &out, c)?;
                 pending_since = None;
                 c.wake_at = None;

@@ -1035,6 +1035,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 "classify" => swarm_stages::classify::run(&name, &config),
                 "detect" => swarm_stages::detect::run(&name, &config),
                 "link" => swarm_stages::link::run(&name, &config),
+                "localise" => swarm_stages::localise::run(&name, &config),
                 other => return Err(format!("unknown stage kind {other:?}").into()),
             };
             result.map_err(|e| format!("stage {name}: {e}").into())

@@ -58,8 +58,11 @@ pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, Strin
         out.push(builtin("clock", "clock", to_toml(&clock)?));
     }
     for s in &cfg.scanners {
-        let process = s.process_config(start_unix_ns)?;
+        let process = s.process_config_localised(start_unix_ns, cfg.localise.is_some())?;
         out.push(builtin("scanner", &s.name, to_toml(&process)?));
+    }
+    if let Some(localise) = cfg.localise_process_config(start_unix_ns)? {
+        out.push(builtin("localise", "localise", to_toml(&localise)?));
     }
     for p in &cfg.plugins {
         let mut t = p.config.clone();

@@ -52,6 +52,25 @@ pub struct VehicleConfig {
     /// The vehicle-to-vehicle link (Zenoh); none: no scans leave or enter this computer.
     #[serde(default)]
     pub link: Option<swarm_link::config::LinkSettings>,
+    /// Localisation (the `localise` stage) of this vehicle and of the simulated ones whose
+    /// scanners run here; none: every scan carries the pose its source gives (a simulated
+    /// scanner the simulator's truth).
+    #[serde(default)]
+    pub localise: Option<LocaliseSettings>,
+}
+
+/// `[localise]`: where the vehicle is, from its odometry and its scans matched against `[map]`.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LocaliseSettings {
+    /// The ego's map pose `[x, y, θ]` (m, rad) where its odometry started (where it was switched
+    /// on); none: a global search over the map finds it. Simulated vehicles start at their
+    /// scenario pose at time 0.
+    #[serde(default)]
+    pub initial_pose: Option<[f64; 3]>,
+    /// The localisation's parameters (`[localise.params]`, `[localise.params.matcher]`, …).
+    #[serde(default)]
+    pub params: swarm_localise::LocaliseConfig,
 }
 
 /// `[map]`: the static geometry of the hall (map frame) — racks, walls, stations — that the
@@ -214,12 +233,35 @@ pub struct ScannerEntry {
 impl ScannerEntry {
     /// The scanner process's configuration: the entry with its stream, and the run's time base
     /// for sources that pace by it (simulated and replayed scans) unless the entry fixes one.
+    /// With `localised` (a `[localise]` table), a simulated scanner takes its vehicle's pose from
+    /// the localisation and publishes the vehicle's odometry.
+    pub fn process_config_localised(
+        &self,
+        start_unix_ns: i64,
+        localised: bool,
+    ) -> Result<swarm_stages::scanner::ScannerProcessConfig, String> {
+        self.build_process_config(start_unix_ns, localised)
+    }
+
+    /// The scanner process's configuration without localisation (see
+    /// [`ScannerEntry::process_config_localised`]).
     pub fn process_config(&self, start_unix_ns: i64) -> Result<swarm_stages::scanner::ScannerProcessConfig, String> {
+        self.build_process_config(start_unix_ns, false)
+    }
+
+    fn build_process_config(
+        &self,
+        start_unix_ns: i64,
+        localised: bool,
+    ) -> Result<swarm_stages::scanner::ScannerProcessConfig, String> {
         let mut t = self.rest.clone();
         t.insert("vehicle".into(), (self.vehicle as i64).into());
         t.insert("sensor".into(), (self.sensor as i64).into());
         if matches!(t.get("source").and_then(|v| v.as_str()), Some("sim" | "mcap")) {
             t.entry("start_unix_ns").or_insert(start_unix_ns.into());
+        }
+        if localised && t.get("source").and_then(|v| v.as_str()) == Some("sim") {
+            t.insert("localised".into(), true.into());
         }
         let cfg = swarm_stages::scanner::ScannerProcessConfig::deserialize(toml::Value::Table(t))
             .map_err(|e| format!("[[scanners]] {:?}: {e}", self.name))?;
@@ -290,6 +332,12 @@ impl VehicleConfig {
         if c.link.is_some() {
             names.push("link");
         }
+        if c.localise.is_some() {
+            names.push("localise");
+            if let Some(l) = c.localise_process_config(0)? {
+                l.validate()?;
+            }
+        }
         let mut sorted = names.clone();
         sorted.sort_unstable();
         if let Some(w) = sorted.windows(2).find(|w| w[0] == w[1]) {
@@ -354,6 +402,48 @@ impl VehicleConfig {
         let mut t = clock.clone();
         t.insert("vehicle".into(), (self.vehicle.id as i64).into());
         swarm_stages::clock::ClockProcessConfig::deserialize(toml::Value::Table(t)).map(Some).map_err(|e| format!("[clock]: {e}"))
+    }
+
+    /// The localise stage's configuration (`None` without `[localise]`): the ego at its primary
+    /// sensor, and every simulated vehicle whose scanner runs here, each simulated one from its
+    /// scenario pose at time 0 (stamped `start_unix_ns`, the run's time base).
+    pub fn localise_process_config(
+        &self,
+        start_unix_ns: i64,
+    ) -> Result<Option<swarm_stages::localise::LocaliseProcessConfig>, String> {
+        let Some(settings) = &self.localise else { return Ok(None) };
+        let mut vehicles = vec![swarm_stages::localise::LocalisedVehicle {
+            vehicle: self.vehicle.id,
+            sensor: self.vehicle.primary_sensor,
+            initial_pose: settings.initial_pose,
+            initial_stamp_ns: None,
+        }];
+        for s in &self.scanners {
+            let swarm_stages::scanner::Source::Sim { scenario, .. } = s.process_config(start_unix_ns)?.source else { continue };
+            let scenario = match scenario {
+                Some(p) => {
+                    swarm_sim::Scenario::from_toml(&std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))?)
+                        .map_err(|e| format!("{}: {e}", p.display()))?
+                }
+                None => swarm_sim::Scenario::livinglab(),
+            };
+            let start = swarm_sim::Simulator::new(scenario.clone())
+                .pose_of(s.vehicle, 0.0)
+                .map(|p| scenario.map_from_world().compose(&p))
+                .ok_or_else(|| format!("[[scanners]] {:?}: vehicle {} is not in its scenario", s.name, s.vehicle))?;
+            let entry = swarm_stages::localise::LocalisedVehicle {
+                vehicle: s.vehicle,
+                sensor: s.sensor,
+                initial_pose: Some([start.x, start.y, start.theta]),
+                initial_stamp_ns: Some(start_unix_ns),
+            };
+            match vehicles.iter_mut().find(|v| v.vehicle == s.vehicle) {
+                Some(v) if v.initial_pose.is_none() && v.sensor == s.sensor => *v = entry,
+                Some(_) => {}
+                None => vehicles.push(entry),
+            }
+        }
+        Ok(Some(swarm_stages::localise::LocaliseProcessConfig { vehicles, map: self.map.segments()?, localise: settings.params }))
     }
 
     /// The transform stage's configuration: every stream the pipeline takes.

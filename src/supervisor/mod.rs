@@ -306,6 +306,7 @@ mod tests {
                     Some("classify") => toml::from_str::<swarm_classify::ClassifyConfig>(c).map(drop),
                     Some("detect") => toml::from_str::<swarm_stages::detect::DetectProcessConfig>(c).map(drop),
                     Some("link") => toml::from_str::<swarm_link::config::LinkProcessConfig>(c).map(drop),
+                    Some("localise") => toml::from_str::<swarm_stages::localise::LocaliseProcessConfig>(c).map(drop),
                     other => panic!("unknown stage kind {other:?}"),
                 };
                 parsed.unwrap_or_else(|e| panic!("{}: {e}\n{c}", child.name));

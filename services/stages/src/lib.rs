@@ -7,6 +7,7 @@
 //! |---|---|---|
 //! | [`clock`] | `swarm_clock` | NTP packets → `ClockState` |
 //! | [`scanner`] | `swarm_sim`, `swarm_s300`, `swarm_scan_file`, `swarm_record` | a source → `LaserScan` |
+//! | [`localise`] | `swarm_localise` | own `LaserScan` + `Odometry` → `VehiclePose` |
 //! | [`transform`] | `swarm_transform` | `LaserScan` → `PointScan` (ego frame) |
 //! | [`segment`] | `swarm_segment` | `PointScan` → `LineScan` |
 //! | [`classify`] | `swarm_classify` | `LineScan` + `PointScan` → `CandidateSet` |
@@ -18,6 +19,7 @@ pub mod classify;
 pub mod clock;
 pub mod detect;
 pub mod link;
+pub mod localise;
 pub mod scanner;
 pub mod segment;
 pub mod transform;

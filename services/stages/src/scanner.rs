@@ -37,6 +37,11 @@ pub enum Source {
         /// its own phase.
         #[serde(default)]
         scan_phase_s: Option<f64>,
+        /// The vehicle's pose from its localisation (`v<id>/pose`, moved on by odometry to each
+        /// scan's first beam) instead of the simulator's truth; sensor 0 then publishes the
+        /// vehicle's wheel odometry (`v<id>/odom`, the scenario's error model) with each scan.
+        #[serde(default)]
+        localised: bool,
     },
     /// A SICK S300 on a serial device (continuous data output).
     S300 {
@@ -168,6 +173,85 @@ impl ScannerProcessConfig {
     }
 }
 
+/// A simulated scanner whose vehicle localises itself: its odometry out (sensor 0), its
+/// localisation's estimates in, and the pose history that stamps each scan.
+struct Localised {
+    odometer: Option<(swarm_sim::SimOdometer, swarm_runtime::Publisher<swarm_schemas::Odometry>)>,
+    odometry_in: Option<swarm_runtime::Subscriber<swarm_schemas::Odometry>>,
+    poses_in: swarm_runtime::Subscriber<swarm_schemas::VehiclePose>,
+    history: swarm_localise::PoseHistory,
+    vehicle: u32,
+}
+
+impl Localised {
+    fn new(stage: &Stage, sim: &Simulator, vehicle: u32, sensor: u32) -> Result<Self, Box<dyn std::error::Error + Send + Sync>> {
+        let rt = stage.runtime();
+        let (odometer, odometry_in) = if sensor == 0 {
+            let odometer = sim.odometer(vehicle).ok_or("vehicle not in the scenario")?;
+            (Some((odometer, rt.publisher::<swarm_schemas::Odometry>(&topics::odom(vehicle))?)), None)
+        } else {
+            (None, Some(rt.subscriber::<swarm_schemas::Odometry>(&topics::odom(vehicle))?))
+        };
+        Ok(Self {
+            odometer,
+            odometry_in,
+            poses_in: rt.subscriber::<swarm_schemas::VehiclePose>(&topics::pose(vehicle))?,
+            history: swarm_localise::PoseHistory::new(vehicle, Default::default()),
+            vehicle,
+        })
+    }
+
+    /// Publishes the odometry due up to the scan at simulation time `t` (at the odometry's rate:
+    /// this stage runs at the scan rate, so they go out in pairs) and takes the estimates that came.
+    fn before_scan(&mut self, sim: &Simulator, t: f64, period: f64, error_ns: i64) -> Result<(), swarm_runtime::RuntimeError> {
+        let now = swarm_schemas::host_now_ns();
+        if let Some((odometer, out)) = &mut self.odometer {
+            loop {
+                let at = ((odometer.time_s() / period).round() + 1.0) * period;
+                if at > t + 1e-9 {
+                    break;
+                }
+                let mut o = sim.odometry(self.vehicle, odometer, at);
+                o.stamp.ns += error_ns; // the vehicle's clock stamps its odometry too
+                let _ = self.history.add_odometry(&o, now);
+                out.publish(|m| {
+                    *m = o;
+                    true
+                })?;
+            }
+        }
+        if let Some(input) = &self.odometry_in {
+            while let Some(o) = input.receive()? {
+                let _ = self.history.add_odometry(&o, now);
+            }
+        }
+        while let Some(p) = self.poses_in.receive()? {
+            self.history.add_estimate(&p);
+        }
+        Ok(())
+    }
+
+    /// The pose at the scan's first beam, as the history predicts it; none yet: initialising.
+    fn stamp(&self, h: &mut swarm_schemas::Header) {
+        match self.history.pose_at(h.stamp.ns) {
+            Ok(p) => {
+                h.vehicle_pose = p.pose;
+                h.pose_covariance = p.covariance;
+                h.vehicle_twist = p.twist;
+                h.localisation = p.state as u8;
+                h.pose_source = p.source as u8;
+            }
+            Err(_) => {
+                h.vehicle_pose = Pose2::default();
+                h.pose_covariance = [f64::INFINITY, 0.0, 0.0, 0.0, f64::INFINITY, 0.0, 0.0, 0.0, f64::INFINITY];
+                h.vehicle_twist = Default::default();
+                h.localisation = swarm_schemas::LocalisationState::Initialising as u8;
+                h.pose_source = swarm_schemas::PoseSource::Unknown as u8;
+            }
+        }
+    }
+}
+
 /// Runs the process until SIGINT/SIGTERM.
 pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let cfg: ScannerProcessConfig = toml::from_str(config)?;
@@ -175,7 +259,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let mut stage = Stage::new(stage_name)?;
     let out = stage.runtime().publisher::<LaserScan>(&topics::scan(cfg.vehicle, cfg.sensor))?;
     match cfg.source {
-        Source::Sim { scenario, clock_error_ms, error_bound_ms, start_unix_ns, scan_phase_s } => {
+        Source::Sim { scenario, clock_error_ms, error_bound_ms, start_unix_ns, scan_phase_s, localised } => {
             let mut scenario = match scenario {
                 Some(p) => Scenario::from_toml(&std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))?)?,
                 None => Scenario::livinglab(),
@@ -196,10 +280,12 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
             let spec =
                 scenario.vehicle(cfg.vehicle).ok_or_else(|| format!("vehicle {} is not in the scenario", cfg.vehicle))?.clone();
             let rate = scenario.sensor.scan_rate_hz;
+            let odometry_period = 1.0 / scenario.odometry.rate_hz;
             let mut sim = Simulator::new(scenario);
             let mut truth = ScanTruth::default();
             let mut last: Option<u64> = None;
             let error_ns = (clock_error_ms * 1e6) as i64;
+            let mut motion = if localised { Some(Localised::new(&stage, &sim, cfg.vehicle, cfg.sensor)?) } else { None };
             // Start the tick on this scanner's phase, so scans go out when they are taken.
             let sim_time = || (swarm_schemas::host_now_ns() - start_unix_ns) as f64 / 1e9;
             // Woken at each scan instant of this scanner's phase, computed from fleet (real) time
@@ -220,6 +306,10 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     c.dropped += seq - l - 1; // ticks missed under load
                 }
                 last = Some(seq);
+                let t = sim.scan_time(cfg.vehicle, seq);
+                if let Some(m) = &mut motion {
+                    m.before_scan(&sim, t, odometry_period, error_ns)?;
+                }
                 out.publish(|scan| {
                     // A virtual clock: scan `seq` is taken at its scheduled instant, whenever the
                     // tick fires (it may fire late under load; the scan is then published late,
@@ -227,9 +317,11 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     // that instant, the first beam's (the simulator takes every beam at it), in
                     // the vehicle's simulated fleet time (sync error within its bound) plus the
                     // configured clock error, so merge decisions do not depend on the load.
-                    let t = sim.scan_time(cfg.vehicle, seq);
                     sim.scan_from(cfg.vehicle, cfg.sensor, &spec.mount, seq, t, scan, &mut truth);
                     scan.header.stamp.ns += error_ns;
+                    if let Some(m) = &motion {
+                        m.stamp(&mut scan.header);
+                    }
                     true
                 })?;
                 c.published(start);

@@ -107,7 +107,7 @@ impl VehicleLocalisation {
             Err(_) => {
                 h.localisation = LocalisationState::Lost as u8;
                 h.pose_source = PoseSource::Odometry as u8;
-                h.pose_covariance = [f64::INFINITY, 0.0, 0.0, 0.0, f64::INFINITY, 0.0, 0.0, 0.0, f64::INFINITY];
+                h.pose_covariance = swarm_schemas::UNKNOWN_POSE_COVARIANCE;
             }
         }
         let estimate = self.localiser.localise(scan);

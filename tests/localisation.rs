@@ -59,6 +59,11 @@ fn a_turning_vehicles_sweep_lands_on_the_walls_only_when_compensated() {
             "{what}: twist {:?}: median distance to the walls {with:.4} m compensated, {without:.4} m not",
             scan.header.vehicle_twist
         );
-        assert!(with < 0.003, "{what}: {with}");
+        // Turning: the beams' directions are exact; driving: the part of the travel along each
+        // beam is compensated, the part across it (≤ 3 cm at the sweep's end) is not yet.
+        match what {
+            "turning" => assert!(with < 0.002 && without > 3.0 * with, "{what}: {with} / {without}"),
+            _ => assert!(with < 0.005, "{what}: {with}"),
+        }
     }
 }

@@ -266,7 +266,7 @@ fn topics_echo_and_hz_show_a_running_instance() {
     let scan = row(&topics::scan(0, 0));
     assert_eq!(scan["kind"], "LaserScan");
     assert_eq!(scan["publishers"], 1);
-    assert_eq!(scan["subscribers"], 1, "transform; the tool does not count itself");
+    assert_eq!(scan["subscribers"], 2, "transform and localise; the tool does not count itself");
     // Rates: measured again when a freeze of this VM (up to 2.2 s) fell into the window.
     common::retry_if_frozen(3, || {
         let out = swarm().args(["topics", "--json", "--window", "2", "--prefix", &prefix]).output().unwrap();

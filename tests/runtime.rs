@@ -50,8 +50,17 @@ fn detections_arrive_and_match_the_simulated_ground_truth() {
     for set in &sets {
         assert_eq!(set.header.vehicle_id, 0);
         sim.scan(0, set.header.sequence, &mut scan, &mut truth);
+        // The ego's pose is its localisation's (the default configuration localises every
+        // vehicle on its odometry): within 2 cm and 0.5° of the truth at that scan.
         let ego = set.header.vehicle_pose;
-        assert_eq!(ego, scan.header.vehicle_pose, "the set is of ego scan {}", set.header.sequence);
+        let real = truth.vehicle(0).unwrap().pose;
+        assert!(
+            (ego.x - real.x).hypot(ego.y - real.y) < 0.02
+                && swarm_schemas::wrap_angle(ego.theta - real.theta).abs() < 0.5f64.to_radians(),
+            "the set is of ego scan {}: {ego:?} against the truth {real:?}",
+            set.header.sequence
+        );
+        assert_eq!(set.header.localisation, swarm_schemas::LocalisationState::Tracking as u8);
         let others = || truth.vehicles.iter().zip(&truth.beams_on).filter(|(v, _)| v.id != 0);
         for d in set.detections.iter() {
             detections += 1;

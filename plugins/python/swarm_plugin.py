@@ -29,6 +29,10 @@ class Pose2(ctypes.Structure):
     _fields_ = [("x", ctypes.c_double), ("y", ctypes.c_double), ("theta", ctypes.c_double)]
 
 
+class Twist2(ctypes.Structure):
+    _fields_ = [("vx", ctypes.c_double), ("vy", ctypes.c_double), ("omega", ctypes.c_double)]
+
+
 class Header(ctypes.Structure):
     _fields_ = [
         ("vehicle_id", ctypes.c_uint32),
@@ -37,6 +41,11 @@ class Header(ctypes.Structure):
         ("stamp", FleetStamp),
         ("sensor_mount", Pose2),
         ("vehicle_pose", Pose2),
+        ("vehicle_twist", Twist2),
+        ("pose_covariance", ctypes.c_double * 9),
+        ("localisation", ctypes.c_uint8),  # LocalisationState: 0 unknown, 1 initialising, 2 tracking, 3 lost
+        ("pose_source", ctypes.c_uint8),  # PoseSource: 0 unknown, 1 simulator, 2 localisation, 3 odometry, 4 external
+        ("reserved", ctypes.c_uint8 * 6),
     ]
 
 
@@ -90,6 +99,47 @@ class StageStatus(ctypes.Structure):
     @staticmethod
     def type_name() -> str:
         return "swarm::StageStatus"
+
+
+class Odometry(ctypes.Structure):
+    """`swarm_schemas::Odometry` on `v<id>/odom`: the vehicle's wheel odometry."""
+
+    _fields_ = [
+        ("vehicle_id", ctypes.c_uint32),
+        ("reserved", ctypes.c_uint32),
+        ("sequence", ctypes.c_uint64),
+        ("stamp", FleetStamp),
+        ("pose", Pose2),  # odometry frame: dead reckoning since the start
+        ("twist", Twist2),  # vehicle frame
+        ("increment_covariance", ctypes.c_double * 9),  # of the motion since the previous message
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "swarm::Odometry"
+
+
+class VehiclePose(ctypes.Structure):
+    """`swarm_schemas::VehiclePose` on `v<id>/pose`: the vehicle's map pose from its own
+    localisation (source 4, external; state 2 while it tracks, 3 when lost)."""
+
+    _fields_ = [
+        ("vehicle_id", ctypes.c_uint32),
+        ("state", ctypes.c_uint8),
+        ("source", ctypes.c_uint8),
+        ("reserved", ctypes.c_uint8 * 2),
+        ("stamp", FleetStamp),
+        ("scan_sequence", ctypes.c_uint64),
+        ("pose", Pose2),
+        ("covariance", ctypes.c_double * 9),
+        ("twist", Twist2),
+        ("match_share", ctypes.c_float),
+        ("matched", ctypes.c_uint32),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "swarm::VehiclePose"
 
 
 _libc = ctypes.CDLL(None, use_errno=True)
@@ -172,6 +222,30 @@ class Plugin:
         sample.assume_init().send()
         self.scan_bell.ring()
         self.published += 1
+
+    def publish_odometry(self, fill) -> None:
+        """Publishes the vehicle's wheel odometry on `v<vehicle>/odom` (`fill(odometry)` writes
+        it in place); the localise stage localises on it, the scanner stages stamp with it."""
+        self._publish_on(f"v{self.vehicle}/odom", Odometry, fill)
+
+    def publish_pose(self, fill) -> None:
+        """Publishes the vehicle's own map pose on `v<vehicle>/pose` (`fill(pose)` writes it in
+        place): a vehicle with its own localisation, run without the `localise` stage."""
+        self._publish_on(f"v{self.vehicle}/pose", VehiclePose, fill)
+
+    def _publish_on(self, topic: str, payload, fill) -> None:
+        if not hasattr(self, "_extra"):
+            self._extra = {}
+        if topic not in self._extra:
+            self._extra[topic] = (self._publisher(topic, payload), Doorbell(self.prefix, topic))
+        publisher, bell = self._extra[topic]
+        sample = publisher.loan_uninit()
+        message = sample.payload().contents
+        ctypes.memset(ctypes.addressof(message), 0, ctypes.sizeof(payload))
+        message.vehicle_id = self.vehicle
+        fill(message)
+        sample.assume_init().send()
+        bell.ring()
 
     def heartbeat(self, force: bool = False) -> None:
         now = time.monotonic()

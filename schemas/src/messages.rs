@@ -138,6 +138,10 @@ pub struct Header {
     pub reserved: [u8; 6],
 }
 
+/// The covariance of a pose nobody knows: (1000 km)² and (1000 rad)² on the diagonal — finite,
+/// so that it survives JSON (which has no infinity), and beyond every bound.
+pub const UNKNOWN_POSE_COVARIANCE: [f64; 9] = [1e12, 0.0, 0.0, 0.0, 1e12, 0.0, 0.0, 0.0, 1e6];
+
 impl Header {
     /// Largest standard deviation of the position in `pose_covariance` (m): the square root of
     /// the covariance's larger eigenvalue; `f64::INFINITY` when it is not finite.

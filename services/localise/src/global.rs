@@ -64,6 +64,9 @@ impl GlobalConfig {
 
 /// Cell of the likelihood field (m).
 const FIELD_CELL: f64 = 0.05;
+/// Distances beyond this are stored as this (m): the likelihood is nil there, and ray marching
+/// steps at most this far.
+const FIELD_REACH: f64 = 1.0;
 
 /// The map as a likelihood field and the positions worth searching.
 #[derive(Debug, Clone)]
@@ -100,33 +103,37 @@ impl GlobalMatcher {
                 ((hi.1 - lo.1 + 2.0 * margin) / FIELD_CELL).ceil() as usize + 1,
             )
         };
-        let distance = |x: f64, y: f64| {
-            segments
-                .iter()
-                .map(|s| {
-                    let (dx, dy) = (s[2] - s[0], s[3] - s[1]);
-                    let len2 = (dx * dx + dy * dy).max(1e-12);
-                    let t = (((x - s[0]) * dx + (y - s[1]) * dy) / len2).clamp(0.0, 1.0);
-                    (x - s[0] - t * dx).hypot(y - s[1] - t * dy)
-                })
-                .fold(f64::INFINITY, f64::min)
-        };
-        let mut field = vec![0f32; columns * rows];
-        let mut distances = vec![0f32; columns * rows];
-        for j in 0..rows {
-            for i in 0..columns {
-                let d = distance(origin.0 + i as f64 * FIELD_CELL, origin.1 + j as f64 * FIELD_CELL);
-                field[j * columns + i] = (-0.5 * (d / config.sigma).powi(2)).exp() as f32;
-                distances[j * columns + i] = d as f32;
+        // Distances up to FIELD_REACH, segment by segment over the cells around it (a few
+        // thousand cells per segment, instead of every segment for every cell).
+        let mut distances = vec![FIELD_REACH as f32; columns * rows];
+        for seg in &segments {
+            let (dx, dy) = (seg[2] - seg[0], seg[3] - seg[1]);
+            let len2 = (dx * dx + dy * dy).max(1e-12);
+            let cell = |v: f64, o: f64, n: usize| (((v - o) / FIELD_CELL).floor().max(0.0) as usize).min(n.saturating_sub(1));
+            let (i0, i1) = (cell(seg[0].min(seg[2]) - FIELD_REACH, origin.0, columns), cell(seg[0].max(seg[2]) + FIELD_REACH, origin.0, columns));
+            let (j0, j1) = (cell(seg[1].min(seg[3]) - FIELD_REACH, origin.1, rows), cell(seg[1].max(seg[3]) + FIELD_REACH, origin.1, rows));
+            for j in j0..=j1.min(rows.saturating_sub(1)) {
+                for i in i0..=i1.min(columns.saturating_sub(1)) {
+                    let (x, y) = (origin.0 + i as f64 * FIELD_CELL, origin.1 + j as f64 * FIELD_CELL);
+                    let t = (((x - seg[0]) * dx + (y - seg[1]) * dy) / len2).clamp(0.0, 1.0);
+                    let d = (x - seg[0] - t * dx).hypot(y - seg[1] - t * dy) as f32;
+                    let slot = &mut distances[j * columns + i];
+                    *slot = slot.min(d);
+                }
             }
         }
+        let field: Vec<f32> = distances.iter().map(|&d| (-0.5 * (d as f64 / config.sigma).powi(2)).exp() as f32).collect();
         let mut positions = Vec::new();
         if !empty {
+            let at = |x: f64, y: f64| {
+                let (i, j) = (((x - origin.0) / FIELD_CELL).round() as usize, ((y - origin.1) / FIELD_CELL).round() as usize);
+                distances.get(j * columns + i.min(columns - 1)).copied().unwrap_or(0.0) as f64
+            };
             let mut y = lo.1 + config.step_xy / 2.0;
             while y < hi.1 {
                 let mut x = lo.0 + config.step_xy / 2.0;
                 while x < hi.0 {
-                    if distance(x, y) >= config.clearance {
+                    if at(x, y) >= config.clearance {
                         positions.push((x, y));
                     }
                     x += config.step_xy;

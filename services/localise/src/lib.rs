@@ -224,7 +224,7 @@ impl Localiser {
             source: PoseSource::Localisation as u8,
             stamp,
             scan_sequence: scan.header.sequence,
-            covariance: [f64::INFINITY, 0.0, 0.0, 0.0, f64::INFINITY, 0.0, 0.0, 0.0, f64::INFINITY],
+            covariance: swarm_schemas::UNKNOWN_POSE_COVARIANCE,
             ..Default::default()
         };
         if scan.header.vehicle_id != self.vehicle || !self.has_map() || !self.valid_beams(scan) {

@@ -97,7 +97,7 @@ fn a_scan_it_cannot_use_is_refused_and_counted() {
     scan.header.sensor_mount.x = f64::NAN;
     let out = loc.localise(&scan);
     assert_eq!(loc.counters().refused, 1);
-    assert!(swarm_schemas::position_sigma(&out.covariance).is_infinite());
+    assert!(swarm_schemas::position_sigma(&out.covariance) > 1e5);
     // Another vehicle's scan and a map that is empty.
     scan.header.sensor_mount.x = 0.0;
     scan.header.vehicle_id = 3;

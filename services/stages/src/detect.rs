@@ -147,7 +147,11 @@ impl Fusion {
         self.latest.iter().all(|f| {
             !f.active(now, self.silent_after)
                 || f.points.header.stamp.ns > ego.stamp.ns
-                || self.gate.check_scan(ego, &f.points.header).is_ok()
+                // Admitted, or refused for a pose that waiting will not make trusted.
+                || matches!(
+                    self.gate.check_scan(ego, &f.points.header),
+                    Ok(()) | Err(swarm_detect::gate::Rejection::PoseLost | swarm_detect::gate::Rejection::PoseUncertain)
+                )
         })
     }
 

@@ -173,32 +173,87 @@ impl ScannerProcessConfig {
     }
 }
 
-/// A simulated scanner whose vehicle localises itself: its odometry out (sensor 0), its
-/// localisation's estimates in, and the pose history that stamps each scan.
-struct Localised {
-    odometer: Option<(swarm_sim::SimOdometer, swarm_runtime::Publisher<swarm_schemas::Odometry>)>,
+/// Gives every scan of a vehicle the pose its pose history predicts for the first beam: the
+/// newest estimate on `v<id>/pose` (the localise stage's, or a plug-in's own localisation)
+/// moved on by the odometry on `v<id>/odom`. Before any estimate the header says so
+/// (state unknown, no covariance) and the pose is left as the source gave it.
+pub(crate) struct PoseStamper {
     odometry_in: Option<swarm_runtime::Subscriber<swarm_schemas::Odometry>>,
     poses_in: swarm_runtime::Subscriber<swarm_schemas::VehiclePose>,
     history: swarm_localise::PoseHistory,
+}
+
+impl PoseStamper {
+    /// A stamper of `vehicle`; `own_odometry`: this process produces the odometry itself
+    /// ([`PoseStamper::add_odometry`]) rather than receiving it.
+    pub(crate) fn new(stage: &Stage, vehicle: u32, own_odometry: bool) -> Result<Self, swarm_runtime::RuntimeError> {
+        let rt = stage.runtime();
+        Ok(Self {
+            odometry_in: if own_odometry { None } else { Some(rt.subscriber::<swarm_schemas::Odometry>(&topics::odom(vehicle))?) },
+            poses_in: rt.subscriber::<swarm_schemas::VehiclePose>(&topics::pose(vehicle))?,
+            history: swarm_localise::PoseHistory::new(vehicle, Default::default()),
+        })
+    }
+
+    /// Takes odometry this process made.
+    pub(crate) fn add_odometry(&mut self, o: &swarm_schemas::Odometry, now_ns: i64) {
+        let _ = self.history.add_odometry(o, now_ns);
+    }
+
+    /// Takes the odometry and estimates that came (the history counts what it refuses).
+    pub(crate) fn receive(&mut self, now_ns: i64) -> Result<(), swarm_runtime::RuntimeError> {
+        if let Some(input) = &self.odometry_in {
+            while let Some(o) = input.receive()? {
+                let _ = self.history.add_odometry(&o, now_ns);
+            }
+        }
+        while let Some(p) = self.poses_in.receive()? {
+            self.history.add_estimate(&p);
+        }
+        Ok(())
+    }
+
+    /// Writes the pose at the header's stamp into it, when there has been an estimate.
+    pub(crate) fn stamp(&self, h: &mut swarm_schemas::Header) {
+        if self.history.latest_estimate().is_none() {
+            return;
+        }
+        match self.history.pose_at(h.stamp.ns) {
+            Ok(p) => {
+                h.vehicle_pose = p.pose;
+                h.pose_covariance = p.covariance;
+                h.vehicle_twist = p.twist;
+                h.localisation = p.state as u8;
+                h.pose_source = p.source as u8;
+            }
+            Err(_) => {
+                // Too far from the history (a stalled localisation): the pose must not be used.
+                h.pose_covariance = swarm_schemas::UNKNOWN_POSE_COVARIANCE;
+                h.localisation = swarm_schemas::LocalisationState::Lost as u8;
+                h.pose_source = swarm_schemas::PoseSource::Odometry as u8;
+            }
+        }
+    }
+}
+
+/// A simulated scanner whose vehicle localises itself: sensor 0 publishes the vehicle's wheel
+/// odometry, and every scan is stamped by a [`PoseStamper`].
+struct Localised {
+    odometer: Option<(swarm_sim::SimOdometer, swarm_runtime::Publisher<swarm_schemas::Odometry>)>,
+    stamper: PoseStamper,
     vehicle: u32,
 }
 
 impl Localised {
     fn new(stage: &Stage, sim: &Simulator, vehicle: u32, sensor: u32) -> Result<Self, Box<dyn std::error::Error + Send + Sync>> {
-        let rt = stage.runtime();
-        let (odometer, odometry_in) = if sensor == 0 {
+        let odometer = if sensor == 0 {
             let odometer = sim.odometer(vehicle).ok_or("vehicle not in the scenario")?;
-            (Some((odometer, rt.publisher::<swarm_schemas::Odometry>(&topics::odom(vehicle))?)), None)
+            Some((odometer, stage.runtime().publisher::<swarm_schemas::Odometry>(&topics::odom(vehicle))?))
         } else {
-            (None, Some(rt.subscriber::<swarm_schemas::Odometry>(&topics::odom(vehicle))?))
+            None
         };
-        Ok(Self {
-            odometer,
-            odometry_in,
-            poses_in: rt.subscriber::<swarm_schemas::VehiclePose>(&topics::pose(vehicle))?,
-            history: swarm_localise::PoseHistory::new(vehicle, Default::default()),
-            vehicle,
-        })
+        let stamper = PoseStamper::new(stage, vehicle, odometer.is_some())?;
+        Ok(Self { odometer, stamper, vehicle })
     }
 
     /// Publishes the odometry due up to the scan at simulation time `t` (at the odometry's rate:
@@ -213,42 +268,24 @@ impl Localised {
                 }
                 let mut o = sim.odometry(self.vehicle, odometer, at);
                 o.stamp.ns += error_ns; // the vehicle's clock stamps its odometry too
-                let _ = self.history.add_odometry(&o, now);
+                self.stamper.add_odometry(&o, now);
                 out.publish(|m| {
                     *m = o;
                     true
                 })?;
             }
         }
-        if let Some(input) = &self.odometry_in {
-            while let Some(o) = input.receive()? {
-                let _ = self.history.add_odometry(&o, now);
-            }
-        }
-        while let Some(p) = self.poses_in.receive()? {
-            self.history.add_estimate(&p);
-        }
-        Ok(())
+        self.stamper.receive(now)
     }
 
-    /// The pose at the scan's first beam, as the history predicts it; none yet: initialising.
+    /// The pose at the scan's first beam; before any estimate: initialising, not the truth.
     fn stamp(&self, h: &mut swarm_schemas::Header) {
-        match self.history.pose_at(h.stamp.ns) {
-            Ok(p) => {
-                h.vehicle_pose = p.pose;
-                h.pose_covariance = p.covariance;
-                h.vehicle_twist = p.twist;
-                h.localisation = p.state as u8;
-                h.pose_source = p.source as u8;
-            }
-            Err(_) => {
-                h.vehicle_pose = Pose2::default();
-                h.pose_covariance = [f64::INFINITY, 0.0, 0.0, 0.0, f64::INFINITY, 0.0, 0.0, 0.0, f64::INFINITY];
-                h.vehicle_twist = Default::default();
-                h.localisation = swarm_schemas::LocalisationState::Initialising as u8;
-                h.pose_source = swarm_schemas::PoseSource::Unknown as u8;
-            }
-        }
+        h.vehicle_pose = Pose2::default();
+        h.pose_covariance = swarm_schemas::UNKNOWN_POSE_COVARIANCE;
+        h.vehicle_twist = Default::default();
+        h.localisation = swarm_schemas::LocalisationState::Initialising as u8;
+        h.pose_source = swarm_schemas::PoseSource::Unknown as u8;
+        self.stamper.stamp(h);
     }
 }
 
@@ -329,7 +366,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
             })?;
         }
         Source::S300 { device, baud, error_bound_ms } => {
-            serial::run_s300(&mut stage, &out, cfg.vehicle, cfg.sensor, &device, baud, error_bound_ms)?;
+            let mut stamper = PoseStamper::new(&stage, cfg.vehicle, false)?;
+            serial::run_s300(&mut stage, &out, &mut stamper, cfg.vehicle, cfg.sensor, &device, baud, error_bound_ms)?;
         }
         Source::Mcap { path, rate, start_unix_ns, follow } => {
             let recorded = swarm_record::read_scans(std::slice::from_ref(&path))?;
@@ -428,10 +466,12 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
             }
             let mut seq = 0u64;
             let mut clock = swarm_runtime::FleetClock::new(stage.runtime(), 1_000_000)?;
+            let mut stamper = PoseStamper::new(&stage, cfg.vehicle, false)?;
             stage.run(&[], Some(Duration::from_secs_f64(1.0 / rate_hz)), |event, c| {
                 if event != Event::Tick {
                     return Ok(Flow::Continue);
                 }
+                stamper.receive(swarm_schemas::host_now_ns())?;
                 let recorded = &scans[(seq % scans.len() as u64) as usize];
                 out.publish(|scan| {
                     *scan = *recorded;
@@ -443,6 +483,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     // first beam was (beams − 1) × time_increment earlier.
                     let sweep_ns = (scan.ranges.len().saturating_sub(1) as f64 * scan.time_increment as f64 * 1e9) as i64;
                     scan.header.stamp = clock.at(swarm_schemas::host_now_ns() - sweep_ns).stamp;
+                    // A recording's own poses are not this vehicle's: its localisation's, if any.
+                    stamper.stamp(&mut scan.header);
                     true
                 })?;
                 seq += 1;

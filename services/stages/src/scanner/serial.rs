@@ -39,9 +39,11 @@ fn configure(fd: i32, baud: u32) -> std::io::Result<()> {
     Ok(())
 }
 
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn run_s300(
     stage: &mut Stage,
     out: &Publisher<LaserScan>,
+    stamper: &mut super::PoseStamper,
     vehicle: u32,
     sensor: u32,
     device: &Path,
@@ -81,6 +83,7 @@ pub(crate) fn run_s300(
                 // The read returned with the last byte there: every telegram in it is dated by
                 // the bytes that followed it, so each one gets its own first-beam instant.
                 let read_host_ns = swarm_schemas::host_now_ns();
+                stamper.receive(clock.at(read_host_ns).stamp.ns)?;
                 while parser.next(&mut telegram).is_some() {
                     let start = Instant::now();
                     let last_byte_ns = read_host_ns - (parser.buffered() as f64 * byte_ns) as i64;
@@ -92,6 +95,7 @@ pub(crate) fn run_s300(
                         scan.header.sensor_id = sensor;
                         scan.header.sequence = sequence;
                         scan.header.stamp = stamp;
+                        stamper.stamp(&mut scan.header);
                         true
                     })?;
                     sequence += 1;

@@ -65,8 +65,12 @@ fn localise(c: &mut Criterion) {
         })
     });
     // Deskew: the transform of a scan taken while turning and driving, with and without its twist.
-    let moving: Vec<&LaserScan> =
-        scans.iter().map(|(_, s)| s).filter(|s| s.header.vehicle_twist.vx.abs() + s.header.vehicle_twist.omega.abs() > 0.3).take(16).collect();
+    let moving: Vec<&LaserScan> = scans
+        .iter()
+        .map(|(_, s)| s)
+        .filter(|s| s.header.vehicle_twist.vx.abs() + s.header.vehicle_twist.omega.abs() > 0.3)
+        .take(16)
+        .collect();
     let mut chain = Chain::new(&ChainConfig::default());
     let mut j = 0;
     for (name, deskew) in [("transform with deskew (541 beams)", true), ("transform without deskew (541 beams)", false)] {

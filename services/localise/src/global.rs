@@ -12,32 +12,39 @@ use swarm_schemas::Pose2;
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GlobalConfig {
-    /// Position step of the search (m): 0.25, within the refining matcher's reach.
+    /// Position step of the search (m): 0.4, so that the nearest grid pose lies within 0.28 m,
+    /// inside the refining matcher's first gate (0.6 m) with the heading step's lever.
     pub step_xy: f64,
-    /// Heading step (rad): 2°, which moves a point 10 m away by 0.35 m.
+    /// Heading step (rad): 4°: the nearest heading is within 2°, 0.35 m at 10 m.
     pub step_theta: f64,
     /// Beams scored per pose (spread evenly over the valid ones).
     pub beams: usize,
-    /// σ of the likelihood field (m): half the position step plus the heading step's lever.
+    /// σ of the likelihood field (m): about the nearest grid pose's offset, so that the right
+    /// place still scores.
     pub sigma: f64,
-    /// Poses refined by the matcher.
+    /// Poses refined by the matcher (each a few tens of microseconds): enough that the right
+    /// place is among them when the coarse grid scores a look-alike higher.
     pub candidates: usize,
     /// Closest a position may come to the map to be searched (m): a vehicle's half width.
     pub clearance: f64,
     /// Share of the beams that must lie on the map after refining for a pose to be taken.
     pub accept_share: f64,
+    /// A pose is taken only when every other refined pose more than a metre or 10° from it fits
+    /// by at least this share less: two places that fit alike are not told apart by this scan.
+    pub ambiguity_margin: f64,
 }
 
 impl Default for GlobalConfig {
     fn default() -> Self {
         Self {
-            step_xy: 0.25,
-            step_theta: 2f64.to_radians(),
-            beams: 90,
-            sigma: 0.15,
-            candidates: 8,
+            step_xy: 0.4,
+            step_theta: 4f64.to_radians(),
+            beams: 60,
+            sigma: 0.2,
+            candidates: 32,
             clearance: 0.25,
             accept_share: 0.7,
+            ambiguity_margin: 0.05,
         }
     }
 }
@@ -110,8 +117,12 @@ impl GlobalMatcher {
             let (dx, dy) = (seg[2] - seg[0], seg[3] - seg[1]);
             let len2 = (dx * dx + dy * dy).max(1e-12);
             let cell = |v: f64, o: f64, n: usize| (((v - o) / FIELD_CELL).floor().max(0.0) as usize).min(n.saturating_sub(1));
-            let (i0, i1) = (cell(seg[0].min(seg[2]) - FIELD_REACH, origin.0, columns), cell(seg[0].max(seg[2]) + FIELD_REACH, origin.0, columns));
-            let (j0, j1) = (cell(seg[1].min(seg[3]) - FIELD_REACH, origin.1, rows), cell(seg[1].max(seg[3]) + FIELD_REACH, origin.1, rows));
+            let (i0, i1) = (
+                cell(seg[0].min(seg[2]) - FIELD_REACH, origin.0, columns),
+                cell(seg[0].max(seg[2]) + FIELD_REACH, origin.0, columns),
+            );
+            let (j0, j1) =
+                (cell(seg[1].min(seg[3]) - FIELD_REACH, origin.1, rows), cell(seg[1].max(seg[3]) + FIELD_REACH, origin.1, rows));
             for j in j0..=j1.min(rows.saturating_sub(1)) {
                 for i in i0..=i1.min(columns.saturating_sub(1)) {
                     let (x, y) = (origin.0 + i as f64 * FIELD_CELL, origin.1 + j as f64 * FIELD_CELL);

@@ -127,6 +127,8 @@ pub struct LocaliseCounters {
     pub searches: u64,
     /// Global searches that found a pose.
     pub found: u64,
+    /// Global searches whose best pose had a look-alike elsewhere (not taken).
+    pub ambiguous: u64,
 }
 
 /// One vehicle's localisation.
@@ -235,7 +237,23 @@ impl Localiser {
         let twist = prediction.map_or(Twist2::default(), |p| p.twist);
         let sweep = Sweep { twist, time_increment: Sweep::of(scan).time_increment };
         let mount = scan.header.sensor_mount;
-        let lost = self.state == LocalisationState::Lost || prediction.is_err();
+        // No estimate at all: only a search can start it. A prediction refused otherwise (the
+        // scan older than the odometry kept, or too far past it) counts as a bad match.
+        let lost = self.state == LocalisationState::Lost || prediction == Err(PoseError::NoEstimate);
+        let prediction = match prediction {
+            Err(e) if !lost => {
+                self.counters.bad += 1;
+                self.bad_in_row += 1;
+                if self.bad_in_row >= self.config.lost_after {
+                    self.lose();
+                }
+                let _ = e;
+                out.state = self.state as u8;
+                out.source = PoseSource::Odometry as u8;
+                return out;
+            }
+            other => other,
+        };
         if lost {
             if let Some(found) = self.search(&mount, &sweep) {
                 self.state = LocalisationState::Initialising;
@@ -355,18 +373,26 @@ impl Localiser {
         let candidates: Vec<Pose2> = self.global.search(&self.points).iter().map(|(_, p)| *p).collect();
         let (wxy, wt) = (0.3f64.powi(-2), 5f64.to_radians().powi(-2));
         let weak = nalgebra::Matrix3::from_diagonal(&nalgebra::Vector3::new(wxy, wxy, wt));
-        let mut best: Option<swarm_transform::Alignment> = None;
+        let mut fitting: Vec<swarm_transform::Alignment> = Vec::with_capacity(candidates.len());
         for c in &candidates {
             let first = self.relocaliser.align_with_prior(c, &weak, mount, sweep, self.beams.iter().copied());
             // Once more from where it went, with the tracking gate.
             let a = self.tracker.align_with_prior(&first.pose, &weak, mount, sweep, self.beams.iter().copied());
-            let fits = a.applied && self.through_share(&a.pose, mount, sweep) <= self.config.max_through_share;
-            if fits && best.is_none_or(|b| a.match_share() > b.match_share()) {
-                best = Some(a);
+            if a.applied && self.through_share(&a.pose, mount, sweep) <= self.config.max_through_share {
+                fitting.push(a);
             }
         }
-        let best = best?;
+        let best = *fitting.iter().max_by(|a, b| a.match_share().total_cmp(&b.match_share()))?;
         if best.match_share() < self.config.global.accept_share {
+            return None;
+        }
+        // A look-alike elsewhere that fits nearly as well: this scan cannot tell them apart.
+        let elsewhere = |a: &swarm_transform::Alignment| {
+            (a.pose.x - best.pose.x).hypot(a.pose.y - best.pose.y) > 1.0
+                || swarm_schemas::wrap_angle(a.pose.theta - best.pose.theta).abs() > 10f64.to_radians()
+        };
+        if fitting.iter().any(|a| elsewhere(a) && a.match_share() > best.match_share() - self.config.global.ambiguity_margin) {
+            self.counters.ambiguous += 1;
             return None;
         }
         self.counters.found += 1;

@@ -110,8 +110,17 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                 tracing::debug!("vehicle {}: odometry refused: {why}", cfg.vehicles[k].vehicle);
             }
         }
+        // Only the newest scan is matched: after a stall the ones before it are history, and
+        // matching each would only delay the pose that counts.
+        let mut newest = None;
         while let Some(scan) = scans[k].receive()? {
             c.messages_in += 1;
+            if newest.is_some() {
+                c.dropped += 1;
+            }
+            newest = Some(scan);
+        }
+        if let Some(scan) = newest {
             let t0 = Instant::now();
             let estimate = localisers[k].localise(&scan);
             poses[k].publish(|p| {

@@ -189,7 +189,11 @@ impl PoseStamper {
     pub(crate) fn new(stage: &Stage, vehicle: u32, own_odometry: bool) -> Result<Self, swarm_runtime::RuntimeError> {
         let rt = stage.runtime();
         Ok(Self {
-            odometry_in: if own_odometry { None } else { Some(rt.subscriber::<swarm_schemas::Odometry>(&topics::odom(vehicle))?) },
+            odometry_in: if own_odometry {
+                None
+            } else {
+                Some(rt.subscriber::<swarm_schemas::Odometry>(&topics::odom(vehicle))?)
+            },
             poses_in: rt.subscriber::<swarm_schemas::VehiclePose>(&topics::pose(vehicle))?,
             history: swarm_localise::PoseHistory::new(vehicle, Default::default()),
         })

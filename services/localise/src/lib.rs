@@ -295,6 +295,12 @@ impl Localiser {
             self.good_in_row = 0;
             self.bad_in_row += 1;
             (out.pose, out.covariance, out.twist) = (predicted.pose, predicted.covariance, predicted.twist);
+            // The map did not confirm the pose within the matcher's reach: it is not known better
+            // than that (so peers' gates refuse it from this scan on, before it is found lost).
+            let reach = self.config.matcher.gate_first.powi(2);
+            out.covariance[0] += reach;
+            out.covariance[4] += reach;
+            out.covariance[8] += self.config.matcher.prior_sigma_theta.powi(2);
             out.source = PoseSource::Odometry as u8;
             out.match_share = a.match_share() as f32;
             out.matched = a.matched;

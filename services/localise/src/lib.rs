@@ -65,7 +65,14 @@ pub struct LocaliseConfig {
 impl Default for LocaliseConfig {
     fn default() -> Self {
         Self {
-            matcher: AlignConfig { prior_sigma_xy: 0.05, prior_sigma_theta: 1f64.to_radians(), ..AlignConfig::default() },
+            // Every 3rd beam: 180 of an S300's, a third of the time of all of them, still
+            // millimetres (AMCL by default uses 60 beams).
+            matcher: AlignConfig {
+                prior_sigma_xy: 0.05,
+                prior_sigma_theta: 1f64.to_radians(),
+                beam_stride: 3,
+                ..AlignConfig::default()
+            },
             min_match_share: 0.5,
             lost_after: 5,
             confirm_after: 3,

@@ -209,7 +209,8 @@ impl ScanTransformer {
             (scan.angle_increment as f64 + sweep.twist.omega * sweep.time_increment) as f32
         };
         let (origin_x, origin_y) = (out.sensor_pose.x, out.sensor_pose.y);
-        let first_direction = out.sensor_pose.theta + out.angle_min as f64;
+        let (sensor_cos, sensor_sin) = (out.sensor_pose.theta.cos(), out.sensor_pose.theta.sin());
+        let (mount_cos, mount_sin) = (h.sensor_mount.theta.cos(), h.sensor_mount.theta.sin());
         out.range_max = scan.range_max;
         out.invalid = InvalidBeams::default();
         out.points.clear();
@@ -221,14 +222,18 @@ impl ScanTransformer {
             let (p, range) = if sweep.is_still() {
                 (sensor_in_ego * NPoint2::new(r * c, r * s), range)
             } else {
-                let (x, y) = h.sensor_mount.apply(r * c, r * s);
-                let (x, y) = sweep.place(beam, x, y);
+                let (u, v) = (r * c, r * s);
+                let (x, y) = (h.sensor_mount.x + mount_cos * u - mount_sin * v, h.sensor_mount.y + mount_sin * u + mount_cos * v);
+                let (turn_cos, turn_sin) = sweep.rotation(beam);
+                let m = sweep.motion(beam);
+                let (x, y) = (m.x + turn_cos * x - turn_sin * y, m.y + turn_sin * x + turn_cos * y);
                 let p = vehicle_in_ego * NPoint2::new(x, y);
-                // Onto the ray the later stages model (from the first beam's origin): the part
-                // of the origin's move along the beam is kept, the part across it (at most the
-                // sweep's travel, 3 cm at 1 m/s, at the sweep's end) is not — a point off its
-                // modelled ray contradicts the beam evidence of the verifier by more than that.
-                let (sin, cos) = (first_direction + beam as f64 * out.angle_increment as f64).sin_cos();
+                // Onto the ray the later stages model (from the first beam's origin, turned by the
+                // sweep's turn so far): the part of the origin's move along the beam is kept, the
+                // part across it (at most the sweep's travel, 3 cm at 1 m/s, at the sweep's end)
+                // is not — a point off its modelled ray contradicts the verifier's beam evidence.
+                let (dc, ds) = (turn_cos * c - turn_sin * s, turn_sin * c + turn_cos * s);
+                let (cos, sin) = (sensor_cos * dc - sensor_sin * ds, sensor_sin * dc + sensor_cos * ds);
                 let along = (p.x - origin_x) * cos + (p.y - origin_y) * sin;
                 (NPoint2::new(origin_x + along * cos, origin_y + along * sin), along as f32)
             };

@@ -40,9 +40,10 @@ impl Sweep {
         let (dx, dy) = (self.twist.vx * t, self.twist.vy * t);
         // sin θ/θ and (1 − cos θ)/θ: a sweep turns a few hundredths of a radian, where the
         // series are exact to 1e-12 and cost no trigonometry per beam.
+        // (Multiplications by the reciprocals: a division per term costs more than the rest.)
         let (a, b) = if th.abs() < 0.1 {
             let t2 = th * th;
-            (1.0 - t2 / 6.0 * (1.0 - t2 / 20.0), th / 2.0 * (1.0 - t2 / 12.0 * (1.0 - t2 / 30.0)))
+            (1.0 - t2 * (1.0 / 6.0) * (1.0 - t2 * (1.0 / 20.0)), th * 0.5 * (1.0 - t2 * (1.0 / 12.0) * (1.0 - t2 * (1.0 / 30.0))))
         } else {
             (th.sin() / th, (1.0 - th.cos()) / th)
         };
@@ -54,7 +55,10 @@ impl Sweep {
         let th = self.twist.omega * beam as f64 * self.time_increment;
         if th.abs() < 0.1 {
             let t2 = th * th;
-            (1.0 - t2 / 2.0 * (1.0 - t2 / 12.0 * (1.0 - t2 / 30.0)), th * (1.0 - t2 / 6.0 * (1.0 - t2 / 20.0)))
+            (
+                1.0 - t2 * 0.5 * (1.0 - t2 * (1.0 / 12.0) * (1.0 - t2 * (1.0 / 30.0))),
+                th * (1.0 - t2 * (1.0 / 6.0) * (1.0 - t2 * (1.0 / 20.0))),
+            )
         } else {
             (th.cos(), th.sin())
         }

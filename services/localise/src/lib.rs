@@ -29,8 +29,9 @@ use swarm_transform::{check_range, AlignConfig, MapAligner, Sweep};
 pub struct LocaliseConfig {
     /// The scan-to-map matcher while tracking.
     pub matcher: AlignConfig,
-    /// A match with fewer of its beams on the map than this share is bad (0.5: in a hall the
-    /// walls and racks take most beams; vehicles and unmapped goods rarely half of them).
+    /// A match with fewer of its beams on the map than this share is bad (0.3: vehicles and
+    /// unmapped goods around a vehicle in a busy hall can take more than half of its beams; a
+    /// wrong pose is told by the beams through walls, `max_through_share`).
     pub min_match_share: f64,
     /// Bad matches in a row after which the vehicle is lost: 5 scans (0.2 s at 25 Hz).
     pub lost_after: u32,
@@ -73,7 +74,7 @@ impl Default for LocaliseConfig {
                 beam_stride: 3,
                 ..AlignConfig::default()
             },
-            min_match_share: 0.5,
+            min_match_share: 0.3,
             lost_after: 5,
             confirm_after: 3,
             prior_floor_sigma_xy: 0.01,
@@ -149,6 +150,8 @@ pub struct Localiser {
     state: LocalisationState,
     bad_in_row: u32,
     good_in_row: u32,
+    /// A bad match since the last good one saw beams through mapped walls.
+    contradicted: bool,
     since_search: u32,
     counters: LocaliseCounters,
     table: Vec<(f64, f64)>,
@@ -172,6 +175,7 @@ impl Localiser {
             state: LocalisationState::Initialising,
             bad_in_row: 0,
             good_in_row: 0,
+            contradicted: false,
             since_search: u32::MAX,
             counters: LocaliseCounters::default(),
             table: Vec::with_capacity(MAX_BEAMS),
@@ -262,7 +266,15 @@ impl Localiser {
             other => other,
         };
         if lost {
-            if let Some(found) = self.search(&mount, &sweep) {
+            // First where odometry says the vehicle is: a view hidden by vehicles for a few scans
+            // loses the match, not the vehicle. Then, every `search_every` scans, the whole map.
+            // Not when the map contradicted the pose (beams through walls): then it is wrong.
+            let nearby = if self.contradicted {
+                None
+            } else {
+                prediction.ok().and_then(|p| self.relocalise_near(&p.pose, &mount, &sweep))
+            };
+            if let Some(found) = nearby.or_else(|| self.search(&mount, &sweep)) {
                 self.state = LocalisationState::Initialising;
                 self.good_in_row = 1;
                 self.bad_in_row = 0;
@@ -291,6 +303,7 @@ impl Localiser {
         let good = a.applied && a.match_share() >= self.config.min_match_share && through <= self.config.max_through_share;
         if good {
             self.counters.good += 1;
+            self.contradicted = false;
             self.bad_in_row = 0;
             self.good_in_row = self.good_in_row.saturating_add(1);
             if self.state == LocalisationState::Initialising && self.good_in_row >= self.config.confirm_after {
@@ -299,15 +312,10 @@ impl Localiser {
             out = self.estimate(out, &a, predicted.twist);
         } else {
             self.counters.bad += 1;
+            self.contradicted |= a.applied && through > self.config.max_through_share;
             self.good_in_row = 0;
             self.bad_in_row += 1;
             (out.pose, out.covariance, out.twist) = (predicted.pose, predicted.covariance, predicted.twist);
-            // The map did not confirm the pose within the matcher's reach: it is not known better
-            // than that (so peers' gates refuse it from this scan on, before it is found lost).
-            let reach = self.config.matcher.gate_first.powi(2);
-            out.covariance[0] += reach;
-            out.covariance[4] += reach;
-            out.covariance[8] += self.config.matcher.prior_sigma_theta.powi(2);
             out.source = PoseSource::Odometry as u8;
             out.match_share = a.match_share() as f32;
             out.matched = a.matched;
@@ -320,6 +328,16 @@ impl Localiser {
         }
         out.state = self.state as u8;
         self.history.add_estimate(&out);
+        if !good {
+            // The map did not confirm the pose within the matcher's reach: to those who fuse it,
+            // it is not known better than that (peers' gates refuse it from this scan on, before
+            // it is found lost). The localisation itself goes on from the odometry's covariance:
+            // a view hidden by vehicles for a few scans does not make the odometry worse.
+            let reach = self.config.matcher.gate_first.powi(2);
+            out.covariance[0] += reach;
+            out.covariance[4] += reach;
+            out.covariance[8] += self.config.matcher.prior_sigma_theta.powi(2);
+        }
         out
     }
 
@@ -368,6 +386,19 @@ impl Localiser {
         } else {
             through as f64 / tested as f64
         }
+    }
+
+    /// A match from `near` (the dead-reckoned pose) with the relocaliser's reach and a weak
+    /// prior, taken when it fits as a global search's pose must.
+    fn relocalise_near(&mut self, near: &Pose2, mount: &Pose2, sweep: &Sweep) -> Option<swarm_transform::Alignment> {
+        let (wxy, wt) = (0.3f64.powi(-2), 5f64.to_radians().powi(-2));
+        let weak = nalgebra::Matrix3::from_diagonal(&nalgebra::Vector3::new(wxy, wxy, wt));
+        let first = self.relocaliser.align_with_prior(near, &weak, mount, sweep, self.beams.iter().copied());
+        let a = self.tracker.align_with_prior(&first.pose, &weak, mount, sweep, self.beams.iter().copied());
+        let fits = a.applied
+            && a.match_share() >= self.config.global.accept_share
+            && self.through_share(&a.pose, mount, sweep) <= self.config.max_through_share;
+        fits.then_some(a)
     }
 
     /// A global search over the map, every `search_every` scans; the refined best pose that fits.

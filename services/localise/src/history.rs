@@ -261,6 +261,19 @@ impl PoseHistory {
         true
     }
 
+    /// Takes `e` as the map pose of the odometry frame's origin: the pose where the odometry
+    /// started (an initial pose), which holds through odometry at any later instant.
+    pub fn set_odometry_origin(&mut self, e: &VehiclePose) -> bool {
+        if !self.add_estimate(e) {
+            return false;
+        }
+        let origin = OdomSample { t: e.stamp.ns, pose: Pose2::default(), twist: Twist2::default(), cumulative: [0.0; 9] };
+        if let Some(est) = &mut self.estimate {
+            est.anchor = Some(origin);
+        }
+        true
+    }
+
     /// Forgets every estimate (the vehicle was moved by hand; a localisation that starts anew).
     pub fn forget_estimate(&mut self) {
         self.estimate = None;

@@ -205,8 +205,9 @@ impl Localiser {
         !self.tracker.is_empty()
     }
 
-    /// Starts from `pose` (map frame) at `stamp` with σ's `sigma_xy`, `sigma_theta`: an
-    /// operator's or the configuration's initial pose, confirmed by the scans that follow.
+    /// Starts from `pose` (map frame), where the vehicle's odometry started (its frame's origin),
+    /// at `stamp`, with σ's `sigma_xy`, `sigma_theta`: an operator's or the configuration's
+    /// initial pose, confirmed by the scans that follow.
     pub fn set_initial_pose(&mut self, pose: Pose2, stamp: FleetStamp, sigma_xy: f64, sigma_theta: f64) {
         let (vxy, vt) = (sigma_xy * sigma_xy, sigma_theta * sigma_theta);
         let initial = VehiclePose {
@@ -218,7 +219,7 @@ impl Localiser {
             covariance: [vxy, 0.0, 0.0, 0.0, vxy, 0.0, 0.0, 0.0, vt],
             ..Default::default()
         };
-        self.history.add_estimate(&initial);
+        self.history.set_odometry_origin(&initial);
         self.state = LocalisationState::Initialising;
         self.good_in_row = 0;
     }
@@ -244,7 +245,26 @@ impl Localiser {
             self.counters.refused += 1;
             return out;
         }
-        let prediction = self.history.pose_at(stamp.ns);
+        let mut prediction = self.history.pose_at(stamp.ns);
+        if prediction.is_err() && self.state != LocalisationState::Lost {
+            // Nothing here to predict from (a restarted stage): the pose the scan was stamped
+            // with, from the scanner's own history of this localisation's estimates, if trusted.
+            let h = &scan.header;
+            let trusted = h.localisation == LocalisationState::Tracking as u8
+                && h.vehicle_pose.is_finite()
+                && h.vehicle_twist.is_finite()
+                && h.position_sigma() <= self.config.max_position_sigma;
+            if trusted {
+                prediction = Ok(PoseAt {
+                    pose: h.vehicle_pose,
+                    covariance: h.pose_covariance,
+                    twist: h.vehicle_twist,
+                    state: LocalisationState::Tracking,
+                    source: PoseSource::Localisation,
+                });
+                self.state = LocalisationState::Tracking;
+            }
+        }
         let twist = prediction.map_or(Twist2::default(), |p| p.twist);
         let sweep = Sweep { twist, time_increment: Sweep::of(scan).time_increment };
         let mount = scan.header.sensor_mount;

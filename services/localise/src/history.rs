@@ -285,7 +285,17 @@ impl PoseHistory {
             return Err(PoseError::NoEstimate);
         };
         if t < first.t {
-            return Err(PoseError::BeforeHistory { by_s: (first.t - t) as f64 * 1e-9 });
+            // A little before the first message (a stamp's own error, a scan taken just before
+            // odometry began): back along its twist, as far as the extrapolation allows ahead.
+            let dt = (first.t - t) as f64 * 1e-9;
+            if self.odometry.len() < ODOMETRY_KEPT && dt <= self.config.max_extrapolation_s {
+                let mut cumulative = first.cumulative;
+                let grow = (self.config.extrapolation_sigma_mps * dt).powi(2);
+                cumulative[0] += grow;
+                cumulative[4] += grow;
+                return Ok(OdomSample { t, pose: first.pose.compose(&first.twist.motion(-dt)), twist: first.twist, cumulative });
+            }
+            return Err(PoseError::BeforeHistory { by_s: dt });
         }
         if t >= last.t {
             let dt = (t - last.t) as f64 * 1e-9;
@@ -431,7 +441,9 @@ mod tests {
         assert!((far.pose.y - 3.3).abs() < 1e-9 && far.source == PoseSource::Odometry);
         assert!(far.covariance[4] > near.covariance[4]);
         assert!(matches!(h.pose_at(460 * MS), Err(PoseError::TooFarAhead { .. })));
-        assert!(matches!(h.pose_at(-10 * MS), Err(PoseError::BeforeHistory { .. })));
+        // Just before the first odometry: back along its twist; long before: refused.
+        assert!((h.pose_at(-10 * MS).unwrap().pose.y - 2.89).abs() < 1e-9);
+        assert!(matches!(h.pose_at(-300 * MS), Err(PoseError::BeforeHistory { .. })));
         assert_eq!(PoseHistory::new(1, HistoryConfig::default()).pose_at(0), Err(PoseError::NoEstimate));
     }
 

@@ -279,6 +279,10 @@ impl Localiser {
                     self.lose();
                 }
                 let _ = e;
+                // The last estimate, flagged as unknown (peers refuse it): better than none.
+                if let Some(last) = self.history.latest_estimate() {
+                    (out.pose, out.twist) = (last.pose, last.twist);
+                }
                 out.state = self.state as u8;
                 out.source = PoseSource::Odometry as u8;
                 return out;

@@ -97,13 +97,7 @@ impl VehicleLocalisation {
         }
         let h = &mut scan.header;
         match self.localiser.history().pose_at(h.stamp.ns) {
-            Ok(p) => {
-                h.vehicle_pose = p.pose;
-                h.pose_covariance = p.covariance;
-                h.vehicle_twist = p.twist;
-                h.localisation = p.state as u8;
-                h.pose_source = p.source as u8;
-            }
+            Ok(p) => p.stamp(h),
             Err(_) => {
                 h.localisation = LocalisationState::Lost as u8;
                 h.pose_source = PoseSource::Odometry as u8;

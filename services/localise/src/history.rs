@@ -142,6 +142,17 @@ pub struct PoseAt {
     pub source: PoseSource,
 }
 
+impl PoseAt {
+    /// Writes this pose into a scan header: pose, covariance, twist, state and source.
+    pub fn stamp(&self, h: &mut swarm_schemas::Header) {
+        h.vehicle_pose = self.pose;
+        h.pose_covariance = self.covariance;
+        h.vehicle_twist = self.twist;
+        h.localisation = self.state as u8;
+        h.pose_source = self.source as u8;
+    }
+}
+
 #[derive(Debug, Clone, Copy)]
 struct OdomSample {
     t: i64,

@@ -223,13 +223,7 @@ impl PoseStamper {
             return;
         }
         match self.history.pose_at(h.stamp.ns) {
-            Ok(p) => {
-                h.vehicle_pose = p.pose;
-                h.pose_covariance = p.covariance;
-                h.vehicle_twist = p.twist;
-                h.localisation = p.state as u8;
-                h.pose_source = p.source as u8;
-            }
+            Ok(p) => p.stamp(h),
             Err(_) => {
                 // Too far from the history (a stalled localisation): the pose must not be used.
                 h.pose_covariance = swarm_schemas::UNKNOWN_POSE_COVARIANCE;

@@ -73,26 +73,28 @@ fn eval_all_runs_every_built_in_scenario_and_reports_a_row_each() {
     assert!(figure("livinglab", "precision") >= 0.995, "{text}");
     assert!(figure("livinglab", "recall") >= 0.985, "{text}");
     assert!(figure("livinglab", "occluded_recall_fused") >= 0.99, "{text}");
+    // Issue 33: ≤ 1 cm with the sweep modelled and compensated (0.72 cm today).
+    assert!(figure("livinglab", "position_error_median_m") <= 0.01, "{text}");
     // (precision, recall, occluded recall) floors. Since the simulator casts every beam at its
-    // own instant and every vehicle runs on its own odometry and localisation (stop 32), today:
-    // livinglab-deployed 0.9988 / 0.980 / 0.983, pallet-yard 0.998 / 0.971 / 0.983, dock-lanes
-    // 0.999 / 0.965 / 0.965, open-floor 0.999 / 0.969 / 0.968; held out crossdock 0.946 / 0.948 /
-    // 0.917 (1.0 / 0.982 / 0.973 with every beam from one instant: docs/localisation.md),
-    // narrow-aisles 0.998 / 0.981 / 0.983, busy-floor 0.998 / 0.980 / 0.983. The evaluation is
+    // own instant and every vehicle runs on its own odometry and localisation, and the verifier
+    // draws each beam's ray through its motion-compensated return, today: livinglab-deployed
+    // 0.9988 / 0.981 / 0.986, pallet-yard 0.997 / 0.969 / 0.983, dock-lanes 0.999 / 0.963 /
+    // 0.961, open-floor 0.999 / 0.973 / 0.970; held out crossdock 0.999 / 0.980 / 0.973,
+    // narrow-aisles 0.998 / 0.981 / 0.983, busy-floor 0.998 / 0.991 / 0.988. The evaluation is
     // seeded, so a run repeats to the digit; the margins leave room for small changes.
     for (name, floor) in [
         ("livinglab-deployed", [0.99, 0.97, 0.97]),
         ("pallet-yard", [0.99, 0.96, 0.96]),
         ("dock-lanes", [0.99, 0.95, 0.95]),
         ("open-floor", [0.99, 0.95, 0.95]),
-        ("crossdock", [0.93, 0.93, 0.90]),
+        ("crossdock", [0.99, 0.97, 0.96]),
         ("narrow-aisles", [0.99, 0.97, 0.97]),
-        ("busy-floor", [0.99, 0.97, 0.975]),
+        ("busy-floor", [0.99, 0.98, 0.98]),
     ] {
         assert!(figure(name, "precision") >= floor[0], "{name}: {text}");
         assert!(figure(name, "recall") >= floor[1], "{name}: {text}");
         assert!(figure(name, "occluded_recall_fused") >= floor[2], "{name}: {text}");
-        assert!(figure(name, "position_error_median_m") <= 0.02, "{name}: {text}");
+        assert!(figure(name, "position_error_median_m") <= 0.015, "{name}: {text}");
     }
 }
 
@@ -159,10 +161,10 @@ fn generated_development_halls_keep_their_floors() {
     let (mean, pooled) = (row("mean"), row("pooled"));
     assert_eq!(text.lines().filter(|l| l.starts_with("generated-")).count(), 8, "{text}");
     assert!(mean[0] >= 0.86 && mean[1] >= 0.965 && mean[2] >= 0.98, "{text}");
-    // Pooled precision (0.973 today): the boxes seen face-on from far (README, "Objects seen
+    // Pooled precision (0.975 today): the boxes seen face-on from far (README, "Objects seen
     // whole from farther off", "A face alone starts a track only on more evidence"). Pooled
-    // recall and occluded recall 0.960 / 0.968 since the sweep is modelled (0.969 / 0.974 before).
-    assert!(pooled[0] >= 0.97 && pooled[1] >= 0.955 && pooled[2] >= 0.96, "{text}");
+    // recall and occluded recall 0.965 / 0.972 (0.969 / 0.974 before the sweep was modelled).
+    assert!(pooled[0] >= 0.97 && pooled[1] >= 0.96 && pooled[2] >= 0.965, "{text}");
 }
 
 #[test]

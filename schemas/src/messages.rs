@@ -395,7 +395,8 @@ impl InvalidBeams {
 pub struct ScanPoint {
     /// Position in the target frame (m).
     pub position: Point2,
-    /// Measured range (m).
+    /// Range from the scan's `sensor_pose` (m): the measured range, or with motion compensation
+    /// the distance from the first beam's origin to where the beam met the surface.
     pub range: f32,
     /// Beam index in the source scan; a jump in consecutive indices marks skipped beams.
     pub beam: u16,
@@ -417,7 +418,8 @@ pub struct PointScan {
     /// Map pose of the target frame (the ego vehicle's pose it was transformed with), so that
     /// data can be re-based onto the ego pose of another instant.
     pub frame_pose: Pose2,
-    /// Sensor pose in the target frame.
+    /// Sensor pose in the target frame, at the first beam (the origin every beam's ray is drawn
+    /// from; a moving vehicle's later beams left from up to its sweep's travel further on).
     pub sensor_pose: Pose2,
     /// Angle of the source scan's first beam in the sensor frame (rad).
     pub angle_min: f32,
@@ -486,7 +488,8 @@ pub struct LineScan {
     pub reserved: u32,
     /// Map pose of the target frame.
     pub frame_pose: Pose2,
-    /// Sensor pose in the target frame.
+    /// Sensor pose in the target frame, at the first beam (the origin every beam's ray is drawn
+    /// from; a moving vehicle's later beams left from up to its sweep's travel further on).
     pub sensor_pose: Pose2,
     /// Segments (clusters) between breakpoints.
     pub segments: FixedVec<SegmentRange, MAX_LINES>,

@@ -96,7 +96,10 @@ pub struct VerifyStats {
 pub struct Verifier {
     config: VerifyConfig,
     grid: LocalGrid,
+    /// Per scan and beam: the range of its return from the scan's sensor pose (NaN: none).
     ranges: Vec<f32>,
+    /// Per scan and beam: the unit direction of its ray from the sensor pose (ego frame).
+    directions: Vec<(f64, f64)>,
     scores: Vec<CandidateScore>,
     /// The blocks of grid cells traced for this frame's candidates.
     blocks: Vec<CellBox>,
@@ -128,6 +131,7 @@ impl Verifier {
             config,
             grid: LocalGrid::new(config.grid),
             ranges: vec![f32::NAN; MAX_CONTRIBUTORS * MAX_BEAMS],
+            directions: vec![(1.0, 0.0); MAX_CONTRIBUTORS * MAX_BEAMS],
             scores: Vec::with_capacity(MAX_CONTRIBUTORS * swarm_schemas::MAX_CANDIDATES),
             blocks: Vec::with_capacity(MAX_CONTRIBUTORS * swarm_schemas::MAX_CANDIDATES),
             static_map: Vec::new(),
@@ -180,13 +184,8 @@ impl Verifier {
         self.grid.begin();
         for (s, input) in inputs.iter().enumerate() {
             self.grid.add(input.points);
-            let table = &mut self.ranges[s * MAX_BEAMS..(s + 1) * MAX_BEAMS];
-            table.fill(f32::NAN);
-            for p in input.points.points.iter() {
-                if let Some(slot) = table.get_mut(p.beam as usize) {
-                    *slot = p.range;
-                }
-            }
+            let range = s * MAX_BEAMS..(s + 1) * MAX_BEAMS;
+            rays_of(input.points, &mut self.ranges[range.clone()], &mut self.directions[range]);
         }
         self.take_structures(inputs.iter().map(|i| i.candidates));
         self.forget_seen_through(ego_pose);
@@ -511,3 +510,30 @@ impl Verifier {
 
 #[cfg(test)]
 mod tests;
+
+/// The rays of `scan`'s beams from its sensor pose (ego frame): range and unit direction. A beam
+/// with a return points at it — a motion-compensated return lies where the beam met the surface,
+/// up to the sweep's travel (3 cm at 1 m/s) off the beam's nominal direction — so every later
+/// test (hit, through, past an end) sees the ray that ends on the point; a beam without one keeps
+/// its nominal direction, rotated beam by beam (a few ulps off after 541 beams).
+fn rays_of(scan: &PointScan, ranges: &mut [f32], directions: &mut [(f64, f64)]) {
+    ranges.fill(f32::NAN);
+    let pose = scan.sensor_pose;
+    let beams = (scan.beam_count as usize).min(directions.len());
+    let (sin_a, cos_a) = (pose.theta + scan.angle_min as f64).sin_cos();
+    let (sin_inc, cos_inc) = (scan.angle_increment as f64).sin_cos();
+    let mut d = (cos_a, sin_a);
+    for slot in &mut directions[..beams] {
+        *slot = d;
+        d = (d.0 * cos_inc - d.1 * sin_inc, d.1 * cos_inc + d.0 * sin_inc);
+    }
+    for p in scan.points.iter() {
+        let beam = p.beam as usize;
+        let (dx, dy) = (p.position.x as f64 - pose.x, p.position.y as f64 - pose.y);
+        let r = dx.hypot(dy);
+        if beam < beams && r > 0.0 && r.is_finite() {
+            ranges[beam] = r as f32;
+            directions[beam] = (dx / r, dy / r);
+        }
+    }
+}

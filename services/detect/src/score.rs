@@ -142,12 +142,8 @@ impl Verifier {
                 continue;
             }
             let table = &self.ranges[s * MAX_BEAMS..(s + 1) * MAX_BEAMS];
+            let directions = &self.directions[s * MAX_BEAMS..(s + 1) * MAX_BEAMS];
             let mut scan_support = 0.0;
-            // Beam directions by rotating the first one beam by beam (a few ulps off after the
-            // ~100 beams of an outline) instead of a sine and cosine per beam.
-            let (sin_a, cos_a) = (st + p.angle_min as f64 + first * inc).sin_cos();
-            let (sin_inc, cos_inc) = inc.sin_cos();
-            let mut next = (cos_a, sin_a);
             let (mut hit_first, mut hit_last) = (usize::MAX, 0);
             // Per side of the outline (by where the beam enters it): beams crossing it, hits,
             // and beams that went through the whole outline.
@@ -160,8 +156,7 @@ impl Verifier {
             let tolerance = cfg.margin_tolerance.max(cfg.spacing_tolerance * distance * p.angle_increment as f64);
             let judged = (rect.half_length - tolerance, rect.half_width - tolerance);
             for (beam, &range) in table.iter().enumerate().take(last as usize + 1).skip(first as usize) {
-                let d = next;
-                next = (d.0 * cos_inc - d.1 * sin_inc, d.1 * cos_inc + d.0 * sin_inc);
+                let d = directions[beam];
                 // One ray through the outline and its margin (same centre and frame).
                 let ray = rect.local_ray((sx, sy), d);
                 let Some((grown_in, grown_out)) = ray.through(grown.half_length, grown.half_width) else { continue };
@@ -312,7 +307,7 @@ impl Verifier {
             let table = &self.ranges[s * MAX_BEAMS..(s + 1) * MAX_BEAMS];
             for beam in (first as usize..=last as usize).take_while(|&b| b < table.len()) {
                 let z = table[beam] as f64;
-                let (cos, sin) = beam_direction(p, beam as i64);
+                let (cos, sin) = self.directions[s * MAX_BEAMS + beam];
                 let Some((t_in, _)) = rect.local_ray((sx, sy), (cos, sin)).through(rect.half_length, rect.half_width) else {
                     continue;
                 };
@@ -380,7 +375,7 @@ impl Verifier {
                 }
                 continue;
             }
-            let d = beam_direction(p, b);
+            let d = self.directions[s * MAX_BEAMS + b as usize];
             let (u, v) = rect.local(sx + z * d.0, sy + z * d.1);
             if (u.abs() - rect.half_length).max(v.abs() - rect.half_width) <= cfg.margin_tolerance {
                 continue; // the outline itself, as its pose error explains
@@ -435,7 +430,7 @@ impl Verifier {
             .find(|&n| !(table[n as usize] as f64).is_nan());
         let Some(n) = further else { return false };
         let z = table[n as usize] as f64;
-        let (cos, sin) = beam_direction(p, n);
+        let (cos, sin) = self.directions[s * MAX_BEAMS + n as usize];
         let next = (p.sensor_pose.x + z * cos, p.sensor_pose.y + z * sin);
         let (ax, ay) = (corner.0 - other_corner.0, corner.1 - other_corner.1);
         let norm = ax.hypot(ay);
@@ -551,13 +546,6 @@ impl Verifier {
         }
         e
     }
-}
-
-/// Unit direction `(cos, sin)` of beam `beam` of `p` in the ego frame.
-fn beam_direction(p: &PointScan, beam: i64) -> (f64, f64) {
-    let angle = p.sensor_pose.theta + p.angle_min as f64 + beam as f64 * p.angle_increment as f64;
-    let (sin, cos) = angle.sin_cos();
-    (cos, sin)
 }
 
 /// The real cell offsets `k` of a row where the point `p + k·d` (outline frame) lies within

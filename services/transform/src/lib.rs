@@ -201,15 +201,13 @@ impl ScanTransformer {
         out.angle_min = scan.angle_min;
         // Downstream stages model beam `i` as a ray from `sensor_pose` (the first beam's) at
         // `angle_min + i × angle_increment`. A vehicle turning during the sweep turns the beams
-        // with it, so the world's spacing between beams is the mirror's plus the turn per beam;
-        // and a beam's range is given along its ray from that one origin (below).
+        // with it, so the world's spacing between beams is the mirror's plus the turn per beam.
         out.angle_increment = if sweep.is_still() {
             scan.angle_increment
         } else {
             (scan.angle_increment as f64 + sweep.twist.omega * sweep.time_increment) as f32
         };
         let (origin_x, origin_y) = (out.sensor_pose.x, out.sensor_pose.y);
-        let (sensor_cos, sensor_sin) = (out.sensor_pose.theta.cos(), out.sensor_pose.theta.sin());
         let (mount_cos, mount_sin) = (h.sensor_mount.theta.cos(), h.sensor_mount.theta.sin());
         out.range_max = scan.range_max;
         out.invalid = InvalidBeams::default();
@@ -228,14 +226,11 @@ impl ScanTransformer {
                 let m = sweep.motion(beam);
                 let (x, y) = (m.x + turn_cos * x - turn_sin * y, m.y + turn_sin * x + turn_cos * y);
                 let p = vehicle_in_ego * NPoint2::new(x, y);
-                // Onto the ray the later stages model (from the first beam's origin, turned by the
-                // sweep's turn so far): the part of the origin's move along the beam is kept, the
-                // part across it (at most the sweep's travel, 3 cm at 1 m/s, at the sweep's end)
-                // is not — a point off its modelled ray contradicts the verifier's beam evidence.
-                let (dc, ds) = (turn_cos * c - turn_sin * s, turn_sin * c + turn_cos * s);
-                let (cos, sin) = (sensor_cos * dc - sensor_sin * ds, sensor_sin * dc + sensor_cos * ds);
-                let along = (p.x - origin_x) * cos + (p.y - origin_y) * sin;
-                (NPoint2::new(origin_x + along * cos, origin_y + along * sin), along as f32)
+                // Placed where the beam met the surface. Its range is given from the first beam's
+                // origin (`sensor_pose`), from where later stages draw its ray: the verifier draws
+                // it through the point (`swarm_detect`), so the ray ends on the return; the part
+                // nearer the sensor is off by at most the sweep's travel (3 cm at 1 m/s).
+                (p, ((p.x - origin_x).hypot(p.y - origin_y)) as f32)
             };
             // Cannot overflow: at most `ranges.len() ≤ MAX_BEAMS` points.
             let _ = out.points.push(ScanPoint {

@@ -202,6 +202,11 @@ pub struct EvalReport {
     pub stage_us: BTreeMap<String, f64>,
     /// 99th percentile compute time per scan (µs).
     pub stage_p99_us: BTreeMap<String, f64>,
+    /// Foreign scans merged whose stamped pose was off the truth by more than the transform's
+    /// alignment reaches (`gate_first`, 0.25 m) or 5° (a kidnapped vehicle before it knows).
+    pub merged_misplaced: u64,
+    /// False detections in the frames where such a scan was merged.
+    pub false_with_misplaced: u64,
     /// Localisation error per vehicle (id), with estimated poses; empty with `truth_poses`.
     pub localisation: BTreeMap<String, crate::eval_localise::LocalisationReport>,
     /// The ego frame asked for with [`EvalOptions::picture_scan`] (`swarm eval --svg`).
@@ -500,6 +505,8 @@ impl Tally {
             gate,
             stage_us,
             stage_p99_us,
+            merged_misplaced: 0,
+            false_with_misplaced: 0,
             localisation: BTreeMap::new(),
             picture,
         }
@@ -648,6 +655,10 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
     let mut gate_counts = GateCounts::default();
     let mut tally = Tally::new();
     let mut picture = None;
+    // The scenario's world frame in the map's (the truths are in the world's).
+    let map_from_world = sim.scenario().map_from_world();
+    let (misplaced_m, misplaced_rad) = (chain_config.align.gate_first, 5f64.to_radians());
+    let (mut merged_misplaced, mut false_with_misplaced) = (0u64, 0u64);
     let debug = std::env::var_os("SWARM_EVAL_DEBUG").is_some();
     let dump = std::env::var("SWARM_EVAL_DUMP").ok().and_then(|v| v.parse::<u64>().ok());
     let bar = progress_bar(options.progress, scans, &name);
@@ -667,6 +678,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         let true_ego_pose = ego_truth.vehicle(ego_id).expect("the ego is simulated").pose;
         let t = ego_truth.time_s;
         let mut merged: Vec<usize> = Vec::with_capacity(peers.len());
+        let mut misplaced_in_frame = 0u64;
         for (p, &peer) in peers.iter().enumerate() {
             let seq = sim.nearest_scan(peer, t);
             sim.scan(peer, seq, &mut peer_scans[p], &mut peer_truths[p]);
@@ -681,6 +693,12 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
             gate_counts.count(decision);
             if decision.is_ok() {
                 merged.push(p);
+                let truth = map_from_world.compose(&peer_truths[p].vehicle(peer).expect("the peer is simulated").pose);
+                let stamped = peer_scans[p].header.vehicle_pose;
+                let off = (stamped.x - truth.x).hypot(stamped.y - truth.y);
+                if off > misplaced_m || swarm_schemas::wrap_angle(stamped.theta - truth.theta).abs() > misplaced_rad {
+                    misplaced_in_frame += 1;
+                }
             }
         }
 
@@ -810,7 +828,12 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
                 )
             })
         };
+        let false_before = tally.detections - tally.correct_detections;
         tally.detections(k, &fused, &truths, options, debug, why);
+        if misplaced_in_frame > 0 {
+            merged_misplaced += misplaced_in_frame;
+            false_with_misplaced += tally.detections - tally.correct_detections - false_before;
+        }
         let miss_report = |tr: &Truth| -> Option<String> {
             if !debug {
                 return None;
@@ -859,6 +882,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
     }
     let scored = scans - options.unscored.range(options.first_scan..options.first_scan + scans as u64).count();
     let mut report = tally.into_report(name, scored, gate_counts, picture);
+    (report.merged_misplaced, report.false_with_misplaced) = (merged_misplaced, false_with_misplaced);
     report.localisation = fleet.iter().map(|(id, v)| (id.to_string(), v.report())).collect();
     report
 }
@@ -1039,6 +1063,12 @@ impl EvalReport {
             self.gate.pose_lost,
             self.gate.pose_uncertain
         );
+        if !self.localisation.is_empty() {
+            println!(
+                "merged with a misplaced pose (> 0.25 m or 5° off): {} scans, {} false detections in their frames",
+                self.merged_misplaced, self.false_with_misplaced
+            );
+        }
         let times: Vec<String> =
             self.stage_us.iter().map(|(k, v)| format!("{k} {v:.1} (p99 {:.1})", self.stage_p99_us[k])).collect();
         println!("compute per scan, median µs: {}", times.join(", "));

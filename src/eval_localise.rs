@@ -1,13 +1,13 @@
 //! Evaluation with estimated poses: every simulated vehicle runs on its own wheel odometry and
 //! localisation, as on a real fleet, instead of the simulator's truth. Each scan leaves its
 //! vehicle with the pose its history predicts for the first beam (the last estimate moved on by
-//! odometry: what the scanner stage stamps), then its localisation matches the scan; the error of
+//! odometry: what the scanner stage stamps, from the estimates published), then its localisation matches the scan; the error of
 //! every estimate against the truth (in the map's frame) is what the report gives per vehicle.
 
 use std::collections::BTreeMap;
 
 use serde::Serialize;
-use swarm_localise::{LocaliseConfig, Localiser};
+use swarm_localise::{LocaliseConfig, Localiser, PoseHistory};
 use swarm_schemas::{FleetStamp, LaserScan, LocalisationState, Pose2, PoseSource};
 use swarm_sim::{SimOdometer, Simulator};
 
@@ -39,6 +39,10 @@ pub struct VehicleLocalisation {
     id: u32,
     odometer: SimOdometer,
     localiser: Localiser,
+    /// What the vehicle's scanner stamps from: the estimates the localiser published and the
+    /// odometry (as `PoseStamper` in the scanner stage), not the localiser's own history, which
+    /// keeps a bad match out.
+    published: PoseHistory,
     map_from_world: Pose2,
     /// The last scan stamped, and the header it got (a scan asked for twice keeps it).
     last: Option<(u64, swarm_schemas::Header)>,
@@ -60,10 +64,12 @@ impl VehicleLocalisation {
         let mut odometer = sim.odometer(id)?;
         let first = sim.odometry(id, &mut odometer, 0.0);
         let _ = localiser.add_odometry(&first, i64::MAX);
+        let published = localiser.history().clone();
         Some(Self {
             id,
             odometer,
             localiser,
+            published,
             map_from_world,
             last: None,
             position_errors: Vec::new(),
@@ -94,9 +100,10 @@ impl VehicleLocalisation {
             }
             let o = sim.odometry(self.id, &mut self.odometer, at);
             let _ = self.localiser.add_odometry(&o, i64::MAX);
+            let _ = self.published.add_odometry(&o, i64::MAX);
         }
         let h = &mut scan.header;
-        match self.localiser.history().pose_at(h.stamp.ns) {
+        match self.published.pose_at(h.stamp.ns) {
             Ok(p) => p.stamp(h),
             Err(_) => {
                 h.localisation = LocalisationState::Lost as u8;
@@ -105,6 +112,7 @@ impl VehicleLocalisation {
             }
         }
         let estimate = self.localiser.localise(scan);
+        self.published.add_estimate(&estimate);
         let real = self.map_from_world.compose(truth);
         self.position_errors.push((estimate.pose.x - real.x).hypot(estimate.pose.y - real.y));
         self.heading_errors.push(swarm_schemas::wrap_angle(estimate.pose.theta - real.theta).abs().to_degrees());

@@ -19,11 +19,6 @@ pub struct BuildCounts {
     pub without_pose: usize,
 }
 
-fn compose(a: &Pose2, b: &Pose2) -> Pose2 {
-    let (c, s) = (a.theta.cos(), a.theta.sin());
-    Pose2::new(a.x + c * b.x - s * b.y, a.y + s * b.x + c * b.y, a.theta + b.theta)
-}
-
 fn finite(p: &Pose2) -> bool {
     p.x.is_finite() && p.y.is_finite() && p.theta.is_finite()
 }
@@ -53,7 +48,7 @@ pub fn build(sources: &[PathBuf], resolution: f64) -> Result<(OccupancyMap, Buil
             let recorded = swarm_record::read_scans(&files).map_err(|e| e.to_string())?;
             for (_, scans) in &recorded.streams {
                 for scan in scans {
-                    add(compose(&scan.header.vehicle_pose, &scan.header.sensor_mount), scan, &mut counts);
+                    add(scan.header.vehicle_pose, scan, &mut counts);
                 }
             }
         }

@@ -67,3 +67,35 @@ fn a_turning_vehicles_sweep_lands_on_the_walls_only_when_compensated() {
         }
     }
 }
+
+/// A stretch with few map features (`tests/scenarios/long-aisle.toml`: a 70 m aisle whose end
+/// walls are beyond the scanner's 30 m in its middle). There the scans fix the vehicles across
+/// the aisle only; along it the odometry carries them, and their covariance says so: the gate
+/// refuses their scans as "pose uncertain" instead of fusing a drifting pose, nobody is
+/// declared lost, and the drift is taken out at the aisle's ends.
+#[test]
+fn in_a_long_aisle_the_pose_drifts_within_its_covariance_and_is_refused_not_fused() {
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/scenarios/long-aisle.toml");
+    let dir = std::env::temp_dir().join(format!("swarm-long-aisle-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let json = dir.join("report.json");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_swarm"))
+        .args(["eval", "--scenario", scenario, "--json"])
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    std::fs::remove_dir_all(&dir).ok();
+    let text = String::from_utf8_lossy(&out.stdout);
+    for (id, l) in report["localisation"].as_object().unwrap() {
+        let f = |k: &str| l[k].as_f64().unwrap();
+        assert_eq!(f("lost"), 0.0, "vehicle {id}: {text}");
+        assert!(f("time_not_tracking_s") <= 0.2, "vehicle {id}: {text}");
+        // The odometry's 0.2 % scale error over the 30 m without a fix: some 6–11 cm today.
+        assert!(f("position_max_m") < 0.2 && f("position_median_m") < 0.015, "vehicle {id}: {text}");
+    }
+    assert!(report["gate"]["pose_uncertain"].as_u64().unwrap() > 500, "{text}");
+    assert_eq!(report["merged_misplaced"].as_u64().unwrap(), 0, "{text}");
+    assert!(report["precision"].as_f64().unwrap() >= 0.99, "{text}");
+}

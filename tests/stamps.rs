@@ -122,3 +122,58 @@ fn a_recorded_scan_keeps_its_stamp_shifted_to_the_replay_start() {
     });
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn a_carmen_log_plays_its_odometry_stamped_with_its_scans() {
+    // Sensor 0 of a CARMEN log publishes the log's odometry fields on v0/odom at each scan's
+    // first-beam instant: the recorded odometry a localisation runs on.
+    let log = common::fixtures().join("carmen-laserazos/laserazosSM3.log");
+    let recorded = swarm_scan_file::parse_carmen(&std::fs::read_to_string(&log).unwrap()).unwrap();
+    let prefix = common::unique_prefix("carmenodom");
+    let rt = Runtime::new(&prefix, "test-observer").unwrap();
+    let scans = rt.subscriber::<LaserScan>(&topics::scan(0, 0)).unwrap();
+    let odometry = rt.subscriber::<swarm_schemas::Odometry>(&topics::odom(0)).unwrap();
+    let config = format!("vehicle = 0\nsensor = 0\nsource = \"file\"\npath = \"{}\"\nrate_hz = 25.0\n", log.display());
+    let mut child: Child = Command::new(env!("CARGO_BIN_EXE_swarm"))
+        .args(["stage", "scanner", "carmen"])
+        .env(PREFIX_ENV, &prefix)
+        .env(STAGE_CONFIG_ENV, &config)
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let (mut got_scans, mut got_odometry) = (Vec::new(), Vec::new());
+    let t0 = Instant::now();
+    while got_scans.len() < 10 && t0.elapsed() < Duration::from_secs(10) {
+        if let Some(s) = scans.receive_timeout(Duration::from_millis(100)).unwrap() {
+            got_scans.push(*s);
+        }
+        while let Some(o) = odometry.receive().unwrap() {
+            got_odometry.push(*o);
+        }
+    }
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    assert!(child.wait().unwrap().success(), "the stage stops cleanly");
+    while let Some(o) = odometry.receive().unwrap() {
+        got_odometry.push(*o);
+    }
+    drop((scans, odometry));
+    drop(rt);
+    swarm_runtime::cleanup_instance(&prefix).unwrap();
+    assert!(common::leftovers(&prefix).is_empty(), "{:?}", common::leftovers(&prefix));
+    assert_eq!(got_scans.len(), 10);
+    for scan in &got_scans {
+        let seq = scan.header.sequence;
+        let o = got_odometry.iter().find(|o| o.sequence == seq).unwrap_or_else(|| panic!("no odometry for scan {seq}"));
+        assert_eq!(o.stamp, scan.header.stamp, "scan {seq}: odometry of the scan's instant");
+        assert_eq!(o.pose, recorded[seq as usize].odometry, "scan {seq}: the log's odometry fields");
+        assert!(o.twist.is_finite() && o.increment_covariance.iter().all(|v| v.is_finite() && *v >= 0.0));
+        if let Some(p) = got_odometry.iter().find(|p| p.sequence + 1 == seq) {
+            // The twist is the increment since the previous message over the time between them.
+            let dt = (o.stamp.ns - p.stamp.ns) as f64 * 1e-9;
+            let moved = o.twist.motion(dt);
+            let d = p.pose.between(&o.pose);
+            assert!((moved.x - d.x).abs() < 1e-9 && (moved.theta - d.theta).abs() < 1e-9, "{:?} vs {d:?}", o.twist);
+        }
+    }
+}

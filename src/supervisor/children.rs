@@ -118,10 +118,7 @@ pub fn detect_config(cfg: &VehicleConfig) -> Result<swarm_stages::detect::Detect
         verify: cfg.verify,
         static_map: crate::map_segments(&cfg.map.segments()?),
         // Absolute: a stage may not start in the directory `swarm run` was started in.
-        static_map_file: match &cfg.map.file {
-            Some(f) => Some(std::fs::canonicalize(f).map_err(|e| format!("[map] file {}: {e}", f.display()))?),
-            None => None,
-        },
+        static_map_file: cfg.map.absolute_file()?,
     })
 }
 

@@ -85,13 +85,19 @@ pub struct MapSettings {
     #[serde(default)]
     pub segments: Vec<[f64; 4]>,
     /// An occupancy map: a ROS `map_server` YAML file (its PGM beside it), e.g. from
-    /// `swarm map build`; its occupied cells join the segments. Relative paths are taken from
-    /// the directory `swarm run` starts in.
+    /// `swarm map build`; its occupied cells join the segments — for the verifier as cells, for
+    /// the localisation and the transform's alignment as short walls along them. Relative paths
+    /// are taken from the directory `swarm run` starts in.
     #[serde(default)]
     pub file: Option<std::path::PathBuf>,
 }
 
 impl MapSettings {
+    /// The occupancy map file as an absolute path (a stage may start in another directory).
+    pub fn absolute_file(&self) -> Result<Option<std::path::PathBuf>, String> {
+        self.file.as_ref().map(|f| std::fs::canonicalize(f).map_err(|e| format!("[map] file {}: {e}", f.display()))).transpose()
+    }
+
     /// Every segment of the map.
     pub fn segments(&self) -> Result<Vec<[f64; 4]>, String> {
         let mut out = match self.scenario.as_deref() {
@@ -443,7 +449,12 @@ impl VehicleConfig {
                 None => vehicles.push(entry),
             }
         }
-        Ok(Some(swarm_stages::localise::LocaliseProcessConfig { vehicles, map: self.map.segments()?, localise: settings.params }))
+        Ok(Some(swarm_stages::localise::LocaliseProcessConfig {
+            vehicles,
+            map: self.map.segments()?,
+            map_file: self.map.absolute_file()?,
+            localise: settings.params,
+        }))
     }
 
     /// The transform stage's configuration: every stream the pipeline takes.
@@ -451,6 +462,7 @@ impl VehicleConfig {
         Ok(swarm_stages::transform::TransformProcessConfig {
             ego_vehicle: self.vehicle.id,
             map: self.map.segments()?,
+            map_file: self.map.absolute_file()?,
             align: self.align,
             inputs: self.all_streams().map(|(vehicle, sensor)| swarm_stages::transform::ScanSource { vehicle, sensor }).collect(),
         })

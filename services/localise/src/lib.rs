@@ -293,16 +293,20 @@ impl Localiser {
             // First where odometry says the vehicle is: a view hidden by vehicles for a few scans
             // loses the match, not the vehicle. Then, every `search_every` scans, the whole map.
             // Not when the map contradicted the pose (beams through walls): then it is wrong.
+            // Near the dead-reckoned pose the prediction is the prior the estimate keeps (the
+            // match itself starts from a weak one, to reach as far as a search's refinement).
             let nearby = if self.contradicted {
                 None
             } else {
-                prediction.ok().and_then(|p| self.relocalise_near(&p.pose, &mount, &sweep))
+                prediction.ok().and_then(|p| self.relocalise_near(&p.pose, &mount, &sweep).map(|a| (a, self.information_of(&p))))
             };
-            if let Some(found) = nearby.or_else(|| self.search(&mount, &sweep)) {
+            if let Some((found, prior)) = nearby.or_else(|| self.search(&mount, &sweep).map(|a| (a, weak_prior()))) {
                 self.state = LocalisationState::Initialising;
                 self.good_in_row = 1;
                 self.bad_in_row = 0;
-                out = self.estimate(out, &found, twist);
+                // The prior inside the match was the weak one; the estimate's is `prior`.
+                let found = swarm_transform::Alignment { information: found.information - weak_prior() + prior, ..found };
+                out = self.estimate(out, &found, &prior, twist);
                 self.history.add_estimate(&out);
                 return out;
             }
@@ -316,12 +320,7 @@ impl Localiser {
             return out;
         }
         let Ok(predicted) = prediction else { unreachable!("handled above") };
-        // The prediction's information, its σ's at least the floors.
-        let mut p = nalgebra::Matrix3::from_row_slice(&predicted.covariance);
-        p[(0, 0)] += self.config.prior_floor_sigma_xy.powi(2);
-        p[(1, 1)] += self.config.prior_floor_sigma_xy.powi(2);
-        p[(2, 2)] += self.config.prior_floor_sigma_theta.powi(2);
-        let information = p.try_inverse().unwrap_or_else(nalgebra::Matrix3::zeros);
+        let information = self.information_of(&predicted);
         let a = self.tracker.align_with_prior(&predicted.pose, &information, &mount, &sweep, self.beams.iter().copied());
         let through = if a.applied { self.through_share(&a.pose, &mount, &sweep) } else { 1.0 };
         let good = a.applied && a.match_share() >= self.config.min_match_share && through <= self.config.max_through_share;
@@ -333,7 +332,7 @@ impl Localiser {
             if self.state == LocalisationState::Initialising && self.good_in_row >= self.config.confirm_after {
                 self.state = LocalisationState::Tracking;
             }
-            out = self.estimate(out, &a, predicted.twist);
+            out = self.estimate(out, &a, &information, predicted.twist);
         } else {
             self.counters.bad += 1;
             self.contradicted |= a.applied && through > self.config.max_through_share;
@@ -365,6 +364,15 @@ impl Localiser {
         out
     }
 
+    /// The information (inverse covariance) of a prediction, its σ's at least the floors.
+    fn information_of(&self, predicted: &PoseAt) -> nalgebra::Matrix3<f64> {
+        let mut p = nalgebra::Matrix3::from_row_slice(&predicted.covariance);
+        p[(0, 0)] += self.config.prior_floor_sigma_xy.powi(2);
+        p[(1, 1)] += self.config.prior_floor_sigma_xy.powi(2);
+        p[(2, 2)] += self.config.prior_floor_sigma_theta.powi(2);
+        p.try_inverse().unwrap_or_else(nalgebra::Matrix3::zeros)
+    }
+
     fn lose(&mut self) {
         if self.state != LocalisationState::Lost {
             self.counters.lost += 1;
@@ -374,10 +382,21 @@ impl Localiser {
         self.since_search = u32::MAX;
     }
 
-    /// The estimate of a good match.
-    fn estimate(&self, mut out: VehiclePose, a: &swarm_transform::Alignment, twist: Twist2) -> VehiclePose {
+    /// The estimate of a good match made with the prior information `prior`. Its covariance is
+    /// `(H / k + prior)⁻¹`: the beams' information `H` (the match's less its prior) discounted
+    /// by `k = matched / independent_beams` (neighbouring beams' errors are not independent),
+    /// the prior's not — along a direction the map does not fix (a long aisle) the estimate then
+    /// stays as certain as the prediction, no more and no less.
+    fn estimate(
+        &self,
+        mut out: VehiclePose,
+        a: &swarm_transform::Alignment,
+        prior: &nalgebra::Matrix3<f64>,
+        twist: Twist2,
+    ) -> VehiclePose {
         let scale = (a.matched as f64 / self.config.independent_beams).max(1.0);
-        let covariance = a.information.try_inverse().map(|c| c * scale).unwrap_or_else(|| nalgebra::Matrix3::identity() * 1e6);
+        let beams = a.information - prior;
+        let covariance = (beams / scale + prior).try_inverse().unwrap_or_else(|| nalgebra::Matrix3::identity() * 1e6);
         for r in 0..3 {
             for c in 0..3 {
                 out.covariance[3 * r + c] = covariance[(r, c)];
@@ -415,8 +434,7 @@ impl Localiser {
     /// A match from `near` (the dead-reckoned pose) with the relocaliser's reach and a weak
     /// prior, taken when it fits as a global search's pose must.
     fn relocalise_near(&mut self, near: &Pose2, mount: &Pose2, sweep: &Sweep) -> Option<swarm_transform::Alignment> {
-        let (wxy, wt) = (0.3f64.powi(-2), 5f64.to_radians().powi(-2));
-        let weak = nalgebra::Matrix3::from_diagonal(&nalgebra::Vector3::new(wxy, wxy, wt));
+        let weak = weak_prior();
         let first = self.relocaliser.align_with_prior(near, &weak, mount, sweep, self.beams.iter().copied());
         let a = self.tracker.align_with_prior(&first.pose, &weak, mount, sweep, self.beams.iter().copied());
         let fits = a.applied
@@ -439,8 +457,7 @@ impl Localiser {
             self.points.push(sweep.place(beam, x, y));
         }
         let candidates: Vec<Pose2> = self.global.search(&self.points).iter().map(|(_, p)| *p).collect();
-        let (wxy, wt) = (0.3f64.powi(-2), 5f64.to_radians().powi(-2));
-        let weak = nalgebra::Matrix3::from_diagonal(&nalgebra::Vector3::new(wxy, wxy, wt));
+        let weak = weak_prior();
         let mut fitting: Vec<swarm_transform::Alignment> = Vec::with_capacity(candidates.len());
         for c in &candidates {
             let first = self.relocaliser.align_with_prior(c, &weak, mount, sweep, self.beams.iter().copied());
@@ -504,3 +521,10 @@ impl Localiser {
 
 #[cfg(test)]
 mod tests;
+
+/// The prior of a relocalisation's and a search's refinement (σ 0.3 m, 5°): a start within the
+/// matcher's reach, not a belief.
+fn weak_prior() -> nalgebra::Matrix3<f64> {
+    let (wxy, wt) = (0.3f64.powi(-2), 5f64.to_radians().powi(-2));
+    nalgebra::Matrix3::from_diagonal(&nalgebra::Vector3::new(wxy, wxy, wt))
+}

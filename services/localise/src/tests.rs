@@ -5,10 +5,17 @@ use swarm_sim::{PoseEvent, Scenario, Simulator};
 /// heading error and the state.
 fn run(scenario: Scenario, id: u32, scans: u64, initial: bool) -> Vec<(f64, f64, LocalisationState)> {
     let map = scenario.static_segments();
+    run_in(scenario, &map, id, scans, initial).into_iter().map(|((dx, dy), h, s)| (dx.hypot(dy), h, s)).collect()
+}
+
+/// [`run`] in the map `map` (segments, map frame = the scenario's world frame), with the
+/// position error as a vector (estimate − truth).
+type Errors = Vec<((f64, f64), f64, LocalisationState)>;
+fn run_in(scenario: Scenario, map: &[[f64; 4]], id: u32, scans: u64, initial: bool) -> Errors {
     let epoch = scenario.clock.epoch_ns;
     let mut sim = Simulator::new(scenario);
     let mut odometer = sim.odometer(id).unwrap();
-    let mut loc = Localiser::new(id, &map, LocaliseConfig::default());
+    let mut loc = Localiser::new(id, map, LocaliseConfig::default());
     if initial {
         let stamp = FleetStamp { ns: epoch, error_bound_ns: 0 };
         loc.set_initial_pose(sim.pose_of(id, 0.0).unwrap(), stamp, 0.05, 0.02);
@@ -41,7 +48,7 @@ fn run(scenario: Scenario, id: u32, scans: u64, initial: bool) -> Vec<(f64, f64,
                 est.matched
             );
         }
-        out.push(((est.pose.x - real.x).hypot(est.pose.y - real.y), heading, LocalisationState::from_u8(est.state).unwrap()));
+        out.push(((est.pose.x - real.x, est.pose.y - real.y), heading, LocalisationState::from_u8(est.state).unwrap()));
     }
     out
 }
@@ -107,4 +114,39 @@ fn a_scan_it_cannot_use_is_refused_and_counted() {
     empty.localise(&scan);
     assert_eq!((loc.counters().refused, empty.counters().refused), (2, 1));
     assert!(LocaliseConfig { min_match_share: 1.5, ..Default::default() }.validate().unwrap_err().contains("min_match_share"));
+}
+
+/// A `map_server` map, as `swarm map build` makes from a drive through the hall, serves as the
+/// localisation's map: its occupied cells as short walls.
+#[test]
+fn a_vehicle_is_tracked_in_an_occupancy_map_built_from_scans() {
+    let scenario = Scenario::livinglab();
+    let mut sim = Simulator::new(scenario.clone());
+    let mut builder = swarm_map::MapBuilder::new(0.05);
+    let (mut scan, mut truth) = (LaserScan::default(), swarm_sim::ScanTruth::default());
+    // Vehicle 1 drives the hall for 60 s (every 4th scan), with its true poses.
+    for seq in (0..1500).step_by(4) {
+        sim.scan(1, seq, &mut scan, &mut truth);
+        builder.add(truth.vehicle(1).unwrap().pose, &scan);
+    }
+    let walls = builder.build().unwrap().wall_segments();
+    // Two vehicles in the same map, each within the 1.5 cm of the truth, and of each
+    // other (a map's cells mis-placing walls by half a cell would show here: 2.5–7 cm before
+    // the walls were put on their bands' centre lines).
+    let errors = |id: u32| {
+        let r = run_in(scenario.clone(), &walls, id, 300, true);
+        assert!(r[10..].iter().all(|x| x.2 == LocalisationState::Tracking), "vehicle {id}");
+        r
+    };
+    let (a, b) = (errors(0), errors(2));
+    let (pos, head) = (median(a.iter().map(|x| x.0 .0.hypot(x.0 .1)).collect()), median(a.iter().map(|x| x.1).collect()));
+    let relative: Vec<f64> = a.iter().zip(&b).skip(10).map(|(p, q)| (p.0 .0 - q.0 .0).hypot(p.0 .1 - q.0 .1)).collect();
+    let (relative_median, relative_worst) = (median(relative.clone()), relative.iter().copied().fold(0.0, f64::max));
+    eprintln!(
+        "occupancy map of {} walls: vehicle 0 off by median {pos:.4} m, heading {:.3}°; vehicles 0 and 2 relative median {relative_median:.4} m, worst {relative_worst:.4} m",
+        walls.len(),
+        head.to_degrees()
+    );
+    assert!(pos < 0.015 && head < 0.3f64.to_radians(), "{pos} {head}");
+    assert!(relative_median < 0.01 && relative_worst < 0.03, "{relative_median} {relative_worst}");
 }

@@ -88,6 +88,11 @@ pub enum MapError {
     },
 }
 
+/// Half the side (cells) of the window whose occupied cells give a wall's direction in
+/// [`OccupancyMap::wall_segments`]: 2 (a 5 × 5 window, 25 cm at 5 cm cells) sees a wall's run
+/// past a scan's spread of a cell or two, and stays shorter than a rack's depth.
+pub const WALL_NEIGHBOURHOOD: usize = 2;
+
 /// Largest side (cells) of a map: 20 000 × 5 cm = 1 km.
 pub const MAX_SIDE: usize = 20_000;
 
@@ -107,6 +112,53 @@ impl OccupancyMap {
     /// Occupied cells.
     pub fn occupied(&self) -> usize {
         self.cells.iter().filter(|&&c| c == Cell::Occupied).count()
+    }
+
+    /// The occupied cells as short wall segments `[x0, y0, x1, y1]` (map frame) for matchers that
+    /// take segments (the localiser, the transform's alignment): one per occupied cell, a cell
+    /// long, along the wall it belongs to — the principal direction of the occupied cells within
+    /// [`WALL_NEIGHBOURHOOD`] cells (a lone cell: along x) — on that band's centre line. A point
+    /// then matches the wall's line, not the cell's corner, as a scan-to-map matcher needs.
+    ///
+    /// A surface on a cell's edge is mapped by the cells on both sides of it
+    /// ([`MapBuilder::build`]), so the walls of its two cells lie half a cell before and behind
+    /// it and a matcher's points fall between them.
+    pub fn wall_segments(&self) -> Vec<[f64; 4]> {
+        let (w, h, res) = (self.width as i64, self.height as i64, self.resolution);
+        let occupied = |i: i64, j: i64| i >= 0 && j >= 0 && i < w && j < h && self.cells[(j * w + i) as usize] == Cell::Occupied;
+        let r = WALL_NEIGHBOURHOOD as i64;
+        let mut out = Vec::new();
+        for j in 0..h {
+            for i in 0..w {
+                if !occupied(i, j) {
+                    continue;
+                }
+                let (mut n, mut sx, mut sy, mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+                for dj in -r..=r {
+                    for di in -r..=r {
+                        if occupied(i + di, j + dj) {
+                            let (x, y) = (di as f64, dj as f64);
+                            (n, sx, sy) = (n + 1.0, sx + x, sy + y);
+                            (sxx, syy, sxy) = (sxx + x * x, syy + y * y, sxy + x * y);
+                        }
+                    }
+                }
+                let (mx, my) = (sx / n, sy / n);
+                let (cxx, cyy, cxy) = (sxx / n - mx * mx, syy / n - my * my, sxy / n - mx * my);
+                let angle = 0.5 * (2.0 * cxy).atan2(cxx - cyy);
+                let (dx, dy) = (0.5 * res * angle.cos(), 0.5 * res * angle.sin());
+                // Through the cell's point on the band's centre line (its cells' mean across the
+                // wall): a surface is mapped by the cells on both sides of it, and one line in the
+                // middle of them is where it is; a line per cell would give a matcher two, half a
+                // cell before and behind, to snap to.
+                let (nx, ny) = (-angle.sin(), angle.cos());
+                let across = -(mx * nx + my * ny) * res;
+                let cx = self.origin_x + (i as f64 + 0.5) * res - across * nx;
+                let cy = self.origin_y + (j as f64 + 0.5) * res - across * ny;
+                out.push([cx - dx, cy - dy, cx + dx, cy + dy]);
+            }
+        }
+        out
     }
 
     /// Reads a map_server YAML file and the image it names.
@@ -310,9 +362,12 @@ impl MapBuilder {
         Self { resolution, scans: Vec::new() }
     }
 
-    /// Adds a scan taken with the sensor at `sensor_pose` (map frame).
-    pub fn add(&mut self, sensor_pose: Pose2, scan: &LaserScan) {
-        self.scans.push((sensor_pose, *scan));
+    /// Adds a scan taken by the vehicle at `vehicle_pose` (map frame, at the first beam), its
+    /// sensor at the header's `sensor_mount`. A vehicle moving during the sweep (the header's
+    /// twist and the scan's `time_increment`) has each beam placed from its own instant, as the
+    /// transform stage places it ([`swarm_transform::Sweep`]).
+    pub fn add(&mut self, vehicle_pose: Pose2, scan: &LaserScan) {
+        self.scans.push((vehicle_pose, *scan));
     }
 
     /// Scans added.
@@ -320,19 +375,26 @@ impl MapBuilder {
         self.scans.len()
     }
 
-    fn endpoints<'a>(pose: &Pose2, scan: &'a LaserScan) -> impl Iterator<Item = (f64, f64, bool)> + 'a {
-        let pose = *pose;
-        scan.ranges.iter().enumerate().filter_map(move |(k, &r)| {
+    /// The sensor's map pose at the first beam and the map-frame end points of the returns.
+    fn endpoints<'a>(vehicle_pose: &Pose2, scan: &'a LaserScan) -> (Pose2, impl Iterator<Item = (f64, f64)> + 'a) {
+        let (pose, mount) = (*vehicle_pose, scan.header.sensor_mount);
+        let sweep = swarm_transform::Sweep::of(scan);
+        let ends = scan.ranges.iter().enumerate().filter_map(move |(k, &r)| {
             let r = r as f64;
             let hit = r.is_finite() && r >= scan.range_min as f64 && r < scan.range_max as f64 && r <= TRACE_RANGE;
             if !hit {
                 return None;
             }
-            let a = pose.theta + scan.beam_angle(k) as f64;
-            Some((pose.x + r * a.cos(), pose.y + r * a.sin(), hit))
-        })
+            let a = scan.beam_angle(k) as f64;
+            let (x, y) = mount.apply(r * a.cos(), r * a.sin());
+            let (x, y) = if sweep.is_still() { (x, y) } else { sweep.place(k, x, y) };
+            Some(pose.apply(x, y))
+        });
+        (pose.compose(&mount), ends)
     }
 
+    /// Each beam clears the cells it passes up to one cell short of its return and marks the cell
+    /// of its return.
     /// The map: cells whose log-odds ended above 0.4 occupied, below −0.8 free (as the verifier
     /// reads its grid), the rest unknown; a 1 m border of unknown around everything seen.
     pub fn build(&self) -> Result<OccupancyMap, String> {
@@ -342,7 +404,8 @@ impl MapBuilder {
         }
         let (mut lo_x, mut lo_y, mut hi_x, mut hi_y) = (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
         for (pose, scan) in &self.scans {
-            for (x, y) in std::iter::once((pose.x, pose.y)).chain(Self::endpoints(pose, scan).map(|(x, y, _)| (x, y))) {
+            let (sensor, ends) = Self::endpoints(pose, scan);
+            for (x, y) in std::iter::once((sensor.x, sensor.y)).chain(ends) {
                 lo_x = lo_x.min(x);
                 lo_y = lo_y.min(y);
                 hi_x = hi_x.max(x);
@@ -361,9 +424,16 @@ impl MapBuilder {
         let mut odds = vec![0f32; width * height];
         let cell = |x: f64, y: f64| (((x - origin_x) / res).floor() as i64, ((y - origin_y) / res).floor() as i64);
         for (pose, scan) in &self.scans {
-            let (si, sj) = cell(pose.x, pose.y);
-            for (x, y, _) in Self::endpoints(pose, scan) {
-                let (ei, ej) = cell(x, y);
+            let (sensor, ends) = Self::endpoints(pose, scan);
+            let (si, sj) = cell(sensor.x, sensor.y);
+            for (x, y) in ends {
+                // Cleared up to a cell short of the return: a surface on a cell's edge has its
+                // returns on both sides of it, and a beam ending just behind it must not clear
+                // the cell just before it that its neighbours' returns mark (grazing beams would,
+                // leaving the surface mapped half a cell deep, off by its side).
+                let (dx, dy) = (x - sensor.x, y - sensor.y);
+                let r = dx.hypot(dy).max(1e-9);
+                let (ei, ej) = cell(x - res * dx / r, y - res * dy / r);
                 // Bresenham from the sensor's cell to the end cell: passed cells clear, the end marks.
                 let (di, dj) = ((ei - si).abs(), -(ej - sj).abs());
                 let (step_i, step_j) = (if si < ei { 1 } else { -1 }, if sj < ej { 1 } else { -1 });
@@ -381,7 +451,8 @@ impl MapBuilder {
                         j += step_j;
                     }
                 }
-                let k = ej as usize * width + ei as usize;
+                let (hi, hj) = cell(x, y);
+                let k = hj as usize * width + hi as usize;
                 odds[k] = (odds[k] + HIT).min(4.0);
             }
         }
@@ -409,6 +480,33 @@ mod tests {
         let d = std::env::temp_dir().join(format!("swarm-map-{tag}-{}", std::process::id()));
         std::fs::create_dir_all(&d).unwrap();
         d
+    }
+
+    #[test]
+    fn occupied_cells_become_segments_along_their_wall() {
+        // A wall at 45° and a wall along y, 5 cm cells.
+        let (w, h) = (60, 60);
+        let mut cells = vec![Cell::Free; w * h];
+        for k in 5..50 {
+            cells[k * w + k] = Cell::Occupied;
+            cells[k * w + 55] = Cell::Occupied;
+        }
+        let map = OccupancyMap { resolution: 0.05, origin_x: 1.0, origin_y: -2.0, width: w, height: h, cells };
+        let segments = map.wall_segments();
+        assert_eq!(segments.len(), 90);
+        let angle = |s: &[f64; 4]| (s[3] - s[1]).atan2(s[2] - s[0]).rem_euclid(std::f64::consts::PI).to_degrees();
+        let length = |s: &[f64; 4]| (s[3] - s[1]).hypot(s[2] - s[0]);
+        for s in &segments {
+            assert!((length(s) - 0.05).abs() < 1e-9);
+            let on_diagonal = ((s[0] + s[2]) / 2.0 - 1.0 - ((s[1] + s[3]) / 2.0 + 2.0)).abs() < 1e-9;
+            let a = angle(s);
+            if on_diagonal {
+                assert!((a - 45.0).abs() < 1e-6, "{s:?}: {a}°");
+            } else {
+                assert!((a - 90.0).abs() < 1e-6, "{s:?}: {a}°");
+                assert!(((s[0] + s[2]) / 2.0 - (1.0 + 55.5 * 0.05)).abs() < 1e-9);
+            }
+        }
     }
 
     #[test]

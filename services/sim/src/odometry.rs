@@ -97,6 +97,16 @@ impl OdometryErrorModel {
         Ok(())
     }
 
+    /// The covariance (x, y, θ; row-major, in the frame at its start) of the random error of a
+    /// measured increment `d`: what a recorded log's odometry is published with, as no log
+    /// states its own.
+    pub fn increment_covariance(&self, d: &Pose2) -> [f64; 9] {
+        let travel = d.x.hypot(d.y);
+        let var_theta = self.alpha1 * d.theta.abs() + self.alpha2 * travel;
+        let var_s = self.alpha3 * travel + self.alpha4 * d.theta.abs();
+        [var_s, 0.0, 0.0, 0.0, var_s, 0.0, 0.0, 0.0, var_theta]
+    }
+
     /// The measured increment `(Δs forward, Δy sideways, Δθ)` of a true one, and the variances
     /// of its random part `(σ²_s, σ²_θ)`.
     fn measure(&self, ds: f64, dy: f64, dtheta: f64) -> ((f64, f64, f64), (f64, f64)) {

@@ -23,3 +23,11 @@ pub mod localise;
 pub mod scanner;
 pub mod segment;
 pub mod transform;
+
+/// The wall segments of the occupancy map `file` (none without one): a scan-to-map matcher's
+/// view of a `map_server` map. A file that cannot be read is the stage's start-up error.
+pub(crate) fn map_file_segments(file: Option<&std::path::Path>) -> Result<Vec<[f64; 4]>, String> {
+    let Some(file) = file else { return Ok(Vec::new()) };
+    let map = swarm_map::OccupancyMap::load(file).map_err(|e| format!("[map] file: {e}"))?;
+    Ok(map.wall_segments())
+}

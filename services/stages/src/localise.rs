@@ -33,7 +33,12 @@ pub struct LocaliseProcessConfig {
     /// The vehicles.
     pub vehicles: Vec<LocalisedVehicle>,
     /// The map segments `[x0, y0, x1, y1]` (map frame).
+    #[serde(default)]
     pub map: Vec<[f64; 4]>,
+    /// An occupancy map (ROS `map_server` YAML, absolute path) whose occupied cells join the
+    /// segments as short walls ([`swarm_map::OccupancyMap::wall_segments`]).
+    #[serde(default)]
+    pub map_file: Option<std::path::PathBuf>,
     /// The localisation's parameters.
     #[serde(default)]
     pub localise: LocaliseConfig,
@@ -43,8 +48,8 @@ impl LocaliseProcessConfig {
     /// Refuses what the stage cannot run with, naming the key.
     pub fn validate(&self) -> Result<(), String> {
         self.localise.validate()?;
-        if self.map.is_empty() {
-            return Err("[localise] needs a map to localise in: [map] scenario or segments".into());
+        if self.map.is_empty() && self.map_file.is_none() {
+            return Err("[localise] needs a map to localise in: [map] scenario, segments or file".into());
         }
         for v in &self.vehicles {
             if v.initial_pose.is_some_and(|p| !p.iter().all(|x| x.is_finite())) {
@@ -61,8 +66,9 @@ pub const COUNTERS: [&str; 6] = ["good", "bad", "lost", "searches", "found", "od
 
 /// Runs the process until SIGINT/SIGTERM.
 pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
-    let cfg: LocaliseProcessConfig = toml::from_str(config)?;
+    let mut cfg: LocaliseProcessConfig = toml::from_str(config)?;
     cfg.validate()?;
+    cfg.map.extend(crate::map_file_segments(cfg.map_file.as_deref())?);
     let mut stage = Stage::new(stage_name)?;
     let rt = stage.runtime();
     let scans = cfg

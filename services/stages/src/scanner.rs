@@ -454,33 +454,54 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
         }
         Source::File { path, rate_hz, range_max } => {
             let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-            let scans: Vec<LaserScan> = if path.extension().is_some_and(|e| e == "json") {
-                vec![swarm_scan_file::parse_json(&text, range_max)?]
+            // A CARMEN log's odometry fields are the vehicle's recorded odometry (JSON scans have none).
+            let (scans, odometry): (Vec<LaserScan>, Vec<Pose2>) = if path.extension().is_some_and(|e| e == "json") {
+                (vec![swarm_scan_file::parse_json(&text, range_max)?], Vec::new())
             } else {
-                swarm_scan_file::parse_carmen(&text)?.into_iter().map(|c| c.scan).collect()
+                swarm_scan_file::parse_carmen(&text)?.into_iter().map(|c| (c.scan, c.odometry)).unzip()
             };
             if scans.is_empty() {
                 return Err(format!("{}: no scans", path.display()).into());
             }
             let mut seq = 0u64;
             let mut clock = swarm_runtime::FleetClock::new(stage.runtime(), 1_000_000)?;
-            let mut stamper = PoseStamper::new(&stage, cfg.vehicle, false)?;
+            // Sensor 0 publishes the log's odometry on `v<id>/odom`, stamped at each scan's first
+            // beam (the log's odometry fields are of its scan), as a vehicle's odometry would.
+            let mut odometry_out = if cfg.sensor == 0 && !odometry.is_empty() {
+                Some((stage.runtime().publisher::<swarm_schemas::Odometry>(&topics::odom(cfg.vehicle))?, None))
+            } else {
+                None
+            };
+            let noise = swarm_sim::OdometryErrorModel::default();
+            let mut stamper = PoseStamper::new(&stage, cfg.vehicle, odometry_out.is_some())?;
             stage.run(&[], Some(Duration::from_secs_f64(1.0 / rate_hz)), |event, c| {
                 if event != Event::Tick {
                     return Ok(Flow::Continue);
                 }
-                stamper.receive(swarm_schemas::host_now_ns())?;
-                let recorded = &scans[(seq % scans.len() as u64) as usize];
+                let now = swarm_schemas::host_now_ns();
+                let index = (seq % scans.len() as u64) as usize;
+                let recorded = &scans[index];
+                // The tick plays the end of the sweep (a scanner sends when it is done): the
+                // first beam was (beams − 1) × time_increment earlier.
+                let sweep_ns = (recorded.ranges.len().saturating_sub(1) as f64 * recorded.time_increment as f64 * 1e9) as i64;
+                let stamp = clock.at(now - sweep_ns).stamp;
+                if let Some((publisher, previous)) = &mut odometry_out {
+                    let o = recorded_odometry(cfg.vehicle, seq, stamp, odometry[index], *previous, &noise);
+                    *previous = Some((o.pose, o.stamp.ns));
+                    stamper.add_odometry(&o, now);
+                    publisher.publish(|m| {
+                        *m = o;
+                        true
+                    })?;
+                }
+                stamper.receive(now)?;
                 out.publish(|scan| {
                     *scan = *recorded;
                     scan.header.vehicle_id = cfg.vehicle;
                     scan.header.sensor_id = cfg.sensor;
                     scan.header.sequence = seq;
                     scan.header.vehicle_pose = Pose2::default();
-                    // The tick plays the end of the sweep (a scanner sends when it is done): the
-                    // first beam was (beams − 1) × time_increment earlier.
-                    let sweep_ns = (scan.ranges.len().saturating_sub(1) as f64 * scan.time_increment as f64 * 1e9) as i64;
-                    scan.header.stamp = clock.at(swarm_schemas::host_now_ns() - sweep_ns).stamp;
+                    scan.header.stamp = stamp;
                     // A recording's own poses are not this vehicle's: its localisation's, if any.
                     stamper.stamp(&mut scan.header);
                     true
@@ -492,4 +513,26 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
         }
     }
     Ok(())
+}
+
+/// An odometry message of a recorded odometry pose `pose` (the odometry frame), number
+/// `sequence`, at `stamp`; `previous` (pose, stamp) gives the twist and the increment, whose
+/// covariance is `noise`'s (a log does not state its own). A log played again from its start
+/// jumps back: the pose history sees the jump and restarts its odometry frame.
+pub(crate) fn recorded_odometry(
+    vehicle: u32,
+    sequence: u64,
+    stamp: swarm_schemas::FleetStamp,
+    pose: Pose2,
+    previous: Option<(Pose2, i64)>,
+    noise: &swarm_sim::OdometryErrorModel,
+) -> swarm_schemas::Odometry {
+    let (twist, increment_covariance) = match previous {
+        Some((p, t)) if stamp.ns > t => {
+            let d = p.between(&pose);
+            (swarm_schemas::Twist2::from_motion(&d, (stamp.ns - t) as f64 * 1e-9), noise.increment_covariance(&d))
+        }
+        _ => Default::default(),
+    };
+    swarm_schemas::Odometry { vehicle_id: vehicle, sequence, stamp, pose, twist, increment_covariance, ..Default::default() }
 }

@@ -30,6 +30,10 @@ pub struct TransformProcessConfig {
     /// poses as reported.
     #[serde(default)]
     pub map: Vec<[f64; 4]>,
+    /// An occupancy map (ROS `map_server` YAML, absolute path) whose occupied cells join the
+    /// segments as short walls ([`swarm_map::OccupancyMap::wall_segments`]).
+    #[serde(default)]
+    pub map_file: Option<std::path::PathBuf>,
     /// The alignment's parameters.
     #[serde(default)]
     pub align: swarm_transform::AlignConfig,
@@ -47,8 +51,10 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let out = stage.runtime().publisher::<PointScan>(topics::POINTS)?;
     let bells: Vec<_> = subs.iter().map(|s| s.doorbell()).collect();
     cfg.align.validate()?;
+    let mut map = cfg.map.clone();
+    map.extend(crate::map_file_segments(cfg.map_file.as_deref())?);
     let mut transformer = ScanTransformer::new();
-    transformer.set_map(&cfg.map, cfg.align);
+    transformer.set_map(&map, cfg.align);
     let mut ego_pose: Option<Pose2> = None;
     stage.run(&bells, None, |event, c| {
         let Event::Input(i) = event else { return Ok(Flow::Continue) };

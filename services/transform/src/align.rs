@@ -181,18 +181,39 @@ impl MapAligner {
         } else {
             (((hi.0 - lo.0 + 2.0 * reach) / cell).ceil() as usize + 1, ((hi.1 - lo.1 + 2.0 * reach) / cell).ceil() as usize + 1)
         };
-        let mut offsets = Vec::with_capacity(columns * rows + 1);
-        let mut indices = Vec::new();
+        // Bucket k holds the segments within reach of any point of it: each segment visits the
+        // buckets of its bounding box grown by that distance (an occupancy map's many short
+        // segments visit a few each), then a counting sort lays them out bucket by bucket.
         let half_diagonal = cell * std::f64::consts::FRAC_1_SQRT_2;
-        for j in 0..rows {
-            for i in 0..columns {
-                offsets.push(indices.len() as u32);
-                let (cx, cy) = (origin.0 + (i as f64 + 0.5) * cell, origin.1 + (j as f64 + 0.5) * cell);
-                let r = half_diagonal + reach;
-                indices.extend((0..segments.len() as u32).filter(|&k| segments[k as usize].distance_squared(cx, cy) <= r * r));
+        let r = half_diagonal + reach;
+        let mut pairs: Vec<(u32, u32)> = Vec::new();
+        for (k, seg) in segments.iter().enumerate() {
+            let b = (seg.a.0 + seg.dir.0 * seg.length, seg.a.1 + seg.dir.1 * seg.length);
+            let bucket = |v: f64, o: f64, n: usize| (((v - o) / cell).floor().max(0.0) as usize).min(n - 1);
+            let (i0, i1) = (bucket(seg.a.0.min(b.0) - r, origin.0, columns), bucket(seg.a.0.max(b.0) + r, origin.0, columns));
+            let (j0, j1) = (bucket(seg.a.1.min(b.1) - r, origin.1, rows), bucket(seg.a.1.max(b.1) + r, origin.1, rows));
+            for j in j0..=j1 {
+                for i in i0..=i1 {
+                    let (cx, cy) = (origin.0 + (i as f64 + 0.5) * cell, origin.1 + (j as f64 + 0.5) * cell);
+                    if seg.distance_squared(cx, cy) <= r * r {
+                        pairs.push(((j * columns + i) as u32, k as u32));
+                    }
+                }
             }
         }
-        offsets.push(indices.len() as u32);
+        let mut offsets = vec![0u32; columns * rows + 1];
+        for &(bucket, _) in &pairs {
+            offsets[bucket as usize + 1] += 1;
+        }
+        for k in 1..offsets.len() {
+            offsets[k] += offsets[k - 1];
+        }
+        let mut fill = offsets.clone();
+        let mut indices = vec![0u32; pairs.len()];
+        for &(bucket, segment) in &pairs {
+            indices[fill[bucket as usize] as usize] = segment;
+            fill[bucket as usize] += 1;
+        }
         Self { config, segments, origin, cell, columns, rows, offsets, indices, points: Vec::with_capacity(MAX_BEAMS) }
     }
 

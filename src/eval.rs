@@ -202,9 +202,12 @@ pub struct EvalReport {
     pub stage_us: BTreeMap<String, f64>,
     /// 99th percentile compute time per scan (µs).
     pub stage_p99_us: BTreeMap<String, f64>,
-    /// Foreign scans merged whose stamped pose was off the truth by more than the transform's
+    /// Foreign scans fused whose stamped pose was off the truth by more than the transform's
     /// alignment reaches (`gate_first`, 0.25 m) or 5° (a kidnapped vehicle before it knows).
     pub merged_misplaced: u64,
+    /// Foreign scans the gate merged and the verifier refused: returns past mapped walls
+    /// (`[verify] map_through_share`).
+    pub refused_through_map: u64,
     /// False detections in the frames where such a scan was merged.
     pub false_with_misplaced: u64,
     /// Localisation error per vehicle (id), with estimated poses; empty with `truth_poses`.
@@ -506,6 +509,7 @@ impl Tally {
             stage_us,
             stage_p99_us,
             merged_misplaced: 0,
+            refused_through_map: 0,
             false_with_misplaced: 0,
             localisation: BTreeMap::new(),
             picture,
@@ -658,7 +662,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
     // The scenario's world frame in the map's (the truths are in the world's).
     let map_from_world = sim.scenario().map_from_world();
     let (misplaced_m, misplaced_rad) = (chain_config.align.gate_first, 5f64.to_radians());
-    let (mut merged_misplaced, mut false_with_misplaced) = (0u64, 0u64);
+    let (mut merged_misplaced, mut false_with_misplaced, mut refused_through_map) = (0u64, 0u64, 0u64);
     let debug = std::env::var_os("SWARM_EVAL_DEBUG").is_some();
     let dump = std::env::var("SWARM_EVAL_DUMP").ok().and_then(|v| v.parse::<u64>().ok());
     let bar = progress_bar(options.progress, scans, &name);
@@ -678,7 +682,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         let true_ego_pose = ego_truth.vehicle(ego_id).expect("the ego is simulated").pose;
         let t = ego_truth.time_s;
         let mut merged: Vec<usize> = Vec::with_capacity(peers.len());
-        let mut misplaced_in_frame = 0u64;
+        let mut misplaced: Vec<usize> = Vec::new();
         for (p, &peer) in peers.iter().enumerate() {
             let seq = sim.nearest_scan(peer, t);
             sim.scan(peer, seq, &mut peer_scans[p], &mut peer_truths[p]);
@@ -697,7 +701,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
                 let stamped = peer_scans[p].header.vehicle_pose;
                 let off = (stamped.x - truth.x).hypot(stamped.y - truth.y);
                 if off > misplaced_m || swarm_schemas::wrap_angle(stamped.theta - truth.theta).abs() > misplaced_rad {
-                    misplaced_in_frame += 1;
+                    misplaced.push(p);
                 }
             }
         }
@@ -722,7 +726,14 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         // where only the fused one runs.
         chain.detect(&ego_pose, 1, &mut alone);
         let t0 = Instant::now();
-        chain.detect(&ego_pose, scans_in.len(), &mut fused);
+        let stats = chain.detect(&ego_pose, scans_in.len(), &mut fused);
+        refused_through_map += stats.through_map as u64;
+        // Merged by the gate but refused by the verifier (returns past mapped walls): not fused.
+        let fused_misplaced = misplaced.iter().filter(|&&p| {
+            let input = 1 + merged.iter().position(|&m| m == p).expect("misplaced scans are merged ones");
+            stats.through_map_inputs & (1 << input) == 0
+        });
+        let misplaced_in_frame = fused_misplaced.count() as u64;
         if let Some(external) = &options.external {
             match external.get(&k) {
                 Some(d) => *fused = **d,
@@ -883,6 +894,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
     let scored = scans - options.unscored.range(options.first_scan..options.first_scan + scans as u64).count();
     let mut report = tally.into_report(name, scored, gate_counts, picture);
     (report.merged_misplaced, report.false_with_misplaced) = (merged_misplaced, false_with_misplaced);
+    report.refused_through_map = refused_through_map;
     report.localisation = fleet.iter().map(|(id, v)| (id.to_string(), v.report())).collect();
     report
 }
@@ -1065,8 +1077,8 @@ impl EvalReport {
         );
         if !self.localisation.is_empty() {
             println!(
-                "merged with a misplaced pose (> 0.25 m or 5° off): {} scans, {} false detections in their frames",
-                self.merged_misplaced, self.false_with_misplaced
+                "fused with a misplaced pose (> 0.25 m or 5° off): {} scans, {} false detections in their frames; {} foreign scans refused for returns past mapped walls",
+                self.merged_misplaced, self.false_with_misplaced, self.refused_through_map
             );
         }
         let times: Vec<String> =

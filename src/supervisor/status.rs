@@ -59,6 +59,9 @@ pub struct StatusReport {
     pub stalls: (u64, f64),
     /// Merge-gate counts (from the detect stage).
     pub gate: swarm_detect::gate::GateCounts,
+    /// Foreign scans merged but not fused: their returns lay past mapped walls.
+    #[serde(default)]
+    pub through_map: u64,
     /// The fleet clock as the stages see it (absent when no clock stage is configured).
     #[serde(default)]
     pub clock: Option<ClockReport>,
@@ -219,6 +222,7 @@ pub fn ensure_private_dir(dir: &Path) -> std::io::Result<()> {
 pub(super) fn report(prefix: &str, started: Instant, detection_sets: u64, stages: &mut [Supervised]) -> StatusReport {
     let now = Instant::now();
     let mut gate = swarm_detect::gate::GateCounts::default();
+    let mut through_map = 0;
     let reports = stages
         .iter_mut()
         .map(|s| {
@@ -236,6 +240,7 @@ pub(super) fn report(prefix: &str, started: Instant, detection_sets: u64, stages
             }
             if s.spec.name == "detect" {
                 gate = swarm_detect::gate::GateCounts::from_counters(&st.counters);
+                through_map = st.counters[swarm_stages::detect::THROUGH_MAP_COUNTER];
             }
             StageReport {
                 name: s.spec.name.clone(),
@@ -261,6 +266,7 @@ pub(super) fn report(prefix: &str, started: Instant, detection_sets: u64, stages
         detection_sets,
         stalls: (0, 0.0),
         gate,
+        through_map,
         clock: None,
         stages: reports,
         peers: Vec::new(),
@@ -313,6 +319,9 @@ pub fn print_status(prefix: &str) -> Result<(), Box<dyn std::error::Error>> {
         r.gate.pose_lost,
         r.gate.pose_uncertain
     );
+    if r.through_map > 0 {
+        println!("verifier: {} merged foreign scans not fused, their returns past mapped walls", r.through_map);
+    }
     if let Some(c) = &r.clock {
         println!(
             "fleet clock: {}, offset {:+.3} ms, drift {:+.3} ppm, error bound {}",

@@ -242,6 +242,15 @@ pub struct VerifyConfig {
     /// Static map prior: a candidate with at least this share of its outline on the map is a
     /// piece of rack or wall, not a vehicle.
     pub static_map_share: f64,
+    /// A foreign scan with more of its tested returns (every 8th) than this share lying past a
+    /// mapped wall (by more than `map_through_margin`) is placed wrong — light does not pass
+    /// walls — and is not fused (counted): a sender kidnapped before its localisation knows, a
+    /// wrong pose or clock. The same test and default as the localisation's
+    /// (`localise.max_through_share`); 0 switches it off.
+    pub map_through_share: f64,
+    /// How far past a mapped wall a return must lie to count (m): the map's and the poses'
+    /// errors and a wall's thickness stay below 0.3 m (as `localise.through_margin`).
+    pub map_through_margin: f64,
 }
 
 impl Default for VerifyConfig {
@@ -291,6 +300,8 @@ impl Default for VerifyConfig {
             static_map_tolerance: 0.05,
             static_map_clearance: 0.15,
             static_map_share: 0.3,
+            map_through_share: 0.1,
+            map_through_margin: 0.3,
             track_weight: 2.0,
             track_radius: 0.25,
             track_moving_after: 0.08,
@@ -355,6 +366,8 @@ impl VerifyConfig {
             ("track_still_heading", self.track_still_heading),
             ("refine_radius", self.refine_radius),
             ("refine_heading", self.refine_heading),
+            ("map_through_share", self.map_through_share),
+            ("map_through_margin", self.map_through_margin),
             ("end_tolerance", self.end_tolerance),
             ("end_gap", self.end_gap),
             ("end_edge_on", self.end_edge_on),

@@ -90,6 +90,10 @@ pub struct VerifyStats {
     /// Vehicles tracked but not reported because an outline at their place reaches past the
     /// grid's edge (`whole_place_in_grid`).
     pub grid_edge: usize,
+    /// Foreign scans not fused: their returns lay past mapped walls (`map_through_share`).
+    pub through_map: usize,
+    /// Which inputs those were (bit `s`: `inputs[s]`).
+    pub through_map_inputs: u32,
 }
 
 /// The verifier: grid and scratch buffers, allocated once.
@@ -169,18 +173,32 @@ impl Verifier {
         let mut stats = VerifyStats::default();
         let used = inputs.len().min(MAX_CONTRIBUTORS);
         stats.ignored_scans = inputs.len() - used;
-        let inputs = &inputs[..used];
         out.detections.clear();
         self.sightings.clear();
         self.refusals.clear_pending();
         self.bodies.clear_pending();
-        out.merged_scans = used.saturating_sub(1) as u32;
-        if let Some(first) = inputs.first() {
-            out.header = first.points.header;
-        }
+        let Some(first) = inputs.first() else {
+            out.merged_scans = 0;
+            return stats;
+        };
+        out.header = first.points.header;
 
         self.static_local.clear();
         self.static_local.extend(self.static_map.iter().map(|m| m.into_frame(ego_pose)));
+        // The ego's scan, and the foreign ones the map does not contradict.
+        let mut kept = [*first; MAX_CONTRIBUTORS];
+        let mut n = 1;
+        for (s, input) in inputs.iter().enumerate().take(used).skip(1) {
+            if self.seen_through_map(ego_pose, input.points) {
+                stats.through_map += 1;
+                stats.through_map_inputs |= 1 << s;
+            } else {
+                kept[n] = *input;
+                n += 1;
+            }
+        }
+        let inputs = &kept[..n];
+        out.merged_scans = n.saturating_sub(1) as u32;
         self.grid.begin();
         for (s, input) in inputs.iter().enumerate() {
             self.grid.add(input.points);

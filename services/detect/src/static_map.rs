@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 use swarm_map::{Cell, OccupancyMap};
-use swarm_schemas::{Pose2, VehicleCandidate};
+use swarm_schemas::{PointScan, Pose2, VehicleCandidate};
 
 use crate::geometry::{to_map, Rect};
 use crate::Verifier;
@@ -93,6 +93,44 @@ impl Verifier {
         self.static_map = segments.to_vec();
         self.static_local =
             Vec::with_capacity(segments.len() + crate::structures::MEMORY_CAPACITY + crate::structures::PENDING_CAPACITY);
+    }
+
+    /// Whether `scan` (points in the ego frame, the ego at map pose `ego_pose`) has more than
+    /// `map_through_share` of its tested returns past a mapped wall: every 8th return, its ray
+    /// from the sensor to `map_through_margin` short of it tested against the map's segments
+    /// (ego frame, [`Verifier::static_local`] as set for this frame) and occupied cells.
+    pub(crate) fn seen_through_map(&self, ego_pose: &Pose2, scan: &PointScan) -> bool {
+        let cfg = &self.config;
+        if cfg.map_through_share <= 0.0 || !self.has_static_prior() {
+            return false;
+        }
+        let (sx, sy) = (scan.sensor_pose.x, scan.sensor_pose.y);
+        let (mut tested, mut through) = (0u32, 0u32);
+        for p in scan.points.iter().step_by(8) {
+            let (px, py) = (p.position.x as f64, p.position.y as f64);
+            let (dx, dy) = (px - sx, py - sy);
+            let r = dx.hypot(dy);
+            tested += 1;
+            let limit = r - cfg.map_through_margin;
+            if !(limit > 0.0 && r.is_finite()) {
+                continue;
+            }
+            let (ux, uy) = (dx / r, dy / r);
+            let end = (sx + limit * ux, sy + limit * uy);
+            let crosses_segment = self.static_local.iter().any(|m| segments_cross((sx, sy), end, (m.x0, m.y0), (m.x1, m.y1)));
+            let crosses_cell = !crosses_segment
+                && self.static_grid.as_ref().is_some_and(|g| {
+                    let step = 0.5 * g.map.resolution;
+                    let steps = (limit / step) as usize;
+                    (1..=steps).any(|k| {
+                        let t = k as f64 * step;
+                        let (x, y) = to_map(ego_pose, sx + t * ux, sy + t * uy);
+                        g.occupied(x, y)
+                    })
+                });
+            through += (crosses_segment || crosses_cell) as u32;
+        }
+        tested > 0 && through as f64 > cfg.map_through_share * tested as f64
     }
 
     /// The static map prior from an occupancy map (map frame; its occupied cells play the
@@ -203,4 +241,12 @@ impl Verifier {
         let grid = on_seen as f64 / seen.max(1) as f64;
         (segments.max(grid), side_goes_on)
     }
+}
+
+/// Whether the segments `a0`–`a1` and `b0`–`b1` cross (touching ends count).
+fn segments_cross(a0: (f64, f64), a1: (f64, f64), b0: (f64, f64), b1: (f64, f64)) -> bool {
+    let side = |p: (f64, f64), q: (f64, f64), r: (f64, f64)| (q.0 - p.0) * (r.1 - p.1) - (q.1 - p.1) * (r.0 - p.0);
+    let (d1, d2) = (side(b0, b1, a0), side(b0, b1, a1));
+    let (d3, d4) = (side(a0, a1, b0), side(a0, a1, b1));
+    d1 * d2 <= 0.0 && d3 * d4 <= 0.0 && (d1 != 0.0 || d2 != 0.0)
 }

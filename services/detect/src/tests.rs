@@ -1100,3 +1100,39 @@ fn a_far_outline_is_not_held_to_beams_that_clip_its_edge_within_a_spacing() {
         assert_eq!(against(on, 4.0, s), against(off, 4.0, s), "at 4 m the tolerance is margin_tolerance");
     }
 }
+
+#[test]
+fn a_foreign_scan_placed_where_its_returns_lie_past_mapped_walls_is_not_fused() {
+    // The hall of `scene` as map segments; the ego and a peer inside it.
+    let map: Vec<MapSegment> =
+        [(-1.0, -6.0, 11.0, -6.0), (11.0, -6.0, 11.0, 6.0), (11.0, 6.0, -1.0, 6.0), (-1.0, 6.0, -1.0, -6.0)]
+            .iter()
+            .map(|&(x0, y0, x1, y1)| MapSegment { x0, y0, x1, y1 })
+            .collect();
+    let walls = scene();
+    let ego = s300(Pose2::default(), &walls);
+    let peer = s300(Pose2::new(6.0, 1.5, std::f64::consts::PI), &walls);
+    // The same peer scan placed 4 m off (a kidnapped sender that does not know it yet): its
+    // returns lie up to 4 m past the hall's walls.
+    let mut misplaced = peer;
+    for p in misplaced.points.as_mut_slice() {
+        p.position.x -= 4.0;
+    }
+    misplaced.sensor_pose.x -= 4.0;
+    let sets = [CandidateSet::default(), CandidateSet::default()];
+    let mut v = Verifier::new(VerifyConfig::default());
+    v.set_static_map(&map);
+    let mut out = DetectionSet::default();
+    let run = |v: &mut Verifier, foreign: &PointScan, out: &mut DetectionSet| {
+        let inputs = [ScanInput { points: &ego, candidates: &sets[0] }, ScanInput { points: foreign, candidates: &sets[1] }];
+        v.verify(&Pose2::default(), &inputs, out)
+    };
+    let stats = run(&mut v, &peer, &mut out);
+    assert_eq!((stats.through_map, out.merged_scans), (0, 1), "the peer where it is: fused");
+    let stats = run(&mut v, &misplaced, &mut out);
+    assert_eq!((stats.through_map, stats.through_map_inputs, out.merged_scans), (1, 0b10, 0), "4 m off: refused, counted");
+    // Switched off: fused.
+    let mut off = Verifier::new(VerifyConfig { map_through_share: 0.0, ..VerifyConfig::default() });
+    off.set_static_map(&map);
+    assert_eq!(run(&mut off, &misplaced, &mut out).through_map, 0);
+}

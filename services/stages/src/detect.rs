@@ -218,17 +218,23 @@ impl Fusion {
         });
         let ego_pose = ego_points.frame_pose;
         let verifier = &mut self.verifier;
-        let mut refused = 0;
+        let (mut refused, mut through_map) = (0, 0);
         out.publish(|d| {
-            refused = verifier.verify(&ego_pose, &inputs[..n + 1], d).refused_outlines;
+            let stats = verifier.verify(&ego_pose, &inputs[..n + 1], d);
+            (refused, through_map) = (stats.refused_outlines, stats.through_map);
             verifier.remember(&ego_pose, d); // the next frame's ranking prior
             true
         })?;
         c.rejected += refused as u64; // candidates with outlines no vehicle has (a corrupt sample)
+        c.counters[THROUGH_MAP_COUNTER] += through_map as u64;
         c.messages_out += 1;
         Ok(())
     }
 }
+
+/// The stage counter (after the merge gate's seven) of merged foreign scans the verifier did not
+/// fuse: their returns lay past mapped walls (`[verify] map_through_share`).
+pub const THROUGH_MAP_COUNTER: usize = 7;
 
 fn default_max_pose_sigma_m() -> f64 {
     MergeGate::DEFAULT_MAX_POSE_SIGMA_M

@@ -199,3 +199,73 @@ fn a_python_plugin_publishes_scans_the_pipeline_takes_and_merges() {
     });
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// The Python plug-in API's odometry and pose (plugins/python/motion_source.py, vehicle 7): the
+/// messages arrive field for field as the Rust types, and the pose history every stamping
+/// stage keeps takes them — the odometry as the twist integrated, the pose as the configured
+/// origin moved on by it.
+#[test]
+fn a_python_plugin_publishes_odometry_and_poses_the_pose_history_takes() {
+    let have = std::process::Command::new("python3").args(["-c", "import iceoryx2"]).status().is_ok_and(|s| s.success());
+    if !have {
+        assert!(std::env::var_os("SWARM_REQUIRE_PYTHON").is_none(), "python3 with iceoryx2 0.10 is required here");
+        eprintln!("SKIPPED: the Python plug-in test (pip install iceoryx2==0.10.0)");
+        return;
+    }
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let prefix = unique_prefix("pymotion");
+    let rt = Runtime::new(&prefix, "test-observer").unwrap();
+    let odometry = rt.subscriber::<swarm_schemas::Odometry>(&topics::odom(7)).unwrap();
+    let poses = rt.subscriber::<swarm_schemas::VehiclePose>(&topics::pose(7)).unwrap();
+    let mut child = std::process::Command::new(root.join("plugins/python/motion_source.py"))
+        .arg("py-motion")
+        .env(swarm_runtime::PREFIX_ENV, &prefix)
+        .env(
+            swarm_runtime::STAGE_CONFIG_ENV,
+            "vehicle = 7\nsensor = 0\nrate_hz = 50.0\ntwist = [0.5, 0.0, 0.2]\npose = [2.0, 3.0, 0.5]\n",
+        )
+        .spawn()
+        .unwrap();
+    let (mut got_odometry, mut got_poses) = (Vec::new(), Vec::new());
+    let t0 = std::time::Instant::now();
+    while (got_odometry.len() < 40 || got_poses.len() < 40) && t0.elapsed() < Duration::from_secs(15) {
+        if let Some(o) = odometry.receive_timeout(Duration::from_millis(100)).unwrap() {
+            got_odometry.push(*o);
+        }
+        while let Some(p) = poses.receive().unwrap() {
+            got_poses.push(*p);
+        }
+    }
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    child.wait().unwrap();
+    drop((odometry, poses));
+    drop(rt);
+    swarm_runtime::cleanup_instance(&prefix).unwrap();
+    assert!(common::leftovers(&prefix).is_empty(), "{:?}", common::leftovers(&prefix));
+    assert!(got_odometry.len() >= 40 && got_poses.len() >= 40, "{} odometry, {} poses", got_odometry.len(), got_poses.len());
+
+    let mut history = swarm_localise::PoseHistory::new(7, Default::default());
+    for (o, p) in got_odometry.iter().zip(&got_poses) {
+        assert_eq!((o.vehicle_id, p.vehicle_id), (7, 7));
+        assert_eq!(o.twist, swarm_schemas::Twist2 { vx: 0.5, vy: 0.0, omega: 0.2 });
+        // A constant twist: the odometry pose is the twist integrated from the start.
+        let since_start = (o.stamp.ns - got_odometry[0].stamp.ns) as f64 * 1e-9;
+        let expected = got_odometry[0].pose.compose(&o.twist.motion(since_start));
+        assert!((o.pose.x - expected.x).abs() < 1e-6 && (o.pose.theta - expected.theta).abs() < 1e-6, "{o:?}");
+        // The pose: origin ∘ odometry, tracking, external.
+        let origin = swarm_schemas::Pose2::new(2.0, 3.0, 0.5);
+        let at = origin.compose(&o.pose);
+        assert!((p.pose.x - at.x).abs() < 1e-9 && (p.pose.y - at.y).abs() < 1e-9 && p.stamp == o.stamp, "{p:?}");
+        assert_eq!((p.state, p.source), (swarm_schemas::LocalisationState::Tracking as u8, swarm_schemas::PoseSource::External as u8));
+        history.add_odometry(o, swarm_schemas::host_now_ns()).unwrap();
+        assert!(history.add_estimate(p), "the history takes the plug-in's pose");
+    }
+    // Asked between two messages, the history answers with the pose moved on by the odometry.
+    let (a, b) = (got_odometry[got_odometry.len() - 2], got_odometry[got_odometry.len() - 1]);
+    let mid = (a.stamp.ns + b.stamp.ns) / 2;
+    let at = history.pose_at(mid).unwrap();
+    let origin = swarm_schemas::Pose2::new(2.0, 3.0, 0.5);
+    let truth = origin.compose(&a.pose.compose(&a.twist.motion((mid - a.stamp.ns) as f64 * 1e-9)));
+    assert!((at.pose.x - truth.x).hypot(at.pose.y - truth.y) < 1e-3, "{at:?} vs {truth:?}");
+}

@@ -64,6 +64,9 @@ pub struct FleetOptions {
     /// Zenoh over mutual TLS: a fleet CA and a vehicle certificate are made in the fleet's
     /// directory, endpoints are `tls/…`.
     pub tls: bool,
+    /// The vehicles carry the simulator's poses: no `[localise]`, and the evaluation runs on
+    /// truth poses too. Otherwise each vehicle localises itself on its simulated odometry.
+    pub truth_poses: bool,
 }
 
 impl FleetOptions {
@@ -82,6 +85,7 @@ impl FleetOptions {
             merge_rule: "seed".into(),
             phases: None,
             tls: false,
+            truth_poses: false,
         }
     }
 
@@ -241,7 +245,7 @@ impl Fleet {
             let text = format!(
                 "# Vehicle {k} of a simulated fleet (written by `swarm fleet`).\n\
                  [runtime]\nprefix = \"{prefix}\"\nmerge_rule = \"{rule}\"\nheartbeat_timeout_ms = 600\nprint_every = {print}\n\n\
-                 [vehicle]\nid = {k}\n\n[map]\nscenario = \"livinglab\"\n\n[clock]\n{clock}\n\n\
+                 [vehicle]\nid = {k}\n\n[map]\nscenario = \"livinglab\"\n\n{localise}[clock]\n{clock}\n\n\
                  [[scanners]]\nname = \"scanner-v{k}\"\nvehicle = {k}\nsensor = 0\nsource = \"sim\"\nstart_unix_ns = {start_unix_ns}\n{scanner_extra}\n\
                  [link]\nfleet = \"sim-{tag}\"\nkey_file = {key:?}\nlisten = [{listen}]\nconnect = [{connect}]\npeers = [{peers}]\n{tls_table}\n{extra}\n",
                 print = if k == 0 { o.print_every } else { 0 },
@@ -253,6 +257,7 @@ impl Fleet {
                     None => o.scanner_extra.clone(),
                 },
                 rule = o.merge_rule,
+                localise = if o.truth_poses { "" } else { "[localise]\n\n" },
             );
             crate::supervisor::config::VehicleConfig::from_toml(&text).map_err(|e| format!("vehicle {k}: {e}"))?;
             let path = dir.join(format!("v{k}.toml"));
@@ -584,6 +589,7 @@ pub fn evaluate(collected: Collected, options: &FleetOptions) -> Result<FleetEva
         first_scan: first,
         gate_tolerance_ns,
         unscored: std::sync::Arc::new(untaken),
+        truth_poses: options.truth_poses,
         ..Default::default()
     };
     let single_host = crate::eval::run(scenario.clone(), &config, &options);

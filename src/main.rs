@@ -403,6 +403,9 @@ enum Command {
         /// Zenoh over mutual TLS (a fleet CA and certificate are made in the fleet's directory).
         #[arg(long)]
         tls: bool,
+        /// The vehicles carry the simulator's poses (no `[localise]`; the evaluation likewise).
+        #[arg(long)]
+        truth_poses: bool,
     },
     /// What the vehicle-to-vehicle link costs: link age beside plain UDP on the same path (direct
     /// and through emulator profiles), bytes per scan and per second, and the ego's CPU per scan
@@ -865,7 +868,20 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             }
             Ok(())
         }
-        Command::Fleet { vehicles, duration, loopback, link, dir, print_every, eval, json, merge_rule, random_phases, tls } => {
+        Command::Fleet {
+            vehicles,
+            duration,
+            loopback,
+            link,
+            dir,
+            print_every,
+            eval,
+            json,
+            merge_rule,
+            random_phases,
+            tls,
+            truth_poses,
+        } => {
             if !["seed", "motion"].contains(&merge_rule.as_str()) {
                 return Err(format!("--merge-rule {merge_rule:?}: seed or motion").into());
             }
@@ -895,6 +911,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 merge_rule,
                 phases: random_phases.map(|seed| swarm::fleet::FleetOptions::random_phases(vehicles, seed)),
                 tls,
+                truth_poses,
             };
             let mut fleet = swarm::fleet::Fleet::start(&std::env::current_exe()?, &options)?;
             eprintln!(

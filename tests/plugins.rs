@@ -257,7 +257,10 @@ fn a_python_plugin_publishes_odometry_and_poses_the_pose_history_takes() {
         let origin = swarm_schemas::Pose2::new(2.0, 3.0, 0.5);
         let at = origin.compose(&o.pose);
         assert!((p.pose.x - at.x).abs() < 1e-9 && (p.pose.y - at.y).abs() < 1e-9 && p.stamp == o.stamp, "{p:?}");
-        assert_eq!((p.state, p.source), (swarm_schemas::LocalisationState::Tracking as u8, swarm_schemas::PoseSource::External as u8));
+        assert_eq!(
+            (p.state, p.source),
+            (swarm_schemas::LocalisationState::Tracking as u8, swarm_schemas::PoseSource::External as u8)
+        );
         history.add_odometry(o, swarm_schemas::host_now_ns()).unwrap();
         assert!(history.add_estimate(p), "the history takes the plug-in's pose");
     }

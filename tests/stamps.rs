@@ -177,3 +177,75 @@ fn a_carmen_log_plays_its_odometry_stamped_with_its_scans() {
         }
     }
 }
+
+#[test]
+fn a_recording_replays_its_odometry_on_the_time_base_of_its_scans() {
+    // Scans of v0/s0 at 40 ms and odometry of vehicle 0 at 20 ms, recorded; the `mcap` source of
+    // sensor 0 plays both, the odometry shifted by the same constant as the scans.
+    let prefix = common::unique_prefix("mcapodom");
+    let dir = std::env::temp_dir().join(&prefix);
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("run.mcap");
+    let mut writer = swarm_record::RecordingWriter::create(&path, Default::default()).unwrap();
+    let t0 = 7_000_000_000i64;
+    let mut bytes = Vec::new();
+    let mut recorded_odometry = Vec::new();
+    for k in 0..10i64 {
+        let ns = t0 + k * 20_000_000;
+        let o = swarm_schemas::Odometry {
+            vehicle_id: 0,
+            sequence: k as u64,
+            stamp: swarm_schemas::FleetStamp { ns, error_bound_ns: 300_000 },
+            pose: swarm_schemas::Pose2::new(0.02 * k as f64, 0.0, 0.001 * k as f64),
+            twist: swarm_schemas::Twist2 { vx: 1.0, vy: 0.0, omega: 0.05 },
+            ..Default::default()
+        };
+        bytes.clear();
+        swarm_record::encode(&o, &mut bytes).unwrap();
+        writer.write(&topics::odom(0), ns as u64, ns as u64, &bytes).unwrap();
+        recorded_odometry.push(o);
+        if k % 2 == 0 {
+            let mut scan = LaserScan::default();
+            scan.header.sequence = k as u64 / 2;
+            scan.header.stamp = swarm_schemas::FleetStamp { ns, error_bound_ns: 300_000 };
+            scan.angle_increment = 0.01;
+            scan.ranges.copy_from_slice(&[1.0, 2.0, 3.0]).unwrap();
+            bytes.clear();
+            swarm_record::encode(&scan, &mut bytes).unwrap();
+            writer.write(&topics::scan(0, 0), ns as u64, ns as u64, &bytes).unwrap();
+        }
+    }
+    writer.finish().unwrap();
+    let rt = Runtime::new(&prefix, "test-observer").unwrap();
+    let odometry = rt.subscriber::<swarm_schemas::Odometry>(&topics::odom(0)).unwrap();
+    let start = host_now_ns() + 300_000_000;
+    let config = format!("vehicle = 0\nsensor = 0\nsource = \"mcap\"\npath = \"{}\"\nstart_unix_ns = {start}\n", path.display());
+    let mut child: Child = Command::new(env!("CARGO_BIN_EXE_swarm"))
+        .args(["stage", "scanner", "mcapodom"])
+        .env(PREFIX_ENV, &prefix)
+        .env(STAGE_CONFIG_ENV, &config)
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut got = Vec::new();
+    let begun = Instant::now();
+    // The last scan is at 160 ms; the odometry after it (180 ms) is not due before a scan.
+    while got.len() < 9 && begun.elapsed() < Duration::from_secs(10) {
+        if let Some(o) = odometry.receive_timeout(Duration::from_millis(100)).unwrap() {
+            got.push(*o);
+        }
+    }
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    assert!(child.wait().unwrap().success());
+    drop(odometry);
+    drop(rt);
+    swarm_runtime::cleanup_instance(&prefix).unwrap();
+    assert!(common::leftovers(&prefix).is_empty(), "{:?}", common::leftovers(&prefix));
+    std::fs::remove_dir_all(&dir).ok();
+    assert_eq!(got.len(), 9, "{got:?}");
+    for (o, r) in got.iter().zip(&recorded_odometry) {
+        assert_eq!(o.stamp.ns, start + (r.stamp.ns - t0), "shifted as the scans are");
+        assert_eq!((o.sequence, o.pose, o.twist), (r.sequence, r.pose, r.twist));
+    }
+}

@@ -54,7 +54,8 @@ pub enum Source {
         #[serde(default = "default_bound_ms")]
         error_bound_ms: f64,
     },
-    /// A recording (`swarm record`, MCAP): this stream's scans at their recorded pace, once.
+    /// A recording (`swarm record`, MCAP): this stream's scans at their recorded pace, once —
+    /// and, from sensor 0, the vehicle's recorded odometry (`v<id>/odom`) on the same time base.
     /// Stamps keep their recorded differences (shifted by one constant, so that fleet time of
     /// the first scan of any stream in the file is `start_unix_ns`); merge decisions on stamps
     /// are those of the recorded run.
@@ -376,10 +377,37 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                 return Err(format!("{}: no scans of vehicle {} sensor {}", path.display(), cfg.vehicle, cfg.sensor).into());
             }
             let shift = start_unix_ns - first_ns;
-            let mut next = 0usize;
+            // The vehicle's recorded odometry goes out again with sensor 0's scans, each message
+            // up to the scan it precedes, on the same shifted time base.
+            let mut odometry: Vec<swarm_schemas::Odometry> = Vec::new();
+            if cfg.sensor == 0 {
+                let recording = swarm_record::Recording::read(&path)?;
+                for o in recording.decoded::<swarm_schemas::Odometry>(&topics::odom(cfg.vehicle)).flatten() {
+                    if o.vehicle_id == cfg.vehicle {
+                        odometry.push(o);
+                    }
+                }
+                odometry.sort_by_key(|o| o.stamp.ns);
+            }
+            let odometry_out = if odometry.is_empty() {
+                None
+            } else {
+                Some(stage.runtime().publisher::<swarm_schemas::Odometry>(&topics::odom(cfg.vehicle))?)
+            };
+            let (mut next, mut next_odometry) = (0usize, 0usize);
             let mut send_until =
                 |stamp_limit: i64, c: &mut swarm_runtime::StageCounters| -> Result<(), swarm_runtime::RuntimeError> {
                     let start = Instant::now();
+                    if let Some(publisher) = &odometry_out {
+                        while next_odometry < odometry.len() && odometry[next_odometry].stamp.ns <= stamp_limit {
+                            publisher.publish(|o| {
+                                *o = odometry[next_odometry];
+                                o.stamp.ns += shift;
+                                true
+                            })?;
+                            next_odometry += 1;
+                        }
+                    }
                     while next < scans.len() && scans[next].header.stamp.ns <= stamp_limit {
                         out.publish(|scan| {
                             *scan = scans[next];

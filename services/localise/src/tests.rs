@@ -150,3 +150,15 @@ fn a_vehicle_is_tracked_in_an_occupancy_map_built_from_scans() {
     assert!(pos < 0.015 && head < 0.3f64.to_radians(), "{pos} {head}");
     assert!(relative_median < 0.01 && relative_worst < 0.03, "{relative_median} {relative_worst}");
 }
+
+/// A map that does not fit the hall (another hall's: narrow-aisles' for a LivingLab vehicle):
+/// the vehicle is lost at once and stays lost — the global search finds no pose that fits as
+/// it must — instead of tracking a wrong pose.
+#[test]
+fn in_a_map_of_another_hall_the_vehicle_is_lost_not_wrong() {
+    let wrong = Scenario::builtin("narrow-aisles").unwrap().static_segments();
+    let r = run_in(Scenario::livinglab(), &wrong, 0, 150, true);
+    let states: Vec<LocalisationState> = r.iter().map(|x| x.2).collect();
+    assert!(states[10..].iter().all(|&s| s == LocalisationState::Lost), "{states:?}");
+    assert!(!states.contains(&LocalisationState::Tracking), "{states:?}");
+}

@@ -1,5 +1,5 @@
 //! `swarm eval`: runs a scenario in-process through the whole chain and computes the seed §4
-//! figures against the simulator's ground truth. Definitions (also in the README):
+//! figures against the simulator's ground truth. Definitions (also in docs/evaluation.md):
 //!
 //! - A candidate or detection is **correct** when its centre is within `match_distance` of a
 //!   true vehicle and its heading within `match_heading` of the true one modulo π (front and back

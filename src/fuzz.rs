@@ -6,7 +6,7 @@
 //! - bounded, inside `cargo test` (`tests/fuzz.rs`): random and mutated inputs, a fixed number
 //!   per target, seeded, so a failure reproduces;
 //! - long, with libFuzzer on nightly: `cd fuzz && cargo +nightly fuzz run <target>` (the targets
-//!   in `fuzz/fuzz_targets/` call these functions; see the README).
+//!   in `fuzz/fuzz_targets/` call these functions; see docs/hardening.md).
 
 use std::sync::OnceLock;
 

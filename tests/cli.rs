@@ -43,7 +43,7 @@ fn eval_prints_the_figures_and_writes_every_documented_json_key() {
     for stage in ["transform", "segment", "classify", "detect"] {
         assert!(report["stage_us"][stage].as_f64().unwrap() > 0.0, "{stage}");
     }
-    // Regression floor (the issue's targets are checked on the full 2100-scan run, see README).
+    // Regression floor (the issue's targets are checked on the full 2100-scan run, docs/evaluation.md).
     assert!(report["precision"].as_f64().unwrap() > 0.9, "{report}");
     assert!(report["recall"].as_f64().unwrap() > 0.85, "{report}");
     assert!(report["position_error_median_m"].as_f64().unwrap() < 0.02, "{report}");
@@ -51,7 +51,7 @@ fn eval_prints_the_figures_and_writes_every_documented_json_key() {
 
 /// `swarm eval --all`: a row per built-in scenario, full runs. The figures are floors a little
 /// below today's (the simulation is deterministic), so that no change makes them worse
-/// unnoticed; issue 10's targets are in the README.
+/// unnoticed; issue 10's targets are in docs/evaluation.md.
 #[test]
 fn eval_all_runs_every_built_in_scenario_and_reports_a_row_each() {
     let (text, report) = eval_json("all", &["--all"]);
@@ -161,7 +161,7 @@ fn generated_development_halls_keep_their_floors() {
     let (mean, pooled) = (row("mean"), row("pooled"));
     assert_eq!(text.lines().filter(|l| l.starts_with("generated-")).count(), 8, "{text}");
     assert!(mean[0] >= 0.86 && mean[1] >= 0.965 && mean[2] >= 0.98, "{text}");
-    // Pooled precision (0.975 today): the boxes seen face-on from far (README, "Objects seen
+    // Pooled precision (0.975 today): the boxes seen face-on from far (docs/method.md, "Objects seen
     // whole from farther off", "A face alone starts a track only on more evidence"). Pooled
     // recall and occluded recall 0.965 / 0.972 (0.969 / 0.974 before the sweep was modelled).
     assert!(pooled[0] >= 0.97 && pooled[1] >= 0.96 && pooled[2] >= 0.965, "{text}");
@@ -289,5 +289,32 @@ fn map_build_writes_a_map_server_map_that_run_and_the_verifier_read() {
     // A bad source is refused too.
     let out = swarm().args(["map", "build", "--from", "/nonexistent.log", "--out"]).arg(&yaml).output().unwrap();
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("/nonexistent.log"));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The README's minimal vehicle configuration is one the supervisor takes: it parses, every
+/// stage's configuration validates, and the localise and transform stages get its map file.
+#[test]
+fn the_readme_vehicle_configuration_is_valid() {
+    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/README.md")).unwrap();
+    let section = &readme[readme.find("## A minimal vehicle configuration").expect("the section")..];
+    let start = section.find("```toml\n").unwrap() + "```toml\n".len();
+    let toml_text = &section[start..start + section[start..].find("```").unwrap()];
+    // Its map: a small map_server map written here.
+    let dir = std::env::temp_dir().join(format!("swarm-readme-config-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("hall.pgm"), "P2\n4 2\n255\n0 254 254 0\n0 0 0 0\n").unwrap();
+    let yaml = dir.join("hall.yaml");
+    std::fs::write(
+        &yaml,
+        "image: hall.pgm\nresolution: 0.5\norigin: [0.0, 0.0, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n",
+    )
+    .unwrap();
+    let text = toml_text.replace("\"hall.yaml\"", &format!("{:?}", yaml.display().to_string()));
+    let config = swarm::supervisor::config::VehicleConfig::from_toml(&text);
+    let config = config.unwrap_or_else(|e| panic!("README configuration: {e}\n{text}"));
+    let localise = config.localise_process_config(0).unwrap().expect("[localise]");
+    assert_eq!(localise.map_file.as_deref(), Some(std::fs::canonicalize(&yaml).unwrap().as_path()));
+    assert_eq!(config.transform_process_config().unwrap().map_file, localise.map_file);
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -1,7 +1,7 @@
 //! Every fuzz target of `swarm::fuzz`, for a bounded number of inputs on stable: random bytes
 //! and mutations (bit flips, truncations, insertions, splices) of a valid input. Seeded, so a
 //! failing input reproduces; `SWARM_FUZZ_ITERATIONS` sets the count per target (default 5000).
-//! Long runs use libFuzzer (see the README, "Fuzzing").
+//! Long runs use libFuzzer (docs/hardening.md, "Fuzzing").
 
 use rand::{Rng, SeedableRng};
 

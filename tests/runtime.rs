@@ -78,7 +78,7 @@ fn detections_arrive_and_match_the_simulated_ground_truth() {
     let (precision, recall) = (correct as f64 / detections as f64, found as f64 / visible as f64);
     eprintln!("precision {precision:.4} ({correct}/{detections}), recall {recall:.4} ({found}/{visible})");
     assert!(detections > 30 && visible > 30, "{detections} detections, {visible} visible vehicles");
-    // `swarm eval` on LivingLab (README): precision 0.9905, recall 0.9726.
+    // `swarm eval` on LivingLab (docs/evaluation.md): precision 0.9905, recall 0.9726.
     assert!(precision >= 0.97, "{correct} of {detections} detections match the ground truth");
     assert!(recall >= 0.95, "{found} of {visible} well-seen vehicles detected");
     // No heap allocation per scan in any stage process in steady state (counted by the `swarm`

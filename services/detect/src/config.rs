@@ -166,8 +166,7 @@ pub struct VerifyConfig {
     /// Ends of the outline: judge what the beams just past each end show (a side going on
     /// along its line rejects the candidate unless some scan sees past both ends; an end hidden
     /// by an occluder or the field of view needs a second scan or a track it continues). It
-    /// removes most false vehicles in real recordings (CARMEN 263 → 20, LMS111 3 → 0); see the
-    /// README.
+    /// removes most false vehicles in real recordings (CARMEN 263 → 20, LMS111 3 → 0); see docs/method.md.
     pub end_check: bool,
     /// With `end_check`: a candidate whose scans see past fewer than two of its corners (an
     /// occluder, the field of view or a run without returns hides an end in every view) is
@@ -225,7 +224,7 @@ pub struct VerifyConfig {
     /// — the same size, centre within `suppression_radius`, heading within `track_still_heading`
     /// — is refused too: the same object seen from straight ahead, where a vehicle's sides hide
     /// in its front's shadow and nothing tells its face from a vehicle's front. 0 switches it
-    /// off. Chosen on the real CARMEN log and the development scenarios (see the README).
+    /// off. Chosen on the real CARMEN log and the development scenarios (see docs/method.md).
     pub refusal_frames: u32,
     /// Static map prior: outline points within this of a map segment lie on the map (m).
     pub static_map_tolerance: f64,

@@ -36,7 +36,7 @@ pub const SCAN_TIME_S: f64 = 0.04;
 /// arrived: back over its transmission (10 bits per byte at `baud`) and over the sweep from the
 /// first to the last beam ((beams − 1) × 40 ms / 720; 30 ms for 541 beams). The scanner sends a
 /// telegram once its sweep is done; its internal delay before sending is not published and is
-/// taken as zero (it falls within the stamp's error bound only if it is small: see the README).
+/// taken as zero (it falls within the stamp's error bound only if it is small: see docs/fleet-time.md).
 pub fn first_beam_host_ns(last_byte_ns: i64, telegram_bytes: usize, beams: usize, baud: u32) -> i64 {
     let wire_ns = telegram_bytes as f64 * 10.0e9 / baud as f64;
     let sweep_ns = beams.saturating_sub(1) as f64 * (SCAN_TIME_S / 720.0) * 1e9;

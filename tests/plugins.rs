@@ -115,15 +115,23 @@ fn a_plugin_that_dies_is_restarted_and_the_pipeline_goes_on() {
     std::fs::remove_dir_all(std::env::temp_dir().join(&prefix)).ok();
 }
 
+/// Whether python3 with iceoryx2 runs here; without, the Python tests skip (and fail where
+/// `SWARM_REQUIRE_PYTHON` is set, as in CI).
+fn python_with_iceoryx2() -> bool {
+    let have = std::process::Command::new("python3").args(["-c", "import iceoryx2"]).status().is_ok_and(|s| s.success());
+    if !have {
+        assert!(std::env::var_os("SWARM_REQUIRE_PYTHON").is_none(), "python3 with iceoryx2 0.10 is required here");
+        eprintln!("SKIPPED: the Python plug-in test (pip install iceoryx2==0.10.0)");
+    }
+    have
+}
+
 /// A plug-in written in Python against the `iceoryx2` package (plugins/python/file_scanner.py),
 /// replaying a recorded LMS111 scan as vehicle 7: supervised, its scans taken by the pipeline
 /// field for field (the ctypes layout is the Rust one) and merged by the gate.
 #[test]
 fn a_python_plugin_publishes_scans_the_pipeline_takes_and_merges() {
-    let have = std::process::Command::new("python3").args(["-c", "import iceoryx2"]).status().is_ok_and(|s| s.success());
-    if !have {
-        assert!(std::env::var_os("SWARM_REQUIRE_PYTHON").is_none(), "python3 with iceoryx2 0.10 is required here");
-        eprintln!("SKIPPED: the Python plug-in test (pip install iceoryx2==0.10.0)");
+    if !python_with_iceoryx2() {
         return;
     }
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
@@ -206,10 +214,7 @@ fn a_python_plugin_publishes_scans_the_pipeline_takes_and_merges() {
 /// origin moved on by it.
 #[test]
 fn a_python_plugin_publishes_odometry_and_poses_the_pose_history_takes() {
-    let have = std::process::Command::new("python3").args(["-c", "import iceoryx2"]).status().is_ok_and(|s| s.success());
-    if !have {
-        assert!(std::env::var_os("SWARM_REQUIRE_PYTHON").is_none(), "python3 with iceoryx2 0.10 is required here");
-        eprintln!("SKIPPED: the Python plug-in test (pip install iceoryx2==0.10.0)");
+    if !python_with_iceoryx2() {
         return;
     }
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));

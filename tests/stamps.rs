@@ -10,19 +10,31 @@ use std::time::{Duration, Instant};
 use swarm_runtime::{topics, Runtime, PREFIX_ENV, STAGE_CONFIG_ENV};
 use swarm_schemas::{host_now_ns, LaserScan};
 
+/// The scanner stage process `name` of instance `prefix`, with `config`.
+fn scanner_stage(name: &str, prefix: &str, config: &str) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_swarm"))
+        .args(["stage", "scanner", name])
+        .env(PREFIX_ENV, prefix)
+        .env(STAGE_CONFIG_ENV, config)
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+/// Stops a stage as the supervisor does (SIGTERM); it must end cleanly.
+fn stop(mut child: Child) {
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    assert!(child.wait().unwrap().success(), "the stage stops cleanly");
+}
+
 /// A scanner stage started with `config`; its first `n` scans with the host instant each was
 /// received at. The stage is stopped and the instance cleaned before returning.
 fn scans_of(tag: &str, config: &str, n: usize) -> Vec<(LaserScan, i64)> {
     let prefix = common::unique_prefix(tag);
     let rt = Runtime::new(&prefix, "test-observer").unwrap();
     let sub = rt.subscriber::<LaserScan>(&topics::scan(0, 0)).unwrap();
-    let mut child: Child = Command::new(env!("CARGO_BIN_EXE_swarm"))
-        .args(["stage", "scanner", tag])
-        .env(PREFIX_ENV, &prefix)
-        .env(STAGE_CONFIG_ENV, config)
-        .stdout(Stdio::null())
-        .spawn()
-        .unwrap();
+    let child = scanner_stage(tag, &prefix, config);
     let mut got = Vec::new();
     let t0 = Instant::now();
     while got.len() < n && t0.elapsed() < Duration::from_secs(10) {
@@ -30,9 +42,7 @@ fn scans_of(tag: &str, config: &str, n: usize) -> Vec<(LaserScan, i64)> {
             got.push((*s, host_now_ns()));
         }
     }
-    // SAFETY: signalling our own child.
-    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-    assert!(child.wait().unwrap().success(), "{tag}: the stage stops cleanly");
+    stop(child);
     drop(sub);
     drop(rt);
     swarm_runtime::cleanup_instance(&prefix).unwrap();
@@ -134,13 +144,7 @@ fn a_carmen_log_plays_its_odometry_stamped_with_its_scans() {
     let scans = rt.subscriber::<LaserScan>(&topics::scan(0, 0)).unwrap();
     let odometry = rt.subscriber::<swarm_schemas::Odometry>(&topics::odom(0)).unwrap();
     let config = format!("vehicle = 0\nsensor = 0\nsource = \"file\"\npath = \"{}\"\nrate_hz = 25.0\n", log.display());
-    let mut child: Child = Command::new(env!("CARGO_BIN_EXE_swarm"))
-        .args(["stage", "scanner", "carmen"])
-        .env(PREFIX_ENV, &prefix)
-        .env(STAGE_CONFIG_ENV, &config)
-        .stdout(Stdio::null())
-        .spawn()
-        .unwrap();
+    let child = scanner_stage("carmen", &prefix, &config);
     let (mut got_scans, mut got_odometry) = (Vec::new(), Vec::new());
     let t0 = Instant::now();
     while got_scans.len() < 10 && t0.elapsed() < Duration::from_secs(10) {
@@ -151,9 +155,7 @@ fn a_carmen_log_plays_its_odometry_stamped_with_its_scans() {
             got_odometry.push(*o);
         }
     }
-    // SAFETY: signalling our own child.
-    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-    assert!(child.wait().unwrap().success(), "the stage stops cleanly");
+    stop(child);
     while let Some(o) = odometry.receive().unwrap() {
         got_odometry.push(*o);
     }
@@ -220,13 +222,7 @@ fn a_recording_replays_its_odometry_on_the_time_base_of_its_scans() {
     let odometry = rt.subscriber::<swarm_schemas::Odometry>(&topics::odom(0)).unwrap();
     let start = host_now_ns() + 300_000_000;
     let config = format!("vehicle = 0\nsensor = 0\nsource = \"mcap\"\npath = \"{}\"\nstart_unix_ns = {start}\n", path.display());
-    let mut child: Child = Command::new(env!("CARGO_BIN_EXE_swarm"))
-        .args(["stage", "scanner", "mcapodom"])
-        .env(PREFIX_ENV, &prefix)
-        .env(STAGE_CONFIG_ENV, &config)
-        .stdout(Stdio::null())
-        .spawn()
-        .unwrap();
+    let child = scanner_stage("mcapodom", &prefix, &config);
     let mut got = Vec::new();
     let begun = Instant::now();
     // The last scan is at 160 ms; the odometry after it (180 ms) is not due before a scan.
@@ -235,9 +231,7 @@ fn a_recording_replays_its_odometry_on_the_time_base_of_its_scans() {
             got.push(*o);
         }
     }
-    // SAFETY: signalling our own child.
-    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-    assert!(child.wait().unwrap().success());
+    stop(child);
     drop(odometry);
     drop(rt);
     swarm_runtime::cleanup_instance(&prefix).unwrap();

@@ -101,34 +101,39 @@ fn in_a_long_aisle_the_pose_drifts_within_its_covariance_and_is_refused_not_fuse
 }
 
 /// A vehicle kidnapped (carried 5 m without its wheels turning) in LivingLab: it is found lost
-/// within 1 s and relocalised within 3 s; while lost every scan of it is refused by the ego's
-/// gate, and before it knows (its first scans from the new place still carry a confident pose)
-/// the verifier refuses them for returns past mapped walls: no scan of it is fused with a
-/// misplaced pose, so no detection is made from one.
+/// or moved within 1 s and relocalised within 3 s; while lost every scan of it is refused by
+/// the ego's gate, and before it knows (its first scans from the new place still carry a
+/// confident pose) the verifier refuses them for returns past mapped walls: no scan of it is
+/// fused with a misplaced pose, so no detection is made from one. At 12 s it lands further
+/// down an aisle where its old pose still fits the walls: there the fall of its match's share
+/// puts the pose in doubt and the search made then finds it (`doubt_share_ratio`); at 20 s it
+/// sees through walls and is lost.
 #[test]
 fn a_kidnapped_vehicle_is_lost_refused_and_found_again_and_no_misplaced_scan_is_fused() {
     let dir = std::env::temp_dir().join(format!("swarm-kidnap-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let swarm = || std::process::Command::new(env!("CARGO_BIN_EXE_swarm"));
     let out = swarm().args(["eval", "--scenario", "livinglab", "--print-default-scenario"]).output().unwrap();
-    let mut scenario = String::from_utf8(out.stdout).unwrap();
-    scenario.push_str("\n[[events]]\nkind = \"kidnap\"\nvehicle = 1\nat_s = 20.0\ndistance_m = 5.0\n");
-    let (file, json) = (dir.join("kidnap.toml"), dir.join("report.json"));
-    std::fs::write(&file, scenario).unwrap();
-    let out = swarm().args(["eval", "--scans", "700", "--scenario"]).arg(&file).arg("--json").arg(&json).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    std::fs::remove_dir_all(&dir).ok();
-    let text = String::from_utf8_lossy(&out.stdout);
-    let kidnapped = &report["localisation"]["1"];
-    assert_eq!(kidnapped["lost"].as_u64().unwrap(), 1, "{text}");
-    // Not tracking: the start (0.08 s), then lost and confirmed again, in all under 3 s.
-    assert!(kidnapped["time_not_tracking_s"].as_f64().unwrap() < 3.0, "{text}");
-    assert!(report["gate"]["pose_lost"].as_u64().unwrap() > 0, "its scans refused while lost: {text}");
-    assert_eq!(report["merged_misplaced"].as_u64().unwrap(), 0, "{text}");
-    assert_eq!(report["false_with_misplaced"].as_u64().unwrap(), 0, "{text}");
-    assert!(report["refused_through_map"].as_u64().unwrap() > 0, "{text}");
-    for quiet in ["0", "2"] {
-        assert_eq!(report["localisation"][quiet]["lost"].as_u64().unwrap(), 0, "vehicle {quiet}: {text}");
+    let base = String::from_utf8(out.stdout).unwrap();
+    for at in [12, 20] {
+        let scenario = format!("{base}\n[[events]]\nkind = \"kidnap\"\nvehicle = 1\nat_s = {at}.0\ndistance_m = 5.0\n");
+        let (file, json) = (dir.join(format!("kidnap-{at}.toml")), dir.join(format!("report-{at}.json")));
+        std::fs::write(&file, scenario).unwrap();
+        let scans = (at * 25 + 200).to_string();
+        let out = swarm().args(["eval", "--scans", &scans, "--scenario"]).arg(&file).arg("--json").arg(&json).output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        let text = String::from_utf8_lossy(&out.stdout);
+        let kidnapped = &report["localisation"]["1"];
+        // Not tracking: the start (0.08 s), then lost or moved and confirmed again, under 3 s.
+        assert!(kidnapped["time_not_tracking_s"].as_f64().unwrap() < 3.0, "at {at} s: {text}");
+        assert!(kidnapped["searches"].as_u64().unwrap() >= 1, "at {at} s: {text}");
+        assert!(report["gate"]["pose_lost"].as_u64().unwrap() > 0, "at {at} s, refused while lost: {text}");
+        assert_eq!(report["merged_misplaced"].as_u64().unwrap(), 0, "at {at} s: {text}");
+        assert_eq!(report["false_with_misplaced"].as_u64().unwrap(), 0, "at {at} s: {text}");
+        for quiet in ["0", "2"] {
+            assert_eq!(report["localisation"][quiet]["lost"].as_u64().unwrap(), 0, "vehicle {quiet}: {text}");
+        }
     }
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -55,8 +55,21 @@ pub struct LocaliseConfig {
     pub through_margin: f64,
     /// A position σ beyond this (m) is lost, however the matches go.
     pub max_position_sigma: f64,
-    /// Scans between two global searches while lost (a search takes tens of milliseconds).
+    /// Scans between two global searches while lost or in doubt (a search takes tens of
+    /// milliseconds).
     pub search_every: u32,
+    /// A good match whose share of beams on the map falls below this share of its long-run
+    /// average puts the pose in doubt: augmented MCL's test of the short-term likelihood
+    /// against the long-term one (Thrun et al., *Probabilistic Robotics* §8.3.5), with the
+    /// short term one scan — a vehicle carried off along an aisle fits its old pose at once
+    /// half as well (0.90 → 0.43 in LivingLab), while vehicles closing in hide the map over
+    /// many scans. In doubt, the pose is published as unconfirmed (peers refuse it) and the
+    /// map is searched: a pose elsewhere that fits clearly better is taken; the same pose found
+    /// again clears the doubt.
+    pub doubt_share_ratio: f64,
+    /// Weight of each good match in the long-run average of the share (AMCL's
+    /// `recovery_alpha_slow` default, 0.001: a time constant of 40 s at 25 Hz).
+    pub share_average_rate: f64,
     /// The global search.
     pub global: GlobalConfig,
     /// The pose history.
@@ -84,6 +97,8 @@ impl Default for LocaliseConfig {
             through_margin: 0.3,
             max_position_sigma: 0.5,
             search_every: 5,
+            doubt_share_ratio: 0.5,
+            share_average_rate: 0.001,
             global: GlobalConfig::default(),
             history: HistoryConfig::default(),
         }
@@ -110,8 +125,14 @@ impl LocaliseConfig {
         if !(0.0..=1.0).contains(&self.max_through_share) {
             return Err(format!("localise.max_through_share = {}: must be in [0, 1]", self.max_through_share));
         }
-        if !(0.0..=1.0).contains(&self.min_match_share) {
-            return Err(format!("localise.min_match_share = {}: must be in [0, 1]", self.min_match_share));
+        for (key, v) in [
+            ("min_match_share", self.min_match_share),
+            ("doubt_share_ratio", self.doubt_share_ratio),
+            ("share_average_rate", self.share_average_rate),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(format!("localise.{key} = {v}: must be in [0, 1]"));
+            }
         }
         if self.lost_after == 0 || self.confirm_after == 0 || self.search_every == 0 {
             return Err("localise.lost_after, confirm_after and search_every must be ≥ 1".into());
@@ -137,6 +158,10 @@ pub struct LocaliseCounters {
     pub found: u64,
     /// Global searches whose best pose had a look-alike elsewhere (not taken).
     pub ambiguous: u64,
+    /// Good matches in doubt (`doubt_share_ratio`).
+    pub doubted: u64,
+    /// Poses taken from a search made in doubt: the vehicle was elsewhere.
+    pub moved: u64,
 }
 
 /// One vehicle's localisation.
@@ -152,6 +177,10 @@ pub struct Localiser {
     good_in_row: u32,
     /// A bad match since the last good one saw beams through mapped walls.
     contradicted: bool,
+    /// The long-run average of good matches' shares (none before the first).
+    average_share: Option<f64>,
+    /// The last good match was in doubt.
+    in_doubt: bool,
     since_search: u32,
     counters: LocaliseCounters,
     table: Vec<(f64, f64)>,
@@ -176,6 +205,8 @@ impl Localiser {
             bad_in_row: 0,
             good_in_row: 0,
             contradicted: false,
+            average_share: None,
+            in_doubt: false,
             since_search: u32::MAX,
             counters: LocaliseCounters::default(),
             table: Vec::with_capacity(MAX_BEAMS),
@@ -323,7 +354,23 @@ impl Localiser {
         let information = self.information_of(&predicted);
         let a = self.tracker.align_with_prior(&predicted.pose, &information, &mount, &sweep, self.beams.iter().copied());
         let through = if a.applied { self.through_share(&a.pose, &mount, &sweep) } else { 1.0 };
-        let good = a.applied && a.match_share() >= self.config.min_match_share && through <= self.config.max_through_share;
+        let mut good = a.applied && a.match_share() >= self.config.min_match_share && through <= self.config.max_through_share;
+        if good && self.state == LocalisationState::Tracking {
+            match self.doubt(&a, &mount, &sweep) {
+                Doubt::None => {}
+                Doubt::Unresolved => good = false,
+                Doubt::Elsewhere(found) => {
+                    self.counters.moved += 1;
+                    self.state = LocalisationState::Initialising;
+                    self.good_in_row = 1;
+                    self.bad_in_row = 0;
+                    let weak = weak_prior();
+                    out = self.estimate(out, &found, &weak, predicted.twist);
+                    self.history.add_estimate(&out);
+                    return out;
+                }
+            }
+        }
         if good {
             self.counters.good += 1;
             self.contradicted = false;
@@ -362,6 +409,39 @@ impl Localiser {
             out.covariance[8] += self.config.matcher.prior_sigma_theta.powi(2);
         }
         out
+    }
+
+    /// Whether the good match `a` of a tracked vehicle is in doubt (its share of beams on the map
+    /// fell below `doubt_share_ratio` of the long-run average), and what a global search made
+    /// then says. Updates the average with matches not in doubt.
+    fn doubt(&mut self, a: &swarm_transform::Alignment, mount: &Pose2, sweep: &Sweep) -> Doubt {
+        let share = a.match_share();
+        let average = *self.average_share.get_or_insert(share);
+        if share >= self.config.doubt_share_ratio * average {
+            self.in_doubt = false;
+            self.average_share = Some(average + self.config.share_average_rate * (share - average));
+            return Doubt::None;
+        }
+        self.counters.doubted += 1;
+        if !self.in_doubt {
+            self.in_doubt = true;
+            self.since_search = u32::MAX; // search at once
+        }
+        let Some(found) = self.search(mount, sweep) else { return Doubt::Unresolved };
+        let far = (found.pose.x - a.pose.x).hypot(found.pose.y - a.pose.y) > 1.0
+            || swarm_schemas::wrap_angle(found.pose.theta - a.pose.theta).abs() > 10f64.to_radians();
+        if !far {
+            // Found where it was tracked: the view changed, not the place.
+            self.in_doubt = false;
+            self.average_share = Some(share);
+            Doubt::None
+        } else if found.match_share() > share + self.config.global.ambiguity_margin {
+            self.in_doubt = false;
+            self.average_share = Some(found.match_share());
+            Doubt::Elsewhere(found)
+        } else {
+            Doubt::Unresolved
+        }
     }
 
     /// The information (inverse covariance) of a prediction, its σ's at least the floors.
@@ -521,6 +601,16 @@ impl Localiser {
 
 #[cfg(test)]
 mod tests;
+
+/// What a doubt about a tracked pose came to.
+enum Doubt {
+    /// No doubt, or the same pose found again.
+    None,
+    /// The search found nothing that settles it: the match is not confirmed.
+    Unresolved,
+    /// A clearly better pose elsewhere: the vehicle is there.
+    Elsewhere(swarm_transform::Alignment),
+}
 
 /// The prior of a relocalisation's and a search's refinement (σ 0.3 m, 5°): a start within the
 /// matcher's reach, not a belief.

@@ -62,7 +62,7 @@ impl LocaliseProcessConfig {
 
 /// Stage counters (`swarm status`): good matches, bad matches, times lost, global searches,
 /// searches that found a pose, odometry messages refused.
-pub const COUNTERS: [&str; 6] = ["good", "bad", "lost", "searches", "found", "odometry refused"];
+pub const COUNTERS: [&str; 7] = ["good", "bad", "lost", "searches", "found", "odometry refused", "moved"];
 
 /// Runs the process until SIGINT/SIGTERM.
 pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
@@ -138,15 +138,16 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
             c.messages_out += 1;
             c.processed(t0);
         }
-        let totals = localisers.iter().fold([0u64; 5], |mut a, l| {
+        let totals = localisers.iter().fold([0u64; 6], |mut a, l| {
             let x = l.counters();
-            for (t, v) in a.iter_mut().zip([x.good, x.bad, x.lost, x.searches, x.found]) {
+            for (t, v) in a.iter_mut().zip([x.good, x.bad, x.lost, x.searches, x.found, x.moved]) {
                 *t += v;
             }
             a
         });
-        c.counters[..5].copy_from_slice(&totals);
+        c.counters[..5].copy_from_slice(&totals[..5]);
         c.counters[5] = refused_odometry;
+        c.counters[6] = totals[5];
         Ok(Flow::Continue)
     })?;
     Ok(())

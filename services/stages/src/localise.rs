@@ -61,7 +61,7 @@ impl LocaliseProcessConfig {
 }
 
 /// Stage counters (`swarm status`): good matches, bad matches, times lost, global searches,
-/// searches that found a pose, odometry messages refused.
+/// searches that found a pose, odometry messages refused, poses taken from a search made in doubt.
 pub const COUNTERS: [&str; 7] = ["good", "bad", "lost", "searches", "found", "odometry refused", "moved"];
 
 /// Runs the process until SIGINT/SIGTERM.

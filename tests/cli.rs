@@ -163,7 +163,7 @@ fn generated_development_halls_keep_their_floors() {
     assert!(mean[0] >= 0.86 && mean[1] >= 0.965 && mean[2] >= 0.98, "{text}");
     // Pooled precision (0.975 today): the boxes seen face-on from far (docs/method.md, "Objects seen
     // whole from farther off", "A face alone starts a track only on more evidence"). Pooled
-    // recall and occluded recall 0.965 / 0.972 (0.969 / 0.974 before the sweep was modelled).
+    // recall and occluded recall 0.964 / 0.968 (0.969 / 0.974 before the sweep was modelled).
     assert!(pooled[0] >= 0.97 && pooled[1] >= 0.96 && pooled[2] >= 0.965, "{text}");
 }
 

@@ -28,6 +28,28 @@ fn stop(mut child: Child) {
     assert!(child.wait().unwrap().success(), "the stage stops cleanly");
 }
 
+/// A fresh instance prefix `tag…`, its temporary directory, and a recording being written there.
+fn recording(tag: &str) -> (String, std::path::PathBuf, std::path::PathBuf, swarm_record::RecordingWriter) {
+    let prefix = common::unique_prefix(tag);
+    let dir = std::env::temp_dir().join(&prefix);
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("run.mcap");
+    let writer = swarm_record::RecordingWriter::create(&path, Default::default()).unwrap();
+    (prefix, dir, path, writer)
+}
+
+/// Writes a three-beam scan of v0/s0, number `sequence`, stamped `stamp`, into `writer`.
+fn record_scan(writer: &mut swarm_record::RecordingWriter, bytes: &mut Vec<u8>, sequence: u64, stamp: swarm_schemas::FleetStamp) {
+    let mut scan = LaserScan::default();
+    scan.header.sequence = sequence;
+    scan.header.stamp = stamp;
+    scan.angle_increment = 0.01;
+    scan.ranges.copy_from_slice(&[1.0, 2.0, 3.0]).unwrap();
+    bytes.clear();
+    swarm_record::encode(&scan, bytes).unwrap();
+    writer.write(&topics::scan(0, 0), stamp.ns as u64, stamp.ns as u64, bytes).unwrap();
+}
+
 /// A scanner stage started with `config`; its first `n` scans with the host instant each was
 /// received at. The stage is stopped and the instance cleaned before returning.
 fn scans_of(tag: &str, config: &str, n: usize) -> Vec<(LaserScan, i64)> {
@@ -97,22 +119,11 @@ fn a_scan_replayed_from_a_file_is_stamped_back_over_its_sweep() {
 
 #[test]
 fn a_recorded_scan_keeps_its_stamp_shifted_to_the_replay_start() {
-    let prefix = common::unique_prefix("mcaprec");
-    let dir = std::env::temp_dir().join(&prefix);
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("scans.mcap");
-    let mut writer = swarm_record::RecordingWriter::create(&path, Default::default()).unwrap();
+    let (_, dir, path, mut writer) = recording("mcaprec");
     let recorded_ns = [5_000_000_000i64, 5_040_000_000, 5_080_000_000, 5_200_000_000];
     let mut bytes = Vec::new();
     for (k, &ns) in recorded_ns.iter().enumerate() {
-        let mut scan = LaserScan::default();
-        scan.header.sequence = k as u64;
-        scan.header.stamp = swarm_schemas::FleetStamp { ns, error_bound_ns: 400_000 };
-        scan.angle_increment = 0.01;
-        scan.ranges.copy_from_slice(&[1.0, 2.0, 3.0]).unwrap();
-        bytes.clear();
-        swarm_record::encode(&scan, &mut bytes).unwrap();
-        writer.write(&topics::scan(0, 0), ns as u64, ns as u64, &bytes).unwrap();
+        record_scan(&mut writer, &mut bytes, k as u64, swarm_schemas::FleetStamp { ns, error_bound_ns: 400_000 });
     }
     writer.finish().unwrap();
     common::retry_if_frozen(3, || {
@@ -184,11 +195,7 @@ fn a_carmen_log_plays_its_odometry_stamped_with_its_scans() {
 fn a_recording_replays_its_odometry_on_the_time_base_of_its_scans() {
     // Scans of v0/s0 at 40 ms and odometry of vehicle 0 at 20 ms, recorded; the `mcap` source of
     // sensor 0 plays both, the odometry shifted by the same constant as the scans.
-    let prefix = common::unique_prefix("mcapodom");
-    let dir = std::env::temp_dir().join(&prefix);
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("run.mcap");
-    let mut writer = swarm_record::RecordingWriter::create(&path, Default::default()).unwrap();
+    let (prefix, dir, path, mut writer) = recording("mcapodom");
     let t0 = 7_000_000_000i64;
     let mut bytes = Vec::new();
     let mut recorded_odometry = Vec::new();
@@ -207,14 +214,7 @@ fn a_recording_replays_its_odometry_on_the_time_base_of_its_scans() {
         writer.write(&topics::odom(0), ns as u64, ns as u64, &bytes).unwrap();
         recorded_odometry.push(o);
         if k % 2 == 0 {
-            let mut scan = LaserScan::default();
-            scan.header.sequence = k as u64 / 2;
-            scan.header.stamp = swarm_schemas::FleetStamp { ns, error_bound_ns: 300_000 };
-            scan.angle_increment = 0.01;
-            scan.ranges.copy_from_slice(&[1.0, 2.0, 3.0]).unwrap();
-            bytes.clear();
-            swarm_record::encode(&scan, &mut bytes).unwrap();
-            writer.write(&topics::scan(0, 0), ns as u64, ns as u64, &bytes).unwrap();
+            record_scan(&mut writer, &mut bytes, k as u64 / 2, swarm_schemas::FleetStamp { ns, error_bound_ns: 300_000 });
         }
     }
     writer.finish().unwrap();

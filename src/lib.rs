@@ -13,6 +13,7 @@ pub mod fuzz;
 pub mod install;
 pub mod link_bench;
 pub mod map_build;
+pub mod map_localise;
 pub mod plot;
 pub mod record;
 pub mod replay;

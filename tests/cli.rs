@@ -292,6 +292,83 @@ fn map_build_writes_a_map_server_map_that_run_and_the_verifier_read() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// Issue 33's real data: laserazosSM3's odometry drifts (14 m and 114° by its end against the
+/// scan-matched poses), so `map build --scan-match` maps it from poses matched scan to scan-map;
+/// `map localise` then runs the localisation on the log's odometry and scans against that map
+/// and compares each estimate with the mapping pass's pose (a different matcher). Measured:
+/// median 1.00 cm, p99 6.1 cm, max 14 cm, heading median 0.085°; lost once, in its first five
+/// scans (the odometry turns 3° per scan less than the scans there, beyond the tracker's reach),
+/// found again at the sixth; 771 of 778 scans tracked. The floors leave half as much again.
+#[test]
+fn a_real_log_is_mapped_by_scan_matching_and_localised_on_its_odometry_in_that_map() {
+    let dir = std::env::temp_dir().join(format!("swarm-maploc-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let log =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/real-scans/carmen-laserazos/laserazosSM3.log");
+    let run = |args: &[&std::ffi::OsStr]| {
+        let out = swarm().args(args).output().unwrap();
+        let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        assert!(out.status.success(), "{text}");
+        text
+    };
+    let (raw, matched, poses, json) = (dir.join("raw.yaml"), dir.join("matched.yaml"), dir.join("poses.csv"), dir.join("loc.json"));
+    run(&["map".as_ref(), "build".as_ref(), "--from".as_ref(), log.as_os_str(), "--out".as_ref(), raw.as_os_str()]);
+    let text = run(&[
+        "map".as_ref(),
+        "build".as_ref(),
+        "--scan-match".as_ref(),
+        "--from".as_ref(),
+        log.as_os_str(),
+        "--out".as_ref(),
+        matched.as_os_str(),
+        "--poses".as_ref(),
+        poses.as_os_str(),
+    ]);
+    assert!(text.contains("scan-matched"), "{text}");
+    // Matched poses put each wall once: the map has half the occupied cells of the drifting one.
+    let (raw_cells, matched_cells) =
+        (swarm_map::OccupancyMap::load(&raw).unwrap().occupied(), swarm_map::OccupancyMap::load(&matched).unwrap().occupied());
+    assert!(matched_cells * 10 < raw_cells * 7, "occupied: {matched_cells} matched vs {raw_cells} raw");
+    let text = run(&[
+        "map".as_ref(),
+        "localise".as_ref(),
+        "--from".as_ref(),
+        log.as_os_str(),
+        "--map".as_ref(),
+        matched.as_os_str(),
+        "--reference".as_ref(),
+        poses.as_os_str(),
+        "--json".as_ref(),
+        json.as_os_str(),
+    ]);
+    eprintln!("{text}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let l = &v["localisation"];
+    let f = |key: &str| l[key].as_f64().unwrap();
+    assert_eq!(l["scans"].as_u64(), Some(778));
+    assert!(f("position_median_m") <= 0.015, "{l}");
+    assert!(f("position_p99_m") <= 0.09, "{l}");
+    assert!(f("heading_median_deg") <= 0.15, "{l}");
+    assert!(l["lost"].as_u64().unwrap() <= 2, "{l}");
+    assert!(v["tracked"].as_u64().unwrap() >= 760, "{v}");
+    assert!(v["odometry_position_max_m"].as_f64().unwrap() > 5.0, "the odometry alone drifts: {v}");
+
+    // A broken reference is refused with its file and line.
+    std::fs::write(&poses, "scan,x,y,theta,score,matched\n0,1.0,2.0\n").unwrap();
+    let out = swarm()
+        .args(["map", "localise", "--from"])
+        .arg(&log)
+        .arg("--map")
+        .arg(&matched)
+        .arg("--reference")
+        .arg(&poses)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("poses.csv:2") && !err.contains("panicked"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 /// The README's minimal vehicle configuration is one the supervisor takes: it parses, every
 /// stage's configuration validates, and the localise and transform stages get its map file.
 #[test]

@@ -70,7 +70,7 @@ impl GlobalConfig {
 }
 
 /// Cell of the likelihood field (m).
-const FIELD_CELL: f64 = 0.05;
+pub const FIELD_CELL: f64 = 0.05;
 /// Distances beyond this are stored as this (m): the likelihood is nil there, and ray marching
 /// steps at most this far.
 const FIELD_REACH: f64 = 1.0;
@@ -169,9 +169,10 @@ impl GlobalMatcher {
     }
 
     /// Where a ray from `from` along the unit `direction` first comes within a field cell of
-    /// the map, marching by the distance to it (sphere tracing); `None` within `limit` metres.
-    pub fn ray_to_map(&self, from: (f64, f64), direction: (f64, f64), limit: f64) -> Option<f64> {
-        let mut t = 0.0;
+    /// the map past `start` metres, marching by the distance to it (sphere tracing); `None`
+    /// within `limit` metres.
+    pub fn ray_to_map(&self, from: (f64, f64), direction: (f64, f64), start: f64, limit: f64) -> Option<f64> {
+        let mut t = start;
         while t < limit {
             let d = self.distance(from.0 + t * direction.0, from.1 + t * direction.1)?;
             if d < FIELD_CELL {

@@ -500,8 +500,18 @@ impl Localiser {
             let direction = (origin.theta.cos() * c - origin.theta.sin() * s, origin.theta.sin() * c + origin.theta.cos() * s);
             tested += 1;
             let limit = r - self.config.through_margin;
-            if limit > 0.0 && self.global.ray_to_map((origin.x, origin.y), direction, limit).is_some() {
-                through += 1;
+            // The distance field finds where the ray comes near the map; the segments say whether
+            // it crosses a wall there or passes beside one (a door's jamb, a wall it grazes).
+            let from = (origin.x, origin.y);
+            let mut start = 0.0;
+            while start < limit {
+                let Some(t) = self.global.ray_to_map(from, direction, start, limit) else { break };
+                let near = global::FIELD_CELL * 2.0;
+                if self.tracker.ray_crosses(from, direction, (t - near).max(0.0), (t + near).min(limit)) {
+                    through += 1;
+                    break;
+                }
+                start = t + near;
             }
         }
         if tested == 0 {

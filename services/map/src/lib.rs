@@ -15,6 +15,8 @@
 //! every scan. Beams without a return (±∞, NaN) clear nothing: they say nothing sure.
 #![deny(missing_docs)]
 
+pub mod mapping;
+
 use std::path::{Path, PathBuf};
 
 use swarm_schemas::{LaserScan, Pose2};
@@ -376,7 +378,7 @@ impl MapBuilder {
     }
 
     /// The sensor's map pose at the first beam and the map-frame end points of the returns.
-    fn endpoints<'a>(vehicle_pose: &Pose2, scan: &'a LaserScan) -> (Pose2, impl Iterator<Item = (f64, f64)> + 'a) {
+    pub(crate) fn endpoints<'a>(vehicle_pose: &Pose2, scan: &'a LaserScan) -> (Pose2, impl Iterator<Item = (f64, f64)> + 'a) {
         let (pose, mount) = (*vehicle_pose, scan.header.sensor_mount);
         let sweep = swarm_transform::Sweep::of(scan);
         let ends = scan.ranges.iter().enumerate().filter_map(move |(k, &r)| {

@@ -547,7 +547,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
 /// `sequence`, at `stamp`; `previous` (pose, stamp) gives the twist and the increment, whose
 /// covariance is `noise`'s (a log does not state its own). A log played again from its start
 /// jumps back: the pose history sees the jump and restarts its odometry frame.
-pub(crate) fn recorded_odometry(
+pub fn recorded_odometry(
     vehicle: u32,
     sequence: u64,
     stamp: swarm_schemas::FleetStamp,

@@ -141,6 +141,15 @@ impl Segment {
     fn normal(&self) -> (f64, f64) {
         (-self.dir.1, self.dir.0)
     }
+
+    /// Whether the segment `p`–`q` crosses this one.
+    fn crosses(&self, p: (f64, f64), q: (f64, f64)) -> bool {
+        let b = (self.a.0 + self.dir.0 * self.length, self.a.1 + self.dir.1 * self.length);
+        let side = |o: (f64, f64), u: (f64, f64), v: (f64, f64)| (u.0 - o.0) * (v.1 - o.1) - (u.1 - o.1) * (v.0 - o.0);
+        let (d1, d2) = (side(p, q, self.a), side(p, q, b));
+        let (d3, d4) = (side(self.a, b, p), side(self.a, b, q));
+        d1 * d2 <= 0.0 && d3 * d4 <= 0.0 && (d1 != 0.0 || d2 != 0.0)
+    }
 }
 
 /// The map's segments with a bucket index for the nearest-segment search, and scratch space.
@@ -215,6 +224,33 @@ impl MapAligner {
             fill[bucket as usize] += 1;
         }
         Self { config, segments, origin, cell, columns, rows, offsets, indices, points: Vec::with_capacity(MAX_BEAMS) }
+    }
+
+    /// Whether the ray from `from` along the unit `direction` crosses a map segment between
+    /// `t0` and `t1` metres: a geometric crossing, not a pass nearby.
+    pub fn ray_crosses(&self, from: (f64, f64), direction: (f64, f64), t0: f64, t1: f64) -> bool {
+        if self.segments.is_empty() || !(t1 > t0) {
+            return false;
+        }
+        let (a, b) = ((from.0 + t0 * direction.0, from.1 + t0 * direction.1), (from.0 + t1 * direction.0, from.1 + t1 * direction.1));
+        // A crossing lies within half a step of a sample, so within the reach of its bucket.
+        let step = (2.0 * self.config.gate_first).min(self.cell);
+        let mut t = t0;
+        loop {
+            let (x, y) = (from.0 + t * direction.0, from.1 + t * direction.1);
+            let (i, j) = (((x - self.origin.0) / self.cell).floor(), ((y - self.origin.1) / self.cell).floor());
+            if i >= 0.0 && j >= 0.0 && (i as usize) < self.columns && (j as usize) < self.rows {
+                let k = j as usize * self.columns + i as usize;
+                let (lo, hi) = (self.offsets[k] as usize, self.offsets[k + 1] as usize);
+                if self.indices[lo..hi].iter().any(|&s| self.segments[s as usize].crosses(a, b)) {
+                    return true;
+                }
+            }
+            if t >= t1 {
+                return false;
+            }
+            t = (t + step).min(t1);
+        }
     }
 
     /// Whether there is a map to align to.
@@ -340,6 +376,21 @@ fn wrap(a: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_ray_crosses_a_wall_only_where_it_passes_through_it() {
+        // A wall across x = 3 from y = 0 to 1 (in 5 cm pieces, as a map_server map gives it).
+        let wall: Vec<[f64; 4]> = (0..20).map(|k| [3.0, k as f64 * 0.05, 3.0, (k + 1) as f64 * 0.05]).collect();
+        let aligner = MapAligner::new(&wall, AlignConfig::default());
+        let along_x = (1.0, 0.0);
+        assert!(aligner.ray_crosses((0.0, 0.5), along_x, 0.0, 5.0), "straight through");
+        assert!(!aligner.ray_crosses((0.0, 0.5), along_x, 0.0, 2.9), "ends before it");
+        assert!(!aligner.ray_crosses((0.0, 1.02), along_x, 0.0, 5.0), "passes 2 cm beside its end");
+        assert!(!aligner.ray_crosses((0.0, 0.5), (0.0, 1.0), 0.0, 5.0), "runs beside it");
+        let d = (2f64.sqrt() / 2.0, 2f64.sqrt() / 2.0);
+        assert!(aligner.ray_crosses((2.5, 0.0), d, 0.0, 2.0), "crosses at 45°");
+        assert!(!MapAligner::new(&[], AlignConfig::default()).ray_crosses((0.0, 0.5), along_x, 0.0, 5.0), "no map");
+    }
 
     /// Valid beams as `align` takes them: (index, range, cos, sin) in the sensor frame.
     type Beams = Vec<(usize, f64, f64, f64)>;

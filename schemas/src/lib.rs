@@ -31,6 +31,8 @@ pub const MAX_CANDIDATES: usize = 128;
 pub const MAX_STRUCTURES: usize = 32;
 /// Verified vehicles in one detection message.
 pub const MAX_DETECTIONS: usize = 32;
+/// Tracks in one track message (as many as detections).
+pub const MAX_TRACKS: usize = MAX_DETECTIONS;
 /// Vehicles whose scans can contribute to one detection.
 pub const MAX_CONTRIBUTORS: usize = 8;
 /// Peer vehicles one link stage reports on, and foreign streams one detect stage keeps.

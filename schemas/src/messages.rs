@@ -4,7 +4,7 @@ use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
-use crate::{FixedVec, MAX_BEAMS, MAX_CANDIDATES, MAX_CONTRIBUTORS, MAX_DETECTIONS, MAX_LINES, MAX_PEERS, MAX_STRUCTURES};
+use crate::{FixedVec, MAX_BEAMS, MAX_CANDIDATES, MAX_CONTRIBUTORS, MAX_DETECTIONS, MAX_TRACKS, MAX_LINES, MAX_PEERS, MAX_STRUCTURES};
 
 /// A pose in the plane: position (m) and heading (rad, counter-clockwise from x).
 #[repr(C)]
@@ -617,6 +617,49 @@ pub struct DetectionSet {
     pub reserved: u32,
     /// The verified vehicles.
     pub detections: FixedVec<Detection, MAX_DETECTIONS>,
+}
+
+/// A tracked vehicle: one identity across frames and occlusions, its motion and how sure its
+/// existence is.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
+pub struct Track {
+    /// Identity, stable while the track lives; never reused by this tracker.
+    pub id: u32,
+    /// 1 when front and back are told apart (by motion or by the detections); 0: `pose.theta`
+    /// is modulo π.
+    pub heading_resolved: u8,
+    /// 1 when the loaded outline matched best at the last detection.
+    pub loaded: u8,
+    /// Scans in a row without a detection of it.
+    pub missed: u16,
+    /// Pose in the map frame, at the set's stamp.
+    pub pose: Pose2,
+    /// Velocity in the map frame (m/s).
+    pub velocity_x: f64,
+    /// … its y part (m/s).
+    pub velocity_y: f64,
+    /// Yaw rate (rad/s, counter-clockwise).
+    pub yaw_rate: f64,
+    /// Covariance of `[x, y, velocity_x, velocity_y]`, row-major (m², m²/s, m²/s²).
+    pub covariance: [f64; 16],
+    /// σ of the heading (rad).
+    pub heading_sigma: f64,
+    /// Probability that the vehicle exists (the existence model's).
+    pub existence: f64,
+    /// Seconds since the track began.
+    pub age_s: f64,
+}
+
+/// The ego's tracks at one ego scan.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
+#[type_name("swarm::TrackSet")]
+pub struct TrackSet {
+    /// Header of the ego scan whose detections last updated the tracks.
+    pub header: Header,
+    /// The tracks reported (existence at least the tracker's report threshold).
+    pub tracks: FixedVec<Track, MAX_TRACKS>,
 }
 
 /// Synchronisation state of a vehicle clock.

@@ -1,0 +1,502 @@
+//! Tracks of verified vehicles: one identity per vehicle across frames and occlusions, its map
+//! pose, velocity and yaw rate, and one existence model that decides when a track is reported
+//! and when it dies.
+//!
+//! Per detection set (one ego scan):
+//! 1. **Predict** every track to the set's stamp: a constant-velocity Kalman filter in the map
+//!    frame (state `[x, y, vx, vy]`, white acceleration noise), the heading turned by the yaw
+//!    rate; the existence discounted by the survival probability.
+//! 2. **Associate**: global nearest neighbour, the optimal assignment ([`assign`]) of detections
+//!    to tracks by Mahalanobis distance, gated at the χ² bound `gate`; a track left out is
+//!    missed, a detection left out starts a track.
+//! 3. **Update**: the Kalman update with the detection's position σ; the heading from the
+//!    detection's (front/back taken as the track's when the detection cannot tell them apart)
+//!    until the track moves, when its direction of travel resolves it (hall vehicles drive
+//!    forward).
+//! 4. **Existence** (integrated probabilistic data association, Mušicki et al. 1994): a
+//!    detection raises it by the ratio of its likelihood to the false-detection density, a miss
+//!    lowers it by the probability it should have been seen — which the caller gives per track
+//!    (0 where the track is hidden or out of range: an occluded vehicle coasts, its covariance
+//!    growing, without dying). Reported at `report_existence`, deleted below `delete_existence`
+//!    or when its position σ exceeds `max_position_sigma`.
+
+#![deny(missing_docs)]
+
+pub mod assign;
+
+use nalgebra::{Matrix2, Matrix4, Vector2, Vector4};
+use serde::{Deserialize, Serialize};
+use swarm_schemas::{wrap_angle, DetectionSet, Pose2, Track, TrackSet, MAX_TRACKS};
+
+use assign::Assignment;
+
+/// Parameters of the tracker (`[track]`). Each default says where it comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrackConfig {
+    /// σ of the acceleration while cruising (m/s²), the first model's white-noise intensity per
+    /// second: 0.05, a drive controller holding its speed within a few cm/s.
+    pub cruise_acceleration_sigma: f64,
+    /// … while manoeuvring, the second model's: 0.5, what a hall vehicle brakes, accelerates or
+    /// turns with (1 m/s at 0.5 rad/s).
+    pub manoeuvre_acceleration_sigma: f64,
+    /// Mean time between manoeuvres (s): 5, an aisle of 5 m at 1 m/s between turns.
+    pub cruise_s: f64,
+    /// Mean duration of a manoeuvre (s): 2, from standstill to 1 m/s at 0.5 m/s², or a quarter
+    /// turn at 0.8 rad/s.
+    pub manoeuvre_s: f64,
+    /// σ of the yaw acceleration (rad/s²): 1.0, a vehicle going from straight to 0.5 rad/s
+    /// within half a second.
+    pub yaw_acceleration_sigma: f64,
+    /// Gate on the squared Mahalanobis distance: 13.8, χ² with 2 degrees of freedom at 99.9 %.
+    pub gate: f64,
+    /// Probability that a vehicle in view is detected in a frame: 0.95, below the perception's
+    /// measured recall in view (0.96–0.99 on the built-in scenarios).
+    pub detection_probability: f64,
+    /// Density of false detections (per m² per frame): 1e-5, above the measured rate (6 false
+    /// vehicles in 2,100 LivingLab frames over its ~800 m²: 4e-6).
+    pub false_density: f64,
+    /// Existence of a track started by one detection: 0.5, nothing yet tells a vehicle from a
+    /// false detection.
+    pub birth_existence: f64,
+    /// Existence from which a track is reported: 0.9 (a second detection where predicted).
+    pub report_existence: f64,
+    /// Existence below which a track dies: 0.02.
+    pub delete_existence: f64,
+    /// Probability that a vehicle still exists a second later: 0.999 (vehicles leave a hall by
+    /// its doors, not into thin air).
+    pub survival_per_s: f64,
+    /// Fastest vehicle of the hall (m/s): 2.0; a new track's velocity σ is half of it.
+    pub max_speed: f64,
+    /// A coasting track whose position σ grows past this (m) is no longer known: 1.0, a vehicle
+    /// length.
+    pub max_position_sigma: f64,
+    /// Speed from which the direction of travel resolves the heading, in units of the speed's
+    /// own σ: 3 (it is then the vehicle's travel, not the filter's noise).
+    pub resolve_speed_sigmas: f64,
+    /// Slowest speed that resolves the heading (m/s): 0.1, a creeping vehicle's direction is
+    /// its steering, not its heading.
+    pub resolve_min_speed: f64,
+    /// Floor of a detection's position σ (m): 1 cm, the scanner's range noise.
+    pub min_position_sigma: f64,
+}
+
+impl Default for TrackConfig {
+    fn default() -> Self {
+        Self {
+            cruise_acceleration_sigma: 0.05,
+            manoeuvre_acceleration_sigma: 0.5,
+            cruise_s: 5.0,
+            manoeuvre_s: 2.0,
+            yaw_acceleration_sigma: 1.0,
+            gate: 13.8,
+            detection_probability: 0.95,
+            false_density: 1e-5,
+            birth_existence: 0.5,
+            report_existence: 0.9,
+            delete_existence: 0.02,
+            survival_per_s: 0.999,
+            max_speed: 2.0,
+            max_position_sigma: 1.0,
+            resolve_speed_sigmas: 3.0,
+            resolve_min_speed: 0.1,
+            min_position_sigma: 0.01,
+        }
+    }
+}
+
+impl TrackConfig {
+    /// Refuses values the tracker cannot work with, naming the key.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("cruise_acceleration_sigma", self.cruise_acceleration_sigma),
+            ("manoeuvre_acceleration_sigma", self.manoeuvre_acceleration_sigma),
+            ("cruise_s", self.cruise_s),
+            ("manoeuvre_s", self.manoeuvre_s),
+            ("yaw_acceleration_sigma", self.yaw_acceleration_sigma),
+            ("gate", self.gate),
+            ("false_density", self.false_density),
+            ("max_speed", self.max_speed),
+            ("max_position_sigma", self.max_position_sigma),
+            ("resolve_speed_sigmas", self.resolve_speed_sigmas),
+            ("min_position_sigma", self.min_position_sigma),
+        ];
+        for (key, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("track.{key} = {v}: must be a positive number"));
+            }
+        }
+        let probabilities = [
+            ("detection_probability", self.detection_probability),
+            ("birth_existence", self.birth_existence),
+            ("report_existence", self.report_existence),
+            ("delete_existence", self.delete_existence),
+            ("survival_per_s", self.survival_per_s),
+        ];
+        for (key, v) in probabilities {
+            if !(v > 0.0 && v <= 1.0) {
+                return Err(format!("track.{key} = {v}: must be a probability in (0, 1]"));
+            }
+        }
+        if !(self.resolve_min_speed.is_finite() && self.resolve_min_speed >= 0.0) {
+            return Err(format!("track.resolve_min_speed = {}: must be ≥ 0", self.resolve_min_speed));
+        }
+        if self.delete_existence >= self.birth_existence || self.birth_existence > self.report_existence {
+            return Err("track: delete_existence < birth_existence ≤ report_existence".into());
+        }
+        Ok(())
+    }
+}
+
+/// What the tracker did, by outcome.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct TrackCounters {
+    /// Detection sets taken.
+    pub frames: u64,
+    /// Sets refused: stamped before the last one.
+    pub stale: u64,
+    /// Detections refused: a pose or σ that is not finite.
+    pub invalid: u64,
+    /// Tracks started.
+    pub born: u64,
+    /// Tracks ended.
+    pub died: u64,
+    /// Detections left out because every track slot was taken.
+    pub full: u64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct State {
+    id: u32,
+    /// The combined estimate of the two models.
+    x: Vector4<f64>,
+    p: Matrix4<f64>,
+    /// Each model's estimate (cruising, manoeuvring) and its probability.
+    models: [(Vector4<f64>, Matrix4<f64>); 2],
+    mode: [f64; 2],
+    /// Heading and yaw rate, a second constant-rate filter.
+    heading: f64,
+    yaw_rate: f64,
+    /// Covariance of `[heading, yaw_rate]`.
+    turn: Matrix2<f64>,
+    heading_resolved: bool,
+    existence: f64,
+    missed: u16,
+    loaded: bool,
+    born_ns: i64,
+}
+
+/// The tracks of one vehicle.
+pub struct Tracker {
+    config: TrackConfig,
+    tracks: Vec<State>,
+    next_id: u32,
+    last_ns: Option<i64>,
+    assignment: Assignment,
+    /// Squared Mahalanobis distance of track `i` to detection `j`, `i * MAX_TRACKS + j`.
+    distances: Vec<f64>,
+    /// Likelihood ratio of the same pair (detection density ÷ false density).
+    ratios: Vec<f64>,
+    valid: Vec<bool>,
+    counters: TrackCounters,
+}
+
+/// Cost of an assignment the gate forbids: more than any allowed one could sum to.
+const FORBIDDEN: f64 = 1e12;
+
+impl Tracker {
+    /// A tracker with `config` (see [`TrackConfig::validate`]).
+    pub fn new(config: TrackConfig) -> Self {
+        Self {
+            config,
+            tracks: Vec::with_capacity(MAX_TRACKS),
+            next_id: 1,
+            last_ns: None,
+            assignment: Assignment::with_capacity(2 * MAX_TRACKS),
+            distances: vec![0.0; MAX_TRACKS * MAX_TRACKS],
+            ratios: vec![0.0; MAX_TRACKS * MAX_TRACKS],
+            valid: vec![false; MAX_TRACKS],
+            counters: TrackCounters::default(),
+        }
+    }
+
+    /// What it did so far.
+    pub fn counters(&self) -> &TrackCounters {
+        &self.counters
+    }
+
+    /// Tracks alive (reported or not).
+    pub fn alive(&self) -> usize {
+        self.tracks.len()
+    }
+
+    /// Takes the detection set of one ego scan; `detection_probability(pose)` says how likely a
+    /// vehicle at a predicted map pose would have been detected in it (the configured
+    /// probability in view, 0 where hidden or out of range). Writes the reported tracks to `out`.
+    pub fn update(&mut self, set: &DetectionSet, detection_probability: impl Fn(&Pose2) -> f64, out: &mut TrackSet) {
+        let now = set.header.stamp.ns;
+        if self.last_ns.is_some_and(|last| now < last) {
+            self.counters.stale += 1;
+            self.write(set, out);
+            return;
+        }
+        self.counters.frames += 1;
+        let dt = self.last_ns.map_or(0.0, |last| (now - last) as f64 * 1e-9);
+        self.last_ns = Some(now);
+        for t in &mut self.tracks {
+            predict(t, dt, &self.config);
+        }
+        let detections = set.detections.as_slice();
+        let (nt, nd) = (self.tracks.len(), detections.len().min(MAX_TRACKS));
+        let c = self.config;
+        let log_ratio_floor = 0.5 * c.gate;
+        for (j, d) in detections.iter().take(nd).enumerate() {
+            self.valid[j] = d.map_pose.is_finite() && d.position_sigma.is_finite() && d.heading_sigma.is_finite();
+            self.counters.invalid += !self.valid[j] as u64;
+        }
+        for (i, t) in self.tracks.iter().enumerate() {
+            for (j, d) in detections.iter().take(nd).enumerate() {
+                let k = i * MAX_TRACKS + j;
+                self.distances[k] = f64::INFINITY;
+                if !self.valid[j] {
+                    continue;
+                }
+                let (s, nu) = innovation(t, d, &c);
+                let Some(inverse) = s.try_inverse() else { continue };
+                let d2 = (nu.transpose() * inverse * nu)[0];
+                if d2 <= c.gate {
+                    self.distances[k] = d2;
+                    let density = (-0.5 * d2).exp() / (std::f64::consts::TAU * s.determinant().sqrt());
+                    self.ratios[k] = density / c.false_density;
+                }
+            }
+        }
+        // The augmented square problem: rows are tracks then one "new" row per detection;
+        // columns detections then one "missed" column per track. Missing a track and starting
+        // one costs half the gate each, so a pair inside the gate is always cheaper.
+        let n = nt + nd;
+        let distances = &self.distances;
+        let columns = self.assignment.solve(n, |i, j| match (i < nt, j < nd) {
+            (true, true) => {
+                let d2 = distances[i * MAX_TRACKS + j];
+                if d2.is_finite() {
+                    d2
+                } else {
+                    FORBIDDEN
+                }
+            }
+            (true, false) => {
+                if j - nd == i {
+                    log_ratio_floor
+                } else {
+                    FORBIDDEN
+                }
+            }
+            (false, true) => {
+                if i - nt == j {
+                    log_ratio_floor
+                } else {
+                    FORBIDDEN
+                }
+            }
+            (false, false) => 0.0,
+        });
+        let mut taken = [false; MAX_TRACKS];
+        let gated = 1.0 - (-0.5 * c.gate).exp();
+        for (i, &j) in columns.iter().enumerate().take(nt) {
+            let t = &mut self.tracks[i];
+            let assigned = j < nd && self.distances[i * MAX_TRACKS + j].is_finite();
+            if assigned {
+                taken[j] = true;
+                let d = &detections[j];
+                correct(t, d, &c);
+                let ratio = self.ratios[i * MAX_TRACKS + j];
+                let p_d = c.detection_probability;
+                let delta = p_d * gated - p_d * ratio;
+                t.existence = ((1.0 - delta) * t.existence / (1.0 - delta * t.existence)).clamp(0.0, 1.0);
+                t.missed = 0;
+                t.loaded = d.loaded != 0;
+            } else {
+                let pose = Pose2::new(t.x[0], t.x[1], t.heading);
+                let p_d = detection_probability(&pose).clamp(0.0, 1.0) * c.detection_probability;
+                let delta = p_d * gated;
+                t.existence = (1.0 - delta) * t.existence / (1.0 - delta * t.existence);
+                t.missed = t.missed.saturating_add(1);
+            }
+        }
+        let before = self.tracks.len();
+        self.tracks.retain(|t| t.existence >= c.delete_existence && position_sigma(&t.p) <= c.max_position_sigma);
+        self.counters.died += (before - self.tracks.len()) as u64;
+        for (j, d) in detections.iter().take(nd).enumerate() {
+            if taken[j] || !self.valid[j] {
+                continue;
+            }
+            if self.tracks.len() >= MAX_TRACKS {
+                self.counters.full += 1;
+                continue;
+            }
+            let var = (d.position_sigma as f64).max(c.min_position_sigma).powi(2);
+            let v_var = (0.5 * c.max_speed).powi(2);
+            let (x, p) = (Vector4::new(d.map_pose.x, d.map_pose.y, 0.0, 0.0), Matrix4::from_diagonal(&Vector4::new(var, var, v_var, v_var)));
+            self.tracks.push(State {
+                id: self.next_id,
+                x,
+                p,
+                models: [(x, p); 2],
+                // A new vehicle may be starting or stopping: both models alike.
+                mode: [0.5, 0.5],
+                heading: d.map_pose.theta,
+                yaw_rate: 0.0,
+                // The yaw rate's σ: a hall vehicle's fastest turn, 0.5 rad/s.
+                turn: Matrix2::new((d.heading_sigma as f64).max(0.01).powi(2), 0.0, 0.0, 0.25),
+                heading_resolved: d.heading_resolved != 0,
+                existence: c.birth_existence,
+                missed: 0,
+                loaded: d.loaded != 0,
+                born_ns: now,
+            });
+            self.next_id = self.next_id.wrapping_add(1).max(1);
+            self.counters.born += 1;
+        }
+        self.write(set, out);
+    }
+
+    fn write(&self, set: &DetectionSet, out: &mut TrackSet) {
+        out.header = set.header;
+        out.tracks.clear();
+        let now = self.last_ns.unwrap_or(set.header.stamp.ns);
+        for t in self.tracks.iter().filter(|t| t.existence >= self.config.report_existence) {
+            let mut covariance = [0.0; 16];
+            covariance.copy_from_slice(t.p.transpose().as_slice());
+            let _ = out.tracks.push(Track {
+                id: t.id,
+                heading_resolved: t.heading_resolved as u8,
+                loaded: t.loaded as u8,
+                missed: t.missed,
+                pose: Pose2::new(t.x[0], t.x[1], wrap_angle(t.heading)),
+                velocity_x: t.x[2],
+                velocity_y: t.x[3],
+                yaw_rate: t.yaw_rate,
+                covariance,
+                heading_sigma: t.turn[(0, 0)].sqrt(),
+                existence: t.existence,
+                age_s: (now - t.born_ns) as f64 * 1e-9,
+            });
+        }
+    }
+}
+
+fn position_sigma(p: &Matrix4<f64>) -> f64 {
+    (0.5 * (p[(0, 0)] + p[(1, 1)])).max(0.0).sqrt()
+}
+
+/// Moves a track on by `dt` seconds: the interacting multiple model's mixing (Blom and
+/// Bar-Shalom 1988) of a cruising and a manoeuvring constant-velocity model, each model's
+/// prediction, and their combination.
+fn predict(t: &mut State, dt: f64, c: &TrackConfig) {
+    if dt <= 0.0 {
+        return;
+    }
+    // Markov switching from the models' mean sojourn times.
+    let stay = [(-dt / c.cruise_s).exp(), (-dt / c.manoeuvre_s).exp()];
+    let switch = |from: usize, to: usize| if from == to { stay[from] } else { 1.0 - stay[from] };
+    let predicted_mode = [0, 1].map(|j| (0..2).map(|i| switch(i, j) * t.mode[i]).sum::<f64>());
+    let mut mixed = t.models;
+    for (j, m) in mixed.iter_mut().enumerate() {
+        let weights = [0, 1].map(|i| switch(i, j) * t.mode[i] / predicted_mode[j].max(1e-300));
+        let x: Vector4<f64> = weights[0] * t.models[0].0 + weights[1] * t.models[1].0;
+        let mut p = Matrix4::zeros();
+        for i in 0..2 {
+            let dx = t.models[i].0 - x;
+            p += weights[i] * (t.models[i].1 + dx * dx.transpose());
+        }
+        *m = (x, p);
+    }
+    let mut f = Matrix4::identity();
+    f[(0, 2)] = dt;
+    f[(1, 3)] = dt;
+    for (m, sigma) in mixed.iter_mut().zip([c.cruise_acceleration_sigma, c.manoeuvre_acceleration_sigma]) {
+        // Continuous white acceleration of intensity σ² per axis.
+        let q = sigma * sigma;
+        let (a, b, d) = (q * dt.powi(3) / 3.0, q * dt.powi(2) / 2.0, q * dt);
+        let noise = Matrix4::new(a, 0.0, b, 0.0, 0.0, a, 0.0, b, b, 0.0, d, 0.0, 0.0, b, 0.0, d);
+        *m = (f * m.0, f * m.1 * f.transpose() + noise);
+    }
+    t.models = mixed;
+    t.mode = predicted_mode;
+    combine(t);
+    t.heading += t.yaw_rate * dt;
+    let f = Matrix2::new(1.0, dt, 0.0, 1.0);
+    let qw = c.yaw_acceleration_sigma.powi(2);
+    let noise = Matrix2::new(qw * dt.powi(3) / 3.0, qw * dt * dt / 2.0, qw * dt * dt / 2.0, qw * dt);
+    t.turn = f * t.turn * f.transpose() + noise;
+    t.existence *= c.survival_per_s.powf(dt);
+}
+
+/// The combined estimate: the models' mixture by their probabilities.
+fn combine(t: &mut State) {
+    let total = t.mode[0] + t.mode[1];
+    t.mode = t.mode.map(|m| m / total);
+    t.x = t.mode[0] * t.models[0].0 + t.mode[1] * t.models[1].0;
+    let mut p = Matrix4::zeros();
+    for i in 0..2 {
+        let dx = t.models[i].0 - t.x;
+        p += t.mode[i] * (t.models[i].1 + dx * dx.transpose());
+    }
+    t.p = p;
+}
+
+/// The innovation's covariance and the innovation of detection `d` for track `t`.
+fn innovation(t: &State, d: &swarm_schemas::Detection, c: &TrackConfig) -> (Matrix2<f64>, Vector2<f64>) {
+    let r = (d.position_sigma as f64).max(c.min_position_sigma).powi(2);
+    let s = t.p.fixed_view::<2, 2>(0, 0).into_owned() + Matrix2::from_diagonal_element(r);
+    (s, Vector2::new(d.map_pose.x - t.x[0], d.map_pose.y - t.x[1]))
+}
+
+/// Each model's Kalman update with detection `d`, the models' probabilities from their
+/// likelihoods, and the heading's update.
+fn correct(t: &mut State, d: &swarm_schemas::Detection, c: &TrackConfig) {
+    let r = (d.position_sigma as f64).max(c.min_position_sigma).powi(2);
+    let z = Vector2::new(d.map_pose.x, d.map_pose.y);
+    for (m, mode) in t.models.iter_mut().zip(t.mode.iter_mut()) {
+        let s = m.1.fixed_view::<2, 2>(0, 0).into_owned() + Matrix2::from_diagonal_element(r);
+        let Some(inverse) = s.try_inverse() else { continue };
+        let nu = z - m.0.fixed_rows::<2>(0);
+        let ph = m.1.fixed_view::<4, 2>(0, 0).into_owned();
+        let gain = ph * inverse;
+        m.0 += gain * nu;
+        m.1 -= gain * ph.transpose();
+        m.1 = 0.5 * (m.1 + m.1.transpose());
+        let likelihood = (-0.5 * (nu.transpose() * inverse * nu)[0]).exp() / (std::f64::consts::TAU * s.determinant().sqrt());
+        *mode *= likelihood.max(1e-300);
+    }
+    combine(t);
+    // Heading: the detection's, turned by π where it cannot tell front from back and the track
+    // can (or has kept one side so far); then a scalar Kalman update, which the yaw rate follows.
+    let mut z = d.map_pose.theta;
+    if d.heading_resolved == 0 && wrap_angle(z - t.heading).abs() > std::f64::consts::FRAC_PI_2 {
+        z += std::f64::consts::PI;
+    }
+    let innovation = wrap_angle(z - t.heading);
+    let r = (d.heading_sigma as f64).max(0.005).powi(2);
+    let gain = t.turn.column(0) / (t.turn[(0, 0)] + r);
+    t.heading += gain[0] * innovation;
+    t.yaw_rate += gain[1] * innovation;
+    t.turn -= gain * t.turn.row(0);
+    t.heading_resolved |= d.heading_resolved != 0;
+    // The direction of travel, once the vehicle clearly moves, is its heading.
+    let (vx, vy) = (t.x[2], t.x[3]);
+    let speed = vx.hypot(vy);
+    let speed_sigma = (0.5 * (t.p[(2, 2)] + t.p[(3, 3)])).sqrt();
+    if speed >= c.resolve_min_speed && speed >= c.resolve_speed_sigmas * speed_sigma {
+        let travel = vy.atan2(vx);
+        if wrap_angle(travel - t.heading).abs() > std::f64::consts::FRAC_PI_2 {
+            t.heading += std::f64::consts::PI;
+        }
+        t.heading = wrap_angle(t.heading);
+        t.heading_resolved = true;
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,189 @@
+use rand::{Rng, SeedableRng};
+use swarm_schemas::{Detection, DetectionSet, FleetStamp, Pose2, TrackSet};
+
+use super::*;
+
+const PERIOD_NS: i64 = 40_000_000;
+
+/// A detection set at frame `k` (25 Hz) of vehicles at `poses`, each with 1 cm of noise and its
+/// front and back unresolved (the heading given turned by π at random).
+fn frame(k: i64, poses: &[Pose2], rng: &mut impl Rng) -> DetectionSet {
+    let mut set = DetectionSet::default();
+    set.header.stamp = FleetStamp { ns: 1_000_000_000 + k * PERIOD_NS, error_bound_ns: 0 };
+    for p in poses {
+        let noise = |rng: &mut dyn rand::RngCore| (rng.random::<f64>() - 0.5) * 0.035;
+        let flip = if rng.random::<bool>() { std::f64::consts::PI } else { 0.0 };
+        let map_pose = Pose2::new(p.x + noise(rng), p.y + noise(rng), wrap_angle(p.theta + flip + 0.3 * noise(rng)));
+        let _ = set.detections.push(Detection {
+            map_pose,
+            position_sigma: 0.01,
+            heading_sigma: 0.02,
+            identity: 0.9,
+            ..Default::default()
+        });
+    }
+    set
+}
+
+fn in_view(_: &Pose2) -> f64 {
+    1.0
+}
+
+#[test]
+fn a_moving_vehicle_keeps_one_track_with_its_velocity_and_heading() {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(1);
+    let mut tracker = Tracker::new(TrackConfig::default());
+    let mut out = TrackSet::default();
+    let mut ids = std::collections::BTreeSet::new();
+    let mut errors = Vec::new();
+    for k in 0..100 {
+        // 1 m/s along a heading of 30°.
+        let (c, s) = (30f64.to_radians().cos(), 30f64.to_radians().sin());
+        let t = k as f64 * 0.04;
+        let truth = Pose2::new(2.0 + c * t, 1.0 + s * t, 30f64.to_radians());
+        tracker.update(&frame(k, &[truth], &mut rng), in_view, &mut out);
+        if k == 0 {
+            assert!(out.tracks.is_empty(), "one detection is not yet a vehicle");
+        }
+        ids.extend(out.tracks.as_slice().iter().map(|t| t.id));
+        if k >= 25 {
+            let tr = out.tracks.as_slice()[0];
+            let speed_error = (tr.velocity_x - c).hypot(tr.velocity_y - s);
+            assert!(speed_error < 0.1, "frame {k}: velocity error {speed_error}");
+            errors.push(speed_error);
+            assert_eq!(tr.heading_resolved, 1, "frame {k}: the travel resolves front and back");
+            assert!(wrap_angle(tr.pose.theta - truth.theta).abs() < 2f64.to_radians(), "frame {k}: {}", tr.pose.theta);
+            assert!((tr.pose.x - truth.x).hypot(tr.pose.y - truth.y) < 0.02);
+        }
+    }
+    assert_eq!(ids.len(), 1, "one identity: {ids:?}");
+    assert_eq!(tracker.counters().born, 1);
+    errors.sort_by(f64::total_cmp);
+    assert!(errors[errors.len() / 2] < 0.03, "velocity error median {}", errors[errors.len() / 2]);
+}
+
+#[test]
+fn a_turning_vehicle_reports_its_yaw_rate() {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(2);
+    let mut tracker = Tracker::new(TrackConfig::default());
+    let mut out = TrackSet::default();
+    // 1 m/s on a circle of 2 m: 0.5 rad/s.
+    for k in 0..150 {
+        let t = k as f64 * 0.04;
+        let a = 0.5 * t;
+        let truth = Pose2::new(2.0 * a.sin(), 2.0 - 2.0 * a.cos(), a);
+        tracker.update(&frame(k, &[truth], &mut rng), in_view, &mut out);
+    }
+    let tr = out.tracks.as_slice()[0];
+    assert!((tr.yaw_rate - 0.5).abs() < 0.08, "yaw rate {}", tr.yaw_rate);
+    let speed = tr.velocity_x.hypot(tr.velocity_y);
+    assert!((speed - 1.0).abs() < 0.08, "speed {speed}");
+}
+
+#[test]
+fn crossing_vehicles_keep_their_identities() {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+    let mut tracker = Tracker::new(TrackConfig::default());
+    let mut out = TrackSet::default();
+    let mut first_ids: Option<(u32, u32)> = None;
+    for k in 0..150 {
+        let t = k as f64 * 0.04;
+        // Two vehicles crossing at right angles, 0.9 m apart at their closest.
+        let a = Pose2::new(-3.0 + t, 0.0, 0.0);
+        let b = Pose2::new(0.0, -3.0 + t + 0.9, std::f64::consts::FRAC_PI_2);
+        tracker.update(&frame(k, &[a, b], &mut rng), in_view, &mut out);
+        let tracks = out.tracks.as_slice();
+        if tracks.len() == 2 {
+            // The id of the track nearer to each vehicle.
+            let near = |p: &Pose2| tracks.iter().min_by(|u, v| dist(&u.pose, p).total_cmp(&dist(&v.pose, p))).unwrap().id;
+            let ids = (near(&a), near(&b));
+            assert_ne!(ids.0, ids.1);
+            assert_eq!(*first_ids.get_or_insert(ids), ids, "frame {k}: identities swapped");
+        }
+    }
+    assert!(first_ids.is_some());
+    assert_eq!(tracker.counters().born, 2);
+}
+
+fn dist(a: &Pose2, b: &Pose2) -> f64 {
+    (a.x - b.x).hypot(a.y - b.y)
+}
+
+#[test]
+fn a_hidden_vehicle_coasts_and_one_in_view_but_unseen_dies() {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(4);
+    for hidden in [true, false] {
+        let mut tracker = Tracker::new(TrackConfig::default());
+        let mut out = TrackSet::default();
+        let mut id = None;
+        for k in 0..100 {
+            let truth = Pose2::new(k as f64 * 0.04, 0.0, 0.0);
+            // Frames 40–64 (1 s) without a detection.
+            let gap = (40..65).contains(&k);
+            let poses = if gap { vec![] } else { vec![truth] };
+            let p_d = |_: &Pose2| if gap && hidden { 0.0 } else { 1.0 };
+            tracker.update(&frame(k, &poses, &mut rng), p_d, &mut out);
+            if k == 39 {
+                id = Some(out.tracks.as_slice()[0].id);
+            }
+            if k == 64 && hidden {
+                let tr = out.tracks.as_slice()[0];
+                assert_eq!(Some(tr.id), id, "coasting");
+                assert!(dist(&tr.pose, &truth) < 0.1, "coasted to {:?}, truth {truth:?}", tr.pose);
+                assert_eq!(tr.missed, 25);
+            }
+        }
+        if hidden {
+            assert_eq!(out.tracks.as_slice()[0].id, id.unwrap(), "the same identity after the occlusion");
+            assert_eq!(tracker.counters().born, 1);
+        } else {
+            assert_eq!(tracker.counters().born, 2, "in view and unseen: the track died, a new one began");
+            assert!(out.tracks.as_slice()[0].id != id.unwrap());
+        }
+    }
+}
+
+#[test]
+fn a_single_false_detection_is_never_reported() {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+    let mut tracker = Tracker::new(TrackConfig::default());
+    let mut out = TrackSet::default();
+    for k in 0..20 {
+        let poses = if k == 3 { vec![Pose2::new(5.0, 5.0, 0.0)] } else { vec![] };
+        tracker.update(&frame(k, &poses, &mut rng), in_view, &mut out);
+        assert!(out.tracks.is_empty(), "frame {k}");
+    }
+    assert_eq!(tracker.alive(), 0, "it died");
+    assert_eq!((tracker.counters().born, tracker.counters().died), (1, 1));
+}
+
+#[test]
+fn stale_sets_and_broken_detections_are_refused_and_counted() {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(6);
+    let mut tracker = Tracker::new(TrackConfig::default());
+    let mut out = TrackSet::default();
+    let truth = Pose2::new(1.0, 1.0, 0.0);
+    for k in 0..5 {
+        tracker.update(&frame(k, &[truth], &mut rng), in_view, &mut out);
+    }
+    let before = out.tracks.as_slice()[0];
+    tracker.update(&frame(2, &[Pose2::new(3.0, 3.0, 0.0)], &mut rng), in_view, &mut out);
+    assert_eq!(tracker.counters().stale, 1);
+    assert_eq!(out.tracks.as_slice(), &[before], "a stale set changes nothing");
+    let mut broken = frame(5, &[truth], &mut rng);
+    let _ = broken.detections.push(Detection { map_pose: Pose2::new(f64::NAN, 0.0, 0.0), ..Default::default() });
+    let _ = broken.detections.push(Detection { position_sigma: f32::INFINITY, ..broken.detections.as_slice()[0] });
+    tracker.update(&broken, in_view, &mut out);
+    assert_eq!(tracker.counters().invalid, 2);
+    assert_eq!(tracker.alive(), 1);
+    assert!(out.tracks.as_slice()[0].pose.is_finite());
+}
+
+#[test]
+fn the_defaults_validate_and_bad_values_are_named() {
+    assert_eq!(TrackConfig::default().validate(), Ok(()));
+    let bad = TrackConfig { gate: f64::NAN, ..Default::default() };
+    assert!(bad.validate().unwrap_err().contains("track.gate"));
+    let bad = TrackConfig { birth_existence: 0.95, ..Default::default() };
+    assert!(bad.validate().is_err());
+}

@@ -662,6 +662,50 @@ pub struct TrackSet {
     pub tracks: FixedVec<Track, MAX_TRACKS>,
 }
 
+/// How close the ego is to meeting a tracked vehicle.
+#[repr(u8)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+pub enum WarningLevel {
+    /// No track enters the warning field or would touch the ego within the warning time.
+    None = 0,
+    /// A track enters the warning field, or would touch the ego within the stopping time plus
+    /// the warning lead.
+    Warning = 1,
+    /// A track enters the protective field, or would touch the ego within its stopping time.
+    Protective = 2,
+}
+
+/// The ego's collision warning at one ego scan: its most severe track. Advisory only: the
+/// vehicle's safety laser scanner stays the safety function.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
+#[type_name("swarm::CollisionWarning")]
+pub struct CollisionWarning {
+    /// Header of the ego scan whose tracks were judged.
+    pub header: Header,
+    /// [`WarningLevel`] as its wire value.
+    pub level: u8,
+    /// Padding, always 0.
+    pub reserved: [u8; 3],
+    /// The track judged most severe (0: none).
+    pub track_id: u32,
+    /// Time until the two outlines would touch at their velocities (s); negative: not within
+    /// the horizon.
+    pub time_to_collision_s: f64,
+    /// When the outlines come closest within the horizon (s from the stamp).
+    pub closest_approach_s: f64,
+    /// How close they come then (m; 0 when they touch).
+    pub closest_approach_m: f64,
+    /// Length of the protective field ahead of the ego at its speed (m).
+    pub protective_length_m: f64,
+    /// Length of the warning field (m).
+    pub warning_length_m: f64,
+    /// Tracks judged.
+    pub tracks: u32,
+    /// Padding, always 0.
+    pub reserved2: u32,
+}
+
 /// Synchronisation state of a vehicle clock.
 #[repr(u8)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

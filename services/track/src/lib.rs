@@ -23,6 +23,7 @@
 #![deny(missing_docs)]
 
 pub mod assign;
+pub mod warning;
 
 use nalgebra::{Matrix2, Matrix4, Vector2, Vector4};
 use serde::{Deserialize, Serialize};

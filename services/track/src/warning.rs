@@ -323,8 +323,8 @@ mod tests {
         assert_eq!(j.level, WarningLevel::None);
         assert_eq!(j.time_to_collision_s, None);
         assert!((j.closest_approach.1 - 0.88).abs() < 1e-9, "{:?}", j.closest_approach);
-        // Ahead and faster, the same way.
-        let j = judge(&c, &ego, &track(2, 3.0, 0.0, 0.0, 1.5, 0.0));
+        // Ahead beyond the warning field (2.41 m past the ego's front at 1 m/s) and faster.
+        let j = judge(&c, &ego, &track(2, 3.5, 0.0, 0.0, 1.5, 0.0));
         assert_eq!(j.level, WarningLevel::None);
     }
 

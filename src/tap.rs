@@ -35,7 +35,7 @@ macro_rules! stamped {
         })*
     };
 }
-stamped!(header: PointScan, LineScan, CandidateSet, DetectionSet; none: ClockState, LinkStatus, GateStatus, StageStatus);
+stamped!(header: PointScan, LineScan, CandidateSet, DetectionSet, swarm_schemas::TrackSet, swarm_schemas::CollisionWarning; none: ClockState, LinkStatus, GateStatus, StageStatus);
 impl Stamped for swarm_schemas::Odometry {
     fn tapped(&self) -> Tapped {
         Tapped { stamp_ns: Some(self.stamp.ns), sequence: Some(self.sequence) }
@@ -126,6 +126,14 @@ macro_rules! with_type {
             }
             MessageKind::VehiclePose => {
                 type $T = swarm_schemas::VehiclePose;
+                $body
+            }
+            MessageKind::TrackSet => {
+                type $T = swarm_schemas::TrackSet;
+                $body
+            }
+            MessageKind::CollisionWarning => {
+                type $T = swarm_schemas::CollisionWarning;
                 $body
             }
         }

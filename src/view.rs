@@ -243,7 +243,9 @@ impl FoxgloveOut {
             | MessageKind::GateStatus
             | MessageKind::StageStatus
             | MessageKind::Odometry
-            | MessageKind::VehiclePose => {
+            | MessageKind::VehiclePose
+            | MessageKind::TrackSet
+            | MessageKind::CollisionWarning => {
                 let json = crate::tap::cdr_to_json(kind, cdr)?;
                 let channel = match self.json.get(topic) {
                     Some(c) => c,

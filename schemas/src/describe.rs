@@ -65,6 +65,12 @@ pub fn ros2msg(kind: MessageKind) -> String {
         MessageKind::StageStatus => trace(&StageStatus::default()),
         MessageKind::Odometry => trace(&Odometry::default()),
         MessageKind::VehiclePose => trace(&VehiclePose::default()),
+        MessageKind::TrackSet => {
+            let mut m = TrackSet::default();
+            let _ = m.tracks.push(Track::default());
+            trace(&m)
+        }
+        MessageKind::CollisionWarning => trace(&CollisionWarning::default()),
     };
     // Exemplars are built above with an element in every sequence, so tracing cannot fail.
     traced.expect("every exemplar has an element in each sequence").render()

@@ -32,6 +32,10 @@ pub const LINES: &str = "ego/lines";
 pub const CANDIDATES: &str = "ego/candidates";
 /// Verified detections.
 pub const DETECTIONS: &str = "ego/detections";
+/// The ego's tracks ([`TrackSet`](crate::TrackSet)).
+pub const TRACKS: &str = "ego/tracks";
+/// The ego's collision warning ([`CollisionWarning`](crate::CollisionWarning)).
+pub const WARNING: &str = "ego/warning";
 /// The clock service's [`ClockState`](crate::ClockState).
 pub const CLOCK: &str = "clock/state";
 /// The link stage's [`LinkStatus`](crate::LinkStatus).
@@ -78,11 +82,15 @@ pub enum MessageKind {
     Odometry,
     /// [`VehiclePose`](crate::VehiclePose) on `v*/pose`.
     VehiclePose,
+    /// [`TrackSet`](crate::TrackSet) on [`TRACKS`].
+    TrackSet,
+    /// [`CollisionWarning`](crate::CollisionWarning) on [`WARNING`].
+    CollisionWarning,
 }
 
 impl MessageKind {
     /// Every kind.
-    pub const ALL: [MessageKind; 11] = [
+    pub const ALL: [MessageKind; 13] = [
         Self::LaserScan,
         Self::PointScan,
         Self::LineScan,
@@ -94,6 +102,8 @@ impl MessageKind {
         Self::StageStatus,
         Self::Odometry,
         Self::VehiclePose,
+        Self::TrackSet,
+        Self::CollisionWarning,
     ];
 
     /// The type a topic carries; `None` for a name the pipeline does not use.
@@ -103,6 +113,8 @@ impl MessageKind {
             LINES => Self::LineScan,
             CANDIDATES => Self::CandidateSet,
             DETECTIONS => Self::DetectionSet,
+            TRACKS => Self::TrackSet,
+            WARNING => Self::CollisionWarning,
             CLOCK => Self::ClockState,
             LINK_STATUS => Self::LinkStatus,
             GATE => Self::GateStatus,
@@ -128,6 +140,8 @@ impl MessageKind {
             Self::StageStatus => "StageStatus",
             Self::Odometry => "Odometry",
             Self::VehiclePose => "VehiclePose",
+            Self::TrackSet => "TrackSet",
+            Self::CollisionWarning => "CollisionWarning",
         }
     }
 
@@ -147,6 +161,8 @@ mod tests {
         assert_eq!(parse_scan(&scan(12, 3)), Some((12, 3)));
         assert_eq!(MessageKind::of_topic(&status("detect")), Some(MessageKind::StageStatus));
         assert_eq!(MessageKind::of_topic(DETECTIONS), Some(MessageKind::DetectionSet));
+        assert_eq!(MessageKind::of_topic(TRACKS), Some(MessageKind::TrackSet));
+        assert_eq!(MessageKind::of_topic(WARNING), Some(MessageKind::CollisionWarning));
         assert_eq!(MessageKind::of_topic(LINK_INBOX), None);
         assert_eq!(MessageKind::of_topic(&odom(4)), Some(MessageKind::Odometry));
         assert_eq!(MessageKind::of_topic(&pose(12)), Some(MessageKind::VehiclePose));

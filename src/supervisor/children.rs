@@ -119,6 +119,11 @@ pub fn detect_config(cfg: &VehicleConfig) -> Result<swarm_stages::detect::Detect
         static_map: crate::map_segments(&cfg.map.segments()?),
         // Absolute: a stage may not start in the directory `swarm run` was started in.
         static_map_file: cfg.map.absolute_file()?,
+        track: cfg.track,
+        warning: cfg.warning.with_outlines(swarm_track::warning::Rectangle {
+            length: cfg.classify.unloaded.length,
+            width: cfg.classify.unloaded.width,
+        }),
     })
 }
 

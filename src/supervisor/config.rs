@@ -43,6 +43,13 @@ pub struct VehicleConfig {
     /// Alignment of every scan's vehicle pose to the `[map]` segments (transform stage).
     #[serde(default)]
     pub align: swarm_transform::AlignConfig,
+    /// The tracker of verified vehicles (detect stage).
+    #[serde(default)]
+    pub track: swarm_track::TrackConfig,
+    /// The collision warning against the tracks (detect stage). Advisory only: the vehicle's
+    /// safety laser scanner stays the safety function.
+    #[serde(default)]
+    pub warning: swarm_track::warning::WarningConfig,
     /// Scheduling per stage name.
     #[serde(default)]
     pub scheduling: BTreeMap<String, Scheduling>,

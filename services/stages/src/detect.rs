@@ -11,7 +11,11 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 use swarm_runtime::{key_of, topics, Event, Flow, Pairing, Stage};
-use swarm_schemas::{CandidateSet, DetectionSet, GateStatus, PointScan, StreamGateCounts, MAX_CONTRIBUTORS, MAX_PEERS};
+use swarm_schemas::{
+    CandidateSet, CollisionWarning, DetectionSet, GateStatus, PointScan, StreamGateCounts, TrackSet, MAX_CONTRIBUTORS, MAX_PEERS,
+};
+use swarm_track::warning::{EgoMotion, WarningConfig};
+use swarm_track::{TrackConfig, Tracker};
 
 use swarm_detect::gate::{GateCounts, MergeGate};
 use swarm_detect::{rebase, ScanInput, Verifier, VerifyConfig};
@@ -61,6 +65,12 @@ pub struct DetectProcessConfig {
     /// An occupancy map (ROS `map_server` YAML) for the same prior.
     #[serde(default)]
     pub static_map_file: Option<std::path::PathBuf>,
+    /// The tracker.
+    #[serde(default)]
+    pub track: TrackConfig,
+    /// The collision warning.
+    #[serde(default)]
+    pub warning: WarningConfig,
 }
 
 impl DetectProcessConfig {
@@ -78,6 +88,8 @@ impl DetectProcessConfig {
                 return Err(format!("{key} = {v}: must be a positive number"));
             }
         }
+        self.track.validate()?;
+        self.warning.validate()?;
         if !(self.hold_ms.is_finite() && self.hold_ms >= 0.0) {
             return Err(format!("hold_ms = {}: must be ≥ 0", self.hold_ms));
         }
@@ -137,6 +149,15 @@ struct Fusion {
     latest: Vec<Frame>,
     merged: Vec<Frame>,
     silent_after: std::time::Duration,
+    tracker: Tracker,
+    warning: WarningConfig,
+}
+
+/// Where the detect stage's outputs go.
+struct Outputs {
+    detections: swarm_runtime::Publisher<DetectionSet>,
+    tracks: swarm_runtime::Publisher<TrackSet>,
+    warning: swarm_runtime::Publisher<CollisionWarning>,
 }
 
 impl Fusion {
@@ -160,7 +181,7 @@ impl Fusion {
         &mut self,
         ego_points: &PointScan,
         ego_candidates: &CandidateSet,
-        out: &swarm_runtime::Publisher<DetectionSet>,
+        out: &Outputs,
         c: &mut swarm_runtime::StageCounters,
     ) -> Result<(), swarm_runtime::RuntimeError> {
         let h = ego_points.header;
@@ -217,14 +238,30 @@ impl Fusion {
             }
         });
         let ego_pose = ego_points.frame_pose;
-        let verifier = &mut self.verifier;
+        let (verifier, tracker, warning) = (&mut self.verifier, &mut self.tracker, &self.warning);
         let (mut refused, mut through_map) = (0, 0);
-        out.publish(|d| {
+        let mut published = Ok(false);
+        // The ego's motion at its scan, in the map frame.
+        let twist = h.vehicle_twist;
+        let (cos, sin) = (ego_pose.theta.cos(), ego_pose.theta.sin());
+        let ego = EgoMotion { pose: ego_pose, velocity: (cos * twist.vx - sin * twist.vy, sin * twist.vx + cos * twist.vy) };
+        let radius = warning.other.map_or(0.35, |o| 0.5 * o.length);
+        out.detections.publish(|d| {
             let stats = verifier.verify(&ego_pose, &inputs[..n + 1], d);
             (refused, through_map) = (stats.refused_outlines, stats.through_map);
             verifier.remember(&ego_pose, d); // the next frame's ranking prior
+            published = out.tracks.publish(|tracks| {
+                tracker.update(d, |at| swarm_track::visibility(ego_points, at, radius), tracks);
+                out.warning.publish(|w| {
+                    w.header = h;
+                    swarm_track::warning::warn(warning, &ego, tracks.tracks.as_slice(), w);
+                    true
+                })
+                .is_ok()
+            });
             true
         })?;
+        published?;
         c.rejected += refused as u64; // candidates with outlines no vehicle has (a corrupt sample)
         c.counters[THROUGH_MAP_COUNTER] += through_map as u64;
         c.messages_out += 1;
@@ -247,7 +284,11 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let mut stage = Stage::new(stage_name)?;
     let points_in = stage.runtime().subscriber::<PointScan>(topics::POINTS)?;
     let candidates_in = stage.runtime().subscriber::<CandidateSet>(topics::CANDIDATES)?;
-    let out = stage.runtime().publisher::<DetectionSet>(topics::DETECTIONS)?;
+    let out = Outputs {
+        detections: stage.runtime().publisher::<DetectionSet>(topics::DETECTIONS)?,
+        tracks: stage.runtime().publisher::<TrackSet>(topics::TRACKS)?,
+        warning: stage.runtime().publisher::<CollisionWarning>(topics::WARNING)?,
+    };
     let gate_out = stage.runtime().publisher::<GateStatus>(topics::GATE)?;
     let mut gate = MergeGate::new((cfg.merge_tolerance_ms * 1e6) as i64, cfg.streams.iter().map(|s| s.vehicle).collect());
     gate.max_pose_sigma_m = cfg.max_pose_sigma_m;
@@ -264,6 +305,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
         latest: cfg.streams.iter().map(|_| Frame::new()).collect(),
         merged: cfg.streams.iter().map(|_| Frame::new()).collect(),
         silent_after: std::time::Duration::from_secs_f64(cfg.silent_after_ms / 1000.0),
+        tracker: Tracker::new(cfg.track),
+        warning: cfg.warning,
     };
     fusion.verifier.set_static_map(&cfg.static_map);
     tracing::info!("static map prior: {} segments", cfg.static_map.len());

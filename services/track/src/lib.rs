@@ -499,5 +499,36 @@ fn correct(t: &mut State, d: &swarm_schemas::Detection, c: &TrackConfig) {
     }
 }
 
+/// How likely the ego's scan `points` would have seen a vehicle of `radius` (m) at map pose
+/// `at`: the share of the beams toward it that reach it (a return no nearer than its near side,
+/// or none at all), 0 out of the field of view or beyond the range. The tracker's detection
+/// probability is this times the configured one: a vehicle hidden behind another, or out of
+/// sight, coasts instead of dying.
+pub fn visibility(points: &swarm_schemas::PointScan, at: &Pose2, radius: f64) -> f64 {
+    // The target in the sensor's frame at the first beam.
+    let sensor = points.frame_pose.compose(&points.sensor_pose);
+    let (x, y) = sensor.inverse().apply(at.x, at.y);
+    let distance = x.hypot(y);
+    let near = distance - radius;
+    if !(near.is_finite() && near > 0.0 && near < points.range_max as f64) || points.angle_increment <= 0.0 {
+        return 0.0;
+    }
+    let bearing = y.atan2(x);
+    let half = (radius / distance).min(1.0).asin();
+    let increment = points.angle_increment as f64;
+    let first = ((bearing - half - points.angle_min as f64) / increment).ceil().max(0.0);
+    let last = ((bearing + half - points.angle_min as f64) / increment).floor().min(points.beam_count as f64 - 1.0);
+    if last < first {
+        return 0.0;
+    }
+    let (first, last) = (first as u16, last as u16);
+    let beams = (last - first + 1) as usize;
+    let all = points.points.as_slice();
+    let start = all.partition_point(|p| p.beam < first);
+    // A return well before the near side blocks the view (10 cm: a vehicle's edge is not flat).
+    let blocked = all[start..].iter().take_while(|p| p.beam <= last).filter(|p| (p.range as f64) < near - 0.1).count();
+    (beams - blocked.min(beams)) as f64 / beams as f64
+}
+
 #[cfg(test)]
 mod tests;

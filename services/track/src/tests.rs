@@ -187,3 +187,28 @@ fn the_defaults_validate_and_bad_values_are_named() {
     let bad = TrackConfig { birth_existence: 0.95, ..Default::default() };
     assert!(bad.validate().is_err());
 }
+
+#[test]
+fn a_vehicle_behind_a_closer_return_is_not_visible() {
+    use swarm_schemas::{PointScan, ScanPoint};
+    // A 270° scan at the map origin, 541 beams; a wall 2 m ahead across beams 260–280 (±5°).
+    let mut scan = PointScan {
+        angle_min: -135f32.to_radians(),
+        angle_increment: 0.5f32.to_radians(),
+        range_max: 30.0,
+        beam_count: 541,
+        ..Default::default()
+    };
+    for beam in 0..541u16 {
+        let range = if (260..=280).contains(&beam) { 2.0 } else { 20.0 };
+        let _ = scan.points.push(ScanPoint { range, beam, ..Default::default() });
+    }
+    let radius = 0.45;
+    assert_eq!(visibility(&scan, &Pose2::new(5.0, 0.0, 0.0), radius), 0.0, "behind the wall");
+    assert_eq!(visibility(&scan, &Pose2::new(1.5, 0.0, 0.0), radius), 1.0, "before it");
+    assert_eq!(visibility(&scan, &Pose2::new(0.0, 5.0, 0.0), radius), 1.0, "to the left, in the open");
+    assert_eq!(visibility(&scan, &Pose2::new(-5.0, 0.0, 0.0), radius), 0.0, "behind the scanner");
+    assert_eq!(visibility(&scan, &Pose2::new(40.0, 10.0, 0.0), radius), 0.0, "beyond the range");
+    let half = visibility(&scan, &Pose2::new(5.0, 0.48, 0.0), radius);
+    assert!(half > 0.2 && half < 0.8, "half hidden: {half}");
+}

@@ -30,10 +30,11 @@ pub struct Rectangle {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct WarningConfig {
-    /// The ego's outline (m): the LivingLab vehicles', 0.9 × 0.6.
-    pub ego: Rectangle,
-    /// The other vehicles' outline (m), the classifier's unloaded one by default.
-    pub other: Rectangle,
+    /// The ego's outline (m); none: the classifier's unloaded outline (`[classify] unloaded`,
+    /// a fleet of one vehicle type), which the supervisor fills in.
+    pub ego: Option<Rectangle>,
+    /// The other vehicles' outline (m); none: the same.
+    pub other: Option<Rectangle>,
     /// Reaction time (s): 0.1, the S300's response time at two scans (80 ms) and a 20 ms
     /// vehicle controller cycle.
     pub reaction_s: f64,
@@ -56,8 +57,8 @@ pub struct WarningConfig {
 impl Default for WarningConfig {
     fn default() -> Self {
         Self {
-            ego: Rectangle { length: 0.9, width: 0.6 },
-            other: Rectangle { length: 0.9, width: 0.6 },
+            ego: None,
+            other: None,
             reaction_s: 0.1,
             braking: 0.7,
             supplement_m: 0.1,
@@ -72,11 +73,12 @@ impl Default for WarningConfig {
 impl WarningConfig {
     /// Refuses values the warning cannot work with, naming the key.
     pub fn validate(&self) -> Result<(), String> {
+        let (ego, other) = (self.ego.unwrap_or(FALLBACK), self.other.unwrap_or(FALLBACK));
         for (key, v) in [
-            ("ego.length", self.ego.length),
-            ("ego.width", self.ego.width),
-            ("other.length", self.other.length),
-            ("other.width", self.other.width),
+            ("ego.length", ego.length),
+            ("ego.width", ego.width),
+            ("other.length", other.length),
+            ("other.width", other.width),
             ("braking", self.braking),
             ("horizon_s", self.horizon_s),
             ("step_s", self.step_s),
@@ -101,12 +103,20 @@ impl WarningConfig {
         Ok(())
     }
 
+    /// This configuration with `outline` where an outline is not given.
+    pub fn with_outlines(self, outline: Rectangle) -> Self {
+        Self { ego: Some(self.ego.unwrap_or(outline)), other: Some(self.other.unwrap_or(outline)), ..self }
+    }
+
     /// Stopping time (s) and distance (m, with the supplement) at `speed` (m/s).
     pub fn stopping(&self, speed: f64) -> (f64, f64) {
         let v = speed.abs();
         (self.reaction_s + v / self.braking, v * self.reaction_s + v * v / (2.0 * self.braking) + self.supplement_m)
     }
 }
+
+/// An outline not given and not filled in: the classifier's default unloaded one.
+const FALLBACK: Rectangle = Rectangle { length: 0.7, width: 0.5 };
 
 /// The corners of a rectangle of `length` × `width` centred on `(x, y)` heading `theta`.
 fn corners(x: f64, y: f64, theta: f64, length: f64, width: f64) -> [(f64, f64); 4] {
@@ -183,7 +193,8 @@ pub fn judge(config: &WarningConfig, ego: &EgoMotion, track: &Track) -> Judgemen
     let (stop_s, stop_m) = c.stopping(speed);
     let sigma = (0.5 * (track.covariance[0] + track.covariance[5])).max(0.0).sqrt();
     let grow = 2.0 * c.sigma_margin * sigma;
-    let (length, width) = (c.other.length + grow, c.other.width + grow);
+    let (me, other) = (c.ego.unwrap_or(FALLBACK), c.other.unwrap_or(FALLBACK));
+    let (length, width) = (other.length + grow, other.width + grow);
     let p = track.pose;
     let (vx, vy) = (track.velocity_x, track.velocity_y);
     let e = ego.pose;
@@ -191,7 +202,7 @@ pub fn judge(config: &WarningConfig, ego: &EgoMotion, track: &Track) -> Judgemen
     let steps = (c.horizon_s / c.step_s).ceil() as usize;
     for k in 0..=steps {
         let t = k as f64 * c.step_s;
-        let mine = corners(e.x + ego.velocity.0 * t, e.y + ego.velocity.1 * t, e.theta, c.ego.length, c.ego.width);
+        let mine = corners(e.x + ego.velocity.0 * t, e.y + ego.velocity.1 * t, e.theta, me.length, me.width);
         let theirs = corners(p.x + vx * t, p.y + vy * t, p.theta, length, width);
         let d = distance(&mine, &theirs);
         if d < closest.1 {
@@ -205,9 +216,9 @@ pub fn judge(config: &WarningConfig, ego: &EgoMotion, track: &Track) -> Judgemen
     // The fields ahead of the ego in its direction of travel (forward when standing).
     let forward = e.theta.cos() * ego.velocity.0 + e.theta.sin() * ego.velocity.1 >= 0.0;
     let field = |reach: f64| {
-        let along = (c.ego.length / 2.0 + reach / 2.0) * if forward { 1.0 } else { -1.0 };
+        let along = (me.length / 2.0 + reach / 2.0) * if forward { 1.0 } else { -1.0 };
         let (x, y) = e.apply(along, 0.0);
-        corners(x, y, e.theta, reach, c.ego.width + 2.0 * c.supplement_m)
+        corners(x, y, e.theta, reach, me.width + 2.0 * c.supplement_m)
     };
     let theirs = corners(p.x, p.y, p.theta, length, width);
     let in_protective = overlap(&field(stop_m), &theirs);
@@ -317,12 +328,12 @@ mod tests {
     fn passing_in_the_next_aisle_and_driving_away_are_not_warned() {
         let c = WarningConfig::default();
         let ego = EgoMotion { pose: Pose2::new(0.0, 0.0, 0.0), velocity: (1.0, 0.0) };
-        // Oncoming in the parallel aisle 1.5 m to the left: closest 0.88 m apart (0.9 less its
-        // two σ's of 1 cm), never touching.
+        // Oncoming in the parallel aisle 1.5 m to the left: closest 0.98 m apart (1.5 less the
+        // half widths and the track's two σ's of 1 cm), never touching.
         let j = judge(&c, &ego, &track(1, 6.0, 1.5, std::f64::consts::PI, -1.0, 0.0));
         assert_eq!(j.level, WarningLevel::None);
         assert_eq!(j.time_to_collision_s, None);
-        assert!((j.closest_approach.1 - 0.88).abs() < 1e-9, "{:?}", j.closest_approach);
+        assert!((j.closest_approach.1 - 0.98).abs() < 1e-9, "{:?}", j.closest_approach);
         // Ahead beyond the warning field (2.41 m past the ego's front at 1 m/s) and faster.
         let j = judge(&c, &ego, &track(2, 3.5, 0.0, 0.0, 1.5, 0.0));
         assert_eq!(j.level, WarningLevel::None);
@@ -332,8 +343,9 @@ mod tests {
     fn a_vehicle_standing_in_the_protective_field_is_protective() {
         let c = WarningConfig::default();
         let ego = EgoMotion { pose: Pose2::new(0.0, 0.0, 0.0), velocity: (1.0, 0.0) };
-        // The protective field reaches 0.91 m past the ego's front (0.45 m).
-        let j = judge(&c, &ego, &track(3, 0.45 + 0.6 + 0.45, 0.0, 0.0, 0.0, 0.0));
+        // The protective field reaches 0.91 m past the ego's front (0.35 m); the track's rear
+        // (0.37 m behind its centre) lies 0.8 m past it.
+        let j = judge(&c, &ego, &track(3, 0.35 + 0.8 + 0.37, 0.0, 0.0, 0.0, 0.0));
         assert_eq!(j.level, WarningLevel::Protective);
         // Beside the field, not in the way: nothing.
         let j = judge(&c, &ego, &track(4, 1.2, 1.5, 0.0, 0.0, 0.0));

@@ -1,0 +1,71 @@
+//! Tracks and collision warnings from a running instance: `swarm run` (the built-in LivingLab
+//! vehicle) in its own prefix, its `ego/tracks` and `ego/warning` read as a user reads them
+//! (`swarm echo --json`).
+
+mod common;
+
+use std::process::Command;
+use std::time::Duration;
+
+use common::{leftovers, unique_prefix, Instance};
+use swarm_schemas::{topics, CollisionWarning, TrackSet};
+
+fn swarm() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_swarm"))
+}
+
+fn echo<T: serde::de::DeserializeOwned>(topic: &str, count: usize, prefix: &str) -> Vec<T> {
+    let out = swarm().args(["echo", topic, "--json", "--count", &count.to_string(), "--prefix", prefix]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+}
+
+/// LivingLab's two other vehicles drive at about 1 m/s: each is one track across 3 s of frames,
+/// its velocity that speed, its heading resolved by its travel; the warning of every frame names
+/// a reported track (or none) and sizes its fields from the ego's speed.
+#[test]
+fn a_running_vehicle_tracks_the_others_and_warns_at_scan_rate() {
+    let prefix = unique_prefix("track");
+    let mut instance = Instance::start(&prefix, None, 40.0);
+    instance.wait_running(Duration::from_secs(10));
+    // Past the first seconds, when the tracks begin.
+    std::thread::sleep(Duration::from_secs(4));
+    let sets: Vec<TrackSet> = echo(topics::TRACKS, 75, &prefix);
+    assert_eq!(sets.len(), 75);
+    assert!(sets.windows(2).all(|w| w[1].header.sequence > w[0].header.sequence), "one set per ego scan, in order");
+    let mut ids = std::collections::BTreeMap::<u32, usize>::new();
+    for set in &sets {
+        for t in set.tracks.as_slice() {
+            assert!(t.pose.is_finite() && t.velocity_x.is_finite() && t.existence >= 0.9, "{t:?}");
+            *ids.entry(t.id).or_default() += 1;
+        }
+    }
+    // The vehicles seen throughout keep one identity: at most one short-lived extra track.
+    let lasting: Vec<u32> = ids.iter().filter(|(_, &n)| n >= 60).map(|(&id, _)| id).collect();
+    assert!(!lasting.is_empty() && ids.len() <= lasting.len() + 1 + 2, "identities {ids:?}");
+    let last = sets.last().unwrap();
+    let moving: Vec<_> = last.tracks.as_slice().iter().filter(|t| t.velocity_x.hypot(t.velocity_y) > 0.5).collect();
+    assert!(!moving.is_empty(), "{last:?}");
+    for t in moving {
+        let speed = t.velocity_x.hypot(t.velocity_y);
+        assert!((0.8..1.3).contains(&speed), "track {} at {speed} m/s", t.id);
+        assert_eq!(t.heading_resolved, 1, "moving: front and back told apart");
+        let travel = t.velocity_y.atan2(t.velocity_x);
+        assert!(swarm_schemas::wrap_angle(travel - t.pose.theta).abs() < 0.3, "heading {} vs travel {travel}", t.pose.theta);
+    }
+
+    let warnings: Vec<CollisionWarning> = echo(topics::WARNING, 25, &prefix);
+    assert_eq!(warnings.len(), 25);
+    for w in &warnings {
+        assert!(w.level <= 2);
+        let speed = w.header.vehicle_twist.vx.hypot(w.header.vehicle_twist.vy);
+        // The default fields: 0.1 s reaction, 0.7 m/s² braking, 0.1 m supplement, 1.5 s lead.
+        let stop = speed * 0.1 + speed * speed / 1.4 + 0.1;
+        assert!((w.protective_length_m - stop).abs() < 1e-9, "{w:?}");
+        assert!((w.warning_length_m - stop - 1.5 * speed).abs() < 1e-9, "{w:?}");
+        assert!(w.tracks <= 32);
+    }
+    instance.stop();
+    drop(instance);
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+}

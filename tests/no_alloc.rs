@@ -63,6 +63,10 @@ fn steady_state_chain_does_not_allocate() {
     chain.set_map(&map); // the static map prior and the alignment to it, as `swarm run` and `swarm eval` use them
     let mut out = Box::<DetectionSet>::default();
     let mut detections = 0;
+    // The detect stage's tracker and collision warning, on each detection set.
+    let mut tracker = swarm_track::Tracker::new(Default::default());
+    let (mut tracks, mut warning) = (Box::<swarm_schemas::TrackSet>::default(), swarm_schemas::CollisionWarning::default());
+    let mut reported = 0;
     for (k, step) in steps.iter().enumerate() {
         if k == 20 {
             ALLOCATIONS.store(0, Ordering::SeqCst);
@@ -77,9 +81,14 @@ fn steady_state_chain_does_not_allocate() {
         chain.detect(&ego_pose, step.len(), &mut out);
         chain.verifier.remember(&ego_pose, &out); // the track prior, as the detect stage does
         detections += out.detections.len();
+        let ego_points = &chain.slots()[0].points;
+        tracker.update(&out, |at| swarm_track::visibility(ego_points, at, 0.35), &mut tracks);
+        let ego = swarm_track::warning::EgoMotion { pose: ego_pose, velocity: (1.0, 0.0) };
+        swarm_track::warning::warn(&Default::default(), &ego, tracks.tracks.as_slice(), &mut warning);
+        reported += tracks.tracks.len();
     }
     COUNTING.store(false, Ordering::SeqCst);
-    assert!(detections > 0, "the chain did real work");
+    assert!(detections > 0 && reported > 0, "the chain did real work");
     assert_eq!(ALLOCATIONS.load(Ordering::SeqCst), 0, "heap allocations in 100 steady-state steps");
 }
 

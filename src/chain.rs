@@ -20,6 +20,8 @@ pub struct ChainConfig {
     pub verify: VerifyConfig,
     /// Scan-to-map alignment of every scan's vehicle pose (with a map: [`Chain::set_map`]).
     pub align: AlignConfig,
+    /// The tracker the detect stage runs on each detection set (`swarm eval` runs it too).
+    pub track: swarm_track::TrackConfig,
 }
 
 /// Per-scan outputs of the first three stages, kept for fusion.

@@ -212,6 +212,8 @@ pub struct EvalReport {
     pub false_with_misplaced: u64,
     /// Localisation error per vehicle (id), with estimated poses; empty with `truth_poses`.
     pub localisation: BTreeMap<String, crate::eval_localise::LocalisationReport>,
+    /// The tracker's figures against the simulator's trajectories.
+    pub tracking: crate::eval_track::TrackingReport,
     /// The ego frame asked for with [`EvalOptions::picture_scan`] (`swarm eval --svg`).
     #[serde(skip)]
     pub picture: Option<crate::plot::Scene>,
@@ -512,6 +514,7 @@ impl Tally {
             refused_through_map: 0,
             false_with_misplaced: 0,
             localisation: BTreeMap::new(),
+            tracking: Default::default(),
             picture,
         }
     }
@@ -663,6 +666,12 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
     let map_from_world = sim.scenario().map_from_world();
     let (misplaced_m, misplaced_rad) = (chain_config.align.gate_first, 5f64.to_radians());
     let (mut merged_misplaced, mut false_with_misplaced, mut refused_through_map) = (0u64, 0u64, 0u64);
+    // The detect stage's tracker on every fused set, scored against the trajectories; pairs
+    // correspond within half a metre, less than a vehicle length, so never with a neighbour.
+    let mut tracker = swarm_track::Tracker::new(chain_config.track);
+    let mut tracks = Box::<swarm_schemas::TrackSet>::default();
+    let mut mot = crate::eval_track::MotAccumulator::new(0.5);
+    let track_radius = 0.5 * chain_config.classify.unloaded.length;
     let debug = std::env::var_os("SWARM_EVAL_DEBUG").is_some();
     let dump = std::env::var("SWARM_EVAL_DUMP").ok().and_then(|v| v.parse::<u64>().ok());
     let bar = progress_bar(options.progress, scans, &name);
@@ -755,6 +764,9 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         };
         // The fused set, not the ego-only one, is what the next frame remembers.
         chain.verifier.remember(&ego_pose, &fused);
+        let fused_slots = &chain.slots()[..scans_in.len()];
+        let seen = |at: &Pose2| swarm_track::visibility_in(fused_slots.iter().map(|s| &s.points), at, track_radius, grid_half);
+        tracker.update(&fused, seen, &mut tracks);
         if options.unscored.contains(&k) {
             if let Some(b) = &bar {
                 b.inc(1);
@@ -785,6 +797,26 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
                 Truth { vehicle: v, local: in_frame(&true_ego_pose, &seen), ego_beams, foreign_beams }
             })
             .collect();
+
+        let objects: Vec<crate::eval_track::TruthObject> = truths
+            .iter()
+            .map(|tr| {
+                let world = true_ego_pose.compose(&tr.local);
+                let id = tr.vehicle.id;
+                let seen_at = ego_truth.seen_at(id);
+                let (a, b) = (sim.pose_of(id, seen_at - 0.02).unwrap_or(world), sim.pose_of(id, seen_at + 0.02).unwrap_or(world));
+                let (c, s) = (map_from_world.theta.cos(), map_from_world.theta.sin());
+                let (vx, vy) = ((b.x - a.x) / 0.04, (b.y - a.y) / 0.04);
+                let in_grid = tr.local.x.abs() < grid_half - 0.8 && tr.local.y.abs() < grid_half - 0.8;
+                crate::eval_track::TruthObject {
+                    id,
+                    pose: map_from_world.compose(&world),
+                    velocity: (c * vx - s * vy, s * vx + c * vy),
+                    seen: in_grid && tr.ego_beams + tr.foreign_beams >= options.min_beams,
+                }
+            })
+            .collect();
+        mot.frame(&objects, tracks.tracks.as_slice());
 
         let ego_slot = &chain.slots()[0];
         if dump == Some(k) {
@@ -896,7 +928,32 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
     (report.merged_misplaced, report.false_with_misplaced) = (merged_misplaced, false_with_misplaced);
     report.refused_through_map = refused_through_map;
     report.localisation = fleet.iter().map(|(id, v)| (id.to_string(), v.report())).collect();
+    report.tracking = mot.report();
     report
+}
+
+/// `swarm eval --all`: the tracking figures, one row per scenario.
+pub fn print_tracking_rows(rows: &[(String, &str, EvalReport)]) {
+    println!(
+        "{:<20} {:>7} {:>7} {:>7} {:>9} {:>8} {:>8} {:>9} {:>9}",
+        "tracking", "MOTA", "MOTP", "IDF1", "IDsw/1k", "frag.", "v. med.", "v. p95", "heading"
+    );
+    for (name, _, r) in rows {
+        let m = &r.tracking;
+        println!(
+            "{:<20} {:>7.4} {:>6.1}cm {:>7.4} {:>9.2} {:>8} {:>6.3}m/s {:>6.3}m/s {:>9.3}",
+            name,
+            m.mota,
+            m.motp_m * 100.0,
+            m.idf1,
+            m.id_switches_per_1000,
+            m.fragmentations,
+            m.velocity_error_median,
+            m.velocity_error_p95,
+            m.heading_resolved_moving
+        );
+    }
+    println!("(MOTA, MOTP, IDF1 against the simulator's trajectories; identity switches per 1000 track-frames; velocity error median and p95; share of moving tracks with the heading resolved)");
 }
 
 /// `swarm eval --all`: one row per scenario.
@@ -1030,6 +1087,22 @@ impl EvalReport {
                 l.searches
             );
         }
+        let m = &self.tracking;
+        println!(
+            "tracking: MOTA {:.4}, MOTP {:.3} m, IDF1 {:.4}; {} identity switches ({:.2} per 1000 track-frames), {} fragmentations, {} misses, {} false track-frames of {} objects; velocity error median {:.3} m/s, p95 {:.3}; heading resolved for {:.3} of moving tracks",
+            m.mota,
+            m.motp_m,
+            m.idf1,
+            m.id_switches,
+            m.id_switches_per_1000,
+            m.fragmentations,
+            m.misses,
+            m.false_tracks,
+            m.objects,
+            m.velocity_error_median,
+            m.velocity_error_p95,
+            m.heading_resolved_moving
+        );
         println!("candidate recall ≤ 6 m (≥ 10 beams): {:.4}", self.candidate_recall);
         println!("  band      unloaded             loaded               identity (unl./loaded)");
         for (band, r) in &self.candidate_recall_by_band {

@@ -8,6 +8,7 @@ pub mod chain;
 pub mod clock_eval;
 pub mod eval;
 pub mod eval_localise;
+pub mod eval_track;
 pub mod fleet;
 pub mod fuzz;
 pub mod install;

@@ -685,6 +685,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                     rows.push((name.to_string(), role.label(), report));
                 }
                 eval::print_rows(&rows);
+                eval::print_tracking_rows(&rows);
                 return write_rows_json(json.as_deref(), &rows);
             }
             let name = scenario.as_deref().unwrap_or("livinglab");

@@ -82,7 +82,7 @@ fn steady_state_chain_does_not_allocate() {
         chain.verifier.remember(&ego_pose, &out); // the track prior, as the detect stage does
         detections += out.detections.len();
         let ego_points = &chain.slots()[0].points;
-        tracker.update(&out, |at| swarm_track::visibility(ego_points, at, 0.35), &mut tracks);
+        tracker.update(&out, |at| swarm_track::visibility(ego_points, at, 0.35, 6.0), &mut tracks);
         let ego = swarm_track::warning::EgoMotion { pose: ego_pose, velocity: (1.0, 0.0) };
         swarm_track::warning::warn(&Default::default(), &ego, tracks.tracks.as_slice(), &mut warning);
         reported += tracks.tracks.len();

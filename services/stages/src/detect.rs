@@ -246,12 +246,14 @@ impl Fusion {
         let (cos, sin) = (ego_pose.theta.cos(), ego_pose.theta.sin());
         let ego = EgoMotion { pose: ego_pose, velocity: (cos * twist.vx - sin * twist.vy, sin * twist.vx + cos * twist.vy) };
         let radius = warning.other.map_or(0.35, |o| 0.5 * o.length);
+        let grid_half = 0.5 * verifier.config().grid.size;
         out.detections.publish(|d| {
             let stats = verifier.verify(&ego_pose, &inputs[..n + 1], d);
             (refused, through_map) = (stats.refused_outlines, stats.through_map);
             verifier.remember(&ego_pose, d); // the next frame's ranking prior
             published = out.tracks.publish(|tracks| {
-                tracker.update(d, |at| swarm_track::visibility(ego_points, at, radius), tracks);
+                let fused = inputs[..n + 1].iter().map(|i| i.points);
+                tracker.update(d, |at| swarm_track::visibility_in(fused.clone(), at, radius, grid_half), tracks);
                 out.warning.publish(|w| {
                     w.header = h;
                     swarm_track::warning::warn(warning, &ego, tracks.tracks.as_slice(), w);

@@ -78,7 +78,10 @@ pub struct TrackConfig {
     /// Slowest speed that resolves the heading (m/s): 0.1, a creeping vehicle's direction is
     /// its steering, not its heading.
     pub resolve_min_speed: f64,
-    /// Floor of a detection's position σ (m): 1 cm, the scanner's range noise.
+    /// Floor of a detection's position σ (m): 4 cm, the classifier's length tolerance. A
+    /// vehicle seen by one side has its centre placed by the configured outline, and a side
+    /// seen anew (at a corner, or as a peer's scan joins) moves it by up to the tolerance; the
+    /// verifier's own σ is that of the sides it saw.
     pub min_position_sigma: f64,
 }
 
@@ -101,7 +104,7 @@ impl Default for TrackConfig {
             max_position_sigma: 1.0,
             resolve_speed_sigmas: 3.0,
             resolve_min_speed: 0.1,
-            min_position_sigma: 0.01,
+            min_position_sigma: 0.04,
         }
     }
 }
@@ -501,10 +504,15 @@ fn correct(t: &mut State, d: &swarm_schemas::Detection, c: &TrackConfig) {
 
 /// How likely the ego's scan `points` would have seen a vehicle of `radius` (m) at map pose
 /// `at`: the share of the beams toward it that reach it (a return no nearer than its near side,
-/// or none at all), 0 out of the field of view or beyond the range. The tracker's detection
-/// probability is this times the configured one: a vehicle hidden behind another, or out of
-/// sight, coasts instead of dying.
-pub fn visibility(points: &swarm_schemas::PointScan, at: &Pose2, radius: f64) -> f64 {
+/// or none at all), 0 out of the field of view, beyond the range, or not wholly inside the
+/// verifier's grid (`grid_half`, m each side of the ego: nothing is detected outside it). The
+/// tracker's detection probability is this times the configured one: a vehicle hidden behind
+/// another, or out of sight, coasts instead of dying.
+pub fn visibility(points: &swarm_schemas::PointScan, at: &Pose2, radius: f64, grid_half: f64) -> f64 {
+    let (u, v) = points.frame_pose.inverse().apply(at.x, at.y);
+    if u.abs() > grid_half - radius || v.abs() > grid_half - radius {
+        return 0.0;
+    }
     // The target in the sensor's frame at the first beam.
     let sensor = points.frame_pose.compose(&points.sensor_pose);
     let (x, y) = sensor.inverse().apply(at.x, at.y);
@@ -528,6 +536,14 @@ pub fn visibility(points: &swarm_schemas::PointScan, at: &Pose2, radius: f64) ->
     // A return well before the near side blocks the view (10 cm: a vehicle's edge is not flat).
     let blocked = all[start..].iter().take_while(|p| p.beam <= last).filter(|p| (p.range as f64) < near - 0.1).count();
     (beams - blocked.min(beams)) as f64 / beams as f64
+}
+
+/// How likely any of the fused `scans` (the ego's and the foreign ones rebased onto the ego's
+/// frame) would have seen a vehicle at `at`: one minus the chance that every scan missed it, each
+/// by [`visibility`]. A vehicle hidden from the ego but in a peer's view is expected to be
+/// detected (the fusion's point), so a track left without its detection there dies.
+pub fn visibility_in<'a>(scans: impl IntoIterator<Item = &'a swarm_schemas::PointScan>, at: &Pose2, radius: f64, grid_half: f64) -> f64 {
+    1.0 - scans.into_iter().map(|s| 1.0 - visibility(s, at, radius, grid_half)).product::<f64>()
 }
 
 #[cfg(test)]

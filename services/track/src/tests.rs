@@ -204,11 +204,12 @@ fn a_vehicle_behind_a_closer_return_is_not_visible() {
         let _ = scan.points.push(ScanPoint { range, beam, ..Default::default() });
     }
     let radius = 0.45;
-    assert_eq!(visibility(&scan, &Pose2::new(5.0, 0.0, 0.0), radius), 0.0, "behind the wall");
-    assert_eq!(visibility(&scan, &Pose2::new(1.5, 0.0, 0.0), radius), 1.0, "before it");
-    assert_eq!(visibility(&scan, &Pose2::new(0.0, 5.0, 0.0), radius), 1.0, "to the left, in the open");
-    assert_eq!(visibility(&scan, &Pose2::new(-5.0, 0.0, 0.0), radius), 0.0, "behind the scanner");
-    assert_eq!(visibility(&scan, &Pose2::new(40.0, 10.0, 0.0), radius), 0.0, "beyond the range");
-    let half = visibility(&scan, &Pose2::new(5.0, 0.48, 0.0), radius);
+    assert_eq!(visibility(&scan, &Pose2::new(5.0, 0.0, 0.0), radius, 100.0), 0.0, "behind the wall");
+    assert_eq!(visibility(&scan, &Pose2::new(1.5, 0.0, 0.0), radius, 100.0), 1.0, "before it");
+    assert_eq!(visibility(&scan, &Pose2::new(0.0, 5.0, 0.0), radius, 100.0), 1.0, "to the left, in the open");
+    assert_eq!(visibility(&scan, &Pose2::new(-5.0, 0.0, 0.0), radius, 100.0), 0.0, "behind the scanner");
+    assert_eq!(visibility(&scan, &Pose2::new(40.0, 10.0, 0.0), radius, 100.0), 0.0, "beyond the range");
+    assert_eq!(visibility(&scan, &Pose2::new(0.0, 5.0, 0.0), radius, 5.2), 0.0, "not wholly inside the grid");
+    let half = visibility(&scan, &Pose2::new(5.0, 0.48, 0.0), radius, 100.0);
     assert!(half > 0.2 && half < 0.8, "half hidden: {half}");
 }

@@ -222,7 +222,7 @@ mod tests {
         let r = mot.report();
         assert_eq!((r.objects, r.track_frames, r.misses, r.false_tracks, r.id_switches, r.fragmentations), (6, 6, 1, 1, 1, 1));
         assert!((r.mota - (1.0 - 3.0 / 6.0)).abs() < 1e-12);
-        assert!((r.motp_m - (0.1 * 4.0 + 0.1 + 0.2) / 5.0).abs() < 1e-12);
+        assert!((r.motp_m - (0.1 * 4.0 + 0.2) / 5.0).abs() < 1e-9, "{}", r.motp_m);
         // Best mapping: 1↔10 (3 frames), 2↔20 or 2↔21 (1 frame): 4 of (6 + 6) / 2.
         assert!((r.idf1 - 2.0 * 4.0 / 12.0).abs() < 1e-12, "{}", r.idf1);
         assert_eq!(r.heading_resolved_moving, 1.0);

@@ -69,3 +69,28 @@ fn a_running_vehicle_tracks_the_others_and_warns_at_scan_rate() {
     drop(instance);
     assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
 }
+
+/// `swarm eval` runs the detect stage's tracker on every fused set and scores it against the
+/// simulator's trajectories. LivingLab (2,100 scans, deterministic) measured MOTA 0.9891, IDF1
+/// 0.3388, 4.90 identity switches per 1000 track-frames (most of them a vehicle that left the
+/// grid for seconds and came back as a new track), velocity error median 0.006 m/s, heading
+/// resolved for 0.983 of moving tracks. The floors sit a little below, so that no change makes
+/// them worse unnoticed; issue 34's targets (IDF1 ≥ 0.95, ≤ 1 switch per 1000) are not met yet.
+#[test]
+fn eval_scores_the_tracks_against_the_trajectories() {
+    let json = std::env::temp_dir().join(format!("swarm-track-eval-{}.json", std::process::id()));
+    let out = swarm().args(["eval", "--json"]).arg(&json).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success() && text.contains("tracking: MOTA"), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    std::fs::remove_file(&json).ok();
+    let t = &report["tracking"];
+    let f = |key: &str| t[key].as_f64().unwrap_or_else(|| panic!("{key} in {t}"));
+    assert!(f("mota") >= 0.985, "{t}");
+    assert!(f("idf1") >= 0.32, "{t}");
+    assert!(f("id_switches_per_1000") <= 5.5, "{t}");
+    assert!(f("velocity_error_median") <= 0.01, "{t}");
+    assert!(f("heading_resolved_moving") >= 0.97, "{t}");
+    assert!(f("motp_m") <= 0.01, "{t}");
+    assert!(t["objects"].as_u64().unwrap() > 4000, "{t}");
+}

@@ -275,42 +275,77 @@ impl Tracker {
                 }
             }
         }
-        // The augmented square problem: rows are tracks then one "new" row per detection;
-        // columns detections then one "missed" column per track. Missing a track and starting
-        // one costs half the gate each, so a pair inside the gate is always cheaper.
-        let n = nt + nd;
-        let distances = &self.distances;
-        let columns = self.assignment.solve(n, |i, j| match (i < nt, j < nd) {
-            (true, true) => {
-                let d2 = distances[i * MAX_TRACKS + j];
-                if d2.is_finite() {
-                    d2
-                } else {
-                    FORBIDDEN
+        // Tracks and detections linked by a gate form clusters; each is its own assignment
+        // problem (vehicles far apart never compete), so the cost stays that of the clusters.
+        let mut parent = [0usize; 2 * MAX_TRACKS];
+        for (k, p) in parent.iter_mut().enumerate() {
+            *p = k;
+        }
+        fn root(parent: &mut [usize], mut k: usize) -> usize {
+            while parent[k] != k {
+                parent[k] = parent[parent[k]];
+                k = parent[k];
+            }
+            k
+        }
+        for i in 0..nt {
+            for j in 0..nd {
+                if self.distances[i * MAX_TRACKS + j].is_finite() {
+                    let (a, b) = (root(&mut parent, i), root(&mut parent, MAX_TRACKS + j));
+                    parent[a] = b;
                 }
             }
-            (true, false) => {
-                if j - nd == i {
-                    log_ratio_floor
-                } else {
-                    FORBIDDEN
+        }
+        let mut assigned: [Option<usize>; MAX_TRACKS] = [None; MAX_TRACKS];
+        for i in 0..nt {
+            let cluster = root(&mut parent, i);
+            // Each cluster once, from its first track.
+            if (0..i).any(|k| root(&mut parent, k) == cluster) {
+                continue;
+            }
+            let (mut rows, mut cols) = ([0usize; MAX_TRACKS], [0usize; MAX_TRACKS]);
+            let (mut nr, mut nc) = (0, 0);
+            for k in 0..nt {
+                if root(&mut parent, k) == cluster {
+                    (rows[nr], nr) = (k, nr + 1);
                 }
             }
-            (false, true) => {
-                if i - nt == j {
-                    log_ratio_floor
-                } else {
-                    FORBIDDEN
+            for j in 0..nd {
+                if root(&mut parent, MAX_TRACKS + j) == cluster {
+                    (cols[nc], nc) = (j, nc + 1);
                 }
             }
-            (false, false) => 0.0,
-        });
+            if nc == 0 {
+                continue;
+            }
+            // The augmented square problem: rows are the tracks then one "new" row per
+            // detection, columns the detections then one "missed" column per track. Missing a
+            // track and starting one cost half the gate each, so a pair inside it is cheaper.
+            let distances = &self.distances;
+            let columns = self.assignment.solve(nr + nc, |r, q| match (r < nr, q < nc) {
+                (true, true) => {
+                    let d2 = distances[rows[r] * MAX_TRACKS + cols[q]];
+                    if d2.is_finite() {
+                        d2
+                    } else {
+                        FORBIDDEN
+                    }
+                }
+                (true, false) if q - nc == r => log_ratio_floor,
+                (false, true) if r - nr == q => log_ratio_floor,
+                (false, false) => 0.0,
+                _ => FORBIDDEN,
+            });
+            for (r, &q) in columns.iter().enumerate().take(nr) {
+                if q < nc && distances[rows[r] * MAX_TRACKS + cols[q]].is_finite() {
+                    assigned[rows[r]] = Some(cols[q]);
+                }
+            }
+        }
         let mut taken = [false; MAX_TRACKS];
         let gated = 1.0 - (-0.5 * c.gate).exp();
-        for (i, &j) in columns.iter().enumerate().take(nt) {
-            let t = &mut self.tracks[i];
-            let assigned = j < nd && self.distances[i * MAX_TRACKS + j].is_finite();
-            if assigned {
+        for (i, t) in self.tracks.iter_mut().enumerate() {
+            if let Some(j) = assigned[i] {
                 taken[j] = true;
                 let d = &detections[j];
                 correct(t, d, &c);

@@ -198,19 +198,46 @@ pub fn judge(config: &WarningConfig, ego: &EgoMotion, track: &Track) -> Judgemen
     let p = track.pose;
     let (vx, vy) = (track.velocity_x, track.velocity_y);
     let e = ego.pose;
-    let (mut ttc, mut closest) = (None, (0.0, f64::INFINITY));
-    let steps = (c.horizon_s / c.step_s).ceil() as usize;
-    for k in 0..=steps {
-        let t = k as f64 * c.step_s;
+    let mut ttc = None;
+    let at = |t: f64| {
         let mine = corners(e.x + ego.velocity.0 * t, e.y + ego.velocity.1 * t, e.theta, me.length, me.width);
-        let theirs = corners(p.x + vx * t, p.y + vy * t, p.theta, length, width);
-        let d = distance(&mine, &theirs);
-        if d < closest.1 {
-            closest = (t, d);
-        }
-        if d <= 0.0 {
-            ttc = Some(t);
-            break;
+        distance(&mine, &corners(p.x + vx * t, p.y + vy * t, p.theta, length, width))
+    };
+    // The outlines can touch only while their circumscribed circles overlap: an interval of the
+    // relative motion (a quadratic in t). Only that interval is searched step by step; the
+    // closest approach outside it is where the centres come closest.
+    let reach = 0.5 * (me.length.hypot(me.width) + length.hypot(width));
+    let (rx, ry) = (p.x - e.x, p.y - e.y);
+    let (wx, wy) = (vx - ego.velocity.0, vy - ego.velocity.1);
+    let (qa, qb, qc) = (wx * wx + wy * wy, 2.0 * (rx * wx + ry * wy), rx * rx + ry * ry - reach * reach);
+    let overlap_interval = if qa < 1e-12 {
+        (qc <= 0.0).then_some((0.0, c.horizon_s))
+    } else {
+        let disc = qb * qb - 4.0 * qa * qc;
+        (disc >= 0.0)
+            .then(|| ((-qb - disc.sqrt()) / (2.0 * qa), (-qb + disc.sqrt()) / (2.0 * qa)))
+            .map(|(t0, t1)| (t0.max(0.0), t1.min(c.horizon_s)))
+            .filter(|(t0, t1)| t0 <= t1)
+    };
+    let nearest_centres = if qa < 1e-12 { 0.0 } else { (-qb / (2.0 * qa)).clamp(0.0, c.horizon_s) };
+    let mut closest = (nearest_centres, at(nearest_centres));
+    if let Some((t0, t1)) = overlap_interval {
+        // On the step grid from the interval's start, so that times are multiples of the step.
+        let mut k = (t0 / c.step_s).floor() as usize;
+        loop {
+            let t = k as f64 * c.step_s;
+            if t > (t1 + c.step_s).min(c.horizon_s) {
+                break;
+            }
+            let d = at(t);
+            if d < closest.1 {
+                closest = (t, d);
+            }
+            if d <= 0.0 {
+                ttc = Some(t);
+                break;
+            }
+            k += 1;
         }
     }
     // The fields ahead of the ego in its direction of travel (forward when standing).

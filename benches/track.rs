@@ -1,0 +1,74 @@
+//! Per-frame compute of the tracker and the collision warning with 20 vehicles in view (issue
+//! 34: ≤ 50 µs per frame, no allocation). Twenty vehicles drive a 10 × 10 m square of the hall
+//! at 1 m/s in a grid of lanes, detected every frame with 1 cm of noise; the tracker has settled
+//! on them before measuring.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use rand::{Rng, SeedableRng};
+use swarm_schemas::{CollisionWarning, Detection, DetectionSet, FleetStamp, Pose2, TrackSet};
+use swarm_track::warning::{warn, EgoMotion, WarningConfig};
+use swarm_track::{TrackConfig, Tracker};
+
+const VEHICLES: usize = 20;
+
+fn frame(k: i64, rng: &mut impl Rng) -> DetectionSet {
+    let mut set = DetectionSet::default();
+    set.header.stamp = FleetStamp { ns: 1_000_000_000 + k * 40_000_000, error_bound_ns: 0 };
+    let t = k as f64 * 0.04;
+    for v in 0..VEHICLES {
+        // Lanes 1 m apart, half driving along x and half along y, wrapping around the square.
+        let lane = (v / 2) as f64;
+        let along = (t + v as f64 * 0.37).rem_euclid(10.0);
+        let (x, y, theta) = if v % 2 == 0 { (along, lane, 0.0) } else { (lane + 0.5, along, std::f64::consts::FRAC_PI_2) };
+        let noise = |rng: &mut dyn rand::RngCore| (rng.random::<f64>() - 0.5) * 0.02;
+        let _ = set.detections.push(Detection {
+            map_pose: Pose2::new(x + noise(rng), y + noise(rng), theta),
+            position_sigma: 0.01,
+            heading_sigma: 0.02,
+            ..Default::default()
+        });
+    }
+    set
+}
+
+fn track(c: &mut Criterion) {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(1);
+    let frames: Vec<DetectionSet> = (0..2000).map(|k| frame(k, &mut rng)).collect();
+    let mut tracker = Tracker::new(TrackConfig::default());
+    let mut tracks = Box::<TrackSet>::default();
+    for f in &frames[..50] {
+        tracker.update(f, |_| 1.0, &mut tracks);
+    }
+    assert!(tracks.tracks.len() >= VEHICLES - 2, "settled on the vehicles: {}", tracks.tracks.len());
+    let config = WarningConfig::default();
+    let ego = EgoMotion { pose: Pose2::new(-2.0, 5.0, 0.0), velocity: (1.0, 0.0) };
+    let mut warning = CollisionWarning::default();
+    let mut k = 50;
+    c.bench_function("tracker + warning per frame (20 vehicles)", |b| {
+        b.iter(|| {
+            // The sequence wraps: a jump back in time is refused as stale, so restart the tracker.
+            if k == frames.len() {
+                k = 50;
+                tracker = Tracker::new(TrackConfig::default());
+                for f in &frames[..50] {
+                    tracker.update(f, |_| 1.0, &mut tracks);
+                }
+            }
+            tracker.update(&frames[k], |_| 1.0, &mut tracks);
+            warn(&config, &ego, tracks.tracks.as_slice(), &mut warning);
+            k += 1;
+            std::hint::black_box(&warning);
+        })
+    });
+    let mut k = 50;
+    c.bench_function("warning alone per frame (20 tracks)", |b| {
+        b.iter(|| {
+            k = if k + 1 == frames.len() { 50 } else { k + 1 };
+            warn(&config, &ego, tracks.tracks.as_slice(), &mut warning);
+            std::hint::black_box(&warning);
+        })
+    });
+}
+
+criterion_group!(benches, track);
+criterion_main!(benches);

@@ -64,6 +64,8 @@ pub struct EvalOptions {
     pub deskew: bool,
     /// The vehicles' localisation.
     pub localise: swarm_localise::LocaliseConfig,
+    /// Keep every frame's tracking ground truth and tracks in [`EvalReport::mot_frames`].
+    pub record_mot: bool,
 }
 
 impl Default for EvalOptions {
@@ -83,6 +85,7 @@ impl Default for EvalOptions {
             truth_poses: false,
             deskew: true,
             localise: Default::default(),
+            record_mot: false,
         }
     }
 }
@@ -214,6 +217,10 @@ pub struct EvalReport {
     pub localisation: BTreeMap<String, crate::eval_localise::LocalisationReport>,
     /// The tracker's figures against the simulator's trajectories.
     pub tracking: crate::eval_track::TrackingReport,
+    /// With [`EvalOptions::record_mot`]: the frames those figures come from, as CSV (`swarm eval
+    /// --mot-frames`).
+    #[serde(skip)]
+    pub mot_frames: String,
     /// The ego frame asked for with [`EvalOptions::picture_scan`] (`swarm eval --svg`).
     #[serde(skip)]
     pub picture: Option<crate::plot::Scene>,
@@ -515,6 +522,7 @@ impl Tally {
             false_with_misplaced: 0,
             localisation: BTreeMap::new(),
             tracking: Default::default(),
+            mot_frames: String::new(),
             picture,
         }
     }
@@ -671,6 +679,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
     let mut tracker = swarm_track::Tracker::new(chain_config.track);
     let mut tracks = Box::<swarm_schemas::TrackSet>::default();
     let mut mot = crate::eval_track::MotAccumulator::new(0.5);
+    mot.record(options.record_mot);
     let track_radius = 0.5 * chain_config.classify.unloaded.length;
     let debug = std::env::var_os("SWARM_EVAL_DEBUG").is_some();
     let dump = std::env::var("SWARM_EVAL_DUMP").ok().and_then(|v| v.parse::<u64>().ok());
@@ -929,6 +938,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
     report.refused_through_map = refused_through_map;
     report.localisation = fleet.iter().map(|(id, v)| (id.to_string(), v.report())).collect();
     report.tracking = mot.report();
+    report.mot_frames = mot.take_frames();
     report
 }
 

@@ -76,12 +76,25 @@ pub struct MotAccumulator {
     moving: u64,
     moving_resolved: u64,
     assignment: Assignment,
+    /// With [`record`](Self::record): `frame,kind,id,x,y` rows, kind `o` a vehicle of the ground
+    /// truth, `h` a track (don't-care ones left out), as the figures saw them.
+    frames: Option<String>,
 }
 
 impl MotAccumulator {
     /// Pairs correspond within `match_distance` (m).
     pub fn new(match_distance: f64) -> Self {
         Self { match_distance, ..Default::default() }
+    }
+
+    /// Keeps every frame's objects and tracks (for a cross-check by another implementation).
+    pub fn record(&mut self, on: bool) {
+        self.frames = on.then(|| String::from("frame,kind,id,x,y\n"));
+    }
+
+    /// The frames kept, as CSV (empty unless recording).
+    pub fn take_frames(&mut self) -> String {
+        self.frames.take().unwrap_or_default()
     }
 
     /// Scores one frame's reported `tracks` against `truth`.
@@ -93,6 +106,16 @@ impl MotAccumulator {
         let tracks: Vec<&Track> =
             tracks.iter().filter(|t| !truth.iter().any(|o| !o.seen && gap(o, t) <= within)).collect();
         let objects: Vec<&TruthObject> = truth.iter().filter(|o| o.seen).collect();
+        if let Some(rows) = &mut self.frames {
+            use std::fmt::Write;
+            let frame = self.report.frames;
+            for o in &objects {
+                let _ = writeln!(rows, "{frame},o,{},{:.6},{:.6}", o.id, o.pose.x, o.pose.y);
+            }
+            for t in &tracks {
+                let _ = writeln!(rows, "{frame},h,{},{:.6},{:.6}", t.id, t.pose.x, t.pose.y);
+            }
+        }
         self.report.objects += objects.len() as u64;
         self.report.track_frames += tracks.len() as u64;
         for o in &objects {
@@ -102,11 +125,12 @@ impl MotAccumulator {
                 }
             }
         }
-        // Pairs of the frame before that still hold, then the optimal assignment of the rest.
+        // The last correspondence of each vehicle, where it still holds (also after frames it
+        // was missed: py-motmetrics' reading of CLEAR MOT), then the optimal assignment of the rest.
         let mut pair: Vec<Option<usize>> = vec![None; objects.len()];
         let mut taken = vec![false; tracks.len()];
         for (i, o) in objects.iter().enumerate() {
-            if let Some(&(track, true)) = self.last.get(&o.id) {
+            if let Some(&(track, _)) = self.last.get(&o.id) {
                 if let Some(j) = tracks.iter().position(|t| t.id == track) {
                     if !taken[j] && gap(o, tracks[j]) <= within {
                         (pair[i], taken[j]) = (Some(j), true);

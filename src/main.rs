@@ -126,6 +126,10 @@ enum Command {
         /// The ego scan to draw (default: the middle one of the run).
         #[arg(long, requires = "svg")]
         svg_scan: Option<u64>,
+        /// Write the frames the tracking figures come from (CSV `frame,kind,id,x,y`: `o` a
+        /// vehicle to track, `h` a track) to this file.
+        #[arg(long)]
+        mot_frames: Option<PathBuf>,
     },
     /// Run the vehicle: every stage its own process, supervised (default: the simulated
     /// LivingLab vehicle 0 with two simulated peers).
@@ -597,6 +601,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             random_phases,
             svg,
             svg_scan,
+            mot_frames,
         } => {
             let generated_seed = |name: &str| name.strip_prefix("generated-").and_then(|n| n.parse::<u64>().ok());
             let scenario_text = match &scenario {
@@ -707,9 +712,16 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             }
             let config = config_for(&scenario)?;
             let middle = scans.unwrap_or(scenario.ego_scans) as u64 / 2;
-            let options = EvalOptions { picture_scan: svg.as_ref().map(|_| svg_scan.unwrap_or(middle)), ..options };
+            let options = EvalOptions {
+                picture_scan: svg.as_ref().map(|_| svg_scan.unwrap_or(middle)),
+                record_mot: mot_frames.is_some(),
+                ..options
+            };
             let report = eval::run(scenario, &config, &options);
             report.print();
+            if let Some(path) = &mot_frames {
+                std::fs::write(path, &report.mot_frames).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+            }
             if let Some(path) = &svg {
                 let scene = report.picture.as_ref().ok_or("--svg-scan: that ego scan is not in the run")?;
                 swarm::plot::scene_svg(scene, path).map_err(|e| format!("{}: {e}", path.display()))?;

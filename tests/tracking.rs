@@ -94,3 +94,54 @@ fn eval_scores_the_tracks_against_the_trajectories() {
     assert!(f("motp_m") <= 0.01, "{t}");
     assert!(t["objects"].as_u64().unwrap() > 4000, "{t}");
 }
+
+/// The tracking figures of `swarm eval` equal py-motmetrics' (an independent implementation of
+/// CLEAR MOT and IDF1, tests/mot_check.py) on the same frames: LivingLab (no false tracks) and
+/// pallet-yard (163 false track-frames). `.ci/run` installs motmetrics and sets
+/// `SWARM_REQUIRE_MOTMETRICS=1`, so there a missing package fails; elsewhere the test skips.
+#[test]
+fn the_tracking_figures_equal_motmetrics() {
+    let have = Command::new("python3").args(["-c", "import motmetrics"]).status().is_ok_and(|s| s.success());
+    if !have {
+        assert!(std::env::var_os("SWARM_REQUIRE_MOTMETRICS").is_none(), "python3 with motmetrics is required");
+        eprintln!("SKIPPED: the motmetrics cross-check (pip install motmetrics)");
+        return;
+    }
+    let dir = std::env::temp_dir().join(format!("swarm-mot-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for scenario in ["livinglab", "pallet-yard"] {
+        let (frames, json) = (dir.join(format!("{scenario}.csv")), dir.join(format!("{scenario}.json")));
+        let out = swarm()
+            .args(["eval", "--scenario", scenario, "--mot-frames"])
+            .arg(&frames)
+            .arg("--json")
+            .arg(&json)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let ours: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        let ours = &ours["tracking"];
+        let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/mot_check.py");
+        let out = Command::new("python3").arg(script).arg(&frames).arg("0.5").output().unwrap();
+        assert!(out.status.success(), "mot_check.py: {}", String::from_utf8_lossy(&out.stderr));
+        let theirs: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let n = |v: &serde_json::Value| v.as_f64().unwrap();
+        for (mine, motmetrics) in [
+            ("objects", "num_objects"),
+            ("track_frames", "num_predictions"),
+            ("misses", "num_misses"),
+            ("false_tracks", "num_false_positives"),
+            ("id_switches", "num_switches"),
+            ("fragmentations", "num_fragmentations"),
+        ] {
+            assert_eq!(n(&ours[mine]), n(&theirs[motmetrics]), "{scenario}: {mine} vs {motmetrics}: {ours} / {theirs}");
+        }
+        // Ratios to the digit; MOTP to the CSV's rounding of positions (a micrometre).
+        for (mine, motmetrics, tolerance) in [("mota", "mota", 1e-12), ("idf1", "idf1", 1e-12), ("motp_m", "motp", 1e-6)] {
+            assert!((n(&ours[mine]) - n(&theirs[motmetrics])).abs() <= tolerance, "{scenario}: {mine}: {ours} / {theirs}");
+        }
+        assert!(n(&ours["objects"]) > 1000.0, "{scenario}: {ours}");
+    }
+    assert!(std::fs::read_to_string(dir.join("pallet-yard.csv")).unwrap().lines().count() > 1000);
+    std::fs::remove_dir_all(&dir).ok();
+}

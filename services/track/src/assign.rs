@@ -42,7 +42,7 @@ impl Assignment {
     /// Solves the `n` × `n` problem whose cost of row `i`, column `j` is `cost(i, j)` (finite);
     /// returns each row's column.
     pub fn solve(&mut self, n: usize, cost: impl Fn(usize, usize) -> f64) -> &[usize] {
-        if self.column_of.len() < n {
+        if self.u.len() <= n {
             self.reserve(n);
         }
         self.u[..=n].fill(0.0);
@@ -123,6 +123,12 @@ mod tests {
             best
         }
         go(0, n, cost, &mut vec![false; n])
+    }
+
+    #[test]
+    fn an_empty_problem_has_an_empty_answer_even_from_a_fresh_solver() {
+        assert!(Assignment::default().solve(0, |_, _| 0.0).is_empty());
+        assert_eq!(Assignment::default().solve(1, |_, _| 3.0), &[0]);
     }
 
     #[test]

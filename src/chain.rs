@@ -22,6 +22,9 @@ pub struct ChainConfig {
     pub align: AlignConfig,
     /// The tracker the detect stage runs on each detection set (`swarm eval` runs it too).
     pub track: swarm_track::TrackConfig,
+    /// The collision warning the detect stage judges the tracks with (outlines: the
+    /// classifier's unloaded one where not given, as the supervisor fills them in).
+    pub warning: swarm_track::warning::WarningConfig,
 }
 
 /// Per-scan outputs of the first three stages, kept for fusion.

@@ -217,6 +217,8 @@ pub struct EvalReport {
     pub localisation: BTreeMap<String, crate::eval_localise::LocalisationReport>,
     /// The tracker's figures against the simulator's trajectories.
     pub tracking: crate::eval_track::TrackingReport,
+    /// The collision warning's figures against the trajectories.
+    pub warning: crate::eval_warning::WarningReport,
     /// With [`EvalOptions::record_mot`]: the frames those figures come from, as CSV (`swarm eval
     /// --mot-frames`).
     #[serde(skip)]
@@ -522,6 +524,7 @@ impl Tally {
             false_with_misplaced: 0,
             localisation: BTreeMap::new(),
             tracking: Default::default(),
+            warning: Default::default(),
             mot_frames: String::new(),
             picture,
         }
@@ -680,6 +683,11 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
     let mut tracks = Box::<swarm_schemas::TrackSet>::default();
     let mut mot = crate::eval_track::MotAccumulator::new(0.5);
     mot.record(options.record_mot);
+    let outline = swarm_track::warning::Rectangle { length: chain_config.classify.unloaded.length, width: chain_config.classify.unloaded.width };
+    let mut warnings =
+        crate::eval_warning::WarningAccumulator::new(chain_config.warning.with_outlines(outline), 1.0 / sim.scenario().sensor.scan_rate_hz);
+    let mut warning = Box::<swarm_schemas::CollisionWarning>::default();
+    let mut ego_filter = swarm_track::ego::EgoFilter::new(chain_config.track);
     let track_radius = 0.5 * chain_config.classify.unloaded.length;
     let debug = std::env::var_os("SWARM_EVAL_DEBUG").is_some();
     let dump = std::env::var("SWARM_EVAL_DUMP").ok().and_then(|v| v.parse::<u64>().ok());
@@ -691,6 +699,8 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
             let truth = ego_truth.vehicle(ego_id).expect("the ego is simulated").pose;
             v.stamp(&sim, k, ego_truth.time_s, &mut ego_scan, &truth);
         }
+        // The odometry's twist, for the warning also where the beams are placed without it.
+        let ego_twist = ego_scan.header.vehicle_twist;
         if !options.deskew {
             ego_scan.header.vehicle_twist = Default::default();
         }
@@ -776,6 +786,8 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         let fused_slots = &chain.slots()[..scans_in.len()];
         let seen = |at: &Pose2| swarm_track::visibility_in(fused_slots.iter().map(|s| &s.points), at, track_radius, grid_half);
         tracker.update(&fused, seen, &mut tracks);
+        let ego_motion = ego_filter.update(ego_pose, &swarm_schemas::Header { vehicle_twist: ego_twist, ..ego_scan.header });
+        swarm_track::warning::warn(warnings.config(), &ego_motion, tracks.tracks.as_slice(), &mut warning);
         if options.unscored.contains(&k) {
             if let Some(b) = &bar {
                 b.inc(1);
@@ -826,6 +838,28 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
             })
             .collect();
         mot.frame(&objects, tracks.tracks.as_slice());
+        let true_ego = {
+            let pose = |t: f64| map_from_world.compose(&sim.pose_of(ego_id, t).unwrap_or(true_ego_pose));
+            let (a, b) = (pose(t - 0.02), pose(t + 0.02));
+            swarm_track::warning::EgoMotion { pose: map_from_world.compose(&true_ego_pose), velocity: ((b.x - a.x) / 0.04, (b.y - a.y) / 0.04) }
+        };
+        let others: Vec<crate::eval_warning::TruthVehicle> =
+            objects.iter().map(|o| crate::eval_warning::TruthVehicle { id: o.id, pose: o.pose, velocity: o.velocity }).collect();
+        if warning.level != 0 && std::env::var_os("SWARM_WARNING_DEBUG").is_some() {
+            let tr = tracks.tracks.as_slice().iter().find(|x| x.id == warning.track_id).copied().unwrap_or_default();
+            let near = objects.iter().min_by(|a, b| {
+                let d = |o: &crate::eval_track::TruthObject| (o.pose.x - tr.pose.x).hypot(o.pose.y - tr.pose.y);
+                d(a).total_cmp(&d(b))
+            });
+            eprintln!(
+                "t {t:.2} level {} track {} ttc {:.2} cpa {:.2} m at {:.2} s; ego ({:.2},{:.2}) v ({:.2},{:.2}) true v ({:.2},{:.2}); track ({:.2},{:.2},{:.0}°) v ({:.2},{:.2}) σ {:.3} missed {}; truth {:?}",
+                warning.level, warning.track_id, warning.time_to_collision_s, warning.closest_approach_m, warning.closest_approach_s,
+                ego_motion.pose.x, ego_motion.pose.y, ego_motion.velocity.0, ego_motion.velocity.1, true_ego.velocity.0, true_ego.velocity.1,
+                tr.pose.x, tr.pose.y, tr.pose.theta.to_degrees(), tr.velocity_x, tr.velocity_y, tr.covariance[0].sqrt(), tr.missed,
+                near.map(|o| (o.id, (o.pose.x * 100.0).round() / 100.0, (o.pose.y * 100.0).round() / 100.0, (o.velocity.0 * 100.0).round() / 100.0, (o.velocity.1 * 100.0).round() / 100.0))
+            );
+        }
+        warnings.frame(t, swarm_schemas::WarningLevel::from_wire(warning.level).expect("written by warn"), &true_ego, &others);
 
         let ego_slot = &chain.slots()[0];
         if dump == Some(k) {
@@ -938,6 +972,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
     report.refused_through_map = refused_through_map;
     report.localisation = fleet.iter().map(|(id, v)| (id.to_string(), v.report())).collect();
     report.tracking = mot.report();
+    report.warning = warnings.report();
     report.mot_frames = mot.take_frames();
     report
 }
@@ -964,6 +999,29 @@ pub fn print_tracking_rows(rows: &[(String, &str, EvalReport)]) {
         );
     }
     println!("(MOTA, MOTP, IDF1 against the simulator's trajectories; identity switches per 1000 track-frames; velocity error median and p95; share of moving tracks with the heading resolved)");
+}
+
+/// `swarm eval --all`: the collision warning's figures, one row per scenario, and the false
+/// warnings pooled over the scenarios without conflicts.
+pub fn print_warning_rows(rows: &[(String, &str, EvalReport)]) {
+    println!("{:<20} {:>9} {:>7} {:>9} {:>9} {:>9} {:>9}", "warning", "conflicts", "warned", "lead min", "episodes", "false", "false/h");
+    let (mut hours, mut false_warnings) = (0.0, 0);
+    for (name, _, r) in rows {
+        let w = &r.warning;
+        println!(
+            "{:<20} {:>9} {:>7} {:>8.2}s {:>9} {:>9} {:>9.1}",
+            name, w.conflicts, w.warned, w.lead_min_s, w.episodes, w.false_warnings, w.false_per_vehicle_hour
+        );
+        if w.conflicts == 0 {
+            (hours, false_warnings) = (hours + w.vehicle_hours, false_warnings + w.false_warnings);
+        }
+    }
+    println!(
+        "conflict-free scenarios: {false_warnings} false warnings in {:.2} vehicle-hours ({:.1} per vehicle-hour)",
+        hours,
+        if hours > 0.0 { false_warnings as f64 / hours } else { 0.0 }
+    );
+    println!("(a conflict: the ego's true outline touching another's; its lead: how long the warning had been raised before; false: a warning with no truth warning within warning_lead_s of it)");
 }
 
 /// `swarm eval --all`: one row per scenario.
@@ -1098,6 +1156,17 @@ impl EvalReport {
             );
         }
         let m = &self.tracking;
+        println!(
+            "warning: {} conflicts, {} warned, leads {}; {} episodes ({} on the truth), {} false ({:.1} per vehicle-hour in {:.3} h)",
+            self.warning.conflicts,
+            self.warning.warned,
+            self.warning.leads.iter().map(|(id, l)| format!("{l:.2} s (vehicle {id})")).collect::<Vec<_>>().join(", "),
+            self.warning.episodes,
+            self.warning.truth_episodes,
+            self.warning.false_warnings,
+            self.warning.false_per_vehicle_hour,
+            self.warning.vehicle_hours
+        );
         println!(
             "tracking: MOTA {:.4}, MOTP {:.3} m, IDF1 {:.4}; {} identity switches ({:.2} per 1000 track-frames), {} fragmentations, {} misses, {} false track-frames of {} objects; velocity error median {:.3} m/s, p95 {:.3}; heading resolved for {:.3} of moving tracks",
             m.mota,

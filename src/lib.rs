@@ -9,6 +9,7 @@ pub mod clock_eval;
 pub mod eval;
 pub mod eval_localise;
 pub mod eval_track;
+pub mod eval_warning;
 pub mod fleet;
 pub mod fuzz;
 pub mod install;

@@ -691,6 +691,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 }
                 eval::print_rows(&rows);
                 eval::print_tracking_rows(&rows);
+                eval::print_warning_rows(&rows);
                 return write_rows_json(json.as_deref(), &rows);
             }
             let name = scenario.as_deref().unwrap_or("livinglab");

@@ -96,6 +96,21 @@ fn eval_all_runs_every_built_in_scenario_and_reports_a_row_each() {
         assert!(figure(name, "occluded_recall_fused") >= floor[2], "{name}: {text}");
         assert!(figure(name, "position_error_median_m") <= 0.015, "{name}: {text}");
     }
+    // Issue 34: every conflict warned at least 1.5 s before the outlines would touch (braking
+    // from 1 m/s plus reaction); today 3.00 s crossing and head-on, 4.04 s overtaking.
+    for name in ["crossing", "head-on", "overtaking"] {
+        let row = text.lines().find(|l| l.starts_with(name) && l.contains("held-out"));
+        assert!(row.is_some(), "no row for {name}:\n{text}");
+        let w = &report[name]["warning"];
+        let conflicts = w["conflicts"].as_u64().unwrap();
+        assert!(conflicts >= 1 && w["warned"].as_u64() == Some(conflicts), "{name}: {w}");
+        assert!(w["lead_min_s"].as_f64().unwrap() >= 1.5, "{name}: {w}");
+        assert_eq!(w["false_warnings"], 0, "{name}: {w}");
+    }
+    // No false warning on the scenarios without conflicts (0 in 0.15 vehicle-hours today: the
+    // target of ≤ 1 per vehicle-hour allows none in that time).
+    let pooled = text.lines().find(|l| l.starts_with("conflict-free scenarios:")).expect("a pooled warning row");
+    assert!(pooled.starts_with("conflict-free scenarios: 0 false warnings"), "{text}");
 }
 
 #[test]

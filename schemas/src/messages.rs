@@ -675,6 +675,19 @@ pub enum WarningLevel {
     Protective = 2,
 }
 
+impl WarningLevel {
+    /// The level of a wire value; an unknown value is `None` (with [`CollisionWarning::level`]
+    /// written only by [`WarningLevel`]s, it never is).
+    pub fn from_wire(value: u8) -> Option<Self> {
+        match value {
+            0 => Some(Self::None),
+            1 => Some(Self::Warning),
+            2 => Some(Self::Protective),
+            _ => None,
+        }
+    }
+}
+
 /// The ego's collision warning at one ego scan: its most severe track. Advisory only: the
 /// vehicle's safety laser scanner stays the safety function.
 #[repr(C)]

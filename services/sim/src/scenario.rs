@@ -27,7 +27,7 @@ impl ScenarioRole {
 }
 
 /// The built-in scenarios: name, role, TOML text.
-pub const BUILTIN_SCENARIOS: [(&str, ScenarioRole, &str); 8] = [
+pub const BUILTIN_SCENARIOS: [(&str, ScenarioRole, &str); 11] = [
     ("livinglab", ScenarioRole::Development, DEFAULT_SCENARIO_TOML),
     ("livinglab-deployed", ScenarioRole::Development, include_str!("scenarios/livinglab-deployed.toml")),
     ("pallet-yard", ScenarioRole::Development, include_str!("scenarios/pallet-yard.toml")),
@@ -36,6 +36,10 @@ pub const BUILTIN_SCENARIOS: [(&str, ScenarioRole, &str); 8] = [
     ("crossdock", ScenarioRole::HeldOut, include_str!("scenarios/crossdock.toml")),
     ("narrow-aisles", ScenarioRole::HeldOut, include_str!("scenarios/narrow-aisles.toml")),
     ("busy-floor", ScenarioRole::HeldOut, include_str!("scenarios/busy-floor.toml")),
+    // Conflicts for the collision warning (issue 34), held out from every choice.
+    ("crossing", ScenarioRole::HeldOut, include_str!("scenarios/crossing.toml")),
+    ("head-on", ScenarioRole::HeldOut, include_str!("scenarios/head-on.toml")),
+    ("overtaking", ScenarioRole::HeldOut, include_str!("scenarios/overtaking.toml")),
 ];
 
 /// A whole simulated hall with its vehicles.

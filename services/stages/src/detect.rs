@@ -14,7 +14,8 @@ use swarm_runtime::{key_of, topics, Event, Flow, Pairing, Stage};
 use swarm_schemas::{
     CandidateSet, CollisionWarning, DetectionSet, GateStatus, PointScan, StreamGateCounts, TrackSet, MAX_CONTRIBUTORS, MAX_PEERS,
 };
-use swarm_track::warning::{EgoMotion, WarningConfig};
+use swarm_track::ego::EgoFilter;
+use swarm_track::warning::WarningConfig;
 use swarm_track::{TrackConfig, Tracker};
 
 use swarm_detect::gate::{GateCounts, MergeGate};
@@ -150,6 +151,8 @@ struct Fusion {
     merged: Vec<Frame>,
     silent_after: std::time::Duration,
     tracker: Tracker,
+    /// The ego's velocity for the warning: its poses filtered as a track's.
+    ego: EgoFilter,
     warning: WarningConfig,
 }
 
@@ -238,13 +241,10 @@ impl Fusion {
             }
         });
         let ego_pose = ego_points.frame_pose;
+        let ego = self.ego.update(ego_pose, &h);
         let (verifier, tracker, warning) = (&mut self.verifier, &mut self.tracker, &self.warning);
         let (mut refused, mut through_map) = (0, 0);
         let mut published = Ok(false);
-        // The ego's motion at its scan, in the map frame.
-        let twist = h.vehicle_twist;
-        let (cos, sin) = (ego_pose.theta.cos(), ego_pose.theta.sin());
-        let ego = EgoMotion { pose: ego_pose, velocity: (cos * twist.vx - sin * twist.vy, sin * twist.vx + cos * twist.vy) };
         let radius = warning.other.map_or(0.35, |o| 0.5 * o.length);
         let grid_half = 0.5 * verifier.config().grid.size;
         out.detections.publish(|d| {
@@ -308,6 +308,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
         merged: cfg.streams.iter().map(|_| Frame::new()).collect(),
         silent_after: std::time::Duration::from_secs_f64(cfg.silent_after_ms / 1000.0),
         tracker: Tracker::new(cfg.track),
+        ego: EgoFilter::new(cfg.track),
         warning: cfg.warning,
     };
     fusion.verifier.set_static_map(&cfg.static_map);

@@ -23,6 +23,7 @@
 #![deny(missing_docs)]
 
 pub mod assign;
+pub mod ego;
 pub mod warning;
 
 use nalgebra::{Matrix2, Matrix4, Vector2, Vector4};
@@ -496,12 +497,24 @@ fn innovation(t: &State, d: &swarm_schemas::Detection, c: &TrackConfig) -> (Matr
 /// likelihoods, and the heading's update.
 fn correct(t: &mut State, d: &swarm_schemas::Detection, c: &TrackConfig) {
     let r = (d.position_sigma as f64).max(c.min_position_sigma).powi(2);
-    let z = Vector2::new(d.map_pose.x, d.map_pose.y);
+    correct_position(t, Vector2::new(d.map_pose.x, d.map_pose.y), r);
+    correct_heading(t, d, c);
+}
+
+/// Each model's Kalman update with a position `z` of variance `r` per axis, and the models'
+/// probabilities from their likelihoods.
+fn correct_position(t: &mut State, z: Vector2<f64>, r: f64) {
+    correct_pair(t, 0, z, r);
+}
+
+/// The same with a measurement `z` of the state's pair at `offset` (0 the position, 2 the
+/// velocity).
+fn correct_pair(t: &mut State, offset: usize, z: Vector2<f64>, r: f64) {
     for (m, mode) in t.models.iter_mut().zip(t.mode.iter_mut()) {
-        let s = m.1.fixed_view::<2, 2>(0, 0).into_owned() + Matrix2::from_diagonal_element(r);
+        let s = m.1.fixed_view::<2, 2>(offset, offset).into_owned() + Matrix2::from_diagonal_element(r);
         let Some(inverse) = s.try_inverse() else { continue };
-        let nu = z - m.0.fixed_rows::<2>(0);
-        let ph = m.1.fixed_view::<4, 2>(0, 0).into_owned();
+        let nu = z - m.0.fixed_rows::<2>(offset);
+        let ph = m.1.fixed_view::<4, 2>(0, offset).into_owned();
         let gain = ph * inverse;
         m.0 += gain * nu;
         m.1 -= gain * ph.transpose();
@@ -510,6 +523,10 @@ fn correct(t: &mut State, d: &swarm_schemas::Detection, c: &TrackConfig) {
         *mode *= likelihood.max(1e-300);
     }
     combine(t);
+}
+
+/// The heading's update by detection `d`, and its resolution by the direction of travel.
+fn correct_heading(t: &mut State, d: &swarm_schemas::Detection, c: &TrackConfig) {
     // Heading: the detection's, turned by π where it cannot tell front from back and the track
     // can (or has kept one side so far); then a scalar Kalman update, which the yaw rate follows.
     let mut z = d.map_pose.theta;

@@ -175,6 +175,14 @@ pub struct EgoMotion {
     pub velocity: (f64, f64),
 }
 
+impl EgoMotion {
+    /// At map pose `pose` moving at `twist` (odometry, vehicle frame).
+    pub fn from_twist(pose: Pose2, twist: swarm_schemas::Twist2) -> Self {
+        let (cos, sin) = (pose.theta.cos(), pose.theta.sin());
+        Self { pose, velocity: (cos * twist.vx - sin * twist.vy, sin * twist.vx + cos * twist.vy) }
+    }
+}
+
 /// How one track stands against the ego.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Judgement {

@@ -252,6 +252,7 @@ fn layout(seed: u64, draw: u64) -> Scenario {
         },
         odometry: base.odometry,
         events: Vec::new(),
+        conflicts: false,
     }
 }
 

@@ -496,7 +496,7 @@ impl Simulator {
                 if !a.iter().all(|c| c.0 > 0.0 && c.1 > 0.0 && c.0 < sc.hall.length && c.1 < sc.hall.width) {
                     return Some(format!("vehicle {id} leaves the hall at t = {t:.2}"));
                 }
-                if let Some(j) = bodies.iter().enumerate().position(|(j, b)| j != i && overlap(a, b)) {
+                if let Some(j) = bodies.iter().enumerate().position(|(j, b)| j != i && !sc.conflicts && overlap(a, b)) {
                     return Some(format!("vehicles {id} and {} come too close at t = {t:.2}", states[j].id));
                 }
                 if let Some(o) = sc.obstacles.iter().zip(&obstacles).find(|(_, b)| overlap(a, b)) {
@@ -599,6 +599,11 @@ mod tests {
             let sim = Simulator::new(Scenario::builtin(name).expect("listed"));
             assert_eq!(sim.clearance_problem(), None, "{name}");
         }
+        // A conflict scenario's vehicles touch on purpose; unflagged, the check finds them.
+        let mut crossing = Scenario::builtin("crossing").expect("listed");
+        crossing.conflicts = false;
+        let problem = Simulator::new(crossing).clearance_problem().expect("the crossing's vehicles meet");
+        assert!(problem.contains("vehicles 0 and 1 come too close"), "{problem}");
     }
 
     #[test]

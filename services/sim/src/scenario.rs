@@ -80,6 +80,11 @@ pub struct Scenario {
     /// Things that happen to a vehicle's pose during the run (none by default).
     #[serde(default)]
     pub events: Vec<PoseEvent>,
+    /// Vehicles drive into each other's outlines on purpose: a scenario of conflicts for the
+    /// collision warning (simulated vehicles drive through each other). The clearance check then
+    /// leaves pairs of vehicles alone; walls and obstacles it still checks.
+    #[serde(default)]
+    pub conflicts: bool,
 }
 
 /// Something that happens to a vehicle's pose (`[[events]]`).

@@ -649,7 +649,15 @@ pub struct Track {
     pub existence: f64,
     /// Seconds since the track began.
     pub age_s: f64,
+    /// The peer whose object list last updated it ([`NOT_SHARED`]: only this vehicle's
+    /// detections have).
+    pub known_from: u32,
+    /// Padding, always 0.
+    pub reserved: u32,
 }
+
+/// [`Track::known_from`] of a track no peer's object list has updated.
+pub const NOT_SHARED: u32 = u32::MAX;
 
 /// The ego's tracks at one ego scan.
 #[repr(C)]

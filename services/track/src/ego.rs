@@ -110,6 +110,7 @@ fn start(pose: Pose2, r: f64, raw: &EgoMotion, c: &TrackConfig) -> State {
         missed: 0,
         loaded: false,
         born_ns: 0,
+        known_from: swarm_schemas::NOT_SHARED,
     }
 }
 

@@ -24,11 +24,12 @@
 
 pub mod assign;
 pub mod ego;
+pub mod share;
 pub mod warning;
 
 use nalgebra::{Matrix2, Matrix4, Vector2, Vector4};
 use serde::{Deserialize, Serialize};
-use swarm_schemas::{wrap_angle, DetectionSet, Pose2, Track, TrackSet, MAX_TRACKS};
+use swarm_schemas::{wrap_angle, DetectionSet, Pose2, Track, TrackSet, MAX_TRACKS, NOT_SHARED};
 
 use assign::Assignment;
 
@@ -166,8 +167,16 @@ pub struct TrackCounters {
     pub born: u64,
     /// Tracks ended.
     pub died: u64,
-    /// Detections left out because every track slot was taken.
+    /// Detections (or shared objects) left out because every track slot was taken.
     pub full: u64,
+    /// Shared objects fused into a track of this vehicle's.
+    pub shared_fused: u64,
+    /// Shared objects that started a track (vehicles only a peer sees).
+    pub shared_born: u64,
+    /// Shared objects where the ego stands (the ego, seen by the peer).
+    pub shared_ego: u64,
+    /// Shared object lists refused whole (`share::check_shared`).
+    pub shared_refused: u64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -189,6 +198,8 @@ struct State {
     missed: u16,
     loaded: bool,
     born_ns: i64,
+    /// The peer whose object list last updated it, or `NOT_SHARED`.
+    known_from: u32,
 }
 
 /// The tracks of one vehicle.
@@ -242,7 +253,7 @@ impl Tracker {
         let now = set.header.stamp.ns;
         if self.last_ns.is_some_and(|last| now < last) {
             self.counters.stale += 1;
-            self.write(set, out);
+            self.write(set.header, out);
             return;
         }
         self.counters.frames += 1;
@@ -394,17 +405,107 @@ impl Tracker {
                 missed: 0,
                 loaded: d.loaded != 0,
                 born_ns: now,
+                known_from: NOT_SHARED,
             });
             self.next_id = self.next_id.wrapping_add(1).max(1);
             self.counters.born += 1;
         }
-        self.write(set, out);
+        self.write(set.header, out);
     }
 
-    fn write(&self, set: &DetectionSet, out: &mut TrackSet) {
-        out.header = set.header;
+    /// Fuses peer `sender`'s object list `shared`, stamped `stamp_ns`, into the tracks at the
+    /// time of the last [`update`](Self::update) (see [`share`]), and writes the reported tracks
+    /// to `out` again (its header kept). `ego` is the ego's map pose and `ego_length` its length:
+    /// an object whose centre lies nearer than that is the ego seen by the peer. A list that
+    /// fails [`share::check_shared`] changes nothing and is counted.
+    pub fn fuse_shared(&mut self, sender: u32, stamp_ns: i64, shared: &[Track], ego: &Pose2, ego_length: f64, out: &mut TrackSet) {
+        let c = self.config;
+        if share::check_shared(shared, c.max_speed).is_err() {
+            self.counters.shared_refused += 1;
+            return;
+        }
+        let Some(now) = self.last_ns else { return };
+        let dt = (now - stamp_ns) as f64 * 1e-9;
+        let mut taken = [false; MAX_TRACKS];
+        for o in shared {
+            // The peer's estimate moved on to our time by the manoeuvring model (the cautious one).
+            let mut x = Vector4::new(o.pose.x, o.pose.y, o.velocity_x, o.velocity_y);
+            let mut p = Matrix4::from_row_slice(&o.covariance);
+            p = 0.5 * (p + p.transpose());
+            let mut f = Matrix4::identity();
+            f[(0, 2)] = dt;
+            f[(1, 3)] = dt;
+            let q = c.manoeuvre_acceleration_sigma.powi(2);
+            let t = dt.abs();
+            let (a, b, d) = (q * t.powi(3) / 3.0, q * t.powi(2) / 2.0, q * t);
+            x = f * x;
+            p = f * p * f.transpose() + Matrix4::new(a, 0.0, b, 0.0, 0.0, a, 0.0, b, b, 0.0, d, 0.0, 0.0, b, 0.0, d);
+            if (x[0] - ego.x).hypot(x[1] - ego.y) < ego_length {
+                self.counters.shared_ego += 1;
+                continue;
+            }
+            // The nearest own track inside the gate (on the two estimates' joint covariance).
+            let mut best: Option<(usize, f64)> = None;
+            for (i, t) in self.tracks.iter().enumerate() {
+                if taken[i] {
+                    continue;
+                }
+                let s = t.p.fixed_view::<2, 2>(0, 0) + p.fixed_view::<2, 2>(0, 0);
+                let nu = Vector2::new(x[0] - t.x[0], x[1] - t.x[1]);
+                let Some(inverse) = s.try_inverse() else { continue };
+                let d2 = (nu.transpose() * inverse * nu)[0];
+                if d2 <= c.gate && best.is_none_or(|(_, b)| d2 < b) {
+                    best = Some((i, d2));
+                }
+            }
+            match best {
+                Some((i, _)) => {
+                    taken[i] = true;
+                    let t = &mut self.tracks[i];
+                    for m in t.models.iter_mut() {
+                        if let Some(fused) = intersect(m.0, m.1, x, p) {
+                            *m = fused;
+                        }
+                    }
+                    combine(t);
+                    if o.heading_resolved != 0 && !t.heading_resolved {
+                        (t.heading, t.heading_resolved) = (o.pose.theta + o.yaw_rate * dt, true);
+                    }
+                    t.existence = t.existence.max(o.existence.clamp(0.0, 1.0));
+                    t.known_from = sender;
+                    self.counters.shared_fused += 1;
+                }
+                None if self.tracks.len() < MAX_TRACKS => {
+                    self.tracks.push(State {
+                        id: self.next_id,
+                        x,
+                        p,
+                        models: [(x, p); 2],
+                        mode: [0.5, 0.5],
+                        heading: o.pose.theta + o.yaw_rate * dt,
+                        yaw_rate: o.yaw_rate,
+                        turn: Matrix2::new(o.heading_sigma.max(0.01).powi(2), 0.0, 0.0, 0.25),
+                        heading_resolved: o.heading_resolved != 0,
+                        existence: o.existence.clamp(0.0, 1.0),
+                        missed: 0,
+                        loaded: o.loaded != 0,
+                        born_ns: now,
+                        known_from: sender,
+                    });
+                    taken[self.tracks.len() - 1] = true;
+                    self.next_id = self.next_id.wrapping_add(1).max(1);
+                    self.counters.shared_born += 1;
+                }
+                None => self.counters.full += 1,
+            }
+        }
+        self.write(out.header, out);
+    }
+
+    fn write(&self, header: swarm_schemas::Header, out: &mut TrackSet) {
+        out.header = header;
         out.tracks.clear();
-        let now = self.last_ns.unwrap_or(set.header.stamp.ns);
+        let now = self.last_ns.unwrap_or(header.stamp.ns);
         for t in self.tracks.iter().filter(|t| t.existence >= self.config.report_existence) {
             let mut covariance = [0.0; 16];
             covariance.copy_from_slice(t.p.transpose().as_slice());
@@ -421,9 +522,29 @@ impl Tracker {
                 heading_sigma: t.turn[(0, 0)].sqrt(),
                 existence: t.existence,
                 age_s: (now - t.born_ns) as f64 * 1e-9,
+                known_from: t.known_from,
+                reserved: 0,
             });
         }
     }
+}
+
+/// Covariance intersection of two estimates of the same state (Julier and Uhlmann 1997): the
+/// information-weighted mean under the weight that leaves the smallest trace, consistent however
+/// much of their information the two share.
+fn intersect(xa: Vector4<f64>, pa: Matrix4<f64>, xb: Vector4<f64>, pb: Matrix4<f64>) -> Option<(Vector4<f64>, Matrix4<f64>)> {
+    let (ia, ib) = (pa.try_inverse()?, pb.try_inverse()?);
+    let mut best: Option<(f64, f64, Matrix4<f64>)> = None;
+    for k in 0..10 {
+        let w = 0.05 + 0.1 * k as f64;
+        let Some(p) = (w * ia + (1.0 - w) * ib).try_inverse() else { continue };
+        if best.as_ref().is_none_or(|b| p.trace() < b.0) {
+            best = Some((p.trace(), w, p));
+        }
+    }
+    let (_, w, p) = best?;
+    let x = p * (w * ia * xa + (1.0 - w) * ib * xb);
+    Some((x, 0.5 * (p + p.transpose())))
 }
 
 fn position_sigma(p: &Matrix4<f64>) -> f64 {

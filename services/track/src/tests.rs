@@ -213,3 +213,83 @@ fn a_vehicle_behind_a_closer_return_is_not_visible() {
     let half = visibility(&scan, &Pose2::new(5.0, 0.48, 0.0), radius, 100.0);
     assert!(half > 0.2 && half < 0.8, "half hidden: {half}");
 }
+
+fn out_of_view(_: &Pose2) -> f64 {
+    0.0
+}
+
+#[test]
+fn shared_objects_keep_a_vehicle_out_of_view_on_its_track_and_add_those_only_peers_see() {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+    let mut tracker = Tracker::new(TrackConfig::default());
+    let mut out = TrackSet::default();
+    let ego = Pose2::new(0.0, 0.0, 0.0);
+    let at = |k: i64| Pose2::new(3.0 + 0.04 * k as f64, 1.0, 0.0); // 1 m/s along x
+    for k in 0..50 {
+        tracker.update(&frame(k, &[at(k)], &mut rng), in_view, &mut out);
+    }
+    let own_id = out.tracks.as_slice()[0].id;
+    // It leaves the ego's view for 10 s; peer 4 keeps reporting it, and a second vehicle at 20 m
+    // only the peer sees, and the ego itself.
+    for k in 50..300 {
+        tracker.update(&frame(k, &[], &mut rng), out_of_view, &mut out);
+        if k % 5 == 0 {
+            let stamp = 1_000_000_000 + k * PERIOD_NS - 30_000_000;
+            let mut covariance = [0.0; 16];
+            for (i, v) in [(0, 0.0004), (5, 0.0004), (10, 0.0004), (15, 0.0004)] {
+                covariance[i] = v;
+            }
+            let seen = |id: u32, p: Pose2, vx: f64| Track {
+                id,
+                pose: p,
+                velocity_x: vx,
+                covariance,
+                existence: 0.99,
+                heading_resolved: 1,
+                ..Default::default()
+            };
+            let late = at(k).compose(&Pose2::new(-0.03, 0.0, 0.0));
+            let list = [seen(11, late, 1.0), seen(12, Pose2::new(20.0, 5.0, 1.0), 0.0), seen(13, Pose2::new(0.05, 0.0, 0.0), 0.0)];
+            tracker.fuse_shared(4, stamp, &list, &ego, 0.7, &mut out);
+        }
+    }
+    let tracks = out.tracks.as_slice();
+    let own = tracks.iter().find(|t| t.id == own_id).expect("the vehicle out of view kept its track");
+    assert_eq!(own.known_from, 4);
+    assert!((own.pose.x - at(299).x).abs() < 0.1, "{own:?}");
+    let only_peer = tracks.iter().find(|t| (t.pose.x - 20.0).abs() < 0.2).expect("the vehicle only the peer sees");
+    assert_eq!(only_peer.known_from, 4);
+    assert!(!tracks.iter().any(|t| t.pose.x.hypot(t.pose.y) < 0.5), "the ego is not a track of its own");
+    let c = tracker.counters();
+    assert_eq!((c.shared_born, c.shared_ego, c.shared_refused), (1, 50, 0));
+    assert_eq!(c.shared_fused, 50 + 49);
+}
+
+#[test]
+fn the_same_information_shared_back_does_not_shrink_a_track() {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(8);
+    let mut tracker = Tracker::new(TrackConfig::default());
+    let mut out = TrackSet::default();
+    for k in 0..30 {
+        tracker.update(&frame(k, &[Pose2::new(4.0, 0.0, 0.0)], &mut rng), in_view, &mut out);
+    }
+    let before = out.tracks.as_slice()[0];
+    // A peer that fused our own track sends it back: covariance intersection keeps it about as
+    // it was (a Kalman update would halve its variance; it shrinks by a few per cent, each model
+    // meeting the two models' mixture).
+    let echo = Track { id: 99, known_from: NOT_SHARED, ..before };
+    tracker.fuse_shared(2, out.header.stamp.ns, &[echo], &Pose2::new(-5.0, 0.0, 0.0), 0.7, &mut out);
+    let after = out.tracks.as_slice()[0];
+    assert_eq!(after.id, before.id);
+    assert!(after.covariance[0] >= 0.9 * before.covariance[0], "{} → {}", before.covariance[0], after.covariance[0]);
+    assert!((after.pose.x - before.pose.x).abs() < 1e-4);
+    // A list with a NaN, an absurd speed or a repeated id changes nothing and is counted.
+    let mut nan = before;
+    nan.velocity_y = f64::NAN;
+    let fast = Track { velocity_x: 50.0, ..before };
+    for bad in [vec![nan], vec![fast], vec![before, before]] {
+        tracker.fuse_shared(2, 0, &bad, &Pose2::default(), 0.7, &mut out);
+    }
+    assert_eq!(tracker.counters().shared_refused, 3);
+    assert_eq!(out.tracks.as_slice()[0].covariance, after.covariance);
+}

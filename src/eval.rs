@@ -66,6 +66,9 @@ pub struct EvalOptions {
     pub localise: swarm_localise::LocaliseConfig,
     /// Keep every frame's tracking ground truth and tracks in [`EvalReport::mot_frames`].
     pub record_mot: bool,
+    /// Fuse the object lists of the scenario's `share_peers` into the ego's tracks (each runs
+    /// its own perception and tracker on its own scans).
+    pub shared_lists: bool,
 }
 
 impl Default for EvalOptions {
@@ -86,7 +89,70 @@ impl Default for EvalOptions {
             deskew: true,
             localise: Default::default(),
             record_mot: false,
+            shared_lists: true,
         }
+    }
+}
+
+/// A vehicle whose object lists the ego receives: its own chain (its scan alone), tracker and
+/// the lists' generation rules, as its detect and link stages run them.
+struct Sharer {
+    id: u32,
+    chain: Chain,
+    tracker: swarm_track::Tracker,
+    generation: swarm_track::share::Generation,
+    scan: Box<LaserScan>,
+    truth: ScanTruth,
+    set: Box<DetectionSet>,
+    tracks: Box<swarm_schemas::TrackSet>,
+    selected: Box<swarm_schemas::FixedVec<swarm_schemas::Track, { swarm_schemas::MAX_TRACKS }>>,
+}
+
+impl Sharer {
+    fn new(id: u32, config: &ChainConfig, map: &[[f64; 4]]) -> Self {
+        let mut chain = Chain::new(config);
+        chain.set_map(map);
+        Self {
+            id,
+            chain,
+            tracker: swarm_track::Tracker::new(config.track),
+            generation: swarm_track::share::Generation::new(swarm_track::share::ShareConfig::default()),
+            scan: Box::default(),
+            truth: ScanTruth::default(),
+            set: Box::default(),
+            tracks: Box::default(),
+            selected: Box::default(),
+        }
+    }
+
+    /// Its scan nearest `t`, perceived and tracked; the list it would send now, if one is due.
+    fn perceive(
+        &mut self,
+        sim: &mut Simulator,
+        t: f64,
+        fleet: &mut crate::eval_localise::Fleet,
+        track_radius: f64,
+        grid_half: f64,
+    ) -> Option<(i64, &[swarm_schemas::Track])> {
+        let seq = sim.nearest_scan(self.id, t);
+        sim.scan(self.id, seq, &mut self.scan, &mut self.truth);
+        if let Some(v) = fleet.get_mut(&self.id) {
+            let truth = self.truth.vehicle(self.id).expect("the sharer is simulated").pose;
+            v.stamp(sim, seq, self.truth.time_s, &mut self.scan, &truth);
+        }
+        self.chain.reset();
+        let pose = self.scan.header.vehicle_pose;
+        let i = self.chain.transform(&self.scan, self.id, &pose).ok()?;
+        self.chain.segment(i);
+        self.chain.classify(i);
+        let frame_pose = self.chain.frame_pose()?;
+        self.chain.detect(&frame_pose, 1, &mut self.set);
+        self.chain.verifier.remember(&frame_pose, &self.set);
+        let slots = &self.chain.slots()[..1];
+        let seen = |at: &Pose2| swarm_track::visibility_in(slots.iter().map(|s| &s.points), at, track_radius, grid_half);
+        self.tracker.update(&self.set, seen, &mut self.tracks);
+        let due = self.generation.select(self.tracks.header.stamp.ns, self.tracks.tracks.as_slice(), &mut self.selected);
+        due.then(|| (self.tracks.header.stamp.ns, self.selected.as_slice()))
     }
 }
 
@@ -646,6 +712,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
     let scans = options.scans.unwrap_or(scenario.ego_scans);
     let ego_id = scenario.ego;
     let peers = scenario.peers.clone();
+    let share_peers = if options.shared_lists { scenario.share_peers.clone() } else { Vec::new() };
     let gate = MergeGate::new(options.gate_tolerance_ns, peers.clone());
     let grid_half = chain_config.verify.grid.size / 2.0;
     let name = scenario.name.clone();
@@ -656,7 +723,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
     let mut sim = Simulator::new(scenario);
     let mut fleet = crate::eval_localise::Fleet::new();
     if !options.truth_poses {
-        for &id in std::iter::once(&ego_id).chain(&peers) {
+        for &id in std::iter::once(&ego_id).chain(&peers).chain(share_peers.iter().filter(|p| !peers.contains(p))) {
             if let Some(v) = crate::eval_localise::VehicleLocalisation::new(&sim, id, &localisation_map, options.localise) {
                 fleet.insert(id, v);
             }
@@ -664,6 +731,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
     }
     let mut chain = Chain::new(chain_config);
     chain.set_map(&segments);
+    let mut sharers: Vec<Sharer> = share_peers.iter().map(|&id| Sharer::new(id, chain_config, &segments)).collect();
     let mut ego_scan = Box::<LaserScan>::default();
     let mut peer_scans: Vec<Box<LaserScan>> = peers.iter().map(|_| Box::default()).collect();
     let mut ego_truth = ScanTruth::default();
@@ -786,6 +854,12 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         let fused_slots = &chain.slots()[..scans_in.len()];
         let seen = |at: &Pose2| swarm_track::visibility_in(fused_slots.iter().map(|s| &s.points), at, track_radius, grid_half);
         tracker.update(&fused, seen, &mut tracks);
+        for sharer in &mut sharers {
+            let id = sharer.id;
+            if let Some((stamp, list)) = sharer.perceive(&mut sim, t, &mut fleet, track_radius, grid_half) {
+                tracker.fuse_shared(id, stamp, list, &ego_pose, chain_config.classify.unloaded.length, &mut tracks);
+            }
+        }
         let ego_motion = ego_filter.update(ego_pose, &swarm_schemas::Header { vehicle_twist: ego_twist, ..ego_scan.header });
         swarm_track::warning::warn(warnings.config(), &ego_motion, tracks.tracks.as_slice(), &mut warning);
         if options.unscored.contains(&k) {

@@ -130,6 +130,10 @@ enum Command {
         /// vehicle to track, `h` a track) to this file.
         #[arg(long)]
         mot_frames: Option<PathBuf>,
+        /// Leave out the object lists of the scenario's `share_peers` (their perception is not
+        /// run): the ego's own scans and the fused peers' only.
+        #[arg(long)]
+        no_shared_lists: bool,
     },
     /// Run the vehicle: every stage its own process, supervised (default: the simulated
     /// LivingLab vehicle 0 with two simulated peers).
@@ -602,6 +606,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             svg,
             svg_scan,
             mot_frames,
+            no_shared_lists,
         } => {
             let generated_seed = |name: &str| name.strip_prefix("generated-").and_then(|n| n.parse::<u64>().ok());
             let scenario_text = match &scenario {
@@ -649,6 +654,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 gate_tolerance_ns,
                 truth_poses,
                 deskew: !no_deskew,
+                shared_lists: !no_shared_lists,
                 ..Default::default()
             };
             if let Some(set) = generated {

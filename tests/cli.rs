@@ -97,8 +97,9 @@ fn eval_all_runs_every_built_in_scenario_and_reports_a_row_each() {
         assert!(figure(name, "position_error_median_m") <= 0.015, "{name}: {text}");
     }
     // Issue 34: every conflict warned at least 1.5 s before the outlines would touch (braking
-    // from 1 m/s plus reaction); today 3.00 s crossing and head-on, 4.04 s overtaking.
-    for name in ["crossing", "head-on", "overtaking"] {
+    // from 1 m/s plus reaction); today 3.04 s crossing, 3.00 s head-on, 4.04 s overtaking; the
+    // blind corner through vehicle 2's object lists (below: not without them).
+    for name in ["crossing", "head-on", "overtaking", "blind-corner"] {
         let row = text.lines().find(|l| l.starts_with(name) && l.contains("held-out"));
         assert!(row.is_some(), "no row for {name}:\n{text}");
         let w = &report[name]["warning"];
@@ -111,6 +112,17 @@ fn eval_all_runs_every_built_in_scenario_and_reports_a_row_each() {
     // target of ≤ 1 per vehicle-hour allows none in that time).
     let pooled = text.lines().find(|l| l.starts_with("conflict-free scenarios:")).expect("a pooled warning row");
     assert!(pooled.starts_with("conflict-free scenarios: 0 false warnings"), "{text}");
+}
+
+/// Issue 34: at the blind corner the ego fuses no scans of the vehicle that sees the other one,
+/// only its object lists; without them the warning comes too late (or never).
+#[test]
+fn the_blind_corner_is_warned_in_time_only_through_the_shared_object_lists() {
+    let (_, with) = eval_json("blind", &["--scenario", "blind-corner"]);
+    let (_, without) = eval_json("blind-alone", &["--scenario", "blind-corner", "--no-shared-lists"]);
+    let lead = |r: &serde_json::Value| r["warning"]["leads"][0][1].as_f64().unwrap_or_else(|| panic!("{r}"));
+    assert!(lead(&with) >= 1.5, "{}", with["warning"]);
+    assert!(lead(&without) < 1.5, "{}", without["warning"]);
 }
 
 #[test]

@@ -61,6 +61,15 @@ fn stop_and_check(fleet: Fleet, fleet_prefix_base: &str) {
     }
 }
 
+/// A Zenoh session of the test's own, connected to vehicle 0's link stage.
+fn session_to(link: &swarm_link::config::LinkSettings) -> zenoh::Session {
+    let mut zc = zenoh::Config::default();
+    zc.insert_json5("mode", "\"peer\"").unwrap();
+    zc.insert_json5("connect/endpoints", &format!("[{:?}]", link.listen[0])).unwrap();
+    zc.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    zenoh::open(zc).wait().unwrap()
+}
+
 /// One fleet at a time: several fleets on 2 cores would measure the scheduler, not the link.
 static ONE_FLEET: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
@@ -146,11 +155,7 @@ fn forged_replayed_bit_flipped_and_foreign_frames_are_dropped_and_counted() {
     let zone = swarm_link::zone::Zone::of(ego_pose.x, ego_pose.y, cfg.link_process_config(&link).link.range());
     status_when(&prefix, Duration::from_secs(20), |r| r.peers.first().is_some_and(|p| p.merged > 10));
 
-    let mut zc = zenoh::Config::default();
-    zc.insert_json5("mode", "\"peer\"").unwrap();
-    zc.insert_json5("connect/endpoints", &format!("[{:?}]", link.listen[0])).unwrap();
-    zc.insert_json5("scouting/multicast/enabled", "false").unwrap();
-    let session = zenoh::open(zc).wait().unwrap();
+    let session = session_to(&link);
     // Capture some of vehicle 1's real frames to replay them.
     let captured = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
     let c2 = captured.clone();
@@ -303,5 +308,89 @@ fn the_link_runs_over_mutual_tls() {
     assert!(link.connect[0].starts_with("tls/") && link.tls.as_ref().is_some_and(|t| t.mutual), "{link:?}");
     let r = status_when(&fleet.prefixes[0], Duration::from_secs(30), |r| r.peers.first().is_some_and(|p| p.merged > 20));
     assert_eq!(r.link_drops.unwrap().total(), 0);
+    stop_and_check(fleet, &o.prefix_base);
+}
+
+/// Issue 34: every vehicle shares its tracks; vehicle 0 fuses its peers' lists, so it tracks
+/// vehicles only they see; the lists cost a fraction of the scans' bytes; a list with a NaN is
+/// dropped and counted by the detect stage.
+#[test]
+fn peers_object_lists_add_the_vehicles_only_they_see_at_a_fraction_of_the_scans_bytes() {
+    let _one = one_fleet();
+    let o = options(3, Network::Loopback, None);
+    let fleet = Fleet::start(&exe(), &o).unwrap();
+    let prefix = fleet.prefixes[0].clone();
+    let cfg = swarm::supervisor::config::VehicleConfig::from_toml(&std::fs::read_to_string(&fleet.configs[0]).unwrap()).unwrap();
+    let link = cfg.link.clone().unwrap();
+    let local = swarm_runtime::Runtime::new(&prefix, "test-observer").unwrap();
+    let tracks = local.subscriber::<swarm_schemas::TrackSet>(swarm_runtime::topics::TRACKS).unwrap();
+    let link_status = local.subscriber::<swarm_schemas::LinkStatus>(swarm_runtime::topics::LINK_STATUS).unwrap();
+    let own = local.subscriber::<LaserScan>(&swarm_runtime::topics::scan(0, 0)).unwrap();
+    let ego_pose = own.receive_timeout(Duration::from_secs(20)).unwrap().expect("vehicle 0 scans").header.vehicle_pose;
+    status_when(&prefix, Duration::from_secs(20), |r| r.peers.iter().all(|p| p.merged > 10));
+    // 12 s of vehicle 0's tracks: those known from a peer, and those only a peer knows.
+    let (mut sets, mut shared_tracks, mut from_peers) = (0u64, 0u64, BTreeSet::new());
+    let deadline = Instant::now() + Duration::from_secs(12);
+    while Instant::now() < deadline {
+        let Ok(Some(set)) = tracks.receive_timeout(Duration::from_secs(1)) else { continue };
+        sets += 1;
+        for t in set.tracks.as_slice() {
+            if t.known_from != swarm_schemas::NOT_SHARED {
+                shared_tracks += 1;
+                from_peers.insert(t.known_from);
+            }
+            assert!((t.pose.x - set.header.vehicle_pose.x).hypot(t.pose.y - set.header.vehicle_pose.y) > 0.5, "the ego is no track");
+        }
+    }
+    let mut status = None;
+    while let Ok(Some(s)) = link_status.receive() {
+        status = Some(*s);
+    }
+    let status = status.expect("a link status");
+    let (objects, scans) = (status.sent_object_bytes, status.sent_bytes - status.sent_object_bytes);
+    println!(
+        "vehicle 0: {sets} track sets, {shared_tracks} track-frames known from peers {from_peers:?}; sent {} object lists ({objects} B) beside {} scans ({scans} B): {:.3} of the scans' bytes",
+        status.sent_object_frames,
+        status.sent_frames - status.sent_object_frames,
+        objects as f64 / scans as f64
+    );
+    assert!(sets > 200, "{sets} track sets");
+    assert!(!from_peers.is_empty() && from_peers.iter().all(|&v| v == 1 || v == 2), "{from_peers:?}");
+    assert!(shared_tracks > 100, "{shared_tracks}");
+    assert!(status.sent_object_frames > 10 && objects > 0, "{status:?}");
+    assert!(objects * 5 <= scans, "object lists {objects} B, scans {scans} B");
+
+    // A signed, fresh list from vehicle 1 with a NaN: the link passes it (it is authentic), the
+    // detect stage drops it whole and counts it. (Last: its new boot epoch retires vehicle 1's.)
+    let rejected = |r: &StatusReport| r.stages.iter().find(|s| s.name == "detect").map_or(0, |s| s.rejected);
+    let before = rejected(&status_when(&prefix, Duration::from_secs(5), |_| true));
+    // Where vehicle 0 is now (the list must come from within its range).
+    let mut ego_pose = ego_pose;
+    while let Ok(Some(s)) = own.receive() {
+        ego_pose = s.header.vehicle_pose;
+    }
+    let key = FleetKey::from_file(&link.key_file).unwrap();
+    let zone = swarm_link::zone::Zone::of(ego_pose.x, ego_pose.y, cfg.link_process_config(&link).link.range());
+    let session = session_to(&link);
+    let publisher = session.declare_publisher(swarm_link::objects_key(&link.fleet, zone, 1)).wait().unwrap();
+    std::thread::sleep(Duration::from_millis(500)); // the subscription reaches this session
+    let sender = Sender { fleet_id: fleet_id(&link.fleet), vehicle: 1, epoch: swarm_runtime::clock::host_now_ns() as u64 };
+    for seq in 1..=5u64 {
+        let mut header = swarm_schemas::Header::default();
+        header.stamp.ns = swarm_runtime::clock::host_now_ns();
+        header.vehicle_pose = ego_pose;
+        let bad = swarm_schemas::Track { id: 7, pose: swarm_schemas::Pose2::new(ego_pose.x + 3.0, ego_pose.y, 0.0), velocity_x: f64::NAN, existence: 0.99, ..Default::default() };
+        let mut frame = Vec::new();
+        swarm_link::objects::encode_objects(&sender, seq, &header, &[bad], &mut frame);
+        key.sign_into(&mut frame);
+        publisher.put(frame).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(150)); // one list per ego frame or so
+    }
+    // Five sent; one may supersede another still pending when the stage falls behind.
+    let after = status_when(&prefix, Duration::from_secs(10), |r| rejected(r) >= before + 3);
+    println!("detect stage rejected {} → {}", before, rejected(&after));
+    drop(publisher);
+    session.close().wait().unwrap();
+    drop((tracks, link_status, own, local));
     stop_and_check(fleet, &o.prefix_base);
 }

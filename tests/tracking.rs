@@ -59,7 +59,10 @@ fn a_running_vehicle_tracks_the_others_and_warns_at_scan_rate() {
     assert_eq!(warnings.len(), 25);
     for w in &warnings {
         assert!(w.level <= 2);
-        let speed = w.header.vehicle_twist.vx.hypot(w.header.vehicle_twist.vy);
+        // The ego's filtered speed follows its odometry's (which jitters by a few cm/s).
+        let speed = w.ego_speed;
+        let twist = w.header.vehicle_twist.vx.hypot(w.header.vehicle_twist.vy);
+        assert!((speed - twist).abs() < 0.15, "filtered {speed} m/s, odometry {twist} m/s");
         // The default fields: 0.1 s reaction, 0.7 m/s² braking, 0.1 m supplement, 1.5 s lead.
         let stop = speed * 0.1 + speed * speed / 1.4 + 0.1;
         assert!((w.protective_length_m - stop).abs() < 1e-9, "{w:?}");

@@ -721,6 +721,9 @@ pub struct CollisionWarning {
     pub protective_length_m: f64,
     /// Length of the warning field (m).
     pub warning_length_m: f64,
+    /// The ego's speed the fields are sized for (m/s): its filtered velocity's
+    /// (`swarm_track::ego`), not the raw odometry twist.
+    pub ego_speed: f64,
     /// Tracks judged.
     pub tracks: u32,
     /// Padding, always 0.
@@ -919,6 +922,10 @@ pub struct LinkStatus {
     pub sent_frames: u64,
     /// Bytes sent.
     pub sent_bytes: u64,
+    /// Of the frames sent, object lists (the rest are scans).
+    pub sent_object_frames: u64,
+    /// Of the bytes sent, object lists'.
+    pub sent_object_bytes: u64,
     /// Drops not attributable to a peer.
     pub drops: LinkDrops,
     /// One entry per roster peer.

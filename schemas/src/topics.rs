@@ -16,6 +16,11 @@ pub fn odom(vehicle: u32) -> String {
 pub fn pose(vehicle: u32) -> String {
     format!("v{vehicle}/pose")
 }
+/// The object list ([`TrackSet`](crate::TrackSet)) peer `vehicle` shared over the link,
+/// republished here by the link stage.
+pub fn shared_tracks(vehicle: u32) -> String {
+    format!("v{vehicle}/tracks")
+}
 /// The vehicle of a topic `v{vehicle}/{leaf}`.
 pub fn parse_vehicle_topic(topic: &str, leaf: &str) -> Option<u32> {
     let vehicle = topic.strip_prefix('v')?.strip_suffix(leaf)?.strip_suffix('/')?;
@@ -82,7 +87,7 @@ pub enum MessageKind {
     Odometry,
     /// [`VehiclePose`](crate::VehiclePose) on `v*/pose`.
     VehiclePose,
-    /// [`TrackSet`](crate::TrackSet) on [`TRACKS`].
+    /// [`TrackSet`](crate::TrackSet) on [`TRACKS`] and `v*/tracks` (peers' object lists).
     TrackSet,
     /// [`CollisionWarning`](crate::CollisionWarning) on [`WARNING`].
     CollisionWarning,
@@ -122,6 +127,7 @@ impl MessageKind {
             t if parse_scan(t).is_some() => Self::LaserScan,
             t if parse_vehicle_topic(t, "odom").is_some() => Self::Odometry,
             t if parse_vehicle_topic(t, "pose").is_some() => Self::VehiclePose,
+            t if parse_vehicle_topic(t, "tracks").is_some() => Self::TrackSet,
             _ => return None,
         })
     }
@@ -162,6 +168,7 @@ mod tests {
         assert_eq!(MessageKind::of_topic(&status("detect")), Some(MessageKind::StageStatus));
         assert_eq!(MessageKind::of_topic(DETECTIONS), Some(MessageKind::DetectionSet));
         assert_eq!(MessageKind::of_topic(TRACKS), Some(MessageKind::TrackSet));
+        assert_eq!(MessageKind::of_topic(&shared_tracks(4)), Some(MessageKind::TrackSet));
         assert_eq!(MessageKind::of_topic(WARNING), Some(MessageKind::CollisionWarning));
         assert_eq!(MessageKind::of_topic(LINK_INBOX), None);
         assert_eq!(MessageKind::of_topic(&odom(4)), Some(MessageKind::Odometry));

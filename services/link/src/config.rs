@@ -69,6 +69,9 @@ pub struct LinkSettings {
     /// A frame whose stamp is further than this from now is dropped as stale (ms).
     #[serde(default = "default_max_age_ms")]
     pub max_age_ms: f64,
+    /// Which tracks go to the peers as object lists (`[link.share]`; `swarm_track::share`).
+    #[serde(default)]
+    pub share: swarm_track::share::ShareConfig,
     /// Zenoh TLS; none: plain TCP/UDP (the frames are authenticated either way).
     #[serde(default)]
     pub tls: Option<TlsSettings>,
@@ -114,6 +117,7 @@ impl LinkSettings {
         if !(self.max_age_ms.is_finite() && self.max_age_ms > 0.0) {
             return Err(format!("[link] max_age_ms = {}: must be positive", self.max_age_ms));
         }
+        self.share.validate().map_err(|e| format!("[link] {e}"))?;
         for e in self.listen.iter().chain(&self.connect) {
             let Some((proto, addr)) = e.split_once('/') else {
                 return Err(format!("[link] endpoint {e:?}: expected PROTO/HOST:PORT, e.g. tcp/10.0.0.5:7447"));

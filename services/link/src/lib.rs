@@ -3,6 +3,7 @@
 //! `v<peer>/s<sensor>/scan`, where transform, merge gate and detect take them like any other.
 //!
 //! - [`wire`]: the frame format (documented byte by byte), encode/decode without allocation.
+//! - [`objects`]: the body of an object-list frame (shared tracks).
 //! - [`auth`]: HMAC-SHA256 tags under the fleet key.
 //! - [`replay`]: the per-sender sliding replay window.
 //! - [`zone`]: spatial scoping by zone-keyed topics.
@@ -13,6 +14,7 @@
 
 pub mod auth;
 pub mod config;
+pub mod objects;
 pub mod receiver;
 pub mod replay;
 pub mod wire;
@@ -29,10 +31,26 @@ pub fn zone_key(fleet: &str, zone: zone::Zone) -> String {
     format!("swarm/{fleet}/z/{zone}/*/*/scan")
 }
 
-/// The vehicle a scan key names (`…/v<id>/s<sensor>/scan`), if any.
+/// Key expression under which vehicle `vehicle` publishes its object lists while it stands in
+/// `zone`: `swarm/<fleet>/z/<zx>_<zy>/v<vehicle>/objects`.
+pub fn objects_key(fleet: &str, zone: zone::Zone, vehicle: u32) -> String {
+    format!("swarm/{fleet}/z/{zone}/v{vehicle}/objects")
+}
+
+/// Key expression of every object list published in `zone`.
+pub fn zone_objects_key(fleet: &str, zone: zone::Zone) -> String {
+    format!("swarm/{fleet}/z/{zone}/*/objects")
+}
+
+/// The vehicle a scan key (`…/v<id>/s<sensor>/scan`) or object-list key (`…/v<id>/objects`)
+/// names, if any.
 pub fn vehicle_of_key(key: &str) -> Option<u32> {
     let mut parts = key.rsplit('/');
-    let (_scan, _sensor, vehicle) = (parts.next()?, parts.next()?, parts.next()?);
+    let vehicle = match parts.next()? {
+        "scan" => parts.nth(1)?,
+        "objects" => parts.next()?,
+        _ => return None,
+    };
     vehicle.strip_prefix('v')?.parse().ok()
 }
 
@@ -49,5 +67,10 @@ mod tests {
         assert_eq!(vehicle_of_key("swarm/hall/z/0_0/x12/s0/scan"), None);
         assert_eq!(vehicle_of_key("scan"), None);
         assert_eq!(zone_key("hall", z), "swarm/hall/z/-1_2/*/*/scan");
+        let o = objects_key("hall", z, 7);
+        assert_eq!(o, "swarm/hall/z/-1_2/v7/objects");
+        assert_eq!(vehicle_of_key(&o), Some(7));
+        assert_eq!(vehicle_of_key("swarm/hall/z/0_0/v7/other"), None);
+        assert_eq!(zone_objects_key("hall", z), "swarm/hall/z/-1_2/*/objects");
     }
 }

@@ -8,14 +8,16 @@ use swarm_schemas::{LinkDrops, LinkPeerStats, LinkStatus, Pose2};
 
 use crate::auth::FleetKey;
 use crate::replay::{ReplayWindow, Verdict};
-use crate::wire::{scan_summary, FrameError, FrameHeader};
+use crate::objects::objects_summary;
+use crate::wire::{scan_summary, FrameError, FrameHeader, KIND_OBJECTS};
 
 /// A frame that may be republished.
 #[derive(Debug, Clone, Copy)]
 pub struct Accepted {
     /// Its header (for decoding the body).
     pub header: FrameHeader,
-    /// Index of the (vehicle, sensor) stream in the roster's stream order.
+    /// Index of the (vehicle, sensor) stream in the roster's stream order; for an object list
+    /// (`header.kind` [`KIND_OBJECTS`]) the peer's index.
     pub stream: usize,
     /// Index of the peer in the roster.
     pub peer: usize,
@@ -112,11 +114,16 @@ impl Receiver {
         let state = &mut self.peers[peer];
         state.stats.received += 1;
         state.stats.bytes += frame.len() as u64;
-        let Ok(summary) = scan_summary(&header, frame) else {
-            state.stats.malformed += 1;
-            return None;
+        // What every kind has: a stamp and the sender's pose; a scan names its stream too.
+        let summary = if header.kind == KIND_OBJECTS {
+            objects_summary(&header, frame).map(|o| (peer, o.stamp_ns, o.vehicle_pose))
+        } else {
+            scan_summary(&header, frame).and_then(|s| {
+                let stream = self.streams.iter().position(|&st| st == (header.sender, s.sensor)).ok_or(FrameError::Malformed)?;
+                Ok((stream, s.stamp_ns, s.vehicle_pose))
+            })
         };
-        let Some(stream) = self.streams.iter().position(|&s| s == (header.sender, summary.sensor)) else {
+        let Ok((stream, stamp_ns, vehicle_pose)) = summary else {
             state.stats.malformed += 1;
             return None;
         };
@@ -131,18 +138,18 @@ impl Receiver {
                 state.stats.epochs += (new_epoch || state.stats.epochs == 0) as u32;
             }
         }
-        if (now_ns - summary.stamp_ns).abs() > self.max_age_ns {
+        if (now_ns - stamp_ns).abs() > self.max_age_ns {
             state.stats.stale += 1;
             return None;
         }
         if let Some(own) = own_pose {
-            let d = (summary.vehicle_pose.x - own.x).hypot(summary.vehicle_pose.y - own.y);
+            let d = (vehicle_pose.x - own.x).hypot(vehicle_pose.y - own.y);
             if !(d <= self.range_m) {
                 state.stats.out_of_range += 1;
                 return None;
             }
         }
-        Some(Accepted { header, stream, peer, stamp_ns: summary.stamp_ns })
+        Some(Accepted { header, stream, peer, stamp_ns })
     }
 
     /// Records that `accepted` was republished at fleet time `now_ns`.
@@ -245,6 +252,33 @@ mod tests {
         r.fill_status(&mut status);
         assert_eq!(status.peers.len(), 2);
         assert!(status.peers.as_slice()[0].age_ns[0] > 1_000_000);
+    }
+
+    #[test]
+    fn object_lists_pass_the_same_checks_as_scans() {
+        let mut r = receiver();
+        let k = FleetKey::from_bytes(&[1u8; 32]).unwrap();
+        let list = |seq: u64, stamp: i64| {
+            let mut header = swarm_schemas::Header::default();
+            header.stamp.ns = stamp;
+            header.vehicle_pose = Pose2::new(3.0, 0.0, 0.0);
+            let tracks = [swarm_schemas::Track { id: 5, existence: 0.95, ..Default::default() }];
+            let mut out = Vec::new();
+            crate::objects::encode_objects(&Sender { fleet_id: fleet_id("hall"), vehicle: 3, epoch: 1 }, seq, &header, &tracks, &mut out);
+            k.sign_into(&mut out);
+            out
+        };
+        let own = Some(Pose2::new(0.0, 0.0, 0.0));
+        let a = r.accept(Some(3), &list(1, NOW - 1_000_000), own, NOW).expect("accepted");
+        assert_eq!((a.header.kind, a.peer, a.stream), (KIND_OBJECTS, 1, 1));
+        assert!(r.accept(Some(3), &list(1, NOW - 1_000_000), own, NOW).is_none(), "replayed");
+        assert!(r.accept(Some(3), &list(2, NOW - 900_000_000), own, NOW).is_none(), "stale");
+        let mut bad = list(3, NOW);
+        bad[crate::wire::HEADER_LEN + 40] = 9; // the object count
+        assert!(r.accept(Some(3), &bad, own, NOW).is_none(), "tag broken");
+        let p = r.peer_stats().nth(1).copied().unwrap();
+        assert_eq!((p.received, p.replayed, p.stale), (3, 1, 1));
+        assert_eq!(r.drops.bad_tag, 1);
     }
 
     #[test]

@@ -1,11 +1,12 @@
-//! The link's wire form: one authenticated frame per scan. Little-endian, fixed layout, no
-//! allocation to encode or decode (decoding writes straight into a loaned `LaserScan`).
+//! The link's wire form: one authenticated frame per scan (kind 1) or object list (kind 2, its
+//! body in [`crate::objects`]). Little-endian, fixed layout, no allocation to encode or decode
+//! (decoding writes straight into a loaned `LaserScan`).
 //!
 //! ```text
 //! offset size  field
 //!      0    4  magic "SWLK"
 //!      4    1  version (2)
-//!      5    1  kind (1 = scan)
+//!      5    1  kind (1 = scan, 2 = object list)
 //!      6    2  body flags: bit 0 ranges as f32 (else u16 mm), bit 1 intensities (f32), bit 2 beam flags (u8)
 //!      8    8  fleet id (first 8 bytes of SHA-256 of the fleet name)
 //!     16    4  sender vehicle
@@ -35,6 +36,8 @@ pub const MAGIC: [u8; 4] = *b"SWLK";
 pub const VERSION: u8 = 2;
 /// Frame kind: one laser scan.
 pub const KIND_SCAN: u8 = 1;
+/// Frame kind: one object list (the sender's tracks, [`crate::objects`]).
+pub const KIND_OBJECTS: u8 = 2;
 /// Bytes before the body.
 pub const HEADER_LEN: usize = 40;
 /// Bytes of the authentication tag.
@@ -76,6 +79,8 @@ pub enum FrameError {
 /// The header fields of a frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct FrameHeader {
+    /// Frame kind ([`KIND_SCAN`], [`KIND_OBJECTS`]).
+    pub kind: u8,
     /// Body flags.
     pub flags: u16,
     /// Fleet id.
@@ -103,7 +108,7 @@ impl FrameHeader {
         if frame.len() < HEADER_LEN + TAG_LEN {
             return Err(FrameError::Truncated);
         }
-        if frame[4] != VERSION || frame[5] != KIND_SCAN {
+        if frame[4] != VERSION || !matches!(frame[5], KIND_SCAN | KIND_OBJECTS) {
             return Err(FrameError::WrongVersion);
         }
         let mut r = Reader { buf: frame, at: 6 };
@@ -120,7 +125,7 @@ impl FrameHeader {
         if frame.len() > expected {
             return Err(FrameError::Oversized);
         }
-        Ok(Self { flags, fleet_id, sender, epoch, sequence, body_len })
+        Ok(Self { kind: frame[5], flags, fleet_id, sender, epoch, sequence, body_len })
     }
 
     /// The bytes the tag covers.
@@ -162,15 +167,7 @@ pub fn encode_scan(sender: &Sender, sequence: u64, scan: &LaserScan, out: &mut V
         + beams * if f32_ranges { 4 } else { 2 }
         + if has_intensities { beams * 4 } else { 0 }
         + if has_flags { beams } else { 0 };
-    out.extend_from_slice(&MAGIC);
-    out.push(VERSION);
-    out.push(KIND_SCAN);
-    out.extend_from_slice(&flags.to_le_bytes());
-    out.extend_from_slice(&sender.fleet_id);
-    out.extend_from_slice(&sender.vehicle.to_le_bytes());
-    out.extend_from_slice(&sender.epoch.to_le_bytes());
-    out.extend_from_slice(&sequence.to_le_bytes());
-    out.extend_from_slice(&(body_len as u32).to_le_bytes());
+    write_header(out, KIND_SCAN, flags, sender, sequence, body_len);
     let h = &scan.header;
     out.extend_from_slice(&h.sensor_id.to_le_bytes());
     out.extend_from_slice(&h.sequence.to_le_bytes());
@@ -209,6 +206,19 @@ pub fn encode_scan(sender: &Sender, sequence: u64, scan: &LaserScan, out: &mut V
     }
     debug_assert_eq!(out.len(), HEADER_LEN + body_len);
     body_len
+}
+
+/// Writes a frame's header (`out` cleared before).
+pub(crate) fn write_header(out: &mut Vec<u8>, kind: u8, flags: u16, sender: &Sender, sequence: u64, body_len: usize) {
+    out.extend_from_slice(&MAGIC);
+    out.push(VERSION);
+    out.push(kind);
+    out.extend_from_slice(&flags.to_le_bytes());
+    out.extend_from_slice(&sender.fleet_id);
+    out.extend_from_slice(&sender.vehicle.to_le_bytes());
+    out.extend_from_slice(&sender.epoch.to_le_bytes());
+    out.extend_from_slice(&sequence.to_le_bytes());
+    out.extend_from_slice(&(body_len as u32).to_le_bytes());
 }
 
 fn range_to_mm(r: f32) -> u16 {
@@ -250,7 +260,7 @@ pub struct ScanSummary {
 
 /// Reads the fixed part of the body of an authenticated frame.
 pub fn scan_summary(header: &FrameHeader, frame: &[u8]) -> Result<ScanSummary, FrameError> {
-    if header.body_len < SCAN_FIXED_LEN {
+    if header.kind != KIND_SCAN || header.body_len < SCAN_FIXED_LEN {
         return Err(FrameError::Malformed);
     }
     let mut r = Reader { buf: frame, at: HEADER_LEN };
@@ -286,7 +296,7 @@ fn check_body_layout(header: &FrameHeader, beams: usize) -> Result<(), FrameErro
 /// Decodes the body of an authenticated frame into `scan` (every field written; the header's
 /// vehicle is the frame's sender).
 pub fn decode_scan(header: &FrameHeader, frame: &[u8], scan: &mut LaserScan) -> Result<(), FrameError> {
-    if header.body_len < SCAN_FIXED_LEN {
+    if header.kind != KIND_SCAN || header.body_len < SCAN_FIXED_LEN {
         return Err(FrameError::Malformed);
     }
     let mut r = Reader { buf: frame, at: HEADER_LEN };
@@ -342,9 +352,9 @@ fn fill<T: Copy + Default>(v: &mut FixedVec<T, MAX_BEAMS>, n: usize, mut next: i
 
 /// Bounds-checked little-endian reads; callers check lengths first, so a short read (which
 /// would be a bug) yields zeros instead of a panic.
-struct Reader<'a> {
-    buf: &'a [u8],
-    at: usize,
+pub(crate) struct Reader<'a> {
+    pub(crate) buf: &'a [u8],
+    pub(crate) at: usize,
 }
 
 impl Reader<'_> {
@@ -356,25 +366,25 @@ impl Reader<'_> {
         self.at += N;
         out
     }
-    fn u8(&mut self) -> u8 {
+    pub(crate) fn u8(&mut self) -> u8 {
         self.take::<1>()[0]
     }
-    fn u16(&mut self) -> u16 {
+    pub(crate) fn u16(&mut self) -> u16 {
         u16::from_le_bytes(self.take())
     }
-    fn u32(&mut self) -> u32 {
+    pub(crate) fn u32(&mut self) -> u32 {
         u32::from_le_bytes(self.take())
     }
-    fn u64(&mut self) -> u64 {
+    pub(crate) fn u64(&mut self) -> u64 {
         u64::from_le_bytes(self.take())
     }
-    fn i64(&mut self) -> i64 {
+    pub(crate) fn i64(&mut self) -> i64 {
         i64::from_le_bytes(self.take())
     }
-    fn f32(&mut self) -> f32 {
+    pub(crate) fn f32(&mut self) -> f32 {
         f32::from_le_bytes(self.take())
     }
-    fn f64(&mut self) -> f64 {
+    pub(crate) fn f64(&mut self) -> f64 {
         f64::from_le_bytes(self.take())
     }
     fn bytes8(&mut self) -> [u8; 8] {

@@ -235,6 +235,7 @@ fn layout(seed: u64, draw: u64) -> Scenario {
         seed: seed.wrapping_mul(7919).wrapping_add(draw),
         ego: 0,
         peers,
+        share_peers: Vec::new(),
         ego_scans: EGO_SCANS,
         sensor: base.sensor,
         footprints: base.footprints,

@@ -27,7 +27,7 @@ impl ScenarioRole {
 }
 
 /// The built-in scenarios: name, role, TOML text.
-pub const BUILTIN_SCENARIOS: [(&str, ScenarioRole, &str); 11] = [
+pub const BUILTIN_SCENARIOS: [(&str, ScenarioRole, &str); 12] = [
     ("livinglab", ScenarioRole::Development, DEFAULT_SCENARIO_TOML),
     ("livinglab-deployed", ScenarioRole::Development, include_str!("scenarios/livinglab-deployed.toml")),
     ("pallet-yard", ScenarioRole::Development, include_str!("scenarios/pallet-yard.toml")),
@@ -40,6 +40,7 @@ pub const BUILTIN_SCENARIOS: [(&str, ScenarioRole, &str); 11] = [
     ("crossing", ScenarioRole::HeldOut, include_str!("scenarios/crossing.toml")),
     ("head-on", ScenarioRole::HeldOut, include_str!("scenarios/head-on.toml")),
     ("overtaking", ScenarioRole::HeldOut, include_str!("scenarios/overtaking.toml")),
+    ("blind-corner", ScenarioRole::HeldOut, include_str!("scenarios/blind-corner.toml")),
 ];
 
 /// A whole simulated hall with its vehicles.
@@ -54,6 +55,11 @@ pub struct Scenario {
     pub ego: u32,
     /// Vehicles whose scans the ego receives and fuses.
     pub peers: Vec<u32>,
+    /// Vehicles whose object lists (shared tracks) the ego receives; in an evaluation each runs
+    /// its own perception and tracker on its own scans (none by default: the evaluation runs the
+    /// ego's pipeline only).
+    #[serde(default)]
+    pub share_peers: Vec<u32>,
     /// Ego scans an evaluation runs.
     pub ego_scans: usize,
     /// The laser scanner every vehicle carries.
@@ -396,10 +402,13 @@ impl Scenario {
         if ids.windows(2).any(|w| w[0] == w[1]) {
             return bad("vehicle ids must be unique".into());
         }
-        for id in std::iter::once(&self.ego).chain(&self.peers) {
+        for id in std::iter::once(&self.ego).chain(&self.peers).chain(&self.share_peers) {
             if self.vehicle(*id).is_none() {
                 return bad(format!("ego/peer vehicle {id} is not defined"));
             }
+        }
+        if self.share_peers.contains(&self.ego) {
+            return bad("share_peers: the ego shares no list with itself".into());
         }
         for r in &self.routes {
             if r.waypoints.len() < 2 || r.loaded.len() != r.waypoints.len() {

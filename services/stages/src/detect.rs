@@ -163,6 +163,35 @@ struct Outputs {
     warning: swarm_runtime::Publisher<CollisionWarning>,
 }
 
+/// The peers' object lists (`v<peer>/tracks`, republished by the link stage): each list is
+/// fused into the tracks with the next ego frame. They do not wake the stage: the tracks move
+/// at the ego's scan rate.
+struct SharedLists {
+    inputs: Vec<swarm_runtime::Subscriber<TrackSet>>,
+    /// Lists received since the last ego frame (at most one per peer: a newer one replaces it).
+    pending: Vec<(Box<TrackSet>, bool)>,
+    /// The newest stamp fused per peer (a list no newer is stale).
+    newest_ns: Vec<i64>,
+}
+
+impl SharedLists {
+    /// Takes what arrived; counts lists that come out of order as dropped.
+    fn receive(&mut self, c: &mut swarm_runtime::StageCounters) -> Result<(), swarm_runtime::RuntimeError> {
+        for ((input, (list, fresh)), newest) in self.inputs.iter().zip(self.pending.iter_mut()).zip(&self.newest_ns) {
+            while let Some(l) = input.receive()? {
+                c.messages_in += 1;
+                if l.header.stamp.ns <= *newest || (*fresh && l.header.stamp.ns <= list.header.stamp.ns) {
+                    c.dropped += 1;
+                    continue;
+                }
+                **list = *l;
+                *fresh = true;
+            }
+        }
+        Ok(())
+    }
+}
+
 impl Fusion {
     /// True when every active stream has either a frame the gate admits for `ego` or a newer
     /// one. Silent streams are not waited for.
@@ -185,8 +214,10 @@ impl Fusion {
         ego_points: &PointScan,
         ego_candidates: &CandidateSet,
         out: &Outputs,
+        shared: &mut SharedLists,
         c: &mut swarm_runtime::StageCounters,
     ) -> Result<(), swarm_runtime::RuntimeError> {
+        shared.receive(c)?;
         let h = ego_points.header;
         let mut n = 0;
         let now = Instant::now();
@@ -246,6 +277,8 @@ impl Fusion {
         let (mut refused, mut through_map) = (0, 0);
         let mut published = Ok(false);
         let radius = warning.other.map_or(0.35, |o| 0.5 * o.length);
+        let ego_length = warning.ego.map_or(0.7, |o| o.length);
+        let mut shared_refused = 0;
         let grid_half = 0.5 * verifier.config().grid.size;
         out.detections.publish(|d| {
             let stats = verifier.verify(&ego_pose, &inputs[..n + 1], d);
@@ -254,6 +287,15 @@ impl Fusion {
             published = out.tracks.publish(|tracks| {
                 let fused = inputs[..n + 1].iter().map(|i| i.points);
                 tracker.update(d, |at| swarm_track::visibility_in(fused.clone(), at, radius, grid_half), tracks);
+                for ((list, fresh), newest) in shared.pending.iter_mut().zip(shared.newest_ns.iter_mut()) {
+                    if std::mem::take(fresh) {
+                        let refused = tracker.counters().shared_refused;
+                        let h = &list.header;
+                        tracker.fuse_shared(h.vehicle_id, h.stamp.ns, list.tracks.as_slice(), &ego_pose, ego_length, tracks);
+                        shared_refused += tracker.counters().shared_refused - refused;
+                        *newest = h.stamp.ns;
+                    }
+                }
                 out.warning.publish(|w| {
                     w.header = h;
                     swarm_track::warning::warn(warning, &ego, tracks.tracks.as_slice(), w);
@@ -265,6 +307,7 @@ impl Fusion {
         })?;
         published?;
         c.rejected += refused as u64; // candidates with outlines no vehicle has (a corrupt sample)
+        c.rejected += shared_refused; // peers' object lists with a NaN, an absurd speed or a repeated id
         c.counters[THROUGH_MAP_COUNTER] += through_map as u64;
         c.messages_out += 1;
         Ok(())
@@ -292,6 +335,14 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
         warning: stage.runtime().publisher::<CollisionWarning>(topics::WARNING)?,
     };
     let gate_out = stage.runtime().publisher::<GateStatus>(topics::GATE)?;
+    let mut peers: Vec<u32> = cfg.streams.iter().map(|s| s.vehicle).filter(|&v| v != cfg.ego_vehicle).collect();
+    peers.sort_unstable();
+    peers.dedup();
+    let mut shared = SharedLists {
+        inputs: peers.iter().map(|&v| stage.runtime().subscriber::<TrackSet>(&topics::shared_tracks(v))).collect::<Result<_, _>>()?,
+        pending: peers.iter().map(|_| (Box::default(), false)).collect(),
+        newest_ns: vec![i64::MIN; peers.len()],
+    };
     let mut gate = MergeGate::new((cfg.merge_tolerance_ms * 1e6) as i64, cfg.streams.iter().map(|s| s.vehicle).collect());
     gate.max_pose_sigma_m = cfg.max_pose_sigma_m;
     gate.peers.push(cfg.ego_vehicle);
@@ -357,10 +408,10 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
             if (h.vehicle_id, h.sensor_id) == (cfg.ego_vehicle, cfg.ego_sensor) {
                 if pending_since.take().is_some() {
                     // The held frame is superseded: detect on it now with what is there.
-                    fusion.detect(&pending.points, &pending.candidates, &out, c)?;
+                    fusion.detect(&pending.points, &pending.candidates, &out, &mut shared, c)?;
                 }
                 if fusion.resolved(&h) {
-                    fusion.detect(&p, &cands, &out, c)?;
+                    fusion.detect(&p, &cands, &out, &mut shared, c)?;
                     c.processed(start);
                 } else {
                     *pending.points = *p;
@@ -387,7 +438,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
         let due = event == Event::Deadline;
         if let Some(since) = pending_since {
             if due || fusion.resolved(&pending.points.header) {
-                fusion.detect(&pending.points, &pending.candidates, &out, c)?;
+                fusion.detect(&pending.points, &pending.candidates, &out, &mut shared, c)?;
                 pending_since = None;
                 c.wake_at = None;
                 c.processed(since);

@@ -7,9 +7,16 @@
 //! one straight into a loaned iceoryx2 sample on `v<peer>/s<sensor>/scan`. Nothing from the
 //! network reaches shared memory unchecked.
 //!
+//! It also shares the ego's tracks: each `ego/tracks` set passes the object inclusion rules
+//! (`swarm_track::share::Generation`, `[link.share]`) and what is due goes out as one object-list
+//! frame on `…/v<id>/objects`, signed like a scan; a peer's list that passes the same checks is
+//! republished on `v<peer>/tracks` for the detect stage to fuse.
+//!
 //! Zenoh QoS for scans: congestion control **Drop** (a stale scan is worth nothing; never block
 //! the stage behind a slow link), **express** (no batching delay), priority **RealTime** (scans are
-//! the fleet's most time-critical data; nothing else of ours travels on Zenoh).
+//! the fleet's most time-critical data). Object lists: Drop and express too, priority
+//! **InteractiveHigh**, one below the scans (a list is refreshed within a second; a scan's place
+//! in the merge window is gone in 10 ms).
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
@@ -17,7 +24,8 @@ use std::time::{Duration, Instant};
 
 use crossbeam_queue::ArrayQueue;
 use swarm_runtime::{topics, Doorbell, Event, FleetClock, Flow, Publisher, Stage, Subscriber};
-use swarm_schemas::{LaserScan, LinkStatus, Pose2};
+use swarm_schemas::{FixedVec, LaserScan, LinkStatus, Pose2, TrackSet, MAX_TRACKS};
+use swarm_track::share::Generation;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::Locality;
 use zenoh::Wait;
@@ -25,9 +33,10 @@ use zenoh::Wait;
 use swarm_link::auth::{fleet_id, FleetKey};
 use swarm_link::config::LinkProcessConfig;
 use swarm_link::receiver::Receiver;
-use swarm_link::wire::{decode_scan, encode_scan, Sender, MAX_FRAME};
+use swarm_link::objects::{decode_objects, encode_objects};
+use swarm_link::wire::{decode_scan, encode_scan, Sender, KIND_OBJECTS, MAX_FRAME};
 use swarm_link::zone::Zone;
-use swarm_link::{scan_key, vehicle_of_key, zone_key};
+use swarm_link::{objects_key, scan_key, vehicle_of_key, zone_key, zone_objects_key};
 
 /// Frames the inbox holds between the network threads and the stage thread (~1.3 MiB of
 /// buffers): at 25 Hz per peer, 32 peers fill it in 160 ms if the stage stalls that long.
@@ -100,7 +109,10 @@ struct Fleet {
     zone_edge_m: f64,
     zone: Option<Zone>,
     publishers: Vec<zenoh::pubsub::Publisher<'static>>,
-    subscriptions: Vec<(Zone, zenoh::pubsub::Subscriber<()>)>,
+    /// The object lists' publisher in the current zone.
+    objects: Option<zenoh::pubsub::Publisher<'static>>,
+    /// Per zone around: its scans' and its object lists' subscriptions.
+    subscriptions: Vec<(Zone, [zenoh::pubsub::Subscriber<()>; 2])>,
     inbox: Arc<Inbox>,
 }
 
@@ -124,20 +136,26 @@ impl Fleet {
                 .wait()?;
             self.publishers.push(p);
         }
+        self.objects = Some(
+            self.session
+                .declare_publisher(objects_key(&self.fleet, zone, self.vehicle))
+                .congestion_control(CongestionControl::Drop)
+                .priority(Priority::InteractiveHigh)
+                .express(true)
+                .allowed_destination(Locality::Remote)
+                .wait()?,
+        );
         let wanted = zone.neighbourhood();
         self.subscriptions.retain(|(z, _)| wanted.contains(z)); // dropping one undeclares it
         for z in wanted {
             if self.subscriptions.iter().any(|(have, _)| *have == z) {
                 continue;
             }
-            let inbox = Arc::clone(&self.inbox);
-            let s = self
-                .session
-                .declare_subscriber(zone_key(&self.fleet, z))
-                .allowed_origin(Locality::Remote)
-                .callback(move |sample| inbox.deliver(&sample))
-                .wait()?;
-            self.subscriptions.push((z, s));
+            let subscribe = |key: String| {
+                let inbox = Arc::clone(&self.inbox);
+                self.session.declare_subscriber(key).allowed_origin(Locality::Remote).callback(move |sample| inbox.deliver(&sample)).wait()
+            };
+            self.subscriptions.push((z, [subscribe(zone_key(&self.fleet, z))?, subscribe(zone_objects_key(&self.fleet, z))?]));
         }
         tracing::debug!("link: now in zone {zone}, subscribed to {} zones", self.subscriptions.len());
         self.zone = Some(zone);
@@ -164,6 +182,11 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
         .collect::<Result<_, _>>()?;
     let republish: Vec<Publisher<LaserScan>> =
         streams.iter().map(|&(v, s)| stage.runtime().publisher::<LaserScan>(&topics::scan(v, s))).collect::<Result<_, _>>()?;
+    let own_tracks = stage.runtime().subscriber::<TrackSet>(topics::TRACKS)?;
+    let shared_out: Vec<Publisher<TrackSet>> =
+        peer_ids.iter().map(|&v| stage.runtime().publisher::<TrackSet>(&topics::shared_tracks(v))).collect::<Result<_, _>>()?;
+    let mut generation = Generation::new(cfg.link.share);
+    let mut selected: Box<FixedVec<swarm_schemas::Track, MAX_TRACKS>> = Box::default();
     let status_out = stage.runtime().publisher::<LinkStatus>(topics::LINK_STATUS)?;
     let inbox = Arc::new(Inbox::new(Doorbell::open(stage.runtime().prefix(), topics::LINK_INBOX)?));
     let mut clock = FleetClock::new(stage.runtime(), 1_000_000)?;
@@ -191,6 +214,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
         zone_edge_m: cfg.link.range(),
         zone: None,
         publishers: Vec::new(),
+        objects: None,
         subscriptions: Vec::new(),
         inbox: Arc::clone(&inbox),
     };
@@ -202,10 +226,13 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let mut frame = Vec::with_capacity(MAX_FRAME);
     let mut own_pose: Option<Pose2> = None;
     let (mut sent_frames, mut sent_bytes) = (0u64, 0u64);
+    let (mut sent_object_frames, mut sent_object_bytes) = (0u64, 0u64);
 
     let mut bells: Vec<&Doorbell> = own.iter().map(|s| s.doorbell()).collect();
     bells.push(&inbox.bell);
     let inbox_input = own.len();
+    bells.push(own_tracks.doorbell());
+    let tracks_input = own.len() + 1;
     stage.run(&bells, Some(STATUS_PERIOD), |event, c| {
         match event {
             Event::Input(i) if i < inbox_input => {
@@ -231,6 +258,29 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     }
                 }
             }
+            Event::Input(i) if i == tracks_input => {
+                while let Some(set) = own_tracks.receive()? {
+                    c.messages_in += 1;
+                    let start = Instant::now();
+                    if !generation.select(set.header.stamp.ns, set.tracks.as_slice(), &mut selected) {
+                        continue;
+                    }
+                    let Some(publisher) = &fleet.objects else { continue }; // no own scan yet: no zone
+                    sequence += 1;
+                    encode_objects(&sender, sequence, &set.header, selected.as_slice(), &mut frame);
+                    key.sign_into(&mut frame);
+                    match publisher.put(&frame[..]).wait() {
+                        Ok(()) => {
+                            sent_frames += 1;
+                            sent_bytes += frame.len() as u64;
+                            sent_object_frames += 1;
+                            sent_object_bytes += frame.len() as u64;
+                            c.published(start);
+                        }
+                        Err(_) => c.dropped += 1,
+                    }
+                }
+            }
             Event::Input(_) => {
                 while let Some(slot) = inbox.full.pop() {
                     c.messages_in += 1;
@@ -239,10 +289,17 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     match receiver.accept(slot.key_vehicle, bytes, own_pose, clock.now().stamp.ns) {
                         Some(accepted) => {
                             let mut decoded = false;
-                            republish[accepted.stream].publish(|scan| {
-                                decoded = decode_scan(&accepted.header, bytes, scan).is_ok();
-                                decoded
-                            })?;
+                            if accepted.header.kind == KIND_OBJECTS {
+                                shared_out[accepted.stream].publish(|list| {
+                                    decoded = decode_objects(&accepted.header, bytes, list).is_ok();
+                                    decoded
+                                })?;
+                            } else {
+                                republish[accepted.stream].publish(|scan| {
+                                    decoded = decode_scan(&accepted.header, bytes, scan).is_ok();
+                                    decoded
+                                })?;
+                            }
                             if decoded {
                                 receiver.republished(&accepted, clock.now().stamp.ns);
                                 c.published(start);
@@ -264,6 +321,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     s.zone = [zone.x, zone.y];
                     s.sent_frames = sent_frames;
                     s.sent_bytes = sent_bytes;
+                    s.sent_object_frames = sent_object_frames;
+                    s.sent_object_bytes = sent_object_bytes;
                     receiver.fill_status(s);
                     // Dropped on the network thread, before the receiver saw them.
                     s.drops.oversized += inbox.oversized.load(Ordering::Relaxed);

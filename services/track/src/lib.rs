@@ -468,8 +468,12 @@ impl Tracker {
                         }
                     }
                     combine(t);
-                    if o.heading_resolved != 0 && !t.heading_resolved {
-                        (t.heading, t.heading_resolved) = (o.pose.theta + o.yaw_rate * dt, true);
+                    // A track this vehicle did not detect now has no heading of its own to
+                    // keep: it takes the peer's (which sees it).
+                    if (o.heading_resolved != 0 && !t.heading_resolved) || t.missed > 0 {
+                        t.heading = o.pose.theta + o.yaw_rate * dt;
+                        t.yaw_rate = o.yaw_rate;
+                        t.heading_resolved |= o.heading_resolved != 0;
                     }
                     t.existence = t.existence.max(o.existence.clamp(0.0, 1.0));
                     t.known_from = sender;

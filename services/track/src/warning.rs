@@ -289,6 +289,7 @@ pub fn warn(config: &WarningConfig, ego: &EgoMotion, tracks: &[Track], out: &mut
         closest_approach_m: -1.0,
         protective_length_m: stop_m,
         warning_length_m: stop_m + speed * config.warning_lead_s,
+        ego_speed: speed,
         tracks: tracks.len() as u32,
         ..Default::default()
     };

@@ -67,6 +67,13 @@ fn steady_state_chain_does_not_allocate() {
     let mut tracker = swarm_track::Tracker::new(Default::default());
     let (mut tracks, mut warning) = (Box::<swarm_schemas::TrackSet>::default(), swarm_schemas::CollisionWarning::default());
     let mut reported = 0;
+    // The ego's velocity filter, the object lists' generation (the link stage) and the fusion of
+    // a peer's list (here the tracks themselves, sent back) into the tracks.
+    let mut ego_filter = swarm_track::ego::EgoFilter::new(Default::default());
+    let mut generation = swarm_track::share::Generation::new(Default::default());
+    let mut selected = Box::<swarm_schemas::FixedVec<swarm_schemas::Track, { swarm_schemas::MAX_TRACKS }>>::default();
+    let mut shared = Box::<swarm_schemas::TrackSet>::default();
+    let mut lists = 0;
     for (k, step) in steps.iter().enumerate() {
         if k == 20 {
             ALLOCATIONS.store(0, Ordering::SeqCst);
@@ -83,12 +90,17 @@ fn steady_state_chain_does_not_allocate() {
         detections += out.detections.len();
         let ego_points = &chain.slots()[0].points;
         tracker.update(&out, |at| swarm_track::visibility(ego_points, at, 0.35, 6.0), &mut tracks);
-        let ego = swarm_track::warning::EgoMotion { pose: ego_pose, velocity: (1.0, 0.0) };
+        let ego = ego_filter.update(ego_pose, &step[0].header);
         swarm_track::warning::warn(&Default::default(), &ego, tracks.tracks.as_slice(), &mut warning);
         reported += tracks.tracks.len();
+        lists += generation.select(tracks.header.stamp.ns, tracks.tracks.as_slice(), &mut selected) as usize;
+        *shared = *tracks;
+        let far = swarm_schemas::Pose2::new(-100.0, -100.0, 0.0);
+        tracker.fuse_shared(9, shared.header.stamp.ns, shared.tracks.as_slice(), &far, 0.7, &mut tracks);
     }
     COUNTING.store(false, Ordering::SeqCst);
     assert!(detections > 0 && reported > 0, "the chain did real work");
+    assert!(lists > 0 && tracker.counters().shared_fused > 0, "lists generated and fused");
     assert_eq!(ALLOCATIONS.load(Ordering::SeqCst), 0, "heap allocations in 100 steady-state steps");
 }
 

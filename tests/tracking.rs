@@ -69,6 +69,14 @@ fn a_running_vehicle_tracks_the_others_and_warns_at_scan_rate() {
         assert!((w.warning_length_m - stop - 1.5 * speed).abs() < 1e-9, "{w:?}");
         assert!(w.tracks <= 32);
     }
+    // `swarm status` shows the newest tracks and warning, and the warning's levels so far.
+    std::thread::sleep(Duration::from_millis(600)); // the status file is written every 500 ms
+    let out = swarm().args(["status", "--prefix", &prefix]).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text.lines().find(|l| l.starts_with("tracks: ")).unwrap_or_else(|| panic!("no tracks line:\n{text}"));
+    assert!(line.contains("reported") && line.contains("warning: ") && line.contains("protective so far"), "{line}");
+    let reported: usize = line["tracks: ".len()..].split(' ').next().unwrap().parse().unwrap();
+    assert!(reported >= 1 && reported <= 32, "{line}");
     instance.stop();
     drop(instance);
     assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));

@@ -19,7 +19,7 @@ use children::{shutdown, signal, spawn};
 pub use scheduling::apply_scheduling;
 use scheduling::request_cpu_dma_latency;
 use status::{clock_report, print_detections, report, PeerTable};
-pub use status::{ensure_private_dir, print_status, status_dir, status_path, ClockReport, PeerReport, StageReport, StatusReport};
+pub use status::{ensure_private_dir, print_status, status_dir, status_path, ClockReport, PeerReport, StageReport, StatusReport, TrackingStatus};
 
 use std::collections::VecDeque;
 use std::process::Child;
@@ -74,6 +74,9 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
     let detections = runtime.subscriber::<DetectionSet>(topics::DETECTIONS)?;
     let link_status = runtime.subscriber::<swarm_schemas::LinkStatus>(topics::LINK_STATUS)?;
     let gate_status = runtime.subscriber::<swarm_schemas::GateStatus>(topics::GATE)?;
+    let tracks_in = runtime.subscriber::<swarm_schemas::TrackSet>(topics::TRACKS)?;
+    let warnings_in = runtime.subscriber::<swarm_schemas::CollisionWarning>(topics::WARNING)?;
+    let mut tracking: Option<status::TrackingStatus> = None;
     let mut peer_table = PeerTable::default();
     let mut fleet_clock = swarm_runtime::FleetClock::new(&runtime, swarm_schemas::FleetStamp::UNSYNCHRONISED)?;
     let started = Instant::now();
@@ -193,6 +196,10 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
             }
             last_one |= options.until_sequence.is_some_and(|n| d.header.sequence >= n);
         }
+        // Every warning (for the counts) as the detection sets come; they come with them.
+        while let Ok(Some(w)) = warnings_in.receive() {
+            tracking.get_or_insert_with(Default::default).warning(&w);
+        }
         let now = Instant::now();
         if last_one || end.is_some_and(|e| now >= e) {
             break;
@@ -252,6 +259,10 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
             }
             report.peers = peer_table.rows(fleet_clock.now().stamp.ns);
             report.link_drops = peer_table.link.map(|l| l.drops);
+            while let Ok(Some(t)) = tracks_in.receive() {
+                tracking.get_or_insert_with(Default::default).tracks(&t);
+            }
+            report.tracking = tracking.clone();
             let tmp = status_file.with_extension("tmp");
             // Never `?` inside the loop: an early return would skip stopping the children.
             if let Ok(bytes) = serde_json::to_vec_pretty(&report) {
@@ -267,6 +278,7 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
     drop(detections);
     drop(link_status);
     drop(gate_status);
+    drop((tracks_in, warnings_in));
     drop(fleet_clock);
     drop(runtime);
     if let Err(e) = swarm_runtime::cleanup_instance(&prefix) {

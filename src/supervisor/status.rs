@@ -73,6 +73,56 @@ pub struct StatusReport {
     /// Link frames dropped before they could be attributed to a peer, by reason.
     #[serde(default)]
     pub link_drops: Option<swarm_schemas::LinkDrops>,
+    /// The detect stage's tracks and collision warning (absent before the first).
+    #[serde(default)]
+    pub tracking: Option<TrackingStatus>,
+}
+
+/// The newest track set and warning, and the warning's levels so far.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, serde::Deserialize)]
+pub struct TrackingStatus {
+    /// Tracks reported in the newest set.
+    pub tracks: usize,
+    /// Of them, updated by a peer's object list.
+    pub known_from_peers: usize,
+    /// The newest warning's level (`none`, `warning`, `protective`).
+    pub level: String,
+    /// The track it names (0: none).
+    pub track: u32,
+    /// Its time to collision (s; none: not within the horizon).
+    pub time_to_collision_s: Option<f64>,
+    /// Its closest approach (m) and when (s from the scan).
+    pub closest_approach: (f64, f64),
+    /// Warnings so far: scans at level warning, at level protective.
+    pub scans_warning: u64,
+    /// … protective.
+    pub scans_protective: u64,
+}
+
+impl TrackingStatus {
+    /// Takes a warning (every one, for the counts).
+    pub fn warning(&mut self, w: &swarm_schemas::CollisionWarning) {
+        use swarm_schemas::WarningLevel;
+        let level = WarningLevel::from_wire(w.level);
+        self.scans_warning += u64::from(level == Some(WarningLevel::Warning));
+        self.scans_protective += u64::from(level == Some(WarningLevel::Protective));
+        self.level = match level {
+            Some(WarningLevel::None) => "none",
+            Some(WarningLevel::Warning) => "warning",
+            Some(WarningLevel::Protective) => "protective",
+            None => "unknown",
+        }
+        .to_string();
+        self.track = w.track_id;
+        self.time_to_collision_s = (w.time_to_collision_s >= 0.0).then_some(w.time_to_collision_s);
+        self.closest_approach = (w.closest_approach_m, w.closest_approach_s);
+    }
+
+    /// Takes the newest track set.
+    pub fn tracks(&mut self, t: &swarm_schemas::TrackSet) {
+        self.tracks = t.tracks.len();
+        self.known_from_peers = t.tracks.as_slice().iter().filter(|t| t.known_from != swarm_schemas::NOT_SHARED).count();
+    }
 }
 
 /// One peer vehicle in the status file: what the link received from it and what the merge gate
@@ -271,6 +321,7 @@ pub(super) fn report(prefix: &str, started: Instant, detection_sets: u64, stages
         stages: reports,
         peers: Vec::new(),
         link_drops: None,
+        tracking: None,
     }
 }
 
@@ -321,6 +372,27 @@ pub fn print_status(prefix: &str) -> Result<(), Box<dyn std::error::Error>> {
     );
     if r.through_map > 0 {
         println!("verifier: {} merged foreign scans not fused, their returns past mapped walls", r.through_map);
+    }
+    if let Some(t) = &r.tracking {
+        println!(
+            "tracks: {} reported ({} known from peers); warning: {}{}; {} scans at warning, {} protective so far",
+            t.tracks,
+            t.known_from_peers,
+            t.level,
+            if t.track == 0 {
+                String::new()
+            } else {
+                format!(
+                    " (track {}, {}, closest {:.2} m in {:.1} s)",
+                    t.track,
+                    t.time_to_collision_s.map_or("no collision within the horizon".to_string(), |s| format!("touching in {s:.2} s")),
+                    t.closest_approach.0,
+                    t.closest_approach.1
+                )
+            },
+            t.scans_warning,
+            t.scans_protective
+        );
     }
     if let Some(c) = &r.clock {
         println!(

@@ -778,6 +778,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         let true_ego_pose = ego_truth.vehicle(ego_id).expect("the ego is simulated").pose;
         let t = ego_truth.time_s;
         let mut merged: Vec<usize> = Vec::with_capacity(peers.len());
+        let mut reports: Vec<usize> = Vec::with_capacity(peers.len());
         let mut misplaced: Vec<usize> = Vec::new();
         for (p, &peer) in peers.iter().enumerate() {
             let seq = sim.nearest_scan(peer, t);
@@ -791,6 +792,9 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
             }
             let decision = gate.check_scan(&ego_scan.header, &peer_scans[p].header);
             gate_counts.count(decision);
+            if gate.admits_report(&ego_scan.header, &peer_scans[p].header) {
+                reports.push(p);
+            }
             if decision.is_ok() {
                 merged.push(p);
                 let truth = map_from_world.compose(&peer_truths[p].vehicle(peer).expect("the peer is simulated").pose);
@@ -854,6 +858,8 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         let fused_slots = &chain.slots()[..scans_in.len()];
         let seen = |at: &Pose2| swarm_track::visibility_in(fused_slots.iter().map(|s| &s.points), at, track_radius, grid_half);
         tracker.update(&fused, seen, &mut tracks);
+        tracker.observe_peers(reports.iter().map(|&p| &peer_scans[p].header), &mut tracks);
+        tracker.label(&mut fused);
         for sharer in &mut sharers {
             let id = sharer.id;
             if let Some((stamp, list)) = sharer.perceive(&mut sim, t, &mut fleet, track_radius, grid_half) {
@@ -908,6 +914,7 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
                     pose: map_from_world.compose(&world),
                     velocity: (c * vx - s * vy, s * vx + c * vy),
                     seen: in_grid && tr.ego_beams + tr.foreign_beams >= options.min_beams,
+                    member: peers.contains(&id),
                 }
             })
             .collect();
@@ -1054,25 +1061,26 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
 /// `swarm eval --all`: the tracking figures, one row per scenario.
 pub fn print_tracking_rows(rows: &[(String, &str, EvalReport)]) {
     println!(
-        "{:<20} {:>7} {:>7} {:>7} {:>9} {:>8} {:>8} {:>9} {:>9}",
-        "tracking", "MOTA", "MOTP", "IDF1", "IDsw/1k", "frag.", "v. med.", "v. p95", "heading"
+        "{:<20} {:>7} {:>7} {:>7} {:>9} {:>7} {:>8} {:>8} {:>9} {:>9}",
+        "tracking", "MOTA", "MOTP", "IDF1", "IDsw/1k", "members", "frag.", "v. med.", "v. p95", "heading"
     );
     for (name, _, r) in rows {
         let m = &r.tracking;
         println!(
-            "{:<20} {:>7.4} {:>6.1}cm {:>7.4} {:>9.2} {:>8} {:>6.3}m/s {:>6.3}m/s {:>9.3}",
+            "{:<20} {:>7.4} {:>6.1}cm {:>7.4} {:>9.2} {:>7} {:>8} {:>6.3}m/s {:>6.3}m/s {:>9.3}",
             name,
             m.mota,
             m.motp_m * 100.0,
             m.idf1,
             m.id_switches_per_1000,
+            m.member_id_switches,
             m.fragmentations,
             m.velocity_error_median,
             m.velocity_error_p95,
             m.heading_resolved_moving
         );
     }
-    println!("(MOTA, MOTP, IDF1 against the simulator's trajectories; identity switches per 1000 track-frames; velocity error median and p95; share of moving tracks with the heading resolved)");
+    println!("(MOTA, MOTP, IDF1 against the simulator's trajectories; identity switches per 1000 track-frames, and how many were of fleet members; velocity error median and p95; share of moving tracks with the heading resolved)");
 }
 
 /// `swarm eval --all`: the collision warning's figures, one row per scenario, and the false
@@ -1242,12 +1250,13 @@ impl EvalReport {
             self.warning.vehicle_hours
         );
         println!(
-            "tracking: MOTA {:.4}, MOTP {:.3} m, IDF1 {:.4}; {} identity switches ({:.2} per 1000 track-frames), {} fragmentations, {} misses, {} false track-frames of {} objects; velocity error median {:.3} m/s, p95 {:.3}; heading resolved for {:.3} of moving tracks",
+            "tracking: MOTA {:.4}, MOTP {:.3} m, IDF1 {:.4}; {} identity switches ({:.2} per 1000 track-frames; {} of fleet members), {} fragmentations, {} misses, {} false track-frames of {} objects; velocity error median {:.3} m/s, p95 {:.3}; heading resolved for {:.3} of moving tracks",
             m.mota,
             m.motp_m,
             m.idf1,
             m.id_switches,
             m.id_switches_per_1000,
+            m.member_id_switches,
             m.fragmentations,
             m.misses,
             m.false_tracks,

@@ -25,6 +25,8 @@ pub struct TruthObject {
     pub velocity: (f64, f64),
     /// Seen by a fused scan this frame (otherwise "don't care").
     pub seen: bool,
+    /// A fleet member: it shares its scans, and so reports its own pose.
+    pub member: bool,
 }
 
 /// The tracking figures of a run.
@@ -49,6 +51,8 @@ pub struct TrackingReport {
     pub false_tracks: u64,
     /// A vehicle corresponding to another track than the last it corresponded to.
     pub id_switches: u64,
+    /// … of them, switches of fleet members (vehicles that report their own pose).
+    pub member_id_switches: u64,
     /// A vehicle's correspondence interrupted and resumed.
     pub fragmentations: u64,
     /// Identity switches per 1,000 track-frames.
@@ -165,6 +169,7 @@ impl MotAccumulator {
                             eprintln!("frame {}: vehicle {} from track {track} to {} (at {:.2},{:.2}; age {:.2} s)", self.report.frames, o.id, t.id, o.pose.x, o.pose.y, t.age_s);
                         }
                         self.report.id_switches += (track != t.id) as u64;
+                        self.report.member_id_switches += (track != t.id && o.member) as u64;
                         self.report.fragmentations += (!in_frame_before) as u64;
                     }
                     self.last.insert(o.id, (t.id, true));
@@ -228,7 +233,7 @@ mod tests {
     use super::*;
 
     fn object(id: u32, x: f64) -> TruthObject {
-        TruthObject { id, pose: Pose2::new(x, 0.0, 0.0), velocity: (1.0, 0.0), seen: true }
+        TruthObject { id, pose: Pose2::new(x, 0.0, 0.0), velocity: (1.0, 0.0), seen: true, member: id == 1 }
     }
 
     fn track(id: u32, x: f64) -> Track {
@@ -245,6 +250,7 @@ mod tests {
         mot.frame(&[object(1, 0.0), object(2, 5.0)], &[track(10, 0.1), track(21, 5.2)]);
         let r = mot.report();
         assert_eq!((r.objects, r.track_frames, r.misses, r.false_tracks, r.id_switches, r.fragmentations), (6, 6, 1, 1, 1, 1));
+        assert_eq!(r.member_id_switches, 0, "vehicle 2, which switched, is no member");
         assert!((r.mota - (1.0 - 3.0 / 6.0)).abs() < 1e-12);
         assert!((r.motp_m - (0.1 * 4.0 + 0.2) / 5.0).abs() < 1e-9, "{}", r.motp_m);
         // Best mapping: 1↔10 (3 frames), 2↔20 or 2↔21 (1 frame): 4 of (6 + 6) / 2.

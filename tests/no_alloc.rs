@@ -90,6 +90,8 @@ fn steady_state_chain_does_not_allocate() {
         detections += out.detections.len();
         let ego_points = &chain.slots()[0].points;
         tracker.update(&out, |at| swarm_track::visibility(ego_points, at, 0.35, 6.0), &mut tracks);
+        tracker.observe_peers(step[1..].iter().map(|s| &s.header), &mut tracks); // the peers' own poses
+        tracker.label(&mut out);
         let ego = ego_filter.update(ego_pose, &step[0].header);
         swarm_track::warning::warn(&Default::default(), &ego, tracks.tracks.as_slice(), &mut warning);
         reported += tracks.tracks.len();
@@ -101,6 +103,7 @@ fn steady_state_chain_does_not_allocate() {
     COUNTING.store(false, Ordering::SeqCst);
     assert!(detections > 0 && reported > 0, "the chain did real work");
     assert!(lists > 0 && tracker.counters().shared_fused > 0, "lists generated and fused");
+    assert!(tracker.counters().peer_reports > 0, "the peers' reports taken");
     assert_eq!(ALLOCATIONS.load(Ordering::SeqCst), 0, "heap allocations in 100 steady-state steps");
 }
 

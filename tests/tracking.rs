@@ -83,11 +83,12 @@ fn a_running_vehicle_tracks_the_others_and_warns_at_scan_rate() {
 }
 
 /// `swarm eval` runs the detect stage's tracker on every fused set and scores it against the
-/// simulator's trajectories. LivingLab (2,100 scans, deterministic) measured MOTA 0.9891, IDF1
-/// 0.3388, 4.90 identity switches per 1000 track-frames (most of them a vehicle that left the
-/// grid for seconds and came back as a new track), velocity error median 0.006 m/s, heading
-/// resolved for 0.983 of moving tracks. The floors sit a little below, so that no change makes
-/// them worse unnoticed; issue 34's targets (IDF1 ≥ 0.95, ≤ 1 switch per 1000) are not met yet.
+/// simulator's trajectories. LivingLab (2,100 scans, deterministic) measured MOTA 0.9942, IDF1
+/// 0.6418, 2.09 identity switches per 1000 track-frames, none of them of a fleet member (the
+/// peers report their own poses; every switch is a vehicle of no fleet's that no scan saw for
+/// 5–20 s), velocity error median 0.004 m/s, heading resolved for 0.991 of moving tracks. The
+/// floors sit a little below, so that no change makes them worse unnoticed; issue 34's IDF1 ≥
+/// 0.95 and ≤ 1 switch per 1000 are not met (see docs/tracking.md for why).
 #[test]
 fn eval_scores_the_tracks_against_the_trajectories() {
     let json = std::env::temp_dir().join(format!("swarm-track-eval-{}.json", std::process::id()));
@@ -98,18 +99,19 @@ fn eval_scores_the_tracks_against_the_trajectories() {
     std::fs::remove_file(&json).ok();
     let t = &report["tracking"];
     let f = |key: &str| t[key].as_f64().unwrap_or_else(|| panic!("{key} in {t}"));
-    assert!(f("mota") >= 0.985, "{t}");
-    assert!(f("idf1") >= 0.32, "{t}");
-    assert!(f("id_switches_per_1000") <= 5.5, "{t}");
-    assert!(f("velocity_error_median") <= 0.01, "{t}");
-    assert!(f("heading_resolved_moving") >= 0.97, "{t}");
+    assert!(f("mota") >= 0.99, "{t}");
+    assert!(f("idf1") >= 0.62, "{t}");
+    assert!(f("id_switches_per_1000") <= 2.5, "{t}");
+    assert_eq!(t["member_id_switches"].as_u64(), Some(0), "fleet members keep their ids: {t}");
+    assert!(f("velocity_error_median") <= 0.006, "{t}");
+    assert!(f("heading_resolved_moving") >= 0.98, "{t}");
     assert!(f("motp_m") <= 0.01, "{t}");
     assert!(t["objects"].as_u64().unwrap() > 4000, "{t}");
 }
 
 /// The tracking figures of `swarm eval` equal py-motmetrics' (an independent implementation of
-/// CLEAR MOT and IDF1, tests/mot_check.py) on the same frames: LivingLab (no false tracks) and
-/// pallet-yard (163 false track-frames). `.ci/run` installs motmetrics and sets
+/// CLEAR MOT and IDF1, tests/mot_check.py) on the same frames: LivingLab and pallet-yard (8 and
+/// 180 false track-frames). `.ci/run` installs motmetrics and sets
 /// `SWARM_REQUIRE_MOTMETRICS=1`, so there a missing package fails; elsewhere the test skips.
 #[test]
 fn the_tracking_figures_equal_motmetrics() {

@@ -600,6 +600,9 @@ pub struct Detection {
     pub heading_resolved: u8,
     /// Padding, always 0.
     pub reserved: u16,
+    /// The ego tracker's track this detection updated or started ([`Track::id`]); 0: not
+    /// tracked (a set the tracker has not seen, or a detection it refused).
+    pub track_id: u32,
     /// Vehicles whose scans saw it.
     pub contributors: FixedVec<u32, MAX_CONTRIBUTORS>,
 }
@@ -652,12 +655,16 @@ pub struct Track {
     /// The peer whose object list last updated it ([`NOT_SHARED`]: only this vehicle's
     /// detections have).
     pub known_from: u32,
-    /// Padding, always 0.
-    pub reserved: u32,
+    /// The fleet member this track is, by that vehicle's own reports of its pose (the headers
+    /// of the scans it shares); [`UNKNOWN_VEHICLE`]: a vehicle known only by perception.
+    pub vehicle: u32,
 }
 
 /// [`Track::known_from`] of a track no peer's object list has updated.
 pub const NOT_SHARED: u32 = u32::MAX;
+
+/// [`Track::vehicle`] of a track no fleet member has reported as itself.
+pub const UNKNOWN_VEHICLE: u32 = u32::MAX;
 
 /// The ego's tracks at one ego scan.
 #[repr(C)]

@@ -27,6 +27,14 @@ pub enum Rejection {
     PoseUncertain,
 }
 
+impl Rejection {
+    /// Refused only for its time: its beams cannot be merged with the ego's, but the sender's
+    /// pose in its header is still a report of where it was (the tracker moves it on).
+    pub fn only_for_time(self) -> bool {
+        matches!(self, Self::TooOld | Self::FromTheFuture)
+    }
+}
+
 /// Rejection counters.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct GateCounts {
@@ -132,6 +140,19 @@ impl MergeGate {
         self.check_pose(header)
     }
 
+    /// Whether the header of a scan of `header`'s sender is a report of its pose the tracker may
+    /// take with the ego scan `ego`: from a known peer, both clocks synchronised, the sender's pose
+    /// trusted ([`check_pose`](Self::check_pose)); its time is the tracker's to judge (it moves
+    /// the pose on, within its horizon).
+    pub fn admits_report(&self, ego: &Header, header: &Header) -> bool {
+        match self.check(&ego.stamp, header.vehicle_id, &header.stamp) {
+            Ok(()) => {}
+            Err(e) if e.only_for_time() => {}
+            Err(_) => return false,
+        }
+        self.check_pose(header).is_ok()
+    }
+
     /// Whether the sender's pose may be trusted: not lost or initialising (a sender that states
     /// nothing — a recording from before localisation, a source without it — is taken at its
     /// word), a finite covariance whose position σ is within the bound.
@@ -223,5 +244,23 @@ mod tests {
         counts.count(Err(Rejection::PoseUncertain));
         assert_eq!(GateCounts::from_counters(&counts.to_counters()), counts);
         assert_eq!(counts.rejected(), 2);
+    }
+
+    #[test]
+    fn a_pose_report_needs_a_trusted_pose_not_the_merge_tolerance() {
+        let gate = MergeGate::new(MergeGate::DEFAULT_TOLERANCE_NS, vec![1]);
+        let ego = Header { stamp: stamp(1000.0, 0.1), localisation: LocalisationState::Lost as u8, ..Default::default() };
+        let mut h = Header { vehicle_id: 1, stamp: stamp(975.0, 0.1), localisation: LocalisationState::Tracking as u8, ..Default::default() };
+        h.pose_covariance = [1e-4, 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, 1e-4];
+        assert_eq!(gate.check_scan(&ego, &h), Err(Rejection::TooOld));
+        assert!(gate.admits_report(&ego, &h), "25 ms old: not merged, but a report (the ego's own pose does not matter)");
+        h.localisation = LocalisationState::Lost as u8;
+        assert!(!gate.admits_report(&ego, &h), "a lost sender reports nothing");
+        h.localisation = LocalisationState::Tracking as u8;
+        h.vehicle_id = 2;
+        assert!(!gate.admits_report(&ego, &h), "an unknown vehicle");
+        h.vehicle_id = 1;
+        h.stamp.error_bound_ns = -1;
+        assert!(!gate.admits_report(&ego, &h), "an unsynchronised clock");
     }
 }

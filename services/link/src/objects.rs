@@ -13,7 +13,7 @@
 //! Values travel as f32: 8 µm at 100 m from the origin, far below a track's σ. A list of one
 //! object is 195 bytes with framing and tag, each further one 81.
 
-use swarm_schemas::{Header, Pose2, Track, TrackSet, MAX_TRACKS, NOT_SHARED};
+use swarm_schemas::{Header, Pose2, Track, TrackSet, MAX_TRACKS, NOT_SHARED, UNKNOWN_VEHICLE};
 
 use crate::wire::{write_header, FrameError, FrameHeader, Reader, Sender, HEADER_LEN, KIND_OBJECTS};
 
@@ -126,7 +126,8 @@ pub fn decode_objects(header: &FrameHeader, frame: &[u8], out: &mut TrackSet) ->
             existence,
             age_s,
             known_from: NOT_SHARED,
-            reserved: 0,
+            // Not on the wire: the receiver knows its fleet members by their own reports.
+            vehicle: UNKNOWN_VEHICLE,
         }); // count ≤ MAX_TRACKS was checked
     }
     Ok(())
@@ -160,6 +161,7 @@ mod tests {
                     existence: 0.97,
                     age_s: 4.5,
                     known_from: NOT_SHARED,
+                    vehicle: UNKNOWN_VEHICLE,
                     ..Default::default()
                 }
             })

@@ -151,6 +151,9 @@ struct Fusion {
     merged: Vec<Frame>,
     silent_after: std::time::Duration,
     tracker: Tracker,
+    /// The fleet members' reports of their poses with this ego frame: the newest header of each
+    /// peer's streams (capacity one per stream).
+    reports: Vec<swarm_schemas::Header>,
     /// The ego's velocity for the warning: its poses filtered as a track's.
     ego: EgoFilter,
     warning: WarningConfig,
@@ -263,6 +266,19 @@ impl Fusion {
             }
         }
         c.counters[..7].copy_from_slice(&self.counts.to_counters());
+        self.reports.clear();
+        for f in self.latest.iter().filter(|f| f.active(now, silent_after)) {
+            let fh = &f.points.header;
+            if fh.vehicle_id == h.vehicle_id || !self.gate.admits_report(&h, fh) {
+                continue;
+            }
+            // One vehicle's sensors carry one localisation: its newest header only.
+            match self.reports.iter_mut().find(|r| r.vehicle_id == fh.vehicle_id) {
+                Some(r) if r.stamp.ns < fh.stamp.ns => *r = *fh,
+                Some(_) => {}
+                None => self.reports.push(*fh),
+            }
+        }
         let mut chosen = self.merged.iter().filter(|m| m.valid);
         let inputs: [ScanInput<'_>; MAX_CONTRIBUTORS] = std::array::from_fn(|i| {
             let foreign = if i == 0 { None } else { chosen.next() };
@@ -273,7 +289,7 @@ impl Fusion {
         });
         let ego_pose = ego_points.frame_pose;
         let ego = self.ego.update(ego_pose, &h);
-        let (verifier, tracker, warning) = (&mut self.verifier, &mut self.tracker, &self.warning);
+        let (verifier, tracker, warning, reports) = (&mut self.verifier, &mut self.tracker, &self.warning, &self.reports);
         let (mut refused, mut through_map) = (0, 0);
         let mut published = Ok(false);
         let radius = warning.other.map_or(0.35, |o| 0.5 * o.length);
@@ -287,6 +303,8 @@ impl Fusion {
             published = out.tracks.publish(|tracks| {
                 let fused = inputs[..n + 1].iter().map(|i| i.points);
                 tracker.update(d, |at| swarm_track::visibility_in(fused.clone(), at, radius, grid_half), tracks);
+                tracker.observe_peers(reports.iter(), tracks);
+                tracker.label(d);
                 for ((list, fresh), newest) in shared.pending.iter_mut().zip(shared.newest_ns.iter_mut()) {
                     if std::mem::take(fresh) {
                         let refused = tracker.counters().shared_refused;
@@ -359,6 +377,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
         merged: cfg.streams.iter().map(|_| Frame::new()).collect(),
         silent_after: std::time::Duration::from_secs_f64(cfg.silent_after_ms / 1000.0),
         tracker: Tracker::new(cfg.track),
+        reports: Vec::with_capacity(cfg.streams.len()),
         ego: EgoFilter::new(cfg.track),
         warning: cfg.warning,
     };

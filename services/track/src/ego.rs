@@ -96,22 +96,7 @@ fn start(pose: Pose2, r: f64, raw: &EgoMotion, c: &TrackConfig) -> State {
     let v_var = (0.5 * c.max_speed).powi(2);
     let x = Vector4::new(pose.x, pose.y, raw.velocity.0, raw.velocity.1);
     let p = Matrix4::from_diagonal(&Vector4::new(r, r, v_var, v_var));
-    State {
-        id: 0,
-        x,
-        p,
-        models: [(x, p); 2],
-        mode: [0.5, 0.5],
-        heading: pose.theta,
-        yaw_rate: 0.0,
-        turn: Matrix2::identity(),
-        heading_resolved: true,
-        existence: 1.0,
-        missed: 0,
-        loaded: false,
-        born_ns: 0,
-        known_from: swarm_schemas::NOT_SHARED,
-    }
+    State { turn: Matrix2::identity(), heading_resolved: true, ..State::born(0, x, p, pose.theta, 1.0, 1.0, 0) }
 }
 
 #[cfg(test)]

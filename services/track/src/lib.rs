@@ -29,7 +29,7 @@ pub mod warning;
 
 use nalgebra::{Matrix2, Matrix4, Vector2, Vector4};
 use serde::{Deserialize, Serialize};
-use swarm_schemas::{wrap_angle, DetectionSet, Pose2, Track, TrackSet, MAX_TRACKS, NOT_SHARED};
+use swarm_schemas::{wrap_angle, DetectionSet, Header, Pose2, Track, TrackSet, MAX_TRACKS, NOT_SHARED, UNKNOWN_VEHICLE};
 
 use assign::Assignment;
 
@@ -112,6 +112,14 @@ impl Default for TrackConfig {
 }
 
 impl TrackConfig {
+    /// How far from the tracks' time a fleet member's report of its pose is taken (s): while
+    /// moving it on by the manoeuvring model adds less than a detection's position floor,
+    /// `σ_a · t^1.5 / √3 ≤ min_position_sigma` (0.27 s with the defaults). No key: it follows
+    /// from the two.
+    pub fn report_horizon_s(&self) -> f64 {
+        (self.min_position_sigma * 3f64.sqrt() / self.manoeuvre_acceleration_sigma).powf(2.0 / 3.0)
+    }
+
     /// Refuses values the tracker cannot work with, naming the key.
     pub fn validate(&self) -> Result<(), String> {
         let positive = [
@@ -177,6 +185,12 @@ pub struct TrackCounters {
     pub shared_ego: u64,
     /// Shared object lists refused whole (`share::check_shared`).
     pub shared_refused: u64,
+    /// Fleet members' reports of their own pose taken ([`Tracker::observe_peers`]).
+    pub peer_reports: u64,
+    /// … refused: a pose or covariance that is not finite.
+    pub peer_invalid: u64,
+    /// … refused: further from the tracks' time than [`TrackConfig::report_horizon_s`].
+    pub peer_stale: u64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -200,6 +214,33 @@ struct State {
     born_ns: i64,
     /// The peer whose object list last updated it, or `NOT_SHARED`.
     known_from: u32,
+    /// The fleet member it is by that vehicle's own reports, or `UNKNOWN_VEHICLE`.
+    vehicle: u32,
+}
+
+impl State {
+    /// A track started at `x` with covariance `p`, heading `heading` of σ `heading_sigma`: both
+    /// motion models alike (a new vehicle may be starting or stopping), the yaw rate 0 with the σ
+    /// of a hall vehicle's fastest turn (0.5 rad/s), front and back not yet told apart.
+    fn born(id: u32, x: Vector4<f64>, p: Matrix4<f64>, heading: f64, heading_sigma: f64, existence: f64, born_ns: i64) -> Self {
+        Self {
+            id,
+            x,
+            p,
+            models: [(x, p); 2],
+            mode: [0.5, 0.5],
+            heading,
+            yaw_rate: 0.0,
+            turn: Matrix2::new(heading_sigma.max(0.01).powi(2), 0.0, 0.0, 0.25),
+            heading_resolved: false,
+            existence,
+            missed: 0,
+            loaded: false,
+            born_ns,
+            known_from: NOT_SHARED,
+            vehicle: UNKNOWN_VEHICLE,
+        }
+    }
 }
 
 /// The tracks of one vehicle.
@@ -214,6 +255,11 @@ pub struct Tracker {
     /// Likelihood ratio of the same pair (detection density ÷ false density).
     ratios: Vec<f64>,
     valid: Vec<bool>,
+    /// The track each detection of the last set updated or started (0: none).
+    detection_tracks: [u32; MAX_TRACKS],
+    /// Each fleet member's track id, kept after the track dies: a member that comes back is
+    /// the same vehicle, under the same id.
+    member_ids: Vec<(u32, u32)>,
     counters: TrackCounters,
 }
 
@@ -232,6 +278,8 @@ impl Tracker {
             distances: vec![0.0; MAX_TRACKS * MAX_TRACKS],
             ratios: vec![0.0; MAX_TRACKS * MAX_TRACKS],
             valid: vec![false; MAX_TRACKS],
+            detection_tracks: [0; MAX_TRACKS],
+            member_ids: Vec::with_capacity(MAX_TRACKS),
             counters: TrackCounters::default(),
         }
     }
@@ -251,6 +299,7 @@ impl Tracker {
     /// probability in view, 0 where hidden or out of range). Writes the reported tracks to `out`.
     pub fn update(&mut self, set: &DetectionSet, detection_probability: impl Fn(&Pose2) -> f64, out: &mut TrackSet) {
         let now = set.header.stamp.ns;
+        self.detection_tracks = [0; MAX_TRACKS];
         if self.last_ns.is_some_and(|last| now < last) {
             self.counters.stale += 1;
             self.write(set.header, out);
@@ -359,6 +408,7 @@ impl Tracker {
         for (i, t) in self.tracks.iter_mut().enumerate() {
             if let Some(j) = assigned[i] {
                 taken[j] = true;
+                self.detection_tracks[j] = t.id;
                 let d = &detections[j];
                 correct(t, d, &c);
                 let ratio = self.ratios[i * MAX_TRACKS + j];
@@ -390,23 +440,11 @@ impl Tracker {
             let v_var = (0.5 * c.max_speed).powi(2);
             let (x, p) = (Vector4::new(d.map_pose.x, d.map_pose.y, 0.0, 0.0), Matrix4::from_diagonal(&Vector4::new(var, var, v_var, v_var)));
             self.tracks.push(State {
-                id: self.next_id,
-                x,
-                p,
-                models: [(x, p); 2],
-                // A new vehicle may be starting or stopping: both models alike.
-                mode: [0.5, 0.5],
-                heading: d.map_pose.theta,
-                yaw_rate: 0.0,
-                // The yaw rate's σ: a hall vehicle's fastest turn, 0.5 rad/s.
-                turn: Matrix2::new((d.heading_sigma as f64).max(0.01).powi(2), 0.0, 0.0, 0.25),
                 heading_resolved: d.heading_resolved != 0,
-                existence: c.birth_existence,
-                missed: 0,
                 loaded: d.loaded != 0,
-                born_ns: now,
-                known_from: NOT_SHARED,
+                ..State::born(self.next_id, x, p, d.map_pose.theta, d.heading_sigma as f64, c.birth_existence, now)
             });
+            self.detection_tracks[j] = self.next_id;
             self.next_id = self.next_id.wrapping_add(1).max(1);
             self.counters.born += 1;
         }
@@ -480,21 +518,13 @@ impl Tracker {
                     self.counters.shared_fused += 1;
                 }
                 None if self.tracks.len() < MAX_TRACKS => {
+                    let heading = o.pose.theta + o.yaw_rate * dt;
                     self.tracks.push(State {
-                        id: self.next_id,
-                        x,
-                        p,
-                        models: [(x, p); 2],
-                        mode: [0.5, 0.5],
-                        heading: o.pose.theta + o.yaw_rate * dt,
                         yaw_rate: o.yaw_rate,
-                        turn: Matrix2::new(o.heading_sigma.max(0.01).powi(2), 0.0, 0.0, 0.25),
                         heading_resolved: o.heading_resolved != 0,
-                        existence: o.existence.clamp(0.0, 1.0),
-                        missed: 0,
                         loaded: o.loaded != 0,
-                        born_ns: now,
                         known_from: sender,
+                        ..State::born(self.next_id, x, p, heading, o.heading_sigma, o.existence.clamp(0.0, 1.0), now)
                     });
                     taken[self.tracks.len() - 1] = true;
                     self.next_id = self.next_id.wrapping_add(1).max(1);
@@ -504,6 +534,113 @@ impl Tracker {
             }
         }
         self.write(out.header, out);
+    }
+
+    /// Takes fleet members' own reports of where they are — the headers of the foreign scans the
+    /// merge gate found synchronised and localised, whether or not near enough in time to merge
+    /// their beams — and writes the reported tracks to `out` again (its header kept). A report
+    /// further than [`TrackConfig::report_horizon_s`] from the last [`update`](Self::update) is
+    /// refused and counted.
+    ///
+    /// A report is a detection that carries its identity and has no false alarm: it updates the
+    /// member's track (found by its label, else the nearest unlabelled track inside the gate,
+    /// else a new one) with the localised pose and its covariance (σ at least 1 cm), moved on to
+    /// the update's time by the track's velocity; the heading is the member's own, so resolved;
+    /// the existence is 1. The track keeps the member's id for the tracker's life, also across
+    /// a silence long enough for it to die: a member that comes back is the same vehicle.
+    pub fn observe_peers<'a>(&mut self, reports: impl IntoIterator<Item = &'a Header>, out: &mut TrackSet) {
+        let Some(now) = self.last_ns else { return };
+        let c = self.config;
+        for h in reports {
+            let (pose, sigma) = (h.vehicle_pose, h.position_sigma());
+            let heading_sigma = h.pose_covariance[8].max(0.0).sqrt();
+            if !(pose.is_finite() && sigma.is_finite() && heading_sigma.is_finite()) {
+                self.counters.peer_invalid += 1;
+                continue;
+            }
+            let dt = (now - h.stamp.ns) as f64 * 1e-9;
+            if dt.abs() > c.report_horizon_s() {
+                self.counters.peer_stale += 1;
+                continue;
+            }
+            self.counters.peer_reports += 1;
+            // Its variance, and what moving it on by `dt` adds (the manoeuvring model's).
+            let r = sigma.max(0.01).powi(2) + c.manoeuvre_acceleration_sigma.powi(2) * dt.abs().powi(3) / 3.0;
+            let member = h.vehicle_id;
+            let known_id = self.member_ids.iter().find(|(v, _)| *v == member).map(|&(_, id)| id);
+            let labelled = self.tracks.iter().position(|t| t.vehicle == member);
+            let i = match labelled.or_else(|| self.nearest_unlabelled(&pose, dt, r)) {
+                Some(i) => i,
+                None if self.tracks.len() < MAX_TRACKS => {
+                    let v_var = (0.5 * c.max_speed).powi(2);
+                    let (x, p) = (Vector4::new(pose.x, pose.y, 0.0, 0.0), Matrix4::from_diagonal(&Vector4::new(r, r, v_var, v_var)));
+                    // Its id is given below, with its label.
+                    self.tracks.push(State { heading_resolved: true, ..State::born(0, x, p, pose.theta, heading_sigma, 1.0, now) });
+                    self.counters.born += 1;
+                    self.tracks.len() - 1
+                }
+                None => {
+                    self.counters.full += 1;
+                    continue;
+                }
+            };
+            if self.tracks[i].vehicle != member {
+                // Labelled now: a track born in this frame (or just now) takes the member's old id.
+                let fresh = self.tracks[i].born_ns == now;
+                let id = match known_id {
+                    Some(id) if fresh => id,
+                    _ if self.tracks[i].id == 0 => {
+                        let id = self.next_id;
+                        self.next_id = self.next_id.wrapping_add(1).max(1);
+                        id
+                    }
+                    _ => self.tracks[i].id,
+                };
+                let before = self.tracks[i].id;
+                for d in self.detection_tracks.iter_mut().filter(|d| before != 0 && **d == before) {
+                    *d = id;
+                }
+                self.tracks[i].id = id;
+                self.tracks[i].vehicle = member;
+                let full = self.member_ids.len() == self.member_ids.capacity();
+                match self.member_ids.iter_mut().find(|(v, _)| *v == member) {
+                    Some(entry) => entry.1 = id,
+                    None if !full => self.member_ids.push((member, id)),
+                    None => {}
+                }
+            }
+            let t = &mut self.tracks[i];
+            let z = Vector2::new(pose.x + t.x[2] * dt, pose.y + t.x[3] * dt);
+            correct_position(t, z, r);
+            correct_heading(t, pose.theta + t.yaw_rate * dt, true, heading_sigma, &c);
+            t.existence = 1.0;
+        }
+        self.write(out.header, out);
+    }
+
+    /// The unlabelled track nearest a member's reported `pose` (stamped `dt` before the tracks'
+    /// time, of variance `r` per axis) inside the gate.
+    fn nearest_unlabelled(&self, pose: &Pose2, dt: f64, r: f64) -> Option<usize> {
+        let mut best: Option<(usize, f64)> = None;
+        for (i, t) in self.tracks.iter().enumerate().filter(|(_, t)| t.vehicle == UNKNOWN_VEHICLE) {
+            let s = t.p.fixed_view::<2, 2>(0, 0) + Matrix2::from_diagonal_element(r);
+            let nu = Vector2::new(pose.x + t.x[2] * dt - t.x[0], pose.y + t.x[3] * dt - t.x[1]);
+            let Some(inverse) = s.try_inverse() else { continue };
+            let d2 = (nu.transpose() * inverse * nu)[0];
+            if d2 <= self.config.gate && best.is_none_or(|(_, b)| d2 < b) {
+                best = Some((i, d2));
+            }
+        }
+        best.map(|(i, _)| i)
+    }
+
+    /// Writes into each detection of the last set [`update`](Self::update) took the id of the
+    /// track it updated or started (after [`observe_peers`](Self::observe_peers), which may give
+    /// a new track a member's id); 0 for one it refused.
+    pub fn label(&self, set: &mut DetectionSet) {
+        for (d, &id) in set.detections.as_mut_slice().iter_mut().zip(&self.detection_tracks) {
+            d.track_id = id;
+        }
     }
 
     fn write(&self, header: swarm_schemas::Header, out: &mut TrackSet) {
@@ -527,7 +664,7 @@ impl Tracker {
                 existence: t.existence,
                 age_s: (now - t.born_ns) as f64 * 1e-9,
                 known_from: t.known_from,
-                reserved: 0,
+                vehicle: t.vehicle,
             });
         }
     }
@@ -623,7 +760,7 @@ fn innovation(t: &State, d: &swarm_schemas::Detection, c: &TrackConfig) -> (Matr
 fn correct(t: &mut State, d: &swarm_schemas::Detection, c: &TrackConfig) {
     let r = (d.position_sigma as f64).max(c.min_position_sigma).powi(2);
     correct_position(t, Vector2::new(d.map_pose.x, d.map_pose.y), r);
-    correct_heading(t, d, c);
+    correct_heading(t, d.map_pose.theta, d.heading_resolved != 0, d.heading_sigma as f64, c);
 }
 
 /// Each model's Kalman update with a position `z` of variance `r` per axis, and the models'
@@ -650,21 +787,21 @@ fn correct_pair(t: &mut State, offset: usize, z: Vector2<f64>, r: f64) {
     combine(t);
 }
 
-/// The heading's update by detection `d`, and its resolution by the direction of travel.
-fn correct_heading(t: &mut State, d: &swarm_schemas::Detection, c: &TrackConfig) {
-    // Heading: the detection's, turned by π where it cannot tell front from back and the track
+/// The heading's update by a measured heading `z` of σ `sigma` (`resolved`: front and back told
+/// apart), and its resolution by the direction of travel.
+fn correct_heading(t: &mut State, mut z: f64, resolved: bool, sigma: f64, c: &TrackConfig) {
+    // Heading: the measured one, turned by π where it cannot tell front from back and the track
     // can (or has kept one side so far); then a scalar Kalman update, which the yaw rate follows.
-    let mut z = d.map_pose.theta;
-    if d.heading_resolved == 0 && wrap_angle(z - t.heading).abs() > std::f64::consts::FRAC_PI_2 {
+    if !resolved && wrap_angle(z - t.heading).abs() > std::f64::consts::FRAC_PI_2 {
         z += std::f64::consts::PI;
     }
     let innovation = wrap_angle(z - t.heading);
-    let r = (d.heading_sigma as f64).max(0.005).powi(2);
+    let r = sigma.max(0.005).powi(2);
     let gain = t.turn.column(0) / (t.turn[(0, 0)] + r);
     t.heading += gain[0] * innovation;
     t.yaw_rate += gain[1] * innovation;
     t.turn -= gain * t.turn.row(0);
-    t.heading_resolved |= d.heading_resolved != 0;
+    t.heading_resolved |= resolved;
     // The direction of travel, once the vehicle clearly moves, is its heading.
     let (vx, vy) = (t.x[2], t.x[3]);
     let speed = vx.hypot(vy);

@@ -293,3 +293,76 @@ fn the_same_information_shared_back_does_not_shrink_a_track() {
     assert_eq!(tracker.counters().shared_refused, 3);
     assert_eq!(out.tracks.as_slice()[0].covariance, after.covariance);
 }
+
+/// A fleet member's own report at frame `k`: the header of a scan it shared.
+fn report(vehicle: u32, k: i64, pose: Pose2) -> swarm_schemas::Header {
+    swarm_schemas::Header {
+        vehicle_id: vehicle,
+        stamp: FleetStamp { ns: 1_000_000_000 + k * PERIOD_NS - 3_000_000, error_bound_ns: 0 },
+        vehicle_pose: pose,
+        pose_covariance: [1e-6, 0.0, 0.0, 0.0, 1e-6, 0.0, 0.0, 0.0, 1e-5],
+        ..Default::default()
+    }
+}
+
+#[test]
+fn a_fleet_member_keeps_its_id_through_a_silence_and_its_detections_carry_it() {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+    let mut tracker = Tracker::new(TrackConfig::default());
+    let mut out = TrackSet::default();
+    let at = |k: i64| Pose2::new(1.0 + 0.04 * k as f64, 2.0, 0.0);
+    // Detected and reporting: one track, labelled with the member, its id in the detections.
+    let mut member_id = 0;
+    for k in 0..50 {
+        let mut set = frame(k, &[at(k)], &mut rng);
+        tracker.update(&set, in_view, &mut out);
+        tracker.observe_peers([&report(4, k, at(k))], &mut out);
+        tracker.label(&mut set);
+        assert_eq!(out.tracks.len(), 1, "frame {k}: the detection and the report are one vehicle");
+        let t = out.tracks[0];
+        assert_eq!((t.vehicle, t.heading_resolved), (4, 1), "frame {k}");
+        assert_eq!(set.detections[0].track_id, t.id, "frame {k}");
+        member_id = t.id;
+    }
+    // Neither detected nor reporting for 5 s: the track dies (its σ passes a vehicle length).
+    for k in 50..175 {
+        tracker.update(&frame(k, &[], &mut rng), |_| 0.0, &mut out);
+    }
+    assert!(out.tracks.is_empty() && tracker.alive() == 0, "the silent member's track died");
+    // Back elsewhere: detected first (a new track), then its report names it: the old id.
+    let far = Pose2::new(9.0, 5.0, 1.0);
+    let mut set = frame(175, &[far], &mut rng);
+    tracker.update(&set, in_view, &mut out);
+    tracker.observe_peers([&report(4, 175, far)], &mut out);
+    tracker.label(&mut set);
+    assert_eq!(out.tracks.len(), 1);
+    assert_eq!((out.tracks[0].id, out.tracks[0].vehicle), (member_id, 4), "the member's id again");
+    assert_eq!(set.detections[0].track_id, member_id);
+    // Another member never detected is a track at once (it says it is there).
+    tracker.update(&frame(176, &[far], &mut rng), in_view, &mut out);
+    tracker.observe_peers([&report(4, 176, far), &report(5, 176, Pose2::new(3.0, 8.0, 0.0))], &mut out);
+    assert_eq!(out.tracks.len(), 2);
+    let other = out.tracks.as_slice().iter().find(|t| t.vehicle == 5).expect("member 5 reported");
+    assert!(other.id != member_id && other.existence == 1.0);
+    assert_eq!(tracker.counters().peer_reports, 50 + 1 + 2);
+}
+
+#[test]
+fn a_report_not_finite_or_beyond_the_horizon_is_refused_and_counted() {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(8);
+    let mut tracker = Tracker::new(TrackConfig::default());
+    let mut out = TrackSet::default();
+    tracker.update(&frame(0, &[], &mut rng), in_view, &mut out);
+    let mut bad = report(4, 0, Pose2::new(f64::NAN, 0.0, 0.0));
+    tracker.observe_peers([&bad], &mut out);
+    bad = report(4, 0, Pose2::new(1.0, 0.0, 0.0));
+    bad.pose_covariance[0] = f64::INFINITY;
+    tracker.observe_peers([&bad], &mut out);
+    // Half a second old: beyond the horizon (moved on, it would be less sure than a detection).
+    let mut old = report(4, 0, Pose2::new(1.0, 0.0, 0.0));
+    old.stamp.ns -= 500_000_000;
+    assert!(TrackConfig::default().report_horizon_s() < 0.5);
+    tracker.observe_peers([&old], &mut out);
+    let c = tracker.counters();
+    assert_eq!((c.peer_invalid, c.peer_stale, c.peer_reports, tracker.alive()), (2, 1, 0, 0));
+}

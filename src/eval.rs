@@ -902,10 +902,10 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         let objects: Vec<crate::eval_track::TruthObject> = truths
             .iter()
             .map(|tr| {
-                let world = true_ego_pose.compose(&tr.local);
                 let id = tr.vehicle.id;
-                let seen_at = ego_truth.seen_at(id);
-                let (a, b) = (sim.pose_of(id, seen_at - 0.02).unwrap_or(world), sim.pose_of(id, seen_at + 0.02).unwrap_or(world));
+                // Tracks stand at the set's stamp (the ego scan's first beam): so does their truth.
+                let world = sim.pose_of(id, t).unwrap_or_else(|| true_ego_pose.compose(&tr.local));
+                let (a, b) = (sim.pose_of(id, t - 0.02).unwrap_or(world), sim.pose_of(id, t + 0.02).unwrap_or(world));
                 let (c, s) = (map_from_world.theta.cos(), map_from_world.theta.sin());
                 let (vx, vy) = ((b.x - a.x) / 0.04, (b.y - a.y) / 0.04);
                 let in_grid = tr.local.x.abs() < grid_half - 0.8 && tr.local.y.abs() < grid_half - 0.8;

@@ -11,6 +11,7 @@ pub mod eval_localise;
 pub mod eval_track;
 pub mod eval_warning;
 pub mod fleet;
+pub mod fleet_view;
 pub mod fuzz;
 pub mod install;
 pub mod link_bench;

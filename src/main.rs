@@ -248,6 +248,27 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Serve the fleet-wide picture to Foxglove: every vehicle's pose, shared tracks and
+    /// collision warning, from the fleet's Zenoh network (any machine that reaches it).
+    FleetView {
+        /// A configuration with the fleet's `[link]` (fleet name, key file, roster): e.g. one
+        /// vehicle's.
+        #[arg(long)]
+        config: PathBuf,
+        /// Zenoh endpoint to connect to (repeatable); default: the configuration's own listen
+        /// and connect endpoints.
+        #[arg(long)]
+        connect: Vec<String>,
+        /// Address to serve Foxglove on (port 0: any free port; the bound one is printed).
+        #[arg(long, default_value = "127.0.0.1:8766")]
+        listen: String,
+        /// Stop after this many seconds.
+        #[arg(long, value_parser = positive_seconds)]
+        duration: Option<f64>,
+        /// Write what was seen (per vehicle) to this JSON file at the end.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Occupancy maps for the static-map prior (ROS map_server YAML + PGM).
     Map {
         #[command(subcommand)]
@@ -842,6 +863,19 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             })?;
             // stdout may be gone (a pipe whose reader ended): the summary is not worth a failure.
             let _ = writeln!(std::io::stdout(), "{sent} messages served");
+            Ok(())
+        }
+        Command::FleetView { config, connect, listen, duration, json } => {
+            let cfg = load_vehicle_config(Some(&config))?;
+            let (host, port) = listen.rsplit_once(':').ok_or_else(|| format!("--listen {listen:?}: want HOST:PORT"))?;
+            let port: u16 = port.parse().map_err(|e| format!("--listen {listen:?}: {e}"))?;
+            let end = duration.map(|d| std::time::Instant::now() + std::time::Duration::from_secs_f64(d));
+            let options = swarm::fleet_view::FleetViewOptions { connect, host: host.to_string(), port, end };
+            let signals = swarm::TerminationSignals::block()?;
+            let picture = swarm::fleet_view::run(&cfg, options, &signals)?;
+            if let Some(path) = json {
+                std::fs::write(&path, serde_json::to_string_pretty(&picture)?)?;
+            }
             Ok(())
         }
         Command::Map { action: MapCommand::Build { from, out, resolution, scan_match, poses } } => {

@@ -70,6 +70,63 @@ fn session_to(link: &swarm_link::config::LinkSettings) -> zenoh::Session {
     zenoh::open(zc).wait().unwrap()
 }
 
+/// Connects a Foxglove client to the `swarm fleet-view` whose first stdout line is `out`'s and
+/// reads until it has drawn each of `vehicles` and a track and decoded each one's warning.
+fn watch_fleet_view(out: &mut impl std::io::BufRead, vehicles: [u32; 3]) -> String {
+    use tungstenite::client::IntoClientRequest;
+    use tungstenite::Message;
+    let mut first = String::new();
+    out.read_line(&mut first).unwrap();
+    let url = first.split_whitespace().nth(1).unwrap_or_else(|| panic!("no address in {first:?}")).to_string();
+    let mut request = url.as_str().into_client_request().unwrap();
+    request.headers_mut().insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+    let (mut ws, _) = tungstenite::connect(request).unwrap();
+    if let tungstenite::stream::MaybeTlsStream::Plain(s) = ws.get_mut() {
+        s.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+    }
+    let wanted = ["/fleet/vehicles", "/fleet/tracks", "/fleet/warnings"];
+    let mut channels = std::collections::BTreeMap::new();
+    let deadline = Instant::now() + Duration::from_secs(15);
+    while !wanted.iter().all(|w| channels.contains_key(*w)) {
+        assert!(Instant::now() < deadline, "advertised: {channels:?}");
+        if let Ok(Message::Text(text)) = ws.read() {
+            let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+            if v["op"] == "advertise" {
+                for c in v["channels"].as_array().unwrap() {
+                    channels.insert(c["topic"].as_str().unwrap().to_string(), c["id"].as_u64().unwrap());
+                }
+            }
+        }
+    }
+    let subscriptions: Vec<serde_json::Value> =
+        wanted.iter().enumerate().map(|(i, w)| serde_json::json!({"id": i, "channelId": channels[*w]})).collect();
+    ws.send(Message::text(serde_json::json!({"op": "subscribe", "subscriptions": subscriptions}).to_string())).unwrap();
+    use foxglove::Decode;
+    let (mut drawn, mut warned, mut tracks) = (BTreeSet::new(), BTreeSet::new(), 0usize);
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while !(vehicles.iter().all(|v| drawn.contains(v) && warned.contains(v)) && tracks > 0) {
+        assert!(Instant::now() < deadline, "drawn {drawn:?}, warnings from {warned:?}, {tracks} tracks");
+        let Ok(Message::Binary(frame)) = ws.read() else { continue };
+        let (sub, payload) = (u32::from_le_bytes(frame[1..5].try_into().unwrap()) as usize, &frame[13..]);
+        match wanted[sub] {
+            "/fleet/vehicles" => {
+                for e in foxglove::messages::SceneUpdate::decode(payload).unwrap().entities {
+                    drawn.insert(e.id.strip_prefix("vehicle/").unwrap().parse::<u32>().unwrap());
+                }
+            }
+            "/fleet/tracks" => {
+                tracks += foxglove::messages::SceneUpdate::decode(payload).unwrap().entities.iter().map(|e| e.cubes.len()).sum::<usize>()
+            }
+            _ => {
+                let w: serde_json::Value = serde_json::from_slice(payload).unwrap();
+                warned.insert(w["header"]["vehicle_id"].as_u64().unwrap() as u32);
+            }
+        }
+    }
+    let _ = ws.close(None);
+    format!("fleet view: drew vehicles {drawn:?}, warnings of {warned:?}, {tracks} shared tracks")
+}
+
 /// One fleet at a time: several fleets on 2 cores would measure the scheduler, not the link.
 static ONE_FLEET: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
@@ -328,6 +385,17 @@ fn peers_object_lists_add_the_vehicles_only_they_see_at_a_fraction_of_the_scans_
     let own = local.subscriber::<LaserScan>(&swarm_runtime::topics::scan(0, 0)).unwrap();
     let ego_pose = own.receive_timeout(Duration::from_secs(20)).unwrap().expect("vehicle 0 scans").header.vehicle_pose;
     status_when(&prefix, Duration::from_secs(20), |r| r.peers.iter().all(|p| p.merged > 10));
+    // A fleet view beside vehicle 0 (through its Zenoh listener), watched by a Foxglove client.
+    let view_json = fleet.dir().join("fleet-view.json");
+    let mut view = std::process::Command::new(exe())
+        .args(["fleet-view", "--listen", "127.0.0.1:0", "--duration", "40", "--config"])
+        .arg(&fleet.configs[0])
+        .arg("--json")
+        .arg(&view_json)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut view_out = std::io::BufReader::new(view.stdout.take().unwrap());
     // 12 s of vehicle 0's tracks: those known from a peer, and those only a peer knows.
     let (mut sets, mut shared_tracks, mut from_peers) = (0u64, 0u64, BTreeSet::new());
     let deadline = Instant::now() + Duration::from_secs(12);
@@ -359,6 +427,24 @@ fn peers_object_lists_add_the_vehicles_only_they_see_at_a_fraction_of_the_scans_
     assert!(shared_tracks > 100, "{shared_tracks}");
     assert!(status.sent_object_frames > 10 && objects > 0, "{status:?}");
     assert!(objects * 5 <= scans, "object lists {objects} B, scans {scans} B");
+
+    // The fleet view: every vehicle at its pose, shared tracks, every vehicle's warning.
+    let fleet_view = watch_fleet_view(&mut view_out, [0, 1, 2]);
+    unsafe {
+        libc::kill(view.id() as i32, libc::SIGTERM);
+    }
+    assert!(view.wait().unwrap().success());
+    let mut last = String::new();
+    std::io::BufRead::read_line(&mut view_out, &mut last).unwrap();
+    println!("{fleet_view}; {}", last.trim());
+    let seen: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&view_json).unwrap()).unwrap();
+    for v in ["0", "1", "2"] {
+        let s = &seen["vehicles"][v];
+        assert!(s["scans"].as_u64() > Some(100) && s["warnings"].as_u64() > Some(3) && s["pose"].is_array(), "vehicle {v}: {seen}");
+    }
+    let lists: u64 = ["0", "1", "2"].iter().map(|v| seen["vehicles"][v]["object_lists"].as_u64().unwrap()).sum();
+    assert!(lists > 10, "{seen}");
+    assert_eq!(seen["refused"].as_u64(), Some(0), "{seen}");
 
     // A signed, fresh list from vehicle 1 with a NaN: the link passes it (it is authentic), the
     // detect stage drops it whole and counts it. (Last: its new boot epoch retires vehicle 1's.)

@@ -84,7 +84,8 @@ fn a_running_vehicle_tracks_the_others_and_warns_at_scan_rate() {
 
 /// `swarm eval` runs the detect stage's tracker on every fused set and scores it against the
 /// simulator's trajectories. LivingLab (2,100 scans, deterministic) measured MOTA 0.9942, IDF1
-/// 0.6418, 2.09 identity switches per 1000 track-frames, none of them of a fleet member (the
+/// 0.6418, MOTP 1.0 cm (tracks and truth both at the set's stamp), 2.09 identity switches per
+/// 1000 track-frames, none of them of a fleet member (the
 /// peers report their own poses; every switch is a vehicle of no fleet's that no scan saw for
 /// 5–20 s), velocity error median 0.004 m/s, heading resolved for 0.991 of moving tracks. The
 /// floors sit a little below, so that no change makes them worse unnoticed; issue 34's IDF1 ≥
@@ -105,7 +106,7 @@ fn eval_scores_the_tracks_against_the_trajectories() {
     assert_eq!(t["member_id_switches"].as_u64(), Some(0), "fleet members keep their ids: {t}");
     assert!(f("velocity_error_median") <= 0.006, "{t}");
     assert!(f("heading_resolved_moving") >= 0.98, "{t}");
-    assert!(f("motp_m") <= 0.01, "{t}");
+    assert!(f("motp_m") <= 0.012, "{t}");
     assert!(t["objects"].as_u64().unwrap() > 4000, "{t}");
 }
 

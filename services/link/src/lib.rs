@@ -4,6 +4,7 @@
 //!
 //! - [`wire`]: the frame format (documented byte by byte), encode/decode without allocation.
 //! - [`objects`]: the body of an object-list frame (shared tracks).
+//! - [`warning`]: the body of a collision-warning frame (for fleet views).
 //! - [`auth`]: HMAC-SHA256 tags under the fleet key.
 //! - [`replay`]: the per-sender sliding replay window.
 //! - [`zone`]: spatial scoping by zone-keyed topics.
@@ -15,6 +16,7 @@
 pub mod auth;
 pub mod config;
 pub mod objects;
+pub mod warning;
 pub mod receiver;
 pub mod replay;
 pub mod wire;
@@ -42,13 +44,24 @@ pub fn zone_objects_key(fleet: &str, zone: zone::Zone) -> String {
     format!("swarm/{fleet}/z/{zone}/*/objects")
 }
 
-/// The vehicle a scan key (`…/v<id>/s<sensor>/scan`) or object-list key (`…/v<id>/objects`)
-/// names, if any.
+/// Key expression under which vehicle `vehicle` publishes its collision warning while it stands
+/// in `zone`: `swarm/<fleet>/z/<zx>_<zy>/v<vehicle>/warning`.
+pub fn warning_key(fleet: &str, zone: zone::Zone, vehicle: u32) -> String {
+    format!("swarm/{fleet}/z/{zone}/v{vehicle}/warning")
+}
+
+/// Key expression of everything a fleet publishes: what a fleet view subscribes to.
+pub fn fleet_key(fleet: &str) -> String {
+    format!("swarm/{fleet}/**")
+}
+
+/// The vehicle a scan key (`…/v<id>/s<sensor>/scan`), object-list key (`…/v<id>/objects`) or
+/// warning key (`…/v<id>/warning`) names, if any.
 pub fn vehicle_of_key(key: &str) -> Option<u32> {
     let mut parts = key.rsplit('/');
     let vehicle = match parts.next()? {
         "scan" => parts.nth(1)?,
-        "objects" => parts.next()?,
+        "objects" | "warning" => parts.next()?,
         _ => return None,
     };
     vehicle.strip_prefix('v')?.parse().ok()

@@ -9,7 +9,8 @@ use swarm_schemas::{LinkDrops, LinkPeerStats, LinkStatus, Pose2};
 use crate::auth::FleetKey;
 use crate::replay::{ReplayWindow, Verdict};
 use crate::objects::objects_summary;
-use crate::wire::{scan_summary, FrameError, FrameHeader, KIND_OBJECTS};
+use crate::warning::warning_summary;
+use crate::wire::{scan_summary, FrameError, FrameHeader, KIND_OBJECTS, KIND_WARNING};
 
 /// A frame that may be republished.
 #[derive(Debug, Clone, Copy)]
@@ -17,7 +18,7 @@ pub struct Accepted {
     /// Its header (for decoding the body).
     pub header: FrameHeader,
     /// Index of the (vehicle, sensor) stream in the roster's stream order; for an object list
-    /// (`header.kind` [`KIND_OBJECTS`]) the peer's index.
+    /// or a warning (`header.kind` [`KIND_OBJECTS`], [`KIND_WARNING`]) the peer's index.
     pub stream: usize,
     /// Index of the peer in the roster.
     pub peer: usize,
@@ -117,6 +118,8 @@ impl Receiver {
         // What every kind has: a stamp and the sender's pose; a scan names its stream too.
         let summary = if header.kind == KIND_OBJECTS {
             objects_summary(&header, frame).map(|o| (peer, o.stamp_ns, o.vehicle_pose))
+        } else if header.kind == KIND_WARNING {
+            warning_summary(&header, frame).map(|(stamp_ns, pose)| (peer, stamp_ns, pose))
         } else {
             scan_summary(&header, frame).and_then(|s| {
                 let stream = self.streams.iter().position(|&st| st == (header.sender, s.sensor)).ok_or(FrameError::Malformed)?;

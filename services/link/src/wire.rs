@@ -1,12 +1,12 @@
-//! The link's wire form: one authenticated frame per scan (kind 1) or object list (kind 2, its
-//! body in [`crate::objects`]). Little-endian, fixed layout, no allocation to encode or decode
+//! The link's wire form: one authenticated frame per scan (kind 1), object list (kind 2, its
+//! body in [`crate::objects`]) or collision warning (kind 3, [`crate::warning`]). Little-endian, fixed layout, no allocation to encode or decode
 //! (decoding writes straight into a loaned `LaserScan`).
 //!
 //! ```text
 //! offset size  field
 //!      0    4  magic "SWLK"
 //!      4    1  version (2)
-//!      5    1  kind (1 = scan, 2 = object list)
+//!      5    1  kind (1 = scan, 2 = object list, 3 = collision warning)
 //!      6    2  body flags: bit 0 ranges as f32 (else u16 mm), bit 1 intensities (f32), bit 2 beam flags (u8)
 //!      8    8  fleet id (first 8 bytes of SHA-256 of the fleet name)
 //!     16    4  sender vehicle
@@ -38,6 +38,8 @@ pub const VERSION: u8 = 2;
 pub const KIND_SCAN: u8 = 1;
 /// Frame kind: one object list (the sender's tracks, [`crate::objects`]).
 pub const KIND_OBJECTS: u8 = 2;
+/// Frame kind: the sender's collision warning ([`crate::warning`]), for fleet views.
+pub const KIND_WARNING: u8 = 3;
 /// Bytes before the body.
 pub const HEADER_LEN: usize = 40;
 /// Bytes of the authentication tag.
@@ -108,7 +110,7 @@ impl FrameHeader {
         if frame.len() < HEADER_LEN + TAG_LEN {
             return Err(FrameError::Truncated);
         }
-        if frame[4] != VERSION || !matches!(frame[5], KIND_SCAN | KIND_OBJECTS) {
+        if frame[4] != VERSION || !matches!(frame[5], KIND_SCAN | KIND_OBJECTS | KIND_WARNING) {
             return Err(FrameError::WrongVersion);
         }
         let mut r = Reader { buf: frame, at: 6 };

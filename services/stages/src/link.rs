@@ -10,13 +10,15 @@
 //! It also shares the ego's tracks: each `ego/tracks` set passes the object inclusion rules
 //! (`swarm_track::share::Generation`, `[link.share]`) and what is due goes out as one object-list
 //! frame on `…/v<id>/objects`, signed like a scan; a peer's list that passes the same checks is
-//! republished on `v<peer>/tracks` for the detect stage to fuse.
+//! republished on `v<peer>/tracks` for the detect stage to fuse. The ego's collision warning goes
+//! out on `…/v<id>/warning` when its level or track changes, else once per `refresh_s`, for fleet
+//! views (`swarm fleet-view`); vehicles do not subscribe to warnings.
 //!
 //! Zenoh QoS for scans: congestion control **Drop** (a stale scan is worth nothing; never block
 //! the stage behind a slow link), **express** (no batching delay), priority **RealTime** (scans are
 //! the fleet's most time-critical data). Object lists: Drop and express too, priority
 //! **InteractiveHigh**, one below the scans (a list is refreshed within a second; a scan's place
-//! in the merge window is gone in 10 ms).
+//! in the merge window is gone in 10 ms). Warnings: Drop, priority **InteractiveLow** (a view).
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
@@ -24,7 +26,7 @@ use std::time::{Duration, Instant};
 
 use crossbeam_queue::ArrayQueue;
 use swarm_runtime::{topics, Doorbell, Event, FleetClock, Flow, Publisher, Stage, Subscriber};
-use swarm_schemas::{FixedVec, LaserScan, LinkStatus, Pose2, TrackSet, MAX_TRACKS};
+use swarm_schemas::{CollisionWarning, FixedVec, LaserScan, LinkStatus, Pose2, TrackSet, MAX_TRACKS};
 use swarm_track::share::Generation;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::Locality;
@@ -34,9 +36,10 @@ use swarm_link::auth::{fleet_id, FleetKey};
 use swarm_link::config::LinkProcessConfig;
 use swarm_link::receiver::Receiver;
 use swarm_link::objects::{decode_objects, encode_objects};
+use swarm_link::warning::{encode_warning, WarningGeneration};
 use swarm_link::wire::{decode_scan, encode_scan, Sender, KIND_OBJECTS, MAX_FRAME};
 use swarm_link::zone::Zone;
-use swarm_link::{objects_key, scan_key, vehicle_of_key, zone_key, zone_objects_key};
+use swarm_link::{objects_key, scan_key, vehicle_of_key, warning_key, zone_key, zone_objects_key};
 
 /// Frames the inbox holds between the network threads and the stage thread (~1.3 MiB of
 /// buffers): at 25 Hz per peer, 32 peers fill it in 160 ms if the stage stalls that long.
@@ -111,6 +114,8 @@ struct Fleet {
     publishers: Vec<zenoh::pubsub::Publisher<'static>>,
     /// The object lists' publisher in the current zone.
     objects: Option<zenoh::pubsub::Publisher<'static>>,
+    /// The collision warning's publisher in the current zone (for fleet views).
+    warning: Option<zenoh::pubsub::Publisher<'static>>,
     /// Per zone around: its scans' and its object lists' subscriptions.
     subscriptions: Vec<(Zone, [zenoh::pubsub::Subscriber<()>; 2])>,
     inbox: Arc<Inbox>,
@@ -142,6 +147,14 @@ impl Fleet {
                 .congestion_control(CongestionControl::Drop)
                 .priority(Priority::InteractiveHigh)
                 .express(true)
+                .allowed_destination(Locality::Remote)
+                .wait()?,
+        );
+        self.warning = Some(
+            self.session
+                .declare_publisher(warning_key(&self.fleet, zone, self.vehicle))
+                .congestion_control(CongestionControl::Drop)
+                .priority(Priority::InteractiveLow)
                 .allowed_destination(Locality::Remote)
                 .wait()?,
         );
@@ -183,6 +196,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let republish: Vec<Publisher<LaserScan>> =
         streams.iter().map(|&(v, s)| stage.runtime().publisher::<LaserScan>(&topics::scan(v, s))).collect::<Result<_, _>>()?;
     let own_tracks = stage.runtime().subscriber::<TrackSet>(topics::TRACKS)?;
+    let own_warning = stage.runtime().subscriber::<CollisionWarning>(topics::WARNING)?;
+    let mut warning_generation = WarningGeneration::new(cfg.link.share.refresh_s);
     let shared_out: Vec<Publisher<TrackSet>> =
         peer_ids.iter().map(|&v| stage.runtime().publisher::<TrackSet>(&topics::shared_tracks(v))).collect::<Result<_, _>>()?;
     let mut generation = Generation::new(cfg.link.share);
@@ -215,6 +230,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
         zone: None,
         publishers: Vec::new(),
         objects: None,
+        warning: None,
         subscriptions: Vec::new(),
         inbox: Arc::clone(&inbox),
     };
@@ -233,6 +249,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let inbox_input = own.len();
     bells.push(own_tracks.doorbell());
     let tracks_input = own.len() + 1;
+    bells.push(own_warning.doorbell());
+    let warning_input = own.len() + 2;
     stage.run(&bells, Some(STATUS_PERIOD), |event, c| {
         match event {
             Event::Input(i) if i < inbox_input => {
@@ -275,6 +293,27 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                             sent_bytes += frame.len() as u64;
                             sent_object_frames += 1;
                             sent_object_bytes += frame.len() as u64;
+                            c.published(start);
+                        }
+                        Err(_) => c.dropped += 1,
+                    }
+                }
+            }
+            Event::Input(i) if i == warning_input => {
+                while let Some(w) = own_warning.receive()? {
+                    c.messages_in += 1;
+                    let start = Instant::now();
+                    let Some(publisher) = &fleet.warning else { continue };
+                    if !warning_generation.due(&w) {
+                        continue;
+                    }
+                    sequence += 1;
+                    encode_warning(&sender, sequence, &w, &mut frame);
+                    key.sign_into(&mut frame);
+                    match publisher.put(&frame[..]).wait() {
+                        Ok(()) => {
+                            sent_frames += 1;
+                            sent_bytes += frame.len() as u64;
                             c.published(start);
                         }
                         Err(_) => c.dropped += 1,

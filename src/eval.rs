@@ -1087,23 +1087,53 @@ pub fn print_tracking_rows(rows: &[(String, &str, EvalReport)]) {
 /// warnings pooled over the scenarios without conflicts.
 pub fn print_warning_rows(rows: &[(String, &str, EvalReport)]) {
     println!("{:<20} {:>9} {:>7} {:>9} {:>9} {:>9} {:>9}", "warning", "conflicts", "warned", "lead min", "episodes", "false", "false/h");
-    let (mut hours, mut false_warnings) = (0.0, 0);
     for (name, _, r) in rows {
         let w = &r.warning;
         println!(
             "{:<20} {:>9} {:>7} {:>8.2}s {:>9} {:>9} {:>9.1}",
             name, w.conflicts, w.warned, w.lead_min_s, w.episodes, w.false_warnings, w.false_per_vehicle_hour
         );
-        if w.conflicts == 0 {
-            (hours, false_warnings) = (hours + w.vehicle_hours, false_warnings + w.false_warnings);
+    }
+    print_false_warnings_pooled(rows);
+    println!("(a conflict: the ego's true outline touching another's; its lead: how long the warning had been raised before; false: a warning with no truth warning within warning_lead_s of it)");
+}
+
+/// The false warnings pooled over the `rows` without conflicts, with the rate they bound: no
+/// false warning in `H` vehicle-hours bounds the rate below 3/H per hour (95 %, Poisson).
+pub fn print_false_warnings_pooled(rows: &[(String, &str, EvalReport)]) {
+    let free = rows.iter().map(|(_, _, r)| &r.warning).filter(|w| w.conflicts == 0);
+    let (hours, false_warnings) = free.fold((0.0, 0), |(h, n), w| (h + w.vehicle_hours, n + w.false_warnings));
+    println!(
+        "conflict-free scenarios: {false_warnings} false warnings in {hours:.2} vehicle-hours ({:.1} per vehicle-hour; 95 % upper bound {:.1})",
+        if hours > 0.0 { false_warnings as f64 / hours } else { 0.0 },
+        poisson_upper_95(false_warnings) / hours
+    );
+}
+
+/// The 95 % upper confidence bound of a Poisson mean after `n` events (exact: the chi-squared
+/// quantile with 2n + 2 degrees of freedom over two, by bisection on the Poisson tail).
+pub fn poisson_upper_95(n: u64) -> f64 {
+    // P(X ≤ n | μ) = 0.05.
+    let tail = |mu: f64| {
+        let (mut term, mut sum) = ((-mu).exp(), 0.0);
+        for k in 0..=n {
+            if k > 0 {
+                term *= mu / k as f64;
+            }
+            sum += term;
+        }
+        sum
+    };
+    let (mut lo, mut hi) = (0.0, 10.0 + 3.0 * n as f64);
+    for _ in 0..100 {
+        let mid = 0.5 * (lo + hi);
+        if tail(mid) > 0.05 {
+            lo = mid;
+        } else {
+            hi = mid;
         }
     }
-    println!(
-        "conflict-free scenarios: {false_warnings} false warnings in {:.2} vehicle-hours ({:.1} per vehicle-hour)",
-        hours,
-        if hours > 0.0 { false_warnings as f64 / hours } else { 0.0 }
-    );
-    println!("(a conflict: the ego's true outline touching another's; its lead: how long the warning had been raised before; false: a warning with no truth warning within warning_lead_s of it)");
+    0.5 * (lo + hi)
 }
 
 /// `swarm eval --all`: one row per scenario.

@@ -222,4 +222,12 @@ mod tests {
         assert!((r.vehicle_hours - 20.0 / 3600.0).abs() < 1e-9);
         assert!((r.false_per_vehicle_hour - 360.0).abs() < 1e-6);
     }
+
+    #[test]
+    fn the_poisson_bound_is_the_textbook_one() {
+        // 0 events: −ln 0.05 = 2.996; 1 event: 4.744; 5 events: 10.513.
+        for (n, bound) in [(0, 2.9957), (1, 4.7439), (5, 10.5130)] {
+            assert!((crate::eval::poisson_upper_95(n) - bound).abs() < 1e-3, "{n}: {}", crate::eval::poisson_upper_95(n));
+        }
+    }
 }

@@ -707,6 +707,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
                 }
                 eval::print_rows(&rows);
                 eval::print_mean_and_worst(&rows);
+                eval::print_false_warnings_pooled(&rows);
                 return write_rows_json(json.as_deref(), &rows);
             }
             if all {

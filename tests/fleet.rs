@@ -415,12 +415,14 @@ fn peers_object_lists_add_the_vehicles_only_they_see_at_a_fraction_of_the_scans_
         status = Some(*s);
     }
     let status = status.expect("a link status");
-    let (objects, scans) = (status.sent_object_bytes, status.sent_bytes - status.sent_object_bytes);
+    let (objects, warnings) = (status.sent_object_bytes, status.sent_warning_bytes);
+    let scans = status.sent_bytes - objects - warnings;
     println!(
-        "vehicle 0: {sets} track sets, {shared_tracks} track-frames known from peers {from_peers:?}; sent {} object lists ({objects} B) beside {} scans ({scans} B): {:.3} of the scans' bytes",
+        "vehicle 0: {sets} track sets, {shared_tracks} track-frames known from peers {from_peers:?}; sent {} object lists ({objects} B) beside {} scans ({scans} B): {:.3} of the scans' bytes; {} warnings ({warnings} B)",
         status.sent_object_frames,
-        status.sent_frames - status.sent_object_frames,
-        objects as f64 / scans as f64
+        status.sent_frames - status.sent_object_frames - status.sent_warning_frames,
+        objects as f64 / scans as f64,
+        status.sent_warning_frames
     );
     assert!(sets > 200, "{sets} track sets");
     assert!(!from_peers.is_empty() && from_peers.iter().all(|&v| v == 1 || v == 2), "{from_peers:?}");

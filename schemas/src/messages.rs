@@ -929,10 +929,14 @@ pub struct LinkStatus {
     pub sent_frames: u64,
     /// Bytes sent.
     pub sent_bytes: u64,
-    /// Of the frames sent, object lists (the rest are scans).
+    /// Of the frames sent, object lists.
     pub sent_object_frames: u64,
     /// Of the bytes sent, object lists'.
     pub sent_object_bytes: u64,
+    /// Of the frames sent, collision warnings (for fleet views); the rest are scans.
+    pub sent_warning_frames: u64,
+    /// Of the bytes sent, collision warnings'.
+    pub sent_warning_bytes: u64,
     /// Drops not attributable to a peer.
     pub drops: LinkDrops,
     /// One entry per roster peer.

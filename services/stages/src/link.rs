@@ -243,6 +243,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let mut own_pose: Option<Pose2> = None;
     let (mut sent_frames, mut sent_bytes) = (0u64, 0u64);
     let (mut sent_object_frames, mut sent_object_bytes) = (0u64, 0u64);
+    let (mut sent_warning_frames, mut sent_warning_bytes) = (0u64, 0u64);
 
     let mut bells: Vec<&Doorbell> = own.iter().map(|s| s.doorbell()).collect();
     bells.push(&inbox.bell);
@@ -314,6 +315,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                         Ok(()) => {
                             sent_frames += 1;
                             sent_bytes += frame.len() as u64;
+                            sent_warning_frames += 1;
+                            sent_warning_bytes += frame.len() as u64;
                             c.published(start);
                         }
                         Err(_) => c.dropped += 1,
@@ -362,6 +365,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     s.sent_bytes = sent_bytes;
                     s.sent_object_frames = sent_object_frames;
                     s.sent_object_bytes = sent_object_bytes;
+                    s.sent_warning_frames = sent_warning_frames;
+                    s.sent_warning_bytes = sent_warning_bytes;
                     receiver.fill_status(s);
                     // Dropped on the network thread, before the receiver saw them.
                     s.drops.oversized += inbox.oversized.load(Ordering::Relaxed);

@@ -51,6 +51,9 @@ pub struct EvalOptions {
     /// sequence: scored instead of the in-process chain's fused detections. A scan missing here
     /// scores as a set without detections.
     pub external: Option<std::sync::Arc<BTreeMap<u64, Box<DetectionSet>>>>,
+    /// Tracks made elsewhere (the fleet vehicle's detect stage), by ego scan sequence: scored,
+    /// and warned on, instead of the in-process tracker's. A scan missing here has no tracks.
+    pub external_tracks: Option<std::sync::Arc<BTreeMap<u64, Box<swarm_schemas::TrackSet>>>>,
     /// Ego scans (sequence numbers) that run the chain but are not scored: those a fleet's
     /// simulated scanner never took (its tick came late), which [`external`](Self::external)
     /// cannot have.
@@ -83,6 +86,7 @@ impl Default for EvalOptions {
             static_map: true,
             first_scan: 0,
             external: None,
+            external_tracks: None,
             unscored: Default::default(),
             picture_scan: None,
             truth_poses: false,
@@ -864,6 +868,12 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
             let id = sharer.id;
             if let Some((stamp, list)) = sharer.perceive(&mut sim, t, &mut fleet, track_radius, grid_half) {
                 tracker.fuse_shared(id, stamp, list, &ego_pose, chain_config.classify.unloaded.length, &mut tracks);
+            }
+        }
+        if let Some(external) = &options.external_tracks {
+            match external.get(&k) {
+                Some(t) => *tracks = **t,
+                None => tracks.tracks.clear(),
             }
         }
         let ego_motion = ego_filter.update(ego_pose, &swarm_schemas::Header { vehicle_twist: ego_twist, ..ego_scan.header });

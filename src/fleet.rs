@@ -418,6 +418,7 @@ impl Fleet {
 pub struct DetectionCollector {
     _runtime: swarm_runtime::Runtime,
     detections: swarm_runtime::Subscriber<swarm_schemas::DetectionSet>,
+    tracks: swarm_runtime::Subscriber<swarm_schemas::TrackSet>,
     scans: swarm_runtime::Subscriber<swarm_schemas::LaserScan>,
     data: Collected,
 }
@@ -427,6 +428,8 @@ pub struct DetectionCollector {
 pub struct Collected {
     /// Detection sets received, by the ego scan's sequence.
     pub sets: std::collections::BTreeMap<u64, Box<swarm_schemas::DetectionSet>>,
+    /// Track sets received, by the ego scan's sequence.
+    pub tracks: std::collections::BTreeMap<u64, Box<swarm_schemas::TrackSet>>,
     /// Sequences of the ego scans published: a scan the simulated scanner never took (its
     /// tick came late, e.g. the machine froze) is no scan the pipeline lost.
     pub scanned: std::collections::BTreeSet<u64>,
@@ -437,8 +440,9 @@ impl DetectionCollector {
     pub fn new(prefix: &str) -> Result<Self, String> {
         let runtime = swarm_runtime::Runtime::new(prefix, "fleet-collector").map_err(|e| e.to_string())?;
         let detections = runtime.subscriber(swarm_runtime::topics::DETECTIONS).map_err(|e| e.to_string())?;
+        let tracks = runtime.subscriber(swarm_runtime::topics::TRACKS).map_err(|e| e.to_string())?;
         let scans = runtime.subscriber(&swarm_runtime::topics::scan(0, 0)).map_err(|e| e.to_string())?;
-        Ok(Self { _runtime: runtime, detections, scans, data: Collected::default() })
+        Ok(Self { _runtime: runtime, detections, tracks, scans, data: Collected::default() })
     }
 
     /// What was kept; leaves the instance.
@@ -455,11 +459,11 @@ impl DetectionCollector {
     }
 
     fn wait_and_drain(&mut self, deadline: Instant) {
-        let seen = [self.detections.doorbell().rings(), self.scans.doorbell().rings()];
+        let seen = [self.detections.doorbell().rings(), self.scans.doorbell().rings(), self.tracks.doorbell().rings()];
         self.drain();
         // Runtime::new checked the call at start-up; a refusal now ends the wait like the deadline.
         let _ = swarm_runtime::doorbell::wait_any(
-            &[(self.detections.doorbell(), seen[0]), (self.scans.doorbell(), seen[1])],
+            &[(self.detections.doorbell(), seen[0]), (self.scans.doorbell(), seen[1]), (self.tracks.doorbell(), seen[2])],
             Some(deadline),
         );
         self.drain();
@@ -471,6 +475,9 @@ impl DetectionCollector {
         }
         while let Ok(Some(d)) = self.detections.receive() {
             self.data.sets.insert(d.header.sequence, Box::new(*d));
+        }
+        while let Ok(Some(t)) = self.tracks.receive() {
+            self.data.tracks.insert(t.header.sequence, Box::new(*t));
         }
     }
 }
@@ -559,7 +566,7 @@ pub struct FleetEval {
 /// Scores vehicle 0's detection sets against ground truth (LivingLab, peers 1 … N−1) and runs
 /// the in-process chain on the same scans; prints both.
 pub fn evaluate(collected: Collected, options: &FleetOptions) -> Result<FleetEval, String> {
-    let Collected { sets, scanned } = collected;
+    let Collected { sets, tracks, scanned } = collected;
     let vehicles = options.vehicles;
     // The first second is start-up (peers joining, clocks settling): scored from then on.
     let first = sets.keys().next().copied().ok_or("vehicle 0 published no detections")? + 25;
@@ -593,8 +600,15 @@ pub fn evaluate(collected: Collected, options: &FleetOptions) -> Result<FleetEva
         ..Default::default()
     };
     let single_host = crate::eval::run(scenario.clone(), &config, &options);
-    let link =
-        crate::eval::run(scenario, &config, &crate::eval::EvalOptions { external: Some(std::sync::Arc::new(sets)), ..options });
+    let link = crate::eval::run(
+        scenario,
+        &config,
+        &crate::eval::EvalOptions {
+            external: Some(std::sync::Arc::new(sets)),
+            external_tracks: Some(std::sync::Arc::new(tracks)),
+            ..options
+        },
+    );
     println!(
         "scans {first}..={last} of vehicle 0 ({missing_sets} without a detection set, {untaken_scans} never taken: the scanner's tick came late)"
     );
@@ -608,6 +622,12 @@ pub fn evaluate(collected: Collected, options: &FleetOptions) -> Result<FleetEva
             name, r.precision, r.recall, r.occluded_recall_fused, r.occluded_cases, r.occluded_recall_ego_only
         );
     }
+    // The tracks and warnings: vehicle 0's detect stage's, and the in-process tracker's.
+    let rows = vec![("link".to_string(), "fleet", link), ("single host".to_string(), "fleet", single_host)];
+    crate::eval::print_tracking_rows(&rows);
+    crate::eval::print_warning_rows(&rows);
+    let mut rows = rows.into_iter().map(|(_, _, r)| r);
+    let (link, single_host) = (rows.next().expect("two rows"), rows.next().expect("two rows"));
     Ok(FleetEval { link, single_host, missing_sets, untaken_scans })
 }
 

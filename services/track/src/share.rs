@@ -96,7 +96,8 @@ impl Generation {
         Self { config, last_list_ns: None, sent: FixedVec::default(), kept: FixedVec::default() }
     }
 
-    /// The objects of `tracks` (all reported ones, at `now_ns`) to send now, written to `out`;
+    /// The objects of `tracks` (all reported ones, at `now_ns`) to send now, written to `out`:
+    /// of those detected in the newest frame (`missed` 0), the ones the inclusion rules make due;
     /// false when no list is due (too soon after the last, or nothing to include).
     pub fn select(&mut self, now_ns: i64, tracks: &[Track], out: &mut FixedVec<Track, MAX_TRACKS>) -> bool {
         out.clear();
@@ -105,7 +106,10 @@ impl Generation {
             return false;
         }
         self.kept.clear();
-        for t in tracks {
+        // Only what this vehicle perceives now: a track it did not detect in its newest frame
+        // is its prediction, or what a peer told it. Shared, two vehicles would keep a vehicle
+        // that neither sees alive by echoing each other's lists (a live fleet showed it).
+        for t in tracks.iter().filter(|t| t.missed == 0) {
             let speed = t.velocity_x.hypot(t.velocity_y);
             let now = Sent { id: t.id, at_ns: now_ns, x: t.pose.x, y: t.pose.y, speed, heading: t.pose.theta };
             let last = self.sent.as_slice().iter().find(|s| s.id == t.id).copied();
@@ -214,6 +218,11 @@ mod tests {
         assert_eq!(out.as_slice().iter().map(|t| t.id).collect::<Vec<_>>(), [2], "refreshed");
         assert!(g.select(1900 * ms, &[track(1, 1.5, 1.0), track(2, 5.0, 0.1)], &mut out));
         assert_eq!(out.as_slice().iter().map(|t| t.id).collect::<Vec<_>>(), [1]);
+        // A track coasting (not detected in the newest frame), or one only a peer's list keeps
+        // (which this vehicle does not detect either), is not this vehicle's to share.
+        let coasting = Track { missed: 3, ..track(4, 12.0, 0.5) };
+        let echoed = Track { missed: 1, known_from: 7, ..track(5, 15.0, 0.5) };
+        assert!(!g.select(2100 * ms, &[coasting, echoed], &mut out) && out.is_empty());
         // Off: never.
         let mut off = Generation::new(ShareConfig { enabled: false, ..Default::default() });
         assert!(!off.select(0, &[track(1, 0.0, 1.0)], &mut out));

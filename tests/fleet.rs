@@ -167,6 +167,14 @@ fn vehicle_0_detects_vehicles_hidden_from_it_through_the_link() {
         // simulated scanner skipped because its tick came late are reported, not counted.
         let missing = report["missing_sets"].as_u64().unwrap();
         ensure!(missing == 0, "{missing} ego scans gave no detection set");
+        // Vehicle 0's own tracks and warnings (its detect stage's, over the link's reports and
+        // object lists) against the trajectories: a run here measured MOTA 0.995, IDF1 0.998, no
+        // switch and no false warning (before object lists carried only what their sender
+        // detected: MOTA 0.70 and 7 false warnings, two vehicles echoing a ghost).
+        let (t, w) = (&link["tracking"], &link["warning"]);
+        ensure!(t["mota"].as_f64().unwrap() >= 0.97 && t["idf1"].as_f64().unwrap() >= 0.95, "live tracks: {t}");
+        ensure!(t["member_id_switches"].as_u64() == Some(0), "live tracks: {t}");
+        ensure!(w["false_warnings"].as_u64() == Some(0), "live warnings: {w}");
         Ok(())
     });
 }

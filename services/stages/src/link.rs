@@ -176,6 +176,27 @@ impl Fleet {
     }
 }
 
+/// Signs `frame` and puts it: counted (frames, bytes) in each of `counts`, or as a drop.
+fn sign_and_put(
+    key: &FleetKey,
+    publisher: &zenoh::pubsub::Publisher<'static>,
+    frame: &mut Vec<u8>,
+    counts: &mut [&mut (u64, u64)],
+    c: &mut swarm_runtime::StageCounters,
+    start: Instant,
+) {
+    key.sign_into(frame);
+    match publisher.put(&frame[..]).wait() {
+        Ok(()) => {
+            for count in counts.iter_mut() {
+                (count.0, count.1) = (count.0 + 1, count.1 + frame.len() as u64);
+            }
+            c.published(start);
+        }
+        Err(_) => c.dropped += 1,
+    }
+}
+
 /// Runs the process until SIGINT/SIGTERM.
 pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let cfg: LinkProcessConfig = toml::from_str(config)?;
@@ -241,9 +262,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let mut sequence = 0u64;
     let mut frame = Vec::with_capacity(MAX_FRAME);
     let mut own_pose: Option<Pose2> = None;
-    let (mut sent_frames, mut sent_bytes) = (0u64, 0u64);
-    let (mut sent_object_frames, mut sent_object_bytes) = (0u64, 0u64);
-    let (mut sent_warning_frames, mut sent_warning_bytes) = (0u64, 0u64);
+    // Frames and bytes sent: all, object lists, warnings.
+    let (mut sent, mut sent_objects, mut sent_warnings) = ((0u64, 0u64), (0u64, 0u64), (0u64, 0u64));
 
     let mut bells: Vec<&Doorbell> = own.iter().map(|s| s.doorbell()).collect();
     bells.push(&inbox.bell);
@@ -266,15 +286,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     }
                     sequence += 1;
                     encode_scan(&sender, sequence, &scan, &mut frame);
-                    key.sign_into(&mut frame);
-                    match fleet.publishers[i].put(&frame[..]).wait() {
-                        Ok(()) => {
-                            sent_frames += 1;
-                            sent_bytes += frame.len() as u64;
-                            c.published(start);
-                        }
-                        Err(_) => c.dropped += 1,
-                    }
+                    sign_and_put(&key, &fleet.publishers[i], &mut frame, &mut [&mut sent], c, start);
                 }
             }
             Event::Input(i) if i == tracks_input => {
@@ -287,17 +299,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     let Some(publisher) = &fleet.objects else { continue }; // no own scan yet: no zone
                     sequence += 1;
                     encode_objects(&sender, sequence, &set.header, selected.as_slice(), &mut frame);
-                    key.sign_into(&mut frame);
-                    match publisher.put(&frame[..]).wait() {
-                        Ok(()) => {
-                            sent_frames += 1;
-                            sent_bytes += frame.len() as u64;
-                            sent_object_frames += 1;
-                            sent_object_bytes += frame.len() as u64;
-                            c.published(start);
-                        }
-                        Err(_) => c.dropped += 1,
-                    }
+                    sign_and_put(&key, publisher, &mut frame, &mut [&mut sent, &mut sent_objects], c, start);
                 }
             }
             Event::Input(i) if i == warning_input => {
@@ -310,17 +312,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     }
                     sequence += 1;
                     encode_warning(&sender, sequence, &w, &mut frame);
-                    key.sign_into(&mut frame);
-                    match publisher.put(&frame[..]).wait() {
-                        Ok(()) => {
-                            sent_frames += 1;
-                            sent_bytes += frame.len() as u64;
-                            sent_warning_frames += 1;
-                            sent_warning_bytes += frame.len() as u64;
-                            c.published(start);
-                        }
-                        Err(_) => c.dropped += 1,
-                    }
+                    sign_and_put(&key, publisher, &mut frame, &mut [&mut sent, &mut sent_warnings], c, start);
                 }
             }
             Event::Input(_) => {
@@ -361,12 +353,9 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                 status_out.publish(|s| {
                     s.vehicle_id = cfg.vehicle;
                     s.zone = [zone.x, zone.y];
-                    s.sent_frames = sent_frames;
-                    s.sent_bytes = sent_bytes;
-                    s.sent_object_frames = sent_object_frames;
-                    s.sent_object_bytes = sent_object_bytes;
-                    s.sent_warning_frames = sent_warning_frames;
-                    s.sent_warning_bytes = sent_warning_bytes;
+                    (s.sent_frames, s.sent_bytes) = sent;
+                    (s.sent_object_frames, s.sent_object_bytes) = sent_objects;
+                    (s.sent_warning_frames, s.sent_warning_bytes) = sent_warnings;
                     receiver.fill_status(s);
                     // Dropped on the network thread, before the receiver saw them.
                     s.drops.oversized += inbox.oversized.load(Ordering::Relaxed);
@@ -375,7 +364,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     true
                 })?;
                 let republished: u64 = receiver.peer_stats().map(|p| p.republished).sum();
-                c.counters[..4].copy_from_slice(&[sent_frames, sent_bytes, republished, drops]);
+                c.counters[..4].copy_from_slice(&[sent.0, sent.1, republished, drops]);
             }
             Event::Deadline => {}
         }

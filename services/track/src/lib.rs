@@ -327,6 +327,11 @@ impl Tracker {
                     continue;
                 }
                 let (s, nu) = innovation(t, d, &c);
+                // d² ≥ |ν|² / λmax(S) ≥ |ν|² / trace(S): a pair this far apart is outside the
+                // gate without inverting S (most pairs, with vehicles spread over a hall).
+                if nu.norm_squared() > c.gate * s.trace() {
+                    continue;
+                }
                 let Some(inverse) = s.try_inverse() else { continue };
                 let d2 = (nu.transpose() * inverse * nu)[0];
                 if d2 <= c.gate {

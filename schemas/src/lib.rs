@@ -16,6 +16,7 @@ mod fixed_vec;
 mod messages;
 pub mod metrics;
 pub mod topics;
+pub mod validate;
 
 pub use bytemuck::{AnyBitPattern, Zeroable};
 pub use fixed_vec::{CapacityError, FixedVec};

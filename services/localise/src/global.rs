@@ -52,16 +52,12 @@ impl Default for GlobalConfig {
 impl GlobalConfig {
     /// Refuses values the search cannot work with, naming the key.
     pub fn validate(&self) -> Result<(), String> {
-        for (key, v) in [
+        swarm_schemas::validate::positive("global.", &[
             ("step_xy", self.step_xy),
             ("step_theta", self.step_theta),
             ("sigma", self.sigma),
             ("accept_share", self.accept_share),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("global.{key} = {v}: must be a positive number"));
-            }
-        }
+        ])?;
         if self.beams == 0 || self.candidates == 0 || !(self.clearance >= 0.0) {
             return Err("global.beams and global.candidates must be ≥ 1, global.clearance ≥ 0".into());
         }

@@ -111,17 +111,13 @@ impl LocaliseConfig {
         self.matcher.validate().map_err(|e| e.replace("align.", "localise.matcher."))?;
         self.global.validate().map_err(|e| format!("localise.{e}"))?;
         self.history.validate().map_err(|e| format!("localise.{e}"))?;
-        for (key, v) in [
+        swarm_schemas::validate::positive("localise.", &[
             ("prior_floor_sigma_xy", self.prior_floor_sigma_xy),
             ("prior_floor_sigma_theta", self.prior_floor_sigma_theta),
             ("independent_beams", self.independent_beams),
             ("max_position_sigma", self.max_position_sigma),
             ("through_margin", self.through_margin),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("localise.{key} = {v}: must be a positive number"));
-            }
-        }
+        ])?;
         if !(0.0..=1.0).contains(&self.max_through_share) {
             return Err(format!("localise.max_through_share = {}: must be in [0, 1]", self.max_through_share));
         }

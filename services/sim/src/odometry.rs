@@ -78,17 +78,13 @@ impl OdometryErrorModel {
 
     /// Refuses values the model cannot work with, naming the key.
     pub fn validate(&self) -> Result<(), String> {
-        for (key, v) in [
+        swarm_schemas::validate::positive("odometry.", &[
             ("wheel_diameter_ratio", self.wheel_diameter_ratio),
             ("wheelbase_ratio", self.wheelbase_ratio),
             ("scale", self.scale),
             ("wheelbase_m", self.wheelbase_m),
             ("rate_hz", self.rate_hz),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("odometry.{key} = {v}: must be a positive number"));
-            }
-        }
+        ])?;
         for (key, v) in [("alpha1", self.alpha1), ("alpha2", self.alpha2), ("alpha3", self.alpha3), ("alpha4", self.alpha4)] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("odometry.{key} = {v}: must be ≥ 0"));

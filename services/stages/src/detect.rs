@@ -80,15 +80,11 @@ impl DetectProcessConfig {
         if self.streams.len() > MAX_PEERS {
             return Err(format!("at most {MAX_PEERS} foreign streams, {} configured", self.streams.len()));
         }
-        for (key, v) in [
+        swarm_schemas::validate::positive("", &[
             ("merge_tolerance_ms", self.merge_tolerance_ms),
             ("silent_after_ms", self.silent_after_ms),
             ("max_pose_sigma_m", self.max_pose_sigma_m),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("{key} = {v}: must be a positive number"));
-            }
-        }
+        ])?;
         self.track.validate()?;
         self.warning.validate()?;
         if !(self.hold_ms.is_finite() && self.hold_ms >= 0.0) {

@@ -122,7 +122,7 @@ impl TrackConfig {
 
     /// Refuses values the tracker cannot work with, naming the key.
     pub fn validate(&self) -> Result<(), String> {
-        let positive = [
+        swarm_schemas::validate::positive("track.", &[
             ("cruise_acceleration_sigma", self.cruise_acceleration_sigma),
             ("manoeuvre_acceleration_sigma", self.manoeuvre_acceleration_sigma),
             ("cruise_s", self.cruise_s),
@@ -134,12 +134,7 @@ impl TrackConfig {
             ("max_position_sigma", self.max_position_sigma),
             ("resolve_speed_sigmas", self.resolve_speed_sigmas),
             ("min_position_sigma", self.min_position_sigma),
-        ];
-        for (key, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("track.{key} = {v}: must be a positive number"));
-            }
-        }
+        ])?;
         let probabilities = [
             ("detection_probability", self.detection_probability),
             ("birth_existence", self.birth_existence),

@@ -52,17 +52,13 @@ impl Default for ShareConfig {
 impl ShareConfig {
     /// Refuses values the rules cannot work with, naming the key.
     pub fn validate(&self) -> Result<(), String> {
-        for (key, v) in [
+        swarm_schemas::validate::positive("share.", &[
             ("min_interval_s", self.min_interval_s),
             ("refresh_s", self.refresh_s),
             ("moved_m", self.moved_m),
             ("speed_change", self.speed_change),
             ("heading_change_deg", self.heading_change_deg),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("share.{key} = {v}: must be a positive number"));
-            }
-        }
+        ])?;
         if self.refresh_s < self.min_interval_s {
             return Err("share: refresh_s must be at least min_interval_s".into());
         }

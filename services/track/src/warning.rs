@@ -74,7 +74,7 @@ impl WarningConfig {
     /// Refuses values the warning cannot work with, naming the key.
     pub fn validate(&self) -> Result<(), String> {
         let (ego, other) = (self.ego.unwrap_or(FALLBACK), self.other.unwrap_or(FALLBACK));
-        for (key, v) in [
+        swarm_schemas::validate::positive("warning.", &[
             ("ego.length", ego.length),
             ("ego.width", ego.width),
             ("other.length", other.length),
@@ -82,11 +82,7 @@ impl WarningConfig {
             ("braking", self.braking),
             ("horizon_s", self.horizon_s),
             ("step_s", self.step_s),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("warning.{key} = {v}: must be a positive number"));
-            }
-        }
+        ])?;
         for (key, v) in [
             ("reaction_s", self.reaction_s),
             ("supplement_m", self.supplement_m),

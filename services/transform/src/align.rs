@@ -60,18 +60,14 @@ impl Default for AlignConfig {
 impl AlignConfig {
     /// Refuses values the alignment cannot work with, naming the key.
     pub fn validate(&self) -> Result<(), String> {
-        for (key, v) in [
+        swarm_schemas::validate::positive("align.", &[
             ("gate_first", self.gate_first),
             ("gate_last", self.gate_last),
             ("huber", self.huber),
             ("point_sigma", self.point_sigma),
             ("prior_sigma_xy", self.prior_sigma_xy),
             ("prior_sigma_theta", self.prior_sigma_theta),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("align.{key} = {v}: must be a positive number"));
-            }
-        }
+        ])?;
         if self.beam_stride == 0 {
             return Err("align.beam_stride = 0: must be ≥ 1".into());
         }

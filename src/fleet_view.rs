@@ -4,7 +4,8 @@
 //! through a Zenoh router), subscribes to everything the fleet publishes (`swarm/<fleet>/**`)
 //! and passes each frame through the same checks a vehicle's link does ([`Receiver`]: fleet,
 //! tag, sender, roster, layout, replay window), so a forged or garbled frame is counted, never
-//! drawn. From what passes:
+//! drawn; an object list that a vehicle would refuse for its content (`check_shared`) is
+//! counted and not drawn either. From what passes:
 //!
 //! | topic | schema | what |
 //! |---|---|---|
@@ -56,6 +57,10 @@ pub struct FleetPicture {
     pub vehicles: BTreeMap<u32, VehicleSeen>,
     /// Frames refused by the link's checks.
     pub refused: u64,
+    /// Object lists refused for what they hold (a non-finite value, an absurd speed, an id
+    /// named twice: `swarm_track::share::check_shared`, as a vehicle's detect stage refuses
+    /// them): not drawn.
+    pub bad_lists: u64,
 }
 
 /// Foxglove channels of the fleet view.
@@ -147,10 +152,14 @@ pub struct FleetViewOptions {
     pub port: u16,
     /// Stop after this long.
     pub end: Option<std::time::Instant>,
+    /// The hall's fastest vehicle (m/s, `[track] max_speed`): a list with an object faster
+    /// (plus its σ's) is refused.
+    pub max_speed: f64,
 }
 
 /// Runs the fleet view of the fleet `link` describes (roster: vehicle `own` with sensors
 /// `own_sensors`, and `link.peers`) until `end` or a signal; `on_ready` gets the bound port.
+/// Tracks are drawn with `outlines`.
 pub fn serve(
     link: &swarm_link::config::LinkSettings,
     own: u32,
@@ -220,7 +229,7 @@ pub fn serve(
         if let Some((key_vehicle, bytes)) = frame {
             match receiver.accept(key_vehicle, &bytes, None, 0) {
                 Some(accepted) => {
-                    if !picture.take(&accepted, &bytes, &channels, &outlines, &mut list, &mut warning) {
+                    if !picture.take(&accepted, &bytes, &channels, &outlines, options.max_speed, &mut list, &mut warning) {
                         receiver.malformed(&accepted);
                         picture.refused += 1;
                     }
@@ -258,12 +267,13 @@ pub fn run(cfg: &crate::supervisor::config::VehicleConfig, mut options: FleetVie
     let seen = |f: fn(&VehicleSeen) -> u64| picture.vehicles.values().map(f).sum::<u64>();
     let _ = writeln!(
         std::io::stdout(),
-        "fleet-view: {} vehicles seen; {} scans, {} object lists, {} warnings taken; {} frames refused",
+        "fleet-view: {} vehicles seen; {} scans, {} object lists, {} warnings taken; {} frames refused, {} lists refused for their content",
         picture.vehicles.len(),
         seen(|v| v.scans),
         seen(|v| v.object_lists),
         seen(|v| v.warnings),
-        picture.refused
+        picture.refused,
+        picture.bad_lists
     );
     Ok(picture)
 }
@@ -277,6 +287,7 @@ impl FleetPicture {
         bytes: &[u8],
         channels: &Channels,
         outlines: &ClassifyConfig,
+        max_speed: f64,
         list: &mut TrackSet,
         warning: &mut CollisionWarning,
     ) -> bool {
@@ -293,6 +304,10 @@ impl FleetPicture {
             KIND_OBJECTS => {
                 if decode_objects(h, bytes, list).is_err() {
                     return false;
+                }
+                if swarm_track::share::check_shared(list.tracks.as_slice(), max_speed).is_err() {
+                    self.bad_lists += 1;
+                    return true; // well-formed, authentic, and not drawn
                 }
                 let v = self.vehicles.entry(sender).or_default();
                 (v.object_lists, v.tracks) = (v.object_lists + 1, list.tracks.len());

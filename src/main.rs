@@ -871,7 +871,7 @@ fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             let (host, port) = listen.rsplit_once(':').ok_or_else(|| format!("--listen {listen:?}: want HOST:PORT"))?;
             let port: u16 = port.parse().map_err(|e| format!("--listen {listen:?}: {e}"))?;
             let end = duration.map(|d| std::time::Instant::now() + std::time::Duration::from_secs_f64(d));
-            let options = swarm::fleet_view::FleetViewOptions { connect, host: host.to_string(), port, end };
+            let options = swarm::fleet_view::FleetViewOptions { connect, host: host.to_string(), port, end, max_speed: cfg.track.max_speed };
             let signals = swarm::TerminationSignals::block()?;
             let picture = swarm::fleet_view::run(&cfg, options, &signals)?;
             if let Some(path) = json {

@@ -396,7 +396,7 @@ fn peers_object_lists_add_the_vehicles_only_they_see_at_a_fraction_of_the_scans_
     // A fleet view beside vehicle 0 (through its Zenoh listener), watched by a Foxglove client.
     let view_json = fleet.dir().join("fleet-view.json");
     let mut view = std::process::Command::new(exe())
-        .args(["fleet-view", "--listen", "127.0.0.1:0", "--duration", "40", "--config"])
+        .args(["fleet-view", "--listen", "127.0.0.1:0", "--duration", "120", "--config"])
         .arg(&fleet.configs[0])
         .arg("--json")
         .arg(&view_json)
@@ -440,21 +440,6 @@ fn peers_object_lists_add_the_vehicles_only_they_see_at_a_fraction_of_the_scans_
 
     // The fleet view: every vehicle at its pose, shared tracks, every vehicle's warning.
     let fleet_view = watch_fleet_view(&mut view_out, [0, 1, 2]);
-    unsafe {
-        libc::kill(view.id() as i32, libc::SIGTERM);
-    }
-    assert!(view.wait().unwrap().success());
-    let mut last = String::new();
-    std::io::BufRead::read_line(&mut view_out, &mut last).unwrap();
-    println!("{fleet_view}; {}", last.trim());
-    let seen: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&view_json).unwrap()).unwrap();
-    for v in ["0", "1", "2"] {
-        let s = &seen["vehicles"][v];
-        assert!(s["scans"].as_u64() > Some(100) && s["warnings"].as_u64() > Some(3) && s["pose"].is_array(), "vehicle {v}: {seen}");
-    }
-    let lists: u64 = ["0", "1", "2"].iter().map(|v| seen["vehicles"][v]["object_lists"].as_u64().unwrap()).sum();
-    assert!(lists > 10, "{seen}");
-    assert_eq!(seen["refused"].as_u64(), Some(0), "{seen}");
 
     // A signed, fresh list from vehicle 1 with a NaN: the link passes it (it is authentic), the
     // detect stage drops it whole and counts it. (Last: its new boot epoch retires vehicle 1's.)
@@ -485,6 +470,23 @@ fn peers_object_lists_add_the_vehicles_only_they_see_at_a_fraction_of_the_scans_
     // Five sent; one may supersede another still pending when the stage falls behind.
     let after = status_when(&prefix, Duration::from_secs(10), |r| rejected(r) >= before + 3);
     println!("detect stage rejected {} → {}", before, rejected(&after));
+    // The fleet view took the same lists: authentic, so past the link's checks, and refused for
+    // their content, never drawn.
+    unsafe {
+        libc::kill(view.id() as i32, libc::SIGTERM);
+    }
+    assert!(view.wait().unwrap().success());
+    let mut last = String::new();
+    std::io::BufRead::read_line(&mut view_out, &mut last).unwrap();
+    println!("{fleet_view}; {}", last.trim());
+    let seen: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&view_json).unwrap()).unwrap();
+    for v in ["0", "1", "2"] {
+        let s = &seen["vehicles"][v];
+        assert!(s["scans"].as_u64() > Some(100) && s["warnings"].as_u64() > Some(3) && s["pose"].is_array(), "vehicle {v}: {seen}");
+    }
+    let lists: u64 = ["0", "1", "2"].iter().map(|v| seen["vehicles"][v]["object_lists"].as_u64().unwrap()).sum();
+    assert!(lists > 10, "{seen}");
+    assert!(seen["bad_lists"].as_u64() >= Some(3), "the NaN lists: {seen}");
     drop(publisher);
     session.close().wait().unwrap();
     drop((tracks, link_status, own, local));

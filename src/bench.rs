@@ -16,7 +16,7 @@ use swarm_schemas::{DetectionSet, LaserScan};
 use swarm_sim::{ScanTruth, Scenario, Simulator};
 
 use crate::chain::{Chain, ChainConfig};
-use crate::eval::percentile;
+use crate::stats::percentile;
 
 /// Options of a benchmark run.
 #[derive(Debug, Clone)]

@@ -21,6 +21,7 @@ use swarm_schemas::{DetectionSet, LaserScan, Pose2};
 use swarm_sim::{ScanTruth, Scenario, Simulator, VehicleState};
 
 use crate::chain::{Chain, ChainConfig, ScanSlot as Slot};
+use crate::stats::{percentile, poisson_upper_95};
 use swarm_detect::gate::{GateCounts, MergeGate};
 use swarm_detect::{CandidateScore, GridEvidence};
 
@@ -295,7 +296,7 @@ pub struct EvalReport {
     pub mot_frames: String,
     /// The ego frame asked for with [`EvalOptions::picture_scan`] (`swarm eval --svg`).
     #[serde(skip)]
-    pub picture: Option<crate::plot::Scene>,
+    pub picture: Option<Scene>,
 }
 
 fn wrap(a: f64) -> f64 {
@@ -319,14 +320,23 @@ fn in_frame(ego: &Pose2, v: &Pose2) -> Pose2 {
     Pose2::new(c * dx + s * dy, -s * dx + c * dy, wrap(v.theta - ego.theta))
 }
 
-/// Percentile (0–100) of an unsorted sample (sorted in place).
-pub fn percentile(values: &mut [f64], p: f64) -> f64 {
-    if values.is_empty() {
-        return f64::NAN;
-    }
-    values.sort_by(f64::total_cmp);
-    let rank = (p / 100.0 * (values.len() - 1) as f64).round() as usize;
-    values[rank.min(values.len() - 1)]
+/// One ego frame, everything in the ego vehicle's frame (m).
+#[derive(Debug, Clone, Default)]
+pub struct Scene {
+    /// Caption.
+    pub title: String,
+    /// Half the side of the square drawn (m).
+    pub half_side: f64,
+    /// Static map segments `[x0, y0, x1, y1]`.
+    pub map: Vec<[f64; 4]>,
+    /// Scan points and the index of the scan they belong to (0: the ego scan).
+    pub points: Vec<(f64, f64, usize)>,
+    /// Vehicle candidates: pose, length, width.
+    pub candidates: Vec<(Pose2, f64, f64)>,
+    /// Verified vehicles: pose, length, width.
+    pub detections: Vec<(Pose2, f64, f64)>,
+    /// The true vehicles: pose, length, width, and whether a detection matched it.
+    pub truths: Vec<(Pose2, f64, f64, bool)>,
 }
 
 struct Truth<'a> {
@@ -552,13 +562,7 @@ impl Tally {
         }
     }
 
-    fn into_report(
-        mut self,
-        scenario: String,
-        scans: usize,
-        gate: GateCounts,
-        picture: Option<crate::plot::Scene>,
-    ) -> EvalReport {
+    fn into_report(mut self, scenario: String, scans: usize, gate: GateCounts, picture: Option<Scene>) -> EvalReport {
         let mean = |(s, n): (f64, u64)| if n == 0 { f64::NAN } else { s / n as f64 };
         let stage_us = self.times.iter_mut().map(|(k, v)| (k.to_string(), percentile(v, 50.0))).collect();
         let stage_p99_us = self.times.iter_mut().map(|(k, v)| (k.to_string(), percentile(v, 99.0))).collect();
@@ -654,9 +658,9 @@ fn scene(
     fused: &DetectionSet,
     truths: &[Truth],
     options: &EvalOptions,
-) -> crate::plot::Scene {
+) -> Scene {
     let outline = |loaded: bool| if loaded { chain_config.classify.loaded } else { chain_config.classify.unloaded };
-    crate::plot::Scene {
+    Scene {
         title,
         half_side: grid_half,
         map: map
@@ -755,9 +759,14 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
     let mut tracks = Box::<swarm_schemas::TrackSet>::default();
     let mut mot = crate::eval_track::MotAccumulator::new(0.5);
     mot.record(options.record_mot);
-    let outline = swarm_track::warning::Rectangle { length: chain_config.classify.unloaded.length, width: chain_config.classify.unloaded.width };
-    let mut warnings =
-        crate::eval_warning::WarningAccumulator::new(chain_config.warning.with_outlines(outline), 1.0 / sim.scenario().sensor.scan_rate_hz);
+    let outline = swarm_track::warning::Rectangle {
+        length: chain_config.classify.unloaded.length,
+        width: chain_config.classify.unloaded.width,
+    };
+    let mut warnings = crate::eval_warning::WarningAccumulator::new(
+        chain_config.warning.with_outlines(outline),
+        1.0 / sim.scenario().sensor.scan_rate_hz,
+    );
     let mut warning = Box::<swarm_schemas::CollisionWarning>::default();
     let mut ego_filter = swarm_track::ego::EgoFilter::new(chain_config.track);
     let track_radius = 0.5 * chain_config.classify.unloaded.length;
@@ -932,7 +941,10 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
         let true_ego = {
             let pose = |t: f64| map_from_world.compose(&sim.pose_of(ego_id, t).unwrap_or(true_ego_pose));
             let (a, b) = (pose(t - 0.02), pose(t + 0.02));
-            swarm_track::warning::EgoMotion { pose: map_from_world.compose(&true_ego_pose), velocity: ((b.x - a.x) / 0.04, (b.y - a.y) / 0.04) }
+            swarm_track::warning::EgoMotion {
+                pose: map_from_world.compose(&true_ego_pose),
+                velocity: ((b.x - a.x) / 0.04, (b.y - a.y) / 0.04),
+            }
         };
         let others: Vec<crate::eval_warning::TruthVehicle> =
             objects.iter().map(|o| crate::eval_warning::TruthVehicle { id: o.id, pose: o.pose, velocity: o.velocity }).collect();
@@ -1096,7 +1108,10 @@ pub fn print_tracking_rows(rows: &[(String, &str, EvalReport)]) {
 /// `swarm eval --all`: the collision warning's figures, one row per scenario, and the false
 /// warnings pooled over the scenarios without conflicts.
 pub fn print_warning_rows(rows: &[(String, &str, EvalReport)]) {
-    println!("{:<20} {:>9} {:>7} {:>9} {:>9} {:>9} {:>9}", "warning", "conflicts", "warned", "lead min", "episodes", "false", "false/h");
+    println!(
+        "{:<20} {:>9} {:>7} {:>9} {:>9} {:>9} {:>9}",
+        "warning", "conflicts", "warned", "lead min", "episodes", "false", "false/h"
+    );
     for (name, _, r) in rows {
         let w = &r.warning;
         println!(
@@ -1118,32 +1133,6 @@ pub fn print_false_warnings_pooled(rows: &[(String, &str, EvalReport)]) {
         if hours > 0.0 { false_warnings as f64 / hours } else { 0.0 },
         poisson_upper_95(false_warnings) / hours
     );
-}
-
-/// The 95 % upper confidence bound of a Poisson mean after `n` events (exact: the chi-squared
-/// quantile with 2n + 2 degrees of freedom over two, by bisection on the Poisson tail).
-pub fn poisson_upper_95(n: u64) -> f64 {
-    // P(X ≤ n | μ) = 0.05.
-    let tail = |mu: f64| {
-        let (mut term, mut sum) = ((-mu).exp(), 0.0);
-        for k in 0..=n {
-            if k > 0 {
-                term *= mu / k as f64;
-            }
-            sum += term;
-        }
-        sum
-    };
-    let (mut lo, mut hi) = (0.0, 10.0 + 3.0 * n as f64);
-    for _ in 0..100 {
-        let mid = 0.5 * (lo + hi);
-        if tail(mid) > 0.05 {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    0.5 * (lo + hi)
 }
 
 /// `swarm eval --all`: one row per scenario.
@@ -1359,5 +1348,44 @@ impl EvalReport {
         let times: Vec<String> =
             self.stage_us.iter().map(|(k, v)| format!("{k} {v:.1} (p99 {:.1})", self.stage_p99_us[k])).collect();
         println!("compute per scan, median µs: {}", times.join(", "));
+    }
+}
+
+/// The scenario text `--scenario NAME` names: a built-in scenario, `generated-SEED` or a TOML
+/// file; none: the built-in LivingLab.
+pub fn scenario_text(name: Option<&str>) -> Result<String, String> {
+    let Some(name) = name else { return Ok(swarm_sim::DEFAULT_SCENARIO_TOML.to_string()) };
+    if let Some((_, _, text)) = swarm_sim::BUILTIN_SCENARIOS.iter().find(|(n, _, _)| *n == name) {
+        return Ok(text.to_string());
+    }
+    if let Some(seed) = name.strip_prefix("generated-").and_then(|n| n.parse::<u64>().ok()) {
+        let scenario = swarm_sim::generated(seed).map_err(|e| format!("--scenario {name}: {e}"))?;
+        return toml::to_string(&scenario).map_err(|e| e.to_string());
+    }
+    std::fs::read_to_string(name)
+        .map_err(|e| format!("--scenario {name}: not a built-in or generated-SEED scenario, and cannot read the file: {e}"))
+}
+
+/// The seeds of `--generated SET`: `development`, `held-out` or `A-B`.
+pub fn generated_seeds(set: &str) -> Result<std::ops::RangeInclusive<u64>, String> {
+    match set {
+        "development" => Ok(swarm_sim::GENERATED_DEVELOPMENT),
+        "held-out" => Ok(swarm_sim::GENERATED_HELD_OUT),
+        range => match range.split_once('-').and_then(|(a, b)| Some((a.parse().ok()?, b.parse().ok()?))) {
+            Some((a, b)) if a <= b => Ok(a..=b),
+            _ => Err(format!("--generated {range}: development, held-out or seeds A-B")),
+        },
+    }
+}
+
+/// Whether a generated hall's seed is a development one (parameters may be chosen on it), a
+/// held-out one, or neither.
+pub fn generated_role(seed: u64) -> &'static str {
+    if swarm_sim::GENERATED_DEVELOPMENT.contains(&seed) {
+        "development"
+    } else if swarm_sim::GENERATED_HELD_OUT.contains(&seed) {
+        "held-out"
+    } else {
+        "other"
     }
 }

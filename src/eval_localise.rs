@@ -127,11 +127,11 @@ impl VehicleLocalisation {
         let c = self.localiser.counters();
         LocalisationReport {
             scans: pos.len() as u64,
-            position_median_m: crate::eval::percentile(&mut pos, 50.0),
-            position_p99_m: crate::eval::percentile(&mut pos, 99.0),
+            position_median_m: crate::stats::percentile(&mut pos, 50.0),
+            position_p99_m: crate::stats::percentile(&mut pos, 99.0),
             position_max_m: pos.iter().copied().fold(0.0, f64::max),
-            heading_median_deg: crate::eval::percentile(&mut head, 50.0),
-            heading_p99_deg: crate::eval::percentile(&mut head, 99.0),
+            heading_median_deg: crate::stats::percentile(&mut head, 50.0),
+            heading_p99_deg: crate::stats::percentile(&mut head, 99.0),
             time_not_tracking_s: self.not_tracking as f64 * self.period_s,
             lost: c.lost,
             searches: c.searches,

@@ -107,8 +107,7 @@ impl MotAccumulator {
         let gap = |o: &TruthObject, t: &Track| (o.pose.x - t.pose.x).hypot(o.pose.y - t.pose.y);
         let within = self.match_distance;
         // Tracks on "don't care" vehicles leave the frame.
-        let tracks: Vec<&Track> =
-            tracks.iter().filter(|t| !truth.iter().any(|o| !o.seen && gap(o, t) <= within)).collect();
+        let tracks: Vec<&Track> = tracks.iter().filter(|t| !truth.iter().any(|o| !o.seen && gap(o, t) <= within)).collect();
         let objects: Vec<&TruthObject> = truth.iter().filter(|o| o.seen).collect();
         if let Some(rows) = &mut self.frames {
             use std::fmt::Write;
@@ -166,7 +165,10 @@ impl MotAccumulator {
                     let t = tracks[j];
                     if let Some((track, in_frame_before)) = before {
                         if track != t.id && std::env::var_os("SWARM_TRACK_DEBUG").is_some() {
-                            eprintln!("frame {}: vehicle {} from track {track} to {} (at {:.2},{:.2}; age {:.2} s)", self.report.frames, o.id, t.id, o.pose.x, o.pose.y, t.age_s);
+                            eprintln!(
+                                "frame {}: vehicle {} from track {track} to {} (at {:.2},{:.2}; age {:.2} s)",
+                                self.report.frames, o.id, t.id, o.pose.x, o.pose.y, t.age_s
+                            );
                         }
                         self.report.id_switches += (track != t.id) as u64;
                         self.report.member_id_switches += (track != t.id && o.member) as u64;
@@ -191,12 +193,22 @@ impl MotAccumulator {
         }
         if std::env::var_os("SWARM_TRACK_DEBUG").is_some() {
             for (i, o) in objects.iter().enumerate() {
-                eprintln!("frame {}: vehicle {} at ({:.2},{:.2}) ↔ {:?}", self.report.frames, o.id, o.pose.x, o.pose.y, pair[i].map(|j| (tracks[j].id, tracks[j].missed)));
+                eprintln!(
+                    "frame {}: vehicle {} at ({:.2},{:.2}) ↔ {:?}",
+                    self.report.frames,
+                    o.id,
+                    o.pose.x,
+                    o.pose.y,
+                    pair[i].map(|j| (tracks[j].id, tracks[j].missed))
+                );
             }
             for (j, _) in taken.iter().enumerate().filter(|(_, &t)| !t) {
                 let t = tracks[j];
                 let nearest = truth.iter().map(|o| (o.id, gap(o, t), o.seen)).min_by(|a, b| a.1.total_cmp(&b.1));
-                eprintln!("frame {}: false track {} at ({:.2},{:.2}) missed {} age {:.2}; nearest vehicle {nearest:?}", self.report.frames, t.id, t.pose.x, t.pose.y, t.missed, t.age_s);
+                eprintln!(
+                    "frame {}: false track {} at ({:.2},{:.2}) missed {} age {:.2}; nearest vehicle {nearest:?}",
+                    self.report.frames, t.id, t.pose.x, t.pose.y, t.missed, t.age_s
+                );
             }
         }
         self.report.false_tracks += taken.iter().filter(|&&t| !t).count() as u64;
@@ -207,14 +219,17 @@ impl MotAccumulator {
         let mut r = self.report.clone();
         let errors = r.misses + r.false_tracks + r.id_switches;
         r.mota = if r.objects == 0 { f64::NAN } else { 1.0 - errors as f64 / r.objects as f64 };
-        r.motp_m = if self.distances.is_empty() { f64::NAN } else { self.distances.iter().sum::<f64>() / self.distances.len() as f64 };
+        r.motp_m =
+            if self.distances.is_empty() { f64::NAN } else { self.distances.iter().sum::<f64>() / self.distances.len() as f64 };
         r.id_switches_per_1000 = if r.track_frames == 0 { 0.0 } else { 1000.0 * r.id_switches as f64 / r.track_frames as f64 };
-        r.velocity_error_median = crate::eval::percentile(&mut self.velocity_errors, 50.0);
-        r.velocity_error_p95 = crate::eval::percentile(&mut self.velocity_errors, 95.0);
+        r.velocity_error_median = crate::stats::percentile(&mut self.velocity_errors, 50.0);
+        r.velocity_error_p95 = crate::stats::percentile(&mut self.velocity_errors, 95.0);
         r.heading_resolved_moving = if self.moving == 0 { f64::NAN } else { self.moving_resolved as f64 / self.moving as f64 };
         // IDF1: the one-to-one mapping of vehicles to tracks with the most frames in common.
-        let vehicles: Vec<u32> = self.pair_frames.keys().map(|k| k.0).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
-        let tracks: Vec<u32> = self.pair_frames.keys().map(|k| k.1).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
+        let vehicles: Vec<u32> =
+            self.pair_frames.keys().map(|k| k.0).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
+        let tracks: Vec<u32> =
+            self.pair_frames.keys().map(|k| k.1).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
         let n = vehicles.len().max(tracks.len());
         let common = |a: usize, b: usize| match (vehicles.get(a), tracks.get(b)) {
             (Some(v), Some(t)) => self.pair_frames.get(&(*v, *t)).copied().unwrap_or(0) as f64,

@@ -137,7 +137,12 @@ impl WarningAccumulator {
             let near = truth.iter().any(|&(c, d)| self.frames[c].t <= to && self.frames[d].t >= from);
             r.false_warnings += u64::from(!near);
             if std::env::var_os("SWARM_WARNING_DEBUG").is_some() {
-                eprintln!("warning episode {:.2}–{:.2} s: {}", self.frames[a].t, self.frames[b].t, if near { "the truth's" } else { "false" });
+                eprintln!(
+                    "warning episode {:.2}–{:.2} s: {}",
+                    self.frames[a].t,
+                    self.frames[b].t,
+                    if near { "the truth's" } else { "false" }
+                );
             }
         }
         r.false_per_vehicle_hour = if r.vehicle_hours > 0.0 { r.false_warnings as f64 / r.vehicle_hours } else { 0.0 };
@@ -214,7 +219,8 @@ mod tests {
             let ego = EgoMotion { pose: Pose2::new(0.0, 0.0, 0.0), velocity: (1.0, 0.0) };
             // The other 10 m to the side, driving away: the truth never warns.
             let other = TruthVehicle { id: 3, pose: Pose2::new(0.0, 10.0 + t, 0.0), velocity: (0.0, 1.0) };
-            let level = if (100..120).contains(&k) || (300..301).contains(&k) { WarningLevel::Warning } else { WarningLevel::None };
+            let level =
+                if (100..120).contains(&k) || (300..301).contains(&k) { WarningLevel::Warning } else { WarningLevel::None };
             acc.frame(t, level, &ego, &[other]);
         }
         let r = acc.report();
@@ -227,7 +233,7 @@ mod tests {
     fn the_poisson_bound_is_the_textbook_one() {
         // 0 events: −ln 0.05 = 2.996; 1 event: 4.744; 5 events: 10.513.
         for (n, bound) in [(0, 2.9957), (1, 4.7439), (5, 10.5130)] {
-            assert!((crate::eval::poisson_upper_95(n) - bound).abs() < 1e-3, "{n}: {}", crate::eval::poisson_upper_95(n));
+            assert!((crate::stats::poisson_upper_95(n) - bound).abs() < 1e-3, "{n}: {}", crate::stats::poisson_upper_95(n));
         }
     }
 }

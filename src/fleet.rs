@@ -57,8 +57,8 @@ pub struct FleetOptions {
     pub dir: Option<PathBuf>,
     /// Base of the vehicles' iceoryx2 prefixes (`<base>v<k>_`).
     pub prefix_base: String,
-    /// `seed` or `motion` (see `[runtime] merge_rule`).
-    pub merge_rule: String,
+    /// The merge rule of every vehicle (see `[runtime] merge_rule`).
+    pub merge_rule: crate::supervisor::config::MergeRule,
     /// Scan phase of every vehicle (s; vehicle 0 first); none: the scenario's.
     pub phases: Option<Vec<f64>>,
     /// Zenoh over mutual TLS: a fleet CA and a vehicle certificate are made in the fleet's
@@ -82,7 +82,7 @@ impl FleetOptions {
             scanner_extra: String::new(),
             dir: None,
             prefix_base,
-            merge_rule: "seed".into(),
+            merge_rule: crate::supervisor::config::MergeRule::Seed,
             phases: None,
             tls: false,
             truth_poses: false,
@@ -256,7 +256,7 @@ impl Fleet {
                     Some(p) => format!("{}scan_phase_s = {}\n", o.scanner_extra, p.get(k as usize).copied().unwrap_or(0.0)),
                     None => o.scanner_extra.clone(),
                 },
-                rule = o.merge_rule,
+                rule = o.merge_rule.name(),
                 localise = if o.truth_poses { "" } else { "[localise]\n\n" },
             );
             crate::supervisor::config::VehicleConfig::from_toml(&text).map_err(|e| format!("vehicle {k}: {e}"))?;
@@ -587,8 +587,7 @@ pub fn evaluate(collected: Collected, options: &FleetOptions) -> Result<FleetEva
             }
         }
     }
-    let gate_tolerance_ns =
-        if options.merge_rule == "motion" { 25_000_000 } else { swarm_detect::gate::MergeGate::DEFAULT_TOLERANCE_NS };
+    let gate_tolerance_ns = options.merge_rule.default_tolerance_ns();
     let config = crate::eval::chain_config_for(&scenario);
     // Both runs score the same scans: those vehicle 0's scanner took.
     let options = crate::eval::EvalOptions {

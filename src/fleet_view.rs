@@ -97,7 +97,11 @@ fn label(pose: &Pose2, text: String) -> fg::TextPrimitive {
 }
 
 fn cube(pose: &Pose2, outline: &swarm_classify::Outline, color: Option<fg::Color>) -> fg::CubePrimitive {
-    fg::CubePrimitive { pose: Some(pose3(pose, 0.25)), size: Some(fg::Vector3 { x: outline.length, y: outline.width, z: 0.5 }), color }
+    fg::CubePrimitive {
+        pose: Some(pose3(pose, 0.25)),
+        size: Some(fg::Vector3 { x: outline.length, y: outline.width, z: 0.5 }),
+        color,
+    }
 }
 
 /// A scene entity in the map frame that stands for `lifetime_s` unless replaced.
@@ -251,12 +255,17 @@ pub fn serve(
 /// reached through `options.connect` or, when none is given, the configuration's own listen and
 /// connect endpoints (a viewer beside that vehicle). Prints the Foxglove address first and a
 /// summary line last.
-pub fn run(cfg: &crate::supervisor::config::VehicleConfig, mut options: FleetViewOptions, signals: &crate::TerminationSignals) -> Result<FleetPicture, String> {
+pub fn run(
+    cfg: &crate::supervisor::config::VehicleConfig,
+    mut options: FleetViewOptions,
+    signals: &crate::TerminationSignals,
+) -> Result<FleetPicture, String> {
     use std::io::Write;
     let link = cfg.link.as_ref().ok_or("the configuration has no [link]: no fleet to view")?;
     if options.connect.is_empty() {
         // A listen endpoint on every address is reached here through the loopback.
-        options.connect = link.listen.iter().map(|e| e.replace("0.0.0.0", "127.0.0.1")).chain(link.connect.iter().cloned()).collect();
+        options.connect =
+            link.listen.iter().map(|e| e.replace("0.0.0.0", "127.0.0.1")).chain(link.connect.iter().cloned()).collect();
     }
     let own = cfg.vehicle.id;
     let sensors: Vec<u32> = cfg.scanners.iter().filter(|s| s.vehicle == own).map(|s| s.sensor).collect();
@@ -321,7 +330,9 @@ impl FleetPicture {
                 let v = self.vehicles.entry(sender).or_default();
                 (v.warnings, v.level) = (v.warnings + 1, Some(warning.level));
                 if let Ok(json) = serde_json::to_vec(&*warning) {
-                    channels.warnings.log_with_meta(&json, PartialMetadata { log_time: Some(warning.header.stamp.ns.max(0) as u64) });
+                    channels
+                        .warnings
+                        .log_with_meta(&json, PartialMetadata { log_time: Some(warning.header.stamp.ns.max(0) as u64) });
                 }
                 (warning.header.vehicle_pose, warning.header.stamp.ns)
             }
@@ -357,7 +368,9 @@ mod tests {
 
         let mut list = TrackSet::default();
         list.header.vehicle_id = 3;
-        list.tracks.push(Track { id: 9, pose: Pose2::new(1.0, 2.0, 0.0), velocity_x: 0.6, velocity_y: 0.8, ..Default::default() }).unwrap();
+        list.tracks
+            .push(Track { id: 9, pose: Pose2::new(1.0, 2.0, 0.0), velocity_x: 0.6, velocity_y: 0.8, ..Default::default() })
+            .unwrap();
         let scene = FleetPicture::tracks_scene(&list, &outlines);
         assert_eq!(scene.entities[0].id, "tracks/3");
         assert_eq!(scene.entities[0].texts[0].text, "v3: track 9 1.00 m/s");

@@ -1,26 +1,42 @@
-//! The top floor of the swarm runtime: the in-process perception chain, the merge gate for
-//! foreign scans, the evaluation and calibration commands behind the `swarm` binary.
+//! The top floor of the swarm runtime, behind the `swarm` binary: the supervisor, the
+//! in-process chain, recording, replay, the live views and the topic tools — what runs on a
+//! vehicle — and, with the `tools` feature (default), the developer's tools: evaluation,
+//! benchmarks, the simulated fleet, soak, the clock evaluation, fuzz drivers and plots.
 #![deny(missing_docs)]
 
+#[cfg(feature = "tools")]
 pub mod bench;
 pub mod calibrate;
 pub mod chain;
+#[cfg(feature = "tools")]
 pub mod clock_eval;
+#[cfg(feature = "tools")]
 pub mod eval;
+#[cfg(feature = "tools")]
 pub mod eval_localise;
+#[cfg(feature = "tools")]
 pub mod eval_track;
+#[cfg(feature = "tools")]
 pub mod eval_warning;
+#[cfg(feature = "tools")]
 pub mod fleet;
 pub mod fleet_view;
+#[cfg(feature = "tools")]
 pub mod fuzz;
 pub mod install;
+#[cfg(feature = "tools")]
 pub mod link_bench;
 pub mod map_build;
+#[cfg(feature = "tools")]
 pub mod map_localise;
+#[cfg(feature = "tools")]
 pub mod plot;
 pub mod record;
 pub mod replay;
+#[cfg(feature = "tools")]
 pub mod soak;
+#[cfg(feature = "tools")]
+pub mod stats;
 pub mod supervisor;
 pub mod tap;
 pub mod topic_tools;

@@ -93,7 +93,8 @@ pub fn localise_log(
             heading.push(swarm_schemas::wrap_angle(estimate.pose.theta - truth.theta).abs().to_degrees());
             not_tracking += !tracking as u64;
             let dead_reckoned = origin.compose(&recorded.odometry);
-            out.odometry_position_max_m = out.odometry_position_max_m.max((dead_reckoned.x - truth.x).hypot(dead_reckoned.y - truth.y));
+            out.odometry_position_max_m =
+                out.odometry_position_max_m.max((dead_reckoned.x - truth.x).hypot(dead_reckoned.y - truth.y));
             out.odometry_heading_max_deg =
                 out.odometry_heading_max_deg.max(swarm_schemas::wrap_angle(dead_reckoned.theta - truth.theta).abs().to_degrees());
         }
@@ -102,10 +103,10 @@ pub fn localise_log(
     out.localisation = LocalisationReport {
         scans: position.len() as u64,
         position_max_m: position.iter().copied().fold(0.0, f64::max),
-        position_median_m: crate::eval::percentile(&mut position, 50.0),
-        position_p99_m: crate::eval::percentile(&mut position, 99.0),
-        heading_median_deg: crate::eval::percentile(&mut heading, 50.0),
-        heading_p99_deg: crate::eval::percentile(&mut heading, 99.0),
+        position_median_m: crate::stats::percentile(&mut position, 50.0),
+        position_p99_m: crate::stats::percentile(&mut position, 99.0),
+        heading_median_deg: crate::stats::percentile(&mut heading, 50.0),
+        heading_p99_deg: crate::stats::percentile(&mut heading, 99.0),
         time_not_tracking_s: not_tracking as f64 / rate_hz,
         lost: c.lost,
         searches: c.searches,
@@ -129,11 +130,7 @@ impl std::fmt::Display for LogLocalisation {
         writeln!(
             f,
             "tracking {} of {} scans ({:.1} s of the compared not tracking); lost {} times, {} global searches",
-            self.tracked,
-            self.scans,
-            l.time_not_tracking_s,
-            l.lost,
-            l.searches
+            self.tracked, self.scans, l.time_not_tracking_s, l.lost, l.searches
         )?;
         write!(
             f,

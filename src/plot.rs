@@ -7,24 +7,7 @@ use plotters::element::DashedPathElement;
 use plotters::prelude::*;
 use swarm_schemas::Pose2;
 
-/// One ego frame, everything in the ego vehicle's frame (m).
-#[derive(Debug, Clone, Default)]
-pub struct Scene {
-    /// Caption.
-    pub title: String,
-    /// Half the side of the square drawn (m).
-    pub half_side: f64,
-    /// Static map segments `[x0, y0, x1, y1]`.
-    pub map: Vec<[f64; 4]>,
-    /// Scan points and the index of the scan they belong to (0: the ego scan).
-    pub points: Vec<(f64, f64, usize)>,
-    /// Vehicle candidates: pose, length, width.
-    pub candidates: Vec<(Pose2, f64, f64)>,
-    /// Verified vehicles: pose, length, width.
-    pub detections: Vec<(Pose2, f64, f64)>,
-    /// The true vehicles: pose, length, width, and whether a detection matched it.
-    pub truths: Vec<(Pose2, f64, f64, bool)>,
-}
+use crate::eval::Scene;
 
 /// Corners of an outline (closed: the first repeated at the end).
 fn outline(p: &Pose2, length: f64, width: f64) -> Vec<(f64, f64)> {
@@ -110,7 +93,7 @@ pub fn latency_svg(title: &str, series: &[(&str, &[f64])], path: &Path) -> Resul
         .iter()
         .map(|(_, v)| {
             let mut v = v.to_vec();
-            crate::eval::percentile(&mut v, 99.9)
+            crate::stats::percentile(&mut v, 99.9)
         })
         .fold(0.0, f64::max);
     let x_max = (p999 * 1.5).min(max).max(1.0);
@@ -131,8 +114,8 @@ pub fn latency_svg(title: &str, series: &[(&str, &[f64])], path: &Path) -> Resul
             let mut q = v.clone();
             format!(
                 "{name}: p50 {:.0} µs, p99 {:.0} µs",
-                crate::eval::percentile(&mut q, 50.0),
-                crate::eval::percentile(&mut q, 99.0)
+                crate::stats::percentile(&mut q, 50.0),
+                crate::stats::percentile(&mut q, 99.0)
             )
         };
         chart

@@ -165,8 +165,14 @@ pub fn replay_in_process(
         scans.streams.iter().filter(|(k, _)| *k != ego_key).map(|((v, _), s)| (*v, s)).collect();
     let mut gate = MergeGate::new((cfg.runtime.merge_window_ms() * 1e6) as i64, foreign.iter().map(|(v, _)| *v).collect());
     gate.max_pose_sigma_m = cfg.runtime.max_pose_sigma_m;
-    let chain_config =
-        ChainConfig { segment: cfg.segment, classify: cfg.classify, verify: cfg.verify, align: cfg.align, track: cfg.track, warning: cfg.warning };
+    let chain_config = ChainConfig {
+        segment: cfg.segment,
+        classify: cfg.classify,
+        verify: cfg.verify,
+        align: cfg.align,
+        track: cfg.track,
+        warning: cfg.warning,
+    };
     let mut chain = Chain::new(&chain_config);
     chain.set_map(&cfg.map.segments()?);
     if let Some(file) = &cfg.map.file {

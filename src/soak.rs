@@ -74,7 +74,7 @@ impl SoakReport {
             "{} kills, {} back; back within p50 {:.0} ms, max {:.0} ms; longest gap between detection sets {:.0} ms ({} sets)",
             self.kills.len(),
             back.len(),
-            crate::eval::percentile(&mut sorted, 50.0),
+            crate::stats::percentile(&mut sorted, 50.0),
             self.slowest_back_ms(),
             self.longest_gap_ms,
             self.detection_sets

@@ -41,28 +41,82 @@ pub enum ChildState {
     Failed,
 }
 
+/// The built-in stages: what `swarm stage KIND NAME` runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum StageKind {
+    /// Fleet time (NTP client or server).
+    Clock,
+    /// A scanner source (S300, file, simulator).
+    Scanner,
+    /// Odometry and map matching: the vehicle's pose.
+    Localise,
+    /// The vehicle-to-vehicle link (Zenoh).
+    Link,
+    /// Scans into the vehicle frame.
+    Transform,
+    /// Breakpoints and lines.
+    Segment,
+    /// Vehicle candidates.
+    Classify,
+    /// Merge gate, verification, tracking, warning.
+    Detect,
+}
+
+/// A stage process's result.
+pub type StageResult = Result<(), Box<dyn std::error::Error + Send + Sync>>;
+
+impl StageKind {
+    /// Its name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Clock => "clock",
+            Self::Scanner => "scanner",
+            Self::Localise => "localise",
+            Self::Link => "link",
+            Self::Transform => "transform",
+            Self::Segment => "segment",
+            Self::Classify => "classify",
+            Self::Detect => "detect",
+        }
+    }
+
+    /// The stage's process body, reading `config` (the TOML the supervisor wrote).
+    pub fn run(self, name: &str, config: &str) -> StageResult {
+        match self {
+            Self::Clock => swarm_stages::clock::run(name, config),
+            Self::Scanner => swarm_stages::scanner::run(name, config),
+            Self::Localise => swarm_stages::localise::run(name, config),
+            Self::Link => swarm_stages::link::run(name, config),
+            Self::Transform => swarm_stages::transform::run(name, config),
+            Self::Segment => swarm_stages::segment::run(name, config),
+            Self::Classify => swarm_stages::classify::run(name, config),
+            Self::Detect => swarm_stages::detect::run(name, config),
+        }
+    }
+}
+
 /// Builds the child list of a configuration. `exe` is the `swarm` binary (stages run as
 /// `swarm stage KIND NAME`).
 pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, String> {
     let start_unix_ns = swarm_schemas::host_now_ns();
     let sched = |name: &str| cfg.scheduling.get(name).cloned().unwrap_or_default();
-    let builtin = |kind: &str, name: &str, config: String| ChildSpec {
+    let builtin = |kind: StageKind, name: &str, config: String| ChildSpec {
         name: name.to_string(),
         program: exe.to_path_buf(),
-        args: vec!["stage".into(), kind.into(), name.into()],
+        args: vec!["stage".into(), kind.name().into(), name.into()],
         config,
         scheduling: sched(name),
     };
     let mut out = Vec::new();
     if let Some(clock) = cfg.clock_process_config()? {
-        out.push(builtin("clock", "clock", to_toml(&clock)?));
+        out.push(builtin(StageKind::Clock, "clock", to_toml(&clock)?));
     }
     for s in &cfg.scanners {
         let process = s.process_config_localised(start_unix_ns, cfg.localise.is_some())?;
-        out.push(builtin("scanner", &s.name, to_toml(&process)?));
+        out.push(builtin(StageKind::Scanner, &s.name, to_toml(&process)?));
     }
     if let Some(localise) = cfg.localise_process_config(start_unix_ns)? {
-        out.push(builtin("localise", "localise", to_toml(&localise)?));
+        out.push(builtin(StageKind::Localise, "localise", to_toml(&localise)?));
     }
     for p in &cfg.plugins {
         let mut t = p.config.clone();
@@ -81,13 +135,13 @@ pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, Strin
         });
     }
     if let Some(link) = &cfg.link {
-        out.push(builtin("link", "link", to_toml(&cfg.link_process_config(link))?));
+        out.push(builtin(StageKind::Link, "link", to_toml(&cfg.link_process_config(link))?));
     }
-    out.push(builtin("transform", "transform", to_toml(&cfg.transform_process_config()?)?));
-    out.push(builtin("segment", "segment", to_toml(&cfg.segment)?));
-    out.push(builtin("classify", "classify", to_toml(&cfg.classify)?));
+    out.push(builtin(StageKind::Transform, "transform", to_toml(&cfg.transform_process_config()?)?));
+    out.push(builtin(StageKind::Segment, "segment", to_toml(&cfg.segment)?));
+    out.push(builtin(StageKind::Classify, "classify", to_toml(&cfg.classify)?));
     let detect = detect_config(cfg)?;
-    out.push(builtin("detect", "detect", to_toml(&detect)?));
+    out.push(builtin(StageKind::Detect, "detect", to_toml(&detect)?));
     Ok(out)
 }
 

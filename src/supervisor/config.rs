@@ -166,7 +166,7 @@ fn default_max_pose_sigma() -> f64 {
 }
 
 /// How the merge gate decides (see [`RuntimeSettings::merge_rule`]).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, serde::Serialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum MergeRule {
     /// The seed's fixed tolerance.
@@ -181,11 +181,32 @@ fn default_tolerance_ms() -> f64 {
 }
 
 fn default_max_speed() -> f64 {
-    1.0
+    swarm_detect::gate::MergeGate::DEFAULT_MAX_OBJECT_SPEED_MPS
 }
 
 fn default_max_displacement() -> f64 {
-    0.025
+    swarm_detect::gate::MergeGate::DEFAULT_MAX_DISPLACEMENT_M
+}
+
+impl MergeRule {
+    /// Its name in `[runtime] merge_rule`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Seed => "seed",
+            Self::Motion => "motion",
+        }
+    }
+
+    /// The gate's tolerance (ns) under this rule with the default hall.
+    pub fn default_tolerance_ns(self) -> i64 {
+        use swarm_detect::gate::MergeGate;
+        match self {
+            Self::Seed => MergeGate::DEFAULT_TOLERANCE_NS,
+            Self::Motion => {
+                MergeGate::motion_tolerance_ns(MergeGate::DEFAULT_MAX_DISPLACEMENT_M, MergeGate::DEFAULT_MAX_OBJECT_SPEED_MPS)
+            }
+        }
+    }
 }
 
 impl RuntimeSettings {

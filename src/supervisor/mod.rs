@@ -14,12 +14,14 @@ mod scheduling;
 mod stall;
 mod status;
 
-pub use children::{children, detect_config, ChildSpec, ChildState};
+pub use children::{children, detect_config, ChildSpec, ChildState, StageKind, StageResult};
 use children::{shutdown, signal, spawn};
 pub use scheduling::apply_scheduling;
 use scheduling::request_cpu_dma_latency;
 use status::{clock_report, print_detections, report, PeerTable};
-pub use status::{ensure_private_dir, print_status, status_dir, status_path, ClockReport, PeerReport, StageReport, StatusReport, TrackingStatus};
+pub use status::{
+    ensure_private_dir, print_status, status_dir, status_path, ClockReport, PeerReport, StageReport, StatusReport, TrackingStatus,
+};
 
 use std::collections::VecDeque;
 use std::process::Child;
@@ -310,16 +312,16 @@ mod tests {
             };
             for child in super::children(&cfg, std::path::Path::new("swarm")).unwrap() {
                 let c = &child.config;
-                let parsed = match child.args.get(1).map(String::as_str) {
-                    Some("clock") => toml::from_str::<swarm_stages::clock::ClockProcessConfig>(c).map(drop),
-                    Some("scanner") => toml::from_str::<swarm_stages::scanner::ScannerProcessConfig>(c).map(drop),
-                    Some("transform") => toml::from_str::<swarm_stages::transform::TransformProcessConfig>(c).map(drop),
-                    Some("segment") => toml::from_str::<swarm_segment::SegmentConfig>(c).map(drop),
-                    Some("classify") => toml::from_str::<swarm_classify::ClassifyConfig>(c).map(drop),
-                    Some("detect") => toml::from_str::<swarm_stages::detect::DetectProcessConfig>(c).map(drop),
-                    Some("link") => toml::from_str::<swarm_link::config::LinkProcessConfig>(c).map(drop),
-                    Some("localise") => toml::from_str::<swarm_stages::localise::LocaliseProcessConfig>(c).map(drop),
-                    other => panic!("unknown stage kind {other:?}"),
+                let kind = <super::StageKind as clap::ValueEnum>::from_str(&child.args[1], false).expect("a built-in kind");
+                let parsed = match kind {
+                    super::StageKind::Clock => toml::from_str::<swarm_stages::clock::ClockProcessConfig>(c).map(drop),
+                    super::StageKind::Scanner => toml::from_str::<swarm_stages::scanner::ScannerProcessConfig>(c).map(drop),
+                    super::StageKind::Transform => toml::from_str::<swarm_stages::transform::TransformProcessConfig>(c).map(drop),
+                    super::StageKind::Segment => toml::from_str::<swarm_segment::SegmentConfig>(c).map(drop),
+                    super::StageKind::Classify => toml::from_str::<swarm_classify::ClassifyConfig>(c).map(drop),
+                    super::StageKind::Detect => toml::from_str::<swarm_stages::detect::DetectProcessConfig>(c).map(drop),
+                    super::StageKind::Link => toml::from_str::<swarm_link::config::LinkProcessConfig>(c).map(drop),
+                    super::StageKind::Localise => toml::from_str::<swarm_stages::localise::LocaliseProcessConfig>(c).map(drop),
                 };
                 parsed.unwrap_or_else(|e| panic!("{}: {e}\n{c}", child.name));
             }

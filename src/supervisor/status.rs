@@ -385,7 +385,8 @@ pub fn print_status(prefix: &str) -> Result<(), Box<dyn std::error::Error>> {
                 format!(
                     " (track {}, {}, closest {:.2} m in {:.1} s)",
                     t.track,
-                    t.time_to_collision_s.map_or("no collision within the horizon".to_string(), |s| format!("touching in {s:.2} s")),
+                    t.time_to_collision_s
+                        .map_or("no collision within the horizon".to_string(), |s| format!("touching in {s:.2} s")),
                     t.closest_approach.0,
                     t.closest_approach.1
                 )

@@ -125,6 +125,17 @@ impl MergeGate {
     /// Default bound of a sender's position σ: 5 cm. Fused beams 2.5σ off land beyond the
     /// verifier's free ring (0.12 m outside an outline) and contradict the ego's.
     pub const DEFAULT_MAX_POSE_SIGMA_M: f64 = 0.05;
+    /// The `motion` rule's hall: its fastest vehicle (m/s), the LivingLab's top speed.
+    pub const DEFAULT_MAX_OBJECT_SPEED_MPS: f64 = 1.0;
+    /// The `motion` rule's bound on how far an observed vehicle may move between two merged
+    /// scans (m): half a 5 cm grid cell.
+    pub const DEFAULT_MAX_DISPLACEMENT_M: f64 = 0.025;
+
+    /// The `motion` rule's tolerance (ns): the time in which a vehicle at `max_speed_mps`
+    /// moves `max_displacement_m` (25 ms with the defaults).
+    pub fn motion_tolerance_ns(max_displacement_m: f64, max_speed_mps: f64) -> i64 {
+        (max_displacement_m / max_speed_mps * 1e9).round() as i64
+    }
 
     /// A gate with the default pose bound.
     pub fn new(tolerance_ns: i64, peers: Vec<u32>) -> Self {
@@ -250,7 +261,12 @@ mod tests {
     fn a_pose_report_needs_a_trusted_pose_not_the_merge_tolerance() {
         let gate = MergeGate::new(MergeGate::DEFAULT_TOLERANCE_NS, vec![1]);
         let ego = Header { stamp: stamp(1000.0, 0.1), localisation: LocalisationState::Lost as u8, ..Default::default() };
-        let mut h = Header { vehicle_id: 1, stamp: stamp(975.0, 0.1), localisation: LocalisationState::Tracking as u8, ..Default::default() };
+        let mut h = Header {
+            vehicle_id: 1,
+            stamp: stamp(975.0, 0.1),
+            localisation: LocalisationState::Tracking as u8,
+            ..Default::default()
+        };
         h.pose_covariance = [1e-4, 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, 1e-4];
         assert_eq!(gate.check_scan(&ego, &h), Err(Rejection::TooOld));
         assert!(gate.admits_report(&ego, &h), "25 ms old: not merged, but a report (the ego's own pose does not matter)");

@@ -1,0 +1,97 @@
+//! `swarm fleet`: a simulated fleet on this machine, each vehicle its own supervisor, linked
+//! over Zenoh.
+
+use std::path::PathBuf;
+
+use swarm::fleet::{DetectionCollector, Emulation, Fleet, FleetOptions, Network};
+use swarm::supervisor::config::MergeRule;
+
+use super::{positive_seconds, LinkModel, Outcome};
+
+/// A simulated fleet on this machine: N vehicles, each its own supervisor and iceoryx2 instance
+/// with only its own simulated scanner, linked over Zenoh (network namespaces as root, loopback
+/// otherwise); vehicle 0 is the clock master. Prints vehicle 0's detections.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Vehicles (2–6: the LivingLab scenario's vehicles 0 … N−1).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(2..))]
+    vehicles: u32,
+    /// Stop by itself after this many seconds.
+    #[arg(long, value_parser = positive_seconds)]
+    duration: Option<f64>,
+    /// Run on loopback even as root.
+    #[arg(long)]
+    loopback: bool,
+    /// The link emulator between every follower (client) and vehicle 0 (server); the link then
+    /// runs over Zenoh's UDP transport. None: a direct link.
+    #[command(flatten)]
+    link: LinkModel,
+    /// Keep keys, configurations and logs in this directory.
+    #[arg(long)]
+    dir: Option<PathBuf>,
+    /// Print every n-th detection set of vehicle 0.
+    #[arg(long, default_value_t = 5)]
+    print_every: u64,
+    /// Score vehicle 0's detections against the simulator's ground truth, beside the
+    /// in-process chain on the same scans (the single-host figure).
+    #[arg(long)]
+    eval: bool,
+    /// With --eval: write both reports as JSON (`{"link": …, "single_host": …}`).
+    #[arg(long, requires = "eval")]
+    json: Option<PathBuf>,
+    /// Merge rule of every vehicle.
+    #[arg(long, value_enum, default_value = "seed")]
+    merge_rule: MergeRule,
+    /// Every follower on a random scan phase from this seed (real scanners run free).
+    #[arg(long)]
+    random_phases: Option<u64>,
+    /// Zenoh over mutual TLS (a fleet CA and certificate are made in the fleet's directory).
+    #[arg(long)]
+    tls: bool,
+    /// The vehicles carry the simulator's poses (no `[localise]`; the evaluation likewise).
+    #[arg(long)]
+    truth_poses: bool,
+}
+
+pub fn run(args: Args) -> Outcome {
+    swarm_runtime::init_logging();
+    let network = if args.loopback { Network::Loopback } else { Network::detect() };
+    let signals = swarm::TerminationSignals::block()?;
+    let vehicles = args.vehicles;
+    let options = FleetOptions {
+        vehicles,
+        duration: args.duration.map(std::time::Duration::from_secs_f64),
+        network,
+        emulator: match (args.link.profile, args.link.up, args.link.down) {
+            (Some(p), _, _) => Some(Emulation::Profile(p)),
+            (None, Some(u), Some(d)) => Some(Emulation::Models(u, d)),
+            _ => None,
+        },
+        print_every: args.print_every,
+        extra_config: String::new(),
+        scanner_extra: String::new(),
+        dir: args.dir,
+        prefix_base: format!("fleet{}_", std::process::id()),
+        merge_rule: args.merge_rule,
+        phases: args.random_phases.map(|seed| FleetOptions::random_phases(vehicles, seed)),
+        tls: args.tls,
+        truth_poses: args.truth_poses,
+    };
+    let mut fleet = Fleet::start(&std::env::current_exe()?, &options)?;
+    eprintln!(
+        "fleet of {vehicles} vehicles ({network:?}) in {}; `swarm status --prefix {}` shows vehicle 0",
+        fleet.dir().display(),
+        fleet.prefixes[0]
+    );
+    let mut collector = if args.eval { Some(DetectionCollector::new(&fleet.prefixes[0])?) } else { None };
+    let result = fleet.wait(options.duration, collector.as_mut());
+    let collected = collector.take().map(|c| c.into_data());
+    drop(fleet);
+    drop(signals);
+    result?;
+    if let Some(collected) = collected {
+        let report = swarm::fleet::evaluate(collected, &options)?;
+        super::write_json(args.json.as_deref(), &report)?;
+    }
+    Ok(())
+}

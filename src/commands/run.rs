@@ -1,0 +1,38 @@
+//! `swarm run`: the vehicle, every stage its own process under the supervisor.
+
+use std::path::PathBuf;
+
+use super::{positive_seconds, Outcome};
+
+/// Run the vehicle: every stage its own process, supervised (default: the simulated LivingLab
+/// vehicle 0 with two simulated peers).
+#[derive(clap::Args)]
+pub struct Args {
+    /// Vehicle configuration (TOML); default: the built-in simulated vehicle.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Stop by itself after this many seconds.
+    #[arg(long, value_parser = positive_seconds)]
+    duration: Option<f64>,
+    /// iceoryx2 resource prefix (overrides the configuration's).
+    #[arg(long)]
+    prefix: Option<String>,
+    /// Print the built-in configuration and exit.
+    #[arg(long)]
+    print_default_config: bool,
+}
+
+pub fn run(args: Args) -> Outcome {
+    if args.print_default_config {
+        print!("{}", swarm::supervisor::config::DEFAULT_VEHICLE_TOML);
+        return Ok(());
+    }
+    swarm_runtime::init_logging();
+    let cfg = super::load_vehicle_config(args.config.as_deref())?;
+    let options = swarm::supervisor::RunOptions {
+        duration: args.duration.map(std::time::Duration::from_secs_f64),
+        prefix: args.prefix,
+        until_sequence: None,
+    };
+    swarm::supervisor::run(&cfg, &options)
+}

@@ -49,6 +49,8 @@ enum Command {
     ClockEval(clock_eval::Args),
     #[cfg(feature = "tools")]
     Netem(netem::Args),
+    #[cfg(feature = "tools")]
+    FuzzReplay(fuzz_replay::Args),
 }
 
 fn main() -> ExitCode {
@@ -82,6 +84,8 @@ fn main() -> ExitCode {
         Command::ClockEval(a) => clock_eval::run(a),
         #[cfg(feature = "tools")]
         Command::Netem(a) => netem::run(a),
+        #[cfg(feature = "tools")]
+        Command::FuzzReplay(a) => fuzz_replay::run(a),
     };
     match outcome {
         Ok(()) => ExitCode::SUCCESS,

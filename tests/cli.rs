@@ -338,7 +338,8 @@ fn a_real_log_is_mapped_by_scan_matching_and_localised_on_its_odometry_in_that_m
         assert!(out.status.success(), "{text}");
         text
     };
-    let (raw, matched, poses, json) = (dir.join("raw.yaml"), dir.join("matched.yaml"), dir.join("poses.csv"), dir.join("loc.json"));
+    let (raw, matched, poses, json) =
+        (dir.join("raw.yaml"), dir.join("matched.yaml"), dir.join("poses.csv"), dir.join("loc.json"));
     run(&["map".as_ref(), "build".as_ref(), "--from".as_ref(), log.as_os_str(), "--out".as_ref(), raw.as_os_str()]);
     let text = run(&[
         "map".as_ref(),
@@ -421,4 +422,25 @@ fn the_readme_vehicle_configuration_is_valid() {
     assert_eq!(localise.map_file.as_deref(), Some(std::fs::canonicalize(&yaml).unwrap().as_path()));
     assert_eq!(config.transform_process_config().unwrap().map_file, localise.map_file);
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// `swarm fuzz-replay` runs every saved input of a target (the ones kept in tests/fixtures/fuzz)
+/// and refuses an unknown target by naming the known ones.
+#[test]
+fn fuzz_replay_runs_saved_inputs_and_names_the_targets() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/fuzz");
+    let mut replayed = 0;
+    for entry in std::fs::read_dir(&root).unwrap().flatten() {
+        let target = entry.file_name().to_string_lossy().to_string();
+        let inputs: Vec<_> = std::fs::read_dir(entry.path()).unwrap().flatten().map(|e| e.path()).collect();
+        let out = swarm().args(["fuzz-replay", "--target", &target]).args(&inputs).output().unwrap();
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success(), "{target}: {}", String::from_utf8_lossy(&out.stderr));
+        assert_eq!(text.matches("no panic").count(), inputs.len(), "{text}");
+        replayed += inputs.len();
+    }
+    assert!(replayed >= 2, "{replayed} saved inputs");
+    let out = swarm().args(["fuzz-replay", "--target", "nonesuch", "x"]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("s300_stream") && !err.contains("panicked"), "{err}");
 }

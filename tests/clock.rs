@@ -289,7 +289,7 @@ fn malformed_truncated_replayed_and_wrong_mode_packets_are_counted_and_dropped()
 fn chronyd() -> Option<PathBuf> {
     let found = ["/usr/sbin/chronyd", "/usr/bin/chronyd", "/sbin/chronyd"].iter().map(PathBuf::from).find(|p| p.exists());
     if found.is_none() {
-        eprintln!("SKIPPED: chronyd is not installed (apt-get install chrony)");
+        common::skip_unless_required("SWARM_REQUIRE_CHRONY", "chronyd is not installed (apt-get install chrony)");
     }
     found
 }
@@ -466,7 +466,7 @@ impl Drop for Namespaces {
 #[test]
 fn master_and_vehicle_in_two_network_namespaces_with_the_emulator_in_the_path() {
     if !is_root() {
-        eprintln!("SKIPPED: needs root for network namespaces (CI runs it as root)");
+        common::skip_unless_required("SWARM_REQUIRE_ROOT", "network namespaces need root");
         return;
     }
     let _slot = timing_slot();

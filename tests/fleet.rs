@@ -115,7 +115,12 @@ fn watch_fleet_view(out: &mut impl std::io::BufRead, vehicles: [u32; 3]) -> Stri
                 }
             }
             "/fleet/tracks" => {
-                tracks += foxglove::messages::SceneUpdate::decode(payload).unwrap().entities.iter().map(|e| e.cubes.len()).sum::<usize>()
+                tracks += foxglove::messages::SceneUpdate::decode(payload)
+                    .unwrap()
+                    .entities
+                    .iter()
+                    .map(|e| e.cubes.len())
+                    .sum::<usize>()
             }
             _ => {
                 let w: serde_json::Value = serde_json::from_slice(payload).unwrap();
@@ -184,7 +189,7 @@ fn a_link_delayed_past_the_tolerance_is_rejected_and_counted_never_merged() {
     let _one = one_fleet();
     // 40 ms one way: a peer scan arrives after the detect stage's 12 ms hold for the ego scan
     // it belongs to, so the newest peer scan at hand is a period older than the ego scan.
-    let o = options(2, Network::detect(), Some(Emulation::Models("const:40".into(), "const:1".into())));
+    let o = options(2, common::fleet_network(), Some(Emulation::Models("const:40".into(), "const:1".into())));
     let fleet = Fleet::start(&exe(), &o).unwrap();
     let prefix = fleet.prefixes[0].clone();
     let r = status_when(&prefix, Duration::from_secs(30), |r| {
@@ -312,7 +317,7 @@ fn forged_replayed_bit_flipped_and_foreign_frames_are_dropped_and_counted() {
 #[test]
 fn a_killed_peer_goes_silent_and_merges_again_when_back() {
     let _one = one_fleet();
-    let o = options(3, Network::detect(), None);
+    let o = options(3, common::fleet_network(), None);
     let mut fleet = Fleet::start(&exe(), &o).unwrap();
     let prefix = fleet.prefixes[0].clone();
     let r = status_when(&prefix, Duration::from_secs(30), |r| r.peers.len() == 2 && r.peers.iter().all(|p| p.merged > 20));
@@ -366,7 +371,7 @@ fn a_killed_peer_goes_silent_and_merges_again_when_back() {
 #[test]
 fn the_link_runs_over_mutual_tls() {
     let _one = one_fleet();
-    let o = FleetOptions { tls: true, ..options(2, Network::detect(), None) };
+    let o = FleetOptions { tls: true, ..options(2, common::fleet_network(), None) };
     let fleet = Fleet::start(&exe(), &o).unwrap();
     let cfg = swarm::supervisor::config::VehicleConfig::from_toml(&std::fs::read_to_string(&fleet.configs[1]).unwrap()).unwrap();
     let link = cfg.link.unwrap();
@@ -415,7 +420,10 @@ fn peers_object_lists_add_the_vehicles_only_they_see_at_a_fraction_of_the_scans_
                 shared_tracks += 1;
                 from_peers.insert(t.known_from);
             }
-            assert!((t.pose.x - set.header.vehicle_pose.x).hypot(t.pose.y - set.header.vehicle_pose.y) > 0.5, "the ego is no track");
+            assert!(
+                (t.pose.x - set.header.vehicle_pose.x).hypot(t.pose.y - set.header.vehicle_pose.y) > 0.5,
+                "the ego is no track"
+            );
         }
     }
     let mut status = None;
@@ -460,7 +468,13 @@ fn peers_object_lists_add_the_vehicles_only_they_see_at_a_fraction_of_the_scans_
         let mut header = swarm_schemas::Header::default();
         header.stamp.ns = swarm_runtime::clock::host_now_ns();
         header.vehicle_pose = ego_pose;
-        let bad = swarm_schemas::Track { id: 7, pose: swarm_schemas::Pose2::new(ego_pose.x + 3.0, ego_pose.y, 0.0), velocity_x: f64::NAN, existence: 0.99, ..Default::default() };
+        let bad = swarm_schemas::Track {
+            id: 7,
+            pose: swarm_schemas::Pose2::new(ego_pose.x + 3.0, ego_pose.y, 0.0),
+            velocity_x: f64::NAN,
+            existence: 0.99,
+            ..Default::default()
+        };
         let mut frame = Vec::new();
         swarm_link::objects::encode_objects(&sender, seq, &header, &[bad], &mut frame);
         key.sign_into(&mut frame);
@@ -482,7 +496,10 @@ fn peers_object_lists_add_the_vehicles_only_they_see_at_a_fraction_of_the_scans_
     let seen: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&view_json).unwrap()).unwrap();
     for v in ["0", "1", "2"] {
         let s = &seen["vehicles"][v];
-        assert!(s["scans"].as_u64() > Some(100) && s["warnings"].as_u64() > Some(3) && s["pose"].is_array(), "vehicle {v}: {seen}");
+        assert!(
+            s["scans"].as_u64() > Some(100) && s["warnings"].as_u64() > Some(3) && s["pose"].is_array(),
+            "vehicle {v}: {seen}"
+        );
     }
     let lists: u64 = ["0", "1", "2"].iter().map(|v| seen["vehicles"][v]["object_lists"].as_u64().unwrap()).sum();
     assert!(lists > 10, "{seen}");

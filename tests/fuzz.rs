@@ -60,19 +60,6 @@ fn every_fuzz_target_survives_random_and_mutated_inputs() {
     }
 }
 
-/// `SWARM_FUZZ_TARGET=name SWARM_FUZZ_INPUT=file cargo test --release --test fuzz -- replay`:
-/// runs one saved input (e.g. a libFuzzer artifact) through its target, timed.
-#[test]
-fn replay_a_saved_input() {
-    let (Some(name), Some(path)) = (std::env::var_os("SWARM_FUZZ_TARGET"), std::env::var_os("SWARM_FUZZ_INPUT")) else {
-        return; // nothing to replay
-    };
-    let data = std::fs::read(&path).expect("readable input");
-    let start = std::time::Instant::now();
-    assert!(swarm::fuzz::run(&name.to_string_lossy(), &data), "unknown target");
-    eprintln!("{} bytes in {:.3} s", data.len(), start.elapsed().as_secs_f64());
-}
-
 /// Inputs that once failed a target (libFuzzer finds), kept in `tests/fixtures/fuzz/<target>/`.
 #[test]
 fn inputs_that_once_failed_stay_fixed() {

@@ -120,8 +120,7 @@ fn a_plugin_that_dies_is_restarted_and_the_pipeline_goes_on() {
 fn python_with_iceoryx2() -> bool {
     let have = std::process::Command::new("python3").args(["-c", "import iceoryx2"]).status().is_ok_and(|s| s.success());
     if !have {
-        assert!(std::env::var_os("SWARM_REQUIRE_PYTHON").is_none(), "python3 with iceoryx2 0.10 is required here");
-        eprintln!("SKIPPED: the Python plug-in test (pip install iceoryx2==0.10.0)");
+        common::skip_unless_required("SWARM_REQUIRE_PYTHON", "the Python plug-in test needs python3 with iceoryx2 0.10");
     }
     have
 }

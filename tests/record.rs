@@ -29,8 +29,10 @@ fn temp_dir(tag: &str) -> PathBuf {
 fn python_reads(file: &Path) -> Option<serde_json::Value> {
     let have = Command::new("python3").args(["-c", "import mcap, mcap_ros2"]).status().is_ok_and(|s| s.success());
     if !have {
-        assert!(std::env::var_os("SWARM_REQUIRE_PYTHON_MCAP").is_none(), "python3 with mcap and mcap-ros2-support is required");
-        eprintln!("SKIPPED: the independent MCAP check (pip install mcap mcap-ros2-support)");
+        common::skip_unless_required(
+            "SWARM_REQUIRE_PYTHON_MCAP",
+            "the independent MCAP check needs python3 with mcap and mcap-ros2-support",
+        );
         return None;
     }
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/mcap_check.py");

@@ -1,6 +1,8 @@
 //! The systemd unit and its install command: staged install, then `systemd-analyze verify` on
 //! the unit as installed (pointed at the staged binary), which must say nothing at all.
 
+mod common;
+
 use std::path::Path;
 use std::process::Command;
 
@@ -28,7 +30,7 @@ fn the_installed_unit_verifies_and_a_broken_one_does_not() {
     swarm::supervisor::config::VehicleConfig::from_toml(&config).unwrap();
     assert!(root.join("usr/local/bin/swarm").exists());
     if Command::new("systemd-analyze").arg("--version").output().is_err() {
-        println!("SKIPPED: systemd-analyze is not installed (apt-get install systemd)");
+        common::skip_unless_required("SWARM_REQUIRE_SYSTEMD", "systemd-analyze is not installed (apt-get install systemd)");
         std::fs::remove_dir_all(&root).unwrap();
         return;
     }

@@ -118,8 +118,7 @@ fn eval_scores_the_tracks_against_the_trajectories() {
 fn the_tracking_figures_equal_motmetrics() {
     let have = Command::new("python3").args(["-c", "import motmetrics"]).status().is_ok_and(|s| s.success());
     if !have {
-        assert!(std::env::var_os("SWARM_REQUIRE_MOTMETRICS").is_none(), "python3 with motmetrics is required");
-        eprintln!("SKIPPED: the motmetrics cross-check (pip install motmetrics)");
+        common::skip_unless_required("SWARM_REQUIRE_MOTMETRICS", "the cross-check needs python3 with motmetrics");
         return;
     }
     let dir = std::env::temp_dir().join(format!("swarm-mot-{}", std::process::id()));

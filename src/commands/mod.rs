@@ -15,6 +15,8 @@ pub mod export_foxglove;
 #[cfg(feature = "tools")]
 pub mod fleet;
 pub mod fleet_view;
+#[cfg(feature = "tools")]
+pub mod fuzz_replay;
 pub mod hz;
 pub mod install_service;
 #[cfg(feature = "tools")]

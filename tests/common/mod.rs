@@ -3,6 +3,24 @@
 
 use std::path::PathBuf;
 
+/// A test that cannot run on this machine (a missing tool, package or privilege): it prints
+/// SKIPPED and the caller returns — unless `require` is set in the environment, as `.ci/run`
+/// sets every `SWARM_REQUIRE_*`: there the test fails instead, so CI cannot pass by skipping.
+pub fn skip_unless_required(require: &str, why: &str) {
+    assert!(std::env::var_os(require).is_none(), "{why}, and {require} is set: this test must run here");
+    eprintln!("SKIPPED: {why} ({require}=1 makes this a failure)");
+}
+
+/// The network of a simulated fleet under test: network namespaces as root (with `ip`), else
+/// loopback — where `SWARM_REQUIRE_ROOT` is set (CI), loopback is a failure, not a fallback.
+pub fn fleet_network() -> swarm::fleet::Network {
+    let network = swarm::fleet::Network::detect();
+    if network == swarm::fleet::Network::Loopback {
+        skip_unless_required("SWARM_REQUIRE_ROOT", "network namespaces need root and iproute2: the fleet runs on loopback");
+    }
+    network
+}
+
 /// Folder of the recorded real scans shipped with the repository (copied from shared/fixtures,
 /// licences kept beside them).
 pub fn fixtures() -> PathBuf {

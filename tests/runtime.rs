@@ -299,3 +299,44 @@ fn the_merge_gate_rejects_a_peer_15_ms_off_and_merges_one_3_ms_off() {
     assert!(status.gate.merged > 50, "{:?}", status.gate);
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Every key has its default (the built-in configuration's): a file of one `[[scanners]]` entry
+/// runs that one simulated scanner in the LivingLab, with the hall's map; a file of only
+/// `[runtime] prefix` runs the built-in vehicle (its three scanners) under that prefix.
+#[test]
+fn a_configuration_holding_only_what_differs_runs() {
+    let prefix = unique_prefix("only");
+    let dir = std::env::temp_dir().join(&prefix);
+    std::fs::create_dir_all(&dir).unwrap();
+    let scanners_only = dir.join("scanners-only.toml");
+    std::fs::write(&scanners_only, "[[scanners]]\nsource = \"sim\"\n").unwrap();
+    let mut instance = Instance::start(&prefix, Some(&scanners_only), 30.0);
+    let status = instance.wait_running(Duration::from_secs(10));
+    let mut names: Vec<&str> = status.stages.iter().map(|s| s.name.as_str()).collect();
+    names.sort_unstable();
+    assert_eq!(names, ["classify", "detect", "scanner-v0-s0", "segment", "transform"], "{status:?}");
+    let sets = collect(&prefix, Duration::from_secs(3));
+    assert!(sets.len() > 30 && sets.iter().any(|s| !s.detections.is_empty()), "{} sets", sets.len());
+    assert!(instance.stop(), "a clean stop");
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+
+    let prefix = unique_prefix("pfx");
+    let prefix_only = dir.join("prefix-only.toml");
+    std::fs::write(&prefix_only, format!("[runtime]\nprefix = \"{prefix}\"\n")).unwrap();
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_swarm"))
+        .args(["run", "--duration", "30", "--config"])
+        .arg(&prefix_only)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut instance = Instance { child, prefix: prefix.clone() };
+    let status = instance.wait_running(Duration::from_secs(10));
+    for name in ["scanner-v0", "peer-v1", "peer-v2", "detect"] {
+        assert!(status.stages.iter().any(|s| s.name == name), "{name}: {status:?}");
+    }
+    assert!(!collect(&prefix, Duration::from_secs(2)).is_empty());
+    assert!(instance.stop(), "a clean stop");
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -17,14 +17,14 @@ pub struct Args {
     /// iceoryx2 resource prefix (overrides the configuration's).
     #[arg(long)]
     prefix: Option<String>,
-    /// Print the built-in configuration and exit.
+    /// Print the built-in configuration with every key at its default, a comment each, and exit.
     #[arg(long)]
     print_default_config: bool,
 }
 
 pub fn run(args: Args) -> Outcome {
     if args.print_default_config {
-        print!("{}", swarm::supervisor::config::DEFAULT_VEHICLE_TOML);
+        print!("{}", swarm::supervisor::config::DEFAULT_VEHICLE_REFERENCE);
         return Ok(());
     }
     swarm_runtime::init_logging();

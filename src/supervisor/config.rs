@@ -1,9 +1,16 @@
 //! The vehicle configuration of `swarm run` (TOML). Unknown keys are errors.
+//!
+//! Every key has a default, the built-in configuration's value (`vehicle.toml`), so a file holds
+//! only what differs: one `[[scanners]]` entry is a whole configuration. Two kinds of table are
+//! exceptions by their nature: a table that starts a service (`[clock]`, `[localise]`, `[link]`,
+//! `[[plugins]]`) runs it when present and not at all when absent, as in the built-in one; and
+//! a few keys name something only the vehicle's owner knows (a plug-in's `command`, the fleet's
+//! `key_file`). Defaults that depend on other keys: see `fill_dependent_defaults`.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use swarm_classify::ClassifyConfig;
 use swarm_detect::VerifyConfig;
 use swarm_segment::SegmentConfig;
@@ -11,16 +18,22 @@ use swarm_segment::SegmentConfig;
 /// The built-in configuration: the simulated LivingLab vehicle.
 pub const DEFAULT_VEHICLE_TOML: &str = include_str!("vehicle.toml");
 
+/// The same configuration with every key spelled out at its default and a comment each (what
+/// `swarm run --print-default-config` prints); a test keeps the two equal.
+pub const DEFAULT_VEHICLE_REFERENCE: &str = include_str!("vehicle-reference.toml");
+
 /// Everything `swarm run` needs.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct VehicleConfig {
     /// Runtime settings.
+    #[serde(default)]
     pub runtime: RuntimeSettings,
     /// Restart policy.
     #[serde(default)]
     pub restart: RestartPolicy,
     /// The ego vehicle.
+    #[serde(default)]
     pub vehicle: VehicleSettings,
     /// The clock service (`swarm-clock` process config without `vehicle`); none: stages stamp
     /// with the host clock and their configured bound.
@@ -67,7 +80,7 @@ pub struct VehicleConfig {
 }
 
 /// `[localise]`: where the vehicle is, from its odometry and its scans matched against `[map]`.
-#[derive(Debug, Clone, Default, Deserialize)]
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct LocaliseSettings {
     /// The ego's map pose `[x, y, θ]` (m, rad) where its odometry started (where it was switched
@@ -82,7 +95,7 @@ pub struct LocaliseSettings {
 
 /// `[map]`: the static geometry of the hall (map frame) — racks, walls, stations — that the
 /// verifier uses as a prior: a candidate lying on it or inside it is not a vehicle.
-#[derive(Debug, Clone, Default, Deserialize)]
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct MapSettings {
     /// `"livinglab"` (the built-in scenario) or a scenario TOML file: its walls and obstacles.
@@ -124,49 +137,56 @@ impl MapSettings {
 }
 
 /// `[runtime]`.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct RuntimeSettings {
     /// iceoryx2 resource prefix of this instance.
     pub prefix: String,
     /// Merge-gate tolerance of the seed's rule (ms).
-    #[serde(default = "default_tolerance_ms")]
     pub merge_tolerance_ms: f64,
     /// `seed`: a foreign scan is merged when |Δt| + both bounds ≤ `merge_tolerance_ms` (seed
     /// §2.1). `motion`: when the observed vehicles can have moved at most `max_displacement_m`
     /// in that time, at `max_object_speed_mps` — every scan is placed with its own vehicle's pose
     /// at its own instant, so the time difference only displaces what moves.
-    #[serde(default)]
     pub merge_rule: MergeRule,
     /// Fastest vehicle in the hall (m/s), for `merge_rule = "motion"`.
-    #[serde(default = "default_max_speed")]
     pub max_object_speed_mps: f64,
     /// Largest displacement of an observed vehicle between two merged scans (m), for
     /// `merge_rule = "motion"`: half a grid cell by default.
-    #[serde(default = "default_max_displacement")]
     pub max_displacement_m: f64,
     /// Merge gate: a foreign scan whose sender's position σ exceeds this (m), or whose sender
     /// is lost or initialising, is refused (5 cm; see `MergeGate::DEFAULT_MAX_POSE_SIGMA_M`).
-    #[serde(default = "default_max_pose_sigma")]
     pub max_pose_sigma_m: f64,
     /// Missed-heartbeat limit (ms).
     pub heartbeat_timeout_ms: u64,
     /// Print every n-th detection set; 0 prints none.
-    #[serde(default)]
     pub print_every: u64,
     /// PM QoS request held while running (µs): the CPUs may not enter idle states slower to
     /// leave than this. 0 keeps idle CPUs polling, so a stage woken by its input starts at once
     /// instead of after the (virtual) CPU's wake-up from halt. Needs root; none: no request.
-    #[serde(default)]
     pub cpu_dma_latency_us: Option<i32>,
 }
 
-fn default_max_pose_sigma() -> f64 {
-    swarm_detect::gate::MergeGate::DEFAULT_MAX_POSE_SIGMA_M
+impl Default for RuntimeSettings {
+    /// The built-in configuration's values.
+    fn default() -> Self {
+        use swarm_detect::gate::MergeGate;
+        Self {
+            prefix: swarm_runtime::DEFAULT_PREFIX.to_string(),
+            merge_tolerance_ms: MergeGate::DEFAULT_TOLERANCE_NS as f64 / 1e6,
+            merge_rule: MergeRule::Seed,
+            max_object_speed_mps: MergeGate::DEFAULT_MAX_OBJECT_SPEED_MPS,
+            max_displacement_m: MergeGate::DEFAULT_MAX_DISPLACEMENT_M,
+            max_pose_sigma_m: MergeGate::DEFAULT_MAX_POSE_SIGMA_M,
+            heartbeat_timeout_ms: 600,
+            print_every: 5,
+            cpu_dma_latency_us: None,
+        }
+    }
 }
 
 /// How the merge gate decides (see [`RuntimeSettings::merge_rule`]).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, serde::Serialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum MergeRule {
     /// The seed's fixed tolerance.
@@ -174,18 +194,6 @@ pub enum MergeRule {
     Seed,
     /// A bound on the observed vehicles' motion.
     Motion,
-}
-
-fn default_tolerance_ms() -> f64 {
-    10.0
-}
-
-fn default_max_speed() -> f64 {
-    swarm_detect::gate::MergeGate::DEFAULT_MAX_OBJECT_SPEED_MPS
-}
-
-fn default_max_displacement() -> f64 {
-    swarm_detect::gate::MergeGate::DEFAULT_MAX_DISPLACEMENT_M
 }
 
 impl MergeRule {
@@ -220,7 +228,7 @@ impl RuntimeSettings {
 }
 
 /// `[restart]`.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RestartPolicy {
     /// Restarts allowed per stage within `window_s`.
@@ -240,18 +248,17 @@ impl Default for RestartPolicy {
 }
 
 /// `[vehicle]`.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct VehicleSettings {
-    /// Ego vehicle id.
+    /// Ego vehicle id (default 0).
     pub id: u32,
-    /// The ego sensor whose scans trigger detection.
-    #[serde(default)]
+    /// The ego sensor whose scans trigger detection (default 0).
     pub primary_sensor: u32,
 }
 
 /// One `[[scanners]]` entry; everything but `name` is the scanner process's configuration.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 pub struct ScannerEntry {
     /// Stage name (unique).
     pub name: String,
@@ -306,7 +313,7 @@ impl ScannerEntry {
 
 /// One `[[plugins]]` entry: an executable publishing `LaserScan`s on
 /// `v{vehicle}/s{sensor}/scan` in the runtime's iceoryx2 prefix.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct PluginEntry {
     /// Stage name (unique).
@@ -325,8 +332,45 @@ pub struct PluginEntry {
     pub config: toml::Table,
 }
 
+/// The defaults that depend on other keys. No `[[scanners]]`: the built-in configuration's three
+/// simulated scanners (vehicle 0 and its peers 1 and 2). A `[[scanners]]` entry: `vehicle` = `[vehicle] id`,
+/// `sensor` = 0, `name` = `scanner-v{vehicle}-s{sensor}`, `source` = `sim` (as the built-in
+/// configuration's). No `[map]`: the simulated hall's when every scanner is simulated in the same
+/// scenario (a simulated vehicle sees the hall it drives in), else none — a real hall's map is
+/// the owner's to give. Values of the wrong type are left for the deserialiser to refuse.
+fn fill_dependent_defaults(table: &mut toml::Table) {
+    let ego = table.get("vehicle").and_then(|v| v.get("id")).and_then(toml::Value::as_integer).unwrap_or(0);
+    if !table.contains_key("scanners") {
+        let built_in: toml::Table = toml::from_str(DEFAULT_VEHICLE_TOML).expect("the built-in configuration parses");
+        table.insert("scanners".into(), built_in["scanners"].clone());
+    }
+    let Some(toml::Value::Array(scanners)) = table.get_mut("scanners") else { return };
+    let mut simulated_hall: Option<Option<String>> = None; // Some(scenario) while all agree
+    let mut all_simulated = !scanners.is_empty();
+    for entry in scanners.iter_mut().filter_map(toml::Value::as_table_mut) {
+        let vehicle = entry.entry("vehicle").or_insert(ego.into()).as_integer();
+        let sensor = entry.entry("sensor").or_insert(0.into()).as_integer();
+        if let (Some(v), Some(s)) = (vehicle, sensor) {
+            entry.entry("name").or_insert(format!("scanner-v{v}-s{s}").into());
+        }
+        let simulated = entry.entry("source").or_insert("sim".into()).as_str() == Some("sim");
+        let scenario = entry.get("scenario").and_then(toml::Value::as_str).map(str::to_string);
+        match (&simulated_hall, simulated) {
+            (_, false) => all_simulated = false,
+            (None, true) => simulated_hall = Some(scenario),
+            (Some(hall), true) if *hall != scenario => all_simulated = false,
+            _ => {}
+        }
+    }
+    if let (true, Some(hall), false) = (all_simulated, simulated_hall, table.contains_key("map")) {
+        let mut map = toml::Table::new();
+        map.insert("scenario".into(), hall.unwrap_or_else(|| "livinglab".into()).into());
+        table.insert("map".into(), map.into());
+    }
+}
+
 /// Scheduling policy of a stage, applied by the supervisor after spawning it.
-#[derive(Debug, Clone, Default, Deserialize)]
+#[derive(Debug, Clone, Default, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Scheduling {
     /// `other` (default), `fifo` or `rr`.
@@ -341,7 +385,7 @@ pub struct Scheduling {
 }
 
 /// Linux scheduling policy.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Policy {
     /// SCHED_OTHER.
@@ -356,7 +400,9 @@ pub enum Policy {
 impl VehicleConfig {
     /// Parses and checks a configuration.
     pub fn from_toml(text: &str) -> Result<Self, String> {
-        let c: VehicleConfig = toml::from_str(text).map_err(|e| e.to_string())?;
+        let mut table: toml::Table = toml::from_str(text).map_err(|e| e.to_string())?;
+        fill_dependent_defaults(&mut table);
+        let c: VehicleConfig = table.try_into().map_err(|e: toml::de::Error| e.to_string())?;
         let mut names: Vec<&str> =
             c.scanners.iter().map(|s| s.name.as_str()).chain(c.plugins.iter().map(|p| p.name.as_str())).collect();
         names.extend(["transform", "segment", "classify", "detect"]);
@@ -566,5 +612,86 @@ mod tests {
         }
         let phase = DEFAULT_VEHICLE_TOML.replacen("source = \"sim\"", "source = \"sim\"\nscan_phase_s = -0.01", 1);
         assert!(VehicleConfig::from_toml(&phase).unwrap_err().contains("scan_phase_s"));
+    }
+    /// The reference listing (`--print-default-config`) is the built-in configuration with every
+    /// key spelled out: the same values, so every key it shows is at its default.
+    #[test]
+    fn the_reference_listing_is_the_built_in_configuration() {
+        // What runs: the configuration, with `[clock]` (a table passed on) as the clock stage reads it.
+        let effective = |text: &str| {
+            let c = VehicleConfig::from_toml(text).unwrap();
+            let clock = toml::to_string(&c.clock_process_config().unwrap()).unwrap();
+            (toml::to_string(&VehicleConfig { clock: None, ..c }).unwrap(), clock)
+        };
+        let built_in = effective(DEFAULT_VEHICLE_TOML);
+        assert_eq!(effective(DEFAULT_VEHICLE_REFERENCE), built_in);
+        // And the built-in one holds nothing but its service tables and scanners: the rest is
+        // the keys' defaults.
+        let bare = "[clock]\nlisten = \"127.0.0.1:0\"\n[localise]\n[[scanners]]\nname = \"scanner-v0\"\n\
+                    [[scanners]]\nname = \"peer-v1\"\nvehicle = 1\n[[scanners]]\nname = \"peer-v2\"\nvehicle = 2\n";
+        assert_eq!(effective(bare), built_in);
+    }
+
+    /// Every key a configuration can hold appears in the reference listing (commented out where
+    /// it has no value by default or belongs to a service the built-in one does not run), and
+    /// every key there has a comment of its own above it.
+    #[test]
+    fn the_reference_listing_documents_every_key() {
+        // `key = …` or `# key = …` (a key without a default value, or of a service not run).
+        // A commented one must be TOML or say it has no value, so that prose is not taken for one.
+        let key_of = |line: &str| {
+            let bare = line.strip_prefix("# ").unwrap_or(line);
+            let (key, value) = bare.split_once(" = ")?;
+            let is_value = value.trim() == "(none unless set)" || toml::from_str::<toml::Table>(bare).is_ok();
+            let is_key = key.chars().all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_');
+            (is_key && is_value).then(|| key.to_string())
+        };
+        let header_of = |line: &str| {
+            let bare = line.strip_prefix("# ").unwrap_or(line);
+            (bare.starts_with('[') && bare.ends_with(']')).then(|| bare.trim_matches(['[', ']']).to_string())
+        };
+        let mut listed = std::collections::BTreeSet::new();
+        let (mut table, mut previous) = (String::new(), String::new());
+        for line in DEFAULT_VEHICLE_REFERENCE.lines() {
+            if let Some(header) = header_of(line) {
+                table = header;
+            } else if let Some(key) = key_of(line) {
+                let repeated_scanner = table == "scanners" && listed.contains(&format!("scanners.{key}"));
+                let commented = previous.starts_with("# ") && key_of(&previous).is_none() && header_of(&previous).is_none();
+                assert!(commented || repeated_scanner, "[{table}] {key}: no comment of its own above it");
+                listed.insert(format!("{table}.{key}"));
+            }
+            previous = line.to_string();
+        }
+        fn keys(prefix: &str, value: &toml::Value, out: &mut Vec<String>) {
+            match value {
+                toml::Value::Table(t) => {
+                    for (k, v) in t {
+                        let path = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                        match v {
+                            toml::Value::Table(_) => keys(&path, v, out),
+                            toml::Value::Array(a) if a.iter().all(toml::Value::is_table) && !a.is_empty() => {
+                                a.iter().for_each(|e| keys(&path, e, out))
+                            }
+                            _ => out.push(path),
+                        }
+                    }
+                }
+                _ => unreachable!(),
+            }
+        }
+        let mut expected = Vec::new();
+        let built_in = VehicleConfig::from_toml(DEFAULT_VEHICLE_TOML).unwrap();
+        keys("", &toml::Value::try_from(&built_in).unwrap(), &mut expected);
+        let link: swarm_link::config::LinkSettings = toml::from_str("key_file = \"k\"").unwrap();
+        keys("link", &toml::Value::try_from(&link).unwrap(), &mut expected);
+        let clock: swarm_stages::clock::ClockProcessConfig = toml::from_str("vehicle = 0").unwrap();
+        keys("clock", &toml::Value::try_from(&clock).unwrap(), &mut expected);
+        for key in expected.iter().filter(|k| !k.starts_with("clock.simulate") && *k != "clock.vehicle") {
+            // An empty array of tables (`plugins = []`) is listed by an entry's keys.
+            let as_entries = format!("{key}.");
+            let present = listed.contains(key) || listed.iter().any(|k| k.starts_with(&as_entries));
+            assert!(present, "{key} is missing from vehicle-reference.toml");
+        }
     }
 }

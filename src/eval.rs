@@ -17,7 +17,7 @@ use std::collections::BTreeMap;
 use std::time::Instant;
 
 use serde::Serialize;
-use swarm_schemas::{DetectionSet, LaserScan, Pose2};
+use swarm_schemas::{wrap_angle, DetectionSet, LaserScan, Pose2};
 use swarm_sim::{ScanTruth, Scenario, Simulator, VehicleState};
 
 use crate::chain::{Chain, ChainConfig, ScanSlot as Slot};
@@ -299,25 +299,16 @@ pub struct EvalReport {
     pub picture: Option<Scene>,
 }
 
-fn wrap(a: f64) -> f64 {
-    let t = a.rem_euclid(std::f64::consts::TAU);
-    if t > std::f64::consts::PI {
-        t - std::f64::consts::TAU
-    } else {
-        t
-    }
-}
-
 /// Heading difference modulo π (rad, in [0, π/2]).
 pub fn heading_error_mod_pi(a: f64, b: f64) -> f64 {
-    wrap(2.0 * (a - b)).abs() / 2.0
+    wrap_angle(2.0 * (a - b)).abs() / 2.0
 }
 
 /// Pose of `v` in the frame of `ego`.
 fn in_frame(ego: &Pose2, v: &Pose2) -> Pose2 {
     let (c, s) = (ego.theta.cos(), ego.theta.sin());
     let (dx, dy) = (v.x - ego.x, v.y - ego.y);
-    Pose2::new(c * dx + s * dy, -s * dx + c * dy, wrap(v.theta - ego.theta))
+    Pose2::new(c * dx + s * dy, -s * dx + c * dy, wrap_angle(v.theta - ego.theta))
 }
 
 /// One ego frame, everything in the ego vehicle's frame (m).
@@ -1177,6 +1168,44 @@ pub fn print_rows(rows: &[(String, &str, EvalReport)]) {
     }
 }
 
+/// Every row's cases together: a hall where few vehicles pass weighs as little as it shows.
+pub struct Pooled {
+    /// Verified detections.
+    pub detections: u64,
+    /// Of them correct.
+    pub correct: u64,
+    /// Of the false ones, those on a true vehicle.
+    pub on_vehicles: u64,
+    /// Recall's hits and cases.
+    pub recall: Rate,
+    /// Occluded recall's hits and cases.
+    pub occluded: Rate,
+}
+
+impl Pooled {
+    /// The rows pooled.
+    pub fn of(rows: &[(String, &str, EvalReport)]) -> Self {
+        let mut p = Pooled { detections: 0, correct: 0, on_vehicles: 0, recall: Rate::default(), occluded: Rate::default() };
+        for (_, _, r) in rows {
+            (p.correct, p.detections, p.on_vehicles) =
+                (p.correct + r.correct_detections, p.detections + r.detections, p.on_vehicles + r.false_on_vehicles);
+            (p.recall.hits, p.recall.cases) = (p.recall.hits + r.recall_counts.hits, p.recall.cases + r.recall_counts.cases);
+            (p.occluded.hits, p.occluded.cases) =
+                (p.occluded.hits + r.occluded_counts.hits, p.occluded.cases + r.occluded_counts.cases);
+        }
+        p
+    }
+
+    /// Pooled precision (1 without detections).
+    pub fn precision(&self) -> f64 {
+        if self.detections == 0 {
+            1.0
+        } else {
+            self.correct as f64 / self.detections as f64
+        }
+    }
+}
+
 /// `swarm eval --generated`: the mean and the worst of each figure over the rows.
 pub fn print_mean_and_worst(rows: &[(String, &str, EvalReport)]) {
     let figures = |r: &EvalReport| [r.precision, r.recall, r.occluded_recall_fused];
@@ -1202,16 +1231,9 @@ pub fn print_mean_and_worst(rows: &[(String, &str, EvalReport)]) {
         mean[2] / counted(2)
     );
     println!("{:<20} {:<12} {:>5} {:>9.4} {:>7.4} {:>9.4}", "worst", "", "", worst[0], worst[1], worst[2]);
-    // Every hall's cases together: a hall where few vehicles pass weighs as little as it shows.
-    let (mut correct, mut detections, mut recall, mut occluded) = (0, 0, Rate::default(), Rate::default());
-    let mut on_vehicles = 0;
-    for (_, _, r) in rows {
-        (correct, detections) = (correct + r.correct_detections, detections + r.detections);
-        on_vehicles += r.false_on_vehicles;
-        (recall.hits, recall.cases) = (recall.hits + r.recall_counts.hits, recall.cases + r.recall_counts.cases);
-        (occluded.hits, occluded.cases) = (occluded.hits + r.occluded_counts.hits, occluded.cases + r.occluded_counts.cases);
-    }
-    let precision = if detections == 0 { 1.0 } else { correct as f64 / detections as f64 };
+    let p = Pooled::of(rows);
+    let (precision, recall, occluded, detections, correct, on_vehicles) =
+        (p.precision(), p.recall, p.occluded, p.detections, p.correct, p.on_vehicles);
     println!(
         "{:<20} {:<12} {:>5} {:>9.4} {:>7.4} {:>9.4} {:>6} {:>9} {:>9} {:>6} {:>7} {:>7}",
         "pooled",
@@ -1388,4 +1410,65 @@ pub fn generated_role(seed: u64) -> &'static str {
     } else {
         "other"
     }
+}
+
+/// `swarm eval --all --markdown`: the detection, tracking and warning figures of `rows` as three
+/// Markdown tables — the text the docs include verbatim (a test regenerates it and compares).
+pub fn markdown_tables(rows: &[(String, &str, EvalReport)], pooled: bool) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    s.push_str("| scenario | role | scans | precision | recall | occluded recall | position median | heading median | localisation median / p99 |\n");
+    s.push_str("|---|---|---:|---:|---:|---:|---:|---:|---:|\n");
+    for (name, role, r) in rows {
+        let loc = r
+            .localisation_summary()
+            .map_or("truth".to_string(), |(median, p99, _, _)| format!("{:.2} / {:.2} cm", median * 100.0, p99 * 100.0));
+        let _ = writeln!(
+            s,
+            "| {name} | {role} | {} | {:.4} | {:.4} | {:.4} | {:.1} cm | {:.2}° | {loc} |",
+            r.scans,
+            r.precision,
+            r.recall,
+            r.occluded_recall_fused,
+            r.position_error_median_m * 100.0,
+            r.heading_error_median_deg
+        );
+    }
+    if pooled {
+        let p = Pooled::of(rows);
+        let scans: usize = rows.iter().map(|(_, _, r)| r.scans).sum();
+        let _ = writeln!(
+            s,
+            "| pooled | | {scans} | {:.4} | {:.4} | {:.4} | | | |",
+            p.precision(),
+            p.recall.value(),
+            p.occluded.value()
+        );
+    }
+    s.push_str("\n| tracking | MOTA | MOTP | IDF1 | ID switches / 1000 | of members | fragmentations | velocity error median / p95 | heading resolved |\n");
+    s.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    for (name, _, r) in rows {
+        let m = &r.tracking;
+        let _ = writeln!(
+            s,
+            "| {name} | {:.4} | {:.1} cm | {:.4} | {:.2} | {} | {} | {:.3} / {:.3} m/s | {:.3} |",
+            m.mota,
+            m.motp_m * 100.0,
+            m.idf1,
+            m.id_switches_per_1000,
+            m.member_id_switches,
+            m.fragmentations,
+            m.velocity_error_median,
+            m.velocity_error_p95,
+            m.heading_resolved_moving
+        );
+    }
+    s.push_str("\n| warning | conflicts | warned | shortest lead | false warnings |\n");
+    s.push_str("|---|---:|---:|---:|---:|\n");
+    for (name, _, r) in rows {
+        let w = &r.warning;
+        let lead = if w.conflicts > 0 { format!("{:.2} s", w.lead_min_s) } else { "–".to_string() };
+        let _ = writeln!(s, "| {name} | {} | {} | {lead} | {} |", w.conflicts, w.warned, w.false_warnings);
+    }
+    s
 }

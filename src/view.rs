@@ -39,12 +39,6 @@ pub fn pose3(p: &Pose2, z: f64) -> fg::Pose {
     }
 }
 
-/// `a ∘ b`: pose `b` given in frame `a`, expressed in `a`'s parent frame.
-fn compose(a: &Pose2, b: &Pose2) -> Pose2 {
-    let (s, c) = a.theta.sin_cos();
-    Pose2::new(a.x + c * b.x - s * b.y, a.y + s * b.x + c * b.y, a.theta + b.theta)
-}
-
 fn color(r: f64, g: f64, b: f64, a: f64) -> Option<fg::Color> {
     Some(fg::Color { r, g, b, a })
 }
@@ -146,7 +140,7 @@ pub fn candidates_scene(c: &CandidateSet) -> fg::SceneUpdate {
             _ => (1.0, 0.6, 0.1),
         };
         e.cubes.push(fg::CubePrimitive {
-            pose: Some(pose3(&compose(&c.frame_pose, &k.pose), 0.05)),
+            pose: Some(pose3(&c.frame_pose.compose(&k.pose), 0.05)),
             size: Some(fg::Vector3 { x: k.length as f64, y: k.width as f64, z: 0.1 }),
             color: color(rgb.0, rgb.1, rgb.2, 0.35),
         });

@@ -18,6 +18,20 @@ fn eval_json(tag: &str, args: &[&str]) -> (String, serde_json::Value) {
     (String::from_utf8(out.stdout).unwrap(), report)
 }
 
+/// The figures cannot drift: docs/evaluation.md holds `command`'s output verbatim between
+/// `<!-- BEGIN command -->` and `<!-- END command -->` (the evaluation is seeded: a run repeats to
+/// the digit, so any change of a figure shows here and the doc is regenerated with it).
+fn assert_the_docs_show(output: &str, command: &str) {
+    let doc = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/evaluation.md")).unwrap();
+    let (begin, end) = (format!("<!-- BEGIN {command} -->\n"), format!("<!-- END {command} -->"));
+    let start = doc.find(&begin).unwrap_or_else(|| panic!("docs/evaluation.md has no block for `{command}`")) + begin.len();
+    let stop = start + doc[start..].find(&end).expect("the block ends");
+    assert!(
+        doc[start..stop] == *output,
+        "docs/evaluation.md's copy of `{command}` differs from what it prints now; paste this in:\n{output}"
+    );
+}
+
 #[test]
 fn eval_prints_the_figures_and_writes_every_documented_json_key() {
     let (text, report) = eval_json("first", &["--scans", "400"]);
@@ -54,7 +68,8 @@ fn eval_prints_the_figures_and_writes_every_documented_json_key() {
 /// unnoticed; issue 10's targets are in docs/evaluation.md.
 #[test]
 fn eval_all_runs_every_built_in_scenario_and_reports_a_row_each() {
-    let (text, report) = eval_json("all", &["--all"]);
+    let (text, report) = eval_json("all", &["--all", "--markdown"]);
+    assert_the_docs_show(&text, "swarm eval --all --markdown");
     let figure = |name: &str, key: &str| report[name][key].as_f64().unwrap_or_else(|| panic!("{name}.{key}: {report}"));
     for (name, role) in [
         ("livinglab", "development"),
@@ -66,7 +81,7 @@ fn eval_all_runs_every_built_in_scenario_and_reports_a_row_each() {
         ("narrow-aisles", "held-out"),
         ("busy-floor", "held-out"),
     ] {
-        let row = text.lines().find(|l| l.starts_with(name) && l.contains(role));
+        let row = text.lines().find(|l| l.starts_with(&format!("| {name} | {role} |")));
         assert!(row.is_some(), "no row for {name} ({role}):\n{text}");
         assert!(figure(name, "scans") >= 1500.0);
     }
@@ -100,7 +115,7 @@ fn eval_all_runs_every_built_in_scenario_and_reports_a_row_each() {
     // from 1 m/s plus reaction); today 3.04 s crossing, 3.00 s head-on, 4.04 s overtaking; the
     // blind corner through vehicle 2's object lists (below: not without them).
     for name in ["crossing", "head-on", "overtaking", "blind-corner"] {
-        let row = text.lines().find(|l| l.starts_with(name) && l.contains("held-out"));
+        let row = text.lines().find(|l| l.starts_with(&format!("| {name} | held-out |")));
         assert!(row.is_some(), "no row for {name}:\n{text}");
         let w = &report[name]["warning"];
         let conflicts = w["conflicts"].as_u64().unwrap();
@@ -168,30 +183,31 @@ fn eval_runs_generated_halls_and_prints_them_as_scenario_files() {
     }
 }
 
-/// The generated development halls, full runs: floors a little below today's means (0.873 /
-/// 0.972 / 0.990) and pooled figures, so that no change makes them worse unnoticed.
+/// The generated halls, full runs, both sets: what docs/evaluation.md shows, and floors on the
+/// pooled figures (development 0.975 / 0.964 / 0.968 today, held-out 0.9735 / 0.9692 / 0.9674;
+/// docs/evaluation.md says why they are lower than the hand-made halls') that say where a change
+/// may not take them even with the docs updated.
 #[test]
-fn generated_development_halls_keep_their_floors() {
-    let out = swarm().args(["eval", "--generated", "development"]).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let text = String::from_utf8_lossy(&out.stdout);
-    let row = |name: &str| -> Vec<f64> {
-        text.lines()
-            .find(|l| l.starts_with(name))
-            .unwrap_or_else(|| panic!("no {name} row:\n{text}"))
-            .split_whitespace()
-            .skip(1)
+fn generated_halls_print_what_the_docs_show_and_keep_their_floors() {
+    for (set, floors) in [("development", [0.97, 0.96, 0.965]), ("held-out", [0.97, 0.965, 0.96])] {
+        let out = swarm().args(["eval", "--generated", set, "--markdown"]).output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let text = String::from_utf8_lossy(&out.stdout).to_string();
+        assert_the_docs_show(&text, &format!("swarm eval --generated {set} --markdown"));
+        assert_eq!(text.lines().filter(|l| l.starts_with("| generated-") && l.contains(set)).count(), 8, "{text}");
+        let pooled: Vec<f64> = text
+            .lines()
+            .find(|l| l.starts_with("| pooled |"))
+            .unwrap_or_else(|| panic!("no pooled row:\n{text}"))
+            .split('|')
+            .skip(4)
             .take(3)
-            .map(|v| v.parse().unwrap())
-            .collect()
-    };
-    let (mean, pooled) = (row("mean"), row("pooled"));
-    assert_eq!(text.lines().filter(|l| l.starts_with("generated-")).count(), 8, "{text}");
-    assert!(mean[0] >= 0.86 && mean[1] >= 0.965 && mean[2] >= 0.98, "{text}");
-    // Pooled precision (0.975 today): the boxes seen face-on from far (docs/method.md, "Objects seen
-    // whole from farther off", "A face alone starts a track only on more evidence"). Pooled
-    // recall and occluded recall 0.964 / 0.968 (0.969 / 0.974 before the sweep was modelled).
-    assert!(pooled[0] >= 0.97 && pooled[1] >= 0.96 && pooled[2] >= 0.965, "{text}");
+            .map(|v| v.trim().parse().unwrap())
+            .collect();
+        for (k, name) in ["precision", "recall", "occluded recall"].iter().enumerate() {
+            assert!(pooled[k] >= floors[k], "{set} pooled {name} {} < {}:\n{text}", pooled[k], floors[k]);
+        }
+    }
 }
 
 #[test]

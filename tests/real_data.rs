@@ -210,7 +210,7 @@ fn inserted_vehicles_of_any_size_and_heading_are_found_where_they_stand() {
     let recall = clear.1 as f64 / clear.0 as f64;
     let hidden_recall = hidden.1 as f64 / hidden.0.max(1) as f64;
     let precision = (clear.1 + hidden.1) as f64 / detections.max(1) as f64;
-    let median = swarm::eval::percentile(&mut errors, 50.0);
+    let median = swarm::stats::percentile(&mut errors, 50.0);
     eprintln!(
         "inserted into {} real scans: in full view {} vehicles, found {} (recall {recall:.4}); in part hidden {}, found {} \
          (recall {hidden_recall:.4}); {detections} detections (precision {precision:.4}); position median in full view {:.4} m",

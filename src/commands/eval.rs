@@ -26,6 +26,9 @@ pub struct Args {
     /// Write the report as JSON to this file.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// With --all or --generated: print the figures as Markdown tables (what the docs include).
+    #[arg(long)]
+    markdown: bool,
     /// Ego scans to run (default: the scenario's `ego_scans`).
     #[arg(long)]
     scans: Option<usize>,
@@ -125,9 +128,13 @@ pub fn run(args: Args) -> Outcome {
             let report = eval::run(scenario.clone(), &config_for(&scenario)?, &options);
             rows.push((scenario.name, eval::generated_role(seed), report));
         }
-        eval::print_rows(&rows);
-        eval::print_mean_and_worst(&rows);
-        eval::print_false_warnings_pooled(&rows);
+        if args.markdown {
+            print!("{}", eval::markdown_tables(&rows, true));
+        } else {
+            eval::print_rows(&rows);
+            eval::print_mean_and_worst(&rows);
+            eval::print_false_warnings_pooled(&rows);
+        }
         return write_rows_json(args.json.as_deref(), &rows);
     }
     if args.all {
@@ -137,9 +144,13 @@ pub fn run(args: Args) -> Outcome {
             let report = eval::run(scenario.clone(), &config_for(&scenario)?, &options);
             rows.push((name.to_string(), role.label(), report));
         }
-        eval::print_rows(&rows);
-        eval::print_tracking_rows(&rows);
-        eval::print_warning_rows(&rows);
+        if args.markdown {
+            print!("{}", eval::markdown_tables(&rows, false));
+        } else {
+            eval::print_rows(&rows);
+            eval::print_tracking_rows(&rows);
+            eval::print_warning_rows(&rows);
+        }
         return write_rows_json(args.json.as_deref(), &rows);
     }
     let name = args.scenario.as_deref().unwrap_or("livinglab");

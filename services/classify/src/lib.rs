@@ -12,7 +12,9 @@
 #![deny(missing_docs)]
 
 use serde::{Deserialize, Serialize};
-use swarm_schemas::{CandidateSet, CandidateShape, LineScan, LineSegment, Point2, PointScan, Pose2, VehicleCandidate};
+use swarm_schemas::{
+    wrap_angle, CandidateSet, CandidateShape, LineScan, LineSegment, Point2, PointScan, Pose2, VehicleCandidate,
+};
 
 /// A rectangular vehicle outline at scan height.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -824,7 +826,7 @@ impl Classifier {
         let a1 = u1.1.atan2(u1.0);
         let a2 = u2.1.atan2(u2.0) - turn * std::f64::consts::FRAC_PI_2;
         let (n1, n2) = (s1.points as f64, s2.points as f64);
-        let a = a1 + wrap(a2 - a1) * n2 / (n1 + n2);
+        let a = a1 + wrap_angle(a2 - a1) * n2 / (n1 + n2);
         let e1 = (a.cos(), a.sin());
         let e2 = scale((-e1.1, e1.0), turn);
         let sigma = cfg.range_sigma;
@@ -920,7 +922,7 @@ impl Classifier {
         stats: &mut ClassifyStats,
     ) {
         for flip in [0.0, std::f64::consts::PI] {
-            let c = VehicleCandidate { pose: Pose2::new(centre.0, centre.1, wrap(theta + flip)), ..template };
+            let c = VehicleCandidate { pose: Pose2::new(centre.0, centre.1, wrap_angle(theta + flip)), ..template };
             self.push(c, out, stats);
         }
     }
@@ -1056,16 +1058,6 @@ fn end_spacings(scan: &PointScan, a: usize, b: usize) -> (f64, f64) {
     }
     let d = |i: usize, j: usize| norm(sub(v(pts[i].position), v(pts[j].position)));
     (d(a, a + 1), d(b - 1, b))
-}
-
-/// Angle wrapped to (−π, π].
-pub fn wrap(a: f64) -> f64 {
-    let t = a.rem_euclid(std::f64::consts::TAU);
-    if t > std::f64::consts::PI {
-        t - std::f64::consts::TAU
-    } else {
-        t
-    }
 }
 
 #[cfg(test)]

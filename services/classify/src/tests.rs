@@ -1,5 +1,5 @@
 use super::*;
-use swarm_schemas::{LineScan, PointScan};
+use swarm_schemas::{wrap_angle, LineScan, PointScan};
 use swarm_segment::{LineExtractor, SegmentConfig};
 use swarm_sim::raycast::{cast_point_scan, push_box, Owner};
 
@@ -33,7 +33,7 @@ fn best_match(set: &CandidateSet, truth: &Pose2, loaded: u8) -> Option<(f64, f64
         .filter(|c| c.loaded == loaded)
         .map(|c| {
             let d = ((c.pose.x - truth.x).powi(2) + (c.pose.y - truth.y).powi(2)).sqrt();
-            let h = wrap(c.pose.theta - truth.theta).abs();
+            let h = wrap_angle(c.pose.theta - truth.theta).abs();
             (d, h.min(std::f64::consts::PI - h))
         })
         .min_by(|a, b| a.0.total_cmp(&b.0))
@@ -48,8 +48,8 @@ fn l_shape_of_an_unloaded_vehicle_gives_its_pose() {
     // Both front/back orientations are kept.
     let near: Vec<_> =
         set.candidates.iter().filter(|c| ((c.pose.x - truth.x).powi(2) + (c.pose.y - truth.y).powi(2)).sqrt() < 0.02).collect();
-    assert!(near.iter().any(|c| wrap(c.pose.theta - truth.theta).abs() < 0.05));
-    assert!(near.iter().any(|c| wrap(c.pose.theta - truth.theta - std::f64::consts::PI).abs() < 0.05));
+    assert!(near.iter().any(|c| wrap_angle(c.pose.theta - truth.theta).abs() < 0.05));
+    assert!(near.iter().any(|c| wrap_angle(c.pose.theta - truth.theta - std::f64::consts::PI).abs() < 0.05));
 }
 
 #[test]
@@ -288,7 +288,7 @@ fn has_candidate_at(
     heading_deg: f64,
 ) -> bool {
     set.candidates.iter().filter(|c| c.loaded == loaded && c.shape == shape as u8).any(|c| {
-        let h = wrap(c.pose.theta - truth.theta).abs();
+        let h = wrap_angle(c.pose.theta - truth.theta).abs();
         (c.pose.x - truth.x).hypot(c.pose.y - truth.y) < distance && h.min(std::f64::consts::PI - h) < heading_deg.to_radians()
     })
 }

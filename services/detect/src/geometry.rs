@@ -1,19 +1,18 @@
 //! Plane geometry of the verifier: candidate rectangles, frames, angles.
 
-use swarm_schemas::{CandidateSet, PointScan, Pose2, VehicleCandidate};
+use swarm_schemas::{wrap_angle, CandidateSet, PointScan, Pose2, VehicleCandidate};
 
 use crate::{grid, MapSegment};
 
 /// A point of the ego frame at `ego_pose` in the map frame.
 pub(crate) fn to_map(ego_pose: &Pose2, x: f64, y: f64) -> (f64, f64) {
-    let (c, s) = (ego_pose.theta.cos(), ego_pose.theta.sin());
-    (ego_pose.x + c * x - s * y, ego_pose.y + s * x + c * y)
+    ego_pose.apply(x, y)
 }
 
 /// The angle between two headings of one outline, in [0, π/2]: front and back look alike, so
 /// headings π apart are the same.
 pub(crate) fn heading_gap_mod_pi(a: f64, b: f64) -> f64 {
-    wrap(2.0 * (a - b)).abs() / 2.0
+    wrap_angle(2.0 * (a - b)).abs() / 2.0
 }
 
 /// Whether `a` and `b` describe the same rectangle (front/back twins: headings π apart).
@@ -22,7 +21,7 @@ pub(crate) fn same_rectangle(a: &VehicleCandidate, b: &VehicleCandidate) -> bool
         && a.pose.y == b.pose.y
         && a.length == b.length
         && a.width == b.width
-        && wrap(2.0 * (a.pose.theta - b.pose.theta)).abs() < 1e-9
+        && wrap_angle(2.0 * (a.pose.theta - b.pose.theta)).abs() < 1e-9
 }
 
 /// A candidate's rectangle in the ego frame.
@@ -121,15 +120,6 @@ impl LocalRay {
     }
 }
 
-pub(crate) fn wrap(a: f64) -> f64 {
-    let t = a.rem_euclid(std::f64::consts::TAU);
-    if t > std::f64::consts::PI {
-        t - std::f64::consts::TAU
-    } else {
-        t
-    }
-}
-
 /// Re-bases a foreign scan's points and candidates from the ego pose they were transformed with
 /// (`frame_pose`) onto the ego pose `to` of the ego scan they are fused with.
 pub fn rebase(points: &mut PointScan, candidates: &mut CandidateSet, to: &Pose2) {
@@ -145,11 +135,11 @@ pub fn rebase(points: &mut PointScan, candidates: &mut CandidateSet, to: &Pose2)
         p.position = swarm_schemas::Point2::new(x as f32, y as f32);
     }
     let (x, y) = apply(points.sensor_pose.x, points.sensor_pose.y);
-    points.sensor_pose = Pose2::new(x, y, wrap(points.sensor_pose.theta + dtheta));
+    points.sensor_pose = Pose2::new(x, y, wrap_angle(points.sensor_pose.theta + dtheta));
     points.frame_pose = *to;
     for cand in candidates.candidates.as_mut_slice() {
         let (x, y) = apply(cand.pose.x, cand.pose.y);
-        cand.pose = Pose2::new(x, y, wrap(cand.pose.theta + dtheta));
+        cand.pose = Pose2::new(x, y, wrap_angle(cand.pose.theta + dtheta));
     }
     candidates.frame_pose = *to;
 }

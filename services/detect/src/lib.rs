@@ -34,11 +34,12 @@ pub use grid::{CellBox, GridConfig, LocalGrid, OccupancyGrid};
 pub use score::{CandidateScore, GridEvidence};
 pub use static_map::MapSegment;
 
-use geometry::{heading_gap_mod_pi, same_rectangle, to_map, wrap, Rect};
+use geometry::{heading_gap_mod_pi, same_rectangle, to_map, Rect};
 use track::{continued, seen_before, turned_track_nearby, Sighting, Track};
 
 use swarm_schemas::{
-    CandidateSet, CandidateShape, Detection, DetectionSet, PointScan, Pose2, VehicleCandidate, MAX_BEAMS, MAX_CONTRIBUTORS,
+    wrap_angle, CandidateSet, CandidateShape, Detection, DetectionSet, PointScan, Pose2, VehicleCandidate, MAX_BEAMS,
+    MAX_CONTRIBUTORS,
 };
 
 /// One scan's share in a verification: its points (ego frame) and its candidates.
@@ -486,7 +487,7 @@ impl Verifier {
             let o = &inputs[sc.scan].candidates.candidates[sc.candidate];
             let same = o.loaded == c.loaded
                 && (o.pose.x - c.pose.x).hypot(o.pose.y - c.pose.y) < self.config.refine_radius
-                && wrap(2.0 * (o.pose.theta - c.pose.theta)).abs() < 2.0 * self.config.refine_heading;
+                && wrap_angle(2.0 * (o.pose.theta - c.pose.theta)).abs() < 2.0 * self.config.refine_heading;
             if !same {
                 continue;
             }
@@ -497,15 +498,15 @@ impl Verifier {
             wsum += w;
             // Average headings modulo π (front/back twins agree).
             let wh = 1.0 / (o.heading_sigma as f64).max(1e-4).powi(2);
-            let d = wrap(2.0 * (o.pose.theta - c.pose.theta)) / 2.0;
+            let d = wrap_angle(2.0 * (o.pose.theta - c.pose.theta)) / 2.0;
             hs += wh * d.sin();
             hc += wh * d.cos();
             hsum += wh;
         }
         let sc = &self.scores[best];
-        let pose = Pose2::new(wx / wsum, wy / wsum, wrap(c.pose.theta + hs.atan2(hc)));
+        let pose = Pose2::new(wx / wsum, wy / wsum, wrap_angle(c.pose.theta + hs.atan2(hc)));
         let (mx, my) = to_map(ego_pose, pose.x, pose.y);
-        let map_pose = Pose2::new(mx, my, wrap(ego_pose.theta + pose.theta));
+        let map_pose = Pose2::new(mx, my, wrap_angle(ego_pose.theta + pose.theta));
         let mut d = Detection {
             pose,
             map_pose,

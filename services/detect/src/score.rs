@@ -1,9 +1,9 @@
 //! The evidence for one candidate: the beam-model term over every contributing scan's beams
 //! and the grid term from the fused grid (see the crate docs).
 
-use swarm_schemas::{PointScan, VehicleCandidate, MAX_BEAMS, MAX_CONTRIBUTORS};
+use swarm_schemas::{wrap_angle, PointScan, VehicleCandidate, MAX_BEAMS, MAX_CONTRIBUTORS};
 
-use crate::geometry::{wrap, Rect};
+use crate::geometry::Rect;
 use crate::grid::{atan2_fast, CellBox};
 use crate::{ScanInput, Verifier};
 
@@ -127,7 +127,7 @@ impl Verifier {
             let centre_angle = atan2_fast(grown.cy - sy, grown.cx - sx);
             let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
             for (x, y) in grown.corners() {
-                let d = wrap(atan2_fast(y - sy, x - sx) - centre_angle);
+                let d = wrap_angle(atan2_fast(y - sy, x - sx) - centre_angle);
                 lo = lo.min(d);
                 hi = hi.max(d);
             }
@@ -135,7 +135,7 @@ impl Verifier {
             if inc <= 0.0 || p.beam_count == 0 {
                 continue;
             }
-            let beam_of = |a: f64| (wrap(a - st) - p.angle_min as f64) / inc;
+            let beam_of = |a: f64| (wrap_angle(a - st) - p.angle_min as f64) / inc;
             let first = (beam_of(centre_angle + lo).ceil() - 1.0).max(0.0);
             let last = (beam_of(centre_angle + hi).floor() + 1.0).min(p.beam_count as f64 - 1.0);
             if first > last {
@@ -338,7 +338,7 @@ impl Verifier {
         let corners = rect.corners();
         // The corner at this end: the one farthest round in the direction of `step`.
         let centre = atan2_fast(rect.cy - sy, rect.cx - sx);
-        let bearings = corners.map(|(x, y)| wrap(atan2_fast(y - sy, x - sx) - centre) * step as f64);
+        let bearings = corners.map(|(x, y)| wrap_angle(atan2_fast(y - sy, x - sx) - centre) * step as f64);
         let k = (0..4).max_by(|&a, &b| bearings[a].total_cmp(&bearings[b])).unwrap_or(0);
         // Of its two sides, the one facing the sensor (corners run counter-clockwise, so the
         // outward normal of side a → b is (b − a) turned clockwise).

@@ -16,9 +16,9 @@
 pub mod auth;
 pub mod config;
 pub mod objects;
-pub mod warning;
 pub mod receiver;
 pub mod replay;
+pub mod warning;
 pub mod wire;
 pub mod zone;
 

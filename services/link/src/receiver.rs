@@ -7,8 +7,8 @@ use swarm_schemas::metrics::LatencyHistogram;
 use swarm_schemas::{LinkDrops, LinkPeerStats, LinkStatus, Pose2};
 
 use crate::auth::FleetKey;
-use crate::replay::{ReplayWindow, Verdict};
 use crate::objects::objects_summary;
+use crate::replay::{ReplayWindow, Verdict};
 use crate::warning::warning_summary;
 use crate::wire::{scan_summary, FrameError, FrameHeader, KIND_OBJECTS, KIND_WARNING};
 
@@ -267,7 +267,13 @@ mod tests {
             header.vehicle_pose = Pose2::new(3.0, 0.0, 0.0);
             let tracks = [swarm_schemas::Track { id: 5, existence: 0.95, ..Default::default() }];
             let mut out = Vec::new();
-            crate::objects::encode_objects(&Sender { fleet_id: fleet_id("hall"), vehicle: 3, epoch: 1 }, seq, &header, &tracks, &mut out);
+            crate::objects::encode_objects(
+                &Sender { fleet_id: fleet_id("hall"), vehicle: 3, epoch: 1 },
+                seq,
+                &header,
+                &tracks,
+                &mut out,
+            );
             k.sign_into(&mut out);
             out
         };

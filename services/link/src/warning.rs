@@ -32,7 +32,14 @@ pub fn encode_warning(sender: &Sender, sequence: u64, w: &CollisionWarning, out:
     }
     out.push(w.level);
     out.extend_from_slice(&w.track_id.to_le_bytes());
-    for v in [w.time_to_collision_s, w.closest_approach_s, w.closest_approach_m, w.protective_length_m, w.warning_length_m, w.ego_speed] {
+    for v in [
+        w.time_to_collision_s,
+        w.closest_approach_s,
+        w.closest_approach_m,
+        w.protective_length_m,
+        w.warning_length_m,
+        w.ego_speed,
+    ] {
         out.extend_from_slice(&(v as f32).to_le_bytes());
     }
     out.extend_from_slice(&(w.tracks.min(u16::MAX as u32) as u16).to_le_bytes());
@@ -60,7 +67,10 @@ pub fn warning_summary(header: &FrameHeader, frame: &[u8]) -> Result<(i64, Pose2
 pub fn decode_warning(header: &FrameHeader, frame: &[u8], out: &mut CollisionWarning) -> Result<(), FrameError> {
     warning_summary(header, frame)?;
     let mut r = Reader { buf: frame, at: HEADER_LEN };
-    *out = CollisionWarning { header: Header { vehicle_id: header.sender, sequence: header.sequence, ..Default::default() }, ..Default::default() };
+    *out = CollisionWarning {
+        header: Header { vehicle_id: header.sender, sequence: header.sequence, ..Default::default() },
+        ..Default::default()
+    };
     out.header.stamp.ns = r.i64();
     out.header.stamp.error_bound_ns = r.i64();
     out.header.vehicle_pose = Pose2::new(r.f64(), r.f64(), r.f64());
@@ -128,7 +138,10 @@ mod tests {
         let mut back = CollisionWarning::default();
         decode_warning(&header, &frame, &mut back).unwrap();
         let w = sample();
-        assert_eq!((back.header.vehicle_id, back.header.stamp, back.header.vehicle_pose), (3, w.header.stamp, w.header.vehicle_pose));
+        assert_eq!(
+            (back.header.vehicle_id, back.header.stamp, back.header.vehicle_pose),
+            (3, w.header.stamp, w.header.vehicle_pose)
+        );
         assert_eq!((back.level, back.track_id, back.tracks), (w.level, w.track_id, w.tracks));
         assert_eq!((back.time_to_collision_s, back.warning_length_m, back.ego_speed), (2.5, 2.42f32 as f64, 1.0));
         // Level 9 does not exist.

@@ -52,12 +52,15 @@ impl Default for GlobalConfig {
 impl GlobalConfig {
     /// Refuses values the search cannot work with, naming the key.
     pub fn validate(&self) -> Result<(), String> {
-        swarm_schemas::validate::positive("global.", &[
-            ("step_xy", self.step_xy),
-            ("step_theta", self.step_theta),
-            ("sigma", self.sigma),
-            ("accept_share", self.accept_share),
-        ])?;
+        swarm_schemas::validate::positive(
+            "global.",
+            &[
+                ("step_xy", self.step_xy),
+                ("step_theta", self.step_theta),
+                ("sigma", self.sigma),
+                ("accept_share", self.accept_share),
+            ],
+        )?;
         if self.beams == 0 || self.candidates == 0 || !(self.clearance >= 0.0) {
             return Err("global.beams and global.candidates must be ≥ 1, global.clearance ≥ 0".into());
         }

@@ -111,13 +111,16 @@ impl LocaliseConfig {
         self.matcher.validate().map_err(|e| e.replace("align.", "localise.matcher."))?;
         self.global.validate().map_err(|e| format!("localise.{e}"))?;
         self.history.validate().map_err(|e| format!("localise.{e}"))?;
-        swarm_schemas::validate::positive("localise.", &[
-            ("prior_floor_sigma_xy", self.prior_floor_sigma_xy),
-            ("prior_floor_sigma_theta", self.prior_floor_sigma_theta),
-            ("independent_beams", self.independent_beams),
-            ("max_position_sigma", self.max_position_sigma),
-            ("through_margin", self.through_margin),
-        ])?;
+        swarm_schemas::validate::positive(
+            "localise.",
+            &[
+                ("prior_floor_sigma_xy", self.prior_floor_sigma_xy),
+                ("prior_floor_sigma_theta", self.prior_floor_sigma_theta),
+                ("independent_beams", self.independent_beams),
+                ("max_position_sigma", self.max_position_sigma),
+                ("through_margin", self.through_margin),
+            ],
+        )?;
         if !(0.0..=1.0).contains(&self.max_through_share) {
             return Err(format!("localise.max_through_share = {}: must be in [0, 1]", self.max_through_share));
         }

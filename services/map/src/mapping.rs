@@ -118,7 +118,10 @@ impl LikelihoodField {
         let (nx0, ny0) = if self.width == 0 {
             (x0 - margin, y0 - margin)
         } else {
-            (if x0 < self.origin.0 { x0 - margin } else { self.origin.0 }, if y0 < self.origin.1 { y0 - margin } else { self.origin.1 })
+            (
+                if x0 < self.origin.0 { x0 - margin } else { self.origin.0 },
+                if y0 < self.origin.1 { y0 - margin } else { self.origin.1 },
+            )
         };
         let (nx1, ny1) = if self.width == 0 {
             (x1 + margin, y1 + margin)
@@ -177,7 +180,8 @@ const MIN_RETURNS: usize = 20;
 impl ScanMatchingMapper {
     /// A mapping pass with `config`.
     pub fn new(config: MappingConfig) -> Self {
-        let field = LikelihoodField { resolution: config.resolution, origin: (0.0, 0.0), width: 0, height: 0, values: Vec::new() };
+        let field =
+            LikelihoodField { resolution: config.resolution, origin: (0.0, 0.0), width: 0, height: 0, values: Vec::new() };
         Self { config, field, last: None, counts: MappingCounts::default(), points: Vec::new(), rotated: Vec::new() }
     }
 
@@ -292,7 +296,11 @@ impl ScanMatchingMapper {
 
 fn bounds(points: &[(f64, f64)]) -> Option<(f64, f64, f64, f64)> {
     let first = points.first()?;
-    Some(points.iter().fold((first.0, first.1, first.0, first.1), |(a, b, c, d), &(x, y)| (a.min(x), b.min(y), c.max(x), d.max(y))))
+    Some(
+        points
+            .iter()
+            .fold((first.0, first.1, first.0, first.1), |(a, b, c, d), &(x, y)| (a.min(x), b.min(y), c.max(x), d.max(y))),
+    )
 }
 
 #[cfg(test)]

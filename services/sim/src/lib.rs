@@ -20,7 +20,7 @@ pub use scenario::*;
 
 use rand::{Rng, SeedableRng};
 use raycast::{cast, push_box, Owner, Wall};
-use swarm_schemas::{FleetStamp, LaserScan, Odometry, Pose2, Twist2};
+use swarm_schemas::{wrap_angle, FleetStamp, LaserScan, Odometry, Pose2, Twist2};
 
 /// Where a vehicle is and what it carries at one instant.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -151,13 +151,13 @@ impl Simulator {
             let (a, b) = (point(i), point(i + 1));
             (b[1] - a[1]).atan2(b[0] - a[0])
         };
-        let turn = |i: usize| wrap(heading(i + 1) - heading(i));
+        let turn = |i: usize| wrap_angle(heading(i + 1) - heading(i));
         let state = |leg: usize, along: f64, theta: f64| {
             let (a, h) = (point(leg), heading(leg));
             let loaded = route.loaded[leg % n];
             VehicleState {
                 id: v.id,
-                pose: Pose2::new(a[0] + h.cos() * along, a[1] + h.sin() * along, wrap(theta + v.heading_offset)),
+                pose: Pose2::new(a[0] + h.cos() * along, a[1] + h.sin() * along, wrap_angle(theta + v.heading_offset)),
                 loaded,
                 footprint: outlines[loaded as usize],
             }
@@ -256,7 +256,7 @@ impl Simulator {
             let mut normal = || swarm_sensor_model::standard_normal(&mut pose_rng);
             believed.x += d.pose_sigma_xy * normal();
             believed.y += d.pose_sigma_xy * normal();
-            believed.theta = wrap(believed.theta + d.pose_sigma_theta * normal());
+            believed.theta = wrap_angle(believed.theta + d.pose_sigma_theta * normal());
         }
         let twist = self.twist(id, t);
         // The truth's covariance: the deviation's, and at least (1 mm, 0.01°)² so that it is one.
@@ -365,7 +365,7 @@ impl Simulator {
         let (a, b) = (pose(t), pose(t + DT));
         let (c, s) = (a.theta.cos(), a.theta.sin());
         let (dx, dy) = (b.x - a.x, b.y - a.y);
-        Twist2 { vx: (c * dx + s * dy) / DT, vy: (-s * dx + c * dy) / DT, omega: wrap(b.theta - a.theta) / DT }
+        Twist2 { vx: (c * dx + s * dy) / DT, vy: (-s * dx + c * dy) / DT, omega: wrap_angle(b.theta - a.theta) / DT }
     }
 
     /// The true pose of vehicle `id` at `t`.
@@ -418,15 +418,6 @@ pub fn pacing(t: f64, phase_s: f64, rate_hz: f64) -> (Option<u64>, std::time::Du
     let next = phase_s + (k + 1.0) / rate_hz;
     let due = (k >= 0.0).then_some(k as u64);
     (due, std::time::Duration::from_secs_f64((next - t).max(0.0)))
-}
-
-fn wrap(a: f64) -> f64 {
-    let t = a.rem_euclid(std::f64::consts::TAU);
-    if t > std::f64::consts::PI {
-        t - std::f64::consts::TAU
-    } else {
-        t
-    }
 }
 
 fn quantise(z: f64, resolution: f64) -> f64 {
@@ -669,6 +660,6 @@ mod tests {
         sim.vehicle_states(1.5, &mut b);
         let (p, q) = (a[0].pose, b[0].pose);
         let motion = (q.y - p.y).atan2(q.x - p.x);
-        assert!((wrap(p.theta - motion).abs() - std::f64::consts::FRAC_PI_2).abs() < 1e-9);
+        assert!((wrap_angle(p.theta - motion).abs() - std::f64::consts::FRAC_PI_2).abs() < 1e-9);
     }
 }

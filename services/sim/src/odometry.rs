@@ -78,13 +78,16 @@ impl OdometryErrorModel {
 
     /// Refuses values the model cannot work with, naming the key.
     pub fn validate(&self) -> Result<(), String> {
-        swarm_schemas::validate::positive("odometry.", &[
-            ("wheel_diameter_ratio", self.wheel_diameter_ratio),
-            ("wheelbase_ratio", self.wheelbase_ratio),
-            ("scale", self.scale),
-            ("wheelbase_m", self.wheelbase_m),
-            ("rate_hz", self.rate_hz),
-        ])?;
+        swarm_schemas::validate::positive(
+            "odometry.",
+            &[
+                ("wheel_diameter_ratio", self.wheel_diameter_ratio),
+                ("wheelbase_ratio", self.wheelbase_ratio),
+                ("scale", self.scale),
+                ("wheelbase_m", self.wheelbase_m),
+                ("rate_hz", self.rate_hz),
+            ],
+        )?;
         for (key, v) in [("alpha1", self.alpha1), ("alpha2", self.alpha2), ("alpha3", self.alpha3), ("alpha4", self.alpha4)] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("odometry.{key} = {v}: must be ≥ 0"));

@@ -18,10 +18,12 @@ use swarm_clock::service::{ClientConfig, ClientEvent, ClientLoop, ServerLoop};
 use swarm_clock::soft_clock::{host_now_ns, SoftClock};
 
 /// `server` or `client`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Role {
-    /// Fleet master: this host's clock is fleet time; answers NTP requests.
+    /// Fleet master: this host's clock is fleet time; answers NTP requests. The default, as in
+    /// the built-in configuration.
+    #[default]
     Server,
     /// Follows `server`.
     Client,
@@ -92,7 +94,8 @@ impl FilterSettings {
 pub struct ClockProcessConfig {
     /// The vehicle this computer belongs to.
     pub vehicle: u32,
-    /// Role.
+    /// Role (default: server).
+    #[serde(default)]
     pub role: Role,
     /// Server role: address to answer on (default `0.0.0.0:11230`).
     #[serde(default)]

@@ -80,11 +80,14 @@ impl DetectProcessConfig {
         if self.streams.len() > MAX_PEERS {
             return Err(format!("at most {MAX_PEERS} foreign streams, {} configured", self.streams.len()));
         }
-        swarm_schemas::validate::positive("", &[
-            ("merge_tolerance_ms", self.merge_tolerance_ms),
-            ("silent_after_ms", self.silent_after_ms),
-            ("max_pose_sigma_m", self.max_pose_sigma_m),
-        ])?;
+        swarm_schemas::validate::positive(
+            "",
+            &[
+                ("merge_tolerance_ms", self.merge_tolerance_ms),
+                ("silent_after_ms", self.silent_after_ms),
+                ("max_pose_sigma_m", self.max_pose_sigma_m),
+            ],
+        )?;
         self.track.validate()?;
         self.warning.validate()?;
         if !(self.hold_ms.is_finite() && self.hold_ms >= 0.0) {
@@ -310,12 +313,13 @@ impl Fusion {
                         *newest = h.stamp.ns;
                     }
                 }
-                out.warning.publish(|w| {
-                    w.header = h;
-                    swarm_track::warning::warn(warning, &ego, tracks.tracks.as_slice(), w);
-                    true
-                })
-                .is_ok()
+                out.warning
+                    .publish(|w| {
+                        w.header = h;
+                        swarm_track::warning::warn(warning, &ego, tracks.tracks.as_slice(), w);
+                        true
+                    })
+                    .is_ok()
             });
             true
         })?;
@@ -353,7 +357,10 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     peers.sort_unstable();
     peers.dedup();
     let mut shared = SharedLists {
-        inputs: peers.iter().map(|&v| stage.runtime().subscriber::<TrackSet>(&topics::shared_tracks(v))).collect::<Result<_, _>>()?,
+        inputs: peers
+            .iter()
+            .map(|&v| stage.runtime().subscriber::<TrackSet>(&topics::shared_tracks(v)))
+            .collect::<Result<_, _>>()?,
         pending: peers.iter().map(|_| (Box::default(), false)).collect(),
         newest_ns: vec![i64::MIN; peers.len()],
     };

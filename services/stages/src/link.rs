@@ -34,8 +34,8 @@ use zenoh::Wait;
 
 use swarm_link::auth::{fleet_id, FleetKey};
 use swarm_link::config::LinkProcessConfig;
-use swarm_link::receiver::Receiver;
 use swarm_link::objects::{decode_objects, encode_objects};
+use swarm_link::receiver::Receiver;
 use swarm_link::warning::{encode_warning, WarningGeneration};
 use swarm_link::wire::{decode_scan, encode_scan, Sender, KIND_OBJECTS, MAX_FRAME};
 use swarm_link::zone::Zone;
@@ -166,7 +166,11 @@ impl Fleet {
             }
             let subscribe = |key: String| {
                 let inbox = Arc::clone(&self.inbox);
-                self.session.declare_subscriber(key).allowed_origin(Locality::Remote).callback(move |sample| inbox.deliver(&sample)).wait()
+                self.session
+                    .declare_subscriber(key)
+                    .allowed_origin(Locality::Remote)
+                    .callback(move |sample| inbox.deliver(&sample))
+                    .wait()
             };
             self.subscriptions.push((z, [subscribe(zone_key(&self.fleet, z))?, subscribe(zone_objects_key(&self.fleet, z))?]));
         }

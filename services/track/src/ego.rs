@@ -67,7 +67,8 @@ impl EgoFilter {
                 // A relocalisation jump beyond the gate: start over where the ego now is.
                 let innovation = z - s.x.fixed_rows::<2>(0);
                 let cov = s.p.fixed_view::<2, 2>(0, 0).into_owned() + Matrix2::from_diagonal_element(r);
-                let inside = cov.try_inverse().is_some_and(|inv| (innovation.transpose() * inv * innovation)[0] <= self.config.gate);
+                let inside =
+                    cov.try_inverse().is_some_and(|inv| (innovation.transpose() * inv * innovation)[0] <= self.config.gate);
                 if inside {
                     correct_position(s, z, r);
                     if let Some(v) = self.last_twist {

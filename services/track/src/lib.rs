@@ -122,19 +122,22 @@ impl TrackConfig {
 
     /// Refuses values the tracker cannot work with, naming the key.
     pub fn validate(&self) -> Result<(), String> {
-        swarm_schemas::validate::positive("track.", &[
-            ("cruise_acceleration_sigma", self.cruise_acceleration_sigma),
-            ("manoeuvre_acceleration_sigma", self.manoeuvre_acceleration_sigma),
-            ("cruise_s", self.cruise_s),
-            ("manoeuvre_s", self.manoeuvre_s),
-            ("yaw_acceleration_sigma", self.yaw_acceleration_sigma),
-            ("gate", self.gate),
-            ("false_density", self.false_density),
-            ("max_speed", self.max_speed),
-            ("max_position_sigma", self.max_position_sigma),
-            ("resolve_speed_sigmas", self.resolve_speed_sigmas),
-            ("min_position_sigma", self.min_position_sigma),
-        ])?;
+        swarm_schemas::validate::positive(
+            "track.",
+            &[
+                ("cruise_acceleration_sigma", self.cruise_acceleration_sigma),
+                ("manoeuvre_acceleration_sigma", self.manoeuvre_acceleration_sigma),
+                ("cruise_s", self.cruise_s),
+                ("manoeuvre_s", self.manoeuvre_s),
+                ("yaw_acceleration_sigma", self.yaw_acceleration_sigma),
+                ("gate", self.gate),
+                ("false_density", self.false_density),
+                ("max_speed", self.max_speed),
+                ("max_position_sigma", self.max_position_sigma),
+                ("resolve_speed_sigmas", self.resolve_speed_sigmas),
+                ("min_position_sigma", self.min_position_sigma),
+            ],
+        )?;
         let probabilities = [
             ("detection_probability", self.detection_probability),
             ("birth_existence", self.birth_existence),
@@ -438,7 +441,10 @@ impl Tracker {
             }
             let var = (d.position_sigma as f64).max(c.min_position_sigma).powi(2);
             let v_var = (0.5 * c.max_speed).powi(2);
-            let (x, p) = (Vector4::new(d.map_pose.x, d.map_pose.y, 0.0, 0.0), Matrix4::from_diagonal(&Vector4::new(var, var, v_var, v_var)));
+            let (x, p) = (
+                Vector4::new(d.map_pose.x, d.map_pose.y, 0.0, 0.0),
+                Matrix4::from_diagonal(&Vector4::new(var, var, v_var, v_var)),
+            );
             self.tracks.push(State {
                 heading_resolved: d.heading_resolved != 0,
                 loaded: d.loaded != 0,
@@ -456,7 +462,15 @@ impl Tracker {
     /// to `out` again (its header kept). `ego` is the ego's map pose and `ego_length` its length:
     /// an object whose centre lies nearer than that is the ego seen by the peer. A list that
     /// fails [`share::check_shared`] changes nothing and is counted.
-    pub fn fuse_shared(&mut self, sender: u32, stamp_ns: i64, shared: &[Track], ego: &Pose2, ego_length: f64, out: &mut TrackSet) {
+    pub fn fuse_shared(
+        &mut self,
+        sender: u32,
+        stamp_ns: i64,
+        shared: &[Track],
+        ego: &Pose2,
+        ego_length: f64,
+        out: &mut TrackSet,
+    ) {
         let c = self.config;
         if share::check_shared(shared, c.max_speed).is_err() {
             self.counters.shared_refused += 1;
@@ -573,9 +587,11 @@ impl Tracker {
                 Some(i) => i,
                 None if self.tracks.len() < MAX_TRACKS => {
                     let v_var = (0.5 * c.max_speed).powi(2);
-                    let (x, p) = (Vector4::new(pose.x, pose.y, 0.0, 0.0), Matrix4::from_diagonal(&Vector4::new(r, r, v_var, v_var)));
+                    let (x, p) =
+                        (Vector4::new(pose.x, pose.y, 0.0, 0.0), Matrix4::from_diagonal(&Vector4::new(r, r, v_var, v_var)));
                     // Its id is given below, with its label.
-                    self.tracks.push(State { heading_resolved: true, ..State::born(0, x, p, pose.theta, heading_sigma, 1.0, now) });
+                    self.tracks
+                        .push(State { heading_resolved: true, ..State::born(0, x, p, pose.theta, heading_sigma, 1.0, now) });
                     self.counters.born += 1;
                     self.tracks.len() - 1
                 }
@@ -856,7 +872,12 @@ pub fn visibility(points: &swarm_schemas::PointScan, at: &Pose2, radius: f64, gr
 /// frame) would have seen a vehicle at `at`: one minus the chance that every scan missed it, each
 /// by [`visibility`]. A vehicle hidden from the ego but in a peer's view is expected to be
 /// detected (the fusion's point), so a track left without its detection there dies.
-pub fn visibility_in<'a>(scans: impl IntoIterator<Item = &'a swarm_schemas::PointScan>, at: &Pose2, radius: f64, grid_half: f64) -> f64 {
+pub fn visibility_in<'a>(
+    scans: impl IntoIterator<Item = &'a swarm_schemas::PointScan>,
+    at: &Pose2,
+    radius: f64,
+    grid_half: f64,
+) -> f64 {
     1.0 - scans.into_iter().map(|s| 1.0 - visibility(s, at, radius, grid_half)).product::<f64>()
 }
 

@@ -52,13 +52,16 @@ impl Default for ShareConfig {
 impl ShareConfig {
     /// Refuses values the rules cannot work with, naming the key.
     pub fn validate(&self) -> Result<(), String> {
-        swarm_schemas::validate::positive("share.", &[
-            ("min_interval_s", self.min_interval_s),
-            ("refresh_s", self.refresh_s),
-            ("moved_m", self.moved_m),
-            ("speed_change", self.speed_change),
-            ("heading_change_deg", self.heading_change_deg),
-        ])?;
+        swarm_schemas::validate::positive(
+            "share.",
+            &[
+                ("min_interval_s", self.min_interval_s),
+                ("refresh_s", self.refresh_s),
+                ("moved_m", self.moved_m),
+                ("speed_change", self.speed_change),
+                ("heading_change_deg", self.heading_change_deg),
+            ],
+        )?;
         if self.refresh_s < self.min_interval_s {
             return Err("share: refresh_s must be at least min_interval_s".into());
         }

@@ -249,7 +249,8 @@ fn shared_objects_keep_a_vehicle_out_of_view_on_its_track_and_add_those_only_pee
                 ..Default::default()
             };
             let late = at(k).compose(&Pose2::new(-0.03, 0.0, 0.0));
-            let list = [seen(11, late, 1.0), seen(12, Pose2::new(20.0, 5.0, 1.0), 0.0), seen(13, Pose2::new(0.05, 0.0, 0.0), 0.0)];
+            let list =
+                [seen(11, late, 1.0), seen(12, Pose2::new(20.0, 5.0, 1.0), 0.0), seen(13, Pose2::new(0.05, 0.0, 0.0), 0.0)];
             tracker.fuse_shared(4, stamp, &list, &ego, 0.7, &mut out);
         }
     }

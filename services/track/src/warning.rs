@@ -74,15 +74,18 @@ impl WarningConfig {
     /// Refuses values the warning cannot work with, naming the key.
     pub fn validate(&self) -> Result<(), String> {
         let (ego, other) = (self.ego.unwrap_or(FALLBACK), self.other.unwrap_or(FALLBACK));
-        swarm_schemas::validate::positive("warning.", &[
-            ("ego.length", ego.length),
-            ("ego.width", ego.width),
-            ("other.length", other.length),
-            ("other.width", other.width),
-            ("braking", self.braking),
-            ("horizon_s", self.horizon_s),
-            ("step_s", self.step_s),
-        ])?;
+        swarm_schemas::validate::positive(
+            "warning.",
+            &[
+                ("ego.length", ego.length),
+                ("ego.width", ego.width),
+                ("other.length", other.length),
+                ("other.width", other.width),
+                ("braking", self.braking),
+                ("horizon_s", self.horizon_s),
+                ("step_s", self.step_s),
+            ],
+        )?;
         for (key, v) in [
             ("reaction_s", self.reaction_s),
             ("supplement_m", self.supplement_m),
@@ -128,7 +131,9 @@ fn overlap(p: &[(f64, f64); 4], q: &[(f64, f64); 4]) -> bool {
             let (a, b) = (poly[k], poly[(k + 1) % 4]);
             let axis = (a.1 - b.1, b.0 - a.0);
             let project = |r: &[(f64, f64); 4]| {
-                r.iter().map(|v| v.0 * axis.0 + v.1 * axis.1).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), d| (lo.min(d), hi.max(d)))
+                r.iter()
+                    .map(|v| v.0 * axis.0 + v.1 * axis.1)
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), d| (lo.min(d), hi.max(d)))
             };
             let ((p0, p1), (q0, q1)) = (project(p), project(q));
             if p1 < q0 || q1 < p0 {
@@ -317,7 +322,15 @@ mod tests {
         let mut covariance = [0.0; 16];
         covariance[0] = 1e-4;
         covariance[5] = 1e-4;
-        Track { id, pose: Pose2::new(x, y, theta), velocity_x: vx, velocity_y: vy, covariance, existence: 1.0, ..Default::default() }
+        Track {
+            id,
+            pose: Pose2::new(x, y, theta),
+            velocity_x: vx,
+            velocity_y: vy,
+            covariance,
+            existence: 1.0,
+            ..Default::default()
+        }
     }
 
     #[test]

@@ -10,7 +10,7 @@
 //! centimetres off.
 
 use serde::{Deserialize, Serialize};
-use swarm_schemas::{Pose2, MAX_BEAMS};
+use swarm_schemas::{wrap_angle, Pose2, MAX_BEAMS};
 
 use crate::Sweep;
 
@@ -60,14 +60,17 @@ impl Default for AlignConfig {
 impl AlignConfig {
     /// Refuses values the alignment cannot work with, naming the key.
     pub fn validate(&self) -> Result<(), String> {
-        swarm_schemas::validate::positive("align.", &[
-            ("gate_first", self.gate_first),
-            ("gate_last", self.gate_last),
-            ("huber", self.huber),
-            ("point_sigma", self.point_sigma),
-            ("prior_sigma_xy", self.prior_sigma_xy),
-            ("prior_sigma_theta", self.prior_sigma_theta),
-        ])?;
+        swarm_schemas::validate::positive(
+            "align.",
+            &[
+                ("gate_first", self.gate_first),
+                ("gate_last", self.gate_last),
+                ("huber", self.huber),
+                ("point_sigma", self.point_sigma),
+                ("prior_sigma_xy", self.prior_sigma_xy),
+                ("prior_sigma_theta", self.prior_sigma_theta),
+            ],
+        )?;
         if self.beam_stride == 0 {
             return Err("align.beam_stride = 0: must be ≥ 1".into());
         }
@@ -228,7 +231,8 @@ impl MapAligner {
         if self.segments.is_empty() || !(t1 > t0) {
             return false;
         }
-        let (a, b) = ((from.0 + t0 * direction.0, from.1 + t0 * direction.1), (from.0 + t1 * direction.0, from.1 + t1 * direction.1));
+        let (a, b) =
+            ((from.0 + t0 * direction.0, from.1 + t0 * direction.1), (from.0 + t1 * direction.0, from.1 + t1 * direction.1));
         // A crossing lies within half a step of a sample, so within the reach of its bucket.
         let step = (2.0 * self.config.gate_first).min(self.cell);
         let mut t = t0;
@@ -331,7 +335,7 @@ impl MapAligner {
             let (c, s) = (pose.2.cos(), pose.2.sin());
             // Normal equations of the point terms and the prior (pose − reported).
             let mut h = *prior_information;
-            let d = nalgebra::Vector3::new(pose.0 - reported.x, pose.1 - reported.y, wrap(pose.2 - reported.theta));
+            let d = nalgebra::Vector3::new(pose.0 - reported.x, pose.1 - reported.y, wrap_angle(pose.2 - reported.theta));
             let mut g = prior_information * d;
             matched = 0;
             for &(u, v) in &self.points {
@@ -347,7 +351,7 @@ impl MapAligner {
             }
             let Some(step) = h.cholesky().map(|ch| ch.solve(&(-g))) else { return Alignment { used, ..unchanged } };
             information = h;
-            pose = (pose.0 + step[0], pose.1 + step[1], wrap(pose.2 + step[2]));
+            pose = (pose.0 + step[0], pose.1 + step[1], wrap_angle(pose.2 + step[2]));
             // Converged (0.1 mm, 0.005°) once the gate has closed to its last width.
             if gate <= cfg.gate_last + 1e-12 && step[0].hypot(step[1]) < 1e-4 && step[2].abs() < 1e-4 {
                 break;
@@ -357,15 +361,6 @@ impl MapAligner {
             return Alignment { matched, used, ..unchanged };
         }
         Alignment { pose: Pose2::new(pose.0, pose.1, pose.2), matched, used, applied: true, information }
-    }
-}
-
-fn wrap(a: f64) -> f64 {
-    let t = a.rem_euclid(std::f64::consts::TAU);
-    if t > std::f64::consts::PI {
-        t - std::f64::consts::TAU
-    } else {
-        t
     }
 }
 

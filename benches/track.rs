@@ -28,7 +28,13 @@ fn frame(k: i64, rng: &mut impl Rng) -> (DetectionSet, [Header; MEMBERS]) {
             // A member's own report, 20 ms before the ego scan: its localised pose.
             let stamp = FleetStamp { ns: set.header.stamp.ns - 20_000_000, error_bound_ns: 0 };
             let pose_covariance = [1e-6, 0.0, 0.0, 0.0, 1e-6, 0.0, 0.0, 0.0, 1e-5];
-            *r = Header { vehicle_id: 100 + v as u32, stamp, vehicle_pose: Pose2::new(x - 0.02, y, theta), pose_covariance, ..Default::default() };
+            *r = Header {
+                vehicle_id: 100 + v as u32,
+                stamp,
+                vehicle_pose: Pose2::new(x - 0.02, y, theta),
+                pose_covariance,
+                ..Default::default()
+            };
         }
         let _ = set.detections.push(Detection {
             map_pose: Pose2::new(x + noise(rng), y + noise(rng), theta),

@@ -125,8 +125,9 @@ fn eval_all_runs_every_built_in_scenario_and_reports_a_row_each() {
     }
     // No false warning on the scenarios without conflicts (0 in 0.15 vehicle-hours today: the
     // target of ≤ 1 per vehicle-hour allows none in that time).
-    let pooled = text.lines().find(|l| l.starts_with("conflict-free scenarios:")).expect("a pooled warning row");
-    assert!(pooled.starts_with("conflict-free scenarios: 0 false warnings"), "{text}");
+    let rows = report.as_object().unwrap().values();
+    let conflict_free = rows.filter(|r| r["warning"]["conflicts"] == 0).map(|r| r["warning"]["false_warnings"].as_u64().unwrap());
+    assert_eq!(conflict_free.sum::<u64>(), 0, "{text}");
 }
 
 /// Issue 34: at the blind corner the ego fuses no scans of the vehicle that sees the other one,

@@ -4,7 +4,9 @@ use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
-use crate::{FixedVec, MAX_BEAMS, MAX_CANDIDATES, MAX_CONTRIBUTORS, MAX_DETECTIONS, MAX_TRACKS, MAX_LINES, MAX_PEERS, MAX_STRUCTURES};
+use crate::{
+    FixedVec, MAX_BEAMS, MAX_CANDIDATES, MAX_CONTRIBUTORS, MAX_DETECTIONS, MAX_LINES, MAX_PEERS, MAX_STRUCTURES, MAX_TRACKS,
+};
 
 /// A pose in the plane: position (m) and heading (rad, counter-clockwise from x).
 #[repr(C)]

@@ -1,6 +1,6 @@
 //! `swarm echo`: the messages of one topic of a running instance.
 
-use super::{positive_seconds, Outcome};
+use super::{Outcome, UntilArgs};
 
 /// Print the messages of a topic of a running instance (a summary line each, or JSON lines).
 #[derive(clap::Args)]
@@ -13,17 +13,12 @@ pub struct Args {
     /// One JSON object per line.
     #[arg(long)]
     json: bool,
-    /// Stop after this many messages.
-    #[arg(long)]
-    count: Option<u64>,
-    /// Stop after this many seconds.
-    #[arg(long, value_parser = positive_seconds)]
-    duration: Option<f64>,
+    #[command(flatten)]
+    until: UntilArgs,
 }
 
 pub fn run(args: Args) -> Outcome {
     let signals = swarm::TerminationSignals::block()?;
-    let until = swarm::topic_tools::Until { count: args.count, duration: args.duration.map(std::time::Duration::from_secs_f64) };
-    swarm::topic_tools::echo(&args.prefix, &args.topic, args.json, until, Some(&signals))?;
+    swarm::topic_tools::echo(&args.prefix, &args.topic, args.json, args.until.until(), Some(&signals))?;
     Ok(())
 }

@@ -76,6 +76,24 @@ pub fn host_port(listen: &str) -> Result<(&str, u16), String> {
     Ok((host, port))
 }
 
+/// When a topic tool stops: after a count of messages, a time, or at Ctrl-C.
+#[derive(clap::Args, Debug, Clone)]
+pub struct UntilArgs {
+    /// Stop after this many messages.
+    #[arg(long)]
+    pub count: Option<u64>,
+    /// Stop after this many seconds.
+    #[arg(long, value_parser = positive_seconds)]
+    pub duration: Option<f64>,
+}
+
+impl UntilArgs {
+    /// As the topic tools take it.
+    pub fn until(&self) -> swarm::topic_tools::Until {
+        swarm::topic_tools::Until { count: self.count, duration: self.duration.map(std::time::Duration::from_secs_f64) }
+    }
+}
+
 /// Writes `value` as pretty JSON to `path`, if given.
 pub fn write_json(path: Option<&Path>, value: &impl serde::Serialize) -> Outcome {
     if let Some(path) = path {

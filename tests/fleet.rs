@@ -165,19 +165,23 @@ fn vehicle_0_detects_vehicles_hidden_from_it_through_the_link() {
         // Vehicles no ego beam reaches, seen by a peer: found only through the link.
         assert!(cases >= 100, "{cases} occluded cases");
         assert_eq!(link["occluded_recall_ego_only"].as_f64().unwrap(), 0.0);
-        ensure!(fused >= 0.9 && fused >= reference - 0.03, "occluded recall over the link {fused}, single host {reference}");
-        ensure!(link["precision"].as_f64().unwrap() >= 0.97, "precision {}", link["precision"]);
+        // Measured idle, three runs: precision 0.9970 and occluded recall 0.9840 over the link
+        // each time (single host 0.9858, 562 cases: one case is 0.0018). Floors: a spread of
+        // 0 in three runs, so the margins are counted in events — 0.01 of occluded recall is
+        // five cases behind the single host, 0.99 precision seven more false detections.
+        ensure!(fused >= reference - 0.01, "occluded recall over the link {fused}, single host {reference}");
+        ensure!(link["precision"].as_f64().unwrap() >= 0.99, "precision {}", link["precision"]);
         // Every ego scan taken gives a detection set, also after a stage fell behind (a CI run
         // lost 2: a ring of 7 held points evicted partners still queued). Scan instants the
         // simulated scanner skipped because its tick came late are reported, not counted.
         let missing = report["missing_sets"].as_u64().unwrap();
         ensure!(missing == 0, "{missing} ego scans gave no detection set");
         // Vehicle 0's own tracks and warnings (its detect stage's, over the link's reports and
-        // object lists) against the trajectories: a run here measured MOTA 0.995, IDF1 0.998, no
-        // switch and no false warning (before object lists carried only what their sender
-        // detected: MOTA 0.70 and 7 false warnings, two vehicles echoing a ghost).
+        // object lists) against the trajectories. Measured idle, three runs: MOTA 0.9828–0.9922,
+        // IDF1 0.9915–0.9961, no switch, no false warning. The floors are the lowest run less
+        // the spread (0.0094, 0.0046), rounded down.
         let (t, w) = (&link["tracking"], &link["warning"]);
-        ensure!(t["mota"].as_f64().unwrap() >= 0.97 && t["idf1"].as_f64().unwrap() >= 0.95, "live tracks: {t}");
+        ensure!(t["mota"].as_f64().unwrap() >= 0.97 && t["idf1"].as_f64().unwrap() >= 0.98, "live tracks: {t}");
         ensure!(t["member_id_switches"].as_u64() == Some(0), "live tracks: {t}");
         ensure!(w["false_warnings"].as_u64() == Some(0), "live warnings: {w}");
         Ok(())

@@ -222,7 +222,10 @@ fn inserted_vehicles_of_any_size_and_heading_are_found_where_they_stand() {
         median
     );
     assert!(clear.0 >= 200, "enough insertions in full view: {}", clear.0);
-    assert!(precision >= 0.98, "precision {precision:.4}");
+    // The insertion is seeded and the chain deterministic: a run repeats to the digit (spread 0),
+    // so the floors are today's figures — 284 / 277 in full view, 39 / 7 in part hidden, 288
+    // detections, median 0.88 cm — and a change that lowers one fails here.
+    assert!(precision >= 0.986, "precision {precision:.4}");
     // Issue 10's targets are recall ≥ 0.97 and a median ≤ 1 cm; measured 0.9754 and 0.89 cm
     // (0.9507 and 1.12 before sides went on through stray returns, legs met across one at the
     // corner and the extent of legs seen whole was weighed against the outline). The misses
@@ -230,12 +233,12 @@ fn inserted_vehicles_of_any_size_and_heading_are_found_where_they_stand() {
     // width and, from afar, an unloaded length) and sides a recorded object's edge lines up
     // with. The median comes from the size mismatch (0.28 cm with exact sizes, 1.09 cm with
     // the outline's size alone).
-    assert!(recall >= 0.97, "recall in full view {recall:.4}");
-    assert!(median <= 0.010, "position median {median:.4} m");
+    assert!(recall >= 0.975, "recall in full view {recall:.4}");
+    assert!(median <= 0.0089, "position median {median:.4} m");
     // A vehicle whose end a recorded object hides looks, in one scan, like a wall piece cut by
     // an occluder; the verifier then wants a second view or a track (see `VerifyConfig::
-    // ends_seen_required`), which a single scan cannot give. Today's figure is the floor.
-    assert!(hidden_recall >= 0.15, "recall in part hidden {hidden_recall:.4}");
+    // ends_seen_required`), which a single scan cannot give. Today's figure (7 of 39) is the floor.
+    assert!(hidden_recall >= 0.179, "recall in part hidden {hidden_recall:.4}");
 }
 
 /// The corners of the outline `(pose, footprint)`.

@@ -196,7 +196,10 @@ fn a_recorded_run_reads_back_everywhere_and_replays_the_same_detections() {
             equal += same as usize;
         }
         eprintln!("process replay: {} sets, {equal} equal to the in-process replay", through_stages.len());
-        ensure!(through_stages.len() as f64 >= 0.7 * in_process.len() as f64, "{} sets", through_stages.len());
+        // Measured idle, three runs: 99 sets of the recording's ~100 ego scans each time (and
+        // 95–96 of them equal); the run-to-run spread is one set. 0.95 leaves that spread five
+        // times over for a loaded CI machine (a frozen one is retried).
+        ensure!(through_stages.len() as f64 >= 0.95 * in_process.len() as f64, "{} sets", through_stages.len());
         // A foreign scan that came in after the hold ended changes a set (and the next one's
         // track memory): the documented arrival dependence. On an idle machine all are equal.
         ensure!(equal as f64 >= 0.9 * through_stages.len() as f64, "{equal} of {} sets equal", through_stages.len());

@@ -78,8 +78,11 @@ fn detections_arrive_and_match_the_simulated_ground_truth() {
     let (precision, recall) = (correct as f64 / detections as f64, found as f64 / visible as f64);
     eprintln!("precision {precision:.4} ({correct}/{detections}), recall {recall:.4} ({found}/{visible})");
     assert!(detections > 30 && visible > 30, "{detections} detections, {visible} visible vehicles");
-    // `swarm eval` on LivingLab (docs/evaluation.md): precision 0.9905, recall 0.9726.
-    assert!(precision >= 0.97, "{correct} of {detections} detections match the ground truth");
+    // Measured idle, five runs: precision 1.0 (206–209 detections) and recall 1.0 (97–98 cases)
+    // every time. `swarm eval` on LivingLab has 0.9987 / 0.9893 (docs/evaluation.md): on ~200
+    // detections and ~100 cases the binomial σ is 0.0025 and 0.010, so the floors sit 3σ below
+    // those rates — a run fails them only if the live pipeline is really worse.
+    assert!(precision >= 0.99, "{correct} of {detections} detections match the ground truth");
     assert!(recall >= 0.95, "{found} of {visible} well-seen vehicles detected");
     // No heap allocation per scan in any stage process in steady state (counted by the `swarm`
     // binary's allocator and reported in every heartbeat): flat over 3 s of scans. A stage

@@ -1071,27 +1071,42 @@ pub fn run(scenario: Scenario, chain_config: &ChainConfig, options: &EvalOptions
     report
 }
 
+/// The tracking table's columns, and a row's cells: one list for the text and the Markdown table.
+const TRACKING_COLUMNS: [(&str, usize); 9] = [
+    ("MOTA", 7),
+    ("MOTP", 8),
+    ("IDF1", 7),
+    ("IDsw/1k", 9),
+    ("members", 7),
+    ("frag.", 8),
+    ("v. med.", 9),
+    ("v. p95", 9),
+    ("heading", 9),
+];
+
+fn tracking_cells(m: &crate::eval_track::TrackingReport) -> [String; 9] {
+    [
+        format!("{:.4}", m.mota),
+        format!("{:.1}cm", m.motp_m * 100.0),
+        format!("{:.4}", m.idf1),
+        format!("{:.2}", m.id_switches_per_1000),
+        m.member_id_switches.to_string(),
+        m.fragmentations.to_string(),
+        format!("{:.3}m/s", m.velocity_error_median),
+        format!("{:.3}m/s", m.velocity_error_p95),
+        format!("{:.3}", m.heading_resolved_moving),
+    ]
+}
+
 /// `swarm eval --all`: the tracking figures, one row per scenario.
 pub fn print_tracking_rows(rows: &[(String, &str, EvalReport)]) {
-    println!(
-        "{:<20} {:>7} {:>7} {:>7} {:>9} {:>7} {:>8} {:>8} {:>9} {:>9}",
-        "tracking", "MOTA", "MOTP", "IDF1", "IDsw/1k", "members", "frag.", "v. med.", "v. p95", "heading"
-    );
+    let line = |first: &str, cells: &mut dyn Iterator<Item = (String, usize)>| {
+        let rest: Vec<String> = cells.map(|(c, w)| format!("{c:>w$}")).collect();
+        println!("{first:<20} {}", rest.join(" "));
+    };
+    line("tracking", &mut TRACKING_COLUMNS.iter().map(|&(h, w)| (h.to_string(), w)));
     for (name, _, r) in rows {
-        let m = &r.tracking;
-        println!(
-            "{:<20} {:>7.4} {:>6.1}cm {:>7.4} {:>9.2} {:>7} {:>8} {:>6.3}m/s {:>6.3}m/s {:>9.3}",
-            name,
-            m.mota,
-            m.motp_m * 100.0,
-            m.idf1,
-            m.id_switches_per_1000,
-            m.member_id_switches,
-            m.fragmentations,
-            m.velocity_error_median,
-            m.velocity_error_p95,
-            m.heading_resolved_moving
-        );
+        line(name, &mut tracking_cells(&r.tracking).into_iter().zip(TRACKING_COLUMNS.iter().map(|c| c.1)));
     }
     println!("(MOTA, MOTP, IDF1 against the simulator's trajectories; identity switches per 1000 track-frames, and how many were of fleet members; velocity error median and p95; share of moving tracks with the heading resolved)");
 }
@@ -1445,23 +1460,10 @@ pub fn markdown_tables(rows: &[(String, &str, EvalReport)], pooled: bool) -> Str
             p.occluded.value()
         );
     }
-    s.push_str("\n| tracking | MOTA | MOTP | IDF1 | ID switches / 1000 | of members | fragmentations | velocity error median / p95 | heading resolved |\n");
-    s.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    let header: Vec<&str> = TRACKING_COLUMNS.iter().map(|c| c.0).collect();
+    let _ = writeln!(s, "\n| tracking | {} |\n|---|{}", header.join(" | "), "---:|".repeat(header.len()));
     for (name, _, r) in rows {
-        let m = &r.tracking;
-        let _ = writeln!(
-            s,
-            "| {name} | {:.4} | {:.1} cm | {:.4} | {:.2} | {} | {} | {:.3} / {:.3} m/s | {:.3} |",
-            m.mota,
-            m.motp_m * 100.0,
-            m.idf1,
-            m.id_switches_per_1000,
-            m.member_id_switches,
-            m.fragmentations,
-            m.velocity_error_median,
-            m.velocity_error_p95,
-            m.heading_resolved_moving
-        );
+        let _ = writeln!(s, "| {name} | {} |", tracking_cells(&r.tracking).join(" | "));
     }
     s.push_str("\n| warning | conflicts | warned | shortest lead | false warnings |\n");
     s.push_str("|---|---:|---:|---:|---:|\n");

@@ -1,6 +1,15 @@
 //! `swarm fleet`: a simulated fleet on one machine. N vehicles, each its own `swarm run`
-//! (supervisor, iceoryx2 prefix, only its own simulated scanner), linked over Zenoh; vehicle 0
-//! is the clock master and the others follow it over the same network.
+//! (supervisor, iceoryx2 prefix, only its own simulated scanner), linked over Zenoh. Fleet time
+//! has no single master: every vehicle's clock service takes the `fleet` role (it serves, polls
+//! every other vehicle, and follows the master they elect); `--master N` (default 0) ranks
+//! vehicle N first, so it starts fleet time, and the others take over in id order when it goes.
+//!
+//! The clock is in the loop: every vehicle but the first master disciplines a simulated vehicle
+//! clock with the scenario's offset and drift (`[clock.simulate]`), and every scanner stamps its
+//! scans through its vehicle's `FleetClock`. The first master's clock is the host clock, and a
+//! master that takes over goes on with the fleet time it had, so the true fleet time of a scan
+//! is the host instant it was taken at; [`evaluate`] reports each vehicle's true clock error
+//! beside its bound.
 //!
 //! As root, every vehicle runs in its own network namespace (`ip netns`), all joined by a bridge
 //! in a switch namespace of their own, so the link crosses real network stacks; otherwise every
@@ -67,6 +76,8 @@ pub struct FleetOptions {
     /// The vehicles carry the simulator's poses: no `[localise]`, and the evaluation runs on
     /// truth poses too. Otherwise each vehicle localises itself on its simulated odometry.
     pub truth_poses: bool,
+    /// The vehicle ranked first in the clock election: it starts fleet time.
+    pub master: u32,
 }
 
 impl FleetOptions {
@@ -86,6 +97,7 @@ impl FleetOptions {
             phases: None,
             tls: false,
             truth_poses: false,
+            master: 0,
         }
     }
 
@@ -102,6 +114,8 @@ impl FleetOptions {
 const ZENOH_PORT: u16 = 7447;
 const CLOCK_PORT: u16 = 11230;
 const EMULATOR_PORT: u16 = 7450;
+/// Loopback ports of one fleet: Zenoh at base + k, clocks at base + 32 + k, the emulator at base + 64.
+const LOOPBACK_PORTS: u16 = 80;
 
 /// The link emulator's models.
 #[derive(Debug, Clone, PartialEq)]
@@ -127,6 +141,8 @@ pub struct Fleet {
     pub prefixes: Vec<String>,
     /// Network namespace of each vehicle (empty on loopback).
     pub vehicle_namespaces: Vec<String>,
+    /// Host instant (Unix ns) of simulation time 0, the same for every vehicle.
+    pub start_unix_ns: i64,
 }
 
 fn ip(args: &[&str]) -> Result<(), String> {
@@ -151,6 +167,9 @@ impl Fleet {
         }
         if o.vehicles as usize > swarm_schemas::MAX_PEERS {
             return Err(format!("at most {} vehicles", swarm_schemas::MAX_PEERS));
+        }
+        if o.master >= o.vehicles {
+            return Err(format!("--master {}: the fleet has vehicles 0 … {}", o.master, o.vehicles - 1));
         }
         match &o.emulator {
             Some(Emulation::Profile(p)) if swarm_netem::Profile::named(p).is_none() => {
@@ -181,6 +200,7 @@ impl Fleet {
             configs: Vec::new(),
             prefixes: Vec::new(),
             vehicle_namespaces: Vec::new(),
+            start_unix_ns: swarm_runtime::clock::host_now_ns() + 2_000_000_000,
         };
         // From here on, `fleet` owns what was made: an error drops it, which stops and removes it.
         let key_file = dir.join("fleet.key");
@@ -188,7 +208,7 @@ impl Fleet {
         // Unique per fleet on this host: namespace names, fleet name and ports derive from it.
         static FLEETS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
         let tag = (std::process::id() % 10_000) * 10 + FLEETS.fetch_add(1, std::sync::atomic::Ordering::SeqCst) % 10;
-        let port_base = 20_000 + (tag % 2800) as u16 * 16;
+        let port_base = 20_000 + (tag % 560) as u16 * LOOPBACK_PORTS;
         let address = |k: u32| match o.network {
             Network::Namespaces => format!("10.213.9.{}", k + 1),
             Network::Loopback => "127.0.0.1".to_string(),
@@ -197,13 +217,13 @@ impl Fleet {
             Network::Namespaces => ZENOH_PORT,
             Network::Loopback => loopback_port(port_base, k),
         };
-        let clock_port = match o.network {
+        let clock_port = |k: u32| match o.network {
             Network::Namespaces => CLOCK_PORT,
-            Network::Loopback => port_base + 15,
+            Network::Loopback => port_base + 32 + k as u16,
         };
         let emulator_port = match o.network {
             Network::Namespaces => EMULATOR_PORT,
-            Network::Loopback => port_base + 14,
+            Network::Loopback => port_base + 64,
         };
         if o.network == Network::Namespaces {
             fleet.make_namespaces(tag, o.vehicles)?;
@@ -225,15 +245,28 @@ impl Fleet {
         } else {
             String::new()
         };
-        let start_unix_ns = swarm_runtime::clock::host_now_ns() + 2_000_000_000;
+        let start_unix_ns = fleet.start_unix_ns;
         for k in 0..o.vehicles {
             let prefix = format!("{}v{k}_", o.prefix_base);
             let peers: Vec<String> = (0..o.vehicles).filter(|&j| j != k).map(|j| format!("{{ vehicle = {j} }}")).collect();
-            let clock = if k == 0 {
-                format!("role = \"server\"\nlisten = \"{}:{clock_port}\"", address(0))
-            } else {
-                format!("role = \"client\"\nserver = \"{}:{clock_port}\"", address(0))
-            };
+            let servers: Vec<String> =
+                (0..o.vehicles).filter(|&j| j != k).map(|j| format!("\"{}:{}\"", address(j), clock_port(j))).collect();
+            let mut clock = format!(
+                "role = \"fleet\"\nlisten = \"{}:{}\"\nservers = [{}]\npriority = {}\n",
+                address(k),
+                clock_port(k),
+                servers.join(", "),
+                if k == o.master { 64 } else { 128 }
+            );
+            if k != o.master {
+                // The vehicle's own free-running clock, which its clock service disciplines.
+                let own = scenario.vehicle(k).expect("checked above");
+                clock += &format!(
+                    "\n[clock.simulate]\noffset_ms = {}\ndrift_ppm = {}\n",
+                    own.clock_offset_s * 1e3,
+                    own.clock_drift_ppm
+                );
+            }
             let own = format!("\"{proto}/{}:{}\"", address(k), zenoh_port(k));
             let to_master = match o.emulator {
                 Some(_) => format!("\"udp/{}:{emulator_port}\"", address(0)),
@@ -412,14 +445,16 @@ impl Fleet {
     }
 }
 
-/// Keeps vehicle 0's detection sets, by scan sequence, and the sequences of the ego scans its
-/// scanner published (a node of its own in vehicle 0's instance; drop it before the fleet, so the
-/// vehicle's cleanup finds no live node of ours).
+/// Keeps vehicle 0's detection sets, by scan sequence, the sequences of the ego scans its
+/// scanner published, and the stamps of every vehicle's scans as vehicle 0 has them (a node of
+/// its own in vehicle 0's instance; drop it before the fleet, so the vehicle's cleanup finds no
+/// live node of ours).
 pub struct DetectionCollector {
     _runtime: swarm_runtime::Runtime,
     detections: swarm_runtime::Subscriber<swarm_schemas::DetectionSet>,
     tracks: swarm_runtime::Subscriber<swarm_schemas::TrackSet>,
-    scans: swarm_runtime::Subscriber<swarm_schemas::LaserScan>,
+    /// Sensor 0 of vehicles 0, 1, …: the ego's own, then the peers' as the link delivers them.
+    scans: Vec<swarm_runtime::Subscriber<swarm_schemas::LaserScan>>,
     data: Collected,
 }
 
@@ -433,16 +468,21 @@ pub struct Collected {
     /// Sequences of the ego scans published: a scan the simulated scanner never took (its
     /// tick came late, e.g. the machine froze) is no scan the pipeline lost.
     pub scanned: std::collections::BTreeSet<u64>,
+    /// (sequence, stamp) of each vehicle's scans, by vehicle id.
+    pub stamps: Vec<Vec<(u64, swarm_schemas::FleetStamp)>>,
 }
 
 impl DetectionCollector {
-    /// Joins the instance with `prefix`.
-    pub fn new(prefix: &str) -> Result<Self, String> {
+    /// Joins the instance with `prefix`, whose vehicle is 0, in a fleet of `vehicles`.
+    pub fn new(prefix: &str, vehicles: u32) -> Result<Self, String> {
         let runtime = swarm_runtime::Runtime::new(prefix, "fleet-collector").map_err(|e| e.to_string())?;
         let detections = runtime.subscriber(swarm_runtime::topics::DETECTIONS).map_err(|e| e.to_string())?;
         let tracks = runtime.subscriber(swarm_runtime::topics::TRACKS).map_err(|e| e.to_string())?;
-        let scans = runtime.subscriber(&swarm_runtime::topics::scan(0, 0)).map_err(|e| e.to_string())?;
-        Ok(Self { _runtime: runtime, detections, tracks, scans, data: Collected::default() })
+        let scans = (0..vehicles.max(1))
+            .map(|v| runtime.subscriber(&swarm_runtime::topics::scan(v, 0)).map_err(|e| e.to_string()))
+            .collect::<Result<Vec<_>, _>>()?;
+        let data = Collected { stamps: vec![Vec::new(); scans.len()], ..Default::default() };
+        Ok(Self { _runtime: runtime, detections, tracks, scans, data })
     }
 
     /// What was kept; leaves the instance.
@@ -459,19 +499,25 @@ impl DetectionCollector {
     }
 
     fn wait_and_drain(&mut self, deadline: Instant) {
-        let seen = [self.detections.doorbell().rings(), self.scans.doorbell().rings(), self.tracks.doorbell().rings()];
+        // Woken by vehicle 0's own streams (25 Hz and more); the peers' scans are drained then.
+        let seen = [self.detections.doorbell().rings(), self.scans[0].doorbell().rings(), self.tracks.doorbell().rings()];
         self.drain();
         // Runtime::new checked the call at start-up; a refusal now ends the wait like the deadline.
         let _ = swarm_runtime::doorbell::wait_any(
-            &[(self.detections.doorbell(), seen[0]), (self.scans.doorbell(), seen[1]), (self.tracks.doorbell(), seen[2])],
+            &[(self.detections.doorbell(), seen[0]), (self.scans[0].doorbell(), seen[1]), (self.tracks.doorbell(), seen[2])],
             Some(deadline),
         );
         self.drain();
     }
 
     fn drain(&mut self) {
-        while let Ok(Some(s)) = self.scans.receive() {
-            self.data.scanned.insert(s.header.sequence);
+        for (vehicle, scans) in self.scans.iter().enumerate() {
+            while let Ok(Some(s)) = scans.receive() {
+                if vehicle == 0 {
+                    self.data.scanned.insert(s.header.sequence);
+                }
+                self.data.stamps[vehicle].push((s.header.sequence, s.header.stamp));
+            }
         }
         while let Ok(Some(d)) = self.detections.receive() {
             self.data.sets.insert(d.header.sequence, Box::new(*d));
@@ -561,12 +607,75 @@ pub struct FleetEval {
     /// Scan instants of the scored span at which the ego scanner published no scan (its tick
     /// came late: the machine was frozen or overloaded).
     pub untaken_scans: u64,
+    /// Each vehicle's fleet clock against the truth over the scored span, vehicle 0 first.
+    pub clocks: Vec<ClockTruth>,
+}
+
+/// A vehicle's fleet clock against the truth, from the stamps of its scans that reached vehicle
+/// 0: a scan's true fleet time is the host instant it was taken at (the master serves the host
+/// clock), which its sequence and the vehicle's phase give.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ClockTruth {
+    /// The vehicle.
+    pub vehicle: u32,
+    /// Its scans of the scored span.
+    pub scans: u64,
+    /// Of them, stamped unsynchronised (no bound).
+    pub unsynchronised: u64,
+    /// Median |stamp − true instant| of the synchronised ones (ms).
+    pub median_error_ms: f64,
+    /// Largest |stamp − true instant| (ms).
+    pub max_error_ms: f64,
+    /// Largest published error bound (ms).
+    pub max_bound_ms: f64,
+    /// Share of the synchronised stamps whose true error is within their bound.
+    pub covered: f64,
+}
+
+impl ClockTruth {
+    /// The figures of `vehicle`'s `stamps` whose true instants (`truth_ns` of a sequence) lie in
+    /// `span` (host ns).
+    pub fn of(
+        vehicle: u32,
+        stamps: &[(u64, swarm_schemas::FleetStamp)],
+        truth_ns: impl Fn(u64) -> i64,
+        span: std::ops::RangeInclusive<i64>,
+    ) -> Self {
+        let (mut scans, mut unsynchronised, mut covered) = (0u64, 0u64, 0u64);
+        let (mut errors, mut max_bound) = (Vec::new(), 0i64);
+        for &(sequence, stamp) in stamps {
+            let truth = truth_ns(sequence);
+            if !span.contains(&truth) {
+                continue;
+            }
+            scans += 1;
+            if !stamp.is_synchronised() {
+                unsynchronised += 1;
+                continue;
+            }
+            let error = stamp.ns.saturating_sub(truth).saturating_abs();
+            covered += (error <= stamp.error_bound_ns) as u64;
+            max_bound = max_bound.max(stamp.error_bound_ns);
+            errors.push(error as f64 / 1e6);
+        }
+        let synchronised = errors.len();
+        let max_error_ms = errors.iter().copied().fold(0.0, f64::max);
+        Self {
+            vehicle,
+            scans,
+            unsynchronised,
+            median_error_ms: crate::stats::percentile(&mut errors, 50.0),
+            max_error_ms,
+            max_bound_ms: max_bound as f64 / 1e6,
+            covered: if synchronised == 0 { f64::NAN } else { covered as f64 / synchronised as f64 },
+        }
+    }
 }
 
 /// Scores vehicle 0's detection sets against ground truth (LivingLab, peers 1 … N−1) and runs
 /// the in-process chain on the same scans; prints both.
-pub fn evaluate(collected: Collected, options: &FleetOptions) -> Result<FleetEval, String> {
-    let Collected { sets, tracks, scanned } = collected;
+pub fn evaluate(collected: Collected, options: &FleetOptions, start_unix_ns: i64) -> Result<FleetEval, String> {
+    let Collected { sets, tracks, scanned, stamps } = collected;
     let vehicles = options.vehicles;
     // The first second is start-up (peers joining, clocks settling): scored from then on.
     let first = sets.keys().next().copied().ok_or("vehicle 0 published no detections")? + 25;
@@ -587,6 +696,12 @@ pub fn evaluate(collected: Collected, options: &FleetOptions) -> Result<FleetEva
             }
         }
     }
+    let clocks: Vec<ClockTruth> = {
+        let sim = swarm_sim::Simulator::new(scenario.clone());
+        let truth_ns = |vehicle: u32, seq: u64| start_unix_ns + (sim.scan_time(vehicle, seq) * 1e9).round() as i64;
+        let span = truth_ns(0, first)..=truth_ns(0, last);
+        stamps.iter().zip(0..).map(|(s, v)| ClockTruth::of(v, s, |seq| truth_ns(v, seq), span.clone())).collect()
+    };
     let gate_tolerance_ns = options.merge_rule.default_tolerance_ns();
     let config = crate::eval::chain_config_for(&scenario);
     // Both runs score the same scans: those vehicle 0's scanner took.
@@ -625,9 +740,30 @@ pub fn evaluate(collected: Collected, options: &FleetOptions) -> Result<FleetEva
     let rows = vec![("link".to_string(), "fleet", link), ("single host".to_string(), "fleet", single_host)];
     crate::eval::print_tracking_rows(&rows);
     crate::eval::print_warning_rows(&rows);
+    print_clocks(&clocks);
     let mut rows = rows.into_iter().map(|(_, _, r)| r);
     let (link, single_host) = (rows.next().expect("two rows"), rows.next().expect("two rows"));
-    Ok(FleetEval { link, single_host, missing_sets, untaken_scans })
+    Ok(FleetEval { link, single_host, missing_sets, untaken_scans, clocks })
+}
+
+/// The fleet clock table: each vehicle's true stamp error beside its bound.
+fn print_clocks(clocks: &[ClockTruth]) {
+    println!(
+        "{:<12} {:>6} {:>8} {:>14} {:>11} {:>11} {:>8}",
+        "fleet clock", "scans", "unsync", "median |e| ms", "max |e| ms", "max bound", "covered"
+    );
+    for c in clocks {
+        println!(
+            "{:<12} {:>6} {:>8} {:>14.4} {:>11.4} {:>11.4} {:>8.4}",
+            format!("vehicle {}", c.vehicle),
+            c.scans,
+            c.unsynchronised,
+            c.median_error_ms,
+            c.max_error_ms,
+            c.max_bound_ms,
+            c.covered
+        );
+    }
 }
 
 /// A fleet CA and one vehicle certificate (for every address in `sans`), as PEM files in `dir`:

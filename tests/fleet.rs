@@ -184,8 +184,105 @@ fn vehicle_0_detects_vehicles_hidden_from_it_through_the_link() {
         ensure!(t["mota"].as_f64().unwrap() >= 0.97 && t["idf1"].as_f64().unwrap() >= 0.98, "live tracks: {t}");
         ensure!(t["member_id_switches"].as_u64() == Some(0), "live tracks: {t}");
         ensure!(w["false_warnings"].as_u64() == Some(0), "live warnings: {w}");
+        // The clock in the loop: every vehicle stamps through its fleet clock, the followers'
+        // disciplined from their simulated clocks (scenario offsets −120 ms and +31 ms). Each
+        // stamp's true error lies within its bound, and the followers' bounds are their clock
+        // services' (measured 0.06–0.07 ms idle), not the scenario's fixed 1 ms.
+        let clocks = report["clocks"].as_array().unwrap();
+        ensure!(clocks.len() == 3, "{clocks:?}");
+        for c in clocks {
+            let (scans, covered, bound) = (c["scans"].as_u64().unwrap(), c["covered"].as_f64(), c["max_bound_ms"].as_f64());
+            ensure!(scans > 300 && c["unsynchronised"].as_u64() == Some(0), "clock of {c}");
+            ensure!(covered == Some(1.0) && bound.is_some_and(|b| b < 1.0), "clock of {c}");
+        }
         Ok(())
     });
+}
+
+/// The truth of vehicle `vehicle`'s scan `seq` in a fleet started at `start_unix_ns`: the host
+/// instant it was taken at (the master serves the host clock).
+fn scan_instant_ns(start_unix_ns: i64, vehicle: u32, seq: u64) -> i64 {
+    let sim = swarm_sim::Simulator::new(swarm_sim::Scenario::livinglab());
+    start_unix_ns + (sim.scan_time(vehicle, seq) * 1e9).round() as i64
+}
+
+/// Collects the stamps of the own scans of each instance in `prefixes` (vehicle = index + 1)
+/// until `until`, keeping (sequence, stamp).
+fn own_stamps(prefixes: &[String], first_vehicle: u32, until: Instant) -> Vec<Vec<(u64, swarm_schemas::FleetStamp)>> {
+    let runtimes: Vec<swarm_runtime::Runtime> =
+        prefixes.iter().map(|p| swarm_runtime::Runtime::new(p, "test-observer").unwrap()).collect();
+    let subscribers: Vec<_> = runtimes
+        .iter()
+        .zip(first_vehicle..)
+        .map(|(rt, v)| rt.subscriber::<LaserScan>(&swarm_runtime::topics::scan(v, 0)).unwrap())
+        .collect();
+    let mut got = vec![Vec::new(); subscribers.len()];
+    while Instant::now() < until {
+        // Two instances' 25 Hz streams: a 20 ms look at each keeps both drained.
+        for (sub, out) in subscribers.iter().zip(&mut got) {
+            if let Some(s) = sub.receive_timeout(Duration::from_millis(20)).unwrap() {
+                out.push((s.header.sequence, s.header.stamp));
+            }
+        }
+    }
+    got
+}
+
+/// A vehicle's clock stage counters in its status (stratum, master id + 1).
+fn clock_election(r: &StatusReport) -> (u64, u64) {
+    use swarm_stages::clock::fleet_counters::{MASTER, STRATUM};
+    let clock = r.stages.iter().find(|s| s.name == "clock").expect("clock stage row");
+    (clock.counters[STRATUM], clock.counters[MASTER])
+}
+
+#[test]
+fn the_master_lost_the_fleet_elects_another_and_no_stamp_leaves_its_bound() {
+    let _one = one_fleet();
+    let o = options(3, common::fleet_network(), None);
+    let mut fleet = Fleet::start(&exe(), &o).unwrap();
+    let followers = fleet.prefixes[1..].to_vec();
+    let synchronised = |r: &StatusReport| r.clock.as_ref().is_some_and(|c| c.status == "synchronised");
+    for p in &followers {
+        status_when(p, Duration::from_secs(30), |r| {
+            synchronised(r) && clock_election(r) == (2, 1) && r.peers.iter().all(|p| p.merged > 20)
+        });
+    }
+    let start_unix_ns = fleet.start_unix_ns;
+    let before = own_stamps(&followers, 1, Instant::now() + Duration::from_secs(2));
+
+    // The master (vehicle 0, ranked first) goes. Vehicle 1, next in rank, takes over on the fleet
+    // time it holds; vehicle 2 follows it. Target (issue 37): within 5 s every follower
+    // synchronised to the new master; no stamp's error beyond its bound, no bound above 1 ms;
+    // from 10 s after the loss no foreign scan refused for an unsynchronised clock.
+    let killed = Instant::now();
+    fleet.stop_vehicle(0);
+    let mut elected = Vec::new();
+    for (p, stratum) in followers.iter().zip([1, 2]) {
+        status_when(p, Duration::from_secs(5).saturating_sub(killed.elapsed()), |r| {
+            synchronised(r) && clock_election(r) == (stratum, 2)
+        });
+        elected.push(killed.elapsed());
+    }
+    let settled = killed + Duration::from_secs(10);
+    let after = own_stamps(&followers, 1, settled);
+    let refused_at_10_s = status_when(&followers[1], Duration::from_secs(2), |_| true);
+    let more = own_stamps(&followers, 1, Instant::now() + Duration::from_secs(3));
+    let r = status_when(&followers[1], Duration::from_secs(2), |_| true);
+    println!("new master elected after {elected:?}");
+    for (k, stamps) in [before, after, more].iter().flat_map(|phase| phase.iter().enumerate()) {
+        let vehicle = k as u32 + 1;
+        assert!(stamps.len() >= 25, "vehicle {vehicle}: {} scans", stamps.len());
+        for &(seq, stamp) in stamps {
+            let error = stamp.ns - scan_instant_ns(start_unix_ns, vehicle, seq);
+            assert!(stamp.error_bound_ns <= 1_000_000, "vehicle {vehicle} scan {seq}: bound {stamp:?}");
+            assert!(error.abs() <= stamp.error_bound_ns, "vehicle {vehicle} scan {seq}: {error} ns off, {stamp:?}");
+        }
+    }
+    // Vehicle 2 merges vehicle 1's scans again, none refused for the clock since 10 s after.
+    let (at_10_s, now) = (peer(&refused_at_10_s, 1), peer(&r, 1));
+    assert_eq!(now.gate_rejected[2], at_10_s.gate_rejected[2], "refused as unsynchronised: {now:#?}");
+    assert!(now.merged > at_10_s.merged + 50, "merged {} → {}", at_10_s.merged, now.merged);
+    stop_and_check(fleet, &o.prefix_base);
 }
 
 #[test]

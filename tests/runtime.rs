@@ -224,7 +224,7 @@ fn a_stage_that_falls_300_ms_behind_loses_no_scan() {
     common::retry_if_frozen(3, || {
         let status = instance.status().ok_or("no status")?;
         let restarted_before = restarts(&status);
-        let mut collector = swarm::fleet::DetectionCollector::new(&prefix)?;
+        let mut collector = swarm::fleet::DetectionCollector::new(&prefix, 1)?;
         collector.collect_for(Duration::from_millis(500));
         for name in ["transform", "segment", "classify", "detect"] {
             let pid = status.stages.iter().find(|s| s.name == name).ok_or(name)?.pid;

@@ -53,18 +53,27 @@ fn record_scan(writer: &mut swarm_record::RecordingWriter, bytes: &mut Vec<u8>, 
 /// A scanner stage started with `config`; its first `n` scans with the host instant each was
 /// received at. The stage is stopped and the instance cleaned before returning.
 fn scans_of(tag: &str, config: &str, n: usize) -> Vec<(LaserScan, i64)> {
+    scans_of_with(tag, config, n, |_| {})
+}
+
+/// [`scans_of`], calling `beside` with the instance's runtime at least every 100 ms meanwhile
+/// (dropped, with the ports it holds, before the instance is cleaned).
+fn scans_of_with(tag: &str, config: &str, n: usize, mut beside: impl FnMut(&Runtime)) -> Vec<(LaserScan, i64)> {
     let prefix = common::unique_prefix(tag);
     let rt = Runtime::new(&prefix, "test-observer").unwrap();
     let sub = rt.subscriber::<LaserScan>(&topics::scan(0, 0)).unwrap();
+    beside(&rt);
     let child = scanner_stage(tag, &prefix, config);
     let mut got = Vec::new();
     let t0 = Instant::now();
     while got.len() < n && t0.elapsed() < Duration::from_secs(10) {
+        beside(&rt);
         if let Some(s) = sub.receive_timeout(Duration::from_millis(100)).unwrap() {
             got.push((*s, host_now_ns()));
         }
     }
     stop(child);
+    drop(beside);
     drop(sub);
     drop(rt);
     swarm_runtime::cleanup_instance(&prefix).unwrap();
@@ -75,22 +84,84 @@ fn scans_of(tag: &str, config: &str, n: usize) -> Vec<(LaserScan, i64)> {
 
 #[test]
 fn a_simulated_scan_is_stamped_at_its_scan_instant() {
-    // Vehicle 0 scans at start + k / 25 Hz (phase 0); the stamp is the instant the stage took
-    // the scan (its tick may be late under load, never early) within the simulated clock's bound.
-    // Measured again when a freeze of this VM (up to 2.2 s) hit the scans.
-    common::retry_if_frozen(3, || {
-        let start = host_now_ns() + 300_000_000;
-        let scans = scans_of("sim", &format!("vehicle = 0\nsensor = 0\nsource = \"sim\"\nstart_unix_ns = {start}\n"), 10);
-        for (scan, received) in &scans {
-            let due = start + scan.header.sequence as i64 * 40_000_000;
-            let bound = scan.header.stamp.error_bound_ns;
-            let late_ms = (scan.header.stamp.ns - due) as f64 / 1e6;
-            let seq = scan.header.sequence;
-            ensure!(late_ms >= -bound as f64 / 1e6 && late_ms < 30.0, "seq {seq}: {late_ms} ms after its instant");
-            assert!(scan.header.stamp.ns <= received + bound, "stamped after it was received");
+    // Vehicle 0 scans at start + k / 25 Hz (phase 0), and is published when its tick fires (late
+    // under load, never early). Its stamp is that instant as the vehicle's fleet clock reads it:
+    // with no clock service here, the host clock and the scenario's 1 ms bound; on the virtual
+    // clock, the instant within the scenario's bound. Measured again when a freeze of this VM
+    // (up to 2.2 s) hit the scans.
+    for clock in ["fleet", "virtual"] {
+        common::retry_if_frozen(3, || {
+            let start = host_now_ns() + 300_000_000;
+            let config = format!("vehicle = 0\nsensor = 0\nsource = \"sim\"\nclock = \"{clock}\"\nstart_unix_ns = {start}\n");
+            for (scan, received) in &scans_of("sim", &config, 10) {
+                let (due, seq) = (start + scan.header.sequence as i64 * 40_000_000, scan.header.sequence);
+                let bound = scan.header.stamp.error_bound_ns;
+                assert_eq!(bound, 1_000_000, "{clock} seq {seq}: the scenario's bound");
+                if clock == "fleet" {
+                    assert_eq!(scan.header.stamp.ns, due, "seq {seq}: the host clock at its instant");
+                } else {
+                    assert!(
+                        (scan.header.stamp.ns - due).abs() < bound,
+                        "virtual seq {seq}: {} ns off",
+                        scan.header.stamp.ns - due
+                    );
+                }
+                let late_ms = (received - due) as f64 / 1e6;
+                ensure!((0.0..30.0).contains(&late_ms), "{clock} seq {seq}: published {late_ms} ms after its instant");
+            }
+            Ok(())
+        });
+    }
+}
+
+#[test]
+fn a_simulated_scan_and_its_odometry_are_stamped_through_the_vehicles_fleet_clock() {
+    // A clock service's state, as a follower publishes it: fleet time = host + 123.456 ms + 20 ppm
+    // from its reference instant, bound 0.3 ms growing at 100 ppm (holdover). Every scan and
+    // odometry message of the localised simulated vehicle carries exactly what `FleetClock` makes
+    // of its instant; the scenario's own residual error plays no part.
+    let reference = host_now_ns();
+    let state = swarm_schemas::ClockState {
+        vehicle_id: 0,
+        status: swarm_schemas::ClockStatus::Holdover as u8,
+        reserved: [0; 3],
+        local_reference_ns: reference,
+        offset_ns: 123_456_000,
+        drift_ppb: 20_000.0,
+        error_bound_ns: 300_000,
+        bound_growth_ns_per_s: 100_000.0,
+    };
+    let start = reference + 500_000_000;
+    let config = format!("vehicle = 0\nsensor = 0\nsource = \"sim\"\nlocalised = true\nstart_unix_ns = {start}\n");
+    let (mut clock_out, mut odometry_in) = (None, None);
+    let received = std::rc::Rc::new(std::cell::RefCell::new(Vec::new()));
+    let odometry = received.clone();
+    let scans = scans_of_with("simclock", &config, 8, move |rt| {
+        let publisher = clock_out.get_or_insert_with(|| rt.publisher::<swarm_schemas::ClockState>(topics::CLOCK).unwrap());
+        publisher
+            .publish(|s| {
+                *s = state;
+                true
+            })
+            .unwrap();
+        let input = odometry_in.get_or_insert_with(|| rt.subscriber::<swarm_schemas::Odometry>(&topics::odom(0)).unwrap());
+        while let Some(o) = input.receive().unwrap() {
+            received.borrow_mut().push(*o);
         }
-        Ok(())
     });
+    let odometry = odometry.borrow();
+    let expected = |host_ns: i64| swarm_runtime::clock::fleet_time_at(&state, host_ns).stamp;
+    for (scan, _) in &scans {
+        let due = start + scan.header.sequence as i64 * 40_000_000;
+        assert_eq!(scan.header.stamp, expected(due), "scan {}", scan.header.sequence);
+    }
+    assert!(scans.iter().any(|(s, _)| s.header.stamp.error_bound_ns > 300_000), "the bound grows in holdover");
+    assert!(odometry.len() >= 8, "{} odometry messages", odometry.len());
+    for o in odometry.iter() {
+        // Odometry at 50 Hz: message k at k × 20 ms.
+        let due = start + ((o.stamp.ns - 123_456_000 - start) as f64 / 20e6).round() as i64 * 20_000_000;
+        assert_eq!(o.stamp, expected(due), "odometry {}", o.sequence);
+    }
 }
 
 #[test]

@@ -10,7 +10,8 @@ use super::{positive_seconds, LinkModel, Outcome};
 
 /// A simulated fleet on this machine: N vehicles, each its own supervisor and iceoryx2 instance
 /// with only its own simulated scanner, linked over Zenoh (network namespaces as root, loopback
-/// otherwise); vehicle 0 is the clock master. Prints vehicle 0's detections.
+/// otherwise). Fleet time has no single master: every vehicle serves it and follows the master
+/// the fleet elects (`--master` first; the lowest id when it goes). Prints vehicle 0's detections.
 #[derive(clap::Args)]
 pub struct Args {
     /// Vehicles (2–6: the LivingLab scenario's vehicles 0 … N−1).
@@ -51,6 +52,9 @@ pub struct Args {
     /// The vehicles carry the simulator's poses (no `[localise]`; the evaluation likewise).
     #[arg(long)]
     truth_poses: bool,
+    /// The vehicle ranked first in the clock election: it starts fleet time on its own clock.
+    #[arg(long, default_value_t = 0)]
+    master: u32,
 }
 
 pub fn run(args: Args) -> Outcome {
@@ -76,6 +80,7 @@ pub fn run(args: Args) -> Outcome {
         phases: args.random_phases.map(|seed| FleetOptions::random_phases(vehicles, seed)),
         tls: args.tls,
         truth_poses: args.truth_poses,
+        master: args.master,
     };
     let mut fleet = Fleet::start(&std::env::current_exe()?, &options)?;
     eprintln!(
@@ -83,14 +88,15 @@ pub fn run(args: Args) -> Outcome {
         fleet.dir().display(),
         fleet.prefixes[0]
     );
-    let mut collector = if args.eval { Some(DetectionCollector::new(&fleet.prefixes[0])?) } else { None };
+    let mut collector = if args.eval { Some(DetectionCollector::new(&fleet.prefixes[0], vehicles)?) } else { None };
     let result = fleet.wait(options.duration, collector.as_mut());
     let collected = collector.take().map(|c| c.into_data());
+    let start_unix_ns = fleet.start_unix_ns;
     drop(fleet);
     drop(signals);
     result?;
     if let Some(collected) = collected {
-        let report = swarm::fleet::evaluate(collected, &options)?;
+        let report = swarm::fleet::evaluate(collected, &options, start_unix_ns)?;
         super::write_json(args.json.as_deref(), &report)?;
     }
     Ok(())

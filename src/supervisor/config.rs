@@ -335,7 +335,10 @@ pub struct PluginEntry {
 /// The defaults that depend on other keys. No `[[scanners]]`: the built-in configuration's three
 /// simulated scanners (vehicle 0 and its peers 1 and 2). A `[[scanners]]` entry: `vehicle` = `[vehicle] id`,
 /// `sensor` = 0, `name` = `scanner-v{vehicle}-s{sensor}`, `source` = `sim` (as the built-in
-/// configuration's). No `[map]`: the simulated hall's when every scanner is simulated in the same
+/// configuration's), and a simulated scanner's `clock` = `fleet`, but `virtual` for a stand-in
+/// peer's (vehicle ≠ `[vehicle] id`): it stands for another vehicle, whose clock this computer's
+/// clock service is not.
+/// No `[map]`: the simulated hall's when every scanner is simulated in the same
 /// scenario (a simulated vehicle sees the hall it drives in), else none — a real hall's map is
 /// the owner's to give. Values of the wrong type are left for the deserialiser to refuse.
 fn fill_dependent_defaults(table: &mut toml::Table) {
@@ -354,6 +357,10 @@ fn fill_dependent_defaults(table: &mut toml::Table) {
             entry.entry("name").or_insert(format!("scanner-v{v}-s{s}").into());
         }
         let simulated = entry.entry("source").or_insert("sim".into()).as_str() == Some("sim");
+        if simulated {
+            // A stand-in peer simulated on this computer: this computer's clock is not its own.
+            entry.entry("clock").or_insert(if vehicle == Some(ego) { "fleet" } else { "virtual" }.into());
+        }
         let scenario = entry.get("scenario").and_then(toml::Value::as_str).map(str::to_string);
         match (&simulated_hall, simulated) {
             (_, false) => all_simulated = false,

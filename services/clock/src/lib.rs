@@ -5,7 +5,9 @@
 #![deny(missing_docs)]
 
 pub mod client;
+pub mod election;
 pub mod filter;
+pub mod fleet;
 pub mod net;
 pub mod packet;
 pub mod server;

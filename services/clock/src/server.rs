@@ -26,6 +26,8 @@ impl ServerCounters {
 /// What the server says about itself in every reply.
 #[derive(Debug, Clone, Copy)]
 pub struct ServerIdentity {
+    /// Leap indicator: 0, or 3 while this server has no fleet time to give.
+    pub leap: u8,
     /// Stratum (1: the fleet master is the reference).
     pub stratum: u8,
     /// Reference id (ASCII for stratum 1).
@@ -36,7 +38,7 @@ pub struct ServerIdentity {
 
 impl Default for ServerIdentity {
     fn default() -> Self {
-        Self { stratum: 1, reference_id: *b"SWRM", root_dispersion_ns: 10_000 }
+        Self { leap: 0, stratum: 1, reference_id: *b"SWRM", root_dispersion_ns: 10_000 }
     }
 }
 
@@ -73,7 +75,7 @@ impl Server {
             }
         };
         let mut reply = Packet {
-            leap: 0,
+            leap: self.identity.leap,
             version: request.version,
             mode: Mode::Server,
             stratum: self.identity.stratum,

@@ -7,7 +7,9 @@
 //! 2. joins the runtime instance named by `SWARM_IOX2_PREFIX` (here via [`Stage::new`]);
 //! 3. publishes its scans on `topics::scan(vehicle, sensor)` with its sensor id and mount pose in
 //!    the header, and heartbeats on `status/<name>` (the [`Stage`] loop does both);
-//! 4. exits on SIGTERM.
+//! 4. stamps each scan with the fleet time of its first beam, through the vehicle's
+//!    [`FleetClock`](swarm_runtime::FleetClock) (the clock service's offset and bound);
+//! 5. exits on SIGTERM.
 //!
 //! `fault = "garbage"` publishes corrupt scans (wrong ids, NaN/negative ranges, broken geometry)
 //! and `fault = "die"` exits after 20 scans: both exist to test that the pipeline survives a
@@ -49,6 +51,8 @@ fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     scenario.clock.epoch_ns = start;
     let rate = scenario.sensor.scan_rate_hz;
     let phase = scenario.vehicle(cfg.vehicle).ok_or("vehicle not in the scenario")?.scan_phase_s - 0.002;
+    // Until a clock service publishes: the host clock with the scenario's bound.
+    let mut clock = swarm_runtime::FleetClock::new(stage.runtime(), (scenario.clock.error_bound_s * 1e9) as i64)?;
     let mut sim = Simulator::new(scenario);
     let mut truth = ScanTruth::default();
     let mut last: Option<u64> = None;
@@ -70,8 +74,10 @@ fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
         last = Some(seq);
         let garbage = cfg.fault.as_deref() == Some("garbage");
         out.publish(|scan| {
-            // Taken at its scheduled instant (the built-in simulated scanners' virtual clock).
-            sim.scan_from(cfg.vehicle, cfg.sensor, &cfg.mount, seq, phase + seq as f64 / rate, scan, &mut truth);
+            // Taken at its scheduled instant of the host clock, which the fleet clock dates.
+            let t = phase + seq as f64 / rate;
+            sim.scan_from(cfg.vehicle, cfg.sensor, &cfg.mount, seq, t, scan, &mut truth);
+            scan.header.stamp = clock.at(start + (t * 1e9).round() as i64).stamp;
             if garbage {
                 match seq % 3 {
                     0 => scan.header.vehicle_id = 99,               // claims another vehicle

@@ -1,5 +1,7 @@
-//! The clock stage process: the server role (fleet master) or the client role (a vehicle that
-//! follows a master or any NTP server), publishing [`ClockState`] for [`swarm_runtime::FleetClock`].
+//! The clock stage process: the server role (a fixed fleet master), the client role (a vehicle
+//! that follows a master or any NTP server) or the fleet role (every vehicle serves, and follows
+//! the master the fleet elects: no single point of failure), publishing [`ClockState`] for
+//! [`swarm_runtime::FleetClock`].
 //!
 //! The process never sets the system clock and needs no privileges. What it publishes is always
 //! relative to this host's `CLOCK_REALTIME`, also when `[simulate]` makes it discipline a
@@ -27,6 +29,19 @@ pub enum Role {
     Server,
     /// Follows `server`.
     Client,
+    /// Serves on `listen` and follows the master elected among itself and `servers`
+    /// (`swarm_clock::election`): any vehicle may serve fleet time, and fixed infrastructure
+    /// servers may be among `servers`.
+    Fleet,
+}
+
+/// The fleet role's stage counters: the protocol's drops as the client role's, then its place in
+/// the election.
+pub mod fleet_counters {
+    /// Index of the stratum (1: this vehicle is the master; 16: no fleet time).
+    pub const STRATUM: usize = 6;
+    /// Index of the master's vehicle id + 1 (0: none).
+    pub const MASTER: usize = 7;
 }
 
 /// Testing: a simulated clock instead of the host's.
@@ -103,6 +118,15 @@ pub struct ClockProcessConfig {
     /// Client role: the master or NTP server.
     #[serde(default)]
     pub server: Option<SocketAddr>,
+    /// Fleet role: the other vehicles' clock services and any fixed infrastructure servers.
+    #[serde(default)]
+    pub servers: Vec<SocketAddr>,
+    /// Fleet role: this vehicle's priority in the election (lower wins; ties: the vehicle id).
+    #[serde(default = "default_priority")]
+    pub priority: u8,
+    /// Fleet role: a server that has not answered for this long is gone (ms): 10 polls.
+    #[serde(default = "default_silent_after_ms")]
+    pub silent_after_ms: f64,
     /// Client role: time between requests (ms).
     #[serde(default = "default_poll_ms")]
     pub poll_interval_ms: f64,
@@ -122,6 +146,12 @@ pub struct ClockProcessConfig {
 
 fn default_poll_ms() -> f64 {
     100.0
+}
+fn default_priority() -> u8 {
+    128 // PTP's default priority1
+}
+fn default_silent_after_ms() -> f64 {
+    1000.0
 }
 fn default_max_delay_ms() -> f64 {
     500.0
@@ -195,12 +225,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     let local = clock.at(h);
                     let e: Estimate = client.filter.estimate(local);
                     // fleet − host = (fleet − local) + (local − host)
-                    let status = match e.status {
-                        Status::Unsynchronised => ClockStatus::Unsynchronised,
-                        Status::Synchronising => ClockStatus::Synchronising,
-                        Status::Synchronised => ClockStatus::Synchronised,
-                        Status::Holdover => ClockStatus::Holdover,
-                    };
+                    let status = clock_status(e.status);
                     publish(
                         &out,
                         cfg.vehicle,
@@ -235,9 +260,116 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                 }
             }
         }
+        Role::Fleet => run_fleet(&cfg, &mut stage, &out, clock)?,
     }
     stage.heartbeat()?;
     Ok(())
+}
+
+/// The fleet role until SIGINT/SIGTERM.
+fn run_fleet(
+    cfg: &ClockProcessConfig,
+    stage: &mut Stage,
+    out: &Publisher<ClockState>,
+    clock: SoftClock,
+) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+    use swarm_clock::election::Rank;
+    use swarm_clock::fleet::{FleetConfig, FleetLoop, Holding};
+    let listen = cfg.listen.unwrap_or_else(|| SocketAddr::from(([0, 0, 0, 0], DEFAULT_PORT)));
+    let filter = cfg.filter.to_config();
+    let growth = filter.max_drift_ppm * 1e3; // 1 ppm = 1000 ns per s
+    let rank = Rank { priority: cfg.priority, id: cfg.vehicle as u16 };
+    let mut fleet = FleetLoop::bind(FleetConfig {
+        listen,
+        servers: cfg.servers.clone(),
+        rank,
+        poll_interval: Duration::from_secs_f64(cfg.poll_interval_ms.max(1.0) / 1e3),
+        max_delay: Duration::from_secs_f64(cfg.max_delay_ms.max(0.001) / 1e3),
+        silent_after: Duration::from_secs_f64(cfg.silent_after_ms.max(1.0) / 1e3),
+        master_bound_ns: (cfg.master_bound_ms * 1e6) as i64,
+        local_clock: clock,
+        filter,
+    })
+    .map_err(|e| format!("bind {listen}: {e}"))?;
+    tracing::info!("fleet time on {} (priority {}), polling {:?}", fleet.local_addr()?, cfg.priority, cfg.servers);
+    let mut next_beat = Instant::now();
+    while !stage.termination_requested() {
+        let beat = Instant::now() >= next_beat;
+        let sampled = if beat { false } else { fleet.step(next_beat)? };
+        let start = Instant::now(); // processing, not the wait in `step`
+        if let Some(holding) = fleet.elect() {
+            match holding {
+                Holding::Nothing => tracing::info!("no fleet time: waiting for a better-ranked vehicle to start it"),
+                Holding::Master { bound_ns, .. } => {
+                    tracing::info!("serving as the fleet's time master (claimed bound {:.3} ms)", bound_ns as f64 / 1e6)
+                }
+                Holding::Following(i) => {
+                    tracing::info!("following {} ({:?})", fleet.peers[i].address, fleet.peers[i].candidate.rank)
+                }
+            }
+        }
+        if sampled || beat {
+            let h = host_now_ns();
+            let local = clock.at(h);
+            let e = fleet.estimate(local);
+            let master = matches!(fleet.holding(), Holding::Master { .. });
+            // fleet − host = (fleet − local) + (local − host); a master's bound does not grow.
+            publish(
+                out,
+                cfg.vehicle,
+                h,
+                e.offset_ns + (local - h),
+                e.drift_ppb + clock.drift_ppb,
+                e.error_bound_ns,
+                if master { 0.0 } else { growth },
+                clock_status(e.status),
+            )?;
+            let c = stage.counters_mut();
+            let mut k = swarm_clock::client::ClientCounters::default();
+            for p in &fleet.peers {
+                let q = p.client.counters;
+                k.accepted += q.accepted;
+                k.lost += q.lost;
+                k.truncated += q.truncated;
+                k.malformed += q.malformed;
+                k.wrong_mode += q.wrong_mode;
+                k.replayed += q.replayed;
+                k.bogus_origin += q.bogus_origin;
+                k.kiss += q.kiss;
+                k.absurd += q.absurd;
+            }
+            let sc = fleet.server_counters;
+            c.messages_in = k.accepted;
+            c.messages_out = sc.replied;
+            c.dropped = k.lost;
+            c.rejected = k.dropped() + sc.dropped() + fleet.unknown_sender;
+            c.counters = [
+                k.truncated + sc.truncated,
+                k.malformed + sc.malformed,
+                k.wrong_mode + sc.wrong_mode,
+                k.replayed,
+                k.bogus_origin + fleet.unknown_sender,
+                k.kiss,
+                fleet.stratum() as u64,
+                fleet.master_rank().map_or(0, |r| r.id as u64 + 1),
+            ];
+            c.processed(start);
+        }
+        if beat {
+            next_beat += HEARTBEAT;
+            stage.heartbeat()?;
+        }
+    }
+    Ok(())
+}
+
+fn clock_status(s: Status) -> ClockStatus {
+    match s {
+        Status::Unsynchronised => ClockStatus::Unsynchronised,
+        Status::Synchronising => ClockStatus::Synchronising,
+        Status::Synchronised => ClockStatus::Synchronised,
+        Status::Holdover => ClockStatus::Holdover,
+    }
 }
 
 #[allow(clippy::too_many_arguments)]

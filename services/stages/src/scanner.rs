@@ -1,8 +1,8 @@
 //! The scanner stage: one process per sensor, publishing its scans on
 //! [`topics::scan`](swarm_runtime::topics::scan)`(vehicle, sensor)`.
 //!
-//! Sources: `sim` (the LivingLab simulator on a virtual clock: scan k at its scheduled instant,
-//! fleet time ≈ Unix time), `file` (recorded scans replayed at a fixed rate), `mcap` (a
+//! Sources: `sim` (the LivingLab simulator: scan k taken at its scheduled instant, stamped through
+//! the vehicle's fleet clock, or the simulator's virtual clock for stand-in peers), `file` (recorded scans replayed at a fixed rate), `mcap` (a
 //! recording's streams) and `s300` (a SICK S300 on a serial device).
 
 mod serial;
@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use serde::Deserialize;
 use swarm_runtime::{topics, Event, Flow, Stage};
-use swarm_schemas::{LaserScan, Pose2};
+use swarm_schemas::{FleetStamp, LaserScan, Pose2};
 use swarm_sim::{ScanTruth, Scenario, Simulator};
 
 /// Where scans come from.
@@ -24,11 +24,17 @@ pub enum Source {
         /// Scenario file; the built-in LivingLab when absent.
         #[serde(default)]
         scenario: Option<PathBuf>,
-        /// Error of this vehicle's clock after synchronisation (ms): added to every stamp, not to
-        /// the published bound, so a receiver cannot know it.
+        /// What stamps the scans: `fleet` (the vehicle's fleet clock, the real time path) or
+        /// `virtual` (the simulator's clock); see [`SimClock`].
+        #[serde(default)]
+        clock: SimClock,
+        /// An error added to every stamp (ms), not to the published bound, so a receiver cannot
+        /// know it: a clock wrong beyond what it claims.
         #[serde(default)]
         clock_error_ms: f64,
-        /// Published error bound (ms); the scenario's when absent.
+        /// `clock = "virtual"`: the published error bound (ms), the scenario's when absent.
+        /// `clock = "fleet"`: the host clock's bound while no clock service publishes (ms), the
+        /// scenario's when absent.
         #[serde(default)]
         error_bound_ms: Option<f64>,
         /// Fleet time (Unix ns) of simulation time 0; the supervisor sets one for all scanners.
@@ -84,6 +90,26 @@ pub enum Source {
         #[serde(default = "default_range_max")]
         range_max: f32,
     },
+}
+
+/// What stamps a simulated scan (and the odometry that goes with it).
+///
+/// Either way a scan is taken at its scheduled instant `start + phase + k / rate` of the host
+/// clock, whenever the stage's tick fires (a late tick only publishes it late), and carries the
+/// geometry of that instant.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SimClock {
+    /// The vehicle's [`FleetClock`](swarm_runtime::FleetClock) reading at that instant: the clock
+    /// service's offset, drift, bound and status, as for a real scanner. What the master serves is
+    /// the host clock, so the stamp's true error is its difference from the instant. The default.
+    #[default]
+    Fleet,
+    /// The simulator's virtual clock: the instant plus a residual error drawn within the
+    /// scenario's bound, published with that bound, whatever any clock service says. For stand-in
+    /// peers simulated on this computer (the computer's clock is not theirs), and the clock of
+    /// every in-process evaluation (`swarm eval`).
+    Virtual,
 }
 
 fn default_baud() -> u32 {
@@ -257,7 +283,13 @@ impl Localised {
 
     /// Publishes the odometry due up to the scan at simulation time `t` (at the odometry's rate:
     /// this stage runs at the scan rate, so they go out in pairs) and takes the estimates that came.
-    fn before_scan(&mut self, sim: &Simulator, t: f64, period: f64, error_ns: i64) -> Result<(), swarm_runtime::RuntimeError> {
+    fn before_scan(
+        &mut self,
+        sim: &Simulator,
+        t: f64,
+        period: f64,
+        stamps: &mut SimStamps,
+    ) -> Result<(), swarm_runtime::RuntimeError> {
         let now = swarm_schemas::host_now_ns();
         if let Some((odometer, out)) = &mut self.odometer {
             loop {
@@ -266,7 +298,7 @@ impl Localised {
                     break;
                 }
                 let mut o = sim.odometry(self.vehicle, odometer, at);
-                o.stamp.ns += error_ns; // the vehicle's clock stamps its odometry too
+                o.stamp = stamps.at(at, o.stamp); // the vehicle's clock stamps its odometry too
                 self.stamper.add_odometry(&o, now);
                 out.publish(|m| {
                     *m = o;
@@ -288,6 +320,28 @@ impl Localised {
     }
 }
 
+/// Stamps a simulated scanner's scans and odometry by its [`SimClock`].
+struct SimStamps {
+    /// `Some` for [`SimClock::Fleet`].
+    fleet: Option<swarm_runtime::FleetClock>,
+    /// Host instant of simulation time 0.
+    start_unix_ns: i64,
+    /// `clock_error_ms`.
+    error_ns: i64,
+}
+
+impl SimStamps {
+    /// The stamp of simulation time `t`, for which the simulator's virtual clock gave `virtual_stamp`.
+    fn at(&mut self, t: f64, virtual_stamp: FleetStamp) -> FleetStamp {
+        let mut stamp = match &mut self.fleet {
+            Some(clock) => clock.at(self.start_unix_ns.saturating_add((t * 1e9).round() as i64)).stamp,
+            None => virtual_stamp,
+        };
+        stamp.ns = stamp.ns.saturating_add(self.error_ns);
+        stamp
+    }
+}
+
 /// Runs the process until SIGINT/SIGTERM.
 pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let cfg: ScannerProcessConfig = toml::from_str(config)?;
@@ -295,7 +349,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let mut stage = Stage::new(stage_name)?;
     let out = stage.runtime().publisher::<LaserScan>(&topics::scan(cfg.vehicle, cfg.sensor))?;
     match cfg.source {
-        Source::Sim { scenario, clock_error_ms, error_bound_ms, start_unix_ns, scan_phase_s, localised } => {
+        Source::Sim { scenario, clock, clock_error_ms, error_bound_ms, start_unix_ns, scan_phase_s, localised } => {
             let mut scenario = match scenario {
                 Some(p) => Scenario::from_toml(&std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))?)?,
                 None => Scenario::livinglab(),
@@ -320,7 +374,15 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
             let mut sim = Simulator::new(scenario);
             let mut truth = ScanTruth::default();
             let mut last: Option<u64> = None;
-            let error_ns = (clock_error_ms * 1e6) as i64;
+            let fallback_bound_ns = (sim.scenario().clock.error_bound_s * 1e9) as i64;
+            let mut stamps = SimStamps {
+                fleet: match clock {
+                    SimClock::Fleet => Some(swarm_runtime::FleetClock::new(stage.runtime(), fallback_bound_ns)?),
+                    SimClock::Virtual => None,
+                },
+                start_unix_ns,
+                error_ns: (clock_error_ms * 1e6) as i64,
+            };
             let mut motion = if localised { Some(Localised::new(&stage, &sim, cfg.vehicle, cfg.sensor)?) } else { None };
             // Start the tick on this scanner's phase, so scans go out when they are taken.
             let sim_time = || (swarm_schemas::host_now_ns() - start_unix_ns) as f64 / 1e9;
@@ -344,17 +406,16 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                 last = Some(seq);
                 let t = sim.scan_time(cfg.vehicle, seq);
                 if let Some(m) = &mut motion {
-                    m.before_scan(&sim, t, odometry_period, error_ns)?;
+                    m.before_scan(&sim, t, odometry_period, &mut stamps)?;
                 }
                 out.publish(|scan| {
-                    // A virtual clock: scan `seq` is taken at its scheduled instant, whenever the
-                    // tick fires (it may fire late under load; the scan is then published late,
-                    // as a busy computer delivers a real scan late). Geometry and stamp are of
-                    // that instant, the first beam's (the simulator takes every beam at it), in
-                    // the vehicle's simulated fleet time (sync error within its bound) plus the
-                    // configured clock error, so merge decisions do not depend on the load.
+                    // Scan `seq` is taken at its scheduled instant, whenever the tick fires (it may
+                    // fire late under load; the scan is then published late, as a busy computer
+                    // delivers a real scan late). Geometry and stamp are of that instant, the
+                    // first beam's (the simulator takes every beam at it), so merge decisions do
+                    // not depend on the load, only on the clock.
                     sim.scan_from(cfg.vehicle, cfg.sensor, &spec.mount, seq, t, scan, &mut truth);
-                    scan.header.stamp.ns += error_ns;
+                    scan.header.stamp = stamps.at(t, scan.header.stamp);
                     if let Some(m) = &motion {
                         m.stamp(&mut scan.header);
                     }

@@ -1,0 +1,293 @@
+//! The `fleet` role: every vehicle serves fleet time and follows the elected master
+//! ([`crate::election`]), over one UDP socket: requests from other vehicles are answered, and
+//! replies to this vehicle's requests are sampled — one filter per configured server, all of
+//! them polled all the time, so that a change of master needs no warm-up.
+
+use std::io;
+use std::net::SocketAddr;
+use std::time::{Duration, Instant};
+
+use crate::client::{Client, Dropped, MAX_DATAGRAM};
+use crate::election::{choice, Candidate, Choice, Rank};
+use crate::filter::{Estimate, FilterConfig, MinDelayFilter, Status};
+use crate::net::StampedSocket;
+use crate::packet::{Mode, Packet};
+use crate::server::{Server, ServerCounters, ServerIdentity};
+use crate::soft_clock::SoftClock;
+
+/// Settings of the fleet role.
+#[derive(Debug, Clone)]
+pub struct FleetConfig {
+    /// Where to answer (the address the other vehicles have in their `servers`).
+    pub listen: SocketAddr,
+    /// The other vehicles' clock services and any fixed infrastructure servers.
+    pub servers: Vec<SocketAddr>,
+    /// This vehicle's rank in the election.
+    pub rank: Rank,
+    /// Time between requests to each server.
+    pub poll_interval: Duration,
+    /// Round trips longer than this are absurd.
+    pub max_delay: Duration,
+    /// A server that has not answered for this long is gone.
+    pub silent_after: Duration,
+    /// The bound a master claims for its own clock (ns).
+    pub master_bound_ns: i64,
+    /// The clock being disciplined: the host clock, or a simulated vehicle clock.
+    pub local_clock: SoftClock,
+    /// Filter parameters (one filter per server).
+    pub filter: FilterConfig,
+}
+
+/// One configured server as this vehicle sees it.
+#[derive(Debug, Clone)]
+pub struct Peer {
+    /// Its address.
+    pub address: SocketAddr,
+    /// Protocol state and counters of the requests to it.
+    pub client: Client,
+    /// Its samples.
+    pub filter: MinDelayFilter,
+    /// What its last authentic reply said.
+    pub candidate: Candidate,
+    /// Its stratum then.
+    pub stratum: u8,
+    /// Its bound then (root dispersion, ns).
+    pub root_dispersion_ns: i64,
+    last_heard: Option<Instant>,
+}
+
+/// Fleet time as this vehicle holds it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Holding {
+    /// None yet.
+    Nothing,
+    /// The fleet's master: fleet = local + offset + drift·(local − reference), within `bound_ns`.
+    /// From its own clock at the fleet's cold start (0, 0); after a failover, the estimate it had
+    /// of the lost master's time, kept, its bound then added to the claimed one.
+    Master {
+        /// fleet − local at `local_reference_ns` (ns).
+        offset_ns: i64,
+        /// Rate of fleet against local (ppb).
+        drift_ppb: f64,
+        /// Local instant of the offset.
+        local_reference_ns: i64,
+        /// The bound claimed.
+        bound_ns: i64,
+    },
+    /// Following the server of this index.
+    Following(usize),
+}
+
+/// The fleet role on its socket.
+pub struct FleetLoop {
+    socket: StampedSocket,
+    /// Settings.
+    pub config: FleetConfig,
+    /// The configured servers, in order.
+    pub peers: Vec<Peer>,
+    /// Counters of the requests answered.
+    pub server_counters: ServerCounters,
+    /// Replies from an address that is no configured server.
+    pub unknown_sender: u64,
+    holding: Holding,
+    started: Instant,
+    next_poll: Instant,
+    buf: Box<[u8; MAX_DATAGRAM + 1]>,
+}
+
+impl FleetLoop {
+    /// Binds `config.listen`.
+    pub fn bind(config: FleetConfig) -> io::Result<Self> {
+        let seed = crate::soft_clock::host_now_ns() as u64 ^ u64::from(std::process::id());
+        let peers = config
+            .servers
+            .iter()
+            .enumerate()
+            .map(|(i, &address)| Peer {
+                address,
+                client: Client::new(seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15), config.max_delay.as_nanos() as i64),
+                filter: MinDelayFilter::new(config.filter),
+                candidate: Candidate { rank: Rank::INFRASTRUCTURE, alive: false, has_time: false },
+                stratum: 16,
+                root_dispersion_ns: 0,
+                last_heard: None,
+            })
+            .collect();
+        Ok(Self {
+            socket: StampedSocket::bind(config.listen)?,
+            config,
+            peers,
+            server_counters: ServerCounters::default(),
+            unknown_sender: 0,
+            holding: Holding::Nothing,
+            started: Instant::now(),
+            next_poll: Instant::now(),
+            buf: Box::new([0; MAX_DATAGRAM + 1]),
+        })
+    }
+
+    /// The bound address.
+    pub fn local_addr(&self) -> io::Result<SocketAddr> {
+        self.socket.local_addr()
+    }
+
+    /// What this vehicle holds now.
+    pub fn holding(&self) -> Holding {
+        self.holding
+    }
+
+    /// This vehicle's stratum: 1 as the master, one more than its server's when following,
+    /// 16 (unsynchronised) without fleet time.
+    pub fn stratum(&self) -> u8 {
+        match self.holding {
+            Holding::Nothing => 16,
+            Holding::Master { .. } => 1,
+            Holding::Following(i) => self.peers[i].stratum.saturating_add(1).min(15),
+        }
+    }
+
+    /// The rank of the master this vehicle takes its time from (itself as the master).
+    pub fn master_rank(&self) -> Option<Rank> {
+        match self.holding {
+            Holding::Nothing => None,
+            Holding::Master { .. } => Some(self.config.rank),
+            Holding::Following(i) => Some(self.peers[i].candidate.rank),
+        }
+    }
+
+    /// Fleet time at local instant `local_ns`: fleet − local, drift, bound (with the followed
+    /// server's own bound) and status.
+    pub fn estimate(&self, local_ns: i64) -> Estimate {
+        match self.holding {
+            Holding::Nothing => {
+                Estimate { offset_ns: 0, local_ns, drift_ppb: 0.0, error_bound_ns: i64::MAX, status: Status::Unsynchronised }
+            }
+            Holding::Master { offset_ns, drift_ppb, local_reference_ns, bound_ns } => Estimate {
+                offset_ns: offset_ns + (drift_ppb * 1e-9 * (local_ns - local_reference_ns) as f64) as i64,
+                local_ns,
+                drift_ppb,
+                error_bound_ns: bound_ns,
+                status: Status::Synchronised,
+            },
+            Holding::Following(i) => {
+                let peer = &self.peers[i];
+                let mut e = peer.filter.estimate(local_ns);
+                e.error_bound_ns = e.error_bound_ns.saturating_add(peer.root_dispersion_ns);
+                e
+            }
+        }
+    }
+
+    /// Runs the election on what the servers last said (see [`choice`]); returns the new holding
+    /// when it changed.
+    pub fn elect(&mut self) -> Option<Holding> {
+        let now = Instant::now();
+        let silent_after = self.config.silent_after;
+        for p in &mut self.peers {
+            p.candidate.alive = p.last_heard.is_some_and(|t| now.duration_since(t) < silent_after);
+        }
+        let local = self.config.local_clock.now();
+        let current = self.estimate(local);
+        let has_time = current.status != Status::Unsynchronised;
+        let candidates: Vec<Candidate> = self.peers.iter().map(|p| p.candidate).collect();
+        let next = match choice(self.config.rank, has_time, &candidates) {
+            Choice::Master => match self.holding {
+                master @ Holding::Master { .. } => master,
+                // Not before every server had a chance to answer: a vehicle that starts into a
+                // running fleet must not serve its own clock.
+                Holding::Nothing if now.duration_since(self.started) < silent_after => Holding::Nothing,
+                // The fleet's cold start: this clock is fleet time.
+                Holding::Nothing => Holding::Master {
+                    offset_ns: 0,
+                    drift_ppb: 0.0,
+                    local_reference_ns: local,
+                    bound_ns: self.config.master_bound_ns,
+                },
+                // A failover: go on with the fleet time held, so the fleet is not stepped.
+                Holding::Following(_) => Holding::Master {
+                    offset_ns: current.offset_ns,
+                    drift_ppb: current.drift_ppb,
+                    local_reference_ns: local,
+                    bound_ns: current.error_bound_ns.saturating_add(self.config.master_bound_ns),
+                },
+            },
+            Choice::Follow(i) => Holding::Following(i),
+            Choice::Wait => Holding::Nothing,
+        };
+        (next != self.holding).then(|| {
+            self.holding = next;
+            next
+        })
+    }
+
+    /// Sends the requests that are due and handles datagrams until one reply was sampled or
+    /// `until` passes; returns whether a reply was sampled.
+    pub fn step(&mut self, until: Instant) -> io::Result<bool> {
+        loop {
+            let now = Instant::now();
+            if now >= self.next_poll {
+                for p in self.peers.iter_mut().filter(|p| !p.client.denied) {
+                    let request = p.client.request(self.config.local_clock.now());
+                    // A send error (no route yet, server down) is a lost request, counted as such.
+                    let _ = self.socket.send_to(&request, p.address);
+                }
+                self.next_poll += self.config.poll_interval;
+                if self.next_poll < now {
+                    self.next_poll = now + self.config.poll_interval; // fell behind: do not burst
+                }
+            }
+            if now >= until {
+                return Ok(false);
+            }
+            let deadline = until.min(self.next_poll);
+            let Some(d) = self.socket.recv(&mut self.buf[..], deadline.saturating_duration_since(now))? else { continue };
+            let len = if d.truncated { usize::MAX } else { d.len };
+            let local_rx = self.config.local_clock.at(d.host_rx_ns);
+            let packet = if len <= MAX_DATAGRAM { Packet::decode(&self.buf[..len]).ok() } else { None };
+            if packet.is_some_and(|p| p.mode == Mode::Client) {
+                self.answer(len, d.from, local_rx);
+                continue;
+            }
+            let Some(i) = self.peers.iter().position(|p| p.address == d.from) else {
+                self.unknown_sender += 1;
+                continue;
+            };
+            let peer = &mut self.peers[i];
+            let result = peer.client.on_datagram(&self.buf[..], len, local_rx);
+            // An authentic reply (it echoed our nonce) says who the server is and whether it has
+            // fleet time, also when it has none.
+            if let (Ok(_) | Err(Dropped::ServerUnsynchronised), Some(p)) = (&result, packet) {
+                peer.last_heard = Some(Instant::now());
+                peer.candidate.rank = Rank::from_reference_id(p.reference_id);
+                peer.candidate.has_time = result.is_ok();
+                peer.stratum = p.stratum;
+                peer.root_dispersion_ns = p.root_dispersion_ns;
+            }
+            if let Ok(exchange) = result {
+                peer.filter.add(&exchange);
+                return Ok(true);
+            }
+        }
+    }
+
+    /// Answers a request (its bytes in the buffer) with this vehicle's fleet time: unsynchronised
+    /// (leap 3) while it holds none.
+    fn answer(&mut self, len: usize, to: SocketAddr, local_rx: i64) {
+        let clock = self.config.local_clock;
+        let e = self.estimate(local_rx);
+        let synchronised = e.status != Status::Unsynchronised;
+        let identity = ServerIdentity {
+            leap: if synchronised { 0 } else { 3 },
+            stratum: self.stratum(),
+            reference_id: self.config.rank.reference_id(),
+            root_dispersion_ns: if synchronised { e.error_bound_ns } else { 0 },
+        };
+        let fleet_at = |local: i64| local + e.offset_ns + (e.drift_ppb * 1e-9 * (local - local_rx) as f64) as i64;
+        let mut server = Server { identity, counters: self.server_counters };
+        if let Some(reply) = server.reply(&self.buf[..], len, fleet_at(local_rx), || fleet_at(clock.now())) {
+            // A client that vanished is not our failure.
+            let _ = self.socket.send_to(&reply, to);
+        }
+        self.server_counters = server.counters;
+    }
+}

@@ -269,7 +269,17 @@ fn the_master_lost_the_fleet_elects_another_and_no_stamp_leaves_its_bound() {
     let more = own_stamps(&followers, 1, Instant::now() + Duration::from_secs(3));
     let r = status_when(&followers[1], Duration::from_secs(2), |_| true);
     println!("new master elected after {elected:?}");
-    for (k, stamps) in [before, after, more].iter().flat_map(|phase| phase.iter().enumerate()) {
+
+    // Vehicle 0 comes back: it follows the live master, ranked first or not, and the fleet is
+    // not stepped (vehicle 1 stays the master; every stamp stays within its bound).
+    fleet.restart_vehicle(0).unwrap();
+    let back = Instant::now();
+    let rejoined = own_stamps(&followers, 1, back + Duration::from_secs(4));
+    let v0 = status_when(&fleet.prefixes[0], Duration::from_secs(20), |r| synchronised(r) && clock_election(r) == (2, 2));
+    println!("vehicle 0 back and following vehicle 1 after {:?}: {:?}", back.elapsed(), v0.clock);
+    let r1 = status_when(&followers[0], Duration::from_secs(2), |_| true);
+    assert_eq!(clock_election(&r1), (1, 2), "vehicle 1 stays the master");
+    for (k, stamps) in [before, after, more, rejoined].iter().flat_map(|phase| phase.iter().enumerate()) {
         let vehicle = k as u32 + 1;
         assert!(stamps.len() >= 25, "vehicle {vehicle}: {} scans", stamps.len());
         for &(seq, stamp) in stamps {

@@ -1,20 +1,25 @@
 //! Electing the fleet's time master, so that fleet time outlives any one vehicle.
 //!
 //! Every vehicle of the `fleet` role serves fleet time and polls every other configured server.
-//! Each reply says who its sender is ([`Rank`], carried in the NTP reference id) and whether it
-//! has fleet time (leap indicator ≠ 3). From what answered within the last `alive` window every
-//! vehicle makes the same [`choice`], as PTP's best master clock algorithm does from its
-//! announce messages: the best-ranked server that has fleet time is followed, directly.
+//! Each reply says who its sender is ([`Rank`], carried in the NTP reference id), whether it has
+//! fleet time (leap indicator ≠ 3), whether it is a master (stratum 1) and its bound (root
+//! dispersion). From what answered within the last `silent_after` every vehicle makes the same
+//! [`choice`], as PTP's best master clock algorithm does from its announce messages:
 //!
-//! - Ranks strictly decrease along who-follows-whom, so no two vehicles can follow each other.
-//! - A vehicle that has fleet time (it follows, or holds over, or is the master) becomes the
-//!   master when no better-ranked server with fleet time answers: it goes on serving the fleet
-//!   time it had, so the fleet is not stepped by the failover (by at most the bound it had).
+//! - A live master is followed, and never preempted: a vehicle that returns (from a reboot or a
+//!   partition) follows the master it finds, so it rejoins without stepping the fleet.
+//! - With no live master, the best-ranked vehicle that has fleet time (it followed, now holds
+//!   over) becomes the master and goes on serving the fleet time it had: the fleet moves by at
+//!   most the bound it had then. The others follow it.
 //! - A vehicle without fleet time (just started, or rebooted with its clock anywhere) never
-//!   serves its own clock while any server with fleet time answers: it follows one first, and
-//!   only once synchronised may it take over (preempt) as the better-ranked master, from the
-//!   fleet time it learnt. Only when no server answering has fleet time (the fleet's cold start)
-//!   does the best-ranked vehicle answering start fleet time from its own clock; the others wait.
+//!   serves its own clock while a server with fleet time answers. Only when none does (the
+//!   fleet's cold start) does the best-ranked vehicle answering start fleet time from its clock.
+//! - Two masters that meet (a partition healed): the one with the larger bound — a master that
+//!   heard nobody lets its bound grow — follows the other; bounds within a factor of two are a
+//!   tie, which the rank breaks. The order ([`Candidate::master_order`]) is total, so no two
+//!   masters follow each other.
+//!
+//! Followers follow a master or a better-ranked vehicle, so who-follows-whom has no cycle.
 
 /// A clock's standing in the election: lower wins — the configured priority first (PTP's
 /// `priority1`), then the vehicle id.
@@ -50,15 +55,27 @@ impl Rank {
     }
 }
 
-/// What a configured server last said of itself.
+/// What a configured server last said of itself (or what this vehicle is).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Candidate {
     /// Its rank.
     pub rank: Rank,
-    /// It answered within the alive window.
+    /// It answered within the silence limit (always, for this vehicle itself).
     pub alive: bool,
     /// Its replies carry fleet time (leap indicator ≠ 3).
     pub has_time: bool,
+    /// It serves as a master (stratum 1).
+    pub master: bool,
+    /// Its error bound (root dispersion, ns).
+    pub bound_ns: i64,
+}
+
+impl Candidate {
+    /// The order among masters: the bound's power of two first (a master alone for long has
+    /// let its bound grow), then the rank. Lower is better.
+    pub fn master_order(&self) -> (u32, Rank) {
+        (63 - (self.bound_ns.max(1) as u64).leading_zeros(), self.rank)
+    }
 }
 
 /// The outcome of [`choice`].
@@ -72,17 +89,26 @@ pub enum Choice {
     Wait,
 }
 
-/// The choice of a vehicle of rank `own` (`own_has_time`: it holds fleet time now) among
-/// `servers`.
-pub fn choice(own: Rank, own_has_time: bool, servers: &[Candidate]) -> Choice {
-    let alive = || servers.iter().enumerate().filter(|(_, c)| c.alive);
-    let best_with_time = alive().filter(|(_, c)| c.has_time).min_by_key(|(_, c)| c.rank);
-    match best_with_time {
-        Some((i, c)) if c.rank < own || !own_has_time => Choice::Follow(i),
+/// The choice of vehicle `own` among `servers`.
+pub fn choice(own: Candidate, servers: &[Candidate]) -> Choice {
+    let with_time = || servers.iter().enumerate().filter(|(_, c)| c.alive && c.has_time);
+    let best_master = with_time().filter(|(_, c)| c.master).min_by_key(|(_, c)| c.master_order());
+    let best_ranked = with_time().min_by_key(|(_, c)| c.rank);
+    if own.master && own.has_time {
+        return match best_master {
+            Some((i, m)) if m.master_order() < own.master_order() => Choice::Follow(i),
+            _ => Choice::Master,
+        };
+    }
+    if let Some((i, _)) = best_master {
+        return Choice::Follow(i);
+    }
+    match best_ranked {
+        Some((i, c)) if c.rank < own.rank || !own.has_time => Choice::Follow(i),
         Some(_) => Choice::Master,
-        None if own_has_time => Choice::Master,
-        None => match alive().min_by_key(|(_, c)| c.rank) {
-            Some((_, c)) if c.rank < own => Choice::Wait,
+        None if own.has_time => Choice::Master,
+        None => match servers.iter().filter(|c| c.alive).min_by_key(|c| c.rank) {
+            Some(c) if c.rank < own.rank => Choice::Wait,
             _ => Choice::Master,
         },
     }
@@ -96,8 +122,13 @@ mod tests {
         Rank { priority: 128, id }
     }
 
-    fn c(id: u16, alive: bool, has_time: bool) -> Candidate {
-        Candidate { rank: rank(id), alive, has_time }
+    /// Vehicle `id`: alive, has time, master, bound (µs).
+    fn c(id: u16, alive: bool, has_time: bool, master: bool, bound_us: i64) -> Candidate {
+        Candidate { rank: rank(id), alive, has_time, master, bound_ns: bound_us * 1000 }
+    }
+
+    fn without_time(id: u16) -> Candidate {
+        c(id, true, false, false, 0)
     }
 
     #[test]
@@ -110,50 +141,72 @@ mod tests {
 
     #[test]
     fn cold_start_the_best_ranked_starts_fleet_time_and_the_others_wait_then_follow() {
-        // Vehicles 0, 1, 2, nobody has time yet: 0 starts it; 1 and 2 wait for it.
-        assert_eq!(choice(rank(0), false, &[c(1, true, false), c(2, true, false)]), Choice::Master);
-        assert_eq!(choice(rank(1), false, &[c(0, true, false), c(2, true, false)]), Choice::Wait);
-        assert_eq!(choice(rank(2), false, &[c(0, true, true), c(1, true, false)]), Choice::Follow(0));
-        // Vehicle 0 absent at start: 1 is the best answering.
-        assert_eq!(choice(rank(1), false, &[c(0, false, false), c(2, true, false)]), Choice::Master);
+        assert_eq!(choice(without_time(0), &[without_time(1), without_time(2)]), Choice::Master);
+        assert_eq!(choice(without_time(1), &[without_time(0), without_time(2)]), Choice::Wait);
+        assert_eq!(choice(without_time(2), &[c(0, true, true, true, 10), without_time(1)]), Choice::Follow(0));
+        // Vehicle 0 absent at the start: 1 is the best answering.
+        assert_eq!(choice(without_time(1), &[c(0, false, false, false, 0), without_time(2)]), Choice::Master);
     }
 
     #[test]
     fn the_master_lost_the_next_best_takes_over_and_the_rest_follow_it() {
-        // Vehicle 0 silent; 1 and 2 hold fleet time (holdover).
-        assert_eq!(choice(rank(1), true, &[c(0, false, true), c(2, true, true)]), Choice::Master);
-        assert_eq!(choice(rank(2), true, &[c(0, false, true), c(1, true, true)]), Choice::Follow(1));
-        // A lone vehicle cut off from everyone keeps its fleet time as master of itself.
-        assert_eq!(choice(rank(2), true, &[c(0, false, true), c(1, false, true)]), Choice::Master);
+        // Vehicle 0 silent; 1 and 2 hold fleet time as its followers.
+        let (v1, v2) = (c(1, true, true, false, 80), c(2, true, true, false, 80));
+        assert_eq!(choice(v1, &[c(0, false, true, true, 10), v2]), Choice::Master);
+        assert_eq!(choice(v2, &[c(0, false, true, true, 10), v1]), Choice::Follow(1));
+        // Once 1 says it is the master, 2 follows it as such.
+        assert_eq!(choice(v2, &[c(0, false, true, true, 10), c(1, true, true, true, 300)]), Choice::Follow(1));
     }
 
     #[test]
-    fn a_rebooted_vehicle_follows_first_and_takes_over_only_with_fleet_time() {
-        // Vehicle 0 back with no time, 1 is the master: 0 follows 1, however well it ranks.
-        assert_eq!(choice(rank(0), false, &[c(1, true, true), c(2, true, true)]), Choice::Follow(0));
-        // Synchronised, it preempts; 1 then follows it.
-        assert_eq!(choice(rank(0), true, &[c(1, true, true), c(2, true, true)]), Choice::Master);
-        assert_eq!(choice(rank(1), true, &[c(0, true, true), c(2, true, true)]), Choice::Follow(0));
-        // An infrastructure server with time ranks first.
-        let hall = Candidate { rank: Rank::INFRASTRUCTURE, alive: true, has_time: true };
-        assert_eq!(choice(rank(0), true, &[c(1, true, true), hall]), Choice::Follow(1));
+    fn a_returning_vehicle_follows_the_live_master_whatever_its_rank() {
+        let master_1 = c(1, true, true, true, 300);
+        // Vehicle 0 rebooted: no time; then synchronised through 1: it stays a follower.
+        assert_eq!(choice(without_time(0), &[master_1, c(2, true, true, false, 400)]), Choice::Follow(0));
+        assert_eq!(choice(c(0, true, true, false, 400), &[master_1, c(2, true, true, false, 400)]), Choice::Follow(0));
+        // An infrastructure server with time and no master: followed before any vehicle.
+        let hall = Candidate { rank: Rank::INFRASTRUCTURE, alive: true, has_time: true, master: false, bound_ns: 50_000 };
+        assert_eq!(choice(c(0, true, true, false, 80), &[c(1, true, true, false, 80), hall]), Choice::Follow(1));
+    }
+
+    #[test]
+    fn of_two_masters_that_meet_the_one_with_the_larger_bound_yields() {
+        // Vehicle 0 was cut off as the master for a minute (bound grown to 6 ms); the others
+        // elected 1 (0.3 ms). 0 yields, though better ranked: only it moves.
+        let (lone_0, master_1) = (c(0, true, true, true, 6_000), c(1, true, true, true, 300));
+        assert_eq!(choice(lone_0, &[master_1]), Choice::Follow(0));
+        assert_eq!(choice(master_1, &[lone_0]), Choice::Master);
+        // Bounds within a factor of two: the rank decides.
+        let (a, b) = (c(0, true, true, true, 400), c(1, true, true, true, 300));
+        assert_eq!((choice(a, &[b]), choice(b, &[a])), (Choice::Master, Choice::Follow(0)));
     }
 
     #[test]
     fn who_follows_whom_never_closes_a_circle() {
-        // Every pattern of three vehicles' liveness and time, seen by each: a follower always
-        // follows a better rank, so following edges cannot form a cycle.
-        for pattern in 0u32..64 {
-            for own in 0..3u16 {
-                let servers: Vec<Candidate> = (0..3u16)
-                    .filter(|&v| v != own)
-                    .map(|v| c(v, pattern >> (2 * v) & 1 == 1, pattern >> (2 * v + 1) & 1 == 1))
-                    .collect();
-                for own_has_time in [false, true] {
-                    if let Choice::Follow(i) = choice(rank(own), own_has_time, &servers) {
-                        assert!(servers[i].alive && servers[i].has_time);
-                        assert!(servers[i].rank < rank(own) || !own_has_time, "{pattern:b} {own}");
+        // Every state of three vehicles (alive, time, master, bound 10 µs or 5 ms), each choosing
+        // from the others' true states: following edges form no cycle.
+        let state = |v: u16, bits: u32| {
+            let b = bits >> (4 * v);
+            c(v, true, b & 1 == 1, b & 2 == 2 && b & 1 == 1, if b & 4 == 4 { 5_000 } else { 10 })
+        };
+        for bits in 0u32..(1 << 12) {
+            let vehicles: Vec<Candidate> = (0..3).map(|v| state(v, bits)).collect();
+            let follows: Vec<Option<usize>> = (0..3)
+                .map(|own| {
+                    let others: Vec<usize> = (0..3).filter(|&v| v != own).collect();
+                    let servers: Vec<Candidate> = others.iter().map(|&v| vehicles[v]).collect();
+                    match choice(vehicles[own], &servers) {
+                        Choice::Follow(i) => Some(others[i]),
+                        _ => None,
                     }
+                })
+                .collect();
+            for start in 0..3 {
+                let (mut at, mut hops) = (start, 0);
+                while let Some(next) = follows[at] {
+                    at = next;
+                    hops += 1;
+                    assert!(hops <= 3, "a cycle in {vehicles:?}: {follows:?}");
                 }
             }
         }

@@ -227,6 +227,16 @@ impl MinDelayFilter {
         Some(Estimate { offset_ns: offset as i64, local_ns, drift_ppb: fit.slope * 1e9, error_bound_ns: bound as i64, status })
     }
 
+    /// Three standard deviations of the fitted drift (ppb): how fast an extrapolation of the
+    /// fit may drift off, were the clock's frequency to stay as it was. Without a fit: the
+    /// configured worst case.
+    pub fn drift_uncertainty_ppb(&self) -> f64 {
+        if self.selected.is_empty() {
+            return self.config.max_drift_ppm * 1e3;
+        }
+        3.0 * self.fit().slope_sigma * 1e9
+    }
+
     /// `c` at `local_ns` from the one-way floors of the recent exchanges, drift `slope` removed.
     fn floor_offset(&self, slope: f64, local_ns: i64) -> Option<f64> {
         let (mut up_floor, mut down_floor) = (f64::INFINITY, f64::INFINITY);

@@ -63,7 +63,9 @@ pub enum Holding {
     Nothing,
     /// The fleet's master: fleet = local + offset + drift·(local − reference), within `bound_ns`.
     /// From its own clock at the fleet's cold start (0, 0); after a failover, the estimate it had
-    /// of the lost master's time, kept, its bound then added to the claimed one.
+    /// of the lost master's time, kept, its bound then added to the claimed one. While it hears
+    /// no other server (`alone_since`, local ns) nobody can check its clock: its bound grows at
+    /// the filter's `max_drift_ppm` and its status is holdover.
     Master {
         /// fleet − local at `local_reference_ns` (ns).
         offset_ns: i64,
@@ -71,8 +73,13 @@ pub enum Holding {
         drift_ppb: f64,
         /// Local instant of the offset.
         local_reference_ns: i64,
-        /// The bound claimed.
+        /// The bound claimed at `local_reference_ns`.
         bound_ns: i64,
+        /// Its growth (ns per s): after a failover, the uncertainty of the drift learnt from the
+        /// lost master (the fleet time held is extrapolated with it); 0 on its own clock.
+        growth_ns_per_s: f64,
+        /// Local instant since which it has heard no other server.
+        alone_since: Option<i64>,
     },
     /// Following the server of this index.
     Following(usize),
@@ -107,7 +114,7 @@ impl FleetLoop {
                 address,
                 client: Client::new(seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15), config.max_delay.as_nanos() as i64),
                 filter: MinDelayFilter::new(config.filter),
-                candidate: Candidate { rank: Rank::INFRASTRUCTURE, alive: false, has_time: false },
+                candidate: Candidate { rank: Rank::INFRASTRUCTURE, alive: false, has_time: false, master: false, bound_ns: 0 },
                 stratum: 16,
                 root_dispersion_ns: 0,
                 last_heard: None,
@@ -162,13 +169,18 @@ impl FleetLoop {
             Holding::Nothing => {
                 Estimate { offset_ns: 0, local_ns, drift_ppb: 0.0, error_bound_ns: i64::MAX, status: Status::Unsynchronised }
             }
-            Holding::Master { offset_ns, drift_ppb, local_reference_ns, bound_ns } => Estimate {
-                offset_ns: offset_ns + (drift_ppb * 1e-9 * (local_ns - local_reference_ns) as f64) as i64,
-                local_ns,
-                drift_ppb,
-                error_bound_ns: bound_ns,
-                status: Status::Synchronised,
-            },
+            Holding::Master { offset_ns, drift_ppb, local_reference_ns, bound_ns, growth_ns_per_s, alone_since } => {
+                let since = (local_ns - local_reference_ns) as f64;
+                let grown = (growth_ns_per_s * 1e-9 * since.max(0.0)) as i64;
+                let alone = alone_since.map_or(0, |t| self.growth_ns(local_ns - t));
+                Estimate {
+                    offset_ns: offset_ns + (drift_ppb * 1e-9 * since) as i64,
+                    local_ns,
+                    drift_ppb,
+                    error_bound_ns: bound_ns.saturating_add(grown).saturating_add(alone),
+                    status: if alone_since.is_some() { Status::Holdover } else { Status::Synchronised },
+                }
+            }
             Holding::Following(i) => {
                 let peer = &self.peers[i];
                 let mut e = peer.filter.estimate(local_ns);
@@ -176,6 +188,11 @@ impl FleetLoop {
                 e
             }
         }
+    }
+
+    /// The bound's growth over `dt_ns` at the filter's worst-case frequency error.
+    fn growth_ns(&self, dt_ns: i64) -> i64 {
+        (self.config.filter.max_drift_ppm * 1e-6 * dt_ns.max(0) as f64) as i64
     }
 
     /// Runs the election on what the servers last said (see [`choice`]); returns the new holding
@@ -187,10 +204,33 @@ impl FleetLoop {
             p.candidate.alive = p.last_heard.is_some_and(|t| now.duration_since(t) < silent_after);
         }
         let local = self.config.local_clock.now();
+        let alone = !self.peers.iter().any(|p| p.candidate.alive);
+        let nobody_has_time = !self.peers.iter().any(|p| p.candidate.alive && p.candidate.has_time);
+        let grown = |t: i64| (self.config.filter.max_drift_ppm * 1e-6 * (local - t).max(0) as f64) as i64;
+        let master_bound_ns = self.config.master_bound_ns;
+        if let Holding::Master { bound_ns, alone_since, .. } = &mut self.holding {
+            match (alone, *alone_since) {
+                (true, None) => *alone_since = Some(local),
+                (false, Some(t)) => {
+                    *bound_ns = bound_ns.saturating_add(grown(t));
+                    *alone_since = None;
+                }
+                _ => {}
+            }
+            if !alone && nobody_has_time {
+                *bound_ns = master_bound_ns; // nobody holds a fleet time to differ from
+            }
+        }
         let current = self.estimate(local);
-        let has_time = current.status != Status::Unsynchronised;
+        let own = Candidate {
+            rank: self.config.rank,
+            alive: true,
+            has_time: current.status != Status::Unsynchronised,
+            master: matches!(self.holding, Holding::Master { .. }),
+            bound_ns: current.error_bound_ns,
+        };
         let candidates: Vec<Candidate> = self.peers.iter().map(|p| p.candidate).collect();
-        let next = match choice(self.config.rank, has_time, &candidates) {
+        let next = match choice(own, &candidates) {
             Choice::Master => match self.holding {
                 master @ Holding::Master { .. } => master,
                 // Not before every server had a chance to answer: a vehicle that starts into a
@@ -202,13 +242,17 @@ impl FleetLoop {
                     drift_ppb: 0.0,
                     local_reference_ns: local,
                     bound_ns: self.config.master_bound_ns,
+                    growth_ns_per_s: 0.0,
+                    alone_since: alone.then_some(local),
                 },
                 // A failover: go on with the fleet time held, so the fleet is not stepped.
-                Holding::Following(_) => Holding::Master {
+                Holding::Following(i) => Holding::Master {
                     offset_ns: current.offset_ns,
                     drift_ppb: current.drift_ppb,
                     local_reference_ns: local,
                     bound_ns: current.error_bound_ns.saturating_add(self.config.master_bound_ns),
+                    growth_ns_per_s: self.peers[i].filter.drift_uncertainty_ppb(),
+                    alone_since: alone.then_some(local),
                 },
             },
             Choice::Follow(i) => Holding::Following(i),
@@ -258,8 +302,12 @@ impl FleetLoop {
             // fleet time, also when it has none.
             if let (Ok(_) | Err(Dropped::ServerUnsynchronised), Some(p)) = (&result, packet) {
                 peer.last_heard = Some(Instant::now());
-                peer.candidate.rank = Rank::from_reference_id(p.reference_id);
+                let rank = Rank::from_reference_id(p.reference_id);
+                peer.candidate.rank = rank;
                 peer.candidate.has_time = result.is_ok();
+                // A server outside the fleet (no rank of ours) is a reference, as a master is.
+                peer.candidate.master = p.stratum == 1 || rank == Rank::INFRASTRUCTURE;
+                peer.candidate.bound_ns = p.root_dispersion_ns;
                 peer.stratum = p.stratum;
                 peer.root_dispersion_ns = p.root_dispersion_ns;
             }

@@ -312,8 +312,12 @@ fn run_fleet(
             let h = host_now_ns();
             let local = clock.at(h);
             let e = fleet.estimate(local);
-            let master = matches!(fleet.holding(), Holding::Master { .. });
-            // fleet − host = (fleet − local) + (local − host); a master's bound does not grow.
+            // A master that others hear lets its bound grow only by its drift's uncertainty.
+            let growth = match fleet.holding() {
+                Holding::Master { growth_ns_per_s, .. } if e.status == Status::Synchronised => growth_ns_per_s,
+                _ => growth,
+            };
+            // fleet − host = (fleet − local) + (local − host).
             publish(
                 out,
                 cfg.vehicle,
@@ -321,7 +325,7 @@ fn run_fleet(
                 e.offset_ns + (local - h),
                 e.drift_ppb + clock.drift_ppb,
                 e.error_bound_ns,
-                if master { 0.0 } else { growth },
+                growth,
                 clock_status(e.status),
             )?;
             let c = stage.counters_mut();

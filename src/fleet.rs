@@ -17,6 +17,8 @@
 //! through the link emulator (a userspace UDP proxy, `services/netem`): the link then runs over
 //! Zenoh's UDP transport, and followers do not listen, so nothing bypasses the emulator.
 
+pub mod faults;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -143,6 +145,12 @@ pub struct Fleet {
     pub vehicle_namespaces: Vec<String>,
     /// Host instant (Unix ns) of simulation time 0, the same for every vehicle.
     pub start_unix_ns: i64,
+    /// Each vehicle's interface in its namespace (empty on loopback).
+    interfaces: Vec<String>,
+    /// Vehicles killed and not started again.
+    dead: Vec<bool>,
+    /// When the vehicles were started.
+    started: Instant,
 }
 
 fn ip(args: &[&str]) -> Result<(), String> {
@@ -201,6 +209,9 @@ impl Fleet {
             prefixes: Vec::new(),
             vehicle_namespaces: Vec::new(),
             start_unix_ns: swarm_runtime::clock::host_now_ns() + 2_000_000_000,
+            interfaces: Vec::new(),
+            dead: vec![false; o.vehicles as usize],
+            started: Instant::now(),
         };
         // From here on, `fleet` owns what was made: an error drops it, which stops and removes it.
         let key_file = dir.join("fleet.key");
@@ -274,7 +285,17 @@ impl Fleet {
             };
             // Followers behind the emulator do not listen: nothing may bypass it.
             let listen = if k == 0 || o.emulator.is_none() { own } else { String::new() };
-            let connect = if k == 0 { String::new() } else { to_master };
+            // Every vehicle connects to every other (no emulator): the link has no hub whose loss
+            // would cut the others off. Behind the emulator, followers reach vehicle 0 through it.
+            let connect = match o.emulator {
+                None => (0..o.vehicles)
+                    .filter(|&j| j != k)
+                    .map(|j| format!("\"{proto}/{}:{}\"", address(j), zenoh_port(j)))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                Some(_) if k == 0 => String::new(),
+                Some(_) => to_master,
+            };
             let text = format!(
                 "# Vehicle {k} of a simulated fleet (written by `swarm fleet`).\n\
                  [runtime]\nprefix = \"{prefix}\"\nmerge_rule = \"{rule}\"\nheartbeat_timeout_ms = 600\nprint_every = {print}\n\n\
@@ -335,10 +356,99 @@ impl Fleet {
         cmd.spawn().map_err(|e| format!("vehicle {k}: {e}"))
     }
 
-    /// Starts vehicle `k` again after [`Fleet::stop_vehicle`].
+    /// Starts vehicle `k` again after [`Fleet::stop_vehicle`] or [`Fleet::kill_vehicle`].
     pub fn restart_vehicle(&mut self, k: usize) -> Result<(), String> {
         let child = self.spawn_vehicle(k as u32)?;
         self.vehicles[k] = child;
+        self.dead[k] = false;
+        Ok(())
+    }
+
+    /// Kills vehicle `k` as a power loss would: SIGKILL to its supervisor, whose stages die with
+    /// it (`PR_SET_PDEATHSIG`). Its shared memory stays until it starts again or the fleet ends.
+    pub fn kill_vehicle(&mut self, k: usize) {
+        if let Some(c) = self.vehicles.get_mut(k) {
+            signal(c, libc::SIGKILL);
+            let _ = c.wait();
+            self.dead[k] = true;
+        }
+    }
+
+    /// Takes vehicle `k`'s network interface down or up (namespaces only).
+    pub fn set_link(&self, k: usize, up: bool) -> Result<(), String> {
+        let (Some(ns), Some(dev)) = (self.vehicle_namespaces.get(k), self.interfaces.get(k)) else {
+            return Err("link faults need network namespaces (run as root, without --loopback)".into());
+        };
+        ip(&["-n", ns, "link", "set", dev, if up { "up" } else { "down" }])
+    }
+
+    /// The newest status of every live vehicle (None: killed, or no status file yet).
+    pub fn statuses(&self) -> Vec<Option<crate::supervisor::StatusReport>> {
+        self.prefixes
+            .iter()
+            .zip(&self.dead)
+            .map(|(prefix, dead)| {
+                if *dead {
+                    return None;
+                }
+                let text = std::fs::read_to_string(crate::supervisor::status_path(prefix)).ok()?;
+                serde_json::from_str(&text).ok()
+            })
+            .collect()
+    }
+
+    /// Starts, ends and watches the faults that are due (see [`Fleet::wait`]).
+    fn drive_faults(&mut self, faults: &mut [faults::Tracked]) -> Result<(), String> {
+        use faults::Fault;
+        let elapsed = self.started.elapsed().as_secs_f64();
+        let statuses = self.statuses();
+        let now = Instant::now();
+        for t in faults.iter_mut() {
+            if t.started.is_none() && elapsed >= t.fault.at() {
+                let vehicle = match t.fault {
+                    Fault::KillMaster { .. } => statuses
+                        .iter()
+                        .flatten()
+                        .find_map(|r| faults::clock_election(r).filter(|&(_, m)| m > 0).map(|(_, m)| (m - 1) as u32)),
+                    Fault::Kill { vehicle, .. }
+                    | Fault::LinkDown { vehicle, .. }
+                    | Fault::Flap { vehicle, .. }
+                    | Fault::Reboot { vehicle, .. } => Some(vehicle),
+                };
+                let Some(vehicle) = vehicle.filter(|&v| (v as usize) < self.vehicles.len()) else {
+                    eprintln!("fault {:?}: no such vehicle (or no master) now; skipped", t.fault);
+                    t.started = Some(now);
+                    t.ended = Some(now);
+                    continue;
+                };
+                match t.fault {
+                    Fault::Kill { .. } | Fault::KillMaster { .. } | Fault::Reboot { .. } => self.kill_vehicle(vehicle as usize),
+                    Fault::LinkDown { .. } | Fault::Flap { .. } => self.set_link(vehicle as usize, false)?,
+                }
+                eprintln!("{elapsed:.1} s: fault {:?} on vehicle {vehicle}", t.fault);
+                (t.vehicle, t.started) = (Some(vehicle), Some(now));
+            }
+            let (Some(vehicle), None) = (t.vehicle, t.ended) else { continue };
+            let k = vehicle as usize;
+            match (t.fault, t.fault.end()) {
+                (Fault::Flap { at, .. }, Some(end)) if elapsed < end => {
+                    // Down in the even half seconds of the span, up in the odd ones.
+                    self.set_link(k, ((elapsed - at) / 0.5) as u64 % 2 == 1)?;
+                }
+                (_, Some(end)) if elapsed >= end => {
+                    match t.fault {
+                        Fault::Reboot { .. } => self.restart_vehicle(k)?,
+                        _ => self.set_link(k, true)?,
+                    }
+                    eprintln!("{elapsed:.1} s: fault {:?} on vehicle {vehicle} over", t.fault);
+                    t.ended = Some(now);
+                }
+                _ => {}
+            }
+        }
+        for t in faults.iter_mut() {
+            t.observe(&statuses, now);
+        }
         Ok(())
     }
 
@@ -386,6 +496,7 @@ impl Fleet {
             ip(&["-n", &ns, "addr", "add", &format!("10.213.9.{}/24", k + 1), "dev", &inside])?;
             ip(&["-n", &ns, "link", "set", &inside, "up"])?;
             ip(&["-n", &ns, "link", "set", "lo", "up"])?;
+            self.interfaces.push(inside);
         }
         Ok(())
     }
@@ -408,10 +519,16 @@ impl Fleet {
         }
     }
 
-    /// Waits until SIGINT/SIGTERM (blocked by the caller in `signals`) or `duration`, or until a
-    /// vehicle's supervisor exits; returns an error naming a vehicle that failed. With a
-    /// collector, keeps every detection set of vehicle 0 meanwhile.
-    pub fn wait(&mut self, duration: Option<Duration>, mut collector: Option<&mut DetectionCollector>) -> Result<(), String> {
+    /// Waits until SIGINT/SIGTERM (blocked by the caller in `signals`) or `duration`, injecting
+    /// `faults` when due. A vehicle whose supervisor exits does not end the run: it is reported
+    /// and the fleet goes on without it. With a collector, keeps every detection set of vehicle 0
+    /// meanwhile.
+    pub fn wait(
+        &mut self,
+        duration: Option<Duration>,
+        mut collector: Option<&mut DetectionCollector>,
+        faults: &mut [faults::Tracked],
+    ) -> Result<(), String> {
         let started = Instant::now();
         let mut set: libc::sigset_t = unsafe { std::mem::zeroed() };
         // SAFETY: plain signal-set manipulation on a local set.
@@ -436,9 +553,14 @@ impl Fleet {
             if unsafe { libc::sigtimedwait(&set, std::ptr::null_mut(), &ts) } > 0 {
                 return Ok(());
             }
+            self.drive_faults(faults)?;
             for (k, v) in self.vehicles.iter_mut().enumerate() {
+                if self.dead[k] {
+                    continue;
+                }
                 if let Ok(Some(status)) = v.try_wait() {
-                    return Err(format!("vehicle {k} stopped: {status} (see {}/v{k}.log)", self.dir.display()));
+                    eprintln!("vehicle {k} stopped: {status} (see {}/v{k}.log); the fleet goes on", self.dir.display());
+                    self.dead[k] = true;
                 }
             }
         }
@@ -542,6 +664,10 @@ impl Drop for Fleet {
         for ns in self.namespaces.iter().rev() {
             let _ = ip(&["netns", "delete", ns]); // removes the veth ends in it too
         }
+        // What a killed vehicle left (a stopped one cleaned its own).
+        for prefix in &self.prefixes {
+            let _ = swarm_runtime::cleanup_instance(prefix);
+        }
         if self.remove_dir {
             let _ = std::fs::remove_dir_all(&self.dir);
         }
@@ -609,6 +735,8 @@ pub struct FleetEval {
     pub untaken_scans: u64,
     /// Each vehicle's fleet clock against the truth over the scored span, vehicle 0 first.
     pub clocks: Vec<ClockTruth>,
+    /// What each injected fault did (`--faults`).
+    pub faults: Vec<faults::FaultOutcome>,
 }
 
 /// A vehicle's fleet clock against the truth, from the stamps of its scans that reached vehicle
@@ -743,7 +871,7 @@ pub fn evaluate(collected: Collected, options: &FleetOptions, start_unix_ns: i64
     print_clocks(&clocks);
     let mut rows = rows.into_iter().map(|(_, _, r)| r);
     let (link, single_host) = (rows.next().expect("two rows"), rows.next().expect("two rows"));
-    Ok(FleetEval { link, single_host, missing_sets, untaken_scans, clocks })
+    Ok(FleetEval { link, single_host, missing_sets, untaken_scans, clocks, faults: Vec::new() })
 }
 
 /// The fleet clock table: each vehicle's true stamp error beside its bound.

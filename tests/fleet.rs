@@ -228,11 +228,9 @@ fn own_stamps(prefixes: &[String], first_vehicle: u32, until: Instant) -> Vec<Ve
     got
 }
 
-/// A vehicle's clock stage counters in its status (stratum, master id + 1).
+/// A vehicle's place in the clock election (stratum, master id + 1), from its status.
 fn clock_election(r: &StatusReport) -> (u64, u64) {
-    use swarm_stages::clock::fleet_counters::{MASTER, STRATUM};
-    let clock = r.stages.iter().find(|s| s.name == "clock").expect("clock stage row");
-    (clock.counters[STRATUM], clock.counters[MASTER])
+    swarm::fleet::faults::clock_election(r).expect("clock stage row")
 }
 
 #[test]
@@ -293,6 +291,110 @@ fn the_master_lost_the_fleet_elects_another_and_no_stamp_leaves_its_bound() {
     assert_eq!(now.gate_rejected[2], at_10_s.gate_rejected[2], "refused as unsynchronised: {now:#?}");
     assert!(now.merged > at_10_s.merged + 50, "merged {} → {}", at_10_s.merged, now.merged);
     stop_and_check(fleet, &o.prefix_base);
+}
+
+/// Arrival instants of vehicle `vehicle`'s scans in `local`'s instance until `until`.
+fn arrivals(scans: &swarm_runtime::Subscriber<LaserScan>, until: Instant) -> Vec<Instant> {
+    let mut got = Vec::new();
+    while Instant::now() < until {
+        if scans.receive_timeout(Duration::from_millis(20)).unwrap().is_some() {
+            got.push(Instant::now());
+        }
+    }
+    got
+}
+
+#[test]
+fn a_vehicle_out_of_coverage_or_rebooted_goes_silent_and_merges_again() {
+    let _one = one_fleet();
+    let network = common::fleet_network();
+    if network == Network::Loopback {
+        return; // said by fleet_network: interfaces live in namespaces
+    }
+    let o = options(3, network, None);
+    let mut fleet = Fleet::start(&exe(), &o).unwrap();
+    let prefix = fleet.prefixes[0].clone();
+    status_when(&prefix, Duration::from_secs(30), |r| r.peers.len() == 2 && r.peers.iter().all(|p| p.merged > 20));
+    let local = swarm_runtime::Runtime::new(&prefix, "test-observer").unwrap();
+    let scans = local.subscriber::<LaserScan>(&swarm_runtime::topics::scan(2, 0)).unwrap();
+
+    // Vehicle 2 leaves the WLAN for 5 s (its interface down in its namespace). Targets (issue
+    // 37): its peers show it silent within 0.5 s (the detect stage's silence limit, 150 ms, plus
+    // the status file's period of 0.5 s here), and merge it again ≤ 2 s after it is back.
+    for down_s in [5.0] {
+        let gone = Instant::now();
+        fleet.set_link(2, false).unwrap();
+        let r = status_when(&prefix, Duration::from_secs_f64(1.0), |r| peer(r, 2).state == "silent");
+        let noticed = gone.elapsed();
+        assert!(peer(&r, 1).state == "active", "vehicle 1 unaffected: {:#?}", r.peers);
+        while scans.receive().unwrap().is_some() {}
+        std::thread::sleep(Duration::from_secs_f64(down_s) - noticed); // the outage itself
+        while scans.receive().unwrap().is_some() {}
+        let back = Instant::now();
+        fleet.set_link(2, true).unwrap();
+        let got = arrivals(&scans, back + Duration::from_secs(4));
+        let first = got.first().map(|t| t.duration_since(back));
+        println!("link down {down_s} s: silent in the status after {noticed:?}; first scan back after {first:?}");
+        assert!(first.is_some_and(|d| d <= Duration::from_secs(2)), "first scan after the link returned: {first:?}");
+        let merged = peer(&r, 2).merged;
+        status_when(&prefix, Duration::from_secs(2), |r| peer(r, 2).state == "active" && peer(r, 2).merged > merged + 20);
+    }
+
+    // Vehicle 2 reboots (SIGKILL to its supervisor and stages; back 2 s later as new processes,
+    // a new boot epoch on the link): its first frames after the reboot are accepted.
+    fleet.kill_vehicle(2);
+    status_when(&prefix, Duration::from_secs(2), |r| peer(r, 2).state == "silent");
+    std::thread::sleep(Duration::from_secs(2));
+    while scans.receive().unwrap().is_some() {}
+    let restarted = Instant::now();
+    fleet.restart_vehicle(2).unwrap();
+    let got = arrivals(&scans, restarted + Duration::from_secs(15));
+    let first = got.first().map(|t| t.duration_since(restarted));
+    println!("rebooted: first scan after {first:?}, {} scans in 15 s", got.len());
+    assert!(got.len() >= 100, "after the reboot: {} scans, the first after {first:?}", got.len());
+    let r = status_when(&prefix, Duration::from_secs(2), |_| true);
+    assert!(peer(&r, 2).state == "active", "{:#?}", peer(&r, 2));
+    drop((scans, local));
+    stop_and_check(fleet, &o.prefix_base);
+}
+
+#[test]
+fn swarm_fleet_injects_faults_and_says_what_each_did() {
+    let _one = one_fleet();
+    if common::fleet_network() == Network::Loopback {
+        return; // said by fleet_network
+    }
+    // Vehicle 1 serves time first; it is killed at 8 s, vehicle 2 rebooted at 14 s. Vehicle 0
+    // (scored) keeps its clock and its detections throughout.
+    let dir = std::env::temp_dir().join(common::unique_prefix("fleetfaults"));
+    std::fs::create_dir_all(&dir).unwrap();
+    let json = dir.join("eval.json");
+    let out = std::process::Command::new(exe())
+        .args(["fleet", "--vehicles", "3", "--duration", "24", "--master", "1", "--eval", "--print-every", "0"])
+        .args(["--faults", "kill-master@8,reboot:v2@14", "--json"])
+        .arg(&json)
+        .output()
+        .expect("swarm fleet runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    println!("{stdout}");
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    let faults = report["faults"].as_array().unwrap();
+    assert_eq!(faults.len(), 2, "{faults:?}");
+    // The master killed: the others follow a new one within 5 s (the target), seen through
+    // status files written every 0.5 s.
+    assert_eq!(faults[0]["vehicle"].as_u64(), Some(1), "{faults:?}");
+    assert!(faults[0]["noticed_after_s"].as_f64().is_some_and(|s| s <= 5.0), "{faults:?}");
+    // The reboot: noticed, and vehicle 2 merged again by vehicle 0 once back.
+    assert!(faults[1]["noticed_after_s"].as_f64().is_some_and(|s| s <= 1.0), "{faults:?}");
+    assert!(faults[1]["recovered_after_s"].as_f64().is_some_and(|s| s <= 10.0), "{faults:?}");
+    // A dead vehicle no longer ends the run; vehicle 0 kept a detection set for every scan, and
+    // every stamp that reached it lay within its bound, through both faults.
+    assert_eq!(report["missing_sets"].as_u64(), Some(0));
+    for c in report["clocks"].as_array().unwrap() {
+        assert!(c["covered"].as_f64() == Some(1.0) && c["max_bound_ms"].as_f64().is_some_and(|b| b <= 1.0), "clock {c}");
+    }
 }
 
 #[test]

@@ -55,11 +55,21 @@ pub struct Args {
     /// The vehicle ranked first in the clock election: it starts fleet time on its own clock.
     #[arg(long, default_value_t = 0)]
     master: u32,
+    /// Faults to inject, comma-separated, times in seconds from the start: `kill:vN@T` (the
+    /// whole vehicle), `kill-master@T`, `link-down:vN@T+D` and `flap:vN@T+D` (its interface in
+    /// its namespace: root), `reboot:vN@T` (killed, back 2 s later). The summary says when the
+    /// other vehicles noticed each and when they merged the vehicle again.
+    #[arg(long, value_name = "SPEC")]
+    faults: Option<String>,
 }
 
 pub fn run(args: Args) -> Outcome {
     swarm_runtime::init_logging();
     let network = if args.loopback { Network::Loopback } else { Network::detect() };
+    let faults = swarm::fleet::faults::Fault::parse_list(args.faults.as_deref().unwrap_or(""))?;
+    if network == Network::Loopback && faults.iter().any(|f| f.needs_namespaces()) {
+        return Err("link-down and flap faults need network namespaces (root, without --loopback)".into());
+    }
     let signals = swarm::TerminationSignals::block()?;
     let vehicles = args.vehicles;
     let options = FleetOptions {
@@ -89,14 +99,18 @@ pub fn run(args: Args) -> Outcome {
         fleet.prefixes[0]
     );
     let mut collector = if args.eval { Some(DetectionCollector::new(&fleet.prefixes[0], vehicles)?) } else { None };
-    let result = fleet.wait(options.duration, collector.as_mut());
+    let mut tracked: Vec<_> = faults.iter().map(|&f| swarm::fleet::faults::Tracked::new(f)).collect();
+    let result = fleet.wait(options.duration, collector.as_mut(), &mut tracked);
+    let outcomes: Vec<_> = tracked.iter().map(|t| t.outcome(format!("{:?}", t.fault))).collect();
+    swarm::fleet::faults::print_outcomes(&outcomes);
     let collected = collector.take().map(|c| c.into_data());
     let start_unix_ns = fleet.start_unix_ns;
     drop(fleet);
     drop(signals);
     result?;
     if let Some(collected) = collected {
-        let report = swarm::fleet::evaluate(collected, &options, start_unix_ns)?;
+        let mut report = swarm::fleet::evaluate(collected, &options, start_unix_ns)?;
+        report.faults = outcomes;
         super::write_json(args.json.as_deref(), &report)?;
     }
     Ok(())

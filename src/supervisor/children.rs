@@ -112,7 +112,7 @@ pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, Strin
         out.push(builtin(StageKind::Clock, "clock", to_toml(&clock)?));
     }
     for s in &cfg.scanners {
-        let process = s.process_config_localised(start_unix_ns, cfg.localise.is_some())?;
+        let process = s.process_config_for(start_unix_ns, cfg.localise.is_some(), cfg.clock.is_some())?;
         out.push(builtin(StageKind::Scanner, &s.name, to_toml(&process)?));
     }
     if let Some(localise) = cfg.localise_process_config(start_unix_ns)? {

@@ -275,25 +275,29 @@ impl ScannerEntry {
     /// The scanner process's configuration: the entry with its stream, and the run's time base
     /// for sources that pace by it (simulated and replayed scans) unless the entry fixes one.
     /// With `localised` (a `[localise]` table), a simulated scanner takes its vehicle's pose from
-    /// the localisation and publishes the vehicle's odometry.
-    pub fn process_config_localised(
+    /// the localisation and publishes the vehicle's odometry. With `clock_service` (a `[clock]`
+    /// table), a simulated scanner on the fleet clock stamps unsynchronised until the clock
+    /// service first publishes, instead of trusting the host clock.
+    pub fn process_config_for(
         &self,
         start_unix_ns: i64,
         localised: bool,
+        clock_service: bool,
     ) -> Result<swarm_stages::scanner::ScannerProcessConfig, String> {
-        self.build_process_config(start_unix_ns, localised)
+        self.build_process_config(start_unix_ns, localised, clock_service)
     }
 
-    /// The scanner process's configuration without localisation (see
-    /// [`ScannerEntry::process_config_localised`]).
+    /// The scanner process's configuration without localisation or clock service (see
+    /// [`ScannerEntry::process_config_for`]).
     pub fn process_config(&self, start_unix_ns: i64) -> Result<swarm_stages::scanner::ScannerProcessConfig, String> {
-        self.build_process_config(start_unix_ns, false)
+        self.build_process_config(start_unix_ns, false, false)
     }
 
     fn build_process_config(
         &self,
         start_unix_ns: i64,
         localised: bool,
+        clock_service: bool,
     ) -> Result<swarm_stages::scanner::ScannerProcessConfig, String> {
         let mut t = self.rest.clone();
         t.insert("vehicle".into(), (self.vehicle as i64).into());
@@ -303,6 +307,9 @@ impl ScannerEntry {
         }
         if localised && t.get("source").and_then(|v| v.as_str()) == Some("sim") {
             t.insert("localised".into(), true.into());
+        }
+        if clock_service && t.get("source").and_then(|v| v.as_str()) == Some("sim") {
+            t.insert("clock_service".into(), true.into());
         }
         let cfg = swarm_stages::scanner::ScannerProcessConfig::deserialize(toml::Value::Table(t))
             .map_err(|e| format!("[[scanners]] {:?}: {e}", self.name))?;

@@ -205,9 +205,7 @@ impl FleetLoop {
         }
         let local = self.config.local_clock.now();
         let alone = !self.peers.iter().any(|p| p.candidate.alive);
-        let nobody_has_time = !self.peers.iter().any(|p| p.candidate.alive && p.candidate.has_time);
         let grown = |t: i64| (self.config.filter.max_drift_ppm * 1e-6 * (local - t).max(0) as f64) as i64;
-        let master_bound_ns = self.config.master_bound_ns;
         if let Holding::Master { bound_ns, alone_since, .. } = &mut self.holding {
             match (alone, *alone_since) {
                 (true, None) => *alone_since = Some(local),
@@ -216,9 +214,6 @@ impl FleetLoop {
                     *alone_since = None;
                 }
                 _ => {}
-            }
-            if !alone && nobody_has_time {
-                *bound_ns = master_bound_ns; // nobody holds a fleet time to differ from
             }
         }
         let current = self.estimate(local);

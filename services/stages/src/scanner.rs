@@ -48,6 +48,11 @@ pub enum Source {
         /// vehicle's wheel odometry (`v<id>/odom`, the scenario's error model) with each scan.
         #[serde(default)]
         localised: bool,
+        /// A clock service runs on this vehicle (set by the supervisor with `[clock]`): on the
+        /// fleet clock, stamps are unsynchronised until it first publishes, for the host clock is
+        /// not the vehicle's clock until the service says how far off it is.
+        #[serde(default)]
+        clock_service: bool,
     },
     /// A SICK S300 on a serial device (continuous data output).
     S300 {
@@ -349,7 +354,16 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let mut stage = Stage::new(stage_name)?;
     let out = stage.runtime().publisher::<LaserScan>(&topics::scan(cfg.vehicle, cfg.sensor))?;
     match cfg.source {
-        Source::Sim { scenario, clock, clock_error_ms, error_bound_ms, start_unix_ns, scan_phase_s, localised } => {
+        Source::Sim {
+            scenario,
+            clock,
+            clock_error_ms,
+            error_bound_ms,
+            start_unix_ns,
+            scan_phase_s,
+            localised,
+            clock_service,
+        } => {
             let mut scenario = match scenario {
                 Some(p) => Scenario::from_toml(&std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))?)?,
                 None => Scenario::livinglab(),
@@ -374,7 +388,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
             let mut sim = Simulator::new(scenario);
             let mut truth = ScanTruth::default();
             let mut last: Option<u64> = None;
-            let fallback_bound_ns = (sim.scenario().clock.error_bound_s * 1e9) as i64;
+            let fallback_bound_ns =
+                if clock_service { FleetStamp::UNSYNCHRONISED } else { (sim.scenario().clock.error_bound_s * 1e9) as i64 };
             let mut stamps = SimStamps {
                 fleet: match clock {
                     SimClock::Fleet => Some(swarm_runtime::FleetClock::new(stage.runtime(), fallback_bound_ns)?),

@@ -62,6 +62,22 @@ pub struct ClientCounters {
     pub absurd: u64,
 }
 
+impl std::ops::AddAssign for ClientCounters {
+    /// Sums the counters of several servers' clients.
+    fn add_assign(&mut self, o: Self) {
+        self.sent += o.sent;
+        self.accepted += o.accepted;
+        self.lost += o.lost;
+        self.truncated += o.truncated;
+        self.malformed += o.malformed;
+        self.wrong_mode += o.wrong_mode;
+        self.replayed += o.replayed;
+        self.bogus_origin += o.bogus_origin;
+        self.kiss += o.kiss;
+        self.absurd += o.absurd;
+    }
+}
+
 impl ClientCounters {
     /// Every dropped datagram.
     pub fn dropped(&self) -> u64 {

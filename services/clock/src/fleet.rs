@@ -172,7 +172,7 @@ impl FleetLoop {
             Holding::Master { offset_ns, drift_ppb, local_reference_ns, bound_ns, growth_ns_per_s, alone_since } => {
                 let since = (local_ns - local_reference_ns) as f64;
                 let grown = (growth_ns_per_s * 1e-9 * since.max(0.0)) as i64;
-                let alone = alone_since.map_or(0, |t| self.growth_ns(local_ns - t));
+                let alone = alone_since.map_or(0, |t| drift_growth_ns(self.config.filter.max_drift_ppm, local_ns - t));
                 Estimate {
                     offset_ns: offset_ns + (drift_ppb * 1e-9 * since) as i64,
                     local_ns,
@@ -190,11 +190,6 @@ impl FleetLoop {
         }
     }
 
-    /// The bound's growth over `dt_ns` at the filter's worst-case frequency error.
-    fn growth_ns(&self, dt_ns: i64) -> i64 {
-        (self.config.filter.max_drift_ppm * 1e-6 * dt_ns.max(0) as f64) as i64
-    }
-
     /// Runs the election on what the servers last said (see [`choice`]); returns the new holding
     /// when it changed.
     pub fn elect(&mut self) -> Option<Holding> {
@@ -205,12 +200,12 @@ impl FleetLoop {
         }
         let local = self.config.local_clock.now();
         let alone = !self.peers.iter().any(|p| p.candidate.alive);
-        let grown = |t: i64| (self.config.filter.max_drift_ppm * 1e-6 * (local - t).max(0) as f64) as i64;
+        let max_drift_ppm = self.config.filter.max_drift_ppm;
         if let Holding::Master { bound_ns, alone_since, .. } = &mut self.holding {
             match (alone, *alone_since) {
                 (true, None) => *alone_since = Some(local),
                 (false, Some(t)) => {
-                    *bound_ns = bound_ns.saturating_add(grown(t));
+                    *bound_ns = bound_ns.saturating_add(drift_growth_ns(max_drift_ppm, local - t));
                     *alone_since = None;
                 }
                 _ => {}
@@ -332,5 +327,107 @@ impl FleetLoop {
             let _ = self.socket.send_to(&reply, to);
         }
         self.server_counters = server.counters;
+    }
+}
+
+/// How far a clock may drift in `dt_ns` at `max_drift_ppm` (ns).
+fn drift_growth_ns(max_drift_ppm: f64, dt_ns: i64) -> i64 {
+    (max_drift_ppm * 1e-6 * dt_ns.max(0) as f64) as i64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::{Arc, Mutex};
+
+    /// A vehicle's fleet loop running on its own thread, electing after every step.
+    struct Vehicle {
+        fleet: Arc<Mutex<FleetLoop>>,
+        stop: Arc<AtomicBool>,
+        thread: Option<std::thread::JoinHandle<()>>,
+    }
+
+    impl Vehicle {
+        fn start(id: u16, ports: &[u16], clock: SoftClock) -> Self {
+            let address = |p: u16| SocketAddr::from(([127, 0, 0, 1], p));
+            let config = FleetConfig {
+                listen: address(ports[id as usize]),
+                servers: ports.iter().enumerate().filter(|&(k, _)| k != id as usize).map(|(_, &p)| address(p)).collect(),
+                rank: Rank { priority: 128, id },
+                poll_interval: Duration::from_millis(20),
+                max_delay: Duration::from_millis(500),
+                silent_after: Duration::from_millis(200),
+                master_bound_ns: 10_000,
+                local_clock: clock,
+                filter: FilterConfig { holdover_after_ns: 400_000_000, ..FilterConfig::default() },
+            };
+            let fleet = Arc::new(Mutex::new(FleetLoop::bind(config).unwrap()));
+            let stop = Arc::new(AtomicBool::new(false));
+            let (f, s) = (fleet.clone(), stop.clone());
+            let thread = std::thread::spawn(move || {
+                while !s.load(Ordering::SeqCst) {
+                    {
+                        let mut f = f.lock().unwrap();
+                        f.step(Instant::now() + Duration::from_millis(10)).unwrap();
+                        f.elect();
+                    }
+                    std::thread::sleep(Duration::from_millis(1)); // lets the test look in
+                }
+            });
+            Self { fleet, stop, thread: Some(thread) }
+        }
+
+        /// (holding, fleet time − host now, bound) of this vehicle.
+        fn state(&self) -> (Holding, i64, i64) {
+            let f = self.fleet.lock().unwrap();
+            let host = crate::soft_clock::host_now_ns();
+            let local = f.config.local_clock.at(host);
+            let e = f.estimate(local);
+            (f.holding(), local + e.offset_ns - host, e.error_bound_ns)
+        }
+    }
+
+    impl Drop for Vehicle {
+        fn drop(&mut self) {
+            self.stop.store(true, Ordering::SeqCst);
+            if let Some(t) = self.thread.take() {
+                t.join().unwrap();
+            }
+        }
+    }
+
+    #[test]
+    fn three_vehicles_on_loopback_elect_follow_fail_over_and_take_a_returner_in() {
+        let ports: Vec<u16> =
+            (0..3).map(|_| std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()).collect();
+        // Vehicle 0's clock is the host's; 1 and 2 run 50 ms fast at +20 ppm and 30 ms slow.
+        let clocks = [SoftClock::HOST, SoftClock::with_error(50_000_000, 20.0), SoftClock::with_error(-30_000_000, -10.0)];
+        let mut v: Vec<Option<Vehicle>> = (0..3).map(|k| Some(Vehicle::start(k as u16, &ports, clocks[k]))).collect();
+        let settle = |v: &[Option<Vehicle>], want: &dyn Fn(&[(Holding, i64, i64)]) -> bool| {
+            let deadline = Instant::now() + Duration::from_secs(5);
+            loop {
+                let states: Vec<_> = v.iter().flatten().map(Vehicle::state).collect();
+                if want(&states) {
+                    return states;
+                }
+                assert!(Instant::now() < deadline, "not reached: {states:?}");
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        };
+        let within_bound = |s: &[(Holding, i64, i64)]| s.iter().all(|&(_, e, b)| e.abs() <= b && b < 1_000_000);
+        // Cold start: vehicle 0 (best rank) starts fleet time; 1 and 2 follow it (index 0).
+        let s = settle(&v, &|s| matches!(s[0].0, Holding::Master { .. }) && s[1..].iter().all(|x| x.0 == Holding::Following(0)));
+        assert!(within_bound(&s), "{s:?}");
+        std::thread::sleep(Duration::from_millis(500)); // a drift fit to carry over
+                                                        // Vehicle 0 goes: vehicle 1 takes over on the fleet time it had; 2 follows it (index 1).
+        v[0] = None;
+        let s = settle(&v, &|s| matches!(s[0].0, Holding::Master { .. }) && s[1].0 == Holding::Following(1));
+        assert!(within_bound(&s), "{s:?}");
+        // Vehicle 0 returns without fleet time: it follows the live master (index 0: vehicle 1),
+        // and vehicle 1 stays the master.
+        v[0] = Some(Vehicle::start(0, &ports, clocks[0]));
+        let s = settle(&v, &|s| s[0].0 == Holding::Following(0) && matches!(s[1].0, Holding::Master { .. }));
+        assert!(within_bound(&s), "{s:?}");
     }
 }

@@ -331,16 +331,7 @@ fn run_fleet(
             let c = stage.counters_mut();
             let mut k = swarm_clock::client::ClientCounters::default();
             for p in &fleet.peers {
-                let q = p.client.counters;
-                k.accepted += q.accepted;
-                k.lost += q.lost;
-                k.truncated += q.truncated;
-                k.malformed += q.malformed;
-                k.wrong_mode += q.wrong_mode;
-                k.replayed += q.replayed;
-                k.bogus_origin += q.bogus_origin;
-                k.kiss += q.kiss;
-                k.absurd += q.absurd;
+                k += p.client.counters;
             }
             let sc = fleet.server_counters;
             c.messages_in = k.accepted;

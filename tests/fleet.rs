@@ -359,6 +359,68 @@ fn a_vehicle_out_of_coverage_or_rebooted_goes_silent_and_merges_again() {
 }
 
 #[test]
+fn after_a_reboot_a_vehicles_new_frames_are_taken_and_its_old_ones_refused() {
+    let _one = one_fleet();
+    // On loopback, so that this test's own Zenoh session reaches vehicle 0.
+    let o = options(2, Network::Loopback, None);
+    let mut fleet = Fleet::start(&exe(), &o).unwrap();
+    let prefix = fleet.prefixes[0].clone();
+    let cfg = swarm::supervisor::config::VehicleConfig::from_toml(&std::fs::read_to_string(&fleet.configs[0]).unwrap()).unwrap();
+    let link = cfg.link.clone().unwrap();
+    status_when(&prefix, Duration::from_secs(30), |r| r.peers.first().is_some_and(|p| p.merged > 20));
+    let local = swarm_runtime::Runtime::new(&prefix, "test-observer").unwrap();
+    let republished = local.subscriber::<LaserScan>(&swarm_runtime::topics::scan(1, 0)).unwrap();
+    let session = session_to(&link);
+    let captured = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let c2 = captured.clone();
+    let capture = session
+        .declare_subscriber(format!("swarm/{}/z/*/v1/s0/scan", link.fleet))
+        .callback(move |s| c2.lock().unwrap().push((s.key_expr().to_string(), s.payload().to_bytes().to_vec())))
+        .wait()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while captured.lock().unwrap().len() < 20 && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    drop(capture);
+    let old: Vec<(String, Vec<u8>)> = captured.lock().unwrap().drain(..20).collect();
+
+    // Vehicle 1 reboots: killed, back 2 s later as new processes (a new boot epoch).
+    fleet.kill_vehicle(1);
+    std::thread::sleep(Duration::from_secs(2));
+    fleet.restart_vehicle(1).unwrap();
+    let back = status_when(&prefix, Duration::from_secs(20), |r| peer(r, 1).state == "active" && peer(r, 1).merged > 0);
+    let merged = peer(&back, 1).merged;
+    status_when(&prefix, Duration::from_secs(5), |r| peer(r, 1).merged > merged + 20);
+    while republished.receive().unwrap().is_some() {}
+    // Its frames from before the reboot, sent again: every one refused (replayed or stale).
+    let before = peer(&status_when(&prefix, Duration::from_secs(2), |_| true), 1).link_rejected;
+    for (k, bytes) in &old {
+        session.put(k, &bytes[..]).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let refused = |r: &StatusReport| {
+        let now = peer(r, 1).link_rejected;
+        (now[0] - before[0]) + (now[1] - before[1])
+    };
+    let after = status_when(&prefix, Duration::from_secs(10), |r| refused(r) >= old.len() as u64);
+    assert_eq!(refused(&after), old.len() as u64, "{:#?}", peer(&after, 1));
+    let sequence_of = |frame: &[u8]| {
+        let header = swarm_link::wire::FrameHeader::parse(frame).unwrap();
+        let mut scan = LaserScan::default();
+        swarm_link::wire::decode_scan(&header, frame, &mut scan).unwrap();
+        scan.header.sequence
+    };
+    let old_sequences: BTreeSet<u64> = old.iter().map(|(_, b)| sequence_of(b)).collect();
+    while let Some(s) = republished.receive().unwrap() {
+        assert!(!old_sequences.contains(&s.header.sequence), "an old frame was taken: scan {}", s.header.sequence);
+    }
+    session.close().wait().unwrap();
+    drop((republished, local));
+    stop_and_check(fleet, &o.prefix_base);
+}
+
+#[test]
 fn swarm_fleet_injects_faults_and_says_what_each_did() {
     let _one = one_fleet();
     if common::fleet_network() == Network::Loopback {

@@ -70,6 +70,25 @@ fn session_to(link: &swarm_link::config::LinkSettings) -> zenoh::Session {
     zenoh::open(zc).wait().unwrap()
 }
 
+/// The first `n` frames (key, bytes) of vehicle `vehicle`'s sensor 0 scans on fleet `fleet`, as
+/// `session` receives them within 10 s.
+fn capture_frames(session: &zenoh::Session, fleet: &str, vehicle: u32, n: usize) -> Vec<(String, Vec<u8>)> {
+    let captured = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let c2 = captured.clone();
+    let capture = session
+        .declare_subscriber(format!("swarm/{fleet}/z/*/v{vehicle}/s0/scan"))
+        .callback(move |s| c2.lock().unwrap().push((s.key_expr().to_string(), s.payload().to_bytes().to_vec())))
+        .wait()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while captured.lock().unwrap().len() < n && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    drop(capture);
+    let frames: Vec<(String, Vec<u8>)> = captured.lock().unwrap().drain(..n).collect();
+    frames
+}
+
 /// Connects a Foxglove client to the `swarm fleet-view` whose first stdout line is `out`'s and
 /// reads until it has drawn each of `vehicles` and a track and decoded each one's warning.
 fn watch_fleet_view(out: &mut impl std::io::BufRead, vehicles: [u32; 3]) -> String {
@@ -371,19 +390,7 @@ fn after_a_reboot_a_vehicles_new_frames_are_taken_and_its_old_ones_refused() {
     let local = swarm_runtime::Runtime::new(&prefix, "test-observer").unwrap();
     let republished = local.subscriber::<LaserScan>(&swarm_runtime::topics::scan(1, 0)).unwrap();
     let session = session_to(&link);
-    let captured = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
-    let c2 = captured.clone();
-    let capture = session
-        .declare_subscriber(format!("swarm/{}/z/*/v1/s0/scan", link.fleet))
-        .callback(move |s| c2.lock().unwrap().push((s.key_expr().to_string(), s.payload().to_bytes().to_vec())))
-        .wait()
-        .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while captured.lock().unwrap().len() < 20 && Instant::now() < deadline {
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    drop(capture);
-    let old: Vec<(String, Vec<u8>)> = captured.lock().unwrap().drain(..20).collect();
+    let old = capture_frames(&session, &link.fleet, 1, 20);
 
     // Vehicle 1 reboots: killed, back 2 s later as new processes (a new boot epoch).
     fleet.kill_vehicle(1);
@@ -502,18 +509,7 @@ fn forged_replayed_bit_flipped_and_foreign_frames_are_dropped_and_counted() {
 
     let session = session_to(&link);
     // Capture some of vehicle 1's real frames to replay them.
-    let captured = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
-    let c2 = captured.clone();
-    let _capture = session
-        .declare_subscriber(format!("swarm/{}/z/*/v1/s0/scan", link.fleet))
-        .callback(move |s| c2.lock().unwrap().push((s.key_expr().to_string(), s.payload().to_bytes().to_vec())))
-        .wait()
-        .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while captured.lock().unwrap().len() < 20 && Instant::now() < deadline {
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let replays: Vec<(String, Vec<u8>)> = captured.lock().unwrap().drain(..20).collect();
+    let replays = capture_frames(&session, &link.fleet, 1, 20);
     let before = status_when(&prefix, Duration::from_secs(5), |_| true);
     let key_1 = swarm_link::scan_key(&link.fleet, zone, 1, 0);
     let publisher = session.declare_publisher(key_1.clone()).wait().unwrap();
@@ -583,7 +579,7 @@ fn forged_replayed_bit_flipped_and_foreign_frames_are_dropped_and_counted() {
         assert!(s.header.sequence < MARKER, "an injected frame was republished");
         assert!(seen.insert(s.header.sequence), "scan {} republished twice", s.header.sequence);
     }
-    drop((publisher, _capture));
+    drop(publisher);
     session.close().wait().unwrap();
     drop((republished, own, local));
     stop_and_check(fleet, &o.prefix_base);

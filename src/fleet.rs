@@ -17,6 +17,7 @@
 //! through the link emulator (a userspace UDP proxy, `services/netem`): the link then runs over
 //! Zenoh's UDP transport, and followers do not listen, so nothing bypasses the emulator.
 
+pub mod endurance;
 pub mod faults;
 
 use std::path::{Path, PathBuf};
@@ -151,6 +152,8 @@ pub struct Fleet {
     dead: Vec<bool>,
     /// When the vehicles were started.
     started: Instant,
+    /// Every vehicle watched from inside (the hour of faults; see [`Fleet::watch_all`]).
+    watch: Option<endurance::Watch>,
 }
 
 fn ip(args: &[&str]) -> Result<(), String> {
@@ -212,6 +215,7 @@ impl Fleet {
             interfaces: Vec::new(),
             dead: vec![false; o.vehicles as usize],
             started: Instant::now(),
+            watch: None,
         };
         // From here on, `fleet` owns what was made: an error drops it, which stops and removes it.
         let key_file = dir.join("fleet.key");
@@ -367,6 +371,9 @@ impl Fleet {
     /// Kills vehicle `k` as a power loss would: SIGKILL to its supervisor, whose stages die with
     /// it (`PR_SET_PDEATHSIG`). Its shared memory stays until it starts again or the fleet ends.
     pub fn kill_vehicle(&mut self, k: usize) {
+        if let Some(w) = &mut self.watch {
+            w.finish(k); // our node leaves its instance before the vehicle dies
+        }
         if let Some(c) = self.vehicles.get_mut(k) {
             signal(c, libc::SIGKILL);
             let _ = c.wait();
@@ -436,9 +443,10 @@ impl Fleet {
                     self.set_link(k, ((elapsed - at) / 0.5) as u64 % 2 == 1)?;
                 }
                 (_, Some(end)) if elapsed >= end => {
-                    match t.fault {
-                        Fault::Reboot { .. } => self.restart_vehicle(k)?,
-                        _ => self.set_link(k, true)?,
+                    if t.fault.restarts() {
+                        self.restart_vehicle(k)?;
+                    } else {
+                        self.set_link(k, true)?;
                     }
                     eprintln!("{elapsed:.1} s: fault {:?} on vehicle {vehicle} over", t.fault);
                     t.ended = Some(now);
@@ -501,6 +509,21 @@ impl Fleet {
         Ok(())
     }
 
+    /// Watches every vehicle from inside its instance from now on: its ego scans, detection sets
+    /// and refusals, for [`Fleet::take_watch`].
+    pub fn watch_all(&mut self) {
+        self.watch = Some(endurance::Watch::new(self.prefixes.clone()));
+    }
+
+    /// What [`Fleet::watch_all`] saw (its observers leave the instances).
+    pub fn take_watch(&mut self) -> Option<endurance::Watch> {
+        let mut w = self.watch.take()?;
+        for k in 0..self.vehicles.len() {
+            w.finish(k);
+        }
+        Some(w)
+    }
+
     /// Every network namespace this fleet made (vehicles' and the switch's).
     pub fn namespaces(&self) -> &[String] {
         &self.namespaces
@@ -561,6 +584,17 @@ impl Fleet {
                 if let Ok(Some(status)) = v.try_wait() {
                     eprintln!("vehicle {k} stopped: {status} (see {}/v{k}.log); the fleet goes on", self.dir.display());
                     self.dead[k] = true;
+                    if let Some(w) = &mut self.watch {
+                        w.finish(k);
+                    }
+                }
+            }
+            if self.watch.is_some() {
+                let statuses = self.statuses();
+                let alive: Vec<Option<u32>> =
+                    self.vehicles.iter().zip(&self.dead).map(|(c, dead)| (!dead).then(|| c.id())).collect();
+                if let Some(w) = &mut self.watch {
+                    w.update(&statuses, &alive, faults);
                 }
             }
         }
@@ -652,6 +686,7 @@ impl DetectionCollector {
 
 impl Drop for Fleet {
     fn drop(&mut self) {
+        self.watch = None; // our nodes leave the instances first
         for v in &mut self.vehicles {
             signal(v, libc::SIGTERM);
         }
@@ -800,11 +835,31 @@ impl ClockTruth {
     }
 }
 
+/// The LivingLab scenario as the fleet runs it: peers 1 … N−1, the fleet's scan phases.
+fn fleet_scenario(options: &FleetOptions) -> swarm_sim::Scenario {
+    let mut scenario = swarm_sim::Scenario::livinglab();
+    scenario.peers = (1..options.vehicles).collect();
+    if let Some(phases) = &options.phases {
+        for v in scenario.vehicles.iter_mut() {
+            if let Some(&p) = phases.get(v.id as usize) {
+                v.scan_phase_s = p;
+            }
+        }
+    }
+    scenario
+}
+
+/// The true fleet time (host ns) of scan `sequence` of `vehicle`: the host instant it was
+/// scheduled at (the first master serves the host clock).
+pub fn scan_truth(options: &FleetOptions, start_unix_ns: i64) -> impl Fn(u32, u64) -> i64 {
+    let sim = swarm_sim::Simulator::new(fleet_scenario(options));
+    move |vehicle, sequence| start_unix_ns + (sim.scan_time(vehicle, sequence) * 1e9).round() as i64
+}
+
 /// Scores vehicle 0's detection sets against ground truth (LivingLab, peers 1 … N−1) and runs
 /// the in-process chain on the same scans; prints both.
 pub fn evaluate(collected: Collected, options: &FleetOptions, start_unix_ns: i64) -> Result<FleetEval, String> {
     let Collected { sets, tracks, scanned, stamps } = collected;
-    let vehicles = options.vehicles;
     // The first second is start-up (peers joining, clocks settling): scored from then on.
     let first = sets.keys().next().copied().ok_or("vehicle 0 published no detections")? + 25;
     let last = sets.keys().next_back().copied().unwrap_or(first);
@@ -815,18 +870,9 @@ pub fn evaluate(collected: Collected, options: &FleetOptions, start_unix_ns: i64
     let missing_sets = scanned.range(first..=last).filter(|k| !sets.contains_key(k)).count() as u64;
     let untaken: std::collections::BTreeSet<u64> = (first..=last).filter(|k| !scanned.contains(k)).collect();
     let untaken_scans = untaken.len() as u64;
-    let mut scenario = swarm_sim::Scenario::livinglab();
-    scenario.peers = (1..vehicles).collect();
-    if let Some(phases) = &options.phases {
-        for v in scenario.vehicles.iter_mut() {
-            if let Some(&p) = phases.get(v.id as usize) {
-                v.scan_phase_s = p;
-            }
-        }
-    }
+    let scenario = fleet_scenario(options);
     let clocks: Vec<ClockTruth> = {
-        let sim = swarm_sim::Simulator::new(scenario.clone());
-        let truth_ns = |vehicle: u32, seq: u64| start_unix_ns + (sim.scan_time(vehicle, seq) * 1e9).round() as i64;
+        let truth_ns = scan_truth(options, start_unix_ns);
         let span = truth_ns(0, first)..=truth_ns(0, last);
         stamps.iter().zip(0..).map(|(s, v)| ClockTruth::of(v, s, |seq| truth_ns(v, seq), span.clone())).collect()
     };

@@ -466,6 +466,50 @@ fn swarm_fleet_injects_faults_and_says_what_each_did() {
     }
 }
 
+/// The hour of faults, in its 3-minute version: seed 5 kills the master (back 5 s later), flaps
+/// vehicle 2's link for 8 s, kills vehicle 1 for 15 s and reboots vehicle 0.
+#[test]
+fn three_minutes_of_random_faults_lose_no_ego_scan_leave_no_trace_and_keep_the_clock_bound() {
+    let _one = one_fleet();
+    if common::fleet_network() == Network::Loopback {
+        return; // said by fleet_network
+    }
+    let dir = std::env::temp_dir().join(common::unique_prefix("fleethour"));
+    std::fs::create_dir_all(&dir).unwrap();
+    let json = dir.join("hour.json");
+    let out = std::process::Command::new(exe())
+        .args(["fleet", "--vehicles", "3", "--random-faults", "5", "--duration", "180", "--print-every", "0", "--json"])
+        .arg(&json)
+        .output()
+        .expect("swarm fleet runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    println!("{stdout}");
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    let faults = report["faults"].as_array().unwrap();
+    assert_eq!(faults.len(), 4, "{faults:?}");
+    for f in faults {
+        assert!(f["recovered_after_s"].as_f64().is_some_and(|s| s <= 10.0), "not recovered: {f}");
+    }
+    let vehicles = report["vehicles"].as_array().unwrap();
+    assert_eq!(vehicles.len(), 3);
+    for v in vehicles {
+        // 180 s at 25 Hz, less the downtime of a vehicle that was hit.
+        assert!(v["ego_scans"].as_u64().is_some_and(|n| n > 3000), "{v}");
+        assert_eq!(v["ego_scans_without_set"].as_u64(), Some(0), "{v}");
+        assert_eq!(v["refused_outside_faults"][1].as_u64(), Some(0), "clock unsynchronised outside the faults: {v}");
+        assert_eq!(v["clock"]["covered"].as_f64(), Some(1.0), "{v}");
+        // The hour's target is 5 %; three minutes are mostly start-up, where the heaps still grow.
+        let growth = v["rss_end_mib"].as_f64().unwrap() / v["rss_start_mib"].as_f64().unwrap() - 1.0;
+        assert!(growth <= 0.10, "RSS grew {:.1} %: {v}", growth * 100.0);
+    }
+    assert!(vehicles.iter().filter(|v| v["incarnations"].as_u64() == Some(2)).count() >= 2, "{vehicles:?}");
+    assert_eq!(report["left"]["shm"].as_array().map(Vec::len), Some(0), "{}", report["left"]);
+    assert_eq!(report["left"]["namespaces"].as_array().map(Vec::len), Some(0), "{}", report["left"]);
+    assert_eq!(report["processes_left"].as_array().map(Vec::len), Some(0), "{}", report["processes_left"]);
+}
+
 #[test]
 fn a_link_delayed_past_the_tolerance_is_rejected_and_counted_never_merged() {
     let _one = one_fleet();

@@ -37,8 +37,9 @@ pub struct Args {
     /// in-process chain on the same scans (the single-host figure).
     #[arg(long)]
     eval: bool,
-    /// With --eval: write both reports as JSON (`{"link": …, "single_host": …}`).
-    #[arg(long, requires = "eval")]
+    /// With --eval: write both reports as JSON (`{"link": …, "single_host": …}`); with
+    /// --random-faults, the hour of faults' report.
+    #[arg(long)]
     json: Option<PathBuf>,
     /// Merge rule of every vehicle.
     #[arg(long, value_enum, default_value = "seed")]
@@ -59,14 +60,27 @@ pub struct Args {
     /// whole vehicle), `kill-master@T`, `link-down:vN@T+D` and `flap:vN@T+D` (its interface in
     /// its namespace: root), `reboot:vN@T` (killed, back 2 s later). The summary says when the
     /// other vehicles noticed each and when they merged the vehicle again.
-    #[arg(long, value_name = "SPEC")]
+    #[arg(long, value_name = "SPEC", conflicts_with = "random_faults")]
     faults: Option<String>,
+    /// The hour of faults: a random fault (kill, kill-master, link-down, flap, reboot; killed
+    /// vehicles come back) every 20–60 s from this seed, for --duration (default 3600 s). Reports
+    /// per vehicle what was lost outside the faults, the clock's error against its bound, memory,
+    /// and what the fleet left behind.
+    #[arg(long, value_name = "SEED", conflicts_with = "eval")]
+    random_faults: Option<u64>,
 }
 
 pub fn run(args: Args) -> Outcome {
     swarm_runtime::init_logging();
     let network = if args.loopback { Network::Loopback } else { Network::detect() };
-    let faults = swarm::fleet::faults::Fault::parse_list(args.faults.as_deref().unwrap_or(""))?;
+    if args.json.is_some() && !args.eval && args.random_faults.is_none() {
+        return Err("--json writes the report of --eval or --random-faults".into());
+    }
+    let duration = args.duration.or(args.random_faults.map(|_| 3600.0));
+    let faults = match args.random_faults {
+        Some(seed) => swarm::fleet::endurance::random_schedule(seed, duration.unwrap_or(3600.0), args.vehicles),
+        None => swarm::fleet::faults::Fault::parse_list(args.faults.as_deref().unwrap_or(""))?,
+    };
     if network == Network::Loopback && faults.iter().any(|f| f.needs_namespaces()) {
         return Err("link-down and flap faults need network namespaces (root, without --loopback)".into());
     }
@@ -74,7 +88,7 @@ pub fn run(args: Args) -> Outcome {
     let vehicles = args.vehicles;
     let options = FleetOptions {
         vehicles,
-        duration: args.duration.map(std::time::Duration::from_secs_f64),
+        duration: duration.map(std::time::Duration::from_secs_f64),
         network,
         emulator: match (args.link.profile, args.link.up, args.link.down) {
             (Some(p), _, _) => Some(Emulation::Profile(p)),
@@ -92,7 +106,14 @@ pub fn run(args: Args) -> Outcome {
         truth_poses: args.truth_poses,
         master: args.master,
     };
+    let traces_before = swarm::fleet::endurance::HostTraces::take();
     let mut fleet = Fleet::start(&std::env::current_exe()?, &options)?;
+    if args.random_faults.is_some() {
+        fleet.watch_all();
+        for f in &faults {
+            eprintln!("scheduled: {f:?}");
+        }
+    }
     eprintln!(
         "fleet of {vehicles} vehicles ({network:?}) in {}; `swarm status --prefix {}` shows vehicle 0",
         fleet.dir().display(),
@@ -105,9 +126,23 @@ pub fn run(args: Args) -> Outcome {
     swarm::fleet::faults::print_outcomes(&outcomes);
     let collected = collector.take().map(|c| c.into_data());
     let start_unix_ns = fleet.start_unix_ns;
+    let watch = fleet.take_watch();
+    let fleet_dir = fleet.dir().display().to_string();
     drop(fleet);
     drop(signals);
     result?;
+    if let (Some(watch), Some(seed)) = (watch, args.random_faults) {
+        let report = swarm::fleet::endurance::EnduranceReport {
+            seed,
+            duration_s: duration.unwrap_or(0.0),
+            vehicles: watch.report(swarm::fleet::scan_truth(&options, start_unix_ns), start_unix_ns),
+            faults: outcomes,
+            left: swarm::fleet::endurance::HostTraces::left_since(&traces_before),
+            processes_left: swarm::fleet::endurance::processes_mentioning(&fleet_dir),
+        };
+        report.print();
+        return super::write_json(args.json.as_deref(), &report);
+    }
     if let Some(collected) = collected {
         let mut report = swarm::fleet::evaluate(collected, &options, start_unix_ns)?;
         report.faults = outcomes;

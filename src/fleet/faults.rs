@@ -9,17 +9,22 @@ use crate::supervisor::StatusReport;
 /// fleet's start), `down` / `span` its duration (s).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Fault {
-    /// `kill:vN@T`: the whole vehicle killed (SIGKILL to its supervisor; its stages die with it).
+    /// `kill:vN@T[+D]`: the whole vehicle killed (SIGKILL to its supervisor; its stages die with
+    /// it), and with `+D` started again D seconds later.
     Kill {
         /// The vehicle.
         vehicle: u32,
         /// Start (s).
         at: f64,
+        /// Down for (s); none: for good.
+        down: Option<f64>,
     },
-    /// `kill-master@T`: the vehicle serving fleet time then, killed.
+    /// `kill-master@T[+D]`: the vehicle serving fleet time then, killed (and started again).
     KillMaster {
         /// Start (s).
         at: f64,
+        /// Down for (s); none: for good.
+        down: Option<f64>,
     },
     /// `link-down:vN@T+D`: the vehicle's network interface down for D seconds (namespaces only).
     LinkDown {
@@ -76,10 +81,15 @@ impl Fault {
         let at = seconds(at)?;
         let span = span.map(seconds).transpose()?;
         let vehicle = || vehicle.ok_or_else(|| bad("needs :vN"));
+        let down = match span {
+            Some(d) if d > 0.0 => Some(d),
+            Some(_) => return Err(bad("+D is seconds > 0")),
+            None => None,
+        };
         let span = || span.filter(|d| *d > 0.0).ok_or_else(|| bad("needs +D (seconds > 0)"));
         Ok(match kind {
-            "kill" => Fault::Kill { vehicle: vehicle()?, at },
-            "kill-master" => Fault::KillMaster { at },
+            "kill" => Fault::Kill { vehicle: vehicle()?, at, down },
+            "kill-master" => Fault::KillMaster { at, down },
             "link-down" => Fault::LinkDown { vehicle: vehicle()?, at, down: span()? },
             "flap" => Fault::Flap { vehicle: vehicle()?, at, span: span()? },
             "reboot" => Fault::Reboot { vehicle: vehicle()?, at },
@@ -94,7 +104,7 @@ impl Fault {
     pub fn at(&self) -> f64 {
         match *self {
             Fault::Kill { at, .. }
-            | Fault::KillMaster { at }
+            | Fault::KillMaster { at, .. }
             | Fault::LinkDown { at, .. }
             | Fault::Flap { at, .. }
             | Fault::Reboot { at, .. } => at,
@@ -107,8 +117,13 @@ impl Fault {
             Fault::LinkDown { at, down, .. } => Some(at + down),
             Fault::Flap { at, span, .. } => Some(at + span),
             Fault::Reboot { at, .. } => Some(at + REBOOT_PAUSE.as_secs_f64()),
-            Fault::Kill { .. } | Fault::KillMaster { .. } => None,
+            Fault::Kill { at, down, .. } | Fault::KillMaster { at, down } => down.map(|d| at + d),
         }
+    }
+
+    /// The vehicle is started again at its end (a reboot, a kill with `+D`).
+    pub fn restarts(&self) -> bool {
+        matches!(self, Fault::Reboot { .. } | Fault::Kill { down: Some(_), .. } | Fault::KillMaster { down: Some(_), .. })
     }
 
     /// Needs network namespaces.
@@ -243,18 +258,21 @@ mod tests {
 
     #[test]
     fn fault_lists_parse_and_bad_ones_say_why() {
-        let f = Fault::parse_list("kill-master@10, link-down:v2@20+5,flap:v1@30+6s,reboot:v1@35,kill:v3@40").unwrap();
+        let f = Fault::parse_list("kill-master@10, link-down:v2@20+5,flap:v1@30+6s,reboot:v1@35,kill:v3@40,kill:v2@50+8").unwrap();
         assert_eq!(
             f,
             vec![
-                Fault::KillMaster { at: 10.0 },
+                Fault::KillMaster { at: 10.0, down: None },
                 Fault::LinkDown { vehicle: 2, at: 20.0, down: 5.0 },
                 Fault::Flap { vehicle: 1, at: 30.0, span: 6.0 },
                 Fault::Reboot { vehicle: 1, at: 35.0 },
-                Fault::Kill { vehicle: 3, at: 40.0 },
+                Fault::Kill { vehicle: 3, at: 40.0, down: None },
+                Fault::Kill { vehicle: 2, at: 50.0, down: Some(8.0) },
             ]
         );
         assert_eq!(f[1].end(), Some(25.0));
+        assert_eq!((f[4].end(), f[5].end()), (None, Some(58.0)));
+        assert!(f[5].restarts() && f[3].restarts() && !f[4].restarts() && !f[1].restarts());
         for (bad, why) in [
             ("kill@3", "needs :vN"),
             ("link-down:v1@3", "needs +D"),

@@ -81,6 +81,9 @@ pub struct FleetOptions {
     pub truth_poses: bool,
     /// The vehicle ranked first in the clock election: it starts fleet time.
     pub master: u32,
+    /// Zenoh routers (`swarm router`, each in a namespace of its own as root): the vehicles are
+    /// their clients, router 0 first (infrastructure mode). 0: peer to peer.
+    pub routers: u32,
 }
 
 impl FleetOptions {
@@ -101,6 +104,7 @@ impl FleetOptions {
             tls: false,
             truth_poses: false,
             master: 0,
+            routers: 0,
         }
     }
 
@@ -117,8 +121,11 @@ impl FleetOptions {
 const ZENOH_PORT: u16 = 7447;
 const CLOCK_PORT: u16 = 11230;
 const EMULATOR_PORT: u16 = 7450;
-/// Loopback ports of one fleet: Zenoh at base + k, clocks at base + 32 + k, the emulator at base + 64.
+/// Loopback ports of one fleet: Zenoh at base + k, clocks at base + 32 + k, the emulator at
+/// base + 64, routers at base + 70 + r.
 const LOOPBACK_PORTS: u16 = 80;
+/// At most this many routers.
+pub const MAX_ROUTERS: u32 = 8;
 
 /// The link emulator's models.
 #[derive(Debug, Clone, PartialEq)]
@@ -135,6 +142,11 @@ pub struct Fleet {
     /// Vehicle supervisors, by vehicle id.
     pub vehicles: Vec<Child>,
     emulator: Option<Child>,
+    /// Routers, by index (None: killed); their commands.
+    routers: Vec<Option<Child>>,
+    router_commands: Vec<Vec<String>>,
+    router_namespaces: Vec<String>,
+    router_interfaces: Vec<String>,
     namespaces: Vec<String>,
     dir: PathBuf,
     remove_dir: bool,
@@ -205,6 +217,10 @@ impl Fleet {
             exe: exe.to_path_buf(),
             vehicles: Vec::new(),
             emulator: None,
+            routers: Vec::new(),
+            router_commands: Vec::new(),
+            router_namespaces: Vec::new(),
+            router_interfaces: Vec::new(),
             namespaces: Vec::new(),
             dir: dir.clone(),
             remove_dir,
@@ -240,12 +256,23 @@ impl Fleet {
             Network::Namespaces => EMULATOR_PORT,
             Network::Loopback => port_base + 64,
         };
+        if o.routers > MAX_ROUTERS {
+            return Err(format!("at most {MAX_ROUTERS} routers"));
+        }
+        if o.routers > 0 && (o.tls || o.emulator.is_some()) {
+            return Err("routers run plain TCP between vehicles: not with TLS or the link emulator".into());
+        }
         if o.network == Network::Namespaces {
-            fleet.make_namespaces(tag, o.vehicles)?;
+            fleet.make_namespaces(tag, o.vehicles, o.routers)?;
         }
         if o.tls && o.emulator.is_some() {
             return Err("the link emulator carries UDP; TLS runs over TCP: choose one".into());
         }
+        let router_endpoint = |r: u32| match o.network {
+            Network::Namespaces => format!("tcp/10.213.9.{}:{ZENOH_PORT}", 101 + r),
+            Network::Loopback => format!("tcp/127.0.0.1:{}", port_base + 70 + r as u16),
+        };
+        let routers: Vec<String> = (0..o.routers).map(router_endpoint).collect();
         let proto = if o.emulator.is_some() {
             "udp"
         } else if o.tls {
@@ -287,11 +314,12 @@ impl Fleet {
                 Some(_) => format!("\"udp/{}:{emulator_port}\"", address(0)),
                 None => format!("\"{proto}/{}:{}\"", address(0), zenoh_port(0)),
             };
-            // Followers behind the emulator do not listen: nothing may bypass it.
-            let listen = if k == 0 || o.emulator.is_none() { own } else { String::new() };
+            // Followers behind the emulator do not listen: nothing may bypass it; nor do clients.
+            let listen = if o.routers == 0 && (k == 0 || o.emulator.is_none()) { own } else { String::new() };
             // Every vehicle connects to every other (no emulator): the link has no hub whose loss
             // would cut the others off. Behind the emulator, followers reach vehicle 0 through it.
             let connect = match o.emulator {
+                None if o.routers > 0 => routers.iter().map(|r| format!("{r:?}")).collect::<Vec<_>>().join(", "),
                 None => (0..o.vehicles)
                     .filter(|&j| j != k)
                     .map(|j| format!("\"{proto}/{}:{}\"", address(j), zenoh_port(j)))
@@ -305,7 +333,7 @@ impl Fleet {
                  [runtime]\nprefix = \"{prefix}\"\nmerge_rule = \"{rule}\"\nheartbeat_timeout_ms = 600\nprint_every = {print}\n\n\
                  [vehicle]\nid = {k}\n\n[map]\nscenario = \"livinglab\"\n\n{localise}[clock]\n{clock}\n\n\
                  [[scanners]]\nname = \"scanner-v{k}\"\nvehicle = {k}\nsensor = 0\nsource = \"sim\"\nstart_unix_ns = {start_unix_ns}\n{scanner_extra}\n\
-                 [link]\nfleet = \"sim-{tag}\"\nkey_file = {key:?}\nlisten = [{listen}]\nconnect = [{connect}]\npeers = [{peers}]\n{tls_table}\n{extra}\n",
+                 [link]\nfleet = \"sim-{tag}\"\nkey_file = {key:?}\nmode = \"{mode}\"\nlisten = [{listen}]\nconnect = [{connect}]\npeers = [{peers}]\n{tls_table}\n{extra}\n",
                 print = if k == 0 { o.print_every } else { 0 },
                 key = key_file.display().to_string(),
                 peers = peers.join(", "),
@@ -316,6 +344,7 @@ impl Fleet {
                 },
                 rule = o.merge_rule.name(),
                 localise = if o.truth_poses { "" } else { "[localise]\n\n" },
+                mode = if o.routers > 0 { "client" } else { "peer" },
             );
             crate::supervisor::config::VehicleConfig::from_toml(&text).map_err(|e| format!("vehicle {k}: {e}"))?;
             let path = dir.join(format!("v{k}.toml"));
@@ -336,6 +365,17 @@ impl Fleet {
             };
             cmd.stdout(Stdio::null()).stderr(log_file(&dir, "netem")?);
             fleet.emulator = Some(cmd.spawn().map_err(|e| format!("link emulator: {e}"))?);
+        }
+        for r in 0..o.routers as usize {
+            let mut args = vec!["router".to_string(), "--listen".into(), routers[r].clone()];
+            let others: Vec<String> = routers.iter().enumerate().filter(|&(j, _)| j != r).map(|(_, e)| e.clone()).collect();
+            if !others.is_empty() {
+                args.push("--connect".into());
+                args.extend(others);
+            }
+            fleet.router_commands.push(args);
+            fleet.routers.push(None);
+            fleet.restart_router(r)?; // listening before the vehicles start: they find router 0 first
         }
         for k in 0..o.vehicles {
             let child = fleet.spawn_vehicle(k)?;
@@ -381,6 +421,54 @@ impl Fleet {
         }
     }
 
+    /// Starts router `r` (again), and waits until it says it listens (at most 10 s).
+    pub fn restart_router(&mut self, r: usize) -> Result<(), String> {
+        let log_path = self.dir.join(format!("router{r}.log"));
+        let starts = || std::fs::read_to_string(&log_path).map_or(0, |t| t.matches("zenoh router ").count());
+        let before = starts();
+        let mut cmd = match self.router_namespaces.get(r) {
+            Some(ns) => {
+                let mut c = Command::new("ip");
+                c.args(["netns", "exec", ns]).arg(&self.exe);
+                c
+            }
+            None => Command::new(&self.exe),
+        };
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(self.dir.join(format!("router{r}.log")))
+            .map_err(|e| format!("router {r} log: {e}"))?;
+        cmd.args(&self.router_commands[r]).stdout(Stdio::null()).stderr(log);
+        self.routers[r] = Some(cmd.spawn().map_err(|e| format!("router {r}: {e}"))?);
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while starts() == before {
+            if Instant::now() > deadline {
+                return Err(format!("router {r} did not start within 10 s (see {})", log_path.display()));
+            }
+            // Once per router start: another process's log, not a per-scan path.
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        Ok(())
+    }
+
+    /// Kills router `r` (SIGKILL: a crashed or unplugged router says goodbye to nobody).
+    pub fn kill_router(&mut self, r: usize) {
+        if let Some(mut c) = self.routers.get_mut(r).and_then(Option::take) {
+            signal(&c, libc::SIGKILL);
+            let _ = c.wait();
+        }
+    }
+
+    /// Takes router `r`'s network interface down or up (namespaces only): a router unplugged,
+    /// or its computer dead, says goodbye to nobody either, and its TCP connections do not close.
+    pub fn set_router_link(&self, r: usize, up: bool) -> Result<(), String> {
+        let (Some(ns), Some(dev)) = (self.router_namespaces.get(r), self.router_interfaces.get(r)) else {
+            return Err("link faults need network namespaces (run as root, without --loopback)".into());
+        };
+        ip(&["-n", ns, "link", "set", dev, if up { "up" } else { "down" }])
+    }
+
     /// Takes vehicle `k`'s network interface down or up (namespaces only).
     pub fn set_link(&self, k: usize, up: bool) -> Result<(), String> {
         let (Some(ns), Some(dev)) = (self.vehicle_namespaces.get(k), self.interfaces.get(k)) else {
@@ -411,6 +499,24 @@ impl Fleet {
         let statuses = self.statuses();
         let now = Instant::now();
         for t in faults.iter_mut() {
+            if let Fault::RouterKill { router, .. } = t.fault {
+                let r = router as usize;
+                if t.started.is_none() && elapsed >= t.fault.at() {
+                    if r < self.routers.len() {
+                        self.kill_router(r);
+                        eprintln!("{elapsed:.1} s: fault {:?}", t.fault);
+                    } else {
+                        eprintln!("fault {:?}: no such router; skipped", t.fault);
+                        t.ended = Some(now);
+                    }
+                    t.started = Some(now);
+                } else if t.started.is_some() && t.ended.is_none() && t.fault.end().is_some_and(|e| elapsed >= e) {
+                    self.restart_router(r)?;
+                    eprintln!("{elapsed:.1} s: fault {:?} over", t.fault);
+                    t.ended = Some(now);
+                }
+                continue;
+            }
             if t.started.is_none() && elapsed >= t.fault.at() {
                 let vehicle = match t.fault {
                     Fault::KillMaster { .. } => statuses
@@ -421,6 +527,7 @@ impl Fleet {
                     | Fault::LinkDown { vehicle, .. }
                     | Fault::Flap { vehicle, .. }
                     | Fault::Reboot { vehicle, .. } => Some(vehicle),
+                    Fault::RouterKill { .. } => unreachable!("handled above"),
                 };
                 let Some(vehicle) = vehicle.filter(|&v| (v as usize) < self.vehicles.len()) else {
                     eprintln!("fault {:?}: no such vehicle (or no master) now; skipped", t.fault);
@@ -431,6 +538,7 @@ impl Fleet {
                 match t.fault {
                     Fault::Kill { .. } | Fault::KillMaster { .. } | Fault::Reboot { .. } => self.kill_vehicle(vehicle as usize),
                     Fault::LinkDown { .. } | Fault::Flap { .. } => self.set_link(vehicle as usize, false)?,
+                    Fault::RouterKill { .. } => unreachable!("handled above"),
                 }
                 eprintln!("{elapsed:.1} s: fault {:?} on vehicle {vehicle}", t.fault);
                 (t.vehicle, t.started) = (Some(vehicle), Some(now));
@@ -484,29 +592,41 @@ impl Fleet {
         c
     }
 
-    fn make_namespaces(&mut self, tag: u32, vehicles: u32) -> Result<(), String> {
+    fn make_namespaces(&mut self, tag: u32, vehicles: u32, routers: u32) -> Result<(), String> {
         let switch = format!("swf{tag}sw");
         ip(&["netns", "add", &switch])?;
         self.namespaces.push(switch.clone());
         ip(&["-n", &switch, "link", "add", "br0", "type", "bridge"])?;
         ip(&["-n", &switch, "link", "set", "br0", "up"])?;
         for k in 0..vehicles {
-            let ns = format!("swf{tag}v{k}");
-            ip(&["netns", "add", &ns])?;
-            self.namespaces.push(ns.clone());
-            self.vehicle_namespaces.push(ns.clone());
-            let (inside, outside) = (format!("swf{tag}a{k}"), format!("swf{tag}b{k}"));
-            ip(&["link", "add", &inside, "type", "veth", "peer", "name", &outside])?;
-            ip(&["link", "set", &inside, "netns", &ns])?;
-            ip(&["link", "set", &outside, "netns", &switch])?;
-            ip(&["-n", &switch, "link", "set", &outside, "master", "br0"])?;
-            ip(&["-n", &switch, "link", "set", &outside, "up"])?;
-            ip(&["-n", &ns, "addr", "add", &format!("10.213.9.{}/24", k + 1), "dev", &inside])?;
-            ip(&["-n", &ns, "link", "set", &inside, "up"])?;
-            ip(&["-n", &ns, "link", "set", "lo", "up"])?;
+            let (ns, inside) = self.add_host(&switch, tag, &format!("v{k}"), k + 1)?;
+            self.vehicle_namespaces.push(ns);
             self.interfaces.push(inside);
         }
+        for r in 0..routers {
+            let (ns, inside) = self.add_host(&switch, tag, &format!("r{r}"), 101 + r)?;
+            self.router_namespaces.push(ns);
+            self.router_interfaces.push(inside);
+        }
         Ok(())
+    }
+
+    /// A namespace `swf<tag><name>` on the switch, address 10.213.9.`host`: (namespace, its
+    /// interface).
+    fn add_host(&mut self, switch: &str, tag: u32, name: &str, host: u32) -> Result<(String, String), String> {
+        let ns = format!("swf{tag}{name}");
+        ip(&["netns", "add", &ns])?;
+        self.namespaces.push(ns.clone());
+        let (inside, outside) = (format!("swf{tag}a{name}"), format!("swf{tag}b{name}"));
+        ip(&["link", "add", &inside, "type", "veth", "peer", "name", &outside])?;
+        ip(&["link", "set", &inside, "netns", &ns])?;
+        ip(&["link", "set", &outside, "netns", switch])?;
+        ip(&["-n", switch, "link", "set", &outside, "master", "br0"])?;
+        ip(&["-n", switch, "link", "set", &outside, "up"])?;
+        ip(&["-n", &ns, "addr", "add", &format!("10.213.9.{host}/24"), "dev", &inside])?;
+        ip(&["-n", &ns, "link", "set", &inside, "up"])?;
+        ip(&["-n", &ns, "link", "set", "lo", "up"])?;
+        Ok((ns, inside))
     }
 
     /// Watches every vehicle from inside its instance from now on: its ego scans, detection sets
@@ -695,6 +815,9 @@ impl Drop for Fleet {
         }
         if let Some(e) = &mut self.emulator {
             terminate(e);
+        }
+        for r in self.routers.iter_mut().flatten() {
+            terminate(r);
         }
         for ns in self.namespaces.iter().rev() {
             let _ = ip(&["netns", "delete", ns]); // removes the veth ends in it too

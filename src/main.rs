@@ -31,6 +31,7 @@ enum Command {
     Map(map::Args),
     Calibrate(calibrate::Args),
     ClockServe(clock_serve::Args),
+    Router(router::Args),
     InstallService(install_service::Args),
     #[command(hide = true)]
     Stage(stage::Args),
@@ -68,6 +69,7 @@ fn main() -> ExitCode {
         Command::Map(a) => map::run(a),
         Command::Calibrate(a) => calibrate::run(a),
         Command::ClockServe(a) => clock_serve::run(a),
+        Command::Router(a) => router::run(a),
         Command::InstallService(a) => install_service::run(a),
         Command::Stage(a) => stage::run(a),
         #[cfg(feature = "tools")]

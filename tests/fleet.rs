@@ -377,6 +377,71 @@ fn a_vehicle_out_of_coverage_or_rebooted_goes_silent_and_merges_again() {
     stop_and_check(fleet, &o.prefix_base);
 }
 
+/// Infrastructure mode: the vehicles are Zenoh clients of two routers joined to each other,
+/// router 0 first. Router 0 killed: link traffic resumes through router 1 within 2 s (the
+/// target), measured as the longest gap between the peers' scans arriving at vehicle 0.
+#[test]
+fn a_router_killed_with_two_configured_link_traffic_resumes_through_the_other() {
+    let _one = one_fleet();
+    let network = common::fleet_network();
+    let o = FleetOptions { routers: 2, ..options(3, network, None) };
+    let mut fleet = Fleet::start(&exe(), &o).unwrap();
+    let prefix = fleet.prefixes[0].clone();
+    status_when(&prefix, Duration::from_secs(30), |r| r.peers.len() == 2 && r.peers.iter().all(|p| p.merged > 20));
+    let local = swarm_runtime::Runtime::new(&prefix, "test-observer").unwrap();
+    let scans: Vec<_> =
+        [1, 2].iter().map(|&v| local.subscriber::<LaserScan>(&swarm_runtime::topics::scan(v, 0)).unwrap()).collect();
+    let before = arrivals_of::<2>(&scans, Instant::now() + Duration::from_secs(2));
+    assert!(before.iter().all(|a| a.len() >= 30), "both peers arrive through router 0: {:?}", before.map(|a| a.len()));
+    // Router 0 killed; then, router 0 back, router 1 unplugged (as root: its interface down, so
+    // its connections stay open and only the 1 s lease tells): the vehicles move back.
+    let unplug = network == Network::Namespaces;
+    for (dead, back) in [(0, None), (1, Some(0))] {
+        if let Some(b) = back {
+            fleet.restart_router(b).unwrap();
+            std::thread::sleep(Duration::from_secs(1)); // router 1 learns router 0 again
+        }
+        let killed = Instant::now();
+        let how = if dead == 1 && unplug { "unplugged" } else { "killed" };
+        if dead == 1 && unplug {
+            fleet.set_router_link(dead, false).unwrap();
+        } else {
+            fleet.kill_router(dead);
+        }
+        let after = arrivals_of::<2>(&scans, killed + Duration::from_secs(6));
+        for (vehicle, got) in [1, 2].iter().zip(&after) {
+            let first = got.first().map(|t| t.duration_since(killed));
+            let gap = got.windows(2).map(|w| w[1] - w[0]).chain(first).max();
+            println!(
+                "router {dead} {how}: vehicle {vehicle}'s first scan after {first:?}, longest gap {gap:?}, {} scans in 6 s",
+                got.len()
+            );
+            assert!(gap.is_some_and(|g| g <= Duration::from_secs(2)), "vehicle {vehicle}: longest gap {gap:?}");
+            assert!(got.len() >= 100, "vehicle {vehicle}: {} scans in the 6 s after the kill", got.len());
+        }
+    }
+    let r = status_when(&prefix, Duration::from_secs(2), |r| r.peers.iter().all(|p| p.state == "active"));
+    println!("{:?}", r.peers.iter().map(|p| (p.vehicle, p.merged)).collect::<Vec<_>>());
+    drop((scans, local));
+    stop_and_check(fleet, &o.prefix_base);
+}
+
+/// Arrival instants of each subscriber's scans until `until`.
+fn arrivals_of<const N: usize>(scans: &[swarm_runtime::Subscriber<LaserScan>], until: Instant) -> [Vec<Instant>; N] {
+    let mut got: [Vec<Instant>; N] = std::array::from_fn(|_| Vec::new());
+    while Instant::now() < until {
+        let seen: Vec<u32> = scans.iter().map(|s| s.doorbell().rings()).collect();
+        for (s, g) in scans.iter().zip(got.iter_mut()) {
+            while s.receive().unwrap().is_some() {
+                g.push(Instant::now());
+            }
+        }
+        let bells: Vec<_> = scans.iter().zip(&seen).map(|(s, &n)| (s.doorbell(), n)).collect();
+        swarm_runtime::doorbell::wait_any(&bells, Some((Instant::now() + Duration::from_millis(50)).min(until))).unwrap();
+    }
+    got
+}
+
 #[test]
 fn after_a_reboot_a_vehicles_new_frames_are_taken_and_its_old_ones_refused() {
     let _one = one_fleet();

@@ -56,9 +56,14 @@ pub struct Args {
     /// The vehicle ranked first in the clock election: it starts fleet time on its own clock.
     #[arg(long, default_value_t = 0)]
     master: u32,
+    /// Infrastructure mode: this many Zenoh routers (`swarm router`, joined to each other), the
+    /// vehicles their clients (router 0 first, failing over to the next).
+    #[arg(long, default_value_t = 0)]
+    routers: u32,
     /// Faults to inject, comma-separated, times in seconds from the start: `kill:vN@T` (the
     /// whole vehicle), `kill-master@T`, `link-down:vN@T+D` and `flap:vN@T+D` (its interface in
-    /// its namespace: root), `reboot:vN@T` (killed, back 2 s later). The summary says when the
+    /// its namespace: root), `reboot:vN@T` (killed, back 2 s later), `router-kill[:rN]@T[+D]`
+    /// (with --routers). `kill`, `kill-master` and `router-kill` take `+D` to come back after D s. The summary says when the
     /// other vehicles noticed each and when they merged the vehicle again.
     #[arg(long, value_name = "SPEC", conflicts_with = "random_faults")]
     faults: Option<String>,
@@ -78,11 +83,14 @@ pub fn run(args: Args) -> Outcome {
     }
     let duration = args.duration.or(args.random_faults.map(|_| 3600.0));
     let faults = match args.random_faults {
-        Some(seed) => swarm::fleet::endurance::random_schedule(seed, duration.unwrap_or(3600.0), args.vehicles),
+        Some(seed) => swarm::fleet::endurance::random_schedule(seed, duration.unwrap_or(3600.0), args.vehicles, args.routers),
         None => swarm::fleet::faults::Fault::parse_list(args.faults.as_deref().unwrap_or(""))?,
     };
     if network == Network::Loopback && faults.iter().any(|f| f.needs_namespaces()) {
         return Err("link-down and flap faults need network namespaces (root, without --loopback)".into());
+    }
+    if args.routers == 0 && faults.iter().any(|f| f.needs_routers()) {
+        return Err("router-kill needs routers (--routers N)".into());
     }
     let signals = swarm::TerminationSignals::block()?;
     let vehicles = args.vehicles;
@@ -105,6 +113,7 @@ pub fn run(args: Args) -> Outcome {
         tls: args.tls,
         truth_poses: args.truth_poses,
         master: args.master,
+        routers: args.routers,
     };
     let traces_before = swarm::fleet::endurance::HostTraces::take();
     let mut fleet = Fleet::start(&std::env::current_exe()?, &options)?;

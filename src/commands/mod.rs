@@ -26,6 +26,7 @@ pub mod map;
 pub mod netem;
 pub mod record;
 pub mod replay;
+pub mod router;
 pub mod run;
 #[cfg(feature = "tools")]
 pub mod soak;

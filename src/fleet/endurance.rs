@@ -29,17 +29,21 @@ pub const STATUS_SLACK: Duration = Duration::from_secs(1);
 /// A seeded schedule for `duration_s`: from [`WARMUP_S`] on, one fault at a time, each [`GAP_S`]
 /// after the previous one ended; kind, vehicle and length uniform. Every fault ends (killed
 /// vehicles come back) at least 10 s before the run does, so the run's end shows the recovery.
-pub fn random_schedule(seed: u64, duration_s: f64, vehicles: u32) -> Vec<Fault> {
+/// With `routers`, a killed router is a sixth kind.
+pub fn random_schedule(seed: u64, duration_s: f64, vehicles: u32, routers: u32) -> Vec<Fault> {
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     let mut faults = Vec::new();
     let mut at = WARMUP_S;
     loop {
         let vehicle = rng.random_range(0..vehicles);
-        let fault = match rng.random_range(0..5) {
+        let fault = match rng.random_range(0..if routers > 0 { 6 } else { 5 }) {
             0 => Fault::Kill { vehicle, at, down: Some(rng.random_range(5.0..20.0f64).round()) },
             1 => Fault::KillMaster { at, down: Some(rng.random_range(5.0..20.0f64).round()) },
             2 => Fault::LinkDown { vehicle, at, down: rng.random_range(2.0..60.0f64).round() },
             3 => Fault::Flap { vehicle, at, span: rng.random_range(3.0..10.0f64).round() },
+            5 => {
+                Fault::RouterKill { router: rng.random_range(0..routers), at, down: Some(rng.random_range(5.0..20.0f64).round()) }
+            }
             _ => Fault::Reboot { vehicle, at },
         };
         let end = fault.end().expect("every random fault ends");
@@ -393,9 +397,11 @@ mod tests {
 
     #[test]
     fn the_schedule_is_seeded_spaced_and_ends_in_time() {
-        let a = random_schedule(7, 3600.0, 3);
-        assert_eq!(a, random_schedule(7, 3600.0, 3));
-        assert_ne!(a, random_schedule(8, 3600.0, 3));
+        let a = random_schedule(7, 3600.0, 3, 0);
+        assert_eq!(a, random_schedule(7, 3600.0, 3, 0));
+        assert_ne!(a, random_schedule(8, 3600.0, 3, 0));
+        assert!(!a.iter().any(Fault::needs_routers));
+        assert!(random_schedule(7, 3600.0, 3, 2).iter().any(Fault::needs_routers));
         assert!(a.len() >= 3600 / 100, "{} faults", a.len());
         assert!(a[0].at() >= WARMUP_S);
         for w in a.windows(2) {

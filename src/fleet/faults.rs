@@ -44,6 +44,15 @@ pub enum Fault {
         /// How long (s).
         span: f64,
     },
+    /// `router-kill[:rN]@T[+D]`: router N (default 0) killed, and with `+D` started again.
+    RouterKill {
+        /// The router.
+        router: u32,
+        /// Start (s).
+        at: f64,
+        /// Down for (s); none: for good.
+        down: Option<f64>,
+    },
     /// `reboot:vN@T`: killed, and started again [`REBOOT_PAUSE`] later (a new process: a new
     /// boot epoch on the link, its clock service starting without fleet time).
     Reboot {
@@ -53,6 +62,9 @@ pub enum Fault {
         at: f64,
     },
 }
+
+/// How often a supervisor writes its status file.
+pub const STATUS_PERIOD: Duration = Duration::from_millis(500);
 
 /// How long a rebooted vehicle stays down.
 pub const REBOOT_PAUSE: Duration = Duration::from_secs(2);
@@ -67,7 +79,11 @@ impl Fault {
         let bad = |why: &str| format!("fault {item:?}: {why}");
         let (what, when) = item.split_once('@').ok_or_else(|| bad("expected KIND[:vN]@T[+D]"))?;
         let (kind, vehicle) = match what.split_once(':') {
-            Some((k, v)) => (k, Some(v.strip_prefix('v').unwrap_or(v).parse::<u32>().map_err(|_| bad("vehicle is vN"))?)),
+            Some((k, v)) => {
+                let tag = if k == "router-kill" { 'r' } else { 'v' };
+                let n = v.strip_prefix(tag).unwrap_or(v).parse::<u32>();
+                (k, Some(n.map_err(|_| bad(if tag == 'r' { "router is rN" } else { "vehicle is vN" }))?))
+            }
             None => (what, None),
         };
         let (at, span) = match when.split_once('+') {
@@ -80,6 +96,7 @@ impl Fault {
         };
         let at = seconds(at)?;
         let span = span.map(seconds).transpose()?;
+        let router = vehicle.unwrap_or(0);
         let vehicle = || vehicle.ok_or_else(|| bad("needs :vN"));
         let down = match span {
             Some(d) if d > 0.0 => Some(d),
@@ -93,10 +110,8 @@ impl Fault {
             "link-down" => Fault::LinkDown { vehicle: vehicle()?, at, down: span()? },
             "flap" => Fault::Flap { vehicle: vehicle()?, at, span: span()? },
             "reboot" => Fault::Reboot { vehicle: vehicle()?, at },
-            "router-kill" => {
-                return Err(bad("no routers: the fleet's link runs peer to peer (infrastructure mode is not built)"))
-            }
-            _ => return Err(bad("kinds: kill, kill-master, link-down, flap, reboot")),
+            "router-kill" => Fault::RouterKill { router, at, down },
+            _ => return Err(bad("kinds: kill, kill-master, link-down, flap, reboot, router-kill")),
         })
     }
 
@@ -107,6 +122,7 @@ impl Fault {
             | Fault::KillMaster { at, .. }
             | Fault::LinkDown { at, .. }
             | Fault::Flap { at, .. }
+            | Fault::RouterKill { at, .. }
             | Fault::Reboot { at, .. } => at,
         }
     }
@@ -117,13 +133,21 @@ impl Fault {
             Fault::LinkDown { at, down, .. } => Some(at + down),
             Fault::Flap { at, span, .. } => Some(at + span),
             Fault::Reboot { at, .. } => Some(at + REBOOT_PAUSE.as_secs_f64()),
-            Fault::Kill { at, down, .. } | Fault::KillMaster { at, down } => down.map(|d| at + d),
+            Fault::Kill { at, down, .. } | Fault::KillMaster { at, down } | Fault::RouterKill { at, down, .. } => {
+                down.map(|d| at + d)
+            }
         }
     }
 
-    /// The vehicle is started again at its end (a reboot, a kill with `+D`).
+    /// The vehicle is started again at its end (a reboot, a kill with `+D`; a router killed
+    /// with `+D` is started again too, but it is no vehicle).
     pub fn restarts(&self) -> bool {
         matches!(self, Fault::Reboot { .. } | Fault::Kill { down: Some(_), .. } | Fault::KillMaster { down: Some(_), .. })
+    }
+
+    /// Needs routers (`--routers`).
+    pub fn needs_routers(&self) -> bool {
+        matches!(self, Fault::RouterKill { .. })
     }
 
     /// Needs network namespaces.
@@ -137,8 +161,8 @@ impl Fault {
 pub struct FaultOutcome {
     /// The fault as given.
     pub fault: String,
-    /// The vehicle it hit.
-    pub vehicle: u32,
+    /// The vehicle it hit (none: a router).
+    pub vehicle: Option<u32>,
     /// When it started (s after the fleet's start).
     pub at_s: f64,
     /// From its start until every other live vehicle showed it: its peer row silent, or (a
@@ -169,6 +193,8 @@ pub struct Tracked {
     pub ended: Option<Instant>,
     /// Merged counts of the vehicle in the others' rows at its end.
     pub merged_at_end: Vec<(u32, u64)>,
+    /// (vehicle, peer, merged) of every row a status period after a router was killed.
+    pub merged_at_start: Vec<(u32, u32, u64)>,
     /// What it did.
     pub noticed_after: Option<Duration>,
     /// What it did.
@@ -184,6 +210,7 @@ impl Tracked {
             started: None,
             ended: None,
             merged_at_end: Vec::new(),
+            merged_at_start: Vec::new(),
             noticed_after: None,
             recovered_after: None,
         }
@@ -191,6 +218,9 @@ impl Tracked {
 
     /// Updates what has been seen from `statuses` (by vehicle; None: no live status).
     pub fn observe(&mut self, statuses: &[Option<StatusReport>], now: Instant) {
+        if let (Fault::RouterKill { .. }, Some(started)) = (self.fault, self.started) {
+            return self.observe_router_kill(statuses, started, now);
+        }
         let (Some(started), Some(vehicle)) = (self.started, self.vehicle) else { return };
         let others = || {
             statuses
@@ -227,11 +257,32 @@ impl Tracked {
         }
     }
 
+    /// A router killed: recovered once every live vehicle merges every peer again, counted
+    /// from the kill (the vehicles of that router move to the next). The merged counts are
+    /// taken a status period after the kill, so no count from before it passes for traffic.
+    fn observe_router_kill(&mut self, statuses: &[Option<StatusReport>], started: Instant, now: Instant) {
+        if self.recovered_after.is_some() || now.duration_since(started) < STATUS_PERIOD {
+            return;
+        }
+        let rows = || {
+            statuses.iter().enumerate().filter_map(|(k, s)| Some((k as u32, s.as_ref()?))).flat_map(|(k, r)| {
+                r.peers.iter().filter(|p| statuses.get(p.vehicle as usize).is_some_and(Option::is_some)).map(move |p| (k, p))
+            })
+        };
+        if self.merged_at_start.is_empty() {
+            self.merged_at_start = rows().map(|(k, p)| (k, p.vehicle, p.merged)).collect();
+        } else if self.merged_at_start.iter().all(|&(k, peer, before)| {
+            rows().any(|(j, p)| j == k && p.vehicle == peer && p.state == "active" && p.merged > before)
+        }) {
+            self.recovered_after = Some(now.duration_since(started));
+        }
+    }
+
     /// The outcome.
     pub fn outcome(&self, spec: String) -> FaultOutcome {
         FaultOutcome {
             fault: spec,
-            vehicle: self.vehicle.unwrap_or(u32::MAX),
+            vehicle: self.vehicle,
             at_s: self.fault.at(),
             noticed_after_s: self.noticed_after.map(|d| d.as_secs_f64()),
             recovered_after_s: self.recovered_after.map(|d| d.as_secs_f64()),
@@ -247,9 +298,10 @@ pub fn print_outcomes(outcomes: &[FaultOutcome]) {
     let s = |v: Option<f64>| v.map_or("never".to_string(), |v| format!("{v:.2} s"));
     println!("{:<52} {:>7} {:>7} {:>10} {:>10}", "fault", "vehicle", "at", "noticed", "recovered");
     for o in outcomes {
-        println!("{:<52} {:>7} {:>6.1}s {:>10} {:>10}", o.fault, o.vehicle, o.at_s, s(o.noticed_after_s), s(o.recovered_after_s));
+        let vehicle = o.vehicle.map_or("-".to_string(), |v| v.to_string());
+        println!("{:<52} {:>7} {:>6.1}s {:>10} {:>10}", o.fault, vehicle, o.at_s, s(o.noticed_after_s), s(o.recovered_after_s));
     }
-    println!("(noticed: every other vehicle shows it silent, or for a killed master all follow another; recovered: after its end, every other vehicle merges its scans again)");
+    println!("(noticed: every other vehicle shows it silent, or for a killed master all follow another; recovered: after its end, every other vehicle merges its scans again; a killed router: from the kill, every vehicle merges every peer again)");
 }
 
 #[cfg(test)]
@@ -258,7 +310,8 @@ mod tests {
 
     #[test]
     fn fault_lists_parse_and_bad_ones_say_why() {
-        let f = Fault::parse_list("kill-master@10, link-down:v2@20+5,flap:v1@30+6s,reboot:v1@35,kill:v3@40,kill:v2@50+8").unwrap();
+        let f =
+            Fault::parse_list("kill-master@10, link-down:v2@20+5,flap:v1@30+6s,reboot:v1@35,kill:v3@40,kill:v2@50+8").unwrap();
         assert_eq!(
             f,
             vec![
@@ -273,12 +326,18 @@ mod tests {
         assert_eq!(f[1].end(), Some(25.0));
         assert_eq!((f[4].end(), f[5].end()), (None, Some(58.0)));
         assert!(f[5].restarts() && f[3].restarts() && !f[4].restarts() && !f[1].restarts());
+        let r = Fault::parse_list("router-kill@5,router-kill:r1@9+3").unwrap();
+        assert_eq!(
+            r,
+            vec![Fault::RouterKill { router: 0, at: 5.0, down: None }, Fault::RouterKill { router: 1, at: 9.0, down: Some(3.0) }]
+        );
+        assert!(r[1].needs_routers() && !r[1].restarts() && r[1].end() == Some(12.0));
         for (bad, why) in [
             ("kill@3", "needs :vN"),
             ("link-down:v1@3", "needs +D"),
             ("kill:vx@3", "vehicle is vN"),
             ("kill:v1@-3", "seconds"),
-            ("router-kill@5", "no routers"),
+            ("router-kill:x1@5", "router is rN"),
             ("melt:v1@5", "kinds"),
             ("kill:v1", "KIND"),
         ] {

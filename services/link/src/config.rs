@@ -41,6 +41,20 @@ fn yes() -> bool {
     true
 }
 
+/// How the vehicle joins the fleet's Zenoh network.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LinkMode {
+    /// Peer to peer: the vehicle listens and dials the other vehicles (`connect`); no
+    /// infrastructure, so nothing to fail but the vehicles themselves.
+    #[default]
+    Peer,
+    /// Infrastructure: a Zenoh client of the routers in `connect` (`swarm router`), tried in
+    /// order; when the one in use goes, the session moves to the next that answers. The vehicle
+    /// does not listen.
+    Client,
+}
+
 /// `[link]`: the vehicle-to-vehicle link over Zenoh.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -50,6 +64,9 @@ pub struct LinkSettings {
     pub fleet: String,
     /// Fleet key file: 64–128 hex digits, mode 0600.
     pub key_file: PathBuf,
+    /// `peer` (default) or `client` of the routers in `connect`.
+    #[serde(default)]
+    pub mode: LinkMode,
     /// Zenoh endpoints to listen on, e.g. `tcp/192.168.10.5:7447`, `udp/0.0.0.0:7447`.
     #[serde(default)]
     pub listen: Vec<String>,
@@ -129,6 +146,14 @@ impl LinkSettings {
                 return Err(format!("[link] endpoint {e:?}: a tls endpoint needs [link.tls]"));
             }
         }
+        if self.mode == LinkMode::Client {
+            if !self.listen.is_empty() {
+                return Err("[link] listen: a client of routers (mode = \"client\") does not listen".into());
+            }
+            if self.connect.is_empty() {
+                return Err("[link] connect: mode = \"client\" needs the routers' endpoints".into());
+            }
+        }
         if self.peers.len() > swarm_schemas::MAX_PEERS {
             return Err(format!("[link] peers: at most {} vehicles", swarm_schemas::MAX_PEERS));
         }
@@ -165,19 +190,25 @@ impl LinkProcessConfig {
         Ok(())
     }
 
-    /// The Zenoh configuration: peer mode, the endpoints, scouting as configured.
+    /// The Zenoh configuration: the mode, the endpoints, scouting as configured.
     pub fn zenoh_json5(&self) -> Vec<(&'static str, String)> {
-        let list = |v: &[String]| format!("[{}]", v.iter().map(|e| format!("{e:?}")).collect::<Vec<_>>().join(","));
         let mut out = vec![
-            ("mode", "\"peer\"".to_string()),
-            ("listen/endpoints", list(&self.link.listen)),
-            ("connect/endpoints", list(&self.link.connect)),
+            ("mode", if self.link.mode == LinkMode::Client { "\"client\"" } else { "\"peer\"" }.to_string()),
+            ("listen/endpoints", endpoint_list(&self.link.listen)),
+            ("connect/endpoints", endpoint_list(&self.link.connect)),
             ("scouting/multicast/enabled", self.link.multicast_scouting.to_string()),
             // Peers dialled one at a time with the default 10 s open timeout made discovery take
             // minutes (zenoh#2090). (Zenoh's peer default already keeps dialling a configured
             // endpoint in the background until the vehicle there is up.)
             ("transport/unicast/open_timeout", "3000".to_string()),
         ];
+        if self.link.mode == LinkMode::Client {
+            // A vehicle starts whether or not a router answers yet, and keeps trying them all
+            // (Zenoh's client default gives up at start, and the stage would crash-loop).
+            out.push(("connect/timeout_ms", "-1".to_string()));
+            out.push(("connect/exit_on_failure", "false".to_string()));
+            out.extend(ROUTER_LEASE.map(|(k, v)| (k, v.to_string())));
+        }
         if let Some(t) = &self.link.tls {
             let path = |p: &PathBuf| format!("{:?}", p.display().to_string());
             out.push(("transport/link/tls/root_ca_certificate", path(&t.root_ca_certificate)));
@@ -190,6 +221,31 @@ impl LinkProcessConfig {
         out
     }
 }
+
+fn endpoint_list(v: &[String]) -> String {
+    format!("[{}]", v.iter().map(|e| format!("{e:?}")).collect::<Vec<_>>().join(","))
+}
+
+/// The Zenoh configuration of a fleet router (`swarm router`): it listens on `listen`, joins the
+/// other routers in `connect` (they route between their clients), and does not scout.
+pub fn router_zenoh_json5(listen: &[String], connect: &[String]) -> Vec<(&'static str, String)> {
+    vec![
+        ("mode", "\"router\"".to_string()),
+        ("listen/endpoints", endpoint_list(listen)),
+        ("connect/endpoints", endpoint_list(connect)),
+        ("scouting/multicast/enabled", "false".to_string()),
+        ("transport/unicast/open_timeout", "3000".to_string()),
+    ]
+    .into_iter()
+    .chain(ROUTER_LEASE.map(|(k, v)| (k, v.to_string())))
+    .collect()
+}
+
+/// Between a router and its clients, a lease of 1 s (keep-alives every 250 ms) instead of
+/// Zenoh's 10 s: a router that dies without closing its connections (power lost, unplugged) is
+/// given up within 1 s, so its clients move to the next router within the 2 s the fleet allows.
+/// Costs a 250 ms keep-alive per link, nothing beside 25 Hz scans.
+const ROUTER_LEASE: [(&str, &str); 2] = [("transport/link/tx/lease", "1000"), ("transport/link/tx/keep_alive", "4")];
 
 #[cfg(test)]
 mod tests {
@@ -231,6 +287,14 @@ mod tests {
         check(&|s| s.peers.push(Peer { vehicle: 1, sensors: vec![0] }), "twice");
         check(&|s| s.peers.push(Peer { vehicle: 0, sensors: vec![0] }), "this vehicle");
         check(&|s| s.peers[0].sensors.clear(), "no sensors");
+        check(&|s| s.mode = LinkMode::Client, "does not listen");
+        check(
+            &|s| {
+                s.mode = LinkMode::Client;
+                s.listen.clear();
+            },
+            "routers' endpoints",
+        );
         assert!(toml::from_str::<LinkSettings>("key_file = \"/k\"\nrange = 3.0\n").is_err(), "unknown keys are errors");
     }
 }

@@ -63,6 +63,8 @@ pub struct FleetOptions {
     pub print_every: u64,
     /// Extra TOML appended to every vehicle's configuration (e.g. `[verify]` overrides).
     pub extra_config: String,
+    /// Extra keys of every vehicle's `[link]` (e.g. `key_overlap_s = 3`).
+    pub link_extra: String,
     /// Extra keys of every vehicle's simulated scanner (e.g. `error_bound_ms = 0.0`).
     pub scanner_extra: String,
     /// Directory for keys, configurations and logs (kept); none: a temporary one, removed.
@@ -96,6 +98,7 @@ impl FleetOptions {
             emulator: None,
             print_every: 0,
             extra_config: String::new(),
+            link_extra: String::new(),
             scanner_extra: String::new(),
             dir: None,
             prefix_base,
@@ -333,7 +336,7 @@ impl Fleet {
                  [runtime]\nprefix = \"{prefix}\"\nmerge_rule = \"{rule}\"\nheartbeat_timeout_ms = 600\nprint_every = {print}\n\n\
                  [vehicle]\nid = {k}\n\n[map]\nscenario = \"livinglab\"\n\n{localise}[clock]\n{clock}\n\n\
                  [[scanners]]\nname = \"scanner-v{k}\"\nvehicle = {k}\nsensor = 0\nsource = \"sim\"\nstart_unix_ns = {start_unix_ns}\n{scanner_extra}\n\
-                 [link]\nfleet = \"sim-{tag}\"\nkey_file = {key:?}\nmode = \"{mode}\"\nlisten = [{listen}]\nconnect = [{connect}]\npeers = [{peers}]\n{tls_table}\n{extra}\n",
+                 [link]\nfleet = \"sim-{tag}\"\nkey_file = {key:?}\nmode = \"{mode}\"\nlisten = [{listen}]\nconnect = [{connect}]\npeers = [{peers}]\n{link_extra}\n{tls_table}\n{extra}\n",
                 print = if k == 0 { o.print_every } else { 0 },
                 key = key_file.display().to_string(),
                 peers = peers.join(", "),
@@ -345,6 +348,7 @@ impl Fleet {
                 rule = o.merge_rule.name(),
                 localise = if o.truth_poses { "" } else { "[localise]\n\n" },
                 mode = if o.routers > 0 { "client" } else { "peer" },
+                link_extra = o.link_extra,
             );
             crate::supervisor::config::VehicleConfig::from_toml(&text).map_err(|e| format!("vehicle {k}: {e}"))?;
             let path = dir.join(format!("v{k}.toml"));

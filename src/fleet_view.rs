@@ -173,7 +173,7 @@ pub fn serve(
     signals: Option<&crate::TerminationSignals>,
     on_ready: impl FnOnce(u16),
 ) -> Result<FleetPicture, String> {
-    let key = swarm_link::auth::FleetKey::from_file(&link.key_file).map_err(|e| e.to_string())?;
+    let key = swarm_link::auth::Keyring::from_file(&link.key_file, link.key_overlap_s).map_err(|e| e.to_string())?;
     let fleet_id = swarm_link::auth::fleet_id(&link.fleet);
     let mut vehicles: Vec<u32> = std::iter::once(own).chain(link.peers.iter().map(|p| p.vehicle)).collect();
     vehicles.sort_unstable();

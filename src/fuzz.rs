@@ -118,7 +118,15 @@ pub fn ntp_packet(data: &[u8]) {
 
 fn link_receiver() -> swarm_link::receiver::Receiver {
     let key = swarm_link::auth::FleetKey::from_bytes(&[7u8; 32]).expect("32 bytes");
-    swarm_link::receiver::Receiver::new(swarm_link::auth::fleet_id("fuzz"), key, 0, &[1, 2], &[(1, 0), (2, 0)], 30.0, 1e9)
+    swarm_link::receiver::Receiver::new(
+        swarm_link::auth::fleet_id("fuzz"),
+        swarm_link::auth::Keyring::single(key),
+        0,
+        &[1, 2],
+        &[(1, 0), (2, 0)],
+        30.0,
+        1e9,
+    )
 }
 
 /// A frame off the vehicle-to-vehicle link: once as it came, once signed with the fleet key (so

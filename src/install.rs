@@ -69,7 +69,7 @@ pub fn install(exe: &Path, o: &InstallOptions) -> Result<Vec<String>, String> {
         }
     }
     if let Some(key) = &o.key {
-        swarm_link::auth::FleetKey::from_file(key).map_err(|e| e.to_string())?;
+        swarm_link::auth::Keyring::from_file(key, 0.0).map_err(|e| e.to_string())?;
         let bytes = std::fs::read(key).map_err(|e| format!("{}: {e}", key.display()))?;
         let target = staged(&o.root, &format!("{CONFDIR}/fleet.key"));
         write(&target, &bytes, 0o600)?;

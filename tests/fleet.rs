@@ -694,6 +694,91 @@ fn forged_replayed_bit_flipped_and_foreign_frames_are_dropped_and_counted() {
     stop_and_check(fleet, &o.prefix_base);
 }
 
+/// Key rotation without stopping the fleet: a new key appended to the (shared) key file with a
+/// start 5 s ahead; every link reads the file again, switches at the start, and accepts both
+/// keys for `key_overlap_s` (3 s here) either side. No frame is refused meanwhile, the peer
+/// never goes silent, and after the overlap a frame signed with the old key is refused.
+#[test]
+fn the_fleet_key_rotates_without_a_frame_refused_and_the_old_key_expires() {
+    use std::os::unix::fs::PermissionsExt;
+    let _one = one_fleet();
+    let o = FleetOptions { link_extra: "key_overlap_s = 3\n".into(), ..options(2, Network::Loopback, None) };
+    let fleet = Fleet::start(&exe(), &o).unwrap();
+    let prefix = fleet.prefixes[0].clone();
+    let cfg = swarm::supervisor::config::VehicleConfig::from_toml(&std::fs::read_to_string(&fleet.configs[0]).unwrap()).unwrap();
+    let link = cfg.link.clone().unwrap();
+    let old_key = FleetKey::from_file(&link.key_file).unwrap();
+    status_when(&prefix, Duration::from_secs(20), |r| r.peers.first().is_some_and(|p| p.merged > 20));
+    let own = swarm_runtime::Runtime::new(&prefix, "test-observer").unwrap();
+    let ego_pose = own
+        .subscriber::<LaserScan>(&swarm_runtime::topics::scan(0, 0))
+        .unwrap()
+        .receive_timeout(Duration::from_secs(5))
+        .unwrap()
+        .expect("vehicle 0 scans")
+        .header
+        .vehicle_pose;
+
+    let old_hex = std::fs::read_to_string(&link.key_file).unwrap();
+    let new_bytes = [0x3cu8; 32];
+    let new_hex: String = new_bytes.iter().map(|b| format!("{b:02x}")).collect();
+    let from_s = swarm_runtime::clock::host_now_ns() / 1_000_000_000 + 5;
+    // Written beside and renamed: a link never reads half a file.
+    let staged = link.key_file.with_extension("new");
+    std::fs::write(&staged, format!("{}\n{from_s} {new_hex}\n", old_hex.trim())).unwrap();
+    std::fs::set_permissions(&staged, std::fs::Permissions::from_mode(0o600)).unwrap();
+    std::fs::rename(&staged, &link.key_file).unwrap();
+    let before = status_when(&prefix, Duration::from_secs(2), |_| true);
+
+    // Through the switch and the overlap: the peer stays active, no tag is refused.
+    let until = Duration::from_secs_f64((from_s * 1_000_000_000 - swarm_runtime::clock::host_now_ns()) as f64 / 1e9 + 4.0);
+    let end = Instant::now() + until;
+    let mut last = before.clone();
+    while Instant::now() < end {
+        let r = status_when(&prefix, Duration::from_secs(2), |_| true);
+        assert_eq!(peer(&r, 1).state, "active", "vehicle 1 silent during the rotation: {:#?}", r.peers);
+        assert_eq!(r.link_drops.unwrap().bad_tag, before.link_drops.unwrap().bad_tag, "a frame refused during the rotation");
+        last = r;
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(
+        peer(&last, 1).merged > peer(&before, 1).merged + 100,
+        "merged {} → {}",
+        peer(&before, 1).merged,
+        peer(&last, 1).merged
+    );
+    let link_stage = last.stages.iter().find(|s| s.name == "link").unwrap();
+    assert_eq!((link_stage.counters[4], link_stage.counters[5]), (1, 0), "key file read again once, never refused");
+
+    // Vehicle 1 signs with the new key now; a frame under the old one is refused.
+    let session = session_to(&link);
+    let (_, captured) = capture_frames(&session, &link.fleet, 1, 1).remove(0);
+    let header = swarm_link::wire::FrameHeader::parse(&captured).unwrap();
+    let new_key = FleetKey::from_bytes(&new_bytes).unwrap();
+    assert!(new_key.verify(&header, &captured) && !old_key.verify(&header, &captured), "vehicle 1 still signs with the old key");
+    let zone = swarm_link::zone::Zone::of(ego_pose.x, ego_pose.y, link.range());
+    let publisher = session.declare_publisher(swarm_link::scan_key(&link.fleet, zone, 1, 0)).wait().unwrap();
+    let n = 5u64;
+    for i in 0..n {
+        let mut scan = LaserScan::default();
+        scan.header.vehicle_id = 1;
+        scan.header.stamp.ns = swarm_runtime::clock::host_now_ns();
+        scan.header.vehicle_pose = ego_pose;
+        let mut out = Vec::new();
+        encode_scan(&Sender { fleet_id: fleet_id(&link.fleet), vehicle: 1, epoch: 1 }, i, &scan, &mut out);
+        old_key.sign_into(&mut out);
+        publisher.put(out).wait().unwrap();
+    }
+    let after = status_when(&prefix, Duration::from_secs(5), |r| {
+        r.link_drops.is_some_and(|d| d.bad_tag >= before.link_drops.unwrap().bad_tag + n)
+    });
+    assert_eq!(after.link_drops.unwrap().bad_tag - before.link_drops.unwrap().bad_tag, n);
+    drop(publisher);
+    session.close().wait().unwrap();
+    drop(own);
+    stop_and_check(fleet, &o.prefix_base);
+}
+
 #[test]
 fn a_killed_peer_goes_silent_and_merges_again_when_back() {
     let _one = one_fleet();

@@ -105,6 +105,7 @@ pub fn run(args: Args) -> Outcome {
         },
         print_every: args.print_every,
         extra_config: String::new(),
+        link_extra: String::new(),
         scanner_extra: String::new(),
         dir: args.dir,
         prefix_base: format!("fleet{}_", std::process::id()),

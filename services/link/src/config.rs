@@ -64,6 +64,13 @@ pub struct LinkSettings {
     pub fleet: String,
     /// Fleet key file: 64–128 hex digits, mode 0600.
     pub key_file: PathBuf,
+    /// A key file may hold several keys with their starts (a key ring, see
+    /// `swarm_link::auth::Keyring`): for this long either side of a change both keys are
+    /// accepted (s). It covers vehicles whose clock is off (a vehicle without fleet time runs
+    /// on its host clock) and the 0.25 s in which each link notices the changed file; longer only
+    /// lets an old key live longer.
+    #[serde(default = "default_key_overlap_s")]
+    pub key_overlap_s: f64,
     /// `peer` (default) or `client` of the routers in `connect`.
     #[serde(default)]
     pub mode: LinkMode,
@@ -98,6 +105,10 @@ fn default_fleet() -> String {
     "fleet".into()
 }
 
+fn default_key_overlap_s() -> f64 {
+    60.0
+}
+
 fn default_max_age_ms() -> f64 {
     500.0
 }
@@ -130,6 +141,9 @@ impl LinkSettings {
             if !(r.is_finite() && r > 0.0) {
                 return Err(format!("[link] range_m = {r}: must be a positive distance (m)"));
             }
+        }
+        if !(self.key_overlap_s.is_finite() && self.key_overlap_s >= 0.0) {
+            return Err(format!("[link] key_overlap_s = {}: seconds ≥ 0", self.key_overlap_s));
         }
         if !(self.max_age_ms.is_finite() && self.max_age_ms > 0.0) {
             return Err(format!("[link] max_age_ms = {}: must be positive", self.max_age_ms));
@@ -281,6 +295,7 @@ mod tests {
         check(&|s| s.range_m = Some(0.0), "range_m");
         check(&|s| s.range_m = Some(f64::NAN), "range_m");
         check(&|s| s.max_age_ms = -1.0, "max_age_ms");
+        check(&|s| s.key_overlap_s = -1.0, "key_overlap_s");
         check(&|s| s.listen = vec!["127.0.0.1:7447".into()], "endpoint");
         check(&|s| s.connect = vec!["quic/1.2.3.4:1".into()], "endpoint");
         check(&|s| s.connect = vec!["tls/1.2.3.4:1".into()], "tls");

@@ -6,7 +6,7 @@
 use swarm_schemas::metrics::LatencyHistogram;
 use swarm_schemas::{LinkDrops, LinkPeerStats, LinkStatus, Pose2};
 
-use crate::auth::FleetKey;
+use crate::auth::Keyring;
 use crate::objects::objects_summary;
 use crate::replay::{ReplayWindow, Verdict};
 use crate::warning::warning_summary;
@@ -36,7 +36,7 @@ struct PeerState {
 /// The receiving side's state: keys, roster, replay windows, counters.
 pub struct Receiver {
     fleet_id: [u8; 8],
-    key: FleetKey,
+    keys: Keyring,
     own_vehicle: u32,
     peers: Vec<PeerState>,
     streams: Vec<(u32, u32)>,
@@ -51,7 +51,7 @@ impl Receiver {
     /// (vehicles), `streams` its (vehicle, sensor) streams in the order they are republished.
     pub fn new(
         fleet_id: [u8; 8],
-        key: FleetKey,
+        keys: Keyring,
         own_vehicle: u32,
         peers: &[u32],
         streams: &[(u32, u32)],
@@ -60,7 +60,7 @@ impl Receiver {
     ) -> Self {
         Self {
             fleet_id,
-            key,
+            keys,
             own_vehicle,
             peers: peers
                 .iter()
@@ -76,6 +76,11 @@ impl Receiver {
             max_age_ns: (max_age_ms * 1e6) as i64,
             drops: LinkDrops::default(),
         }
+    }
+
+    /// The keys from now on (the key file changed).
+    pub fn set_keys(&mut self, keys: Keyring) {
+        self.keys = keys;
     }
 
     /// Decides on `frame`, which arrived under a key naming vehicle `key_vehicle` (None: the
@@ -100,7 +105,7 @@ impl Receiver {
             self.drops.wrong_fleet += 1;
             return None;
         }
-        if !self.key.verify(&header, frame) {
+        if !self.keys.verify(&header, frame, now_ns) {
             self.drops.bad_tag += 1;
             return None;
         }
@@ -188,14 +193,14 @@ impl Receiver {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::auth::fleet_id;
+    use crate::auth::{fleet_id, FleetKey};
     use crate::wire::{encode_scan, Sender, HEADER_LEN};
 
     const NOW: i64 = 1_700_000_000_123_456_789;
 
     fn receiver() -> Receiver {
         let key = FleetKey::from_bytes(&[1u8; 32]).unwrap();
-        Receiver::new(fleet_id("hall"), key, 0, &[1, 3], &[(1, 0), (3, 1)], 15.0, 500.0)
+        Receiver::new(fleet_id("hall"), Keyring::single(key), 0, &[1, 3], &[(1, 0), (3, 1)], 15.0, 500.0)
     }
 
     fn frame(

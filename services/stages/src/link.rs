@@ -32,7 +32,7 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::Locality;
 use zenoh::Wait;
 
-use swarm_link::auth::{fleet_id, FleetKey};
+use swarm_link::auth::{fleet_id, FleetKey, Keyring};
 use swarm_link::config::LinkProcessConfig;
 use swarm_link::objects::{decode_objects, encode_objects};
 use swarm_link::receiver::Receiver;
@@ -180,6 +180,54 @@ impl Fleet {
     }
 }
 
+/// Stage counters: times the key file was read again after a change, and times it could not be
+/// (the keys before stay in force).
+pub const KEY_RELOADS: usize = 4;
+/// See [`KEY_RELOADS`].
+pub const KEY_RELOAD_FAILURES: usize = 5;
+
+/// The key file and the ring read from it; read again when the file changes (checked with every
+/// status tick, so a rotation needs no restart).
+struct KeyFile {
+    path: std::path::PathBuf,
+    overlap_s: f64,
+    modified: Option<std::time::SystemTime>,
+    ring: Keyring,
+    reloads: u64,
+    failures: u64,
+}
+
+impl KeyFile {
+    fn open(path: &std::path::Path, overlap_s: f64) -> Result<Self, swarm_link::auth::KeyError> {
+        let modified = std::fs::metadata(path).and_then(|m| m.modified()).ok();
+        let ring = Keyring::from_file(path, overlap_s)?;
+        Ok(Self { path: path.to_path_buf(), overlap_s, modified, ring, reloads: 0, failures: 0 })
+    }
+
+    /// True when the file changed and its new keys are in force; a file that cannot be read is
+    /// said once per change and the keys before stay.
+    fn reload_if_changed(&mut self) -> bool {
+        let modified = std::fs::metadata(&self.path).and_then(|m| m.modified()).ok();
+        if modified == self.modified {
+            return false;
+        }
+        self.modified = modified;
+        match Keyring::from_file(&self.path, self.overlap_s) {
+            Ok(ring) => {
+                tracing::info!("link: key file {} read again: {} keys", self.path.display(), ring.len());
+                self.ring = ring;
+                self.reloads += 1;
+                true
+            }
+            Err(e) => {
+                tracing::warn!("link: {e}; the keys before stay in force");
+                self.failures += 1;
+                false
+            }
+        }
+    }
+}
+
 /// Signs `frame` and puts it: counted (frames, bytes) in each of `counts`, or as a drop.
 fn sign_and_put(
     key: &FleetKey,
@@ -205,12 +253,12 @@ fn sign_and_put(
 pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let cfg: LinkProcessConfig = toml::from_str(config)?;
     cfg.validate()?;
-    let key = FleetKey::from_file(&cfg.link.key_file)?;
+    let mut keys = KeyFile::open(&cfg.link.key_file, cfg.link.key_overlap_s)?;
     let fleet_id = fleet_id(&cfg.link.fleet);
     let streams: Vec<(u32, u32)> = cfg.link.streams().collect();
     let peer_ids: Vec<u32> = cfg.link.peers.iter().map(|p| p.vehicle).collect();
     let mut receiver =
-        Receiver::new(fleet_id, key.clone(), cfg.vehicle, &peer_ids, &streams, cfg.link.range(), cfg.link.max_age_ms);
+        Receiver::new(fleet_id, keys.ring.clone(), cfg.vehicle, &peer_ids, &streams, cfg.link.range(), cfg.link.max_age_ms);
 
     let mut stage = Stage::new(stage_name)?;
     let own: Vec<Subscriber<LaserScan>> = cfg
@@ -290,7 +338,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     }
                     sequence += 1;
                     encode_scan(&sender, sequence, &scan, &mut frame);
-                    sign_and_put(&key, &fleet.publishers[i], &mut frame, &mut [&mut sent], c, start);
+                    let key = keys.ring.signing(clock.now().stamp.ns);
+                    sign_and_put(key, &fleet.publishers[i], &mut frame, &mut [&mut sent], c, start);
                 }
             }
             Event::Input(i) if i == tracks_input => {
@@ -303,7 +352,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     let Some(publisher) = &fleet.objects else { continue }; // no own scan yet: no zone
                     sequence += 1;
                     encode_objects(&sender, sequence, &set.header, selected.as_slice(), &mut frame);
-                    sign_and_put(&key, publisher, &mut frame, &mut [&mut sent, &mut sent_objects], c, start);
+                    let key = keys.ring.signing(clock.now().stamp.ns);
+                    sign_and_put(key, publisher, &mut frame, &mut [&mut sent, &mut sent_objects], c, start);
                 }
             }
             Event::Input(i) if i == warning_input => {
@@ -316,7 +366,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     }
                     sequence += 1;
                     encode_warning(&sender, sequence, &w, &mut frame);
-                    sign_and_put(&key, publisher, &mut frame, &mut [&mut sent, &mut sent_warnings], c, start);
+                    let key = keys.ring.signing(clock.now().stamp.ns);
+                    sign_and_put(key, publisher, &mut frame, &mut [&mut sent, &mut sent_warnings], c, start);
                 }
             }
             Event::Input(_) => {
@@ -352,6 +403,10 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                 }
             }
             Event::Tick => {
+                if keys.reload_if_changed() {
+                    receiver.set_keys(keys.ring.clone());
+                }
+                (c.counters[KEY_RELOADS], c.counters[KEY_RELOAD_FAILURES]) = (keys.reloads, keys.failures);
                 let zone = fleet.zone.unwrap_or(Zone { x: 0, y: 0 });
                 let mut drops = 0;
                 status_out.publish(|s| {

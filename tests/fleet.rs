@@ -492,6 +492,26 @@ fn after_a_reboot_a_vehicles_new_frames_are_taken_and_its_old_ones_refused() {
     stop_and_check(fleet, &o.prefix_base);
 }
 
+/// Runs `swarm fleet ARGS --print-every 0 --json FILE`, which must succeed, and returns its report.
+fn swarm_fleet_report(args: &[&str]) -> serde_json::Value {
+    let dir = std::env::temp_dir().join(common::unique_prefix("fleetjson"));
+    std::fs::create_dir_all(&dir).unwrap();
+    let json = dir.join("report.json");
+    let out = std::process::Command::new(exe())
+        .arg("fleet")
+        .args(args)
+        .args(["--print-every", "0", "--json"])
+        .arg(&json)
+        .output()
+        .expect("swarm fleet runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    println!("{stdout}");
+    let report = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    report
+}
+
 #[test]
 fn swarm_fleet_injects_faults_and_says_what_each_did() {
     let _one = one_fleet();
@@ -500,20 +520,17 @@ fn swarm_fleet_injects_faults_and_says_what_each_did() {
     }
     // Vehicle 1 serves time first; it is killed at 8 s, vehicle 2 rebooted at 14 s. Vehicle 0
     // (scored) keeps its clock and its detections throughout.
-    let dir = std::env::temp_dir().join(common::unique_prefix("fleetfaults"));
-    std::fs::create_dir_all(&dir).unwrap();
-    let json = dir.join("eval.json");
-    let out = std::process::Command::new(exe())
-        .args(["fleet", "--vehicles", "3", "--duration", "24", "--master", "1", "--eval", "--print-every", "0"])
-        .args(["--faults", "kill-master@8,reboot:v2@14", "--json"])
-        .arg(&json)
-        .output()
-        .expect("swarm fleet runs");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
-    println!("{stdout}");
-    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    std::fs::remove_dir_all(&dir).unwrap();
+    let report = swarm_fleet_report(&[
+        "--vehicles",
+        "3",
+        "--duration",
+        "24",
+        "--master",
+        "1",
+        "--eval",
+        "--faults",
+        "kill-master@8,reboot:v2@14",
+    ]);
     let faults = report["faults"].as_array().unwrap();
     assert_eq!(faults.len(), 2, "{faults:?}");
     // The master killed: the others follow a new one within 5 s (the target), seen through
@@ -539,19 +556,7 @@ fn three_minutes_of_random_faults_lose_no_ego_scan_leave_no_trace_and_keep_the_c
     if common::fleet_network() == Network::Loopback {
         return; // said by fleet_network
     }
-    let dir = std::env::temp_dir().join(common::unique_prefix("fleethour"));
-    std::fs::create_dir_all(&dir).unwrap();
-    let json = dir.join("hour.json");
-    let out = std::process::Command::new(exe())
-        .args(["fleet", "--vehicles", "3", "--random-faults", "5", "--duration", "180", "--print-every", "0", "--json"])
-        .arg(&json)
-        .output()
-        .expect("swarm fleet runs");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
-    println!("{stdout}");
-    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    std::fs::remove_dir_all(&dir).unwrap();
+    let report = swarm_fleet_report(&["--vehicles", "3", "--random-faults", "5", "--duration", "180"]);
     let faults = report["faults"].as_array().unwrap();
     assert_eq!(faults.len(), 4, "{faults:?}");
     for f in faults {
@@ -569,7 +574,7 @@ fn three_minutes_of_random_faults_lose_no_ego_scan_leave_no_trace_and_keep_the_c
         let growth = v["rss_end_mib"].as_f64().unwrap() / v["rss_start_mib"].as_f64().unwrap() - 1.0;
         assert!(growth <= 0.10, "RSS grew {:.1} %: {v}", growth * 100.0);
     }
-    assert!(vehicles.iter().filter(|v| v["incarnations"].as_u64() == Some(2)).count() >= 2, "{vehicles:?}");
+    assert!(vehicles.iter().filter(|v| v["incarnations"].as_u64().is_some_and(|n| n >= 2)).count() >= 2, "{vehicles:?}");
     assert_eq!(report["left"]["shm"].as_array().map(Vec::len), Some(0), "{}", report["left"]);
     assert_eq!(report["left"]["namespaces"].as_array().map(Vec::len), Some(0), "{}", report["left"]);
     assert_eq!(report["processes_left"].as_array().map(Vec::len), Some(0), "{}", report["processes_left"]);

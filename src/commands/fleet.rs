@@ -116,7 +116,6 @@ pub fn run(args: Args) -> Outcome {
         master: args.master,
         routers: args.routers,
     };
-    let traces_before = swarm::fleet::endurance::HostTraces::take();
     let mut fleet = Fleet::start(&std::env::current_exe()?, &options)?;
     if args.random_faults.is_some() {
         fleet.watch_all();
@@ -138,6 +137,7 @@ pub fn run(args: Args) -> Outcome {
     let start_unix_ns = fleet.start_unix_ns;
     let watch = fleet.take_watch();
     let fleet_dir = fleet.dir().display().to_string();
+    let namespaces = fleet.namespaces().to_vec();
     drop(fleet);
     drop(signals);
     result?;
@@ -147,7 +147,7 @@ pub fn run(args: Args) -> Outcome {
             duration_s: duration.unwrap_or(0.0),
             vehicles: watch.report(swarm::fleet::scan_truth(&options, start_unix_ns), start_unix_ns),
             faults: outcomes,
-            left: swarm::fleet::endurance::HostTraces::left_since(&traces_before),
+            left: swarm::fleet::endurance::HostTraces::of_fleet(&options.prefix_base, &namespaces),
             processes_left: swarm::fleet::endurance::processes_mentioning(&fleet_dir),
         };
         report.print();

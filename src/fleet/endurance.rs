@@ -282,8 +282,7 @@ impl VehicleEndurance {
     }
 }
 
-/// What this host holds that a fleet could leave behind: /dev/shm entries and network
-/// namespaces.
+/// What a fleet could leave behind on this host: its /dev/shm entries and network namespaces.
 #[derive(Debug, Clone, PartialEq, Eq, Default, serde::Serialize)]
 pub struct HostTraces {
     /// /dev/shm entries.
@@ -293,23 +292,17 @@ pub struct HostTraces {
 }
 
 impl HostTraces {
-    /// Now.
-    pub fn take() -> Self {
-        let shm = std::fs::read_dir("/dev/shm")
-            .map(|d| d.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect())
-            .unwrap_or_default();
-        let namespaces = std::fs::read_dir("/run/netns")
-            .map(|d| d.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect())
-            .unwrap_or_default();
-        Self { shm, namespaces }
-    }
-
-    /// What is here now and was not in `before`.
-    pub fn left_since(before: &Self) -> Self {
-        let now = Self::take();
+    /// The /dev/shm entries of instances whose prefix starts with `prefix_base`, and which of
+    /// `namespaces` exist: only the fleet's own, so another fleet running beside it does not count.
+    pub fn of_fleet(prefix_base: &str, namespaces: &[String]) -> Self {
+        let names = |dir: &str| -> BTreeSet<String> {
+            std::fs::read_dir(dir)
+                .map(|d| d.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect())
+                .unwrap_or_default()
+        };
         Self {
-            shm: now.shm.difference(&before.shm).cloned().collect(),
-            namespaces: now.namespaces.difference(&before.namespaces).cloned().collect(),
+            shm: names("/dev/shm").into_iter().filter(|n| n.starts_with(prefix_base)).collect(),
+            namespaces: names("/run/netns").into_iter().filter(|n| namespaces.contains(n)).collect(),
         }
     }
 }

@@ -337,10 +337,11 @@ fn a_vehicle_out_of_coverage_or_rebooted_goes_silent_and_merges_again() {
     let local = swarm_runtime::Runtime::new(&prefix, "test-observer").unwrap();
     let scans = local.subscriber::<LaserScan>(&swarm_runtime::topics::scan(2, 0)).unwrap();
 
-    // Vehicle 2 leaves the WLAN for 5 s (its interface down in its namespace). Targets (issue
+    // Vehicle 2 leaves the WLAN for 5 s, then for 60 s (its interface down in its namespace; after
+    // 60 s every Zenoh session to it has timed out and must be opened again). Targets (issue
     // 37): its peers show it silent within 0.5 s (the detect stage's silence limit, 150 ms, plus
     // the status file's period of 0.5 s here), and merge it again ≤ 2 s after it is back.
-    for down_s in [5.0] {
+    for down_s in [5.0, 60.0] {
         let gone = Instant::now();
         fleet.set_link(2, false).unwrap();
         let r = status_when(&prefix, Duration::from_secs_f64(1.0), |r| peer(r, 2).state == "silent");

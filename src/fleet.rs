@@ -497,10 +497,13 @@ impl Fleet {
     }
 
     /// Starts, ends and watches the faults that are due (see [`Fleet::wait`]).
-    fn drive_faults(&mut self, faults: &mut [faults::Tracked]) -> Result<(), String> {
+    fn drive_faults(
+        &mut self,
+        faults: &mut [faults::Tracked],
+        statuses: &[Option<crate::supervisor::StatusReport>],
+    ) -> Result<(), String> {
         use faults::Fault;
         let elapsed = self.started.elapsed().as_secs_f64();
-        let statuses = self.statuses();
         let now = Instant::now();
         for t in faults.iter_mut() {
             if let Fault::RouterKill { router, .. } = t.fault {
@@ -567,7 +570,7 @@ impl Fleet {
             }
         }
         for t in faults.iter_mut() {
-            t.observe(&statuses, now);
+            t.observe(statuses, now);
         }
         Ok(())
     }
@@ -700,7 +703,10 @@ impl Fleet {
             if unsafe { libc::sigtimedwait(&set, std::ptr::null_mut(), &ts) } > 0 {
                 return Ok(());
             }
-            self.drive_faults(faults)?;
+            // One read of the status files a round, before the faults change anything: a vehicle
+            // killed now is skipped as dead, one started again has no status of its own yet.
+            let statuses = self.statuses();
+            self.drive_faults(faults, &statuses)?;
             for (k, v) in self.vehicles.iter_mut().enumerate() {
                 if self.dead[k] {
                     continue;
@@ -714,7 +720,6 @@ impl Fleet {
                 }
             }
             if self.watch.is_some() {
-                let statuses = self.statuses();
                 let alive: Vec<Option<u32>> =
                     self.vehicles.iter().zip(&self.dead).map(|(c, dead)| (!dead).then(|| c.id())).collect();
                 if let Some(w) = &mut self.watch {

@@ -23,6 +23,8 @@ use crate::supervisor::StatusReport;
 pub const GAP_S: std::ops::Range<f64> = 20.0..60.0;
 /// Start-up before the first fault (s): the fleet elects its master and merges everyone.
 pub const WARMUP_S: f64 = 20.0;
+/// How often memory is sampled.
+pub const MEMORY_PERIOD: Duration = Duration::from_secs(5);
 /// A status file is up to 0.5 s old; refusals seen that much after a fault's recovery are its.
 pub const STATUS_SLACK: Duration = Duration::from_secs(1);
 
@@ -99,6 +101,7 @@ struct Vehicle {
     rss_end_mib: Option<f64>,
     shm_start_bytes: Option<u64>,
     shm_end_bytes: Option<u64>,
+    sampled: Option<Instant>,
 }
 
 impl std::fmt::Debug for Observer {
@@ -173,7 +176,11 @@ impl Watch {
                 into[i] += refusals[i].saturating_sub(before[i]);
             }
             v.last_refusals = Some((pid, refusals));
-            if running {
+            // Memory every few seconds: the end is the last sample, and /dev/shm holds hundreds
+            // of entries per vehicle.
+            let due = v.sampled.is_none_or(|t| now.duration_since(t) >= MEMORY_PERIOD);
+            if running && due {
+                v.sampled = Some(now);
                 let rss = resident_mib(pid, status);
                 let shm = shared_memory_bytes(&self.prefixes[k]);
                 if v.rss_start_mib.is_none() && self.started.elapsed().as_secs_f64() >= WARMUP_S {

@@ -166,7 +166,8 @@ pub struct FaultOutcome {
     /// When it started (s after the fleet's start).
     pub at_s: f64,
     /// From its start until every other live vehicle showed it: its peer row silent, or (a
-    /// killed master) all of them synchronised to another master. None: never within the run.
+    /// killed master) all of them synchronised to another master. None: not while it lasted
+    /// (a flap may be too quick for a status file to show it).
     pub noticed_after_s: Option<f64>,
     /// From its end until every other live vehicle merged its scans again (its peer row active
     /// and its merged count grown). None: it has no end, or never within the run.
@@ -230,7 +231,10 @@ impl Tracked {
                 .filter_map(|(k, s)| Some((k as u32, s.as_ref()?)))
         };
         let row = |r: &StatusReport| r.peers.iter().find(|p| p.vehicle == vehicle).cloned();
-        if self.noticed_after.is_none() {
+        // Noticed while it lasts (and a status period after): a silence long after a flap ended
+        // is some other silence (a vehicle driving out of range).
+        let lasting = self.ended.is_none_or(|e| now.duration_since(e) <= STATUS_PERIOD * 2);
+        if self.noticed_after.is_none() && lasting {
             let noticed = match self.fault {
                 Fault::KillMaster { .. } => others().all(|(_, r)| {
                     r.clock.as_ref().is_some_and(|c| c.status == "synchronised")

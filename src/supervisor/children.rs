@@ -25,6 +25,8 @@ pub struct ChildSpec {
     pub config: String,
     /// Scheduling.
     pub scheduling: Scheduling,
+    /// A scanner or plug-in: started once the rest of the pipeline listens (see [`children`]).
+    pub source: bool,
 }
 
 /// State of a supervised stage, as `swarm status` shows it.
@@ -96,7 +98,8 @@ impl StageKind {
 }
 
 /// Builds the child list of a configuration. `exe` is the `swarm` binary (stages run as
-/// `swarm stage KIND NAME`).
+/// `swarm stage KIND NAME`). The run's time base (`start_unix_ns` of simulated and replayed
+/// sources) is now: the supervisor builds the list again for the sources when it starts them.
 pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, String> {
     let start_unix_ns = swarm_schemas::host_now_ns();
     let sched = |name: &str| cfg.scheduling.get(name).cloned().unwrap_or_default();
@@ -106,6 +109,7 @@ pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, Strin
         args: vec!["stage".into(), kind.name().into(), name.into()],
         config,
         scheduling: sched(name),
+        source: kind == StageKind::Scanner,
     };
     let mut out = Vec::new();
     if let Some(clock) = cfg.clock_process_config()? {
@@ -132,6 +136,7 @@ pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, Strin
             args,
             config: to_toml(&t)?,
             scheduling: sched(&p.name),
+            source: true,
         });
     }
     if let Some(link) = &cfg.link {

@@ -1,5 +1,5 @@
 //! `swarm run`: the supervisor. Launches every stage as a child process in its own process
-//! group, applies its scheduling policy once its first heartbeat arrives, watches heartbeats
+//! group (the sources last, once the rest of the pipeline listens), applies its scheduling policy once its first heartbeat arrives, watches heartbeats
 //! (iceoryx2 status topics), restarts dead or hung stages with
 //! exponential backoff inside a restart budget after removing their stale iceoryx2 resources,
 //! applies per-stage scheduling, prints detections, writes a status file for `swarm status`, and
@@ -116,10 +116,38 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
     let mut failure: Option<String> = None;
     let end = options.duration.map(|d| started + d);
 
+    // Sources (scanners, plug-ins) start once every other stage has beaten or died, so no scan
+    // goes out into a pipeline that is not listening yet (a replay would lose its first scans);
+    // a stage that never beats holds them back at most `startup_grace`.
+    let mut sources_started = false;
+
     'run: loop {
         let now = Instant::now();
+        if !sources_started
+            && (now >= started + startup_grace
+                || stages.iter().filter(|s| !s.spec.source).all(|s| s.state != ChildState::Starting))
+        {
+            sources_started = true;
+            // The run's time base is when its sources start.
+            match children(cfg, &exe) {
+                Ok(fresh) => {
+                    for (s, f) in stages.iter_mut().zip(fresh) {
+                        if s.spec.source {
+                            s.spec = f;
+                        }
+                    }
+                }
+                Err(e) => {
+                    failure = Some(e);
+                    break 'run;
+                }
+            }
+        }
         // Launch what is due.
         for s in stages.iter_mut() {
+            if s.spec.source && !sources_started {
+                continue;
+            }
             if s.restart_at.is_some_and(|t| t <= now) && s.state != ChildState::Failed {
                 if s.child.is_some() {
                     continue;
@@ -143,7 +171,13 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
         }
         // Next instant something has to be checked: a heartbeat deadline, a restart, the end.
         let mut next = now + Duration::from_millis(500);
+        if !sources_started {
+            next = next.min(started + startup_grace);
+        }
         for s in &stages {
+            if s.spec.source && !sources_started {
+                continue;
+            }
             if let Some(t) = s.restart_at {
                 next = next.min(t);
             }

@@ -36,7 +36,7 @@ fn localiser(map: &[[f64; 4]]) -> Localiser {
     let sc = Scenario::livinglab();
     let sim = Simulator::new(sc.clone());
     let mut l = Localiser::new(sc.ego, map, LocaliseConfig::default());
-    l.set_initial_pose(sim.pose_of(sc.ego, 0.0).unwrap(), FleetStamp { ns: sc.clock.epoch_ns, error_bound_ns: 0 }, 0.05, 0.02);
+    l.set_initial_pose(sim.pose_of(sc.ego, 0.0).unwrap(), FleetStamp::new(sc.clock.epoch_ns, 0), 0.05, 0.02);
     l
 }
 

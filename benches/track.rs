@@ -16,7 +16,7 @@ const MEMBERS: usize = 4;
 fn frame(k: i64, rng: &mut impl Rng) -> (DetectionSet, [Header; MEMBERS]) {
     let mut set = DetectionSet::default();
     let mut reports = [Header::default(); MEMBERS];
-    set.header.stamp = FleetStamp { ns: 1_000_000_000 + k * 40_000_000, error_bound_ns: 0 };
+    set.header.stamp = FleetStamp::new(1_000_000_000 + k * 40_000_000, 0);
     let t = k as f64 * 0.04;
     for v in 0..VEHICLES {
         // Lanes 1 m apart, half driving along x and half along y, wrapping around the square.
@@ -26,7 +26,7 @@ fn frame(k: i64, rng: &mut impl Rng) -> (DetectionSet, [Header; MEMBERS]) {
         let noise = |rng: &mut dyn rand::RngCore| (rng.random::<f64>() - 0.5) * 0.02;
         if let Some(r) = reports.get_mut(v) {
             // A member's own report, 20 ms before the ego scan: its localised pose.
-            let stamp = FleetStamp { ns: set.header.stamp.ns - 20_000_000, error_bound_ns: 0 };
+            let stamp = FleetStamp::new(set.header.stamp.ns - 20_000_000, 0);
             let pose_covariance = [1e-6, 0.0, 0.0, 0.0, 1e-6, 0.0, 0.0, 0.0, 1e-5];
             *r = Header {
                 vehicle_id: 100 + v as u32,

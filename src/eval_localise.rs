@@ -60,7 +60,7 @@ impl VehicleLocalisation {
         let map_from_world = sc.map_from_world();
         let mut localiser = Localiser::new(id, map, config);
         let start = map_from_world.compose(&sim.pose_of(id, 0.0)?);
-        localiser.set_initial_pose(start, FleetStamp { ns: sc.clock.epoch_ns, error_bound_ns: 0 }, 0.05, 1f64.to_radians());
+        localiser.set_initial_pose(start, FleetStamp::new(sc.clock.epoch_ns, 0), 0.05, 1f64.to_radians());
         let mut odometer = sim.odometer(id)?;
         let first = sim.odometry(id, &mut odometer, 0.0);
         let _ = localiser.add_odometry(&first, i64::MAX);

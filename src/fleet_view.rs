@@ -306,7 +306,7 @@ impl FleetPicture {
             KIND_SCAN => match scan_summary(h, bytes) {
                 Ok(s) => {
                     self.vehicles.entry(sender).or_default().scans += 1;
-                    (s.vehicle_pose, s.stamp_ns)
+                    (s.vehicle_pose, s.stamp.ns)
                 }
                 Err(_) => return false,
             },

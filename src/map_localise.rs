@@ -66,7 +66,7 @@ pub fn localise_log(
     }
     let mut localiser = Localiser::new(0, &segments, config);
     let period_ns = (1e9 / rate_hz).round() as i64;
-    let stamp_of = |k: usize| FleetStamp { ns: 1_000_000_000_000 + k as i64 * period_ns, error_bound_ns: 0 };
+    let stamp_of = |k: usize| FleetStamp::new(1_000_000_000_000 + k as i64 * period_ns, 0);
     // The map pose of the odometry frame's origin, from the first reference pose.
     let origin = start.compose(&scans[first].odometry.inverse());
     localiser.set_initial_pose(origin, stamp_of(first), 0.05, 1f64.to_radians());

@@ -130,6 +130,8 @@ fn a_simulated_scan_and_its_odometry_are_stamped_through_the_vehicles_fleet_cloc
         drift_ppb: 20_000.0,
         error_bound_ns: 300_000,
         bound_growth_ns_per_s: 100_000.0,
+        master_bound_ns: 0,
+        master_reign: 0,
     };
     let start = reference + 500_000_000;
     let config = format!("vehicle = 0\nsensor = 0\nsource = \"sim\"\nlocalised = true\nstart_unix_ns = {start}\n");
@@ -194,7 +196,7 @@ fn a_recorded_scan_keeps_its_stamp_shifted_to_the_replay_start() {
     let recorded_ns = [5_000_000_000i64, 5_040_000_000, 5_080_000_000, 5_200_000_000];
     let mut bytes = Vec::new();
     for (k, &ns) in recorded_ns.iter().enumerate() {
-        record_scan(&mut writer, &mut bytes, k as u64, swarm_schemas::FleetStamp { ns, error_bound_ns: 400_000 });
+        record_scan(&mut writer, &mut bytes, k as u64, swarm_schemas::FleetStamp::new(ns, 400_000));
     }
     writer.finish().unwrap();
     common::retry_if_frozen(3, || {
@@ -275,7 +277,7 @@ fn a_recording_replays_its_odometry_on_the_time_base_of_its_scans() {
         let o = swarm_schemas::Odometry {
             vehicle_id: 0,
             sequence: k as u64,
-            stamp: swarm_schemas::FleetStamp { ns, error_bound_ns: 300_000 },
+            stamp: swarm_schemas::FleetStamp::new(ns, 300_000),
             pose: swarm_schemas::Pose2::new(0.02 * k as f64, 0.0, 0.001 * k as f64),
             twist: swarm_schemas::Twist2 { vx: 1.0, vy: 0.0, omega: 0.05 },
             ..Default::default()
@@ -285,7 +287,7 @@ fn a_recording_replays_its_odometry_on_the_time_base_of_its_scans() {
         writer.write(&topics::odom(0), ns as u64, ns as u64, &bytes).unwrap();
         recorded_odometry.push(o);
         if k % 2 == 0 {
-            record_scan(&mut writer, &mut bytes, k as u64 / 2, swarm_schemas::FleetStamp { ns, error_bound_ns: 300_000 });
+            record_scan(&mut writer, &mut bytes, k as u64 / 2, swarm_schemas::FleetStamp::new(ns, 300_000));
         }
     }
     writer.finish().unwrap();

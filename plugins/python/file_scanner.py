@@ -68,7 +68,7 @@ def main():
         def fill(scan):
             h = scan.header
             h.vehicle_id, h.sensor_id, h.sequence = plugin.vehicle, plugin.sensor, sequence
-            h.stamp.ns, h.stamp.error_bound_ns = time.time_ns(), bound_ns
+            h.stamp.set(time.time_ns(), bound_ns)
             h.vehicle_pose.x, h.vehicle_pose.y, h.vehicle_pose.theta = pose
             scan.angle_min, scan.angle_increment = angle_min, increment
             scan.scan_time, scan.range_min, scan.range_max = period, 0.01, 30.0

@@ -67,7 +67,7 @@ def main():
 
         def fill_odometry(o):
             o.sequence = sequence
-            o.stamp.ns, o.stamp.error_bound_ns = now_ns, bound_ns
+            o.stamp.set(now_ns, bound_ns)
             o.pose.x, o.pose.y, o.pose.theta = odom
             o.twist.vx, o.twist.vy, o.twist.omega = vx, vy, omega
             o.increment_covariance[0] = o.increment_covariance[4] = var_s
@@ -77,7 +77,7 @@ def main():
         if origin is not None:
             def fill_pose(p):
                 p.state, p.source = 2, 4  # tracking, external
-                p.stamp.ns, p.stamp.error_bound_ns = now_ns, bound_ns
+                p.stamp.set(now_ns, bound_ns)
                 p.pose.x, p.pose.y, p.pose.theta = compose(origin, odom)
                 p.covariance[0] = p.covariance[4] = 0.01 ** 2
                 p.covariance[8] = math.radians(0.2) ** 2

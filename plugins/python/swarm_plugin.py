@@ -22,7 +22,18 @@ MAX_BEAMS = 1081
 
 
 class FleetStamp(ctypes.Structure):
-    _fields_ = [("ns", ctypes.c_int64), ("error_bound_ns", ctypes.c_int64)]
+    # master_bound_ns / master_reign: the master's share of the bound and its reign (0, 0 when
+    # the stamp is not from the fleet clock: the whole bound counts).
+    _fields_ = [
+        ("ns", ctypes.c_int64),
+        ("error_bound_ns", ctypes.c_int64),
+        ("master_bound_ns", ctypes.c_int64),
+        ("master_reign", ctypes.c_uint64),
+    ]
+
+    def set(self, ns, error_bound_ns):
+        """A stamp of this process's own clock: no master share."""
+        self.ns, self.error_bound_ns, self.master_bound_ns, self.master_reign = ns, error_bound_ns, 0, 0
 
 
 class Pose2(ctypes.Structure):

@@ -35,7 +35,18 @@ pub fn fleet_time_at(state: &ClockState, host_ns: i64) -> FleetTime {
     } else {
         grown as i64
     };
-    FleetTime { stamp: FleetStamp { ns, error_bound_ns: bound }, status: Some(status) }
+    let stamp = if bound == FleetStamp::UNSYNCHRONISED {
+        FleetStamp::new(ns, bound)
+    } else {
+        // The master's share holds as sampled; the growth since is this vehicle's own.
+        FleetStamp {
+            ns,
+            error_bound_ns: bound,
+            master_bound_ns: state.master_bound_ns.clamp(0, bound),
+            master_reign: state.master_reign,
+        }
+    };
+    FleetTime { stamp, status: Some(status) }
 }
 
 /// A stage's view of fleet time: subscribes to the clock service's state.
@@ -63,7 +74,7 @@ impl FleetClock {
         self.refresh();
         match &self.latest {
             Some(state) => fleet_time_at(state, host_ns),
-            None => FleetTime { stamp: FleetStamp { ns: host_ns, error_bound_ns: self.fallback_bound_ns }, status: None },
+            None => FleetTime { stamp: FleetStamp::new(host_ns, self.fallback_bound_ns), status: None },
         }
     }
 
@@ -96,10 +107,15 @@ mod tests {
             drift_ppb: 20_000.0,
             error_bound_ns: 100_000,
             bound_growth_ns_per_s: 100_000.0,
+            master_bound_ns: 60_000,
+            master_reign: swarm_schemas::master_reign(3, 1_000),
         };
         let t = fleet_time_at(&state, 1_002_000_000_000);
         assert_eq!(t.stamp.ns, 1_002_000_000_000 + 250_000_000 + 40_000);
         assert_eq!(t.stamp.error_bound_ns, 300_000);
+        // The master's share stays as sampled; the growth is this vehicle's own.
+        assert_eq!((t.stamp.master_bound_ns, t.stamp.own_bound_ns()), (60_000, 240_000));
+        assert_eq!(t.stamp.master_reign, state.master_reign);
         assert_eq!(t.status, Some(ClockStatus::Synchronised));
         let unsynced = ClockState { status: ClockStatus::Unsynchronised as u8, ..state };
         assert!(!fleet_time_at(&unsynced, 0).stamp.is_synchronised());

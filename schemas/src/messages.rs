@@ -90,6 +90,11 @@ pub fn host_now_ns() -> i64 {
 
 /// An instant in fleet time: nanoseconds since the fleet epoch (Unix epoch when the master is
 /// disciplined to UTC) and a bound on its error: the true instant lies in `ns ± error_bound_ns`.
+///
+/// Part of that bound can be the error of the fleet's master itself (after a failover, the new
+/// master carries on the time it held as a follower, and its bound with it). Every vehicle that
+/// follows the same master shares that part, so it cancels between two of their stamps:
+/// [`FleetStamp::relative_bound_ns`] leaves it out when both stamps name the same master reign.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
 pub struct FleetStamp {
@@ -97,15 +102,53 @@ pub struct FleetStamp {
     pub ns: i64,
     /// Error bound (ns, ≥ 0). `i64::MAX` means "not synchronised".
     pub error_bound_ns: i64,
+    /// The part of `error_bound_ns` that is the master's own bound (ns; 0 when none is known).
+    pub master_bound_ns: i64,
+    /// The master reign this stamp's time descends from ([`master_reign`]); 0: not known, and
+    /// then nothing cancels.
+    pub master_reign: u64,
+}
+
+/// The reign of a master: its vehicle id and the whole fleet second its reign began (seconds,
+/// so that it travels exactly in an NTP reference timestamp). A vehicle's reigns are seconds
+/// apart (a new one needs a failover or a reboot), so two reigns never share a value.
+pub fn master_reign(master_vehicle: u16, began_fleet_s: i64) -> u64 {
+    ((master_vehicle as u64 + 1) << 48) | (began_fleet_s.max(0) as u64 & ((1 << 48) - 1))
 }
 
 impl FleetStamp {
     /// Error bound of a stamp taken without any synchronisation.
     pub const UNSYNCHRONISED: i64 = i64::MAX;
 
+    /// A stamp with no known master share.
+    pub const fn new(ns: i64, error_bound_ns: i64) -> Self {
+        Self { ns, error_bound_ns, master_bound_ns: 0, master_reign: 0 }
+    }
+
     /// True when the clock that took this stamp was synchronised.
     pub fn is_synchronised(&self) -> bool {
         self.error_bound_ns >= 0 && self.error_bound_ns != Self::UNSYNCHRONISED
+    }
+
+    /// The part of the bound that is this vehicle's own (the whole bound when no master share
+    /// is known).
+    pub fn own_bound_ns(&self) -> i64 {
+        self.error_bound_ns.saturating_sub(self.master_bound_ns.clamp(0, self.error_bound_ns.max(0)))
+    }
+
+    /// A bound on the error of `other.ns − self.ns` as a time difference (both synchronised):
+    /// the two bounds summed; for two stamps of the same master reign, their own parts summed
+    /// and the change of the master's bound between them (its error moves at most that much),
+    /// since the master's error is in both and cancels.
+    pub fn relative_bound_ns(&self, other: &FleetStamp) -> i64 {
+        if self.master_reign != 0 && self.master_reign == other.master_reign {
+            let master = |s: &FleetStamp| s.master_bound_ns.clamp(0, s.error_bound_ns.max(0));
+            self.own_bound_ns()
+                .saturating_add(other.own_bound_ns())
+                .saturating_add(master(self).abs_diff(master(other)).min(i64::MAX as u64) as i64)
+        } else {
+            self.error_bound_ns.saturating_add(other.error_bound_ns)
+        }
     }
 }
 
@@ -788,6 +831,10 @@ pub struct ClockState {
     pub error_bound_ns: i64,
     /// Growth of the error bound (ns per s) while no new sample arrives.
     pub bound_growth_ns_per_s: f64,
+    /// The part of `error_bound_ns` that is the master's own bound (ns; see [`FleetStamp`]).
+    pub master_bound_ns: i64,
+    /// The master reign the estimate descends from ([`master_reign`]; 0: not known).
+    pub master_reign: u64,
 }
 
 /// A stage's heartbeat and counters, published about once a second and on every change of
@@ -997,7 +1044,7 @@ mod tests {
     fn laser_scan_round_trips_through_postcard() {
         let mut scan = LaserScan::default();
         scan.header.vehicle_id = 3;
-        scan.header.stamp = FleetStamp { ns: 1_700_000_000_123_456_789, error_bound_ns: 250_000 };
+        scan.header.stamp = FleetStamp::new(1_700_000_000_123_456_789, 250_000);
         scan.angle_min = -2.356;
         scan.angle_increment = 0.5f32.to_radians();
         scan.range_max = 30.0;

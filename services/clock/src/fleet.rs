@@ -11,7 +11,7 @@ use crate::client::{Client, Dropped, MAX_DATAGRAM};
 use crate::election::{choice, Candidate, Choice, Rank};
 use crate::filter::{Estimate, FilterConfig, MinDelayFilter, Status};
 use crate::net::StampedSocket;
-use crate::packet::{Mode, Packet};
+use crate::packet::{from_ntp_near, Mode, Packet};
 use crate::server::{Server, ServerCounters, ServerIdentity};
 use crate::soft_clock::SoftClock;
 
@@ -53,6 +53,8 @@ pub struct Peer {
     pub stratum: u8,
     /// Its bound then (root dispersion, ns).
     pub root_dispersion_ns: i64,
+    /// Its master reign ([`swarm_schemas::master_reign`]) when it is a fleet master; else 0.
+    pub reign: u64,
     last_heard: Option<Instant>,
 }
 
@@ -80,6 +82,9 @@ pub enum Holding {
         growth_ns_per_s: f64,
         /// Local instant since which it has heard no other server.
         alone_since: Option<i64>,
+        /// The fleet second its reign began: sent as the reference timestamp of its replies,
+        /// so that its followers' stamps name the reign ([`swarm_schemas::master_reign`]).
+        reign_s: i64,
     },
     /// Following the server of this index.
     Following(usize),
@@ -97,6 +102,8 @@ pub struct FleetLoop {
     /// Replies from an address that is no configured server.
     pub unknown_sender: u64,
     holding: Holding,
+    /// The second of this vehicle's last reign: a new one starts at least a second later.
+    last_reign_s: i64,
     started: Instant,
     next_poll: Instant,
     buf: Box<[u8; MAX_DATAGRAM + 1]>,
@@ -117,6 +124,7 @@ impl FleetLoop {
                 candidate: Candidate { rank: Rank::INFRASTRUCTURE, alive: false, has_time: false, master: false, bound_ns: 0 },
                 stratum: 16,
                 root_dispersion_ns: 0,
+                reign: 0,
                 last_heard: None,
             })
             .collect();
@@ -127,6 +135,7 @@ impl FleetLoop {
             server_counters: ServerCounters::default(),
             unknown_sender: 0,
             holding: Holding::Nothing,
+            last_reign_s: i64::MIN,
             started: Instant::now(),
             next_poll: Instant::now(),
             buf: Box::new([0; MAX_DATAGRAM + 1]),
@@ -169,7 +178,7 @@ impl FleetLoop {
             Holding::Nothing => {
                 Estimate { offset_ns: 0, local_ns, drift_ppb: 0.0, error_bound_ns: i64::MAX, status: Status::Unsynchronised }
             }
-            Holding::Master { offset_ns, drift_ppb, local_reference_ns, bound_ns, growth_ns_per_s, alone_since } => {
+            Holding::Master { offset_ns, drift_ppb, local_reference_ns, bound_ns, growth_ns_per_s, alone_since, .. } => {
                 let since = (local_ns - local_reference_ns) as f64;
                 let grown = (growth_ns_per_s * 1e-9 * since.max(0.0)) as i64;
                 let alone = alone_since.map_or(0, |t| drift_growth_ns(self.config.filter.max_drift_ppm, local_ns - t));
@@ -188,6 +197,33 @@ impl FleetLoop {
                 e
             }
         }
+    }
+
+    /// The part of [`Self::estimate`]'s bound that is the master's own, and the master's reign:
+    /// a master's whole bound is its own share; a follower of a fleet master has that master's
+    /// bound as it last said it. A follower of a follower, or of a server outside the fleet,
+    /// knows no share: (0, 0), and its whole bound counts.
+    pub fn master_share(&self, local_ns: i64) -> (i64, u64) {
+        match self.holding {
+            Holding::Nothing => (0, 0),
+            Holding::Master { reign_s, .. } => {
+                (self.estimate(local_ns).error_bound_ns, swarm_schemas::master_reign(self.config.rank.id, reign_s))
+            }
+            Holding::Following(i) => {
+                let peer = &self.peers[i];
+                if peer.reign == 0 {
+                    (0, 0)
+                } else {
+                    (peer.root_dispersion_ns, peer.reign)
+                }
+            }
+        }
+    }
+
+    /// A new reign's second: the fleet second now, later than this vehicle's last reign.
+    fn new_reign(&mut self, fleet_ns: i64) -> i64 {
+        self.last_reign_s = fleet_ns.div_euclid(1_000_000_000).max(self.last_reign_s.saturating_add(1));
+        self.last_reign_s
     }
 
     /// Runs the election on what the servers last said (see [`choice`]); returns the new holding
@@ -234,6 +270,7 @@ impl FleetLoop {
                     bound_ns: self.config.master_bound_ns,
                     growth_ns_per_s: 0.0,
                     alone_since: alone.then_some(local),
+                    reign_s: self.new_reign(local),
                 },
                 // A failover: go on with the fleet time held, so the fleet is not stepped.
                 Holding::Following(i) => Holding::Master {
@@ -243,6 +280,7 @@ impl FleetLoop {
                     bound_ns: current.error_bound_ns.saturating_add(self.config.master_bound_ns),
                     growth_ns_per_s: self.peers[i].filter.drift_uncertainty_ppb(),
                     alone_since: alone.then_some(local),
+                    reign_s: self.new_reign(local + current.offset_ns),
                 },
             },
             Choice::Follow(i) => Holding::Following(i),
@@ -300,6 +338,13 @@ impl FleetLoop {
                 peer.candidate.bound_ns = p.root_dispersion_ns;
                 peer.stratum = p.stratum;
                 peer.root_dispersion_ns = p.root_dispersion_ns;
+                // A fleet master's reference timestamp is the whole second its reign began.
+                peer.reign = if p.stratum == 1 && rank != Rank::INFRASTRUCTURE && result.is_ok() {
+                    let began = from_ntp_near(p.reference_ts, local_rx);
+                    swarm_schemas::master_reign(rank.id, began.div_euclid(1_000_000_000))
+                } else {
+                    0
+                };
             }
             if let Ok(exchange) = result {
                 peer.filter.add(&exchange);
@@ -319,6 +364,10 @@ impl FleetLoop {
             stratum: self.stratum(),
             reference_id: self.config.rank.reference_id(),
             root_dispersion_ns: if synchronised { e.error_bound_ns } else { 0 },
+            reference_ns: match self.holding {
+                Holding::Master { reign_s, .. } => Some(reign_s.saturating_mul(1_000_000_000)),
+                _ => None,
+            },
         };
         let fleet_at = |local: i64| local + e.offset_ns + (e.drift_ppb * 1e-9 * (local - local_rx) as f64) as i64;
         let mut server = Server { identity, counters: self.server_counters };
@@ -386,6 +435,14 @@ mod tests {
             let e = f.estimate(local);
             (f.holding(), local + e.offset_ns - host, e.error_bound_ns)
         }
+
+        /// (the master's share of this vehicle's bound, its reign, the whole bound).
+        fn share(&self) -> (i64, u64, i64) {
+            let f = self.fleet.lock().unwrap();
+            let local = f.config.local_clock.now();
+            let (share, reign) = f.master_share(local);
+            (share, reign, f.estimate(local).error_bound_ns)
+        }
     }
 
     impl Drop for Vehicle {
@@ -419,11 +476,30 @@ mod tests {
         // Cold start: vehicle 0 (best rank) starts fleet time; 1 and 2 follow it (index 0).
         let s = settle(&v, &|s| matches!(s[0].0, Holding::Master { .. }) && s[1..].iter().all(|x| x.0 == Holding::Following(0)));
         assert!(within_bound(&s), "{s:?}");
+        // Every stamp names vehicle 0's reign; its whole bound is the master's share, and each
+        // follower's share is what vehicle 0 claims, part of its own bound.
+        let shares: Vec<_> = v.iter().flatten().map(Vehicle::share).collect();
+        let first_reign = shares[0].1;
+        assert!(first_reign != 0 && shares.iter().all(|s| s.1 == first_reign), "{shares:?}");
+        assert_eq!(first_reign >> 48, 1, "vehicle 0's reign");
+        assert!(shares[0].0 == shares[0].2 && shares[1..].iter().all(|s| s.0 > 0 && s.0 < s.2), "{shares:?}");
         std::thread::sleep(Duration::from_millis(500)); // a drift fit to carry over
                                                         // Vehicle 0 goes: vehicle 1 takes over on the fleet time it had; 2 follows it (index 1).
         v[0] = None;
         let s = settle(&v, &|s| matches!(s[0].0, Holding::Master { .. }) && s[1].0 == Holding::Following(1));
         assert!(within_bound(&s), "{s:?}");
+        // A new reign, vehicle 1's, that vehicle 2 names too once the new master answered it
+        // (until then its share is unknown and its whole bound counts).
+        let deadline = Instant::now() + Duration::from_secs(2);
+        let shares = loop {
+            let shares: Vec<_> = v.iter().flatten().map(Vehicle::share).collect();
+            if shares[1].1 == shares[0].1 || Instant::now() > deadline {
+                break shares;
+            }
+            assert_eq!(shares[1].1, 0, "a follower names its master's reign or none: {shares:?}");
+            std::thread::sleep(Duration::from_millis(5));
+        };
+        assert!(shares[0].1 != first_reign && shares[0].1 >> 48 == 2 && shares[1].1 == shares[0].1, "{shares:?}");
         // Vehicle 0 returns without fleet time: it follows the live master (index 0: vehicle 1),
         // and vehicle 1 stays the master.
         v[0] = Some(Vehicle::start(0, &ports, clocks[0]));

@@ -89,12 +89,14 @@ pub fn from_ntp_near(ts: u64, reference_unix_ns: i64) -> i64 {
     era0.saturating_add(k.saturating_mul(era_ns))
 }
 
+// Root delay and dispersion bound an error: both ways they round up (the short format's unit
+// is 15.3 µs, more than a master's 10 µs claim, which rounded down would vanish).
 fn short_to_ns(v: u32) -> i64 {
-    ((v as u64 * 1_000_000_000) >> 16) as i64
+    (v as u64 * 1_000_000_000).div_ceil(1 << 16) as i64
 }
 
 fn ns_to_short(ns: i64) -> u32 {
-    ((ns.max(0) as u64) << 16).checked_div(1_000_000_000).unwrap_or(0).min(u32::MAX as u64) as u32
+    ((ns.max(0) as u64).min(u64::MAX >> 16) << 16).div_ceil(1_000_000_000).min(u32::MAX as u64) as u32
 }
 
 impl Packet {
@@ -270,6 +272,13 @@ mod tests {
         let back = Packet::decode(&buf).unwrap();
         assert_eq!(back.transmit_ts, p.transmit_ts);
         assert!((back.root_delay_ns - 1_500_000).abs() < 20_000);
+        // Bounds round up: a master's 10 µs (less than the format's 15.3 µs unit) still arrives.
+        for ns in [1, 10_000, 15_258, 1_500_000, 3_620_001] {
+            let mut b = [0u8; HEADER_LEN];
+            Packet { root_dispersion_ns: ns, ..p }.encode(&mut b);
+            let got = Packet::decode(&b).unwrap().root_dispersion_ns;
+            assert!(got >= ns && got - ns < 31_000, "{ns} → {got}");
+        }
         assert_eq!(Packet::decode(&buf[..47]), Err(PacketError::Truncated(47)));
         let mut v2 = buf;
         v2[0] = (2 << 3) | 3;

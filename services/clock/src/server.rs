@@ -34,11 +34,14 @@ pub struct ServerIdentity {
     pub reference_id: [u8; 4],
     /// Root dispersion advertised (ns): the master's own error bound.
     pub root_dispersion_ns: i64,
+    /// The reference timestamp (fleet ns): a fleet master's reign start; `None`: a second
+    /// before each reply (the master is its own reference, "updated" continuously).
+    pub reference_ns: Option<i64>,
 }
 
 impl Default for ServerIdentity {
     fn default() -> Self {
-        Self { leap: 0, stratum: 1, reference_id: *b"SWRM", root_dispersion_ns: 10_000 }
+        Self { leap: 0, stratum: 1, reference_id: *b"SWRM", root_dispersion_ns: 10_000, reference_ns: None }
     }
 }
 
@@ -84,7 +87,7 @@ impl Server {
             root_delay_ns: 0,
             root_dispersion_ns: self.identity.root_dispersion_ns,
             reference_id: self.identity.reference_id,
-            reference_ts: to_ntp(t2 - 1_000_000_000), // the master is its own reference: "updated" continuously
+            reference_ts: to_ntp(self.identity.reference_ns.unwrap_or(t2 - 1_000_000_000)),
             origin_ts: request.transmit_ts,
             receive_ts: to_ntp(t2),
             transmit_ts: 0,

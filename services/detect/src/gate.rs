@@ -181,7 +181,8 @@ impl MergeGate {
     }
 
     /// Decides whether a scan of `vehicle` stamped `foreign` may be merged with the ego scan
-    /// stamped `ego`.
+    /// stamped `ego`: whether |Δt| plus the bound on Δt's error
+    /// ([`FleetStamp::relative_bound_ns`]) is within the tolerance.
     pub fn check(&self, ego: &FleetStamp, vehicle: u32, foreign: &FleetStamp) -> Result<(), Rejection> {
         if !self.peers.contains(&vehicle) {
             return Err(Rejection::UnknownVehicle);
@@ -190,7 +191,8 @@ impl MergeGate {
             return Err(Rejection::ClockNotSynchronised);
         }
         let diff = foreign.ns.saturating_sub(ego.ns);
-        let worst = diff.saturating_abs().saturating_add(ego.error_bound_ns).saturating_add(foreign.error_bound_ns);
+        // Both bounds, less the master's share when both clocks follow the same master.
+        let worst = diff.saturating_abs().saturating_add(ego.relative_bound_ns(foreign));
         if worst <= self.tolerance_ns {
             Ok(())
         } else if diff < 0 {
@@ -206,7 +208,7 @@ mod tests {
     use super::*;
 
     fn stamp(ms: f64, bound_ms: f64) -> FleetStamp {
-        FleetStamp { ns: (ms * 1e6) as i64, error_bound_ns: (bound_ms * 1e6) as i64 }
+        FleetStamp::new((ms * 1e6) as i64, (bound_ms * 1e6) as i64)
     }
 
     #[test]
@@ -218,13 +220,40 @@ mod tests {
         assert_eq!(gate.check(&ego, 1, &stamp(991.5, 1.0)), Err(Rejection::TooOld)); // 8.5 + 2
         assert_eq!(gate.check(&ego, 2, &stamp(1015.0, 0.1)), Err(Rejection::FromTheFuture));
         assert_eq!(gate.check(&ego, 9, &stamp(1000.0, 0.1)), Err(Rejection::UnknownVehicle));
-        let unsynced = FleetStamp { ns: 1_000_000_000, error_bound_ns: FleetStamp::UNSYNCHRONISED };
+        let unsynced = FleetStamp::new(1_000_000_000, FleetStamp::UNSYNCHRONISED);
         assert_eq!(gate.check(&ego, 1, &unsynced), Err(Rejection::ClockNotSynchronised));
-        let negative = FleetStamp { ns: 1_000_000_000, error_bound_ns: -5 };
+        let negative = FleetStamp::new(1_000_000_000, -5);
         assert_eq!(gate.check(&ego, 1, &negative), Err(Rejection::ClockNotSynchronised));
         // Extreme stamps saturate instead of overflowing.
-        assert_eq!(gate.check(&ego, 1, &FleetStamp { ns: i64::MAX, error_bound_ns: 0 }), Err(Rejection::FromTheFuture));
-        assert_eq!(gate.check(&ego, 1, &FleetStamp { ns: i64::MIN, error_bound_ns: 0 }), Err(Rejection::TooOld));
+        assert_eq!(gate.check(&ego, 1, &FleetStamp::new(i64::MAX, 0)), Err(Rejection::FromTheFuture));
+        assert_eq!(gate.check(&ego, 1, &FleetStamp::new(i64::MIN, 0)), Err(Rejection::TooOld));
+    }
+
+    #[test]
+    fn the_masters_share_cancels_only_between_stamps_of_one_reign() {
+        let gate = MergeGate::new(MergeGate::DEFAULT_TOLERANCE_NS, vec![1]);
+        // Two followers of a master that took over after failovers and claims 3.6 ms; each adds
+        // 0.2 ms of its own. 4 ms apart: 4 + 3.8 + 3.8 > 10 counted whole, 4 + 0.4 within.
+        let reign = swarm_schemas::master_reign(2, 1_766_000_000);
+        let follower = |ms: f64| FleetStamp { master_bound_ns: 3_600_000, master_reign: reign, ..stamp(ms, 3.8) };
+        assert_eq!(gate.check(&follower(1000.0), 1, &follower(1004.0)), Ok(()));
+        assert_eq!(follower(1000.0).relative_bound_ns(&follower(1004.0)), 400_000);
+        // Another reign (a follower still in holdover of the lost master): both bounds whole.
+        let other = FleetStamp { master_reign: swarm_schemas::master_reign(0, 1_765_999_000), ..follower(1004.0) };
+        assert_eq!(gate.check(&follower(1000.0), 1, &other), Err(Rejection::FromTheFuture));
+        // No reign known: whole bounds, as a stamp from a fixed server's client.
+        assert_eq!(
+            gate.check(&follower(1000.0), 1, &FleetStamp { master_reign: 0, ..follower(1004.0) }),
+            Err(Rejection::FromTheFuture)
+        );
+        // The master's share moved between the stamps (its bound grew): that change counts.
+        let grown = FleetStamp { master_bound_ns: 4_100_000, ..stamp(1004.0, 4.3) };
+        let grown = FleetStamp { master_reign: reign, ..grown };
+        assert_eq!(follower(1000.0).relative_bound_ns(&grown), 200_000 + 200_000 + 500_000);
+        // A share larger than the bound (garbage) is clamped to it: never a negative own part.
+        let garbage = FleetStamp { master_bound_ns: i64::MAX, ..follower(1000.0) };
+        assert_eq!(garbage.own_bound_ns(), 0);
+        assert!(garbage.relative_bound_ns(&follower(1000.0)) >= 0);
     }
 
     #[test]

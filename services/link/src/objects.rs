@@ -3,7 +3,7 @@
 //! ([`crate::wire`]); the frame sequence is the sender's one counter.
 //!
 //! ```text
-//! body: stamp ns i64 · stamp error bound ns i64 · sender pose x y θ f64 · object count u16 ·
+//! body: stamp (wire::STAMP_LEN) · sender pose x y θ f64 · object count u16 ·
 //!       objects, each OBJECT_LEN (81) bytes:
 //!         id u32 · flags u8 (bit 0 heading resolved, bit 1 loaded) ·
 //!         x y θ vx vy ω f32 · covariance of [x y vx vy], upper triangle row by row, 10 × f32 ·
@@ -11,14 +11,14 @@
 //! ```
 //!
 //! Values travel as f32: 8 µm at 100 m from the origin, far below a track's σ. A list of one
-//! object is 195 bytes with framing and tag, each further one 81.
+//! object is 211 bytes with framing and tag, each further one 81.
 
 use swarm_schemas::{Header, Pose2, Track, TrackSet, MAX_TRACKS, NOT_SHARED, UNKNOWN_VEHICLE};
 
-use crate::wire::{write_header, FrameError, FrameHeader, Reader, Sender, HEADER_LEN, KIND_OBJECTS};
+use crate::wire::{put_stamp, write_header, FrameError, FrameHeader, Reader, Sender, HEADER_LEN, KIND_OBJECTS, STAMP_LEN};
 
 /// Fixed part of an object-list body.
-pub const OBJECTS_FIXED_LEN: usize = 8 + 8 + 3 * 8 + 2;
+pub const OBJECTS_FIXED_LEN: usize = STAMP_LEN + 3 * 8 + 2;
 /// Bytes per object.
 pub const OBJECT_LEN: usize = 4 + 1 + 6 * 4 + 10 * 4 + 3 * 4;
 /// Upper triangle of the 4 × 4 covariance, as indices into its row-major form.
@@ -35,8 +35,7 @@ pub fn encode_objects(sender: &Sender, sequence: u64, header: &Header, tracks: &
     let tracks = &tracks[..tracks.len().min(MAX_TRACKS)];
     let body_len = OBJECTS_FIXED_LEN + tracks.len() * OBJECT_LEN;
     write_header(out, KIND_OBJECTS, 0, sender, sequence, body_len);
-    out.extend_from_slice(&header.stamp.ns.to_le_bytes());
-    out.extend_from_slice(&header.stamp.error_bound_ns.to_le_bytes());
+    put_stamp(out, &header.stamp);
     let p = header.vehicle_pose;
     for v in [p.x, p.y, p.theta] {
         out.extend_from_slice(&v.to_le_bytes());
@@ -76,8 +75,7 @@ pub fn objects_summary(header: &FrameHeader, frame: &[u8]) -> Result<ObjectsSumm
         return Err(FrameError::Malformed);
     }
     let mut r = Reader { buf: frame, at: HEADER_LEN };
-    let stamp_ns = r.i64();
-    r.at += 8;
+    let stamp_ns = r.stamp().ns;
     let vehicle_pose = Pose2::new(r.f64(), r.f64(), r.f64());
     let count = r.u16() as usize;
     if count > MAX_TRACKS || header.body_len != OBJECTS_FIXED_LEN + count * OBJECT_LEN {
@@ -94,8 +92,7 @@ pub fn decode_objects(header: &FrameHeader, frame: &[u8], out: &mut TrackSet) ->
     out.header = Header::default();
     out.header.vehicle_id = header.sender;
     out.header.sequence = header.sequence;
-    out.header.stamp.ns = r.i64();
-    out.header.stamp.error_bound_ns = r.i64();
+    out.header.stamp = r.stamp();
     out.header.vehicle_pose = Pose2::new(r.f64(), r.f64(), r.f64());
     r.at += 2;
     out.tracks.clear();
@@ -181,7 +178,7 @@ mod tests {
         let body = encode_objects(&SENDER, 9, &header, &tracks, &mut frame);
         assert_eq!(body, OBJECTS_FIXED_LEN + 3 * OBJECT_LEN);
         frame.extend_from_slice(&[0u8; TAG_LEN]);
-        assert_eq!(HEADER_LEN + OBJECTS_FIXED_LEN + OBJECT_LEN + TAG_LEN, 195, "the documented size of one object");
+        assert_eq!(HEADER_LEN + OBJECTS_FIXED_LEN + OBJECT_LEN + TAG_LEN, 211, "the documented size of one object");
         let h = FrameHeader::parse(&frame).unwrap();
         assert_eq!((h.kind, h.sender, h.sequence), (KIND_OBJECTS, 3, 9));
         let mut out = TrackSet::default();

@@ -128,7 +128,7 @@ impl Receiver {
         } else {
             scan_summary(&header, frame).and_then(|s| {
                 let stream = self.streams.iter().position(|&st| st == (header.sender, s.sensor)).ok_or(FrameError::Malformed)?;
-                Ok((stream, s.stamp_ns, s.vehicle_pose))
+                Ok((stream, s.stamp.ns, s.vehicle_pose))
             })
         };
         let Ok((stream, stamp_ns, vehicle_pose)) = summary else {

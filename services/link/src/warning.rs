@@ -4,28 +4,27 @@
 //! scans' ([`crate::wire`]).
 //!
 //! ```text
-//! body: stamp ns i64 · stamp error bound ns i64 · sender pose x y θ f64 · level u8 ·
+//! body: stamp (wire::STAMP_LEN) · sender pose x y θ f64 · level u8 ·
 //!       track id u32 · time to collision s · closest approach s · closest approach m ·
 //!       protective field m · warning field m · ego speed m/s, f32 each · tracks judged u16
 //! ```
 //!
-//! 71 bytes of body, 143 with framing and tag. Sent when the level or the track changes (at
+//! 87 bytes of body, 159 with framing and tag. Sent when the level or the track changes (at
 //! once: a new protective warning does not wait), else once per `[link.share] refresh_s`.
 
 use swarm_schemas::{CollisionWarning, Header, Pose2, WarningLevel};
 
-use crate::wire::{write_header, FrameError, FrameHeader, Reader, Sender, HEADER_LEN, KIND_WARNING};
+use crate::wire::{put_stamp, write_header, FrameError, FrameHeader, Reader, Sender, HEADER_LEN, KIND_WARNING, STAMP_LEN};
 
 /// Length of a warning body.
-pub const WARNING_LEN: usize = 8 + 8 + 3 * 8 + 1 + 4 + 6 * 4 + 2;
+pub const WARNING_LEN: usize = STAMP_LEN + 3 * 8 + 1 + 4 + 6 * 4 + 2;
 
 /// Writes the frame of `w` into `out` (cleared first), without the tag. Allocates nothing when
 /// `out` has capacity [`crate::wire::MAX_FRAME`].
 pub fn encode_warning(sender: &Sender, sequence: u64, w: &CollisionWarning, out: &mut Vec<u8>) {
     out.clear();
     write_header(out, KIND_WARNING, 0, sender, sequence, WARNING_LEN);
-    out.extend_from_slice(&w.header.stamp.ns.to_le_bytes());
-    out.extend_from_slice(&w.header.stamp.error_bound_ns.to_le_bytes());
+    put_stamp(out, &w.header.stamp);
     let p = w.header.vehicle_pose;
     for v in [p.x, p.y, p.theta] {
         out.extend_from_slice(&v.to_le_bytes());
@@ -53,8 +52,7 @@ pub fn warning_summary(header: &FrameHeader, frame: &[u8]) -> Result<(i64, Pose2
         return Err(FrameError::Malformed);
     }
     let mut r = Reader { buf: frame, at: HEADER_LEN };
-    let stamp_ns = r.i64();
-    r.at += 8;
+    let stamp_ns = r.stamp().ns;
     let pose = Pose2::new(r.f64(), r.f64(), r.f64());
     if WarningLevel::from_wire(r.u8()).is_none() {
         return Err(FrameError::Malformed);
@@ -71,8 +69,7 @@ pub fn decode_warning(header: &FrameHeader, frame: &[u8], out: &mut CollisionWar
         header: Header { vehicle_id: header.sender, sequence: header.sequence, ..Default::default() },
         ..Default::default()
     };
-    out.header.stamp.ns = r.i64();
-    out.header.stamp.error_bound_ns = r.i64();
+    out.header.stamp = r.stamp();
     out.header.vehicle_pose = Pose2::new(r.f64(), r.f64(), r.f64());
     out.level = r.u8();
     out.track_id = r.u32();
@@ -132,7 +129,7 @@ mod tests {
         let mut frame = Vec::new();
         encode_warning(&sender, 9, &sample(), &mut frame);
         key.sign_into(&mut frame);
-        assert_eq!(frame.len(), 143);
+        assert_eq!(frame.len(), 159);
         let header = FrameHeader::parse(&frame).unwrap();
         assert!(key.verify(&header, &frame));
         let mut back = CollisionWarning::default();
@@ -145,7 +142,7 @@ mod tests {
         assert_eq!((back.level, back.track_id, back.tracks), (w.level, w.track_id, w.tracks));
         assert_eq!((back.time_to_collision_s, back.warning_length_m, back.ego_speed), (2.5, 2.42f32 as f64, 1.0));
         // Level 9 does not exist.
-        frame[HEADER_LEN + 40] = 9;
+        frame[HEADER_LEN + STAMP_LEN + 24] = 9; // after the stamp and the pose
         assert_eq!(decode_warning(&header, &frame, &mut back), Err(FrameError::Malformed));
     }
 

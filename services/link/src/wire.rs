@@ -5,7 +5,7 @@
 //! ```text
 //! offset size  field
 //!      0    4  magic "SWLK"
-//!      4    1  version (2)
+//!      4    1  version (3)
 //!      5    1  kind (1 = scan, 2 = object list, 3 = collision warning)
 //!      6    2  body flags: bit 0 ranges as f32 (else u16 mm), bit 1 intensities (f32), bit 2 beam flags (u8)
 //!      8    8  fleet id (first 8 bytes of SHA-256 of the fleet name)
@@ -16,7 +16,8 @@
 //!     40    N  body (below)
 //!   40+N   32  HMAC-SHA256 under the fleet key over bytes 0 .. 40+N
 //!
-//! body: sensor u32 · scan sequence u64 · stamp ns i64 · stamp error bound ns i64 ·
+//! body: sensor u32 · scan sequence u64 · stamp (STAMP_LEN: ns i64 · error bound ns i64 ·
+//!       master's share of the bound ns i64 · master reign u64) ·
 //!       mount pose x y θ f64 · vehicle pose x y θ f64 · vehicle twist vx vy ω f64 ·
 //!       pose covariance xx xy xθ yy yθ θθ f64 · localisation state u8 · pose source u8 ·
 //!       angle_min angle_increment time_increment scan_time range_min range_max f32 ·
@@ -28,12 +29,12 @@
 //! (the S300 reports whole centimetres). A scan with a range that does not fit (negative,
 //! beyond 65.533 m) travels as f32, bit for bit. Nothing is ever clipped.
 
-use swarm_schemas::{FixedVec, LaserScan, Pose2, MAX_BEAMS};
+use swarm_schemas::{FixedVec, FleetStamp, LaserScan, Pose2, MAX_BEAMS};
 
 /// Frame magic.
 pub const MAGIC: [u8; 4] = *b"SWLK";
 /// Wire version this build speaks.
-pub const VERSION: u8 = 2;
+pub const VERSION: u8 = 3;
 /// Frame kind: one laser scan.
 pub const KIND_SCAN: u8 = 1;
 /// Frame kind: one object list (the sender's tracks, [`crate::objects`]).
@@ -45,7 +46,10 @@ pub const HEADER_LEN: usize = 40;
 /// Bytes of the authentication tag.
 pub const TAG_LEN: usize = 32;
 /// Fixed part of a scan body.
-pub const SCAN_FIXED_LEN: usize = 4 + 8 + 8 + 8 + 6 * 8 + MOTION_LEN + 6 * 4 + 2;
+pub const SCAN_FIXED_LEN: usize = 4 + 8 + STAMP_LEN + 6 * 8 + MOTION_LEN + 6 * 4 + 2;
+/// A [`FleetStamp`] on the wire: all four fields, so the receiver's merge gate can cancel the
+/// master's share ([`FleetStamp::relative_bound_ns`]).
+pub const STAMP_LEN: usize = 4 * 8;
 /// Twist, covariance, state and source of the vehicle pose.
 const MOTION_LEN: usize = 3 * 8 + 6 * 8 + 2;
 /// The covariance's upper triangle, as indices into the row-major 3 × 3 matrix.
@@ -173,8 +177,7 @@ pub fn encode_scan(sender: &Sender, sequence: u64, scan: &LaserScan, out: &mut V
     let h = &scan.header;
     out.extend_from_slice(&h.sensor_id.to_le_bytes());
     out.extend_from_slice(&h.sequence.to_le_bytes());
-    out.extend_from_slice(&h.stamp.ns.to_le_bytes());
-    out.extend_from_slice(&h.stamp.error_bound_ns.to_le_bytes());
+    put_stamp(out, &h.stamp);
     for p in [h.sensor_mount, h.vehicle_pose] {
         for v in [p.x, p.y, p.theta] {
             out.extend_from_slice(&v.to_le_bytes());
@@ -208,6 +211,14 @@ pub fn encode_scan(sender: &Sender, sequence: u64, scan: &LaserScan, out: &mut V
     }
     debug_assert_eq!(out.len(), HEADER_LEN + body_len);
     body_len
+}
+
+/// Appends `stamp` ([`STAMP_LEN`] bytes).
+pub(crate) fn put_stamp(out: &mut Vec<u8>, stamp: &FleetStamp) {
+    out.extend_from_slice(&stamp.ns.to_le_bytes());
+    out.extend_from_slice(&stamp.error_bound_ns.to_le_bytes());
+    out.extend_from_slice(&stamp.master_bound_ns.to_le_bytes());
+    out.extend_from_slice(&stamp.master_reign.to_le_bytes());
 }
 
 /// Writes a frame's header (`out` cleared before).
@@ -252,10 +263,8 @@ pub struct ScanSummary {
     pub sensor: u32,
     /// Scan sequence.
     pub sequence: u64,
-    /// Stamp (ns).
-    pub stamp_ns: i64,
-    /// Stamp error bound (ns).
-    pub error_bound_ns: i64,
+    /// Stamp.
+    pub stamp: FleetStamp,
     /// Vehicle pose in the map frame.
     pub vehicle_pose: Pose2,
 }
@@ -268,13 +277,12 @@ pub fn scan_summary(header: &FrameHeader, frame: &[u8]) -> Result<ScanSummary, F
     let mut r = Reader { buf: frame, at: HEADER_LEN };
     let sensor = r.u32();
     let sequence = r.u64();
-    let stamp_ns = r.i64();
-    let error_bound_ns = r.i64();
+    let stamp = r.stamp();
     r.at += 24; // mount pose
     let vehicle_pose = Pose2::new(r.f64(), r.f64(), r.f64());
     r.at += MOTION_LEN + 24; // twist, covariance, state; angles and range limits
     check_body_layout(header, r.u16() as usize)?;
-    Ok(ScanSummary { sensor, sequence, stamp_ns, error_bound_ns, vehicle_pose })
+    Ok(ScanSummary { sensor, sequence, stamp, vehicle_pose })
 }
 
 /// The flags and the beam count must account for the body length exactly.
@@ -306,8 +314,7 @@ pub fn decode_scan(header: &FrameHeader, frame: &[u8], scan: &mut LaserScan) -> 
     h.vehicle_id = header.sender;
     h.sensor_id = r.u32();
     h.sequence = r.u64();
-    h.stamp.ns = r.i64();
-    h.stamp.error_bound_ns = r.i64();
+    h.stamp = r.stamp();
     h.sensor_mount = Pose2::new(r.f64(), r.f64(), r.f64());
     h.vehicle_pose = Pose2::new(r.f64(), r.f64(), r.f64());
     h.vehicle_twist = swarm_schemas::Twist2 { vx: r.f64(), vy: r.f64(), omega: r.f64() };
@@ -383,6 +390,9 @@ impl Reader<'_> {
     pub(crate) fn i64(&mut self) -> i64 {
         i64::from_le_bytes(self.take())
     }
+    pub(crate) fn stamp(&mut self) -> FleetStamp {
+        FleetStamp { ns: self.i64(), error_bound_ns: self.i64(), master_bound_ns: self.i64(), master_reign: self.u64() }
+    }
     pub(crate) fn f32(&mut self) -> f32 {
         f32::from_le_bytes(self.take())
     }
@@ -404,7 +414,11 @@ pub(crate) mod tests {
         s.header.vehicle_id = 3;
         s.header.sensor_id = 1;
         s.header.sequence = 77;
-        s.header.stamp = FleetStamp { ns: 1_700_000_000_123_456_789, error_bound_ns: 250_000 };
+        s.header.stamp = FleetStamp {
+            master_bound_ns: 180_000,
+            master_reign: swarm_schemas::master_reign(4, 1_700_000_000),
+            ..FleetStamp::new(1_700_000_000_123_456_789, 250_000)
+        };
         s.header.sensor_mount = Pose2::new(0.3, -0.1, 0.5);
         s.header.vehicle_pose = Pose2::new(12.5, -3.25, 1.0);
         s.header.vehicle_twist = swarm_schemas::Twist2 { vx: 0.9, vy: -0.01, omega: 0.4 };

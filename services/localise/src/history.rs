@@ -405,7 +405,7 @@ mod tests {
     fn odom(t_ms: i64, pose: Pose2, twist: Twist2) -> Odometry {
         Odometry {
             vehicle_id: 1,
-            stamp: FleetStamp { ns: t_ms * MS, error_bound_ns: 0 },
+            stamp: FleetStamp::new(t_ms * MS, 0),
             pose,
             twist,
             increment_covariance: [1e-6, 0.0, 0.0, 0.0, 1e-6, 0.0, 0.0, 0.0, 1e-6],
@@ -418,7 +418,7 @@ mod tests {
             vehicle_id: 1,
             state: LocalisationState::Tracking as u8,
             source: PoseSource::Localisation as u8,
-            stamp: FleetStamp { ns: t_ms * MS, error_bound_ns: 0 },
+            stamp: FleetStamp::new(t_ms * MS, 0),
             pose,
             covariance: [1e-4, 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, 1e-4],
             ..Default::default()

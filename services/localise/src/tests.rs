@@ -17,7 +17,7 @@ fn run_in(scenario: Scenario, map: &[[f64; 4]], id: u32, scans: u64, initial: bo
     let mut odometer = sim.odometer(id).unwrap();
     let mut loc = Localiser::new(id, map, LocaliseConfig::default());
     if initial {
-        let stamp = FleetStamp { ns: epoch, error_bound_ns: 0 };
+        let stamp = FleetStamp::new(epoch, 0);
         loc.set_initial_pose(sim.pose_of(id, 0.0).unwrap(), stamp, 0.05, 0.02);
     }
     let first = sim.odometry(id, &mut odometer, 0.0);

@@ -272,10 +272,7 @@ impl Simulator {
                 vehicle_id: id,
                 sensor_id,
                 sequence: seq,
-                stamp: FleetStamp {
-                    ns: clock.epoch_ns + ((t + err) * 1e9).round() as i64,
-                    error_bound_ns: (clock.error_bound_s * 1e9) as i64,
-                },
+                stamp: FleetStamp::new(clock.epoch_ns + ((t + err) * 1e9).round() as i64, (clock.error_bound_s * 1e9) as i64),
                 sensor_mount: m,
                 vehicle_pose: believed,
                 vehicle_twist: twist,

@@ -187,7 +187,7 @@ impl SimOdometer {
             vehicle_id: self.vehicle,
             reserved: 0,
             sequence: self.sequence,
-            stamp: FleetStamp { ns: epoch_ns + (t * 1e9).round() as i64, error_bound_ns },
+            stamp: FleetStamp::new(epoch_ns + (t * 1e9).round() as i64, error_bound_ns),
             pose: self.pose,
             twist: self.twist,
             increment_covariance: self.pending,

@@ -188,7 +188,9 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                 if Instant::now() >= next_beat {
                     next_beat += HEARTBEAT;
                     let h = host_now_ns();
-                    publish(&out, cfg.vehicle, h, clock.at(h) - h, clock.drift_ppb, bound_ns, 0.0, ClockStatus::Synchronised)?;
+                    // A fixed server names no reign: its clients' bounds count whole.
+                    let state = (ClockStatus::Synchronised, NO_MASTER_SHARE);
+                    publish(&out, cfg.vehicle, h, clock.at(h) - h, clock.drift_ppb, bound_ns, 0.0, state)?;
                     let sc = server.server.counters;
                     let c = stage.counters_mut();
                     c.messages_out = sc.replied;
@@ -234,7 +236,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                         e.drift_ppb + clock.drift_ppb,
                         e.error_bound_ns,
                         growth,
-                        status,
+                        (status, NO_MASTER_SHARE),
                     )?;
                     let k = client.client.counters;
                     let c = stage.counters_mut();
@@ -326,7 +328,7 @@ fn run_fleet(
                 e.drift_ppb + clock.drift_ppb,
                 e.error_bound_ns,
                 growth,
-                clock_status(e.status),
+                (clock_status(e.status), fleet.master_share(local)),
             )?;
             let c = stage.counters_mut();
             let mut k = swarm_clock::client::ClientCounters::default();
@@ -358,6 +360,9 @@ fn run_fleet(
     Ok(())
 }
 
+/// The master share of a role that knows none (fixed server and client): the bound counts whole.
+const NO_MASTER_SHARE: (i64, u64) = (0, 0);
+
 fn clock_status(s: Status) -> ClockStatus {
     match s {
         Status::Unsynchronised => ClockStatus::Unsynchronised,
@@ -376,7 +381,7 @@ fn publish(
     drift_ppb: f64,
     bound_ns: i64,
     growth_ns_per_s: f64,
-    status: ClockStatus,
+    (status, (master_bound_ns, master_reign)): (ClockStatus, (i64, u64)),
 ) -> Result<(), swarm_runtime::RuntimeError> {
     out.publish(|s| {
         *s = ClockState {
@@ -388,6 +393,8 @@ fn publish(
             drift_ppb,
             error_bound_ns: bound_ns,
             bound_growth_ns_per_s: growth_ns_per_s,
+            master_bound_ns,
+            master_reign,
         };
         true
     })?;

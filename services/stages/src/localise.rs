@@ -90,7 +90,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
             // The configured pose is where the odometry started (its frame's origin), so it
             // holds through odometry however late the stage starts or restarts.
             if let Some([x, y, theta]) = v.initial_pose {
-                let stamp = FleetStamp { ns: v.initial_stamp_ns.unwrap_or(start.ns), error_bound_ns: start.error_bound_ns };
+                let stamp = FleetStamp::new(v.initial_stamp_ns.unwrap_or(start.ns), start.error_bound_ns);
                 l.set_initial_pose(Pose2::new(x, y, theta), stamp, 0.05, 1f64.to_radians());
             }
             l

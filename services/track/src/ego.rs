@@ -106,7 +106,7 @@ mod tests {
     use swarm_schemas::{FleetStamp, Twist2};
 
     fn header(k: i64, vx: f64) -> Header {
-        let mut h = Header { stamp: FleetStamp { ns: k * 40_000_000, error_bound_ns: 1_000_000 }, ..Default::default() };
+        let mut h = Header { stamp: FleetStamp::new(k * 40_000_000, 1_000_000), ..Default::default() };
         h.vehicle_twist = Twist2 { vx, vy: 0.0, omega: 0.0 };
         h.pose_covariance = [0.0004, 0.0, 0.0, 0.0, 0.0004, 0.0, 0.0, 0.0, 0.0001];
         h

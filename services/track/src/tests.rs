@@ -9,7 +9,7 @@ const PERIOD_NS: i64 = 40_000_000;
 /// front and back unresolved (the heading given turned by π at random).
 fn frame(k: i64, poses: &[Pose2], rng: &mut impl Rng) -> DetectionSet {
     let mut set = DetectionSet::default();
-    set.header.stamp = FleetStamp { ns: 1_000_000_000 + k * PERIOD_NS, error_bound_ns: 0 };
+    set.header.stamp = FleetStamp::new(1_000_000_000 + k * PERIOD_NS, 0);
     for p in poses {
         let noise = |rng: &mut dyn rand::RngCore| (rng.random::<f64>() - 0.5) * 0.035;
         let flip = if rng.random::<bool>() { std::f64::consts::PI } else { 0.0 };
@@ -299,7 +299,7 @@ fn the_same_information_shared_back_does_not_shrink_a_track() {
 fn report(vehicle: u32, k: i64, pose: Pose2) -> swarm_schemas::Header {
     swarm_schemas::Header {
         vehicle_id: vehicle,
-        stamp: FleetStamp { ns: 1_000_000_000 + k * PERIOD_NS - 3_000_000, error_bound_ns: 0 },
+        stamp: FleetStamp::new(1_000_000_000 + k * PERIOD_NS - 3_000_000, 0),
         vehicle_pose: pose,
         pose_covariance: [1e-6, 0.0, 0.0, 0.0, 1e-6, 0.0, 0.0, 0.0, 1e-5],
         ..Default::default()

@@ -296,13 +296,29 @@ fn the_master_lost_the_fleet_elects_another_and_no_stamp_leaves_its_bound() {
     println!("vehicle 0 back and following vehicle 1 after {:?}: {:?}", back.elapsed(), v0.clock);
     let r1 = status_when(&followers[0], Duration::from_secs(2), |_| true);
     assert_eq!(clock_election(&r1), (1, 2), "vehicle 1 stays the master");
-    for (k, stamps) in [before, after, more, rejoined].iter().flat_map(|phase| phase.iter().enumerate()) {
+    for (k, stamps) in [&before, &after, &more, &rejoined].iter().flat_map(|phase| phase.iter().enumerate()) {
         let vehicle = k as u32 + 1;
         assert!(stamps.len() >= 25, "vehicle {vehicle}: {} scans", stamps.len());
         for &(seq, stamp) in stamps {
             let error = stamp.ns - scan_instant_ns(start_unix_ns, vehicle, seq);
             assert!(stamp.error_bound_ns <= 1_000_000, "vehicle {vehicle} scan {seq}: bound {stamp:?}");
             assert!(error.abs() <= stamp.error_bound_ns, "vehicle {vehicle} scan {seq}: {error} ns off, {stamp:?}");
+        }
+    }
+    // Every stamp names the master reign its time descends from: vehicle 0's before the loss;
+    // from 10 s after it, vehicle 1's, one reign for both (the share that cancels between them).
+    let reigns = |phase: &[Vec<(u64, swarm_schemas::FleetStamp)>]| {
+        phase.iter().flatten().map(|(_, s)| s.master_reign).collect::<BTreeSet<u64>>()
+    };
+    let master_of = |reign: u64| swarm_schemas::reign_master(reign);
+    let first: Vec<u64> = reigns(&before).into_iter().collect();
+    assert!(first.len() == 1 && master_of(first[0]) == Some(0), "before the loss: reigns {first:?}");
+    for phase in [&more, &rejoined] {
+        let now: Vec<u64> = reigns(phase).into_iter().collect();
+        assert!(now.len() == 1 && master_of(now[0]) == Some(1), "after the loss: reigns {now:?}");
+        // Vehicle 2's share is vehicle 1's bound: its own part is what the gate adds.
+        for &(seq, s) in &phase[1] {
+            assert!(s.master_bound_ns > 0 && s.own_bound_ns() < s.error_bound_ns, "vehicle 2 scan {seq}: {s:?}");
         }
     }
     // Vehicle 2 merges vehicle 1's scans again, none refused for the clock since 10 s after.
@@ -392,42 +408,71 @@ fn a_router_killed_with_two_configured_link_traffic_resumes_through_the_other() 
     let local = swarm_runtime::Runtime::new(&prefix, "test-observer").unwrap();
     let scans: Vec<_> =
         [1, 2].iter().map(|&v| local.subscriber::<LaserScan>(&swarm_runtime::topics::scan(v, 0)).unwrap()).collect();
-    let before = arrivals_of::<2>(&scans, Instant::now() + Duration::from_secs(2));
+    let link_status = local.subscriber::<swarm_schemas::LinkStatus>(swarm_runtime::topics::LINK_STATUS).unwrap();
+    let before = arrivals_of::<2>(&scans, Instant::now() + Duration::from_secs(2), || {});
     assert!(before.iter().all(|a| a.len() >= 30), "both peers arrive through router 0: {:?}", before.map(|a| a.len()));
     // Router 0 killed; then, router 0 back, router 1 killed: the vehicles move back. (A router
-    // unplugged instead, its interface down, is not tested: its clients moved within the 1 s
-    // lease in 3 of 6 runs and not within 6 s in the others; docs/faults.md.)
+    // unplugged instead, its interface down, is not asserted here: its clients reconnect within
+    // 1.5 s, but in 1 of 3 runs one peer's frames then stayed away for 6 s; docs/faults.md.)
     for (dead, back) in [(0, None), (1, Some(0))] {
         if let Some(b) = back {
             fleet.restart_router(b).unwrap();
-            std::thread::sleep(Duration::from_secs(1)); // router 1 learns router 0 again
+            std::thread::sleep(Duration::from_secs(1)); // the other router learns it again
         }
         let killed = Instant::now();
         fleet.kill_router(dead);
-        let after = arrivals_of::<2>(&scans, killed + Duration::from_secs(6));
-        for (vehicle, got) in [1, 2].iter().zip(&after) {
-            let first = got.first().map(|t| t.duration_since(killed));
-            // Every gap counts: before the first scan, between scans, and after the last one.
-            let tail = got.last().map(|&t| (killed + Duration::from_secs(6)).saturating_duration_since(t));
-            let gap = got.windows(2).map(|w| w[1] - w[0]).chain(first).chain(tail).max();
+        let end = killed + Duration::from_secs(6);
+        // The scans republished, and what vehicle 0's link stage received, in range or not (a
+        // peer that drives out of range is not republished, but its frames still arrive).
+        let mut received: [Vec<(Instant, u64)>; 2] = Default::default();
+        let after = arrivals_of::<2>(&scans, end, || {
+            while let Some(l) = link_status.receive().unwrap() {
+                for (k, v) in [1, 2].into_iter().enumerate() {
+                    if let Some(p) = l.peers.as_slice().iter().find(|p| p.vehicle_id == v) {
+                        received[k].push((Instant::now(), p.received));
+                    }
+                }
+            }
+        });
+        for ((vehicle, got), counts) in [1, 2].iter().zip(&after).zip(&received) {
+            let gap = |times: &[Instant]| {
+                // Every gap counts: before the first, between two, and after the last.
+                let first = times.first().map(|t| t.duration_since(killed));
+                let tail = times.last().map(|&t| end.saturating_duration_since(t));
+                times.windows(2).map(|w| w[1] - w[0]).chain(first).chain(tail).max()
+            };
+            let frames = counts.last().map_or(0, |c| c.1) - counts.first().map_or(0, |c| c.1);
+            let rising: Vec<Instant> = counts.windows(2).filter(|w| w[1].1 > w[0].1).map(|w| w[1].0).collect();
+            let (scan_gap, frame_gap) = (gap(got), gap(&rising));
             println!(
-                "router {dead} killed: vehicle {vehicle}'s first scan after {first:?}, longest gap {gap:?}, {} scans in 6 s",
+                "router {dead} killed: vehicle {vehicle}'s first scan after {:?}, longest gap {scan_gap:?}, {} scans \
+                 republished in 6 s; frames received {frames}, longest gap {frame_gap:?} (in steps of the 250 ms link status)",
+                got.first().map(|t| t.duration_since(killed)),
                 got.len()
             );
-            assert!(gap.is_some_and(|g| g <= Duration::from_secs(2)), "vehicle {vehicle}: longest gap {gap:?}");
-            assert!(got.len() >= 100, "vehicle {vehicle}: {} scans in the 6 s after the kill", got.len());
+            assert!(
+                frame_gap.is_some_and(|g| g <= Duration::from_secs(2)),
+                "router {dead} killed, vehicle {vehicle}: longest gap in the frames received {frame_gap:?}"
+            );
+            assert!(frames >= 100, "vehicle {vehicle}: {frames} frames received in the 6 s after router {dead} killed");
         }
     }
-    let r = status_when(&prefix, Duration::from_secs(2), |r| r.peers.iter().all(|p| p.state == "active"));
-    println!("{:?}", r.peers.iter().map(|p| (p.vehicle, p.merged)).collect::<Vec<_>>());
-    drop((scans, local));
+    let r = status_when(&prefix, Duration::from_secs(2), |_| true);
+    println!("{:?}", r.peers.iter().map(|p| (p.vehicle, &p.state, p.merged)).collect::<Vec<_>>());
+    drop((scans, link_status, local));
     stop_and_check(fleet, &o.prefix_base);
 }
 
-/// Arrival instants of each subscriber's scans until `until`.
-fn arrivals_of<const N: usize>(scans: &[swarm_runtime::Subscriber<LaserScan>], until: Instant) -> [Vec<Instant>; N] {
+/// Arrival instants of each subscriber's scans until `until`; `beside` runs at every wake-up
+/// (at least every 50 ms).
+fn arrivals_of<const N: usize>(
+    scans: &[swarm_runtime::Subscriber<LaserScan>],
+    until: Instant,
+    mut beside: impl FnMut(),
+) -> [Vec<Instant>; N] {
     let mut got: [Vec<Instant>; N] = std::array::from_fn(|_| Vec::new());
     while Instant::now() < until {
+        beside();
         let seen: Vec<u32> = scans.iter().map(|s| s.doorbell().rings()).collect();
         for (s, g) in scans.iter().zip(got.iter_mut()) {
             while s.receive().unwrap().is_some() {

@@ -116,6 +116,11 @@ pub fn master_reign(master_vehicle: u16, began_fleet_s: i64) -> u64 {
     ((master_vehicle as u64 + 1) << 48) | (began_fleet_s.max(0) as u64 & ((1 << 48) - 1))
 }
 
+/// The master vehicle of a reign ([`master_reign`]); `None` for 0 (no reign known).
+pub fn reign_master(reign: u64) -> Option<u16> {
+    ((reign >> 48) as u16).checked_sub(1)
+}
+
 impl FleetStamp {
     /// Error bound of a stamp taken without any synchronisation.
     pub const UNSYNCHRONISED: i64 = i64::MAX;

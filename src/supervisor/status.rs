@@ -213,6 +213,13 @@ pub struct ClockReport {
     pub drift_ppm: f64,
     /// Error bound now (ms; null when unsynchronised).
     pub error_bound_ms: Option<f64>,
+    /// The master's share of that bound (ms), which cancels against the stamps of every vehicle
+    /// following the same master reign; null when no reign is known.
+    #[serde(default)]
+    pub master_share_ms: Option<f64>,
+    /// The vehicle whose reign this vehicle's fleet time descends from.
+    #[serde(default)]
+    pub master_vehicle: Option<u32>,
 }
 
 pub(super) fn clock_report(clock: &mut swarm_runtime::FleetClock) -> Option<ClockReport> {
@@ -223,6 +230,8 @@ pub(super) fn clock_report(clock: &mut swarm_runtime::FleetClock) -> Option<Cloc
         offset_ms: state.offset_ns as f64 / 1e6,
         drift_ppm: state.drift_ppb / 1e3,
         error_bound_ms: now.stamp.is_synchronised().then(|| now.stamp.error_bound_ns as f64 / 1e6),
+        master_share_ms: (now.stamp.master_reign != 0).then(|| now.stamp.master_bound_ns as f64 / 1e6),
+        master_vehicle: swarm_schemas::reign_master(now.stamp.master_reign).map(u32::from),
     })
 }
 
@@ -397,11 +406,15 @@ pub fn print_status(prefix: &str) -> Result<(), Box<dyn std::error::Error>> {
     }
     if let Some(c) = &r.clock {
         println!(
-            "fleet clock: {}, offset {:+.3} ms, drift {:+.3} ppm, error bound {}",
+            "fleet clock: {}, offset {:+.3} ms, drift {:+.3} ppm, error bound {}{}",
             c.status,
             c.offset_ms,
             c.drift_ppm,
-            c.error_bound_ms.map_or("none".to_string(), |b| format!("{b:.3} ms"))
+            c.error_bound_ms.map_or("none".to_string(), |b| format!("{b:.3} ms")),
+            match (c.master_vehicle, c.master_share_ms) {
+                (Some(v), Some(m)) => format!(" ({m:.3} ms of it vehicle {v}'s as the master)"),
+                _ => String::new(),
+            }
         );
     }
     println!(

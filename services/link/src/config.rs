@@ -213,8 +213,13 @@ impl LinkProcessConfig {
             ("scouting/multicast/enabled", self.link.multicast_scouting.to_string()),
             // Peers dialled one at a time with the default 10 s open timeout made discovery take
             // minutes (zenoh#2090). (Zenoh's peer default already keeps dialling a configured
-            // endpoint in the background until the vehicle there is up.)
-            ("transport/unicast/open_timeout", "3000".to_string()),
+            // endpoint in the background until the vehicle there is up.) A client that loses its
+            // router tries the configured ones in order, one at a time: an unplugged one answers
+            // nothing and held the next one back for the whole 3 s (measured).
+            (
+                "transport/unicast/open_timeout",
+                if self.link.mode == LinkMode::Client { CLIENT_OPEN_TIMEOUT_MS } else { 3000 }.to_string(),
+            ),
         ];
         if self.link.mode == LinkMode::Client {
             // A vehicle starts whether or not a router answers yet, and keeps trying them all
@@ -254,6 +259,10 @@ pub fn router_zenoh_json5(listen: &[String], connect: &[String]) -> Vec<(&'stati
     .chain(ROUTER_LEASE.map(|(k, v)| (k, v.to_string())))
     .collect()
 }
+
+/// How long a client waits for a router to open a session (ms): half the [`ROUTER_LEASE`],
+/// three round trips of up to 166 ms; a router slower than that would barely hold its lease.
+const CLIENT_OPEN_TIMEOUT_MS: u32 = 500;
 
 /// Between a router and its clients, a lease of 1 s (keep-alives every 250 ms) instead of
 /// Zenoh's 10 s: a router that dies without closing its connections (power lost, unplugged) is

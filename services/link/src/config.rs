@@ -293,6 +293,26 @@ mod tests {
     }
 
     #[test]
+    fn a_client_gives_a_router_half_its_lease_to_open_and_keeps_trying() {
+        let value = |p: &LinkProcessConfig, key: &str| {
+            p.zenoh_json5().into_iter().find(|(k, _)| *k == key).map(|(_, v)| v).unwrap_or_default()
+        };
+        let peer = LinkProcessConfig { vehicle: 0, sensors: vec![0], link: settings() };
+        assert_eq!(value(&peer, "transport/unicast/open_timeout"), "3000");
+        assert_eq!(value(&peer, "transport/link/tx/lease"), "", "a peer keeps Zenoh's lease");
+        let mut link = settings();
+        (link.mode, link.listen, link.connect) = (LinkMode::Client, vec![], vec!["tcp/10.0.0.1:7447".into()]);
+        let client = LinkProcessConfig { link, ..peer };
+        client.validate().unwrap();
+        assert_eq!(value(&client, "mode"), "\"client\"");
+        assert_eq!(value(&client, "transport/unicast/open_timeout"), "500");
+        assert_eq!(value(&client, "transport/link/tx/lease"), "1000");
+        assert_eq!(value(&client, "connect/timeout_ms"), "-1");
+        let keys: Vec<&str> = client.zenoh_json5().iter().map(|(k, _)| *k).collect();
+        assert!(keys.iter().all(|k| keys.iter().filter(|x| *x == k).count() == 1), "each key once: {keys:?}");
+    }
+
+    #[test]
     fn bad_values_name_their_key() {
         let check = |f: &dyn Fn(&mut LinkSettings), key: &str| {
             let mut s = settings();

@@ -138,7 +138,12 @@ impl FleetStamp {
     /// The part of the bound that is this vehicle's own (the whole bound when no master share
     /// is known).
     pub fn own_bound_ns(&self) -> i64 {
-        self.error_bound_ns.saturating_sub(self.master_bound_ns.clamp(0, self.error_bound_ns.max(0)))
+        self.error_bound_ns.saturating_sub(self.master_share_ns())
+    }
+
+    /// The master's share, within 0 … the bound (a larger claim is taken as the whole bound).
+    fn master_share_ns(&self) -> i64 {
+        self.master_bound_ns.clamp(0, self.error_bound_ns.max(0))
     }
 
     /// A bound on the error of `other.ns − self.ns` as a time difference (both synchronised):
@@ -147,10 +152,8 @@ impl FleetStamp {
     /// since the master's error is in both and cancels.
     pub fn relative_bound_ns(&self, other: &FleetStamp) -> i64 {
         if self.master_reign != 0 && self.master_reign == other.master_reign {
-            let master = |s: &FleetStamp| s.master_bound_ns.clamp(0, s.error_bound_ns.max(0));
-            self.own_bound_ns()
-                .saturating_add(other.own_bound_ns())
-                .saturating_add(master(self).abs_diff(master(other)).min(i64::MAX as u64) as i64)
+            let moved = self.master_share_ns().abs_diff(other.master_share_ns()).min(i64::MAX as u64) as i64;
+            self.own_bound_ns().saturating_add(other.own_bound_ns()).saturating_add(moved)
         } else {
             self.error_bound_ns.saturating_add(other.error_bound_ns)
         }

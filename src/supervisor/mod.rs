@@ -1,7 +1,8 @@
 //! `swarm run`: the supervisor. Launches every stage as a child process in its own process
-//! group (the sources last, once the rest of the pipeline listens), applies its scheduling policy once its first heartbeat arrives, watches heartbeats
-//! (iceoryx2 status topics), restarts dead or hung stages with
-//! exponential backoff inside a restart budget after removing their stale iceoryx2 resources,
+//! group (the sources last, once the rest of the pipeline listens), applies its scheduling
+//! policy once its first heartbeat arrives, watches heartbeats (iceoryx2 status topics), restarts
+//! dead or hung stages with exponential backoff inside a restart budget after removing their
+//! stale iceoryx2 resources,
 //! applies per-stage scheduling, prints detections, writes a status file for `swarm status`, and
 //! on SIGINT/SIGTERM or `--duration` stops every child and cleans the instance's resources.
 //!

@@ -11,11 +11,16 @@
 //!   only — a parked vehicle the ego passes once at an angle and then from straight ahead — the
 //!   same outline there is that vehicle for `body_frames` frames, not a face waiting for its
 //!   body.
+//!
+//! Cross-frame memory: the decision asks it ([`PlaceMemories::refused_before`],
+//! [`PlaceMemories::body_seen_here`]); it learns from the decision's refusals and from the
+//! track memory's vehicles standing still.
 
 use swarm_schemas::{Pose2, VehicleCandidate};
 
 use crate::geometry::{heading_gap_mod_pi, to_map};
-use crate::{CandidateScore, Verifier};
+use crate::track::TrackMemory;
+use crate::{CandidateScore, VerifyConfig};
 
 /// Places one memory holds at most; the oldest give way.
 pub(crate) const PLACE_CAPACITY: usize = 64;
@@ -94,56 +99,75 @@ impl PlaceMemory {
     }
 }
 
-impl Verifier {
+/// The refusals and the bodies seen standing.
+#[derive(Debug)]
+pub(crate) struct PlaceMemories {
+    config: VerifyConfig,
+    /// Where candidates were refused for a side seen empty (map frame).
+    refusals: PlaceMemory,
+    /// Where vehicles whose body was seen stood still (map frame).
+    bodies: PlaceMemory,
+}
+
+impl PlaceMemories {
+    /// Both memories empty.
+    pub(crate) fn new(config: VerifyConfig) -> Self {
+        Self { config, refusals: PlaceMemory::new(), bodies: PlaceMemory::new() }
+    }
+
+    /// Forgets the notes of the frame under way (a frame starts).
+    pub(crate) fn begin_frame(&mut self) {
+        self.refusals.clear_pending();
+        self.bodies.clear_pending();
+    }
+
     /// The same outline: centre within `suppression_radius` (the same object), heading within
     /// `track_still_heading` (mod π).
     fn place_match(&self) -> (f64, f64) {
         (self.config.suppression_radius, self.config.track_still_heading)
     }
 
-    /// Notes that candidate `c` (ego frame at `ego_pose`) was refused for a side seen empty, for
-    /// [`Verifier::remember`] to keep — when the beams through that side went deeper than
+    /// Notes that candidate `c` (ego frame at `ego_pose`) was refused for a side seen empty in
+    /// `frame`, for [`PlaceMemories::remember`] to keep — when the beams through that side went deeper than
     /// `margin_tolerance` into the outline (`CandidateScore::empty_side_deep`): a vehicle a few
     /// centimetres smaller than its outline, seen close by, has its right outline's corner
     /// clipped by many beams; that one view's refusal must not last.
-    pub(crate) fn note_refusal(&mut self, ego_pose: &Pose2, c: &VehicleCandidate, score: &CandidateScore) {
+    pub(crate) fn note_refusal(&mut self, ego_pose: &Pose2, c: &VehicleCandidate, score: &CandidateScore, frame: u64) {
         if self.config.refusal_frames > 0 && score.empty_side_deep >= self.config.empty_side_beams {
-            self.refusals.note(Place::of(ego_pose, c, self.frame));
+            self.refusals.note(Place::of(ego_pose, c, frame));
         }
     }
 
-    /// Whether candidate `c` (ego frame at `ego_pose`) is the outline of one refused for a side
-    /// seen empty in the last `refusal_frames` frames.
-    pub(crate) fn refused_before(&self, ego_pose: &Pose2, c: &VehicleCandidate) -> bool {
+    /// Whether candidate `c` (ego frame at `ego_pose`, seen in `frame`) is the outline of one
+    /// refused for a side seen empty in the last `refusal_frames` frames.
+    pub(crate) fn refused_before(&self, ego_pose: &Pose2, c: &VehicleCandidate, frame: u64) -> bool {
         let (radius, heading) = self.place_match();
         let frames = self.config.refusal_frames as u64;
-        frames > 0 && self.refusals.holds(&Place::of(ego_pose, c, self.frame), frames, radius, heading)
+        frames > 0 && self.refusals.holds(&Place::of(ego_pose, c, frame), frames, radius, heading)
     }
 
-    /// Whether candidate `c` (ego frame at `ego_pose`) is the outline of a vehicle whose body was
-    /// seen standing there in the last `body_frames` frames.
-    pub(crate) fn body_seen_here(&self, ego_pose: &Pose2, c: &VehicleCandidate) -> bool {
+    /// Whether candidate `c` (ego frame at `ego_pose`, seen in `frame`) is the outline of a
+    /// vehicle whose body was seen standing there in the last `body_frames` frames.
+    pub(crate) fn body_seen_here(&self, ego_pose: &Pose2, c: &VehicleCandidate, frame: u64) -> bool {
         let (radius, heading) = self.place_match();
         let frames = self.config.body_frames as u64;
-        frames > 0 && self.bodies.holds(&Place::of(ego_pose, c, self.frame), frames, radius, heading)
+        frames > 0 && self.bodies.holds(&Place::of(ego_pose, c, frame), frames, radius, heading)
     }
 
-    /// Keeps this frame's refusals and the confirmed vehicles of this frame's tracks that stand
-    /// still (their origin `track_origin_frames` back within `confirm_motion`), and lets old
-    /// places go.
-    pub(crate) fn remember_places(&mut self) {
+    /// Keeps this frame's refusals and the confirmed vehicles of this frame's `tracks` that stand
+    /// still (their origin `track_origin_frames` back within `confirm_motion`) as seen in
+    /// `frame`, and lets old places go.
+    pub(crate) fn remember(&mut self, frame: u64, tracks: &TrackMemory) {
         let (radius, heading) = self.place_match();
         let cfg = self.config;
-        self.refusals.keep(self.frame, cfg.refusal_frames as u64, radius, heading);
+        self.refusals.keep(frame, cfg.refusal_frames as u64, radius, heading);
         // Only faces waiting for their body ask this memory.
         if cfg.body_frames == 0 || !(cfg.confirm_bodies || cfg.confirm_range > 0.0) {
             return;
         }
-        for k in 0..self.previous.len() {
-            if let Some((x, y, theta, loaded)) = self.previous[k].standing_body(cfg.track_origin_frames, cfg.confirm_motion) {
-                self.bodies.note(Place { x, y, theta, loaded, frame: self.frame });
-            }
+        for (x, y, theta, loaded) in tracks.standing_bodies(cfg.track_origin_frames, cfg.confirm_motion) {
+            self.bodies.note(Place { x, y, theta, loaded, frame });
         }
-        self.bodies.keep(self.frame, cfg.body_frames as u64, radius, heading);
+        self.bodies.keep(frame, cfg.body_frames as u64, radius, heading);
     }
 }

@@ -1,13 +1,16 @@
-//! The static-map prior: the hall in the map frame, as segments or as an occupancy map (ROS
-//! `map_server`, [`swarm_map::OccupancyMap`]); a candidate lying on it is a piece of the hall,
-//! not a vehicle. Both kinds may be given; either one refuses a candidate.
+//! What the hall is known to be (the static-map prior): the hall in the map frame, as segments
+//! or as an occupancy map (ROS `map_server`, [`swarm_map::OccupancyMap`]), and, for the frame
+//! under way, the structures the scans saw and remember (added by `structures`). It
+//! decides two things from that map alone: a candidate lying on it is a piece of the hall, not a
+//! vehicle (both kinds of map may be given; either one refuses a candidate), and a foreign scan
+//! whose returns lie past its walls was taken from a wrong pose and is not fused.
 
 use serde::{Deserialize, Serialize};
 use swarm_map::{Cell, OccupancyMap};
 use swarm_schemas::{PointScan, Pose2, VehicleCandidate};
 
 use crate::geometry::{to_map, Rect};
-use crate::Verifier;
+use crate::VerifyConfig;
 
 /// An occupancy map made ready for the prior: its occupied cells, and which cells lie within
 /// `static_map_tolerance` of one (computed once, when the map is set).
@@ -84,24 +87,52 @@ impl MapSegment {
     }
 }
 
-impl Verifier {
-    /// The static map prior (map frame): a candidate whose outline lies on it for at least
-    /// `static_map_share` is a piece of the hall, not a vehicle. An extension of the seed's
-    /// single-frame method: a vehicle localises in a map of the hall anyway, and one view cannot
-    /// tell a partly hidden rack corner from a vehicle's. Empty: no prior.
-    pub fn set_static_map(&mut self, segments: &[MapSegment]) {
-        self.static_map = segments.to_vec();
-        self.static_local =
-            Vec::with_capacity(segments.len() + crate::structures::MEMORY_CAPACITY + crate::structures::PENDING_CAPACITY);
+/// The hall's map (map frame) and, for the frame under way, its segments in the ego frame with
+/// the frame's structures.
+pub(crate) struct HallPrior {
+    config: VerifyConfig,
+    /// The map's segments (map frame).
+    segments: Vec<MapSegment>,
+    /// The map's segments and the structures of the frame under way (ego frame).
+    pub(crate) local: Vec<MapSegment>,
+    grid: Option<StaticGrid>,
+}
+
+impl HallPrior {
+    /// No prior.
+    pub(crate) fn new(config: VerifyConfig) -> Self {
+        Self { config, segments: Vec::new(), local: Vec::with_capacity(Self::structure_room()), grid: None }
+    }
+
+    /// Room in [`HallPrior::local`] for every remembered and pending structure.
+    fn structure_room() -> usize {
+        crate::structures::MEMORY_CAPACITY + crate::structures::PENDING_CAPACITY
+    }
+
+    /// See [`crate::Verifier::set_static_map`].
+    pub(crate) fn set_segments(&mut self, segments: &[MapSegment]) {
+        self.segments = segments.to_vec();
+        self.local = Vec::with_capacity(segments.len() + Self::structure_room());
+    }
+
+    /// See [`crate::Verifier::set_static_grid`].
+    pub(crate) fn set_grid(&mut self, map: Option<&OccupancyMap>) {
+        self.grid = map.map(|m| StaticGrid::new(m, self.config.static_map_tolerance));
+    }
+
+    /// Starts a frame with the ego at `ego_pose`: the map's segments into the ego frame.
+    pub(crate) fn begin_frame(&mut self, ego_pose: &Pose2) {
+        self.local.clear();
+        self.local.extend(self.segments.iter().map(|m| m.into_frame(ego_pose)));
     }
 
     /// Whether `scan` (points in the ego frame, the ego at map pose `ego_pose`) has more than
     /// `map_through_share` of its tested returns past a mapped wall: every 8th return, its ray
     /// from the sensor to `map_through_margin` short of it tested against the map's segments
-    /// (ego frame, [`Verifier::static_local`] as set for this frame) and occupied cells.
+    /// (ego frame, as set for this frame) and occupied cells.
     pub(crate) fn seen_through_map(&self, ego_pose: &Pose2, scan: &PointScan) -> bool {
         let cfg = &self.config;
-        if cfg.map_through_share <= 0.0 || !self.has_static_prior() {
+        if cfg.map_through_share <= 0.0 || !self.has_prior() {
             return false;
         }
         let (sx, sy) = (scan.sensor_pose.x, scan.sensor_pose.y);
@@ -117,9 +148,9 @@ impl Verifier {
             }
             let (ux, uy) = (dx / r, dy / r);
             let end = (sx + limit * ux, sy + limit * uy);
-            let crosses_segment = self.static_local.iter().any(|m| segments_cross((sx, sy), end, (m.x0, m.y0), (m.x1, m.y1)));
+            let crosses_segment = self.local.iter().any(|m| segments_cross((sx, sy), end, (m.x0, m.y0), (m.x1, m.y1)));
             let crosses_cell = !crosses_segment
-                && self.static_grid.as_ref().is_some_and(|g| {
+                && self.grid.as_ref().is_some_and(|g| {
                     let step = 0.5 * g.map.resolution;
                     let steps = (limit / step) as usize;
                     (1..=steps).any(|k| {
@@ -133,15 +164,9 @@ impl Verifier {
         tested > 0 && through as f64 > cfg.map_through_share * tested as f64
     }
 
-    /// The static map prior from an occupancy map (map frame; its occupied cells play the
-    /// segments' part). `None`: none.
-    pub fn set_static_grid(&mut self, map: Option<&OccupancyMap>) {
-        self.static_grid = map.map(|m| StaticGrid::new(m, self.config.static_map_tolerance));
-    }
-
     /// Whether any static map prior is set.
-    pub(crate) fn has_static_prior(&self) -> bool {
-        !self.static_local.is_empty() || self.static_grid.is_some()
+    pub(crate) fn has_prior(&self) -> bool {
+        !self.local.is_empty() || self.grid.is_some()
     }
 
     /// True when `c` (ego frame at `ego_pose`) cannot be a vehicle by the static map (with the
@@ -153,10 +178,10 @@ impl Verifier {
         let clearance = self.config.static_map_clearance;
         let body = Rect::of(c, if clearance > 0.0 { clearance } else { -self.config.static_map_tolerance });
         let has_body = body.half_length > 0.0 && body.half_width > 0.0;
-        if has_body && self.static_local.iter().any(|m| body.crossed_by(m)) {
+        if has_body && self.local.iter().any(|m| body.crossed_by(m)) {
             return true;
         }
-        if let Some(grid) = &self.static_grid {
+        if let Some(grid) = &self.grid {
             // Body cells (with the clearance around them) sampled at half the map's resolution.
             let step = grid.map.resolution / 2.0;
             let (nu, nv) = ((2.0 * body.half_length / step).ceil() as usize, (2.0 * body.half_width / step).ceil() as usize);
@@ -198,7 +223,7 @@ impl Verifier {
         let reach = rect.half_length.hypot(rect.half_width) + tol;
         let mut near = [0u32; 64];
         let mut nearby = 0;
-        for (k, m) in self.static_local.iter().enumerate() {
+        for (k, m) in self.local.iter().enumerate() {
             if m.distance_squared(rect.cx, rect.cy) <= reach * reach {
                 if let Some(slot) = near.get_mut(nearby) {
                     *slot = k as u32;
@@ -207,8 +232,8 @@ impl Verifier {
             }
         }
         let on_map = |x: f64, y: f64| match near.get(..nearby) {
-            Some(near) => near.iter().any(|&k| self.static_local[k as usize].distance_squared(x, y) <= tol * tol),
-            None => self.static_local.iter().any(|m| m.distance_squared(x, y) <= tol * tol),
+            Some(near) => near.iter().any(|&k| self.local[k as usize].distance_squared(x, y) <= tol * tol),
+            None => self.local.iter().any(|m| m.distance_squared(x, y) <= tol * tol),
         };
         for k in 0..4 {
             let (a, b) = (corners[k], corners[(k + 1) % 4]);
@@ -226,7 +251,7 @@ impl Verifier {
                 let here = on_map(x, y);
                 on += here as usize;
                 on_side += here as usize;
-                if let (true, Some(g)) = (facing, &self.static_grid) {
+                if let (true, Some(g)) = (facing, &self.grid) {
                     let (mx, my) = to_map(ego_pose, x, y);
                     seen += 1;
                     on_seen += g.near(mx, my) as usize;

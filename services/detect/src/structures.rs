@@ -3,16 +3,22 @@
 //! on one, or with one running through its body, is judged like one on the static map: a
 //! vehicle's side cannot continue a 1.2 m pallet face or a wall, and a piece of that face seen
 //! alone (cut by the field of view or an occluder) is where the structure was seen whole before.
+//!
+//! Cross-frame memory: it decides nothing itself. Each frame it forgets what the fused grid
+//! now sees through, and lends what it holds to `HallPrior` for the
+//! frame; the decision asks the hall prior.
 
 use swarm_schemas::{CandidateSet, Pose2, MAX_CONTRIBUTORS, MAX_STRUCTURES};
 
 use crate::geometry::to_map;
-use crate::{MapSegment, Verifier};
+use crate::grid::LocalGrid;
+use crate::static_map::HallPrior;
+use crate::{MapSegment, VerifyConfig};
 
 /// Structures the memory holds at most; the oldest give way.
 pub(crate) const MEMORY_CAPACITY: usize = 512;
 
-/// Points along a remembered structure at which [`Verifier::forget_seen_through`] looks.
+/// Points along a remembered structure at which [`StructureMemory::forget_seen_through`] looks.
 const FORGET_SAMPLES: usize = 16;
 
 /// A stretch of a remembered structure this long (m) that the beams pass through cuts it: the
@@ -41,9 +47,6 @@ pub(crate) struct Remembered {
     segment: MapSegment,
     frame: u64,
 }
-
-/// Structures of the current frame's scans (ego frame), waiting for [`Verifier::remember`].
-pub(crate) type Pending = Vec<MapSegment>;
 
 /// Capacity of the pending list: every scan's structures.
 pub(crate) const PENDING_CAPACITY: usize = MAX_CONTRIBUTORS * MAX_STRUCTURES;
@@ -76,10 +79,26 @@ fn merged(a: &MapSegment, b: &MapSegment, tol: f64) -> Option<MapSegment> {
     Some(MapSegment { x0: bo.0 + lo * bd.0, y0: bo.1 + lo * bd.1, x1: bo.0 + hi * bd.0, y1: bo.1 + hi * bd.1 })
 }
 
-impl Verifier {
+/// Structures seen in the last `structure_frames` frames (map frame), and those of the frame
+/// under way (ego frame); both allocated once.
+pub(crate) struct StructureMemory {
+    config: VerifyConfig,
+    /// Structures of the current frame's scans (ego frame), waiting for
+    /// [`StructureMemory::remember`].
+    pending: Vec<MapSegment>,
+    /// Structures seen in the last `structure_frames` frames (map frame).
+    memory: Vec<Remembered>,
+}
+
+impl StructureMemory {
+    /// An empty memory.
+    pub(crate) fn new(config: VerifyConfig) -> Self {
+        Self { config, pending: Vec::with_capacity(PENDING_CAPACITY), memory: Vec::with_capacity(MEMORY_CAPACITY) }
+    }
+
     /// Adds the structures of `sets` (ego frame) to this frame's list, for the static-map test
     /// of this frame and for the memory.
-    pub(crate) fn take_structures<'a>(&mut self, sets: impl Iterator<Item = &'a CandidateSet>) {
+    pub(crate) fn take<'a>(&mut self, sets: impl Iterator<Item = &'a CandidateSet>) {
         self.pending.clear();
         for set in sets {
             // From another process: a corrupt sample's non-finite ends are left out.
@@ -94,14 +113,14 @@ impl Verifier {
     }
 
     /// The remembered structures (into the ego frame at `ego_pose`) and this frame's, appended
-    /// to the static segments the candidates are judged by.
-    pub(crate) fn add_structures_to_local(&mut self, ego_pose: &Pose2) {
+    /// to the hall's segments the candidates of `frame` are judged by.
+    pub(crate) fn lend_to(&self, hall: &mut HallPrior, ego_pose: &Pose2, frame: u64) {
         if self.config.structure_frames == 0 {
             return;
         }
-        let oldest = self.oldest_remembered();
+        let oldest = self.oldest_remembered(frame);
         let remembered = self.memory.iter().filter(|r| r.frame >= oldest).map(|r| r.segment.into_frame(ego_pose));
-        self.static_local.extend(remembered.chain(self.pending.iter().copied()));
+        hall.local.extend(remembered.chain(self.pending.iter().copied()));
     }
 
     /// Forgets the remembered structures this frame's beams pass through: where the fused grid
@@ -111,11 +130,10 @@ impl Verifier {
     /// the beams pass through a stretch of it at least `CUT_GAP` long, it was two things seen
     /// lined up (vehicles side by side, seen at a grazing angle, make one long side): the
     /// longer piece is kept, if it is `CUT_KEEP` long.
-    pub(crate) fn forget_seen_through(&mut self, ego_pose: &Pose2) {
-        let free = self.grid.config().log_odds_miss;
-        let n = self.grid.cells_per_side();
-        let grid = &mut self.grid;
-        let mut turn = self.frame;
+    pub(crate) fn forget_seen_through(&mut self, grid: &mut LocalGrid, ego_pose: &Pose2, frame: u64) {
+        let free = grid.config().log_odds_miss;
+        let n = grid.cells_per_side();
+        let mut turn = frame;
         self.memory.retain_mut(|r| {
             turn += 1;
             if !turn.is_multiple_of(FORGET_EVERY) {
@@ -172,33 +190,32 @@ impl Verifier {
 
     /// The remembered structures (map frame), for tests.
     #[cfg(test)]
-    pub(crate) fn memory_segments(&self) -> impl Iterator<Item = MapSegment> + '_ {
+    pub(crate) fn segments(&self) -> impl Iterator<Item = MapSegment> + '_ {
         self.memory.iter().map(|r| r.segment)
     }
 
     /// The oldest frame whose structures the next verification uses: `structure_frames`
     /// frames, the next one included (frames are counted by `remember`).
-    fn oldest_remembered(&self) -> u64 {
-        (self.frame + 2).saturating_sub(self.config.structure_frames as u64)
+    fn oldest_remembered(&self, frame: u64) -> u64 {
+        (frame + 2).saturating_sub(self.config.structure_frames as u64)
     }
 
-    /// Moves this frame's structures (ego frame at `ego_pose`) into the memory: one on the same
-    /// line as one already held and overlapping it joins it (the union, refreshed), so a wall
-    /// seen frame after frame is one entry; the rest are added, the oldest giving way when full.
-    pub(crate) fn remember_structures(&mut self, ego_pose: &Pose2) {
-        self.frame += 1;
+    /// Moves this frame's structures (ego frame at `ego_pose`) into the memory as seen in
+    /// `frame`: one on the same line as one already held and overlapping it joins it (the union,
+    /// refreshed), so a wall seen frame after frame is one entry; the rest are added, the oldest
+    /// giving way when full.
+    pub(crate) fn remember(&mut self, ego_pose: &Pose2, frame: u64) {
         if self.config.structure_frames == 0 {
             return;
         }
         let tol = self.config.static_map_tolerance;
-        let oldest = self.oldest_remembered();
+        let oldest = self.oldest_remembered(frame);
         self.memory.retain(|r| r.frame >= oldest);
         for k in 0..self.pending.len() {
             let local = self.pending[k];
             let (x0, y0) = to_map(ego_pose, local.x0, local.y0);
             let (x1, y1) = to_map(ego_pose, local.x1, local.y1);
             let seg = MapSegment { x0, y0, x1, y1 };
-            let frame = self.frame;
             let joined = self.memory.iter_mut().find_map(|r| merged(&seg, &r.segment, tol).map(|m| (r, m)));
             if let Some((r, union)) = joined {
                 *r = Remembered { segment: union, frame };

@@ -1,5 +1,5 @@
 use super::*;
-use swarm_schemas::{CandidateShape, PointScan};
+use swarm_schemas::{CandidateShape, Detection, PointScan, VehicleCandidate};
 use swarm_sim::raycast::{cast_point_scan, push_box, Owner, Wall};
 
 fn s300(sensor: Pose2, walls: &[Wall]) -> PointScan {
@@ -121,32 +121,32 @@ fn the_static_map_rejects_outlines_on_or_inside_it_and_keeps_those_beside_it() {
     };
     let map: Vec<MapSegment> = rect(0.0, -1.0, 5.0, 0.0).into_iter().chain(rect(7.85, -0.15, 8.15, 0.15)).collect();
     v.set_static_map(&map);
-    v.static_local.extend(map.iter().map(|m| m.into_frame(&Pose2::default()))); // ego at the map origin
-                                                                                // A rack corner read as an L-shape: the outline's two sides are the rack's faces.
+    v.hall.local.extend(map.iter().map(|m| m.into_frame(&Pose2::default()))); // ego at the map origin
+                                                                              // A rack corner read as an L-shape: the outline's two sides are the rack's faces.
     let o = Pose2::default();
-    assert!(v.on_static_map(&o, (0.0, 0.0), &candidate(0.35, -0.25, 0.0, false)));
+    assert!(v.hall.on_static_map(&o, (0.0, 0.0), &candidate(0.35, -0.25, 0.0, false)));
     // Overlapping the pillar: something stands inside the body.
-    assert!(v.on_static_map(&o, (0.0, 0.0), &candidate(8.2, 0.1, 0.3, false)));
+    assert!(v.hall.on_static_map(&o, (0.0, 0.0), &candidate(8.2, 0.1, 0.3, false)));
     // Its short side along the rack's face (the face goes on past both its corners), the rest
     // in the open: a piece of the face, not a vehicle — though only a quarter of its outline
     // lies on it.
-    assert!(v.on_static_map(&o, (0.0, 0.0), &candidate(2.0, 0.35, std::f64::consts::FRAC_PI_2, false)));
+    assert!(v.hall.on_static_map(&o, (0.0, 0.0), &candidate(2.0, 0.35, std::f64::consts::FRAC_PI_2, false)));
     // A vehicle parked 20 cm in front of the rack face, and one in the open: kept.
-    assert!(!v.on_static_map(&o, (0.0, 0.0), &candidate(2.0, 0.45, 0.0, false)));
-    assert!(!v.on_static_map(&o, (0.0, 0.0), &candidate(3.0, 3.0, 1.0, true)));
+    assert!(!v.hall.on_static_map(&o, (0.0, 0.0), &candidate(2.0, 0.45, 0.0, false)));
+    assert!(!v.hall.on_static_map(&o, (0.0, 0.0), &candidate(3.0, 3.0, 1.0, true)));
     // 10 cm in front, within `static_map_clearance` (0.15 m): something standing at the rack,
     // a box whose face is a vehicle's side; with the clearance off, kept.
-    assert!(v.on_static_map(&o, (0.0, 0.0), &candidate(2.0, 0.35, 0.0, false)));
+    assert!(v.hall.on_static_map(&o, (0.0, 0.0), &candidate(2.0, 0.35, 0.0, false)));
     let mut near = Verifier::new(VerifyConfig { static_map_clearance: 0.0, ..VerifyConfig::default() });
     near.set_static_map(&map);
-    near.static_local.extend(map.iter().map(|m| m.into_frame(&Pose2::default())));
-    assert!(!near.on_static_map(&o, (0.0, 0.0), &candidate(2.0, 0.35, 0.0, false)));
+    near.hall.local.extend(map.iter().map(|m| m.into_frame(&Pose2::default())));
+    assert!(!near.hall.on_static_map(&o, (0.0, 0.0), &candidate(2.0, 0.35, 0.0, false)));
     // Moving the ego moves the map into its frame.
     let ego = Pose2::new(2.0, 0.45, 0.0);
-    v.static_local.clear();
-    v.static_local.extend(map.iter().map(|m| m.into_frame(&ego)));
-    assert!(!v.on_static_map(&ego, (0.0, 0.0), &candidate(0.0, 0.0, 0.0, false)));
-    assert!(v.on_static_map(&ego, (0.0, 0.0), &candidate(0.35 - 2.0, -0.25 - 0.45, 0.0, false)));
+    v.hall.local.clear();
+    v.hall.local.extend(map.iter().map(|m| m.into_frame(&ego)));
+    assert!(!v.hall.on_static_map(&ego, (0.0, 0.0), &candidate(0.0, 0.0, 0.0, false)));
+    assert!(v.hall.on_static_map(&ego, (0.0, 0.0), &candidate(0.35 - 2.0, -0.25 - 0.45, 0.0, false)));
 }
 
 #[test]
@@ -173,17 +173,17 @@ fn an_occupancy_map_rejects_what_rests_on_its_occupied_cells() {
     let sensor = (2.0, 2.0); // above the rack, looking down at its top face
                              // A single side along the rack's face, its body in the unseen space behind it: the seen side
                              // rests on the map.
-    assert!(v.on_static_map(&o, sensor, &candidate(2.0, -0.275, 0.0, false)));
+    assert!(v.hall.on_static_map(&o, sensor, &candidate(2.0, -0.275, 0.0, false)));
     // Standing on the face: occupied cells inside the body.
-    assert!(v.on_static_map(&o, sensor, &candidate(1.0, 0.0, 0.0, false)));
+    assert!(v.hall.on_static_map(&o, sensor, &candidate(1.0, 0.0, 0.0, false)));
     // A vehicle in the open, 1 m in front of the face, and one 20 cm in front: kept; 5 cm in
     // front, within `static_map_clearance`: something standing at the rack.
-    assert!(!v.on_static_map(&o, sensor, &candidate(2.0, 1.0, 0.0, false)));
-    assert!(!v.on_static_map(&o, sensor, &candidate(2.0, 0.45, 0.0, false)));
-    assert!(v.on_static_map(&o, sensor, &candidate(2.0, 0.30, 0.0, false)));
+    assert!(!v.hall.on_static_map(&o, sensor, &candidate(2.0, 1.0, 0.0, false)));
+    assert!(!v.hall.on_static_map(&o, sensor, &candidate(2.0, 0.45, 0.0, false)));
+    assert!(v.hall.on_static_map(&o, sensor, &candidate(2.0, 0.30, 0.0, false)));
     // No map, no prior.
     v.set_static_grid(None);
-    assert!(!v.has_static_prior());
+    assert!(!v.hall.has_prior());
 }
 
 #[test]
@@ -198,13 +198,13 @@ fn a_vehicle_of_the_previous_frame_ranks_its_outline_first() {
     v.remember(&ego, &previous);
     // The same outline a little later (moved 5 cm, heading flipped: same outline mod π) matches;
     // the other outline, another heading or a far position do not.
-    assert!(seen_before(&v.config, &v.previous, &ego, &candidate(3.05, 0.0, std::f64::consts::PI, true)));
-    assert!(!seen_before(&v.config, &v.previous, &ego, &candidate(3.05, 0.0, 0.0, false)));
-    assert!(!seen_before(&v.config, &v.previous, &ego, &candidate(3.0, 0.0, std::f64::consts::FRAC_PI_2, true)));
-    assert!(!seen_before(&v.config, &v.previous, &ego, &candidate(3.5, 0.0, 0.0, true)));
+    assert!(v.tracks.seen_before(&ego, &candidate(3.05, 0.0, std::f64::consts::PI, true)));
+    assert!(!v.tracks.seen_before(&ego, &candidate(3.05, 0.0, 0.0, false)));
+    assert!(!v.tracks.seen_before(&ego, &candidate(3.0, 0.0, std::f64::consts::FRAC_PI_2, true)));
+    assert!(!v.tracks.seen_before(&ego, &candidate(3.5, 0.0, 0.0, true)));
     // Seen from another ego pose, the map position is what counts.
     let moved = Pose2::new(ego.x + 0.5 * ego.theta.cos(), ego.y + 0.5 * ego.theta.sin(), ego.theta);
-    assert!(seen_before(&v.config, &v.previous, &moved, &candidate(2.5, 0.0, 0.0, true)));
+    assert!(v.tracks.seen_before(&moved, &candidate(2.5, 0.0, 0.0, true)));
     // Once the track has moved (here 5 cm per frame along the ego's y axis), the orientation along
     // the motion counts, whatever outline size; across it, only the track's own outline (a body
     // that starts to drive sideways has not turned), not the other size.
@@ -216,10 +216,10 @@ fn a_vehicle_of_the_previous_frame_ranks_its_outline_first() {
         next.detections.push(d).unwrap();
         v.remember(&ego, &next);
     }
-    assert!(seen_before(&v.config, &v.previous, &ego, &candidate(3.0, 0.15, std::f64::consts::FRAC_PI_2, false)));
-    assert!(seen_before(&v.config, &v.previous, &ego, &candidate(3.0, 0.15, 0.0, true)), "its own outline, kept");
-    assert!(!seen_before(&v.config, &v.previous, &ego, &candidate(3.0, 0.15, 0.0, false)), "the other size across");
-    assert!(!seen_before(&v.config, &v.previous, &ego, &candidate(3.0, 0.15, 0.5, true)), "its outline turned 29°");
+    assert!(v.tracks.seen_before(&ego, &candidate(3.0, 0.15, std::f64::consts::FRAC_PI_2, false)));
+    assert!(v.tracks.seen_before(&ego, &candidate(3.0, 0.15, 0.0, true)), "its own outline, kept");
+    assert!(!v.tracks.seen_before(&ego, &candidate(3.0, 0.15, 0.0, false)), "the other size across");
+    assert!(!v.tracks.seen_before(&ego, &candidate(3.0, 0.15, 0.5, true)), "its outline turned 29°");
 }
 
 #[test]
@@ -233,8 +233,8 @@ fn a_vehicle_seen_driving_sideways_frame_after_frame_keeps_its_orientation() {
         v.remember(&ego, &set);
     }
     let y = 0.4;
-    assert!(seen_before(&v.config, &v.previous, &ego, &candidate(3.0, y, 0.0, false)), "across its motion, as seen");
-    assert!(!seen_before(&v.config, &v.previous, &ego, &candidate(3.0, y, std::f64::consts::FRAC_PI_2, false)));
+    assert!(v.tracks.seen_before(&ego, &candidate(3.0, y, 0.0, false)), "across its motion, as seen");
+    assert!(!v.tracks.seen_before(&ego, &candidate(3.0, y, std::f64::consts::FRAC_PI_2, false)));
 }
 
 /// A track that starts to move after standing begins its sideways votes from the outline it stood
@@ -253,14 +253,14 @@ fn a_vehicle_that_starts_to_move_keeps_the_orientation_it_stood_with() {
     (0..10).for_each(|_| remember(&mut v, 0.0));
     (1..=3).for_each(|k| remember(&mut v, 0.04 * k as f64));
     let along_motion = |loaded| candidate(3.0, 0.16, std::f64::consts::FRAC_PI_2, loaded);
-    assert!(seen_before(&v.config, &v.previous, &ego, &candidate(3.0, 0.16, 0.0, false)), "its own outline");
-    assert!(!seen_before(&v.config, &v.previous, &ego, &along_motion(true)), "the other size along the motion");
-    assert!(!seen_before(&v.config, &v.previous, &ego, &along_motion(false)), "its size turned along the motion");
+    assert!(v.tracks.seen_before(&ego, &candidate(3.0, 0.16, 0.0, false)), "its own outline");
+    assert!(!v.tracks.seen_before(&ego, &along_motion(true)), "the other size along the motion");
+    assert!(!v.tracks.seen_before(&ego, &along_motion(false)), "its size turned along the motion");
     // First seen already moving, nothing tells: along the motion continues it (most vehicles
     // drive forwards), until frames of it seen across its motion vote it sideways.
     let mut v = Verifier::new(VerifyConfig::default());
     (0..=3).for_each(|k| remember(&mut v, 0.04 * k as f64));
-    assert!(seen_before(&v.config, &v.previous, &ego, &candidate(3.0, 0.16, std::f64::consts::FRAC_PI_2, true)));
+    assert!(v.tracks.seen_before(&ego, &candidate(3.0, 0.16, std::f64::consts::FRAC_PI_2, true)));
 }
 
 /// The grid evidence counted from traced blocks (rows in bulk) equals the cells evaluated one by
@@ -277,14 +277,14 @@ fn traced_grid_evidence_equals_cell_by_cell() {
         let (x, y) = if k == 0 { (4.1, -2.05) } else { (2.0 + 4.0 * (a * 1.3).sin().abs(), 3.0 * (a * 0.7).cos()) };
         let mut c = candidate(x, y, a, k % 2 == 0);
         c.length += (k % 7) as f32 * 0.1;
-        v.grid.begin();
+        v.evidence.grid.begin();
         for s in &scans {
-            v.grid.add(s);
+            v.evidence.grid.add(s);
         }
         let one_by_one = v.grid_evidence(&c);
-        let block = v.ring_cells(&c).unwrap();
-        assert!(v.grid.trace_block(&block));
-        assert!(v.grid.is_traced(&block));
+        let block = v.evidence.ring_cells(&c).unwrap();
+        assert!(v.evidence.grid.trace_block(&block));
+        assert!(v.evidence.grid.is_traced(&block));
         let traced = v.grid_evidence(&c);
         assert_eq!(traced, one_by_one, "candidate {k}: {c:?}");
         compared += 1;
@@ -481,7 +481,7 @@ fn a_track_coasts_over_frames_without_its_vehicle() {
         for _ in 0..gaps {
             v.remember(&ego, &nothing);
         }
-        seen_before(&v.config, &v.previous, &ego, &candidate(3.02, 0.0, 0.0, true))
+        v.tracks.seen_before(&ego, &candidate(3.02, 0.0, 0.0, true))
     };
     assert!(continued_after(config, 0));
     assert!(continued_after(config, 1));
@@ -495,8 +495,8 @@ fn a_track_coasts_over_frames_without_its_vehicle() {
     v.remember(&ego, &seen);
     v.remember(&ego, &nothing);
     v.remember(&ego, &nothing);
-    assert!(seen_before(&v.config, &v.previous, &ego, &candidate(3.02, 0.0, 0.0, true)));
-    assert_eq!(v.previous.len(), 1, "one track, not one per sighting");
+    assert!(v.tracks.seen_before(&ego, &candidate(3.02, 0.0, 0.0, true)));
+    assert_eq!(v.tracks.previous.len(), 1, "one track, not one per sighting");
     assert!(VerifyConfig { track_coast_frames: 26, ..config }.validate().is_err());
 }
 
@@ -529,7 +529,7 @@ fn a_remembered_structure_seen_through_in_part_is_cut() {
     for _ in 0..structures::FORGET_EVERY {
         frame(false);
     }
-    let spans = |v: &Verifier| v.memory_segments().map(|m| (m.y0.min(m.y1), m.y0.max(m.y1))).collect::<Vec<_>>();
+    let spans = |v: &Verifier| v.structures.segments().map(|m| (m.y0.min(m.y1), m.y0.max(m.y1))).collect::<Vec<_>>();
     let kept = spans(&v);
     assert_eq!(kept.len(), 1, "{kept:?}");
     let (low, high) = kept[0];
@@ -695,7 +695,7 @@ fn a_wall_across_the_line_of_a_side_does_not_continue_it() {
     let mut v = Verifier::new(VerifyConfig::default());
     v.verify(&Pose2::default(), &inputs, &mut DetectionSet::default());
     let mut score = v.scores()[0];
-    v.judge_ends(&inputs, &piece, &mut score);
+    v.evidence.judge_ends(&inputs, &piece, &mut score);
     assert!(score.side_continues && !score.ends_seen, "a wall going on past a gap: {score:?}");
 }
 

@@ -1,10 +1,15 @@
-//! Track memory: the vehicles verified in the previous frames, so that a candidate continuing
-//! one ranks higher (the track prior).
+//! Track memory: the vehicles verified (or withheld) in the previous frames, each with where
+//! its track started, how it moved and what its frames showed, so that a candidate continuing
+//! one ranks higher (the track prior) and the decision can ask what the track showed: whether
+//! its body was confirmed, whether it drove sideways, whether beams kept going through it.
+//!
+//! Cross-frame memory: the decision asks it ([`TrackMemory::continued`] and the rest) and
+//! hands it the frame's sightings; [`TrackMemory::remember`] makes them the next frame's tracks.
 
 use swarm_schemas::{CandidateShape, DetectionSet, Pose2, VehicleCandidate, MAX_DETECTIONS};
 
 use crate::geometry::{heading_gap_mod_pi, to_map};
-use crate::{CandidateScore, Verifier, VerifyConfig};
+use crate::{CandidateScore, VerifyConfig};
 
 /// A vehicle verified in the previous frame (map frame) and where its track started.
 #[derive(Debug, Clone, Copy)]
@@ -68,65 +73,11 @@ pub(crate) struct Sighting {
     /// Withheld because no scan saw past two of its corners (`moving_ends_unseen`).
     pub ends_pending: bool,
     /// The track's beams through the body and support with this frame's
-    /// ([`Verifier::seen_through`]).
+    /// ([`TrackMemory::seen_through`]).
     pub through: (f64, f64),
     /// Its outline was chosen where the grid judged every outline at its place, now or on the
     /// track it continues (`whole_place_in_grid`).
     pub decided: bool,
-}
-
-/// Whether candidate `c` (ego frame at `ego_pose`) continues a vehicle of the previous frame:
-/// centre within `track_radius`, and the same outline within `track_still_heading` of the
-/// previous heading — or, once the track has moved `track_moving_after`, a heading (mod π)
-/// within `track_motion_heading` of its motion, whichever outline size (a one-sided view cannot
-/// tell the sizes apart, the motion tells the orientation of a vehicle driving forwards).
-pub(crate) fn seen_before(cfg: &VerifyConfig, previous: &[Track], ego_pose: &Pose2, c: &VehicleCandidate) -> bool {
-    continued(cfg, previous, ego_pose, c).is_some()
-}
-
-/// The track candidate `c` continues (see [`seen_before`]), a confirmed one first.
-pub(crate) fn continued<'a>(
-    cfg: &VerifyConfig,
-    previous: &'a [Track],
-    ego_pose: &Pose2,
-    c: &VehicleCandidate,
-) -> Option<&'a Track> {
-    let (x, y) = to_map(ego_pose, c.pose.x, c.pose.y);
-    let theta = c.pose.theta + ego_pose.theta;
-    let matches = |t: &&Track| {
-        let (mx, my) = (t.x - t.ox, t.y - t.oy);
-        // The same outline as before: a body does not turn by more than this in one frame.
-        let same_outline = t.loaded == c.loaded && heading_gap_mod_pi(theta, t.theta) <= cfg.track_still_heading;
-        let matches = if mx.hypot(my) > cfg.track_moving_after {
-            // Moving: the outline lies along the motion (across it for a track seen driving
-            // sideways), whichever size it was given — or it is the track's own outline, kept
-            // (a vehicle that starts to drive sideways has not turned its body). Not for a
-            // track whose ends were never seen: it is a vehicle by its motion alone.
-            let sideways = if t.across > cfg.track_across_votes as i32 / 2 { std::f64::consts::FRAC_PI_2 } else { 0.0 };
-            let along = heading_gap_mod_pi(theta, my.atan2(mx) + sideways) <= cfg.track_motion_heading;
-            along || (same_outline && !t.ends_pending)
-        } else {
-            same_outline && !t.ends_pending
-        };
-        // A track whose ends were never seen continues nothing until its motion confirms it.
-        let live = !t.ends_pending || t.confirmed;
-        (t.x - x).hypot(t.y - y) <= cfg.track_radius && matches && live
-    };
-    previous.iter().filter(|t| t.confirmed).find(matches).or_else(|| previous.iter().find(matches))
-}
-
-/// Whether a vehicle of the previous frame (not one pending for its ends) stands within
-/// `suppression_radius` of candidate `c` (ego frame at `ego_pose`) turned by more than 45° (mod
-/// π) against it: a face that continues no track there gives that vehicle another outline (its
-/// 0.7 m side explained as the other size's 0.6 m end, turned 90°) in a frame whose beams no
-/// longer bear its own. (The same heading with the other size is a vehicle loaded or unloaded.)
-pub(crate) fn turned_track_nearby(cfg: &VerifyConfig, previous: &[Track], ego_pose: &Pose2, c: &VehicleCandidate) -> bool {
-    let (x, y) = to_map(ego_pose, c.pose.x, c.pose.y);
-    let theta = c.pose.theta + ego_pose.theta;
-    previous.iter().any(|t| {
-        let turned = heading_gap_mod_pi(theta, t.theta) > std::f64::consts::FRAC_PI_4;
-        !t.ends_pending && turned && (t.x - x).hypot(t.y - y) < cfg.suppression_radius
-    })
 }
 
 /// Whether an outline at heading `theta` lies across the motion `(mx, my)` (more than 45° off
@@ -135,7 +86,102 @@ fn across_motion(theta: f64, mx: f64, my: f64) -> bool {
     heading_gap_mod_pi(theta, my.atan2(mx)) > std::f64::consts::FRAC_PI_4
 }
 
-impl Verifier {
+/// The tracks of the previous frame and this frame's sightings; allocated once.
+pub(crate) struct TrackMemory {
+    config: VerifyConfig,
+    /// Vehicles verified in the previous frame, and those coasting (map frame).
+    pub(crate) previous: Vec<Track>,
+    /// The frame before, reused.
+    older: Vec<Track>,
+    /// The frame's vehicles, reported and withheld, for [`TrackMemory::remember`].
+    sightings: Vec<Sighting>,
+}
+
+impl TrackMemory {
+    /// No tracks.
+    pub(crate) fn new(config: VerifyConfig) -> Self {
+        Self {
+            config,
+            previous: Vec::with_capacity(MAX_DETECTIONS),
+            older: Vec::with_capacity(MAX_DETECTIONS),
+            sightings: Vec::with_capacity(2 * MAX_DETECTIONS),
+        }
+    }
+
+    /// Forgets the sightings of a frame not remembered (a frame starts).
+    pub(crate) fn begin_frame(&mut self) {
+        self.sightings.clear();
+    }
+
+    /// The frame's sightings so far.
+    pub(crate) fn sightings(&self) -> &[Sighting] {
+        &self.sightings
+    }
+
+    /// Adds a sighting of the frame (dropped when the frame's list is full).
+    pub(crate) fn sight(&mut self, sighting: Sighting) {
+        if self.sightings.len() < self.sightings.capacity() {
+            self.sightings.push(sighting);
+        }
+    }
+
+    /// The outlines (map frame: x, y, heading, size) of the confirmed vehicles of the frame
+    /// just remembered that stand still ([`Track::standing_body`]).
+    pub(crate) fn standing_bodies(&self, frames: u32, motion: f64) -> impl Iterator<Item = (f64, f64, f64, u8)> + '_ {
+        self.previous.iter().filter_map(move |t| t.standing_body(frames, motion))
+    }
+
+    /// Whether candidate `c` (ego frame at `ego_pose`) continues a vehicle of the previous frame:
+    /// centre within `track_radius`, and the same outline within `track_still_heading` of the
+    /// previous heading — or, once the track has moved `track_moving_after`, a heading (mod π)
+    /// within `track_motion_heading` of its motion, whichever outline size (a one-sided view cannot
+    /// tell the sizes apart, the motion tells the orientation of a vehicle driving forwards).
+    pub(crate) fn seen_before(&self, ego_pose: &Pose2, c: &VehicleCandidate) -> bool {
+        self.continued(ego_pose, c).is_some()
+    }
+
+    /// The track candidate `c` continues (see [`TrackMemory::seen_before`]), a confirmed one first.
+    pub(crate) fn continued(&self, ego_pose: &Pose2, c: &VehicleCandidate) -> Option<&Track> {
+        let (cfg, previous) = (&self.config, &self.previous);
+        let (x, y) = to_map(ego_pose, c.pose.x, c.pose.y);
+        let theta = c.pose.theta + ego_pose.theta;
+        let matches = |t: &&Track| {
+            let (mx, my) = (t.x - t.ox, t.y - t.oy);
+            // The same outline as before: a body does not turn by more than this in one frame.
+            let same_outline = t.loaded == c.loaded && heading_gap_mod_pi(theta, t.theta) <= cfg.track_still_heading;
+            let matches = if mx.hypot(my) > cfg.track_moving_after {
+                // Moving: the outline lies along the motion (across it for a track seen driving
+                // sideways), whichever size it was given — or it is the track's own outline, kept
+                // (a vehicle that starts to drive sideways has not turned its body). Not for a
+                // track whose ends were never seen: it is a vehicle by its motion alone.
+                let sideways = if t.across > cfg.track_across_votes as i32 / 2 { std::f64::consts::FRAC_PI_2 } else { 0.0 };
+                let along = heading_gap_mod_pi(theta, my.atan2(mx) + sideways) <= cfg.track_motion_heading;
+                along || (same_outline && !t.ends_pending)
+            } else {
+                same_outline && !t.ends_pending
+            };
+            // A track whose ends were never seen continues nothing until its motion confirms it.
+            let live = !t.ends_pending || t.confirmed;
+            (t.x - x).hypot(t.y - y) <= cfg.track_radius && matches && live
+        };
+        previous.iter().filter(|t| t.confirmed).find(matches).or_else(|| previous.iter().find(matches))
+    }
+
+    /// Whether a vehicle of the previous frame (not one pending for its ends) stands within
+    /// `suppression_radius` of candidate `c` (ego frame at `ego_pose`) turned by more than 45° (mod
+    /// π) against it: a face that continues no track there gives that vehicle another outline (its
+    /// 0.7 m side explained as the other size's 0.6 m end, turned 90°) in a frame whose beams no
+    /// longer bear its own. (The same heading with the other size is a vehicle loaded or unloaded.)
+    pub(crate) fn turned_track_nearby(&self, ego_pose: &Pose2, c: &VehicleCandidate) -> bool {
+        let (cfg, previous) = (&self.config, &self.previous);
+        let (x, y) = to_map(ego_pose, c.pose.x, c.pose.y);
+        let theta = c.pose.theta + ego_pose.theta;
+        previous.iter().any(|t| {
+            let turned = heading_gap_mod_pi(theta, t.theta) > std::f64::consts::FRAC_PI_4;
+            !t.ends_pending && turned && (t.x - x).hypot(t.y - y) < cfg.suppression_radius
+        })
+    }
+
     /// The beams through the body of candidate `c` (ego frame at `ego_pose`, scored `sc`) and
     /// its support, summed over the frames of the track it continues (`seen_through_share`):
     /// the track's sums decayed by a frame, plus this frame's; an L-shape starts afresh.
@@ -144,15 +190,14 @@ impl Verifier {
             return (0.0, 0.0);
         }
         let keep = 1.0 - 1.0 / self.config.seen_through_frames.max(1) as f64;
-        let (beams, support) = continued(&self.config, &self.previous, ego_pose, c).map_or((0.0, 0.0), |t| t.through);
+        let (beams, support) = self.continued(ego_pose, c).map_or((0.0, 0.0), |t| t.through);
         (beams * keep + sc.empty_side as f64, support * keep + sc.support)
     }
 
     /// Keeps the vehicles of `out` (verified at `ego_pose`) for the next frame's ranking, and
     /// those the last verification withheld until their body is seen. A set `verify` did not
     /// write counts as confirmed vehicles.
-    pub fn remember(&mut self, ego_pose: &Pose2, out: &DetectionSet) {
-        self.remember_structures(ego_pose);
+    pub(crate) fn remember(&mut self, ego_pose: &Pose2, out: &DetectionSet) {
         std::mem::swap(&mut self.previous, &mut self.older);
         self.previous.clear();
         let written = self.sightings.iter().filter(|s| s.reported).count() == out.detections.len();
@@ -238,6 +283,5 @@ impl Verifier {
                 self.previous.push(Track { missed: o.missed + 1, ..o });
             }
         }
-        self.remember_places();
     }
 }

@@ -1,11 +1,14 @@
-//! The evidence for one candidate: the beam-model term over every contributing scan's beams
-//! and the grid term from the fused grid (see the crate docs).
+//! One frame's evidence (per-frame scoring): the fused grid of the frame's scans, every beam's
+//! ray, and for each candidate the beam-model term over every contributing scan's beams and the
+//! grid term from the fused grid (see the crate docs), with what its ends show. It decides
+//! nothing and remembers nothing: `decide` judges the scores, the memories keep what
+//! earlier frames saw.
 
 use swarm_schemas::{wrap_angle, PointScan, VehicleCandidate, MAX_BEAMS, MAX_CONTRIBUTORS};
 
-use crate::geometry::Rect;
-use crate::grid::{atan2_fast, CellBox};
-use crate::{ScanInput, Verifier};
+use crate::geometry::{same_rectangle, Rect};
+use crate::grid::{atan2_fast, CellBox, LocalGrid};
+use crate::{ScanInput, VerifyConfig, VerifyStats};
 
 /// Evidence gathered for one candidate.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -39,7 +42,7 @@ pub struct CandidateScore {
     ///
     /// [`VerifyConfig::refusal_frames`]: crate::VerifyConfig::refusal_frames
     pub empty_side_deep: u32,
-    /// The supporting scans see past two corners of the outline or more (see [`Verifier::end_seen`]),
+    /// The supporting scans see past two corners of the outline or more (see [`FrameEvidence::end_seen`]),
     /// or past one of an L-shape in full view; judged (with `side_continues`) only for
     /// candidates that reach the end check.
     pub ends_seen: bool,
@@ -96,14 +99,85 @@ pub struct GridEvidence {
     pub interior_free: u32,
 }
 
-impl Verifier {
-    pub(crate) fn score(
-        &mut self,
-        inputs: &[ScanInput<'_>],
-        c: &VehicleCandidate,
-        scan: usize,
-        candidate: usize,
-    ) -> CandidateScore {
+/// The frame's fused grid, rays and scores; buffers allocated once.
+pub(crate) struct FrameEvidence {
+    config: VerifyConfig,
+    pub(crate) grid: LocalGrid,
+    /// Per scan and beam: the range of its return from the scan's sensor pose (NaN: none).
+    ranges: Vec<f32>,
+    /// Per scan and beam: the unit direction of its ray from the sensor pose (ego frame).
+    directions: Vec<(f64, f64)>,
+    /// The blocks of grid cells traced for this frame's candidates.
+    blocks: Vec<CellBox>,
+    /// Every candidate's evidence, in input order until `decide` ranks them.
+    pub(crate) scores: Vec<CandidateScore>,
+}
+
+impl FrameEvidence {
+    /// Buffers for up to [`MAX_CONTRIBUTORS`] scans.
+    pub(crate) fn new(config: VerifyConfig) -> Self {
+        Self {
+            config,
+            grid: LocalGrid::new(config.grid),
+            ranges: vec![f32::NAN; MAX_CONTRIBUTORS * MAX_BEAMS],
+            directions: vec![(1.0, 0.0); MAX_CONTRIBUTORS * MAX_BEAMS],
+            blocks: Vec::with_capacity(MAX_CONTRIBUTORS * swarm_schemas::MAX_CANDIDATES),
+            scores: Vec::with_capacity(MAX_CONTRIBUTORS * swarm_schemas::MAX_CANDIDATES),
+        }
+    }
+
+    /// Fuses `inputs` (at most [`MAX_CONTRIBUTORS`]) into the grid and takes their rays.
+    pub(crate) fn fuse(&mut self, inputs: &[ScanInput<'_>]) {
+        self.grid.begin();
+        for (s, input) in inputs.iter().enumerate() {
+            self.grid.add(input.points);
+            let range = s * MAX_BEAMS..(s + 1) * MAX_BEAMS;
+            rays_of(input.points, &mut self.ranges[range.clone()], &mut self.directions[range]);
+        }
+    }
+
+    /// Scores every candidate of `inputs` (fused by [`FrameEvidence::fuse`]); an outline not
+    /// positive or beyond `max_outline` is refused unscored and counted.
+    pub(crate) fn score_all(&mut self, inputs: &[ScanInput<'_>], stats: &mut VerifyStats) {
+        // The cells candidates are judged by, traced beam by beam in blocks that merge the
+        // overlapping outlines of one vehicle (an outline whose union with others would exceed
+        // a block is traced alone).
+        self.blocks.clear();
+        let max = self.config.max_outline as f32;
+        let sized = |c: &VehicleCandidate| c.length > 0.0 && c.width > 0.0 && c.length <= max && c.width <= max;
+        for input in inputs {
+            for c in input.candidates.candidates.iter().filter(|c| sized(c)) {
+                if let Some(b) = self.ring_cells(c) {
+                    CellBox::merge_into(b, &mut self.blocks);
+                }
+            }
+        }
+        for b in &self.blocks {
+            self.grid.trace_block(b);
+        }
+
+        self.scores.clear();
+        for (s, input) in inputs.iter().enumerate() {
+            let set = input.candidates.candidates.as_slice();
+            for (k, c) in set.iter().enumerate() {
+                // Front and back twins (classify emits them in a row) are one rectangle: the
+                // same beams and cells judge both, so the evidence is taken once.
+                let twin = k.checked_sub(1).map(|p| &set[p]).is_some_and(|p| same_rectangle(p, c));
+                let score = match self.scores.last() {
+                    _ if !sized(c) => {
+                        stats.refused_outlines += 1;
+                        CandidateScore { scan: s, candidate: k, ..Default::default() }
+                    }
+                    Some(prev) if twin => CandidateScore { candidate: k, ..*prev },
+                    _ => self.score(inputs, c, s, k),
+                };
+                self.scores.push(score);
+            }
+        }
+        stats.candidates = self.scores.len();
+    }
+
+    fn score(&mut self, inputs: &[ScanInput<'_>], c: &VehicleCandidate, scan: usize, candidate: usize) -> CandidateScore {
         let cfg = &self.config;
         let rect = Rect::of(c, 0.0);
         let grown = Rect::of(c, cfg.margin);
@@ -252,7 +326,7 @@ impl Verifier {
         }
     }
 
-    /// Judges the ends of candidate `c` in every scan that supports it ([`Verifier::end_seen`]):
+    /// Judges the ends of candidate `c` in every scan that supports it ([`FrameEvidence::end_seen`]):
     /// whether the scans, pooled, see past two of its corners — the outline's extent seen free at
     /// both ends (two views of the same free end leave the other one open) — and whether one sees
     /// a side go on.
@@ -564,4 +638,31 @@ fn row_interval(p: (f64, f64), d: (f64, f64), half: (f64, f64)) -> (f64, f64) {
         }
     }
     (lo, hi)
+}
+
+/// The rays of `scan`'s beams from its sensor pose (ego frame): range and unit direction. A beam
+/// with a return points at it — a motion-compensated return lies where the beam met the surface,
+/// up to the sweep's travel (3 cm at 1 m/s) off the beam's nominal direction — so every later
+/// test (hit, through, past an end) sees the ray that ends on the point; a beam without one keeps
+/// its nominal direction, rotated beam by beam (a few ulps off after 541 beams).
+fn rays_of(scan: &PointScan, ranges: &mut [f32], directions: &mut [(f64, f64)]) {
+    ranges.fill(f32::NAN);
+    let pose = scan.sensor_pose;
+    let beams = (scan.beam_count as usize).min(directions.len());
+    let (sin_a, cos_a) = (pose.theta + scan.angle_min as f64).sin_cos();
+    let (sin_inc, cos_inc) = (scan.angle_increment as f64).sin_cos();
+    let mut d = (cos_a, sin_a);
+    for slot in &mut directions[..beams] {
+        *slot = d;
+        d = (d.0 * cos_inc - d.1 * sin_inc, d.1 * cos_inc + d.0 * sin_inc);
+    }
+    for p in scan.points.iter() {
+        let beam = p.beam as usize;
+        let (dx, dy) = (p.position.x as f64 - pose.x, p.position.y as f64 - pose.y);
+        let r = dx.hypot(dy);
+        if beam < beams && r > 0.0 && r.is_finite() {
+            ranges[beam] = r as f32;
+            directions[beam] = (dx / r, dy / r);
+        }
+    }
 }

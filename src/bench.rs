@@ -29,10 +29,44 @@ pub struct BenchOptions {
     pub config: Option<String>,
     /// Measure the pipeline a second time with `swarm record` recording every topic.
     pub record: bool,
+    /// What the configuration is called in the report (its file name; "built-in").
+    pub config_name: String,
+}
+
+/// Where and how a run was made, so that a saved report says it of itself.
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
+pub struct RunContext {
+    /// Measured seconds.
+    pub duration_s: f64,
+    /// The vehicle configuration's name.
+    pub config: String,
+    /// The 1-minute load average when the run started.
+    pub load_at_start: f64,
+    /// CPUs online.
+    pub cpus: usize,
+    /// The CPU's model name (`/proc/cpuinfo`).
+    pub cpu_model: String,
+}
+
+impl RunContext {
+    fn now(options: &BenchOptions) -> Self {
+        let load = std::fs::read_to_string("/proc/loadavg").ok();
+        let load_at_start = load.as_deref().and_then(|l| l.split_whitespace().next()?.parse().ok()).unwrap_or(f64::NAN);
+        let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+        let model =
+            cpuinfo.lines().find_map(|l| l.strip_prefix("model name")?.split_once(':').map(|(_, m)| m.trim().to_string()));
+        Self {
+            duration_s: options.duration.as_secs_f64(),
+            config: options.config_name.clone(),
+            load_at_start,
+            cpus: std::thread::available_parallelism().map_or(0, |n| n.get()),
+            cpu_model: model.unwrap_or_default(),
+        }
+    }
 }
 
 /// The pipeline measured with the recorder attached.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct RecordedRun {
     /// Stamp → detections received, with the recorder running.
     pub processes: Latency,
@@ -47,7 +81,7 @@ pub struct RecordedRun {
 }
 
 /// Latency summary (µs).
-#[derive(Debug, Clone, Copy, serde::Serialize)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 pub struct Latency {
     /// Samples.
     pub count: usize,
@@ -73,8 +107,11 @@ impl Latency {
 }
 
 /// What `swarm bench` measured.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct BenchReport {
+    /// Where and how it was measured.
+    #[serde(default)]
+    pub context: RunContext,
     /// Pipeline of processes: stamp → detections received.
     pub processes: Latency,
     /// The same chain in one process.
@@ -87,7 +124,7 @@ pub struct BenchReport {
     pub stressed: bool,
     /// The same pipeline again with the recorder (`--record`).
     pub recorded: Option<RecordedRun>,
-    /// Every latency sample (µs) per series, for `--plot`.
+    /// Every latency sample (µs) per series, for `--plot` (not saved).
     #[serde(skip)]
     pub samples: Vec<(String, Vec<f64>)>,
 }
@@ -107,6 +144,7 @@ impl Drop for KillOnDrop {
 /// Runs the benchmark.
 pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Error>> {
     let prefix = format!("bench{}_", std::process::id());
+    let context = RunContext::now(options);
     let base = options.config.clone().unwrap_or_else(|| crate::supervisor::config::DEFAULT_VEHICLE_TOML.to_string());
     // Exact stamps: a zero error bound, so receive time − stamp is the pipeline's latency.
     let text =
@@ -177,6 +215,7 @@ pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Er
         samples.push(("processes + recorder".to_string(), r.latencies.clone()));
     }
     Ok(BenchReport {
+        context,
         samples,
         processes: Latency::of(latencies),
         in_process: Latency::of(baseline),
@@ -296,6 +335,46 @@ fn finish_recorder((child, file): (Child, std::path::PathBuf)) -> Result<(u64, u
 }
 
 impl BenchReport {
+    /// The runs as one Markdown table, a row per run (and one more for its recorder run): what
+    /// the docs include verbatim, so that a figure there is the figure of a saved run.
+    pub fn markdown(reports: &[BenchReport]) -> String {
+        let mut t = String::from(
+            "| run | n | p50 µs | p99 µs | p99.9 µs | max µs | in one process p50 / p99 µs | p50 ratio | dropped | load at start |\n\
+             |---|---|---|---|---|---|---|---|---|---|\n",
+        );
+        for r in reports {
+            let c = &r.context;
+            let load = if r.stressed { "`stress-ng --cpu 2`" } else { "idle" };
+            let config = if c.config.is_empty() { "built-in".to_string() } else { format!("`{}`", c.config) };
+            let run = format!("{load}, {config}, {:.0} s", c.duration_s);
+            let row = |t: &mut String, name: &str, l: &Latency, dropped: u64, expected: u64| {
+                t.push_str(&format!(
+                    "| {name} | {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.0} / {:.0} | {:.2} | {dropped} of {expected} | {:.2} |\n",
+                    l.count,
+                    l.p50_us,
+                    l.p99_us,
+                    l.p999_us,
+                    l.max_us,
+                    r.in_process.p50_us,
+                    r.in_process.p99_us,
+                    l.p50_us / r.in_process.p50_us,
+                    c.load_at_start,
+                ));
+            };
+            row(&mut t, &run, &r.processes, r.dropped_scans, r.expected_scans);
+            if let Some(rec) = &r.recorded {
+                let name =
+                    format!("{run}, + recorder ({:.0} kB/s, {} dropped by it)", rec.bytes_per_s / 1e3, rec.recorder_dropped);
+                row(&mut t, &name, &rec.processes, rec.dropped_scans, rec.expected_scans);
+            }
+        }
+        let machines: std::collections::BTreeSet<String> =
+            reports.iter().map(|r| format!("{} × {}", r.context.cpus, r.context.cpu_model)).collect();
+        let machines: Vec<String> = machines.into_iter().collect();
+        t.push_str(&format!("\nMachine: {}.\n", machines.join("; ")));
+        t
+    }
+
     /// Draws the latency distributions into an SVG file.
     pub fn plot(&self, path: &std::path::Path) -> Result<(), Box<dyn std::error::Error>> {
         let series: Vec<(&str, &[f64])> = self.samples.iter().map(|(n, v)| (n.as_str(), v.as_slice())).collect();
@@ -329,5 +408,106 @@ impl BenchReport {
                 r.recorder_dropped
             );
         }
+    }
+}
+
+/// What `cargo bench` measured, from criterion's own estimates (`target/criterion`): each
+/// bench's time per iteration as criterion prints it (the slope of its linear sampling, else the
+/// mean) and its 95 % interval, with the machine.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct CriterionSummary {
+    /// Where it was summarised (the machine; the benches ran there before).
+    pub context: RunContext,
+    /// The benches, by id.
+    pub benches: Vec<CriterionBench>,
+}
+
+/// One criterion bench's estimate.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct CriterionBench {
+    /// Criterion's id (group and function).
+    pub id: String,
+    /// Time per iteration (ns): criterion's slope estimate, else its mean.
+    pub time_ns: f64,
+    /// Its 95 % confidence interval (ns).
+    pub interval_ns: (f64, f64),
+}
+
+impl CriterionSummary {
+    /// The benches under criterion's directory `dir` whose id contains one of `matching` (all
+    /// when empty), by id.
+    pub fn read(dir: &std::path::Path, matching: &[String]) -> Result<Self, Box<dyn std::error::Error>> {
+        fn walk(dir: &std::path::Path, found: &mut Vec<std::path::PathBuf>) -> std::io::Result<()> {
+            for entry in std::fs::read_dir(dir)? {
+                let path = entry?.path();
+                if path.ends_with("new") && path.join("estimates.json").is_file() {
+                    found.push(path);
+                } else if path.is_dir() {
+                    walk(&path, found)?;
+                }
+            }
+            Ok(())
+        }
+        let mut found = Vec::new();
+        walk(dir, &mut found).map_err(|e| format!("{}: {e}", dir.display()))?;
+        let mut benches = Vec::new();
+        for new in found {
+            let read = |name: &str| -> Result<serde_json::Value, Box<dyn std::error::Error>> {
+                let path = new.join(name);
+                let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+                Ok(serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?)
+            };
+            let (bench, estimates) = (read("benchmark.json")?, read("estimates.json")?);
+            let id = bench["full_id"].as_str().ok_or_else(|| format!("{}: no full_id", new.display()))?.to_string();
+            if !matching.is_empty() && !matching.iter().any(|m| id.contains(m.as_str())) {
+                continue;
+            }
+            let estimate = if estimates["slope"].is_object() { &estimates["slope"] } else { &estimates["mean"] };
+            let number = |v: &serde_json::Value| v.as_f64().ok_or_else(|| format!("{}: no estimate", new.display()));
+            let interval = &estimate["confidence_interval"];
+            benches.push(CriterionBench {
+                id,
+                time_ns: number(&estimate["point_estimate"])?,
+                interval_ns: (number(&interval["lower_bound"])?, number(&interval["upper_bound"])?),
+            });
+        }
+        if benches.is_empty() {
+            return Err(format!("no criterion estimates under {} match", dir.display()).into());
+        }
+        benches.sort_by(|a, b| a.id.cmp(&b.id));
+        let options =
+            BenchOptions { duration: Duration::ZERO, stress: false, config: None, record: false, config_name: String::new() };
+        Ok(Self { context: RunContext::now(&options), benches })
+    }
+
+    /// The benches as one Markdown table (µs), what the docs include verbatim.
+    pub fn markdown(&self) -> String {
+        let mut t = String::from("| bench | µs per iteration | 95 % interval µs |\n|---|---|---|\n");
+        for b in &self.benches {
+            let us = |ns: f64| if ns < 10_000.0 { format!("{:.2}", ns / 1e3) } else { format!("{:.1}", ns / 1e3) };
+            let (lo, hi) = b.interval_ns;
+            t.push_str(&format!("| {} | {} | {} – {} |\n", b.id, us(b.time_ns), us(lo), us(hi)));
+        }
+        let c = &self.context;
+        t.push_str(&format!("\nMachine: {} × {} (where criterion's estimates were read).\n", c.cpus, c.cpu_model));
+        t
+    }
+}
+
+/// A report saved by `swarm bench --json`: a pipeline run or a criterion summary.
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(untagged)]
+pub enum SavedBench {
+    /// `swarm bench` of the pipeline.
+    Pipeline(BenchReport),
+    /// `swarm bench --criterion`.
+    Criterion(CriterionSummary),
+}
+
+impl SavedBench {
+    /// Reads a saved report.
+    pub fn load(path: &std::path::Path) -> Result<Self, Box<dyn std::error::Error>> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+        Ok(serde_json::from_str(&text).map_err(|_| format!("{}: not a `swarm bench --json` report", path.display()))?)
     }
 }

@@ -18,18 +18,67 @@ fn eval_json(tag: &str, args: &[&str]) -> (String, serde_json::Value) {
     (String::from_utf8(out.stdout).unwrap(), report)
 }
 
-/// The figures cannot drift: docs/evaluation.md holds `command`'s output verbatim between
+/// The figures cannot drift: `doc` (a file of docs/) holds `command`'s output verbatim between
 /// `<!-- BEGIN command -->` and `<!-- END command -->` (the evaluation is seeded: a run repeats to
 /// the digit, so any change of a figure shows here and the doc is regenerated with it).
-fn assert_the_docs_show(output: &str, command: &str) {
-    let doc = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/evaluation.md")).unwrap();
+fn assert_the_doc_shows(doc: &str, output: &str, command: &str) {
+    let text = std::fs::read_to_string(format!("{}/docs/{doc}", env!("CARGO_MANIFEST_DIR"))).unwrap();
     let (begin, end) = (format!("<!-- BEGIN {command} -->\n"), format!("<!-- END {command} -->"));
-    let start = doc.find(&begin).unwrap_or_else(|| panic!("docs/evaluation.md has no block for `{command}`")) + begin.len();
-    let stop = start + doc[start..].find(&end).expect("the block ends");
+    let start = text.find(&begin).unwrap_or_else(|| panic!("docs/{doc} has no block for `{command}`")) + begin.len();
+    let stop = start + text[start..].find(&end).expect("the block ends");
     assert!(
-        doc[start..stop] == *output,
-        "docs/evaluation.md's copy of `{command}` differs from what it prints now; paste this in:\n{output}"
+        text[start..stop] == *output,
+        "docs/{doc}'s copy of `{command}` differs from what it prints now; paste this in:\n{output}"
     );
+}
+
+/// [`assert_the_doc_shows`] for docs/evaluation.md.
+fn assert_the_docs_show(output: &str, command: &str) {
+    assert_the_doc_shows("evaluation.md", output, command);
+}
+
+/// Every `<!-- BEGIN swarm … -->` block of `doc`: the command's words.
+fn doc_blocks(doc: &str) -> Vec<String> {
+    let text = std::fs::read_to_string(format!("{}/docs/{doc}", env!("CARGO_MANIFEST_DIR"))).unwrap();
+    text.match_indices("<!-- BEGIN swarm ")
+        .map(|(at, m)| text[at + m.len() - "swarm ".len()..].split(" -->").next().unwrap().to_string())
+        .collect()
+}
+
+/// The benchmark tables of docs/benchmarks.md are `swarm bench --from SAVED.json --markdown`
+/// of the runs saved in docs/bench/: a figure there is the figure of a run, with its machine
+/// and load (a bench cannot be rerun to the digit, but its saved report can be printed again).
+#[test]
+fn the_bench_tables_in_the_docs_are_the_saved_runs() {
+    let blocks = doc_blocks("benchmarks.md");
+    assert!(blocks.iter().filter(|b| b.starts_with("swarm bench ")).count() >= 2, "{blocks:?}");
+    for command in blocks {
+        let words: Vec<&str> = command.split_whitespace().skip(1).collect();
+        let out = swarm().current_dir(env!("CARGO_MANIFEST_DIR")).args(&words).output().unwrap();
+        assert!(out.status.success(), "`{command}`: {}", String::from_utf8_lossy(&out.stderr));
+        assert_the_doc_shows("benchmarks.md", &String::from_utf8(out.stdout).unwrap(), &command);
+    }
+}
+
+/// A short real run of the process pipeline: its saved report prints again as the same table.
+#[test]
+fn a_bench_run_saves_a_report_that_prints_again() {
+    let dir = std::env::temp_dir().join(format!("swarm-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let json = dir.join("run.json");
+    let out = swarm().args(["bench", "--duration", "2", "--markdown", "--json"]).arg(&json).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let table = String::from_utf8(out.stdout).unwrap();
+    assert!(table.starts_with("| run | n | p50 µs") && table.contains("| idle, built-in, 2 s | "), "{table}");
+    let again = swarm().args(["bench", "--markdown", "--from"]).arg(&json).output().unwrap();
+    assert!(again.status.success(), "{}", String::from_utf8_lossy(&again.stderr));
+    assert_eq!(String::from_utf8(again.stdout).unwrap(), table);
+    let broken = dir.join("broken.json");
+    std::fs::write(&broken, "{\"processes\": 3}").unwrap();
+    let refused = swarm().args(["bench", "--from"]).arg(&broken).output().unwrap();
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("not a `swarm bench --json` report"));
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]

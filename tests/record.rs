@@ -417,3 +417,96 @@ fn a_foxglove_client_sees_scans_transforms_detections_and_status_live() {
     drop(instance);
     assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
 }
+
+/// The Foxglove client of `tests/foxglove` (Foxglove's own `@foxglove/ws-protocol`, Node) with
+/// its packages installed (`npm ci` from the lock file on first use); `None` where Node or npm
+/// is missing.
+fn foxglove_client() -> Option<PathBuf> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/foxglove");
+    let has = |tool: &str| Command::new(tool).arg("--version").output().is_ok_and(|o| o.status.success());
+    if !has("node") || !has("npm") {
+        return None;
+    }
+    if !dir.join("node_modules/@foxglove/ws-protocol").is_dir() {
+        let out = Command::new("npm").args(["ci", "--no-audit", "--no-fund"]).current_dir(&dir).output().unwrap();
+        assert!(out.status.success(), "npm ci in {}: {}", dir.display(), String::from_utf8_lossy(&out.stderr));
+    }
+    Some(dir.join("client.js"))
+}
+
+#[test]
+fn foxglove_s_own_client_decodes_every_channel_the_view_advertises() {
+    use std::io::BufRead;
+    let Some(client) = foxglove_client() else {
+        common::skip_unless_required("SWARM_REQUIRE_NODE", "Node and npm are needed for Foxglove's own client");
+        return;
+    };
+    let prefix = unique_prefix("fxview");
+    let mut instance = Instance::start(&prefix, None, 60.0);
+    instance.wait_running(Duration::from_secs(10));
+    let mut view = swarm()
+        .args(["view", "--prefix", &prefix, "--listen", "127.0.0.1:0", "--duration", "50"])
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut view_out = std::io::BufReader::new(view.stdout.take().unwrap());
+    let mut first = String::new();
+    view_out.read_line(&mut first).unwrap();
+    let url = first.split_whitespace().nth(1).unwrap_or_else(|| panic!("no address in {first:?}")).to_string();
+    // Every kind of channel the view makes: the well-known schemas (protobuf) and the JSON ones.
+    let wanted = [
+        "/v0/s0/scan",
+        "/tf",
+        "/ego/points",
+        "/ego/lines",
+        "/ego/candidates",
+        "/ego/detections",
+        "/status/detect",
+        "/ego/gate",
+        "/clock/state",
+    ];
+    let out = Command::new("node").arg(&client).arg(&url).arg("30").args(wanted).output().unwrap();
+    unsafe {
+        libc::kill(view.id() as i32, libc::SIGTERM);
+    }
+    assert!(view.wait().unwrap().success());
+    instance.stop();
+    drop(instance);
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+
+    let text = String::from_utf8_lossy(&out.stdout);
+    let report: serde_json::Value = serde_json::from_str(text.trim())
+        .unwrap_or_else(|e| panic!("{e}: {text}; stderr {}", String::from_utf8_lossy(&out.stderr)));
+    assert!(out.status.success(), "not every wanted topic decoded and passed its check: {report:#}");
+    let channels = report.as_object().unwrap();
+    for (topic, r) in channels {
+        assert_eq!(r["failed"], 0, "{topic}: {r}");
+        assert!(r["error"].is_null(), "{topic}: {r}");
+    }
+    for (topic, schema, encoding) in [
+        ("/v0/s0/scan", "foxglove.LaserScan", "protobuf"),
+        ("/tf", "foxglove.FrameTransforms", "protobuf"),
+        ("/ego/points", "foxglove.PointCloud", "protobuf"),
+        ("/ego/detections", "foxglove.SceneUpdate", "protobuf"),
+        ("/status/detect", "swarm.StageStatus", "json"),
+    ] {
+        assert_eq!((channels[topic]["schema"].as_str(), channels[topic]["encoding"].as_str()), (Some(schema), Some(encoding)));
+        assert!(channels[topic]["decoded"].as_u64().unwrap() > 0, "{topic}");
+    }
+    // The layout shipped for Foxglove names only topics the view advertises.
+    let layout: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/foxglove-layout.json")).unwrap(),
+    )
+    .unwrap();
+    let mut named = Vec::new();
+    for panel in layout["configById"].as_object().unwrap().values() {
+        named.extend(panel["topics"].as_object().into_iter().flat_map(|t| t.keys().cloned()));
+        named.extend(panel["topicPath"].as_str().map(String::from));
+        let paths = panel["paths"].as_array().into_iter().flatten();
+        named.extend(paths.filter_map(|p| Some(p["value"].as_str()?.split('.').next()?.to_string())));
+    }
+    assert!(named.len() >= 8, "{named:?}");
+    for topic in &named {
+        assert!(channels.contains_key(topic), "docs/foxglove-layout.json names {topic}, which the view does not advertise");
+    }
+}

@@ -78,10 +78,11 @@ impl Observer {
         }
     }
 
-    /// Ego scans without a set, of those older than the newest set.
+    /// Ego scans without a set, of those between the first and the newest set seen (a scan
+    /// before the first may have had its set published before the watch subscribed).
     fn missing(&self) -> u64 {
-        let Some(&newest) = self.sets.last() else { return 0 };
-        self.scanned.range(..newest).filter(|s| !self.sets.contains(s)).count() as u64
+        let (Some(&first), Some(&newest)) = (self.sets.first(), self.sets.last()) else { return 0 };
+        self.scanned.range(first..newest).filter(|s| !self.sets.contains(s)).count() as u64
     }
 }
 
@@ -225,8 +226,11 @@ impl Watch {
 
 fn observe(prefix: &str, vehicle: u32, supervisor_pid: u32) -> Result<Observer, String> {
     let runtime = swarm_runtime::Runtime::new(prefix, "fleet-watch").map_err(|e| e.to_string())?;
-    let scans = runtime.subscriber(&swarm_runtime::topics::scan(vehicle, 0)).map_err(|e| e.to_string())?;
+    // The sets first: a scan seen here was published after this subscriber existed, so its set
+    // (published after the scan) arrives too. The other order lost the set of a scan that came
+    // between the two subscriptions and counted it missing (CI, stop 48).
     let detections = runtime.subscriber(swarm_runtime::topics::DETECTIONS).map_err(|e| e.to_string())?;
+    let scans = runtime.subscriber(&swarm_runtime::topics::scan(vehicle, 0)).map_err(|e| e.to_string())?;
     Ok(Observer { _runtime: runtime, supervisor_pid, scans, detections, scanned: BTreeSet::new(), sets: BTreeSet::new() })
 }
 

@@ -317,6 +317,22 @@ fn topics_echo_and_hz_show_a_running_instance() {
     assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
 }
 
+/// `swarm view` of instance `prefix` on a free port for `seconds`: the process, its stdout past
+/// the first line, and the address that line names.
+fn start_view(prefix: &str, seconds: u32) -> (std::process::Child, std::io::BufReader<std::process::ChildStdout>, String) {
+    use std::io::BufRead;
+    let mut view = swarm()
+        .args(["view", "--prefix", prefix, "--listen", "127.0.0.1:0", "--duration", &seconds.to_string()])
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut view_out = std::io::BufReader::new(view.stdout.take().unwrap());
+    let mut first = String::new();
+    view_out.read_line(&mut first).unwrap();
+    let url = first.split_whitespace().nth(1).unwrap_or_else(|| panic!("no address in {first:?}")).to_string();
+    (view, view_out, url)
+}
+
 #[test]
 fn a_foxglove_client_sees_scans_transforms_detections_and_status_live() {
     use std::io::BufRead;
@@ -325,15 +341,7 @@ fn a_foxglove_client_sees_scans_transforms_detections_and_status_live() {
     let prefix = unique_prefix("view");
     let mut instance = Instance::start(&prefix, None, 40.0);
     instance.wait_running(Duration::from_secs(10));
-    let mut view = swarm()
-        .args(["view", "--prefix", &prefix, "--listen", "127.0.0.1:0", "--duration", "30"])
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut first = String::new();
-    let mut view_out = std::io::BufReader::new(view.stdout.take().unwrap());
-    view_out.read_line(&mut first).unwrap();
-    let url = first.split_whitespace().nth(1).unwrap_or_else(|| panic!("no address in {first:?}")).to_string();
+    let (mut view, mut view_out, url) = start_view(&prefix, 30);
     let mut request = url.as_str().into_client_request().unwrap();
     request.headers_mut().insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
     let (mut ws, response) = tungstenite::connect(request).unwrap();
@@ -436,7 +444,6 @@ fn foxglove_client() -> Option<PathBuf> {
 
 #[test]
 fn foxglove_s_own_client_decodes_every_channel_the_view_advertises() {
-    use std::io::BufRead;
     let Some(client) = foxglove_client() else {
         common::skip_unless_required("SWARM_REQUIRE_NODE", "Node and npm are needed for Foxglove's own client");
         return;
@@ -444,15 +451,7 @@ fn foxglove_s_own_client_decodes_every_channel_the_view_advertises() {
     let prefix = unique_prefix("fxview");
     let mut instance = Instance::start(&prefix, None, 60.0);
     instance.wait_running(Duration::from_secs(10));
-    let mut view = swarm()
-        .args(["view", "--prefix", &prefix, "--listen", "127.0.0.1:0", "--duration", "50"])
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut view_out = std::io::BufReader::new(view.stdout.take().unwrap());
-    let mut first = String::new();
-    view_out.read_line(&mut first).unwrap();
-    let url = first.split_whitespace().nth(1).unwrap_or_else(|| panic!("no address in {first:?}")).to_string();
+    let (mut view, _view_out, url) = start_view(&prefix, 50);
     // Every kind of channel the view makes: the well-known schemas (protobuf) and the JSON ones.
     let wanted = [
         "/v0/s0/scan",

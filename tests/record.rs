@@ -114,13 +114,16 @@ fn a_recorded_run_reads_back_everywhere_and_replays_the_same_detections() {
         assert!(scans["beams"].as_array().unwrap().iter().all(|b| b == 541));
         assert!(scans["vehicles"].as_array().unwrap().iter().all(|v| v == 0));
         // The scanner's own counter agrees: scans published between its first and last recorded
-        // heartbeat = scans recorded with stamps in that interval (±1 at the interval's ends).
+        // heartbeat = scans recorded with log times in that interval, ±1 at each of the interval's
+        // two ends: each end is judged by a heartbeat and a scan on two topics, each delivered
+        // with its own delay (CI once saw 95 against 93, the recorder losing none). A scan the
+        // recorder lost shows in its own table's `lost` and `overflow`, asserted 0 above.
         let status: Vec<(u64, u64)> = serde_json::from_value(py["scanner_status"].clone()).unwrap();
         let (first, last) = (status[0], *status.last().unwrap());
         let published = last.1 - first.1;
         let times: Vec<u64> = scans["log_times"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
         let recorded = times.iter().filter(|&&t| t > first.0 && t <= last.0).count() as u64;
-        assert!(published.abs_diff(recorded) <= 1, "scanner counted {published} scans, the recording holds {recorded}");
+        assert!(published.abs_diff(recorded) <= 2, "scanner counted {published} scans, the recording holds {recorded}");
     }
 
     // In-process replay: the same recording twice gives the same detections, bit for bit.

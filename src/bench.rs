@@ -49,15 +49,16 @@ pub struct RunContext {
 }
 
 impl RunContext {
-    fn now(options: &BenchOptions) -> Self {
+    /// This machine now, for a run of `duration_s` seconds under configuration `config`.
+    fn now(duration_s: f64, config: &str) -> Self {
         let load = std::fs::read_to_string("/proc/loadavg").ok();
         let load_at_start = load.as_deref().and_then(|l| l.split_whitespace().next()?.parse().ok()).unwrap_or(f64::NAN);
         let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
         let model =
             cpuinfo.lines().find_map(|l| l.strip_prefix("model name")?.split_once(':').map(|(_, m)| m.trim().to_string()));
         Self {
-            duration_s: options.duration.as_secs_f64(),
-            config: options.config_name.clone(),
+            duration_s,
+            config: config.to_string(),
             load_at_start,
             cpus: std::thread::available_parallelism().map_or(0, |n| n.get()),
             cpu_model: model.unwrap_or_default(),
@@ -144,7 +145,7 @@ impl Drop for KillOnDrop {
 /// Runs the benchmark.
 pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Error>> {
     let prefix = format!("bench{}_", std::process::id());
-    let context = RunContext::now(options);
+    let context = RunContext::now(options.duration.as_secs_f64(), &options.config_name);
     let base = options.config.clone().unwrap_or_else(|| crate::supervisor::config::DEFAULT_VEHICLE_TOML.to_string());
     // Exact stamps: a zero error bound, so receive time − stamp is the pipeline's latency.
     let text =
@@ -475,9 +476,7 @@ impl CriterionSummary {
             return Err(format!("no criterion estimates under {} match", dir.display()).into());
         }
         benches.sort_by(|a, b| a.id.cmp(&b.id));
-        let options =
-            BenchOptions { duration: Duration::ZERO, stress: false, config: None, record: false, config_name: String::new() };
-        Ok(Self { context: RunContext::now(&options), benches })
+        Ok(Self { context: RunContext::now(0.0, ""), benches })
     }
 
     /// The benches as one Markdown table (µs), what the docs include verbatim.

@@ -15,7 +15,8 @@ use swarm_runtime::{topics, Runtime};
 use swarm_schemas::{DetectionSet, LaserScan};
 use swarm_sim::{ScanTruth, Scenario, Simulator};
 
-use crate::chain::{Chain, ChainConfig};
+use crate::chain::Chain;
+use crate::latency::{Breakdown, TraceJoin, TraceReader};
 use crate::stats::percentile;
 
 /// Options of a benchmark run.
@@ -107,6 +108,80 @@ impl Latency {
     }
 }
 
+/// One stage's time in the in-process chain, per frame.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct StageTime {
+    /// The stage.
+    pub stage: String,
+    /// Scans it works on per frame (the detect stage: one frame of them).
+    pub scans: usize,
+    /// Its time per frame (µs).
+    pub time: Latency,
+}
+
+/// The chain the pipeline's stages run, in one process: transform, segment and classify of
+/// every scan, then what the detect stage does with the frame (verify, remember, track, warn).
+struct InProcess {
+    chain: Chain,
+    tracker: swarm_track::Tracker,
+    ego_filter: swarm_track::ego::EgoFilter,
+    warning_config: swarm_track::warning::WarningConfig,
+    detections: Box<DetectionSet>,
+    tracks: Box<swarm_schemas::TrackSet>,
+    warning: Box<swarm_schemas::CollisionWarning>,
+    grid_half: f64,
+}
+
+impl InProcess {
+    fn new(cfg: &crate::supervisor::config::VehicleConfig) -> Result<Self, String> {
+        Ok(Self {
+            chain: cfg.chain()?,
+            tracker: swarm_track::Tracker::new(cfg.track),
+            ego_filter: swarm_track::ego::EgoFilter::new(cfg.track),
+            warning_config: cfg.warning_config(),
+            detections: Box::default(),
+            tracks: Box::default(),
+            warning: Box::default(),
+            grid_half: 0.5 * cfg.verify.grid.size,
+        })
+    }
+
+    /// One frame of `scans` (the ego's first): each stage's time (µs).
+    fn run(&mut self, ego: u32, scans: &[Box<LaserScan>]) -> Result<[f64; 4], crate::chain::ChainError> {
+        let chain = &mut self.chain;
+        let reported = scans[0].header.vehicle_pose;
+        let mut lap = Instant::now();
+        let mut took = [0.0; 4];
+        let mut next = |took: &mut f64| {
+            *took = lap.elapsed().as_secs_f64() * 1e6;
+            lap = Instant::now();
+        };
+        chain.reset();
+        for s in scans {
+            chain.transform(s, ego, &reported)?;
+        }
+        next(&mut took[0]);
+        (0..scans.len()).for_each(|i| chain.segment(i));
+        next(&mut took[1]);
+        (0..scans.len()).for_each(|i| chain.classify(i));
+        next(&mut took[2]);
+        let pose = chain.frame_pose().unwrap_or(reported);
+        chain.detect(&pose, scans.len(), &mut self.detections);
+        chain.verifier.remember(&pose, &self.detections);
+        let radius = self.warning_config.other.map_or(0.35, |o| 0.5 * o.length);
+        let slots = chain.slots();
+        let seen =
+            |at: &swarm_schemas::Pose2| swarm_track::visibility_in(slots.iter().map(|s| &s.points), at, radius, self.grid_half);
+        self.tracker.update(&self.detections, seen, &mut self.tracks);
+        self.tracker.label(&mut self.detections);
+        let motion = self.ego_filter.update(pose, &scans[0].header);
+        self.warning.header = scans[0].header;
+        swarm_track::warning::warn(&self.warning_config, &motion, self.tracks.tracks.as_slice(), &mut self.warning);
+        next(&mut took[3]);
+        Ok(took)
+    }
+}
+
 /// What `swarm bench` measured.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct BenchReport {
@@ -125,6 +200,12 @@ pub struct BenchReport {
     pub stressed: bool,
     /// The same pipeline again with the recorder (`--record`).
     pub recorded: Option<RecordedRun>,
+    /// Where the time went: the ego's path, then each foreign stream's (see [`crate::latency`]).
+    #[serde(default)]
+    pub breakdown: Vec<Breakdown>,
+    /// The in-process chain's time per stage (all scans of a frame).
+    #[serde(default)]
+    pub in_process_stages: Vec<StageTime>,
     /// Every latency sample (µs) per series, for `--plot` (not saved).
     #[serde(skip)]
     pub samples: Vec<(String, Vec<f64>)>,
@@ -182,34 +263,42 @@ pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Er
     };
     let _ = std::fs::remove_dir_all(&dir);
     let (latencies, received, expected) = (measured.latencies, measured.received, measured.expected);
+    let breakdown = measured.breakdown;
 
     // The baseline runs under the same load (stress-ng keeps running until it is done).
 
-    // In-process baseline on the same scenario.
+    // In-process baseline on the same scenario: the stages' work on the same three scans, set
+    // up from the same configuration, back to back.
     let scenario = Scenario::livinglab();
     let (ego, peers) = (scenario.ego, scenario.peers.clone());
     let mut sim = Simulator::new(scenario);
-    let mut chain = Chain::new(&ChainConfig::default());
-    let mut out = Box::<DetectionSet>::default();
-    let mut truth = ScanTruth::default();
     let frames = (expected.max(100)) as usize;
+    let mut chain = InProcess::new(&cfg)?;
+    let mut truth = ScanTruth::default();
     let mut scans: Vec<Box<LaserScan>> = (0..1 + peers.len()).map(|_| Box::default()).collect();
     let mut baseline = Vec::with_capacity(frames);
+    let mut stage_us: [Vec<f64>; 4] = std::array::from_fn(|_| Vec::with_capacity(frames));
     for k in 0..frames as u64 {
         sim.scan(ego, k, &mut scans[0], &mut truth);
         let t = truth.time_s;
         for (i, &p) in peers.iter().enumerate() {
             sim.scan(p, sim.nearest_scan(p, t), &mut scans[i + 1], &mut truth);
         }
-        let pose = scans[0].header.vehicle_pose;
-        let t0 = Instant::now();
-        chain.reset();
-        for s in &scans {
-            chain.add_scan(s, ego, &pose)?;
+        let took = chain.run(ego, &scans)?;
+        baseline.push(took.iter().sum::<f64>());
+        for (v, t) in stage_us.iter_mut().zip(took) {
+            v.push(t);
         }
-        chain.detect(&pose, scans.len(), &mut out);
-        baseline.push(t0.elapsed().as_secs_f64() * 1e6);
     }
+    let in_process_stages = ["transform", "segment", "classify", "detect"]
+        .iter()
+        .zip(stage_us)
+        .map(|(stage, us)| StageTime {
+            stage: stage.to_string(),
+            scans: if *stage == "detect" { 1 } else { scans.len() },
+            time: Latency::of(us),
+        })
+        .collect();
     drop(stress);
     let mut samples = vec![("processes".to_string(), latencies.clone()), ("in one process".to_string(), baseline.clone())];
     if let Some(r) = &recorded {
@@ -223,6 +312,8 @@ pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Er
         dropped_scans: expected.saturating_sub(received),
         expected_scans: expected,
         stressed: options.stress,
+        breakdown,
+        in_process_stages,
         recorded: recorded.map(|r| RecordedRun {
             dropped_scans: r.expected.saturating_sub(r.received),
             expected_scans: r.expected,
@@ -235,6 +326,7 @@ pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Er
 
 struct Measured {
     latencies: Vec<f64>,
+    breakdown: Vec<Breakdown>,
     received: u64,
     expected: u64,
     recording_bytes: u64,
@@ -278,8 +370,14 @@ fn measure_pipeline(
     let (mut first, mut last) = (None::<u64>, 0u64);
     let mut received = 0u64;
     let mut realtime = false;
+    let mut traces: Option<TraceReader> = None;
+    let mut join = TraceJoin::default();
     while started.elapsed() < warmup + duration {
-        let Some(d) = detections.receive_timeout(Duration::from_millis(200))? else { continue };
+        let next = detections.receive_timeout(Duration::from_millis(200))?;
+        if let Some(t) = &mut traces {
+            t.drain(&mut join)?;
+        }
+        let Some(d) = next else { continue };
         if started.elapsed() < warmup {
             if !realtime {
                 // The bench's own subscriber is the last hop: it runs with the detect stage's
@@ -293,11 +391,23 @@ fn measure_pipeline(
             continue;
         }
         let now = swarm_schemas::host_now_ns();
+        if traces.is_none() {
+            // Every stage is up after the warm-up: its trace topic exists.
+            traces = Some(TraceReader::open(&runtime)?);
+            continue;
+        }
+        join.received(&d.header, now);
         latencies.push((now - d.header.stamp.ns) as f64 / 1e3);
         first.get_or_insert(d.header.sequence);
         last = last.max(d.header.sequence);
         received += 1;
     }
+    // The last scans' records come after their detections.
+    std::thread::sleep(Duration::from_millis(50));
+    if let Some(t) = &mut traces {
+        t.drain(&mut join)?;
+    }
+    drop(traces);
     drop(detections);
     drop(runtime);
     drop(supervisor);
@@ -311,7 +421,15 @@ fn measure_pipeline(
         return Err("no detections arrived from the pipeline (its log is on stderr)".into());
     }
 
-    Ok(Measured { latencies, received, expected, recording_bytes, recorder_dropped, seconds: duration.as_secs_f64() })
+    Ok(Measured {
+        latencies,
+        received,
+        expected,
+        recording_bytes,
+        recorder_dropped,
+        seconds: duration.as_secs_f64(),
+        breakdown: join.breakdowns(),
+    })
 }
 
 /// Stops the recorder (SIGTERM), returns the recording's size and what it dropped.
@@ -345,9 +463,7 @@ impl BenchReport {
         );
         for r in reports {
             let c = &r.context;
-            let load = if r.stressed { "`stress-ng --cpu 2`" } else { "idle" };
-            let config = if c.config.is_empty() { "built-in".to_string() } else { format!("`{}`", c.config) };
-            let run = format!("{load}, {config}, {:.0} s", c.duration_s);
+            let run = r.run_name();
             let row = |t: &mut String, name: &str, l: &Latency, dropped: u64, expected: u64| {
                 t.push_str(&format!(
                     "| {name} | {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.0} / {:.0} | {:.2} | {dropped} of {expected} | {:.2} |\n",
@@ -376,6 +492,104 @@ impl BenchReport {
         t
     }
 
+    /// What the run is called in tables: load, configuration, duration.
+    fn run_name(&self) -> String {
+        let c = &self.context;
+        let load = if self.stressed { "`stress-ng --cpu 2`" } else { "idle" };
+        let config = if c.config.is_empty() { "built-in".to_string() } else { format!("`{}`", c.config) };
+        format!("{load}, {config}, {:.0} s", c.duration_s)
+    }
+
+    /// The ego paths' breakdowns of the runs side by side as one Markdown table (a column pair,
+    /// at p50 and at p99, per run), then each run's foreign streams into the detect stage.
+    pub fn breakdown_markdown(reports: &[BenchReport]) -> String {
+        let ego: Vec<Option<&Breakdown>> = reports.iter().map(|r| r.breakdown.first()).collect();
+        let mut rows: Vec<(String, String)> = Vec::new();
+        for b in ego.iter().flatten() {
+            for p in b.shown_parts() {
+                let key = (p.stage.clone(), p.what.clone());
+                if !rows.contains(&key) {
+                    rows.push(key);
+                }
+            }
+        }
+        // Path order: the order of the first breakdown's parts.
+        let order = |k: &(String, String)| {
+            ego.iter().flatten().next().and_then(|b| b.parts.iter().position(|p| (&p.stage, &p.what) == (&k.0, &k.1)))
+        };
+        rows.sort_by_key(|k| order(k).unwrap_or(usize::MAX));
+        let mut t = String::from("| stage | part |");
+        let mut rule = String::from("|---|---|");
+        for r in reports {
+            t.push_str(&format!(" {} at p50 µs | at p99 µs |", r.run_name()));
+            rule.push_str("---|---|");
+        }
+        t.push('\n');
+        t.push_str(&rule);
+        t.push('\n');
+        let cell = |b: Option<&Breakdown>, f: &dyn Fn(&Breakdown) -> (f64, f64)| match b {
+            Some(b) => {
+                let (p50, p99) = f(b);
+                format!(" {p50:.0} | {p99:.0} |")
+            }
+            None => " – | – |".to_string(),
+        };
+        for (stage, what) in &rows {
+            t.push_str(&format!("| {stage} | {what} |"));
+            for b in &ego {
+                t.push_str(&cell(*b, &|b| {
+                    let p = b.parts.iter().find(|p| (&p.stage, &p.what) == (stage, what));
+                    p.map_or((0.0, 0.0), |p| (p.at_p50_us, p.at_p99_us))
+                }));
+            }
+            t.push('\n');
+        }
+        t.push_str("| **sum** (the band's mean) | |");
+        for b in &ego {
+            t.push_str(&cell(*b, &|b| (b.band_p50_us, b.band_p99_us)));
+        }
+        t.push_str("\n| end-to-end percentile | |");
+        for b in &ego {
+            t.push_str(&cell(*b, &|b| (b.end_to_end_p50_us, b.end_to_end_p99_us)));
+        }
+        t.push_str("\n\n| run | path | scans | p50 µs | p99 µs |\n|---|---|---|---|---|\n");
+        for r in reports {
+            for b in &r.breakdown {
+                t.push_str(&format!(
+                    "| {} | {} | {} | {:.0} | {:.0} |\n",
+                    r.run_name(),
+                    b.path,
+                    b.scans,
+                    b.end_to_end_p50_us,
+                    b.end_to_end_p99_us
+                ));
+            }
+        }
+        t
+    }
+
+    /// Draws the ego paths' breakdowns of the runs as stacked bars (p50 and p99 of each run).
+    pub fn plot_breakdown(reports: &[BenchReport], path: &std::path::Path) -> Result<(), Box<dyn std::error::Error>> {
+        let mut bars = Vec::new();
+        for r in reports {
+            let Some(b) = r.breakdown.first() else { continue };
+            let name = r.run_name().replace('`', "");
+            for (label, at_p99) in [("p50", false), ("p99", true)] {
+                let segments = b
+                    .parts
+                    .iter()
+                    .map(|p| (p.stage.clone(), p.what.clone(), if at_p99 { p.at_p99_us } else { p.at_p50_us }))
+                    .collect();
+                bars.push((format!("{name}: {label}"), segments));
+            }
+        }
+        if bars.is_empty() {
+            return Err("no run holds a breakdown".into());
+        }
+        let path_name = reports.iter().find_map(|r| r.breakdown.first()).map_or(String::new(), |b| b.path.clone());
+        crate::plot::breakdown_svg(&format!("where the time goes: {path_name}"), &bars, path)
+    }
+
     /// Draws the latency distributions into an SVG file.
     pub fn plot(&self, path: &std::path::Path) -> Result<(), Box<dyn std::error::Error>> {
         let series: Vec<(&str, &[f64])> = self.samples.iter().map(|(n, v)| (n.as_str(), v.as_slice())).collect();
@@ -398,6 +612,17 @@ impl BenchReport {
             self.dropped_scans,
             self.expected_scans
         );
+        if !self.in_process_stages.is_empty() {
+            let parts: Vec<String> = self
+                .in_process_stages
+                .iter()
+                .map(|s| format!("{} {:.0} ({} scan{})", s.stage, s.time.p50_us, s.scans, if s.scans == 1 { "" } else { "s" }))
+                .collect();
+            println!("in one process, p50 per stage, µs: {}", parts.join(", "));
+        }
+        for b in &self.breakdown {
+            b.print();
+        }
         if let Some(r) = &self.recorded {
             row("processes + recorder", &r.processes);
             println!(

@@ -24,6 +24,7 @@ pub mod fleet_view;
 #[cfg(feature = "tools")]
 pub mod fuzz;
 pub mod install;
+pub mod latency;
 #[cfg(feature = "tools")]
 pub mod link_bench;
 pub mod map_build;

@@ -136,6 +136,91 @@ pub fn latency_svg(title: &str, series: &[(&str, &[f64])], path: &Path) -> Resul
     Ok(())
 }
 
+/// One stacked bar of [`breakdown_svg`]: its label and its segments `(stage, part, µs)` in order.
+pub type Bar = (String, Vec<(String, String, f64)>);
+
+/// Draws latency breakdowns as stacked horizontal bars, one per entry of `bars`: a colour per
+/// stage, lighter for the waiting parts (wake-up, queued, waited) than for the work (compute,
+/// send); segments wide enough are labelled with their part and time.
+pub fn breakdown_svg(title: &str, bars: &[Bar], path: &Path) -> Result<(), Failure> {
+    let height = 120 + 56 * bars.len() as u32;
+    let root = SVGBackend::new(path, (1000, height)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let total = |b: &Bar| b.1.iter().map(|s| s.2).sum::<f64>();
+    let x_max = bars.iter().map(total).fold(1.0, f64::max) * 1.02;
+    let n = bars.len().max(1) as f64;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(36)
+        .y_label_area_size(170)
+        .build_cartesian_2d(0.0..x_max, 0.0..n)?;
+    let labels: Vec<String> = bars.iter().map(|b| b.0.clone()).collect();
+    chart
+        .configure_mesh()
+        .disable_y_mesh()
+        .y_labels(bars.len().max(1))
+        .y_label_formatter(&|y| {
+            let i = (n - y - 0.5).round();
+            if i >= 0.0 && (i as usize) < labels.len() && (n - y - 0.5 - i).abs() < 0.01 {
+                labels[i as usize].clone()
+            } else {
+                String::new()
+            }
+        })
+        .x_desc("µs")
+        .draw()?;
+    let palette = [
+        RGBColor(0, 114, 178),
+        RGBColor(230, 159, 0),
+        RGBColor(0, 158, 115),
+        RGBColor(204, 121, 167),
+        RGBColor(213, 94, 0),
+        RGBColor(86, 180, 233),
+        RGBColor(120, 120, 120),
+    ];
+    let mut stages: Vec<String> = Vec::new();
+    for (_, segments) in bars {
+        for (stage, _, _) in segments {
+            if !stages.contains(stage) {
+                stages.push(stage.clone());
+            }
+        }
+    }
+    let colour = |stage: &str| palette[stages.iter().position(|s| s == stage).unwrap_or(0) % palette.len()];
+    for (row, (_, segments)) in bars.iter().enumerate() {
+        let (top, bottom) = (n - row as f64 - 0.15, n - row as f64 - 0.85);
+        let mut x = 0.0;
+        for (stage, part, us) in segments {
+            let waiting = matches!(part.as_str(), "wake-up" | "queued" | "waited" | "delivery");
+            let c = colour(stage).mix(if waiting { 0.45 } else { 1.0 });
+            chart.draw_series(std::iter::once(Rectangle::new([(x, bottom), (x + us, top)], c.filled())))?;
+            if *us > x_max * 0.06 {
+                let text = format!("{part} {us:.0}");
+                chart.draw_series(std::iter::once(Text::new(text, (x + x_max * 0.004, top - 0.28), ("sans-serif", 11))))?;
+            }
+            x += us;
+        }
+        let end = format!("{x:.0} µs");
+        chart.draw_series(std::iter::once(Text::new(end, (x + x_max * 0.004, top - 0.45), ("sans-serif", 12))))?;
+    }
+    for stage in &stages {
+        let c = colour(stage);
+        chart
+            .draw_series(std::iter::once(Rectangle::new([(0.0, 0.0), (0.0, 0.0)], c.filled())))?
+            .label(stage.clone())
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 16, y + 5)], c.filled()));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -169,6 +254,13 @@ mod tests {
         latency_svg("latency", &[("processes", &a)], &dir.join("latency.svg")).unwrap();
         let svg = std::fs::read_to_string(dir.join("latency.svg")).unwrap();
         assert!(svg.contains("processes: p50"), "{}", &svg[..200.min(svg.len())]);
+        let bar = |label: &str, k: f64| {
+            let parts = [("transform", "wake-up", 20.0), ("transform", "compute", 100.0), ("detect", "compute", 400.0)];
+            (label.to_string(), parts.iter().map(|(s, p, us)| (s.to_string(), p.to_string(), us * k)).collect())
+        };
+        breakdown_svg("breakdown", &[bar("p50", 1.0), bar("p99", 1.5)], &dir.join("breakdown.svg")).unwrap();
+        let svg = std::fs::read_to_string(dir.join("breakdown.svg")).unwrap();
+        assert!(svg.contains("compute 400") && svg.contains("compute 600") && svg.contains("780 µs"), "{svg}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

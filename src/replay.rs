@@ -18,7 +18,6 @@ use swarm_detect::gate::MergeGate;
 use swarm_record::RecordedScans;
 use swarm_schemas::{DetectionSet, LaserScan};
 
-use crate::chain::{Chain, ChainConfig};
 use crate::supervisor::config::{ScannerEntry, VehicleConfig};
 
 /// The files of a recording: `path` itself, or, when it does not exist, the rotated files
@@ -165,19 +164,7 @@ pub fn replay_in_process(
         scans.streams.iter().filter(|(k, _)| *k != ego_key).map(|((v, _), s)| (*v, s)).collect();
     let mut gate = MergeGate::new((cfg.runtime.merge_window_ms() * 1e6) as i64, foreign.iter().map(|(v, _)| *v).collect());
     gate.max_pose_sigma_m = cfg.runtime.max_pose_sigma_m;
-    let chain_config = ChainConfig {
-        segment: cfg.segment,
-        classify: cfg.classify,
-        verify: cfg.verify,
-        align: cfg.align,
-        track: cfg.track,
-        warning: cfg.warning,
-    };
-    let mut chain = Chain::new(&chain_config);
-    chain.set_map(&cfg.map.segments()?);
-    if let Some(file) = &cfg.map.file {
-        chain.verifier.set_static_grid(Some(&swarm_map::OccupancyMap::load(file).map_err(|e| e.to_string())?));
-    }
+    let mut chain = cfg.chain()?;
     let mut out = Box::<DetectionSet>::default();
     let mut report = ReplayReport { undecodable: scans.refused, recorded_s: span_s(scans), ..Default::default() };
     let started = Instant::now();

@@ -81,6 +81,60 @@ fn a_bench_run_saves_a_report_that_prints_again() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// Issue 38: the bench joins every stage's trace of each scan, and the parts add up to the
+/// end-to-end latency: exactly for the scans they are the mean of, within 5 % of the percentile.
+#[test]
+fn the_bench_breakdown_adds_up_to_the_end_to_end_latency() {
+    let dir = std::env::temp_dir().join(format!("swarm-breakdown-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (json, svg) = (dir.join("run.json"), dir.join("breakdown.svg"));
+    let out = swarm().args(["bench", "--duration", "4", "--json"]).arg(&json).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let paths = report["breakdown"].as_array().unwrap();
+    let names: Vec<&str> = paths.iter().map(|b| b["path"].as_str().unwrap()).collect();
+    assert_eq!(names, ["ego v0/s0 → detections", "v1/s0 → detect", "v2/s0 → detect"]);
+    let measured = report["processes"]["count"].as_u64().unwrap();
+    for b in paths {
+        let scans = b["scans"].as_u64().unwrap();
+        assert!(scans as f64 >= 0.9 * measured as f64, "{b}");
+        // A stage that published no record for a scan, or instants out of order on one clock:
+        // the join or a stage's marks are wrong.
+        assert!(b["incomplete"].as_u64().unwrap() * 100 <= scans, "{b}");
+        assert!(b["disorder"].as_u64().unwrap() * 100 <= scans, "{b}");
+        let parts = b["parts"].as_array().unwrap();
+        let sum = |key: &str| parts.iter().map(|p| p[key].as_f64().unwrap()).sum::<f64>();
+        let figure = |key: &str| b[key].as_f64().unwrap();
+        assert!((sum("at_p50_us") - figure("band_p50_us")).abs() < 1e-3, "{b}");
+        assert!((sum("at_p99_us") - figure("band_p99_us")).abs() < 1e-3, "{b}");
+        let p50 = figure("end_to_end_p50_us");
+        assert!((figure("band_p50_us") - p50).abs() <= 0.05 * p50, "{b}");
+        assert!(parts.iter().all(|p| p["mean_us"].as_f64().unwrap() >= 0.0), "{b}");
+        let part = |stage: &str, what: &str| {
+            parts.iter().find(|p| p["stage"] == stage && p["what"] == what).map(|p| p["mean_us"].as_f64().unwrap())
+        };
+        for stage in ["scanner", "transform", "segment", "classify"] {
+            assert!(part(stage, "compute").unwrap() > 0.0, "{stage}: {b}");
+        }
+    }
+    // The ego's path ends where the bench measured it: its percentile is the bench's own.
+    let (ego, e2e) = (&paths[0], report["processes"]["p50_us"].as_f64().unwrap());
+    assert!((ego["end_to_end_p50_us"].as_f64().unwrap() - e2e).abs() <= 0.05 * e2e, "{ego}");
+    assert!(ego["parts"].as_array().unwrap().iter().any(|p| p["stage"] == "reader" && p["what"] == "delivery"));
+    let table = swarm()
+        .args(["bench", "--markdown", "--breakdown", "--plot-breakdown"])
+        .arg(&svg)
+        .arg("--from")
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(table.status.success(), "{}", String::from_utf8_lossy(&table.stderr));
+    let table = String::from_utf8(table.stdout).unwrap();
+    assert!(table.contains("| detect | compute |") && table.contains("| v2/s0 → detect |"), "{table}");
+    assert!(std::fs::read_to_string(&svg).unwrap().contains("where the time goes"));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 #[test]
 fn eval_prints_the_figures_and_writes_every_documented_json_key() {
     let (text, report) = eval_json("first", &["--scans", "400"]);

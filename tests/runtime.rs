@@ -249,6 +249,36 @@ fn a_stage_that_falls_300_ms_behind_loses_no_scan() {
     assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
 }
 
+/// Issue 38: `swarm status --latency` watches a running instance and prints each stream's path
+/// through the stages.
+#[test]
+fn status_latency_breaks_down_a_running_instance() {
+    let prefix = unique_prefix("lat");
+    let mut instance = Instance::start(&prefix, None, 30.0);
+    instance.wait_running(Duration::from_secs(20));
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_swarm"))
+        .args(["status", "--latency", "--seconds", "2", "--prefix", &prefix])
+        .output()
+        .unwrap();
+    assert!(instance.stop());
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    for path in ["ego v0/s0 → detections", "v1/s0 → detect", "v2/s0 → detect"] {
+        assert!(text.contains(path), "{path}: {text}");
+    }
+    assert!(text.contains("detect     compute") && text.contains("reader     delivery"), "{text}");
+    drop(instance);
+    assert!(leftovers(&prefix).is_empty(), "{:?}", leftovers(&prefix));
+    let nobody = unique_prefix("none");
+    let refused = std::process::Command::new(env!("CARGO_BIN_EXE_swarm"))
+        .args(["status", "--latency", "--seconds", "1", "--prefix", &nobody])
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("publishes traces"), "{refused:?}");
+    assert!(leftovers(&nobody).is_empty(), "{:?}", leftovers(&nobody));
+}
+
 #[test]
 fn shutdown_leaves_no_processes_and_no_shared_memory() {
     let prefix = unique_prefix("stop");

@@ -26,7 +26,7 @@ pub use iceoryx2;
 pub use iceoryx2_bb_posix;
 pub use pairing::{Pairing, ScanKey};
 pub use service_variant::Ipc;
-pub use stage::{set_allocation_counter, Event, Flow, Stage, StageCounters, StopReason, HEARTBEAT};
+pub use stage::{set_allocation_counter, Event, Flow, Passage, Stage, StageCounters, StopReason, Tracer, HEARTBEAT};
 pub use swarm_schemas::metrics::LatencyHistogram;
 
 use core::fmt::Debug;
@@ -221,16 +221,35 @@ impl<T: ZeroInit> Publisher<T> {
     /// Loans a sample, zeroes it, lets `fill` write the message in place and, if `fill` returns
     /// true, sends it and rings the topic's doorbell. Returns whether it was sent.
     pub fn publish(&self, fill: impl FnOnce(&mut T) -> bool) -> Result<bool, RuntimeError> {
+        self.publish_marking(None, fill)
+    }
+
+    /// As [`Publisher::publish`], marking in `passage` when the message was written (`fill`
+    /// returned) and when it was sent, before the doorbell rings: the instant a subscriber's
+    /// wake-up is measured from (the ring may hand the CPU to the subscriber at once).
+    pub fn publish_passing(&self, passage: &mut Passage, fill: impl FnOnce(&mut T) -> bool) -> Result<bool, RuntimeError> {
+        self.publish_marking(Some(passage), fill)
+    }
+
+    fn publish_marking(&self, passage: Option<&mut Passage>, fill: impl FnOnce(&mut T) -> bool) -> Result<bool, RuntimeError> {
         let mut sample = self.publisher.loan_uninit().map_err(|e| on_topic("loan", &self.topic, e))?;
         // SAFETY: `T: Zeroable` (derived, checked per field) — all-zero bytes are a valid `T`.
         let mut sample = unsafe {
             core::ptr::write_bytes(sample.payload_mut().as_mut_ptr(), 0, 1);
             sample.assume_init()
         };
-        if !fill(sample.payload_mut()) {
+        let written = fill(sample.payload_mut());
+        let mut passage = passage;
+        if let Some(p) = passage.as_deref_mut() {
+            p.computed();
+        }
+        if !written {
             return Ok(false); // dropping an unsent sample returns it to the pool
         }
         sample.send().map_err(|e| on_topic("send", &self.topic, e))?;
+        if let Some(p) = passage {
+            p.sent_ns = swarm_schemas::host_now_ns();
+        }
         self.bell.ring();
         Ok(true)
     }

@@ -5,7 +5,7 @@ use core::time::Duration;
 use std::time::Instant;
 
 use iceoryx2_bb_posix::signal::SignalHandler;
-use swarm_schemas::StageStatus;
+use swarm_schemas::{host_now_ns, Header, StageStatus, StageTrace, TraceStage};
 
 use crate::doorbell::{self, Doorbell, MAX_BELLS};
 use crate::{topics, LatencyHistogram, Publisher, Runtime, RuntimeError};
@@ -57,6 +57,9 @@ pub struct StageCounters {
     /// Set by the stage to be woken with [`Event::Deadline`] at that instant (cleared when it
     /// fires): a computed timeout, not a poll.
     pub wake_at: Option<Instant>,
+    /// When the stage's last wait for events returned (host clock, Unix ns): the wake-up that a
+    /// [`Passage`] of a scan taken now follows.
+    pub woken_ns: i64,
 }
 
 impl StageCounters {
@@ -69,6 +72,73 @@ impl StageCounters {
     pub fn published(&mut self, start: Instant) {
         self.messages_out += 1;
         self.processed(start);
+    }
+}
+
+/// The instants of one scan's passage through a stage (host clock, Unix ns), for its
+/// [`StageTrace`]: start it when the scan is taken, publish the output with
+/// [`Publisher::publish_passing`](crate::Publisher::publish_passing), which marks the rest.
+#[derive(Debug, Clone, Copy)]
+pub struct Passage {
+    /// The wake-up before the scan was taken.
+    pub woken_ns: i64,
+    /// The scan taken from the queue.
+    pub taken_ns: i64,
+    /// Everything the output needs is in.
+    pub ready_ns: i64,
+    /// The output written, not yet sent.
+    pub computed_ns: i64,
+    /// The output sent, its doorbell not yet rung.
+    pub sent_ns: i64,
+}
+
+impl Passage {
+    /// A scan taken now, after the wake-up `c` last recorded; ready at once.
+    pub fn taken(c: &StageCounters) -> Self {
+        let now = host_now_ns();
+        Self { woken_ns: c.woken_ns, taken_ns: now, ready_ns: now, computed_ns: now, sent_ns: now }
+    }
+
+    /// Marks the output written (and, for an output that is kept, not sent: done).
+    pub fn computed(&mut self) {
+        self.computed_ns = host_now_ns();
+        self.sent_ns = self.computed_ns;
+    }
+}
+
+/// Publishes a stage's [`StageTrace`]s on `trace/<stage>`: one 72-byte sample per scan, loaned
+/// and sent like any message (no allocation; nobody is woken, the readers drain it).
+pub struct Tracer {
+    out: Publisher<StageTrace>,
+    stage: TraceStage,
+}
+
+impl Tracer {
+    /// Records that the scan of `header` passed as `p`: its output sent
+    /// ([`Publisher::publish_passing`](crate::Publisher::publish_passing)), or kept
+    /// ([`Passage::computed`]; a foreign frame the detect stage keeps to merge).
+    pub fn passed(&self, header: &Header, p: &Passage) -> Result<(), RuntimeError> {
+        self.record(header, p, p.sent_ns)
+    }
+
+    fn record(&self, h: &Header, p: &Passage, published_ns: i64) -> Result<(), RuntimeError> {
+        self.out.publish(|t| {
+            *t = StageTrace {
+                stage: self.stage as u32,
+                vehicle_id: h.vehicle_id,
+                sensor_id: h.sensor_id,
+                reserved: 0,
+                sequence: h.sequence,
+                stamp_ns: h.stamp.ns,
+                woken_ns: p.woken_ns,
+                taken_ns: p.taken_ns,
+                ready_ns: p.ready_ns,
+                computed_ns: p.computed_ns,
+                published_ns,
+            };
+            true
+        })?;
+        Ok(())
     }
 }
 
@@ -98,6 +168,12 @@ impl Stage {
     pub fn new(name: &str) -> Result<Self, RuntimeError> {
         let runtime = Runtime::from_env(name)?;
         let _ = SignalHandler::termination_requested(); // installs the SIGINT/SIGTERM handlers
+                                                        // A stage's timed wake-ups are deadlines (a simulated scan's instant, a held frame's
+                                                        // end): the default 50 µs timer slack of SCHED_OTHER would add up to that much to each.
+                                                        // SAFETY: prctl with an integer argument, on this thread.
+        unsafe {
+            libc::prctl(libc::PR_SET_TIMERSLACK, 1_000 as libc::c_ulong);
+        }
         let status = runtime.publisher::<StageStatus>(&topics::status(name))?;
         Ok(Self { runtime, name: name.to_string(), status, counters: StageCounters::default(), beat: 0, started: Instant::now() })
     }
@@ -110,6 +186,11 @@ impl Stage {
     /// Stage name.
     pub fn name(&self) -> &str {
         &self.name
+    }
+
+    /// The publisher of this stage's [`StageTrace`]s, as pipeline stage `stage`.
+    pub fn tracer(&self, stage: TraceStage) -> Result<Tracer, RuntimeError> {
+        Ok(Tracer { out: self.runtime.publisher(&topics::trace(&self.name))?, stage })
     }
 
     /// The counters, for stages that run their own loop.
@@ -149,6 +230,7 @@ impl Stage {
             *s = bell.rings();
         }
         let mut waits: Vec<(&Doorbell, u32)> = Vec::with_capacity(inputs.len()); // reused: no allocation per wake-up
+        counters.woken_ns = host_now_ns();
         let mut next_beat = Instant::now() + HEARTBEAT;
         let mut next_tick = tick.map(|t| Instant::now() + t);
         loop {
@@ -197,6 +279,7 @@ impl Stage {
             waits.extend(inputs.iter().copied().zip(seen));
             doorbell::wait_any(&waits, deadline)
                 .map_err(|e| RuntimeError::Ipc { operation: "wait for doorbells".into(), detail: e.to_string() })?;
+            counters.woken_ns = host_now_ns();
         }
     }
 }

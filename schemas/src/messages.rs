@@ -897,6 +897,78 @@ impl StageStatus {
     }
 }
 
+/// The pipeline stages a scan passes through, in order: what a [`StageTrace`] was recorded by.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum TraceStage {
+    /// A scanner source: the scan taken and published.
+    Scanner = 0,
+    /// Raw scan → ego-frame points.
+    Transform = 1,
+    /// Points → lines.
+    Segment = 2,
+    /// Lines → vehicle candidates.
+    Classify = 3,
+    /// Candidates → verified detections (ego frames), or kept to merge (foreign frames).
+    Detect = 4,
+}
+
+impl TraceStage {
+    /// Every stage, in the order a scan passes them.
+    pub const ALL: [TraceStage; 5] = [Self::Scanner, Self::Transform, Self::Segment, Self::Classify, Self::Detect];
+
+    /// The stage of a [`StageTrace::stage`] value.
+    pub fn from_u32(v: u32) -> Option<Self> {
+        Self::ALL.get(v as usize).copied()
+    }
+
+    /// Its name (the stage process's, `scanner` for every source).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Scanner => "scanner",
+            Self::Transform => "transform",
+            Self::Segment => "segment",
+            Self::Classify => "classify",
+            Self::Detect => "detect",
+        }
+    }
+}
+
+/// One scan's passage through one stage, published on `trace/<stage>` for the latency breakdown
+/// of `swarm bench` and `swarm status --latency`. Every instant is the host clock's
+/// ([`host_now_ns`], Unix ns): all stages of a vehicle read the same clock, so the instants of
+/// consecutive stages subtract, and the first of them from the scan's stamp.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
+#[type_name("swarm::StageTrace")]
+pub struct StageTrace {
+    /// [`TraceStage`] as `u32`.
+    pub stage: u32,
+    /// The scan's vehicle.
+    pub vehicle_id: u32,
+    /// The scan's sensor.
+    pub sensor_id: u32,
+    /// Padding, always 0.
+    pub reserved: u32,
+    /// The scan's sequence number.
+    pub sequence: u64,
+    /// The scan's stamp (fleet time; on the host clock where the bound is 0): where its path
+    /// starts.
+    pub stamp_ns: i64,
+    /// When the stage's wait for events last returned before it took the scan (earlier than the
+    /// upstream's publishing when the stage was awake anyway).
+    pub woken_ns: i64,
+    /// When the stage took the scan from its queue.
+    pub taken_ns: i64,
+    /// When everything its output needs was in: `taken_ns`, except for an ego frame the detect
+    /// stage held for foreign frames.
+    pub ready_ns: i64,
+    /// When its output was written, before sending.
+    pub computed_ns: i64,
+    /// When the output had been sent, before its doorbell rang: what the next stage's wake-up
+    /// counts from (= `computed_ns` where nothing is sent: a foreign frame the detect stage keeps).
+    pub published_ns: i64,
+}
+
 /// What the link stage knows of one peer vehicle: frames that passed authentication and what
 /// became of them.
 #[repr(C)]

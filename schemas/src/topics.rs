@@ -54,6 +54,12 @@ pub fn status(name: &str) -> String {
     format!("status/{name}")
 }
 
+/// The [`StageTrace`](crate::StageTrace)s of stage `name`: one per scan it passed on. Not a
+/// [`MessageKind`]: the recorder and the tools leave it alone, it is the benchmark's.
+pub fn trace(name: &str) -> String {
+    format!("trace/{name}")
+}
+
 /// `(vehicle, sensor)` of a scan topic `v{vehicle}/s{sensor}/scan`.
 pub fn parse_scan(topic: &str) -> Option<(u32, u32)> {
     let rest = topic.strip_prefix('v')?.strip_suffix("/scan")?;

@@ -29,6 +29,12 @@ pub struct Args {
     /// Print the report as the Markdown table the docs include.
     #[arg(long)]
     markdown: bool,
+    /// With `--markdown`: print the latency breakdown (where each scan's time went) instead.
+    #[arg(long, requires = "markdown")]
+    breakdown: bool,
+    /// Draw the latency breakdown as stacked bars (SVG), of this run or of the `--from` runs.
+    #[arg(long, value_name = "FILE")]
+    plot_breakdown: Option<PathBuf>,
     /// Measure nothing: print the reports saved by `--json` (repeat for several runs, one row
     /// each). The docs' tables are this command's output.
     #[arg(long, value_name = "FILE", conflicts_with_all = ["stress", "config", "json", "record", "plot", "criterion"])]
@@ -60,7 +66,11 @@ pub fn run(args: Args) -> Outcome {
         if !runs.is_empty() && !summaries.is_empty() {
             return Err("--from takes pipeline runs or criterion summaries, not both in one table".into());
         }
+        if let Some(path) = &args.plot_breakdown {
+            BenchReport::plot_breakdown(&runs, path).map_err(|e| format!("{}: {e}", path.display()))?;
+        }
         match (args.markdown, runs.is_empty()) {
+            (true, false) if args.breakdown => print!("{}", BenchReport::breakdown_markdown(&runs)),
             (true, false) => print!("{}", BenchReport::markdown(&runs)),
             (false, false) => runs.iter().for_each(|r| r.print()),
             (_, true) => summaries.iter().for_each(|c| print!("{}", c.markdown())),
@@ -79,7 +89,9 @@ pub fn run(args: Args) -> Outcome {
         config_name: args.config.as_ref().and_then(|p| p.file_name()).map_or(String::new(), |n| n.to_string_lossy().into_owned()),
     };
     let report = swarm::bench::run(&options)?;
-    if args.markdown {
+    if args.markdown && args.breakdown {
+        print!("{}", BenchReport::breakdown_markdown(std::slice::from_ref(&report)));
+    } else if args.markdown {
         print!("{}", BenchReport::markdown(std::slice::from_ref(&report)));
     } else {
         report.print();
@@ -87,6 +99,10 @@ pub fn run(args: Args) -> Outcome {
     if let Some(path) = &args.plot {
         report.plot(path).map_err(|e| format!("{}: {e}", path.display()))?;
         println!("latency distribution drawn into {}", path.display());
+    }
+    if let Some(path) = &args.plot_breakdown {
+        BenchReport::plot_breakdown(std::slice::from_ref(&report), path).map_err(|e| format!("{}: {e}", path.display()))?;
+        println!("latency breakdown drawn into {}", path.display());
     }
     super::write_json(args.json.as_deref(), &report)
 }

@@ -179,10 +179,7 @@ pub fn detect_config(cfg: &VehicleConfig) -> Result<swarm_stages::detect::Detect
         // Absolute: a stage may not start in the directory `swarm run` was started in.
         static_map_file: cfg.map.absolute_file()?,
         track: cfg.track,
-        warning: cfg.warning.with_outlines(swarm_track::warning::Rectangle {
-            length: cfg.classify.unloaded.length,
-            width: cfg.classify.unloaded.width,
-        }),
+        warning: cfg.warning_config(),
     })
 }
 

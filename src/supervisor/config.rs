@@ -393,9 +393,39 @@ pub struct Scheduling {
     /// Real-time priority 1–99 for `fifo`/`rr`.
     #[serde(default)]
     pub priority: i32,
+    /// Nice value −20–19 for `other` (lower: a larger share of the CPU, and a woken stage
+    /// preempts the programs of nice 0 sooner); none: left as inherited.
+    #[serde(default)]
+    pub nice: Option<i32>,
+    /// For `other`: the time slice the stage asks the scheduler for (µs, EEVDF's custom slice,
+    /// Linux ≥ 6.12; the kernel keeps it within 100 µs – 100 ms). Shorter than the default
+    /// 3 ms, a woken stage preempts a running program of a longer slice at once instead of
+    /// waiting for that program's slice to end. None: the kernel's default.
+    #[serde(default)]
+    pub slice_us: Option<u64>,
     /// CPUs the stage may run on (empty: all).
     #[serde(default)]
     pub cpus: Vec<usize>,
+}
+
+impl Scheduling {
+    /// Refuses values the kernel would refuse or that mean nothing for the policy.
+    pub fn validate(&self) -> Result<(), String> {
+        let realtime = self.policy != Policy::Other;
+        if realtime && !(1..=99).contains(&self.priority) {
+            return Err(format!("priority = {}: 1–99 for fifo and rr", self.priority));
+        }
+        if realtime && (self.nice.is_some() || self.slice_us.is_some()) {
+            return Err("nice and slice_us are for policy = \"other\"".into());
+        }
+        if let Some(n) = self.nice.filter(|n| !(-20..=19).contains(n)) {
+            return Err(format!("nice = {n}: −20–19"));
+        }
+        if let Some(us) = self.slice_us.filter(|us| !(100..=100_000).contains(us)) {
+            return Err(format!("slice_us = {us}: 100–100000 (the kernel's bounds)"));
+        }
+        Ok(())
+    }
 }
 
 /// Linux scheduling policy.
@@ -412,6 +442,32 @@ pub enum Policy {
 }
 
 impl VehicleConfig {
+    /// The perception chain of this configuration in one process, set up as the stages are: the
+    /// same parameters, the map the transform aligns to and the verifier's prior.
+    pub fn chain(&self) -> Result<crate::chain::Chain, String> {
+        let config = crate::chain::ChainConfig {
+            segment: self.segment,
+            classify: self.classify,
+            verify: self.verify,
+            align: self.align,
+            track: self.track,
+            warning: self.warning_config(),
+        };
+        let mut chain = crate::chain::Chain::new(&config);
+        chain.set_map(&self.map.segments()?);
+        if let Some(file) = &self.map.file {
+            chain.verifier.set_static_grid(Some(&swarm_map::OccupancyMap::load(file).map_err(|e| e.to_string())?));
+        }
+        Ok(chain)
+    }
+
+    /// The collision warning's parameters as the detect stage gets them: outlines not given are
+    /// the classifier's unloaded one.
+    pub fn warning_config(&self) -> swarm_track::warning::WarningConfig {
+        let unloaded = self.classify.unloaded;
+        self.warning.with_outlines(swarm_track::warning::Rectangle { length: unloaded.length, width: unloaded.width })
+    }
+
     /// Parses and checks a configuration.
     pub fn from_toml(text: &str) -> Result<Self, String> {
         let mut table: toml::Table = toml::from_str(text).map_err(|e| e.to_string())?;
@@ -455,6 +511,9 @@ impl VehicleConfig {
             c.link_process_config(link).validate()?;
         }
         crate::supervisor::detect_config(&c)?.validate().map_err(|e| format!("detect: {e}"))?;
+        for (name, s) in &c.scheduling {
+            s.validate().map_err(|e| format!("[scheduling.{name}]: {e}"))?;
+        }
         c.align.validate().map_err(|e| format!("[align]: {e}"))?;
         c.classify.validate().map_err(|e| format!("[classify]: {e}"))?;
         for sc in &c.scanners {
@@ -585,6 +644,22 @@ impl VehicleConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn scheduling_values_the_kernel_would_refuse_are_refused_with_their_key() {
+        let with = |entry: &str| VehicleConfig::from_toml(&format!("{DEFAULT_VEHICLE_TOML}\n[scheduling.detect]\n{entry}\n"));
+        assert!(with("nice = -10\nslice_us = 200").is_ok());
+        assert!(with("policy = \"fifo\"\npriority = 60").is_ok());
+        for (entry, says) in [
+            ("policy = \"fifo\"", "priority = 0"),
+            ("nice = -21", "nice = -21"),
+            ("slice_us = 50", "slice_us = 50"),
+            ("policy = \"rr\"\npriority = 10\nnice = 1", "nice and slice_us"),
+        ] {
+            let e = with(entry).unwrap_err();
+            assert!(e.contains("[scheduling.detect]") && e.contains(says), "{entry}: {e}");
+        }
+    }
 
     #[test]
     fn default_config_parses() {

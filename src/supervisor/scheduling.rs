@@ -18,6 +18,15 @@ pub fn apply_scheduling(name: &str, pid: u32, s: &Scheduling) {
             );
         }
     }
+    if s.policy == Policy::Other && (s.nice.is_some() || s.slice_us.is_some()) {
+        if let Err(e) = set_fair_attributes(pid, s.nice, s.slice_us) {
+            tracing::warn!(
+                "{name}: cannot set nice {:?}, slice {:?} µs: {e} (a nice below 0 needs root or CAP_SYS_NICE)",
+                s.nice,
+                s.slice_us
+            );
+        }
+    }
     if !s.cpus.is_empty() {
         // SAFETY: cpu_set_t is plain data; CPU_SET indexes within it.
         unsafe {
@@ -50,4 +59,48 @@ pub(super) fn request_cpu_dma_latency(us: i32) -> Option<std::fs::File> {
             None
         }
     }
+}
+
+/// `struct sched_attr` of the kernel ABI (`sched_setattr(2)`), its first version's fields.
+#[repr(C)]
+#[derive(Default)]
+struct SchedAttr {
+    size: u32,
+    sched_policy: u32,
+    sched_flags: u64,
+    sched_nice: i32,
+    sched_priority: u32,
+    sched_runtime: u64,
+    sched_deadline: u64,
+    sched_period: u64,
+}
+
+/// SCHED_OTHER with nice `nice` (or the current one) and EEVDF's custom slice `slice_us`.
+fn set_fair_attributes(pid: u32, nice: Option<i32>, slice_us: Option<u64>) -> std::io::Result<()> {
+    let nice = match nice {
+        Some(n) => n,
+        None => {
+            // SAFETY: plain syscall; -1 is a valid nice, so errno tells a failure.
+            unsafe {
+                *libc::__errno_location() = 0;
+                let n = libc::getpriority(libc::PRIO_PROCESS, pid as libc::id_t);
+                if n == -1 && *libc::__errno_location() != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                n
+            }
+        }
+    };
+    let attr = SchedAttr {
+        size: std::mem::size_of::<SchedAttr>() as u32,
+        sched_policy: libc::SCHED_OTHER as u32,
+        sched_nice: nice,
+        sched_runtime: slice_us.map_or(0, |us| us * 1000),
+        ..Default::default()
+    };
+    // SAFETY: sched_setattr on a child pid with a valid, sized attribute struct.
+    if unsafe { libc::syscall(libc::SYS_sched_setattr, pid as libc::pid_t, &attr as *const SchedAttr, 0u32) } != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    Ok(())
 }

@@ -2,8 +2,8 @@
 
 use std::time::Instant;
 
-use swarm_runtime::{key_of, topics, Flow, Pairing, Stage};
-use swarm_schemas::{CandidateSet, LineScan, PointScan};
+use swarm_runtime::{key_of, topics, Flow, Pairing, Passage, Stage};
+use swarm_schemas::{CandidateSet, LineScan, PointScan, TraceStage};
 
 use swarm_classify::{Classifier, ClassifyConfig};
 
@@ -15,6 +15,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let lines_in = stage.runtime().subscriber::<LineScan>(topics::LINES)?;
     let out = stage.runtime().publisher::<CandidateSet>(topics::CANDIDATES)?;
     let mut classifier = Classifier::new(cfg);
+    let tracer = stage.tracer(TraceStage::Classify)?;
     // A scan's points are published before its lines, so they are queued when the lines come;
     // they are received (borrowed, not copied) as each line scan asks for them. Lines alone wake
     // the stage: points give it nothing to do until their lines are in.
@@ -23,18 +24,22 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
         while let Some(lines) = lines_in.receive()? {
             c.messages_in += 1;
             let start = Instant::now();
+            let mut passage = Passage::taken(c);
             let (found, stale) = points.take_from(&points_in, key_of(&lines.header))?;
             c.dropped += stale as u64;
             let Some(p) = found else {
                 c.dropped += 1; // its points were never seen or aged out
                 continue;
             };
-            out.publish(|set| {
+            let sent = out.publish_passing(&mut passage, |set| {
                 let stats = classifier.classify(&p, &lines, set);
                 c.counters[0] += stats.overflow as u64;
                 c.rejected += stats.invalid_input as u64;
                 !stats.invalid_input
             })?;
+            if sent {
+                tracer.passed(&lines.header, &passage)?;
+            }
             c.published(start);
         }
         Ok(Flow::Continue)

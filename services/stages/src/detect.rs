@@ -10,9 +10,10 @@
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
-use swarm_runtime::{key_of, topics, Event, Flow, Pairing, Stage};
+use swarm_runtime::{key_of, topics, Event, Flow, Pairing, Passage, Stage, Tracer};
 use swarm_schemas::{
-    CandidateSet, CollisionWarning, DetectionSet, GateStatus, PointScan, StreamGateCounts, TrackSet, MAX_CONTRIBUTORS, MAX_PEERS,
+    CandidateSet, CollisionWarning, DetectionSet, GateStatus, PointScan, StreamGateCounts, TraceStage, TrackSet,
+    MAX_CONTRIBUTORS, MAX_PEERS,
 };
 use swarm_track::ego::EgoFilter;
 use swarm_track::warning::WarningConfig;
@@ -163,6 +164,8 @@ struct Outputs {
     detections: swarm_runtime::Publisher<DetectionSet>,
     tracks: swarm_runtime::Publisher<TrackSet>,
     warning: swarm_runtime::Publisher<CollisionWarning>,
+    /// Each ego frame's passage (taken, ready when its foreign frames were in, sent).
+    tracer: Tracer,
 }
 
 /// The peers' object lists (`v<peer>/tracks`, republished by the link stage): each list is
@@ -210,7 +213,8 @@ impl Fusion {
         })
     }
 
-    /// Merges the admitted foreign frames into the ego frame, verifies, publishes.
+    /// Merges the admitted foreign frames into the ego frame, verifies, publishes; `passage` is the
+    /// ego frame's, ready now.
     fn detect(
         &mut self,
         ego_points: &PointScan,
@@ -218,7 +222,9 @@ impl Fusion {
         out: &Outputs,
         shared: &mut SharedLists,
         c: &mut swarm_runtime::StageCounters,
+        mut passage: Passage,
     ) -> Result<(), swarm_runtime::RuntimeError> {
+        passage.ready_ns = swarm_schemas::host_now_ns().max(passage.taken_ns);
         shared.receive(c)?;
         let h = ego_points.header;
         let mut n = 0;
@@ -295,7 +301,7 @@ impl Fusion {
         let ego_length = warning.ego.map_or(0.7, |o| o.length);
         let mut shared_refused = 0;
         let grid_half = 0.5 * verifier.config().grid.size;
-        out.detections.publish(|d| {
+        out.detections.publish_passing(&mut passage, |d| {
             let stats = verifier.verify(&ego_pose, &inputs[..n + 1], d);
             (refused, through_map) = (stats.refused_outlines, stats.through_map);
             verifier.remember(&ego_pose, d); // the next frame's ranking prior
@@ -324,6 +330,7 @@ impl Fusion {
             true
         })?;
         published?;
+        out.tracer.passed(&h, &passage)?;
         c.rejected += refused as u64; // candidates with outlines no vehicle has (a corrupt sample)
         c.rejected += shared_refused; // peers' object lists with a NaN, an absurd speed or a repeated id
         c.counters[THROUGH_MAP_COUNTER] += through_map as u64;
@@ -351,6 +358,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
         detections: stage.runtime().publisher::<DetectionSet>(topics::DETECTIONS)?,
         tracks: stage.runtime().publisher::<TrackSet>(topics::TRACKS)?,
         warning: stage.runtime().publisher::<CollisionWarning>(topics::WARNING)?,
+        tracer: stage.tracer(TraceStage::Detect)?,
     };
     let gate_out = stage.runtime().publisher::<GateStatus>(topics::GATE)?;
     let mut peers: Vec<u32> = cfg.streams.iter().map(|s| s.vehicle).filter(|&v| v != cfg.ego_vehicle).collect();
@@ -399,7 +407,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     }
     // An ego frame held for late foreign frames (copied once, buffers reused).
     let mut pending = Frame::new();
-    let mut pending_since: Option<Instant> = None;
+    let mut pending_since: Option<(Instant, Passage)> = None;
     let hold = std::time::Duration::from_secs_f64(cfg.hold_ms / 1000.0);
     let mut points = Pairing::new(7, |p: &PointScan| key_of(&p.header));
     // Candidates alone wake the stage: their points are queued before them (see below).
@@ -420,6 +428,7 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
         while let Some(cands) = candidates_in.receive()? {
             c.messages_in += 1;
             let start = Instant::now();
+            let mut passage = Passage::taken(c);
             let h = cands.header;
             let (found, stale) = points.take_from(&points_in, key_of(&h))?;
             c.dropped += stale as u64;
@@ -428,17 +437,17 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                 continue;
             };
             if (h.vehicle_id, h.sensor_id) == (cfg.ego_vehicle, cfg.ego_sensor) {
-                if pending_since.take().is_some() {
+                if let Some((_, held)) = pending_since.take() {
                     // The held frame is superseded: detect on it now with what is there.
-                    fusion.detect(&pending.points, &pending.candidates, &out, &mut shared, c)?;
+                    fusion.detect(&pending.points, &pending.candidates, &out, &mut shared, c, held)?;
                 }
                 if fusion.resolved(&h) {
-                    fusion.detect(&p, &cands, &out, &mut shared, c)?;
+                    fusion.detect(&p, &cands, &out, &mut shared, c, passage)?;
                     c.processed(start);
                 } else {
                     *pending.points = *p;
                     *pending.candidates = *cands;
-                    pending_since = Some(start);
+                    pending_since = Some((start, passage));
                     c.wake_at = Some(start + hold);
                 }
                 continue;
@@ -450,6 +459,8 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                     *f.candidates = *cands;
                     f.valid = true;
                     f.arrived = Some(start);
+                    passage.computed();
+                    out.tracer.passed(&h, &passage)?;
                 }
                 None => {
                     fusion.counts.count(Err(swarm_detect::gate::Rejection::UnknownVehicle));
@@ -458,9 +469,9 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
             }
         }
         let due = event == Event::Deadline;
-        if let Some(since) = pending_since {
+        if let Some((since, held)) = pending_since {
             if due || fusion.resolved(&pending.points.header) {
-                fusion.detect(&pending.points, &pending.candidates, &out, &mut shared, c)?;
+                fusion.detect(&pending.points, &pending.candidates, &out, &mut shared, c, held)?;
                 pending_since = None;
                 c.wake_at = None;
                 c.processed(since);

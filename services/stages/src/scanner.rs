@@ -11,8 +11,8 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use serde::Deserialize;
-use swarm_runtime::{topics, Event, Flow, Stage};
-use swarm_schemas::{FleetStamp, LaserScan, Pose2};
+use swarm_runtime::{topics, Event, Flow, Passage, Stage};
+use swarm_schemas::{FleetStamp, LaserScan, Pose2, TraceStage};
 use swarm_sim::{ScanTruth, Scenario, Simulator};
 
 /// Where scans come from.
@@ -404,39 +404,61 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
             // Woken at each scan instant of this scanner's phase, computed from fleet (real) time
             // every time: a periodic monotonic tick would drift against it.
             stage.counters_mut().wake_at = Some(Instant::now() + swarm_sim::pacing(sim_time(), spec.scan_phase_s, rate).1);
+            let tracer = stage.tracer(TraceStage::Scanner)?;
+            // The next scan is cast half a period before its instant and published at the instant:
+            // like a real scanner's, its data are complete when it goes out, and the casting runs
+            // while the pipeline is idle (the streams' phases lie within the merge tolerance of each
+            // other), not while it works on the scan before. A late tick that skipped the prepared
+            // scan casts its scan on the spot.
+            let lead = std::time::Duration::from_secs_f64(0.5 / rate);
+            let mut prepared: (Option<u64>, Box<LaserScan>) = (None, Box::default());
             stage.run(&[], None, |event, c| {
                 if event != Event::Deadline {
                     return Ok(Flow::Continue);
                 }
                 let start = Instant::now();
+                let mut passage = Passage::taken(c);
                 let (due, wait) = swarm_sim::pacing(sim_time(), spec.scan_phase_s, rate);
-                c.wake_at = Some(start + wait);
-                let Some(seq) = due else { return Ok(Flow::Continue) };
-                if last.is_some_and(|l| seq <= l) {
-                    return Ok(Flow::Continue);
-                }
-                if let Some(l) = last {
-                    c.dropped += seq - l - 1; // ticks missed under load
-                }
-                last = Some(seq);
-                let t = sim.scan_time(cfg.vehicle, seq);
-                if let Some(m) = &mut motion {
-                    m.before_scan(&sim, t, odometry_period, &mut stamps)?;
-                }
-                out.publish(|scan| {
-                    // Scan `seq` is taken at its scheduled instant, whenever the tick fires (it may
-                    // fire late under load; the scan is then published late, as a busy computer
-                    // delivers a real scan late). Geometry and stamp are of that instant, the
-                    // first beam's (the simulator takes every beam at it), so merge decisions do
-                    // not depend on the load, only on the clock.
-                    sim.scan_from(cfg.vehicle, cfg.sensor, &spec.mount, seq, t, scan, &mut truth);
-                    scan.header.stamp = stamps.at(t, scan.header.stamp);
-                    if let Some(m) = &motion {
-                        m.stamp(&mut scan.header);
+                let next = due.map_or(0, |d| d + 1);
+                let publish = due.filter(|&seq| last.is_none_or(|l| seq > l));
+                if let Some(seq) = publish {
+                    if let Some(l) = last {
+                        c.dropped += seq - l - 1; // ticks missed under load
                     }
-                    true
-                })?;
-                c.published(start);
+                    last = Some(seq);
+                    let t = sim.scan_time(cfg.vehicle, seq);
+                    if let Some(m) = &mut motion {
+                        m.before_scan(&sim, t, odometry_period, &mut stamps)?;
+                    }
+                    let mut header = swarm_schemas::Header::default();
+                    out.publish_passing(&mut passage, |scan| {
+                        // Scan `seq` is taken at its scheduled instant, whenever the tick fires (it
+                        // may fire late under load; the scan is then published late, as a busy
+                        // computer delivers a real scan late). Geometry and stamp are of that
+                        // instant, the first beam's, so merge decisions do not depend on the load,
+                        // only on the clock.
+                        if prepared.0 == Some(seq) {
+                            *scan = *prepared.1;
+                        } else {
+                            sim.scan_from(cfg.vehicle, cfg.sensor, &spec.mount, seq, t, scan, &mut truth);
+                        }
+                        scan.header.stamp = stamps.at(t, scan.header.stamp);
+                        if let Some(m) = &motion {
+                            m.stamp(&mut scan.header);
+                        }
+                        header = scan.header;
+                        true
+                    })?;
+                    tracer.passed(&header, &passage)?;
+                    c.published(start);
+                }
+                if wait <= lead && prepared.0 != Some(next) {
+                    let t = sim.scan_time(cfg.vehicle, next);
+                    sim.scan_from(cfg.vehicle, cfg.sensor, &spec.mount, next, t, &mut prepared.1, &mut truth);
+                    prepared.0 = Some(next);
+                }
+                // Woken to cast the next scan, then at its instant.
+                c.wake_at = Some(if prepared.0 == Some(next) { start + wait } else { start + wait.saturating_sub(lead) });
                 Ok(Flow::Continue)
             })?;
         }

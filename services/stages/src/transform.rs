@@ -3,8 +3,8 @@
 use std::time::Instant;
 
 use serde::Deserialize;
-use swarm_runtime::{topics, Event, Flow, Stage, Subscriber};
-use swarm_schemas::{LaserScan, PointScan, Pose2};
+use swarm_runtime::{topics, Event, Flow, Passage, Stage, Subscriber};
+use swarm_schemas::{LaserScan, PointScan, Pose2, TraceStage};
 
 use swarm_transform::ScanTransformer;
 
@@ -56,12 +56,14 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let mut transformer = ScanTransformer::new();
     transformer.set_map(&map, cfg.align);
     let mut ego_pose: Option<Pose2> = None;
+    let tracer = stage.tracer(TraceStage::Transform)?;
     stage.run(&bells, None, |event, c| {
         let Event::Input(i) = event else { return Ok(Flow::Continue) };
         let source = cfg.inputs[i];
         while let Some(scan) = subs[i].receive()? {
             c.messages_in += 1;
             let start = Instant::now();
+            let mut passage = Passage::taken(c);
             // A stream may only carry its own vehicle's and sensor's scans.
             if (scan.header.vehicle_id, scan.header.sensor_id) != (source.vehicle, source.sensor) {
                 c.rejected += 1;
@@ -76,12 +78,15 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                 continue;
             };
             let mut result = Ok(());
-            let sent = out.publish(|p| {
+            let sent = out.publish_passing(&mut passage, |p| {
                 result = transformer.transform(&scan, cfg.ego_vehicle, &pose, p);
                 result.is_ok()
             })?;
             match result {
-                Ok(()) => c.messages_out += sent as u64,
+                Ok(()) => {
+                    c.messages_out += sent as u64;
+                    tracer.passed(&scan.header, &passage)?;
+                }
                 Err(e) => {
                     c.rejected += 1;
                     tracing::debug!("rejected scan from vehicle {}: {e}", source.vehicle);

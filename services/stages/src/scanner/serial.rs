@@ -61,6 +61,7 @@ pub(crate) fn run_s300(
     let byte_ns = 10.0e9 / baud as f64;
     let mut last_beat = Instant::now();
     let mut clock = swarm_runtime::FleetClock::new(stage.runtime(), (error_bound_ms * 1e6) as i64)?;
+    let tracer = stage.tracer(swarm_schemas::TraceStage::Scanner)?;
     stage.heartbeat()?;
     while !stage.termination_requested() {
         let mut pfd = libc::pollfd { fd, events: libc::POLLIN, revents: 0 };
@@ -83,21 +84,26 @@ pub(crate) fn run_s300(
                 // The read returned with the last byte there: every telegram in it is dated by
                 // the bytes that followed it, so each one gets its own first-beam instant.
                 let read_host_ns = swarm_schemas::host_now_ns();
+                stage.counters_mut().woken_ns = read_host_ns; // the poll returned with these bytes
                 stamper.receive(clock.at(read_host_ns).stamp.ns)?;
                 while parser.next(&mut telegram).is_some() {
                     let start = Instant::now();
+                    let mut passage = swarm_runtime::Passage::taken(stage.counters_mut());
+                    let mut header = swarm_schemas::Header::default();
                     let last_byte_ns = read_host_ns - (parser.buffered() as f64 * byte_ns) as i64;
                     let first_beam = swarm_s300::first_beam_host_ns(last_byte_ns, telegram.bytes, telegram.beams, baud);
                     let stamp: FleetStamp = clock.at(first_beam).stamp;
-                    let sent = out.publish(|scan| {
+                    let sent = out.publish_passing(&mut passage, |scan| {
                         telegram.to_laser_scan(scan);
                         scan.header.vehicle_id = vehicle;
                         scan.header.sensor_id = sensor;
                         scan.header.sequence = sequence;
                         scan.header.stamp = stamp;
                         stamper.stamp(&mut scan.header);
+                        header = scan.header;
                         true
                     })?;
+                    tracer.passed(&header, &passage)?;
                     sequence += 1;
                     let c = stage.counters_mut();
                     c.messages_out += sent as u64;

@@ -383,9 +383,7 @@ fn measure_pipeline(
                 // The bench's own subscriber is the last hop: it runs with the detect stage's
                 // scheduling (once the pipeline is up), or under load its wake-up would be
                 // measured instead of the pipeline's.
-                if let Some(s) = cfg.scheduling.get("detect") {
-                    crate::supervisor::apply_scheduling("bench", 0, s);
-                }
+                crate::supervisor::apply_scheduling("bench", 0, &cfg.scheduling_of("detect"));
                 realtime = true;
             }
             continue;

@@ -36,7 +36,6 @@ pub mod record;
 pub mod replay;
 #[cfg(feature = "tools")]
 pub mod soak;
-#[cfg(feature = "tools")]
 pub mod stats;
 pub mod supervisor;
 pub mod tap;

@@ -221,17 +221,35 @@ impl<T: ZeroInit> Publisher<T> {
     /// Loans a sample, zeroes it, lets `fill` write the message in place and, if `fill` returns
     /// true, sends it and rings the topic's doorbell. Returns whether it was sent.
     pub fn publish(&self, fill: impl FnOnce(&mut T) -> bool) -> Result<bool, RuntimeError> {
-        self.publish_marking(None, fill)
+        self.publish_marking(None, fill, true)
+    }
+
+    /// As [`Publisher::publish`], without ringing the doorbell: nobody wakes until
+    /// [`Publisher::ring`]. For a message that must be there when a subscriber wakes for another
+    /// one sent after it (a scan's odometry, sent before the scan, rung after it), so that the
+    /// subscriber is woken once, not twice, and does not preempt the sender in between.
+    pub fn publish_unrung(&self, fill: impl FnOnce(&mut T) -> bool) -> Result<bool, RuntimeError> {
+        self.publish_marking(None, fill, false)
+    }
+
+    /// Rings the doorbell: wakes the subscribers of what [`Publisher::publish_unrung`] sent.
+    pub fn ring(&self) {
+        self.bell.ring();
     }
 
     /// As [`Publisher::publish`], marking in `passage` when the message was written (`fill`
     /// returned) and when it was sent, before the doorbell rings: the instant a subscriber's
     /// wake-up is measured from (the ring may hand the CPU to the subscriber at once).
     pub fn publish_passing(&self, passage: &mut Passage, fill: impl FnOnce(&mut T) -> bool) -> Result<bool, RuntimeError> {
-        self.publish_marking(Some(passage), fill)
+        self.publish_marking(Some(passage), fill, true)
     }
 
-    fn publish_marking(&self, passage: Option<&mut Passage>, fill: impl FnOnce(&mut T) -> bool) -> Result<bool, RuntimeError> {
+    fn publish_marking(
+        &self,
+        passage: Option<&mut Passage>,
+        fill: impl FnOnce(&mut T) -> bool,
+        ring: bool,
+    ) -> Result<bool, RuntimeError> {
         let mut sample = self.publisher.loan_uninit().map_err(|e| on_topic("loan", &self.topic, e))?;
         // SAFETY: `T: Zeroable` (derived, checked per field) — all-zero bytes are a valid `T`.
         let mut sample = unsafe {
@@ -250,7 +268,9 @@ impl<T: ZeroInit> Publisher<T> {
         if let Some(p) = passage {
             p.sent_ns = swarm_schemas::host_now_ns();
         }
-        self.bell.ring();
+        if ring {
+            self.bell.ring();
+        }
         Ok(true)
     }
 

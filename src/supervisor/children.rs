@@ -102,7 +102,7 @@ impl StageKind {
 /// sources) is now: the supervisor builds the list again for the sources when it starts them.
 pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, String> {
     let start_unix_ns = swarm_schemas::host_now_ns();
-    let sched = |name: &str| cfg.scheduling.get(name).cloned().unwrap_or_default();
+    let sched = |name: &str| cfg.scheduling_of(name);
     let builtin = |kind: StageKind, name: &str, config: String| ChildSpec {
         name: name.to_string(),
         program: exe.to_path_buf(),

@@ -409,6 +409,15 @@ pub struct Scheduling {
 }
 
 impl Scheduling {
+    /// A stage a scan passes through, without an entry of its own: SCHED_OTHER with a larger
+    /// share (nice −10) and a 200 µs slice, so that woken by its input it preempts the programs
+    /// beside it at once rather than after their 3 ms slice. Measured under `stress-ng --cpu 2`
+    /// (docs/benchmarks.md): p99 1.5 ms with both, 2.7 ms with the slice alone, 6.3 ms with
+    /// neither. Without root the nice is refused (logged) and the slice stays.
+    pub fn scan_path() -> Self {
+        Self { nice: Some(-10), slice_us: Some(200), ..Self::default() }
+    }
+
     /// Refuses values the kernel would refuse or that mean nothing for the policy.
     pub fn validate(&self) -> Result<(), String> {
         let realtime = self.policy != Policy::Other;
@@ -442,6 +451,21 @@ pub enum Policy {
 }
 
 impl VehicleConfig {
+    /// How stage `name` is scheduled: its `[scheduling.<name>]` entry; without one, a stage a
+    /// scan passes through (a source, transform, segment, classify, detect) gets
+    /// [`Scheduling::scan_path`], the others (clock, localise, link) the kernel's default.
+    pub fn scheduling_of(&self, name: &str) -> Scheduling {
+        if let Some(s) = self.scheduling.get(name) {
+            return s.clone();
+        }
+        let source = self.scanners.iter().any(|s| s.name == name) || self.plugins.iter().any(|p| p.name == name);
+        if source || ["transform", "segment", "classify", "detect"].contains(&name) {
+            Scheduling::scan_path()
+        } else {
+            Scheduling::default()
+        }
+    }
+
     /// The perception chain of this configuration in one process, set up as the stages are: the
     /// same parameters, the map the transform aligns to and the verifier's prior.
     pub fn chain(&self) -> Result<crate::chain::Chain, String> {
@@ -648,6 +672,12 @@ mod tests {
     #[test]
     fn scheduling_values_the_kernel_would_refuse_are_refused_with_their_key() {
         let with = |entry: &str| VehicleConfig::from_toml(&format!("{DEFAULT_VEHICLE_TOML}\n[scheduling.detect]\n{entry}\n"));
+        let built_in = VehicleConfig::from_toml(DEFAULT_VEHICLE_TOML).unwrap();
+        assert_eq!(built_in.scheduling_of("detect").nice, Some(-10));
+        assert_eq!(built_in.scheduling_of("peer-v1").slice_us, Some(200));
+        assert_eq!(built_in.scheduling_of("localise").nice, None);
+        let fifo = with("policy = \"fifo\"\npriority = 60").unwrap().scheduling_of("detect");
+        assert_eq!((fifo.policy, fifo.nice), (Policy::Fifo, None));
         assert!(with("nice = -10\nslice_us = 200").is_ok());
         assert!(with("policy = \"fifo\"\npriority = 60").is_ok());
         for (entry, says) in [

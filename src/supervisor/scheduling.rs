@@ -19,12 +19,18 @@ pub fn apply_scheduling(name: &str, pid: u32, s: &Scheduling) {
         }
     }
     if s.policy == Policy::Other && (s.nice.is_some() || s.slice_us.is_some()) {
-        if let Err(e) = set_fair_attributes(pid, s.nice, s.slice_us) {
-            tracing::warn!(
-                "{name}: cannot set nice {:?}, slice {:?} µs: {e} (a nice below 0 needs root or CAP_SYS_NICE)",
-                s.nice,
-                s.slice_us
-            );
+        match set_fair_attributes(pid, s.nice, s.slice_us) {
+            Ok(()) => {}
+            // A nice below 0 needs root or CAP_SYS_NICE; the slice does not.
+            Err(e) if e.raw_os_error() == Some(libc::EPERM) && s.nice.is_some() => {
+                let slice = if s.slice_us.is_some() { set_fair_attributes(pid, None, s.slice_us).err() } else { None };
+                tracing::info!(
+                    "{name}: nice {} refused (needs root or CAP_SYS_NICE){}",
+                    s.nice.unwrap_or(0),
+                    slice.map_or(String::new(), |e| format!("; slice {:?} µs refused too: {e}", s.slice_us))
+                );
+            }
+            Err(e) => tracing::warn!("{name}: cannot set nice {:?}, slice {:?} µs: {e}", s.nice, s.slice_us),
         }
     }
     if !s.cpus.is_empty() {

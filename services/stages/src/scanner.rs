@@ -305,13 +305,22 @@ impl Localised {
                 let mut o = sim.odometry(self.vehicle, odometer, at);
                 o.stamp = stamps.at(at, o.stamp); // the vehicle's clock stamps its odometry too
                 self.stamper.add_odometry(&o, now);
-                out.publish(|m| {
+                // Rung after the scan (`after_scan`): the localise stage, woken by the scan,
+                // takes both, and does not preempt this stage before the scan is out.
+                out.publish_unrung(|m| {
                     *m = o;
                     true
                 })?;
             }
         }
         self.stamper.receive(now)
+    }
+
+    /// Rings the odometry sent for the scan just published.
+    fn after_scan(&self) {
+        if let Some((_, out)) = &self.odometer {
+            out.ring();
+        }
     }
 
     /// The pose at the scan's first beam; before any estimate: initialising, not the truth.
@@ -449,6 +458,9 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
                         header = scan.header;
                         true
                     })?;
+                    if let Some(m) = &motion {
+                        m.after_scan();
+                    }
                     tracer.passed(&header, &passage)?;
                     c.published(start);
                 }

@@ -123,27 +123,12 @@ pub struct StageTime {
 /// every scan, then what the detect stage does with the frame (verify, remember, track, warn).
 struct InProcess {
     chain: Chain,
-    tracker: swarm_track::Tracker,
-    ego_filter: swarm_track::ego::EgoFilter,
-    warning_config: swarm_track::warning::WarningConfig,
-    detections: Box<DetectionSet>,
-    tracks: Box<swarm_schemas::TrackSet>,
-    warning: Box<swarm_schemas::CollisionWarning>,
-    grid_half: f64,
+    frame_end: crate::chain::FrameEnd,
 }
 
 impl InProcess {
     fn new(cfg: &crate::supervisor::config::VehicleConfig) -> Result<Self, String> {
-        Ok(Self {
-            chain: cfg.chain()?,
-            tracker: swarm_track::Tracker::new(cfg.track),
-            ego_filter: swarm_track::ego::EgoFilter::new(cfg.track),
-            warning_config: cfg.warning_config(),
-            detections: Box::default(),
-            tracks: Box::default(),
-            warning: Box::default(),
-            grid_half: 0.5 * cfg.verify.grid.size,
-        })
+        Ok(Self { chain: cfg.chain()?, frame_end: crate::chain::FrameEnd::new(&cfg.chain_config()) })
     }
 
     /// One frame of `scans` (the ego's first): each stage's time (µs).
@@ -166,17 +151,7 @@ impl InProcess {
         (0..scans.len()).for_each(|i| chain.classify(i));
         next(&mut took[2]);
         let pose = chain.frame_pose().unwrap_or(reported);
-        chain.detect(&pose, scans.len(), &mut self.detections);
-        chain.verifier.remember(&pose, &self.detections);
-        let radius = self.warning_config.other.map_or(0.35, |o| 0.5 * o.length);
-        let slots = chain.slots();
-        let seen =
-            |at: &swarm_schemas::Pose2| swarm_track::visibility_in(slots.iter().map(|s| &s.points), at, radius, self.grid_half);
-        self.tracker.update(&self.detections, seen, &mut self.tracks);
-        self.tracker.label(&mut self.detections);
-        let motion = self.ego_filter.update(pose, &scans[0].header);
-        self.warning.header = scans[0].header;
-        swarm_track::warning::warn(&self.warning_config, &motion, self.tracks.tracks.as_slice(), &mut self.warning);
+        self.frame_end.run(chain, &pose, &scans[0].header);
         next(&mut took[3]);
         Ok(took)
     }
@@ -206,6 +181,10 @@ pub struct BenchReport {
     /// The in-process chain's time per stage (all scans of a frame).
     #[serde(default)]
     pub in_process_stages: Vec<StageTime>,
+    /// CPU time of the pipeline's processes (the supervisor and every stage) per ego scan, over
+    /// the measured time (µs); each ego scan's frame holds the peers' scans too.
+    #[serde(default)]
+    pub cpu_per_scan_us: Option<f64>,
     /// Every latency sample (µs) per series, for `--plot` (not saved).
     #[serde(skip)]
     pub samples: Vec<(String, Vec<f64>)>,
@@ -263,7 +242,7 @@ pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Er
     };
     let _ = std::fs::remove_dir_all(&dir);
     let (latencies, received, expected) = (measured.latencies, measured.received, measured.expected);
-    let breakdown = measured.breakdown;
+    let (breakdown, cpu_per_scan_us) = (measured.breakdown, measured.cpu_per_scan_us);
 
     // The baseline runs under the same load (stress-ng keeps running until it is done).
 
@@ -314,6 +293,7 @@ pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Er
         stressed: options.stress,
         breakdown,
         in_process_stages,
+        cpu_per_scan_us: Some(cpu_per_scan_us).filter(|c| c.is_finite()),
         recorded: recorded.map(|r| RecordedRun {
             dropped_scans: r.expected.saturating_sub(r.received),
             expected_scans: r.expected,
@@ -326,6 +306,7 @@ pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Er
 
 struct Measured {
     latencies: Vec<f64>,
+    cpu_per_scan_us: f64,
     breakdown: Vec<Breakdown>,
     received: u64,
     expected: u64,
@@ -372,6 +353,7 @@ fn measure_pipeline(
     let mut realtime = false;
     let mut traces: Option<TraceReader> = None;
     let mut join = TraceJoin::default();
+    let mut cpu = None;
     while started.elapsed() < warmup + duration {
         let next = detections.receive_timeout(Duration::from_millis(200))?;
         if let Some(t) = &mut traces {
@@ -392,6 +374,7 @@ fn measure_pipeline(
         if traces.is_none() {
             // Every stage is up after the warm-up: its trace topic exists.
             traces = Some(TraceReader::open(&runtime)?);
+            cpu = Some(crate::cpu::TreeCpu::start(supervisor.0.id()));
             continue;
         }
         join.received(&d.header, now);
@@ -400,6 +383,7 @@ fn measure_pipeline(
         last = last.max(d.header.sequence);
         received += 1;
     }
+    let cpu_seconds = cpu.map_or(f64::NAN, |c| c.seconds());
     // The last scans' records come after their detections.
     std::thread::sleep(Duration::from_millis(50));
     if let Some(t) = &mut traces {
@@ -421,6 +405,7 @@ fn measure_pipeline(
 
     Ok(Measured {
         latencies,
+        cpu_per_scan_us: cpu_seconds * 1e6 / received.max(1) as f64,
         received,
         expected,
         recording_bytes,
@@ -617,6 +602,9 @@ impl BenchReport {
                 .map(|s| format!("{} {:.0} ({} scan{})", s.stage, s.time.p50_us, s.scans, if s.scans == 1 { "" } else { "s" }))
                 .collect();
             println!("in one process, p50 per stage, µs: {}", parts.join(", "));
+        }
+        if let Some(cpu) = self.cpu_per_scan_us {
+            println!("CPU of the pipeline's processes per ego scan: {cpu:.0} µs");
         }
         for b in &self.breakdown {
             b.print();

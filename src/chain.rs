@@ -4,7 +4,9 @@
 
 use swarm_classify::{Classifier, ClassifyConfig, ClassifyStats};
 use swarm_detect::{ScanInput, Verifier, VerifyConfig, VerifyStats};
-use swarm_schemas::{CandidateSet, DetectionSet, LaserScan, LineScan, PointScan, Pose2, MAX_CONTRIBUTORS};
+use swarm_schemas::{
+    CandidateSet, CollisionWarning, DetectionSet, Header, LaserScan, LineScan, PointScan, Pose2, TrackSet, MAX_CONTRIBUTORS,
+};
 use swarm_segment::{LineExtractor, SegmentConfig, SegmentStats};
 use swarm_transform::{AlignConfig, ScanTransformer, TransformError};
 
@@ -134,6 +136,23 @@ impl Chain {
         Ok(i)
     }
 
+    /// Puts a scan that went through transform, segment and classify elsewhere (a detect
+    /// process's inputs) into the next slot, re-based into the frame at `onto` when given (a
+    /// foreign scan into the ego's frame); returns its index.
+    pub fn put(&mut self, points: &PointScan, candidates: &CandidateSet, onto: Option<&Pose2>) -> Result<usize, ChainError> {
+        if self.used == self.slots.len() {
+            return Err(ChainError::TooManyScans);
+        }
+        let slot = &mut *self.slots[self.used];
+        slot.points = *points;
+        slot.candidates = *candidates;
+        if let Some(to) = onto {
+            swarm_detect::rebase(&mut slot.points, &mut slot.candidates, to);
+        }
+        self.used += 1;
+        Ok(self.used - 1)
+    }
+
     /// Fuses the first `count` slots (slot 0 is the ego scan) and verifies their candidates.
     pub fn detect(&mut self, ego_pose: &Pose2, count: usize, out: &mut DetectionSet) -> VerifyStats {
         let count = count.min(self.used);
@@ -147,6 +166,54 @@ impl Chain {
             ScanInput { points: &slot.points, candidates: &slot.candidates }
         });
         self.verifier.verify(ego_pose, &inputs[..count], out)
+    }
+}
+
+/// What the detect stage does with a frame once its scans are in the chain: verify, remember
+/// (the next frame's prior), track, label the detections with their tracks, filter the ego's
+/// motion and judge the collision warning. Outputs are kept here, allocated once.
+pub struct FrameEnd {
+    /// The tracker.
+    pub tracker: swarm_track::Tracker,
+    ego_filter: swarm_track::ego::EgoFilter,
+    warning_config: swarm_track::warning::WarningConfig,
+    /// The frame's detections.
+    pub detections: Box<DetectionSet>,
+    /// The tracks after it.
+    pub tracks: Box<TrackSet>,
+    /// Its collision warning.
+    pub warning: Box<CollisionWarning>,
+    grid_half: f64,
+}
+
+impl FrameEnd {
+    /// Set up from the chain's parameters.
+    pub fn new(config: &ChainConfig) -> Self {
+        Self {
+            tracker: swarm_track::Tracker::new(config.track),
+            ego_filter: swarm_track::ego::EgoFilter::new(config.track),
+            warning_config: config.warning,
+            detections: Box::default(),
+            tracks: Box::default(),
+            warning: Box::default(),
+            grid_half: 0.5 * config.verify.grid.size,
+        }
+    }
+
+    /// The frame of the chain's scans at map pose `pose`, whose ego scan had header `ego`.
+    pub fn run(&mut self, chain: &mut Chain, pose: &Pose2, ego: &Header) -> VerifyStats {
+        let count = chain.slots().len();
+        let stats = chain.detect(pose, count, &mut self.detections);
+        chain.verifier.remember(pose, &self.detections);
+        let radius = self.warning_config.other.map_or(0.35, |o| 0.5 * o.length);
+        let (slots, grid_half) = (chain.slots(), self.grid_half);
+        let seen = |at: &Pose2| swarm_track::visibility_in(slots.iter().map(|s| &s.points), at, radius, grid_half);
+        self.tracker.update(&self.detections, seen, &mut self.tracks);
+        self.tracker.label(&mut self.detections);
+        let motion = self.ego_filter.update(*pose, ego);
+        self.warning.header = *ego;
+        swarm_track::warning::warn(&self.warning_config, &motion, self.tracks.tracks.as_slice(), &mut self.warning);
+        stats
     }
 }
 

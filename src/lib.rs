@@ -10,6 +10,7 @@ pub mod calibrate;
 pub mod chain;
 #[cfg(feature = "tools")]
 pub mod clock_eval;
+pub mod cpu;
 #[cfg(feature = "tools")]
 pub mod eval;
 #[cfg(feature = "tools")]

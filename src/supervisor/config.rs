@@ -469,20 +469,24 @@ impl VehicleConfig {
     /// The perception chain of this configuration in one process, set up as the stages are: the
     /// same parameters, the map the transform aligns to and the verifier's prior.
     pub fn chain(&self) -> Result<crate::chain::Chain, String> {
-        let config = crate::chain::ChainConfig {
+        let mut chain = crate::chain::Chain::new(&self.chain_config());
+        chain.set_map(&self.map.segments()?);
+        if let Some(file) = &self.map.file {
+            chain.verifier.set_static_grid(Some(&swarm_map::OccupancyMap::load(file).map_err(|e| e.to_string())?));
+        }
+        Ok(chain)
+    }
+
+    /// Every stage's parameters, as the stages get them.
+    pub fn chain_config(&self) -> crate::chain::ChainConfig {
+        crate::chain::ChainConfig {
             segment: self.segment,
             classify: self.classify,
             verify: self.verify,
             align: self.align,
             track: self.track,
             warning: self.warning_config(),
-        };
-        let mut chain = crate::chain::Chain::new(&config);
-        chain.set_map(&self.map.segments()?);
-        if let Some(file) = &self.map.file {
-            chain.verifier.set_static_grid(Some(&swarm_map::OccupancyMap::load(file).map_err(|e| e.to_string())?));
         }
-        Ok(chain)
     }
 
     /// The collision warning's parameters as the detect stage gets them: outlines not given are

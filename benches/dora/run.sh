@@ -1,0 +1,60 @@
+#!/usr/bin/env bash
+# The perception chain in the process pipeline (`swarm bench`) and as a dora-rs dataflow
+# (dataflow.yml), measured one after the other in one run, idle and under `stress-ng --cpu 2`,
+# on the same simulated scans, with the same configuration (its stages' scheduling applied to
+# the dora nodes too). Not part of CI (docs/benchmarks.md, "Beside dora-rs").
+#
+#   benches/dora/run.sh [SECONDS] [CONFIG]     # default: 30 s, the built-in configuration
+#
+# Writes swarm-{idle,stress}.json and dora-{idle,stress}.json to $OUT (default target/dora-bench)
+# and prints the comparison. Needs stress-ng; installs dora-cli 1.1.0 under target/dora-cli.
+set -euo pipefail
+here=$(cd "$(dirname "$0")" && pwd)
+root=$(cd "$here/../.." && pwd)
+seconds=${1:-30}
+config=${2:-}
+out=${OUT:-$root/target/dora-bench}
+warmup=3
+mkdir -p "$out"
+command -v stress-ng >/dev/null || { echo "needs stress-ng (apt-get install stress-ng)" >&2; exit 2; }
+
+dora=$root/target/dora-cli/bin/dora
+[ -x "$dora" ] || cargo install dora-cli --version 1.1.0 --locked --root "$root/target/dora-cli"
+(cd "$root" && cargo build --release --bin swarm)
+(cd "$here" && cargo build --release)
+swarm=$root/target/release/swarm
+nodes=$here/target/release/swarm-dora
+
+config_args=()
+if [ -n "$config" ]; then
+    config=$(cd "$(dirname "$config")" && pwd)/$(basename "$config")
+    config_args=(--config "$config")
+    export SWARM_CONFIG=$config
+fi
+
+dora_run() { # $1: idle | stress
+    local stress_pid=""
+    if [ "$1" = stress ]; then
+        stress-ng --cpu 2 --timeout $((seconds + warmup + 20))s >/dev/null 2>&1 &
+        stress_pid=$!
+    fi
+    # Simulation time 0 two seconds from now: the nodes are up when the first scans are due.
+    local start=$(( $(date +%s%N) + 2000000000 ))
+    (cd "$here" && SWARM_START_UNIX_NS=$start SWARM_DORA_SECONDS=$((seconds + warmup + 4)) \
+        SWARM_DORA_WARMUP=$((warmup + 2)) SWARM_DORA_MEASURED=$seconds SWARM_DORA_OUT="$out/dora-$1.json" \
+        SWARM_DORA_SCHEDULING=1 "$dora" run dataflow.yml --log-level warn)
+    [ -z "$stress_pid" ] || kill "$stress_pid" 2>/dev/null || true
+    wait 2>/dev/null || true
+}
+
+"$swarm" bench --duration "$seconds" "${config_args[@]}" --json "$out/swarm-idle.json" >/dev/null
+dora_run idle
+"$swarm" bench --duration "$seconds" --stress "${config_args[@]}" --json "$out/swarm-stress.json" >/dev/null
+dora_run stress
+"$nodes" compare "$out"
+# dora's Zenoh shared memory, where a run left it behind (seen: one segment after a stressed run).
+left=$(find /dev/shm -maxdepth 1 -name '*.zenoh' -newer "$out/swarm-idle.json" 2>/dev/null)
+if [ -n "$left" ]; then
+    echo "dora left shared memory behind, removed: $left"
+    rm -f $left
+fi

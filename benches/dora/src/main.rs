@@ -179,22 +179,35 @@ fn segment(cfg: &VehicleConfig) -> Result<(), Error> {
     Ok(())
 }
 
-/// Received messages kept by their scan's key until their partner comes (the stages' `Pairing`).
+/// Received messages kept by their scan's key until their partner comes (the stages' `Pairing`;
+/// dora delivers a node's inputs in one stream, in the order they arrive, so either may be first).
 struct Pending {
     kept: VecDeque<((u32, u32, u64), DoraArray)>,
     capacity: usize,
+    /// Messages dropped unpaired (their partner never came in time).
+    unpaired: u64,
 }
 
 impl Pending {
     fn new(capacity: usize) -> Self {
-        Self { kept: VecDeque::with_capacity(capacity + 1), capacity }
+        Self { kept: VecDeque::with_capacity(capacity + 1), capacity, unpaired: 0 }
     }
 
     fn keep(&mut self, h: &Header, data: DoraArray) {
         if self.kept.len() == self.capacity {
             self.kept.pop_front();
+            self.unpaired += 1;
         }
         self.kept.push_back((key_of(h), data));
+    }
+
+    /// The partner of `data` (header `h`) if it is kept; else `data` is kept for it.
+    fn pair(&mut self, partners: &mut Pending, h: &Header, data: DoraArray) -> Option<DoraArray> {
+        let found = partners.take(h);
+        if found.is_none() {
+            self.keep(h, data);
+        }
+        found
     }
 
     fn take(&mut self, h: &Header) -> Option<DoraArray> {
@@ -219,24 +232,27 @@ fn classify(cfg: &VehicleConfig) -> Result<(), Error> {
     let (mut p_scratch, mut l_scratch, mut out): (Box<PointScan>, Box<LineScan>, Box<CandidateSet>) =
         (Box::default(), Box::default(), Box::default());
     let mut copies = 0;
-    let mut points = Pending::new(6);
+    let (mut points, mut lines) = (Pending::new(6), Pending::new(6));
     while let Some(event) = events.recv() {
         let Event::Input { id, data, .. } = event else { continue };
-        if id.as_str() == "points" {
-            if let Some(h) = header_of(&data, &mut *p_scratch, &mut copies, |p: &PointScan| p.header) {
-                points.keep(&h, data);
-            }
+        let (p, l) = if id.as_str() == "points" {
+            let Some(h) = header_of(&data, &mut *p_scratch, &mut copies, |p: &PointScan| p.header) else { continue };
+            let Some(l) = points.pair(&mut lines, &h, data.clone()) else { continue };
+            (data, l)
+        } else {
+            let Some(h) = header_of(&data, &mut *l_scratch, &mut copies, |l: &LineScan| l.header) else { continue };
+            let Some(p) = lines.pair(&mut points, &h, data.clone()) else { continue };
+            (p, data)
+        };
+        let (Some(p), Some(l)) = (view(&p, &mut *p_scratch, &mut copies), view(&l, &mut *l_scratch, &mut copies)) else {
             continue;
-        }
-        let Some(lines) = view(&data, &mut *l_scratch, &mut copies) else { continue };
-        let Some(p) = points.take(&lines.header) else { continue };
-        let Some(p) = view(&p, &mut *p_scratch, &mut copies) else { continue };
-        let stats = classifier.classify(p, lines, &mut out);
+        };
+        let stats = classifier.classify(p, l, &mut out);
         if !stats.invalid_input {
             send(&mut node, "candidates", &*out)?;
         }
     }
-    eprintln!("classify: {copies} inputs copied");
+    eprintln!("classify: {copies} inputs copied, {} points and {} lines unpaired", points.unpaired, lines.unpaired);
     Ok(())
 }
 
@@ -254,19 +270,20 @@ fn detect(cfg: &VehicleConfig) -> Result<(), Error> {
     let (mut p_scratch, mut c_scratch): (Box<PointScan>, Box<CandidateSet>) = (Box::default(), Box::default());
     let (mut f_points, mut f_candidates): (Box<PointScan>, Box<CandidateSet>) = (Box::default(), Box::default());
     let mut copies = 0;
-    let mut points = Pending::new(7);
+    let (mut points, mut candidates) = (Pending::new(7), Pending::new(7));
     // Per peer: its latest points and candidates, as received.
     let mut latest: Vec<Option<(DoraArray, DoraArray)>> = peers.iter().map(|_| None).collect();
     while let Some(event) = events.recv() {
         let Event::Input { id, data, .. } = event else { continue };
-        if id.as_str() == "points" {
-            if let Some(h) = header_of(&data, &mut *p_scratch, &mut copies, |p: &PointScan| p.header) {
-                points.keep(&h, data);
-            }
-            continue;
-        }
-        let Some(h) = header_of(&data, &mut *c_scratch, &mut copies, |c: &CandidateSet| c.header) else { continue };
-        let Some(p) = points.take(&h) else { continue };
+        let (h, p, data) = if id.as_str() == "points" {
+            let Some(h) = header_of(&data, &mut *p_scratch, &mut copies, |p: &PointScan| p.header) else { continue };
+            let Some(c) = points.pair(&mut candidates, &h, data.clone()) else { continue };
+            (h, data, c)
+        } else {
+            let Some(h) = header_of(&data, &mut *c_scratch, &mut copies, |c: &CandidateSet| c.header) else { continue };
+            let Some(p) = candidates.pair(&mut points, &h, data.clone()) else { continue };
+            (h, p, data)
+        };
         if h.vehicle_id != ego {
             if let Some(i) = peers.iter().position(|&v| v == h.vehicle_id) {
                 latest[i] = Some((p, data));
@@ -294,7 +311,7 @@ fn detect(cfg: &VehicleConfig) -> Result<(), Error> {
         send(&mut node, "tracks", &*frame_end.tracks)?;
         send(&mut node, "warning", &*frame_end.warning)?;
     }
-    eprintln!("detect: {copies} inputs copied");
+    eprintln!("detect: {copies} inputs copied, {} points and {} candidate sets unpaired", points.unpaired, candidates.unpaired);
     Ok(())
 }
 

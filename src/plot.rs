@@ -19,6 +19,17 @@ fn outline(p: &Pose2, length: f64, width: f64) -> Vec<(f64, f64)> {
 
 type Failure = Box<dyn std::error::Error>;
 
+/// Draws the chart's legend at `position` and writes the file.
+fn legend_and_write<'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, SVGBackend<'a>, CT>,
+    root: &DrawingArea<SVGBackend<'a>, plotters::coord::Shift>,
+    position: SeriesLabelPosition,
+) -> Result<(), Failure> {
+    chart.configure_series_labels().position(position).background_style(WHITE.mix(0.85)).border_style(BLACK).draw()?;
+    root.present()?;
+    Ok(())
+}
+
 /// Draws `scene` into an SVG file.
 pub fn scene_svg(scene: &Scene, path: &Path) -> Result<(), Failure> {
     let root = SVGBackend::new(path, (900, 900)).into_drawing_area();
@@ -73,14 +84,7 @@ pub fn scene_svg(scene: &Scene, path: &Path) -> Result<(), Failure> {
         .label("verified")
         .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], red.stroke_width(3)));
     chart.draw_series(std::iter::once(Polygon::new(outline(&Pose2::default(), 0.5, 0.3), BLACK.filled())))?;
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerLeft)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()?;
-    root.present()?;
-    Ok(())
+    legend_and_write(&mut chart, &root, SeriesLabelPosition::LowerLeft)
 }
 
 /// Draws latency distributions (µs, one curve per named sample set) as cumulative fractions.
@@ -126,14 +130,7 @@ pub fn latency_svg(title: &str, series: &[(&str, &[f64])], path: &Path) -> Resul
             .label(label)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2)));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()?;
-    root.present()?;
-    Ok(())
+    legend_and_write(&mut chart, &root, SeriesLabelPosition::LowerRight)
 }
 
 /// One stacked bar of [`breakdown_svg`]: its label and its segments `(stage, part, µs)` in order.
@@ -211,14 +208,7 @@ pub fn breakdown_svg(title: &str, bars: &[Bar], path: &Path) -> Result<(), Failu
             .label(stage.clone())
             .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 16, y + 5)], c.filled()));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()?;
-    root.present()?;
-    Ok(())
+    legend_and_write(&mut chart, &root, SeriesLabelPosition::LowerRight)
 }
 
 #[cfg(test)]

@@ -227,3 +227,52 @@ pub enum ChainError {
     #[error("more than {MAX_CONTRIBUTORS} scans for one ego scan")]
     TooManyScans,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A detect process's chain, given the other stages' outputs with `put`, detects what the
+    /// chain that ran them detects.
+    #[test]
+    fn scans_put_from_other_stages_detect_as_the_whole_chain() {
+        let scenario = swarm_sim::Scenario::livinglab();
+        let (ego, peers) = (scenario.ego, scenario.peers.clone());
+        let map = scenario.static_segments();
+        let mut sim = swarm_sim::Simulator::new(scenario);
+        let config = ChainConfig::default();
+        let (mut whole, mut detect) = (Chain::new(&config), Chain::new(&config));
+        whole.set_map(&map);
+        detect.set_map(&map);
+        let (mut whole_end, mut detect_end) = (FrameEnd::new(&config), FrameEnd::new(&config));
+        let mut truth = swarm_sim::ScanTruth::default();
+        let mut scans: Vec<Box<LaserScan>> = (0..1 + peers.len()).map(|_| Box::default()).collect();
+        let mut detected = 0;
+        for k in 0..30 {
+            sim.scan(ego, k, &mut scans[0], &mut truth);
+            let t = truth.time_s;
+            for (i, &p) in peers.iter().enumerate() {
+                sim.scan(p, sim.nearest_scan(p, t), &mut scans[i + 1], &mut truth);
+            }
+            whole.reset();
+            for s in &scans {
+                whole.add_scan(s, ego, &scans[0].header.vehicle_pose).unwrap();
+            }
+            let frame = whole.frame_pose().unwrap();
+            detect.reset();
+            for (i, slot) in whole.slots().iter().enumerate() {
+                detect.put(&slot.points, &slot.candidates, (i > 0).then_some(&frame)).unwrap();
+            }
+            whole_end.run(&mut whole, &frame, &scans[0].header);
+            detect_end.run(&mut detect, &frame, &scans[0].header);
+            let (a, b) = (whole_end.detections.detections.as_slice(), detect_end.detections.detections.as_slice());
+            assert_eq!(a.len(), b.len(), "frame {k}");
+            for (x, y) in a.iter().zip(b) {
+                assert!((x.pose.x - y.pose.x).abs() < 1e-9 && (x.pose.y - y.pose.y).abs() < 1e-9, "frame {k}");
+            }
+            assert_eq!(whole_end.tracks.tracks.len(), detect_end.tracks.tracks.len(), "frame {k}");
+            detected += a.len();
+        }
+        assert!(detected > 0, "the frames held vehicles");
+    }
+}

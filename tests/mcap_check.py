@@ -49,7 +49,7 @@ with open(path, "rb") as f:
                     if record.log_time != msg.header.stamp.ns:
                         raise SystemExit(f"{topic}: log time {record.log_time} is not the stamp {msg.header.stamp.ns}")
                 if topic == "status/scanner-v0":
-                    status.append((record.log_time, msg.messages_out))
+                    status.append((record.log_time, msg.messages_out, msg.dropped))
             elif isinstance(record, Footer):
                 footer = True
     except (EOFError, McapError) as e:  # a cut file ends inside a record

@@ -113,17 +113,16 @@ fn a_recorded_run_reads_back_everywhere_and_replays_the_same_detections() {
         assert!(seqs.windows(2).all(|w| w[1] > w[0]), "scans in order: {seqs:?}");
         assert!(scans["beams"].as_array().unwrap().iter().all(|b| b == 541));
         assert!(scans["vehicles"].as_array().unwrap().iter().all(|v| v == 0));
-        // The scanner's own counter agrees: scans published between its first and last recorded
-        // heartbeat = scans recorded with log times in that interval, ±1 at each of the interval's
-        // two ends: each end is judged by a heartbeat and a scan on two topics, each delivered
-        // with its own delay (CI once saw 95 against 93, the recorder losing none). A scan the
-        // recorder lost shows in its own table's `lost` and `overflow`, asserted 0 above.
-        let status: Vec<(u64, u64)> = serde_json::from_value(py["scanner_status"].clone()).unwrap();
-        let (first, last) = (status[0], *status.last().unwrap());
-        let published = last.1 - first.1;
+        // The scanner's own counters agree: a gap in the recorded sequences is an instant the
+        // scanner's tick missed, which it counts as dropped; a scan the recorder lost would be a
+        // gap it did not count. (Counting scans between two heartbeats instead judges each end by
+        // two topics delivered with their own delays: CI saw 95 against 92, the recorder losing
+        // none.) Gaps up to the last heartbeat's arrival; its count covers them.
+        let status: Vec<(u64, u64, u64)> = serde_json::from_value(py["scanner_status"].clone()).unwrap();
+        let (heard_at, _, missed) = *status.last().unwrap();
         let times: Vec<u64> = scans["log_times"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap()).collect();
-        let recorded = times.iter().filter(|&&t| t > first.0 && t <= last.0).count() as u64;
-        assert!(published.abs_diff(recorded) <= 2, "scanner counted {published} scans, the recording holds {recorded}");
+        let gaps: u64 = seqs.windows(2).zip(&times[1..]).filter(|(_, &t)| t <= heard_at).map(|(w, _)| w[1] - w[0] - 1).sum();
+        assert!(gaps <= missed, "{gaps} scans missing between recorded ones, the scanner missed {missed} ticks");
     }
 
     // In-process replay: the same recording twice gives the same detections, bit for bit.

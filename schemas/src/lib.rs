@@ -15,6 +15,7 @@ pub mod describe;
 mod fixed_vec;
 mod messages;
 pub mod metrics;
+pub mod ros2;
 pub mod topics;
 pub mod validate;
 
@@ -38,3 +39,5 @@ pub const MAX_TRACKS: usize = MAX_DETECTIONS;
 pub const MAX_CONTRIBUTORS: usize = 8;
 /// Peer vehicles one link stage reports on, and foreign streams one detect stage keeps.
 pub const MAX_PEERS: usize = 32;
+/// ROS topics one [`Ros2Status`] reports on.
+pub const MAX_ROS2_TOPICS: usize = 40;

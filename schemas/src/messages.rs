@@ -1043,6 +1043,81 @@ impl LinkDrops {
     }
 }
 
+/// One ROS topic of the ROS 2 bridge ([`Ros2Status`]).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
+pub struct Ros2TopicCounts {
+    /// The ROS topic name, UTF-8, NUL-padded.
+    #[serde(with = "topic_bytes")]
+    pub topic: [u8; 64],
+    /// 1: a topic the bridge subscribes to (into the pipeline); 0: one it publishes.
+    pub incoming: u8,
+    /// Padding, always 0.
+    pub reserved: [u8; 7],
+    /// Messages published (out), or taken into the pipeline (in).
+    pub messages: u64,
+    /// Out: writes DDS refused (a reliable reader's window full). In: lost before the stage
+    /// took them (its inbox full).
+    pub dropped: u64,
+    /// In: refused, per reason (malformed, bad stamp, stale, future, geometry, no valid beam,
+    /// not finite, out of order: `swarm_ros2::Rejection`).
+    pub rejected: [u64; 8],
+}
+
+impl Default for Ros2TopicCounts {
+    fn default() -> Self {
+        Self { topic: [0; 64], incoming: 0, reserved: [0; 7], messages: 0, dropped: 0, rejected: [0; 8] }
+    }
+}
+
+impl Ros2TopicCounts {
+    /// Sets the topic name (cut at 64 bytes, on a character boundary).
+    pub fn set_topic(&mut self, name: &str) {
+        let mut end = name.len().min(64);
+        while !name.is_char_boundary(end) {
+            end -= 1;
+        }
+        self.topic = [0; 64];
+        self.topic[..end].copy_from_slice(&name.as_bytes()[..end]);
+    }
+
+    /// The topic name.
+    pub fn topic(&self) -> &str {
+        let end = self.topic.iter().position(|&b| b == 0).unwrap_or(64);
+        core::str::from_utf8(&self.topic[..end]).unwrap_or("?")
+    }
+}
+
+/// Serde for the 64 name bytes (serde derives arrays up to 32 only): as a string.
+mod topic_bytes {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(bytes: &[u8; 64], s: S) -> Result<S::Ok, S::Error> {
+        let end = bytes.iter().position(|&b| b == 0).unwrap_or(64);
+        s.serialize_str(core::str::from_utf8(&bytes[..end]).map_err(serde::ser::Error::custom)?)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<[u8; 64], D::Error> {
+        let text = <&str>::deserialize(d)?;
+        let mut out = [0; 64];
+        out.get_mut(..text.len()).ok_or_else(|| serde::de::Error::invalid_length(text.len(), &"at most 64 bytes"))?.copy_from_slice(text.as_bytes());
+        Ok(out)
+    }
+}
+
+/// The ROS 2 bridge's report, published a few times per second on `ros2/status`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]
+#[type_name("swarm::Ros2Status")]
+pub struct Ros2Status {
+    /// This vehicle.
+    pub vehicle_id: u32,
+    /// The DDS domain.
+    pub domain_id: u32,
+    /// Per ROS topic.
+    pub topics: FixedVec<Ros2TopicCounts, { crate::MAX_ROS2_TOPICS }>,
+}
+
 /// The link stage's report, published a few times per second on `link/status`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, ZeroCopySend, bytemuck::AnyBitPattern)]

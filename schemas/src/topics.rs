@@ -47,6 +47,11 @@ pub const CLOCK: &str = "clock/state";
 pub const LINK_STATUS: &str = "link/status";
 /// The link stage's inbox doorbell (network thread → stage thread; no iceoryx2 service).
 pub const LINK_INBOX: &str = "link/inbox";
+/// The ROS 2 bridge's [`Ros2Status`](crate::Ros2Status): per ROS topic what went out and came
+/// in. Not a [`MessageKind`]: `swarm status` shows it, the recorder leaves it alone.
+pub const ROS2_STATUS: &str = "ros2/status";
+/// The ROS 2 bridge's inbox doorbell (DDS thread → stage thread; no iceoryx2 service).
+pub const ROS2_INBOX: &str = "ros2/inbox";
 /// The detect stage's per-stream [`GateStatus`](crate::GateStatus).
 pub const GATE: &str = "ego/gate";
 /// Heartbeat and counters of stage `name`.

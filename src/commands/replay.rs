@@ -56,7 +56,7 @@ pub fn run(args: Args) -> Outcome {
     let last = swarm::replay::ego_scans(&cfg, &scans)?.last().map(|s| s.header.sequence);
     swarm::supervisor::run(
         &replay,
-        &swarm::supervisor::RunOptions { duration: Some(duration), prefix: args.prefix, until_sequence: last },
+        &swarm::supervisor::RunOptions { duration: Some(duration), prefix: args.prefix, until_sequence: last, sim_epoch_ns: None },
     )?;
     println!("replayed {span:.1} s of recording in {:.1} s", started.elapsed().as_secs_f64());
     Ok(())

@@ -17,6 +17,11 @@ pub struct Args {
     /// iceoryx2 resource prefix (overrides the configuration's).
     #[arg(long)]
     prefix: Option<String>,
+    /// Time 0 of the simulated hall (Unix ns) for every simulated or replayed source; default:
+    /// when the sources start. Runs given the same epoch, on one computer or several, simulate
+    /// the same hall at the same instants (e.g. a ROS 2 driver's scans from one, peers from another).
+    #[arg(long)]
+    sim_epoch_ns: Option<i64>,
     /// Print the built-in configuration with every key at its default, a comment each, and exit.
     #[arg(long)]
     print_default_config: bool,
@@ -33,6 +38,7 @@ pub fn run(args: Args) -> Outcome {
         duration: args.duration.map(std::time::Duration::from_secs_f64),
         prefix: args.prefix,
         until_sequence: None,
+        sim_epoch_ns: args.sim_epoch_ns,
     };
     swarm::supervisor::run(&cfg, &options)
 }

@@ -54,6 +54,8 @@ pub enum StageKind {
     Localise,
     /// The vehicle-to-vehicle link (Zenoh).
     Link,
+    /// The ROS 2 bridge (DDS).
+    Ros2,
     /// Scans into the vehicle frame.
     Transform,
     /// Breakpoints and lines.
@@ -75,6 +77,7 @@ impl StageKind {
             Self::Scanner => "scanner",
             Self::Localise => "localise",
             Self::Link => "link",
+            Self::Ros2 => "ros2",
             Self::Transform => "transform",
             Self::Segment => "segment",
             Self::Classify => "classify",
@@ -89,6 +92,7 @@ impl StageKind {
             Self::Scanner => swarm_stages::scanner::run(name, config),
             Self::Localise => swarm_stages::localise::run(name, config),
             Self::Link => swarm_stages::link::run(name, config),
+            Self::Ros2 => swarm_stages::ros2::run(name, config),
             Self::Transform => swarm_stages::transform::run(name, config),
             Self::Segment => swarm_stages::segment::run(name, config),
             Self::Classify => swarm_stages::classify::run(name, config),
@@ -101,7 +105,11 @@ impl StageKind {
 /// `swarm stage KIND NAME`). The run's time base (`start_unix_ns` of simulated and replayed
 /// sources) is now: the supervisor builds the list again for the sources when it starts them.
 pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, String> {
-    let start_unix_ns = swarm_schemas::host_now_ns();
+    children_at(cfg, exe, swarm_schemas::host_now_ns())
+}
+
+/// [`children`] with the run's time base `start_unix_ns` given.
+pub fn children_at(cfg: &VehicleConfig, exe: &Path, start_unix_ns: i64) -> Result<Vec<ChildSpec>, String> {
     let sched = |name: &str| cfg.scheduling_of(name);
     let builtin = |kind: StageKind, name: &str, config: String| ChildSpec {
         name: name.to_string(),
@@ -141,6 +149,12 @@ pub fn children(cfg: &VehicleConfig, exe: &Path) -> Result<Vec<ChildSpec>, Strin
     }
     if let Some(link) = &cfg.link {
         out.push(builtin(StageKind::Link, "link", to_toml(&cfg.link_process_config(link))?));
+    }
+    if let Some(ros2) = cfg.ros2_process_config() {
+        // A source when it takes ROS scans: started with the other sources, into a listening pipeline.
+        let mut spec = builtin(StageKind::Ros2, "ros2", to_toml(&ros2)?);
+        spec.source = !ros2.ros2.scans.is_empty();
+        out.push(spec);
     }
     out.push(builtin(StageKind::Transform, "transform", to_toml(&cfg.transform_process_config()?)?));
     out.push(builtin(StageKind::Segment, "segment", to_toml(&cfg.segment)?));

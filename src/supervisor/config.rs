@@ -72,6 +72,9 @@ pub struct VehicleConfig {
     /// The vehicle-to-vehicle link (Zenoh); none: no scans leave or enter this computer.
     #[serde(default)]
     pub link: Option<swarm_link::config::LinkSettings>,
+    /// The ROS 2 bridge (the `ros2` stage); none: no ROS 2 node.
+    #[serde(default)]
+    pub ros2: Option<swarm_ros2::Ros2Settings>,
     /// Localisation (the `localise` stage) of this vehicle and of the simulated ones whose
     /// scanners run here; none: every scan carries the pose its source gives (a simulated
     /// scanner the simulator's truth).
@@ -459,7 +462,8 @@ impl VehicleConfig {
             return s.clone();
         }
         let source = self.scanners.iter().any(|s| s.name == name) || self.plugins.iter().any(|p| p.name == name);
-        if source || ["transform", "segment", "classify", "detect"].contains(&name) {
+        let ros_scanner = name == "ros2" && self.ros2.as_ref().is_some_and(|r| !r.scans.is_empty());
+        if source || ros_scanner || ["transform", "segment", "classify", "detect"].contains(&name) {
             Scheduling::scan_path()
         } else {
             Scheduling::default()
@@ -509,6 +513,10 @@ impl VehicleConfig {
         }
         if c.link.is_some() {
             names.push("link");
+        }
+        if let Some(r) = &c.ros2 {
+            r.validate()?;
+            names.push("ros2");
         }
         if c.localise.is_some() {
             names.push("localise");
@@ -643,9 +651,19 @@ impl VehicleConfig {
         })
     }
 
-    /// Every (vehicle, sensor) stream published on this computer: scanners and plug-ins.
+    /// Every (vehicle, sensor) stream published on this computer: scanners, plug-ins and the
+    /// ROS 2 bridge's scanners (the ego's).
     pub fn sources(&self) -> impl Iterator<Item = (u32, u32)> + '_ {
-        self.scanners.iter().map(|s| (s.vehicle, s.sensor)).chain(self.plugins.iter().map(|p| (p.vehicle, p.sensor)))
+        let ros = self.ros2.iter().flat_map(|r| r.scans.iter().map(|s| (self.vehicle.id, s.sensor)));
+        self.scanners.iter().map(|s| (s.vehicle, s.sensor)).chain(self.plugins.iter().map(|p| (p.vehicle, p.sensor))).chain(ros)
+    }
+
+    /// The ROS 2 bridge's configuration (`None` without `[ros2]`).
+    pub fn ros2_process_config(&self) -> Option<swarm_stages::ros2::Ros2ProcessConfig> {
+        let ros2 = self.ros2.clone()?;
+        let ego = self.vehicle.id;
+        let streams = self.all_streams().filter(|&(v, _)| ros2.publish_all_scans || v == ego).collect();
+        Some(swarm_stages::ros2::Ros2ProcessConfig { vehicle: ego, streams, ros2 })
     }
 
     /// The (vehicle, sensor) streams that arrive over the link.
@@ -808,6 +826,9 @@ mod tests {
         keys("", &toml::Value::try_from(&built_in).unwrap(), &mut expected);
         let link: swarm_link::config::LinkSettings = toml::from_str("key_file = \"k\"").unwrap();
         keys("link", &toml::Value::try_from(&link).unwrap(), &mut expected);
+        let ros2: swarm_ros2::Ros2Settings =
+            toml::from_str("scans = [{ topic = \"/scan\", sensor = 0 }]\nodometry = \"/odom\"\npose = \"/p\"").unwrap();
+        keys("ros2", &toml::Value::try_from(&ros2).unwrap(), &mut expected);
         let clock: swarm_stages::clock::ClockProcessConfig = toml::from_str("vehicle = 0").unwrap();
         keys("clock", &toml::Value::try_from(&clock).unwrap(), &mut expected);
         for key in expected.iter().filter(|k| !k.starts_with("clock.simulate") && *k != "clock.vehicle") {

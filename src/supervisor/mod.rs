@@ -15,7 +15,7 @@ mod scheduling;
 mod stall;
 mod status;
 
-pub use children::{children, detect_config, ChildSpec, ChildState, StageKind, StageResult};
+pub use children::{children, children_at, detect_config, ChildSpec, ChildState, StageKind, StageResult};
 use children::{shutdown, signal, spawn};
 pub use scheduling::apply_scheduling;
 use scheduling::request_cpu_dma_latency;
@@ -58,13 +58,16 @@ pub struct RunOptions {
     /// End once the detection set of the ego scan with this sequence number (or a later one)
     /// has come (a replay's last ego scan).
     pub until_sequence: Option<u64>,
+    /// Time 0 of the simulated hall (Unix ns) instead of the sources' start (`swarm run --sim-epoch-ns`).
+    pub sim_epoch_ns: Option<i64>,
 }
 
 /// Runs the vehicle until a signal, `duration`, or an exhausted restart budget.
 pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std::error::Error>> {
     let prefix = options.prefix.clone().unwrap_or_else(|| cfg.runtime.prefix.clone());
     let exe = std::env::current_exe()?;
-    let specs = children(cfg, &exe)?;
+    let epoch = || options.sim_epoch_ns.unwrap_or_else(swarm_schemas::host_now_ns);
+    let specs = children_at(cfg, &exe, epoch())?;
     let removed = remove_dead_nodes(&prefix)?;
     if removed > 0 {
         tracing::info!("removed the resources of {removed} dead nodes of an earlier run");
@@ -77,6 +80,8 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
     let detections = runtime.subscriber::<DetectionSet>(topics::DETECTIONS)?;
     let link_status = runtime.subscriber::<swarm_schemas::LinkStatus>(topics::LINK_STATUS)?;
     let gate_status = runtime.subscriber::<swarm_schemas::GateStatus>(topics::GATE)?;
+    let ros2_status = runtime.subscriber::<swarm_schemas::Ros2Status>(topics::ROS2_STATUS)?;
+    let mut ros2_rows: Vec<swarm_schemas::Ros2TopicCounts> = Vec::new();
     let tracks_in = runtime.subscriber::<swarm_schemas::TrackSet>(topics::TRACKS)?;
     let warnings_in = runtime.subscriber::<swarm_schemas::CollisionWarning>(topics::WARNING)?;
     let mut tracking: Option<status::TrackingStatus> = None;
@@ -130,7 +135,7 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
         {
             sources_started = true;
             // The run's time base is when its sources start.
-            match children(cfg, &exe) {
+            match children_at(cfg, &exe, epoch()) {
                 Ok(fresh) => {
                     for (s, f) in stages.iter_mut().zip(fresh) {
                         if s.spec.source {
@@ -300,6 +305,10 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
                 tracking.get_or_insert_with(Default::default).tracks(&t);
             }
             report.tracking = tracking.clone();
+            while let Ok(Some(r)) = ros2_status.receive() {
+                ros2_rows = r.topics.as_slice().to_vec();
+            }
+            report.ros2 = ros2_rows.clone();
             let tmp = status_file.with_extension("tmp");
             // Never `?` inside the loop: an early return would skip stopping the children.
             if let Ok(bytes) = serde_json::to_vec_pretty(&report) {
@@ -315,6 +324,7 @@ pub fn run(cfg: &VehicleConfig, options: &RunOptions) -> Result<(), Box<dyn std:
     drop(detections);
     drop(link_status);
     drop(gate_status);
+    drop(ros2_status);
     drop((tracks_in, warnings_in));
     drop(fleet_clock);
     drop(runtime);
@@ -339,7 +349,8 @@ mod tests {
     #[test]
     fn every_stage_reads_the_configuration_the_supervisor_writes() {
         let fleet_vehicle = crate::supervisor::config::DEFAULT_VEHICLE_TOML.to_string()
-            + "\n[link]\nfleet = \"hall\"\nlisten = [\"udp/127.0.0.1:7447\"]\nkey_file = \"/nonexistent\"\npeers = [{ vehicle = 5, sensors = [0] }]\n";
+            + "\n[link]\nfleet = \"hall\"\nlisten = [\"udp/127.0.0.1:7447\"]\nkey_file = \"/nonexistent\"\npeers = [{ vehicle = 5, sensors = [0] }]\n"
+            + "\n[ros2]\nscans = [{ topic = \"/scan\", sensor = 1 }]\nodometry = \"/odom\"\n";
         for text in [crate::supervisor::config::DEFAULT_VEHICLE_TOML.to_string(), fleet_vehicle] {
             let cfg = match crate::supervisor::config::VehicleConfig::from_toml(&text) {
                 Ok(c) => c,
@@ -356,6 +367,7 @@ mod tests {
                     super::StageKind::Classify => toml::from_str::<swarm_classify::ClassifyConfig>(c).map(drop),
                     super::StageKind::Detect => toml::from_str::<swarm_stages::detect::DetectProcessConfig>(c).map(drop),
                     super::StageKind::Link => toml::from_str::<swarm_link::config::LinkProcessConfig>(c).map(drop),
+                    super::StageKind::Ros2 => toml::from_str::<swarm_stages::ros2::Ros2ProcessConfig>(c).map(drop),
                     super::StageKind::Localise => toml::from_str::<swarm_stages::localise::LocaliseProcessConfig>(c).map(drop),
                 };
                 parsed.unwrap_or_else(|e| panic!("{}: {e}\n{c}", child.name));

@@ -76,6 +76,9 @@ pub struct StatusReport {
     /// The detect stage's tracks and collision warning (absent before the first).
     #[serde(default)]
     pub tracking: Option<TrackingStatus>,
+    /// The ROS 2 bridge's topics (empty without `[ros2]`).
+    #[serde(default)]
+    pub ros2: Vec<swarm_schemas::Ros2TopicCounts>,
 }
 
 /// The newest track set and warning, and the warning's levels so far.
@@ -331,6 +334,7 @@ pub(super) fn report(prefix: &str, started: Instant, detection_sets: u64, stages
         peers: Vec::new(),
         link_drops: None,
         tracking: None,
+        ros2: Vec::new(),
     }
 }
 
@@ -443,6 +447,18 @@ pub fn print_status(prefix: &str) -> Result<(), Box<dyn std::error::Error>> {
             "link drops: {} truncated, {} oversized, {} garbage, {} wrong version, {} wrong fleet, {} bad tag, {} id mismatch, {} unknown peer, {} inbox full",
             d.truncated, d.oversized, d.garbage, d.wrong_version, d.wrong_fleet, d.bad_tag, d.id_mismatch, d.unknown_peer, d.inbox_full
         );
+    }
+    if !r.ros2.is_empty() {
+        println!("{:<40} {:<4} {:>9} {:>8}  rejected", "ROS 2 topic", "dir", "messages", "dropped");
+        for t in &r.ros2 {
+            let why: Vec<String> = swarm_ros2::Rejection::ALL
+                .iter()
+                .filter(|&&w| t.rejected[w as usize] > 0)
+                .map(|&w| format!("{} {}", t.rejected[w as usize], w.name()))
+                .collect();
+            let dir = if t.incoming == 1 { "in" } else { "out" };
+            println!("{:<40} {:<4} {:>9} {:>8}  {}", t.topic(), dir, t.messages, t.dropped, why.join(", "));
+        }
     }
     if !r.peers.is_empty() {
         println!(

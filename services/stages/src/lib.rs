@@ -13,6 +13,7 @@
 //! | [`classify`] | `swarm_classify` | `LineScan` + `PointScan` → `CandidateSet` |
 //! | [`detect`] | `swarm_detect` | `CandidateSet` + `PointScan` of every stream → `DetectionSet` |
 //! | [`link`] | `swarm_link` | own `LaserScan`s ↔ Zenoh ↔ peers' `LaserScan`s |
+//! | [`ros2`] | `swarm_ros2` | the pipeline's topics ↔ DDS ↔ ROS 2 nodes |
 #![deny(missing_docs)]
 
 pub mod classify;
@@ -20,6 +21,7 @@ pub mod clock;
 pub mod detect;
 pub mod link;
 pub mod localise;
+pub mod ros2;
 pub mod scanner;
 pub mod segment;
 pub mod transform;

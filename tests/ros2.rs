@@ -75,7 +75,8 @@ fn an_independent_ros_2_node_decodes_every_topic_and_its_scans_become_detections
         ),
     )
     .unwrap();
-    let seconds = 20.0;
+    // 20 s in the suite; `SWARM_ROS2_SECONDS=60` for the figures of docs/ros2.md.
+    let seconds: f64 = std::env::var("SWARM_ROS2_SECONDS").ok().and_then(|s| s.parse().ok()).unwrap_or(20.0);
     let epoch = swarm_schemas::host_now_ns() + 2_000_000_000;
     let (driver_prefix, bridge_prefix) = (common::unique_prefix("rosd"), common::unique_prefix("rosb"));
     let mut driver = start(&driver_prefix, &driver_config, epoch, seconds + 30.0);
@@ -84,6 +85,24 @@ fn an_independent_ros_2_node_decodes_every_topic_and_its_scans_become_detections
     let running = bridge.wait_running(Duration::from_secs(30));
     let bridge_pid = running.stages.iter().find(|s| s.name == "ros2").expect("a ros2 stage").pid;
 
+    // Every ego scan as it reaches the pipeline (iceoryx2, the run under test), for the latency
+    // from the peer's write to here.
+    let arrivals = {
+        let (stop, prefix) = (std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false)), bridge_prefix.clone());
+        let flag = stop.clone();
+        let thread = std::thread::spawn(move || {
+            let rt = swarm_runtime::Runtime::new(&prefix, "test-ros2-arrivals").unwrap();
+            let scans = rt.subscriber::<swarm_schemas::LaserScan>(&swarm_schemas::topics::scan(0, 0)).unwrap();
+            let mut seen = Vec::new();
+            while !flag.load(std::sync::atomic::Ordering::Relaxed) {
+                if let Ok(Some(scan)) = scans.receive_timeout(Duration::from_millis(100)) {
+                    seen.push((scan.header.stamp.ns, swarm_schemas::host_now_ns()));
+                }
+            }
+            seen
+        });
+        (stop, thread)
+    };
     // The bridge's CPU time, sampled while the peer runs: read over the window it forwarded in.
     let stop_sampling = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let sampler = {
@@ -105,6 +124,8 @@ fn an_independent_ros_2_node_decodes_every_topic_and_its_scans_become_detections
         .expect("python3 runs");
     stop_sampling.store(true, std::sync::atomic::Ordering::Relaxed);
     let samples = sampler.join().unwrap();
+    arrivals.0.store(true, std::sync::atomic::Ordering::Relaxed);
+    let arrived: std::collections::HashMap<i64, i64> = arrivals.1.join().unwrap().into_iter().collect();
     assert!(peer.status.success(), "peer failed: {}", String::from_utf8_lossy(&peer.stdout));
     let out: serde_json::Value = serde_json::from_slice(peer.stdout.trim_ascii()).expect("the peer's JSON line");
     eprintln!("peer: {out}");
@@ -119,7 +140,7 @@ fn an_independent_ros_2_node_decodes_every_topic_and_its_scans_become_detections
     }
     // What went out on the topics the peer's own scans drive equals what arrived: nothing is
     // published there once the peer is quiet. The peers' scans never pause: at most what was sent.
-    for topic in ["/swarm/v0/s0/scan", "/swarm/detections", "/swarm/tracks", "/swarm/collision_warning", "/tf"] {
+    for topic in ["/swarm/v0/s0/scan", "/swarm/detections", "/swarm/tracks", "/swarm/collision_warning", "/tf", "/swarm/markers"] {
         assert_eq!(row(&report, topic).messages, n(&out["received"][topic]), "{topic}: sent against received");
     }
     for topic in ["/swarm/v1/s0/scan", "/swarm/v2/s0/scan"] {
@@ -141,13 +162,47 @@ fn an_independent_ros_2_node_decodes_every_topic_and_its_scans_become_detections
     assert_eq!(odometry.messages, n(&out["sent"]["/odom"]));
     assert!(n(&out["detections"]) > 0, "no vehicle detected from the ROS scans");
     assert!(n(&out["detections_after_bad_input"]) > 0, "the pipeline did not go on after the bad input");
+    // … and `swarm status` says so, per topic and reason.
+    let status = Command::new(env!("CARGO_BIN_EXE_swarm")).args(["status", "--prefix", &bridge_prefix]).output().unwrap();
+    let text = String::from_utf8_lossy(&status.stdout);
+    let scan_line = text.lines().find(|l| l.starts_with("/scan ")).unwrap_or_else(|| panic!("no /scan row in:\n{text}"));
+    for says in ["2 malformed", "1 no valid beam", "1 geometry", "1 future", "1 stale"] {
+        assert!(scan_line.contains(says), "{scan_line:?} lacks {says:?}");
+    }
     let stage = report.stages.iter().find(|s| s.name == "ros2").unwrap();
     assert_eq!((stage.restarts, stage.pid), (0, bridge_pid), "the bridge restarted");
+    // The bridge's hop, DDS write (Cyclone) → scan in iceoryx2, beside one iceoryx2 hop of the
+    // same scan measured here (publisher stamp → subscriber has it).
+    let mut bridge_hop: Vec<f64> = out["published"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|p| {
+            let (stamp, written) = (p[0].as_i64()?, p[1].as_i64()?);
+            arrived.get(&stamp).map(|&at| (at - written) as f64 / 1e3)
+        })
+        .collect();
+    assert!(bridge_hop.len() as u64 >= n(&out["sent"]["/scan"]) * 9 / 10, "scans seen arriving: {}", bridge_hop.len());
+    let iceoryx2_hop = one_hop_us(&bridge_prefix, 250);
+    let pct = |v: &mut Vec<f64>, q: f64| {
+        v.sort_by(f64::total_cmp);
+        v[((v.len() - 1) as f64 * q).round() as usize]
+    };
+    let mut iceoryx2_hop = iceoryx2_hop;
+    eprintln!(
+        "ROS write → scan in iceoryx2: p50 {:.0} µs, p99 {:.0} µs ({} scans); one iceoryx2 hop of a 541-beam scan: p50 {:.0} µs, p99 {:.0} µs",
+        pct(&mut bridge_hop, 0.5),
+        pct(&mut bridge_hop, 0.99),
+        bridge_hop.len(),
+        pct(&mut iceoryx2_hop, 0.5),
+        pct(&mut iceoryx2_hop, 0.99)
+    );
     let window = [n(&out["forwarded_ns"][0]) as i64, n(&out["forwarded_ns"][1]) as i64];
     let at = |t: i64| samples.iter().find(|s| s.0 >= t).or(samples.last()).unwrap();
     let (from, until) = (at(window[0]), at(window[1]));
     let (cpu, wall) = (until.1 - from.1, (until.0 - from.0) as f64);
-    let rate = n(&out["sent"]["/scan"]) as f64 / ((window[1] - window[0]) as f64 * 1e-9);
+    let in_window = out["published"].as_array().unwrap().iter().filter(|p| (window[0]..=window[1]).contains(&p[1].as_i64().unwrap_or(0))).count();
+    let rate = in_window as f64 / ((window[1] - window[0]) as f64 * 1e-9);
     eprintln!(
         "bridge while the peer forwarded ({:.1} s, {rate:.1} ROS scans/s in, every output subscribed): {:.1} % of a core, {:.0} µs CPU per ego scan",
         wall * 1e-9,
@@ -161,4 +216,46 @@ fn an_independent_ros_2_node_decodes_every_topic_and_its_scans_become_detections
         assert!(common::leftovers(prefix).is_empty(), "left behind: {:?}", common::leftovers(prefix));
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// One iceoryx2 hop of a 541-beam scan in `prefix`, `count` times (µs): loaned, written, stamped
+/// and sent in one thread, woken and taken in another, 20 ms apart (a scan's pace, the
+/// subscriber asleep in between).
+fn one_hop_us(prefix: &str, count: usize) -> Vec<f64> {
+    let topic = "test/ros2-hop";
+    let rt = swarm_runtime::Runtime::new(prefix, "test-ros2-hop-pub").unwrap();
+    let publisher = rt.publisher::<swarm_schemas::LaserScan>(topic).unwrap();
+    let receiver = {
+        let prefix = prefix.to_string();
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let thread = std::thread::spawn(move || {
+            let rt = swarm_runtime::Runtime::new(&prefix, "test-ros2-hop-sub").unwrap();
+            let sub = rt.subscriber::<swarm_schemas::LaserScan>(topic).unwrap();
+            ready_tx.send(()).unwrap();
+            let mut hops = Vec::with_capacity(count);
+            while hops.len() < count {
+                match sub.receive_timeout(Duration::from_secs(2)) {
+                    Ok(Some(scan)) => hops.push((swarm_schemas::host_now_ns() - scan.header.stamp.ns) as f64 / 1e3),
+                    _ => break,
+                }
+            }
+            hops
+        });
+        ready_rx.recv().unwrap();
+        thread
+    };
+    std::thread::sleep(Duration::from_millis(100));
+    for _ in 0..count {
+        publisher
+            .publish(|scan| {
+                let _ = scan.ranges.copy_from_slice(&[2.0; 541]);
+                scan.header.stamp.ns = swarm_schemas::host_now_ns();
+                true
+            })
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let hops = receiver.join().unwrap();
+    assert_eq!(hops.len(), count, "the hop's subscriber lost scans");
+    hops
 }

@@ -411,6 +411,111 @@ pub struct CollisionWarning {
     pub ego_speed: f64,
 }
 
+/// Markers in one `visualization_msgs/MarkerArray`: a clearing one, then a box and a label per track.
+pub const MAX_MARKERS: usize = 1 + 2 * MAX_TRACKS;
+
+/// `std_msgs/ColorRGBA`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct ColorRgba {
+    /// Red, 0–1.
+    pub r: f32,
+    /// Green.
+    pub g: f32,
+    /// Blue.
+    pub b: f32,
+    /// Opacity.
+    pub a: f32,
+}
+
+/// `builtin_interfaces/Duration`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RosDuration {
+    /// Seconds.
+    pub sec: i32,
+    /// Nanoseconds.
+    pub nanosec: u32,
+}
+
+/// `sensor_msgs/CompressedImage` (a marker's texture; always empty here).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct CompressedImage {
+    /// Header.
+    pub header: Header,
+    /// Format.
+    pub format: RosString<8>,
+    /// Data.
+    pub data: FixedVec<u8, 0>,
+}
+
+/// `visualization_msgs/UVCoordinate`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct UvCoordinate {
+    /// u.
+    pub u: f32,
+    /// v.
+    pub v: f32,
+}
+
+/// `visualization_msgs/MeshFile` (always empty here).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct MeshFile {
+    /// File name.
+    pub filename: RosString<8>,
+    /// Data.
+    pub data: FixedVec<u8, 0>,
+}
+
+/// `visualization_msgs/Marker`, as ROS 2 Jazzy and later define it (Humble's lacks the texture,
+/// UV and mesh-file fields: DDS names both alike, so a Humble rviz does not decode these).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Marker {
+    /// Stamp and frame.
+    pub header: Header,
+    /// Namespace of the id.
+    pub ns: RosString<16>,
+    /// Id within the namespace.
+    pub id: i32,
+    /// 1 cube, 9 text (`TEXT_VIEW_FACING`).
+    pub r#type: i32,
+    /// 0 add, 3 delete all.
+    pub action: i32,
+    /// Pose.
+    pub pose: Pose,
+    /// Size (m).
+    pub scale: Vector3,
+    /// Colour.
+    pub color: ColorRgba,
+    /// How long it stays without an update (0: forever).
+    pub lifetime: RosDuration,
+    /// Re-transform it with its frame.
+    pub frame_locked: bool,
+    /// Points (line and point types; none here).
+    pub points: FixedVec<Point, 0>,
+    /// Colours per point (none here).
+    pub colors: FixedVec<ColorRgba, 0>,
+    /// Texture resource (none).
+    pub texture_resource: RosString<8>,
+    /// Texture (none).
+    pub texture: CompressedImage,
+    /// Texture coordinates (none).
+    pub uv_coordinates: FixedVec<UvCoordinate, 0>,
+    /// Text of a text marker.
+    pub text: RosString<32>,
+    /// Mesh resource (none).
+    pub mesh_resource: RosString<8>,
+    /// Mesh file (none).
+    pub mesh_file: MeshFile,
+    /// Mesh materials.
+    pub mesh_use_embedded_materials: bool,
+}
+
+/// `visualization_msgs/MarkerArray`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct MarkerArray {
+    /// Markers.
+    pub markers: FixedVec<Marker, MAX_MARKERS>,
+}
+
 /// A message type's ROS 2 name (`package`, `Type`): DDS names it `package::msg::dds_::Type_`.
 pub trait RosMessage {
     /// The package.
@@ -436,4 +541,5 @@ ros_message! {
     DetectionArray => "swarm_msgs" / "DetectionArray",
     TrackArray => "swarm_msgs" / "TrackArray",
     CollisionWarning => "swarm_msgs" / "CollisionWarning",
+    MarkerArray => "visualization_msgs" / "MarkerArray",
 }

@@ -663,7 +663,9 @@ impl VehicleConfig {
         let ros2 = self.ros2.clone()?;
         let ego = self.vehicle.id;
         let streams = self.all_streams().filter(|&(v, _)| ros2.publish_all_scans || v == ego).collect();
-        Some(swarm_stages::ros2::Ros2ProcessConfig { vehicle: ego, streams, ros2 })
+        let outline = |o: swarm_classify::Outline| [o.length, o.width];
+        let outlines = [outline(self.classify.unloaded), outline(self.classify.loaded)];
+        Some(swarm_stages::ros2::Ros2ProcessConfig { vehicle: ego, streams, outlines, ros2 })
     }
 
     /// The (vehicle, sensor) streams that arrive over the link.

@@ -185,6 +185,68 @@ class CollisionWarning(IdlStruct, typename="swarm_msgs::msg::dds_::CollisionWarn
     ego_speed: float64
 
 
+# visualization_msgs/Marker as ROS 2 Jazzy defines it.
+@dataclass
+class ColorRGBA(IdlStruct, typename="std_msgs::msg::dds_::ColorRGBA_"):
+    r: float32
+    g: float32
+    b: float32
+    a: float32
+
+
+@dataclass
+class Duration(IdlStruct, typename="builtin_interfaces::msg::dds_::Duration_"):
+    sec: int32
+    nanosec: uint32
+
+
+@dataclass
+class CompressedImage(IdlStruct, typename="sensor_msgs::msg::dds_::CompressedImage_"):
+    header: Header
+    format: str
+    data: sequence[uint8]
+
+
+@dataclass
+class UVCoordinate(IdlStruct, typename="visualization_msgs::msg::dds_::UVCoordinate_"):
+    u: float32
+    v: float32
+
+
+@dataclass
+class MeshFile(IdlStruct, typename="visualization_msgs::msg::dds_::MeshFile_"):
+    filename: str
+    data: sequence[uint8]
+
+
+@dataclass
+class Marker(IdlStruct, typename="visualization_msgs::msg::dds_::Marker_"):
+    header: Header
+    ns: str
+    id: int32
+    type: int32
+    action: int32
+    pose: Pose
+    scale: Vector3
+    color: ColorRGBA
+    lifetime: Duration
+    frame_locked: bool
+    points: sequence[Point]
+    colors: sequence[ColorRGBA]
+    texture_resource: str
+    texture: CompressedImage
+    uv_coordinates: sequence[UVCoordinate]
+    text: str
+    mesh_resource: str
+    mesh_file: MeshFile
+    mesh_use_embedded_materials: bool
+
+
+@dataclass
+class MarkerArray(IdlStruct, typename="visualization_msgs::msg::dds_::MarkerArray_"):
+    markers: sequence[Marker]
+
+
 # Bad input: a LaserScan cut after its header, and one with float64 ranges under the LaserScan
 # type name (what a driver built against another definition sends): 1200 of them, more beams
 # than a scan holds here, so that its bytes cannot pass for a scan either.
@@ -254,6 +316,15 @@ def check_warning(m):
         m.ego_speed)
 
 
+def check_markers(m):
+    """A clearing marker, then a box and a label per track."""
+    rest = m.markers[1:]
+    return (len(m.markers) >= 1 and m.markers[0].action == 3 and len(rest) % 2 == 0
+            and all(k.header.frame_id == "map" and k.action == 0 and quaternion_ok(k.pose.orientation) for k in rest)
+            and all(b.type == 1 and b.scale.x > 0 and b.scale.y > 0 and t.type == 9 and t.text.startswith(("#", "v"))
+                    and b.id == t.id for b, t in zip(rest[0::2], rest[1::2])))
+
+
 def check_tf(m):
     return len(m.transforms) >= 1 and all(
         t.header.frame_id in ("map", "v0") and t.child_frame_id in ("v0", "v0/s0") and quaternion_ok(t.transform.rotation)
@@ -280,6 +351,7 @@ def main():
         "/swarm/tracks": (TrackArray, RELIABLE_IN, check_tracks),
         "/swarm/collision_warning": (CollisionWarning, RELIABLE_IN, check_warning),
         "/tf": (TFMessage, RELIABLE_IN, check_tf),
+        "/swarm/markers": (MarkerArray, RELIABLE_IN, check_markers),
     }
     readers = {name: (DataReader(bridge, Topic(bridge, "rt" + name, t), qos=q), check) for name, (t, q, check) in wanted.items()}
     driver_pose_reader = (source_poses, lambda m: m.header.frame_id == "map" and pose_ok(m.pose))
@@ -289,6 +361,7 @@ def main():
     detections_seen = 0
     sent = {"/scan": 0, "/odom": 0, "/amcl_pose": 0}
     skipped = {"old": 0}
+    published = []  # (scan stamp, when this node wrote it), both ns
 
     def take_all():
         nonlocal detections_seen
@@ -342,6 +415,7 @@ def main():
                     state["previous"] = (t, x, y, yaw)
                 # The scan as a ROS 2 laser driver publishes it: its own frame, the acquisition stamp.
                 s.header.frame_id = "laser"
+                published.append((t, time.time_ns()))
                 scan_out.write(s)
                 sent["/scan"] += 1
             take_all()
@@ -408,7 +482,8 @@ def main():
     while time.time() < quiet_end:
         take_all()
         time.sleep(0.01)
-    print(json.dumps({"sent": sent, "sent_bad": sent_bad, "skipped": skipped, "forwarded_ns": [forwarded_from, forwarded_until], "received": received, "bad": bad,
+    print(json.dumps({"sent": sent, "sent_bad": sent_bad, "skipped": skipped, "forwarded_ns": [forwarded_from, forwarded_until],
+                      "published": published, "received": received, "bad": bad,
                       "detections": detections_seen, "detections_after_bad_input": after_bad}))
 
 

@@ -392,6 +392,56 @@ pub fn tracks_out(set: &TrackSet, out: &mut ros::TrackArray) {
     }
 }
 
+/// Tracks for rviz as `visualization_msgs/MarkerArray` (map frame): the markers of the set before
+/// cleared, then per track a box of its outline (`outlines`: unloaded, loaded; length × width
+/// in metres) and a label `#id` above it (`v{V} #id` for a fleet member). Fleet members are blue,
+/// vehicles known only by perception orange, the track `warned` names (its level ≥ 1) red; the
+/// opacity is the track's existence.
+pub fn markers_out(set: &TrackSet, outlines: [[f64; 2]; 2], warned: Option<u32>, out: &mut ros::MarkerArray) {
+    out.markers.clear();
+    let header = header(&set.header.stamp, map_frame());
+    let named = |ns: &str| ros::RosString::new(ns).unwrap_or_default();
+    let _ = out.markers.push(ros::Marker { header, ns: named("tracks"), action: 3, ..Default::default() });
+    for t in set.tracks.as_slice() {
+        let [length, width] = outlines[(t.loaded != 0) as usize];
+        let member = t.vehicle != swarm_schemas::UNKNOWN_VEHICLE;
+        let (r, g, b) = if warned == Some(t.id) {
+            (0.9, 0.1, 0.1)
+        } else if member {
+            (0.2, 0.4, 0.9)
+        } else {
+            (1.0, 0.6, 0.1)
+        };
+        let mut body = pose(&t.pose);
+        body.position.z = 0.25;
+        let id = t.id.min(i32::MAX as u32) as i32;
+        let _ = out.markers.push(ros::Marker {
+            header,
+            ns: named("tracks"),
+            id,
+            r#type: 1,
+            pose: body,
+            scale: ros::Point { x: length, y: width, z: 0.5 },
+            color: ros::ColorRgba { r, g, b, a: (0.3 + 0.7 * t.existence.clamp(0.0, 1.0)) as f32 },
+            ..Default::default()
+        });
+        let mut above = body;
+        above.position.z = 0.8;
+        let text = if member { frame(format_args!("v{} #{}", t.vehicle, t.id)) } else { frame(format_args!("#{}", t.id)) };
+        let _ = out.markers.push(ros::Marker {
+            header,
+            ns: named("labels"),
+            id,
+            r#type: 9,
+            pose: above,
+            scale: ros::Point { x: 0.0, y: 0.0, z: 0.25 },
+            color: ros::ColorRgba { r: 1.0, g: 1.0, b: 1.0, a: 1.0 },
+            text: ros::RosString::new(text.as_str()).unwrap_or_default(),
+            ..Default::default()
+        });
+    }
+}
+
 /// The collision warning as `swarm_msgs/CollisionWarning`.
 pub fn warning_out(w: &CollisionWarning) -> ros::CollisionWarning {
     ros::CollisionWarning {

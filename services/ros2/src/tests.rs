@@ -228,3 +228,24 @@ fn frame_ids_are_formatted_in_place() {
     assert_eq!(frame(format_args!("v{}/s{}", 12, 3)).as_str(), "v12/s3");
     assert_eq!(frame(format_args!("{}", "x".repeat(65))).as_str(), "");
 }
+
+#[test]
+fn tracks_become_a_cleared_box_and_label_each_for_rviz() {
+    let mut set = TrackSet::default();
+    for (id, vehicle, loaded) in [(4, 2, 0), (9, swarm_schemas::UNKNOWN_VEHICLE, 1)] {
+        set.tracks
+            .push(swarm_schemas::Track { id, vehicle, loaded, pose: Pose2::new(1.0, 2.0, 0.5), existence: 1.0, ..Default::default() })
+            .unwrap();
+    }
+    let mut m = ros::MarkerArray::default();
+    markers_out(&set, [[0.7, 0.5], [0.9, 0.6]], Some(9), &mut m);
+    let markers = m.markers.as_slice();
+    assert_eq!(markers.len(), 5);
+    assert_eq!((markers[0].action, markers[0].ns.as_str()), (3, "tracks"));
+    assert_eq!((markers[1].r#type, markers[1].id, markers[1].scale.x), (1, 4, 0.7));
+    assert_eq!(markers[2].text.as_str(), "v2 #4");
+    assert_eq!((markers[3].scale.x, markers[3].color.r), (0.9, 0.9)); // loaded, warned
+    assert_eq!(markers[4].text.as_str(), "#9");
+    let back: ros::MarkerArray = from_cdr(&cdr(&m)).unwrap();
+    assert_eq!(back, m);
+}

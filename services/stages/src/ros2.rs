@@ -4,7 +4,8 @@
 //!
 //! Out (the pipeline's topics, converted by `swarm_ros2`): every scan as `sensor_msgs/LaserScan`
 //! on `<ns>/v{V}/s{S}/scan`, `swarm_msgs/DetectionArray` on `<ns>/detections`, `TrackArray` on
-//! `<ns>/tracks`, `CollisionWarning` on `<ns>/collision_warning`, the ego's
+//! `<ns>/tracks` (and as `visualization_msgs/MarkerArray` on `<ns>/markers` for rviz),
+//! `CollisionWarning` on `<ns>/collision_warning`, the ego's
 //! `geometry_msgs/PoseWithCovarianceStamped` on `<ns>/pose`, and `/tf` (map → vehicle → sensor).
 //! In: `sensor_msgs/LaserScan` of ROS drivers as the ego's sensors (stamped into fleet time and
 //! with the vehicle's pose like every scanner's), `nav_msgs/Odometry` as the ego's odometry,
@@ -54,6 +55,8 @@ pub struct Ros2ProcessConfig {
     pub vehicle: u32,
     /// The streams whose scans are published (vehicle, sensor).
     pub streams: Vec<(u32, u32)>,
+    /// The vehicles' outlines for the track markers: unloaded, loaded (length, width; m).
+    pub outlines: [[f64; 2]; 2],
     /// `[ros2]`.
     pub ros2: Ros2Settings,
 }
@@ -250,11 +253,14 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), BoxError> {
     let warning_pub = publisher::<ros::CollisionWarning>(&mut node, &name(ns, "collision_warning")?, qos_reliable(10))?;
     let pose_pub = publisher::<ros::PoseWithCovarianceStamped>(&mut node, &name(ns, "pose")?, qos_reliable(10))?;
     let tf_pub = publisher::<ros::TfMessage>(&mut node, &name(ns, "/tf")?, qos_reliable(100))?;
+    let markers_pub = publisher::<ros::MarkerArray>(&mut node, &name(ns, "markers")?, qos_reliable(10))?;
     for t in ["detections", "tracks", "collision_warning", "pose"] {
         rows.push(Counted::new(format!("{ns}/{t}"), false));
     }
     rows.push(Counted::new("/tf".into(), false));
-    let (row_detections, row_tracks, row_warning, row_pose, row_tf) = (out_row, out_row + 1, out_row + 2, out_row + 3, out_row + 4);
+    rows.push(Counted::new(format!("{ns}/markers"), false));
+    let (row_detections, row_tracks, row_warning, row_pose, row_tf, row_markers) =
+        (out_row, out_row + 1, out_row + 2, out_row + 3, out_row + 4, out_row + 5);
     let in_row = rows.len();
     let scan_subs: Vec<_> =
         settings.scans.iter().map(|s| subscription::<ros::LaserScan>(&mut node, &s.topic)).collect::<Result<_, _>>()?;
@@ -319,6 +325,9 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), BoxError> {
     let mut tf_msg: Box<ros::TfMessage> = Box::default();
     let mut detections_msg: Box<ros::DetectionArray> = Box::default();
     let mut tracks_msg: Box<ros::TrackArray> = Box::default();
+    let mut markers_msg: Box<ros::MarkerArray> = Box::default();
+    // The track the newest collision warning names, for its marker's colour.
+    let mut warned: Option<u32> = None;
     let mut sequences = vec![0u64; settings.scans.len()];
     let mut odometry = swarm_ros2::OdometryIn::default();
     let ego_streams: Vec<bool> = cfg.streams.iter().map(|&(v, _)| v == ego).collect();
@@ -368,11 +377,14 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), BoxError> {
                     let start = Instant::now();
                     swarm_ros2::tracks_out(&set, &mut tracks_msg);
                     send(&tracks_pub, *tracks_msg, &mut rows[row_tracks], c, start);
+                    swarm_ros2::markers_out(&set, cfg.outlines, warned, &mut markers_msg);
+                    send(&markers_pub, *markers_msg, &mut rows[row_markers], c, start);
                 }
             }
             Event::Input(i) if i == warning_input => {
                 while let Some(w) = warning_in.receive()? {
                     c.messages_in += 1;
+                    warned = (w.level >= 1 && w.track_id != 0).then_some(w.track_id);
                     send(&warning_pub, swarm_ros2::warning_out(&w), &mut rows[row_warning], c, Instant::now());
                 }
             }

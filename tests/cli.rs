@@ -100,7 +100,9 @@ fn the_bench_breakdown_adds_up_to_the_end_to_end_latency() {
         assert!(scans as f64 >= 0.9 * measured as f64, "{b}");
         // A stage that published no record for a scan, or instants out of order on one clock:
         // the join or a stage's marks are wrong.
-        assert!(b["incomplete"].as_u64().unwrap() * 100 <= scans, "{b}");
+        // Up to one scan per end may be in flight when the bench begins and stops listening (a
+        // stage's record of it from before the reader joined, or after it left): 2 besides 1 %.
+        assert!(b["incomplete"].as_u64().unwrap() * 100 <= scans + 200, "{b}");
         assert!(b["disorder"].as_u64().unwrap() * 100 <= scans, "{b}");
         let parts = b["parts"].as_array().unwrap();
         let sum = |key: &str| parts.iter().map(|p| p[key].as_f64().unwrap()).sum::<f64>();

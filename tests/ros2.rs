@@ -8,7 +8,8 @@
 //! `/amcl_pose`). The run under test (domain B) has no scanner of its own for vehicle 0: its
 //! ego's scans come only through its bridge, its peers (vehicles 1, 2) are simulated. The peer
 //! decodes every message of every topic that bridge publishes, field for field, then sends bad
-//! input, and the pipeline goes on.
+//! input, and the pipeline goes on. Domain A is found as ROS 2 finds nodes by default
+//! (`discovery_range = "subnet"`, multicast), domain B on loopback only (`"localhost"`).
 
 mod common;
 
@@ -64,13 +65,17 @@ fn an_independent_ros_2_node_decodes_every_topic_and_its_scans_become_detections
     )
     .unwrap();
     let bridge_config = dir.join("bridge.toml");
+    // The driver run's bridge finds the peer as ROS 2 does by default (`subnet`: multicast), the
+    // run under test on loopback only (`localhost`), so that one test covers both;
+    // `SWARM_ROS2_RANGE=subnet` measures the bridge under test the other way.
+    let range = std::env::var("SWARM_ROS2_RANGE").unwrap_or_else(|_| "localhost".into());
     std::fs::write(
         &bridge_config,
         format!(
             "[vehicle]\nid = 0\n[map]\nscenario = \"livinglab\"\n\
              [[scanners]]\nname = \"peer-v1\"\nvehicle = 1\nsensor = 0\nsource = \"sim\"\n\
              [[scanners]]\nname = \"peer-v2\"\nvehicle = 2\nsensor = 0\nsource = \"sim\"\n\
-             [ros2]\ndomain_id = {bridge_domain}\nscans = [{{ topic = \"/scan\", sensor = 0 }}]\n\
+             [ros2]\ndomain_id = {bridge_domain}\ndiscovery_range = \"{range}\"\nscans = [{{ topic = \"/scan\", sensor = 0 }}]\n\
              odometry = \"/odom\"\npose = \"/amcl_pose\"\n"
         ),
     )
@@ -116,7 +121,19 @@ fn an_independent_ros_2_node_decodes_every_topic_and_its_scans_become_detections
             samples
         })
     };
-    let peer = Command::new("python3")
+    let mut peer = Command::new("python3");
+    if range == "localhost" {
+        // Cyclone DDS on loopback only, as ROS 2 sets it up for ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST:
+        // no multicast there, so discovery by unicast to the well-known ports of 127.0.0.1.
+        peer.env(
+            "CYCLONEDDS_URI",
+            format!(
+                "<CycloneDDS><Domain id=\"{bridge_domain}\"><General><Interfaces><NetworkInterface address=\"127.0.0.1\"/></Interfaces></General>\
+                 <Discovery><ParticipantIndex>auto</ParticipantIndex><Peers><Peer address=\"127.0.0.1\"/></Peers></Discovery></Domain></CycloneDDS>"
+            ),
+        );
+    }
+    let peer = peer
         .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/ros2/peer.py"))
         .args([driver_domain.to_string(), bridge_domain.to_string(), seconds.to_string()])
         .stderr(Stdio::inherit())

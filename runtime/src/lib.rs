@@ -419,11 +419,23 @@ fn is_instance_file(prefix: &str, name: &str) -> bool {
         && tail.ends_with(".global_mgmt")
 }
 
+/// Log targets of dependencies that warn once per message sent, not once per problem: RustDDS
+/// (the ROS 2 bridge) warns of every datagram over 1500 bytes (a scan is 4.4 KB) and, on
+/// loopback, of every discovery message to a participant not yet confirmed on this host. At
+/// 25 Hz that is a line per scan and 6 % of the bridge's CPU; from these only errors are shown,
+/// whatever `RUST_LOG` says.
+const PER_MESSAGE_WARNINGS: [&str; 2] = ["rustdds::network::udp_sender=error", "rustdds::rtps::writer=error"];
+
 /// Sets up `tracing` output on stderr with a `RUST_LOG`-style filter (default `info`, Zenoh's
-/// own messages from `warn`).
+/// own messages from `warn`; [`PER_MESSAGE_WARNINGS`] from `error`).
 pub fn init_logging() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+    let mut filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+    for quiet in PER_MESSAGE_WARNINGS {
+        if let Ok(directive) = quiet.parse() {
+            filter = filter.add_directive(directive);
+        }
+    }
     // Colour codes only on a terminal (not in files, pipes or the journal).
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let _ = tracing_subscriber::fmt()

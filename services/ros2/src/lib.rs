@@ -36,6 +36,12 @@ pub struct Ros2Settings {
     /// The ROS node's name.
     #[serde(default = "default_node_name")]
     pub node_name: String,
+    /// Which ROS 2 nodes the bridge finds and talks to, as ROS 2 Jazzy's
+    /// `ROS_AUTOMATIC_DISCOVERY_RANGE`: `subnet` (ROS 2's default: every interface, multicast
+    /// discovery) or `localhost` (this computer only, over loopback: no multicast, no frame on
+    /// the wire; what a vehicle computer whose ROS stack runs on it wants, and a third cheaper).
+    #[serde(default)]
+    pub discovery_range: DiscoveryRange,
     /// What the driver's stamps may be off by beyond the fleet clock's bound (ms): 1 ms, the
     /// order of a USB or Ethernet driver's receive delay.
     #[serde(default = "default_stamp_error_ms")]
@@ -67,6 +73,17 @@ pub struct Ros2Settings {
     /// (0.1°)² per metre, (5 mm)² per metre, (2 mm)² per radian.
     #[serde(default = "default_alphas")]
     pub odometry_alphas: [f64; 4],
+}
+
+/// `[ros2] discovery_range`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DiscoveryRange {
+    /// Every interface, discovery by multicast (ROS 2's default).
+    #[default]
+    Subnet,
+    /// The loopback interface only: ROS 2 nodes of this computer.
+    Localhost,
 }
 
 /// One ROS 2 laser scanner of the ego (`[[ros2.scans]]`).
@@ -110,6 +127,7 @@ impl Default for Ros2Settings {
             domain_id: 0,
             namespace: default_namespace(),
             node_name: default_node_name(),
+            discovery_range: DiscoveryRange::Subnet,
             stamp_error_ms: default_stamp_error_ms(),
             max_age_s: default_max_age_s(),
             max_ahead_ms: default_max_ahead_ms(),

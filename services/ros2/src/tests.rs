@@ -219,6 +219,11 @@ fn settings_a_bridge_cannot_run_with_are_refused_with_their_key() {
         let e = s.validate().unwrap_err();
         assert!(e.contains(says), "{text}: {e}");
     }
+    assert_eq!(ok.discovery_range, crate::DiscoveryRange::Subnet); // ROS 2's default
+    let local: Ros2Settings = toml::from_str("discovery_range = \"localhost\"").unwrap();
+    assert_eq!(local.discovery_range, crate::DiscoveryRange::Localhost);
+    let e = toml::from_str::<Ros2Settings>("discovery_range = \"lan\"").unwrap_err().to_string();
+    assert!(e.contains("subnet") && e.contains("localhost"), "{e}");
     assert_eq!(Ros2Settings::split_topic("/a/b/scan"), ("/a/b".into(), "scan".into()));
     assert_eq!(Ros2Settings::split_topic("scan"), ("/".into(), "scan".into()));
 }

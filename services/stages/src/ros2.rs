@@ -29,7 +29,7 @@ use std::time::{Duration, Instant};
 
 use crossbeam_queue::ArrayQueue;
 use ros2_client::qos::{Durability, History, Reliability, WhenFull};
-use ros2_client::{Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, QosProfile};
+use ros2_client::{Context, MessageTypeName, Name, Node, NodeName, NodeOptions, QosProfile};
 use rustdds::mio1::{Events, Interest, Poll, Token, Waker};
 use serde::{Deserialize, Serialize};
 use swarm_ros2::{Rejection, Ros2Settings};
@@ -233,7 +233,13 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), BoxError> {
     let inbox_bell = Doorbell::open(stage.runtime().prefix(), topics::ROS2_INBOX)?;
 
     // The ROS 2 side.
-    let context = Context::with_options(ContextOptions::new().domain_id(settings.domain_id))?;
+    let mut participant = rustdds::DomainParticipantBuilder::new(settings.domain_id);
+    if settings.discovery_range == swarm_ros2::DiscoveryRange::Localhost {
+        // Loopback has no multicast: discovery goes to the well-known unicast ports of
+        // 127.0.0.1, and every reader is reached by unicast.
+        participant = participant.with_only_networks([std::net::Ipv4Addr::LOCALHOST]);
+    }
+    let context = Context::from_domain_participant(participant.build()?)?;
     let node_ns = if settings.namespace.is_empty() { "/" } else { settings.namespace.as_str() };
     let mut node = context.new_node(
         NodeName::new(node_ns, &settings.node_name).map_err(|e| format!("[ros2] node: {e:?}"))?,
@@ -308,8 +314,10 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), BoxError> {
     };
     // ROS graph discovery (`ros2 node list`, `ros2 topic list` with node names): the node's spinner.
     let spinner = node.spinner()?;
-    std::thread::Builder::new().name("ros2-spin".into()).spawn(move || {
-        let _ = futures::executor::block_on(spinner.spin());
+    let spin_thread = std::thread::Builder::new().name("ros2-spin".into()).spawn(move || {
+        if let Err(e) = futures::executor::block_on(spinner.spin()) {
+            tracing::warn!("ros2: the node's spinner (ROS graph discovery) ended: {e:?}");
+        }
     })?;
     tracing::info!(
         "ros2: node {node_ns}/{} on DDS domain {}: {} scan streams out, {} ROS scanners, odometry {:?}, pose {:?} in",
@@ -496,5 +504,9 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), BoxError> {
     inbox.stop.store(true, Ordering::Relaxed);
     let _ = waker.wake();
     let _ = dds_thread.join();
+    // The spinner owns the node's parameter services: stopped and joined before the
+    // participant goes, so that they leave DDS in order (not "Cannot remove" at every stop).
+    drop(node); // signals the spinner to stop
+    let _ = spin_thread.join();
     Ok(())
 }

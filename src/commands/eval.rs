@@ -49,6 +49,10 @@ pub struct Args {
     /// structure_length=0.9`; repeat for several.
     #[arg(long = "classify", value_name = "KEY=VALUE")]
     classify_set: Vec<String>,
+    /// Set a tracker parameter (`[track]` key = TOML value), e.g. `--track
+    /// report_position_sigma=1.0`; repeat for several.
+    #[arg(long = "track", value_name = "KEY=VALUE")]
+    track_set: Vec<String>,
     /// Use the reported poses as they are: no alignment of the scans to the map.
     #[arg(long)]
     no_align: bool,
@@ -96,6 +100,7 @@ pub fn run(args: Args) -> Outcome {
     }
     let verify_overrides = overrides("--verify", &args.verify_set)?;
     let classify_overrides = overrides("--classify", &args.classify_set)?;
+    let track_overrides = overrides("--track", &args.track_set)?;
     let config_for = |scenario: &Scenario| -> Result<swarm::chain::ChainConfig, String> {
         let mut config = eval::chain_config_for(scenario);
         config.align.enabled = !args.no_align;
@@ -109,6 +114,8 @@ pub fn run(args: Args) -> Outcome {
         config.verify.validate().map_err(|e| format!("--verify: {e}"))?;
         config.classify = overlay(config.classify, &classify_overrides, "--classify")?;
         config.classify.validate().map_err(|e| format!("--classify: {e}"))?;
+        config.track = overlay(config.track, &track_overrides, "--track")?;
+        config.track.validate().map_err(|e| format!("--track: {e}"))?;
         Ok(config)
     };
     let options = EvalOptions {

@@ -17,8 +17,9 @@
 //!    detection raises it by the ratio of its likelihood to the false-detection density, a miss
 //!    lowers it by the probability it should have been seen — which the caller gives per track
 //!    (0 where the track is hidden or out of range: an occluded vehicle coasts, its covariance
-//!    growing, without dying). Reported at `report_existence`, deleted below `delete_existence`
-//!    or when its position σ exceeds `max_position_sigma`.
+//!    growing, without dying). Reported at `report_existence` while its position σ is at most
+//!    `report_position_sigma`, deleted below `delete_existence` or when its position σ exceeds
+//!    `max_position_sigma`.
 
 #![deny(missing_docs)]
 
@@ -74,6 +75,12 @@ pub struct TrackConfig {
     /// A coasting track whose position σ grows past this (m) is no longer known: 1.0, a vehicle
     /// length.
     pub max_position_sigma: f64,
+    /// A track is reported while its position σ is at most this (m): 0.25, half the narrower
+    /// outline's width, so that a reported pose places its vehicle within one vehicle width at
+    /// 2σ (95 %). Farther, a coasting track (its vehicle hidden for seconds, its constant-velocity
+    /// prediction drifting from wherever the vehicle turned or stopped) is kept, unreported, to
+    /// take its vehicle back under the same id when it is seen again.
+    pub report_position_sigma: f64,
     /// Speed from which the direction of travel resolves the heading, in units of the speed's
     /// own σ: 3 (it is then the vehicle's travel, not the filter's noise).
     pub resolve_speed_sigmas: f64,
@@ -104,6 +111,7 @@ impl Default for TrackConfig {
             survival_per_s: 0.999,
             max_speed: 2.0,
             max_position_sigma: 1.0,
+            report_position_sigma: 0.25,
             resolve_speed_sigmas: 3.0,
             resolve_min_speed: 0.1,
             min_position_sigma: 0.04,
@@ -134,6 +142,7 @@ impl TrackConfig {
                 ("false_density", self.false_density),
                 ("max_speed", self.max_speed),
                 ("max_position_sigma", self.max_position_sigma),
+                ("report_position_sigma", self.report_position_sigma),
                 ("resolve_speed_sigmas", self.resolve_speed_sigmas),
                 ("min_position_sigma", self.min_position_sigma),
             ],
@@ -155,6 +164,9 @@ impl TrackConfig {
         }
         if self.delete_existence >= self.birth_existence || self.birth_existence > self.report_existence {
             return Err("track: delete_existence < birth_existence ≤ report_existence".into());
+        }
+        if self.report_position_sigma > self.max_position_sigma {
+            return Err("track: report_position_sigma ≤ max_position_sigma".into());
         }
         Ok(())
     }
@@ -663,7 +675,8 @@ impl Tracker {
         out.header = header;
         out.tracks.clear();
         let now = self.last_ns.unwrap_or(header.stamp.ns);
-        for t in self.tracks.iter().filter(|t| t.existence >= self.config.report_existence) {
+        let c = &self.config;
+        for t in self.tracks.iter().filter(|t| t.existence >= c.report_existence && position_sigma(&t.p) <= c.report_position_sigma) {
             let mut covariance = [0.0; 16];
             covariance.copy_from_slice(t.p.transpose().as_slice());
             let _ = out.tracks.push(Track {

@@ -144,6 +144,36 @@ fn a_hidden_vehicle_coasts_and_one_in_view_but_unseen_dies() {
 }
 
 #[test]
+fn a_track_hidden_for_long_is_kept_unreported_and_takes_its_vehicle_back() {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+    let config = TrackConfig::default();
+    let mut tracker = Tracker::new(config.clone());
+    let mut out = TrackSet::default();
+    let (mut id, mut withheld) = (None, 0);
+    for k in 0..160 {
+        // Standing at the origin; hidden (nothing could see it) in frames 40–119 (3.2 s).
+        let truth = Pose2::new(0.0, 0.0, 0.0);
+        let gap = (40..120).contains(&k);
+        let poses = if gap { vec![] } else { vec![truth] };
+        tracker.update(&frame(k, &poses, &mut rng), |_: &Pose2| if gap { 0.0 } else { 1.0 }, &mut out);
+        if k == 39 {
+            id = Some(out.tracks.as_slice()[0].id);
+        }
+        for t in out.tracks.as_slice() {
+            let sigma = (0.5 * (t.covariance[0] + t.covariance[5])).sqrt();
+            assert!(sigma <= config.report_position_sigma, "reported with σ {sigma:.2} m in frame {k}");
+        }
+        if gap && out.tracks.is_empty() {
+            withheld += 1;
+            assert_eq!(tracker.alive(), 1, "withheld, not deleted");
+        }
+    }
+    assert!(withheld > 0, "the hidden track never grew uncertain enough to be withheld");
+    assert_eq!(out.tracks.as_slice()[0].id, id.unwrap(), "the same identity after it was withheld");
+    assert_eq!(tracker.counters().born, 1);
+}
+
+#[test]
 fn a_single_false_detection_is_never_reported() {
     let mut rng = rand::rngs::StdRng::seed_from_u64(5);
     let mut tracker = Tracker::new(TrackConfig::default());

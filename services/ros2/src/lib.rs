@@ -39,7 +39,7 @@ pub struct Ros2Settings {
     /// Which ROS 2 nodes the bridge finds and talks to, as ROS 2 Jazzy's
     /// `ROS_AUTOMATIC_DISCOVERY_RANGE`: `subnet` (ROS 2's default: every interface, multicast
     /// discovery) or `localhost` (this computer only, over loopback: no multicast, no frame on
-    /// the wire; what a vehicle computer whose ROS stack runs on it wants, and a third cheaper).
+    /// the wire; what a vehicle computer whose ROS stack runs on it wants, and a fifth cheaper).
     #[serde(default)]
     pub discovery_range: DiscoveryRange,
     /// What the driver's stamps may be off by beyond the fleet clock's bound (ms): 1 ms, the

@@ -199,7 +199,7 @@ impl MotAccumulator {
                     o.id,
                     o.pose.x,
                     o.pose.y,
-                    pair[i].map(|j| (tracks[j].id, tracks[j].missed, (0.5 * (tracks[j].covariance[0] + tracks[j].covariance[5])).sqrt()))
+                    pair[i].map(|j| (tracks[j].id, tracks[j].missed, tracks[j].position_sigma()))
                 );
             }
             for (j, _) in taken.iter().enumerate().filter(|(_, &t)| !t) {
@@ -207,7 +207,7 @@ impl MotAccumulator {
                 let nearest = truth.iter().map(|o| (o.id, gap(o, t), o.seen)).min_by(|a, b| a.1.total_cmp(&b.1));
                 eprintln!(
                     "frame {}: false track {} at ({:.2},{:.2}) missed {} age {:.2} sigma {:.3}; nearest vehicle {nearest:?}",
-                    self.report.frames, t.id, t.pose.x, t.pose.y, t.missed, t.age_s, (0.5 * (t.covariance[0] + t.covariance[5])).sqrt()
+                    self.report.frames, t.id, t.pose.x, t.pose.y, t.missed, t.age_s, t.position_sigma()
                 );
             }
         }

@@ -713,6 +713,13 @@ pub struct Track {
     pub vehicle: u32,
 }
 
+impl Track {
+    /// Position σ (m): the root of the mean of the x and y variances.
+    pub fn position_sigma(&self) -> f64 {
+        (0.5 * (self.covariance[0] + self.covariance[5])).max(0.0).sqrt()
+    }
+}
+
 /// [`Track::known_from`] of a track no peer's object list has updated.
 pub const NOT_SHARED: u32 = u32::MAX;
 

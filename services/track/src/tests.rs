@@ -160,7 +160,7 @@ fn a_track_hidden_for_long_is_kept_unreported_and_takes_its_vehicle_back() {
             id = Some(out.tracks.as_slice()[0].id);
         }
         for t in out.tracks.as_slice() {
-            let sigma = (0.5 * (t.covariance[0] + t.covariance[5])).sqrt();
+            let sigma = t.position_sigma();
             assert!(sigma <= config.report_position_sigma, "reported with σ {sigma:.2} m in frame {k}");
         }
         if gap && out.tracks.is_empty() {

@@ -200,7 +200,7 @@ pub fn judge(config: &WarningConfig, ego: &EgoMotion, track: &Track) -> Judgemen
     let c = config;
     let speed = ego.velocity.0.hypot(ego.velocity.1);
     let (stop_s, stop_m) = c.stopping(speed);
-    let sigma = (0.5 * (track.covariance[0] + track.covariance[5])).max(0.0).sqrt();
+    let sigma = track.position_sigma();
     let grow = 2.0 * c.sigma_margin * sigma;
     let (me, other) = (c.ego.unwrap_or(FALLBACK), c.other.unwrap_or(FALLBACK));
     let (length, width) = (other.length + grow, other.width + grow);

@@ -140,21 +140,6 @@ pub struct VerifyConfig {
     /// beams on a vehicle at the edge of the view made no side) does not end a track that the
     /// next frames' partial views could only continue. 0 ends it at once. At most 25.
     pub track_coast_frames: u32,
-    /// Bodies before faces: a vehicle is reported once its body has been seen — verified as an
-    /// L-shape, or its track moved `confirm_motion` — and until then tracked but withheld. One
-    /// face of a standing object is what a pallet's 0.8 m end or a box shows too.
-    pub confirm_bodies: bool,
-    /// Without `confirm_bodies`: a single face seen from farther than this (m, from the sensor of
-    /// the scan that verified it) waits for its body the same way. Far off, a face gives few
-    /// beams and its ends lie between beams a hand apart: a pallet's end or a box's long face
-    /// is a vehicle's side to every test. 0 switches it off.
-    pub confirm_range: f64,
-    /// With `confirm_bodies`: a track that moved this far from its origin (m) is a vehicle.
-    pub confirm_motion: f64,
-    /// With `confirm_bodies` or `confirm_range`: where a confirmed vehicle stood still, the same
-    /// outline is that vehicle for this many frames (a parked vehicle passed once at an angle and later seen
-    /// face-on only). 0 switches the memory off.
-    pub body_frames: u32,
     /// Pose refinement: candidates within this distance (m) …
     pub refine_radius: f64,
     /// … and this heading (rad, mod π) of an accepted one describe the same rectangle and join
@@ -309,10 +294,6 @@ impl Default for VerifyConfig {
             track_origin_frames: 8,
             track_across_votes: 6,
             track_coast_frames: 2,
-            confirm_bodies: false,
-            confirm_motion: 0.15,
-            confirm_range: 0.0,
-            body_frames: 1500,
             refine_radius: 0.1,
             refine_heading: 5f64.to_radians(),
         }
@@ -358,8 +339,6 @@ impl VerifyConfig {
             ("track_weight", self.track_weight),
             ("track_radius", self.track_radius),
             ("track_moving_after", self.track_moving_after),
-            ("confirm_motion", self.confirm_motion),
-            ("confirm_range", self.confirm_range),
             ("pending_motion", self.pending_motion),
             ("track_motion_heading", self.track_motion_heading),
             ("track_still_heading", self.track_still_heading),

@@ -11,8 +11,8 @@
 //!    suppression), the rules for a face that would start a track (support, body seen through,
 //!    a turned rival, a turned track nearby), an occluded side seen by one scan only, its ends
 //!    (`end_check`), the static map. A vehicle passing all of them is reported, or tracked but
-//!    withheld: a face whose body is not yet confirmed (`confirm_bodies`, `confirm_range`), a
-//!    face track the beams keep going through, a place the grid could not judge whole.
+//!    withheld: a face track the beams keep going through, a place the grid could not judge
+//!    whole.
 //! 3. **Pose**: the reported vehicle's pose is the inverse-variance average of the candidates
 //!    that describe the same rectangle.
 //!
@@ -161,7 +161,6 @@ impl Decision<'_> {
                     let s = Sighting {
                         pose: c.pose,
                         loaded: c.loaded,
-                        confirmed: false,
                         reported: false,
                         ends_pending: true,
                         through: (0.0, 0.0),
@@ -176,18 +175,6 @@ impl Decision<'_> {
                 stats.on_static_map += 1;
                 continue;
             }
-            // A single face of a standing object cannot tell a vehicle from a pallet's end or a
-            // box: with `confirm_bodies` (or, by `confirm_range`, for faces seen from far off),
-            // only an L-shape (the body's depth seen), a track that showed one or moved, or a
-            // vehicle seen standing at that place confirms it; until then it is tracked but
-            // withheld.
-            let l_shape = c.shape == CandidateShape::LShape as u8;
-            let seen_from = inputs[sc.scan].points.sensor_pose;
-            let far = cfg.confirm_range > 0.0 && (c.pose.x - seen_from.x).hypot(c.pose.y - seen_from.y) > cfg.confirm_range;
-            let confirmed = !(cfg.confirm_bodies || far)
-                || l_shape
-                || self.tracks.continued(ego_pose, &c).is_some_and(|t| t.confirmed)
-                || self.places.body_seen_here(ego_pose, &c, self.frame);
             // A face track whose body the beams keep going through: tracked, not reported.
             let through = self.tracks.seen_through(ego_pose, &c, &sc);
             let share = cfg.seen_through_share;
@@ -195,14 +182,11 @@ impl Decision<'_> {
             // Where the grid could not judge every outline of this place: tracked, not reported
             // (a vehicle coming in from the edge is reported once its place is inside).
             let at_edge = self.undecided_at_edge(inputs, ego_pose, &c);
-            let reported = confirmed && !seen_through && !at_edge;
+            let reported = !seen_through && !at_edge;
             let decided = !at_edge;
-            let sighting =
-                Sighting { pose: c.pose, loaded: c.loaded, confirmed, reported, ends_pending: false, through, decided };
+            let sighting = Sighting { pose: c.pose, loaded: c.loaded, reported, ends_pending: false, through, decided };
             if !reported {
-                if !confirmed {
-                    stats.withheld += 1;
-                } else if seen_through {
+                if seen_through {
                     stats.seen_through += 1;
                 } else {
                     stats.grid_edge += 1;

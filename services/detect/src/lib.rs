@@ -23,7 +23,7 @@
 //! - `evidence`: one frame's evidence (the fused grid, every beam's ray, each candidate's score);
 //! - `static_map`: what the hall is known to be (the map, and the frame's structures);
 //! - cross-frame memory: `track` (the vehicles of earlier frames), `structures` (the long
-//!   sides seen), `places` (refusals, bodies seen standing);
+//!   sides seen), `places` (refusals);
 //! - `decide`: the decision, which weighs the three.
 //!
 //! [`Verifier`] owns them and runs a frame: [`Verifier::verify`], then [`Verifier::remember`].
@@ -88,8 +88,6 @@ pub struct VerifyStats {
     pub refused_before: usize,
     /// Candidates above the threshold with one supporting scan that does not see past both ends.
     pub ends_unseen: usize,
-    /// Vehicles withheld until their body is seen (`confirm_bodies`).
-    pub withheld: usize,
     /// Faces that would start a track on less support than `new_track_support`.
     pub weak_new_tracks: usize,
     /// Faces that would start a track where a vehicle of the previous frame stands with
@@ -121,7 +119,7 @@ pub struct Verifier {
     tracks: TrackMemory,
     /// The long sides seen in earlier frames.
     structures: StructureMemory,
-    /// Refusals and bodies seen standing.
+    /// Refusals.
     places: PlaceMemories,
     /// Frames remembered so far.
     frame: u64,
@@ -227,13 +225,13 @@ impl Verifier {
     }
 
     /// Keeps the vehicles of `out` (verified at `ego_pose`) for the next frame's ranking, and
-    /// those the last verification withheld until their body is seen, with the frame's
-    /// structures and places. A set `verify` did not write counts as confirmed vehicles.
+    /// those the last verification tracked but withheld, with the frame's structures and
+    /// places. A set `verify` did not write counts as vehicles reported.
     pub fn remember(&mut self, ego_pose: &Pose2, out: &DetectionSet) {
         self.frame += 1;
         self.structures.remember(ego_pose, self.frame);
         self.tracks.remember(ego_pose, out);
-        self.places.remember(self.frame, &self.tracks);
+        self.places.remember(self.frame);
     }
 }
 

@@ -6,20 +6,13 @@
 //!   vehicle's front — it is the same object, so for `refusal_frames` frames the same outline
 //!   there is refused too. Another outline at the same place (a vehicle's right size after its
 //!   wrong one was refused) is judged afresh.
-//! - **Bodies** (with `confirm_bodies` or `confirm_range`): where a vehicle stood still whose
-//!   body had been seen (an L-shape, or its motion), a vehicle stands. Seen again later face-on
-//!   only — a parked vehicle the ego passes once at an angle and then from straight ahead — the
-//!   same outline there is that vehicle for `body_frames` frames, not a face waiting for its
-//!   body.
 //!
-//! Cross-frame memory: the decision asks it ([`PlaceMemories::refused_before`],
-//! [`PlaceMemories::body_seen_here`]); it learns from the decision's refusals and from the
-//! track memory's vehicles standing still.
+//! Cross-frame memory: the decision asks it ([`PlaceMemories::refused_before`]); it learns from
+//! the decision's refusals.
 
 use swarm_schemas::{Pose2, VehicleCandidate};
 
 use crate::geometry::{heading_gap_mod_pi, to_map};
-use crate::track::TrackMemory;
 use crate::{CandidateScore, VerifyConfig};
 
 /// Places one memory holds at most; the oldest give way.
@@ -99,26 +92,23 @@ impl PlaceMemory {
     }
 }
 
-/// The refusals and the bodies seen standing.
+/// The refusals.
 #[derive(Debug)]
 pub(crate) struct PlaceMemories {
     config: VerifyConfig,
     /// Where candidates were refused for a side seen empty (map frame).
     refusals: PlaceMemory,
-    /// Where vehicles whose body was seen stood still (map frame).
-    bodies: PlaceMemory,
 }
 
 impl PlaceMemories {
-    /// Both memories empty.
+    /// The memory empty.
     pub(crate) fn new(config: VerifyConfig) -> Self {
-        Self { config, refusals: PlaceMemory::new(), bodies: PlaceMemory::new() }
+        Self { config, refusals: PlaceMemory::new() }
     }
 
     /// Forgets the notes of the frame under way (a frame starts).
     pub(crate) fn begin_frame(&mut self) {
         self.refusals.clear_pending();
-        self.bodies.clear_pending();
     }
 
     /// The same outline: centre within `suppression_radius` (the same object), heading within
@@ -146,28 +136,9 @@ impl PlaceMemories {
         frames > 0 && self.refusals.holds(&Place::of(ego_pose, c, frame), frames, radius, heading)
     }
 
-    /// Whether candidate `c` (ego frame at `ego_pose`, seen in `frame`) is the outline of a
-    /// vehicle whose body was seen standing there in the last `body_frames` frames.
-    pub(crate) fn body_seen_here(&self, ego_pose: &Pose2, c: &VehicleCandidate, frame: u64) -> bool {
+    /// Keeps this frame's refusals (seen in `frame`) and lets old ones go.
+    pub(crate) fn remember(&mut self, frame: u64) {
         let (radius, heading) = self.place_match();
-        let frames = self.config.body_frames as u64;
-        frames > 0 && self.bodies.holds(&Place::of(ego_pose, c, frame), frames, radius, heading)
-    }
-
-    /// Keeps this frame's refusals and the confirmed vehicles of this frame's `tracks` that stand
-    /// still (their origin `track_origin_frames` back within `confirm_motion`) as seen in
-    /// `frame`, and lets old places go.
-    pub(crate) fn remember(&mut self, frame: u64, tracks: &TrackMemory) {
-        let (radius, heading) = self.place_match();
-        let cfg = self.config;
-        self.refusals.keep(frame, cfg.refusal_frames as u64, radius, heading);
-        // Only faces waiting for their body ask this memory.
-        if cfg.body_frames == 0 || !(cfg.confirm_bodies || cfg.confirm_range > 0.0) {
-            return;
-        }
-        for (x, y, theta, loaded) in tracks.standing_bodies(cfg.track_origin_frames, cfg.confirm_motion) {
-            self.bodies.note(Place { x, y, theta, loaded, frame });
-        }
-        self.bodies.keep(frame, cfg.body_frames as u64, radius, heading);
+        self.refusals.keep(frame, self.config.refusal_frames as u64, radius, heading);
     }
 }

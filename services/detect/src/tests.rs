@@ -549,71 +549,15 @@ fn scene_vehicle_frame(v: &mut Verifier, scan: &PointScan, shape: CandidateShape
     (out.detections.len(), stats)
 }
 
-/// With `confirm_bodies`, a single side of a standing object is withheld (tracked, not
-/// reported) until an L-shape shows its body; the single sides continuing that track are then
-/// reported too. Without it, the single side is reported at once.
+/// A single side of a standing vehicle (its ends seen free) is reported at once: waiting for
+/// its body is the tracker's existence model's to decide (`[track] report_existence`), not a
+/// rule of the verifier's.
 #[test]
-fn with_confirm_bodies_a_single_side_waits_for_the_body() {
+fn a_single_side_of_a_standing_vehicle_is_reported_at_once() {
     let scan = s300(Pose2::default(), &scene());
-    let config = VerifyConfig { confirm_bodies: true, ..VerifyConfig::default() };
-    let mut v = Verifier::new(config);
-    let frame = |v: &mut Verifier, shape| {
-        let (found, stats) = scene_vehicle_frame(v, &scan, shape);
-        (found, stats.withheld)
-    };
-    assert_eq!(frame(&mut v, CandidateShape::SingleSide), (0, 1), "a face alone: withheld");
-    assert_eq!(frame(&mut v, CandidateShape::SingleSide), (0, 1), "still only a face");
-    assert_eq!(frame(&mut v, CandidateShape::LShape), (1, 0), "the body seen");
-    assert_eq!(frame(&mut v, CandidateShape::SingleSide), (1, 0), "a face of a confirmed track");
-    let mut plain = Verifier::new(VerifyConfig::default());
-    assert_eq!(frame(&mut plain, CandidateShape::SingleSide), (1, 0));
-}
-
-/// With `confirm_bodies`, a vehicle whose body was seen standing is remembered where it stood:
-/// after its track has ended (frames without a candidate), its face alone there is that
-/// vehicle, not a face waiting for its body — unless the memory is off (`body_frames = 0`).
-#[test]
-fn with_confirm_bodies_a_vehicle_seen_standing_is_known_by_its_face_later() {
-    let scan = s300(Pose2::default(), &scene());
-    let nothing = CandidateSet::default();
-    let run = |body_frames: u32| {
-        let config = VerifyConfig { confirm_bodies: true, body_frames, ..VerifyConfig::default() };
-        let mut v = Verifier::new(config);
-        for _ in 0..=config.track_origin_frames {
-            assert_eq!(scene_vehicle_frame(&mut v, &scan, CandidateShape::LShape).0, 1, "the body seen");
-        }
-        for _ in 0..=config.track_coast_frames + 5 {
-            let mut out = DetectionSet::default();
-            v.verify(&Pose2::default(), &[ScanInput { points: &scan, candidates: &nothing }], &mut out);
-            v.remember(&Pose2::default(), &out);
-        }
-        let mut set = CandidateSet::default();
-        let mut c = candidate(3.0, 1.0, 0.3, false);
-        c.shape = CandidateShape::SingleSide as u8;
-        set.candidates.push(c).unwrap();
-        let mut out = DetectionSet::default();
-        let stats = v.verify(&Pose2::default(), &[ScanInput { points: &scan, candidates: &set }], &mut out);
-        (out.detections.len(), stats.withheld)
-    };
-    let frames = VerifyConfig::default().body_frames;
-    assert_eq!(run(frames), (1, 0), "its face where it stood");
-    assert_eq!(run(0), (0, 1), "without the memory: withheld");
-}
-
-/// `confirm_range`: a face seen from farther than this waits for its body as with
-/// `confirm_bodies`; nearer, it is reported at once.
-#[test]
-fn a_face_beyond_confirm_range_waits_for_the_body() {
-    let scan = s300(Pose2::default(), &scene());
-    let range = Pose2::new(3.0, 1.0, 0.0).x.hypot(1.0);
-    let frame = |confirm_range: f64| {
-        let mut v = Verifier::new(VerifyConfig { confirm_range, ..VerifyConfig::default() });
-        let (found, stats) = scene_vehicle_frame(&mut v, &scan, CandidateShape::SingleSide);
-        (found, stats.withheld)
-    };
-    assert_eq!(frame(range - 0.2), (0, 1), "farther than confirm_range: withheld");
-    assert_eq!(frame(range + 0.2), (1, 0), "nearer: reported");
-    assert_eq!(frame(0.0), (1, 0), "off");
+    let mut v = Verifier::new(VerifyConfig::default());
+    assert_eq!(scene_vehicle_frame(&mut v, &scan, CandidateShape::SingleSide).0, 1);
+    assert_eq!(scene_vehicle_frame(&mut v, &scan, CandidateShape::SingleSide).0, 1, "and on its track");
 }
 
 /// Vehicles side by side hide each other's far ends: an L-shape (its corner and one end seen

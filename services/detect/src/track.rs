@@ -1,7 +1,8 @@
 //! Track memory: the vehicles verified (or withheld) in the previous frames, each with where
 //! its track started, how it moved and what its frames showed, so that a candidate continuing
 //! one ranks higher (the track prior) and the decision can ask what the track showed: whether
-//! its body was confirmed, whether it drove sideways, whether beams kept going through it.
+//! it drove sideways, whether beams kept going through it, whether a track whose ends were
+//! unseen has moved.
 //!
 //! Cross-frame memory: the decision asks it ([`TrackMemory::continued`] and the rest) and
 //! hands it the frame's sightings; [`TrackMemory::remember`] makes them the next frame's tracks.
@@ -30,9 +31,9 @@ pub(crate) struct Track {
     across: i32,
     /// Frames since the vehicle was last verified (0: in the frame just remembered).
     missed: u32,
-    /// Its body has been seen: an L-shape verified on it, or it moved `confirm_motion`. Until
-    /// then (with `confirm_bodies`) its sides are withheld, not reported.
-    pub(crate) confirmed: bool,
+    /// A vehicle's track; one started by a candidate whose ends were unseen (`ends_pending`)
+    /// is one once it moved `pending_motion`.
+    confirmed: bool,
     /// Started by a candidate refused for ends unseen (`moving_ends_unseen`): it continues
     /// candidates only once it is confirmed by its motion.
     ends_pending: bool,
@@ -45,29 +46,12 @@ pub(crate) struct Track {
     pub(crate) decided: bool,
 }
 
-impl Track {
-    /// The outline (map frame: x, y, heading, size) of a confirmed vehicle verified in this
-    /// frame that stands still: on its track for `frames` frames, within `motion` of where it
-    /// was that many frames back.
-    pub(crate) fn standing_body(&self, frames: u32, motion: f64) -> Option<(f64, f64, f64, u8)> {
-        let standing = self.age >= frames && (self.x - self.ox).hypot(self.y - self.oy) <= motion;
-        (self.confirmed && !self.ends_pending && self.missed == 0 && standing).then_some((
-            self.x,
-            self.y,
-            self.theta,
-            self.loaded,
-        ))
-    }
-}
-
-/// A vehicle to remember after a verification: reported, or withheld until its body is seen.
+/// A vehicle to remember after a verification: reported, or tracked but withheld.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Sighting {
     /// Ego frame.
     pub pose: Pose2,
     pub loaded: u8,
-    /// Seen with its body (an L-shape), or continuing a confirmed track.
-    pub confirmed: bool,
     /// Reported (in the output set), not withheld.
     pub reported: bool,
     /// Withheld because no scan saw past two of its corners (`moving_ends_unseen`).
@@ -123,12 +107,6 @@ impl TrackMemory {
         if self.sightings.len() < self.sightings.capacity() {
             self.sightings.push(sighting);
         }
-    }
-
-    /// The outlines (map frame: x, y, heading, size) of the confirmed vehicles of the frame
-    /// just remembered that stand still ([`Track::standing_body`]).
-    pub(crate) fn standing_bodies(&self, frames: u32, motion: f64) -> impl Iterator<Item = (f64, f64, f64, u8)> + '_ {
-        self.previous.iter().filter_map(move |t| t.standing_body(frames, motion))
     }
 
     /// Whether candidate `c` (ego frame at `ego_pose`) continues a vehicle of the previous frame:
@@ -195,8 +173,8 @@ impl TrackMemory {
     }
 
     /// Keeps the vehicles of `out` (verified at `ego_pose`) for the next frame's ranking, and
-    /// those the last verification withheld until their body is seen. A set `verify` did not
-    /// write counts as confirmed vehicles.
+    /// those the last verification tracked but withheld. A set `verify` did not write counts as
+    /// vehicles reported.
     pub(crate) fn remember(&mut self, ego_pose: &Pose2, out: &DetectionSet) {
         std::mem::swap(&mut self.previous, &mut self.older);
         self.previous.clear();
@@ -208,10 +186,9 @@ impl TrackMemory {
         let mut states = self.sightings.iter().filter(|s| s.reported);
         let reported = out.detections.iter().map(move |d| {
             let state = states.next();
-            let confirmed = state.is_none_or(|s| s.confirmed);
             let through = state.map_or((0.0, 0.0), |s| s.through);
             let decided = state.is_none_or(|s| s.decided);
-            Sighting { pose: d.pose, loaded: d.loaded, confirmed, reported: true, ends_pending: false, through, decided }
+            Sighting { pose: d.pose, loaded: d.loaded, reported: true, ends_pending: false, through, decided }
         });
         let withheld = self.sightings.iter().filter(|s| !s.reported).copied();
         let (radius, frames) = (self.config.track_radius, self.config.track_origin_frames);
@@ -248,8 +225,7 @@ impl TrackMemory {
                 across = if across_motion(theta, mx, my) { across + 1 } else { across - 1 }.clamp(-votes, votes);
             }
             let ends_pending = d.ends_pending;
-            let motion = if ends_pending { self.config.pending_motion } else { self.config.confirm_motion };
-            let confirmed = d.confirmed || before.is_some_and(|o| o.confirmed) || mx.hypot(my) > motion;
+            let confirmed = !ends_pending || before.is_some_and(|o| o.confirmed) || mx.hypot(my) > self.config.pending_motion;
             if self.previous.len() < self.previous.capacity() {
                 let track = Track {
                     x,

@@ -185,8 +185,13 @@ pub struct BenchReport {
     /// the measured time (µs); each ego scan's frame holds the peers' scans too.
     #[serde(default)]
     pub cpu_per_scan_us: Option<f64>,
-    /// Every latency sample (µs) per series, for `--plot` (not saved).
-    #[serde(skip)]
+    /// CPU time the hypervisor took from this VM over the measured time (ms, summed over the
+    /// CPUs; [`crate::cpu::steal_ns`]): a tail that comes with steal is the host's.
+    #[serde(default)]
+    pub steal_ms: Option<f64>,
+    /// Every latency sample (µs) per series: for `--plot`, and for pooling windows of several
+    /// runs (`benches/dora/run.sh`).
+    #[serde(default)]
     pub samples: Vec<(String, Vec<f64>)>,
 }
 
@@ -242,7 +247,7 @@ pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Er
     };
     let _ = std::fs::remove_dir_all(&dir);
     let (latencies, received, expected) = (measured.latencies, measured.received, measured.expected);
-    let (breakdown, cpu_per_scan_us) = (measured.breakdown, measured.cpu_per_scan_us);
+    let (breakdown, cpu_per_scan_us, steal_ms) = (measured.breakdown, measured.cpu_per_scan_us, measured.steal_ms);
 
     // The baseline runs under the same load (stress-ng keeps running until it is done).
 
@@ -294,6 +299,7 @@ pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Er
         breakdown,
         in_process_stages,
         cpu_per_scan_us: Some(cpu_per_scan_us).filter(|c| c.is_finite()),
+        steal_ms,
         recorded: recorded.map(|r| RecordedRun {
             dropped_scans: r.expected.saturating_sub(r.received),
             expected_scans: r.expected,
@@ -307,6 +313,7 @@ pub fn run(options: &BenchOptions) -> Result<BenchReport, Box<dyn std::error::Er
 struct Measured {
     latencies: Vec<f64>,
     cpu_per_scan_us: f64,
+    steal_ms: Option<f64>,
     breakdown: Vec<Breakdown>,
     received: u64,
     expected: u64,
@@ -374,7 +381,7 @@ fn measure_pipeline(
         if traces.is_none() {
             // Every stage is up after the warm-up: its trace topic exists.
             traces = Some(TraceReader::open(&runtime)?);
-            cpu = Some(crate::cpu::TreeCpu::start(supervisor.0.id()));
+            cpu = Some((crate::cpu::TreeCpu::start(supervisor.0.id()), crate::cpu::steal_ns()));
             continue;
         }
         join.received(&d.header, now);
@@ -383,7 +390,8 @@ fn measure_pipeline(
         last = last.max(d.header.sequence);
         received += 1;
     }
-    let cpu_seconds = cpu.map_or(f64::NAN, |c| c.seconds());
+    let cpu_seconds = cpu.map_or(f64::NAN, |c| c.0.seconds());
+    let steal_ms = cpu.and_then(|(_, start)| Some((crate::cpu::steal_ns()?.saturating_sub(start?)) as f64 / 1e6));
     // The last scans' records come after their detections.
     std::thread::sleep(Duration::from_millis(50));
     if let Some(t) = &mut traces {
@@ -406,6 +414,7 @@ fn measure_pipeline(
     Ok(Measured {
         latencies,
         cpu_per_scan_us: cpu_seconds * 1e6 / received.max(1) as f64,
+        steal_ms,
         received,
         expected,
         recording_bytes,
@@ -605,6 +614,9 @@ impl BenchReport {
         }
         if let Some(cpu) = self.cpu_per_scan_us {
             println!("CPU of the pipeline's processes per ego scan: {cpu:.0} µs");
+        }
+        if let Some(steal) = self.steal_ms {
+            println!("CPU time the hypervisor took from this VM while measuring (steal): {steal:.0} ms");
         }
         for b in &self.breakdown {
             b.print();

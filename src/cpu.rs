@@ -1,5 +1,6 @@
 //! CPU time of a process tree, from `/proc`: what a pipeline costs per scan (`swarm bench`, and
-//! the dora-rs dataflow beside it in `benches/dora`). Read twice per run, never per scan.
+//! the dora-rs dataflow beside it in `benches/dora`), and the host's steal over the same time.
+//! Read twice per run, never per scan.
 
 /// The processes under `root` (itself included): `/proc/<pid>/stat`'s parent links.
 pub fn tree(root: u32) -> Vec<u32> {
@@ -60,9 +61,29 @@ impl TreeCpu {
     }
 }
 
+/// CPU time the hypervisor gave to others while this machine's CPUs wanted it (steal, summed
+/// over the CPUs, `/proc/stat`), in ns since boot: read before and after a measured window, it
+/// tells a window the host stalled from one the pipeline was slow in. `None` where the kernel
+/// does not count it.
+pub fn steal_ns() -> Option<u64> {
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    // "cpu user nice system idle iowait irq softirq steal …", in clock ticks.
+    let ticks: u64 = stat.lines().next()?.split_whitespace().nth(8)?.parse().ok()?;
+    // SAFETY: sysconf has no preconditions.
+    let per_s = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    (per_s > 0).then(|| ticks * 1_000_000_000 / per_s as u64)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn steal_is_read_from_proc_stat_and_never_goes_back() {
+        let first = steal_ns().expect("/proc/stat has a steal column on Linux ≥ 2.6.11");
+        let second = steal_ns().unwrap();
+        assert!(second >= first);
+    }
 
     #[test]
     fn a_busy_child_shows_in_its_parents_tree() {

@@ -329,6 +329,7 @@ fn sink() -> Result<(), Error> {
     let mut scratch: Box<DetectionSet> = Box::default();
     // The tree's CPU from the first measured set, this process's own at that moment, the others.
     let mut cpu: Option<(swarm::cpu::TreeCpu, u64, usize)> = None;
+    let mut steal_start = None;
     let end = Duration::from_secs_f64(warmup + measured);
     while started.elapsed() < end {
         let Some(event) = events.recv_timeout(Duration::from_millis(200)) else { continue };
@@ -349,6 +350,7 @@ fn sink() -> Result<(), Error> {
             let me = std::process::id();
             let others = swarm::cpu::tree(root).len() - 1;
             cpu = Some((swarm::cpu::TreeCpu::start(root), swarm::cpu::cpu_ns(&[me]), others));
+            steal_start = swarm::cpu::steal_ns();
             continue;
         }
         latencies.push((now - d.header.stamp.ns) as f64 / 1e3);
@@ -361,6 +363,7 @@ fn sink() -> Result<(), Error> {
         Some((c, own_ns, others)) => (c.seconds() - (swarm::cpu::cpu_ns(&[std::process::id()]) - own_ns) as f64 / 1e9, *others),
         None => (f64::NAN, 0),
     };
+    let steal_ms = steal_start.and_then(|start| Some(swarm::cpu::steal_ns()?.saturating_sub(start) as f64 / 1e6));
     let expected = first.map_or(0, |f| last - f + 1);
     let mut sorted = latencies.clone();
     let mut p = |q: f64| swarm::stats::percentile(&mut sorted, q);
@@ -375,6 +378,7 @@ fn sink() -> Result<(), Error> {
         "cpu_per_scan_us": cpu_s * 1e6 / received.max(1) as f64,
         "processes": processes,
         "copied_inputs": copies,
+        "steal_ms": steal_ms,
         "samples_us": latencies,
     });
     std::fs::write(&out_path, serde_json::to_string(&report)?)?;
@@ -382,33 +386,73 @@ fn sink() -> Result<(), Error> {
     Ok(())
 }
 
-/// The comparison of the runs `run.sh` wrote to `dir`, as a Markdown table.
+/// The comparison of the windows `run.sh` wrote to `dir` (`{swarm,dora}-{idle,stress}-R.json`,
+/// R = 1, 2, …), as a Markdown table: per side and load every window's samples pooled, CPU per
+/// scan over all of them; below it each window's p99 and the host's steal in it, in the order
+/// they ran, and the median of those p99s (one window the host stalled moves it little).
 fn compare(dir: &str) -> Result<(), Error> {
-    let read = |name: &str| -> Result<serde_json::Value, Error> {
+    let read = |name: &str| -> Result<Option<serde_json::Value>, Error> {
         let path = format!("{dir}/{name}.json");
-        Ok(serde_json::from_str(&std::fs::read_to_string(&path).map_err(|e| format!("{path}: {e}"))?)?)
+        match std::fs::read_to_string(&path) {
+            Ok(text) => Ok(Some(serde_json::from_str(&text).map_err(|e| format!("{path}: {e}"))?)),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(format!("{path}: {e}").into()),
+        }
     };
-    println!("| load | chain | n | p50 µs | p99 µs | p99.9 µs | max µs | CPU per ego scan µs | dropped |");
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("| load | chain | windows | n | p50 µs | p99 µs | p99.9 µs | max µs | CPU per ego scan µs | dropped |");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
+    let mut per_window = Vec::new();
     for load in ["idle", "stress"] {
-        let (swarm, dora) = (read(&format!("swarm-{load}"))?, read(&format!("dora-{load}"))?);
-        let load = if load == "idle" { "idle" } else { "`stress-ng --cpu 2`" };
-        let latency = &swarm["processes"];
-        let row = |name: &str, l: &serde_json::Value, cpu: &serde_json::Value, dropped: &serde_json::Value| {
-            let f = |v: &serde_json::Value| v.as_f64().map_or("—".to_string(), |x| format!("{x:.0}"));
+        let label = if load == "idle" { "idle" } else { "`stress-ng --cpu 2`" };
+        for (side, name) in [("swarm", "processes (iceoryx2)"), ("dora", "dora-rs 1.1 dataflow")] {
+            let (mut pooled, mut cpu_us, mut dropped, mut windows, mut p99s) = (Vec::new(), 0.0, 0u64, 0, Vec::new());
+            let mut steals = Vec::new();
+            while let Some(report) = read(&format!("{side}-{load}-{}", windows + 1))? {
+                windows += 1;
+                // `swarm bench --json`: the "processes" series of `samples`; the sink: `samples_us`.
+                let samples = if side == "swarm" {
+                    report["samples"].as_array().and_then(|series| {
+                        series.iter().find(|s| s[0] == "processes").and_then(|s| s[1].as_array().cloned())
+                    })
+                } else {
+                    report["samples_us"].as_array().cloned()
+                }
+                .ok_or_else(|| format!("{dir}/{side}-{load}-{windows}.json: no latency samples"))?;
+                let samples: Vec<f64> = samples.iter().filter_map(|v| v.as_f64()).collect();
+                let cpu = report["cpu_per_scan_us"].as_f64().unwrap_or(f64::NAN);
+                cpu_us += cpu * samples.len() as f64;
+                dropped += report["dropped_scans"].as_u64().unwrap_or(0);
+                p99s.push(swarm::stats::percentile(&mut samples.clone(), 99.0));
+                steals.push(report["steal_ms"].as_f64());
+                pooled.extend(samples);
+            }
+            if windows == 0 {
+                return Err(format!("{dir}: no {side}-{load}-1.json").into());
+            }
+            let count = pooled.len();
+            let mut p = |q: f64| swarm::stats::percentile(&mut pooled, q);
+            let (p50, p99, p999, max) = (p(50.0), p(99.0), p(99.9), p(100.0));
             println!(
-                "| {load} | {name} | {} | {} | {} | {} | {} | {} | {} |",
-                l["count"],
-                f(&l["p50_us"]),
-                f(&l["p99_us"]),
-                f(&l["p999_us"]),
-                f(&l["max_us"]),
-                f(cpu),
-                dropped
+                "| {label} | {name} | {windows} | {count} | {p50:.0} | {p99:.0} | {p999:.0} | {max:.0} | {:.0} | {dropped} |",
+                cpu_us / count.max(1) as f64
             );
-        };
-        row("processes (iceoryx2)", latency, &swarm["cpu_per_scan_us"], &swarm["dropped_scans"]);
-        row("dora-rs 1.1 dataflow", &dora, &dora["cpu_per_scan_us"], &dora["dropped_scans"]);
+            per_window.push((label, name, p99s, steals));
+        }
+    }
+    println!();
+    // With the host's steal over each window: a tail that comes with steal is the host's.
+    for (label, name, p99s, steals) in per_window {
+        let windows: Vec<String> = p99s
+            .iter()
+            .zip(&steals)
+            .map(|(p, s)| match s {
+                Some(s) => format!("{p:.0} ({s:.0} ms steal)"),
+                None => format!("{p:.0}"),
+            })
+            .collect();
+        let mut sorted = p99s.clone();
+        let median = swarm::stats::percentile(&mut sorted, 50.0);
+        println!("p99 per window, {label}, {name}: {} µs; median {median:.0} µs", windows.join(", "));
     }
     Ok(())
 }

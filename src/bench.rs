@@ -381,7 +381,7 @@ fn measure_pipeline(
         if traces.is_none() {
             // Every stage is up after the warm-up: its trace topic exists.
             traces = Some(TraceReader::open(&runtime)?);
-            cpu = Some((crate::cpu::TreeCpu::start(supervisor.0.id()), crate::cpu::steal_ns()));
+            cpu = Some(crate::cpu::TreeCpu::start(supervisor.0.id()));
             continue;
         }
         join.received(&d.header, now);
@@ -390,8 +390,8 @@ fn measure_pipeline(
         last = last.max(d.header.sequence);
         received += 1;
     }
-    let cpu_seconds = cpu.map_or(f64::NAN, |c| c.0.seconds());
-    let steal_ms = cpu.and_then(|(_, start)| Some((crate::cpu::steal_ns()?.saturating_sub(start?)) as f64 / 1e6));
+    let cpu_seconds = cpu.map_or(f64::NAN, |c| c.seconds());
+    let steal_ms = cpu.and_then(|c| c.steal_ms());
     // The last scans' records come after their detections.
     std::thread::sleep(Duration::from_millis(50));
     if let Some(t) = &mut traces {

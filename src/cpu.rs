@@ -41,23 +41,30 @@ pub fn cpu_ns(pids: &[u32]) -> u64 {
     total
 }
 
-/// CPU time of a process tree between two readings.
+/// CPU time of a process tree between two readings, and the host's steal over the same time.
 #[derive(Debug, Clone, Copy)]
 pub struct TreeCpu {
     root: u32,
     start_ns: u64,
+    steal_start_ns: Option<u64>,
 }
 
 impl TreeCpu {
     /// Starts counting the tree under `root` (its processes now and later).
     pub fn start(root: u32) -> Self {
-        Self { root, start_ns: cpu_ns(&tree(root)) }
+        Self { root, start_ns: cpu_ns(&tree(root)), steal_start_ns: steal_ns() }
     }
 
     /// CPU seconds the tree spent since [`TreeCpu::start`] (processes that ended in between
     /// are not counted: the pipelines measured keep theirs).
     pub fn seconds(&self) -> f64 {
         cpu_ns(&tree(self.root)).saturating_sub(self.start_ns) as f64 / 1e9
+    }
+
+    /// Milliseconds of steal ([`steal_ns`]) since [`TreeCpu::start`]; `None` where the kernel
+    /// does not count it.
+    pub fn steal_ms(&self) -> Option<f64> {
+        Some(steal_ns()?.saturating_sub(self.steal_start_ns?) as f64 / 1e6)
     }
 }
 

@@ -329,7 +329,6 @@ fn sink() -> Result<(), Error> {
     let mut scratch: Box<DetectionSet> = Box::default();
     // The tree's CPU from the first measured set, this process's own at that moment, the others.
     let mut cpu: Option<(swarm::cpu::TreeCpu, u64, usize)> = None;
-    let mut steal_start = None;
     let end = Duration::from_secs_f64(warmup + measured);
     while started.elapsed() < end {
         let Some(event) = events.recv_timeout(Duration::from_millis(200)) else { continue };
@@ -350,7 +349,6 @@ fn sink() -> Result<(), Error> {
             let me = std::process::id();
             let others = swarm::cpu::tree(root).len() - 1;
             cpu = Some((swarm::cpu::TreeCpu::start(root), swarm::cpu::cpu_ns(&[me]), others));
-            steal_start = swarm::cpu::steal_ns();
             continue;
         }
         latencies.push((now - d.header.stamp.ns) as f64 / 1e3);
@@ -363,7 +361,7 @@ fn sink() -> Result<(), Error> {
         Some((c, own_ns, others)) => (c.seconds() - (swarm::cpu::cpu_ns(&[std::process::id()]) - own_ns) as f64 / 1e9, *others),
         None => (f64::NAN, 0),
     };
-    let steal_ms = steal_start.and_then(|start| Some(swarm::cpu::steal_ns()?.saturating_sub(start) as f64 / 1e6));
+    let steal_ms = cpu.as_ref().and_then(|(c, ..)| c.steal_ms());
     let expected = first.map_or(0, |f| last - f + 1);
     let mut sorted = latencies.clone();
     let mut p = |q: f64| swarm::stats::percentile(&mut sorted, q);

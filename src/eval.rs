@@ -509,7 +509,7 @@ impl Tally {
             }
             if let Some((i, tr)) = best {
                 if debug {
-                    eprintln!("TP scan {k}: det ego ({:.2},{:.2}) {}; truth {}", d.pose.x, d.pose.y, why(d), tr.describe());
+                    eprintln!("TP scan {k}: det ego ({:.2},{:.2}) id {:.2} {}; truth {}", d.pose.x, d.pose.y, d.identity, why(d), tr.describe());
                 }
                 used[i] = true;
                 self.correct_detections += 1;

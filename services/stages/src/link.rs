@@ -435,3 +435,27 @@ pub fn run(stage_name: &str, config: &str) -> Result<(), Box<dyn std::error::Err
     let _ = session.close().wait();
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every key the link sets, in either mode, is one Zenoh takes with its value (a misspelt
+    /// key or a malformed object would make the stage fail at start).
+    #[test]
+    fn zenoh_takes_every_key_of_a_peer_and_of_a_client() {
+        for mode in ["peer", "client"] {
+            let text = format!(
+                "vehicle = 0\nsensors = [0]\n[link]\nkey_file = \"/k\"\nmode = \"{mode}\"\nlisten = []\nconnect = [\"tcp/127.0.0.1:7447\"]\npeers = [{{ vehicle = 1 }}]\n"
+            );
+            let cfg: LinkProcessConfig = toml::from_str(&text).unwrap();
+            let mut zenoh_config = zenoh::Config::default();
+            for (k, v) in cfg.zenoh_json5() {
+                zenoh_config.insert_json5(k, &v).unwrap_or_else(|e| panic!("{mode}: {k} = {v}: {e}"));
+            }
+            // A peer keeps Zenoh's 10 s lease (docs/fleet-time.md: 2 s was tried), a client 1 s.
+            let lease = if mode == "peer" { "10000" } else { "1000" };
+            assert_eq!(zenoh_config.get_json("transport/link/tx/lease").unwrap(), lease, "{mode}");
+        }
+    }
+}
